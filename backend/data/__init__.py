@@ -1,0 +1,6 @@
+"""RGB-D data: the frame type, dataset loaders for the published layouts, point clouds, synthetic domains."""
+
+from backend.data.dataset import RGBDDataset, detect_format, formats, open_dataset
+from backend.data.frame import CameraIntrinsics, RGBDFrame
+
+__all__ = ["CameraIntrinsics", "RGBDFrame", "RGBDDataset", "open_dataset", "detect_format", "formats"]

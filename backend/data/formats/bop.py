@@ -1,0 +1,1 @@
+"""Loader for the bop layout (being written)."""

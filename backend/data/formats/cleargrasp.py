@@ -1,0 +1,1 @@
+"""Loader for the cleargrasp layout (being written)."""

@@ -1,0 +1,1 @@
+"""Loader for the graspnet layout (being written)."""

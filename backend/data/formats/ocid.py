@@ -1,0 +1,1 @@
+"""Loader for the ocid layout (being written)."""

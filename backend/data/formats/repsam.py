@@ -1,0 +1,1 @@
+"""Loader for the repsam layout (being written)."""

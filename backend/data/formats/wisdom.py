@@ -1,0 +1,1 @@
+"""Loader for the wisdom layout (being written)."""

@@ -1,0 +1,1 @@
+"""Loader for the ycbv layout (being written)."""
