@@ -1,0 +1,452 @@
+"""Pretrain the embedded `sam-tiny` on the synthetic natural source domain, SAM-style, resumably.
+
+    python -m backend.models.pretrain [--steps N] [--workspace sessions] [--eval-every 500]
+
+Recipe (what made a small SAM learn on 2 CPU cores): a 3-conv stem, many prompts per image decoded through one
+image embedding (half single points with the 3-mask min-loss, half boxes), an IoU-head loss weighted 10, one
+corrective-click round fed back with the previous mask logits, a curriculum from 1-4 objects to cluttered
+scenes, AdamW with warmup + cosine, and data generated on the fly in a worker process.
+
+A run can be cut off at any moment: a full checkpoint (weights, optimizer, step) is written atomically to the
+workspace every `ckpt_every` steps and the run resumes from it; without one it starts from the weights shipped in
+the repo (`backend/models/weights/sam-tiny.safetensors`, whose card records the step) with a fresh optimizer.
+Whenever the held-out point mIoU improves, the shipped weights and their card are replaced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy import ndimage
+
+from backend.data.synthetic.natural import NaturalConfig, render_natural
+from backend.models.embedded import embedded_metrics, load_state_into, save_embedded, weights_path
+from backend.models.preprocess import prepare_image
+from backend.models.registry import build_model, model_spec
+
+__all__ = ["PretrainConfig", "pretrain", "evaluate_natural"]
+
+EVAL_SEED = 990_001  # never used for training images (training streams use seeds < 2**31 from the run seed)
+
+
+@dataclass
+class PretrainConfig:
+    """Pretraining recipe of `sam-tiny`.
+
+    Args:
+        model: registry name to pretrain.
+        steps: total optimisation steps of the schedule (a run may stop earlier and resume).
+        batch_images: images per step (each encoder pass is amortised over `prompts_per_image` prompts).
+        prompts_per_image: prompts per image, half points and half boxes.
+        lr: peak AdamW learning rate; weight_decay: AdamW weight decay.
+        warmup: linear warmup steps; min_lr_ratio: cosine floor as a fraction of lr.
+        iou_loss_weight: weight of the IoU-head MSE (1 left the head picking poor masks; 10 fixed it).
+        correction_prob: probability per step of one corrective-click round with mask feedback.
+        curriculum_steps: steps over which scene complexity ramps from 0 (1-4 objects) to 1 (up to 12).
+        seed: seed of the training image stream and of model init.
+        eval_every, ckpt_every: steps between held-out evaluations / local checkpoints.
+        eval_images: held-out natural images (seed EVAL_SEED) evaluated each time.
+    """
+
+    model: str = "sam-tiny"
+    steps: int = 30000
+    batch_images: int = 8
+    prompts_per_image: int = 8
+    lr: float = 4e-4
+    weight_decay: float = 0.01
+    warmup: int = 300
+    min_lr_ratio: float = 0.05
+    iou_loss_weight: float = 10.0
+    correction_prob: float = 0.5
+    curriculum_steps: int = 4000
+    seed: int = 0
+    eval_every: int = 500
+    ckpt_every: int = 100
+    eval_images: int = 48
+
+    def __post_init__(self) -> None:
+        model_spec(self.model)
+        for f in ("steps", "batch_images", "eval_every", "ckpt_every", "eval_images"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"PretrainConfig.{f} must be >= 1, got {getattr(self, f)}")
+        if self.prompts_per_image < 2 or self.prompts_per_image % 2:
+            raise ValueError("PretrainConfig.prompts_per_image must be an even number >= 2")
+        if not 0 < self.lr < 1:
+            raise ValueError("PretrainConfig.lr must be in (0, 1)")
+        if not 0 <= self.correction_prob <= 1:
+            raise ValueError("PretrainConfig.correction_prob must be in [0, 1]")
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> "PretrainConfig":
+        d = json.loads(text)
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+def lr_at(step: int, cfg: PretrainConfig, *, warmup_from: int = 0) -> float:
+    """Warmup (from `warmup_from`) then cosine decay to `min_lr_ratio * lr` at `cfg.steps`."""
+    w = step - warmup_from
+    if w < cfg.warmup:
+        return cfg.lr * (w + 1) / cfg.warmup
+    t = min(step / cfg.steps, 1.0)
+    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# data
+# ----------------------------------------------------------------------------------------------------------
+def _sizes(image_size: int, rng: np.random.Generator) -> tuple[int, int]:
+    """A random (width, height) with the longest side = image_size (square, 4:3, 3:4, 16:9)."""
+    r = rng.choice([1.0, 0.75, 0.75, 0.5625])
+    short = int(round(image_size * r))
+    return (image_size, short) if rng.random() < 0.7 else (short, image_size)
+
+
+def farthest_interior_point(mask: np.ndarray) -> np.ndarray:
+    """The pixel (x, y) of `mask` farthest from its boundary (distance transform argmax), float[2]."""
+    dt = ndimage.distance_transform_edt(np.pad(mask, 1))[1:-1, 1:-1]
+    y, x = np.unravel_index(int(np.argmax(dt)), dt.shape)
+    return np.array([x, y], np.float64)
+
+
+def make_sample(rng: np.random.Generator, image_size: int, prompts: int, complexity: float,
+                *, deterministic: bool = False) -> dict[str, torch.Tensor]:
+    """One training (or evaluation) image with `prompts` target masks and their point/box prompts.
+
+    Returns tensors: image float[3,S,S] normalised; masks bool[P,S,S] in the padded input frame;
+    points float[P,2] (x, y) input pixels; boxes float[P,4] XYXY input pixels; valid bool[P].
+    """
+    n_lo = 1 + int(round(3 * complexity))
+    cfg = NaturalConfig(min_objects=1 if complexity < 0.5 else 2,
+                        max_objects=max(n_lo, 4 + int(round(8 * complexity))))
+    w, h = (image_size, int(image_size * 0.75)) if deterministic else _sizes(image_size, rng)
+    frame = render_natural(rng, width=w, height=h, complexity=complexity, config=cfg)
+    x, geo = prepare_image(frame.rgb, image_size)  # already at model size: only normalise + pad
+    inst = np.zeros((image_size, image_size), np.int32)
+    inst[:h, :w] = frame.instances
+    ids = frame.instance_ids
+    S = image_size
+    masks = np.zeros((prompts, S, S), bool)
+    points = np.zeros((prompts, 2), np.float32)
+    boxes = np.zeros((prompts, 4), np.float32)
+    valid = np.zeros(prompts, bool)
+    if len(ids):
+        chosen = ids[np.arange(prompts) % len(ids)] if deterministic else rng.choice(ids, size=prompts)
+        for p, k in enumerate(chosen):
+            m = inst == k
+            ys, xs = np.nonzero(m)
+            masks[p], valid[p] = m, True
+            if deterministic:
+                points[p] = farthest_interior_point(m)
+            else:
+                j = int(rng.integers(len(xs)))
+                points[p] = (xs[j], ys[j])
+            x0, y0, x1, y1 = xs.min(), ys.min(), xs.max(), ys.max()
+            if not deterministic:  # SAM-style box noise: ~10% of the side, at most 20 px at 1024 -> scaled
+                bw, bh = x1 - x0 + 1, y1 - y0 + 1
+                cap = 20 * S / 1024
+                noise = rng.normal(0, 0.1, 4) * np.array([bw, bh, bw, bh])
+                noise = np.clip(noise, -cap * 4, cap * 4)
+                x0, y0, x1, y1 = np.array([x0, y0, x1, y1]) + noise
+            boxes[p] = np.clip([x0, y0, x1, y1], 0, S - 1)
+    return {"image": x, "masks": torch.from_numpy(masks), "points": torch.from_numpy(points),
+            "boxes": torch.from_numpy(boxes), "valid": torch.from_numpy(valid)}
+
+
+class NaturalStream(torch.utils.data.IterableDataset):
+    """Endless stream of training batches generated on the fly (run it in a DataLoader worker)."""
+
+    def __init__(self, cfg: PretrainConfig, start_step: int) -> None:
+        super().__init__()
+        self.cfg, self.start_step = cfg, start_step
+        self.image_size = model_spec(cfg.model).image_size
+
+    def __iter__(self):
+        step = self.start_step
+        while True:
+            rng = np.random.default_rng([self.cfg.seed, step])
+            c = min(1.0, step / max(self.cfg.curriculum_steps, 1))
+            samples = [make_sample(rng, self.image_size, self.cfg.prompts_per_image, c)
+                       for _ in range(self.cfg.batch_images)]
+            yield step, {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
+            step += 1
+
+
+# ----------------------------------------------------------------------------------------------------------
+# losses
+# ----------------------------------------------------------------------------------------------------------
+def _mask_losses(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-mask BCE + dice. logits float[..., S, S] at input resolution, target bool[..., S, S] -> float[...]."""
+    t = target.float()
+    bce = F.binary_cross_entropy_with_logits(logits, t, reduction="none").mean(dim=(-1, -2))
+    p = logits.sigmoid()
+    inter = (p * t).sum(dim=(-1, -2))
+    dice = 1 - (2 * inter + 1) / (p.sum(dim=(-1, -2)) + t.sum(dim=(-1, -2)) + 1)
+    return bce + dice
+
+
+def _hard_iou(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    pred = logits > 0
+    inter = (pred & target).sum(dim=(-1, -2)).float()
+    union = (pred | target).sum(dim=(-1, -2)).float()
+    return torch.where(union > 0, inter / union.clamp(min=1), torch.ones_like(inter))
+
+
+def _up(low: torch.Tensor, S: int) -> torch.Tensor:
+    lead = low.shape[:-2]
+    return F.interpolate(low.reshape(-1, 1, *low.shape[-2:]), size=(S, S), mode="bilinear",
+                         align_corners=False).reshape(*lead, S, S)
+
+
+def _decode(model, emb, *, points=None, labels=None, boxes=None, masks=None, multimask: bool):
+    out = model(image_embeddings=emb, input_points=points, input_labels=labels, input_boxes=boxes,
+                input_masks=masks, multimask_output=multimask)
+    return out.pred_masks, out.iou_scores
+
+
+def _correction_points(logits: torch.Tensor, target: torch.Tensor, rng: np.random.Generator):
+    """One corrective click per mask from its larger error region: float[N,2] (x, y), labels long[N]."""
+    pred = (logits > 0).cpu().numpy()
+    tgt = target.cpu().numpy()
+    pts = np.zeros((len(pred), 2), np.float32)
+    lab = np.ones(len(pred), np.int64)
+    for i in range(len(pred)):
+        fn, fp = tgt[i] & ~pred[i], pred[i] & ~tgt[i]
+        region, lab[i] = (fn, 1) if fn.sum() >= fp.sum() else (fp, 0)
+        if region.sum() == 0:
+            region, lab[i] = tgt[i], 1
+        dt = ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1]
+        ys, xs = np.nonzero(dt >= max(dt.max() * 0.5, 1e-6))  # well inside the error region
+        j = int(rng.integers(len(xs))) if len(xs) else 0
+        pts[i] = (xs[j], ys[j]) if len(xs) else (0, 0)
+    return torch.from_numpy(pts), torch.from_numpy(lab)
+
+
+def training_loss(model, batch: dict[str, torch.Tensor], cfg: PretrainConfig, rng: np.random.Generator
+                  ) -> tuple[torch.Tensor, dict[str, float]]:
+    """SAM-style loss of one batch: points (3-mask min-loss), boxes, IoU head, optional correction round."""
+    S = batch["image"].shape[-1]
+    B, P = batch["points"].shape[:2]
+    h = P // 2
+    valid = batch["valid"]
+    emb = model.get_image_embeddings(batch["image"])
+    # round 1a: single positive points, three masks, min-loss
+    pts = batch["points"][:, :h, None, :]
+    lm_p, iou_p = _decode(model, emb, points=pts, labels=torch.ones(B, h, 1, dtype=torch.long), multimask=True)
+    up_p = _up(lm_p, S)
+    tgt_p = batch["masks"][:, :h, None].expand_as(up_p)
+    l_p = _mask_losses(up_p, tgt_p)  # [B,h,3]
+    best = l_p.argmin(-1)
+    loss_pts = l_p.gather(-1, best[..., None])[..., 0]
+    iou_true_p = _hard_iou(up_p.detach(), tgt_p)
+    # round 1b: boxes, one mask
+    lm_b, iou_b = _decode(model, emb, boxes=batch["boxes"][:, h:], multimask=False)
+    up_b = _up(lm_b, S)
+    tgt_b = batch["masks"][:, h:, None]
+    loss_box = _mask_losses(up_b, tgt_b)[..., 0]
+    iou_true_b = _hard_iou(up_b.detach(), tgt_b)
+    iou_loss = torch.cat([((iou_p - iou_true_p) ** 2).mean(-1), ((iou_b - iou_true_b) ** 2)[..., 0]], 1)
+    mask_loss = torch.cat([loss_pts, loss_box], 1)
+    v = valid.float()
+    total = ((mask_loss + cfg.iou_loss_weight * iou_loss) * v).sum() / v.sum().clamp(min=1)
+    stats = {"loss_points": float((loss_pts.detach() * v[:, :h]).sum() / v[:, :h].sum().clamp(min=1)),
+             "loss_boxes": float((loss_box.detach() * v[:, h:]).sum() / v[:, h:].sum().clamp(min=1)),
+             "iou_points": float((iou_true_p.max(-1).values * v[:, :h]).sum() / v[:, :h].sum().clamp(min=1))}
+    if rng.random() < cfg.correction_prob:
+        # round 2: one corrective click, previous low-res logits fed back; prompts flattened into the batch
+        prev_low = torch.cat([lm_p.gather(2, best[..., None, None, None].expand(-1, -1, 1, *lm_p.shape[-2:])),
+                              lm_b], 1).detach()  # [B,P,1,h,w]
+        prev_up = torch.cat([up_p.gather(2, best[..., None, None, None].expand(-1, -1, 1, S, S)), up_b], 1)
+        cpts, clab = _correction_points(prev_up.detach().reshape(B * P, S, S), batch["masks"].reshape(B * P, S, S), rng)
+        emb_r = emb.repeat_interleave(P, 0)
+        masks_in = prev_low.reshape(B * P, 1, *prev_low.shape[-2:])
+        first = torch.cat([batch["points"][:, :h], torch.zeros(B, P - h, 2)], 1).reshape(B * P, 1, 2)
+        is_pt = torch.zeros(B, P, dtype=torch.bool)
+        is_pt[:, :h] = True
+        is_pt = is_pt.reshape(-1)
+        cp = cpts.reshape(B * P, 1, 2)
+        losses = []
+        ip = is_pt.nonzero()[:, 0]
+        lm, _ = _decode(model, emb_r[ip], points=torch.cat([first[ip], cp[ip]], 1)[:, None],
+                        labels=torch.stack([torch.ones(len(ip), dtype=torch.long), clab[ip]], 1)[:, None],
+                        masks=masks_in[ip], multimask=False)
+        losses.append(_mask_losses(_up(lm, S)[:, 0, 0], batch["masks"].reshape(B * P, S, S)[ip]))
+        ib = (~is_pt).nonzero()[:, 0]
+        lm, _ = _decode(model, emb_r[ib], points=cp[ib][:, None], labels=clab[ib][:, None, None],
+                        boxes=batch["boxes"].reshape(B * P, 1, 4)[ib], masks=masks_in[ib], multimask=False)
+        losses.append(_mask_losses(_up(lm, S)[:, 0, 0], batch["masks"].reshape(B * P, S, S)[ib]))
+        l2 = torch.zeros(B * P)
+        l2[ip], l2[ib] = losses[0], losses[1]
+        vv = valid.reshape(-1).float()
+        corr = (l2 * vv).sum() / vv.sum().clamp(min=1)
+        total = total + corr
+        stats["loss_correction"] = float(corr.detach())
+    stats["loss"] = float(total.detach())
+    return total, stats
+
+
+# ----------------------------------------------------------------------------------------------------------
+# evaluation
+# ----------------------------------------------------------------------------------------------------------
+@torch.no_grad()
+def evaluate_natural(model, *, n_images: int = 48, seed: int = EVAL_SEED, prompts: int = 4) -> dict[str, float]:
+    """Held-out mIoU at input resolution: point (farthest interior point; mask chosen by the IoU head and the
+    best of 3), and tight box. Images from `seed` (never used in training), full complexity, 4:3."""
+    model.eval()
+    S = model.repsam_spec.image_size
+    rng = np.random.default_rng(seed)
+    res = {"point": [], "point_best3": [], "box": []}
+    for _ in range(n_images):
+        s = make_sample(rng, S, prompts, 1.0, deterministic=True)
+        v = s["valid"]
+        if not v.any():
+            continue
+        emb = model.get_image_embeddings(s["image"][None])
+        lm, iou = _decode(model, emb, points=s["points"][None, :, None], labels=torch.ones(1, prompts, 1, dtype=torch.long),
+                          multimask=True)
+        up = _up(lm, S)[0]
+        tg = s["masks"][:, None].expand_as(up)
+        ious = _hard_iou(up, tg)  # [P,3]
+        pick = iou[0].argmax(-1)
+        res["point"] += ious.gather(-1, pick[:, None])[:, 0][v].tolist()
+        res["point_best3"] += ious.max(-1).values[v].tolist()
+        lm, _ = _decode(model, emb, boxes=s["boxes"][None], multimask=False)
+        res["box"] += _hard_iou(_up(lm, S)[0, :, 0], s["masks"])[v].tolist()
+    model.train()
+    return {f"{k}_miou": float(np.mean(v)) for k, v in res.items()} | {"n_masks": len(res["point"])}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# loop
+# ----------------------------------------------------------------------------------------------------------
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = None,
+             max_minutes: float | None = None, threads: int | None = None, progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) pretraining until `cfg.steps`, `max_steps` more steps, or `max_minutes` elapse."""
+    if threads:
+        torch.set_num_threads(threads)
+    run_dir = Path(workspace) / "pretrain" / cfg.model
+    ckpt_path = run_dir / "checkpoint.pt"
+    log_path = run_dir / "log.jsonl"
+    torch.manual_seed(cfg.seed)
+    model = build_model(cfg.model).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    card = embedded_metrics(cfg.model) or {}
+    step, warmup_from = 0, 0
+    best = card.get("metrics", {}).get("point_miou", -1.0)
+    curve = card.get("curve", [])
+    if ckpt_path.exists():
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        step, warmup_from = int(ck["step"]), int(ck.get("warmup_from", 0))
+        best, curve = float(ck.get("best", best)), ck.get("curve", curve) if isinstance(ck.get("curve"), list) else curve
+        print(f"[pretrain] resumed from {ckpt_path} at step {step}")
+    elif weights_path(cfg.model).exists() and card.get("step"):
+        load_state_into(model, weights_path(cfg.model))
+        step = warmup_from = int(card["step"])
+        print(f"[pretrain] starting from the shipped weights at step {step} (fresh optimizer, re-warmup)")
+    if curve and not isinstance(curve[0], dict):
+        curve = []
+    stream = NaturalStream(cfg, step)
+    loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=1, prefetch_factor=4,
+                                         persistent_workers=False)
+    rng = np.random.default_rng([cfg.seed, 7, step])
+    t0 = time.time()
+    end = cfg.steps if max_steps is None else min(cfg.steps, step + max_steps)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=end, initial=step, desc="pretrain sam-tiny", dynamic_ncols=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ema: dict[str, float] = {}
+    it = iter(loader)
+    while step < end:
+        if max_minutes is not None and (time.time() - t0) / 60 > max_minutes:
+            break
+        s_step, batch = next(it)
+        lr = lr_at(step, cfg, warmup_from=warmup_from)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        loss, stats = training_loss(model, batch, cfg, rng)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        step += 1
+        for k, v in stats.items():
+            ema[k] = v if k not in ema else 0.98 * ema[k] + 0.02 * v
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{ema['loss']:.3f}", iou=f"{ema['iou_points']:.3f}", lr=f"{lr:.1e}")
+        if step % 20 == 0:
+            with open(log_path, "a") as f:
+                f.write(json.dumps({"step": step, "lr": lr, "time": time.time(), **{k: round(v, 5) for k, v in ema.items()}}) + "\n")
+        evaluated = step % cfg.eval_every == 0 or step == end
+        if evaluated:
+            m = evaluate_natural(model, n_images=cfg.eval_images)
+            curve.append({"step": step, **m})
+            print(f"\n[pretrain] step {step}: held-out point mIoU {m['point_miou']:.3f} "
+                  f"(best of 3 {m['point_best3_miou']:.3f}), box mIoU {m['box_miou']:.3f}")
+            if m["point_miou"] > best:
+                best = m["point_miou"]
+                save_embedded(model, {"model": cfg.model, "step": step, "config": asdict(cfg), "metrics": m,
+                                      "curve": curve, "eval": {"seed": EVAL_SEED, "images": cfg.eval_images,
+                                                               "resolution": model.repsam_spec.image_size}})
+                print(f"[pretrain] new best: weights written to {weights_path(cfg.model)}")
+        if step % cfg.ckpt_every == 0 or evaluated or step == end:
+            _atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                                "warmup_from": warmup_from, "best": best, "curve": curve,
+                                "config": asdict(cfg)}, ckpt_path)
+    if bar is not None:
+        bar.close()
+    return {"step": step, "best_point_miou": best, "curve": curve}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--workspace", type=Path, default=Path("sessions"), help="where checkpoints and logs go")
+    ap.add_argument("--steps", type=int, default=None, help="total steps of the schedule (default 30000)")
+    ap.add_argument("--max-steps", type=int, default=None, help="stop after this many more steps")
+    ap.add_argument("--max-minutes", type=float, default=None, help="stop after this many minutes")
+    ap.add_argument("--eval-every", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=None, help="torch threads for the training process")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    cfg = PretrainConfig()
+    if a.steps:
+        cfg.steps = a.steps
+    if a.eval_every:
+        cfg.eval_every = a.eval_every
+    out = pretrain(cfg, workspace=a.workspace, max_steps=a.max_steps, max_minutes=a.max_minutes,
+                   threads=a.threads, progress=not a.no_progress)
+    print(json.dumps({k: v for k, v in out.items() if k != "curve"}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,159 @@
+"""Registry of SAM builders: the embedded `sam-tiny` and the real SAM sizes (ViT-B/L/H).
+
+Every builder returns a transformers `SamModel` whose module names are those of Meta's SAM
+(`vision_encoder.layers.N.attn.qkv`, `.attn.proj`, `mask_decoder.*`), so PEFT and the layer-wise analysis work
+the same on every size. Variant hyperparameters live only here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from transformers import SamConfig, SamMaskDecoderConfig, SamModel, SamPromptEncoderConfig, SamVisionConfig
+
+from backend.errors import ModelError
+
+__all__ = ["ModelSpec", "MODELS", "model_spec", "sam_config", "build_model", "ConvStem", "INIT_STD"]
+
+INIT_STD = 0.02  # SamVisionConfig.initializer_range defaults to 1e-10, which leaves a random model dead.
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """One registered architecture.
+
+    Args:
+        name: registry name (`sam-tiny`, `sam-vit-b`, ...).
+        hidden: encoder width; blocks: encoder depth; heads: attention heads; global_attn: global-attention blocks.
+        image_size: square input side in pixels (longest side is resized to it, then padded).
+        patch: patch size in pixels; out_channels: image-embedding channels.
+        window: windowed-attention size in tokens; conv_stem: a 3-conv stem replaces the single patch conv.
+        decoder_mlp: mask-decoder MLP width; description: one line for `list_models()`.
+    """
+
+    name: str
+    hidden: int
+    blocks: int
+    heads: int
+    global_attn: tuple[int, ...]
+    image_size: int
+    patch: int
+    out_channels: int
+    window: int
+    conv_stem: bool
+    decoder_mlp: int
+    description: str
+
+    @property
+    def grid(self) -> int:
+        """Side of the image-embedding grid, in tokens."""
+        return self.image_size // self.patch
+
+
+MODELS: dict[str, ModelSpec] = {
+    "sam-tiny": ModelSpec(
+        "sam-tiny", hidden=128, blocks=12, heads=4, global_attn=(2, 5, 8, 11), image_size=128, patch=8,
+        out_channels=128, window=8, conv_stem=True, decoder_mlp=512,
+        description="SAM architecture at laptop size (12 blocks, width 128, 128 px), pretrained by this project "
+        "on the synthetic natural domain; weights ship in the repo",
+    ),
+    "sam-vit-b": ModelSpec(
+        "sam-vit-b", hidden=768, blocks=12, heads=12, global_attn=(2, 5, 8, 11), image_size=1024, patch=16,
+        out_channels=256, window=14, conv_stem=False, decoder_mlp=2048,
+        description="Meta SAM ViT-B (91M encoder parameters); load weights from a local checkpoint",
+    ),
+    "sam-vit-l": ModelSpec(
+        "sam-vit-l", hidden=1024, blocks=24, heads=16, global_attn=(5, 11, 17, 23), image_size=1024, patch=16,
+        out_channels=256, window=14, conv_stem=False, decoder_mlp=2048,
+        description="Meta SAM ViT-L (308M encoder parameters); load weights from a local checkpoint",
+    ),
+    "sam-vit-h": ModelSpec(
+        "sam-vit-h", hidden=1280, blocks=32, heads=16, global_attn=(7, 15, 23, 31), image_size=1024, patch=16,
+        out_channels=256, window=14, conv_stem=False, decoder_mlp=2048,
+        description="Meta SAM ViT-H (637M encoder parameters); load weights from a local checkpoint",
+    ),
+}
+
+
+def model_spec(name: str) -> ModelSpec:
+    """The registered spec of `name`; `ModelError` listing the known names otherwise."""
+    if name not in MODELS:
+        raise ModelError(f"unknown model {name!r}; known models: {', '.join(MODELS)} (or pass a checkpoint path)")
+    return MODELS[name]
+
+
+def sam_config(spec: ModelSpec) -> SamConfig:
+    """The transformers `SamConfig` of a spec (initializer range fixed to a usable 0.02)."""
+    vision = SamVisionConfig(
+        hidden_size=spec.hidden,
+        output_channels=spec.out_channels,
+        num_hidden_layers=spec.blocks,
+        num_attention_heads=spec.heads,
+        image_size=spec.image_size,
+        patch_size=spec.patch,
+        window_size=spec.window,
+        global_attn_indexes=list(spec.global_attn),
+        num_pos_feats=spec.out_channels // 2,
+        initializer_range=INIT_STD,
+    )
+    prompt = SamPromptEncoderConfig(hidden_size=spec.out_channels, image_size=spec.image_size, patch_size=spec.patch)
+    decoder = SamMaskDecoderConfig(
+        hidden_size=spec.out_channels, mlp_dim=spec.decoder_mlp, iou_head_hidden_dim=spec.out_channels
+    )
+    return SamConfig(
+        vision_config=vision.to_dict(),
+        prompt_encoder_config=prompt.to_dict(),
+        mask_decoder_config=decoder.to_dict(),
+        initializer_range=INIT_STD,
+    )
+
+
+class ConvStem(nn.Sequential):
+    """Three stride-2 3x3 convolutions replacing SAM's single patch conv (patch 8): helps small ViTs train.
+
+    Input float[B, 3, S, S] normalised pixels; output float[B, hidden, S/8, S/8].
+    """
+
+    def __init__(self, hidden: int, patch: int) -> None:
+        if patch != 8:
+            raise ModelError(f"ConvStem is built for patch 8, got {patch}")
+        c1, c2 = max(hidden // 4, 16), max(hidden // 2, 32)
+        super().__init__(
+            nn.Conv2d(3, c1, 3, stride=2, padding=1),
+            nn.GELU(),
+            nn.Conv2d(c1, c2, 3, stride=2, padding=1),
+            nn.GELU(),
+            nn.Conv2d(c2, hidden, 3, stride=2, padding=1),
+        )
+
+
+def _init_stem(stem: nn.Module) -> None:
+    for m in stem.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+            nn.init.zeros_(m.bias)
+
+
+def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
+    """A randomly initialised SamModel of a registered architecture (weights are loaded separately).
+
+    Args:
+        name: registry name.
+        device: where to allocate; "meta" builds the structure without allocating memory (e.g. ViT-H checks).
+    """
+    spec = model_spec(name)
+    config = sam_config(spec)
+    with torch.device(device):
+        model = SamModel(config)
+        if spec.conv_stem:
+            model.vision_encoder.patch_embed.projection = ConvStem(spec.hidden, spec.patch)
+            if str(device) != "meta":
+                _init_stem(model.vision_encoder.patch_embed.projection)
+    model.repsam_spec = spec  # type: ignore[attr-defined]
+    return model.eval()
+
+
+BUILDERS: dict[str, Callable[..., SamModel]] = {n: (lambda n=n, **kw: build_model(n, **kw)) for n in MODELS}
