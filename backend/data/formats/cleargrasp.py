@@ -116,7 +116,7 @@ class ClearGraspDataset(RGBDDataset):
             rel = folder.relative_to(self.root).as_posix()
             pattern, suffix = ("rgb-imgs/*-rgb.jpg", "-rgb") if kind == "synthetic" else ("*-transparent-rgb-img.jpg", "-transparent-rgb-img")
             for p in sorted(folder.glob(pattern)):
-                fid = f"{rel}/{p.stem[: -len(suffix)]}"
+                fid = p.stem[: -len(suffix)] if rel == "." else f"{rel}/{p.stem[: -len(suffix)]}"
                 ids.append(fid)
                 self._kind[fid] = kind
                 official[fid] = _official_split(folder, kind)
@@ -127,11 +127,11 @@ class ClearGraspDataset(RGBDDataset):
         if self.split == "test":
             return [i for i in ids if official[i] in ("synthetic-test", "real-test")]
         train = [i for i in ids if official[i] == "synthetic-train"]
-        return split_per_stratum(train, lambda i: i.rsplit("/", 1)[0], config=VAL_HOLDOUT)[self.split]
+        return split_per_stratum(train, lambda i: i.rpartition("/")[0], config=VAL_HOLDOUT)[self.split]
 
     # -- loading -------------------------------------------------------------------------------------------
     def _load(self, frame_id: str) -> RGBDFrame:
-        rel, prefix = frame_id.rsplit("/", 1)
+        rel, _, prefix = frame_id.rpartition("/")
         folder = self.root / rel
         if self._kind.get(frame_id) == "synthetic" or (folder / "rgb-imgs").is_dir():
             return self._load_synthetic(folder, prefix)

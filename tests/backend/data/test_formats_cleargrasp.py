@@ -51,6 +51,8 @@ def test_real_frames(cg):
         assert same_partition(f.instances, t.objects) and f.instances.max() == 3
         assert f.intrinsics.fx == pytest.approx(t.K.fx) and f.intrinsics.cx == pytest.approx(t.K.cx)
     assert open_dataset(root, split="real-test")[0].intrinsics.width == 64
+    flat = open_dataset(root / "cleargrasp-dataset-test-val/real-val/d435")
+    assert flat.ids == ["000000080", "000000081"] and flat[1].meta["official_split"] == "real-val"
 
 
 def test_splits(cg):
