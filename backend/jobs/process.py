@@ -1,0 +1,197 @@
+"""Local executor: each job attempt runs in its own child process, in its own process group.
+
+The child's stdout/stderr go to `<run_dir>/logs/attempt-<n>.log` (file descriptors, so C-level output
+and faulthandler's trace of a segfault are kept too); the executor tails that file into the store's log
+tail. A child that exits without recording an outcome (segfault, OOM kill, os._exit) marks only its job
+failed. Cancel is cooperative first (`ctx.progress` raises `Cancelled`), then the process group is
+killed after `cancel_grace_s`.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import backend
+from backend.jobs.context import job_dirs
+from backend.jobs.spec import JobState
+from backend.jobs.store import Claim, JobStore
+
+__all__ = ["ProcessExecutor", "describe_exit"]
+
+_PROJECT_ROOT = str(Path(backend.__file__).resolve().parent.parent)
+
+
+def describe_exit(code: int) -> str:
+    """Human-readable reason for a child's exit status (negative: killed by that signal)."""
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        hint = {"SIGSEGV": " (segmentation fault)", "SIGKILL": " (killed, e.g. out of memory)",
+                "SIGABRT": " (aborted)", "SIGBUS": " (bus error)"}.get(name, "")
+        return f"job process was killed by {name}{hint}"
+    return f"job process exited with code {code} without recording a result"
+
+
+@dataclass
+class _Running:
+    claim: Claim
+    popen: subprocess.Popen
+    log_path: Path
+    offset: int = 0
+    partial: bytes = b""
+    cancel_since: float | None = None
+    killed: bool = False
+    extra: list[str] = field(default_factory=list)
+
+
+class ProcessExecutor:
+    """Runs claimed jobs as child processes of the worker.
+
+    Args:
+        store: the worker's store handle.
+        workspace: the workspace root (run folders live under it).
+        cancel_grace_s: seconds a cancelled job gets to stop by itself before its process group is killed.
+    """
+
+    name = "local"
+
+    def __init__(self, store: JobStore, workspace: Path, *, cancel_grace_s: float = 3.0) -> None:
+        self.store = store
+        self.workspace = Path(workspace).resolve()
+        self.cancel_grace_s = cancel_grace_s
+        self._running: dict[int, _Running] = {}
+
+    def running(self) -> list[Claim]:
+        """Claims of the attempts currently running."""
+        return [r.claim for r in self._running.values()]
+
+    def start(self, claim: Claim) -> None:
+        """Start the child process of one claimed attempt."""
+        run_dir, _ = job_dirs(self.workspace, claim.job_id)
+        log_dir = run_dir / "logs"
+        log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = log_dir / f"attempt-{claim.attempt}.log"
+        env = dict(os.environ, PYTHONUNBUFFERED="1",
+                   PYTHONPATH=os.pathsep.join(p for p in (_PROJECT_ROOT, os.environ.get("PYTHONPATH")) if p))
+        cmd = [sys.executable, "-m", "backend.jobs.child", "--db", str(self.store.path.resolve()),
+               "--workspace", str(self.workspace), "--job", str(claim.job_id), "--lease", claim.lease,
+               "--attempt", str(claim.attempt), "--parent-pid", str(os.getpid())]
+        with open(log_path, "ab") as log_file:
+            try:
+                popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
+                                         env=env, cwd=str(run_dir), start_new_session=True)
+            except OSError as exc:
+                self.store.finish(claim.job_id, claim.lease, JobState.FAILED,
+                                  error=f"could not start the job process: {exc}")
+                return
+        self.store.set_pid(claim.job_id, claim.lease, popen.pid)
+        self._running[claim.job_id] = _Running(claim, popen, log_path)
+
+    def cancel(self, job_id: int) -> None:
+        """Ask a running attempt to stop; its process group is killed if it has not within the grace time."""
+        run = self._running.get(job_id)
+        if run is not None and run.cancel_since is None:
+            run.cancel_since = time.monotonic()
+
+    def kill(self, job_id: int, *, reason: str) -> None:
+        """Kill an attempt's process group now (its lease was lost: someone else owns the job)."""
+        run = self._running.get(job_id)
+        if run is not None:
+            run.extra.append(f"[worker] {reason}")
+            self._signal(run, signal.SIGKILL)
+            run.killed = True
+
+    def poll(self) -> list[int]:
+        """Pump logs, enforce cancel deadlines and finalise exited children.
+
+        Returns:
+            Ids of the jobs whose process ended since the last call.
+        """
+        ended = []
+        now = time.monotonic()
+        for job_id, run in list(self._running.items()):
+            self._pump(run)
+            if run.popen.poll() is None:
+                if run.cancel_since is not None and now - run.cancel_since > self.cancel_grace_s and not run.killed:
+                    run.extra.append(f"[worker] cancel: job did not stop within {self.cancel_grace_s:g} s; killed")
+                    self._signal(run, signal.SIGKILL)
+                    run.killed = True
+                continue
+            self._signal(run, signal.SIGKILL)  # leftovers of its process group (e.g. data loader processes)
+            self._finalise(run)
+            del self._running[job_id]
+            ended.append(job_id)
+        return ended
+
+    def shutdown(self, *, timeout: float = 5.0) -> None:
+        """Stop every running attempt (SIGTERM, then SIGKILL) and put its job back in the queue."""
+        for run in self._running.values():
+            self._signal(run, signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for run in self._running.values():
+            try:
+                run.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+            self._signal(run, signal.SIGKILL)
+            run.popen.wait()
+            self._pump(run, final=True)
+            run.extra.append("[worker] worker stopped; job re-queued")
+            self._flush_extra(run)
+            self.store.requeue(run.claim.job_id, run.claim.lease, reason="re-queued: its worker stopped")
+        self._running.clear()
+
+    # ---- internals -------------------------------------------------------------------------------
+
+    @staticmethod
+    def _signal(run: _Running, sig: int) -> None:
+        try:
+            os.killpg(run.popen.pid, sig)  # start_new_session: the child's pid is its group id
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def _pump(self, run: _Running, *, final: bool = False) -> None:
+        try:
+            with open(run.log_path, "rb") as fh:
+                fh.seek(run.offset)
+                data = fh.read()
+        except FileNotFoundError:
+            return
+        run.offset += len(data)
+        data = run.partial + data
+        lines = data.split(b"\n")
+        run.partial = b"" if final else lines.pop()
+        texts = [line.decode("utf-8", "replace").rstrip("\r") for line in lines]
+        if final and texts and texts[-1] == "":
+            texts.pop()
+        if texts:
+            self.store.append_log(run.claim.job_id, run.claim.attempt, texts)
+
+    def _flush_extra(self, run: _Running) -> None:
+        if run.extra:
+            with open(run.log_path, "a", encoding="utf-8") as fh:
+                fh.write("\n".join(run.extra) + "\n")
+            self.store.append_log(run.claim.job_id, run.claim.attempt, run.extra)
+            run.extra = []
+
+    def _finalise(self, run: _Running) -> None:
+        self._pump(run, final=True)
+        claim, code = run.claim, run.popen.returncode
+        cancel = run.cancel_since is not None or self.store.cancel_requested(claim.job_id, claim.lease)
+        if cancel:
+            if self.store.finish(claim.job_id, claim.lease, JobState.CANCELLED, message="cancelled"):
+                run.extra.append("[worker] job cancelled")
+        else:
+            reason = describe_exit(code)
+            if self.store.finish(claim.job_id, claim.lease, JobState.FAILED, error=reason,
+                                 message=reason):
+                run.extra.append(f"[worker] {reason}; job marked failed")
+        self._flush_extra(run)
