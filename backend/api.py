@@ -1,0 +1,231 @@
+"""The narrow facade the studio and scripts use to reach the engine.
+
+Two levels:
+- module functions for stateless work (`open_dataset`, `frame`, `point_cloud`, ...);
+- `Engine`, one object per studio process holding what is shared on purpose (the configured roots, the loaded
+  models with their embedding cache, the job queue). The UI talks to the engine only through it.
+
+Every user-typed path goes through `Engine.resolve_data_path` / `resolve_workspace_path` and so stays inside the
+configured data and workspace roots.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.data import RGBDDataset, RGBDFrame, detect_format
+from backend.data import open_dataset as _open_dataset
+from backend.data.pointcloud import point_cloud as _point_cloud
+from backend.errors import DatasetError, ModelError, RepSAMError
+from backend.paths import resolve_inside
+
+__all__ = [
+    "EngineConfig",
+    "Engine",
+    "DatasetInfo",
+    "open_dataset",
+    "frame",
+    "point_cloud",
+    "RepSAMError",
+]
+
+
+def open_dataset(root: str | Path, fmt: str | None = None, *, split: str | None = None, camera: str | None = None,
+                 strict: bool = False) -> RGBDDataset:
+    """Open a dataset in any supported layout (see `backend.data.open_dataset`)."""
+    return _open_dataset(root, fmt, split=split, camera=camera, strict=strict)
+
+
+def frame(dataset: RGBDDataset, index: int) -> RGBDFrame:
+    """Frame `index` of `dataset` (`CorruptFrameError` naming the file when it cannot be read)."""
+    return dataset[index]
+
+
+def point_cloud(frame: RGBDFrame, *, stride: int = 1, max_points: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Valid-depth pixels as points float32[N,3] (metres, OpenCV camera frame), colours uint8[N,3], pixels
+    int32[N,2] (x, y)."""
+    return _point_cloud(frame, stride=stride, max_points=max_points)
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """A dataset found under the data root.
+
+    Args:
+        name: path relative to the data root (what the UI shows and passes back).
+        path: absolute path.
+        fmt: detected format name.
+        frames: number of frames (all splits).
+    """
+
+    name: str
+    path: Path
+    fmt: str
+    frames: int
+
+
+@dataclass
+class EngineConfig:
+    """What a studio (or script) process runs on.
+
+    Args:
+        data_root: datasets are looked for and opened only under this folder.
+        workspace: jobs database, runs, annotation sessions and caches live here.
+        models: model names or checkpoint paths offered for comparison (besides shipped adapters and runs).
+        device: torch device for interactive inference.
+        cache_size: image embeddings kept in memory per model.
+        start_worker: start one local job-worker process (stopped on `close()`).
+        extra_roots: further folders paths may point into (e.g. where real SAM checkpoints live).
+    """
+
+    data_root: Path = Path("datasets")
+    workspace: Path = Path("sessions")
+    models: tuple[str, ...] = ("sam-tiny",)
+    device: str = "cpu"
+    cache_size: int = 32
+    start_worker: bool = True
+    extra_roots: tuple[Path, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        self.data_root = Path(self.data_root)
+        self.workspace = Path(self.workspace)
+        self.models = tuple(self.models)
+        self.extra_roots = tuple(Path(p) for p in self.extra_roots)
+        if self.cache_size < 1:
+            raise ValueError(f"EngineConfig.cache_size must be >= 1, got {self.cache_size}")
+        if not self.models:
+            raise ValueError("EngineConfig.models must name at least one model")
+
+
+class Engine:
+    """The engine as one studio process sees it (shared state, shared on purpose).
+
+    Thread-safe: the studio calls it from viser's callback threads.
+    """
+
+    def __init__(self, config: EngineConfig) -> None:
+        self.config = config
+        self.config.workspace.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.RLock()
+        self._datasets: dict[tuple[str, str | None], RGBDDataset] = {}
+        self._worker = None
+        self._queue = None
+
+    # -- paths --------------------------------------------------------------------------------------------
+    def resolve_data_path(self, path: str | Path) -> Path:
+        """A user-typed dataset path, confined to the data root (and extra roots)."""
+        return resolve_inside(path, [self.config.data_root, *self.config.extra_roots], what="dataset path")
+
+    def resolve_workspace_path(self, path: str | Path) -> Path:
+        """A user-typed output/session path, confined to the workspace."""
+        return resolve_inside(path, [self.config.workspace], what="workspace path")
+
+    # -- data ---------------------------------------------------------------------------------------------
+    def list_datasets(self, *, max_depth: int = 3) -> list[DatasetInfo]:
+        """Datasets found under the data root (a folder is reported once, at the top of its layout)."""
+        root = self.config.data_root.resolve()
+        found: list[DatasetInfo] = []
+        if not root.exists():
+            return found
+
+        def walk(d: Path, depth: int) -> None:
+            try:
+                fmt = detect_format(d)
+            except DatasetError:
+                fmt = None
+            if fmt is not None and d != root:
+                try:
+                    n = len(self.open_dataset(d))
+                except RepSAMError:
+                    n = 0
+                found.append(DatasetInfo(str(d.relative_to(root)), d, fmt, n))
+                return
+            if depth >= max_depth:
+                return
+            for c in sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith(".")):
+                walk(c, depth + 1)
+
+        walk(root, 0)
+        return found
+
+    def open_dataset(self, path: str | Path, *, split: str | None = None, camera: str | None = None) -> RGBDDataset:
+        """Open (and keep open) a dataset under the data root."""
+        p = self.resolve_data_path(path)
+        key = (str(p), split, camera)
+        with self._lock:
+            if key not in self._datasets:
+                self._datasets[key] = open_dataset(p, split=split, camera=camera)
+            return self._datasets[key]
+
+    def frame(self, dataset: RGBDDataset | str | Path, index: int) -> RGBDFrame:
+        ds = dataset if isinstance(dataset, RGBDDataset) else self.open_dataset(dataset)
+        return ds[index]
+
+    def point_cloud(self, frame: RGBDFrame, *, stride: int = 1, max_points: int | None = None):
+        return point_cloud(frame, stride=stride, max_points=max_points)
+
+    # -- jobs ---------------------------------------------------------------------------------------------
+    @property
+    def queue(self):
+        """The workspace's job queue (`backend.jobs.client.JobQueue`)."""
+        with self._lock:
+            if self._queue is None:
+                from backend.jobs.client import JobQueue
+
+                self._queue = JobQueue(self.config.workspace)
+            return self._queue
+
+    def start_worker(self, *, concurrency: int = 1) -> None:
+        """Start the local worker process (idempotent); it exits with this process."""
+        with self._lock:
+            if self._worker is None:
+                self._worker = self.queue.start_worker(concurrency=concurrency)
+
+    def submit_job(self, kind: str, config: dict[str, Any], *, priority: int = 0) -> str:
+        """Validate and enqueue a job; returns its id (`JobError`/`ConfigError` when the config is bad)."""
+        return self.queue.submit(kind, config, priority=priority)
+
+    def job(self, job_id: str):
+        return self.queue.status(job_id)
+
+    def jobs(self, *, limit: int = 100):
+        return self.queue.list(limit=limit)
+
+    def cancel_job(self, job_id: str):
+        return self.queue.cancel(job_id)
+
+    def job_metrics(self, job_id: str, *, name: str | None = None, after: int = 0):
+        return self.queue.metrics(job_id, name=name, after=after)
+
+    def job_log(self, job_id: str, *, lines: int = 200) -> list[str]:
+        return self.queue.log_tail(job_id, lines=lines)
+
+    # -- lifecycle ----------------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop the worker process this engine started."""
+        with self._lock:
+            if self._worker is not None:
+                self._worker.stop()
+                self._worker = None
+
+    def __enter__(self) -> "Engine":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _now_ms() -> float:
+    return time.perf_counter() * 1000.0
+
+
+def _require(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ModelError(msg)
