@@ -34,19 +34,24 @@ def backproject(
             f"{intrinsics.width}x{intrinsics.height}"
         )
     sub = depth[::stride, ::stride]
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(sub) & (sub > 0)
+    valid = (sub > 0) & (sub < np.inf)  # NaN compares False
     rows, cols = np.nonzero(valid)
     if max_points is not None and rows.size > max_points:
         keep = (np.arange(max_points, dtype=np.int64) * rows.size) // max(max_points, 1)
         rows, cols = rows[keep], cols[keep]
-    z = sub[rows, cols].astype(np.float32)
-    v = (rows * stride).astype(np.int32)
-    u = (cols * stride).astype(np.int32)
-    x = (u.astype(np.float32) - np.float32(intrinsics.cx)) * z / np.float32(intrinsics.fx)
-    y = (v.astype(np.float32) - np.float32(intrinsics.cy)) * z / np.float32(intrinsics.fy)
-    points = np.stack([x, y, z], axis=1).astype(np.float32, copy=False)
-    pixels = np.stack([u, v], axis=1)
+    z = sub[rows, cols].astype(np.float32, copy=False)
+    # per-column / per-row ray slopes, computed once: x = (u - cx) / fx * z, y = (v - cy) / fy * z
+    u_all = np.arange(0, depth.shape[1], stride, dtype=np.float32)
+    v_all = np.arange(0, depth.shape[0], stride, dtype=np.float32)
+    rx = (u_all - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
+    ry = (v_all - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
+    points = np.empty((z.size, 3), np.float32)
+    np.multiply(rx[cols], z, out=points[:, 0])
+    np.multiply(ry[rows], z, out=points[:, 1])
+    points[:, 2] = z
+    pixels = np.empty((z.size, 2), np.int32)
+    pixels[:, 0] = cols * stride
+    pixels[:, 1] = rows * stride
     return points, pixels
 
 
