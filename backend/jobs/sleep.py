@@ -3,7 +3,8 @@
 Use it to check that a worker or a Ray cluster runs jobs (`python -m backend.jobs submit sleep --config
 '{"seconds": 5, "steps": 10}'`), and in tests and benchmarks. Each step writes `state.json` (steps done)
 into `ctx.checkpoint_dir`; a retried attempt resumes after the last completed step. Every run appends one
-line to `checkpoint_dir/runs.log`, so a benchmark can prove that no job ran twice.
+line to `checkpoint_dir/runs.log`, so a benchmark can prove that no job ran twice; the result is also
+written to `run_dir/sleep_result.json` and recorded as the job's artifact.
 
 Diagnostic options, for testing the failure paths only: `fail_at_step` raises an exception at that step
 (the job fails with the traceback in its log); `crash_at_step` kills the job's process at that step the
@@ -121,5 +122,8 @@ def run_sleep(config: SleepConfig, ctx: Any) -> dict[str, Any]:
         _write_json_atomic(state_path, {"done": step + 1})
         ctx.metric("loss", 1.0 / (step + 2), step=step + 1)
         ctx.progress((step + 1) / config.steps, step=step + 1, message=f"step {step + 1}/{config.steps}")
-    return {"steps": config.steps, "resumed_from": start, "steps_run": config.steps - start, "runs": runs,
-            "attempt": ctx.attempt}
+    result = {"steps": config.steps, "resumed_from": start, "steps_run": config.steps - start, "runs": runs,
+              "attempt": ctx.attempt}
+    _write_json_atomic(ctx.run_dir / "sleep_result.json", result)
+    ctx.add_artifact(ctx.run_dir / "sleep_result.json")
+    return result

@@ -358,12 +358,14 @@ class JobStore:
             if row is None:
                 return None
             attempt = row["attempts"] + 1
-            db.execute(
+            cur = db.execute(
                 "UPDATE jobs SET state = 'running', attempts = ?, lease = ?, worker_id = ?, pid = NULL,"
                 " heartbeat = ?, started = ?, updated = ?, progress = 0, step = NULL, message = ?"
                 " WHERE id = ? AND state = 'queued'",
                 (attempt, lease, worker_id, now, now, now, f"attempt {attempt} started", row["id"]),
             )
+            if cur.rowcount != 1:  # cannot happen under BEGIN IMMEDIATE; never hand out a job twice
+                return None
         return Claim(row["id"], lease, attempt, row["kind"], json.loads(row["config"]),
                      Resources.from_dict(json.loads(row["resources"])))
 
