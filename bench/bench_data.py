@@ -72,6 +72,7 @@ def main() -> None:
             "python": platform.python_version(),
             "numpy": np.__version__,
             "opencv": __import__("cv2").__version__,
+            "load_average_1min": __import__("os").getloadavg()[0],  # the machine is shared: context for the numbers
         },
         "frame": {"format": "ocid", "width": 640, "height": 480, "points": n_points},
         "target_ms": {"load+point_cloud": 30.0},
