@@ -82,12 +82,13 @@ def test_corrupt_png_skipped_or_raised(tmp_path):
         list(open_dataset(tmp_path, strict=True))
 
 
-def test_mismatched_sizes_named(tmp_path):
+@pytest.mark.parametrize("folder", ["depth", "label"])
+def test_mismatched_sizes_named(tmp_path, folder):
     make_ocid(tmp_path, sequences=("ARID20/floor/bottom/seq01",), frames_per_seq=1)
-    lab = next((tmp_path / "ARID20/floor/bottom/seq01/label").glob("*.png"))
+    lab = next((tmp_path / "ARID20/floor/bottom/seq01" / folder).glob("*.png"))
     import cv2
 
-    cv2.imwrite(str(lab), np.zeros((10, 12), np.uint8))
+    cv2.imwrite(str(lab), np.zeros((10, 12), np.uint16))
     with pytest.raises(CorruptFrameError, match="same size") as e:
         open_dataset(tmp_path)[0]
     assert lab.name in str(e.value)
