@@ -56,10 +56,13 @@ class Resources:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"resources.{name} must be a finite number >= 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
         if self.memory_gb is not None and (
             not isinstance(self.memory_gb, (int, float)) or isinstance(self.memory_gb, bool) or not self.memory_gb > 0
         ):
             raise ValueError(f"resources.memory_gb must be a number > 0 or null, got {self.memory_gb!r}")
+        if self.memory_gb is not None:
+            object.__setattr__(self, "memory_gb", float(self.memory_gb))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
