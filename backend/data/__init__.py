@@ -2,5 +2,6 @@
 
 from backend.data.dataset import RGBDDataset, detect_format, formats, open_dataset
 from backend.data.frame import CameraIntrinsics, RGBDFrame
+from backend.data.pointcloud import point_cloud
 
-__all__ = ["CameraIntrinsics", "RGBDFrame", "RGBDDataset", "open_dataset", "detect_format", "formats"]
+__all__ = ["CameraIntrinsics", "RGBDFrame", "RGBDDataset", "open_dataset", "detect_format", "formats", "point_cloud"]
