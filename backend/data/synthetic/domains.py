@@ -1,0 +1,159 @@
+"""The synthetic target domains, one per benchmark of the paper, as validated, JSON round-tripping configs.
+
+| domain        | like         | sensor          | layout | scene                                              |
+|---------------|--------------|-----------------|--------|----------------------------------------------------|
+| `tabletop`    | OCID         | primesense      | ocid   | household clutter on a table or the floor, objects added one per frame |
+| `transparent` | ClearGrasp   | realsense_d415  | repsam | glass and clear plastic among a few opaque items   |
+| `clutter`     | GraspNet-1B  | realsense_d435  | repsam | dense piles, objects lying on each other           |
+| `bin`         | WISDOM       | phoxi           | repsam | bin picking, top-down                              |
+| `sequence`    | YCB-Video    | kinect_azure    | repsam | a camera orbiting one scene, consecutive frames    |
+| `textureless` | LINEMOD/BOP  | primesense      | bop    | uniform grey / white industrial parts, fixed model library |
+
+`natural` (the source domain) is rendered by `backend.data.synthetic.natural` and written in the repsam layout.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+from backend.data.synthetic.objects import FAMILIES, HOUSEHOLD, INDUSTRIAL
+from backend.data.synthetic.sensor import CAMERA_MODELS, SensorConfig
+
+__all__ = ["DomainConfig", "DOMAINS", "ROBOTIC_DOMAINS", "ALL_DOMAINS", "domain_config"]
+
+_LAYOUTS = ("repsam", "ocid", "bop")
+_SUPPORTS = ("table", "floor_or_table", "bin", "plain_table")
+_TRAJECTORIES = ("fixed", "orbit", "views")
+
+
+def _range(name: str, v: Any, lo: float, hi: float | None = None) -> tuple[float, float]:
+    t = tuple(float(x) for x in v)
+    if len(t) != 2 or t[0] > t[1] or t[0] < lo or (hi is not None and t[1] > hi):
+        raise ValueError(f"DomainConfig.{name} must be (low, high) with {lo} <= low <= high"
+                         f"{'' if hi is None else f' <= {hi}'}, got {v!r}")
+    return t  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class DomainConfig:
+    """How one synthetic domain builds scenes, poses cameras and writes files."""
+
+    name: str  # domain name, written to metadata.json
+    layout: str = "repsam"  # on-disk layout: repsam | ocid | bop
+    camera: str = "realsense_d435"  # sensor model (sensor.CAMERA_MODELS)
+    support: str = "table"  # table | floor_or_table | bin | plain_table
+    n_objects: tuple[int, int] = (4, 10)  # objects per scene (inclusive range, before placement failures)
+    families: tuple[str, ...] = HOUSEHOLD  # object families drawn uniformly
+    transparent_fraction: float = 0.0  # chance that an object of a transparent-capable family is glass
+    min_transparent: int = 0  # at least this many transparent objects per scene (when possible)
+    textureless: bool = False  # uniform grey / white materials, no texture
+    lie_down_prob: float = 0.2  # chance that a can / bottle / cylinder rests on its side
+    tumble_prob: float = 0.0  # chance of a random face-down rest (piles)
+    spread: float = 0.22  # half-size of the placement area (metres)
+    distance: tuple[float, float] = (0.6, 1.0)  # camera distance to the workspace centre (metres)
+    elevation_deg: tuple[float, float] = (35.0, 70.0)  # camera elevation above the support plane
+    roll_deg: float = 5.0  # max camera roll about the optical axis
+    frames_per_scene: int = 1  # frames rendered from one scene (a sequence, views, or incremental clutter)
+    trajectory: str = "views"  # fixed (one camera) | orbit (smooth path) | views (independent cameras)
+    incremental: bool = False  # frame j shows the first ceil(N (j+1) / frames_per_scene) objects (OCID)
+    model_library: int = 0  # > 0: objects come from a fixed library of this many models (BOP obj ids)
+    sensor: SensorConfig = field(default_factory=SensorConfig)  # sensor realism switches
+
+    def __post_init__(self) -> None:
+        if self.layout not in _LAYOUTS:
+            raise ValueError(f"DomainConfig.layout must be one of {_LAYOUTS}, got {self.layout!r}")
+        if self.camera not in CAMERA_MODELS:
+            raise ValueError(f"DomainConfig.camera must be one of {sorted(CAMERA_MODELS)}, got {self.camera!r}")
+        if self.support not in _SUPPORTS:
+            raise ValueError(f"DomainConfig.support must be one of {_SUPPORTS}, got {self.support!r}")
+        n = tuple(int(x) for x in self.n_objects)
+        if len(n) != 2 or not 1 <= n[0] <= n[1] <= 64:
+            raise ValueError(f"DomainConfig.n_objects must be (low, high) with 1 <= low <= high <= 64, got {self.n_objects!r}")
+        object.__setattr__(self, "n_objects", n)
+        fams = tuple(self.families)
+        bad = [f for f in fams if f not in FAMILIES]
+        if not fams or bad:
+            raise ValueError(f"DomainConfig.families must be a non-empty subset of {FAMILIES}, got unknown {bad}")
+        object.__setattr__(self, "families", fams)
+        for name in ("transparent_fraction", "lie_down_prob", "tumble_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"DomainConfig.{name} must be a probability in [0, 1], got {getattr(self, name)!r}")
+        if self.min_transparent < 0:
+            raise ValueError(f"DomainConfig.min_transparent must be >= 0, got {self.min_transparent!r}")
+        if not 0.02 <= self.spread <= 2.0:
+            raise ValueError(f"DomainConfig.spread must be in [0.02, 2] metres, got {self.spread!r}")
+        object.__setattr__(self, "distance", _range("distance", self.distance, 0.1, 5.0))
+        object.__setattr__(self, "elevation_deg", _range("elevation_deg", self.elevation_deg, 5.0, 90.0))
+        if not 0.0 <= self.roll_deg <= 180.0:
+            raise ValueError(f"DomainConfig.roll_deg must be in [0, 180], got {self.roll_deg!r}")
+        if int(self.frames_per_scene) != self.frames_per_scene or self.frames_per_scene < 1:
+            raise ValueError(f"DomainConfig.frames_per_scene must be a positive integer, got {self.frames_per_scene!r}")
+        if self.trajectory not in _TRAJECTORIES:
+            raise ValueError(f"DomainConfig.trajectory must be one of {_TRAJECTORIES}, got {self.trajectory!r}")
+        if self.model_library < 0:
+            raise ValueError(f"DomainConfig.model_library must be >= 0, got {self.model_library!r}")
+        if self.layout == "bop" and self.model_library == 0:
+            raise ValueError("DomainConfig.model_library must be > 0 for the bop layout (BOP needs obj ids and models/)")
+        if isinstance(self.sensor, dict):
+            object.__setattr__(self, "sensor", SensorConfig.from_dict(self.sensor))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["sensor"] = self.sensor.to_dict()
+        d["families"], d["n_objects"] = list(self.families), list(self.n_objects)
+        d["distance"], d["elevation_deg"] = list(self.distance), list(self.elevation_deg)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "DomainConfig":
+        d = dict(d)
+        if "sensor" in d and isinstance(d["sensor"], dict):
+            d["sensor"] = SensorConfig.from_dict(d["sensor"])
+        for key in ("families", "n_objects", "distance", "elevation_deg"):
+            if key in d:
+                d[key] = tuple(d[key])
+        return cls(**d)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, s: str) -> "DomainConfig":
+        return cls.from_dict(json.loads(s))
+
+
+DOMAINS: dict[str, DomainConfig] = {
+    c.name: c
+    for c in (
+        DomainConfig("tabletop", layout="ocid", camera="primesense", support="floor_or_table", n_objects=(4, 10),
+                     lie_down_prob=0.25, spread=0.25, distance=(0.75, 1.15), elevation_deg=(35.0, 70.0),
+                     frames_per_scene=4, trajectory="fixed", incremental=True,
+                     families=("box", "cylinder", "can", "bottle", "mug", "bowl", "sphere", "torus", "convex")),
+        DomainConfig("transparent", camera="realsense_d415", support="table", n_objects=(3, 6),
+                     families=("glass", "bottle", "bowl", "glass", "bottle", "sphere", "convex", "box", "can", "mug"),
+                     transparent_fraction=0.85, min_transparent=2, lie_down_prob=0.1, spread=0.16,
+                     distance=(0.45, 0.7), elevation_deg=(35.0, 65.0)),
+        DomainConfig("clutter", camera="realsense_d435", support="table", n_objects=(12, 20), lie_down_prob=0.45,
+                     tumble_prob=0.25, spread=0.14, distance=(0.5, 0.65), elevation_deg=(55.0, 85.0)),
+        DomainConfig("bin", camera="phoxi", support="bin", n_objects=(8, 16), families=HOUSEHOLD + INDUSTRIAL,
+                     lie_down_prob=0.5, tumble_prob=0.4, spread=0.2, distance=(0.75, 0.9),
+                     elevation_deg=(86.0, 90.0), roll_deg=180.0),
+        DomainConfig("sequence", camera="kinect_azure", support="table", n_objects=(5, 9), lie_down_prob=0.2,
+                     spread=0.2, distance=(0.55, 0.8), elevation_deg=(30.0, 60.0), frames_per_scene=16,
+                     trajectory="orbit"),
+        DomainConfig("textureless", layout="bop", camera="primesense", support="plain_table", n_objects=(3, 6),
+                     families=INDUSTRIAL, textureless=True, lie_down_prob=0.3, spread=0.16,
+                     distance=(0.55, 0.85), elevation_deg=(40.0, 75.0), frames_per_scene=2, model_library=12),
+    )
+}
+ROBOTIC_DOMAINS: tuple[str, ...] = tuple(DOMAINS)
+ALL_DOMAINS: tuple[str, ...] = ROBOTIC_DOMAINS + ("natural",)
+
+
+def domain_config(name: str, **overrides: Any) -> DomainConfig:
+    """The preset of a robotic domain, optionally with fields replaced (validated again)."""
+    if name not in DOMAINS:
+        raise ValueError(f"unknown synthetic domain {name!r}; known: {', '.join(ALL_DOMAINS)}")
+    return replace(DOMAINS[name], **overrides) if overrides else DOMAINS[name]

@@ -1,0 +1,192 @@
+"""The scene description (meshes, poses, materials, lights) and collision-free placement on a support.
+
+A `Scene` is pure data, independent of any camera or renderer: the synthetic domains build one with
+`place_objects`, and a physics simulator can build one from its own object poses and hand it to
+`backend.data.synthetic.render.render` (same sensor and transparency model). World frame: metres, z up,
+the floor at z = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from backend.data.synthetic.raycast import Raycaster
+from backend.data.synthetic.shading import Light, Material
+
+__all__ = ["SceneObject", "Support", "Scene", "SUPPORT_LABELS", "place_objects", "rest_rotation"]
+
+SUPPORT_LABELS = {"floor": 1, "wall": 1, "table": 2, "bin": 2}  # OCID-style background ids (0 = no return)
+
+
+@dataclass
+class SceneObject:
+    """One object instance: a mesh in its own frame placed in the world by `pose` (4x4 model-to-world)."""
+
+    instance_id: int  # 1..N, the id its pixels get in the instance mask
+    family: str  # procedural family (see objects.FAMILIES)
+    class_id: int  # semantic id of the family (objects.CLASS_IDS)
+    mesh: trimesh.Trimesh  # model frame, metres
+    pose: np.ndarray  # 4x4 model-to-world, metres
+    material: Material
+    model_id: int | None = None  # index in a fixed model library (BOP obj_id), None for one-off meshes
+
+    def world_mesh(self) -> trimesh.Trimesh:
+        m = self.mesh.copy()
+        m.apply_transform(self.pose)
+        return m
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "instance_id": self.instance_id, "family": self.family, "class_id": self.class_id,
+            "model_id": self.model_id, "pose": np.round(self.pose, 6).tolist(), "material": self.material.name,
+            "transparent": self.material.transparent,
+        }
+
+
+@dataclass
+class Support:
+    """Static geometry that is not an object: table, floor, bin, walls. Mesh in world coordinates."""
+
+    name: str  # "table" | "floor" | "bin" | "wall"
+    mesh: trimesh.Trimesh
+    material: Material
+
+    @property
+    def label(self) -> int:
+        return SUPPORT_LABELS.get(self.name, 1)
+
+
+@dataclass
+class Scene:
+    """Everything a renderer needs except the camera."""
+
+    objects: list[SceneObject]
+    supports: list[Support]
+    lights: list[Light]
+    ambient: float = 0.25  # ambient light level (linear)
+    background: tuple[float, float, float] = (0.02, 0.02, 0.025)  # radiance of rays that hit nothing
+    target: np.ndarray = field(default_factory=lambda: np.zeros(3))  # workspace centre cameras look at (m)
+    support_kind: str = "table"  # "table" | "floor" | "bin": what the objects rest on
+
+    def subset(self, n_objects: int) -> "Scene":
+        """The scene with only its first `n_objects` objects (placement order, so the rest still rest)."""
+        return replace(self, objects=list(self.objects[:n_objects]))
+
+    @property
+    def has_transparent(self) -> bool:
+        return any(o.material.transparent for o in self.objects)
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able summary (no meshes): objects with pose/family/material, supports, lights."""
+        return {
+            "support": self.support_kind,
+            "objects": [o.describe() for o in self.objects],
+            "supports": [s.name for s in self.supports],
+            "lights": [{"position": list(map(float, l.position)), "intensity": l.intensity} for l in self.lights],
+            "target": [float(x) for x in self.target],
+        }
+
+
+def _rot(axis: str, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    if axis == "x":
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    if axis == "y":
+        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def rest_rotation(mesh: trimesh.Trimesh, rng: np.random.Generator, *, lie_down: bool, tumble: bool) -> np.ndarray:
+    """3x3 rotation of a resting orientation: upright, on its side (`lie_down`), or, for `tumble`, on a
+    random face of the convex hull picked with probability proportional to its area (a stable-looking rest);
+    always followed by a random yaw about world z."""
+    r = np.eye(3)
+    if tumble:
+        hull = mesh.convex_hull
+        f = rng.choice(len(hull.faces), p=hull.area_faces / hull.area_faces.sum())
+        n = hull.face_normals[f]
+        r = trimesh.geometry.align_vectors(n, [0.0, 0.0, -1.0])[:3, :3]
+    elif lie_down:
+        r = _rot("x", np.pi / 2)
+    return _rot("z", rng.uniform(0, 2 * np.pi)) @ r
+
+
+def _drop_z(verts_xy0: np.ndarray, faces: np.ndarray, placed: Raycaster, *, grid: int = 28) -> float | None:
+    """Lowest z offset at which a mesh (vertices at their final x/y, base at z = 0) rests on the placed
+    geometry without interpenetration: max over vertical lines of (top of placed geometry - bottom of mesh).
+    Lines: a grid over the footprint plus every vertex. None when nothing is underneath."""
+    lo, hi = verts_xy0[:, :2].min(0), verts_xy0[:, :2].max(0)
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
+    xy = np.concatenate([np.c_[gx.ravel(), gy.ravel()], verts_xy0[:, :2]], axis=0)
+    high, low = 20.0, -20.0
+    down = placed.cast(np.c_[xy, np.full(len(xy), high)], np.tile([0.0, 0.0, -1.0], (len(xy), 1)))
+    own = Raycaster([trimesh.Trimesh(verts_xy0, faces, process=False)])
+    up = own.cast(np.c_[xy, np.full(len(xy), low)], np.tile([0.0, 0.0, 1.0], (len(xy), 1)))
+    ok = np.isfinite(down.t) & np.isfinite(up.t)
+    # Vertex lines can graze the mesh's own silhouette and miss it; the bottom there is the vertex itself.
+    n_grid = grid * grid
+    vert_bottom = np.where(np.isfinite(up.t[n_grid:]), low + up.t[n_grid:], verts_xy0[:, 2])
+    bottom = np.concatenate([low + up.t[:n_grid], vert_bottom])
+    ok[n_grid:] = np.isfinite(down.t[n_grid:])
+    if not ok.any():
+        return None
+    top = high - down.t
+    return float(np.max(top[ok] - bottom[ok]))
+
+
+def place_objects(
+    meshes: list[tuple[trimesh.Trimesh, np.ndarray]],
+    supports: list[Support],
+    rng: np.random.Generator,
+    *,
+    center: np.ndarray,
+    half_extent: tuple[float, float],
+    support_z: float,
+    max_stack: float = 0.25,
+    tries: int = 12,
+    gap: float = 0.001,
+) -> list[tuple[int, np.ndarray]]:
+    """Drop meshes one after another onto the supports and earlier objects, never interpenetrating.
+
+    Args:
+        meshes: (mesh in its own frame, 3x3 resting rotation) per candidate object, in placement order.
+        supports: static geometry objects may rest on (world coordinates).
+        rng: picks x/y positions.
+        center: float[3] centre of the placement area (m); half_extent: its half-size in x and y (m).
+        support_z: height of the support's top surface (m); objects resting higher than
+            `support_z + max_stack` are rejected (they landed on a wall or a rim).
+        tries: x/y positions tried per object before it is left out.
+        gap: clearance added above the contact point (m).
+
+    Returns:
+        (index into `meshes`, 4x4 model-to-world pose) for each object that found a place, in order.
+    """
+    placed_meshes = [s.mesh for s in supports]
+    out: list[tuple[int, np.ndarray]] = []
+    raycaster = Raycaster(placed_meshes)
+    for i, (mesh, rot) in enumerate(meshes):
+        v = mesh.vertices @ rot.T
+        lo, hi = v.min(0), v.max(0)
+        base = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+        half = (hi[:2] - lo[:2]) / 2
+        room = np.maximum(np.asarray(half_extent) - half, 0.0)
+        for _ in range(tries):
+            xy = np.asarray(center[:2]) + rng.uniform(-room, room)
+            v_xy0 = v + base + np.array([xy[0], xy[1], 0.0])
+            z = _drop_z(v_xy0, mesh.faces, raycaster)
+            if z is None or z > support_z + max_stack or z < support_z - 0.01:
+                continue
+            pose = np.eye(4)
+            pose[:3, :3] = rot
+            pose[:3, 3] = base + np.array([xy[0], xy[1], z + gap])
+            world = mesh.copy()
+            world.apply_transform(pose)
+            placed_meshes.append(world)
+            raycaster = Raycaster(placed_meshes)
+            out.append((i, pose))
+            break
+    return out
