@@ -1,0 +1,290 @@
+"""Load SAM models by name or path: the embedded sam-tiny, Meta `.pth`, safetensors, Hugging Face dirs, random init.
+
+    load_model("sam-tiny")                          # the weights shipped in the repo
+    load_model("/ckpt/sam_vit_b_01ec64.pth")        # Meta's checkpoint, converted on load (weights_only=True)
+    load_model("/ckpt/sam-vit-base")                # a local Hugging Face directory
+    load_model("random:sam-vit-b", seed=0)          # random init, labelled as such (tests, benchmarks)
+
+The architecture of a checkpoint is read off its tensor shapes (`meta_convert.infer_architecture`), so custom
+sizes load too. Every failure names the file and what was expected.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file
+from transformers import SamModel
+
+from backend.errors import CheckpointError, ModelError
+from backend.models.embedded import embedded_metrics, weights_path
+from backend.models.handle import LoadedModel, ModelInfo
+from backend.models.meta_convert import Architecture, convert_meta_state_dict, infer_architecture, is_meta_layout
+from backend.models.registry import MODELS, ConvStem, build_model, model_spec
+
+__all__ = ["list_models", "load_model", "load_checkpoint", "random_model", "find_weights", "RANDOM_PREFIX",
+           "META_FILES"]
+
+RANDOM_PREFIX = "random:"
+EMBEDDED = "sam-tiny"
+META_FILES = {"sam-vit-b": "sam_vit_b", "sam-vit-l": "sam_vit_l", "sam-vit-h": "sam_vit_h"}
+"""Prefix of Meta's released checkpoint names per size (sam_vit_b_01ec64.pth, ...)."""
+HF_DIRS = {"sam-vit-b": "sam-vit-base", "sam-vit-l": "sam-vit-large", "sam-vit-h": "sam-vit-huge"}
+
+
+def _fingerprint(*paths: Path) -> str:
+    h = hashlib.blake2b(digest_size=8)
+    for p in paths:
+        st = p.stat()
+        h.update(f"{p.resolve()}|{st.st_size}|{st.st_mtime_ns}".encode())
+    return h.hexdigest()
+
+
+def find_weights(name: str, weights_dir: str | Path | None) -> Path | None:
+    """A local checkpoint of registered size `name` in `weights_dir`: Meta's `sam_vit_b*.pth`, or a HF directory
+    named `sam-vit-base` (or `name`). None when there is none."""
+    if weights_dir is None or name not in META_FILES:
+        return None
+    d = Path(weights_dir)
+    for cand in (d / HF_DIRS[name], d / name):
+        if (cand / "config.json").exists():
+            return cand
+    hits = sorted(d.glob(f"{META_FILES[name]}*.pth")) + sorted(d.glob(f"{name}*.safetensors"))
+    return hits[0] if hits else None
+
+
+def list_models(*, weights_dir: str | Path | None = None) -> list[dict[str, Any]]:
+    """Every model that can be named, with whether its weights are here.
+
+    Args:
+        weights_dir: an optional folder searched for real SAM checkpoints (see `find_weights`).
+
+    Returns:
+        one dict per model: name, description, kind (`embedded` | `real` | `random`), available (weights present
+        or nothing needed), path (str | None), metrics (the shipped card for sam-tiny, else None), label.
+    """
+    out = []
+    for name, spec in MODELS.items():
+        if name == EMBEDDED:
+            p = weights_path(name)
+            present = p.exists()
+            out.append({"name": name, "description": spec.description, "kind": "embedded", "available": present,
+                        "path": str(p) if present else None, "metrics": embedded_metrics(name) if present else None,
+                        "label": name})
+        else:
+            p = find_weights(name, weights_dir)
+            out.append({"name": name, "description": spec.description, "kind": "real", "available": p is not None,
+                        "path": None if p is None else str(p), "metrics": None, "label": name})
+    for name in MODELS:
+        rname = f"{RANDOM_PREFIX}{name}"
+        out.append({"name": rname, "description": f"{name} with random weights (tests, benchmarks; useless masks)",
+                    "kind": "random", "available": True, "path": None, "metrics": None,
+                    "label": f"{name} [random init, not pretrained]"})
+    return out
+
+
+def random_model(name: str, *, seed: int = 0, device: str | torch.device = "cpu") -> LoadedModel:
+    """A registered architecture with random weights (seeded, global RNG untouched), labelled `random`."""
+    spec = model_spec(name)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        base = build_model(name, device="cpu")
+    base.repsam_pretrained = False  # type: ignore[attr-defined]
+    info = ModelInfo(name=name, kind="random", source=f"random init (seed={seed})", size=name)
+    return LoadedModel(base.to(device), info, spec=spec, model_id=f"random:{name}:seed{seed}")
+
+
+# ---- checkpoints ----------------------------------------------------------------------------------------------
+def _read_state(path: Path) -> dict[str, torch.Tensor]:
+    size = path.stat().st_size
+    if path.suffix == ".safetensors":
+        try:
+            return load_file(str(path))
+        except (SafetensorError, OSError, ValueError) as e:
+            raise CheckpointError(f"{path} ({size} bytes) is not a readable safetensors file ({e}); it may be "
+                                  "truncated: re-download or re-export it") from e
+    try:
+        obj = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises RuntimeError/UnpicklingError/EOFError/... for bad files
+        raise CheckpointError(
+            f"{path} ({size} bytes) could not be read as a PyTorch checkpoint ({type(e).__name__}: {str(e)[:200]}); "
+            "expected Meta's SAM state dict (sam_vit_*.pth) - the file may be truncated or not a checkpoint"
+        ) from e
+    if isinstance(obj, dict):
+        for wrapper in ("model", "state_dict"):
+            if wrapper in obj and isinstance(obj[wrapper], dict):
+                obj = obj[wrapper]
+    if not isinstance(obj, dict) or not obj or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise CheckpointError(f"{path} holds a {type(obj).__name__}, not a SAM state dict of tensors "
+                              "(expected Meta's sam_vit_*.pth or a SamModel state dict)")
+    return obj
+
+
+_TIED = ("shared_image_embedding.positional_embedding", "prompt_encoder.shared_embedding.positional_embedding")
+
+
+def _fill_tied(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """SamModel ties two copies of the prompt Gaussian matrix; files may hold either one (save_pretrained drops one)."""
+    a, b = _TIED
+    if a in state and b not in state:
+        state[b] = state[a]
+    elif b in state and a not in state:
+        state[a] = state[b]
+    return state
+
+
+def _build(arch: Architecture) -> SamModel:
+    if arch.registry_name is not None:
+        return build_model(arch.registry_name, device="cpu")
+    model = SamModel(arch.config)
+    if arch.conv_stem:
+        model.vision_encoder.patch_embed.projection = ConvStem(arch.spec.hidden, arch.spec.patch)
+    model.repsam_spec = arch.spec  # type: ignore[attr-defined]
+    return model.eval()
+
+
+def _load_state(model: SamModel, state: dict[str, torch.Tensor], path: Path) -> None:
+    own = model.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    if missing or unexpected:
+        raise CheckpointError(
+            f"{path} does not match the SAM layout its shapes imply: {len(missing)} missing tensors "
+            f"(e.g. {missing[:3]}), {len(unexpected)} unexpected (e.g. {unexpected[:3]})"
+        )
+    for k, v in own.items():
+        if tuple(state[k].shape) != tuple(v.shape):
+            raise CheckpointError(f"{path}: tensor {k} has shape {tuple(state[k].shape)}, expected {tuple(v.shape)}")
+    model.load_state_dict({k: state[k].to(own[k].dtype) for k in own}, strict=True)
+
+
+def _load_hf_dir(path: Path) -> tuple[SamModel, Architecture]:
+    if not (path / "config.json").exists():
+        raise CheckpointError(f"{path} is a directory without config.json: expected a Hugging Face SamModel "
+                              "directory (save_pretrained output, e.g. facebook/sam-vit-base downloaded elsewhere)")
+    weights = path / "model.safetensors"
+    if weights.exists():
+        state = _fill_tied(_read_state(weights))
+        if any(k.startswith("vision_encoder.patch_embed.projection.0.") for k in state):  # sam-tiny's conv stem
+            arch = infer_architecture(state)
+            model = _build(arch)
+            _load_state(model, state, weights)
+            return model, arch
+    try:
+        model, info = SamModel.from_pretrained(str(path), local_files_only=True, output_loading_info=True)
+    except (OSError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: SamModel.from_pretrained failed ({e}); expected a complete Hugging Face "
+                              "SamModel directory (config.json + model.safetensors)") from e
+    bad = [k for k in info.get("missing_keys", []) if "shared_image_embedding" not in k]
+    bad += list(info.get("unexpected_keys", [])) + [str(m) for m in info.get("mismatched_keys", [])]
+    if bad:
+        raise CheckpointError(f"{path}: the weights do not match its config.json ({len(bad)} problems, e.g. {bad[:3]})")
+    arch = infer_architecture(model.state_dict())
+    model.repsam_spec = arch.spec  # type: ignore[attr-defined]
+    return model.eval(), arch
+
+
+def load_checkpoint(path: str | Path) -> tuple[SamModel, Architecture]:
+    """Read a SAM checkpoint on the CPU: a HF directory, Meta's `.pth`, a safetensors or torch state dict.
+
+    Returns:
+        the SamModel (eval mode, float32 unless the HF directory says otherwise) and the architecture found.
+
+    Raises:
+        CheckpointError: missing, truncated or unrecognised file (the message names it and what was expected).
+    """
+    path = Path(path).expanduser()
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} does not exist; give a Meta sam_vit_*.pth, a .safetensors file or "
+                              "a Hugging Face SamModel directory")
+    if path.is_dir():
+        return _load_hf_dir(path)
+    state = _read_state(path)
+    if is_meta_layout(state):
+        state = convert_meta_state_dict(state)
+    elif not any(k.startswith("vision_encoder.") for k in state):
+        raise CheckpointError(f"{path} is not a SAM checkpoint: its {len(state)} tensors have neither Meta's "
+                              f"(image_encoder.*) nor transformers' (vision_encoder.*) names, e.g. {list(state)[:3]}")
+    _fill_tied(state)
+    try:
+        arch = infer_architecture(state)
+    except CheckpointError as e:
+        raise CheckpointError(f"{path}: {e}") from e
+    model = _build(arch)
+    _load_state(model, state, path)
+    return model.eval(), arch
+
+
+def _weight_files(path: Path) -> list[Path]:
+    return sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path]
+
+
+def load_model(name_or_path: str | os.PathLike, *, adapter: str | os.PathLike | dict[str, Any] | None = None,
+               device: str | torch.device = "cpu", allow_random: bool = False,
+               weights_dir: str | Path | None = None, seed: int = 0) -> LoadedModel:
+    """Load a model by registry name or checkpoint path.
+
+    Args:
+        name_or_path: `sam-tiny` (shipped weights), `sam-vit-b/l/h` (found in `weights_dir`), `random:<name>` or
+            `sam-tiny-random` (random init), or a path (Meta .pth, .safetensors, HF directory).
+        adapter: a PEFT adapter directory (loaded and made active), or {name: directory} for several (the first is
+            made active).
+        device: torch device to put the model on.
+        allow_random: when the named model's weights are missing, build it with random weights (labelled `random`)
+            instead of raising.
+        weights_dir: folder searched for real SAM checkpoints by name.
+        seed: seed of random init.
+
+    Raises:
+        CheckpointError: the weights are missing or unreadable (the message says how to get them).
+        ModelError: unknown name.
+    """
+    key = str(name_or_path)
+    if key.startswith(RANDOM_PREFIX) or key == f"{EMBEDDED}-random":
+        handle = random_model(key[len(RANDOM_PREFIX):] if key.startswith(RANDOM_PREFIX) else EMBEDDED, seed=seed,
+                              device=device)
+    elif key in MODELS:
+        path = weights_path(key) if key == EMBEDDED else find_weights(key, weights_dir)
+        if path is None or not path.exists():
+            if allow_random:
+                handle = random_model(key, seed=seed, device=device)
+            elif key == EMBEDDED:
+                raise CheckpointError(
+                    f"the embedded sam-tiny weights ({weights_path(key)}) are missing: train them with "
+                    "`python -m backend.models.pretrain`, check out the repo with its weights, or pass "
+                    "allow_random=True / use `random:sam-tiny` for a random-init model"
+                )
+            else:
+                raise CheckpointError(
+                    f"no local weights for {key}{f' in {weights_dir}' if weights_dir else ''}: weights cannot be "
+                    f"downloaded here, so pass the path of Meta's {META_FILES[key]}_*.pth or of a Hugging Face "
+                    f"directory ({HF_DIRS[key]}) - or use `random:{key}` for a random-init model"
+                )
+        else:
+            handle = _from_path(path, device=device, kind="embedded" if key == EMBEDDED else "real")
+    elif Path(key).expanduser().exists() or any(s in key for s in ("/", os.sep, ".pth", ".safetensors")):
+        handle = _from_path(Path(key).expanduser(), device=device, kind="real")
+    else:
+        raise ModelError(f"unknown model {key!r}: use one of {', '.join(MODELS)}, `random:<name>`, or a checkpoint "
+                         "path (Meta .pth, .safetensors, Hugging Face directory)")
+    if adapter is not None:
+        adapters = adapter if isinstance(adapter, dict) else {None: adapter}
+        names = [handle.load_adapter(p, name=n) for n, p in adapters.items()]
+        handle.set_adapter(names[0])
+    return handle
+
+
+def _from_path(path: Path, *, device: str | torch.device, kind: str) -> LoadedModel:
+    model, arch = load_checkpoint(path)
+    embedded = kind == "embedded"
+    model.repsam_pretrained = True  # type: ignore[attr-defined]
+    name = arch.registry_name or "custom"
+    info = ModelInfo(name=name, kind=kind, source=str(path), size=arch.size_label,
+                     metrics=embedded_metrics(name) if embedded else None)
+    model_id = f"{name}:{_fingerprint(*_weight_files(path))}"
+    return LoadedModel(model.to(device), info, spec=arch.spec, model_id=model_id)
