@@ -47,7 +47,10 @@ class Reporter(Protocol):
 
 
 def job_dirs(workspace: str | os.PathLike[str], job_id: int) -> tuple[Path, Path]:
-    """(run_dir, checkpoint_dir) of a job: `<workspace>/runs/job-<id>/` and its `checkpoint/` (stable across retries)."""
+    """(run_dir, checkpoint_dir) of a job: `<workspace>/runs/job-<id>/` and its `checkpoint/`.
+
+    Both are stable across retries of the job.
+    """
     run_dir = Path(workspace) / "runs" / f"job-{int(job_id):06d}"
     return run_dir, run_dir / "checkpoint"
 
@@ -97,7 +100,10 @@ class JobContext:
         self._reporter.log(str(text))
 
     def add_artifact(self, path: str | os.PathLike[str]) -> str:
-        """Record a file the job produced; it must lie inside the workspace.
+        """Record a file the job produced; it must exist and lie inside the workspace.
+
+        Args:
+            path: absolute, or relative to `ctx.run_dir`.
 
         Returns:
             The path as stored, relative to the workspace.

@@ -123,7 +123,8 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
     while time.monotonic() < deadline:
         if popen.poll() is not None:
             tail = log_path.read_text(encoding="utf-8", errors="replace")[-2000:]
-            raise JobError(f"the job worker exited at start (code {popen.returncode}); its log {log_path} ends:\n{tail}")
+            raise JobError(f"the job worker exited at start (code {popen.returncode}); its log {log_path} "
+                           f"ends:\n{tail}")
         if b'"worker_started"' in log_path.read_bytes():
             return handle
         time.sleep(0.05)

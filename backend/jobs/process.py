@@ -87,7 +87,7 @@ class ProcessExecutor:
         with open(log_path, "ab") as log_file:
             try:
                 popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
-                                         env=env, cwd=str(run_dir), start_new_session=True)
+                                         env=env, start_new_session=True)  # cwd: the worker's
             except OSError as exc:
                 self.store.finish(claim.job_id, claim.lease, JobState.FAILED,
                                   error=f"could not start the job process: {exc}")

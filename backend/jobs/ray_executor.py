@@ -137,6 +137,7 @@ def _run_task(relay: Any, job_id: int, attempt: int, kind_name: str, config: dic
                 return {"state": JobState.FAILED.value, "error": f"{type(exc).__name__}: {exc}"[:2000]}
     finally:
         out.flush()
+        ray.get(relay.should_stop.remote(job_id))  # barrier: every report of this task reached the relay
 
 
 @dataclass

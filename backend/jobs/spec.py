@@ -12,7 +12,7 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-__all__ = ["JobState", "Resources", "JobSpec", "JobStatus", "TERMINAL_STATES"]
+__all__ = ["JobState", "Resources", "JobSpec", "JobStatus", "TERMINAL_STATES", "Claim", "MetricPoint", "WorkerInfo"]
 
 
 class JobState(str, enum.Enum):
@@ -187,3 +187,41 @@ class JobStatus:
     def from_json(cls, text: str) -> JobStatus:
         """Inverse of `to_json`."""
         return cls.from_dict(json.loads(text))
+
+
+@dataclass(frozen=True)
+class Claim:
+    """What a worker gets when it claims a job: enough to run one attempt, plus the lease that fences it."""
+
+    job_id: int
+    lease: str  # Token every write of this attempt must present.
+    attempt: int  # 1 on the first run.
+    kind: str
+    config: dict[str, Any]
+    resources: Resources
+
+
+@dataclass(frozen=True)
+class MetricPoint:
+    """One value of a job's metric stream (e.g. the loss at one step)."""
+
+    seq: int  # Increasing id: pass the last one seen as `after` to get only newer points.
+    name: str
+    step: int
+    value: float
+    t: float  # UNIX s.
+    attempt: int
+
+
+@dataclass(frozen=True)
+class WorkerInfo:
+    """One worker process as it registered itself."""
+
+    id: str
+    host: str
+    pid: int
+    executor: str  # "local" or "ray".
+    concurrency: int
+    started: float
+    heartbeat: float
+    stopped: float | None

@@ -17,129 +17,19 @@ import sqlite3
 import threading
 import time
 import uuid
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from backend.errors import ConfigError, JobError
 from backend.jobs.kinds import validate_config
-from backend.jobs.spec import JobSpec, JobState, JobStatus, Resources
+from backend.jobs.schema import MIGRATIONS, SCHEMA_VERSION, split_sql
+from backend.jobs.spec import Claim, JobSpec, JobState, JobStatus, MetricPoint, Resources, WorkerInfo
 
 __all__ = ["JobStore", "Claim", "MetricPoint", "WorkerInfo", "MIGRATIONS", "SCHEMA_VERSION", "DEFAULT_DB_NAME"]
 
 DEFAULT_DB_NAME = "jobs.sqlite3"
 LOG_KEEP_LINES = 2000  # log lines kept per job in the store (the full log stays in the run folder)
 LOG_LINE_CHARS = 4000  # longer lines are cut
-
-# Ordered migrations: MIGRATIONS[i] brings a database from user_version i to i + 1. Append, never edit.
-MIGRATIONS: tuple[str, ...] = (
-    # 0 -> 1: jobs, their logs, metric streams and artifacts.
-    """
-    CREATE TABLE jobs (
-        id INTEGER PRIMARY KEY AUTOINCREMENT,
-        kind TEXT NOT NULL,
-        config TEXT NOT NULL,
-        priority INTEGER NOT NULL DEFAULT 0,
-        resources TEXT NOT NULL,
-        max_attempts INTEGER NOT NULL,
-        state TEXT NOT NULL,
-        attempts INTEGER NOT NULL DEFAULT 0,
-        lease TEXT,
-        worker_id TEXT,
-        pid INTEGER,
-        heartbeat REAL,
-        progress REAL NOT NULL DEFAULT 0,
-        step INTEGER,
-        message TEXT NOT NULL DEFAULT '',
-        cancel_requested INTEGER NOT NULL DEFAULT 0,
-        result TEXT,
-        error TEXT,
-        created REAL NOT NULL,
-        started REAL,
-        finished REAL,
-        updated REAL NOT NULL
-    );
-    CREATE INDEX jobs_by_claim_order ON jobs (state, priority DESC, id);
-    CREATE TABLE job_logs (
-        seq INTEGER PRIMARY KEY AUTOINCREMENT,
-        job_id INTEGER NOT NULL REFERENCES jobs (id),
-        attempt INTEGER NOT NULL,
-        t REAL NOT NULL,
-        line TEXT NOT NULL
-    );
-    CREATE INDEX job_logs_by_job ON job_logs (job_id, seq);
-    CREATE TABLE job_metrics (
-        seq INTEGER PRIMARY KEY AUTOINCREMENT,
-        job_id INTEGER NOT NULL REFERENCES jobs (id),
-        attempt INTEGER NOT NULL,
-        name TEXT NOT NULL,
-        step INTEGER NOT NULL,
-        value REAL NOT NULL,
-        t REAL NOT NULL
-    );
-    CREATE INDEX job_metrics_by_job ON job_metrics (job_id, name, seq);
-    CREATE TABLE job_artifacts (
-        job_id INTEGER NOT NULL REFERENCES jobs (id),
-        path TEXT NOT NULL,
-        attempt INTEGER NOT NULL,
-        t REAL NOT NULL,
-        PRIMARY KEY (job_id, path)
-    );
-    """,
-    # 1 -> 2: registry of worker processes, so the studio can tell whether anything will run a job.
-    """
-    CREATE TABLE workers (
-        id TEXT PRIMARY KEY,
-        host TEXT NOT NULL,
-        pid INTEGER NOT NULL,
-        executor TEXT NOT NULL,
-        concurrency INTEGER NOT NULL,
-        started REAL NOT NULL,
-        heartbeat REAL NOT NULL,
-        stopped REAL
-    );
-    """,
-)
-SCHEMA_VERSION = len(MIGRATIONS)
-
-
-@dataclass(frozen=True)
-class Claim:
-    """What a worker gets when it claims a job: enough to run one attempt, plus the lease that fences it."""
-
-    job_id: int
-    lease: str  # Token every write of this attempt must present.
-    attempt: int  # 1 on the first run.
-    kind: str
-    config: dict[str, Any]
-    resources: Resources
-
-
-@dataclass(frozen=True)
-class MetricPoint:
-    """One value of a job's metric stream (e.g. the loss at one step)."""
-
-    seq: int  # Increasing id: pass the last one seen as `after` to get only newer points.
-    name: str
-    step: int
-    value: float
-    t: float  # UNIX s.
-    attempt: int
-
-
-@dataclass(frozen=True)
-class WorkerInfo:
-    """One worker process as it registered itself."""
-
-    id: str
-    host: str
-    pid: int
-    executor: str  # "local" or "ray".
-    concurrency: int
-    started: float
-    heartbeat: float
-    stopped: float | None
-
 
 class JobStore:
     """Handle on one workspace's job database (safe to share between threads of one process).
@@ -200,7 +90,7 @@ class JobStore:
             if version > SCHEMA_VERSION:
                 raise JobError(self._newer_message(version))
             for target in range(version + 1, SCHEMA_VERSION + 1):
-                for statement in _split_sql(MIGRATIONS[target - 1]):
+                for statement in split_sql(MIGRATIONS[target - 1]):
                     self._db.execute(statement)
                 self._db.execute(f"PRAGMA user_version = {target}")
 
@@ -351,6 +241,8 @@ class JobStore:
             sql += f" AND kind IN ({','.join('?' * len(kind_list))})"
             params += kind_list
         sql += " ORDER BY priority DESC, id LIMIT 1"
+        if not self._query(sql, params):  # nothing queued: skip taking the write lock
+            return None
         lease = uuid.uuid4().hex
         now = time.time()
         with self._write() as db:
@@ -457,7 +349,10 @@ class JobStore:
         )
 
     def requeue(self, job_id: int, lease: str, *, reason: str) -> bool:
-        """Put a running attempt back in the queue (its worker is shutting down); keeps its checkpoint."""
+        """Put a running attempt back in the queue (its worker is shutting down); keeps its checkpoint.
+
+        The interrupted run still counts in `attempts` (and so against `max_attempts`).
+        """
         return self._fenced(job_id, lease, "state = 'queued', lease = NULL, pid = NULL, worker_id = NULL, "
                             "message = ?", (reason,))
 
@@ -469,6 +364,8 @@ class JobStore:
         """
         now = time.time() if now is None else now
         changed: list[tuple[int, JobState]] = []
+        if not self._query("SELECT 1 FROM jobs WHERE state = 'running' AND heartbeat < ? LIMIT 1", (now - timeout,)):
+            return changed  # the common case: no write lock taken
         with self._write() as db:
             rows = db.execute("SELECT id, attempts, max_attempts, cancel_requested, worker_id FROM jobs"
                               " WHERE state = 'running' AND heartbeat < ?", (now - timeout,)).fetchall()
@@ -514,8 +411,3 @@ class JobStore:
                                (time.time() - alive_within,))
         return [WorkerInfo(r["id"], r["host"], r["pid"], r["executor"], r["concurrency"], r["started"],
                            r["heartbeat"], r["stopped"]) for r in rows]
-
-
-def _split_sql(script: str) -> list[str]:
-    """Split a migration into statements (they contain no semicolons inside literals)."""
-    return [s.strip() for s in script.split(";") if s.strip()]

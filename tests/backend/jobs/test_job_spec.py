@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+import backend
 from backend.errors import ConfigError, JobError
 from backend.jobs import kinds
 from backend.jobs.kinds import JobKind, get_kind, kind_names, register_kind, validate_config
@@ -102,3 +107,12 @@ def test_registry_is_lazy_and_refuses_silent_replacement(monkeypatch):
         broken.build_config({})
     with pytest.raises(ValueError, match="dotted path"):
         JobKind("x", "no-colon", "a:b")
+
+
+def test_queue_and_worker_modules_import_no_heavy_libraries():
+    code = ("import sys, backend.jobs, backend.jobs.worker, backend.jobs.process, backend.jobs.__main__; "
+            "print(sorted(m for m in ('torch', 'numpy', 'ray', 'transformers') if m in sys.modules))")
+    env = {**os.environ, "PYTHONPATH": str(Path(backend.__file__).resolve().parent.parent)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

@@ -97,7 +97,7 @@ def test_cancel_kills_a_job_that_does_not_react(queue, start_worker, wait_until,
 
 @pytest.mark.slow
 def test_kill9_worker_requeues_and_resumes_from_checkpoint(queue, workspace, start_worker, wait_until, alive):
-    first = start_worker(heartbeat_timeout=1.0)
+    first = start_worker(heartbeat_timeout=2.0)
     job_id = queue.submit("sleep", {"seconds": 3.0, "steps": 15})
     wait_until(lambda: (queue.status(job_id).step or 0) >= 4, what="the job to pass step 4")
     child = queue.store.pid(job_id)
@@ -105,7 +105,7 @@ def test_kill9_worker_requeues_and_resumes_from_checkpoint(queue, workspace, sta
     wait_until(lambda: not alive(child), timeout=5, what="the job process to die with its worker")
     assert queue.status(job_id).state is JobState.RUNNING  # nobody knows yet
 
-    start_worker(heartbeat_timeout=1.0)
+    start_worker(heartbeat_timeout=2.0)
     status = queue.wait(job_id, timeout=40)
     assert status.state is JobState.SUCCEEDED and status.attempts == 2
     assert status.result["resumed_from"] >= 4 and status.result["runs"] == 2
