@@ -1,0 +1,316 @@
+"""Adaptation methods of SAM's image encoder, built through PEFT (LoRA, RepSAM, DoRA, AdaLoRA, VeRA), plus
+SAM-Adapter, full fine-tuning and zero-shot; exact trainable-parameter counts and equal-budget matching.
+
+Every adapter method puts its modules on the encoder's `attn.qkv` / `attn.proj` of every block and trains the
+mask decoder (`modules_to_save=["mask_decoder"]`), so methods differ only in how the encoder adapts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import torch
+from peft import AdaLoraConfig, LoraConfig, PeftConfig, PeftModel, VeraConfig, get_peft_model
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from backend.data.imageio import atomic_write_bytes
+from backend.errors import CheckpointError, ConfigError, ModelError
+from backend.models.sam_adapter import (insert_sam_adapters, load_sam_adapter_state, sam_adapter_params,
+                                        sam_adapter_state)
+from backend.training.config import PEFT_METHODS, AdapterConfig
+
+__all__ = ["target_regex", "peft_config", "apply_method", "sam_model", "trainable_count", "trainable_breakdown",
+           "encoder_params", "match_budget", "adalora_orth_reg", "adalora_update", "save_adapted",
+           "load_adapted", "module_shapes"]
+
+_DECODER = "mask_decoder"
+
+
+def _block_key(i: int, targets: tuple[str, ...]) -> str:
+    return rf"vision_encoder\.layers\.{i}\.attn\.(?:{'|'.join(targets)})"
+
+
+def target_regex(targets: tuple[str, ...] = ("qkv", "proj"), blocks: list[int] | None = None) -> str:
+    """A PEFT `target_modules` regex (full match) for the attention projections of `blocks` (None = all)."""
+    idx = r"\d+" if blocks is None else "(?:" + "|".join(str(b) for b in sorted(blocks)) + ")"
+    return rf"vision_encoder\.layers\.{idx}\.attn\.(?:{'|'.join(targets)})"
+
+
+def module_shapes(model: nn.Module, targets: tuple[str, ...] = ("qkv", "proj")) -> list[list[tuple[int, int]]]:
+    """Per block, the (in_features, out_features) of each targeted Linear of a (base) SamModel."""
+    out = []
+    for layer in sam_model(model).vision_encoder.layers:
+        mods = [getattr(layer.attn, t) for t in targets]
+        out.append([(_base_linear(m).in_features, _base_linear(m).out_features) for m in mods])
+    return out
+
+
+def _base_linear(m: nn.Module) -> nn.Linear:
+    return m.base_layer if hasattr(m, "base_layer") else m  # PEFT-wrapped or plain
+
+
+def sam_model(model: nn.Module) -> nn.Module:
+    """The underlying transformers SamModel of an adapted model (PeftModel or plain)."""
+    return model.get_base_model() if isinstance(model, PeftModel) else model
+
+
+def block_ranks(cfg: AdapterConfig, blocks: int) -> dict[int, int]:
+    """RepSAM/LoRA rank of every block (RepSAM: `cfg.ranks`, blocks missing from it get `cfg.rank`)."""
+    if cfg.method == "repsam":
+        bad = [b for b in cfg.ranks or {} if b >= blocks]
+        if bad:
+            raise ConfigError(f"AdapterConfig.ranks names blocks {bad} but the model has {blocks} blocks (0..{blocks - 1})")
+        return {b: int((cfg.ranks or {}).get(b, cfg.rank)) for b in range(blocks)}
+    return {b: cfg.rank for b in range(blocks)}
+
+
+def peft_config(cfg: AdapterConfig, *, blocks: int, total_steps: int) -> PeftConfig:
+    """The PEFT config of a PEFT method (`cfg.method` in PEFT_METHODS).
+
+    Args:
+        cfg: adapter config.
+        blocks: encoder depth of the model.
+        total_steps: optimisation steps of the run (AdaLoRA's budget schedule needs them).
+    """
+    save = [_DECODER] if cfg.train_decoder else None
+    targets = tuple(cfg.targets)
+    if cfg.method in ("lora", "dora", "repsam"):
+        ranks = block_ranks(cfg, blocks)
+        used = [b for b, r in ranks.items() if r > 0]
+        if not used:
+            raise ConfigError("AdapterConfig.ranks gives every block rank 0: nothing would be adapted")
+        r0 = cfg.rank
+        rank_pattern = {_block_key(b, targets): r for b, r in ranks.items() if r > 0 and r != r0}
+        alpha_pattern = {_block_key(b, targets): cfg.alpha_ratio * r for b, r in ranks.items() if r > 0 and r != r0}
+        return LoraConfig(r=r0, lora_alpha=cfg.alpha_ratio * r0, target_modules=target_regex(targets, used),
+                          rank_pattern=rank_pattern, alpha_pattern=alpha_pattern, lora_dropout=cfg.dropout,
+                          use_dora=cfg.method == "dora", modules_to_save=save)
+    if cfg.method == "adalora":
+        t = max(int(total_steps), 1)
+        tinit, tfinal = t // 10, t // 5
+        if tinit >= t - tfinal:
+            tinit, tfinal = 0, 0
+        return AdaLoraConfig(init_r=cfg.adalora_init_r, target_r=cfg.adalora_target_r, total_step=t + 1,
+                             tinit=tinit, tfinal=tfinal, deltaT=max(1, t // 20), orth_reg_weight=cfg.orth_reg_weight,
+                             lora_alpha=cfg.alpha_ratio * cfg.adalora_target_r, lora_dropout=cfg.dropout,
+                             target_modules=target_regex(targets), modules_to_save=save)
+    if cfg.method == "vera":
+        return VeraConfig(r=cfg.vera_rank, target_modules=target_regex(targets), vera_dropout=cfg.dropout,
+                          modules_to_save=save)
+    raise ConfigError(f"AdapterConfig.method {cfg.method!r} is not a PEFT method ({PEFT_METHODS})")
+
+
+def apply_method(model: nn.Module, cfg: AdapterConfig, *, total_steps: int, seed: int) -> nn.Module:
+    """Freeze a base SamModel and attach the method's trainable parts; returns the model to train.
+
+    Args:
+        model: a base transformers SamModel (consumed: PEFT wraps it in place).
+        cfg: the method.
+        total_steps: steps of the run (AdaLoRA's schedule).
+        seed: torch seed of the adapter initialisation (LoRA A, VeRA projections, SAM-Adapter down).
+    """
+    blocks = len(model.vision_encoder.layers)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        if cfg.method == "full":
+            for p in model.parameters():
+                p.requires_grad_(True)
+            return model
+        for p in model.parameters():
+            p.requires_grad_(False)
+        if cfg.method == "zero-shot":
+            return model
+        if cfg.method == "sam-adapter":
+            for p in insert_sam_adapters(model, cfg.adapter_width).parameters():
+                p.requires_grad_(True)
+            if cfg.train_decoder:
+                for p in model.mask_decoder.parameters():
+                    p.requires_grad_(True)
+            return model
+        pm = get_peft_model(model, peft_config(cfg, blocks=blocks, total_steps=total_steps))
+    pm.repsam_spec = getattr(model, "repsam_spec", None)  # type: ignore[attr-defined]
+    return pm
+
+
+def trainable_count(*modules: nn.Module | None) -> int:
+    """Exact number of trainable (requires_grad) parameters, counted once each."""
+    seen: set[int] = set()
+    n = 0
+    for m in modules:
+        if m is None:
+            continue
+        for p in m.parameters():
+            if p.requires_grad and id(p) not in seen:
+                seen.add(id(p))
+                n += p.numel()
+    return n
+
+
+def trainable_breakdown(model: nn.Module) -> dict[str, int]:
+    """Trainable parameters by part: encoder (adapters or weights), mask decoder, other, total."""
+    out = {"encoder": 0, "decoder": 0, "other": 0}
+    for name, p in model.named_parameters():
+        if not p.requires_grad:
+            continue
+        part = "decoder" if _DECODER in name else "encoder" if ("vision_encoder" in name or "sam_adapter" in name) \
+            else "other"
+        out[part] += p.numel()
+    out["total"] = sum(out.values())
+    return out
+
+
+def encoder_params(cfg: AdapterConfig, shapes: list[list[tuple[int, int]]]) -> int:
+    """Exact trainable encoder parameters of `cfg` on modules of `shapes` (from `module_shapes`), counted from
+    shapes alone (AdaLoRA: at its initial rank, before pruning)."""
+    m = cfg.method
+    if m == "zero-shot":
+        return 0
+    if m == "sam-adapter":
+        return sam_adapter_params(shapes[0][-1][1], cfg.adapter_width, len(shapes))
+    if m == "full":
+        raise ConfigError("full fine-tuning has no adapter budget: count the model's parameters instead")
+    ranks = block_ranks(cfg, len(shapes))
+    n = 0
+    for b, mods in enumerate(shapes):
+        for fin, fout in mods:
+            if m in ("lora", "repsam"):
+                n += ranks[b] * (fin + fout)
+            elif m == "dora":
+                n += ranks[b] * (fin + fout) + fout
+            elif m == "adalora":
+                n += cfg.adalora_init_r * (fin + fout + 1)
+            elif m == "vera":
+                n += cfg.vera_rank + fout
+    return n
+
+
+def match_budget(method: str, budget: int, shapes: list[list[tuple[int, int]]], *,
+                 base: AdapterConfig | None = None) -> AdapterConfig:
+    """The config of `method` whose encoder trainable-parameter count is closest to `budget`.
+
+    Args:
+        method: lora | dora | adalora | vera | sam-adapter (RepSAM's budget is set by its RankPlan).
+        budget: target number of trainable encoder parameters (e.g. `encoder_params` of uniform LoRA r=8).
+        shapes: `module_shapes(model)`.
+        base: other fields to keep (targets, alpha_ratio, ...).
+
+    AdaLoRA is matched on its final budget (target rank), starting from init_r = ceil(1.5 * target).
+    """
+    base = base or AdapterConfig(method="lora")
+    field = {"lora": "rank", "dora": "rank", "vera": "vera_rank", "sam-adapter": "adapter_width",
+             "adalora": "adalora_target_r"}.get(method)
+    if field is None:
+        raise ConfigError(f"match_budget: method {method!r} has no single size knob; use lora, dora, adalora, "
+                          "vera or sam-adapter")
+    if budget < 1:
+        raise ConfigError(f"match_budget: budget must be >= 1 parameter, got {budget}")
+
+    def cfg_of(v: int) -> AdapterConfig:
+        if method == "adalora":
+            return replace(base, method=method, adalora_target_r=v, adalora_init_r=max(v, math.ceil(1.5 * v)))
+        return replace(base, method=method, **{field: v})
+
+    def count(v: int) -> int:
+        c = cfg_of(v)
+        if method == "adalora":  # final budget: target_r per module
+            return encoder_params(replace(c, adalora_init_r=v), shapes)
+        return encoder_params(c, shapes)
+
+    lo, hi = 1, 1
+    while count(hi) < budget:
+        hi *= 2
+    while hi - lo > 1:  # counts grow with the knob: bisect, then take the closer neighbour
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if count(mid) < budget else (lo, mid)
+    best = min((lo, hi), key=lambda v: (abs(count(v) - budget), v))
+    return cfg_of(best)
+
+
+def adalora_orth_reg(model: nn.Module) -> torch.Tensor:
+    """AdaLoRA's orthogonal regulariser mean_k ||P_k P_kᵀ - I||_F over lora_A / lora_B (as PEFT adds it to
+    `.loss`, which SamModel does not return). Scalar tensor (0 when there are no AdaLoRA parameters)."""
+    terms = []
+    for n, p in model.named_parameters():
+        if p.requires_grad and ("lora_A" in n or "lora_B" in n) and p.numel():
+            cov = p @ p.T if "lora_A" in n else p.T @ p
+            terms.append(torch.linalg.matrix_norm(cov - torch.eye(cov.shape[0], device=cov.device, dtype=cov.dtype)))
+    if not terms:
+        return torch.zeros(())
+    return torch.stack(terms).mean()
+
+
+def adalora_update(model: nn.Module, step: int) -> None:
+    """AdaLoRA's budget update; call after backward and optimizer.step(), before zero_grad()."""
+    model.base_model.update_and_allocate(step)
+
+
+def _atomic_safetensors(state: dict[str, torch.Tensor], path: Path) -> None:
+    from safetensors.torch import save
+
+    atomic_write_bytes(path, save({k: v.detach().cpu().contiguous().clone() for k, v in state.items()}))
+
+
+def save_adapted(model: nn.Module, cfg: AdapterConfig, directory: Path) -> Path | None:
+    """Write what the method trained into `directory` (adapter/ of a run); None for zero-shot.
+
+    PEFT methods: `save_pretrained` (adapter_config.json + adapter_model.safetensors, loadable by plain
+    `PeftModel.from_pretrained`). SAM-Adapter: sam_adapter.safetensors + mask_decoder.safetensors +
+    sam_adapter.json. Full: model.safetensors (every weight).
+    """
+    directory = Path(directory)
+    if cfg.method == "zero-shot":
+        return None
+    directory.mkdir(parents=True, exist_ok=True)
+    if cfg.method in PEFT_METHODS:
+        tmp = directory.with_name(directory.name + ".tmp")
+        model.save_pretrained(str(tmp))
+        for f in tmp.iterdir():  # per-file atomic replace into the final folder
+            f.replace(directory / f.name)
+        tmp.rmdir()
+    elif cfg.method == "sam-adapter":
+        _atomic_safetensors(sam_adapter_state(model), directory / "sam_adapter.safetensors")
+        _atomic_safetensors(model.mask_decoder.state_dict(), directory / "mask_decoder.safetensors")
+        atomic_write_bytes(directory / "sam_adapter.json", json.dumps({"width": cfg.adapter_width}).encode())
+    else:  # full
+        _atomic_safetensors(model.state_dict(), directory / "model.safetensors")
+    return directory
+
+
+def _load_st(path: Path) -> dict[str, torch.Tensor]:
+    if not path.exists():
+        raise CheckpointError(f"{path} is missing: the run folder is incomplete (re-run or re-export the run)")
+    try:
+        return load_file(str(path))
+    except Exception as e:  # safetensors raises several types for corrupt files
+        raise CheckpointError(f"{path} is not a readable safetensors file ({e})") from e
+
+
+def load_adapted(base: nn.Module, cfg: AdapterConfig, directory: Path) -> nn.Module:
+    """Attach the trained parts saved by `save_adapted` to a fresh base SamModel (consumed); eval mode."""
+    directory = Path(directory)
+    if cfg.method == "zero-shot":
+        return base.eval()
+    if cfg.method in PEFT_METHODS:
+        if not (directory / "adapter_config.json").exists():
+            raise CheckpointError(f"{directory} has no adapter_config.json: not a PEFT adapter folder")
+        spec = getattr(base, "repsam_spec", None)
+        pm = PeftModel.from_pretrained(base, str(directory))
+        pm.repsam_spec = spec  # type: ignore[attr-defined]
+        return pm.eval()
+    if cfg.method == "sam-adapter":
+        meta: dict[str, Any] = json.loads((directory / "sam_adapter.json").read_text())
+        insert_sam_adapters(base, int(meta["width"]))
+        load_sam_adapter_state(base, _load_st(directory / "sam_adapter.safetensors"))
+        base.mask_decoder.load_state_dict(_load_st(directory / "mask_decoder.safetensors"))
+        return base.eval()
+    state = _load_st(directory / "model.safetensors")
+    missing, unexpected = base.load_state_dict(state, strict=False)
+    if unexpected or [k for k in missing if "shared_embedding" not in k]:
+        raise ModelError(f"{directory / 'model.safetensors'} does not match the base model "
+                         f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+    return base.eval()

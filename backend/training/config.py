@@ -1,0 +1,291 @@
+"""Configs of fine-tuning: the adaptation method, depth fusion, loss, prompt sampling and the run itself.
+
+Light module (no torch): the job queue imports it at submit time to validate a config. Every config is a
+dataclass with defaults, validation in `__post_init__` (a `ConfigError`, which is a `ValueError`, naming the
+field) and a JSON round-trip (`to_dict` / `from_dict`, `to_json` / `from_json`). Runtime-only settings (device,
+threads, progress callback) are arguments of `finetune`, never fields here.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from backend.errors import ConfigError
+
+__all__ = ["METHODS", "PEFT_METHODS", "AdapterConfig", "DepthConfig", "LossConfig", "PromptConfig",
+           "FinetuneConfig"]
+
+METHODS = ("zero-shot", "full", "lora", "repsam", "dora", "adalora", "vera", "sam-adapter")
+PEFT_METHODS = ("lora", "repsam", "dora", "adalora", "vera")  # built through the PEFT library
+TARGETS = ("qkv", "proj")
+
+
+def _require(ok: bool, cls: str, name: str, msg: str) -> None:
+    if not ok:
+        raise ConfigError(f"{cls}.{name} {msg}")
+
+
+class _JsonMixin:
+    """`to_dict` / `from_dict` / `to_json` / `from_json` for the flat or nested configs below."""
+
+    _nested: dict[str, type] = {}
+
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(asdict(self)))  # type: ignore[arg-type]
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]):
+        known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(f"{cls.__name__}: unknown field(s) {unknown}; known fields: {sorted(known)}")
+        kw = dict(d)
+        for k, sub in cls._nested.items():
+            if isinstance(kw.get(k), dict):
+                kw[k] = sub.from_dict(kw[k])
+        return cls(**kw)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+    @classmethod
+    def from_json(cls, text: str):
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"{cls.__name__}: the config is not valid JSON ({e})") from e
+        if not isinstance(d, dict):
+            raise ConfigError(f"{cls.__name__}: the config JSON must be an object, got {type(d).__name__}")
+        return cls.from_dict(d)
+
+
+@dataclass
+class AdapterConfig(_JsonMixin):
+    """How the image encoder adapts (the mask decoder is trained in every method except zero-shot).
+
+    Args:
+        method: one of METHODS. `zero-shot` trains nothing; `full` trains every weight; the PEFT methods put
+            adapters on the encoder's `attn.qkv` / `attn.proj` of every block; `sam-adapter` adds a bottleneck
+            adapter after each block's attention.
+        rank: LoRA / DoRA rank of every block (and RepSAM's rank of a block missing from `ranks`).
+        ranks: RepSAM's per-block ranks {block index: r} (from `RankPlan.ranks`); required for `repsam`.
+        alpha_ratio: LoRA alpha = alpha_ratio * r per block (alpha_pattern), so ranks do not change the scaling.
+        vera_rank: VeRA's shared projection rank (VeRA trains only the scaling vectors).
+        adapter_width: SAM-Adapter bottleneck width.
+        adalora_init_r, adalora_target_r: AdaLoRA starting rank per module and average final rank.
+        orth_reg_weight: AdaLoRA's orthogonal regulariser weight (added to our loss by hand).
+        targets: which attention projections get adapters (`qkv`, `proj`).
+        train_decoder: train the mask decoder too (modules_to_save); the project's methods all do.
+        dropout: LoRA dropout.
+    """
+
+    method: str = "lora"
+    rank: int = 8
+    ranks: dict[int, int] | None = None
+    alpha_ratio: float = 2.0
+    vera_rank: int = 256
+    adapter_width: int = 24
+    adalora_init_r: int = 12
+    adalora_target_r: int = 8
+    orth_reg_weight: float = 0.5
+    targets: tuple[str, ...] = TARGETS
+    train_decoder: bool = True
+    dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        c = "AdapterConfig"
+        _require(self.method in METHODS, c, "method", f"must be one of {METHODS}, got {self.method!r}")
+        for f in ("rank", "vera_rank", "adapter_width", "adalora_init_r", "adalora_target_r"):
+            v = getattr(self, f)
+            _require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
+        _require(self.adalora_target_r <= self.adalora_init_r, c, "adalora_target_r",
+                 f"must be <= adalora_init_r ({self.adalora_init_r}), got {self.adalora_target_r}")
+        _require(self.alpha_ratio > 0, c, "alpha_ratio", f"must be > 0, got {self.alpha_ratio}")
+        _require(self.orth_reg_weight >= 0, c, "orth_reg_weight", f"must be >= 0, got {self.orth_reg_weight}")
+        _require(0 <= self.dropout < 1, c, "dropout", f"must be in [0, 1), got {self.dropout}")
+        self.targets = tuple(self.targets)
+        _require(bool(self.targets) and all(t in TARGETS for t in self.targets), c, "targets",
+                 f"must be a non-empty subset of {TARGETS}, got {self.targets!r}")
+        if self.ranks is not None:
+            try:
+                self.ranks = {int(k): int(v) for k, v in dict(self.ranks).items()}
+            except (TypeError, ValueError) as e:
+                raise ConfigError(f"{c}.ranks must map block index -> rank (integers), got {self.ranks!r}") from e
+            bad = {k: v for k, v in self.ranks.items() if k < 0 or v < 0}
+            _require(not bad, c, "ranks", f"must hold block indices >= 0 and ranks >= 0, got {bad}")
+        _require(self.method != "repsam" or bool(self.ranks), c, "ranks",
+                 "is required for method 'repsam': pass RankPlan.ranks (see backend.analysis.allocation)")
+
+
+@dataclass
+class DepthConfig(_JsonMixin):
+    """Gated depth fusion on the image embedding (see backend.models.depth_fusion).
+
+    Args:
+        enabled: fuse depth into the embedding before the mask decoder.
+        width: base channels of the ResNet-18-shaped depth encoder (64 = ResNet-18; 16 suits sam-tiny).
+        gate_hidden: hidden channels of the gate MLP.
+        gate_bias: initial gate bias (sigmoid(-4) ~ 0.018: fusion starts close to identity on F_rgb).
+        checkpoint: local safetensors of a pretrained depth encoder to load (None = train from scratch).
+        min_std_m: floor of the per-image depth standard deviation used to normalise depth, metres.
+    """
+
+    enabled: bool = False
+    width: int = 16
+    gate_hidden: int = 32
+    gate_bias: float = -4.0
+    checkpoint: str | None = None
+    min_std_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        c = "DepthConfig"
+        for f in ("width", "gate_hidden"):
+            v = getattr(self, f)
+            _require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
+        _require(self.min_std_m > 0, c, "min_std_m", f"must be > 0 metres, got {self.min_std_m}")
+
+
+@dataclass
+class LossConfig(_JsonMixin):
+    """L = dice + BCE + edge_weight * L_edge (+ iou_weight * IoU-head MSE).
+
+    Args:
+        edge_weight: lambda of the boundary-band BCE (paper: 0.5; 0 = "w/o edge").
+        band_px: width of the ground-truth boundary band in pixels at the model input resolution.
+        iou_weight: weight of the IoU-prediction head's MSE (keeps the multimask choice meaningful).
+    """
+
+    edge_weight: float = 0.5
+    band_px: int = 2
+    iou_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        _require(self.edge_weight >= 0, "LossConfig", "edge_weight", f"must be >= 0, got {self.edge_weight}")
+        _require(isinstance(self.band_px, int) and self.band_px >= 1, "LossConfig", "band_px",
+                 f"must be an integer >= 1, got {self.band_px!r}")
+        _require(self.iou_weight >= 0, "LossConfig", "iou_weight", f"must be >= 0, got {self.iou_weight}")
+
+
+@dataclass
+class PromptConfig(_JsonMixin):
+    """Training prompt sampling (evaluation prompts are deterministic and not configurable).
+
+    Args:
+        prompts_per_image: target objects decoded through one image embedding per step.
+        box_fraction: share of those prompts that are (jittered) boxes; the rest are one random positive point.
+        box_noise: box jitter std as a fraction of the box side.
+        correction_prob: probability per step of one corrective-click round fed back with the previous mask.
+        min_area_px: objects smaller than this at input resolution are not used as targets.
+    """
+
+    prompts_per_image: int = 8
+    box_fraction: float = 0.5
+    box_noise: float = 0.1
+    correction_prob: float = 0.5
+    min_area_px: int = 4
+
+    def __post_init__(self) -> None:
+        c = "PromptConfig"
+        _require(isinstance(self.prompts_per_image, int) and self.prompts_per_image >= 1, c, "prompts_per_image",
+                 f"must be an integer >= 1, got {self.prompts_per_image!r}")
+        for f in ("box_fraction", "correction_prob"):
+            _require(0 <= getattr(self, f) <= 1, c, f, f"must be in [0, 1], got {getattr(self, f)}")
+        _require(self.box_noise >= 0, c, "box_noise", f"must be >= 0, got {self.box_noise}")
+        _require(self.min_area_px >= 1, c, "min_area_px", f"must be >= 1, got {self.min_area_px}")
+
+
+@dataclass
+class FinetuneConfig(_JsonMixin):
+    """One fine-tuning run: base model, data, method, schedule. Saved as config.json in the run folder.
+
+    Args:
+        run_name: folder name under <workspace>/runs/ ('' = "<method>-<dataset name>-s<seed>").
+        workspace: workspace folder holding runs/.
+        model: registry name of the base architecture.
+        weights: base weights: "embedded" (shipped with the repo), "random" (seeded by base_seed; tests and
+            benchmarks only) or a path to a safetensors state dict.
+        base_seed: torch seed of the random base initialisation (only used with weights="random").
+        dataset: dataset root (any registered layout) or "toy" (a tiny procedural RGB-D domain for demos).
+        fmt: dataset format name (None = detect from the layout).
+        train_split, val_split: splits used for training and for the final evaluation.
+        max_train_frames, max_val_frames: cap on frames read (None = all).
+        steps: optimisation steps (ignored when epochs is set).
+        epochs: passes over the training frames (steps = epochs * ceil(frames / batch_images)).
+        batch_images: images per micro-batch (each image decodes prompts.prompts_per_image prompts).
+        grad_accum: micro-batches accumulated per optimisation step.
+        lr, weight_decay: AdamW (paper: 1e-4, 0.01).
+        warmup: linear warmup steps; min_lr_ratio: cosine floor as a fraction of lr.
+        grad_clip: max gradient norm (0 = no clipping).
+        seed: seed of prompt sampling, batch order and adapter initialisation.
+        ckpt_every: steps between checkpoints (the last step always writes one).
+        log_every: steps between lines of train_log.jsonl.
+        bf16: bf16 autocast when running on CUDA (ignored on CPU).
+        adapter, depth, loss, prompts: sub-configs.
+    """
+
+    _nested = {"adapter": AdapterConfig, "depth": DepthConfig, "loss": LossConfig, "prompts": PromptConfig}
+
+    run_name: str = ""
+    workspace: str = "sessions"
+    model: str = "sam-tiny"
+    weights: str = "embedded"
+    base_seed: int = 0
+    dataset: str = "toy"
+    fmt: str | None = None
+    train_split: str | None = "train"
+    val_split: str | None = "val"
+    max_train_frames: int | None = None
+    max_val_frames: int | None = None
+    steps: int = 200
+    epochs: int | None = None
+    batch_images: int = 2
+    grad_accum: int = 1
+    lr: float = 1e-4
+    weight_decay: float = 0.01
+    warmup: int = 20
+    min_lr_ratio: float = 0.01
+    grad_clip: float = 1.0
+    seed: int = 42
+    ckpt_every: int = 50
+    log_every: int = 1
+    bf16: bool = True
+    adapter: AdapterConfig = field(default_factory=AdapterConfig)
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    prompts: PromptConfig = field(default_factory=PromptConfig)
+
+    def __post_init__(self) -> None:
+        c = "FinetuneConfig"
+        for k, sub in self._nested.items():
+            v = getattr(self, k)
+            if isinstance(v, dict):
+                setattr(self, k, sub.from_dict(v))
+            elif not isinstance(v, sub):
+                raise ConfigError(f"{c}.{k} must be a {sub.__name__} or a dict, got {type(v).__name__}")
+        _require(isinstance(self.model, str) and bool(self.model), c, "model", "must be a registry name")
+        _require(bool(self.weights), c, "weights", "must be 'embedded', 'random' or a safetensors path")
+        _require(bool(self.dataset), c, "dataset", "must be a dataset root or 'toy'")
+        _require("/" not in self.run_name and "\\" not in self.run_name and self.run_name not in (".", ".."),
+                 c, "run_name", f"must be a plain folder name, got {self.run_name!r}")
+        for f in ("steps", "batch_images", "grad_accum", "ckpt_every", "log_every"):
+            v = getattr(self, f)
+            _require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
+        for f in ("epochs", "max_train_frames", "max_val_frames"):
+            v = getattr(self, f)
+            _require(v is None or (isinstance(v, int) and v >= 1), c, f, f"must be None or an integer >= 1, got {v!r}")
+        _require(0 < self.lr < 1, c, "lr", f"must be in (0, 1), got {self.lr}")
+        _require(self.weight_decay >= 0, c, "weight_decay", f"must be >= 0, got {self.weight_decay}")
+        _require(isinstance(self.warmup, int) and self.warmup >= 0, c, "warmup", f"must be an integer >= 0, got {self.warmup!r}")
+        _require(0 <= self.min_lr_ratio <= 1, c, "min_lr_ratio", f"must be in [0, 1], got {self.min_lr_ratio}")
+        _require(self.grad_clip >= 0, c, "grad_clip", f"must be >= 0, got {self.grad_clip}")
+
+    @property
+    def resolved_run_name(self) -> str:
+        """`run_name`, or "<method>[-depth]-<dataset name>-s<seed>" when it is empty."""
+        if self.run_name:
+            return self.run_name
+        ds = self.dataset.rstrip("/").replace("\\", "/").split("/")[-1] or "data"
+        depth = "-depth" if self.depth.enabled else ""
+        return f"{self.adapter.method}{depth}-{ds}-s{self.seed}"

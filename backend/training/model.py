@@ -1,0 +1,110 @@
+"""The model a run trains and a predictor uses: an adapted SamModel plus optional depth fusion.
+
+`AdaptedSAM.embed(images, depth)` runs the (adapted) image encoder and fuses depth into the embedding;
+`AdaptedSAM.decode(...)` runs prompt encoder + mask decoder on an embedding. Building one from a config:
+`build_adapted(config, total_steps=...)`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from backend.errors import ConfigError
+from backend.models.adapters import apply_method, sam_model, trainable_breakdown, trainable_count
+from backend.models.depth_fusion import DepthFusion, load_depth_weights
+from backend.models.registry import build_model, model_spec
+from backend.training.config import FinetuneConfig
+
+__all__ = ["AdaptedSAM", "build_base", "build_adapted"]
+
+
+class AdaptedSAM(nn.Module):
+    """An adapted SamModel (`sam`: PeftModel or SamModel) and an optional `DepthFusion` (`fusion`).
+
+    Args:
+        sam: the adapted model (from `apply_method` or `load_adapted`).
+        fusion: depth fusion module or None (RGB only).
+        method: the adaptation method name (for reports).
+    """
+
+    def __init__(self, sam: nn.Module, fusion: DepthFusion | None, *, method: str) -> None:
+        super().__init__()
+        self.sam = sam
+        self.fusion = fusion
+        self.method = method
+        spec = getattr(sam_model(sam), "repsam_spec", None) or getattr(sam, "repsam_spec", None)
+        self.image_size = int(spec.image_size) if spec is not None else int(sam_model(sam).config.vision_config.image_size)
+
+    @property
+    def uses_depth(self) -> bool:
+        return self.fusion is not None
+
+    def embed(self, images: torch.Tensor, depth: torch.Tensor | None = None) -> torch.Tensor:
+        """images float[B, 3, S, S] normalised (prepare_image); depth float[B, 2, S, S] (depth_input) or None
+        -> image embeddings float[B, C, h, w] (depth-fused when the model has fusion)."""
+        # not get_image_embeddings(): transformers wraps it in torch.no_grad(), which would freeze the encoder
+        emb = self.sam.vision_encoder(images)[0]
+        if self.fusion is not None:
+            if depth is None:
+                raise ValueError("this model fuses depth: pass depth=depth_input(frame.depth, geo) to embed()")
+            emb = self.fusion(emb, depth)
+        return emb
+
+    def decode(self, emb: torch.Tensor, *, points: torch.Tensor | None = None, labels: torch.Tensor | None = None,
+               boxes: torch.Tensor | None = None, masks: torch.Tensor | None = None, multimask: bool = False
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Prompted masks from an embedding float[B, C, h, w].
+
+        Args (model-input pixels): points float[B, P, N, 2] (x, y); labels int64[B, P, N] (1 pos, 0 neg);
+        boxes float[B, P, 4] XYXY; masks float[B*P?, 1, 4h, 4w] low-res logits fed back (SAM's input_masks).
+
+        Returns: low-res logits float[B, P, M, 4h, 4w] and predicted IoU float[B, P, M] (M = 3 if multimask).
+        """
+        out = self.sam(image_embeddings=emb, input_points=points, input_labels=labels, input_boxes=boxes,
+                       input_masks=masks, multimask_output=multimask)
+        return out.pred_masks, out.iou_scores
+
+    def trainable(self) -> dict[str, int]:
+        """Exact trainable parameters: encoder, decoder, depth (fusion), other, total."""
+        b = trainable_breakdown(self.sam)
+        b["depth"] = trainable_count(self.fusion)
+        b["total"] += b["depth"]
+        return b
+
+
+def build_base(model: str, weights: str, *, base_seed: int = 0) -> nn.Module:
+    """A base SamModel with its weights: "embedded" (shipped), "random" (seeded) or a safetensors path."""
+    model_spec(model)
+    if weights == "embedded":
+        from backend.models.embedded import load_embedded
+
+        return load_embedded(model)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(base_seed)
+        base = build_model(model)
+    if weights == "random":
+        return base
+    from backend.models.embedded import load_state_into
+
+    return load_state_into(base, Path(weights)).eval()
+
+
+def build_adapted(cfg: FinetuneConfig, *, total_steps: int, base: nn.Module | None = None) -> AdaptedSAM:
+    """The model to train for `cfg`: base weights, the adapter method (seeded by cfg.seed) and depth fusion."""
+    if cfg.adapter.method == "zero-shot" and cfg.depth.enabled:
+        raise ConfigError("FinetuneConfig.depth.enabled needs training: zero-shot cannot use an untrained depth head")
+    base = base if base is not None else build_base(cfg.model, cfg.weights, base_seed=cfg.base_seed)
+    C = int(sam_model(base).config.vision_config.output_channels)
+    sam = apply_method(base, cfg.adapter, total_steps=total_steps, seed=cfg.seed)
+    fusion = None
+    if cfg.depth.enabled:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed + 1)
+            fusion = DepthFusion(C, width=cfg.depth.width, gate_hidden=cfg.depth.gate_hidden,
+                                 gate_bias=cfg.depth.gate_bias)
+        if cfg.depth.checkpoint:
+            load_depth_weights(fusion, cfg.depth.checkpoint, encoder_only=True)
+    return AdaptedSAM(sam, fusion, method=cfg.adapter.method)

@@ -1,0 +1,102 @@
+"""Significance over seeds (scipy / statsmodels): paired t-test, 95 % confidence intervals, Holm–Bonferroni.
+
+Methods are compared on the same seeds (and domains), so tests are paired: the i-th value of `a` and of `b`
+come from the same seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy import stats
+from statsmodels.stats.multitest import multipletests
+
+__all__ = ["MeanCI", "PairedTest", "mean_ci", "paired_ttest", "holm", "compare_to_reference"]
+
+
+@dataclass(frozen=True)
+class MeanCI:
+    """Mean of n values with a two-sided t confidence interval [low, high] at `level`, and the sample std."""
+
+    mean: float
+    low: float
+    high: float
+    std: float
+    n: int
+    level: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class PairedTest:
+    """Paired t-test of a - b: mean difference with its CI, t, two-sided p, Holm-adjusted p (when set)."""
+
+    name: str
+    diff: MeanCI
+    t: float
+    p: float
+    p_holm: float | None = None
+    significant: bool | None = None
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["diff"] = self.diff.to_dict()
+        return d
+
+
+def mean_ci(values, *, level: float = 0.95) -> MeanCI:
+    """Mean and t-interval of a 1-D sample (n = 1: the interval is the point; std 0)."""
+    x = np.asarray(values, np.float64).ravel()
+    if x.size == 0:
+        raise ValueError("mean_ci: no values")
+    m = float(x.mean())
+    if x.size == 1:
+        return MeanCI(m, m, m, 0.0, 1, level)
+    sd = float(x.std(ddof=1))
+    half = float(stats.t.ppf(0.5 + level / 2, x.size - 1) * sd / np.sqrt(x.size))
+    return MeanCI(m, m - half, m + half, sd, int(x.size), level)
+
+
+def paired_ttest(a, b, *, name: str = "", level: float = 0.95) -> PairedTest:
+    """Paired two-sided t-test of `a` vs `b` (same length >= 2, paired by position, e.g. by seed).
+
+    A zero-variance difference gives t = ±inf, p = 0 when the mean difference is non-zero, and t = 0, p = 1
+    when a == b everywhere.
+    """
+    a, b = np.asarray(a, np.float64).ravel(), np.asarray(b, np.float64).ravel()
+    if a.shape != b.shape:
+        raise ValueError(f"paired_ttest: samples differ in length ({a.size} vs {b.size}); pair them by seed")
+    if a.size < 2:
+        raise ValueError("paired_ttest needs at least 2 paired values (seeds)")
+    d = a - b
+    ci = mean_ci(d, level=level)
+    if np.allclose(d, d[0]):
+        t, p = (0.0, 1.0) if d[0] == 0 else (float(np.sign(d[0]) * np.inf), 0.0)
+    else:
+        res = stats.ttest_rel(a, b)
+        t, p = float(res.statistic), float(res.pvalue)
+    return PairedTest(name, ci, t, p)
+
+
+def holm(pvalues, *, alpha: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Holm–Bonferroni over a family of p-values: (reject bool[n], adjusted p float[n])."""
+    p = np.asarray(pvalues, np.float64).ravel()
+    if p.size == 0:
+        return np.zeros(0, bool), np.zeros(0)
+    reject, p_adj, _, _ = multipletests(p, alpha=alpha, method="holm")
+    return reject, p_adj
+
+
+def compare_to_reference(scores: dict[str, list[float]], reference: str, *, alpha: float = 0.05,
+                         level: float = 0.95) -> list[PairedTest]:
+    """Paired tests of `reference` against every other method (values paired by position), Holm-corrected as
+    one family. Returns one PairedTest per other method, named "<reference> vs <method>" (diff = ref - other)."""
+    if reference not in scores:
+        raise ValueError(f"compare_to_reference: reference {reference!r} not among {sorted(scores)}")
+    tests = [paired_ttest(scores[reference], v, name=f"{reference} vs {k}", level=level)
+             for k, v in scores.items() if k != reference]
+    reject, p_adj = holm([t.p for t in tests], alpha=alpha)
+    return [PairedTest(t.name, t.diff, t.t, t.p, float(pa), bool(r)) for t, pa, r in zip(tests, p_adj, reject)]

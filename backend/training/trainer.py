@@ -1,0 +1,301 @@
+"""The fine-tuning loop: AdamW with warmup + cosine, gradient accumulation, several prompts per image through
+one image embedding, corrective clicks, bf16 autocast on CUDA, atomic checkpoints and exact resume.
+
+    result = finetune(FinetuneConfig(dataset="toy", adapter=AdapterConfig(method="lora")), progress=print)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from backend.errors import ConfigError
+from backend.models.adapters import adalora_orth_reg, adalora_update
+from backend.training import run as runio
+from backend.training.config import FinetuneConfig
+from backend.training.data import batch_indices, load_frames, make_batch, prepare_frame, steps_for_epochs
+from backend.training.losses import iou_head_loss, segmentation_loss
+from backend.training.model import AdaptedSAM, build_adapted
+from backend.training.prompts import corrective_points
+
+__all__ = ["ProgressEvent", "RunResult", "lr_at", "training_loss", "finetune"]
+
+
+@dataclass(frozen=True)
+class ProgressEvent:
+    """One training step done (or a phase change). `eta_s` is None until a step has been timed."""
+
+    step: int
+    total: int
+    loss: float
+    lr: float
+    elapsed_s: float
+    eta_s: float | None
+    phase: str = "train"  # train | evaluate | done
+
+
+ProgressFn = Callable[[ProgressEvent], Any]  # return False to stop (a checkpoint is written first)
+
+
+@dataclass
+class RunResult:
+    """What `finetune` returns: where the run lives, how far it got, and its evaluation."""
+
+    run_dir: Path
+    config: FinetuneConfig
+    steps_done: int
+    total_steps: int
+    completed: bool
+    metrics: dict[str, Any] = field(default_factory=dict)
+    trainable: dict[str, int] = field(default_factory=dict)
+    final_loss: float | None = None
+
+
+def lr_at(step: int, *, lr: float, warmup: int, total: int, min_lr_ratio: float) -> float:
+    """Linear warmup over `warmup` steps, then cosine decay to `min_lr_ratio * lr` at `total` (step 0-based)."""
+    if step < warmup:
+        return lr * (step + 1) / warmup
+    t = min((step - warmup) / max(total - warmup, 1), 1.0)
+    return lr * (min_lr_ratio + (1 - min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def _up(low: torch.Tensor, S: int) -> torch.Tensor:
+    lead = low.shape[:-2]
+    return F.interpolate(low.reshape(-1, 1, *low.shape[-2:]).float(), size=(S, S), mode="bilinear",
+                         align_corners=False).reshape(*lead, S, S)
+
+
+def _masked_mean(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    v = valid.float()
+    return (x * v).sum() / v.sum().clamp(min=1)
+
+
+def training_loss(model: AdaptedSAM, batch: dict[str, torch.Tensor], cfg: FinetuneConfig,
+                  rng: np.random.Generator) -> tuple[torch.Tensor, dict[str, float]]:
+    """Loss of one micro-batch: point prompts (3 masks, min-loss), box prompts (1 mask), IoU head, an optional
+    corrective-click round with mask feedback, and AdaLoRA's orthogonal regulariser.
+
+    Args:
+        batch: `make_batch` output (tensors on the model's device).
+        rng: draws the corrective clicks and whether this step has a correction round.
+    """
+    lc = cfg.loss
+    S = batch["image"].shape[-1]
+    B, P = batch["points"].shape[:2]
+    n_box = int(round(P * cfg.prompts.box_fraction))
+    n_pt = P - n_box
+    valid, gt = batch["valid"], batch["masks"]
+    emb = model.embed(batch["image"], batch["depth"] if model.uses_depth else None)
+
+    def seg(lg, tg):
+        return segmentation_loss(lg, tg, edge_weight=lc.edge_weight, band_px=lc.band_px)
+
+    mask_l, iou_l, prev_low, prev_up = [], [], [], []
+    if n_pt:
+        lm, iou = model.decode(emb, points=batch["points"][:, :n_pt, None], multimask=True,
+                               labels=torch.ones(B, n_pt, 1, dtype=torch.long, device=emb.device))
+        up = _up(lm, S)
+        tg = gt[:, :n_pt, None].expand_as(up)
+        l3 = seg(up, tg)  # [B, n_pt, 3]
+        best = l3.argmin(-1)
+        mask_l.append(l3.gather(-1, best[..., None])[..., 0])
+        iou_l.append(iou_head_loss(iou.float(), up, tg).mean(-1))
+        idx = best[..., None, None, None]
+        prev_low.append(lm.gather(2, idx.expand(-1, -1, 1, *lm.shape[-2:])))
+        prev_up.append(up.gather(2, idx.expand(-1, -1, 1, S, S)))
+    if n_box:
+        lm, iou = model.decode(emb, boxes=batch["boxes"][:, n_pt:], multimask=False)
+        up = _up(lm, S)
+        tg = gt[:, n_pt:, None]
+        mask_l.append(seg(up, tg)[..., 0])
+        iou_l.append(iou_head_loss(iou.float(), up, tg)[..., 0])
+        prev_low.append(lm)
+        prev_up.append(up)
+    mask_loss, iou_loss = torch.cat(mask_l, 1), torch.cat(iou_l, 1)
+    total = _masked_mean(mask_loss + lc.iou_weight * iou_loss, valid)
+    stats = {"loss_mask": float(_masked_mean(mask_loss.detach(), valid))}
+    if rng.random() < cfg.prompts.correction_prob and bool(valid.any()):
+        low = torch.cat(prev_low, 1).detach().reshape(B * P, 1, *prev_low[0].shape[-2:])
+        upp = torch.cat(prev_up, 1).detach().reshape(B * P, S, S)
+        flat_gt = gt.reshape(B * P, S, S)
+        cpts, clab = corrective_points(upp, flat_gt, rng)
+        cpts, clab = cpts.to(emb.device), clab.to(emb.device)
+        emb_r = emb.repeat_interleave(P, 0)
+        is_pt = (torch.arange(P, device=emb.device) < n_pt).repeat(B)
+        fvalid = valid.reshape(-1)
+        l2 = torch.zeros(B * P, device=emb.device)
+        ip = (is_pt & fvalid).nonzero()[:, 0]
+        if len(ip):
+            first = batch["points"].reshape(B * P, 1, 2)[ip]
+            pts = torch.cat([first, cpts[ip, None]], 1)[:, None]  # [n, 1, 2, 2]
+            lab = torch.stack([torch.ones_like(clab[ip]), clab[ip]], 1)[:, None]
+            lm, _ = model.decode(emb_r[ip], points=pts, labels=lab, masks=low[ip], multimask=False)
+            l2[ip] = seg(_up(lm, S)[:, 0, 0], flat_gt[ip])
+        ib = (~is_pt & fvalid).nonzero()[:, 0]
+        if len(ib):
+            lm, _ = model.decode(emb_r[ib], points=cpts[ib, None, None], labels=clab[ib, None, None],
+                                 boxes=batch["boxes"].reshape(B * P, 1, 4)[ib], masks=low[ib], multimask=False)
+            l2[ib] = seg(_up(lm, S)[:, 0, 0], flat_gt[ib])
+        corr = _masked_mean(l2, fvalid)
+        total = total + corr
+        stats["loss_correction"] = float(corr.detach())
+    if cfg.adapter.method == "adalora" and cfg.adapter.orth_reg_weight > 0:
+        reg = adalora_orth_reg(model.sam)
+        total = total + cfg.adapter.orth_reg_weight * reg.to(total.device)
+        stats["orth_reg"] = float(reg.detach())
+    stats["loss"] = float(total.detach())
+    return total, stats
+
+
+def _resume_state(model: AdaptedSAM) -> dict[str, torch.Tensor]:
+    """Trainable weights + AdaLoRA's non-trainable adapter state (rank masks) — what a checkpoint must hold."""
+    out = {n: p.detach().cpu().clone() for n, p in model.named_parameters()
+           if p.requires_grad or "ranknum" in n or "lora_" in n}
+    return out
+
+
+def _adalora_state(model: AdaptedSAM) -> dict[str, Any] | None:
+    if model.method != "adalora":
+        return None
+    ra = model.sam.base_model.rankallocator
+    cp = lambda d: {k: v.detach().cpu().clone() for k, v in d.items()}  # noqa: E731
+    pc = model.sam.peft_config[model.sam.active_adapter]
+    return {"ipt": cp(ra.ipt), "exp_avg_ipt": cp(ra.exp_avg_ipt), "exp_avg_unc": cp(ra.exp_avg_unc),
+            "rank_pattern": pc.rank_pattern}
+
+
+def _restore_adalora(model: AdaptedSAM, st: dict[str, Any] | None, device) -> None:
+    if not st:
+        return
+    ra = model.sam.base_model.rankallocator
+    for k in ("ipt", "exp_avg_ipt", "exp_avg_unc"):
+        getattr(ra, k).clear()
+        getattr(ra, k).update({n: v.to(device) for n, v in st[k].items()})
+    model.sam.peft_config[model.sam.active_adapter].rank_pattern = st["rank_pattern"]
+
+
+def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, device: str | torch.device | None = None,
+             threads: int | None = None, evaluate_at_end: bool = True) -> RunResult:
+    """Train (or resume) the run of `config` in <workspace>/runs/<run_name>/ and evaluate it on `val_split`.
+
+    Args:
+        config: the run (saved as config.json; a checkpoint of a different config in the same folder is refused).
+        progress: called after every step with a ProgressEvent; returning False stops the run after writing
+            a checkpoint (call finetune again with the same config to continue exactly where it stopped).
+        device: "cpu", "cuda", ... (default: cuda when available).
+        threads: torch CPU threads (None = leave as is).
+        evaluate_at_end: evaluate on val_split once training completes (metrics.json).
+
+    Returns: RunResult (completed=False when stopped by `progress`).
+    """
+    from backend.training.evaluator import evaluate
+
+    if threads:
+        torch.set_num_threads(threads)
+    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    cfg = config
+    paths = runio.run_paths(cfg)
+    frames = load_frames(cfg.dataset, split=cfg.train_split, fmt=cfg.fmt, max_frames=cfg.max_train_frames)
+    total = cfg.steps if cfg.epochs is None else steps_for_epochs(
+        cfg.epochs, n_frames=len(frames), batch_images=cfg.batch_images, grad_accum=cfg.grad_accum)
+    if cfg.adapter.method == "zero-shot":
+        total = 0
+    model = build_adapted(cfg, total_steps=total).to(dev)
+    S = model.image_size
+    prepared = [prepare_frame(f, S, min_area_px=cfg.prompts.min_area_px, min_std_m=cfg.depth.min_std_m) for f in frames]
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
+    step, last_loss = 0, None
+    ck = runio.load_checkpoint(paths)
+    if ck is not None:
+        if ck.get("config") != cfg.to_dict():
+            raise ConfigError(f"{paths.root} already holds a checkpoint of a different config; choose another "
+                              "run_name or delete that folder to start over")
+        missing = set(_resume_state(model)) - set(ck["model"])
+        if missing:
+            raise ConfigError(f"{paths.checkpoint} lacks {sorted(missing)[:3]}: it was written by another version")
+        model.load_state_dict(ck["model"], strict=False)
+        if opt is not None and ck.get("optimizer"):
+            opt.load_state_dict(ck["optimizer"])
+        _restore_adalora(model, ck.get("adalora"), dev)
+        step, last_loss = int(ck["step"]), ck.get("loss")
+        runio.truncate_log(paths, step)
+    else:
+        paths.root.mkdir(parents=True, exist_ok=True)
+        if paths.log.exists():
+            paths.log.unlink()
+    runio.write_config(paths, cfg)
+    use_bf16 = cfg.bf16 and dev.type == "cuda"
+
+    def checkpoint(at: int) -> None:
+        runio.save_checkpoint(paths, {"model": _resume_state(model), "optimizer": opt.state_dict() if opt else None,
+                                      "step": at, "loss": last_loss, "config": cfg.to_dict(),
+                                      "adalora": _adalora_state(model)})
+
+    model.train()
+    t0, start = time.time(), step
+    stopped = False
+    while step < total:
+        lr = lr_at(step, lr=cfg.lr, warmup=cfg.warmup, total=total, min_lr_ratio=cfg.min_lr_ratio)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        stats_acc: dict[str, float] = {}
+        for micro in range(cfg.grad_accum):
+            rng = np.random.default_rng([cfg.seed, step, micro])
+            idx = batch_indices(step, micro, n_frames=len(prepared), batch_images=cfg.batch_images,
+                                grad_accum=cfg.grad_accum, seed=cfg.seed)
+            batch = {k: v.to(dev) for k, v in make_batch([prepared[i] for i in idx], cfg.prompts, rng).items()}
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_bf16):
+                loss, stats = training_loss(model, batch, cfg, rng)
+            (loss / cfg.grad_accum).backward()
+            for k, v in stats.items():
+                stats_acc[k] = stats_acc.get(k, 0.0) + v / cfg.grad_accum
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        opt.step()
+        if cfg.adapter.method == "adalora":
+            adalora_update(model.sam, step)
+        opt.zero_grad(set_to_none=True)
+        step += 1
+        last_loss = stats_acc["loss"]
+        elapsed = time.time() - t0
+        eta = elapsed / (step - start) * (total - step)
+        if step % cfg.log_every == 0 or step == total:
+            runio.append_log(paths, {"step": step, "lr": lr, "time": time.time(),
+                                     **{k: round(v, 6) for k, v in stats_acc.items()}})
+        want_stop = progress is not None and progress(ProgressEvent(step, total, last_loss, lr, elapsed, eta)) is False
+        if step % cfg.ckpt_every == 0 or step == total or want_stop:
+            checkpoint(step)
+        if want_stop:
+            stopped = True
+            break
+    model.eval()
+    result = RunResult(paths.root, cfg, step, total, completed=not stopped, trainable=model.trainable(),
+                       final_loss=last_loss)
+    if stopped:
+        return result
+    if total == 0:
+        checkpoint(0)
+    runio.save_outputs(paths, model, cfg)
+    metrics: dict[str, Any] = {"method": cfg.adapter.method, "depth": cfg.depth.enabled, "steps": total,
+                               "trainable": result.trainable, "final_loss": last_loss,
+                               "train_seconds_this_session": round(time.time() - t0, 3)}
+    if evaluate_at_end and cfg.val_split is not None:
+        if progress is not None:
+            progress(ProgressEvent(step, total, last_loss or 0.0, 0.0, time.time() - t0, None, "evaluate"))
+        val = load_frames(cfg.dataset, split=cfg.val_split, fmt=cfg.fmt, max_frames=cfg.max_val_frames)
+        ev = evaluate(model, val, name=Path(cfg.dataset).name or cfg.dataset, device=dev)
+        metrics["eval"] = ev.to_dict()
+    runio.write_metrics(paths, metrics)
+    result.metrics = metrics
+    if progress is not None:
+        progress(ProgressEvent(step, total, last_loss or 0.0, 0.0, time.time() - t0, 0.0, "done"))
+    return result
