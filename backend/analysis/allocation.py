@@ -1,0 +1,336 @@
+"""CKA-guided LoRA rank allocation: per-block similarity -> `RankPlan` -> PEFT `rank_pattern` / `alpha_pattern`.
+
+Direction: LOW similarity (a block whose representation shifted most) gets a HIGH rank. Strategies
+(DESIGN.md, "Rank allocation"):
+- regimes: three regimes from thresholds on rho (rho < t0 -> ranks[0], t0 <= rho < t1 -> ranks[1], else ranks[2]);
+  when the thresholds put every block in one regime, the best contiguous 3-segment (least squares) fit of rho;
+  when that fit is degenerate (constant rho, < 3 blocks), the paper's split 1-10 / 11-22 / 23-32 scaled to depth.
+- proportional (Theorem 1): r ∝ (1 − rho), scaled to the parameter budget, rounded to powers of two.
+- uniform, inverted (regimes with ranks reversed), random (regimes' ranks permuted, seeded) for ablations.
+Parameter counts come from module shapes: LoRA on Linear(in, out) with rank r costs r·(in + out).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.analysis.report import LayerSimilarityReport
+from backend.errors import ConfigError
+
+__all__ = ["TARGETS", "STRATEGIES", "PAPER_SPLIT", "LayerShapes", "layer_shapes", "lora_params", "paper_split",
+           "contiguous_fit", "regime_labels", "RankPlan", "plan_ranks"]
+
+TARGETS = ("attn.qkv", "attn.proj")  # the encoder's attention projections (DESIGN.md, Adapters)
+STRATEGIES = ("regimes", "proportional", "uniform", "inverted", "random")
+PAPER_SPLIT = (10, 22, 32)  # ViT-H blocks 1-10 / 11-22 / 23-32
+LayerShapes = dict[int, dict[str, tuple[int, int]]]  # layer -> target -> (in_features, out_features)
+
+
+def layer_shapes(source: Any) -> LayerShapes:
+    """(in, out) of `attn.qkv` and `attn.proj` per block, from a SamModel (or wrapper) or a shapes dict."""
+    if isinstance(source, Mapping):
+        out: LayerShapes = {}
+        for layer, targets in source.items():
+            if set(targets) != set(TARGETS):
+                raise ConfigError(f"shapes of layer {layer} must give exactly {TARGETS}, got {sorted(targets)}")
+            out[int(layer)] = {t: (int(targets[t][0]), int(targets[t][1])) for t in TARGETS}
+        return dict(sorted(out.items()))
+    from backend.analysis.layer_shift import find_vision_encoder
+
+    enc = find_vision_encoder(source)
+    shapes: LayerShapes = {}
+    for i, block in enumerate(enc.layers):
+        shapes[i] = {}
+        for t in TARGETS:
+            mod = block.get_submodule(t)
+            mod = getattr(mod, "base_layer", mod)  # a PEFT-wrapped Linear
+            shapes[i][t] = (int(mod.in_features), int(mod.out_features))
+    return shapes
+
+
+def _shapes_from_name(model: str) -> LayerShapes:
+    from backend.models.registry import model_spec
+
+    spec = model_spec(model.removeprefix("random:"))
+    h = spec.hidden
+    return {i: {"attn.qkv": (h, 3 * h), "attn.proj": (h, h)} for i in range(spec.blocks)}
+
+
+def lora_params(shapes: LayerShapes, ranks: Mapping[int, int]) -> dict[int, int]:
+    """Trainable LoRA parameters per layer: Σ over targets of r·(in + out)."""
+    return {layer: int(ranks[layer]) * sum(i + o for i, o in shapes[layer].values()) for layer in shapes}
+
+
+def paper_split(n_layers: int) -> tuple[int, int]:
+    """Cut points (a, b) of the paper's 10/22/32 split scaled to `n_layers`: regimes [0,a), [a,b), [b,L)."""
+    if n_layers < 3:
+        raise ConfigError(f"three regimes need at least 3 layers, got {n_layers}")
+    a = min(max(1, int(n_layers * PAPER_SPLIT[0] / PAPER_SPLIT[2] + 0.5)), n_layers - 2)
+    b = min(max(a + 1, int(n_layers * PAPER_SPLIT[1] / PAPER_SPLIT[2] + 0.5)), n_layers - 1)
+    return a, b
+
+
+def contiguous_fit(values: Sequence[float], *, tol: float = 1e-12) -> tuple[int, int] | None:
+    """Best least-squares piecewise-constant fit of `values` [L] with 3 contiguous segments: cuts (a, b).
+
+    Returns None when the fit is degenerate (fewer than 3 values, or the values are constant within `tol`).
+    """
+    v = np.asarray(values, dtype=np.float64)
+    n = len(v)
+    if n < 3 or float(np.var(v)) <= tol:
+        return None
+    c1, c2 = np.concatenate([[0.0], np.cumsum(v)]), np.concatenate([[0.0], np.cumsum(v * v)])
+
+    def sse(i: int, j: int) -> float:
+        s, m = c1[j] - c1[i], j - i
+        return c2[j] - c2[i] - s * s / m
+
+    best = min(((sse(0, a) + sse(a, b) + sse(b, n), a, b) for a in range(1, n - 1) for b in range(a + 1, n)))
+    return best[1], best[2]
+
+
+def regime_labels(values: Sequence[float], *, thresholds: tuple[float, float] = (0.5, 0.7)) -> tuple[list[int], str]:
+    """Regime per layer (0 = most shifted, 2 = least shifted) and how it was found."""
+    v = np.asarray(values, dtype=np.float64)
+    lo, hi = thresholds
+    labels = [0 if x < lo else (1 if x < hi else 2) for x in v]
+    if len(set(labels)) > 1:
+        runs = 1 + sum(a != b for a, b in zip(labels, labels[1:]))
+        return labels, f"thresholds {lo}/{hi}" + ("" if runs <= 3 else f" (not contiguous: {runs} runs)")
+    cuts = contiguous_fit(v)
+    if cuts is None:
+        a, b = paper_split(len(v))
+        return [0 if i < a else (1 if i < b else 2) for i in range(len(v))], \
+            f"paper split 10/22/32 scaled to {len(v)} blocks (thresholds and 3-segment fit degenerate)"
+    a, b = cuts
+    segments = [(0, a), (a, b), (b, len(v))]
+    order = np.argsort([v[s:e].mean() for s, e in segments], kind="stable")  # lowest mean -> regime 0
+    rank_of_segment = {int(seg): r for r, seg in enumerate(order)}
+    labels = [rank_of_segment[0 if i < a else (1 if i < b else 2)] for i in range(len(v))]
+    return labels, f"3-segment fit (blocks [0,{a}) [{a},{b}) [{b},{len(v)})), thresholds {lo}/{hi} split nothing"
+
+
+@dataclass(frozen=True)
+class RankPlan:
+    """LoRA ranks per encoder block with their exact trainable-parameter count.
+
+    Args:
+        ranks: layer (0-based block) -> rank, same for `attn.qkv` and `attn.proj`.
+        strategy: one of STRATEGIES; method: how the ranks were derived, in words.
+        trainable_params: Σ per_layer_params; per_layer_params: layer -> r·Σ(in + out) over the targets.
+        budget: the parameter budget the plan was made against (default: uniform r = 8 on the same targets).
+        shapes: layer -> target -> (in, out) used for the counts.
+        similarity: layer -> rho the plan came from (None for uniform without a report); definition: its measure.
+        alpha_ratio: lora_alpha = alpha_ratio · r for every layer (keeps the LoRA scaling fixed).
+        seed: the seed of the random strategy.
+    """
+
+    ranks: dict[int, int]
+    strategy: str
+    trainable_params: int
+    per_layer_params: dict[int, int]
+    budget: int
+    shapes: LayerShapes
+    method: str = ""
+    similarity: dict[int, float] | None = None
+    definition: str | None = None
+    alpha_ratio: float = 2.0
+    seed: int | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ConfigError(f"RankPlan.strategy must be one of {STRATEGIES}, got {self.strategy!r}")
+        if set(self.ranks) != set(self.shapes):
+            raise ConfigError("RankPlan.ranks and RankPlan.shapes must cover the same layers")
+        if any(int(r) < 1 for r in self.ranks.values()):
+            raise ConfigError(f"RankPlan.ranks must all be >= 1, got {self.ranks}")
+        if lora_params(self.shapes, self.ranks) != self.per_layer_params or \
+                sum(self.per_layer_params.values()) != self.trainable_params:
+            raise ConfigError("RankPlan.per_layer_params / trainable_params do not match ranks and shapes")
+
+    @property
+    def alphas(self) -> dict[int, float]:
+        """layer -> lora_alpha."""
+        return {k: self.alpha_ratio * r for k, r in self.ranks.items()}
+
+    @staticmethod
+    def module_pattern(layer: int) -> str:
+        """The PEFT pattern key of one block's targets (matched as `(.*\\.)?(key)$` against module names)."""
+        return rf"vision_encoder\.layers\.{int(layer)}\.attn\.(qkv|proj)"
+
+    def to_peft(self) -> dict[str, Any]:
+        """Keyword arguments for `peft.LoraConfig`: target_modules (a full-match regex), r, lora_alpha,
+        rank_pattern and alpha_pattern (one entry per block, alpha = alpha_ratio · r)."""
+        default = Counter(self.ranks.values()).most_common(1)[0][0]
+        return {
+            "target_modules": r"(.*\.)?vision_encoder\.layers\.\d+\.attn\.(qkv|proj)",
+            "r": int(default),
+            "lora_alpha": self.alpha_ratio * default,
+            "rank_pattern": {self.module_pattern(k): int(r) for k, r in self.ranks.items()},
+            "alpha_pattern": {self.module_pattern(k): a for k, a in self.alphas.items()},
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"ranks": {str(k): v for k, v in self.ranks.items()}, "strategy": self.strategy,
+                "trainable_params": self.trainable_params,
+                "per_layer_params": {str(k): v for k, v in self.per_layer_params.items()}, "budget": self.budget,
+                "shapes": {str(k): {t: list(s) for t, s in v.items()} for k, v in self.shapes.items()},
+                "method": self.method,
+                "similarity": None if self.similarity is None else {str(k): v for k, v in self.similarity.items()},
+                "definition": self.definition, "alpha_ratio": self.alpha_ratio, "seed": self.seed, "meta": self.meta}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "RankPlan":
+        try:
+            return cls(ranks={int(k): int(v) for k, v in d["ranks"].items()}, strategy=d["strategy"],
+                       trainable_params=int(d["trainable_params"]),
+                       per_layer_params={int(k): int(v) for k, v in d["per_layer_params"].items()},
+                       budget=int(d["budget"]), shapes=layer_shapes(d["shapes"]), method=d.get("method", ""),
+                       similarity=None if d.get("similarity") is None else
+                       {int(k): float(v) for k, v in d["similarity"].items()},
+                       definition=d.get("definition"), alpha_ratio=float(d.get("alpha_ratio", 2.0)),
+                       seed=d.get("seed"), meta=dict(d.get("meta", {})))
+        except (KeyError, TypeError, AttributeError) as e:
+            raise ConfigError(f"not a RankPlan dict ({e!r}); save plans with RankPlan.save") from e
+
+    def save(self, path: str | Path) -> Path:
+        """Write as JSON atomically; returns the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(self.to_dict(), f, indent=1)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "RankPlan":
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"rank plan {path} does not exist: make one with plan_ranks(...).save(path)")
+        try:
+            return cls.from_dict(json.loads(path.read_text()))
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"rank plan {path} is not valid JSON ({e})") from e
+
+
+def _similarity(report: Any) -> tuple[dict[int, float] | None, str | None, str | None]:
+    if report is None:
+        return None, None, None
+    if isinstance(report, LayerSimilarityReport):
+        return report.similarity(), report.definition, report.model
+    if isinstance(report, Mapping):
+        return {int(k): float(v) for k, v in report.items()}, None, None
+    return {i: float(v) for i, v in enumerate(report)}, None, None
+
+
+def _proportional(sim: dict[int, float], cost: dict[int, int], budget: int, max_rank: dict[int, int]):
+    w = {k: max(0.0, 1.0 - v) for k, v in sim.items()}
+    total_w = sum(cost[k] * w[k] for k in sim)
+    if total_w <= 0:
+        return None
+    target = {k: budget * w[k] / total_w for k in sim}  # continuous optimum, Σ cost·r = budget
+    ranks = {k: int(min(max_rank[k], 2 ** round(math.log2(t)) if t >= 1 else 1)) for k, t in target.items()}
+    ratio = lambda k: ranks[k] / target[k] if target[k] > 0 else math.inf  # noqa: E731
+    spent = lambda: sum(cost[k] * ranks[k] for k in ranks)  # noqa: E731
+    while spent() > budget and any(r > 1 for r in ranks.values()):
+        k = max((k for k in ranks if ranks[k] > 1), key=ratio)
+        ranks[k] //= 2
+    while True:
+        room = [k for k in ranks if ranks[k] * 2 <= max_rank[k] and spent() + cost[k] * ranks[k] <= budget]
+        if not room:
+            return ranks
+        k = min(room, key=ratio)
+        ranks[k] *= 2
+
+
+def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[float] | None, strategy: str, *,
+               budget: int | None = None, ranks: tuple[int, int, int] = (16, 8, 4),
+               thresholds: tuple[float, float] = (0.5, 0.7), shapes: Any = None, seed: int = 0,
+               uniform_rank: int = 8, alpha_ratio: float = 2.0) -> RankPlan:
+    """Turn per-block similarity into LoRA ranks.
+
+    Args:
+        report: a `LayerSimilarityReport`, or layer -> rho, or rho per layer [L] (None only for "uniform").
+        strategy: "regimes" | "proportional" | "uniform" | "inverted" | "random".
+        budget: trainable-parameter budget (default: uniform `uniform_rank` on the same targets); proportional and
+            uniform are scaled to it, the regime-based plans report it beside their own count.
+        ranks: ranks of the (most shifted, middle, least shifted) regimes.
+        thresholds: rho thresholds (t0, t1) between the regimes, t0 < t1.
+        shapes: a SamModel (or wrapper) or layer -> {"attn.qkv": (in, out), "attn.proj": (in, out)}; default: from
+            the report's registry model name.
+        seed: the permutation seed of "random"; uniform_rank: the rank of the default budget.
+        alpha_ratio: lora_alpha / r for every layer.
+    """
+    if strategy not in STRATEGIES:
+        raise ConfigError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    if len(ranks) != 3 or any(int(r) < 1 for r in ranks):
+        raise ConfigError(f"ranks must be three positive ranks (most shifted, middle, least shifted), got {ranks}")
+    if len(thresholds) != 2 or not thresholds[0] < thresholds[1]:
+        raise ConfigError(f"thresholds must be (t0, t1) with t0 < t1, got {thresholds}")
+    sim, definition_, model_name = _similarity(report)
+    if shapes is None:
+        if model_name is None:
+            raise ConfigError("pass shapes= (a SamModel or layer -> (in, out) shapes) when the report has no model")
+        layer_shape = _shapes_from_name(model_name)
+    else:
+        layer_shape = layer_shapes(shapes)
+    if sim is not None:
+        if set(sim) != set(layer_shape):
+            raise ConfigError(f"the similarity covers layers {sorted(sim)} but the model has {sorted(layer_shape)}")
+        if any(not math.isfinite(v) for v in sim.values()):
+            raise ConfigError("the similarity has nan/inf layers; re-run the analysis with more images or tokens")
+    elif strategy != "uniform":
+        raise ConfigError(f"strategy {strategy!r} needs a similarity report")
+    cost = {k: sum(i + o for i, o in v.values()) for k, v in layer_shape.items()}
+    default_budget = uniform_rank * sum(cost.values())
+    budget = default_budget if budget is None else int(budget)
+    if budget < sum(cost.values()):
+        raise ConfigError(f"budget {budget} is below rank 1 on every layer ({sum(cost.values())} parameters)")
+    layers = sorted(layer_shape)
+    method, meta = "", {}
+    if strategy == "uniform":
+        r = budget // sum(cost.values())
+        chosen = {k: r for k in layers}
+        method = f"uniform r={r}"
+    elif strategy == "proportional":
+        max_rank = {k: min(min(s) for s in layer_shape[k].values()) for k in layers}
+        got = _proportional(sim, cost, budget, max_rank)
+        if got is None:
+            r = budget // sum(cost.values())
+            chosen, method = {k: r for k in layers}, f"r ∝ (1 − rho) is 0 everywhere: uniform r={r}"
+        else:
+            chosen, method = got, "r ∝ (1 − rho), scaled to the budget, powers of two"
+    else:
+        values = [sim[k] for k in layers]
+        labels, method = regime_labels(values, thresholds=thresholds)
+        use = tuple(ranks) if strategy != "inverted" else tuple(ranks)[::-1]
+        chosen = {k: int(use[lab]) for k, lab in zip(layers, labels)}
+        meta["regimes"] = labels
+        if strategy == "inverted":
+            method = f"inverted ({'-'.join(map(str, use))}) of " + method
+        if strategy == "random":
+            perm = np.random.default_rng(seed).permutation(len(layers))
+            pool = [chosen[k] for k in layers]
+            chosen = {k: int(pool[j]) for k, j in zip(layers, perm)}
+            method = f"random permutation (seed {seed}) of the regimes ranks; " + method
+    per_layer = lora_params(layer_shape, chosen)
+    return RankPlan(ranks=chosen, strategy=strategy, trainable_params=sum(per_layer.values()),
+                    per_layer_params=per_layer, budget=budget, shapes=layer_shape, method=method, similarity=sim,
+                    definition=definition_, alpha_ratio=alpha_ratio, seed=seed if strategy == "random" else None,
+                    meta=meta)
