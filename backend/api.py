@@ -188,23 +188,23 @@ class Engine:
             if self._worker is None:
                 self._worker = self.queue.start_worker(concurrency=concurrency)
 
-    def submit_job(self, kind: str, config: dict[str, Any], *, priority: int = 0) -> str:
+    def submit_job(self, kind: str, config: dict[str, Any], *, priority: int = 0) -> int:
         """Validate and enqueue a job; returns its id (`JobError`/`ConfigError` when the config is bad)."""
         return self.queue.submit(kind, config, priority=priority)
 
-    def job(self, job_id: str):
+    def job(self, job_id: int):
         return self.queue.status(job_id)
 
     def jobs(self, *, limit: int = 100):
         return self.queue.list(limit=limit)
 
-    def cancel_job(self, job_id: str):
+    def cancel_job(self, job_id: int):
         return self.queue.cancel(job_id)
 
-    def job_metrics(self, job_id: str, *, name: str | None = None, after: int = 0):
+    def job_metrics(self, job_id: int, *, name: str | None = None, after: int = 0):
         return self.queue.metrics(job_id, name=name, after=after)
 
-    def job_log(self, job_id: str, *, lines: int = 200) -> list[str]:
+    def job_log(self, job_id: int, *, lines: int = 200) -> list[str]:
         return self.queue.log_tail(job_id, lines=lines)
 
     # -- lifecycle ----------------------------------------------------------------------------------------
