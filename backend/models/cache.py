@@ -1,0 +1,151 @@
+"""Image-embedding cache: a thread-safe in-memory LRU with an optional on-disk layer (safetensors, atomic writes).
+
+Keys are `EmbeddingKey(model_id, adapter_id, content_hash)`: the base weights, the encoder state (adapter and
+embedding transform, e.g. a depth-fusion head) and the frame content (`RGBDFrame.content_hash()`). A key names
+one embedding exactly, so entries never go stale; changing an adapter's weights changes its id.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+__all__ = ["EmbeddingKey", "CacheStats", "EmbeddingCache"]
+
+
+class EmbeddingKey(NamedTuple):
+    """Identity of one image embedding.
+
+    Args:
+        model_id: id of the base weights (`LoadedModel.model_id`).
+        adapter_id: encoder state: `base`, `<adapter>#v<n>`, plus `|<transform id>` when a transform was applied.
+        content_hash: hash of the image (and depth) content.
+    """
+
+    model_id: str
+    adapter_id: str
+    content_hash: str
+
+    def filename(self) -> str:
+        """A file name safe on every filesystem, unique per key."""
+        return hashlib.blake2b("\x1f".join(self).encode(), digest_size=16).hexdigest() + ".safetensors"
+
+
+@dataclass
+class CacheStats:
+    """Counters since the cache was made: memory hits, disk hits, misses, evictions, unreadable disk files."""
+
+    hits: int = 0
+    disk_hits: int = 0
+    misses: int = 0
+    evictions: int = 0
+    disk_errors: int = 0
+
+
+class EmbeddingCache:
+    """LRU of image embeddings (CPU tensors), optionally backed by a folder of safetensors files.
+
+    Args:
+        max_items: embeddings kept in memory (sam-tiny: 128 KB each, ViT-B/L/H: 4 MB each).
+        disk_dir: folder for the on-disk layer (e.g. `<workspace>/cache/embeddings`), or None for memory only.
+    """
+
+    def __init__(self, max_items: int = 32, *, disk_dir: str | Path | None = None) -> None:
+        if max_items < 1:
+            raise ValueError(f"EmbeddingCache.max_items must be >= 1, got {max_items}")
+        self.max_items = max_items
+        self.disk_dir = None if disk_dir is None else Path(disk_dir)
+        self._items: OrderedDict[EmbeddingKey, torch.Tensor] = OrderedDict()
+        self._lock = threading.Lock()
+        self.stats = CacheStats()
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._items)
+
+    def __contains__(self, key: EmbeddingKey) -> bool:
+        with self._lock:
+            if key in self._items:
+                return True
+        return self.disk_dir is not None and (self.disk_dir / key.filename()).exists()
+
+    def get(self, key: EmbeddingKey) -> torch.Tensor | None:
+        """The cached embedding float[1, C, h, w] (CPU) or None; a disk hit is promoted to memory."""
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                self.stats.hits += 1
+                return self._items[key]
+        t = self._read_disk(key)
+        with self._lock:
+            if t is None:
+                self.stats.misses += 1
+                return None
+            self.stats.disk_hits += 1
+            self._insert(key, t)
+        return t
+
+    def put(self, key: EmbeddingKey, embedding: torch.Tensor) -> torch.Tensor:
+        """Store an embedding (detached, moved to the CPU) in memory and, when configured, on disk; returns the
+        stored tensor."""
+        t = embedding.detach().to("cpu").contiguous()
+        with self._lock:
+            self._insert(key, t)
+        if self.disk_dir is not None:
+            self._write_disk(key, t)
+        return t
+
+    def clear(self, *, disk: bool = False) -> None:
+        """Forget every in-memory entry; `disk=True` also deletes the on-disk files."""
+        with self._lock:
+            self._items.clear()
+        if disk and self.disk_dir is not None and self.disk_dir.exists():
+            for p in self.disk_dir.glob("*.safetensors"):
+                p.unlink(missing_ok=True)
+
+    def _insert(self, key: EmbeddingKey, t: torch.Tensor) -> None:
+        self._items[key] = t
+        self._items.move_to_end(key)
+        while len(self._items) > self.max_items:
+            self._items.popitem(last=False)
+            self.stats.evictions += 1
+
+    def _read_disk(self, key: EmbeddingKey) -> torch.Tensor | None:
+        if self.disk_dir is None:
+            return None
+        p = self.disk_dir / key.filename()
+        if not p.exists():
+            return None
+        try:
+            data = load_file(str(p))
+            return data["embedding"]
+        except (SafetensorError, OSError, KeyError, ValueError):
+            # a damaged cache file is a miss (counted): the embedding is recomputed and the file rewritten
+            with self._lock:
+                self.stats.disk_errors += 1
+            p.unlink(missing_ok=True)
+            return None
+
+    def _write_disk(self, key: EmbeddingKey, t: torch.Tensor) -> None:
+        assert self.disk_dir is not None
+        self.disk_dir.mkdir(parents=True, exist_ok=True)
+        dest = self.disk_dir / key.filename()
+        fd, tmp = tempfile.mkstemp(dir=self.disk_dir, prefix=".emb.", suffix=".tmp")
+        os.close(fd)
+        try:
+            save_file({"embedding": t}, tmp, metadata={"model_id": key.model_id, "adapter_id": key.adapter_id,
+                                                       "content_hash": key.content_hash})
+            os.replace(tmp, dest)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)

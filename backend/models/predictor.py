@@ -1,0 +1,280 @@
+"""SAM's two-step predictor: `set_image` computes (or fetches) the image embedding, `predict` decodes prompts.
+
+    predictor = SamPredictor(load_model("sam-tiny"), cache=EmbeddingCache())
+    predictor.set_image(frame)                        # expensive once per (model, adapter, frame)
+    pred = predictor.predict(Prompt.point(320, 240))  # cheap, per click
+    pred = predictor.predict(prompt.with_mask(pred.low_res_logits[pred.best]))  # iterative refinement
+
+Coordinates are original-image pixels (x, y); the resize-longest-side + pad happens inside (preprocess.py) and
+masks come back at the frame's full resolution. Decoding goes through SamModel's own prompt path
+(`model(image_embeddings=..., input_points=..., ...)`) in model-input pixel coordinates.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from backend.data.frame import RGBDFrame
+from backend.errors import ModelError, PromptError
+from backend.models.cache import EmbeddingCache, EmbeddingKey
+from backend.models.handle import EmbeddingTransform, LoadedModel
+from backend.models.preprocess import InputGeometry, geometry, prepare_image, to_input_boxes, to_input_coords, \
+    upscale_logits
+from backend.models.prompt import Prompt
+
+__all__ = ["ACTIVE", "MaskPrediction", "SamPredictor", "image_hash"]
+
+
+class _Active:
+    def __repr__(self) -> str:
+        return "ACTIVE"
+
+
+ACTIVE: Any = _Active()
+"""Adapter choice meaning "whatever `LoadedModel.active_adapter` is when the image is set"."""
+
+
+@dataclass(frozen=True, eq=False)
+class MaskPrediction:
+    """The masks SAM proposes for one prompt.
+
+    Args:
+        masks: bool[K, H, W] at the image's full resolution (K = 3 with multimask, else 1).
+        scores: float32[K], the IoU head's predicted IoU of each mask.
+        low_res_logits: float32[K, h, w] mask logits in the model's low-res padded frame (h = w = 4x the
+            embedding grid); feed one back as `Prompt.mask_input` to refine.
+        timings: embed_ms (set_image time, ms), decode_ms (this prompt, ms), cache_hit (embedding came from cache).
+    """
+
+    masks: np.ndarray
+    scores: np.ndarray
+    low_res_logits: np.ndarray
+    timings: dict[str, Any]
+
+    @property
+    def best(self) -> int:
+        """Index of the mask with the highest predicted IoU."""
+        return int(np.argmax(self.scores))
+
+    @property
+    def best_mask(self) -> np.ndarray:
+        """bool[H, W], the highest-scoring mask."""
+        return self.masks[self.best]
+
+
+@dataclass(frozen=True)
+class _ImageState:
+    key: EmbeddingKey
+    adapter: str | None
+    embedding: torch.Tensor
+    geo: InputGeometry
+    embed_ms: float
+    cache_hit: bool
+
+
+def image_hash(rgb: np.ndarray) -> str:
+    """Content hash of a plain uint8[H, W, 3] image (frames use `RGBDFrame.content_hash()`)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(np.ascontiguousarray(rgb).tobytes())
+    h.update(repr(rgb.shape).encode())
+    return "rgb:" + h.hexdigest()
+
+
+class SamPredictor:
+    """Embed an image once, then decode many prompts against it.
+
+    Args:
+        model: the loaded model (shared across predictors; its lock serialises forward passes).
+        adapter: PEFT adapter to use, None for zero-shot, or `ACTIVE` (the model's active adapter at set_image).
+        embedding_transform: applied to the embedding before decoding: the name of a depth-fusion head attached to
+            the model, or a callable `(embeddings [1,C,h,w], frame | None) -> [1,C,h,w]` (its `cache_id`
+            attribute, or else its identity, is part of the cache key).
+        cache: embedding cache (shared across predictors is fine); a private 8-entry one when None.
+    """
+
+    def __init__(self, model: LoadedModel, *, adapter: str | None = ACTIVE,
+                 embedding_transform: str | EmbeddingTransform | None = None,
+                 cache: EmbeddingCache | None = None) -> None:
+        if not isinstance(model, LoadedModel):
+            raise ModelError(f"SamPredictor needs a LoadedModel (from load_model), got {type(model).__name__}")
+        self.model = model
+        self.adapter = adapter
+        if adapter is not ACTIVE:
+            model.adapter_id(adapter)  # raises for an unknown adapter
+        self.transform = model.embedding_transform(embedding_transform) if isinstance(embedding_transform, str) \
+            else embedding_transform
+        self.cache = cache if cache is not None else EmbeddingCache(8)
+        self._state: _ImageState | None = None
+        self._inflight: dict[EmbeddingKey, Future] = {}
+        self._inflight_lock = threading.Lock()
+        self._executor: ThreadPoolExecutor | None = None
+
+    # ---- embedding ----------------------------------------------------------------------------------------------
+    @property
+    def is_image_set(self) -> bool:
+        return self._state is not None
+
+    @property
+    def image_embedding(self) -> torch.Tensor:
+        """float[1, C, h, w] embedding of the current image (after the embedding transform)."""
+        return self._require().embedding
+
+    def _transform_id(self) -> str:
+        if self.transform is None:
+            return ""
+        return str(getattr(self.transform, "cache_id", None) or f"{type(self.transform).__qualname__}@{id(self.transform):x}")
+
+    def _resolve(self, image: RGBDFrame | np.ndarray) -> tuple[np.ndarray, RGBDFrame | None, str]:
+        if isinstance(image, RGBDFrame):
+            return image.rgb, image, image.content_hash()
+        rgb = np.asarray(image)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ModelError(f"set_image needs an RGBDFrame or a uint8[H, W, 3] RGB image, got {rgb.dtype}{list(rgb.shape)}")
+        if self.transform is not None:
+            raise ModelError("this predictor's embedding transform needs a frame (e.g. depth for depth fusion): "
+                             "pass an RGBDFrame to set_image, not a bare RGB array")
+        return rgb, None, image_hash(rgb)
+
+    def _keys(self, chash: str) -> tuple[str | None, EmbeddingKey, EmbeddingKey]:
+        adapter = self.model.active_adapter if self.adapter is ACTIVE else self.adapter
+        aid = self.model.adapter_id(adapter)
+        raw = EmbeddingKey(self.model.model_id, aid, chash)
+        tid = self._transform_id()
+        return adapter, raw, (raw._replace(adapter_id=f"{aid}|{tid}") if tid else raw)
+
+    def _compute(self, adapter: str | None, raw_key: EmbeddingKey, key: EmbeddingKey, rgb: np.ndarray,
+                 frame: RGBDFrame | None) -> torch.Tensor:
+        m = self.model
+        with m.using(adapter) as sam, torch.no_grad():
+            emb = self.cache.get(raw_key) if key != raw_key else None
+            if emb is None:
+                pixels, _ = prepare_image(rgb, m.image_size)
+                emb = sam.get_image_embeddings(pixels[None].to(m.device, m.dtype))
+                if key != raw_key:
+                    self.cache.put(raw_key, emb)
+            if self.transform is not None:
+                emb = self.transform(emb.to(m.device, m.dtype), frame)
+        return self.cache.put(key, emb)
+
+    def _embedding(self, adapter: str | None, raw_key: EmbeddingKey, key: EmbeddingKey, rgb: np.ndarray,
+                   frame: RGBDFrame | None) -> tuple[torch.Tensor, bool]:
+        emb = self.cache.get(key)
+        if emb is not None:
+            return emb, True
+        with self._inflight_lock:
+            fut = self._inflight.get(key)
+        if fut is not None:  # being prefetched: wait for it rather than computing it twice
+            return fut.result(), True
+        return self._compute(adapter, raw_key, key, rgb, frame), False
+
+    def set_image(self, image: RGBDFrame | np.ndarray) -> dict[str, Any]:
+        """Compute or fetch the image embedding of `image` (an RGBDFrame, or a uint8[H, W, 3] RGB array).
+
+        Returns:
+            {"embed_ms": wall time in ms, "cache_hit": whether it came from the cache or a finished prefetch}.
+        """
+        rgb, frame, chash = self._resolve(image)
+        adapter, raw_key, key = self._keys(chash)
+        t0 = time.perf_counter()
+        emb, hit = self._embedding(adapter, raw_key, key, rgb, frame)
+        ms = (time.perf_counter() - t0) * 1e3
+        geo = geometry((int(rgb.shape[0]), int(rgb.shape[1])), self.model.image_size)
+        self._state = _ImageState(key, adapter, emb, geo, ms, hit)
+        return {"embed_ms": ms, "cache_hit": hit}
+
+    def prefetch(self, image: RGBDFrame | np.ndarray) -> Future:
+        """Start computing the embedding of `image` (e.g. the next frame) on a background thread.
+
+        Returns a Future resolving to the embedding; a later `set_image(image)` waits for it instead of recomputing.
+        """
+        rgb, frame, chash = self._resolve(image)
+        adapter, raw_key, key = self._keys(chash)
+        with self._inflight_lock:
+            if key in self._inflight:
+                return self._inflight[key]
+            if key in self.cache:
+                fut: Future = Future()
+                fut.set_result(self.cache.get(key))
+                return fut
+            if self._executor is None:
+                self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sam-prefetch")
+            fut = self._executor.submit(self._compute, adapter, raw_key, key, rgb, frame)
+            self._inflight[key] = fut
+
+        def _done(_: Future, key: EmbeddingKey = key) -> None:
+            with self._inflight_lock:
+                self._inflight.pop(key, None)
+
+        fut.add_done_callback(_done)
+        return fut
+
+    def reset_image(self) -> None:
+        """Forget the current image (the cache keeps its embedding)."""
+        self._state = None
+
+    def close(self) -> None:
+        """Stop the prefetch thread (waits for a running prefetch)."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+    def __enter__(self) -> "SamPredictor":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- decoding -----------------------------------------------------------------------------------------------
+    def _require(self) -> _ImageState:
+        if self._state is None:
+            raise ModelError("no image is set: call predictor.set_image(frame) before predict(prompt)")
+        return self._state
+
+    def predict(self, prompt: Prompt, *, multimask: bool = True) -> MaskPrediction:
+        """Decode `prompt` against the current image's embedding.
+
+        Args:
+            prompt: points (x, y) / labels / box XYXY in original-image pixels, optional low-res mask logits.
+            multimask: return SAM's 3 candidate masks (best for a single ambiguous click) instead of 1.
+
+        Raises:
+            ModelError: no image set (call set_image first). PromptError: empty prompt, outside the image, bad shapes.
+        """
+        state = self._require()
+        if not isinstance(prompt, Prompt):
+            raise PromptError(f"predict needs a Prompt, got {type(prompt).__name__} (build one with Prompt(...))")
+        prompt.validate(state.geo.orig_hw)
+        m = self.model
+        t0 = time.perf_counter()
+        dev, dt = m.device, m.dtype
+        kwargs: dict[str, torch.Tensor] = {}
+        if prompt.n_points:
+            pts = to_input_coords(prompt.points, state.geo)
+            kwargs["input_points"] = torch.as_tensor(pts, dtype=dt, device=dev)[None, None]
+            kwargs["input_labels"] = torch.as_tensor(prompt.labels, dtype=torch.long, device=dev)[None, None]
+        if prompt.box is not None:
+            kwargs["input_boxes"] = torch.as_tensor(to_input_boxes(prompt.box, state.geo), dtype=dt, device=dev)[None, None]
+        if prompt.mask_input is not None:
+            s = m.low_res_size
+            if prompt.mask_input.shape != (s, s):
+                raise PromptError(f"Prompt.mask_input has shape {prompt.mask_input.shape}, but {m.info.label} takes "
+                                  f"low-res logits of shape ({s}, {s}): pass a previous MaskPrediction.low_res_logits[k]")
+            kwargs["input_masks"] = torch.as_tensor(prompt.mask_input, dtype=dt, device=dev)[None, None]
+        with m.using(state.adapter) as sam, torch.no_grad():
+            out = sam(image_embeddings=state.embedding.to(dev, dt), multimask_output=multimask, **kwargs)
+        low = out.pred_masks[0, 0].float().cpu()
+        scores = out.iou_scores[0, 0].float().cpu()
+        masks = upscale_logits(low, state.geo) > 0.0
+        ms = (time.perf_counter() - t0) * 1e3
+        return MaskPrediction(
+            masks=masks.numpy(), scores=scores.numpy().astype(np.float32), low_res_logits=low.numpy(),
+            timings={"embed_ms": state.embed_ms, "decode_ms": ms, "cache_hit": state.cache_hit},
+        )
