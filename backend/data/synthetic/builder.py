@@ -153,6 +153,8 @@ def build_scene(cfg: DomainConfig, rng: np.random.Generator, *, library=None) ->
         else:
             family = cfg.families[int(rng.integers(len(cfg.families)))]
             mesh = make_object(family, rng)
+            if cfg.object_scale != (1.0, 1.0):
+                mesh.apply_scale(float(rng.uniform(*cfg.object_scale)))
             capable = family in TRANSPARENT_CAPABLE
             glass = capable and (rng.random() < cfg.transparent_fraction or i < cfg.min_transparent)
             mat = object_material(family, rng, transparent=glass, textureless=cfg.textureless,
@@ -166,7 +168,8 @@ def build_scene(cfg: DomainConfig, rng: np.random.Generator, *, library=None) ->
     if kind == "bin":
         inner = supports[-1].mesh.bounds
         half = (min(half[0], (inner[1, 0] - inner[0, 0]) / 2 - 0.015), min(half[1], (inner[1, 1] - inner[0, 1]) / 2 - 0.015))
-    center = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.04, 0.04), support_z])
+    jitter = 0.0 if kind == "bin" else 0.05
+    center = np.array([rng.uniform(-jitter, jitter), rng.uniform(-jitter, jitter) * 0.8, support_z])
     placed = place_objects(candidates, supports, rng, center=center, half_extent=half, support_z=support_z,
                            max_stack=0.3 if kind == "bin" else 0.25)
     objects = []

@@ -46,6 +46,7 @@ class DomainConfig:
     support: str = "table"  # table | floor_or_table | bin | plain_table
     n_objects: tuple[int, int] = (4, 10)  # objects per scene (inclusive range, before placement failures)
     families: tuple[str, ...] = HOUSEHOLD  # object families drawn uniformly
+    object_scale: tuple[float, float] = (1.0, 1.0)  # uniform size multiplier per object (smaller items in piles)
     transparent_fraction: float = 0.0  # chance that an object of a transparent-capable family is glass
     min_transparent: int = 0  # at least this many transparent objects per scene (when possible)
     textureless: bool = False  # uniform grey / white materials, no texture
@@ -84,6 +85,7 @@ class DomainConfig:
             raise ValueError(f"DomainConfig.min_transparent must be >= 0, got {self.min_transparent!r}")
         if not 0.02 <= self.spread <= 2.0:
             raise ValueError(f"DomainConfig.spread must be in [0.02, 2] metres, got {self.spread!r}")
+        object.__setattr__(self, "object_scale", _range("object_scale", self.object_scale, 0.1, 5.0))
         object.__setattr__(self, "distance", _range("distance", self.distance, 0.1, 5.0))
         object.__setattr__(self, "elevation_deg", _range("elevation_deg", self.elevation_deg, 5.0, 90.0))
         if not 0.0 <= self.roll_deg <= 180.0:
@@ -104,6 +106,7 @@ class DomainConfig:
         d["sensor"] = self.sensor.to_dict()
         d["families"], d["n_objects"] = list(self.families), list(self.n_objects)
         d["distance"], d["elevation_deg"] = list(self.distance), list(self.elevation_deg)
+        d["object_scale"] = list(self.object_scale)
         return d
 
     @classmethod
@@ -111,7 +114,7 @@ class DomainConfig:
         d = dict(d)
         if "sensor" in d and isinstance(d["sensor"], dict):
             d["sensor"] = SensorConfig.from_dict(d["sensor"])
-        for key in ("families", "n_objects", "distance", "elevation_deg"):
+        for key in ("families", "n_objects", "distance", "elevation_deg", "object_scale"):
             if key in d:
                 d[key] = tuple(d[key])
         return cls(**d)
@@ -135,17 +138,18 @@ DOMAINS: dict[str, DomainConfig] = {
                      families=("glass", "bottle", "bowl", "glass", "bottle", "sphere", "convex", "box", "can", "mug"),
                      transparent_fraction=0.85, min_transparent=2, lie_down_prob=0.1, spread=0.16,
                      distance=(0.45, 0.7), elevation_deg=(35.0, 65.0)),
-        DomainConfig("clutter", camera="realsense_d435", support="table", n_objects=(12, 20), lie_down_prob=0.45,
-                     tumble_prob=0.25, spread=0.14, distance=(0.5, 0.65), elevation_deg=(55.0, 85.0)),
+        DomainConfig("clutter", camera="realsense_d435", support="table", n_objects=(14, 24), lie_down_prob=0.45,
+                     tumble_prob=0.25, spread=0.15, distance=(0.6, 0.8), elevation_deg=(55.0, 85.0),
+                     object_scale=(0.6, 0.9)),
         DomainConfig("bin", camera="phoxi", support="bin", n_objects=(8, 16), families=HOUSEHOLD + INDUSTRIAL,
-                     lie_down_prob=0.5, tumble_prob=0.4, spread=0.2, distance=(0.75, 0.9),
-                     elevation_deg=(86.0, 90.0), roll_deg=180.0),
+                     lie_down_prob=0.5, tumble_prob=0.4, spread=0.2, distance=(0.85, 1.0),
+                     elevation_deg=(86.0, 90.0), roll_deg=180.0, object_scale=(0.7, 1.0)),
         DomainConfig("sequence", camera="kinect_azure", support="table", n_objects=(5, 9), lie_down_prob=0.2,
-                     spread=0.2, distance=(0.55, 0.8), elevation_deg=(30.0, 60.0), frames_per_scene=16,
+                     spread=0.18, distance=(0.45, 0.65), elevation_deg=(30.0, 60.0), frames_per_scene=16,
                      trajectory="orbit"),
-        DomainConfig("textureless", layout="bop", camera="primesense", support="plain_table", n_objects=(3, 6),
-                     families=INDUSTRIAL, textureless=True, lie_down_prob=0.3, spread=0.16,
-                     distance=(0.55, 0.85), elevation_deg=(40.0, 75.0), frames_per_scene=2, model_library=12),
+        DomainConfig("textureless", layout="bop", camera="primesense", support="plain_table", n_objects=(4, 8),
+                     families=INDUSTRIAL, textureless=True, lie_down_prob=0.3, spread=0.15,
+                     distance=(0.5, 0.75), elevation_deg=(40.0, 75.0), frames_per_scene=2, model_library=12),
     )
 }
 ROBOTIC_DOMAINS: tuple[str, ...] = tuple(DOMAINS)

@@ -20,13 +20,14 @@ from typing import Any
 
 import numpy as np
 
+from backend.data.frame import RGBDFrame
 from backend.data.synthetic.domains import ALL_DOMAINS, DomainConfig, domain_config
 from backend.data.synthetic.objects import CLASS_IDS
 from backend.data.synthetic.sensor import camera_model
 from backend.data.synthetic.writers import WRITERS, BopWriter
 from backend.errors import ConfigError, DatasetError
 
-__all__ = ["GENERATOR", "GENERATOR_VERSION", "DEMO_FRAMES", "generate", "ensure_demo", "is_complete"]
+__all__ = ["GENERATOR", "GENERATOR_VERSION", "DEMO_FRAMES", "generate", "ensure_demo", "is_complete", "render_unit"]
 
 GENERATOR = "backend.data.synthetic"
 GENERATOR_VERSION = "1.0.0"  # bump whenever output for a given seed changes
@@ -51,42 +52,56 @@ def _writer(layout: str, root: Path, cfg_json: str | None, seed: int):
     return WRITERS[layout](root)
 
 
-def _render_unit(domain: str, cfg_json: str | None, unit: int, first: int, count: int, seed: int,
-                 width: int, height: int, root: str) -> dict[str, Any]:
-    """Render and write one unit; runs in the main process or in a worker (arguments are plain data)."""
+def render_unit(domain: str, unit: int, count: int, *, seed: int, width: int = 640, height: int = 480,
+                config: DomainConfig | None = None) -> tuple[list[RGBDFrame], dict[str, Any]]:
+    """Render the frames of one unit (one scene) of a domain, without writing anything.
+
+    Returns:
+        (`count` frames, the scene description: support kind, objects, lights).
+    """
     rng = _unit_rng(seed, domain, unit)
     if domain == "natural":
         from backend.data.synthetic.natural import render_natural  # written separately; imported lazily
 
         frames = []
-        for j in range(count):
+        for _ in range(count):
             frame = render_natural(rng, width=width, height=height)
             frame.meta.update(domain=domain)
             frames.append(frame)
-        return WRITERS["repsam"](Path(root)).write_unit(unit, frames, first, {"support": "none"})
+        return frames, {"support": "none"}
 
     from backend.data.synthetic.builder import build_scene, camera_path
     from backend.data.synthetic.render import SceneRaycaster, render
 
-    cfg = DomainConfig.from_json(cfg_json)
-    library = _library(cfg_json, seed)
+    cfg = config or domain_config(domain)
+    library = _library(cfg.to_json(), seed)
     scene = build_scene(cfg, rng, library=library)
     cams = camera_path(cfg, scene, rng, count, width=width, height=height)
     frames, rc, shown = [], None, -1
     for j, cam in enumerate(cams):
         n_obj = len(scene.objects)
-        if cfg.incremental:
-            n_obj = max(1, math.ceil(len(scene.objects) * (j + 1) / cfg.frames_per_scene)) if scene.objects else 0
+        if cfg.incremental and scene.objects:
+            n_obj = max(1, math.ceil(len(scene.objects) * (j + 1) / cfg.frames_per_scene))
         if rc is None or n_obj != shown:
             rc = SceneRaycaster(scene.subset(n_obj))
             shown = n_obj
         frame = render(rc.scene, cam, cfg.sensor, rng, raycaster=rc, full_masks=cfg.layout == "bop")
         frame.meta.update(domain=domain, support=scene.support_kind)
         frames.append(frame)
-    return _writer(cfg.layout, Path(root), cfg_json, seed).write_unit(unit, frames, first, scene.describe())
+    return frames, scene.describe()
 
 
-def is_complete(root: str | Path, *, domain: str | None = None, n: int | None = None, seed: int | None = None) -> bool:
+def _render_unit(domain: str, cfg_json: str | None, unit: int, first: int, count: int, seed: int,
+                 width: int, height: int, root: str) -> dict[str, Any]:
+    """Render and write one unit; runs in the main process or in a worker (arguments are plain data)."""
+    cfg = DomainConfig.from_json(cfg_json) if cfg_json else None
+    frames, info = render_unit(domain, unit, count, seed=seed, width=width, height=height, config=cfg)
+    layout = "repsam" if cfg is None else cfg.layout
+    return _writer(layout, Path(root), cfg_json, seed).write_unit(unit, frames, first, info)
+
+
+def is_complete(root: str | Path, *, domain: str | None = None, n: int | None = None, seed: int | None = None,
+                width: int | None = None, height: int | None = None) -> bool:
     """Whether `root` holds a finished dataset of this generator version (and domain / size / seed if given)."""
     path = Path(root) / "metadata.json"
     try:
@@ -95,7 +110,8 @@ def is_complete(root: str | Path, *, domain: str | None = None, n: int | None = 
         return False
     return (meta.get("generator") == GENERATOR and meta.get("generator_version") == GENERATOR_VERSION
             and (domain is None or meta.get("domain") == domain) and (n is None or meta.get("n_frames") == n)
-            and (seed is None or meta.get("seed") == seed))
+            and (seed is None or meta.get("seed") == seed) and (width is None or meta.get("width") == width)
+            and (height is None or meta.get("height") == height))
 
 
 def _check_args(domain: str, n: int, width: int, height: int, workers: int) -> None:
@@ -202,8 +218,8 @@ def generate(domain: str, n: int, out: str | Path, *, seed: int, width: int = 64
     return out
 
 
-def ensure_demo(root: str | Path = "datasets/demo", *, frames: int = DEMO_FRAMES, workers: int = 1,
-                progress: bool = False) -> Path:
+def ensure_demo(root: str | Path = "datasets/demo", *, frames: int = DEMO_FRAMES, width: int = 640,
+                height: int = 480, workers: int = 1, progress: bool = False) -> Path:
     """The studio's small demo set: `frames` frames of each of the 7 domains in `<root>/<domain>`.
 
     Domains already complete for this generator version are reused; missing or stale ones are regenerated.
@@ -212,7 +228,8 @@ def ensure_demo(root: str | Path = "datasets/demo", *, frames: int = DEMO_FRAMES
     root = Path(root).expanduser()
     for domain in ALL_DOMAINS:
         target = root / domain
-        if is_complete(target, domain=domain, n=frames, seed=0):
+        if is_complete(target, domain=domain, n=frames, seed=0, width=width, height=height):
             continue
-        generate(domain, frames, target, seed=0, workers=workers, overwrite=True, progress=progress, demo=True)
+        generate(domain, frames, target, seed=0, width=width, height=height, workers=workers, overwrite=True,
+                 progress=progress, demo=True)
     return root

@@ -80,11 +80,18 @@ class SceneRaycaster:
         shin = np.ones(len(geom), np.float32)
         for g, sel in _groups(geom):
             w2l = self.world_to_local[g]
-            local = points[sel] if g < self.n_supports else points[sel] @ w2l[:3, :3].T + w2l[:3, 3]
+            local = points[sel] if g < self.n_supports else _xform(points[sel], w2l[:3, :3], w2l[:3, 3])
             mat = self.materials[g]
             alb[sel] = albedo_at(mat, local)
             spec[sel], shin[sel] = mat.specular, mat.shininess
         return alb, spec, shin
+
+
+def _xform(p: np.ndarray, r: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+    """p @ r.T + t for float32[N, 3] points (column-wise: (N, 3) @ (3, 3) BLAS calls are slow here)."""
+    r = np.asarray(r, np.float32)
+    out = p[:, 0:1] * r[:, 0] + p[:, 1:2] * r[:, 1] + p[:, 2:3] * r[:, 2]
+    return out if t is None else out + np.asarray(t, np.float32)
 
 
 def _groups(geom: np.ndarray) -> list[tuple[int, np.ndarray]]:
@@ -96,17 +103,21 @@ def _groups(geom: np.ndarray) -> list[tuple[int, np.ndarray]]:
 
 
 @lru_cache(maxsize=8)
-def _camera_rays(k: CameraIntrinsics) -> np.ndarray:
+def _camera_rays(k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame ray directions (z = 1) of every pixel, float32[H*W, 3], and 1 / their lengths."""
     u, v = np.meshgrid(np.arange(k.width, dtype=np.float32), np.arange(k.height, dtype=np.float32))
     d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1).reshape(-1, 3)
+    inv = (1.0 / np.sqrt(np.einsum("ij,ij->i", d, d))).astype(np.float32)
     d.setflags(write=False)
-    return d
+    inv.setflags(write=False)
+    return d, inv
 
 
 def pixel_rays(camera: sn.Camera) -> tuple[np.ndarray, np.ndarray]:
     """World ray origin float32[3] and directions float32[H*W, 3] of every pixel (row-major), scaled so that
     the ray parameter t equals planar depth z."""
-    return camera.pose[:3, 3].astype(np.float32), _camera_rays(camera.intrinsics) @ camera.pose[:3, :3].T.astype(np.float32)
+    d_cam, _ = _camera_rays(camera.intrinsics)
+    return camera.pose[:3, 3].astype(np.float32), _xform(d_cam, camera.pose[:3, :3])
 
 
 def _shade_hits(rc: SceneRaycaster, points, normals, view, geom, shadows_on: bool) -> np.ndarray:
@@ -156,8 +167,8 @@ def render(
     depth_gt = np.where(hit, t, 0.0).astype(np.float32)
     inst = rc.instance[geom]
     glass = rc.transparent[geom] & hit
-    points = origin + dirs * np.where(hit, t, 0.0)[:, None]
-    unit = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    points = origin + dirs * depth_gt[:, None]
+    unit = dirs * _camera_rays(k)[1][:, None]
     normals = rc.normals(geom, tri, uv)
     cos_signed = np.einsum("ij,ij->i", normals, unit)
     normals[cos_signed > 0] *= -1  # thin shells and back faces: shade the side the camera sees
@@ -230,10 +241,10 @@ def render(
 
     img = to_srgb8(rgb.reshape(h, w, 3)).astype(np.float32)
     if sensor_cfg.rgb_noise > 0:
-        img += rng.normal(0.0, sensor_cfg.rgb_noise, img.shape).astype(np.float32)
+        img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(sensor_cfg.rgb_noise)
     img8 = np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
-    cam_normals = (normals @ camera.pose[:3, :3]).reshape(h, w, 3).astype(np.float32)
+    cam_normals = _xform(normals, camera.pose[:3, :3].T).reshape(h, w, 3)
     cam_normals[~hit.reshape(h, w)] = 0.0
     meta = {
         "depth_gt": depth_gt.reshape(h, w),
@@ -285,7 +296,7 @@ def _full_masks(scene: Scene, camera: sn.Camera, origin, dirs, shape) -> dict[in
     out: dict[int, np.ndarray] = {}
     for o in scene.objects:
         mesh = o.world_mesh()
-        pc = mesh.vertices @ w2c[:3, :3].T + w2c[:3, 3]
+        pc = _xform(np.asarray(mesh.vertices, np.float32), w2c[:3, :3], w2c[:3, 3])
         mask = np.zeros((h, w), bool)
         front = pc[:, 2] > 1e-3
         if front.any():

@@ -115,27 +115,36 @@ def rest_rotation(mesh: trimesh.Trimesh, rng: np.random.Generator, *, lie_down: 
     return _rot("z", rng.uniform(0, 2 * np.pi)) @ r
 
 
-def _drop_z(verts_xy0: np.ndarray, faces: np.ndarray, placed: Raycaster, *, grid: int = 28) -> float | None:
-    """Lowest z offset at which a mesh (vertices at their final x/y, base at z = 0) rests on the placed
-    geometry without interpenetration: max over vertical lines of (top of placed geometry - bottom of mesh).
-    Lines: a grid over the footprint plus every vertex. None when nothing is underneath."""
-    lo, hi = verts_xy0[:, :2].min(0), verts_xy0[:, :2].max(0)
-    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
-    xy = np.concatenate([np.c_[gx.ravel(), gy.ravel()], verts_xy0[:, :2]], axis=0)
-    high, low = 20.0, -20.0
-    down = placed.cast(np.c_[xy, np.full(len(xy), high)], np.tile([0.0, 0.0, -1.0], (len(xy), 1)))
-    own = Raycaster([trimesh.Trimesh(verts_xy0, faces, process=False)])
-    up = own.cast(np.c_[xy, np.full(len(xy), low)], np.tile([0.0, 0.0, 1.0], (len(xy), 1)))
-    ok = np.isfinite(down.t) & np.isfinite(up.t)
-    # Vertex lines can graze the mesh's own silhouette and miss it; the bottom there is the vertex itself.
-    n_grid = grid * grid
-    vert_bottom = np.where(np.isfinite(up.t[n_grid:]), low + up.t[n_grid:], verts_xy0[:, 2])
-    bottom = np.concatenate([low + up.t[:n_grid], vert_bottom])
-    ok[n_grid:] = np.isfinite(down.t[n_grid:])
-    if not ok.any():
-        return None
-    top = high - down.t
-    return float(np.max(top[ok] - bottom[ok]))
+class _HeightMap:
+    """Top surface height (m) of everything placed so far on a regular x/y grid over the workspace."""
+
+    def __init__(self, supports: list[Support], center: np.ndarray, half: np.ndarray, res: float) -> None:
+        self.res = res
+        self.origin = np.asarray(center[:2], np.float64) - half
+        nx, ny = (np.ceil(2 * half / res).astype(int) + 1)
+        gx, gy = np.meshgrid(self.origin[0] + res * np.arange(nx), self.origin[1] + res * np.arange(ny), indexing="ij")
+        hits = Raycaster([s.mesh for s in supports]).cast(
+            np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, _HIGH)], np.tile([0.0, 0.0, -1.0], (gx.size, 1)))
+        self.h = np.where(np.isfinite(hits.t), _HIGH - hits.t, -np.inf).reshape(nx, ny)
+
+
+_HIGH, _LOW = 20.0, -20.0
+
+
+def _profiles(verts: np.ndarray, faces: np.ndarray, res: float) -> tuple[np.ndarray, np.ndarray]:
+    """Bottom and top height (m) of a mesh (x/y centred, base at z = 0) on a grid of cell offsets
+    k * res; -inf / +inf bottom where no material is above the cell. Returns (bottom, top), float[nx, ny]."""
+    lo, hi = verts[:, :2].min(0), verts[:, :2].max(0)
+    kx = np.arange(np.floor(lo[0] / res), np.ceil(hi[0] / res) + 1)
+    ky = np.arange(np.floor(lo[1] / res), np.ceil(hi[1] / res) + 1)
+    gx, gy = np.meshgrid(kx * res, ky * res, indexing="ij")
+    xy = np.c_[gx.ravel(), gy.ravel()]
+    rc = Raycaster([trimesh.Trimesh(verts, faces, process=False)])
+    up = rc.cast(np.c_[xy, np.full(len(xy), _LOW)], np.tile([0.0, 0.0, 1.0], (len(xy), 1)))
+    down = rc.cast(np.c_[xy, np.full(len(xy), _HIGH)], np.tile([0.0, 0.0, -1.0], (len(xy), 1)))
+    bottom = np.where(np.isfinite(up.t), _LOW + up.t, np.inf).reshape(gx.shape)
+    top = np.where(np.isfinite(down.t), _HIGH - down.t, -np.inf).reshape(gx.shape)
+    return bottom, top, int(kx[0]), int(ky[0])
 
 
 def place_objects(
@@ -149,8 +158,13 @@ def place_objects(
     max_stack: float = 0.25,
     tries: int = 12,
     gap: float = 0.001,
+    res: float = 0.002,
 ) -> list[tuple[int, np.ndarray]]:
     """Drop meshes one after another onto the supports and earlier objects, never interpenetrating.
+
+    A height map of the top surface of everything placed (grid `res` metres) is kept; a mesh dropped at
+    (x, y) comes to rest at the lowest z where its bottom profile clears that surface everywhere, and then
+    raises the map by its own top profile. Overhangs are treated as solid below (conservative).
 
     Args:
         meshes: (mesh in its own frame, 3x3 resting rotation) per candidate object, in placement order.
@@ -161,32 +175,42 @@ def place_objects(
             `support_z + max_stack` are rejected (they landed on a wall or a rim).
         tries: x/y positions tried per object before it is left out.
         gap: clearance added above the contact point (m).
+        res: height-map resolution (m).
 
     Returns:
         (index into `meshes`, 4x4 model-to-world pose) for each object that found a place, in order.
     """
-    placed_meshes = [s.mesh for s in supports]
+    half = np.asarray(half_extent, np.float64)
+    margin = 0.15
+    hmap = _HeightMap(supports, np.asarray(center), half + margin, res)
+    nx, ny = hmap.h.shape
     out: list[tuple[int, np.ndarray]] = []
-    raycaster = Raycaster(placed_meshes)
     for i, (mesh, rot) in enumerate(meshes):
         v = mesh.vertices @ rot.T
         lo, hi = v.min(0), v.max(0)
         base = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
-        half = (hi[:2] - lo[:2]) / 2
-        room = np.maximum(np.asarray(half_extent) - half, 0.0)
+        v0 = v + base
+        bottom, top, k0x, k0y = _profiles(v0, mesh.faces, res)
+        solid = np.isfinite(bottom)
+        room = np.maximum(half - (hi[:2] - lo[:2]) / 2, 0.0)
         for _ in range(tries):
             xy = np.asarray(center[:2]) + rng.uniform(-room, room)
-            v_xy0 = v + base + np.array([xy[0], xy[1], 0.0])
-            z = _drop_z(v_xy0, mesh.faces, raycaster)
-            if z is None or z > support_z + max_stack or z < support_z - 0.01:
+            cx, cy = np.round((xy - hmap.origin) / res).astype(int)
+            ax, ay = cx + k0x, cy + k0y
+            bx, by = ax + bottom.shape[0], ay + bottom.shape[1]
+            if ax < 0 or ay < 0 or bx > nx or by > ny:
                 continue
+            window = hmap.h[ax:bx, ay:by]
+            under = window[solid]
+            if not np.isfinite(under).any():
+                continue
+            z = float(np.max(under - bottom[solid]))
+            if z > support_z + max_stack or z < support_z - 0.01:
+                continue
+            hmap.h[ax:bx, ay:by] = np.maximum(window, np.where(np.isfinite(top), top + z + gap, -np.inf))
             pose = np.eye(4)
             pose[:3, :3] = rot
-            pose[:3, 3] = base + np.array([xy[0], xy[1], z + gap])
-            world = mesh.copy()
-            world.apply_transform(pose)
-            placed_meshes.append(world)
-            raycaster = Raycaster(placed_meshes)
+            pose[:3, 3] = base + np.array([hmap.origin[0] + cx * res, hmap.origin[1] + cy * res, z + gap])
             out.append((i, pose))
             break
     return out

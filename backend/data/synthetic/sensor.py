@@ -67,7 +67,7 @@ CAMERA_MODELS: dict[str, CameraModel] = {
         CameraModel("primesense", "PrimeSense / Kinect v1 / Xtion (structured light), LINEMOD intrinsics",
                     640, 480, 572.4114, 573.57043, 325.2611, 242.04899, 0.4, 4.5, 0.075, 0.0012, 0.0019, 0.125),
         CameraModel("phoxi", "Photoneo PhoXi M-like (structured light, top-down bins), WISDOM intrinsics",
-                    1032, 772, 1105.0, 1105.0, 511.5, 384.0, 0.4, 2.0, 0.25, 0.0002, 0.0005, 0.0),
+                    1032, 772, 1105.0, 1105.0, 511.5, 384.0, 0.4, 2.0, 0.12, 0.0002, 0.0005, 0.0),
     )
 }
 
@@ -130,7 +130,7 @@ class SensorConfig:
     grazing_angle_deg: float = 75.0  # incidence angle where dropout starts (degrees, 90 = tangent)
     stereo_shadow: bool = True  # holes where the emitter / second imager can't see the point
     range_limits: bool = True  # depth outside [min_depth, max_depth] reads 0
-    speckle_prob: float = 0.0015  # seeds of small random holes per pixel (specular glints, IR interference)
+    speckle_prob: float = 0.0006  # seeds of small random holes per pixel (specular glints, IR interference)
     transparent_depth: bool = True  # transparent objects read missing / the surface behind them
     transparent_modes: tuple[float, float, float] = (0.35, 0.35, 0.30)  # weights of missing, background, mixed
     refraction: bool = True  # RGB of transparent objects: refracted, tinted background + Fresnel reflection

@@ -177,11 +177,13 @@ def albedo_at(material: Material, p_local: np.ndarray) -> np.ndarray:
         fine = _hash3(*np.floor(q * 6.0).astype(np.int64).T, seed + 1)
         out = np.where((h > 0.55)[:, None], b, a)
         out = np.where(((h > 0.85) & (fine > 0.35))[:, None], np.float32(0.92), out)
-    elif kind == "wood":
-        r = np.sqrt(q[:, 0] ** 2 * 0.05 + q[:, 2] ** 2) + 1.5 * value_noise(q * [0.15, 1.0, 1.0], seed, octaves=1)
-        t = (r - np.floor(r)) ** 3
-        grain = 0.85 + 0.15 * value_noise(q * [8.0, 0.5, 0.5], seed + 3, octaves=1)
-        out = (a + (b - a) * t[:, None]) * grain[:, None]
+    elif kind == "wood":  # planks along x with wavy growth rings and fine grain
+        plank = np.floor(q[:, 1] / 7.0).astype(np.int64)
+        ring = q[:, 1] + 1.4 * value_noise(q * np.float32([0.04, 0.5, 0.5]), seed, octaves=1) + 3.7 * plank
+        t = (ring - np.floor(ring)) ** 4
+        tone = 0.85 + 0.3 * _hash3(plank, np.zeros_like(plank), np.zeros_like(plank), seed)
+        grain = 0.9 + 0.1 * value_noise(q * np.float32([0.3, 6.0, 6.0]), seed + 3, octaves=1)
+        out = (a + (b - a) * t[:, None]) * (tone * grain)[:, None]
     elif kind == "tiles":
         fx, fy = q[:, 0] - np.floor(q[:, 0]), q[:, 1] - np.floor(q[:, 1])
         grout = (fx < 0.03) | (fy < 0.03)
@@ -227,21 +229,19 @@ def shade(
     Returns:
         float32[N, 3] linear RGB (may exceed 1 on highlights; tone-mapped by `to_srgb8`).
     """
-    sky = 0.75 + 0.25 * normals[:, 2:3]
-    col = albedo * (ambient * sky)
+    sky = np.float32(0.75 * ambient) + np.float32(0.25 * ambient) * normals[:, 2:3]
+    col = albedo * sky
     for li, light in enumerate(lights):
         to_l = np.asarray(light.position, np.float32) - points
-        dist = np.linalg.norm(to_l, axis=1, keepdims=True)
-        l_dir = to_l / np.maximum(dist, 1e-9)
-        falloff = 1.0 / (1.0 + 0.15 * dist**2)
-        vis = shadows[:, li : li + 1] * falloff * light.intensity * np.asarray(light.color, np.float32)
-        ndl = np.clip(np.sum(normals * l_dir, axis=1, keepdims=True), 0.0, None)
+        dist2 = np.einsum("ij,ij->i", to_l, to_l)
+        l_dir = to_l * (1.0 / np.sqrt(np.maximum(dist2, 1e-12)))[:, None]
+        scale = shadows[:, li] * np.float32(light.intensity) / (1.0 + 0.15 * dist2)
+        ndl = np.clip(np.einsum("ij,ij->i", normals, l_dir), 0.0, None)
         h = l_dir + view_dirs
-        h /= np.maximum(np.linalg.norm(h, axis=1, keepdims=True), 1e-9)
-        ndh = np.clip(np.sum(normals * h, axis=1), 0.0, 1.0)
-        spec = (specular * ndh ** shininess * (ndl[:, 0] > 0))[:, None]
-        col = col + vis * (albedo * ndl + spec)
-    return col.astype(np.float32)
+        ndh = np.clip(np.einsum("ij,ij->i", normals, h) / np.sqrt(np.maximum(np.einsum("ij,ij->i", h, h), 1e-12)), 0.0, 1.0)
+        spec = specular * np.power(ndh, shininess) * (ndl > 0)
+        col += (scale[:, None] * np.asarray(light.color, np.float32)) * (albedo * ndl[:, None] + spec[:, None])
+    return col.astype(np.float32, copy=False)
 
 
 def fresnel_schlick(cos_theta: np.ndarray, ior: float | np.ndarray) -> np.ndarray:
