@@ -1,0 +1,127 @@
+"""CKA tab: the per-layer similarity between a source and a target domain (plotly), the regimes and the LoRA
+rank plan it implies; computing a new report is a job (Jobs tab form, or the button here).
+"""
+
+from __future__ import annotations
+
+import plotly.graph_objects as go
+
+__all__ = ["CkaPanel", "cka_figure", "report_title", "regime_bands"]
+
+BAND_COLORS = ("rgba(230, 90, 60, 0.13)", "rgba(240, 180, 40, 0.15)", "rgba(60, 140, 230, 0.13)")
+
+
+def report_title(r) -> str:
+    """A short label of a report: 'sam-tiny · natural → transparent (domain)'."""
+    short = lambda s: str(s).rstrip("/").split("/")[-1]  # noqa: E731
+    return f"{r.model} · {short(r.source)} → {short(r.target)} ({r.measure})"
+
+
+def regime_bands(layers: list, ranks: dict) -> list[tuple[int, int, int]]:
+    """Contiguous runs of equal rank as (first layer, last layer, rank), in layer order."""
+    bands: list[tuple[int, int, int]] = []
+    for layer in layers:
+        r = ranks.get(layer, ranks.get(str(layer)))
+        if r is None:
+            continue
+        if bands and bands[-1][2] == r:
+            bands[-1] = (bands[-1][0], layer, r)
+        else:
+            bands.append((layer, layer, r))
+    return bands
+
+
+def cka_figure(report, plan=None) -> go.Figure:
+    """Per-layer CKA (mean ± std) with the plan's regimes shaded and its ranks as bars on a second axis."""
+    layers = [ls.layer for ls in report.layers]
+    vals = [ls.value for ls in report.layers]
+    stds = [getattr(ls, "std", 0.0) or 0.0 for ls in report.layers]
+    fig = go.Figure()
+    if plan is not None:
+        for i, (a, b, r) in enumerate(regime_bands(layers, plan.ranks)):
+            fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=BAND_COLORS[i % 3], line_width=0, layer="below",
+                          annotation_text=f"r={r}", annotation_position="top left", annotation_font_size=11)
+        fig.add_trace(go.Bar(x=layers, y=[plan.ranks.get(ly, plan.ranks.get(str(ly), 0)) for ly in layers],
+                             name="LoRA rank", yaxis="y2", marker_color="rgba(90, 90, 90, 0.35)"))
+    fig.add_trace(go.Scatter(x=layers, y=vals, mode="lines+markers", name=report.measure,
+                             error_y={"type": "data", "array": stds, "visible": True, "thickness": 1},
+                             line={"color": "#1864ab", "width": 2}, marker={"size": 6}))
+    fig.update_layout(
+        margin={"l": 40, "r": 40, "t": 30, "b": 35}, height=300, template="plotly_white",
+        title={"text": report_title(report), "font": {"size": 12}},
+        xaxis={"title": "encoder block", "dtick": 1 if len(layers) <= 16 else None},
+        yaxis={"title": "similarity", "range": [0, 1.05]},
+        yaxis2={"title": "rank", "overlaying": "y", "side": "right", "showgrid": False, "rangemode": "tozero"},
+        legend={"orientation": "h", "y": -0.25, "font": {"size": 10}},
+    )
+    return fig
+
+
+class CkaPanel:
+    """Report picker, plot and plan of one tab."""
+
+    def __init__(self, ui, tab) -> None:
+        self.ui = ui
+        self.client = ui.client
+        self.engine = ui.engine
+        self._reports: list = []
+        gui = self.client.gui
+        with tab:
+            self.report = gui.add_dropdown("Report", options=["(no reports)"])
+            self.strategy = gui.add_dropdown("Rank strategy", options=("regimes", "proportional", "uniform",
+                                                                       "inverted", "random"))
+            self.plot = gui.add_plotly(go.Figure(), aspect=1.4, visible=False)
+            self.plan = gui.add_markdown("")
+            self.refresh_btn = gui.add_button("Refresh reports")
+            self.compute_btn = gui.add_button("Compute new (job)", hint="a CKA job for the chosen source/target")
+        self.report.on_update(lambda _: self.ui.background(self.draw, "draw CKA"))
+        self.strategy.on_update(lambda _: self.ui.background(self.draw, "rank plan"))
+        self.refresh_btn.on_click(lambda _: self.ui.background(self.refresh, "load CKA reports"))
+        self.compute_btn.on_click(lambda _: self.ui.background(self._compute, "launch CKA"))
+        self.ui.background(self.refresh, "load CKA reports")
+
+    def refresh(self) -> None:
+        """Re-read the engine's reports and redraw."""
+        if not hasattr(self.engine, "cka_reports"):
+            self.plan.content = "_This engine has no CKA reports yet (engine.cka_reports is missing)._"
+            return
+        self._reports = list(self.engine.cka_reports())
+        titles = [report_title(r) for r in self._reports] or ["(no reports)"]
+        if tuple(self.report.options) != tuple(titles):
+            keep = self.report.value if self.report.value in titles else titles[0]
+            self.report.options = titles
+            self.report.value = keep
+        self.draw()
+
+    def current(self):
+        titles = [report_title(r) for r in self._reports]
+        if self.report.value in titles:
+            return self._reports[titles.index(self.report.value)]
+        return None
+
+    def draw(self) -> None:
+        r = self.current()
+        if r is None:
+            self.plot.visible = False
+            self.plan.content = "No CKA report yet: press **Compute new (job)** or launch one in the Jobs tab."
+            return
+        plan = self.engine.plan_ranks(r, strategy=self.strategy.value) if hasattr(self.engine, "plan_ranks") \
+            else None
+        self.plot.figure = cka_figure(r, plan)
+        self.plot.visible = True
+        lines = [f"**{report_title(r)}**  ", f"<small>{getattr(r, 'definition', '')}</small>"]
+        if plan is not None:
+            bands = regime_bands([ls.layer for ls in r.layers], plan.ranks)
+            lines.append(f"\nPlan **{plan.strategy}**: " + ", ".join(
+                f"blocks {a}–{b} → r={k}" if a != b else f"block {a} → r={k}" for a, b, k in bands))
+            lines.append(f"\ntrainable parameters: **{int(plan.trainable_params):,}**")
+        self.plan.content = "\n".join(lines)
+        self.ui.events.record(self.client.client_id, "cka_drawn", report=report_title(r),
+                              layers=len(r.layers))
+
+    def _compute(self) -> None:
+        r = self.current()
+        if r is not None:
+            self.ui.jobs.launch_cka(str(r.source), str(r.target))
+        else:
+            self.ui.jobs.launch_cka(self.ui.jobs.cka_source.value, self.ui.jobs.cka_target.value)

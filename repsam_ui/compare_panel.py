@@ -1,0 +1,222 @@
+"""Compare tab: one column per selected model (mask over the RGB, predicted score, IoU / boundary F1 against
+ground truth when the frame has labels, latency), and accepting a mask into the annotation session.
+
+Segmentation runs on the tab's own `LatestRunner` (one at a time, newest prompt wins); results that answer an
+outdated prompt are dropped.
+"""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+
+from repsam_ui import colors
+from repsam_ui.state import ModelResult
+
+__all__ = ["ComparePanel", "compose_columns"]
+
+DEFAULT_KINDS = ("zero-shot", "lora", "repsam")
+
+
+def compose_columns(tiles: list[np.ndarray], titles: list[str], *, tile_width: int = 320, per_row: int = 3,
+                    title_colors: list[tuple[int, int, int]] | None = None) -> np.ndarray:
+    """One uint8[H, W, 3] image of the tiles side by side (wrapping after `per_row`), each with a title band."""
+    if not tiles:
+        return np.full((60, tile_width, 3), 245, np.uint8)
+    h0, w0 = tiles[0].shape[:2]
+    tw = min(tile_width, w0) if w0 >= tile_width else tile_width
+    th = int(round(h0 * tw / w0))
+    band = 22
+    cells = []
+    for i, (t, title) in enumerate(zip(tiles, titles)):
+        interp = cv2.INTER_AREA if t.shape[1] > tw else cv2.INTER_NEAREST
+        img = cv2.resize(t, (tw, th), interpolation=interp)
+        head = np.full((band, tw, 3), 32, np.uint8)
+        c = (title_colors or [(255, 255, 255)] * len(tiles))[i]
+        head[:, :5] = c
+        cv2.putText(head, title[:40], (9, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+        cells.append(np.concatenate([head, img], axis=0))
+    rows = []
+    for r in range(0, len(cells), per_row):
+        row = cells[r:r + per_row]
+        row += [np.full_like(cells[0], 255)] * (min(per_row, len(cells)) - len(row))
+        gap = np.full((row[0].shape[0], 4, 3), 255, np.uint8)
+        parts = []
+        for k, c in enumerate(row):
+            parts += [c] if k == 0 else [gap, c]
+        rows.append(np.concatenate(parts, axis=1))
+    vgap = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
+    out = [rows[0]]
+    for r in rows[1:]:
+        out += [vgap, r]
+    return np.concatenate(out, axis=0)
+
+
+def _fmt(v, spec: str = ".3f") -> str:
+    return "–" if v is None else format(v, spec)
+
+
+class ComparePanel:
+    """Model checkboxes, the side-by-side masks, the metrics table and the accept controls of one tab."""
+
+    def __init__(self, ui, tab) -> None:
+        self.ui = ui
+        self.client = ui.client
+        self.state = ui.state
+        self.engine = ui.engine
+        self.checks: dict[str, object] = {}
+        gui = self.client.gui
+        with tab:
+            self.models_folder = gui.add_folder("Models")
+            self.segment_btn = gui.add_button("Segment again", hint="re-run every selected model on the prompt")
+            self.status = gui.add_markdown("Click the point cloud or the image (Scene tab) to segment.")
+            self.image = gui.add_image(compose_columns([], []), label="Masks", format="jpeg", jpeg_quality=88)
+            self.table = gui.add_markdown("")
+            with gui.add_folder("Accept into session"):
+                self.label = gui.add_text("Class label", initial_value="object")
+                self.accept_from = gui.add_dropdown("Mask from", options=["(no masks yet)"])
+                self.accept_btn = gui.add_button("Accept mask", color="green")
+        self.segment_btn.on_click(lambda _: self.run(time.perf_counter()))
+        self.accept_btn.on_click(lambda _: self._accept())
+        self.sync_models()
+
+    # -- model list ---------------------------------------------------------------------------------------
+    def sync_models(self) -> None:
+        """Add a checkbox for every model the engine offers that has none yet (new fine-tunes appear here)."""
+        infos = self.ui.studio.models()
+        first = not self.checks
+        new = []
+        with self.models_folder:
+            for m in infos:
+                if m.name in self.checks:
+                    continue
+                tag = m.kind + ("" if m.pretrained else ", untrained")
+                on = (m.kind in DEFAULT_KINDS and len(self.checks) < 6) if first else False
+                cb = self.client.gui.add_checkbox(f"{m.label} ({tag})", initial_value=on, hint=m.description)
+                cb.on_update(lambda _: self._selection_changed())
+                self.checks[m.name] = cb
+                new.append(m.name)
+        if first and not any(cb.value for cb in self.checks.values()) and self.checks:
+            next(iter(self.checks.values())).value = True
+        self._selection_changed(rerun=False)
+        return new
+
+    def select(self, name: str, on: bool = True) -> None:
+        """Tick or untick a model's checkbox (as a user would)."""
+        self.checks[name].value = on
+
+    def _selection_changed(self, *, rerun: bool = True) -> None:
+        sel = [n for n, cb in self.checks.items() if cb.value]
+        with self.state.lock:
+            self.state.selected_models = sel
+        self.ui.scene.set_mask_options(sel) if self.ui.scene is not None else None
+        if rerun and self.state.prompt is not None and not self.state.prompt.is_empty:
+            self.run(time.perf_counter())
+
+    # -- segmentation -------------------------------------------------------------------------------------
+    def run(self, t0: float) -> None:
+        """Segment the current prompt with every selected model, in the background."""
+        with self.state.lock:
+            st = self.state
+            if st.frame is None or st.prompt is None:
+                return
+            gen, frame_gen = st.prompt_gen, st.frame_gen
+            models = list(st.selected_models)
+            empty = st.prompt.is_empty
+            prompt = None if empty else st.prompt.to_prompt()
+            frame = st.frame
+        if empty:
+            self._show({}, gen)
+            return
+        if not models:
+            self.ui.notify_info("No model selected", "Tick at least one model in the Compare tab.")
+            return
+        if not hasattr(self.engine, "segment"):
+            self.ui.notify_error(RuntimeError("this engine has no segment(); update backend.api"))
+            return
+        self.status.content = f"_segmenting with {len(models)} model(s)…_"
+        self.ui.seg_runner.submit(lambda: self._segment(frame, prompt, models, gen, frame_gen, t0))
+
+    def _segment(self, frame, prompt, models, gen, frame_gen, t0) -> None:
+        if self.state.prompt_gen != gen:
+            return  # a newer prompt is waiting
+        t1 = time.perf_counter()
+        preds = self.engine.segment(frame, prompt, models=models)
+        t2 = time.perf_counter()
+        infos = {m.name: m for m in self.ui.studio.models()}
+        results: dict[str, ModelResult] = {}
+        for name in models:
+            p = preds.get(name)
+            if p is None:
+                continue
+            scores = np.asarray(p.scores, np.float64).reshape(-1)
+            k = int(np.argmax(scores)) if scores.size else 0
+            mask = np.asarray(p.masks[k], bool)
+            metrics = self.engine.score_mask(frame, mask) if hasattr(self.engine, "score_mask") else None
+            tm = dict(getattr(p, "timings", {}) or {})
+            total = float(tm.get("embed_ms", 0.0) or 0.0) + float(tm.get("decode_ms", 0.0) or 0.0)
+            label = infos[name].label if name in infos else name
+            results[name] = ModelResult(name, label, mask, float(scores[k]) if scores.size else float("nan"),
+                                        metrics, tm, total)
+        with self.state.lock:
+            if self.state.prompt_gen != gen or self.state.frame_gen != frame_gen:
+                return
+            self.state.results = results
+            self.state.results_for = gen
+        self._show(results, gen)
+        self.ui.on_results()
+        t3 = time.perf_counter()
+        self.ui.events.record(self.client.client_id, "masks", models=list(results), gen=gen,
+                              click_to_mask_ms=(t3 - t0) * 1000, segment_ms=(t2 - t1) * 1000,
+                              areas={n: int(r.mask.sum()) for n, r in results.items()},
+                              ious={n: (r.metrics or {}).get("iou") for n, r in results.items()})
+
+    def _show(self, results: dict[str, ModelResult], gen: int) -> None:
+        st = self.state
+        if not results:
+            self.image.image = compose_columns([], [])
+            self.table.content = ""
+            self.status.content = "Click the point cloud or the image (Scene tab) to segment."
+            self.accept_from.options = ["(no masks yet)"]
+            return
+        tiles, titles, cols = [], [], []
+        pts, lab, box = st.prompt.arrays() if st.prompt is not None else (np.zeros((0, 2)), np.zeros(0), None)
+        for name, r in results.items():
+            c = self.ui.model_color(name)
+            tiles.append(colors.draw_prompt(colors.overlay_mask(st.frame.rgb, r.mask, c, alpha=0.5), pts, lab, box))
+            titles.append(r.label)
+            cols.append(c)
+        self.image.image = compose_columns(tiles, titles, title_colors=cols)
+        labelled = any(r.metrics for r in results.values())
+        head = "| model | score | IoU | BF1 | ms |\n|---|---|---|---|---|\n" if labelled else \
+            "| model | score | ms |\n|---|---|---|\n"
+        rows = []
+        for r in results.values():
+            hit = " (cached)" if r.timings.get("cache_hit") else ""
+            ms = f"{r.total_ms:.0f}{hit}"
+            if labelled:
+                m = r.metrics or {}
+                rows.append(f"| {r.label} | {_fmt(r.score, '.2f')} | {_fmt(m.get('iou'))} | "
+                            f"{_fmt(m.get('boundary_f1'))} | {ms} |")
+            else:
+                rows.append(f"| {r.label} | {_fmt(r.score, '.2f')} | {ms} |")
+        note = "" if labelled else "\n\n_This frame has no ground-truth labels: IoU and boundary F1 need them._"
+        self.table.content = head + "\n".join(rows) + note
+        self.status.content = f"Prompt: {st.prompt.describe() if st.prompt else ''}"
+        names = list(results)
+        self.accept_from.options = names
+        if self.accept_from.value not in names:
+            self.accept_from.value = names[0]
+
+    # -- accepting ----------------------------------------------------------------------------------------
+    def _accept(self) -> None:
+        name = self.accept_from.value
+        with self.state.lock:
+            r = self.state.results.get(name)
+            prompt = self.state.prompt.to_dict() if self.state.prompt is not None else None
+        if r is None:
+            self.ui.notify_info("Nothing to accept", "Segment something first: click the object in the Scene tab.")
+            return
+        self.ui.session.accept(r, label=self.label.value, prompt=prompt)

@@ -1,0 +1,264 @@
+"""Jobs tab: forms that launch a fine-tune or a CKA analysis, and the shared job list with progress bars, a live
+loss curve (uPlot), cancel and the log tail.
+
+`JobWatcher` (one per studio, shared on purpose) polls the engine's job store from its own thread and tells
+every tab's `JobsPanel` what changed; callbacks only submit jobs and return.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = ["JobWatcher", "JobsPanel", "finetune_config", "METHODS", "RANK_STRATEGIES"]
+
+log = logging.getLogger("repsam_ui")
+
+METHODS = ("lora", "repsam", "dora", "adalora", "vera", "full")
+RANK_STRATEGIES = ("regimes", "proportional", "uniform", "inverted", "random")
+SHOWN_JOBS = 8
+
+
+def finetune_config(*, method: str, dataset: str, workspace: str, steps: int, epochs: int | None,
+                    depth_fusion: bool, edge_loss: bool, edge_lambda: float, rank: int = 8,
+                    ranks: dict[int, int] | None = None, max_frames: int | None = None,
+                    model: str = "sam-tiny") -> dict:
+    """The "finetune" job config (backend.training.config.FinetuneConfig as JSON) the form describes."""
+    cfg = {
+        "workspace": workspace,
+        "model": model,
+        "dataset": dataset,
+        "steps": int(steps),
+        "epochs": int(epochs) if epochs else None,
+        "adapter": {"method": method, "rank": int(rank), **({"ranks": ranks} if ranks else {})},
+        "depth": {"enabled": bool(depth_fusion)},
+        "loss": {"edge_weight": float(edge_lambda) if edge_loss else 0.0},
+        "ckpt_every": max(1, int(steps)),
+        "warmup": min(20, max(0, int(steps) // 10)),
+    }
+    if max_frames:
+        cfg["max_train_frames"] = int(max_frames)
+        cfg["max_val_frames"] = int(max_frames)
+    return cfg
+
+
+class JobWatcher:
+    """Polls `engine.jobs()` every `interval` s and calls listeners with (jobs newest first, changed ids)."""
+
+    def __init__(self, engine, *, interval: float = 0.5, limit: int = 30) -> None:
+        self.engine = engine
+        self.interval = interval
+        self.limit = limit
+        self._listeners: list[Callable] = []
+        self._lock = threading.Lock()
+        self._snapshot: dict[int, object] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="studio-jobs", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+
+    def add_listener(self, fn: Callable) -> None:
+        with self._lock:
+            self._listeners.append(fn)
+
+    def remove_listener(self, fn: Callable) -> None:
+        with self._lock:
+            if fn in self._listeners:
+                self._listeners.remove(fn)
+
+    def jobs(self) -> list:
+        with self._lock:
+            return sorted(self._snapshot.values(), key=lambda j: -j.id)
+
+    def poll(self) -> None:
+        """One poll (the thread's loop body; tests may call it directly)."""
+        jobs = self.engine.jobs(limit=self.limit)
+        with self._lock:
+            changed = [j.id for j in jobs if self._snapshot.get(j.id) != j]
+            self._snapshot = {j.id: j for j in jobs}
+            listeners = list(self._listeners)
+        for fn in listeners:
+            try:
+                fn(jobs, changed)
+            except Exception:  # noqa: BLE001 - one broken tab must not stop the others' updates
+                log.exception("job listener failed")
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.poll()
+            except Exception:  # noqa: BLE001 - e.g. the database is briefly locked; try again
+                log.exception("polling jobs failed")
+            self._stop.wait(self.interval)
+
+
+class JobsPanel:
+    """The Jobs tab of one client."""
+
+    def __init__(self, ui, tab) -> None:
+        self.ui = ui
+        self.client = ui.client
+        self.engine = ui.engine
+        self._rows: dict[int, dict] = {}
+        self._watched: int | None = None
+        self._curve: tuple[list, list] = ([], [])
+        self._curve_seq = 0
+        gui = self.client.gui
+        datasets = ["toy", *[d.name for d in ui.studio.datasets()]]
+        with tab:
+            with gui.add_folder("Launch a fine-tune"):
+                self.method = gui.add_dropdown("Method", options=METHODS, initial_value="repsam")
+                self.dataset = gui.add_dropdown("Target dataset", options=datasets,
+                                                initial_value=datasets[1] if len(datasets) > 1 else "toy")
+                self.strategy = gui.add_dropdown("Ranks", options=RANK_STRATEGIES, initial_value="regimes",
+                                                 hint="RepSAM rank allocation from the CKA report")
+                self.depth = gui.add_checkbox("Depth fusion", initial_value=False)
+                self.edge = gui.add_checkbox("Edge loss", initial_value=True)
+                self.edge_lambda = gui.add_number("Edge λ", initial_value=0.5, min=0.0, max=10.0, step=0.05)
+                self.steps = gui.add_number("Steps", initial_value=200, min=1, max=100000, step=1)
+                self.epochs = gui.add_number("Epochs (0 = use steps)", initial_value=0, min=0, max=1000, step=1)
+                self.max_frames = gui.add_number("Max frames (0 = all)", initial_value=0, min=0, max=100000, step=1)
+                self.launch_btn = gui.add_button("Launch fine-tune", color="green")
+            with gui.add_folder("Launch a CKA analysis", expand_by_default=False):
+                self.cka_source = gui.add_dropdown("Source", options=datasets, initial_value="toy")
+                self.cka_target = gui.add_dropdown("Target", options=datasets, initial_value=datasets[-1])
+                self.cka_btn = gui.add_button("Compute CKA")
+            self.list_folder = gui.add_folder("Jobs")
+            with self.list_folder:
+                self.empty = gui.add_markdown("_no jobs yet_")
+            with gui.add_folder("Watch"):
+                self.watch = gui.add_dropdown("Job", options=["(none)"])
+                self.curve = gui.add_uplot((np.array([0.0, 1.0]), np.array([np.nan, np.nan])),
+                                           ({"label": "step"}, {"label": "loss", "stroke": "#d9480f", "width": 2}),
+                                           title="loss", aspect=1.8)
+                self.log = gui.add_markdown("")
+        self.launch_btn.on_click(lambda _: self.ui.background(self.launch_finetune, "launch fine-tune"))
+        self.cka_btn.on_click(lambda _: self.ui.background(
+            lambda: self.launch_cka(self.cka_source.value, self.cka_target.value), "launch CKA"))
+        self.watch.on_update(lambda _: self._watch(self.watch.value))
+        self.ui.studio.watcher.add_listener(self.on_jobs)
+
+    def close(self) -> None:
+        self.ui.studio.watcher.remove_listener(self.on_jobs)
+
+    def use_dataset(self, path: str) -> None:
+        """Offer `path` (e.g. an exported session) as the fine-tune target and select it."""
+        if path not in self.dataset.options:
+            self.dataset.options = [*self.dataset.options, path]
+        self.dataset.value = path
+        self.ui.notify_info("Fine-tune dataset", f"{path} selected in the Jobs tab", seconds=4)
+
+    # -- launching ----------------------------------------------------------------------------------------
+    def _dataset_path(self, name: str) -> str:
+        return "toy" if name == "toy" else str(self.engine.resolve_data_path(name)) \
+            if not name.startswith(str(self.engine.config.workspace.resolve())) else name
+
+    def launch_finetune(self) -> int:
+        method = self.method.value
+        ranks = None
+        if method == "repsam":
+            ranks = self.ui.studio.rank_plan(self.strategy.value)
+        cfg = finetune_config(method=method, dataset=self._dataset_path(self.dataset.value),
+                              workspace=str(self.engine.config.workspace), steps=int(self.steps.value),
+                              epochs=int(self.epochs.value) or None, depth_fusion=self.depth.value,
+                              edge_loss=self.edge.value, edge_lambda=float(self.edge_lambda.value), ranks=ranks,
+                              max_frames=int(self.max_frames.value) or None)
+        return self._submit("finetune", cfg)
+
+    def launch_cka(self, source: str, target: str) -> int:
+        cfg = {"source": self._dataset_path(source), "target": self._dataset_path(target)}
+        model = self.ui.studio.base_model()
+        if model:
+            cfg["model"] = model
+        return self._submit("cka", cfg)
+
+    def _submit(self, kind: str, cfg: dict) -> int:
+        job_id = self.engine.submit_job(kind, cfg)
+        self.ui.studio.launched(job_id, self.client.client_id)
+        self.ui.notify_info(f"{kind} job #{job_id} queued", "Follow it in the Jobs tab.", color="green", seconds=4)
+        self.ui.events.record(self.client.client_id, "job_submitted", id=job_id, kind=kind, config=cfg)
+        self.ui.studio.watcher.poll()
+        return job_id
+
+    # -- the list -----------------------------------------------------------------------------------------
+    def on_jobs(self, jobs: list, changed: list[int]) -> None:
+        gui = self.client.gui
+        shown = jobs[:SHOWN_JOBS]
+        ids = [j.id for j in shown]
+        for jid in [i for i in self._rows if i not in ids]:
+            for h in self._rows.pop(jid).values():
+                h.remove()
+        self.empty.visible = not shown
+        for j in shown:
+            row = self._rows.get(j.id)
+            if row is None:
+                with self.list_folder:
+                    row = {"text": gui.add_markdown(""),
+                           "bar": gui.add_progress_bar(0.0, animated=True),
+                           "cancel": gui.add_button(f"Cancel #{j.id}", color="red")}
+                row["cancel"].on_click(lambda _, jid=j.id: self.ui.background(
+                    lambda: self.engine.cancel_job(jid), f"cancel job {jid}"))
+                self._rows[j.id] = row
+                changed = [*changed, j.id]
+            if j.id in changed:
+                self._update_row(row, j)
+        opts = [f"#{j.id} {j.kind}" for j in shown] or ["(none)"]
+        if tuple(self.watch.options) != tuple(opts):
+            self.watch.options = opts
+        if self._watched is None and shown:
+            self._watch(opts[0])
+        if self._watched is not None:
+            self._refresh_watch(self._watched in changed)
+
+    def _update_row(self, row: dict, j) -> None:
+        state = j.state.value
+        msg = j.error if state == "failed" and j.error else j.message
+        colour = {"succeeded": "green", "failed": "red", "cancelled": "gray", "running": "blue"}.get(state, "yellow")
+        step = f" · step {j.step}" if j.step is not None else ""
+        row["text"].content = f"**#{j.id} {j.kind}** · {state}{step} · {int(round(100 * j.progress))}%  \n" \
+                              f"<small>{(msg or '').strip()[:160]}</small>"
+        row["bar"].value = 100.0 * float(j.progress) if state != "succeeded" else 100.0
+        row["bar"].animated = state == "running"
+        row["bar"].color = colour
+        row["cancel"].visible = not j.done
+
+    def _watch(self, value: str) -> None:
+        if not value.startswith("#"):
+            return
+        jid = int(value[1:].split()[0])
+        if jid != self._watched:
+            self._watched = jid
+            self._curve = ([], [])
+            self._curve_seq = 0
+            if self.watch.value != value:
+                self.watch.value = value
+        self._refresh_watch(True)
+
+    def _refresh_watch(self, log_too: bool) -> None:
+        jid = self._watched
+        pts = self.engine.job_metrics(jid, name="loss", after=self._curve_seq)
+        if pts:
+            xs, ys = self._curve
+            for p in pts:
+                xs.append(float(p.step))
+                ys.append(float(p.value))
+            self._curve_seq = pts[-1].seq
+            x = np.asarray(xs)
+            y = np.asarray(ys)
+            if len(x) == 1:
+                x, y = np.array([x[0], x[0] + 1]), np.array([y[0], np.nan])
+            self.curve.data = (x, y)
+        if log_too:
+            lines = self.engine.job_log(jid, lines=12)
+            text = "\n".join(line[-120:] for line in lines) or "(no log yet)"
+            self.log.content = f"```\n{text}\n```"
+

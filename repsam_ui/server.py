@@ -1,0 +1,215 @@
+"""The studio process: one viser server, one engine, and a `ClientUI` per connected browser tab.
+
+Shared on purpose (one per studio): the engine (embedding cache, job queue), the worker pool that runs the
+tabs' background work, the job watcher and the model / dataset catalogues. Everything a tab looks at lives in
+its own `ClientUI`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import viser
+
+from repsam_ui.client_ui import ClientUI
+from repsam_ui.jobs_panel import JobWatcher
+from repsam_ui.state import EventLog
+
+__all__ = ["StudioConfig", "Studio", "ModelEntry"]
+
+log = logging.getLogger("repsam_ui")
+
+
+@dataclass
+class StudioConfig:
+    """UI settings (the engine has its own `EngineConfig`).
+
+    Args:
+        max_display_points: points sent to a browser per frame (the full cloud stays on the server for picking).
+        job_poll_s: how often the job list refreshes, seconds.
+        session_name: annotation session each new tab starts in.
+        workers: threads running the tabs' background work (loads, segmentation, exports).
+    """
+
+    max_display_points: int = 200_000
+    job_poll_s: float = 0.5
+    session_name: str = "default"
+    workers: int = 4
+
+    def __post_init__(self) -> None:
+        if self.max_display_points < 1000:
+            raise ValueError(f"StudioConfig.max_display_points must be >= 1000, got {self.max_display_points}")
+        if self.job_poll_s <= 0:
+            raise ValueError(f"StudioConfig.job_poll_s must be > 0, got {self.job_poll_s}")
+        if self.workers < 2:
+            raise ValueError(f"StudioConfig.workers must be >= 2 (loads and segmentation overlap), got {self.workers}")
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    """What the studio shows of a model when the engine predates `list_models()`."""
+
+    name: str
+    label: str
+    kind: str = "zero-shot"
+    pretrained: bool = True
+    description: str = ""
+
+
+class Studio:
+    """Runs the studio on `host:port` (port 0 = any free port) for `engine` until `stop()`."""
+
+    def __init__(self, engine, *, host: str = "127.0.0.1", port: int = 8080, config: StudioConfig | None = None,
+                 label: str = "RepSAM Studio") -> None:
+        self.engine = engine
+        self.config = config or StudioConfig()
+        self.events = EventLog()
+        self.pool = ThreadPoolExecutor(max_workers=self.config.workers, thread_name_prefix="studio")
+        self._lock = threading.RLock()
+        self._datasets = None
+        self._models = None
+        self._launched: dict[int, int] = {}  # job id -> client id that launched it
+        self._terminal: set[int] = set()
+        self._primed = False
+        self.clients: dict[int, ClientUI] = {}
+        self.watcher = JobWatcher(engine, interval=self.config.job_poll_s)
+        self.watcher.add_listener(self._on_jobs)
+        self.server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
+        self.server.gui.configure_theme(control_width="large", show_share_button=False,
+                                        brand_color=(24, 100, 171))
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+        self.watcher.start()
+
+    @property
+    def host(self) -> str:
+        return self.server.get_host()
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        host = self.host
+        return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{self.port}"
+
+    def stop(self) -> None:
+        """Stop the watcher, the viser server and the pool (the engine is the caller's to close)."""
+        self.watcher.stop()
+        for ui in list(self.clients.values()):
+            ui.close()
+        self.server.stop()
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+    # -- clients ------------------------------------------------------------------------------------------
+    def _connect(self, client) -> None:
+        try:
+            ui = ClientUI(self, client)
+        except Exception:
+            log.exception("building the UI of client %s failed", client.client_id)
+            raise
+        with self._lock:
+            self.clients[client.client_id] = ui
+        self.events.record(client.client_id, "connected")
+
+    def _disconnect(self, client) -> None:
+        with self._lock:
+            ui = self.clients.pop(client.client_id, None)
+        if ui is not None:
+            ui.close()
+        self.events.record(client.client_id, "disconnected")
+
+    # -- shared catalogues --------------------------------------------------------------------------------
+    def datasets(self, *, refresh: bool = False) -> list:
+        """`engine.list_datasets()`, cached (every tab's pickers use it)."""
+        with self._lock:
+            if self._datasets is None or refresh:
+                try:
+                    self._datasets = list(self.engine.list_datasets())
+                except Exception:  # noqa: BLE001 - an unreadable data root must not stop the studio
+                    log.exception("listing datasets failed")
+                    self._datasets = []
+            return list(self._datasets)
+
+    def models(self, *, refresh: bool = False) -> list:
+        """The models a tab can compare (`engine.list_models()`; the configured names on older engines)."""
+        with self._lock:
+            if self._models is None or refresh:
+                if hasattr(self.engine, "list_models"):
+                    self._models = list(self.engine.list_models())
+                else:
+                    self._models = [ModelEntry(m, Path(m).name) for m in self.engine.config.models]
+            return list(self._models)
+
+    def refresh_models(self) -> list[str]:
+        """Re-read the model list; every tab gets checkboxes for new models. Returns the new names."""
+        before = {m.name for m in self.models()}
+        after = self.models(refresh=True)
+        new = [m.name for m in after if m.name not in before]
+        for ui in list(self.clients.values()):
+            try:
+                ui.compare.sync_models()
+            except Exception:  # noqa: BLE001
+                log.exception("updating the model list of client %s failed", ui.client.client_id)
+        return new
+
+    def base_model(self) -> str | None:
+        """The first configured model that is a registry name (what CKA and fine-tunes start from)."""
+        for m in self.engine.config.models:
+            if "/" not in m and not m.endswith((".pth", ".safetensors")):
+                return m
+        return None
+
+    def rank_plan(self, strategy: str) -> dict[int, int]:
+        """Ranks {block: r} for RepSAM from the newest CKA report of the base model."""
+        if not hasattr(self.engine, "cka_reports"):
+            raise ValueError("this engine cannot plan ranks yet (no cka_reports); choose method 'lora'")
+        reports = [r for r in self.engine.cka_reports() if r.model == self.base_model()] or \
+            list(self.engine.cka_reports())
+        if not reports:
+            raise ValueError("RepSAM needs a CKA report to plan its ranks: compute one in the CKA tab first, "
+                             "or choose method 'lora'")
+        plan = self.engine.plan_ranks(reports[-1], strategy=strategy)
+        return {int(k): int(v) for k, v in plan.ranks.items()}
+
+    def launched(self, job_id: int, client_id: int) -> None:
+        with self._lock:
+            self._launched[job_id] = client_id
+
+    # -- job transitions ----------------------------------------------------------------------------------
+    def _on_jobs(self, jobs: list, changed: list[int]) -> None:
+        if not self._primed:  # jobs that ended before this studio started are history, not news
+            self._terminal |= {j.id for j in jobs if j.done}
+            self._primed = True
+            return
+        for j in jobs:
+            if j.done and j.id not in self._terminal:
+                self._terminal.add(j.id)
+                self._job_finished(j)
+
+    def _job_finished(self, j) -> None:
+        state = j.state.value
+        new = []
+        if state == "succeeded" and j.kind == "finetune":
+            new = self.refresh_models()
+        if state == "succeeded" and j.kind == "cka":
+            for ui in list(self.clients.values()):
+                ui.background(ui.cka.refresh, "load CKA reports")
+        self.events.record(self._launched.get(j.id), "job_done", id=j.id, kind=j.kind, state=state, new_models=new)
+        ui = self.clients.get(self._launched.get(j.id, -1))
+        if ui is None:
+            return
+        if state == "succeeded":
+            extra = f" New model: {', '.join(new)} (tick it in the Compare tab)." if new else ""
+            ui.notify_info(f"Job #{j.id} {j.kind} finished", f"{j.message or 'done'}.{extra}", color="green",
+                           seconds=8)
+        elif state == "failed":
+            ui.notify_info(f"Job #{j.id} {j.kind} failed",
+                           f"{j.error or j.message}. The log tail is in the Jobs tab (Watch); fix the setting "
+                           "and launch again.", color="red", seconds=15)

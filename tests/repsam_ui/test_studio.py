@@ -1,0 +1,169 @@
+"""The studio without a browser: a real viser server and engine, clients over the real websocket."""
+
+from __future__ import annotations
+
+import numpy as np
+from pycocotools.coco import COCO
+
+from backend.api import open_dataset
+from repsam_ui import picking
+from repsam_ui.client_ui import TABS
+from repsam_ui.scene_panel import CAMERA_WXYZ
+from repsam_ui.state import ModelResult
+
+
+def _world(p_cam):
+    return picking.quat_to_matrix(CAMERA_WXYZ) @ np.asarray(p_cam, np.float64)
+
+
+def _object_point(ui):
+    """Index of a cloud point on the first ground-truth object, and its pixel."""
+    st = ui.state
+    px = st.cloud.pixels
+    on = st.frame.instances[px[:, 1], px[:, 0]] > 0
+    i = int(np.flatnonzero(on)[len(np.flatnonzero(on)) // 2])
+    return i, tuple(int(v) for v in px[i])
+
+
+def test_tab_loads_the_first_dataset_and_keeps_full_resolution(studio, connect):
+    b, ui = connect()
+    st = ui.state
+    assert st.dataset == "tabletop" and st.frame_index == 0 and st.n_frames == 2
+    valid = int((st.frame.depth > 0).sum())
+    assert st.cloud.n == valid  # every valid pixel kept for picking
+    assert len(st.cloud.display) == min(valid, 5000)  # the browser gets the capped subset
+    assert ui.scene._points_handle.points.shape == (len(st.cloud.display), 3)
+    assert [d.name for d in studio.datasets()] == ["tabletop", "transparent"]
+    assert set(TABS) == {"Scene", "CKA", "Compare", "Jobs", "Session"}
+
+
+def test_scene_click_over_the_socket_adds_the_clicked_pixel(studio, connect):
+    b, ui = connect()
+    i, (u, v) = _object_point(ui)
+    after = studio.events.last_seq
+    b.click_scene((0, 0, 0), _world(ui.state.cloud.points[i]))  # from the depth camera's centre
+    ev = studio.events.wait("click", client_id=ui.client.client_id, after=after)
+    assert abs(ev.data["x"] - u) <= 1 and abs(ev.data["y"] - v) <= 1 and ev.data["positive"]
+    b.click_scene((0, 0, 0), _world(ui.state.cloud.points[i]), modifier="alt")
+    ev = studio.events.wait("click", client_id=ui.client.client_id, after=ev.seq)
+    assert not ev.data["positive"]
+    assert ui.state.prompt.labels == [1, 0]
+    b.set_value(ui.scene.undo_btn, True)
+    studio.events.wait("error", client_id=ui.client.client_id, after=ev.seq, timeout=10) \
+        if not hasattr(studio.engine, "segment") else None
+    assert ui.state.prompt.labels == [1]
+
+
+def test_image_click_maps_to_pixels(studio, connect):
+    b, ui = connect()
+    wxyz, pos, rw, rh = ui.scene._image_pose
+    h, w = ui.state.frame.rgb.shape[:2]
+    u, v = 37, 81
+    local = np.array([((u + 0.5) / w - 0.5) * rw, ((v + 0.5) / h - 0.5) * rh, 0.0])
+    target = _world(np.asarray(pos) + local)
+    eye = _world([pos[0], pos[1], pos[2] - 1.0])
+    after = studio.events.last_seq
+    b.click_node("/rgbd_cam/image", ui.client.scene._owner_id, eye, target - eye)
+    b.click_scene(eye, target - eye)  # the browser also reports the scene-level click; it must not add twice
+    ev = studio.events.wait("click", client_id=ui.client.client_id, after=after)
+    assert abs(ev.data["x"] - u) < 0.6 and abs(ev.data["y"] - v) < 0.6
+    ui.runner.wait_idle(5)
+    assert len(ui.state.prompt.points) == 1
+
+
+def test_shift_drag_box_from_the_viewer_camera(studio, connect):
+    b, ui = connect()
+    K = ui.state.frame.intrinsics
+    fov = 2 * np.arctan(K.height / (2 * K.fy))
+    b.set_camera(CAMERA_WXYZ, (0, 0, 0), fov=fov, width=K.width, height=K.height)
+    after = studio.events.last_seq
+    import time
+    deadline = time.monotonic() + 10
+    while ui.client.camera.fov != fov and time.monotonic() < deadline:
+        time.sleep(0.02)
+    b.rect_select((40 / K.width, 30 / K.height), (100 / K.width, 90 / K.height))
+    ev = studio.events.wait("box", client_id=ui.client.client_id, after=after)
+    x1, y1, x2, y2 = ev.data["box"]
+    assert abs(x1 - 40) <= 2 and abs(y1 - 30) <= 2 and abs(x2 - 100) <= 2 and abs(y2 - 90) <= 2
+    assert ui.state.prompt.box == ev.data["box"]
+
+
+def test_gui_inputs_over_the_socket(studio, connect):
+    b, ui = connect()
+    rgb = ui.scene._points_handle.colors.copy()
+    after = studio.events.last_seq
+    b.set_value(ui.scene.color, "Depth")
+    deadline = studio.events.last_seq
+    import time
+    t_end = time.monotonic() + 10
+    while ui.state.color_mode != "Depth" and time.monotonic() < t_end:
+        time.sleep(0.02)
+    assert not np.array_equal(ui.scene._points_handle.colors, rgb)
+    b.set_value(ui.scene.frame, 1)
+    ev = studio.events.wait("cloud_sent", client_id=ui.client.client_id, after=after)
+    assert ev.data["index"] == 1 and ui.state.frame_index == 1
+    b.set_value(ui.scene.dataset, "transparent")
+    ev = studio.events.wait("cloud_sent", client_id=ui.client.client_id, after=ev.seq)
+    assert ev.data["dataset"] == "transparent" and ui.state.frame.meta.get("domain") == "transparent"
+    del deadline
+
+
+def test_bad_path_is_a_notification_that_says_what_to_do(studio, connect):
+    b, ui = connect()
+    after = studio.events.last_seq
+    ui.scene.path.value = "../../../etc"
+    b.set_value(ui.scene.open_btn, True)
+    ev = studio.events.wait("error", client_id=ui.client.client_id, after=after)
+    assert ev.data["type"] == "PathOutsideRootError" and "--data-root" in ev.data["message"]
+    ui.scene.path.value = "tabletop/nothing-here"
+    b.set_value(ui.scene.open_btn, True)
+    ev = studio.events.wait("error", client_id=ui.client.client_id, after=ev.seq)
+    assert ev.data["type"] == "DatasetError"
+    assert ui.state.dataset == "tabletop"  # the tab still shows its frame
+
+
+def test_two_tabs_keep_their_own_state(studio, connect):
+    b1, ui1 = connect()
+    b2, ui2 = connect()
+    assert ui1 is not ui2 and ui1.state is not ui2.state
+    i, _ = _object_point(ui1)
+    after = studio.events.last_seq
+    b1.click_scene((0, 0, 0), _world(ui1.state.cloud.points[i]))
+    studio.events.wait("click", client_id=ui1.client.client_id, after=after)
+    b2.set_value(ui2.scene.frame, 1)
+    studio.events.wait("cloud_sent", client_id=ui2.client.client_id, after=after)
+    assert len(ui1.state.prompt.points) == 1 and ui2.state.prompt.is_empty
+    assert ui1.state.frame_index == 0 and ui2.state.frame_index == 1
+
+
+def test_accept_autosaves_and_export_writes_valid_coco(studio, connect, engine):
+    b, ui = connect()
+    st = ui.state
+    gt = st.frame.instances == int(st.frame.instances.max())
+    r = ModelResult("sam-tiny", "SAM tiny", gt, 0.9, {"iou": 1.0, "boundary_f1": 1.0, "instance_id": 1}, {}, 5.0)
+    after = studio.events.last_seq
+    ui.session.accept(r, label="mug", prompt={"points": [[1, 2]], "labels": [1], "box": None})
+    studio.events.wait("accepted", client_id=ui.client.client_id, after=after)
+    saved = engine.config.workspace / "annotations" / "default" / "session.json"
+    assert saved.is_file()
+    b.set_value(ui.session.export_btn, True)
+    ev = studio.events.wait("exported", client_id=ui.client.client_id, after=after)
+    coco = COCO(ev.data["coco"])
+    (ann,) = coco.loadAnns(coco.getAnnIds())
+    assert coco.loadCats(ann["category_id"])[0]["name"] == "mug"
+    assert np.array_equal(coco.annToMask(ann).astype(bool), gt)
+    assert open_dataset(ev.data["dir"]).fmt == "repsam"  # a fine-tune can train on the export
+
+
+def test_jobs_panel_follows_a_real_job(studio, connect, engine):
+    b, ui = connect()
+    engine.start_worker()
+    after = studio.events.last_seq
+    jid = engine.submit_job("sleep", {"seconds": 0.6, "steps": 4})
+    studio.launched(jid, ui.client.client_id)
+    ev = studio.events.wait("job_done", after=after, timeout=60, where=lambda e: e.data["id"] == jid)
+    assert ev.data["state"] == "succeeded"
+    studio.watcher.poll()
+    row = ui.jobs._rows[jid]
+    assert row["bar"].value == 100.0 and "succeeded" in row["text"].content and not row["cancel"].visible
+    assert ui.jobs._watched == jid and len(ui.jobs.curve.data[0]) >= 2  # the live loss curve got points
