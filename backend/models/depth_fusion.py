@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -21,36 +20,28 @@ from safetensors.torch import load_file
 from torch import nn
 
 from backend.errors import CheckpointError
-from backend.models.preprocess import InputGeometry
 
-__all__ = ["depth_input", "DepthEncoder", "DepthFusion", "load_depth_weights"]
+__all__ = ["depth_input", "normalise_depth", "DepthEncoder", "DepthFusion", "load_depth_weights"]
 
 
-def depth_input(depth: np.ndarray, geo: InputGeometry, *, min_std_m: float = 0.05) -> torch.Tensor:
-    """Depth in metres -> the depth encoder's input in the padded model-input frame.
+def depth_input(depth: np.ndarray, image_size: int) -> torch.Tensor:
+    """Depth in metres -> float32[1, S, S] in the padded model-input frame (longest side resized to `image_size`
+    by nearest neighbour, so holes stay 0; padding 0 = missing). Same as `backend.models.handle.prepare_depth`,
+    which the predictor uses, so training and inference see identical depth."""
+    from backend.models.handle import prepare_depth
 
-    Args:
-        depth: float32[H, W] metres, 0 = missing (the frame's original resolution, geo.orig_hw).
-        geo: the image's resize/pad geometry (backend.models.preprocess.geometry).
-        min_std_m: floor of the standard deviation used to normalise, metres.
+    return prepare_depth(np.asarray(depth, np.float32), image_size)[0]
 
-    Returns:
-        float32[2, S, S]: channel 0 = (depth - mean) / max(std, min_std_m) over valid pixels (0 where missing
-        or padded), channel 1 = validity (1 = measured).
-    """
-    d = np.asarray(depth, np.float32)
-    if d.shape != tuple(geo.orig_hw):
-        raise ValueError(f"depth has shape {d.shape} but the geometry is for {geo.orig_hw}")
-    if geo.resized_hw != geo.orig_hw:
-        d = cv2.resize(d, (geo.resized_hw[1], geo.resized_hw[0]), interpolation=cv2.INTER_NEAREST)
-    valid = d > 0
-    out = np.zeros((2, geo.image_size, geo.image_size), np.float32)
-    if valid.any():
-        v = d[valid]
-        norm = np.where(valid, (d - v.mean()) / max(float(v.std()), min_std_m), 0.0)
-        out[0, : d.shape[0], : d.shape[1]] = norm
-        out[1, : d.shape[0], : d.shape[1]] = valid
-    return torch.from_numpy(out)
+
+def normalise_depth(depth: torch.Tensor, *, min_std_m: float = 0.05) -> torch.Tensor:
+    """float[B, 1, S, S] metres (0 = missing) -> float[B, 2, S, S]: channel 0 = (depth - mean) / max(std,
+    min_std_m) over each image's valid pixels (0 where missing), channel 1 = validity (1 = measured)."""
+    valid = (depth > 0).to(depth.dtype)
+    n = valid.sum(dim=(1, 2, 3), keepdim=True).clamp(min=1)
+    mean = (depth * valid).sum(dim=(1, 2, 3), keepdim=True) / n
+    var = (((depth - mean) * valid) ** 2).sum(dim=(1, 2, 3), keepdim=True) / n
+    z = (depth - mean) / var.sqrt().clamp(min=min_std_m) * valid
+    return torch.cat([z, valid], 1)
 
 
 def _gn(c: int) -> nn.GroupNorm:
@@ -75,7 +66,7 @@ class _BasicBlock(nn.Module):
 class DepthEncoder(nn.Module):
     """ResNet-18 topology (7x7 stem, max-pool, 4 stages x 2 basic blocks, widths w, 2w, 4w, 8w) on 2 channels.
 
-    Input float[B, 2, S, S] (`depth_input`); output F_d float[B, C, h, w] (stride-8/16/32 stages projected
+    Input float[B, 2, S, S] (`normalise_depth`); output F_d float[B, C, h, w] (stride-8/16/32 stages projected
     by 1x1 convs, resized to h x w, summed, then GroupNorm(1, C) so F_d has unit scale like SAM's neck output).
     """
 
@@ -115,10 +106,13 @@ class DepthFusion(nn.Module):
         width: base width of the depth encoder (64 = ResNet-18).
         gate_hidden: hidden channels of the gate MLP (1x1 convs).
         gate_bias: initial bias of the gate's last layer (negative: the gate starts nearly closed).
+        min_std_m: floor of the per-image depth std used to normalise depth, metres.
     """
 
-    def __init__(self, embed_dim: int, *, width: int = 64, gate_hidden: int = 32, gate_bias: float = -4.0) -> None:
+    def __init__(self, embed_dim: int, *, width: int = 64, gate_hidden: int = 32, gate_bias: float = -4.0,
+                 min_std_m: float = 0.05) -> None:
         super().__init__()
+        self.min_std_m = float(min_std_m)
         C = embed_dim
         self.encoder = DepthEncoder(C, width=width)
         self.w_f = nn.Conv2d(2 * C, C, 1)
@@ -132,10 +126,16 @@ class DepthFusion(nn.Module):
             self.gate[-1].bias.fill_(gate_bias)
 
     def forward(self, f_rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
-        """f_rgb float[B, C, h, w] image embedding; depth float[B, 2, S, S] (`depth_input`) -> float[B, C, h, w]."""
-        f_d = self.encoder(depth.to(f_rgb.dtype), tuple(f_rgb.shape[-2:]))
+        """f_rgb float[B, C, h, w] image embedding; depth float[B, 1, S, S] metres, 0 = missing (`depth_input`,
+        i.e. the predictor's `prepare_depth`) -> fused embedding float[B, C, h, w]."""
+        x_d = normalise_depth(depth.to(f_rgb.dtype), min_std_m=self.min_std_m)
+        f_d = self.encoder(x_d, tuple(f_rgb.shape[-2:]))
         x = torch.cat([f_rgb, f_d], 1)
         return self.w_f(x) + torch.sigmoid(self.gate(x)) * f_d
+
+    def fuse(self, embeddings: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        """The predictor's depth-fusion hook (backend.models.handle.FusionTransform): same as forward."""
+        return self(embeddings, depth)
 
 
 def load_depth_weights(module: nn.Module, path: str | Path, *, encoder_only: bool = False) -> None:

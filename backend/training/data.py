@@ -34,7 +34,7 @@ class PreparedFrame:
 
     Args:
         image: float32[3, S, S] SAM-normalised, zero-padded.
-        depth: float32[2, S, S] normalised depth + validity (`depth_input`).
+        depth: float32[1, S, S] metres, 0 = missing/padding (`depth_input`).
         instances: int32[S, S] instance map resized (nearest) and padded with 0.
         ids: int[K] instance ids with at least `min_area_px` pixels at input resolution.
     """
@@ -45,7 +45,7 @@ class PreparedFrame:
     ids: np.ndarray
 
 
-def prepare_frame(frame: RGBDFrame, image_size: int, *, min_area_px: int = 4, min_std_m: float = 0.05) -> PreparedFrame:
+def prepare_frame(frame: RGBDFrame, image_size: int, *, min_area_px: int = 4) -> PreparedFrame:
     """Resize/normalise/pad one RGBDFrame for training at `image_size` (pixels)."""
     image, geo = prepare_image(frame.rgb, image_size)
     inst = frame.instances
@@ -55,7 +55,7 @@ def prepare_frame(frame: RGBDFrame, image_size: int, *, min_area_px: int = 4, mi
     padded[: inst.shape[0], : inst.shape[1]] = inst
     ids, counts = np.unique(padded, return_counts=True)
     keep = ids[(ids > 0) & (counts >= min_area_px)]
-    return PreparedFrame(image, depth_input(frame.depth, geo, min_std_m=min_std_m), padded, keep)
+    return PreparedFrame(image, depth_input(frame.depth, image_size), padded, keep)
 
 
 def toy_frame(seed: int, *, width: int = 96, height: int = 72) -> RGBDFrame:
@@ -121,7 +121,7 @@ def steps_for_epochs(epochs: int, *, n_frames: int, batch_images: int, grad_accu
 def make_batch(frames: Sequence[PreparedFrame], cfg: PromptConfig, rng: np.random.Generator) -> dict[str, torch.Tensor]:
     """Stack prepared frames with `cfg.prompts_per_image` sampled prompts each.
 
-    Returns: image float32[B, 3, S, S], depth float32[B, 2, S, S], masks bool[B, P, S, S],
+    Returns: image float32[B, 3, S, S], depth float32[B, 1, S, S], masks bool[B, P, S, S],
     points float32[B, P, 2], boxes float32[B, P, 4], valid bool[B, P] (the first P - round(P*box_fraction)
     prompts of every image are points, the rest boxes).
     """

@@ -59,7 +59,7 @@ def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.d
             continue
         n_frames += 1
         image, geo = prepare_image(frame.rgb, S)
-        d_in = depth_input(frame.depth, geo)[None].to(device) if model.uses_depth else None
+        d_in = depth_input(frame.depth, S)[None].to(device) if model.uses_depth else None
         gts = [frame.instances == k for k in ids]
         prompts = [eval_prompts(m) for m in gts]
         pts = torch.tensor(to_input_coords(np.stack([p for p, _ in prompts]), geo), dtype=torch.float32)

@@ -43,13 +43,13 @@ class AdaptedSAM(nn.Module):
         return self.fusion is not None
 
     def embed(self, images: torch.Tensor, depth: torch.Tensor | None = None) -> torch.Tensor:
-        """images float[B, 3, S, S] normalised (prepare_image); depth float[B, 2, S, S] (depth_input) or None
+        """images float[B, 3, S, S] normalised (prepare_image); depth float[B, 1, S, S] metres (depth_input) or None
         -> image embeddings float[B, C, h, w] (depth-fused when the model has fusion)."""
         # not get_image_embeddings(): transformers wraps it in torch.no_grad(), which would freeze the encoder
         emb = self.sam.vision_encoder(images)[0]
         if self.fusion is not None:
             if depth is None:
-                raise ValueError("this model fuses depth: pass depth=depth_input(frame.depth, geo) to embed()")
+                raise ValueError("this model fuses depth: pass depth=depth_input(frame.depth, image_size) to embed()")
             emb = self.fusion(emb, depth)
         return emb
 
@@ -104,7 +104,8 @@ def build_adapted(cfg: FinetuneConfig, *, total_steps: int, base: nn.Module | No
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed + 1)
             fusion = DepthFusion(C, width=cfg.depth.width, gate_hidden=cfg.depth.gate_hidden,
-                                 gate_bias=cfg.depth.gate_bias)
+                                 gate_bias=cfg.depth.gate_bias,
+                                 min_std_m=cfg.depth.min_std_m)
         if cfg.depth.checkpoint:
             load_depth_weights(fusion, cfg.depth.checkpoint, encoder_only=True)
     return AdaptedSAM(sam, fusion, method=cfg.adapter.method)

@@ -29,7 +29,7 @@ from backend.models.depth_fusion import DepthFusion
 from backend.training.config import FinetuneConfig
 
 __all__ = ["RunPaths", "run_paths", "write_config", "read_config", "append_log", "read_log", "save_checkpoint",
-           "load_checkpoint", "save_outputs", "load_run", "write_metrics", "read_metrics"]
+           "load_checkpoint", "save_outputs", "load_run", "attach_run", "write_metrics", "read_metrics"]
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,8 @@ def load_run(root: str | Path, *, device: str | torch.device = "cpu"):
     if cfg.depth.enabled:
         if not paths.depth_head.exists():
             raise CheckpointError(f"{paths.depth_head} is missing although the run fuses depth")
-        fusion = DepthFusion(C, width=cfg.depth.width, gate_hidden=cfg.depth.gate_hidden, gate_bias=cfg.depth.gate_bias)
+        fusion = DepthFusion(C, width=cfg.depth.width, gate_hidden=cfg.depth.gate_hidden, gate_bias=cfg.depth.gate_bias,
+                             min_std_m=cfg.depth.min_std_m)
         try:
             fusion.load_state_dict(load_file(str(paths.depth_head)), strict=True)
         except Exception as e:
@@ -162,3 +163,34 @@ def load_run(root: str | Path, *, device: str | torch.device = "cpu"):
     model = AdaptedSAM(sam, fusion, method=cfg.adapter.method).to(device).eval()
     model.config = cfg
     return model
+
+
+def attach_run(handle, root: str | Path, *, name: str | None = None) -> str:
+    """Attach a finished run to a predictor's `LoadedModel` (backend.models.loading.load_model): its PEFT adapter
+    and, for depth runs, its fusion head, both under `name` (default: the run folder name). Returns the name.
+
+    Use `SamPredictor(handle, adapter=name, embedding_transform=name if depth else None)`. Only the PEFT methods
+    can be attached (SAM-Adapter / full fine-tuning change the base: use `load_run` for those). The handle must
+    hold the run's base weights (`ModelError` when it visibly does not).
+    """
+    from backend.errors import ModelError
+    from backend.models.adapters import PEFT_METHODS
+
+    paths = RunPaths(Path(root))
+    cfg = read_config(root)
+    name = name or paths.root.name
+    if cfg.adapter.method not in PEFT_METHODS:
+        raise ModelError(f"run {paths.root.name} uses {cfg.adapter.method!r}, which is not a PEFT adapter; load it "
+                         "with backend.training.run.load_run instead")
+    expected = f"random:{cfg.model}:seed{cfg.base_seed}" if cfg.weights == "random" else None
+    if getattr(handle.info, "name", cfg.model) != cfg.model or (expected and handle.model_id != expected):
+        raise ModelError(f"run {paths.root.name} was trained on {expected or cfg.model} ({cfg.weights} weights) but the "
+                         f"model is {handle.model_id}: load that base model first")
+    handle.load_adapter(paths.adapter, name=name)
+    if cfg.depth.enabled:
+        fusion = DepthFusion(int(handle.base.config.vision_config.output_channels), width=cfg.depth.width,
+                             gate_hidden=cfg.depth.gate_hidden, gate_bias=cfg.depth.gate_bias,
+                             min_std_m=cfg.depth.min_std_m)
+        fusion.load_state_dict(load_file(str(paths.depth_head)), strict=True)
+        handle.add_fusion(name, fusion)
+    return name

@@ -210,7 +210,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
         total = 0
     model = build_adapted(cfg, total_steps=total).to(dev)
     S = model.image_size
-    prepared = [prepare_frame(f, S, min_area_px=cfg.prompts.min_area_px, min_std_m=cfg.depth.min_std_m) for f in frames]
+    prepared = [prepare_frame(f, S, min_area_px=cfg.prompts.min_area_px) for f in frames]
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
     step, last_loss = 0, None

@@ -1,0 +1,267 @@
+"""The experiment suites: methods x domains x seeds on one base model at equal trainable-parameter budgets.
+
+    python -m backend.training.experiments --suite smoke        # 1 toy domain, 1 seed, a few steps (tests run it)
+    python -m backend.training.experiments --suite synthetic --data-root datasets/synthetic
+
+Per domain, RepSAM's ranks come from the measured domain CKA between the source domain (natural images) and the
+domain's training frames (backend.analysis), through `plan_ranks`; every baseline's size knob is matched to the
+encoder budget of that plan (`match_budget`). Each cell (variant, domain, seed) writes its own JSON under
+<out>/cells/ and is skipped when present, so an interrupted suite resumes. Tables (main, RGB-only, ablations,
+significance) are written as markdown and JSON by backend.training.tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from backend.data.imageio import write_json
+from backend.errors import ConfigError, DatasetError
+
+__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "run_suite", "PROJECT_SEEDS"]
+
+PROJECT_SEEDS = (42, 123, 456, 789, 1024)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of the tables: a method with its depth / edge / rank-strategy settings.
+
+    Args:
+        label: row name (unique); method: AdapterConfig.method; depth: depth fusion on;
+        edge_weight: lambda; strategy: RankPlan strategy (repsam only); tables: which tables it appears in.
+    """
+
+    label: str
+    method: str
+    depth: bool = False
+    edge_weight: float = 0.5
+    strategy: str = "regimes"
+    tables: tuple[str, ...] = ("main",)
+
+
+BASELINES = ("zero-shot", "full", "lora", "dora", "adalora", "vera", "sam-adapter")
+
+
+def variants(*, main_methods: tuple[str, ...] = BASELINES, ablations: bool = True,
+             lambdas: tuple[float, ...] = (0.25, 1.0), strategies: tuple[str, ...] = ("proportional", "inverted", "random")
+             ) -> list[Variant]:
+    """Rows: baselines (RGB) and RepSAM (CKA ranks + depth + edge) in `main`; baselines and RepSAM-RGB in `rgb`;
+    w/o CKA, w/o depth, w/o edge, rank strategies and the lambda sweep in `ablation`."""
+    out = [Variant(m, m, tables=("main", "rgb")) for m in main_methods if m != "repsam"]
+    out.append(Variant("repsam", "repsam", depth=True, tables=("main", "ablation")))
+    out.append(Variant("repsam-rgb", "repsam", depth=False, tables=("rgb", "ablation")))
+    if ablations:
+        out.append(Variant("w/o CKA (uniform LoRA)", "lora", depth=True, tables=("ablation",)))
+        out.append(Variant("w/o edge", "repsam", depth=True, edge_weight=0.0, tables=("ablation",)))
+        out += [Variant(f"ranks: {s}", "repsam", depth=True, strategy=s, tables=("ablation",)) for s in strategies]
+        out += [Variant(f"lambda={lam:g}", "repsam", depth=True, edge_weight=lam, tables=("ablation",))
+                for lam in lambdas]
+    return out
+
+
+@dataclass
+class SuiteConfig:
+    """One suite.
+
+    Args:
+        name: suite name (output folder); domains: dataset folder names under data_root ("toy" = built-in);
+        ablation_domains: domains the ablation rows run on; seeds: run seeds (paired across methods);
+        steps, batch_images, prompts_per_image: training size per cell; max_train_frames / max_eval_frames;
+        weights: base weights ("embedded" / "random" / path); model: registry name; budget_rank: the uniform
+        LoRA rank whose budget bounds the plans; cka_images: images per domain for the CKA; source: source-domain
+        frames for the CKA ("natural" = rendered on the fly); eval_split: split every cell is evaluated on.
+    """
+
+    name: str
+    domains: tuple[str, ...]
+    ablation_domains: tuple[str, ...]
+    seeds: tuple[int, ...] = PROJECT_SEEDS
+    steps: int = 40
+    batch_images: int = 2
+    prompts_per_image: int = 8
+    max_train_frames: int | None = 64
+    max_eval_frames: int | None = 24
+    weights: str = "embedded"
+    model: str = "sam-tiny"
+    budget_rank: int = 8
+    cka_images: int = 16
+    source: str = "natural"
+    eval_split: str = "test"
+    main_methods: tuple[str, ...] = BASELINES
+    ablations: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.domains:
+            raise ConfigError("SuiteConfig.domains must name at least one domain")
+        if not set(self.ablation_domains) <= set(self.domains):
+            raise ConfigError(f"SuiteConfig.ablation_domains {self.ablation_domains} must be among domains {self.domains}")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"SuiteConfig.seeds must be distinct and non-empty, got {self.seeds}")
+        for f in ("steps", "batch_images", "prompts_per_image", "budget_rank", "cka_images"):
+            if getattr(self, f) < 1:
+                raise ConfigError(f"SuiteConfig.{f} must be >= 1, got {getattr(self, f)}")
+
+
+SUITES: dict[str, SuiteConfig] = {
+    "smoke": SuiteConfig("smoke", domains=("toy",), ablation_domains=(), seeds=(42,), steps=2, batch_images=1,
+                         prompts_per_image=2, max_train_frames=4, max_eval_frames=2, weights="random", cka_images=4,
+                         main_methods=("zero-shot", "lora"), ablations=False),
+    # ~300 cells; measured on sam-tiny with 2 CPU threads ~20-40 s each -> a few hours (see the README table)
+    "synthetic": SuiteConfig("synthetic", domains=("tabletop", "transparent", "clutter", "bin", "sequence",
+                                                   "textureless"), ablation_domains=("transparent",)),
+}
+
+
+def _domain_data(domain: str, data_root: Path | None) -> str:
+    if domain == "toy":
+        return "toy"
+    if data_root is None:
+        raise DatasetError(f"domain {domain!r} needs --data-root (a folder with one dataset per domain, e.g. the "
+                           "synthetic generator's output)")
+    path = data_root / domain
+    if not path.is_dir():
+        raise DatasetError(f"{path} does not exist: generate the synthetic domains into {data_root} first")
+    return str(path)
+
+
+def _source_frames(suite: SuiteConfig, n: int):
+    if suite.source != "natural":
+        from backend.training.data import load_frames
+
+        return list(load_frames(suite.source, split="train", max_frames=n))
+    import numpy as np
+
+    from backend.data.synthetic.natural import render_natural
+
+    rng = np.random.default_rng(990_777)  # a fixed natural set, apart from the pretraining seeds
+    return [render_natural(rng, width=160, height=120) for _ in range(n)]
+
+
+def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategies: set[str]) -> dict[str, Any]:
+    """CKA report + RankPlans of one domain, cached in <out>/cka/<domain>.json."""
+    path = out / "cka" / f"{domain}.json"
+    if path.exists():
+        cached = json.loads(path.read_text())
+        if strategies <= set(cached["plans"]):
+            return cached
+    from backend.analysis.allocation import plan_ranks
+    from backend.analysis.layer_shift import AnalysisConfig, domain_layer_similarity
+    from backend.models.adapters import encoder_params, module_shapes
+    from backend.training.config import AdapterConfig
+    from backend.training.data import load_frames
+    from backend.training.model import build_base
+
+    base = build_base(suite.model, suite.weights)
+    target = list(load_frames(data, split="train", max_frames=suite.cka_images))
+    source = _source_frames(suite, suite.cka_images)
+    n = min(len(target), len(source))
+    report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
+        n_images=max(2, n), seeds=PROJECT_SEEDS[: max(1, min(3, n // 2))], batch_size=4))
+    rho = {int(layer.layer): float(layer.value) for layer in report.layers}
+    budget = suite.budget_rank * sum(i + o for blk in module_shapes(base) for i, o in blk)
+    plans = {}
+    for s in sorted(strategies | {"regimes"}):
+        plan = plan_ranks(report, s, budget=budget, shapes=base, seed=0)
+        plans[s] = {int(k): int(v) for k, v in plan.ranks.items()}
+    shapes = module_shapes(base)
+    repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
+    res = {"domain": domain, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes}
+    write_json(path, res)
+    return res
+
+
+def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: int, plans: dict[str, Any], work: Path):
+    """The FinetuneConfig of one cell (baselines matched to the RepSAM plan's encoder budget)."""
+    from backend.models.adapters import match_budget
+    from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig, PromptConfig
+
+    shapes = [[tuple(m) for m in blk] for blk in plans["shapes"]]
+    if v.method == "repsam":
+        ad = AdapterConfig(method="repsam", ranks={int(k): r for k, r in plans["plans"][v.strategy].items()})
+    elif v.method in ("lora", "dora", "adalora", "vera", "sam-adapter"):
+        ad = match_budget(v.method, plans["budget"], shapes)
+    else:
+        ad = AdapterConfig(method=v.method)
+    safe = v.label.replace("/", "_").replace(" ", "_").replace(":", "").replace("(", "").replace(")", "")
+    return FinetuneConfig(run_name=f"{safe}__{domain}__s{seed}", workspace=str(work), model=suite.model,
+                          weights=suite.weights, dataset=data, train_split="train", val_split=suite.eval_split,
+                          max_train_frames=suite.max_train_frames, max_val_frames=suite.max_eval_frames,
+                          steps=suite.steps, batch_images=suite.batch_images, warmup=max(1, suite.steps // 10),
+                          seed=seed, ckpt_every=max(1, suite.steps // 4), log_every=max(1, suite.steps // 20),
+                          adapter=ad, depth=DepthConfig(enabled=v.depth), loss=LossConfig(edge_weight=v.edge_weight),
+                          prompts=PromptConfig(prompts_per_image=suite.prompts_per_image)), safe
+
+
+def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, keep_runs: bool = False,
+              threads: int | None = None, device: str | None = None, log=print) -> dict[str, Any]:
+    """Run every missing cell of `suite` (resumable), then write the tables. Returns the tables' JSON."""
+    from backend.training.tables import write_tables
+    from backend.training.trainer import finetune
+
+    out = Path(out)
+    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations)
+    write_json(out / "suite.json", {"suite": asdict(suite), "variants": [asdict(v) for v in rows]})
+    work = out / "work"
+    todo = [(v, d, s) for d in suite.domains for v in rows for s in suite.seeds
+            if set(v.tables) & {"main", "rgb"} or d in suite.ablation_domains]
+    t_start = time.time()
+    for i, (v, d, s) in enumerate(todo):
+        data = _domain_data(d, data_root)
+        strategies = {r.strategy for r in rows if r.method == "repsam"}
+        plans = domain_plans(suite, d, data, out, strategies)
+        cfg, safe = cell_config(suite, v, d, data, s, plans, work)
+        cell = out / "cells" / f"{safe}__{d}__s{s}.json"
+        if cell.exists():
+            continue
+        t0 = time.time()
+        res = finetune(cfg, threads=threads, device=device)
+        ev = res.metrics["eval"]
+        for ds in ev["datasets"].values():
+            ds.pop("per_instance", None)
+        write_json(cell, {"variant": v.label, "method": v.method, "domain": d, "seed": s, "tables": list(v.tables),
+                          "trainable": res.trainable, "steps": res.steps_done, "seconds": round(time.time() - t0, 2),
+                          "adapter": cfg.adapter.to_dict(), "eval": ev})
+        if not keep_runs:
+            shutil.rmtree(res.run_dir, ignore_errors=True)
+        log(f"[{i + 1}/{len(todo)}] {v.label} / {d} / seed {s}: point mIoU {ev['overall']['point']['miou']:.3f} "
+            f"({time.time() - t0:.1f} s, {time.time() - t_start:.0f} s so far)")
+    return write_tables(out, suite=suite, variants=rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m backend.training.experiments", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--suite", choices=sorted(SUITES), default="smoke")
+    ap.add_argument("--data-root", type=Path, help="folder with one dataset per domain")
+    ap.add_argument("--out", type=Path, help="results folder (default bench/results/experiments/<suite>)")
+    ap.add_argument("--steps", type=int, help="override the suite's steps per cell")
+    ap.add_argument("--seeds", help="comma-separated seeds overriding the suite's")
+    ap.add_argument("--weights", help="override the base weights (embedded / random / path)")
+    ap.add_argument("--keep-runs", action="store_true", help="keep each cell's run folder (adapters)")
+    ap.add_argument("--threads", type=int)
+    ap.add_argument("--device")
+    a = ap.parse_args(argv)
+    suite = SUITES[a.suite]
+    over: dict[str, Any] = {}
+    if a.steps:
+        over["steps"] = a.steps
+    if a.seeds:
+        over["seeds"] = tuple(int(s) for s in a.seeds.split(","))
+    if a.weights:
+        over["weights"] = a.weights
+    suite = replace(suite, **over) if over else suite
+    out = a.out or Path("bench/results/experiments") / suite.name
+    tables = run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads,
+                       device=a.device)
+    print((out / "tables.md").read_text())
+    return 0 if tables else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
