@@ -1,0 +1,134 @@
+"""Real headless Chromium (the system's) driving a real studio on tiny synthetic data (160x120)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from backend.api import Engine, EngineConfig
+from backend.data.synthetic import generate
+from repsam_ui import picking
+from repsam_ui.scene_panel import CAMERA_WXYZ
+from repsam_ui.server import Studio, StudioConfig
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+CHROME_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync", "--use-gl=angle", "--use-angle=swiftshader",
+               "--enable-unsafe-swiftshader"]
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _need_chromium():
+    if not CHROMIUM.exists():
+        pytest.skip("the browser tests need Debian's /usr/bin/chromium (apt-get install chromium)")
+
+
+@pytest.fixture(scope="module")
+def e2e_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    generate("tabletop", 2, root / "data" / "tabletop", seed=0, width=160, height=120)
+    generate("transparent", 2, root / "data" / "transparent", seed=0, width=160, height=120)
+    return root
+
+
+@pytest.fixture(scope="module")
+def engine(e2e_root):
+    ws = e2e_root / "ws"
+    eng = Engine(EngineConfig(data_root=e2e_root / "data", workspace=ws, start_worker=True,
+                              extra_roots=(ws / "annotations",)))
+    eng.start_worker()
+    yield eng
+    eng.close()
+
+
+@pytest.fixture(scope="module")
+def studio(engine):
+    s = Studio(engine, port=0, config=StudioConfig(job_poll_s=0.3))
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    pw = sync_playwright().start()
+    b = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROME_ARGS)
+    yield b
+    b.close()
+    pw.stop()
+
+
+class Tab:
+    """One browser page on the studio and the server-side UI it got."""
+
+    def __init__(self, studio, browser, *, width=1000, height=640):
+        self.studio = studio
+        self.page = browser.new_page(viewport={"width": width, "height": height})
+        self.page.set_default_timeout(60_000)
+        after = studio.events.last_seq
+        self.page.goto(studio.url)
+        self.page.wait_for_function("() => !document.body.innerText.includes('Connecting...')")
+        ev = studio.events.wait("connected", after=after, timeout=60)
+        self.cid = ev.client_id
+        self.ui = studio.clients[self.cid]
+        studio.events.wait("cloud_sent", client_id=self.cid, after=after, timeout=60)
+
+    def wait_mounted(self, name="/rgbd_cam/points"):
+        self.page.wait_for_function(
+            f"() => !!(window.__viserMutable && window.__viserMutable.nodeRefFromName['{name}'])")
+
+    def wait_camera(self, timeout=30.0):
+        """Until the browser reports the camera the studio placed (so screen projections are right)."""
+        cam = self.ui.client.camera
+        deadline = time.monotonic() + timeout
+        last = None
+        while time.monotonic() < deadline:
+            now = (tuple(np.round(cam.position, 4)), tuple(np.round(cam.wxyz, 4)))
+            if now == last and cam.image_width > 0:
+                return cam
+            last = now
+            time.sleep(0.5)
+        return cam
+
+    def canvas_xy(self, p_cam):
+        """Page (x, y) where a point of the cloud (camera frame) is drawn."""
+        cam = self.ui.client.camera
+        pw = picking.quat_to_matrix(CAMERA_WXYZ) @ np.asarray(p_cam, np.float64)
+        scr, front = picking.project_to_screen(pw[None], cam.wxyz, cam.position, cam.fov, cam.aspect)
+        assert front[0]
+        box = self.page.locator("canvas").first.bounding_box()
+        return box["x"] + scr[0, 0] * box["width"], box["y"] + scr[0, 1] * box["height"]
+
+    def open_tab(self, name):
+        self.page.get_by_role("tab", name=name).dispatch_event("click")
+
+    def click_button(self, name):
+        self.page.get_by_role("button", name=name).first.dispatch_event("click")
+
+    def shot(self, name):
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        self.page.screenshot(path=str(ARTIFACTS / f"{name}.png"))
+
+    def close(self):
+        self.page.close()
+
+
+@pytest.fixture
+def open_tab(studio, browser):
+    tabs = []
+
+    def _open(**kw):
+        t = Tab(studio, browser, **kw)
+        tabs.append(t)
+        return t
+
+    yield _open
+    for t in tabs:
+        t.close()

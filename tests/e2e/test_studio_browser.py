@@ -1,0 +1,132 @@
+"""End-to-end: the studio in real headless Chromium (see conftest.py). Small scenes keep CI fast."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pycocotools.coco import COCO
+
+from backend.api import Engine
+
+pytestmark = pytest.mark.browser
+
+HAS_SEGMENT = hasattr(Engine, "segment") and hasattr(Engine, "list_models")
+HAS_CKA = hasattr(Engine, "cka_reports") and hasattr(Engine, "plan_ranks")
+
+
+def _object_point(ui):
+    """A cloud point in the middle of the largest ground-truth object, with its pixel."""
+    st = ui.state
+    px = st.cloud.pixels
+    ids = st.frame.instances[px[:, 1], px[:, 0]]
+    obj = np.bincount(ids[ids > 0]).argmax()
+    sel = np.flatnonzero(ids == obj)
+    centre = px[sel].mean(axis=0)
+    i = sel[np.argmin(np.linalg.norm(px[sel] - centre, axis=1))]
+    return int(i), int(obj)
+
+
+def _click_object(tab):
+    tab.wait_camera()
+    i, obj = _object_point(tab.ui)
+    x, y = tab.canvas_xy(tab.ui.state.cloud.points[i])
+    after = tab.studio.events.last_seq
+    tab.page.mouse.click(x, y)
+    ev = tab.studio.events.wait("click", client_id=tab.cid, after=after, timeout=60)
+    return ev, obj, after
+
+
+def test_page_loads_and_the_point_cloud_mounts(open_tab):
+    tab = open_tab()
+    tab.wait_mounted("/rgbd_cam/points")
+    tab.wait_mounted("/rgbd_cam/image")
+    for name in ("Scene", "CKA", "Compare", "Jobs", "Session"):
+        assert tab.page.get_by_role("tab", name=name).count() == 1
+    assert "tabletop" in tab.page.inner_text("body")
+    tab.shot("e2e_loaded")
+
+
+def test_click_in_the_scene_prompts_the_clicked_object(open_tab):
+    tab = open_tab()
+    tab.wait_mounted()
+    ev, obj, after = _click_object(tab)
+    px = tab.ui.state.prompt.points[0]
+    assert tab.ui.state.frame.instances[int(px[1]), int(px[0])] == obj  # the click landed on that object
+    if not HAS_SEGMENT:
+        pytest.skip("engine.segment / list_models are not in backend.api yet: masks cannot be checked")
+    masks = tab.studio.events.wait("masks", client_id=tab.cid, after=after, timeout=120)
+    assert masks.data["models"] and all(a > 0 for a in masks.data["areas"].values())
+    tab.open_tab("Compare")
+    tab.page.wait_for_function("() => document.body.innerText.includes('IoU')")
+    tab.shot("e2e_masks")
+
+
+def test_second_page_keeps_its_own_prompts_and_masks(open_tab):
+    a = open_tab()
+    b = open_tab()
+    a.wait_mounted()
+    b.wait_mounted()
+    _click_object(a)
+    after = b.studio.events.last_seq
+    b.ui.scene.frame.value = 1  # b looks at another frame meanwhile
+    b.studio.events.wait("cloud_sent", client_id=b.cid, after=after, timeout=60)
+    assert len(a.ui.state.prompt.points) == 1 and b.ui.state.prompt.is_empty
+    assert a.ui.state.frame_index == 0 and b.ui.state.frame_index == 1
+    if HAS_SEGMENT:
+        a.studio.events.wait("masks", client_id=a.cid, timeout=120)
+        assert a.ui.state.results and not b.ui.state.results
+    b.shot("e2e_second_page")
+
+
+@pytest.mark.skipif(not HAS_CKA, reason="engine.cka_reports / plan_ranks are not in backend.api yet")
+def test_cka_plot_draws(open_tab, engine):
+    if not engine.cka_reports():
+        pytest.skip("no CKA report is available in this workspace")
+    tab = open_tab()
+    tab.open_tab("CKA")
+    tab.page.wait_for_selector(".js-plotly-plot .main-svg", timeout=90_000)
+    assert tab.page.locator(".js-plotly-plot .scatterlayer .trace").count() >= 1
+    tab.shot("e2e_cka")
+
+
+@pytest.mark.skipif(not HAS_SEGMENT, reason="engine.segment / list_models are not in backend.api yet")
+def test_accept_and_export_writes_valid_coco(open_tab, studio):
+    tab = open_tab()
+    tab.wait_mounted()
+    _, obj, after = _click_object(tab)
+    studio.events.wait("masks", client_id=tab.cid, after=after, timeout=120)
+    tab.open_tab("Compare")
+    tab.click_button("Accept mask")
+    studio.events.wait("accepted", client_id=tab.cid, after=after, timeout=30)
+    tab.open_tab("Session")
+    tab.click_button("Export COCO + PNG masks")
+    ev = studio.events.wait("exported", client_id=tab.cid, after=after, timeout=60)
+    coco = COCO(ev.data["coco"])
+    anns = coco.loadAnns(coco.getAnnIds())
+    assert anns and all(coco.annToMask(a).sum() == a["area"] > 0 for a in anns)
+    tab.shot("e2e_session")
+
+
+@pytest.mark.skipif(not HAS_SEGMENT, reason="engine.list_models is not in backend.api yet")
+def test_finetune_launched_from_the_ui_becomes_a_model(open_tab, studio, engine):
+    from backend.jobs import kind_names
+
+    if "finetune" not in kind_names():
+        pytest.skip("the 'finetune' job kind is not registered yet")
+    tab = open_tab()
+    ui = tab.ui
+    before = {m.name for m in studio.models()}
+    tab.open_tab("Jobs")
+    ui.jobs.method.value = "lora"
+    ui.jobs.dataset.value = "transparent"
+    ui.jobs.steps.value = 2
+    ui.jobs.max_frames.value = 2
+    after = studio.events.last_seq
+    tab.click_button("Launch fine-tune")
+    sub = studio.events.wait("job_submitted", client_id=tab.cid, after=after, timeout=30)
+    done = studio.events.wait("job_done", after=after, timeout=400, where=lambda e: e.data["id"] == sub.data["id"])
+    assert done.data["state"] == "succeeded", engine.job_log(sub.data["id"], lines=30)
+    new = {m.name for m in studio.models()} - before
+    assert new and set(new) <= set(ui.compare.checks)  # selectable in the Compare tab without a restart
+    tab.page.wait_for_function("() => document.body.innerText.includes('succeeded')")
+    tab.shot("e2e_finetune")
