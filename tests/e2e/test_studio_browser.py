@@ -72,6 +72,7 @@ def test_second_page_keeps_its_own_prompts_and_masks(open_tab):
     b.studio.events.wait("cloud_sent", client_id=b.cid, after=after, timeout=60)
     assert len(a.ui.state.prompt.points) == 1 and b.ui.state.prompt.is_empty
     assert a.ui.state.frame_index == 0 and b.ui.state.frame_index == 1
+    b.page.wait_for_function("() => document.body.innerText.includes('frame 2/2')")
     if HAS_SEGMENT:
         a.studio.events.wait("masks", client_id=a.cid, timeout=120)
         assert a.ui.state.results and not b.ui.state.results
