@@ -1,0 +1,222 @@
+"""Benchmark of the layer-wise domain CKA: cost relative to a plain encoder forward pass, and memory vs image count.
+
+    .venv/bin/python bench/bench_cka.py            # prints a table, writes bench/results/bench_cka.json
+
+- time: analysis over N images (N/2 source + N/2 target, every block hooked, float64 moments) vs a plain forward
+  pass of the same encoder over the same N images with the same preprocessing (median of interleaved repeats);
+- memory: peak resident-set growth over the post-warm-up baseline (sampled every 2 ms; also the maxrss delta), one
+  fresh subprocess per point, for N = 8, 16, 32, streamed vs the
+  naive approach that keeps every block's tokens and forms n_tokens x n_tokens Gram matrices.
+Random-init sam-tiny, random images, one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from backend.analysis.cka import center_gram  # noqa: E402
+from backend.analysis.layer_shift import domain_layer_similarity, AnalysisConfig  # noqa: E402
+from backend.models.preprocess import prepare_image  # noqa: E402
+from backend.models.registry import build_model  # noqa: E402
+
+OUT = ROOT / "bench" / "results" / "bench_cka.json"
+
+
+class Frame:
+    def __init__(self, rgb):
+        self.rgb = rgb
+
+
+def images(n: int, seed: int) -> list[Frame]:
+    rng = np.random.default_rng(seed)
+    return [Frame(rng.integers(0, 256, size=(96, 128, 3), dtype=np.uint8)) for _ in range(n)]
+
+
+def plain_forward(model, frames, batch: int) -> None:
+    enc = model.vision_encoder
+    with torch.no_grad():
+        for i in range(0, len(frames), batch):
+            enc(torch.stack([prepare_image(f.rgb, 128)[0] for f in frames[i:i + batch]]))
+
+
+def streamed(model, src, tgt, *, seeds: int, tokens: int | None, batch: int):
+    cfg = AnalysisConfig(n_images=len(src), seeds=(42, 123, 456, 789, 1024)[:seeds], tokens_per_image=tokens,
+                         batch_size=batch)
+    return domain_layer_similarity(model, src, tgt, config=cfg)
+
+
+def naive(model, src, tgt, *, tokens: int | None, batch: int) -> np.ndarray:
+    """Keep every block's tokens of both sets; rho from centred token Gram matrices (Gram form of domain CKA)."""
+    enc = model.vision_encoder
+    keep: dict[str, dict[int, list[torch.Tensor]]] = {"s": {}, "t": {}}
+    side = {"v": "s"}
+    rng = np.random.default_rng(0)
+
+    def hook(i):
+        def f(m, a, o):
+            tok = o.reshape(o.shape[0], -1, o.shape[-1])
+            if tokens is not None:
+                idx = torch.from_numpy(rng.choice(tok.shape[1], size=tokens, replace=False))
+                tok = tok[:, idx]
+            keep[side["v"]].setdefault(i, []).append(tok.reshape(-1, tok.shape[-1]).double())
+        return f
+
+    hs = [b.register_forward_hook(hook(i)) for i, b in enumerate(enc.layers)]
+    try:
+        for name, frames in (("s", src), ("t", tgt)):
+            side["v"] = name
+            plain_forward(model, frames, batch)
+    finally:
+        for h in hs:
+            h.remove()
+    rho = []
+    for i in range(len(enc.layers)):
+        xs, xt = torch.cat(keep["s"][i]), torch.cat(keep["t"][i])
+        xs, xt = xs - xs.mean(0), xt - xt.mean(0)
+        kss, ktt, kst = xs @ xs.T, xt @ xt.T, xs @ xt.T  # n x n Gram matrices: memory grows as n²
+        rho.append(float((kst * kst).sum() / (torch.linalg.norm(center_gram(kss)) * torch.linalg.norm(
+            center_gram(ktt)))))
+    return np.array(rho)
+
+
+def rss_mb() -> float:
+    """Current resident set size of this process (Linux /proc)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+class PeakRSS:
+    """Samples the resident set size every 2 ms in a thread (torch releases the GIL) and keeps the peak."""
+
+    def __enter__(self):
+        self.base, self.peak, self._stop = rss_mb(), rss_mb(), threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+        return self
+
+    def _run(self):
+        while not self._stop.wait(0.002):
+            self.peak = max(self.peak, rss_mb())
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._t.join()
+        self.peak = max(self.peak, rss_mb())
+
+
+def memory_point(method: str, n: int, tokens: int | None, batch: int) -> dict:
+    """Run in a fresh process: peak RSS growth of one analysis over n images, beyond model + warm-up."""
+    torch.set_num_threads(1)
+    model = build_model("sam-tiny")
+    src, tgt = images(n // 2, 1), images(n // 2, 2)
+    plain_forward(model, images(batch, 3), batch)  # warm-up: allocator pools, lazy init
+    base_max = maxrss_mb()
+    t0 = time.perf_counter()
+    with PeakRSS() as mem:
+        if method == "streamed":
+            streamed(model, src, tgt, seeds=5, tokens=tokens, batch=batch)
+        else:
+            naive(model, src, tgt, tokens=tokens, batch=batch)
+    return {"method": method, "n_images": n, "peak_rss_growth_mb": round(mem.peak - mem.base, 2),
+            "maxrss_growth_mb": round(maxrss_mb() - base_max, 2), "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def maxrss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=32, help="images for the timing run")
+    ap.add_argument("--tokens", type=int, default=64, help="tokens per image and block")
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--mem-batch", type=int, default=4, help="batch of the memory points (N=8 fills whole batches)")
+    ap.add_argument("--memory-point", nargs=2, metavar=("METHOD", "N"), help=argparse.SUPPRESS)
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    if args.memory_point:
+        print(json.dumps(memory_point(args.memory_point[0], int(args.memory_point[1]), args.tokens, args.batch)))
+        return
+
+    model = build_model("sam-tiny")
+    src, tgt = images(args.n // 2, 1), images(args.n // 2, 2)
+    both = src + tgt
+    plain_forward(model, both[: args.batch], args.batch)  # warm-up
+    rows = {}
+    cases = {"streamed, 1 seed, %d tok" % args.tokens: dict(seeds=1, tokens=args.tokens),
+             "streamed, 5 seeds, %d tok" % args.tokens: dict(seeds=5, tokens=args.tokens),
+             "streamed, 5 seeds, all 256 tok": dict(seeds=5, tokens=None)}
+    times: dict[str, list[float]] = {"plain forward": [], **{k: [] for k in cases}, "naive Gram, %d tok" % args.tokens: []}
+    for _ in range(args.repeats):  # interleaved, so background load hits every case alike
+        t = time.perf_counter()
+        plain_forward(model, both, args.batch)
+        times["plain forward"].append(time.perf_counter() - t)
+        for name, kw in cases.items():
+            t = time.perf_counter()
+            rep = streamed(model, src, tgt, batch=args.batch, **kw)
+            times[name].append(time.perf_counter() - t)
+            rows[name] = rep
+        t = time.perf_counter()
+        rho_naive = naive(model, src, tgt, tokens=args.tokens, batch=args.batch)
+        times["naive Gram, %d tok" % args.tokens].append(time.perf_counter() - t)
+    plain = statistics.median(times["plain forward"])
+    timing = {k: {"median_s": round(statistics.median(v), 4), "runs_s": [round(x, 4) for x in v],
+                  "ratio_to_plain": round(statistics.median(v) / plain, 3)} for k, v in times.items()}
+    # the naive Gram form and the streamed moments compute the same rho (same tokens only when all are kept)
+    full = naive(model, src, tgt, tokens=None, batch=args.batch)
+    agree = float(np.abs(full - rows["streamed, 5 seeds, all 256 tok"].values).max())
+
+    memory = []
+    for method in ("streamed", "naive"):
+        for n in (8, 16, 32):
+            res = subprocess.run([sys.executable, __file__, "--memory-point", method, str(n), "--tokens",
+                                  str(args.tokens), "--batch", str(args.mem_batch)], capture_output=True, text=True,
+                                 check=True, cwd=ROOT)
+            memory.append(json.loads(res.stdout.strip().splitlines()[-1]))
+
+    print(f"sam-tiny (random init), {args.n} images ({args.n // 2} source + {args.n // 2} target), batch "
+          f"{args.batch}, 1 thread, median of {args.repeats}")
+    print(f"{'case':34} {'seconds':>9} {'x plain':>8}")
+    for k, v in timing.items():
+        print(f"{k:34} {v['median_s']:>9.3f} {v['ratio_to_plain']:>8.3f}")
+    print(f"max |rho_naive - rho_streamed| (all tokens): {agree:.2e}")
+    print(f"{'memory':10} {'N':>4} {'peak RSS growth MB':>19} {'maxrss growth MB':>17} {'seconds':>8}")
+    for m in memory:
+        print(f"{m['method']:10} {m['n_images']:>4} {m['peak_rss_growth_mb']:>19.1f} {m['maxrss_growth_mb']:>17.1f} "
+              f"{m['seconds']:>8.2f}")
+
+    result = {"machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+                          "cpus": os.cpu_count(), "torch": torch.__version__, "threads": torch.get_num_threads(),
+                          "note": "2 shared cores; another process (sam-tiny pretraining) was running"},
+              "command": " ".join([Path(sys.executable).name, *sys.argv]),
+              "model": "random:sam-tiny", "n_images": args.n, "tokens_per_image": args.tokens, "batch": args.batch,
+              "timing": timing, "naive_vs_streamed_max_abs_diff": agree, "memory": memory, "memory_batch": args.mem_batch,
+              "measure": rows["streamed, 5 seeds, all 256 tok"].definition}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=1))
+    os.replace(tmp, args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
