@@ -1,0 +1,35 @@
+"""The smoke suite end to end (CKA -> RankPlan -> equal budgets -> cells -> tables), and resuming it."""
+
+from __future__ import annotations
+
+import json
+
+from backend.training.experiments import SUITES, run_suite, variants
+
+
+def test_variants_cover_the_tables():
+    rows = {v.label: v for v in variants()}
+    assert {"repsam", "repsam-rgb", "w/o CKA (uniform LoRA)", "w/o edge", "lambda=1"} <= set(rows)
+    assert rows["repsam"].depth and not rows["repsam-rgb"].depth and rows["w/o edge"].edge_weight == 0
+
+
+def test_smoke_suite_end_to_end_and_resume(tmp_path):
+    lines = []
+    tables = run_suite(SUITES["smoke"], out=tmp_path, threads=1, log=lines.append)
+    cells = sorted((tmp_path / "cells").glob("*.json"))
+    assert len(cells) == 4 and len(lines) == 4  # zero-shot, lora, repsam, repsam-rgb on toy, seed 42
+    plan = json.loads((tmp_path / "cka" / "toy.json").read_text())
+    assert len(plan["rho"]) == 12 and set(plan["plans"]["regimes"].values()) <= {4, 8, 16}
+    by = {json.loads(c.read_text())["variant"]: json.loads(c.read_text()) for c in cells}
+    assert by["repsam"]["trainable"]["encoder"] == plan["budget"]
+    assert abs(by["lora"]["trainable"]["encoder"] - plan["budget"]) <= 768 * 12 // 2  # closest uniform rank
+    assert by["repsam"]["trainable"]["depth"] > 0 and by["zero-shot"]["trainable"]["total"] == 0
+    main = {r["label"]: r for r in tables["main"]["rows"]}
+    assert set(main) == {"zero-shot", "lora", "repsam"} and tables["main"]["significance"] is None
+    md = (tmp_path / "tables.md").read_text()
+    assert "| repsam-rgb |" in md and "Significance" in md
+    mtimes = [c.stat().st_mtime_ns for c in cells]
+    again = []
+    run_suite(SUITES["smoke"], out=tmp_path, threads=1, log=again.append)
+    assert again == [] and [c.stat().st_mtime_ns for c in cells] == mtimes
+    assert not (tmp_path / "work" / "runs" / "lora__toy__s42").exists()  # run folders removed by default

@@ -1,0 +1,48 @@
+"""Paired t-tests, confidence intervals and Holm–Bonferroni against scipy/statsmodels definitions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from backend.training.statistics import compare_to_reference, holm, mean_ci, paired_ttest
+
+
+def test_paired_ttest_matches_scipy_and_ci_matches_t_interval():
+    rng = np.random.default_rng(0)
+    a = rng.normal(0.7, 0.02, 5)
+    b = a - 0.01 + rng.normal(0, 0.005, 5)
+    t = paired_ttest(a, b)
+    ref = stats.ttest_rel(a, b)
+    assert t.t == pytest.approx(ref.statistic) and t.p == pytest.approx(ref.pvalue)
+    d = a - b
+    half = stats.t.ppf(0.975, 4) * d.std(ddof=1) / np.sqrt(5)
+    assert t.diff.low == pytest.approx(d.mean() - half) and t.diff.high == pytest.approx(d.mean() + half)
+
+
+def test_degenerate_cases():
+    assert paired_ttest([1, 2, 3], [1, 2, 3]).p == 1.0
+    assert paired_ttest([2, 3, 4], [1, 2, 3]).p == 0.0
+    with pytest.raises(ValueError, match="at least 2"):
+        paired_ttest([1], [2])
+    with pytest.raises(ValueError, match="length"):
+        paired_ttest([1, 2], [1, 2, 3])
+    assert mean_ci([0.5]).low == 0.5
+
+
+def test_holm_step_down():
+    p = [0.01, 0.04, 0.03, 0.5]
+    reject, adj = holm(p)
+    # sorted 0.01, 0.03, 0.04, 0.5 -> x4, x3, x2, x1 with running max
+    assert adj.tolist() == pytest.approx([0.04, 0.09, 0.09, 0.5])
+    assert reject.tolist() == [True, False, False, False]
+
+
+def test_compare_to_reference_family():
+    scores = {"repsam": [0.80, 0.82, 0.81, 0.83, 0.80], "lora": [0.70, 0.71, 0.72, 0.70, 0.71],
+              "vera": [0.79, 0.83, 0.80, 0.84, 0.79]}
+    res = {r.name: r for r in compare_to_reference(scores, "repsam")}
+    assert set(res) == {"repsam vs lora", "repsam vs vera"}
+    assert res["repsam vs lora"].significant and not res["repsam vs vera"].significant
+    assert res["repsam vs lora"].p_holm == pytest.approx(min(1.0, 2 * min(r.p for r in res.values())))

@@ -1,0 +1,91 @@
+"""The training loop: schedule, what trains, exact resume, AdaLoRA's allocation, refusing a foreign checkpoint."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from backend.errors import ConfigError
+from backend.training.config import AdapterConfig
+from backend.training.data import load_frames, make_batch, prepare_frame
+from backend.training.model import build_adapted
+from backend.training.run import read_log
+from backend.training.trainer import finetune, lr_at, training_loss
+from tests.backend.training.conftest import tiny_config
+
+
+def test_lr_schedule_warmup_then_cosine_to_floor():
+    kw = dict(lr=1e-4, warmup=10, total=110, min_lr_ratio=0.1)
+    assert lr_at(0, **kw) == pytest.approx(1e-5) and lr_at(9, **kw) == pytest.approx(1e-4)
+    assert lr_at(60, **kw) == pytest.approx(1e-4 * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 0.5))))
+    assert lr_at(110, **kw) == pytest.approx(1e-5)
+    vals = [lr_at(s, **kw) for s in range(10, 111)]
+    assert all(a >= b for a, b in zip(vals, vals[1:]))
+
+
+def test_one_step_trains_adapter_and_decoder_copy_not_the_base(tmp_path):
+    cfg = tiny_config(tmp_path, adapter=AdapterConfig(method="lora", rank=4))
+    model = build_adapted(cfg, total_steps=1)
+    named = dict(model.named_parameters())
+    before = {k: v.detach().clone() for k, v in named.items()}
+    frames = [prepare_frame(f, model.image_size) for f in load_frames("toy:2", split="train")]
+    rng = np.random.default_rng(0)
+    loss, stats = training_loss(model, make_batch(frames, cfg.prompts, rng), cfg, rng)
+    assert loss.requires_grad and np.isfinite(stats["loss"])
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+    loss.backward()
+    opt.step()
+    changed = {k for k, v in named.items() if not torch.equal(v.detach(), before[k])}
+    assert any("lora_B" in k for k in changed) and any("lora_A" in k for k in changed)
+    assert any("modules_to_save" in k for k in changed)
+    assert not any(k.endswith("attn.qkv.base_layer.weight") or "original_module" in k for k in changed)
+
+
+def test_resume_is_identical_to_an_uninterrupted_run(tmp_path):
+    kw = dict(run_name="r", steps=4, adapter=AdapterConfig(method="lora", rank=4), ckpt_every=100)
+    straight = finetune(tiny_config(tmp_path / "a", **kw), evaluate_at_end=False)
+    cfg_b = tiny_config(tmp_path / "b", **kw)
+    stopped = finetune(cfg_b, progress=lambda ev: ev.step < 2, evaluate_at_end=False)
+    assert not stopped.completed and stopped.steps_done == 2
+    assert not (stopped.run_dir / "adapter").exists()
+    resumed = finetune(cfg_b, evaluate_at_end=False)
+    assert resumed.completed and resumed.steps_done == 4
+    wa = load_file(str(straight.run_dir / "adapter" / "adapter_model.safetensors"))
+    wb = load_file(str(resumed.run_dir / "adapter" / "adapter_model.safetensors"))
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        assert torch.equal(wa[k], wb[k]), k
+    ca = torch.load(straight.run_dir / "checkpoint.pt", weights_only=True)
+    cb = torch.load(resumed.run_dir / "checkpoint.pt", weights_only=True)
+    for sa, sb in zip(ca["optimizer"]["state"].values(), cb["optimizer"]["state"].values()):
+        assert torch.equal(sa["exp_avg_sq"], sb["exp_avg_sq"])
+    assert [r["step"] for r in read_log(type("P", (), {"log": resumed.run_dir / "train_log.jsonl"})())] == [1, 2, 3, 4]
+    assert straight.final_loss == pytest.approx(resumed.final_loss)
+
+
+def test_progress_reports_steps_lr_and_eta(tmp_path):
+    events = []
+    finetune(tiny_config(tmp_path, steps=2), progress=events.append, evaluate_at_end=False)
+    train = [e for e in events if e.phase == "train"]
+    assert [e.step for e in train] == [1, 2] and all(e.total == 2 for e in train)
+    assert all(e.eta_s is not None and e.lr > 0 and np.isfinite(e.loss) for e in train)
+    assert events[-1].phase == "done"
+
+
+def test_adalora_adds_orth_reg_and_allocates(tmp_path):
+    cfg = tiny_config(tmp_path, steps=3, adapter=AdapterConfig(method="adalora", adalora_init_r=4, adalora_target_r=2))
+    res = finetune(cfg, evaluate_at_end=False)
+    assert res.completed
+    log = read_log(type("P", (), {"log": res.run_dir / "train_log.jsonl"})())
+    assert all(r["orth_reg"] > 0 for r in log)
+    assert (res.run_dir / "adapter" / "adapter_config.json").exists()
+
+
+def test_a_different_config_in_the_same_run_folder_is_refused(tmp_path):
+    finetune(tiny_config(tmp_path, run_name="x", steps=1), evaluate_at_end=False)
+    with pytest.raises(ConfigError, match="different config"):
+        finetune(tiny_config(tmp_path, run_name="x", steps=2), evaluate_at_end=False)
