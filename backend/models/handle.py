@@ -109,7 +109,7 @@ class FusionTransform:
 
 
 @dataclass
-class _Registry:
+class _Versions:
     versions: dict[str, int] = field(default_factory=dict)
 
     def bump(self, name: str) -> int:
@@ -134,8 +134,8 @@ class LoadedModel:
         self.lock = threading.RLock()
         self._peft: Any = None
         self._fusions: dict[str, nn.Module] = {}
-        self._adapter_versions = _Registry()
-        self._fusion_versions = _Registry()
+        self._adapter_versions = _Versions()
+        self._fusion_versions = _Versions()
         self._active: str | None = None
 
     def __repr__(self) -> str:

@@ -149,3 +149,12 @@ def test_real_sizes_need_local_weights(tmp_path):
     assert all(m["kind"] == "random" and "random init" in m["label"] for n, m in models.items() if n.startswith("random:"))
     with pytest.raises(CheckpointError, match="sam_vit_l_0b3195.pth"):
         load_model("sam-vit-l", weights_dir=tmp_path)
+
+
+@pytest.mark.skipif(not embedded.weights_path("sam-tiny").exists(), reason="the shipped sam-tiny weights are not there yet")
+def test_shipped_weights_load_as_embedded():
+    h = load_model("sam-tiny")
+    assert h.info.kind == "embedded" and h.info.pretrained and h.info.name == "sam-tiny"
+    assert h.info.metrics is not None and "metrics" in h.info.metrics
+    entry = {m["name"]: m for m in list_models()}["sam-tiny"]
+    assert entry["available"] and entry["metrics"] == h.info.metrics
