@@ -1,6 +1,6 @@
 """Render one picture per synthetic domain (RGB | depth colormap | instances) into docs/images/domains/<domain>.png.
 
-    python scripts/make_domain_gallery.py [--out docs/images/domains] [--seed 0] [--domains tabletop bin ...]
+    python scripts/make_domain_gallery.py [--out docs/images/domains] [--seed 1] [--domains tabletop bin ...]
 
 Each picture is three 320x240 tiles of a 640x480 frame rendered exactly as `generate()` renders it (same
 seed -> same frame as frame 0 of a generated dataset; for `tabletop` the last, fullest frame of the first
@@ -62,7 +62,7 @@ def gallery_image(frame: RGBDFrame) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("docs/images/domains"))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=1)
     p.add_argument("--domains", nargs="*", default=list(ALL_DOMAINS))
     args = p.parse_args(argv)
     for d in args.domains:

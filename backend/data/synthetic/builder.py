@@ -101,7 +101,7 @@ def object_material(family: str, rng: np.random.Generator, *, transparent: bool,
         solid = family in ("sphere", "convex", "box", "cylinder")
         return Material("glass" if rng.random() < 0.5 else "clear_plastic", (0.9, 0.9, 0.9), tint=tint,
                         transparent=True, ior=rng.uniform(1.42, 1.55), specular=1.0, shininess=200,
-                        refraction_strength=rng.uniform(0.75, 1.0) if solid else rng.uniform(0.35, 0.6))
+                        refraction_strength=rng.uniform(0.75, 1.0) if solid else rng.uniform(0.5, 0.8))
     c1 = _hsv(rng.uniform(0, 1), rng.uniform(0.5, 0.95), rng.uniform(0.5, 0.95))
     c2 = _hsv(rng.uniform(0, 1), rng.uniform(0.3, 0.9), rng.uniform(0.2, 0.95))
     if family == "box":

@@ -48,8 +48,10 @@ class Raycaster:
 
     @staticmethod
     def _rays(origins: np.ndarray, dirs: np.ndarray) -> o3d.core.Tensor:
-        o = np.broadcast_to(np.asarray(origins, np.float32), np.shape(dirs))
-        return o3d.core.Tensor(np.ascontiguousarray(np.concatenate([o, np.asarray(dirs, np.float32)], axis=1)))
+        rays = np.empty((len(dirs), 6), np.float32)
+        rays[:, :3] = origins
+        rays[:, 3:] = dirs
+        return o3d.core.Tensor(rays)
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> RayHits:
         """First hit along each ray. origins: float[N, 3] or [3]; dirs: float[N, 3] (need not be unit)."""

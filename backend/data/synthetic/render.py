@@ -47,6 +47,7 @@ class SceneRaycaster:
         self.tint = np.array([mat.tint for mat in self.materials] + [(1.0, 1.0, 1.0)], np.float32)
         self._smooth_faces = [m.faces for m in self.meshes]
         self._smooth_normals = [np.asarray(m.vertex_normals, np.float32) for m in self.meshes]
+        self._face_normals = [np.asarray(m.face_normals, np.float32) for m in self.meshes[: self.n_supports]]
         self.all = Raycaster(self.meshes)
         opaque = [i for i, t in enumerate(self.transparent[:-1]) if not t]
         self._opaque_index = np.array(opaque, np.int64)
@@ -67,6 +68,9 @@ class SceneRaycaster:
         """Interpolated (smooth-shaded, creases kept) unit world normals at hits, float32[N, 3]."""
         out = np.zeros((len(geom), 3), np.float32)
         for g, sel in _groups(geom):
+            if g < self.n_supports:  # supports are boxes: flat faces, no interpolation needed
+                out[sel] = self._face_normals[g][tri[sel]]
+                continue
             f = self._smooth_faces[g][tri[sel]]
             vn = self._smooth_normals[g]
             u, v = uv[sel, 0:1], uv[sel, 1:2]
@@ -127,8 +131,8 @@ def _shade_hits(rc: SceneRaycaster, points, normals, view, geom, shadows_on: boo
     vis = np.ones((len(points), len(scene.lights)), np.float32)
     if shadows_on and len(points):
         start = points + normals * 2e-3
-        for li, light in enumerate(scene.lights):
-            to_l = np.asarray(light.position) - start
+        for li, light in enumerate(scene.lights[:1]):  # the key light casts shadows; fill lights do not
+            to_l = np.asarray(light.position, np.float32) - start
             vis[rc.opaque.occluded(start, to_l), li] = 0.0
             if rc.glass is not None:  # glass casts a faint shadow
                 vis[rc.glass.occluded(start, to_l) & (vis[:, li] > 0), li] = 0.7
@@ -205,7 +209,11 @@ def render(
             hv = l_dir - d
             hv /= np.linalg.norm(hv, axis=1, keepdims=True)
             spec += (3.0 * light.intensity * np.clip(np.sum(n * hv, axis=1), 0, 1) ** 300)[:, None]
-        rgb[gi] = (1 - fres) * tint * bg * 0.92 + fres * refl + spec
+        # Thick-glass look: absorption grows towards the silhouette (longer path), the rim reflects the room.
+        rim = np.clip(1.0 - cos_inc[gi], 0.0, 1.0)[:, None]
+        fres = np.clip(fres + 0.35 * rim**3, 0.0, 1.0)
+        transmit = tint * (0.88 - 0.35 * rim**2)
+        rgb[gi] = (1 - fres) * transmit * bg + fres * refl + spec
         # The straight ray through the glass: what a depth sensor reads behind it (planar z).
         ts, gs, _, _ = rc.cast(origin, dirs[gi], opaque_only=True)
         behind_t[gi] = np.where(gs >= 0, ts, 0.0)
