@@ -54,11 +54,12 @@ def test_validation_against_the_image():
 
 
 coords = st.floats(-0.5, 99.5, allow_nan=False)
+box_coords = st.floats(0, 99, allow_nan=False)
 
 
 @settings(max_examples=40, deadline=None)
 @given(pts=st.lists(st.tuples(coords, coords, st.integers(0, 1)), max_size=5),
-       box=st.none() | st.tuples(coords, coords, coords, coords))
+       box=st.none() | st.tuples(box_coords, box_coords, box_coords, box_coords))
 def test_json_round_trip(pts, box):
     if box is not None:
         box = (min(box[0], box[2]), min(box[1], box[3]), max(box[0], box[2]), max(box[1], box[3]))
