@@ -92,9 +92,12 @@ class ComparePanel:
             for m in infos:
                 if m.name in self.checks:
                     continue
-                tag = m.kind + ("" if m.pretrained else ", untrained")
-                on = (m.kind in DEFAULT_KINDS and len(self.checks) < 6) if first else False
-                cb = self.client.gui.add_checkbox(f"{m.label} ({tag})", initial_value=on, hint=m.description)
+                kind = getattr(m, "kind", "")
+                label = getattr(m, "label", m.name)
+                tag = kind + ("" if getattr(m, "pretrained", True) else ", untrained")
+                on = (kind in DEFAULT_KINDS and len(self.checks) < 6) if first else False
+                cb = self.client.gui.add_checkbox(f"{label} ({tag})" if tag else label, initial_value=on,
+                                                  hint=getattr(m, "description", None) or None)
                 cb.on_update(lambda _: self._selection_changed())
                 self.checks[m.name] = cb
                 new.append(m.name)
@@ -157,7 +160,7 @@ class ComparePanel:
             metrics = self.engine.score_mask(frame, mask) if hasattr(self.engine, "score_mask") else None
             tm = dict(getattr(p, "timings", {}) or {})
             total = float(tm.get("embed_ms", 0.0) or 0.0) + float(tm.get("decode_ms", 0.0) or 0.0)
-            label = infos[name].label if name in infos else name
+            label = getattr(infos.get(name), "label", name)
             results[name] = ModelResult(name, label, mask, float(scores[k]) if scores.size else float("nan"),
                                         metrics, tm, total)
         with self.state.lock:

@@ -34,6 +34,7 @@ class ScenePanel:
         self._image_pose: tuple[tuple, tuple, float, float] | None = None  # wxyz, pos, render w, h (in cam frame)
         self._points_handle = None
         self._image_handle = None
+        self._color_key = None
         gui = self.client.gui
         with tab:
             with gui.add_folder("Dataset"):
@@ -150,6 +151,8 @@ class ScenePanel:
         cloud = self.state.cloud
         scene.add_frame("/rgbd_cam", wxyz=CAMERA_WXYZ, position=CAMERA_POS, show_axes=False)
         pts = cloud.points[cloud.display]
+        self._color_key = (self.state.color_mode, self.state.frame_gen, None, None) \
+            if self.state.color_mode not in ("Model mask", "Disagreement") else None
         self._points_handle = scene.add_point_cloud(
             "/rgbd_cam/points", points=pts, colors=self._colors(), point_size=self._point_size(),
             point_shape="rounded", precision="float32")
@@ -240,11 +243,19 @@ class ScenePanel:
         return base
 
     def refresh_colors(self) -> None:
-        """Recolour the displayed points (after a mode change or new masks)."""
+        """Recolour the displayed points (after a mode change or new masks); unchanged colours are not resent."""
         with self.state.lock:
-            if self._points_handle is None or self.state.cloud is None:
+            st = self.state
+            if self._points_handle is None or st.cloud is None:
                 return
+            masks = st.color_mode in ("Model mask", "Disagreement")
+            key = (st.color_mode, st.frame_gen, st.mask_model if masks else None,
+                   tuple((n, id(r)) for n, r in st.results.items()) if masks else None)
+            if key == self._color_key:
+                return
+            self._color_key = key
             self._points_handle.colors = self._colors()
+        self.ui.events.record(self.client.client_id, "colors", mode=st.color_mode)
 
     def _image_pixels(self) -> np.ndarray:
         st = self.state
@@ -282,13 +293,14 @@ class ScenePanel:
                 return
             self.state.prompt_gen += 1
         self.prompt_info.content = f"Prompt: {self.state.prompt.describe()}"
+        self.ui.events.record(self.client.client_id, "prompt", **self.state.prompt.to_dict())
         self.refresh_image()
         self.ui.on_prompt_changed(t0)
 
     def add_point(self, x: float, y: float, *, positive: bool) -> None:
         """Add a prompt point at pixel (x, y) and re-segment."""
-        self.ui.events.record(self.client.client_id, "click", x=x, y=y, positive=positive)
         self._edit_prompt(lambda p: p.add_point(x, y, positive=positive))
+        self.ui.events.record(self.client.client_id, "click", x=x, y=y, positive=positive)
 
     def _scene_click(self, ev, *, positive: bool) -> None:
         cloud = self.state.cloud

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from pycocotools.coco import COCO
 
 from backend.api import open_dataset
@@ -49,9 +50,8 @@ def test_scene_click_over_the_socket_adds_the_clicked_pixel(studio, connect):
     assert not ev.data["positive"]
     assert ui.state.prompt.labels == [1, 0]
     b.set_value(ui.scene.undo_btn, True)
-    studio.events.wait("error", client_id=ui.client.client_id, after=ev.seq, timeout=10) \
-        if not hasattr(studio.engine, "segment") else None
-    assert ui.state.prompt.labels == [1]
+    ev = studio.events.wait("prompt", client_id=ui.client.client_id, after=ev.seq)
+    assert ev.data["labels"] == [1] and ui.state.prompt.labels == [1]
 
 
 def test_image_click_maps_to_pixels(studio, connect):
@@ -67,7 +67,8 @@ def test_image_click_maps_to_pixels(studio, connect):
     b.click_scene(eye, target - eye)  # the browser also reports the scene-level click; it must not add twice
     ev = studio.events.wait("click", client_id=ui.client.client_id, after=after)
     assert abs(ev.data["x"] - u) < 0.6 and abs(ev.data["y"] - v) < 0.6
-    ui.runner.wait_idle(5)
+    with pytest.raises(TimeoutError):  # the scene-level report of the same click adds nothing
+        studio.events.wait("click", client_id=ui.client.client_id, after=ev.seq, timeout=1.0)
     assert len(ui.state.prompt.points) == 1
 
 
@@ -93,11 +94,7 @@ def test_gui_inputs_over_the_socket(studio, connect):
     rgb = ui.scene._points_handle.colors.copy()
     after = studio.events.last_seq
     b.set_value(ui.scene.color, "Depth")
-    deadline = studio.events.last_seq
-    import time
-    t_end = time.monotonic() + 10
-    while ui.state.color_mode != "Depth" and time.monotonic() < t_end:
-        time.sleep(0.02)
+    studio.events.wait("colors", client_id=ui.client.client_id, after=after, where=lambda e: e.data["mode"] == "Depth")
     assert not np.array_equal(ui.scene._points_handle.colors, rgb)
     b.set_value(ui.scene.frame, 1)
     ev = studio.events.wait("cloud_sent", client_id=ui.client.client_id, after=after)
@@ -105,7 +102,6 @@ def test_gui_inputs_over_the_socket(studio, connect):
     b.set_value(ui.scene.dataset, "transparent")
     ev = studio.events.wait("cloud_sent", client_id=ui.client.client_id, after=ev.seq)
     assert ev.data["dataset"] == "transparent" and ui.state.frame.meta.get("domain") == "transparent"
-    del deadline
 
 
 def test_bad_path_is_a_notification_that_says_what_to_do(studio, connect):
