@@ -52,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-images", type=int, default=40, help="images per seed subset and dataset")
     p.add_argument("--tokens-per-image", type=int, default=None, help="tokens kept per image and block (all if unset)")
     p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
-    p.add_argument("--plan", default="regimes", help="rank strategy to show beside the table (or 'none')")
+    p.add_argument("--plan", default="regimes", help="rank strategy to show beside the table, planned from the mean similarity over the targets "
+                   "(or 'none')")
     p.add_argument("--device", default="cpu", help="torch device of the model")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p

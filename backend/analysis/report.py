@@ -188,7 +188,5 @@ class LayerSimilarityReport:
             raise ReportFileError(f"analysis report {path} does not exist: run `python -m backend.analysis` first")
         try:
             return cls.from_dict(json.loads(path.read_text()))
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-            if isinstance(e, ConfigError):
-                raise ReportFileError(f"{path} is not a valid analysis report: {e}") from e
-            raise ReportFileError(f"{path} is not a valid analysis report ({e!r}); re-run the analysis") from e
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:  # ConfigError is a ValueError
+            raise ReportFileError(f"{path} is not a valid analysis report ({e}); re-run the analysis") from e
