@@ -155,3 +155,17 @@ def test_model_info_labels_random_models():
     r = ModelInfo("sam-vit-b", "random", "random init (seed=0)", "sam-vit-b")
     assert not r.pretrained and "random init" in r.label and r.to_dict()["label"] == r.label
     assert ModelInfo("sam-vit-b", "real", "/x.pth", "sam-vit-b").label == "sam-vit-b"
+
+
+def test_the_project_depth_fusion_head_plugs_in():
+    from backend.models.depth_fusion import DepthFusion
+
+    h = random_model("sam-tiny", seed=0)
+    torch.manual_seed(0)
+    h.add_fusion("repsam-depth", DepthFusion(h.spec.out_channels, width=16))
+    frame = make_frame(seed=2)
+    p = h.predictor(embedding_transform="repsam-depth")
+    p.set_image(frame)
+    assert p.image_embedding.shape == (1, h.spec.out_channels, h.embedding_grid, h.embedding_grid)
+    pred = p.predict(Prompt.point(40, 30))
+    assert pred.masks.shape == (3, frame.height, frame.width) and np.isfinite(pred.scores).all()
