@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import logging
 import threading
+from pathlib import Path
 from collections.abc import Callable
 
 import numpy as np
+
+from backend.api import RepSAMError
 
 __all__ = ["JobWatcher", "JobsPanel", "finetune_config", "METHODS", "RANK_STRATEGIES"]
 
@@ -159,8 +162,14 @@ class JobsPanel:
 
     # -- launching ----------------------------------------------------------------------------------------
     def _dataset_path(self, name: str) -> str:
-        return "toy" if name == "toy" else str(self.engine.resolve_data_path(name)) \
-            if not name.startswith(str(self.engine.config.workspace.resolve())) else name
+        """What a job config names: "toy", an exported session under the workspace, or a data-root dataset."""
+        if name == "toy":
+            return name
+        try:
+            return str(self.engine.resolve_workspace_path(name)) if Path(name).is_absolute() else \
+                str(self.engine.resolve_data_path(name))
+        except RepSAMError:  # not in the workspace: it must be under the data root
+            return str(self.engine.resolve_data_path(name))
 
     def launch_finetune(self) -> int:
         method = self.method.value
