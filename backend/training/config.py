@@ -118,6 +118,12 @@ class AdapterConfig(_JsonMixin):
         _require(self.method != "repsam" or bool(self.ranks), c, "ranks",
                  "is required for method 'repsam': pass RankPlan.ranks (see backend.analysis.allocation)")
 
+    @classmethod
+    def from_plan(cls, plan: Any, **kw: Any) -> "AdapterConfig":
+        """RepSAM's config from a `RankPlan` (backend.analysis.allocation) or a plain {block: rank} dict."""
+        ranks = getattr(plan, "ranks", plan)
+        return cls(method="repsam", ranks=dict(ranks), **kw)
+
 
 @dataclass
 class DepthConfig(_JsonMixin):

@@ -112,7 +112,8 @@ SUITES: dict[str, SuiteConfig] = {
     "smoke": SuiteConfig("smoke", domains=("toy",), ablation_domains=(), seeds=(42,), steps=2, batch_images=1,
                          prompts_per_image=2, max_train_frames=4, max_eval_frames=2, weights="random", cka_images=4,
                          main_methods=("zero-shot", "lora"), ablations=False),
-    # ~300 cells; measured on sam-tiny with 2 CPU threads ~20-40 s each -> a few hours (see the README table)
+    # 305 cells (9 rows x 6 domains x 5 seeds + 7 ablation rows x 1 domain x 5 seeds); a 40-step RepSAM+depth cell
+    # on sam-tiny measured 33 s on one shared CPU thread (training + 8-frame evaluation) -> about 3 hours
     "synthetic": SuiteConfig("synthetic", domains=("tabletop", "transparent", "clutter", "bin", "sequence",
                                                    "textureless"), ablation_domains=("transparent",)),
 }

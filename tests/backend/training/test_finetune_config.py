@@ -51,3 +51,13 @@ def test_unknown_fields_and_bad_json_are_config_errors():
         FinetuneConfig.from_dict({"stepz": 3})
     with pytest.raises(ConfigError, match="not valid JSON"):
         FinetuneConfig.from_json("{")
+
+
+def test_from_plan_takes_a_rank_plan_or_a_dict():
+    from backend.analysis.allocation import plan_ranks
+    from backend.models.registry import build_model
+
+    plan = plan_ranks([0.3] * 4 + [0.6] * 4 + [0.9] * 4, "regimes", shapes=build_model("sam-tiny", device="meta"))
+    cfg = AdapterConfig.from_plan(plan)
+    assert cfg.method == "repsam" and cfg.ranks == {b: (16 if b < 4 else 8 if b < 8 else 4) for b in range(12)}
+    assert AdapterConfig.from_plan({"2": 4}).ranks == {2: 4}
