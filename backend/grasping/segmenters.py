@@ -1,0 +1,114 @@
+"""Segmentation as the evaluation sees it: a callable from (frame, prompt point) to a mask, and the prompt.
+
+    Segmenter = Callable[[RGBDFrame, tuple[float, float]], bool[H, W]]
+
+Built-ins: `oracle` (the ground-truth visible mask of the instance under the point: the planner's ceiling) and
+`box-only` (the whole tight ground-truth box of that instance: what no segmentation gives). Any other name or
+path is loaded with `backend.models.loading.load_model` and wrapped by `ModelSegmenter` (one positive click,
+SAM's multimask output, the mask with the highest predicted IoU).
+
+The prompt is one positive point at the target's visible interior point farthest from its boundary, from ground
+truth, so prompting is identical for every model.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from backend.data.frame import RGBDFrame
+from backend.errors import PromptError
+
+__all__ = ["Segmenter", "interior_point", "oracle", "box_only", "ModelSegmenter", "make_segmenter", "mask_iou"]
+
+Segmenter = Callable[[RGBDFrame, tuple[float, float]], np.ndarray]
+
+
+def interior_point(mask: np.ndarray) -> tuple[float, float]:
+    """The pixel (x, y) of `mask` (bool[H, W]) farthest from its boundary (ties: the first in row-major order).
+
+    Raises:
+        PromptError: the mask is empty.
+    """
+    m = np.asarray(mask, bool)
+    if not m.any():
+        raise PromptError("cannot place a prompt point on an empty mask: the target is not visible")
+    dist = ndimage.distance_transform_edt(np.pad(m, 1))[1:-1, 1:-1]
+    y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    return float(x), float(y)
+
+
+def _instance_at(frame: RGBDFrame, point: tuple[float, float]) -> int:
+    x, y = int(round(point[0])), int(round(point[1]))
+    if not (0 <= x < frame.width and 0 <= y < frame.height):
+        raise PromptError(f"prompt point ({point[0]:g}, {point[1]:g}) is outside the {frame.width}x{frame.height} image")
+    return int(frame.instances[y, x])
+
+
+def oracle(frame: RGBDFrame, point: tuple[float, float]) -> np.ndarray:
+    """Ground-truth visible mask bool[H, W] of the instance under `point` (empty on background)."""
+    iid = _instance_at(frame, point)
+    return (frame.instances == iid) if iid > 0 else np.zeros((frame.height, frame.width), bool)
+
+
+def box_only(frame: RGBDFrame, point: tuple[float, float]) -> np.ndarray:
+    """The whole tight ground-truth box bool[H, W] of the instance under `point` (empty on background)."""
+    gt = oracle(frame, point)
+    out = np.zeros_like(gt)
+    if gt.any():
+        ys, xs = np.nonzero(gt)
+        out[ys.min():ys.max() + 1, xs.min():xs.max() + 1] = True
+    return out
+
+
+def mask_iou(pred: np.ndarray, gt: np.ndarray) -> float:
+    """Intersection over union of two bool[H, W] masks (1.0 when both are empty)."""
+    p, g = np.asarray(pred, bool), np.asarray(gt, bool)
+    union = int(np.logical_or(p, g).sum())
+    return 1.0 if union == 0 else float(np.logical_and(p, g).sum()) / union
+
+
+class ModelSegmenter:
+    """A loaded SAM model behind the `Segmenter` interface.
+
+    Args:
+        model: a `backend.models.handle.LoadedModel`.
+        adapter: which adapter to use (None: zero-shot); default the model's active one.
+        multimask: ask for SAM's 3 candidates and keep the best-scoring one (right for a single click).
+    """
+
+    def __init__(self, model: Any, *, multimask: bool = True, **predictor_kwargs: Any) -> None:
+        self.model = model
+        self.predictor = model.predictor(**predictor_kwargs)
+        self.multimask = multimask
+        self.last_timings: dict[str, Any] = {}
+
+    def __call__(self, frame: RGBDFrame, point: tuple[float, float]) -> np.ndarray:
+        from backend.models.prompt import Prompt
+
+        self.predictor.set_image(frame)
+        pred = self.predictor.predict(Prompt.point(point[0], point[1]), multimask=self.multimask)
+        self.last_timings = dict(pred.timings)
+        return np.asarray(pred.best_mask, bool)
+
+
+def make_segmenter(name: str, *, device: str = "cpu", weights_dir: str | Path | None = None) -> Segmenter:
+    """The segmenter of a table row: `oracle`, `box-only`, or a model name / checkpoint / run directory.
+
+    Raises:
+        ModelError / CheckpointError: the model cannot be found or loaded (the message says what to do).
+    """
+    if name == "oracle":
+        return oracle
+    if name == "box-only":
+        return box_only
+    from backend.models.loading import load_model
+
+    # Names, checkpoint files and run directories are all resolved by the model layer.
+    model = load_model(os.path.expanduser(name), device=device, weights_dir=weights_dir)
+    return ModelSegmenter(model)

@@ -1,0 +1,263 @@
+"""One grasp trial: render -> prompt -> mask -> plan -> execute -> outcome, with up to `max_regrasps` retries.
+
+`prepare_trial(scenario, seed, trial, cfg)` fixes everything that is not the model: the scene (objects, supports,
+lights), the camera, the target and the first rendered view, all drawn from `trial_seed(scenario, seed, trial)`.
+`run_trial(prepared, segmenter, model=...)` then runs one model on a fresh simulator of that scene, so every
+model starts from the same physics state and sees the same first image; a trial is deterministic for a given
+(scenario, seed, trial index, model).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from backend.data.frame import RGBDFrame
+from backend.data.synthetic.builder import build_scene
+from backend.data.synthetic.raycast import Raycaster
+from backend.data.synthetic.scene import Scene
+from backend.data.synthetic.sensor import Camera, SensorConfig
+from backend.errors import ConfigError
+from backend.grasping.camera import trial_camera, world_points
+from backend.grasping.config import TrialConfig
+from backend.grasping.execution import execute_grasp, retreat
+from backend.grasping.planner import PlannerConfig, plan_grasp
+from backend.grasping.render_bridge import render_view, sensor_config
+from backend.grasping.robot import Robot, make_robot
+from backend.grasping.scenarios import scenario_domain, trial_seed
+from backend.grasping.scene import SimWorld, StepLimitReached
+from backend.grasping.segmenters import Segmenter, interior_point, mask_iou
+
+__all__ = ["PreparedTrial", "TrialResult", "prepare_trial", "run_trial", "support_height", "OUTCOME_FIELDS"]
+
+OUTCOME_FIELDS = ("success", "collision", "slip", "regrasps", "failure", "iou", "attempts_outcomes")
+
+
+@dataclass
+class PreparedTrial:
+    """Everything of a trial that does not depend on the model."""
+
+    scenario: str
+    seed: int
+    trial: int
+    config: TrialConfig
+    scene: Scene  # as generated (before settling)
+    camera: Camera
+    sensor: SensorConfig
+    support_z: float  # height of the surface the objects rest on (m)
+    target: int  # instance id of the object to grasp (0: no usable target in this scene)
+    frame: RGBDFrame  # the first view, rendered after settling
+    settled: dict[int, np.ndarray]  # instance id -> 4x4 pose after settling (to check the replay)
+    entropy: list[int]
+    target_info: dict[str, Any] = field(default_factory=dict)
+
+    def rng(self, *tag: int) -> np.random.Generator:
+        """An independent generator for one purpose of this trial (same for every model)."""
+        return np.random.default_rng([*self.entropy, *tag])
+
+
+@dataclass
+class TrialResult:
+    """The record of one (model, scenario, seed, trial): one JSON line of trials.jsonl."""
+
+    model: str
+    scenario: str
+    seed: int
+    trial: int
+    success: bool
+    collision: bool  # the robot touched a non-target object during approach / closing (any attempt)
+    slip: bool  # the target drifted > slip_threshold in the hand during lift / hold (any attempt)
+    regrasps: int  # attempts after the first
+    failure: str  # "" on success, else why the last attempt failed
+    iou: float  # mask IoU of the model on the first view (NaN when there was no target)
+    planning_s: float  # planner wall time, all attempts (s)
+    execution_s: float  # physics wall time, all attempts (s)
+    render_s: float  # rendering wall time (s; the first view is shared between models, not counted)
+    segmentation_s: float  # model wall time (s)
+    steps: int  # physics steps, all attempts
+    target: dict[str, Any]
+    attempts: list[dict[str, Any]]
+
+    @property
+    def attempts_outcomes(self) -> list[str]:
+        return [a["outcome"] for a in self.attempts]
+
+    def outcome(self) -> dict[str, Any]:
+        """The timing-free part of the record (what must be identical when a trial is rerun)."""
+        return {k: getattr(self, k) for k in OUTCOME_FIELDS}
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["iou"] = None if not np.isfinite(self.iou) else round(float(self.iou), 6)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TrialResult":
+        d = dict(d)
+        d["iou"] = float("nan") if d.get("iou") is None else float(d["iou"])
+        return cls(**d)
+
+
+def support_height(scene: Scene) -> float:
+    """Height (m) of the support surface under the workspace centre: a ray straight down onto the supports."""
+    rc = Raycaster([s.mesh for s in scene.supports if s.name != "wall"])
+    origin = np.array([[scene.target[0], scene.target[1], 5.0]])
+    hit = rc.cast(origin, np.array([[0.0, 0.0, -1.0]]))
+    return float(5.0 - hit.t[0]) if np.isfinite(hit.t[0]) else 0.0
+
+
+def _min_width(mesh_vertices: np.ndarray) -> float:
+    """Smallest horizontal caliper width (m) of points float[N, 3] (over 36 directions)."""
+    xy = mesh_vertices[:, :2]
+    ang = np.linspace(0, np.pi, 36, endpoint=False)
+    proj = xy @ np.stack([np.cos(ang), np.sin(ang)])
+    return float((proj.max(axis=0) - proj.min(axis=0)).min())
+
+
+def _home(support_z: float, scene: Scene) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = np.array([[-1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0]])  # hand z down, fingers close along world y
+    m[:3, 3] = [scene.target[0] - 0.1, scene.target[1], support_z + 0.45]
+    return m
+
+
+def _build(prep_scene: Scene, support_z: float, cfg: TrialConfig) -> tuple[SimWorld, Robot, np.ndarray]:
+    world = SimWorld(prep_scene, time_step=cfg.time_step)
+    home = _home(support_z, prep_scene)
+    base = np.array([prep_scene.target[0] - 0.5, prep_scene.target[1], support_z])
+    robot = make_robot(cfg.robot, world, base=base, home=home, finger_friction=cfg.finger_friction)
+    world.set_budget(int(cfg.settle_s * 3 / cfg.time_step) + 10)
+    world.settle(cfg.settle_s * 3)
+    world.set_budget(None)
+    return world, robot, home
+
+
+def prepare_trial(scenario: str, seed: int, trial: int, cfg: TrialConfig | None = None) -> PreparedTrial:
+    """Build the scene, settle it, pose the camera, render the first view and pick the target.
+
+    The target is drawn uniformly among objects that show enough pixels, are not mostly occluded and fit
+    between the open fingers in some direction; the same for every model.
+    """
+    cfg = cfg or TrialConfig()
+    if trial < 0 or seed < 0:
+        raise ConfigError(f"seed and trial index must be >= 0, got seed={seed}, trial={trial}")
+    domain = scenario_domain(scenario)
+    entropy = trial_seed(scenario, seed, trial)
+    rng = np.random.default_rng(entropy)
+    scene = build_scene(domain, rng)
+    support_z = support_height(scene)
+    camera = trial_camera(domain, scene, rng, width=cfg.image_width, height=cfg.image_height)
+    sensor = sensor_config(domain.sensor, noise=cfg.sensor_noise)
+    world, _, _ = _build(scene, support_z, cfg)
+    try:
+        settled = {o.instance_id: world.object_pose(o.instance_id) for o in world.objects}
+        frame = render_view(world, camera, sensor, np.random.default_rng([*entropy, 1000]), full_masks=True)
+        now = world.scene()
+    finally:
+        world.close()
+    min_px = cfg.min_target_pixels * cfg.image_width * cfg.image_height / (640 * 480)
+    cands = []
+    for o in now.objects:
+        vis = int((frame.instances == o.instance_id).sum())
+        full = int(frame.meta["full_masks"][o.instance_id].sum())
+        pose = settled[o.instance_id]
+        if vis >= min_px and full > 0 and vis / full >= cfg.min_visible_fraction \
+                and pose[2, 3] > support_z - 0.05 and _min_width(o.world_mesh().vertices) <= 0.07:
+            cands.append(o)
+    target_rng = np.random.default_rng([*entropy, 2000])
+    target = cands[int(target_rng.integers(len(cands)))] if cands else None
+    info = {} if target is None else {"instance": target.instance_id, "family": target.family,
+                                      "material": target.material.name, "transparent": target.material.transparent}
+    frame.meta.pop("full_masks", None)
+    return PreparedTrial(scenario, int(seed), int(trial), cfg, scene, camera, sensor, support_z,
+                         0 if target is None else target.instance_id, frame, settled, entropy, info)
+
+
+def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str,
+              planner: PlannerConfig | None = None) -> TrialResult:
+    """Run one model on a prepared trial in a fresh simulator.
+
+    Args:
+        prep: from `prepare_trial`.
+        segmenter: (frame, (x, y)) -> bool[H, W] mask.
+        model: the row name recorded with the result.
+        planner: planner settings (default: `PlannerConfig(n_candidates=cfg.planner_candidates)`).
+    """
+    cfg = prep.config
+    pcfg = planner or PlannerConfig(n_candidates=cfg.planner_candidates)
+    attempts: list[dict[str, Any]] = []
+    t_plan = t_exec = t_render = t_seg = 0.0
+    steps = 0
+    success = collision = slip = False
+    first_iou = float("nan")
+    if prep.target == 0:
+        return TrialResult(model, prep.scenario, prep.seed, prep.trial, False, False, False, 0, "no_target",
+                           first_iou, 0.0, 0.0, 0.0, 0.0, 0, {}, [])
+    t0 = time.perf_counter()
+    world, robot, home = _build(prep.scene, prep.support_z, cfg)
+    t_exec += time.perf_counter() - t0
+    try:
+        replay_ok = all(np.allclose(world.object_pose(i), p, atol=1e-6) for i, p in prep.settled.items())
+        for attempt in range(cfg.max_regrasps + 1):
+            rec: dict[str, Any] = {"attempt": attempt}
+            attempts.append(rec)
+            t0 = time.perf_counter()
+            if attempt == 0 and replay_ok:
+                frame = prep.frame
+            else:
+                frame = render_view(world, prep.camera, prep.sensor, prep.rng(1000 + attempt))
+                t_render += time.perf_counter() - t0
+            gt = frame.instances == prep.target
+            if gt.sum() < 20:
+                rec["outcome"] = "target_lost"
+                break
+            point = interior_point(gt)
+            t0 = time.perf_counter()
+            mask = np.asarray(segmenter(frame, point), bool)
+            t_seg += time.perf_counter() - t0
+            if mask.shape != gt.shape:
+                raise ValueError(f"segmenter {model!r} returned a mask of shape {mask.shape} for a "
+                                 f"{gt.shape[1]}x{gt.shape[0]} image")
+            iou = mask_iou(mask, gt)
+            rec.update(point=[point[0], point[1]], iou=round(iou, 6), mask_pixels=int(mask.sum()))
+            if attempt == 0:
+                first_iou = iou
+            t0 = time.perf_counter()
+            obj, _ = world_points(frame, prep.camera.pose, mask)
+            others, _ = world_points(frame, prep.camera.pose, ~mask)
+            grasp = plan_grasp(obj, others, support_z=prep.support_z, view_point=prep.camera.pose[:3, 3],
+                               rng=prep.rng(3000 + attempt), config=pcfg)
+            t_plan += time.perf_counter() - t0
+            if grasp is None:
+                rec["outcome"] = "no_grasp"
+                continue
+            rec["grasp"] = grasp.to_dict()
+            t0 = time.perf_counter()
+            world.set_budget(cfg.max_steps)
+            try:
+                ex = execute_grasp(world, robot, grasp, prep.target, cfg)
+                rec.update(ex.to_dict())
+                collision |= ex.collision
+                slip |= ex.slip
+                if ex.outcome == "success":
+                    success = True
+                    break
+                if attempt < cfg.max_regrasps:
+                    retreat(world, robot, home)
+            except StepLimitReached:
+                rec["outcome"] = "step_limit"
+                break
+            finally:
+                world.set_budget(None)
+                t_exec += time.perf_counter() - t0
+    finally:
+        steps = world.steps
+        world.close()
+    failure = "" if success else attempts[-1].get("outcome", "unknown")
+    return TrialResult(model, prep.scenario, prep.seed, prep.trial, success, collision, slip, len(attempts) - 1,
+                       failure, first_iou, t_plan, t_exec, t_render, t_seg, steps, dict(prep.target_info), attempts)
+
+
