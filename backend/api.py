@@ -12,7 +12,6 @@ configured data and workspace roots.
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,8 +24,12 @@ from backend.data.pointcloud import point_cloud as _point_cloud
 from backend.errors import DatasetError, ModelError, RepSAMError
 from backend.paths import resolve_inside
 
+_REPO = Path(__file__).resolve().parent.parent
+
 __all__ = [
     "EngineConfig",
+    "ModelEntry",
+    "SavedReport",
     "Engine",
     "DatasetInfo",
     "open_dataset",
@@ -69,6 +72,40 @@ class DatasetInfo:
     path: Path
     fmt: str
     frames: int
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    """A model the studio can compare.
+
+    Args:
+        name: id passed to `Engine.segment` (`sam-tiny`, `sam-tiny+lora`, `run:<folder>`, or a checkpoint path).
+        label: what the UI shows (random-init models say so).
+        kind: `zero-shot` | `lora` | `repsam` | `run` | `real` | `random`.
+        pretrained: False for random-init bases.
+        description: one line.
+        base: the base model it runs on (registry name, `random:<name>` or a path).
+        run_dir: the run folder of an adapter (shipped or trained), None for a plain base.
+    """
+
+    name: str
+    label: str
+    kind: str
+    pretrained: bool
+    description: str
+    base: str
+    run_dir: Path | None = None
+
+
+@dataclass(frozen=True)
+class SavedReport:
+    """A layer-similarity report and the file it was read from; attributes of the report read through."""
+
+    path: Path
+    report: Any
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.report, name)
 
 
 @dataclass
@@ -117,6 +154,10 @@ class Engine:
         self._datasets: dict[tuple[str, str | None], RGBDDataset] = {}
         self._worker = None
         self._queue = None
+        self._bases: dict[str, Any] = {}
+        self._base_locks: dict[str, threading.Lock] = {}
+        self._predictors: dict[str, Any] = {}
+        self._cache = None
 
     # -- paths --------------------------------------------------------------------------------------------
     def resolve_data_path(self, path: str | Path) -> Path:
@@ -171,6 +212,179 @@ class Engine:
     def point_cloud(self, frame: RGBDFrame, *, stride: int = 1, max_points: int | None = None):
         return point_cloud(frame, stride=stride, max_points=max_points)
 
+
+    # -- models -------------------------------------------------------------------------------------------
+    def shipped_adapter_dirs(self) -> dict[str, Path]:
+        """Run folders of the adapters shipped with the repo for sam-tiny ({"LoRA": dir, "RepSAM": dir})."""
+        from backend.models.embedded import WEIGHTS_DIR
+
+        out = {}
+        for label, sub in (("LoRA", "lora"), ("RepSAM", "repsam")):
+            d = WEIGHTS_DIR / "adapters" / sub
+            if (d / "config.json").exists():
+                out[label] = d
+        return out
+
+    def _run_dirs(self) -> list[Path]:
+        runs = self.config.workspace / "runs"
+        if not runs.exists():
+            return []
+        return sorted(d for d in runs.iterdir() if (d / "config.json").exists() and (d / "metrics.json").exists())
+
+    def list_models(self) -> list[ModelEntry]:
+        """Every model the studio can compare: configured bases (zero-shot), shipped adapters, finished runs."""
+        from backend.models.loading import list_models as _registry_models
+
+        entries: list[ModelEntry] = []
+        known = {m["name"]: m for m in _registry_models()}
+        for name in self.config.models:
+            m = known.get(name)
+            if name.startswith("random:"):
+                entries.append(ModelEntry(name=name, label=f"{name.removeprefix('random:')} [random init, not pretrained]",
+                                          kind="random", pretrained=False, description="random-init model (tests)",
+                                          base=name))
+            elif m is not None:
+                kind = "random" if m.get("kind") == "random" or not m.get("available", True) else "zero-shot"
+                entries.append(ModelEntry(name=name, label=f"{name} (zero-shot)" if kind != "random" else
+                                          f"{name} [random init, not pretrained]", kind=kind,
+                                          pretrained=kind != "random", description=m.get("description", ""),
+                                          base=name))
+            else:
+                entries.append(ModelEntry(name=str(name), label=f"{Path(name).name} (zero-shot)", kind="real",
+                                          pretrained=True, description=f"checkpoint {name}", base=str(name)))
+        if "sam-tiny" in self.config.models:
+            for label, d in self.shipped_adapter_dirs().items():
+                entries.append(ModelEntry(name=f"sam-tiny+{label.lower()}", label=f"sam-tiny + {label} (shipped)",
+                                          kind=label.lower(), pretrained=True,
+                                          description=f"{label} adapter trained on the demo domains", base="sam-tiny",
+                                          run_dir=d))
+        for d in self._run_dirs():
+            try:
+                from backend.training.run import read_config
+
+                cfg = read_config(d)
+            except RepSAMError:
+                continue
+            base = cfg.model if cfg.weights != "random" else f"random:{cfg.model}"
+            entries.append(ModelEntry(name=f"run:{d.name}", label=f"{d.name} ({cfg.adapter.method})", kind="run",
+                                      pretrained=cfg.weights != "random", description=f"fine-tune run {d}",
+                                      base=base, run_dir=d))
+        return entries
+
+    def _entry(self, name: str) -> ModelEntry:
+        for e in self.list_models():
+            if e.name == name:
+                return e
+        raise ModelError(f"unknown model {name!r}; available: {', '.join(e.name for e in self.list_models())}")
+
+    def _base(self, base: str):
+        with self._lock:
+            if base not in self._bases:
+                from backend.models.loading import load_model
+
+                self._bases[base] = load_model(base, device=self.config.device,
+                                               allow_random=base.startswith("random:"))
+                self._base_locks[base] = threading.Lock()
+            return self._bases[base], self._base_locks[base]
+
+    def _predictor(self, entry: ModelEntry):
+        """The shared predictor of a model entry (base loaded once; adapters attached once)."""
+        with self._lock:
+            if entry.name in self._predictors:
+                return self._predictors[entry.name]
+        handle, lock = self._base(entry.base)
+        from backend.models.cache import EmbeddingCache
+        from backend.models.predictor import SamPredictor
+
+        with self._lock:
+            if self._cache is None:
+                self._cache = EmbeddingCache(self.config.cache_size)
+            adapter, fusion = None, None
+            if entry.run_dir is not None:
+                from backend.training.run import attach_run, read_config
+
+                with lock:
+                    if entry.name not in handle.adapters:
+                        attach_run(handle, entry.run_dir, name=entry.name)
+                adapter = entry.name
+                fusion = entry.name if read_config(entry.run_dir).depth.enabled else None
+            pred = SamPredictor(handle, adapter=adapter, embedding_transform=fusion, cache=self._cache)
+            self._predictors[entry.name] = (pred, lock)
+            return self._predictors[entry.name]
+
+    def segment(self, frame: RGBDFrame, prompt, *, models: list[str], multimask: bool = False) -> dict[str, Any]:
+        """Run each model's predictor on `frame` with `prompt` (a `backend.models.prompt.Prompt`).
+
+        Returns {model name: MaskPrediction(masks bool[K,H,W], scores float[K], low_res_logits, timings)}; with
+        `multimask=False` K = 1 for multi-point/box prompts and the best-scored of 3 for a single point.
+        The image embedding of (model, adapter, frame) is cached, so a new click only runs the decoder.
+        """
+        out: dict[str, Any] = {}
+        # SAM's rule: one point is ambiguous (3 masks, keep the best-scored unless multimask); more is not.
+        single = len(prompt.points) == 1 and prompt.box is None
+        for name in models:
+            pred, lock = self._predictor(self._entry(name))
+            with lock:
+                pred.set_image(frame)
+                p = pred.predict(prompt, multimask=single)
+            if single and not multimask:
+                k = int(np.argmax(p.scores))
+                p = type(p)(masks=p.masks[k:k + 1], scores=p.scores[k:k + 1],
+                            low_res_logits=p.low_res_logits[k:k + 1], timings=p.timings)
+            out[name] = p
+        return out
+
+    def score_mask(self, frame: RGBDFrame, mask: np.ndarray) -> dict[str, float] | None:
+        """IoU and boundary F1 (2 px) of `mask` bool[H,W] against the ground-truth instance it overlaps most.
+
+        None when the frame has no labelled instance.
+        """
+        from backend.training.metrics import boundary_f1, iou
+
+        ids = frame.instance_ids
+        if len(ids) == 0:
+            return None
+        mask = np.asarray(mask, bool)
+        overlap = np.bincount(frame.instances[mask].ravel(), minlength=int(ids.max()) + 1)
+        overlap[0] = 0
+        k = int(np.argmax(overlap)) if overlap.max() > 0 else int(ids[0])
+        gt = frame.instances == k
+        f1, _, _ = boundary_f1(mask, gt, tol_px=2.0)
+        return {"iou": iou(mask, gt), "boundary_f1": f1, "instance_id": k}
+
+    # -- analysis -----------------------------------------------------------------------------------------
+    def cka_reports(self) -> list["SavedReport"]:
+        """Saved layer-similarity reports: the workspace's (newest first), then those shipped in bench/results/cka."""
+        from backend.analysis.report import LayerSimilarityReport
+
+        dirs = [self.config.workspace / "analysis", _REPO / "bench" / "results" / "cka"]
+        out = []
+        for d in dirs:
+            files = sorted(d.glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True) if d.exists() else []
+            for f in files:
+                try:
+                    r = LayerSimilarityReport.load(f)
+                except Exception:  # noqa: BLE001 - a stray JSON that is not a report is not an error here
+                    continue
+                out.append(SavedReport(path=f, report=r))
+        return out
+
+    def plan_ranks(self, report: Any, strategy: str = "regimes", **options: Any):
+        """The LoRA rank plan implied by a report (`backend.analysis.allocation.plan_ranks`)."""
+        from backend.analysis.allocation import plan_ranks
+
+        if isinstance(report, SavedReport):
+            report = report.report
+        return plan_ranks(report, strategy, **options)
+
+    def analyze_layers(self, model: str, source: str | Path, target: str | Path, **options: Any):
+        """Run the analysis in this process (scripts); the studio submits a `cka` job instead."""
+        from backend.analysis.layer_shift import analyze_layers
+
+        handle, lock = self._base(self._entry(model).base if model in {e.name for e in self.list_models()} else model)
+        with lock:
+            return analyze_layers(handle, self.resolve_data_path(source), self.resolve_data_path(target), **options)
+
     # -- jobs ---------------------------------------------------------------------------------------------
     @property
     def queue(self):
@@ -189,7 +403,21 @@ class Engine:
                 self._worker = self.queue.start_worker(concurrency=concurrency)
 
     def submit_job(self, kind: str, config: dict[str, Any], *, priority: int = 0) -> int:
-        """Validate and enqueue a job; returns its id (`JobError`/`ConfigError` when the config is bad)."""
+        """Validate and enqueue a job; returns its id (`JobError`/`ConfigError` when the config is bad).
+
+        Kinds whose config has a `data_root` field get this engine's data root, and their dataset paths are
+        checked against it here, before anything is stored.
+        """
+        config = dict(config)
+        from backend.jobs.kinds import get_kind
+
+        fields = getattr(get_kind(kind).config_class(), "__dataclass_fields__", {})
+        if "data_root" in fields:
+            config["data_root"] = str(self.config.data_root.resolve())
+        for key in ("source", "target", "dataset"):
+            value = config.get(key)
+            if key in fields and isinstance(value, str) and value and value != "toy":
+                config[key] = str(self.resolve_data_path(value))
         return self.queue.submit(kind, config, priority=priority)
 
     def job(self, job_id: int):
@@ -220,12 +448,3 @@ class Engine:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _now_ms() -> float:
-    return time.perf_counter() * 1000.0
-
-
-def _require(cond: bool, msg: str) -> None:
-    if not cond:
-        raise ModelError(msg)

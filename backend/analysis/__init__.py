@@ -3,18 +3,34 @@
 The stable surface: `linear_cka`, `minibatch_cka`, `domain_cka` and their accumulators (`cka`);
 `analyze_layers` (`layer_shift`); `LayerSimilarity`, `LayerSimilarityReport` (`report`); `plan_ranks`,
 `RankPlan` (`allocation`); `format_table`, `ascii_plot`, `save_png` (`plot`).
+
+Names are imported lazily (PEP 562) so that light modules of this package, such as the job config in
+`backend.analysis.job_config`, can be imported without torch.
 """
 
-from backend.analysis.allocation import STRATEGIES, RankPlan, layer_shapes, lora_params, plan_ranks
-from backend.analysis.cka import (CovarianceAccumulator, MinibatchCKA, PairedAccumulator, cka_features, cka_gram,
-                                  domain_cka, linear_cka, mean_shift, minibatch_cka)
-from backend.analysis.layer_shift import AnalysisConfig, analyze_layers
-from backend.analysis.plot import ascii_plot, format_table, save_png
-from backend.analysis.report import DEFINITIONS, LayerSimilarity, LayerSimilarityReport
+from __future__ import annotations
 
-__all__ = [
-    "linear_cka", "cka_gram", "cka_features", "minibatch_cka", "domain_cka", "mean_shift", "MinibatchCKA",
-    "CovarianceAccumulator", "PairedAccumulator", "AnalysisConfig", "analyze_layers", "LayerSimilarity",
-    "LayerSimilarityReport", "DEFINITIONS", "RankPlan", "plan_ranks", "STRATEGIES", "layer_shapes", "lora_params",
-    "format_table", "ascii_plot", "save_png",
-]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "backend.analysis.allocation": ["STRATEGIES", "RankPlan", "layer_shapes", "lora_params", "plan_ranks"],
+    "backend.analysis.cka": ["CovarianceAccumulator", "MinibatchCKA", "PairedAccumulator", "cka_features",
+                             "cka_gram", "domain_cka", "linear_cka", "mean_shift", "minibatch_cka"],
+    "backend.analysis.layer_shift": ["AnalysisConfig", "analyze_layers"],
+    "backend.analysis.plot": ["ascii_plot", "format_table", "save_png"],
+    "backend.analysis.report": ["DEFINITIONS", "LayerSimilarity", "LayerSimilarityReport"],
+}
+_WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        return getattr(importlib.import_module(_WHERE[name]), name)
+    raise AttributeError(f"module 'backend.analysis' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -104,13 +104,17 @@ def find_vision_encoder(model: Any) -> nn.Module:
             for name, mod in model.named_modules():
                 if name.endswith("vision_encoder") and hasattr(mod, "layers"):
                     return mod
-        model, seen = getattr(model, "model", None), seen + 1
-    raise ModelError("expected a SAM model (transformers SamModel, a PEFT model around one, or an object with a "
-                     "`.model` SamModel); build one with backend.models.registry.build_model")
+        nxt = getattr(model, "model", None)
+        model, seen = (nxt if nxt is not None else getattr(model, "base", None)), seen + 1
+    raise ModelError("expected a SAM model (transformers SamModel, a PEFT model around one, a LoadedModel, or an "
+                     "object with a `.model` SamModel); load one with backend.models.loading.load_model")
 
 
 def model_label(model: Any) -> str:
     """Registry name of a model, prefixed `random:` unless it carries pretrained weights."""
+    info = getattr(model, "info", None)  # a backend.models.handle.LoadedModel knows what it is
+    if info is not None and hasattr(info, "kind"):
+        return info.name if info.kind != "random" else f"random:{info.name}"
     base = model
     for _ in range(4):
         if hasattr(base, "repsam_spec") or not hasattr(base, "model"):

@@ -138,9 +138,14 @@ class RGBDFrame:
         return ids[ids > 0].astype(np.int32)
 
     def content_hash(self) -> str:
-        """A stable hash of the RGB and depth content (used as the embedding-cache key)."""
+        """A stable hash of the RGB and depth content (used as the embedding-cache key); computed once."""
+        cached = self.__dict__.get("_content_hash")
+        if cached is not None:
+            return cached
         h = hashlib.blake2b(digest_size=16)
         h.update(np.ascontiguousarray(self.rgb).tobytes())
         h.update(np.ascontiguousarray(self.depth).tobytes())
         h.update(repr(self.rgb.shape).encode())
-        return h.hexdigest()
+        digest = h.hexdigest()
+        object.__setattr__(self, "_content_hash", digest)  # arrays are not mutated after construction
+        return digest

@@ -110,6 +110,19 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         "diagnostic: sleeps in steps with progress and a checkpoint (checks a worker or a cluster)",
         resumable=True,
     ),
+    JobKind(
+        "cka",
+        "backend.analysis.job_config:CkaJobConfig",
+        "backend.analysis.job:run_cka",
+        "layer-wise domain CKA of a model between a source and a target dataset (report in <workspace>/analysis)",
+    ),
+    JobKind(
+        "finetune",
+        "backend.training.config:FinetuneConfig",
+        "backend.training.job:run_finetune",
+        "fine-tune SAM (LoRA / RepSAM / DoRA / AdaLoRA / VeRA / SAM-Adapter / full); run folder in <workspace>/runs",
+        resumable=True,
+    ),
 )
 
 _REGISTRY: dict[str, JobKind] = {kind.name: kind for kind in _BUILTIN_KINDS}

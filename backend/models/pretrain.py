@@ -218,7 +218,7 @@ def _decode(model, emb, *, points=None, labels=None, boxes=None, masks=None, mul
     return out.pred_masks, out.iou_scores
 
 
-def _correction_points(logits: torch.Tensor, target: torch.Tensor, rng: np.random.Generator):
+def correction_points(logits: torch.Tensor, target: torch.Tensor, rng: np.random.Generator):
     """One corrective click per mask from its larger error region: float[N,2] (x, y), labels long[N]."""
     pred = (logits > 0).cpu().numpy()
     tgt = target.cpu().numpy()
@@ -243,7 +243,7 @@ def training_loss(model, batch: dict[str, torch.Tensor], cfg: PretrainConfig, rn
     B, P = batch["points"].shape[:2]
     h = P // 2
     valid = batch["valid"]
-    emb = model.get_image_embeddings(batch["image"])
+    emb = model.vision_encoder(pixel_values=batch["image"])[0]  # get_image_embeddings is no_grad in transformers 5
     # round 1a: single positive points, three masks, min-loss
     pts = batch["points"][:, :h, None, :]
     lm_p, iou_p = _decode(model, emb, points=pts, labels=torch.ones(B, h, 1, dtype=torch.long), multimask=True)
@@ -271,7 +271,7 @@ def training_loss(model, batch: dict[str, torch.Tensor], cfg: PretrainConfig, rn
         prev_low = torch.cat([lm_p.gather(2, best[..., None, None, None].expand(-1, -1, 1, *lm_p.shape[-2:])),
                               lm_b], 1).detach()  # [B,P,1,h,w]
         prev_up = torch.cat([up_p.gather(2, best[..., None, None, None].expand(-1, -1, 1, S, S)), up_b], 1)
-        cpts, clab = _correction_points(prev_up.detach().reshape(B * P, S, S), batch["masks"].reshape(B * P, S, S), rng)
+        cpts, clab = correction_points(prev_up.detach().reshape(B * P, S, S), batch["masks"].reshape(B * P, S, S), rng)
         emb_r = emb.repeat_interleave(P, 0)
         masks_in = prev_low.reshape(B * P, 1, *prev_low.shape[-2:])
         first = torch.cat([batch["points"][:, :h], torch.zeros(B, P - h, 2)], 1).reshape(B * P, 1, 2)

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from backend.errors import PromptError
-from backend.models.pretrain import _correction_points, farthest_interior_point
+from backend.models.pretrain import correction_points, farthest_interior_point
 
 __all__ = ["tight_box", "random_point", "jittered_box", "eval_prompts", "sample_prompts", "corrective_points",
            "farthest_interior_point"]
@@ -91,4 +91,4 @@ def corrective_points(logits: torch.Tensor, target: torch.Tensor, rng: np.random
                       ) -> tuple[torch.Tensor, torch.Tensor]:
     """One corrective click per mask, well inside its larger error region (positive in a miss, negative in a
     false alarm). logits float[N, S, S], target bool[N, S, S] -> points float32[N, 2] (x, y), labels int64[N]."""
-    return _correction_points(logits, target, rng)
+    return correction_points(logits, target, rng)
