@@ -1,0 +1,67 @@
+"""Command line of the grasping evaluation.
+
+    python -m backend.grasping --models oracle,box-only,sam-tiny,runs/lora --scenario transparent \
+        --seeds 42,123 --trials 25 --workers 2 --out bench/results/grasping/
+
+`--scenario all` (or a comma list) runs each scenario into `<out>/<scenario>/` and writes a combined
+`<out>/grasping.md`; a single scenario writes straight into `<out>`. Interrupted runs resume.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from backend.errors import RepSAMError
+from backend.grasping.config import ROBOTS, SCENARIOS, GraspEvalConfig, TrialConfig
+from backend.grasping.report import atomic_write_text
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m backend.grasping", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--models", default="oracle,box-only,sam-tiny",
+                    help="comma list: oracle, box-only, model names or checkpoint / run paths (first non-reference "
+                         "model = zero-shot baseline)")
+    ap.add_argument("--scenario", default="standard", help=f"one of {', '.join(SCENARIOS)}, a comma list, or 'all'")
+    ap.add_argument("--seeds", default="42,123,7,2024,31337", help="comma list of scene seeds")
+    ap.add_argument("--trials", type=int, default=25, help="trials per seed")
+    ap.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    ap.add_argument("--out", default="bench/results/grasping", help="results folder")
+    ap.add_argument("--robot", choices=ROBOTS, default="panda", help="panda arm, or the floating hand (faster)")
+    ap.add_argument("--size", default="640x480", help="rendered image WIDTHxHEIGHT")
+    ap.add_argument("--ideal-sensor", action="store_true", help="no sensor noise / transparent-depth corruption")
+    ap.add_argument("--device", default="cpu", help="torch device of the models")
+    ap.add_argument("--no-bar", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+
+    from backend.grasping.runner import run_evaluation
+
+    scenarios = list(SCENARIOS) if args.scenario == "all" else [s.strip() for s in args.scenario.split(",") if s.strip()]
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        print(f"error: --size must look like 640x480, got {args.size!r}", file=sys.stderr)
+        return 2
+    try:
+        trial = TrialConfig(robot=args.robot, image_width=w, image_height=h, sensor_noise=not args.ideal_sensor)
+        tables = []
+        for sc in scenarios:
+            cfg = GraspEvalConfig(models=args.models, scenario=sc, seeds=args.seeds, trials=args.trials,
+                                  out=args.out, workers=args.workers, trial=trial)
+            out = Path(args.out) if len(scenarios) == 1 else Path(args.out) / sc
+            report = run_evaluation(cfg, out_dir=out, show_bar=not args.no_bar, device=args.device)
+            md = report.markdown()
+            tables.append(md)
+            print(md)
+            print(f"wrote {out / 'grasping.json'} and {out / 'grasping.md'}")
+        if len(scenarios) > 1:
+            atomic_write_text(Path(args.out) / "grasping.md", "\n".join(tables))
+    except RepSAMError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,208 @@
+"""Aggregate trial records into the paper's grasping table: rates per seed, mean +- std over seeds, and a paired
+t-test (over seeds) of each model against the zero-shot baseline with Holm correction.
+
+Pure apart from `write_report` (atomic JSON / markdown writes).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.grasping.config import REFERENCE_MODELS
+
+__all__ = ["METRICS", "ModelRow", "GraspReport", "aggregate", "markdown_table", "write_report", "atomic_write_text"]
+
+# name -> (per-trial value, column title, shown as a percentage)
+METRICS: dict[str, tuple[str, bool]] = {
+    "success": ("Success", True),
+    "collision": ("Collision", True),
+    "slip": ("Slip", True),
+    "regrasp": ("Regrasp", True),
+    "regrasps": ("Regrasps / trial", False),
+    "time_s": ("Time / grasp (s)", False),
+    "iou": ("Mask IoU", False),
+}
+
+
+def _value(rec: dict[str, Any], name: str) -> float:
+    if name == "regrasp":
+        return float(rec["regrasps"] > 0)
+    if name == "time_s":
+        return float(rec["planning_s"] + rec["execution_s"] + rec["render_s"] + rec["segmentation_s"])
+    v = rec[name]
+    return float("nan") if v is None else float(v)
+
+
+@dataclass
+class ModelRow:
+    """One row: per-seed means of every metric, their mean and std over seeds, and the test vs the baseline."""
+
+    model: str
+    n_trials: int
+    per_seed: dict[str, list[float]]  # metric -> one value per seed (seed order of the report)
+    mean: dict[str, float]
+    std: dict[str, float]
+    reference: bool  # oracle / box-only
+    test: dict[str, Any] | None = None  # paired t-test of success vs the baseline (None for baseline/references)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"model": self.model, "n_trials": self.n_trials, "per_seed": self.per_seed, "mean": self.mean,
+                "std": self.std, "reference": self.reference, "test": self.test}
+
+
+@dataclass
+class GraspReport:
+    """Everything `grasping.json` holds: the run's settings, one record per trial and the aggregated rows."""
+
+    scenario: str
+    models: list[str]
+    seeds: list[int]
+    trials: int
+    baseline: str | None
+    rows: list[ModelRow]
+    records: list[dict[str, Any]] = field(default_factory=list)
+    config: dict[str, Any] = field(default_factory=dict)
+    complete: bool = True  # every (model, seed, trial) has a record
+
+    def row(self, model: str) -> ModelRow:
+        return next(r for r in self.rows if r.model == model)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"scenario": self.scenario, "models": self.models, "seeds": self.seeds, "trials": self.trials,
+                "baseline": self.baseline, "complete": self.complete, "config": self.config,
+                "aggregates": [r.to_dict() for r in self.rows], "records": self.records}
+
+    def markdown(self) -> str:
+        return markdown_table(self)
+
+
+def _finite_mean(x: list[float]) -> float:
+    a = np.asarray(x, np.float64)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else float("nan")
+
+
+def aggregate(records: list[dict[str, Any]], *, scenario: str, models: list[str], seeds: list[int], trials: int,
+              config: dict[str, Any] | None = None, alpha: float = 0.05) -> GraspReport:
+    """Build the report from trial records (dicts of `TrialResult.to_dict()`).
+
+    Rates are computed per seed over its trials, then averaged over seeds (std with ddof=1; 0 for one seed).
+    Each non-reference model other than the baseline is tested on success against the baseline with a paired
+    t-test over seeds (`backend.training.statistics.paired_ttest`), Holm-corrected as one family; with fewer than
+    two seeds p is None.
+    """
+    from backend.training.statistics import holm, paired_ttest
+
+    baseline = next((m for m in models if m not in REFERENCE_MODELS), None)
+    by_key = {(r["model"], r["seed"], r["trial"]): r for r in records if r.get("scenario") == scenario}
+    rows: list[ModelRow] = []
+    complete = True
+    for m in models:
+        per_seed: dict[str, list[float]] = {k: [] for k in METRICS}
+        n = 0
+        for s in seeds:
+            recs = [by_key[(m, s, t)] for t in range(trials) if (m, s, t) in by_key]
+            complete &= len(recs) == trials
+            n += len(recs)
+            for k in METRICS:
+                per_seed[k].append(_finite_mean([_value(r, k) for r in recs]) if recs else float("nan"))
+        mean = {k: _finite_mean(v) for k, v in per_seed.items()}
+        std = {}
+        for k, v in per_seed.items():
+            a = np.asarray(v, np.float64)
+            a = a[np.isfinite(a)]
+            std[k] = float(a.std(ddof=1)) if a.size > 1 else 0.0
+        rows.append(ModelRow(m, n, per_seed, mean, std, m in REFERENCE_MODELS))
+    if baseline is not None:
+        base = next(r for r in rows if r.model == baseline)
+        tested = [r for r in rows if not r.reference and r.model != baseline]
+        results = []
+        for r in tested:
+            a, b = np.asarray(r.per_seed["success"]), np.asarray(base.per_seed["success"])
+            ok = np.isfinite(a) & np.isfinite(b)
+            if ok.sum() >= 2:
+                t = paired_ttest(a[ok], b[ok], name=f"{r.model} vs {baseline}")
+                results.append((r, t))
+            else:
+                r.test = {"vs": baseline, "diff": _finite_mean(list(a - b)), "t": None, "p": None, "p_holm": None,
+                          "significant": None, "n_seeds": int(ok.sum())}
+        if results:
+            reject, p_adj = holm([t.p for _, t in results], alpha=alpha)
+            for (r, t), pa, rej in zip(results, p_adj, reject):
+                r.test = {"vs": baseline, "diff": t.diff.mean, "ci": [t.diff.low, t.diff.high],
+                          "t": t.t if math.isfinite(t.t) else None, "p": t.p, "p_holm": float(pa),
+                          "significant": bool(rej), "n_seeds": int(t.diff.n)}
+    return GraspReport(scenario, list(models), list(seeds), int(trials), baseline, rows, list(records),
+                       dict(config or {}), complete)
+
+
+def _cell(row: ModelRow, k: str) -> str:
+    m, s = row.mean[k], row.std[k]
+    if not math.isfinite(m):
+        return "-"
+    pct = METRICS[k][1]
+    return f"{100 * m:.1f} ± {100 * s:.1f}" if pct else f"{m:.2f} ± {s:.2f}"
+
+
+def markdown_table(report: GraspReport) -> str:
+    """The paper-style markdown table (rates in %, mean ± std over seeds, Δ success and Holm p vs baseline)."""
+    cols = ["Model"] + [METRICS[k][0] + (" (%)" if METRICS[k][1] else "") for k in METRICS] + \
+        [f"Δ success vs {report.baseline or '-'} (pp)", "p (Holm)"]
+    lines = [f"Grasping, scenario `{report.scenario}`: {len(report.seeds)} seeds x {report.trials} trials"
+             + ("" if report.complete else " (INCOMPLETE: some trials missing)"), "",
+             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in report.rows:
+        name = f"{r.model} (reference)" if r.reference else (f"{r.model} (baseline)" if r.model == report.baseline
+                                                              else r.model)
+        delta = p = "-"
+        if r.test is not None:
+            if r.test.get("diff") is not None and math.isfinite(r.test["diff"]):
+                delta = f"{100 * r.test['diff']:+.1f}"
+            if r.test.get("p_holm") is not None:
+                p = f"{r.test['p_holm']:.3g}" + (" *" if r.test.get("significant") else "")
+        lines.append("| " + " | ".join([name] + [_cell(r, k) for k in METRICS] + [delta, p]) + " |")
+    lines += ["", "Success: target lifted 15 cm and held 2 s. Collision: the robot touched a non-target object "
+              "during approach. Slip: the target moved > 1 cm in the hand during lift/hold. Regrasp: a trial "
+              "needed more than one attempt (at most 2 regrasps). * = significant at 0.05 after Holm."]
+    return "\n".join(lines) + "\n"
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write a text file atomically (temp file in the same folder, fsync, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_report(report: GraspReport, out_dir: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """Write `grasping.json` (records + aggregates) and `grasping.md` (the table) into `out_dir`."""
+    out = Path(out_dir)
+    j, m = out / "grasping.json", out / "grasping.md"
+    atomic_write_text(j, json.dumps(_clean(report.to_dict()), indent=1, allow_nan=False))
+    atomic_write_text(m, report.markdown())
+    return j, m
+
+
+def _clean(o: Any) -> Any:
+    """JSON-ready copy: numpy scalars to Python, NaN / inf to None."""
+    if isinstance(o, dict):
+        return {str(k): _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
