@@ -416,8 +416,8 @@ class Engine:
             config["data_root"] = str(self.config.data_root.resolve())
         for key in ("source", "target", "dataset"):
             value = config.get(key)
-            if key in fields and isinstance(value, str) and value and value != "toy":
-                config[key] = str(self.resolve_data_path(value))
+            if key in fields and isinstance(value, str) and value and not value.startswith("toy"):
+                config[key] = ";".join(str(self.resolve_data_path(v)) for v in value.split(";") if v)
         return self.queue.submit(kind, config, priority=priority)
 
     def job(self, job_id: int):

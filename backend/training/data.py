@@ -86,7 +86,14 @@ def toy_frames(split: str | None, n: int | None = None) -> list[RGBDFrame]:
 
 def load_frames(dataset: str, *, split: str | None, fmt: str | None = None,
                 max_frames: int | None = None) -> Sequence[RGBDFrame]:
-    """Frames of a dataset root (any registered layout) or of "toy" / "toy:N" (N frames), in a stable order."""
+    """Frames of a dataset root (any registered layout) or of "toy" / "toy:N" (N frames), in a stable order.
+
+    Several roots joined by ";" are read one after the other (`max_frames` applies to each), so one run can
+    train on a mix of domains.
+    """
+    if ";" in dataset:
+        parts = [p for p in dataset.split(";") if p]
+        return [f for p in parts for f in load_frames(p, split=split, fmt=fmt, max_frames=max_frames)]
     if dataset == "toy" or dataset.startswith("toy:"):
         n = int(dataset.split(":", 1)[1]) if ":" in dataset else None
         if max_frames:

@@ -1,0 +1,71 @@
+"""Benchmark: quality of the shipped sam-tiny weights.
+
+Held-out natural images (seed 424242+, never used in training: training streams use seeds [0, step]) at
+640x480, and zero-shot on each synthetic robotic domain, with the deterministic prompts of DESIGN.md (interior
+point farthest from the boundary; tight box), mIoU per object instance and boundary F1 at 2 px, through the
+project's evaluator at full resolution. Targets on natural: point mIoU >= 0.70, box mIoU >= 0.80.
+
+Usage: .venv/bin/python bench/bench_sam_tiny.py [--natural 48] [--synth datasets/synth] [--max-frames 20]
+Robotic domains are read from <synth>/<domain> (test split when it has one); missing ones are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from bench._common import machine_info, table, write_result  # noqa: E402
+from backend.data.synthetic.natural import render_natural  # noqa: E402
+from backend.models.embedded import embedded_metrics, load_embedded  # noqa: E402
+from backend.training.evaluator import evaluate  # noqa: E402
+from backend.training.model import AdaptedSAM  # noqa: E402
+
+DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
+NATURAL_SEED = 424242
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--natural", type=int, default=48, help="held-out natural images")
+    ap.add_argument("--synth", type=Path, default=ROOT / "datasets" / "synth")
+    ap.add_argument("--max-frames", type=int, default=20, help="frames per robotic domain")
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    sam = load_embedded("sam-tiny")
+    model = AdaptedSAM(sam, None, method="zero-shot").eval()
+    card = embedded_metrics("sam-tiny") or {}
+    natural = [render_natural(np.random.default_rng([NATURAL_SEED, i]), width=640, height=480)
+               for i in range(a.natural)]
+    data: dict[str, object] = {"natural (held-out)": natural}
+    for d in DOMAINS:
+        root = a.synth / d
+        if (root / "metadata.json").exists() or root.exists():
+            data[d] = str(root)
+    res = evaluate(model, data, split=None, max_frames=a.max_frames if a.max_frames else None)
+    rows = []
+    for name, r in res.datasets.items():
+        rows.append({"dataset": name, "frames": r["n_frames"], "instances": r["n_instances"],
+                     "point mIoU": r["point"]["miou"], "box mIoU": r["box"]["miou"],
+                     "point BF1@2px": r["point"]["bf1_2px"], "box BF1@2px": r["box"]["bf1_2px"],
+                     "ms/frame": r["latency_ms"]["frame"]})
+    cols = ["dataset", "frames", "instances", "point mIoU", "box mIoU", "point BF1@2px", "box BF1@2px", "ms/frame"]
+    print(f"sam-tiny weights at pretraining step {card.get('step')}")
+    print(table(rows, cols))
+    nat = res.datasets["natural (held-out)"]
+    targets = {"point_miou>=0.70": nat["point"]["miou"] >= 0.70, "box_miou>=0.80": nat["box"]["miou"] >= 0.80}
+    print("targets:", targets)
+    write_result("bench_sam_tiny", {"machine": machine_info(), "weights_step": card.get("step"),
+                                    "weights_card_metrics": card.get("metrics"), "rows": rows, "targets_met": targets,
+                                    "natural_seed": NATURAL_SEED, "resolution": "640x480"})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""Train the LoRA and RepSAM adapters of sam-tiny that ship in the repo (one command, reproducible).
+
+    .venv/bin/python scripts/train_shipped_adapters.py [--steps 300] [--frames 40]
+
+1. Renders the synthetic domains into datasets/synth/<domain> if missing (seed 0).
+2. Measures domain CKA of the shipped sam-tiny between `natural` and the mix of the six robotic domains and plans
+   RepSAM's ranks from it (regimes rule, ranks 16/8/4); the report goes to bench/results/cka/shipped_mix.json.
+3. Fine-tunes, on the training splits of all six robotic domains:
+   - LoRA: uniform r = 8, RGB only, no edge loss (the paper's baseline);
+   - RepSAM: the CKA rank plan, gated depth fusion, edge loss lambda = 0.5.
+4. Evaluates both and zero-shot on the test splits, and copies each run folder (config, PEFT adapter, depth head,
+   metrics; not the optimizer checkpoint) to backend/models/weights/adapters/{lora,repsam}/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+from backend.analysis.allocation import plan_ranks  # noqa: E402
+from backend.analysis.layer_shift import analyze_layers  # noqa: E402
+from backend.data import open_dataset  # noqa: E402
+from backend.data.synthetic import generate  # noqa: E402
+from backend.models.embedded import WEIGHTS_DIR, embedded_metrics, load_embedded  # noqa: E402
+from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig  # noqa: E402
+from backend.training.trainer import finetune  # noqa: E402
+
+DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--frames", type=int, default=40, help="frames rendered per domain")
+    ap.add_argument("--synth", type=Path, default=ROOT / "datasets" / "synth")
+    ap.add_argument("--workspace", type=Path, default=ROOT / "sessions")
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    for d in (*DOMAINS, "natural"):
+        if not (a.synth / d / "metadata.json").exists():
+            generate(d, a.frames, a.synth / d, seed=0, progress=True)
+    sam = load_embedded("sam-tiny")
+    mix = [f for d in DOMAINS for f in open_dataset(a.synth / d, split="train").iter_frames(range(8))]
+    report = analyze_layers(sam, a.synth / "natural", mix, n_images=min(40, len(mix)), seeds=5,
+                            tokens_per_image=64)
+    (ROOT / "bench" / "results" / "cka").mkdir(parents=True, exist_ok=True)
+    report.save(ROOT / "bench" / "results" / "cka" / "shipped_mix.json")
+    plan = plan_ranks(report, "regimes")
+    print("RepSAM plan:", plan.ranks, "trainable encoder params", plan.trainable_params)
+    data = ";".join(str(a.synth / d) for d in DOMAINS)
+    common = dict(workspace=str(a.workspace), model="sam-tiny", weights="embedded", dataset=data, steps=a.steps,
+                  batch_images=2, lr=1e-4, seed=42, train_split="train", val_split="test")
+    runs = {
+        "lora": FinetuneConfig(run_name="shipped-lora", adapter=AdapterConfig(method="lora", rank=8),
+                               depth=DepthConfig(enabled=False), loss=LossConfig(edge_weight=0.0), **common),
+        "repsam": FinetuneConfig(run_name="shipped-repsam", adapter=AdapterConfig.from_plan(plan),
+                                 depth=DepthConfig(enabled=True), loss=LossConfig(edge_weight=0.5), **common),
+    }
+    summary = {"weights_step": (embedded_metrics() or {}).get("step"), "plan": {str(k): v for k, v in plan.ranks.items()}}
+    for key, cfg in runs.items():
+        res = finetune(cfg, progress=lambda ev: print(f"\r{key} step {ev.step}/{ev.total} loss {ev.loss:.3f}",
+                                                      end="") if ev.phase == "train" else None)
+        print()
+        out = WEIGHTS_DIR / "adapters" / key
+        if out.exists():
+            shutil.rmtree(out)
+        out.mkdir(parents=True)
+        for name in ("config.json", "metrics.json", "train_log.jsonl", "depth_head.safetensors"):
+            if (res.run_dir / name).exists():
+                shutil.copy2(res.run_dir / name, out / name)
+        shutil.copytree(res.run_dir / "adapter", out / "adapter")
+        summary[key] = {"trainable": res.trainable, "metrics": res.metrics}
+        print(key, json.dumps(res.metrics.get("overall", res.metrics), indent=None)[:400])
+    (WEIGHTS_DIR / "adapters" / "SUMMARY.json").write_text(json.dumps(summary, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
