@@ -1,0 +1,87 @@
+"""Write backend/models/weights/MODEL_CARD.md from the weights' card JSON and bench/results/bench_sam_tiny.json.
+
+    .venv/bin/python scripts/write_model_card.py
+
+Every number in the card comes from those two files (the pretraining run's held-out evaluations and the
+benchmark at 640x480); nothing is typed by hand.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from backend.models.embedded import WEIGHTS_DIR, card_path  # noqa: E402
+from backend.models.registry import MODELS  # noqa: E402
+
+
+def main() -> None:
+    card = json.loads(card_path().read_text())
+    bench_path = ROOT / "bench" / "results" / "bench_sam_tiny.json"
+    bench = json.loads(bench_path.read_text()) if bench_path.exists() else None
+    spec = MODELS["sam-tiny"]
+    cfg = card["config"]
+    m = card["metrics"]
+    lines = [
+        "# Model card: sam-tiny",
+        "",
+        "SAM's architecture (transformers `SamModel`: ViT image encoder, prompt encoder, two-way mask decoder) at laptop",
+        "size, pretrained from scratch by this project on its synthetic natural-image domain. It is the embedded default",
+        "of RepSAM Studio, so the whole pipeline (CKA analysis, rank allocation, fine-tuning, comparison) runs without a",
+        "download. It is **not** Meta's SAM and is far weaker; use `--model /path/to/sam_vit_h_4b8939.pth` for real work.",
+        "",
+        "## Architecture",
+        f"- encoder: {spec.blocks} blocks, width {spec.hidden}, {spec.heads} heads, windowed attention ({spec.window}) with "
+        f"global attention in blocks {', '.join(str(i) for i in spec.global_attn)}; a 3-conv stem (stride 8) replaces "
+        "the patch convolution",
+        f"- input {spec.image_size} px (longest side; padded square), embedding {spec.out_channels} x {spec.grid} x "
+        f"{spec.grid}, low-res masks {4 * spec.grid} x {4 * spec.grid}",
+        "- file: `sam-tiny.safetensors` (float16), loaded by `backend.models.loading.load_model('sam-tiny')`",
+        "",
+        "## Training (the recipe, `python -m backend.models.pretrain`)",
+        f"- data: `natural` synthetic domain generated on the fly (seed {cfg['seed']}), curriculum from 1-4 objects to "
+        f"cluttered scenes over {cfg['curriculum_steps']} steps",
+        f"- {cfg['batch_images']} images x {cfg['prompts_per_image']} prompts per step (half single points with the "
+        f"3-mask min-loss, half jittered boxes), IoU-head MSE weight {cfg['iou_loss_weight']}, a corrective-click round "
+        f"with mask feedback in {int(100 * cfg['correction_prob'])} % of steps",
+        f"- AdamW lr {cfg['lr']} (warmup {cfg['warmup']}, cosine over {cfg['steps']} steps), weight decay "
+        f"{cfg['weight_decay']}; this file is from step **{card['step']}**",
+        "",
+        "## Measured",
+        f"Held-out natural images during training (seed {card['eval']['seed']}, {card['eval']['images']} images at "
+        f"{card['eval']['resolution']} px, farthest-interior point / tight box):",
+        "",
+        "| point mIoU (IoU-head choice) | point mIoU (best of 3) | box mIoU |",
+        "|---|---|---|",
+        f"| {m['point_miou']:.3f} | {m['point_best3_miou']:.3f} | {m['box_miou']:.3f} |",
+        "",
+    ]
+    if bench:
+        lines += [f"`bench/bench_sam_tiny.py` at 640x480 (weights of step {bench.get('weights_step')}):", "",
+                  "| dataset | instances | point mIoU | box mIoU | point BF1@2px |", "|---|---|---|---|---|"]
+        for r in bench["rows"]:
+            lines.append(f"| {r['dataset']} | {r['instances']} | {r['point mIoU']:.3f} | {r['box mIoU']:.3f} | "
+                         f"{r['point BF1@2px']:.3f} |")
+        met = bench["targets_met"]
+        lines += ["", f"Quality targets on natural (point >= 0.70, box >= 0.80): "
+                      f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]
+    lines += ["", "Learning curve (held-out evaluations):", "", "| step | point mIoU | best of 3 | box mIoU |",
+              "|---|---|---|---|"]
+    lines += [f"| {c['step']} | {c['point_miou']:.3f} | {c['point_best3_miou']:.3f} | {c['box_miou']:.3f} |"
+              for c in card.get("curve", [])]
+    lines += ["", "## Limits",
+              "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
+              "- 128 px input: masks are coarse at 640x480 (one low-res mask pixel is 10 image pixels), which caps",
+              "  boundary F1 for every method built on it;",
+              "- pretraining resumes from this file (`python -m backend.models.pretrain`); the file is replaced when",
+              "  the held-out point mIoU improves."]
+    (WEIGHTS_DIR / "MODEL_CARD.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {WEIGHTS_DIR / 'MODEL_CARD.md'}")
+
+
+if __name__ == "__main__":
+    main()
