@@ -94,9 +94,10 @@ class ComparePanel:
                     continue
                 kind = getattr(m, "kind", "")
                 label = getattr(m, "label", m.name)
-                tag = kind + ("" if getattr(m, "pretrained", True) else ", untrained")
+                if not getattr(m, "pretrained", True) and "random" not in label.lower():
+                    label += " [not pretrained]"
                 on = (kind in DEFAULT_KINDS and len(self.checks) < 6) if first else False
-                cb = self.client.gui.add_checkbox(f"{label} ({tag})" if tag else label, initial_value=on,
+                cb = self.client.gui.add_checkbox(label, initial_value=on,
                                                   hint=getattr(m, "description", None) or None)
                 cb.on_update(lambda _: self._selection_changed())
                 self.checks[m.name] = cb

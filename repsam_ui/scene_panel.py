@@ -159,7 +159,7 @@ class ScenePanel:
         zs = cloud.points[:, 2]
         zm = float(np.median(zs)) if len(zs) else 1.0
         fov = 2 * np.arctan(h / (2 * K.fy))
-        scene.add_camera_frustum("/rgbd_cam/frustum", fov=float(fov), aspect=w / h, scale=0.15 * zm,
+        scene.add_camera_frustum("/rgbd_cam/frustum", fov=float(fov), aspect=w / h, scale=0.2 * zm,
                                  color=(255, 255, 255), thickness=0.002 * zm)
         rw, rh = w * zm / K.fx, h * zm / K.fy
         xs = cloud.points[:, 0]
@@ -182,8 +182,9 @@ class ScenePanel:
         x_right = float(np.percentile(cloud.points[:, 0], 99)) if cloud.n else rw / 2
         left, right = pos[0] - rw / 2, x_right
         centre = (left + right) / 2
-        mid = np.array([centre + 0.3 * (right - left), pos[1], zm])  # content sits left of the GUI panel
-        eye = np.array([mid[0], pos[1] - 0.1 * zm, zm - 1.0 * (right - left)])
+        span = right - left
+        mid = np.array([centre + 0.25 * span, pos[1], zm])  # content sits left of the GUI panel
+        eye = np.array([mid[0] - 0.12 * span, pos[1] - 0.45 * span, zm - 0.85 * span])  # from above, a bit left
         try:
             self.client.camera.position = tuple(R @ eye)
             self.client.camera.look_at = tuple(R @ mid)

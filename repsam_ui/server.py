@@ -79,8 +79,8 @@ class Studio:
         self.watcher = JobWatcher(engine, interval=self.config.job_poll_s)
         self.watcher.add_listener(self._on_jobs)
         self.server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
-        self.server.gui.configure_theme(control_width="large", show_share_button=False,
-                                        brand_color=(24, 100, 171))
+        self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True,
+                                        brand_color=(51, 154, 240))
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)

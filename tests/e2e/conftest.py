@@ -107,7 +107,7 @@ class Tab:
         return box["x"] + scr[0, 0] * box["width"], box["y"] + scr[0, 1] * box["height"]
 
     def open_tab(self, name):
-        self.page.get_by_role("tab", name=name).dispatch_event("click")
+        self.page.get_by_role("tab", name=name).click()  # Mantine tabs switch on real pointer events
 
     def click_button(self, name):
         self.page.get_by_role("button", name=name).first.dispatch_event("click")
