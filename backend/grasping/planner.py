@@ -51,17 +51,18 @@ class PlannerConfig:
     min_points: int = 25  # fewer valid masked points than this: no grasp found
     max_tilt_deg: float = 35.0  # approaches tilted from vertical by more than this are not tried
     w_antipodal: float = 1.0  # weight of how square the contact faces are to the closing axis
-    w_width: float = 0.6  # weight of the remaining opening margin
+    w_width: float = 0.6  # weight of the opening margin left around the object (full at >= 2.5 cm)
     w_approach: float = 0.6  # weight of how vertical the approach is
     w_center: float = 0.5  # weight of how close the grasp is to the object's centroid
     max_points: int = 2500  # masked points kept (random subsample) for speed
+    max_off_center: float = 0.6  # pads further from the object's middle than this fraction of its half-length: no
 
     def __post_init__(self) -> None:
         for name in ("n_candidates", "n_angles", "min_points", "max_points"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v > 0):
                 raise ValueError(f"PlannerConfig.{name} must be a positive integer, got {v!r}")
-        for name in ("clearance", "max_depth", "table_clearance", "max_tilt_deg"):
+        for name in ("clearance", "max_depth", "table_clearance", "max_tilt_deg", "max_off_center"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"PlannerConfig.{name} must be > 0, got {getattr(self, name)!r}")
 
@@ -184,9 +185,15 @@ def _evaluate(center, rot, obj, obj_n, obstacles, support_z, centroid, extent, g
         antipodal = min(1.0, antipodal + 0.1)
     cos_max = np.cos(np.radians(cfg.max_tilt_deg))
     approach = float(np.clip((-a[2] - cos_max) / (1.0 - cos_max), 0.0, 1.0))  # 1 straight down, 0 at max tilt
+    # Off-centre along the pads: a jaw across a corner holds a sliver of the object.
+    x_lo, x_hi = np.percentile(q[:, 0], [2.0, 98.0])
+    off_x = abs(0.5 * (x_lo + x_hi)) / max(0.5 * (x_hi - x_lo), 0.01)
+    if off_x > cfg.max_off_center:
+        return None
     offc = float(np.linalg.norm((position - centroid)[:2]) / max(extent, 0.02))
-    score = (cfg.w_antipodal * antipodal + cfg.w_width * (1.0 - width / g.max_width)
-             + cfg.w_approach * approach - cfg.w_center * min(offc, 2.0))
+    margin = float(np.clip((g.max_width - width - 2 * cfg.clearance) / 0.025, 0.0, 1.0))  # saturates at 2.5 cm
+    score = (cfg.w_antipodal * antipodal + cfg.w_width * margin + cfg.w_approach * approach
+             - cfg.w_center * (min(offc, 2.0) + min(off_x, 2.0)))
     return score, Grasp(position, rot, width, score, "antipodal", n_hit,
                         {"antipodal": round(antipodal, 4), "approach": round(approach, 4)})
 
@@ -247,6 +254,7 @@ def plan_grasp(object_points: np.ndarray, scene_points: np.ndarray, *, support_z
     max_tilt = np.cos(np.radians(cfg.max_tilt_deg))
     n_seeds = max(1, cfg.n_candidates // (cfg.n_angles // 2 + 1))  # each seed tries ~n_angles/2 + 1 frames
     seeds = rng.choice(len(obj), n_seeds, replace=len(obj) < n_seeds)
+    seeds[0] = int(np.argmin(np.linalg.norm(obj[:, :2] - centroid[:2], axis=1)))  # always try the middle
     angles = np.arange(cfg.n_angles) * np.pi / cfg.n_angles
     best: tuple[float, Grasp] | None = None
     for k, i in enumerate(seeds):

@@ -69,9 +69,11 @@ class Robot:
                                               maxVelocity=0.2)
 
     def grip(self, *, force: float) -> None:
-        """Close both fingers with `force` newtons each (velocity control: they stop on the object)."""
+        """Close both fingers towards zero opening with at most `force` newtons each (they stop on the object
+        and squeeze it with that force)."""
         for j in self.fingers:
-            self.client.setJointMotorControl2(self.body, j, pb.VELOCITY_CONTROL, targetVelocity=-0.1, force=force)
+            self.client.setJointMotorControl2(self.body, j, pb.POSITION_CONTROL, targetPosition=0.0, force=force,
+                                              maxVelocity=0.1)
 
     def width(self) -> float:
         """Current opening between the pads (m)."""

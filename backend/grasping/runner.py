@@ -48,6 +48,17 @@ def load_records(path: Path, *, fingerprint: str, scenario: str) -> dict[tuple[s
     return out
 
 
+def _end_torn_line(path: Path) -> None:
+    """A crash mid-append leaves a line without its newline: end it so the next record starts a fresh line."""
+    if path.exists() and path.stat().st_size > 0:
+        with open(path, "rb") as fh:
+            fh.seek(-1, os.SEEK_END)
+            last = fh.read(1)
+        if last != b"\n":
+            with open(path, "ab") as fh:
+                fh.write(b"\n")
+
+
 def _append_line(path: Path, record: dict[str, Any]) -> None:
     data = (json.dumps(record, allow_nan=False) + "\n").encode()
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
@@ -137,6 +148,7 @@ def run_evaluation(cfg: GraspEvalConfig, *, out_dir: str | os.PathLike[str] | No
     out.mkdir(parents=True, exist_ok=True)
     jsonl = out / "trials.jsonl"
     fp = config_fingerprint(cfg.trial)
+    _end_torn_line(jsonl)
     done = load_records(jsonl, fingerprint=fp, scenario=cfg.scenario)
     units = []
     for s in cfg.seeds:

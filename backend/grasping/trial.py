@@ -31,7 +31,7 @@ from backend.grasping.scenarios import scenario_domain, trial_seed
 from backend.grasping.scene import SimWorld, StepLimitReached
 from backend.grasping.segmenters import Segmenter, interior_point, mask_iou
 
-__all__ = ["PreparedTrial", "TrialResult", "prepare_trial", "run_trial", "support_height", "OUTCOME_FIELDS"]
+__all__ = ["PreparedTrial", "TrialResult", "prepare_trial", "prepare_scene", "run_trial", "support_height", "OUTCOME_FIELDS"]
 
 OUTCOME_FIELDS = ("success", "collision", "slip", "regrasps", "failure", "iou", "attempts_outcomes")
 
@@ -136,10 +136,11 @@ def _build(prep_scene: Scene, support_z: float, cfg: TrialConfig) -> tuple[SimWo
 
 
 def prepare_trial(scenario: str, seed: int, trial: int, cfg: TrialConfig | None = None) -> PreparedTrial:
-    """Build the scene, settle it, pose the camera, render the first view and pick the target.
+    """Build the scenario's scene for (seed, trial), pose the camera, settle, render the first view, pick the
+    target: everything `run_trial` needs apart from the model (see `prepare_scene`).
 
-    The target is drawn uniformly among objects that show enough pixels, are not mostly occluded and fit
-    between the open fingers in some direction; the same for every model.
+    Raises:
+        ConfigError: unknown scenario or a negative seed / trial index.
     """
     cfg = cfg or TrialConfig()
     if trial < 0 or seed < 0:
@@ -148,9 +149,22 @@ def prepare_trial(scenario: str, seed: int, trial: int, cfg: TrialConfig | None 
     entropy = trial_seed(scenario, seed, trial)
     rng = np.random.default_rng(entropy)
     scene = build_scene(domain, rng)
-    support_z = support_height(scene)
     camera = trial_camera(domain, scene, rng, width=cfg.image_width, height=cfg.image_height)
     sensor = sensor_config(domain.sensor, noise=cfg.sensor_noise)
+    return prepare_scene(scene, camera, sensor, cfg, entropy=entropy, scenario=scenario, seed=seed, trial=trial)
+
+
+def prepare_scene(scene: Scene, camera: Camera, sensor: SensorConfig, cfg: TrialConfig, *, entropy: list[int],
+                  scenario: str = "custom", seed: int = 0, trial: int = 0, target: int | None = None) -> PreparedTrial:
+    """Settle any synthetic scene in the simulator, render the first view and pick the target.
+
+    Args:
+        scene, camera, sensor: what to simulate and how it is seen.
+        cfg: trial settings. entropy: seeds every random choice that follows (noise, target, planner).
+        target: the instance to grasp; None draws it uniformly among objects that show enough pixels, are not
+            mostly occluded and fit between the open fingers in some direction (the same for every model).
+    """
+    support_z = support_height(scene)
     world, _, _ = _build(scene, support_z, cfg)
     try:
         settled = {o.instance_id: world.object_pose(o.instance_id) for o in world.objects}
@@ -158,22 +172,25 @@ def prepare_trial(scenario: str, seed: int, trial: int, cfg: TrialConfig | None 
         now = world.scene()
     finally:
         world.close()
-    min_px = cfg.min_target_pixels * cfg.image_width * cfg.image_height / (640 * 480)
-    cands = []
-    for o in now.objects:
-        vis = int((frame.instances == o.instance_id).sum())
-        full = int(frame.meta["full_masks"][o.instance_id].sum())
-        pose = settled[o.instance_id]
-        if vis >= min_px and full > 0 and vis / full >= cfg.min_visible_fraction \
-                and pose[2, 3] > support_z - 0.05 and _min_width(o.world_mesh().vertices) <= 0.07:
-            cands.append(o)
-    target_rng = np.random.default_rng([*entropy, 2000])
-    target = cands[int(target_rng.integers(len(cands)))] if cands else None
-    info = {} if target is None else {"instance": target.instance_id, "family": target.family,
-                                      "material": target.material.name, "transparent": target.material.transparent}
+    if target is None:
+        min_px = cfg.min_target_pixels * cfg.image_width * cfg.image_height / (640 * 480)
+        cands = []
+        for o in now.objects:
+            vis = int((frame.instances == o.instance_id).sum())
+            full = int(frame.meta["full_masks"][o.instance_id].sum())
+            if vis >= min_px and full > 0 and vis / full >= cfg.min_visible_fraction \
+                    and settled[o.instance_id][2, 3] > support_z - 0.05 and _min_width(o.world_mesh().vertices) <= 0.07:
+                cands.append(o.instance_id)
+        target_rng = np.random.default_rng([*entropy, 2000])
+        target = cands[int(target_rng.integers(len(cands)))] if cands else 0
+    obj = next((o for o in scene.objects if o.instance_id == target), None)
+    if target and obj is None:
+        raise ConfigError(f"target instance {target} is not in the scene (ids: {[o.instance_id for o in scene.objects]})")
+    info = {} if obj is None else {"instance": obj.instance_id, "family": obj.family, "material": obj.material.name,
+                                   "transparent": obj.material.transparent}
     frame.meta.pop("full_masks", None)
-    return PreparedTrial(scenario, int(seed), int(trial), cfg, scene, camera, sensor, support_z,
-                         0 if target is None else target.instance_id, frame, settled, entropy, info)
+    return PreparedTrial(scenario, int(seed), int(trial), cfg, scene, camera, sensor, support_z, int(target or 0),
+                         frame, settled, list(entropy), info)
 
 
 def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str,

@@ -1,0 +1,83 @@
+"""The runner with real worker code: records, resume after an interruption, the report, and the job kind."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+from backend.grasping.config import GraspEvalConfig
+from backend.grasping.runner import config_fingerprint, run_evaluation
+
+
+def _lines(path):
+    return [l for l in path.read_text().splitlines() if l.strip()]
+
+
+def test_run_resume_and_extend(tmp_path, fast_cfg):
+    cfg = GraspEvalConfig(models=("oracle", "box-only"), scenario="standard", seeds=(5,), trials=1, trial=fast_cfg)
+    seen = []
+    rep = run_evaluation(cfg, out_dir=tmp_path, show_bar=False, progress=lambda d, t, m: seen.append((d, t)))
+    jsonl = tmp_path / "trials.jsonl"
+    assert len(_lines(jsonl)) == 2 and seen == [(1, 2), (2, 2)]
+    assert rep.complete and [r.model for r in rep.rows] == ["oracle", "box-only"]
+    recs = [json.loads(l) for l in _lines(jsonl)]
+    assert {r["model"] for r in recs} == {"oracle", "box-only"}
+    assert all(r["fingerprint"] == config_fingerprint(fast_cfg) for r in recs)
+    assert recs[0]["target"] == recs[1]["target"]  # same scene and target for both rows
+    data = json.loads((tmp_path / "grasping.json").read_text())
+    assert len(data["records"]) == 2 and data["scenario"] == "standard"
+    assert "oracle (reference)" in (tmp_path / "grasping.md").read_text()
+
+    # A crash mid-write leaves a torn line; a resumed run skips finished trials and ignores the torn line.
+    with open(jsonl, "a") as fh:
+        fh.write('{"model": "oracle", "seed": 5, "tri')
+    seen.clear()
+    run_evaluation(cfg, out_dir=tmp_path, show_bar=False, progress=lambda d, t, m: seen.append((d, t)))
+    assert seen == [] and len(_lines(jsonl)) == 3  # 2 records + the torn line, now ended
+
+    # Changing the trial settings does not reuse records made under other settings.
+    other = dataclasses.replace(cfg, models=("oracle",), trial=dataclasses.replace(fast_cfg, max_regrasps=0))
+    rep2 = run_evaluation(other, out_dir=tmp_path, show_bar=False)
+    assert rep2.complete and rep2.row("oracle").n_trials == 1
+    assert len(_lines(jsonl)) == 4
+
+
+class _Reporter:
+    """A real in-memory implementation of backend.jobs.context.Reporter."""
+
+    def __init__(self):
+        self.progress_calls, self.logs, self.artifacts = [], [], []
+
+    def progress(self, fraction, step, message):
+        self.progress_calls.append(fraction)
+        return False  # True would mean "cancel requested"
+
+    def metric(self, name, value, step):
+        pass
+
+    def log(self, text):
+        self.logs.append(text)
+
+    def artifact(self, relpath):
+        self.artifacts.append(relpath)
+
+    def should_stop(self):
+        return False
+
+
+def test_grasp_eval_job_run_function(tmp_path, fast_cfg):
+    from backend.grasping.job import run
+    from backend.jobs.context import JobContext
+    from backend.jobs.kinds import JobKind
+
+    kind = JobKind("grasp_eval", "backend.grasping.config:GraspEvalConfig", "backend.grasping.job:run")
+    cfg = kind.build_config({"models": ["oracle"], "scenario": "standard", "seeds": [5], "trials": 1,
+                             "trial": fast_cfg.to_dict()})
+    rep = _Reporter()
+    ctx = JobContext(job_id=3, attempt=1, workspace=tmp_path, reporter=rep)
+    result = kind.run_function()(cfg, ctx)
+    json.dumps(result)
+    assert result["scenario"] == "standard" and result["complete"] and "oracle" in result["success"]
+    assert rep.progress_calls[-1] == 1.0
+    assert any(a.endswith("grasping/grasping.json") for a in rep.artifacts)
+    assert run is kind.run_function()
