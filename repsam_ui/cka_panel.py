@@ -6,15 +6,27 @@ from __future__ import annotations
 
 import plotly.graph_objects as go
 
-__all__ = ["CkaPanel", "cka_figure", "report_title", "regime_bands"]
+__all__ = ["CkaPanel", "cka_figure", "report_title", "unique_titles", "regime_bands"]
 
-BAND_COLORS = ("rgba(230, 90, 60, 0.13)", "rgba(240, 180, 40, 0.15)", "rgba(60, 140, 230, 0.13)")
+# regime shading by rank: most adapted (highest rank) warm, least adapted cool
+BAND_COLORS = ("rgba(240, 90, 60, 0.22)", "rgba(240, 180, 40, 0.20)", "rgba(60, 150, 240, 0.20)",
+               "rgba(120, 200, 120, 0.18)")
 
 
 def report_title(r) -> str:
     """A short label of a report: 'sam-tiny · natural → transparent (domain)'."""
     short = lambda s: str(s).rstrip("/").split("/")[-1]  # noqa: E731
     return f"{r.model} · {short(r.source)} → {short(r.target)} ({r.measure})"
+
+
+def unique_titles(reports: list) -> list[str]:
+    """`report_title` of each report, numbered where several share one (newest first keeps the plain title)."""
+    out, seen = [], {}
+    for r in reports:
+        t = report_title(r)
+        seen[t] = seen.get(t, 0) + 1
+        out.append(t if seen[t] == 1 else f"{t} #{seen[t]}")
+    return out
 
 
 def regime_bands(layers: list, ranks: dict) -> list[tuple[int, int, int]]:
@@ -37,21 +49,29 @@ def cka_figure(report, plan=None) -> go.Figure:
     vals = [ls.value for ls in report.layers]
     stds = [getattr(ls, "std", 0.0) or 0.0 for ls in report.layers]
     fig = go.Figure()
+    max_rank = 1
     if plan is not None:
-        for i, (a, b, r) in enumerate(regime_bands(layers, plan.ranks)):
-            fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=BAND_COLORS[i % 3], line_width=0, layer="below",
-                          annotation_text=f"r={r}", annotation_position="top left", annotation_font_size=11)
-        fig.add_trace(go.Bar(x=layers, y=[plan.ranks.get(ly, plan.ranks.get(str(ly), 0)) for ly in layers],
-                             name="LoRA rank", yaxis="y2", marker_color="rgba(90, 90, 90, 0.35)"))
+        bands = regime_bands(layers, plan.ranks)
+        order = sorted({r for _, _, r in bands}, reverse=True)
+        for a, b, r in bands:
+            fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=BAND_COLORS[min(order.index(r), 3)], line_width=0,
+                          layer="below", annotation_text=f"r={r}", annotation_position="top left",
+                          annotation_font_size=10)
+        rank_of = [plan.ranks.get(ly, plan.ranks.get(str(ly), 0)) for ly in layers]
+        max_rank = max(rank_of + [1])
+        fig.add_trace(go.Bar(x=layers, y=rank_of, name="LoRA rank", yaxis="y2", width=0.45,
+                             marker_color="rgba(200, 200, 200, 0.45)"))
     fig.add_trace(go.Scatter(x=layers, y=vals, mode="lines+markers", name=report.measure,
                              error_y={"type": "data", "array": stds, "visible": True, "thickness": 1},
-                             line={"color": "#1864ab", "width": 2}, marker={"size": 6}))
+                             line={"color": "#4dabf7", "width": 2}, marker={"size": 6}))
     fig.update_layout(
-        margin={"l": 40, "r": 40, "t": 30, "b": 35}, height=300, template="plotly_white",
+        margin={"l": 40, "r": 40, "t": 30, "b": 35}, height=300, template="plotly_dark",
+        paper_bgcolor="rgba(0,0,0,0)", plot_bgcolor="rgba(0,0,0,0)",
         title={"text": report_title(report), "font": {"size": 12}},
         xaxis={"title": "encoder block", "dtick": 1 if len(layers) <= 16 else None},
         yaxis={"title": "similarity", "range": [0, 1.05]},
-        yaxis2={"title": "rank", "overlaying": "y", "side": "right", "showgrid": False, "rangemode": "tozero"},
+        yaxis2={"title": "rank", "overlaying": "y", "side": "right", "showgrid": False,
+                "range": [0, 2.2 * max_rank]},  # rank bars stay in the lower half, under the CKA curve
         legend={"orientation": "h", "y": -0.25, "font": {"size": 10}},
     )
     return fig
@@ -80,21 +100,23 @@ class CkaPanel:
         self.compute_btn.on_click(lambda _: self.ui.background(self._compute, "launch CKA"))
         self.ui.background(self.refresh, "load CKA reports")
 
-    def refresh(self) -> None:
-        """Re-read the engine's reports and redraw."""
+    def refresh(self, *, select_newest: bool = False) -> None:
+        """Re-read the engine's reports (newest first) and redraw; `select_newest` shows the newest one."""
         if not hasattr(self.engine, "cka_reports"):
             self.plan.content = "_This engine has no CKA reports yet (engine.cka_reports is missing)._"
             return
         self._reports = list(self.engine.cka_reports())
-        titles = [report_title(r) for r in self._reports] or ["(no reports)"]
-        if tuple(self.report.options) != tuple(titles):
-            keep = self.report.value if self.report.value in titles else titles[0]
+        titles = unique_titles(self._reports) or ["(no reports)"]
+        if select_newest and self.report.value != titles[0] and tuple(self.report.options) == tuple(titles):
+            self.report.value = titles[0]
+        elif tuple(self.report.options) != tuple(titles):
+            keep = self.report.value if self.report.value in titles and not select_newest else titles[0]
             self.report.options = titles
             self.report.value = keep
         self.draw()
 
     def current(self):
-        titles = [report_title(r) for r in self._reports]
+        titles = unique_titles(self._reports)
         if self.report.value in titles:
             return self._reports[titles.index(self.report.value)]
         return None

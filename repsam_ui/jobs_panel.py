@@ -132,8 +132,14 @@ class JobsPanel:
                 self.max_frames = gui.add_number("Max frames (0 = all)", initial_value=0, min=0, max=100000, step=1)
                 self.launch_btn = gui.add_button("Launch fine-tune", color="green")
             with gui.add_folder("Launch a CKA analysis", expand_by_default=False):
-                self.cka_source = gui.add_dropdown("Source", options=datasets, initial_value="toy")
-                self.cka_target = gui.add_dropdown("Target", options=datasets, initial_value=datasets[-1])
+                names = datasets[1:] or ["(no datasets)"]
+                src = next((n for n in names if n.rstrip("/").endswith("natural")), names[0])
+                tgt = next((n for n in names if n.rstrip("/").endswith("transparent")), names[-1])
+                self.cka_source = gui.add_dropdown("Source", options=names, initial_value=src,
+                                                   hint="the natural-image domain SAM was trained on")
+                self.cka_target = gui.add_dropdown("Target", options=names, initial_value=tgt)
+                self.cka_images = gui.add_number("Images per domain", initial_value=40, min=2, max=5000, step=1)
+                self.cka_seeds = gui.add_number("Seeds", initial_value=5, min=1, max=20, step=1)
                 self.cka_btn = gui.add_button("Compute CKA")
             self.list_folder = gui.add_folder("Jobs")
             with self.list_folder:
@@ -184,7 +190,8 @@ class JobsPanel:
         return self._submit("finetune", cfg)
 
     def launch_cka(self, source: str, target: str) -> int:
-        cfg = {"source": self._dataset_path(source), "target": self._dataset_path(target)}
+        cfg = {"source": self._dataset_path(source), "target": self._dataset_path(target),
+               "n_images": int(self.cka_images.value), "seeds": int(self.cka_seeds.value)}
         model = self.ui.studio.base_model()
         if model:
             cfg["model"] = model

@@ -39,8 +39,10 @@ class ScenePanel:
         with tab:
             with gui.add_folder("Dataset"):
                 names = [d.name for d in ui.studio.datasets()]
+                # start on a robotic RGB-D domain (the natural source domain has no depth to show)
+                first = next((n for n in names if not n.rstrip("/").endswith("natural")), names[0] if names else None)
                 self.dataset = gui.add_dropdown("Dataset", options=names or ["(none found)"],
-                                                initial_value=names[0] if names else "(none found)",
+                                                initial_value=first or "(none found)",
                                                 hint="datasets found under the data root")
                 self.path = gui.add_text("Path", initial_value="", hint="any folder under the data root")
                 self.open_btn = gui.add_button("Open path", icon=None)

@@ -175,7 +175,7 @@ class Studio:
         if not reports:
             raise ValueError("RepSAM needs a CKA report to plan its ranks: compute one in the CKA tab first, "
                              "or choose method 'lora'")
-        plan = self.engine.plan_ranks(reports[-1], strategy=strategy)
+        plan = self.engine.plan_ranks(reports[0], strategy=strategy)  # newest first
         return {int(k): int(v) for k, v in plan.ranks.items()}
 
     def launched(self, job_id: int, client_id: int) -> None:
@@ -199,8 +199,10 @@ class Studio:
         if state == "succeeded" and j.kind == "finetune":
             new = self.refresh_models()
         if state == "succeeded" and j.kind == "cka":
+            launcher = self._launched.get(j.id)
             for ui in list(self.clients.values()):
-                ui.background(ui.cka.refresh, "load CKA reports")
+                newest = ui.client.client_id == launcher
+                ui.background(lambda ui=ui, newest=newest: ui.cka.refresh(select_newest=newest), "load CKA reports")
         self.events.record(self._launched.get(j.id), "job_done", id=j.id, kind=j.kind, state=state, new_models=new)
         ui = self.clients.get(self._launched.get(j.id, -1))
         if ui is None:

@@ -34,6 +34,7 @@ def e2e_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("e2e")
     generate("tabletop", 2, root / "data" / "tabletop", seed=0, width=160, height=120)
     generate("transparent", 10, root / "data" / "transparent", seed=0, width=160, height=120)
+    generate("natural", 4, root / "data" / "natural", seed=0, width=160, height=120)
     return root
 
 

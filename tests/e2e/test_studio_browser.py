@@ -80,13 +80,31 @@ def test_second_page_keeps_its_own_prompts_and_masks(open_tab):
 
 
 @pytest.mark.skipif(not HAS_CKA, reason="engine.cka_reports / plan_ranks are not in backend.api yet")
-def test_cka_plot_draws(open_tab, engine):
-    if not engine.cka_reports():
-        pytest.skip("no CKA report is available in this workspace")
+def test_cka_job_from_the_ui_and_its_plot_draws(open_tab, studio, engine):
+    from backend.jobs import kind_names
+
+    if "cka" not in kind_names():
+        pytest.skip("the 'cka' job kind is not registered yet")
     tab = open_tab()
+    ui = tab.ui
+    tab.open_tab("Jobs")
+    ui.jobs.cka_source.value = "natural"
+    ui.jobs.cka_target.value = "transparent"
+    ui.jobs.cka_images.value = 2
+    ui.jobs.cka_seeds.value = 1
+    after = studio.events.last_seq
+    tab.page.get_by_text("Launch a CKA analysis").click()  # the folder starts collapsed
+    tab.click_button("Compute CKA")
+    sub = studio.events.wait("job_submitted", client_id=tab.cid, after=after, timeout=30)
+    done = studio.events.wait("job_done", after=after, timeout=300, where=lambda e: e.data["id"] == sub.data["id"])
+    assert done.data["state"] == "succeeded", engine.job_log(sub.data["id"], lines=30)
+    drawn = studio.events.wait("cka_drawn", client_id=tab.cid, after=after, timeout=60)
+    assert "natural" in drawn.data["report"] and "transparent" in drawn.data["report"]
+    assert drawn.data["layers"] == 12  # sam-tiny's encoder blocks
     tab.open_tab("CKA")
-    tab.page.wait_for_selector(".js-plotly-plot .main-svg", timeout=90_000)
-    assert tab.page.locator(".js-plotly-plot .scatterlayer .trace").count() >= 1
+    tab.page.wait_for_selector(".js-plotly-plot .main-svg", timeout=120_000)
+    tab.page.wait_for_function("() => document.querySelectorAll('.js-plotly-plot .scatterlayer .trace').length >= 1")
+    assert "trainable parameters" in tab.page.inner_text("body")
     tab.shot("e2e_cka")
 
 
