@@ -37,14 +37,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def ensure_demo(data_root: Path) -> Path | None:
-    """Generate datasets/demo/<domain>/ on first start (the engine's synthetic domains)."""
+    """Generate <data root>/demo/<domain>/ on first start (the engine's synthetic domains); reused afterwards."""
     try:
         from backend.data.synthetic import ensure_demo as _ensure_demo
     except ImportError:
         logging.getLogger("repsam").warning("the demo generator (backend.data.synthetic.ensure_demo) is not "
                                             "available in this checkout; starting without the demo")
         return None
-    return _ensure_demo(data_root)
+    return _ensure_demo(data_root / "demo")
 
 
 def build_engine(args: argparse.Namespace) -> Engine:

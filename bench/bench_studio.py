@@ -6,7 +6,8 @@
   cloud (and image) being queued for the browser (open, read, back-project, downsample, colour, send);
 - click -> masks: from a scene click arriving over the websocket (a ray, as the browser sends it) to every
   selected model's mask being applied to the compare panel and the point cloud; the first click on a frame
-  computes the image embeddings, later clicks hit the embedding cache.
+  computes the image embeddings, later clicks hit the embedding cache; the very first click of the process also
+  loads the models (reported once, apart).
 A real studio and engine on synthetic 640x480 frames; the "browser" is a websocket client speaking viser's
 protocol (no rendering), so the numbers are server-side latencies.
 """
@@ -81,7 +82,13 @@ def main() -> int:
 
     switch, load, points, shown = [], [], [], []
     first_click, cached_click, segment_ms = [], [], []
+    cold = None
     try:
+        if has_segment:  # the very first click of the process also loads the models
+            after = studio.events.last_seq
+            b.click_scene((0, 0, 0), _object_ray(ui, 0))
+            cold = studio.events.wait("masks", client_id=cid, after=after, timeout=300,
+                                      where=lambda e: e.data["models"]).data["click_to_mask_ms"]
         for ds in [d.name for d in studio.datasets()][:2]:
             for idx in range(args.frames):
                 after = studio.events.last_seq
@@ -132,6 +139,7 @@ def main() -> int:
         "first_load_total_ms": first.data["total_ms"],
         "scene_switch_to_cloud_sent": _stats(switch),
         "frame_read_ms": _stats(load),
+        "click_to_mask_cold_start_ms": cold,
         "click_to_mask_first_click": _stats(first_click),
         "click_to_mask_cached": _stats(cached_click),
         "engine_segment_ms": _stats(segment_ms),
@@ -149,6 +157,8 @@ def main() -> int:
             print(f"{key:34s} {s['n']:4d} {s['median_ms']:10.1f} {s['p90_ms']:9.1f} {s['max_ms']:9.1f}")
         else:
             print(f"{key:34s} {0:4d} {'-':>10s} {'-':>9s} {'-':>9s}")
+    if cold is not None:
+        print(f"{'click_to_mask_cold_start':34s} {1:4d} {cold:10.1f}   (first click of the process: loads the models)")
     if res["note"]:
         print("note:", res["note"])
     print(f"wrote {OUT}")
