@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["GripperGeometry", "Grasp", "PlannerConfig", "estimate_normals", "plan_grasp"]
+__all__ = ["GripperGeometry", "Grasp", "PlannerConfig", "estimate_normals", "plan_grasp", "silhouette_proxy"]
 
 
 @dataclass(frozen=True)
@@ -278,3 +278,51 @@ def plan_grasp(object_points: np.ndarray, scene_points: np.ndarray, *, support_z
     if best is not None:
         return best[1]
     return _pca_fallback(obj, obstacles, support_z, g, cfg)
+
+
+def silhouette_proxy(origin: np.ndarray, dirs: np.ndarray, *, support_z: float, n: int = 600,
+                     min_height: float = 0.02, max_height: float = 0.3) -> np.ndarray | None:
+    """Stand-in points for an object whose depth the sensor lost (glass, clear plastic): an upright cylinder
+    fitted to the mask's silhouette cast onto the support plane.
+
+    The rays of the masked pixels hit the support plane in a footprint stretched away from the camera by the
+    object's height: its width across the view is the object's width, its near edge the object's front, and the
+    extra length gives the height. So the quality of the mask directly shapes the grasp.
+
+    Args:
+        origin: float[3] camera centre (world, m). dirs: float[N, 3] world directions of the masked pixels' rays.
+        support_z: support height (m). n: points generated.
+
+    Returns:
+        float64[n, 3] points on the cylinder's top and side (world), or None when the rays miss the plane.
+    """
+    o = np.asarray(origin, np.float64)
+    d = np.asarray(dirs, np.float64).reshape(-1, 3)
+    d = d[d[:, 2] < -1e-6]
+    if len(d) < 10 or o[2] <= support_z:
+        return None
+    t = (support_z - o[2]) / d[:, 2]
+    foot = o[:2] + d[:, :2] * t[:, None]
+    view = foot.mean(axis=0) - o[:2]
+    dist = float(np.linalg.norm(view))
+    if dist < 1e-6:
+        view, dist = np.array([1.0, 0.0]), 1e-6
+    view /= np.linalg.norm(view)
+    side = np.array([-view[1], view[0]])
+    s, u = (foot - o[:2]) @ view, (foot - o[:2]) @ side
+    u_lo, u_hi = np.percentile(u, [2.0, 98.0])
+    s_lo, s_hi = np.percentile(s, [2.0, 98.0])
+    width = float(u_hi - u_lo)
+    if width <= 0:
+        return None
+    radius = width / 2
+    centre_s = s_lo + radius
+    tan_el = (o[2] - support_z) / max(centre_s, 1e-3)
+    height = float(np.clip((s_hi - s_lo - width) * tan_el, min_height, max_height))
+    centre = o[:2] + view * centre_s + side * 0.5 * (u_lo + u_hi)
+    k = np.arange(n)
+    ang = k * 2.399963  # golden-angle spiral: even coverage, no randomness
+    top = k % 3 == 0
+    r = np.where(top, radius * np.sqrt((k % 97) / 97.0), radius)
+    z = np.where(top, support_z + height, support_z + height * ((k * 0.618034) % 1.0))
+    return np.c_[centre[0] + r * np.cos(ang), centre[1] + r * np.sin(ang), z]

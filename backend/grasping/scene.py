@@ -88,14 +88,17 @@ class SimWorld:
         scene: the synthetic scene (world frame, metres, z up).
         time_step: physics step in seconds.
         cache_dir: where collision OBJ files are written (content-addressed, reused); default a temp folder.
+        visual: also give bodies visual shapes in their material colour (pybullet's own camera, GIFs).
     """
 
-    def __init__(self, scene: Scene, *, time_step: float = 1.0 / 240.0, cache_dir: str | Path | None = None) -> None:
+    def __init__(self, scene: Scene, *, time_step: float = 1.0 / 240.0, cache_dir: str | Path | None = None,
+                 visual: bool = False) -> None:
         self.client = bullet_client.BulletClient(connection_mode=pb.DIRECT)
         self.time_step = float(time_step)
         self.base_scene = scene
         self.cache_dir = Path(cache_dir or Path(tempfile.gettempdir()) / "repsam_grasp_collision")
         self.cache_dir.mkdir(parents=True, exist_ok=True)
+        self.visual = visual
         c = self.client
         c.setGravity(0, 0, -9.81)
         c.setTimeStep(self.time_step)
@@ -104,7 +107,7 @@ class SimWorld:
         for s in scene.supports:
             if s.name == "wall":
                 continue
-            self.support_bodies.append(self._static(s.mesh))
+            self.support_bodies.append(self._static(s.mesh, s.material.albedo))
         self.objects: list[SimObject] = [self._dynamic(o) for o in scene.objects]
         self.by_instance = {o.instance_id: o for o in self.objects}
         self.steps = 0
@@ -122,21 +125,30 @@ class SimWorld:
             _write_obj(pieces, offset, path)
         return str(path)
 
-    def _static(self, mesh: trimesh.Trimesh) -> int:
+    def _visual(self, file: str, rgb) -> int:
+        if not self.visual:
+            return -1
+        srgb = [float(c) ** (1 / 2.2) for c in rgb]
+        return self.client.createVisualShape(pb.GEOM_MESH, fileName=file, rgbaColor=[*srgb, 1.0])
+
+    def _static(self, mesh: trimesh.Trimesh, rgb=(0.5, 0.5, 0.5)) -> int:
         parts = mesh.split(only_watertight=False) or [mesh]
         pieces = [np.asarray(p.convex_hull.vertices) for p in parts]
-        shape = self.client.createCollisionShape(pb.GEOM_MESH, fileName=self._obj_file(pieces, np.zeros(3)))
-        body = self.client.createMultiBody(0.0, shape, -1, [0, 0, 0], [0, 0, 0, 1])
+        file = self._obj_file(pieces, np.zeros(3))
+        shape = self.client.createCollisionShape(pb.GEOM_MESH, fileName=file)
+        body = self.client.createMultiBody(0.0, shape, self._visual(file, rgb), [0, 0, 0], [0, 0, 0, 1])
         self.client.changeDynamics(body, -1, lateralFriction=_SUPPORT_FRICTION, restitution=0.0)
         return body
 
     def _dynamic(self, o: SceneObject) -> SimObject:
         mass, com = mass_properties(o.mesh, o.material.name)
         pieces = convex_pieces(o.mesh)
-        shape = self.client.createCollisionShape(pb.GEOM_MESH, fileName=self._obj_file(pieces, com))
+        file = self._obj_file(pieces, com)
+        shape = self.client.createCollisionShape(pb.GEOM_MESH, fileName=file)
         body_pose = o.pose @ trimesh.transformations.translation_matrix(com)
         pos, quat = matrix_to_pose(body_pose)
-        body = self.client.createMultiBody(mass, shape, -1, pos, quat)
+        rgb = o.material.tint if o.material.transparent else o.material.albedo
+        body = self.client.createMultiBody(mass, shape, self._visual(file, rgb), pos, quat)
         mu = FRICTION.get(o.material.name, 0.6)
         self.client.changeDynamics(body, -1, lateralFriction=mu, spinningFriction=0.002, rollingFriction=0.0005,
                                    restitution=0.0, linearDamping=0.05, angularDamping=0.1)

@@ -10,6 +10,7 @@ model starts from the same physics state and sees the same first image; a trial 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -18,13 +19,14 @@ import numpy as np
 from backend.data.frame import RGBDFrame
 from backend.data.synthetic.builder import build_scene
 from backend.data.synthetic.raycast import Raycaster
+from backend.data.synthetic.render import pixel_rays
 from backend.data.synthetic.scene import Scene
 from backend.data.synthetic.sensor import Camera, SensorConfig
 from backend.errors import ConfigError
 from backend.grasping.camera import trial_camera, world_points
 from backend.grasping.config import TrialConfig
 from backend.grasping.execution import execute_grasp, retreat
-from backend.grasping.planner import PlannerConfig, plan_grasp
+from backend.grasping.planner import PlannerConfig, plan_grasp, silhouette_proxy
 from backend.grasping.render_bridge import render_view, sensor_config
 from backend.grasping.robot import Robot, make_robot
 from backend.grasping.scenarios import scenario_domain, trial_seed
@@ -53,6 +55,7 @@ class PreparedTrial:
     settled: dict[int, np.ndarray]  # instance id -> 4x4 pose after settling (to check the replay)
     entropy: list[int]
     target_info: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)  # physics_s (build + settle), render_s (first view)
 
     def rng(self, *tag: int) -> np.random.Generator:
         """An independent generator for one purpose of this trial (same for every model)."""
@@ -124,8 +127,9 @@ def _home(support_z: float, scene: Scene) -> np.ndarray:
     return m
 
 
-def _build(prep_scene: Scene, support_z: float, cfg: TrialConfig) -> tuple[SimWorld, Robot, np.ndarray]:
-    world = SimWorld(prep_scene, time_step=cfg.time_step)
+def _build(prep_scene: Scene, support_z: float, cfg: TrialConfig, *, visual: bool = False
+           ) -> tuple[SimWorld, Robot, np.ndarray]:
+    world = SimWorld(prep_scene, time_step=cfg.time_step, visual=visual)
     home = _home(support_z, prep_scene)
     base = np.array([prep_scene.target[0] - 0.5, prep_scene.target[1], support_z])
     robot = make_robot(cfg.robot, world, base=base, home=home, finger_friction=cfg.finger_friction)
@@ -165,13 +169,16 @@ def prepare_scene(scene: Scene, camera: Camera, sensor: SensorConfig, cfg: Trial
             mostly occluded and fit between the open fingers in some direction (the same for every model).
     """
     support_z = support_height(scene)
+    t0 = time.perf_counter()
     world, _, _ = _build(scene, support_z, cfg)
+    t1 = time.perf_counter()
     try:
         settled = {o.instance_id: world.object_pose(o.instance_id) for o in world.objects}
         frame = render_view(world, camera, sensor, np.random.default_rng([*entropy, 1000]), full_masks=True)
         now = world.scene()
     finally:
         world.close()
+    timings = {"physics_s": t1 - t0, "render_s": time.perf_counter() - t1}
     if target is None:
         min_px = cfg.min_target_pixels * cfg.image_width * cfg.image_height / (640 * 480)
         cands = []
@@ -190,11 +197,11 @@ def prepare_scene(scene: Scene, camera: Camera, sensor: SensorConfig, cfg: Trial
                                    "transparent": obj.material.transparent}
     frame.meta.pop("full_masks", None)
     return PreparedTrial(scenario, int(seed), int(trial), cfg, scene, camera, sensor, support_z, int(target or 0),
-                         frame, settled, list(entropy), info)
+                         frame, settled, list(entropy), info, timings)
 
 
-def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str,
-              planner: PlannerConfig | None = None) -> TrialResult:
+def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str, planner: PlannerConfig | None = None,
+              on_world: Callable[[SimWorld, Robot], None] | None = None, visual: bool = False) -> TrialResult:
     """Run one model on a prepared trial in a fresh simulator.
 
     Args:
@@ -202,6 +209,8 @@ def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str,
         segmenter: (frame, (x, y)) -> bool[H, W] mask.
         model: the row name recorded with the result.
         planner: planner settings (default: `PlannerConfig(n_candidates=cfg.planner_candidates)`).
+        on_world: called with the fresh world and robot before the first attempt (recorders add step callbacks).
+        visual: give the bodies visual shapes (for pybullet's own camera; no effect on the outcome).
     """
     cfg = prep.config
     pcfg = planner or PlannerConfig(n_candidates=cfg.planner_candidates)
@@ -214,8 +223,10 @@ def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str,
         return TrialResult(model, prep.scenario, prep.seed, prep.trial, False, False, False, 0, "no_target",
                            first_iou, 0.0, 0.0, 0.0, 0.0, 0, {}, [])
     t0 = time.perf_counter()
-    world, robot, home = _build(prep.scene, prep.support_z, cfg)
+    world, robot, home = _build(prep.scene, prep.support_z, cfg, visual=visual)
     t_exec += time.perf_counter() - t0
+    if on_world is not None:
+        on_world(world, robot)
     try:
         replay_ok = all(np.allclose(world.object_pose(i), p, atol=1e-6) for i, p in prep.settled.items())
         for attempt in range(cfg.max_regrasps + 1):
@@ -245,7 +256,14 @@ def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str,
             t0 = time.perf_counter()
             obj, _ = world_points(frame, prep.camera.pose, mask)
             others, _ = world_points(frame, prep.camera.pose, ~mask)
-            grasp = plan_grasp(obj, others, support_z=prep.support_z, view_point=prep.camera.pose[:3, 3],
+            view_point = prep.camera.pose[:3, 3]
+            if int(np.sum(obj[:, 2] > prep.support_z + 0.004)) < pcfg.min_points and mask.sum() >= 10:
+                # Depth lost on the object (transparent): plan on the mask's silhouette instead.
+                _, dirs = pixel_rays(prep.camera)
+                proxy = silhouette_proxy(view_point, dirs[mask.reshape(-1)], support_z=prep.support_z)
+                rec["silhouette"] = proxy is not None
+                obj = proxy if proxy is not None else obj
+            grasp = plan_grasp(obj, others, support_z=prep.support_z, view_point=view_point,
                                rng=prep.rng(3000 + attempt), config=pcfg)
             t_plan += time.perf_counter() - t0
             if grasp is None:

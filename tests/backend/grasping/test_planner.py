@@ -106,3 +106,30 @@ def test_geometry_validation():
         GripperGeometry(max_width=0.0)
     with pytest.raises(ValueError, match="n_candidates"):
         PlannerConfig(n_candidates=0)
+
+
+def test_silhouette_proxy_recovers_position_width_and_height():
+    """Rays through the silhouette of a 6 cm wide, 10 cm tall cylinder at (0.1, 0.05) seen from 45 degrees."""
+    import trimesh
+
+    from backend.data.synthetic.raycast import Raycaster
+
+    cyl = trimesh.creation.cylinder(radius=0.03, height=0.10, sections=48)
+    cyl.apply_translation([0.1, 0.05, 0.05])
+    eye = np.array([0.1 - 0.5, 0.05, 0.5])
+    u, v = np.meshgrid(np.linspace(-0.25, 0.25, 200), np.linspace(-0.25, 0.25, 200))
+    fwd = np.array([0.5, 0.0, -0.45]) / np.linalg.norm([0.5, 0.0, -0.45])
+    right, up = np.array([0.0, -1.0, 0.0]), np.cross(np.array([0.0, -1.0, 0.0]), fwd)
+    dirs = fwd + u.reshape(-1, 1) * right + v.reshape(-1, 1) * up
+    hit = Raycaster([cyl]).cast(np.tile(eye, (len(dirs), 1)), dirs).hit
+    from backend.grasping.planner import silhouette_proxy
+
+    pts = silhouette_proxy(eye, dirs[hit], support_z=0.0)
+    assert pts is not None
+    centre = pts[:, :2].mean(axis=0)
+    assert np.linalg.norm(centre - [0.1, 0.05]) < 0.015
+    width = pts[:, 1].max() - pts[:, 1].min()
+    assert width == pytest.approx(0.06, abs=0.01)
+    assert pts[:, 2].max() == pytest.approx(0.10, abs=0.03)
+    g = plan_grasp(pts, np.zeros((0, 3)), support_z=0.0, view_point=eye, rng=np.random.default_rng(0))
+    assert g is not None and g.width == pytest.approx(0.06, abs=0.012)
