@@ -77,7 +77,7 @@ def colorize_instances(ids: np.ndarray) -> np.ndarray:
 def colorize_mask(base: np.ndarray, inside: np.ndarray, color, *, alpha: float = 0.65) -> np.ndarray:
     """uint8[N, 3]: `base` colours, dimmed outside the mask and tinted with `color` inside it."""
     base = np.asarray(base, np.float32)
-    out = base * 0.45
+    out = base * 0.7
     c = np.asarray(color, np.float32)
     out[inside] = (1 - alpha) * base[inside] + alpha * c
     return out.astype(np.uint8)

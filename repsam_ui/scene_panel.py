@@ -186,7 +186,7 @@ class ScenePanel:
         centre = (left + right) / 2
         span = right - left
         mid = np.array([centre + 0.25 * span, pos[1], zm])  # content sits left of the GUI panel
-        eye = np.array([mid[0] - 0.12 * span, pos[1] - 0.45 * span, zm - 0.85 * span])  # from above, a bit left
+        eye = np.array([mid[0] - 0.05 * span, pos[1] - 0.32 * span, zm - 0.9 * span])  # from a little above
         try:
             self.client.camera.position = tuple(R @ eye)
             self.client.camera.look_at = tuple(R @ mid)
@@ -232,7 +232,7 @@ class ScenePanel:
         if mode == "Model mask":
             out = base
             names = [st.mask_model] if st.mask_model in st.results else list(st.results)
-            out = (base.astype(np.float32) * 0.45).astype(np.uint8) if names else base
+            out = (base.astype(np.float32) * 0.7).astype(np.uint8) if names else base
             for name in names:
                 r = st.results[name]
                 inside = r.mask[px[:, 1], px[:, 0]]

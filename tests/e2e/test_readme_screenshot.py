@@ -1,15 +1,18 @@
 """The full-size screenshot of the README (tests/artifacts/studio_full.png; copied to docs/images/studio.png).
 
-A 640x480 scene, the Compare tab with every default model's mask after one click. Kept apart from the small CI
-scenes of test_studio_browser.py.
+The studio as app.py builds it, on the demo data when it has been generated (datasets/demo, else one generated
+640x480 clutter frame): one click on an object, the cloud coloured by the models' masks, the Compare tab open.
+Kept apart from the small CI scenes of test_studio_browser.py.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from backend.api import Engine, EngineConfig
+import app
 from backend.data.synthetic import generate
 from repsam_ui.server import Studio, StudioConfig
 from tests.e2e.conftest import Tab
@@ -17,15 +20,25 @@ from tests.e2e.conftest import Tab
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
+DEMO = Path(__file__).resolve().parents[2] / "datasets"
+
+
 def test_full_size_screenshot(tmp_path, browser):
-    data = tmp_path / "data"
-    generate("clutter", 1, data / "demo" / "clutter", seed=3, width=640, height=480)
-    eng = Engine(EngineConfig(data_root=data, workspace=tmp_path / "ws", start_worker=False))
+    data = DEMO
+    if not (DEMO / "demo" / "clutter" / "metadata.json").is_file():
+        data = tmp_path / "data"
+        generate("clutter", 1, data / "demo" / "clutter", seed=3, width=640, height=480)
+    eng = app.build_engine(app.parse_args(["--data-root", str(data), "--workspace", str(tmp_path / "ws"),
+                                           "--no-worker"]))
     studio = Studio(eng, port=0, config=StudioConfig())
     try:
         tab = Tab(studio, browser, width=1440, height=860)
-        tab.wait_mounted("/rgbd_cam/image")
         ui = tab.ui
+        if ui.state.dataset != "demo/clutter":
+            after = studio.events.last_seq
+            ui.scene.dataset.value = "demo/clutter"
+            studio.events.wait("cloud_sent", client_id=tab.cid, after=after, timeout=60)
+        tab.wait_mounted("/rgbd_cam/image")
         st = ui.state
         px = st.cloud.pixels
         ids = st.frame.instances[px[:, 1], px[:, 0]]
