@@ -56,8 +56,10 @@ class JobWatcher:
         self.interval = interval
         self.limit = limit
         self._listeners: list[Callable] = []
+        self._last: list[Callable] = []  # called after the others (the studio's: its events follow the tabs)
         self._lock = threading.Lock()
         self._snapshot: dict[int, object] = {}
+        self._poll_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="studio-jobs", daemon=True)
 
@@ -69,9 +71,9 @@ class JobWatcher:
         if self._thread.is_alive():
             self._thread.join(timeout=5)
 
-    def add_listener(self, fn: Callable) -> None:
+    def add_listener(self, fn: Callable, *, last: bool = False) -> None:
         with self._lock:
-            self._listeners.append(fn)
+            (self._last if last else self._listeners).append(fn)
 
     def remove_listener(self, fn: Callable) -> None:
         with self._lock:
@@ -83,12 +85,16 @@ class JobWatcher:
             return sorted(self._snapshot.values(), key=lambda j: -j.id)
 
     def poll(self) -> None:
-        """One poll (the thread's loop body; tests may call it directly)."""
+        """One poll (the thread's loop body; a submit calls it at once). Polls never overlap."""
+        with self._poll_lock:
+            self._poll()
+
+    def _poll(self) -> None:
         jobs = self.engine.jobs(limit=self.limit)
         with self._lock:
             changed = [j.id for j in jobs if self._snapshot.get(j.id) != j]
             self._snapshot = {j.id: j for j in jobs}
-            listeners = list(self._listeners)
+            listeners = list(self._listeners) + list(self._last)
         for fn in listeners:
             try:
                 fn(jobs, changed)

@@ -77,7 +77,7 @@ class Studio:
         self._primed = False
         self.clients: dict[int, ClientUI] = {}
         self.watcher = JobWatcher(engine, interval=self.config.job_poll_s)
-        self.watcher.add_listener(self._on_jobs)
+        self.watcher.add_listener(self._on_jobs, last=True)
         self.server = viser.ViserServer(host=host, port=port, label=label, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True,
                                         brand_color=(51, 154, 240))

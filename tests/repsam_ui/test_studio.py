@@ -159,7 +159,25 @@ def test_jobs_panel_follows_a_real_job(studio, connect, engine):
     studio.launched(jid, ui.client.client_id)
     ev = studio.events.wait("job_done", after=after, timeout=60, where=lambda e: e.data["id"] == jid)
     assert ev.data["state"] == "succeeded"
-    studio.watcher.poll()
     row = ui.jobs._rows[jid]
     assert row["bar"].value == 100.0 and "succeeded" in row["text"].content and not row["cancel"].visible
     assert ui.jobs._watched == jid and len(ui.jobs.curve.data[0]) >= 2  # the live loss curve got points
+
+
+def test_cancel_from_the_job_row_and_failed_jobs_notify(studio, connect, engine):
+    b, ui = connect()
+    engine.start_worker()
+    after = studio.events.last_seq
+    long = engine.submit_job("sleep", {"seconds": 60, "steps": 60})
+    studio.launched(long, ui.client.client_id)
+    deadline = __import__("time").monotonic() + 30
+    while long not in ui.jobs._rows and __import__("time").monotonic() < deadline:
+        studio.watcher.poll()
+    b.set_value(ui.jobs._rows[long]["cancel"], True)
+    ev = studio.events.wait("job_done", after=after, timeout=60, where=lambda e: e.data["id"] == long)
+    assert ev.data["state"] == "cancelled"
+    bad = engine.submit_job("sleep", {"seconds": 0.2, "steps": 2, "fail_at_step": 1})
+    studio.launched(bad, ui.client.client_id)
+    ev = studio.events.wait("job_done", after=after, timeout=60, where=lambda e: e.data["id"] == bad)
+    assert ev.data["state"] == "failed"
+    assert "failed" in ui.jobs._rows[bad]["text"].content  # the tabs were updated before the studio's event
