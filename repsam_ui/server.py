@@ -17,6 +17,7 @@ import viser
 
 from repsam_ui.client_ui import ClientUI
 from repsam_ui.jobs_panel import JobWatcher
+from repsam_ui.session_panel import sessions_api
 from repsam_ui.state import EventLog
 
 __all__ = ["StudioConfig", "Studio", "ModelEntry"]
@@ -75,6 +76,7 @@ class Studio:
         self._launched: dict[int, int] = {}  # job id -> client id that launched it
         self._terminal: set[int] = set()
         self._primed = False
+        self._sessions: dict[tuple[str, str], object] = {}
         self.clients: dict[int, ClientUI] = {}
         self.watcher = JobWatcher(engine, interval=self.config.job_poll_s)
         self.watcher.add_listener(self._on_jobs, last=True)
@@ -177,6 +179,16 @@ class Studio:
                              "or choose method 'lora'")
         plan = self.engine.plan_ranks(reports[0], strategy=strategy)  # newest first
         return {int(k): int(v) for k, v in plan.ranks.items()}
+
+    def open_session(self, root: Path, name: str):
+        """The one `AnnotationSession` object of `root/name` (shared by every tab that opens it, so two tabs
+        annotating the same session never overwrite each other's autosaves)."""
+        Session, _ = sessions_api()
+        key = (str(Path(root).resolve()), name)
+        with self._lock:
+            if key not in self._sessions:
+                self._sessions[key] = Session.open_or_create(root, name)
+            return self._sessions[key]
 
     def launched(self, job_id: int, client_id: int) -> None:
         with self._lock:

@@ -27,7 +27,7 @@ class SessionPanel:
         self.ui = ui
         self.client = ui.client
         self.engine = ui.engine
-        self.Session, self._list = sessions_api()
+        _, self._list = sessions_api()
         self.root = self.engine.resolve_workspace_path(ANNOTATIONS_DIR)
         gui = self.client.gui
         with tab:
@@ -47,7 +47,7 @@ class SessionPanel:
         self.undo_btn.on_click(lambda _: self.ui.background(self._remove_last, "remove annotation"))
         self.export_btn.on_click(lambda _: self.ui.background(self.export, "export"))
         self.train_btn.on_click(lambda _: self.ui.background(self._to_finetune, "export for fine-tuning"))
-        self.session = self.Session.open_or_create(self.root, name)
+        self.session = self.ui.studio.open_session(self.root, name)
         self.ui.state.session = self.session
         self._refresh()
 
@@ -59,13 +59,14 @@ class SessionPanel:
         """Switch this tab to session `name` (loaded when saved, else new)."""
         if name == "(none yet)":
             raise ValueError("no saved sessions yet: type a name and press Open or create")
-        s = self.Session.open_or_create(self.root, name)
+        s = self.ui.studio.open_session(self.root, name)
         self.session = s
         self.ui.state.session = s
         if self.name.value != name:
             self.name.value = name
         self._refresh()
         self.ui.notify_info("Session", f"{name}: {len(s)} annotation(s)", seconds=3)
+        self.ui.events.record(self.client.client_id, "session_opened", name=name, annotations=len(s))
 
     def accept(self, result, *, label: str, prompt: dict | None) -> None:
         """Add a model's mask for the current frame to the session (autosaved) in the background."""

@@ -170,9 +170,7 @@ def test_cancel_from_the_job_row_and_failed_jobs_notify(studio, connect, engine)
     after = studio.events.last_seq
     long = engine.submit_job("sleep", {"seconds": 60, "steps": 60})
     studio.launched(long, ui.client.client_id)
-    deadline = __import__("time").monotonic() + 30
-    while long not in ui.jobs._rows and __import__("time").monotonic() < deadline:
-        studio.watcher.poll()
+    studio.watcher.poll()  # the row appears on the poll after submission
     b.set_value(ui.jobs._rows[long]["cancel"], True)
     ev = studio.events.wait("job_done", after=after, timeout=60, where=lambda e: e.data["id"] == long)
     assert ev.data["state"] == "cancelled"
@@ -181,3 +179,27 @@ def test_cancel_from_the_job_row_and_failed_jobs_notify(studio, connect, engine)
     ev = studio.events.wait("job_done", after=after, timeout=60, where=lambda e: e.data["id"] == bad)
     assert ev.data["state"] == "failed"
     assert "failed" in ui.jobs._rows[bad]["text"].content  # the tabs were updated before the studio's event
+
+
+def test_two_tabs_on_one_session_keep_both_annotations(studio, connect, engine):
+    from backend.sessions import AnnotationSession
+
+    b1, ui1 = connect()
+    b2, ui2 = connect()
+    assert ui1.session.session is ui2.session.session  # the session is shared on purpose
+    for ui, label in ((ui1, "cup"), (ui2, "bowl")):
+        st = ui.state
+        gt = st.frame.instances == int(st.frame.instances.max())
+        after = studio.events.last_seq
+        ui.session.accept(ModelResult("sam-tiny", "sam-tiny", gt, 0.5, None, {}, 1.0), label=label, prompt=None)
+        studio.events.wait("accepted", client_id=ui.client.client_id, after=after)
+    back = AnnotationSession.load(engine.config.workspace / "annotations", "default")
+    assert sorted(a.label for a in back.annotations) == ["bowl", "cup"]
+    assert len({a.id for a in back.annotations}) == 2
+    ui2.session.name.value = "other"
+    after = studio.events.last_seq
+    b2.set_value(ui2.session.open_btn, True)
+    ev = studio.events.wait("session_opened", client_id=ui2.client.client_id, after=after)
+    assert ev.data == {"name": "other", "annotations": 0}
+    assert ui2.session.session.name == "other" and len(ui2.session.session) == 0
+    assert ui1.session.session.name == "default" and len(ui1.session.session) == 2
