@@ -149,7 +149,7 @@ class EventLog:
         self._seq = 0
         self._keep = keep
 
-    def record(self, client_id: int | None, name: str, **data: Any) -> Event:
+    def record(self, client_id: int | None, name: str, /, **data: Any) -> Event:
         with self._cond:
             self._seq += 1
             ev = Event(self._seq, client_id, name, time.time(), data)
