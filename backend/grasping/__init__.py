@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 __all__ = ["evaluate_grasping", "GraspEvalConfig", "TrialConfig", "SCENARIOS", "REFERENCE_MODELS"]
 
 
-def evaluate_grasping(models: Sequence[str], scenario: str, *, seeds: Sequence[int] = (42, 123, 7, 2024, 31337),
+def evaluate_grasping(models: Sequence[str], scenario: str, *, seeds: Sequence[int] = (42, 123, 456, 789, 1024),
                       trials: int = 25, workers: int = 1, out: str | os.PathLike[str] = "bench/results/grasping",
                       trial_config: TrialConfig | dict[str, Any] | None = None,
                       progress: Callable[[int, int, str], None] | None = None,

@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma list: oracle, box-only, model names or checkpoint / run paths (first non-reference "
                          "model = zero-shot baseline)")
     ap.add_argument("--scenario", default="standard", help=f"one of {', '.join(SCENARIOS)}, a comma list, or 'all'")
-    ap.add_argument("--seeds", default="42,123,7,2024,31337", help="comma list of scene seeds")
+    ap.add_argument("--seeds", default="42,123,456,789,1024", help="comma list of scene seeds")
     ap.add_argument("--trials", type=int, default=25, help="trials per seed")
     ap.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     ap.add_argument("--out", default="bench/results/grasping", help="results folder")

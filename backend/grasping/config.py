@@ -135,7 +135,7 @@ class GraspEvalConfig(_Json):
 
     models: tuple[str, ...] = ("oracle", "box-only", "sam-tiny")  # rows of the table, in order
     scenario: str = "standard"  # one of SCENARIOS
-    seeds: tuple[int, ...] = (42, 123, 7, 2024, 31337)  # scene seeds; mean +- std is taken over them
+    seeds: tuple[int, ...] = (42, 123, 456, 789, 1024)  # scene seeds; mean +- std is taken over them
     trials: int = 25  # trials per seed (trial index 0..trials-1 picks scene, camera and target)
     out: str = "bench/results/grasping"  # results folder (trials.jsonl, grasping.json, grasping.md)
     workers: int = 1  # worker processes (runtime only: results do not depend on it)

@@ -98,10 +98,7 @@ def load_object(path: str) -> Any:
     return obj
 
 
-# One line per kind. Kinds of the engine land here as their modules appear, e.g.
-#   JobKind("finetune", "backend.training.config:FinetuneConfig", "backend.training.job:run_finetune", ...),
-#   JobKind("cka", "backend.analysis.config:CKAJobConfig", "backend.analysis.job:run_cka", ...),
-#   JobKind("grasp_eval", "backend.grasping.config:GraspEvalConfig", "backend.grasping.runner:run_job", ...),
+# One line per kind.
 _BUILTIN_KINDS: tuple[JobKind, ...] = (
     JobKind(
         "sleep",
@@ -121,6 +118,13 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         "backend.training.config:FinetuneConfig",
         "backend.training.job:run_finetune",
         "fine-tune SAM (LoRA / RepSAM / DoRA / AdaLoRA / VeRA / SAM-Adapter / full); run folder in <workspace>/runs",
+        resumable=True,
+    ),
+    JobKind(
+        "grasp_eval",
+        "backend.grasping.config:GraspEvalConfig",
+        "backend.grasping.job:run",
+        "grasping evaluation in simulation: success / collision / slip per segmentation model",
         resumable=True,
     ),
 )

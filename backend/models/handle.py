@@ -137,6 +137,7 @@ class LoadedModel:
         self._adapter_versions = _Versions()
         self._fusion_versions = _Versions()
         self._active: str | None = None
+        self.active_fusion: str | None = None  # fusion head a predictor uses when not told otherwise
 
     def __repr__(self) -> str:
         return f"LoadedModel({self.info.label!r}, size={self.info.size!r}, adapters={self.adapters})"

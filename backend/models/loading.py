@@ -231,7 +231,8 @@ def load_model(name_or_path: str | os.PathLike, *, adapter: str | os.PathLike | 
 
     Args:
         name_or_path: `sam-tiny` (shipped weights), `sam-vit-b/l/h` (found in `weights_dir`), `random:<name>` or
-            `sam-tiny-random` (random init), or a path (Meta .pth, .safetensors, HF directory).
+            `sam-tiny-random` (random init), a path (Meta .pth, .safetensors, HF directory), or a fine-tune run
+            folder (its base with the run's adapter and depth head active).
         adapter: a PEFT adapter directory (loaded and made active), or {name: directory} for several (the first is
             made active).
         device: torch device to put the model on.
@@ -245,6 +246,9 @@ def load_model(name_or_path: str | os.PathLike, *, adapter: str | os.PathLike | 
         ModelError: unknown name.
     """
     key = str(name_or_path)
+    run = Path(key).expanduser()
+    if (run / "config.json").exists() and (run / "adapter").is_dir():
+        return _load_run_dir(run, device=device, weights_dir=weights_dir)
     if key.startswith(RANDOM_PREFIX) or key == f"{EMBEDDED}-random":
         handle = random_model(key[len(RANDOM_PREFIX):] if key.startswith(RANDOM_PREFIX) else EMBEDDED, seed=seed,
                               device=device)
@@ -276,6 +280,25 @@ def load_model(name_or_path: str | os.PathLike, *, adapter: str | os.PathLike | 
         adapters = adapter if isinstance(adapter, dict) else {None: adapter}
         names = [handle.load_adapter(p, name=n) for n, p in adapters.items()]
         handle.set_adapter(names[0])
+    return handle
+
+
+def _load_run_dir(run: Path, *, device: str | torch.device, weights_dir: str | Path | None) -> LoadedModel:
+    """A fine-tune run folder (backend.training): its base model with the run's adapter (and depth head) active."""
+    from backend.training.run import attach_run, read_config
+
+    cfg = read_config(run)
+    if cfg.weights == "random":
+        base = f"{RANDOM_PREFIX}{cfg.model}"
+    elif cfg.weights == "embedded":
+        base = cfg.model
+    else:
+        base = cfg.weights
+    handle = load_model(base, device=device, weights_dir=weights_dir, seed=cfg.base_seed)
+    name = attach_run(handle, run)
+    handle.set_adapter(name)
+    if cfg.depth.enabled:
+        handle.active_fusion = name
     return handle
 
 

@@ -94,14 +94,15 @@ class SamPredictor:
     Args:
         model: the loaded model (shared across predictors; its lock serialises forward passes).
         adapter: PEFT adapter to use, None for zero-shot, or `ACTIVE` (the model's active adapter at set_image).
-        embedding_transform: applied to the embedding before decoding: the name of a depth-fusion head attached to
+        embedding_transform: applied to the embedding before decoding (`ACTIVE`, the default, = the model's
+            `active_fusion`, None unless a depth run was loaded): the name of a depth-fusion head attached to
             the model, or a callable `(embeddings [1,C,h,w], frame | None) -> [1,C,h,w]` (its `cache_id`
             attribute, or else its identity, is part of the cache key).
         cache: embedding cache (shared across predictors is fine); a private 8-entry one when None.
     """
 
     def __init__(self, model: LoadedModel, *, adapter: str | None = ACTIVE,
-                 embedding_transform: str | EmbeddingTransform | None = None,
+                 embedding_transform: str | EmbeddingTransform | None | _Active = ACTIVE,
                  cache: EmbeddingCache | None = None) -> None:
         if not isinstance(model, LoadedModel):
             raise ModelError(f"SamPredictor needs a LoadedModel (from load_model), got {type(model).__name__}")
@@ -109,6 +110,8 @@ class SamPredictor:
         self.adapter = adapter
         if adapter is not ACTIVE:
             model.adapter_id(adapter)  # raises for an unknown adapter
+        if embedding_transform is ACTIVE:
+            embedding_transform = model.active_fusion
         self.transform = model.embedding_transform(embedding_transform) if isinstance(embedding_transform, str) \
             else embedding_transform
         self.cache = cache if cache is not None else EmbeddingCache(8)

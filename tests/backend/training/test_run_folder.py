@@ -78,3 +78,18 @@ def test_attach_run_to_the_predictors_model(depth_run):
 def test_load_run_errors(tmp_path, depth_run):
     with pytest.raises(CheckpointError, match="not a run folder"):
         load_run(tmp_path)
+
+
+def test_load_model_accepts_a_run_folder_with_its_depth_head_active(depth_run):
+    from backend.models.loading import load_model
+    from backend.models.predictor import SamPredictor
+
+    frame, img, d = _frame_inputs()
+    handle = load_model(depth_run.run_dir)
+    assert handle.active_adapter == depth_run.run_dir.name == handle.active_fusion
+    pred = SamPredictor(handle)  # defaults: the run's adapter and its fusion head
+    pred.set_image(frame)
+    model = load_run(depth_run.run_dir)
+    with torch.no_grad():
+        emb = model.embed(img, d)
+    torch.testing.assert_close(pred.image_embedding.float(), emb, atol=1e-5, rtol=1e-4)
