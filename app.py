@@ -59,6 +59,8 @@ def build_engine(args: argparse.Namespace) -> Engine:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())  # a clean stop (worker and server) on SIGTERM too
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     args.data_root.mkdir(parents=True, exist_ok=True)
     if not args.no_demo:
@@ -69,8 +71,6 @@ def main(argv: list[str] | None = None) -> int:
         engine.start_worker()
     studio = Studio(engine, host=args.host, port=args.port, config=StudioConfig(max_display_points=args.max_points))
     print(f"RepSAM Studio ready: {studio.url}", flush=True)
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:
         done.wait()
     except KeyboardInterrupt:
