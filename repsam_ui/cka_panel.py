@@ -102,9 +102,6 @@ class CkaPanel:
 
     def refresh(self, *, select_newest: bool = False) -> None:
         """Re-read the engine's reports (newest first) and redraw; `select_newest` shows the newest one."""
-        if not hasattr(self.engine, "cka_reports"):
-            self.plan.content = "_This engine has no CKA reports yet (engine.cka_reports is missing)._"
-            return
         self._reports = list(self.engine.cka_reports())
         titles = unique_titles(self._reports) or ["(no reports)"]
         if select_newest and self.report.value != titles[0] and tuple(self.report.options) == tuple(titles):
@@ -127,8 +124,7 @@ class CkaPanel:
             self.plot.visible = False
             self.plan.content = "No CKA report yet: press **Compute new (job)** or launch one in the Jobs tab."
             return
-        plan = self.engine.plan_ranks(r, strategy=self.strategy.value) if hasattr(self.engine, "plan_ranks") \
-            else None
+        plan = self.engine.plan_ranks(r, strategy=self.strategy.value)
         self.plot.figure = cka_figure(r, plan)
         self.plot.visible = True
         lines = [f"**{report_title(r)}**  ", f"<small>{getattr(r, 'definition', '')}</small>"]

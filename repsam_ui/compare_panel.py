@@ -137,9 +137,6 @@ class ComparePanel:
         if not models:
             self.ui.notify_info("No model selected", "Tick at least one model in the Compare tab.")
             return
-        if not hasattr(self.engine, "segment"):
-            self.ui.notify_error(RuntimeError("this engine has no segment(); update backend.api"))
-            return
         self.status.content = f"_segmenting with {len(models)} model(s)…_"
         self.ui.seg_runner.submit(lambda: self._segment(frame, prompt, models, gen, frame_gen, t0))
 
@@ -158,7 +155,7 @@ class ComparePanel:
             scores = np.asarray(p.scores, np.float64).reshape(-1)
             k = int(np.argmax(scores)) if scores.size else 0
             mask = np.asarray(p.masks[k], bool)
-            metrics = self.engine.score_mask(frame, mask) if hasattr(self.engine, "score_mask") else None
+            metrics = self.engine.score_mask(frame, mask)
             tm = dict(getattr(p, "timings", {}) or {})
             total = float(tm.get("embed_ms", 0.0) or 0.0) + float(tm.get("decode_ms", 0.0) or 0.0)
             label = getattr(infos.get(name), "label", name)

@@ -20,7 +20,7 @@ from repsam_ui.jobs_panel import JobWatcher
 from repsam_ui.session_panel import sessions_api
 from repsam_ui.state import EventLog
 
-__all__ = ["StudioConfig", "Studio", "ModelEntry"]
+__all__ = ["StudioConfig", "Studio"]
 
 log = logging.getLogger("repsam_ui")
 
@@ -48,17 +48,6 @@ class StudioConfig:
             raise ValueError(f"StudioConfig.job_poll_s must be > 0, got {self.job_poll_s}")
         if self.workers < 2:
             raise ValueError(f"StudioConfig.workers must be >= 2 (loads and segmentation overlap), got {self.workers}")
-
-
-@dataclass(frozen=True)
-class ModelEntry:
-    """What the studio shows of a model when the engine predates `list_models()`."""
-
-    name: str
-    label: str
-    kind: str = "zero-shot"
-    pretrained: bool = True
-    description: str = ""
 
 
 class Studio:
@@ -140,13 +129,10 @@ class Studio:
             return list(self._datasets)
 
     def models(self, *, refresh: bool = False) -> list:
-        """The models a tab can compare (`engine.list_models()`; the configured names on older engines)."""
+        """The models a tab can compare (`engine.list_models()`, cached until `refresh_models`)."""
         with self._lock:
             if self._models is None or refresh:
-                if hasattr(self.engine, "list_models"):
-                    self._models = list(self.engine.list_models())
-                else:
-                    self._models = [ModelEntry(m, Path(m).name) for m in self.engine.config.models]
+                self._models = list(self.engine.list_models())
             return list(self._models)
 
     def refresh_models(self) -> list[str]:
@@ -170,8 +156,6 @@ class Studio:
 
     def rank_plan(self, strategy: str) -> dict[int, int]:
         """Ranks {block: r} for RepSAM from the newest CKA report of the base model."""
-        if not hasattr(self.engine, "cka_reports"):
-            raise ValueError("this engine cannot plan ranks yet (no cka_reports); choose method 'lora'")
         reports = [r for r in self.engine.cka_reports() if r.model == self.base_model()] or \
             list(self.engine.cka_reports())
         if not reports:

@@ -51,13 +51,12 @@ def test_full_size_screenshot(tmp_path, browser):
         x, y = tab.canvas_xy(st.cloud.points[i])
         tab.page.mouse.click(x, y)
         studio.events.wait("click", client_id=tab.cid, after=after, timeout=60)
-        if hasattr(eng, "segment"):
-            studio.events.wait("masks", client_id=tab.cid, after=after, timeout=300)
-            ui.scene.color.value = "Model mask"
-            studio.events.wait("colors", client_id=tab.cid, after=after, timeout=60,
-                               where=lambda e: e.data["mode"] == "Model mask")
-            tab.open_tab("Compare")
-            tab.page.wait_for_function("() => document.body.innerText.includes('score')")
+        studio.events.wait("masks", client_id=tab.cid, after=after, timeout=300)
+        ui.scene.color.value = "Model mask"
+        studio.events.wait("colors", client_id=tab.cid, after=after, timeout=60,
+                           where=lambda e: e.data["mode"] == "Model mask")
+        tab.open_tab("Compare")
+        tab.page.wait_for_function("() => document.body.innerText.includes('score')")
         tab.page.locator("text=Software WebGL").first.wait_for(timeout=30_000)
         tab.page.evaluate("() => document.querySelectorAll('[role=alert] button, .mantine-Notification-closeButton')"
                           ".forEach(b => b.click())")

@@ -6,12 +6,9 @@ import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
-from backend.api import Engine
+from backend.jobs import kind_names
 
 pytestmark = pytest.mark.browser
-
-HAS_SEGMENT = hasattr(Engine, "segment") and hasattr(Engine, "list_models")
-HAS_CKA = hasattr(Engine, "cka_reports") and hasattr(Engine, "plan_ranks")
 
 
 def _object_point(ui):
@@ -52,8 +49,6 @@ def test_click_in_the_scene_prompts_the_clicked_object(open_tab):
     ev, obj, after = _click_object(tab)
     px = tab.ui.state.prompt.points[0]
     assert tab.ui.state.frame.instances[int(px[1]), int(px[0])] == obj  # the click landed on that object
-    if not HAS_SEGMENT:
-        pytest.skip("engine.segment / list_models are not in backend.api yet: masks cannot be checked")
     masks = tab.studio.events.wait("masks", client_id=tab.cid, after=after, timeout=120)
     assert masks.data["models"] and all(a > 0 for a in masks.data["areas"].values())
     tab.open_tab("Compare")
@@ -73,18 +68,13 @@ def test_second_page_keeps_its_own_prompts_and_masks(open_tab):
     assert len(a.ui.state.prompt.points) == 1 and b.ui.state.prompt.is_empty
     assert a.ui.state.frame_index == 0 and b.ui.state.frame_index == 1
     b.page.wait_for_function("() => document.body.innerText.includes('frame 2/2')")
-    if HAS_SEGMENT:
-        a.studio.events.wait("masks", client_id=a.cid, timeout=120)
-        assert a.ui.state.results and not b.ui.state.results
+    a.studio.events.wait("masks", client_id=a.cid, timeout=120)
+    assert a.ui.state.results and not b.ui.state.results
     b.shot("e2e_second_page")
 
 
-@pytest.mark.skipif(not HAS_CKA, reason="engine.cka_reports / plan_ranks are not in backend.api yet")
 def test_cka_job_from_the_ui_and_its_plot_draws(open_tab, studio, engine):
-    from backend.jobs import kind_names
-
-    if "cka" not in kind_names():
-        pytest.skip("the 'cka' job kind is not registered yet")
+    assert "cka" in kind_names()
     tab = open_tab()
     ui = tab.ui
     tab.open_tab("Jobs")
@@ -108,7 +98,6 @@ def test_cka_job_from_the_ui_and_its_plot_draws(open_tab, studio, engine):
     tab.shot("e2e_cka")
 
 
-@pytest.mark.skipif(not HAS_SEGMENT, reason="engine.segment / list_models are not in backend.api yet")
 def test_accept_and_export_writes_valid_coco(open_tab, studio):
     tab = open_tab()
     tab.wait_mounted()
@@ -126,12 +115,8 @@ def test_accept_and_export_writes_valid_coco(open_tab, studio):
     tab.shot("e2e_session")
 
 
-@pytest.mark.skipif(not HAS_SEGMENT, reason="engine.list_models is not in backend.api yet")
 def test_finetune_launched_from_the_ui_becomes_a_model(open_tab, studio, engine):
-    from backend.jobs import kind_names
-
-    if "finetune" not in kind_names():
-        pytest.skip("the 'finetune' job kind is not registered yet")
+    assert "finetune" in kind_names()
     tab = open_tab()
     ui = tab.ui
     before = {m.name for m in studio.models()}
