@@ -98,6 +98,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         if args.plan != "none":
             mean = {i: sum(r.layers[i].value for r in reports) / len(reports) for i in range(len(reports[0].layers))}
             plan = plan_ranks(mean, args.plan, shapes=model)
+            plan_path = plan.save(args.out / "plans" / f"{_slug(reports[0].model)}__{_slug(Path(args.source).name)}__{args.plan}.json")
+            print(f"wrote {plan_path} (use it with: python -m backend.training --method repsam --ranks {plan_path})")
         print(format_table(reports, plan=plan))
         print(ascii_plot(reports))
         png = save_png(reports, args.out / f"{_slug(reports[0].model)}__{_slug(Path(args.source).name)}.png",
