@@ -11,7 +11,7 @@ from pathlib import Path
 from backend.data.frame import RGBDFrame
 from backend.errors import CorruptFrameError, DatasetError
 
-__all__ = ["RGBDDataset", "FormatSpec", "register_format", "formats", "open_dataset", "detect_format"]
+__all__ = ["RGBDDataset", "FormatSpec", "register_format", "registered_formats", "open_dataset", "detect_format"]
 
 log = logging.getLogger(__name__)
 
@@ -114,7 +114,7 @@ def register_format(spec: FormatSpec) -> FormatSpec:
     return spec
 
 
-def formats() -> dict[str, FormatSpec]:
+def registered_formats() -> dict[str, FormatSpec]:
     """All registered formats, by name."""
     import backend.data.formats  # noqa: F401  (registers the built-in formats)
 
@@ -128,9 +128,9 @@ def detect_format(root: Path) -> str:
         raise DatasetError(f"dataset root {root} does not exist: check the path (see datasets/README.md)")
     if not root.is_dir():
         raise DatasetError(f"dataset root {root} is a file, not a directory")
-    hits = [name for name, spec in formats().items() if spec.detect(root)]
+    hits = [name for name, spec in registered_formats().items() if spec.detect(root)]
     if not hits:
-        known = ", ".join(sorted(formats()))
+        known = ", ".join(sorted(registered_formats()))
         raise DatasetError(
             f"{root} has no layout RepSAM Studio recognises (known formats: {known}); "
             "pass fmt= explicitly or see datasets/README.md for the expected layouts"
@@ -162,7 +162,7 @@ def open_dataset(
     if not root.exists():
         raise DatasetError(f"dataset root {root} does not exist: check the path (see datasets/README.md)")
     name = fmt or detect_format(root)
-    specs = formats()
+    specs = registered_formats()
     if name not in specs:
         raise DatasetError(f"unknown dataset format {name!r}; known formats: {', '.join(sorted(specs))}")
     spec = specs[name]

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from backend.data import detect_format, formats, open_dataset
+from backend.data import detect_format, open_dataset, registered_formats
 from backend.errors import DatasetError
 from tests.fixtures.datasets import make_bop, make_cleargrasp, make_graspnet, make_ocid, make_wisdom, make_ycbv
 
@@ -31,7 +31,7 @@ def roots(tmp_path_factory):
 @pytest.mark.parametrize("name", sorted(BUILDERS))
 def test_each_layout_is_detected_by_exactly_its_format(roots, name):
     root = roots[name]
-    mine = {n for n, spec in formats().items() if spec.detect(root)}
+    mine = {n for n, spec in registered_formats().items() if spec.detect(root)}
     assert mine == {name}
     ds = open_dataset(root)
     assert ds.fmt == name and len(ds) > 0
@@ -45,7 +45,7 @@ def test_repsam_layout_not_claimed(tmp_path):
     for sub in ("rgb", "depth", "instances"):
         (tmp_path / sub).mkdir()
     ours = {"ocid", "cleargrasp", "graspnet", "wisdom", "ycbv", "bop"}
-    assert not {n for n in ours if formats()[n].detect(tmp_path)}
+    assert not {n for n in ours if registered_formats()[n].detect(tmp_path)}
 
 
 def test_missing_root(tmp_path):
