@@ -115,22 +115,39 @@ def test_accept_and_export_writes_valid_coco(open_tab, studio):
     tab.shot("e2e_session")
 
 
-def test_finetune_launched_from_the_ui_becomes_a_model(open_tab, studio, engine):
+def test_finetune_on_an_annotation_session_becomes_a_model(open_tab, studio, engine):
+    """Accept a mask, hand the session to the fine-tune form, train a tiny LoRA on it, compare it."""
     assert "finetune" in kind_names()
     tab = open_tab()
     ui = tab.ui
+    tab.wait_mounted()
+    _, _, after = _click_object(tab)
+    studio.events.wait("masks", client_id=tab.cid, after=after, timeout=120)
+    tab.open_tab("Compare")
+    tab.click_button("Accept mask")
+    studio.events.wait("accepted", client_id=tab.cid, after=after, timeout=30)
+    tab.open_tab("Session")
+    tab.click_button("Use as fine-tune dataset")
+    ev = studio.events.wait("exported", client_id=tab.cid, after=after, timeout=60)
     before = {m.name for m in studio.models()}
     tab.open_tab("Jobs")
+    tab.page.wait_for_function("() => document.body.innerText.includes('/annotations/default/export')")
+    assert ui.jobs.dataset.value == ev.data["dir"]
     ui.jobs.method.value = "lora"
-    ui.jobs.dataset.value = "transparent"
     ui.jobs.steps.value = 2
     ui.jobs.max_frames.value = 2
     after = studio.events.last_seq
     tab.click_button("Launch fine-tune")
     sub = studio.events.wait("job_submitted", client_id=tab.cid, after=after, timeout=30)
+    assert sub.data["config"]["dataset"] == ev.data["dir"]
     done = studio.events.wait("job_done", after=after, timeout=400, where=lambda e: e.data["id"] == sub.data["id"])
     assert done.data["state"] == "succeeded", engine.job_log(sub.data["id"], lines=30)
     new = {m.name for m in studio.models()} - before
     assert new and set(new) <= set(ui.compare.checks)  # selectable in the Compare tab without a restart
+    (name,) = new
+    after = studio.events.last_seq
+    ui.compare.select(name)  # ticking it re-runs the prompt with the new model too
+    studio.events.wait("masks", client_id=tab.cid, after=after, timeout=120, where=lambda e: name in e.data["models"])
+    assert name in ui.state.results
     tab.page.wait_for_function("() => document.body.innerText.includes('succeeded')")
     tab.shot("e2e_finetune")
