@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from pathlib import Path
 from collections.abc import Callable
 
@@ -16,7 +17,7 @@ import numpy as np
 
 from backend.api import RepSAMError
 
-__all__ = ["JobWatcher", "JobsPanel", "finetune_config", "METHODS", "RANK_STRATEGIES"]
+__all__ = ["JobWatcher", "JobsPanel", "finetune_config", "run_name", "METHODS", "RANK_STRATEGIES"]
 
 log = logging.getLogger("repsam_ui")
 
@@ -25,12 +26,25 @@ RANK_STRATEGIES = ("regimes", "proportional", "uniform", "inverted", "random")
 SHOWN_JOBS = 8
 
 
+def run_name(method: str, dataset: str, *, depth_fusion: bool, when: float | None = None) -> str:
+    """A run folder name that says what was trained on what, unique per launch: lora-depth-transparent-1214-181502.
+
+    An exported annotation session (<workspace>/annotations/<name>/export) is named session-<name>.
+    """
+    p = Path(dataset)
+    ds = f"session-{p.parent.name}" if p.name == "export" and p.parent.parent.name == "annotations" else p.name
+    ds = "".join(c if c.isalnum() or c in "-_." else "-" for c in ds) or "data"
+    stamp = time.strftime("%m%d-%H%M%S", time.localtime(when))
+    return f"{method}{'-depth' if depth_fusion else ''}-{ds}-{stamp}"
+
+
 def finetune_config(*, method: str, dataset: str, workspace: str, steps: int, epochs: int | None,
                     depth_fusion: bool, edge_loss: bool, edge_lambda: float, rank: int = 8,
                     ranks: dict[int, int] | None = None, max_frames: int | None = None,
-                    model: str = "sam-tiny") -> dict:
+                    model: str = "sam-tiny", run_name: str = "") -> dict:
     """The "finetune" job config (backend.training.config.FinetuneConfig as JSON) the form describes."""
     cfg = {
+        "run_name": run_name,
         "workspace": workspace,
         "model": model,
         "dataset": dataset,
@@ -188,7 +202,9 @@ class JobsPanel:
         ranks = None
         if method == "repsam":
             ranks = self.ui.studio.rank_plan(self.strategy.value)
-        cfg = finetune_config(method=method, dataset=self._dataset_path(self.dataset.value),
+        dataset = self._dataset_path(self.dataset.value)
+        cfg = finetune_config(method=method, dataset=dataset,
+                              run_name=run_name(method, dataset, depth_fusion=self.depth.value),
                               workspace=str(self.engine.config.workspace), steps=int(self.steps.value),
                               epochs=int(self.epochs.value) or None, depth_fusion=self.depth.value,
                               edge_loss=self.edge.value, edge_lambda=float(self.edge_lambda.value), ranks=ranks,
