@@ -131,8 +131,12 @@ class ComparePanel:
             empty = st.prompt.is_empty
             prompt = None if empty else st.prompt.to_prompt()
             frame = st.frame
-        if empty:
+        if empty:  # everything was undone or cleared: no masks any more
+            with self.state.lock:
+                self.state.results = {}
+                self.state.results_for = gen
             self._show({}, gen)
+            self.ui.on_results()
             return
         if not models:
             self.ui.notify_info("No model selected", "Tick at least one model in the Compare tab.")

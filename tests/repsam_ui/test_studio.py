@@ -203,3 +203,24 @@ def test_two_tabs_on_one_session_keep_both_annotations(studio, connect, engine):
     assert ev.data == {"name": "other", "annotations": 0}
     assert ui2.session.session.name == "other" and len(ui2.session.session) == 0
     assert ui1.session.session.name == "default" and len(ui1.session.session) == 2
+
+
+def test_click_segments_with_every_selected_model_and_clear_removes_the_masks(studio, connect):
+    b, ui = connect()
+    i, (u, v) = _object_point(ui)
+    after = studio.events.last_seq
+    b.click_scene((0, 0, 0), _world(ui.state.cloud.points[i]))
+    ev = studio.events.wait("masks", client_id=ui.client.client_id, after=after, timeout=120)
+    assert ev.data["models"] == ui.state.selected_models and ui.state.results
+    r = next(iter(ui.state.results.values()))
+    h, w = ui.state.frame.rgb.shape[:2]
+    assert r.mask.shape == (h, w) and r.metrics is not None and 0 <= r.metrics["iou"] <= 1
+    assert "IoU" in ui.compare.table.content and ui.compare.accept_from.value == r.name
+    b.set_value(ui.scene.color, "Model mask")
+    studio.events.wait("colors", client_id=ui.client.client_id, after=ev.seq, where=lambda e: e.data["mode"] == "Model mask")
+    after = studio.events.last_seq
+    b.set_value(ui.scene.clear_btn, True)
+    studio.events.wait("prompt", client_id=ui.client.client_id, after=after)
+    studio.events.wait("colors", client_id=ui.client.client_id, after=after)
+    assert ui.state.results == {} and ui.compare.table.content == ""
+    assert np.array_equal(ui.scene._points_handle.colors, ui.state.cloud.colors[ui.state.cloud.display])
