@@ -22,7 +22,9 @@ from backend.data import RGBDDataset, RGBDFrame, detect_format
 from backend.data import open_dataset as _open_dataset
 from backend.data.pointcloud import point_cloud as _point_cloud
 from backend.errors import DatasetError, ModelError, RepSAMError
+from backend.models.prompt import Prompt
 from backend.paths import resolve_inside
+from backend.sessions import AnnotationSession, list_sessions
 
 _REPO = Path(__file__).resolve().parent.parent
 
@@ -36,6 +38,9 @@ __all__ = [
     "frame",
     "point_cloud",
     "RepSAMError",
+    "Prompt",
+    "AnnotationSession",
+    "list_sessions",
 ]
 
 
