@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -25,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from backend.analysis.report import LayerSimilarityReport
+from backend.atomic import atomic_write_json
 from backend.errors import ConfigError
 
 __all__ = ["TARGETS", "STRATEGIES", "PAPER_SPLIT", "LayerShapes", "layer_shapes", "lora_params", "paper_split",
@@ -207,15 +206,7 @@ class RankPlan:
     def save(self, path: str | Path) -> Path:
         """Write as JSON atomically; returns the path."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(self.to_dict(), f, indent=1)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        atomic_write_json(path, self.to_dict())
         return path
 
     @classmethod

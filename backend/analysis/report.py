@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from backend.atomic import atomic_write_json
 from backend.errors import ConfigError, RepSAMError
 
 __all__ = ["MEASURES", "DEFINITIONS", "MEAN_SHIFT_DEFINITION", "definition", "LayerSimilarity",
@@ -169,15 +168,7 @@ class LayerSimilarityReport:
     def save(self, path: str | Path) -> Path:
         """Write the report as JSON atomically (temp file + rename); returns the path."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(self.to_dict(), f, indent=1, allow_nan=False)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        atomic_write_json(path, self.to_dict(), allow_nan=False)
         return path
 
     @classmethod

@@ -19,6 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from backend.atomic import atomic_write_bytes
 from backend.errors import CorruptFrameError
 
 __all__ = [
@@ -290,21 +291,6 @@ def read_pcd(path: str | Path) -> tuple[np.ndarray, int, int]:
 
 
 # -- writing ------------------------------------------------------------------------------------------------
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write bytes to `path` via a temp file in the same folder and a rename (never a half-written file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
-
-
 def write_png(path: str | Path, img: np.ndarray, *, rgb: bool = False, quality: int = 95) -> Path:
     """Atomically encode an image (PNG, or JPEG when the suffix says so); `rgb=True` means RGB input order."""
     path = Path(path)

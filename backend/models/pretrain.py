@@ -16,10 +16,9 @@ Whenever the held-out point mIoU improves, the shipped weights and their card ar
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -30,6 +29,7 @@ import torch
 import torch.nn.functional as F
 from scipy import ndimage
 
+from backend.atomic import atomic_write_bytes
 from backend.data.synthetic.natural import NaturalConfig, render_natural
 from backend.models.embedded import embedded_metrics, load_state_into, save_embedded, weights_path
 from backend.models.preprocess import prepare_image
@@ -334,20 +334,24 @@ def evaluate_natural(model, *, n_images: int = 48, seed: int = EVAL_SEED, prompt
 # loop
 # ----------------------------------------------------------------------------------------------------------
 def _atomic_torch_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = None,
-             max_minutes: float | None = None, threads: int | None = None, progress: bool = True) -> dict[str, Any]:
-    """Run (or resume) pretraining until `cfg.steps`, `max_steps` more steps, or `max_minutes` elapse."""
+             max_minutes: float | None = None, threads: int | None = None, progress: bool = True,
+             weights_root: Path | None = None) -> dict[str, Any]:
+    """Run (or resume) pretraining until `cfg.steps`, `max_steps` more steps, or `max_minutes` elapse.
+
+    Args:
+        cfg: the recipe.
+        workspace: where the full checkpoint and the loss log go (<workspace>/pretrain/<model>/).
+        max_steps, max_minutes: stop earlier (a later call resumes).
+        threads: torch threads of this process.
+        progress: show a tqdm bar.
+        weights_root: folder of the shipped weights and card (default: the repo's backend/models/weights).
+    """
     if threads:
         torch.set_num_threads(threads)
     run_dir = Path(workspace) / "pretrain" / cfg.model
@@ -356,7 +360,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model).train()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    card = embedded_metrics(cfg.model) or {}
+    card = embedded_metrics(cfg.model, root=weights_root) or {}
     step, warmup_from = 0, 0
     best = card.get("metrics", {}).get("point_miou", -1.0)
     curve = card.get("curve", [])
@@ -367,8 +371,8 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
         step, warmup_from = int(ck["step"]), int(ck.get("warmup_from", 0))
         best, curve = float(ck.get("best", best)), ck.get("curve", curve) if isinstance(ck.get("curve"), list) else curve
         print(f"[pretrain] resumed from {ckpt_path} at step {step}")
-    elif weights_path(cfg.model).exists() and card.get("step"):
-        load_state_into(model, weights_path(cfg.model))
+    elif weights_path(cfg.model, root=weights_root).exists() and card.get("step"):
+        load_state_into(model, weights_path(cfg.model, root=weights_root))
         step = warmup_from = int(card["step"])
         print(f"[pretrain] starting from the shipped weights at step {step} (fresh optimizer, re-warmup)")
     if curve and not isinstance(curve[0], dict):
@@ -417,8 +421,9 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
                 best = m["point_miou"]
                 save_embedded(model, {"model": cfg.model, "step": step, "config": asdict(cfg), "metrics": m,
                                       "curve": curve, "eval": {"seed": EVAL_SEED, "images": cfg.eval_images,
-                                                               "resolution": model.repsam_spec.image_size}})
-                print(f"[pretrain] new best: weights written to {weights_path(cfg.model)}")
+                                                               "resolution": model.repsam_spec.image_size}},
+                              root=weights_root)
+                print(f"[pretrain] new best: weights written to {weights_path(cfg.model, root=weights_root)}")
         if step % cfg.ckpt_every == 0 or evaluated or step == end:
             _atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
                                 "warmup_from": warmup_from, "best": best, "curve": curve,
