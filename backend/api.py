@@ -230,6 +230,21 @@ class Engine:
                 out[label] = d
         return out
 
+    @staticmethod
+    def _stale_note(adapter_dir: Path) -> str:
+        """Non-empty when a shipped adapter was trained on other sam-tiny weights than the ones shipped now."""
+        import json
+
+        from backend.models.embedded import embedded_metrics
+
+        summary = adapter_dir.parent / "SUMMARY.json"
+        trained_on = json.loads(summary.read_text()).get("weights_step") if summary.exists() else None
+        now = (embedded_metrics() or {}).get("step")
+        if trained_on is None or trained_on == now:
+            return ""
+        return (f"trained on sam-tiny weights of pretraining step {trained_on}, but the shipped weights are of step "
+                f"{now}: retrain with `python scripts/train_shipped_adapters.py`")
+
     def _run_dirs(self) -> list[Path]:
         runs = self.config.workspace / "runs"
         if not runs.exists():
@@ -259,10 +274,12 @@ class Engine:
                                           pretrained=True, description=f"checkpoint {name}", base=str(name)))
         if "sam-tiny" in self.config.models:
             for label, d in self.shipped_adapter_dirs().items():
-                entries.append(ModelEntry(name=f"sam-tiny+{label.lower()}", label=f"sam-tiny + {label} (shipped)",
+                note = self._stale_note(d)
+                entries.append(ModelEntry(name=f"sam-tiny+{label.lower()}",
+                                          label=f"sam-tiny + {label} (shipped{', stale' if note else ''})",
                                           kind=label.lower(), pretrained=True,
-                                          description=f"{label} adapter trained on the demo domains", base="sam-tiny",
-                                          run_dir=d))
+                                          description=note or f"{label} adapter trained on the synthetic robotic "
+                                          "domains by scripts/train_shipped_adapters.py", base="sam-tiny", run_dir=d))
         for d in self._run_dirs():
             try:
                 from backend.training.run import read_config
