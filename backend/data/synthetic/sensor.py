@@ -15,8 +15,8 @@ import json
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from backend.data.frame import CameraIntrinsics
 
@@ -203,19 +203,46 @@ def axial_sigma(z: np.ndarray, sigma_base: float, sigma_quad: float) -> np.ndarr
 
 def add_axial_noise(depth: np.ndarray, rng: np.random.Generator, sigma_base: float, sigma_quad: float) -> np.ndarray:
     """Depth float32[H, W] metres plus Gaussian noise of std `axial_sigma(z)`; missing pixels (0) stay 0."""
-    valid = depth > 0
-    noise = rng.standard_normal(depth.shape).astype(np.float32) * axial_sigma(depth, sigma_base, sigma_quad)
-    return np.where(valid, depth + noise, 0.0).astype(np.float32)
+    depth = np.asarray(depth, np.float32)
+    noise = rng.standard_normal(depth.shape, dtype=np.float32)
+    noise *= axial_sigma(depth, np.float32(sigma_base), np.float32(sigma_quad))
+    noise += depth
+    noise[depth <= 0] = 0.0
+    return noise
 
 
 def quantize_disparity(depth: np.ndarray, focal: float, baseline: float, step_px: float) -> np.ndarray:
     """Round depth (metres) to the nearest disparity level f*B/z in multiples of `step_px` pixels."""
     if step_px <= 0 or baseline <= 0:
         return depth
+    depth = np.asarray(depth, np.float32)
+    fb = np.float32(focal * baseline)
     valid = depth > 0
-    disp = np.where(valid, focal * baseline / np.where(valid, depth, 1.0), 0.0)
-    q = np.round(disp / step_px) * step_px
-    return np.where(valid & (q > 0), focal * baseline / np.where(q > 0, q, 1.0), 0.0).astype(np.float32)
+    levels = np.zeros(depth.shape, np.float32)  # disparity in steps of step_px
+    np.divide(fb / np.float32(step_px), depth, out=levels, where=valid)
+    q = np.round(levels)
+    q *= np.float32(step_px)
+    out = np.zeros(depth.shape, np.float32)
+    np.divide(fb, q, out=out, where=valid & (q > 0))
+    return out
+
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))  # scipy.ndimage's default (4-connected) structure
+
+
+def _dilate(mask: np.ndarray, iterations: int) -> np.ndarray:
+    """`scipy.ndimage.binary_dilation(mask, iterations=iterations)` (4-connected, outside = False) with cv2."""
+    if iterations <= 0:
+        return mask
+    return cv2.dilate(mask.view(np.uint8), _CROSS, iterations=iterations).view(bool)
+
+
+def _bernoulli(mask: np.ndarray, rng: np.random.Generator, prob: float) -> np.ndarray:
+    """The pixels of bool `mask` kept each with probability `prob` (randoms drawn only for the mask's pixels)."""
+    idx = np.flatnonzero(mask)
+    out = np.zeros(mask.shape, bool)
+    out.ravel()[idx[rng.random(len(idx), dtype=np.float32) < prob]] = True
+    return out
 
 
 def edge_dropout_mask(depth: np.ndarray, rng: np.random.Generator, *, threshold: float, width: int, prob: float) -> np.ndarray:
@@ -230,22 +257,28 @@ def edge_dropout_mask(depth: np.ndarray, rng: np.random.Generator, *, threshold:
     jump[1:, :] |= dy
     jump[:-1, :] |= dy
     if width > 1:
-        jump = ndimage.binary_dilation(jump, iterations=width - 1)
-    return jump & (rng.random(d.shape) < prob)
+        jump = _dilate(jump, width - 1)
+    return _bernoulli(jump, rng, prob)
 
 
 def grazing_dropout_mask(cos_incidence: np.ndarray, rng: np.random.Generator, *, angle_deg: float) -> np.ndarray:
     """bool[H, W]: dropout where the angle between view ray and normal exceeds `angle_deg`, with probability
     rising linearly from 0 at `angle_deg` to 1 at 90 degrees. `cos_incidence` is |cos| of that angle."""
-    ang = np.degrees(np.arccos(np.clip(cos_incidence, 0.0, 1.0)))
+    c = np.asarray(cos_incidence)
+    idx = np.flatnonzero(c < np.cos(np.radians(angle_deg)))  # only these can drop
+    ang = np.degrees(np.arccos(np.clip(c.ravel()[idx], 0.0, 1.0)))
     p = np.clip((ang - angle_deg) / (90.0 - angle_deg), 0.0, 1.0)
-    return rng.random(cos_incidence.shape) < p
+    out = np.zeros(c.shape, bool)
+    out.ravel()[idx[rng.random(len(idx)) < p]] = True
+    return out
 
 
 def speckle_mask(shape: tuple[int, int], rng: np.random.Generator, *, prob: float) -> np.ndarray:
     """bool[H, W]: small random holes (seeds with probability `prob`, grown by 1-2 pixels)."""
     if prob <= 0:
         return np.zeros(shape, bool)
-    seeds = rng.random(shape) < prob
-    grown = ndimage.binary_dilation(seeds, iterations=1)
-    return grown & (rng.random(shape) < 0.7) | seeds
+    n = int(np.prod(shape))
+    seeds = np.zeros(shape, bool)  # Bernoulli(prob) per pixel: a binomial count at uniform distinct pixels
+    seeds.ravel()[rng.choice(n, size=int(rng.binomial(n, prob)), replace=False)] = True
+    grown = _dilate(seeds, 1)
+    return _bernoulli(grown, rng, 0.7) | seeds

@@ -13,8 +13,8 @@ from functools import lru_cache
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 __all__ = [
     "TEXTURES", "Material", "Light", "albedo_at", "value_noise", "shade", "fresnel_schlick", "refract",
@@ -129,19 +129,62 @@ def _lattice(seed: int) -> np.ndarray:
     return np.random.default_rng(seed & 0x7FFFFFFF).random((32, 32, 32), dtype=np.float32)
 
 
+_REMAP_W = 1024  # cv2.remap wants maps under 32767 pixels a side: N lookups go in rows of this width
+
+
+@lru_cache(maxsize=64)
+def _noise_image(seed: int) -> np.ndarray:
+    """`_lattice(seed)` laid out for cv2.remap: float32[32 * 33, 32, 2] where rows k * 33 + x (x = 0..32, row 32
+    repeating row 0) hold z slices k (channel 0) and k + 1 (channel 1), columns are y (wrapped by cv2)."""
+    lat = _lattice(seed)
+    img = np.empty((32, 33, 32, 2), np.float32)
+    xs = np.r_[np.arange(32), 0]
+    img[..., 0] = lat[xs].transpose(2, 0, 1)
+    img[..., 1] = np.roll(lat, -1, axis=2)[xs].transpose(2, 0, 1)
+    img = img.reshape(32 * 33, 32, 2)
+    img.setflags(write=False)
+    return img
+
+
+def _lerp_lattice(seed: int, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Trilinear interpolation of the periodic lattice at float32[N] lattice coordinates: x / y bilinearly by
+    cv2.remap on two z slices at once (weights in 1/32 steps), then a linear blend in z."""
+    n = len(x)
+    m = -(-n // _REMAP_W) * _REMAP_W
+    fz = np.floor(z)
+    row = np.zeros(m, np.float32)
+    col = np.zeros(m, np.float32)
+    r = row[:n]
+    np.multiply(fz.astype(np.int32) & 31, 33, out=r, casting="unsafe")
+    r += x
+    r -= np.float32(32.0) * np.floor(x * np.float32(1 / 32))
+    col[:n] = y
+    if n and float(np.abs(col[:n]).max()) > 30000.0:  # cv2 keeps integer pixel positions in int16
+        col[:n] -= np.float32(32.0) * np.floor(col[:n] * np.float32(1 / 32))
+    fz = np.subtract(z, fz, out=fz)
+    both = cv2.remap(_noise_image(seed), col.reshape(-1, _REMAP_W), row.reshape(-1, _REMAP_W), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_WRAP).reshape(-1, 2)[:n]
+    v0 = both[:, 0]
+    return v0 + fz * (both[:, 1] - v0)
+
+
 def value_noise(p: np.ndarray, seed: int = 0, *, octaves: int = 2) -> np.ndarray:
     """Smooth 3D value noise (fractal sum of `octaves`), float32[N] in [0, 1], for points float[N, 3] in lattice
     units (period 32). Trilinear interpolation of a cached random lattice."""
     q = np.asarray(p, np.float32)
+    x, y, z = (np.ascontiguousarray(q[:, i]) for i in range(3))
     total = np.zeros(len(q), np.float32)
     amp, norm = 1.0, 0.0
     for o in range(octaves):
-        lattice = _lattice(seed + 7919 * o)
-        total += amp * ndimage.map_coordinates(lattice, (q % 32.0).T, order=1, mode="grid-wrap", prefilter=False)
+        if o:
+            s = np.float32(2.03**o)
+            x, y, z = q[:, 0] * s, q[:, 1] * s, q[:, 2] * s
+        v = _lerp_lattice(seed + 7919 * o, x, y, z)
+        total += v if amp == 1.0 else np.float32(amp) * v
         norm += amp
         amp *= 0.5
-        q = q * 2.03
-    return total / norm
+    total *= np.float32(1.0 / norm)
+    return total
 
 
 def albedo_at(material: Material, p_local: np.ndarray) -> np.ndarray:
@@ -255,12 +298,12 @@ def refract(d: np.ndarray, n: np.ndarray, eta: float | np.ndarray) -> np.ndarray
 
     `eta` = n_outside / n_inside. Total internal reflection falls back to the straight direction.
     """
-    eta = np.asarray(eta, np.float64).reshape(-1, 1) if np.ndim(eta) else float(eta)
-    cos_i = -np.sum(d * n, axis=1, keepdims=True)
+    eta = np.asarray(eta, np.float32).reshape(-1, 1) if np.ndim(eta) else np.float32(eta)
+    cos_i = -np.einsum("ij,ij->i", d, n)[:, None]
     k = 1.0 - eta**2 * (1.0 - cos_i**2)
     t = eta * d + (eta * cos_i - np.sqrt(np.clip(k, 0.0, None))) * n
-    t = np.where(k < 0, d, t)
-    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    t = np.where(k < 0, d, t).astype(np.float32, copy=False)
+    return t / np.maximum(np.sqrt(np.einsum("ij,ij->i", t, t)), np.float32(1e-12))[:, None]
 
 
 def environment(dirs: np.ndarray) -> np.ndarray:
@@ -276,8 +319,31 @@ def environment(dirs: np.ndarray) -> np.ndarray:
     return (col + 0.9 * window).astype(np.float32)
 
 
-def to_srgb8(linear: np.ndarray) -> np.ndarray:
-    """Tone-map linear RGB (any float array [..., 3]) to uint8 sRGB with a soft shoulder for highlights."""
-    x = np.clip(np.asarray(linear, np.float32), 0.0, None)
+_SRGB_LUT_N = 8192  # entries over sqrt(linear) in [0, _SRGB_SQRT_MAX]: about 1/8 of an 8-bit step apart
+_SRGB_SQRT_MAX = 1.3  # sqrt(1.69): the tone curve reaches 255 below linear 1.6
+
+
+def _tone(x: np.ndarray) -> np.ndarray:
+    x = np.clip(np.asarray(x, np.float64), 0.0, None)
     x = np.where(x > 0.8, 0.8 + 0.2 * (1 - np.exp(-(x - 0.8) / 0.2)), x)
     return (np.clip(x, 0.0, 1.0) ** (1 / 2.2) * 255.0 + 0.5).astype(np.uint8)
+
+
+@lru_cache(maxsize=1)
+def _srgb_lut() -> np.ndarray:
+    s = (np.arange(_SRGB_LUT_N + 1) + 0.5) * (_SRGB_SQRT_MAX / _SRGB_LUT_N)  # cell centres in sqrt space
+    lut = _tone(s**2)
+    lut[0] = 0
+    lut.setflags(write=False)
+    return lut
+
+
+def to_srgb8(linear: np.ndarray) -> np.ndarray:
+    """Tone-map linear RGB (any float array [..., 3]) to uint8 sRGB with a soft shoulder for highlights.
+
+    A lookup table over sqrt(linear) (the curve is close to a square root, so its steps are even there)."""
+    x = np.maximum(np.asarray(linear, np.float32), np.float32(0.0))
+    idx = np.sqrt(x)
+    idx *= np.float32(_SRGB_LUT_N / _SRGB_SQRT_MAX)
+    np.minimum(idx, np.float32(_SRGB_LUT_N), out=idx)
+    return _srgb_lut()[idx.astype(np.int32)]
