@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,7 @@ import numpy as np
 from backend.data.dataset import FormatSpec, RGBDDataset, register_format
 from backend.data.frame import CameraIntrinsics, RGBDFrame
 from backend.data.imageio import read_depth_png, read_json, read_label, read_rgb, require_same_size
-from backend.data.splits import SplitConfig, split_per_stratum
+from backend.data.splits import SplitConfig, split_by_group, split_per_stratum
 from backend.errors import CorruptFrameError, DatasetError
 
 __all__ = ["BOPDataset", "BOP_HOLDOUT"]
@@ -43,7 +44,8 @@ class BOPDataset(RGBDDataset):
     `meta["partial_annotation"]` is True there (use `lmo` for multi-object evaluation).
 
     Splits: `train` / `val` / `test` = the paper's per-object holdout, 70 / 15 / 15 % of the images of each
-    scene of the BOP `test` folder (each LINEMOD test scene shows one object, so this is per object), seed 0;
+    scene of the BOP `test` folder (each LINEMOD test scene shows one object, so this is per object), seed 0 —
+    when no scene has enough images for that (fewer than 7, e.g. one image per scene), whole scenes are held out;
     `bop-<folder>` = all images of that BOP folder (`bop-test`, `bop-train_pbr`, ...); `bop19` = the images listed
     in `test_targets_bop19.json`.
     """
@@ -102,7 +104,12 @@ class BOPDataset(RGBDDataset):
         pool = [i for i in ids if i.split("/")[0] == "test"]
         if not pool:
             raise DatasetError(f"the {s!r} holdout is drawn from the BOP test/ folder, which is not under {self.root}")
-        return split_per_stratum(pool, lambda i: i.rsplit("/", 1)[0], config=BOP_HOLDOUT)[s]
+        scene_of = lambda i: i.rsplit("/", 1)[0]  # noqa: E731
+        sizes = Counter(scene_of(i) for i in pool)
+        if max(sizes.values()) * min(BOP_HOLDOUT.fractions) < 1:
+            # no scene holds enough images for a per-scene holdout (e.g. one image per scene): hold out scenes
+            return split_by_group(pool, scene_of, config=BOP_HOLDOUT)[s]
+        return split_per_stratum(pool, scene_of, config=BOP_HOLDOUT)[s]
 
     @staticmethod
     def _image(d: Path, sub: tuple[str, ...], stem: str, exts: tuple[str, ...]) -> Path:

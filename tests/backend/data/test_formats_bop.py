@@ -57,3 +57,14 @@ def test_missing_mask_named(tmp_path):
     ds = open_dataset(tmp_path / "lm", split="bop-test")
     with pytest.raises(CorruptFrameError, match="000001_000000.png"):
         ds[1]
+
+
+def test_holdout_by_scene_when_scenes_are_single_images(tmp_path):
+    make_bop(tmp_path, images_per_scene=1)
+    root = tmp_path / "lm"
+    parts = {s: open_dataset(root, split=s).ids for s in ("train", "val", "test")}
+    pool = [i for i in open_dataset(root).ids if i.startswith("test/")]
+    assert sorted(sum(parts.values(), [])) == sorted(pool)
+    assert all(parts.values()) or len(pool) < 3  # every split gets scenes once there are enough
+    scenes = {s: {i.rsplit("/", 1)[0] for i in ids} for s, ids in parts.items()}
+    assert not (scenes["train"] & scenes["test"]) and not (scenes["train"] & scenes["val"])
