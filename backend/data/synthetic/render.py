@@ -192,9 +192,20 @@ def _camera_rays(k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
 
 def pixel_rays(camera: sn.Camera) -> tuple[np.ndarray, np.ndarray]:
     """World ray origin float32[3] and directions float32[H*W, 3] of every pixel (row-major), scaled so that
-    the ray parameter t equals planar depth z."""
+    the ray parameter t equals planar depth z. (Read-only arrays, cached for the last camera: a fixed camera
+    renders several frames.)"""
+    key = (camera.intrinsics, camera.pose.tobytes())
+    if _LAST_RAYS and _LAST_RAYS[0] == key:
+        return _LAST_RAYS[1]
     d_cam, _ = _camera_rays(camera.intrinsics)
-    return camera.pose[:3, 3].astype(np.float32), _xform(d_cam, camera.pose[:3, :3])
+    out = (camera.pose[:3, 3].astype(np.float32), _xform(d_cam, camera.pose[:3, :3]))
+    for a in out:
+        a.setflags(write=False)
+    _LAST_RAYS[:] = [key, out]
+    return out
+
+
+_LAST_RAYS: list = []
 
 
 def _shade_hits(rc: SceneRaycaster, points, normals, view, geom, shadows_on: bool) -> np.ndarray:
