@@ -8,14 +8,15 @@
 3. Fine-tunes, on the training splits of all six robotic domains:
    - LoRA: uniform r = 8, RGB only, no edge loss (the paper's baseline);
    - RepSAM: the CKA rank plan, gated depth fusion, edge loss lambda = 0.5.
-4. Evaluates both and zero-shot on the test splits, and copies each run folder (config, PEFT adapter, depth head,
-   metrics; not the optimizer checkpoint) to backend/models/weights/adapters/{lora,repsam}/.
+4. Copies each run folder (config, PEFT adapter, depth head, metrics; not the optimizer checkpoint) to
+   backend/models/weights/adapters/{lora,repsam}/, then evaluates zero-shot, LoRA and RepSAM on each domain's test
+   split and writes backend/models/weights/adapters/SUMMARY.json (with the base weights' pretraining step: the
+   studio labels the adapters stale when the shipped sam-tiny weights change).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 from pathlib import Path
@@ -31,7 +32,12 @@ from backend.data import open_dataset  # noqa: E402
 from backend.data.synthetic import generate  # noqa: E402
 from backend.models.embedded import WEIGHTS_DIR, embedded_metrics, load_embedded  # noqa: E402
 from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig  # noqa: E402
+from backend.training.evaluator import evaluate  # noqa: E402
+from backend.training.model import AdaptedSAM  # noqa: E402
+from backend.training.run import load_run  # noqa: E402
 from backend.training.trainer import finetune  # noqa: E402
+from backend.atomic import atomic_write_json  # noqa: E402
+from bench._common import table  # noqa: E402
 
 DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
 
@@ -78,9 +84,22 @@ def main() -> None:
             if (res.run_dir / name).exists():
                 shutil.copy2(res.run_dir / name, out / name)
         shutil.copytree(res.run_dir / "adapter", out / "adapter")
-        summary[key] = {"trainable": res.trainable, "metrics": res.metrics}
-        print(key, json.dumps(res.metrics.get("overall", res.metrics), indent=None)[:400])
-    (WEIGHTS_DIR / "adapters" / "SUMMARY.json").write_text(json.dumps(summary, indent=1, default=str))
+        summary[key] = {"trainable": res.trainable, "steps": res.steps_done}
+    # per-domain test-split evaluation of zero-shot and both adapters, same deterministic prompts
+    tests = {d: str(a.synth / d) for d in DOMAINS}
+    models = {"zero-shot": AdaptedSAM(load_embedded("sam-tiny"), None, method="zero-shot"),
+              "lora": load_run(WEIGHTS_DIR / "adapters" / "lora"),
+              "repsam": load_run(WEIGHTS_DIR / "adapters" / "repsam")}
+    rows = []
+    for key, model in models.items():
+        ev = evaluate(model, tests, split="test")
+        summary.setdefault(key, {})["test"] = {d: {p: r[p] for p in ("point", "box")} | {"n_instances": r["n_instances"]}
+                                               for d, r in ev.datasets.items()} | {"overall": ev.overall}
+        rows.append({"model": key, **{d: round(ev.datasets[d]["point"]["miou"], 3) for d in DOMAINS},
+                     "mean": round(ev.overall["point"]["miou"], 3), "box mean": round(ev.overall["box"]["miou"], 3)})
+    print("test-split point mIoU (farthest interior point):")
+    print(table(rows, ["model", *DOMAINS, "mean", "box mean"]))
+    atomic_write_json(WEIGHTS_DIR / "adapters" / "SUMMARY.json", summary)
 
 
 if __name__ == "__main__":
