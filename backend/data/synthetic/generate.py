@@ -30,7 +30,7 @@ from backend.errors import ConfigError, DatasetError
 __all__ = ["GENERATOR", "GENERATOR_VERSION", "DEMO_FRAMES", "generate", "ensure_demo", "is_complete", "render_unit"]
 
 GENERATOR = "backend.data.synthetic"
-GENERATOR_VERSION = "1.1.0"  # bump whenever output for a given seed changes
+GENERATOR_VERSION = "1.2.0"  # bump whenever output for a given seed changes
 DEMO_FRAMES = 4
 
 

@@ -162,18 +162,32 @@ def render_natural(
         m = _shape_mask(rng, SHAPE_FAMILIES[fam_idx], h, w, size).astype(bool)
         if m.sum() < config.min_visible_px * s * s:
             continue
-        if rng.random() < 0.6:  # soft drop shadow below the object
+        ys, xs = np.nonzero(m)
+        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        if rng.random() < 0.6:  # soft drop shadow below the object (blurred within a margin of its box)
             dx, dy = (int(v) for v in rng.uniform(-0.08, 0.08, 2) * size)
-            sh = np.roll(np.roll(m.astype(np.float32), dy, 0), dx, 1)
-            sh = cv2.GaussianBlur(sh, (0, 0), max(size * 0.05, 1.0))
-            img *= (1 - 0.45 * sh)[..., None]
-        tex = _texture(rng, h, w)
+            sigma = max(size * 0.05, 1.0)
+            pad = int(3 * sigma) + 1
+            sy0, sy1 = max(y0 + dy - pad, 0), min(y1 + dy + pad, h)
+            sx0, sx1 = max(x0 + dx - pad, 0), min(x1 + dx + pad, w)
+            if sy1 > sy0 and sx1 > sx0:
+                sh = np.zeros((sy1 - sy0, sx1 - sx0), np.float32)  # sh[y, x] = m[y - dy, x - dx]
+                cy0, cy1 = max(sy0 - dy, 0), min(sy1 - dy, h)
+                cx0, cx1 = max(sx0 - dx, 0), min(sx1 - dx, w)
+                if cy1 > cy0 and cx1 > cx0:
+                    oy, ox = cy0 - (sy0 - dy), cx0 - (sx0 - dx)
+                    sh[oy:oy + cy1 - cy0, ox:ox + cx1 - cx0] = m[cy0:cy1, cx0:cx1]
+                sh = cv2.GaussianBlur(sh, (0, 0), sigma)
+                img[sy0:sy1, sx0:sx1] *= (1 - 0.45 * sh)[..., None]
+        bh, bw = y1 - y0, x1 - x0
+        tex = _texture(rng, bh, bw)  # only the object's bounding box is textured
         if rng.random() < 0.5:  # shading across the object
-            yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+            yy, xx = np.mgrid[0:bh, 0:bw].astype(np.float32)
             a = rng.uniform(0, 2 * np.pi)
             g = np.cos(a) * (xx - xx.mean()) + np.sin(a) * (yy - yy.mean())
             tex *= (1 + 0.35 * g / max(float(np.abs(g).max()), 1e-6))[..., None]
-        img[m] = tex[m]
+        mb = m[y0:y1, x0:x1]
+        img[y0:y1, x0:x1][mb] = tex[mb]
         inst[m] = k
         sem[m] = fam_idx + 1
     # lighting gradient over the whole image
