@@ -1,0 +1,109 @@
+"""The catalogue of models a studio can compare: configured bases (zero-shot), the adapters shipped with the repo,
+and finished fine-tune runs of the workspace."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from backend.errors import RepSAMError
+
+__all__ = ["ModelEntry", "model_catalog", "shipped_adapter_dirs", "stale_note", "run_dirs"]
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    """A model the studio can compare.
+
+    Args:
+        name: id passed to `Engine.segment` (`sam-tiny`, `sam-tiny+lora`, `run:<folder>`, or a checkpoint path).
+        label: what the UI shows (random-init models say so).
+        kind: `zero-shot` | `lora` | `repsam` | `run` | `real` | `random`.
+        pretrained: False for random-init bases.
+        description: one line.
+        base: the base model it runs on (registry name, `random:<name>` or a path).
+        run_dir: the run folder of an adapter (shipped or trained), None for a plain base.
+    """
+
+    name: str
+    label: str
+    kind: str
+    pretrained: bool
+    description: str
+    base: str
+    run_dir: Path | None = None
+
+
+
+def shipped_adapter_dirs() -> dict[str, Path]:
+    """Run folders of the adapters shipped with the repo for sam-tiny ({"LoRA": dir, "RepSAM": dir})."""
+    from backend.models.embedded import WEIGHTS_DIR
+
+    out = {}
+    for label, sub in (("LoRA", "lora"), ("RepSAM", "repsam")):
+        d = WEIGHTS_DIR / "adapters" / sub
+        if (d / "config.json").exists():
+            out[label] = d
+    return out
+
+def stale_note(adapter_dir: Path) -> str:
+    """Non-empty when a shipped adapter was trained on other sam-tiny weights than the ones shipped now."""
+    from backend.models.embedded import embedded_metrics
+
+    summary = adapter_dir.parent / "SUMMARY.json"
+    trained_on = json.loads(summary.read_text()).get("weights_step") if summary.exists() else None
+    now = (embedded_metrics() or {}).get("step")
+    if trained_on is None or trained_on == now:
+        return ""
+    return (f"trained on sam-tiny weights of pretraining step {trained_on}, but the shipped weights are of step "
+            f"{now}: retrain with `python scripts/train_shipped_adapters.py`")
+
+def run_dirs(workspace: Path) -> list[Path]:
+    runs = Path(workspace) / "runs"
+    if not runs.exists():
+        return []
+    return sorted(d for d in runs.iterdir() if (d / "config.json").exists() and (d / "metrics.json").exists())
+
+def model_catalog(models: tuple[str, ...], workspace: Path) -> list[ModelEntry]:
+    """Every model the studio can compare: configured bases (zero-shot), shipped adapters, finished runs."""
+    from backend.models.loading import list_models as _registry_models
+
+    entries: list[ModelEntry] = []
+    known = {m["name"]: m for m in _registry_models()}
+    for name in models:
+        m = known.get(name)
+        if name.startswith("random:"):
+            entries.append(ModelEntry(name=name, label=f"{name.removeprefix('random:')} [random init, not pretrained]",
+                                      kind="random", pretrained=False, description="random-init model (tests)",
+                                      base=name))
+        elif m is not None:
+            kind = "random" if m.get("kind") == "random" or not m.get("available", True) else "zero-shot"
+            entries.append(ModelEntry(name=name, label=f"{name} (zero-shot)" if kind != "random" else
+                                      f"{name} [random init, not pretrained]", kind=kind,
+                                      pretrained=kind != "random", description=m.get("description", ""),
+                                      base=name))
+        else:
+            entries.append(ModelEntry(name=str(name), label=f"{Path(name).name} (zero-shot)", kind="real",
+                                      pretrained=True, description=f"checkpoint {name}", base=str(name)))
+    if "sam-tiny" in models:
+        for label, d in shipped_adapter_dirs().items():
+            note = stale_note(d)
+            entries.append(ModelEntry(name=f"sam-tiny+{label.lower()}",
+                                      label=f"sam-tiny + {label} (shipped{', stale' if note else ''})",
+                                      kind=label.lower(), pretrained=True,
+                                      description=note or f"{label} adapter trained on the synthetic robotic "
+                                      "domains by scripts/train_shipped_adapters.py", base="sam-tiny", run_dir=d))
+    for d in run_dirs(workspace):
+        try:
+            from backend.training.run import read_config
+
+            cfg = read_config(d)
+        except RepSAMError:
+            continue
+        base = cfg.model if cfg.weights != "random" else f"random:{cfg.model}"
+        entries.append(ModelEntry(name=f"run:{d.name}", label=f"{d.name} ({cfg.adapter.method})", kind="run",
+                                  pretrained=cfg.weights != "random", description=f"fine-tune run {d}",
+                                  base=base, run_dir=d))
+    return entries
+

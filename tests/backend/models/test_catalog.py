@@ -1,0 +1,32 @@
+"""The model catalogue: finished runs are listed, unfinished ones are not, stale shipped adapters are labelled."""
+
+import json
+
+from backend.models.catalog import model_catalog, run_dirs, stale_note
+from backend.models.embedded import embedded_metrics
+
+
+def test_only_finished_runs_are_listed(tmp_path):
+    done, broken, busy = (tmp_path / "runs" / n for n in ("a", "b", "c"))
+    for d in (done, broken, busy):
+        d.mkdir(parents=True)
+        (d / "config.json").write_text("{}")
+    (broken / "config.json").write_text('{"steps": -1}')
+    (done / "metrics.json").write_text("{}")
+    (broken / "metrics.json").write_text("{}")
+    assert run_dirs(tmp_path) == [done, broken]
+    # a run whose config cannot be read is skipped, not fatal; a run still training is not offered
+    entries = model_catalog(("random:sam-tiny",), tmp_path)
+    assert [e.name for e in entries] == ["random:sam-tiny", "run:a"]
+    assert entries[1].run_dir == done and entries[1].kind == "run"
+
+
+def test_stale_note_compares_the_adapters_base_step_with_the_shipped_weights(tmp_path):
+    adapters = tmp_path / "adapters"
+    (adapters / "lora").mkdir(parents=True)
+    now = (embedded_metrics() or {}).get("step")
+    (adapters / "SUMMARY.json").write_text(json.dumps({"weights_step": now}))
+    assert stale_note(adapters / "lora") == ""
+    (adapters / "SUMMARY.json").write_text(json.dumps({"weights_step": -1}))
+    note = stale_note(adapters / "lora")
+    assert ("train_shipped_adapters" in note) == (now is not None)
