@@ -103,6 +103,7 @@ class EngineConfig:
         cache_size: image embeddings kept in memory per model.
         start_worker: start one local job-worker process (stopped on `close()`).
         extra_roots: further folders paths may point into (e.g. where real SAM checkpoints live).
+        shipped_reports: also offer the CKA reports shipped in bench/results/cka (besides the workspace's).
     """
 
     data_root: Path = Path("datasets")
@@ -112,6 +113,7 @@ class EngineConfig:
     cache_size: int = 32
     start_worker: bool = True
     extra_roots: tuple[Path, ...] = field(default_factory=tuple)
+    shipped_reports: bool = True
 
     def __post_init__(self) -> None:
         self.data_root = Path(self.data_root)
@@ -287,7 +289,9 @@ class Engine:
         """Saved layer-similarity reports: the workspace's (newest first), then those shipped in bench/results/cka."""
         from backend.analysis.report import LayerSimilarityReport
 
-        dirs = [self.config.workspace / "analysis", _REPO / "bench" / "results" / "cka"]
+        dirs = [self.config.workspace / "analysis"]
+        if self.config.shipped_reports:
+            dirs.append(_REPO / "bench" / "results" / "cka")
         out = []
         for d in dirs:
             files = sorted(d.glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True) if d.exists() else []

@@ -29,8 +29,17 @@ def test_run_names_are_plain_folder_names():
     FinetuneConfig(run_name=n)  # accepted as a run folder name
 
 
-def test_repsam_without_a_report_says_what_to_do(studio):
-    if studio.engine.cka_reports():
-        pytest.skip("this checkout ships CKA reports, so a plan exists")
-    with pytest.raises(ValueError, match="CKA report"):
-        studio.rank_plan("regimes")
+def test_repsam_without_a_report_says_what_to_do(tmp_path):
+    from backend.api import Engine, EngineConfig
+    from repsam_ui.server import Studio, StudioConfig
+
+    engine = Engine(EngineConfig(data_root=tmp_path, workspace=tmp_path / "ws", models=("random:sam-tiny",),
+                                 start_worker=False, shipped_reports=False))
+    studio = Studio(engine, port=0, config=StudioConfig(job_poll_s=0.2, max_display_points=5000))
+    try:
+        assert engine.cka_reports() == []
+        with pytest.raises(ValueError, match="CKA report"):
+            studio.rank_plan("regimes")
+    finally:
+        studio.stop()
+        engine.close()
