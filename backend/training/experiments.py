@@ -1,7 +1,7 @@
 """The experiment suites: methods x domains x seeds on one base model at equal trainable-parameter budgets.
 
     python -m backend.training.experiments --suite smoke        # 1 toy domain, 1 seed, a few steps (tests run it)
-    python -m backend.training.experiments --suite synthetic --data-root datasets/synthetic
+    python -m backend.training.experiments --suite synthetic --data-root datasets/synth
 
 Per domain, RepSAM's ranks come from the measured domain CKA between the source domain (natural images) and the
 domain's training frames (backend.analysis), through `plan_ranks`; every baseline's size knob is matched to the
