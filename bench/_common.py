@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from backend.atomic import atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -30,14 +30,8 @@ def machine_info(**extra: Any) -> dict[str, Any]:
 
 def write_result(name: str, result: dict[str, Any]) -> Path:
     """Write bench/results/<name>.json atomically, with the command that produced it."""
-    RESULTS.mkdir(parents=True, exist_ok=True)
     result = {"command": " ".join([Path(sys.executable).name, *sys.argv]), **result}
-    path = RESULTS / f"{name}.json"
-    fd, tmp = tempfile.mkstemp(dir=RESULTS, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(result, f, indent=1)
-    os.replace(tmp, path)
-    return path
+    return atomic_write_json(RESULTS / f"{name}.json", result)
 
 
 def table(rows: list[dict[str, Any]], columns: list[str]) -> str:

@@ -15,7 +15,6 @@ import json
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from backend.atomic import atomic_write_text  # noqa: E402
 from backend.data.synthetic.natural import render_natural  # noqa: E402
 from backend.models.cache import EmbeddingCache  # noqa: E402
 from backend.models.embedded import weights_path  # noqa: E402
@@ -106,14 +106,6 @@ def bench_model(name: str, *, n_frames: int, n_prompts: int, allow_random: bool,
     }
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-
-
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer runs (use when the machine is busy)")
@@ -152,7 +144,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{r['label']:40s} {r['embed_ms']['mean']:10.1f} {r['cache_hit_ms']['mean']:8.3f} "
               f"{r['cache_speedup']:8.0f}x {r['decode_ms']['p50']:11.1f} {r['decode_ms']['p95']:7.1f}")
     print(f"load average before/after: {result['load_average']}; wrote {args.out}")
-    _atomic_write(args.out, json.dumps(result, indent=1))
+    atomic_write_text(args.out, json.dumps(result, indent=1))
     return result
 
 

@@ -5,14 +5,13 @@ Every view names the measure it shows and its definition.
 
 from __future__ import annotations
 
-import os
-import tempfile
 import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
 from backend.analysis.allocation import RankPlan
 from backend.analysis.report import LayerSimilarityReport
+from backend.atomic import atomic_path
 from backend.errors import ConfigError
 
 __all__ = ["format_table", "ascii_plot", "save_png", "png_available"]
@@ -121,15 +120,11 @@ def save_png(reports: Sequence[LayerSimilarityReport], path: str | Path, *, plan
     ax.legend(fontsize=7, loc="best")
     fig.text(0.01, 0.01, "\n".join(textwrap.wrap(reports[0].definition, 140)), fontsize=5.5, va="bottom")
     fig.subplots_adjust(bottom=0.22)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png")
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 

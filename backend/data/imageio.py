@@ -10,8 +10,6 @@ OpenCV 5 has no EXR codec, so EXR goes through the `OpenEXR` package.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -19,7 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from backend.atomic import atomic_write_bytes
+from backend.atomic import atomic_path, atomic_write_bytes
 from backend.errors import CorruptFrameError
 
 __all__ = [
@@ -149,16 +147,8 @@ def write_exr(path: str | Path, channels: Mapping[str, np.ndarray], *, half: boo
     if len(shapes) != 1 or len(next(iter(shapes))) != 2:
         raise ValueError(f"write_exr: channels must all be 2-D of one shape, got {sorted(shapes)}")
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".exr")
-    os.close(fd)
-    try:
-        with OpenEXR.File(header, data) as f:
-            f.write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp, OpenEXR.File(header, data) as f:
+        f.write(str(tmp))
     return path
 
 

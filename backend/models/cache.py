@@ -8,8 +8,6 @@ one embedding exactly, so entries never go stale; changing an adapter's weights 
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -19,6 +17,8 @@ from typing import NamedTuple
 import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
+
+from backend.atomic import atomic_path
 
 __all__ = ["EmbeddingKey", "CacheStats", "EmbeddingCache"]
 
@@ -139,13 +139,6 @@ class EmbeddingCache:
     def _write_disk(self, key: EmbeddingKey, t: torch.Tensor) -> None:
         assert self.disk_dir is not None
         self.disk_dir.mkdir(parents=True, exist_ok=True)
-        dest = self.disk_dir / key.filename()
-        fd, tmp = tempfile.mkstemp(dir=self.disk_dir, prefix=".emb.", suffix=".tmp")
-        os.close(fd)
-        try:
-            save_file({"embedding": t}, tmp, metadata={"model_id": key.model_id, "adapter_id": key.adapter_id,
-                                                       "content_hash": key.content_hash})
-            os.replace(tmp, dest)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        with atomic_path(self.disk_dir / key.filename()) as tmp:
+            save_file({"embedding": t}, str(tmp), metadata={"model_id": key.model_id, "adapter_id": key.adapter_id,
+                                                            "content_hash": key.content_hash})

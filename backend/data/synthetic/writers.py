@@ -8,8 +8,6 @@ The OCID and BOP trees follow /work/shared/DATASETS.md sections 1 and 6.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +15,7 @@ import cv2
 import numpy as np
 import trimesh
 
+from backend.atomic import atomic_write_bytes
 from backend.data.formats.repsam import DEPTH_SCALE, FRAME_FILES, frame_id
 from backend.data.frame import RGBDFrame
 
@@ -26,18 +25,7 @@ __all__ = ["write_bytes", "write_json", "write_png", "jsonable", "contiguous_spl
 
 def write_bytes(path: Path, data: bytes) -> None:
     """Write `data` to `path` atomically (temp file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0600 files; datasets are meant to be shared
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, data, mode=0o644)  # readable by all: datasets are meant to be shared
 
 
 def write_json(path: Path, obj: Any) -> None:
