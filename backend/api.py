@@ -219,11 +219,16 @@ class Engine:
                 self._base_locks[base] = threading.Lock()
             return self._bases[base], self._base_locks[base]
 
-    def _predictor(self, entry: ModelEntry):
-        """The shared predictor of a model entry (base loaded once; adapters attached once)."""
+    def _predictor(self, name: str):
+        """The shared predictor of a model (base loaded once; adapters attached once).
+
+        The catalogue (which reads the workspace's run folders) is consulted only the first time a name is used,
+        not on every click.
+        """
         with self._lock:
-            if entry.name in self._predictors:
-                return self._predictors[entry.name]
+            if name in self._predictors:
+                return self._predictors[name]
+        entry = self._entry(name)
         handle, lock = self._base(entry.base)
         from backend.models.cache import EmbeddingCache
         from backend.models.predictor import SamPredictor
@@ -255,7 +260,7 @@ class Engine:
         # SAM's rule: one point is ambiguous (3 masks, keep the best-scored unless multimask); more is not.
         single = len(prompt.points) == 1 and prompt.box is None
         for name in models:
-            pred, lock = self._predictor(self._entry(name))
+            pred, lock = self._predictor(name)
             with lock:
                 pred.set_image(frame)
                 p = pred.predict(prompt, multimask=single)
@@ -315,7 +320,8 @@ class Engine:
         """Run the analysis in this process (scripts); the studio submits a `cka` job instead."""
         from backend.analysis.layer_shift import analyze_layers
 
-        handle, lock = self._base(self._entry(model).base if model in {e.name for e in self.list_models()} else model)
+        entries = {e.name: e for e in self.list_models()}
+        handle, lock = self._base(entries[model].base if model in entries else model)
         with lock:
             return analyze_layers(handle, self.resolve_data_path(source), self.resolve_data_path(target), **options)
 
