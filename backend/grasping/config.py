@@ -9,11 +9,11 @@ Runtime-only settings (worker count, progress callback) are arguments of the run
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
+from backend.config_json import JsonConfig
 from backend.errors import ConfigError
 
 __all__ = ["SCENARIOS", "REFERENCE_MODELS", "ROBOTS", "TrialConfig", "GraspEvalConfig"]
@@ -32,44 +32,8 @@ def _pos(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
 
 
-class _Json:
-    """`to_dict` / `from_dict` / `to_json` / `from_json` for flat configs (tuples become lists in JSON)."""
-
-    _tuples: tuple[str, ...] = ()
-
-    def to_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(asdict(self)))  # type: ignore[arg-type]
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]):
-        if not isinstance(d, dict):
-            raise ConfigError(f"{cls.__name__}: a config must be a JSON object, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ConfigError(f"{cls.__name__}: unknown field(s) {unknown}; known fields: {sorted(known)}")
-        kw = dict(d)
-        for k in cls._tuples:
-            if isinstance(kw.get(k), list):
-                kw[k] = tuple(kw[k])
-        if isinstance(kw.get("trial"), dict):
-            kw["trial"] = TrialConfig.from_dict(kw["trial"])
-        return cls(**kw)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
-
-    @classmethod
-    def from_json(cls, text: str):
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise ConfigError(f"{cls.__name__}: the config is not valid JSON ({e})") from e
-        return cls.from_dict(d)
-
-
 @dataclass(frozen=True)
-class TrialConfig(_Json):
+class TrialConfig(JsonConfig):
     """Everything that fixes one trial apart from (scenario, seed, trial index) and the segmentation model."""
 
     robot: str = "panda"  # "panda" (arm + hand, IK) or "floating" (the same hand and fingers, no arm: fast)
@@ -125,7 +89,7 @@ def _split_names(v: Any) -> tuple[str, ...]:
 
 
 @dataclass(frozen=True)
-class GraspEvalConfig(_Json):
+class GraspEvalConfig(JsonConfig):
     """One grasping evaluation: which models, which scenario, how many seeds and trials, where results go.
 
     Models are names (`oracle`, `box-only`, `sam-tiny`, a registered SAM size) or paths (a checkpoint file or
@@ -142,6 +106,7 @@ class GraspEvalConfig(_Json):
     trial: TrialConfig = field(default_factory=TrialConfig)  # simulation / robot / planner settings
 
     _tuples = ("models", "seeds")
+    _nested = {"trial": TrialConfig}
 
     def __post_init__(self) -> None:
         c = "GraspEvalConfig"

@@ -8,10 +8,10 @@ threads, progress callback) are arguments of `finetune`, never fields here.
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
+from backend.config_json import JsonConfig
 from backend.errors import ConfigError
 
 __all__ = ["METHODS", "PEFT_METHODS", "AdapterConfig", "DepthConfig", "LossConfig", "PromptConfig",
@@ -27,42 +27,8 @@ def _require(ok: bool, cls: str, name: str, msg: str) -> None:
         raise ConfigError(f"{cls}.{name} {msg}")
 
 
-class _JsonMixin:
-    """`to_dict` / `from_dict` / `to_json` / `from_json` for the flat or nested configs below."""
-
-    _nested: dict[str, type] = {}
-
-    def to_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(asdict(self)))  # type: ignore[arg-type]
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]):
-        known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ConfigError(f"{cls.__name__}: unknown field(s) {unknown}; known fields: {sorted(known)}")
-        kw = dict(d)
-        for k, sub in cls._nested.items():
-            if isinstance(kw.get(k), dict):
-                kw[k] = sub.from_dict(kw[k])
-        return cls(**kw)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=1)
-
-    @classmethod
-    def from_json(cls, text: str):
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise ConfigError(f"{cls.__name__}: the config is not valid JSON ({e})") from e
-        if not isinstance(d, dict):
-            raise ConfigError(f"{cls.__name__}: the config JSON must be an object, got {type(d).__name__}")
-        return cls.from_dict(d)
-
-
 @dataclass
-class AdapterConfig(_JsonMixin):
+class AdapterConfig(JsonConfig):
     """How the image encoder adapts (the mask decoder is trained in every method except zero-shot).
 
     Args:
@@ -126,7 +92,7 @@ class AdapterConfig(_JsonMixin):
 
 
 @dataclass
-class DepthConfig(_JsonMixin):
+class DepthConfig(JsonConfig):
     """Gated depth fusion on the image embedding (see backend.models.depth_fusion).
 
     Args:
@@ -154,7 +120,7 @@ class DepthConfig(_JsonMixin):
 
 
 @dataclass
-class LossConfig(_JsonMixin):
+class LossConfig(JsonConfig):
     """L = dice + BCE + edge_weight * L_edge (+ iou_weight * IoU-head MSE).
 
     Args:
@@ -175,7 +141,7 @@ class LossConfig(_JsonMixin):
 
 
 @dataclass
-class PromptConfig(_JsonMixin):
+class PromptConfig(JsonConfig):
     """Training prompt sampling (evaluation prompts are deterministic and not configurable).
 
     Args:
@@ -203,7 +169,7 @@ class PromptConfig(_JsonMixin):
 
 
 @dataclass
-class FinetuneConfig(_JsonMixin):
+class FinetuneConfig(JsonConfig):
     """One fine-tuning run: base model, data, method, schedule. Saved as config.json in the run folder.
 
     Args:
