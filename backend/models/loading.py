@@ -186,6 +186,7 @@ def _load_hf_dir(path: Path) -> tuple[SamModel, Architecture]:
         raise CheckpointError(f"{path}: the weights do not match its config.json ({len(bad)} problems, e.g. {bad[:3]})")
     arch = infer_architecture(model.state_dict())
     model.repsam_spec = arch.spec  # type: ignore[attr-defined]
+    model.shared_image_embedding.positional_embedding.requires_grad_(False)  # fixed in Meta's SAM, as in build_model
     return model.eval(), arch
 
 

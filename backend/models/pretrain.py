@@ -33,9 +33,9 @@ from backend.atomic import atomic_write_bytes
 from backend.data.synthetic.natural import NaturalConfig, render_natural
 from backend.models.embedded import embedded_metrics, load_state_into, save_embedded, weights_path
 from backend.models.preprocess import prepare_image
-from backend.models.registry import build_model, model_spec
+from backend.models.registry import FOURIER_SCALE, build_model, model_spec
 
-__all__ = ["PretrainConfig", "pretrain", "evaluate_natural"]
+__all__ = ["PretrainConfig", "pretrain", "evaluate_natural", "broken_fourier", "restart_prompt_side"]
 
 EVAL_SEED = 990_001  # never used for training images (training streams use seeds < 2**31 from the run seed)
 
@@ -60,7 +60,7 @@ class PretrainConfig:
     """
 
     model: str = "sam-tiny"
-    steps: int = 30000
+    steps: int = 6500
     batch_images: int = 8
     prompts_per_image: int = 8
     lr: float = 4e-4
@@ -98,11 +98,12 @@ class PretrainConfig:
 
 
 def lr_at(step: int, cfg: PretrainConfig, *, warmup_from: int = 0) -> float:
-    """Warmup (from `warmup_from`) then cosine decay to `min_lr_ratio * lr` at `cfg.steps`."""
+    """Warmup (from `warmup_from`, the step this stage started at) then cosine decay from there to
+    `min_lr_ratio * lr` at `cfg.steps`."""
     w = step - warmup_from
     if w < cfg.warmup:
         return cfg.lr * (w + 1) / cfg.warmup
-    t = min(step / cfg.steps, 1.0)
+    t = min(w / max(cfg.steps - warmup_from, 1), 1.0)
     return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
@@ -170,16 +171,16 @@ def make_sample(rng: np.random.Generator, image_size: int, prompts: int, complex
 class NaturalStream(torch.utils.data.IterableDataset):
     """Endless stream of training batches generated on the fly (run it in a DataLoader worker)."""
 
-    def __init__(self, cfg: PretrainConfig, start_step: int) -> None:
+    def __init__(self, cfg: PretrainConfig, start_step: int, *, stage_from: int = 0) -> None:
         super().__init__()
-        self.cfg, self.start_step = cfg, start_step
+        self.cfg, self.start_step, self.stage_from = cfg, start_step, stage_from
         self.image_size = model_spec(cfg.model).image_size
 
     def __iter__(self):
         step = self.start_step
         while True:
             rng = np.random.default_rng([self.cfg.seed, step])
-            c = min(1.0, step / max(self.cfg.curriculum_steps, 1))
+            c = min(1.0, (step - self.stage_from) / max(self.cfg.curriculum_steps, 1))
             samples = [make_sample(rng, self.image_size, self.cfg.prompts_per_image, c)
                        for _ in range(self.cfg.batch_images)]
             yield step, {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
@@ -333,6 +334,23 @@ def evaluate_natural(model, *, n_images: int = 48, seed: int = EVAL_SEED, prompt
 # ----------------------------------------------------------------------------------------------------------
 # loop
 # ----------------------------------------------------------------------------------------------------------
+def broken_fourier(model) -> bool:
+    """Whether `model`'s prompt Fourier matrix is transformers' std = hidden/2 init instead of Meta's std 1.
+
+    Weights pretrained before that was fixed (up to step 2500 of the first stretch) carry it: their decoder
+    cannot localise prompts, but their image encoder is a useful start.
+    """
+    pe = model.shared_image_embedding.positional_embedding
+    return float(pe.detach().float().std()) > 10 * FOURIER_SCALE
+
+
+def restart_prompt_side(model, cfg: PretrainConfig):
+    """A fresh `cfg.model` whose image encoder is copied from `model` (prompt encoder, decoder, Fourier matrix new)."""
+    fresh = build_model(cfg.model).train()
+    fresh.vision_encoder.load_state_dict(model.vision_encoder.state_dict())
+    return fresh
+
+
 def _atomic_torch_save(obj: Any, path: Path) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
@@ -359,15 +377,19 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
     log_path = run_dir / "log.jsonl"
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model).train()
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     card = embedded_metrics(cfg.model, root=weights_root) or {}
     step, warmup_from = 0, 0
     best = card.get("metrics", {}).get("point_miou", -1.0)
     curve = card.get("curve", [])
-    if ckpt_path.exists():
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    ck = torch.load(ckpt_path, map_location="cpu", weights_only=True) if ckpt_path.exists() else None
+    if ck is not None:
         model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
+        if broken_fourier(model):
+            old = ckpt_path.with_name("checkpoint-broken-fourier.pt")
+            ckpt_path.replace(old)
+            print(f"[pretrain] {ckpt_path} carries the std-64 prompt Fourier matrix; moved to {old}")
+            ck, model = None, build_model(cfg.model).train()
+    if ck is not None:
         step, warmup_from = int(ck["step"]), int(ck.get("warmup_from", 0))
         best, curve = float(ck.get("best", best)), ck.get("curve", curve) if isinstance(ck.get("curve"), list) else curve
         print(f"[pretrain] resumed from {ckpt_path} at step {step}")
@@ -375,9 +397,18 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
         load_state_into(model, weights_path(cfg.model, root=weights_root))
         step = warmup_from = int(card["step"])
         print(f"[pretrain] starting from the shipped weights at step {step} (fresh optimizer, re-warmup)")
+        if broken_fourier(model):
+            model = restart_prompt_side(model, cfg)
+            best, curve = -1.0, [dict(c, stage="std-64 Fourier matrix (bug)") for c in curve]
+            print("[pretrain] the shipped weights carry transformers' std-64 prompt Fourier matrix: keeping their "
+                  "image encoder, re-initialising prompt encoder and mask decoder, restarting the curriculum")
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
+                            weight_decay=cfg.weight_decay)
+    if ck is not None:
+        opt.load_state_dict(ck["optimizer"])
     if curve and not isinstance(curve[0], dict):
         curve = []
-    stream = NaturalStream(cfg, step)
+    stream = NaturalStream(cfg, step, stage_from=warmup_from)
     loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=1, prefetch_factor=4,
                                          persistent_workers=False)
     rng = np.random.default_rng([cfg.seed, 7, step])
@@ -436,7 +467,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workspace", type=Path, default=Path("sessions"), help="where checkpoints and logs go")
-    ap.add_argument("--steps", type=int, default=None, help="total steps of the schedule (default 30000)")
+    ap.add_argument("--steps", type=int, default=None, help="total steps of the schedule (default 6500)")
     ap.add_argument("--max-steps", type=int, default=None, help="stop after this many more steps")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop after this many minutes")
     ap.add_argument("--eval-every", type=int, default=None)

@@ -16,9 +16,14 @@ from transformers import SamConfig, SamMaskDecoderConfig, SamModel, SamPromptEnc
 
 from backend.errors import ModelError
 
-__all__ = ["ModelSpec", "MODELS", "model_spec", "sam_config", "build_model", "ConvStem", "INIT_STD"]
+__all__ = ["ModelSpec", "MODELS", "model_spec", "sam_config", "build_model", "ConvStem", "INIT_STD", "FOURIER_SCALE"]
 
 INIT_STD = 0.02  # SamVisionConfig.initializer_range defaults to 1e-10, which leaves a random model dead.
+# Meta's SAM draws the prompt encoder's random Fourier matrix with scale 1 and keeps it fixed (a buffer);
+# transformers draws it with std = hidden_size / 2 (64 for sam-tiny, 384 for ViT-B) as a trainable parameter.
+# Loaded checkpoints overwrite it, but a randomly initialised model then encodes every point and box as
+# ~100 cycles across the image, a positional hash the decoder cannot learn to localise with.
+FOURIER_SCALE = 1.0
 
 
 @dataclass(frozen=True)
@@ -152,6 +157,11 @@ def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
             model.vision_encoder.patch_embed.projection = ConvStem(spec.hidden, spec.patch)
             if str(device) != "meta":
                 _init_stem(model.vision_encoder.patch_embed.projection)
+        pe = model.shared_image_embedding.positional_embedding
+        if str(device) != "meta":
+            with torch.no_grad():
+                pe.normal_(0.0, FOURIER_SCALE)
+        pe.requires_grad_(False)  # a fixed buffer in Meta's SAM
     model.repsam_spec = spec  # type: ignore[attr-defined]
     return model.eval()
 

@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from backend.models.embedded import embedded_metrics, weights_path
-from backend.models.pretrain import (PretrainConfig, farthest_interior_point, make_sample, pretrain,
-                                     training_loss)
+from backend.models.pretrain import (PretrainConfig, broken_fourier, farthest_interior_point, lr_at, make_sample,
+                                     pretrain, restart_prompt_side, training_loss)
 from backend.models.registry import build_model
 
 
@@ -59,3 +59,43 @@ def test_pretrain_writes_weights_and_resumes(tmp_path):
     assert (tmp_path / "ws" / "pretrain" / "sam-tiny" / "checkpoint.pt").exists()
     again = pretrain(cfg, workspace=tmp_path / "ws", max_steps=1, progress=False, weights_root=tmp_path / "w")
     assert again["step"] == 3  # resumed from the local checkpoint, not from 0
+
+
+def test_random_init_prompt_encoding_is_smooth_and_fixed():
+    """transformers' std-64 Fourier init encodes neighbouring pixels as unrelated vectors; ours (Meta's std 1)
+    keeps nearby points close and far points apart, and the matrix is not trained (a buffer in Meta's SAM)."""
+    model = build_model("sam-tiny")
+    pe = model.shared_image_embedding.positional_embedding
+    assert not pe.requires_grad and not broken_fourier(model)
+    pts = torch.tensor([[[[40.0, 40.0], [42.0, 40.0], [110.0, 90.0]]]])
+    emb = model.shared_image_embedding(pts, (128, 128))[0, 0]
+    near, far = (emb[0] - emb[1]).norm(), (emb[0] - emb[2]).norm()
+    assert near < 0.25 * far
+    with torch.no_grad():
+        pe.mul_(64)  # what transformers' init gives sam-tiny
+    assert broken_fourier(model)
+    emb = model.shared_image_embedding(pts, (128, 128))[0, 0]
+    assert (emb[0] - emb[1]).norm() > 0.5 * (emb[0] - emb[2]).norm()
+
+
+def test_restart_keeps_the_encoder_and_renews_the_prompt_side():
+    torch.manual_seed(1)
+    old = build_model("sam-tiny")
+    with torch.no_grad():
+        old.shared_image_embedding.positional_embedding.mul_(64)
+        for p in old.mask_decoder.parameters():
+            p.add_(1.0)
+    new = restart_prompt_side(old, PretrainConfig())
+    for (n, a), b in zip(old.vision_encoder.state_dict().items(), new.vision_encoder.state_dict().values()):
+        assert torch.equal(a, b), n
+    assert not broken_fourier(new)
+    a = old.mask_decoder.iou_prediction_head.proj_out.weight
+    assert not torch.allclose(a, new.mask_decoder.iou_prediction_head.proj_out.weight)
+
+
+def test_lr_schedule_restarts_at_the_stage():
+    cfg = PretrainConfig(steps=1000, warmup=10, lr=1e-3, min_lr_ratio=0.1)
+    assert lr_at(500, cfg, warmup_from=500) == pytest.approx(1e-4)  # first warmup step of a stage at 500
+    assert lr_at(510, cfg, warmup_from=500) == pytest.approx(1e-3, rel=1e-3)  # peak right after warmup
+    assert lr_at(1000, cfg, warmup_from=500) == pytest.approx(1e-4)  # floor at the end of the schedule
+    assert lr_at(750, cfg, warmup_from=500) > lr_at(900, cfg, warmup_from=500)
