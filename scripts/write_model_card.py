@@ -69,10 +69,23 @@ def main() -> None:
         met = bench["targets_met"]
         lines += ["", f"Quality targets on natural (point >= 0.70, box >= 0.80): "
                       f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]
-    lines += ["", "Learning curve (held-out evaluations):", "", "| step | point mIoU | best of 3 | box mIoU |",
-              "|---|---|---|---|"]
-    lines += [f"| {c['step']} | {c['point_miou']:.3f} | {c['point_best3_miou']:.3f} | {c['box_miou']:.3f} |"
-              for c in card.get("curve", [])]
+    lines += ["", "Learning curve (held-out evaluations; prompt overlap = IoU between the masks of two different "
+                  "objects' box prompts in one image: 0 for ground truth, 1 when the prompt is ignored):", "",
+              "| step | stage | point mIoU | best of 3 | box mIoU | prompt overlap |", "|---|---|---|---|---|---|"]
+    lines += [f"| {c['step']} | {c.get('stage', 'fixed Fourier matrix')} | {c['point_miou']:.3f} | "
+              f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | "
+              f"{c['prompt_overlap']:.2f} |" if "prompt_overlap" in c else
+              f"| {c['step']} | {c.get('stage', 'fixed Fourier matrix')} | {c['point_miou']:.3f} | "
+              f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | |" for c in card.get("curve", [])]
+    if any("stage" in c for c in card.get("curve", [])):
+        first = max(c["step"] for c in card["curve"] if "stage" in c)
+        lines += ["", f"Up to step {first} the prompt encoder's random Fourier matrix had transformers' initialisation "
+                      "(std = hidden / 2 = 64, trainable) instead of Meta's (std 1, fixed): every point and box was "
+                      "encoded as ~100 sine cycles across the image, a positional hash the decoder could not learn to "
+                      f"localise with, and both point and box mIoU stalled below 0.2. From step {first} on, the image "
+                      "encoder of that run was kept and the prompt encoder and mask decoder were re-initialised with "
+                      "the fixed matrix (`backend.models.pretrain.restart_prompt_side`); the curriculum and the LR "
+                      "schedule restarted there."]
     lines += ["", "## Limits",
               "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
               "- 128 px input: masks are coarse at 640x480 (one low-res mask pixel is 10 image pixels), which caps",

@@ -52,6 +52,9 @@ class PretrainConfig:
         lr: peak AdamW learning rate; weight_decay: AdamW weight decay.
         warmup: linear warmup steps; min_lr_ratio: cosine floor as a fraction of lr.
         iou_loss_weight: weight of the IoU-head MSE (1 left the head picking poor masks; 10 fixed it).
+        iou_trunk_grad: factor on the IoU loss's gradient where it leaves the IoU head for the shared decoder and
+            encoder. At 1, the weighted IoU term's gradient is ~10x the mask loss's and, after clipping, starves
+            the masks; 0.1 gives the trunk SAM's weight-1 IoU loss while the head still learns at weight 10.
         correction_prob: probability per step of one corrective-click round with mask feedback.
         curriculum_steps: steps over which scene complexity ramps from 0 (1-4 objects) to 1 (up to 12).
         seed: seed of the training image stream and of model init.
@@ -68,8 +71,9 @@ class PretrainConfig:
     warmup: int = 300
     min_lr_ratio: float = 0.05
     iou_loss_weight: float = 10.0
+    iou_trunk_grad: float = 0.1
     correction_prob: float = 0.5
-    curriculum_steps: int = 4000
+    curriculum_steps: int = 2000
     seed: int = 0
     eval_every: int = 500
     ckpt_every: int = 100
@@ -237,9 +241,45 @@ def correction_points(logits: torch.Tensor, target: torch.Tensor, rng: np.random
     return torch.from_numpy(pts), torch.from_numpy(lab)
 
 
+class _ScaleGrad(torch.autograd.Function):
+    """Identity forward; multiplies the gradient by `factor` backward."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, factor: float) -> torch.Tensor:  # type: ignore[override]
+        ctx.factor = factor
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor):  # type: ignore[override]
+        return g * ctx.factor, None
+
+
+class iou_head_grad_scale:  # noqa: N801 - used as a context manager
+    """While active, the IoU head's input passes `factor` times its gradient back into the decoder trunk."""
+
+    def __init__(self, model, factor: float) -> None:
+        self.head, self.factor, self.handle = model.mask_decoder.iou_prediction_head, factor, None
+
+    def __enter__(self) -> "iou_head_grad_scale":
+        if self.factor != 1.0:
+            self.handle = self.head.register_forward_pre_hook(
+                lambda _m, args: (_ScaleGrad.apply(args[0], self.factor), *args[1:]))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.handle is not None:
+            self.handle.remove()
+
+
 def training_loss(model, batch: dict[str, torch.Tensor], cfg: PretrainConfig, rng: np.random.Generator
                   ) -> tuple[torch.Tensor, dict[str, float]]:
     """SAM-style loss of one batch: points (3-mask min-loss), boxes, IoU head, optional correction round."""
+    with iou_head_grad_scale(model, cfg.iou_trunk_grad):
+        return _training_loss(model, batch, cfg, rng)
+
+
+def _training_loss(model, batch: dict[str, torch.Tensor], cfg: PretrainConfig, rng: np.random.Generator
+                   ) -> tuple[torch.Tensor, dict[str, float]]:
     S = batch["image"].shape[-1]
     B, P = batch["points"].shape[:2]
     h = P // 2
@@ -306,11 +346,14 @@ def training_loss(model, batch: dict[str, torch.Tensor], cfg: PretrainConfig, rn
 @torch.no_grad()
 def evaluate_natural(model, *, n_images: int = 48, seed: int = EVAL_SEED, prompts: int = 4) -> dict[str, float]:
     """Held-out mIoU at input resolution: point (farthest interior point; mask chosen by the IoU head and the
-    best of 3), and tight box. Images from `seed` (never used in training), full complexity, 4:3."""
+    best of 3), and tight box. Images from `seed` (never used in training), full complexity, 4:3.
+    `prompt_overlap`: mean IoU between the box masks of different objects in one image (0 for ground truth,
+    1 for a model that ignores where it is prompted)."""
     model.eval()
     S = model.repsam_spec.image_size
     rng = np.random.default_rng(seed)
-    res = {"point": [], "point_best3": [], "box": []}
+    res: dict[str, list[float]] = {"point": [], "point_best3": [], "box": []}
+    overlap: list[float] = []
     for _ in range(n_images):
         s = make_sample(rng, S, prompts, 1.0, deterministic=True)
         v = s["valid"]
@@ -326,9 +369,28 @@ def evaluate_natural(model, *, n_images: int = 48, seed: int = EVAL_SEED, prompt
         res["point"] += ious.gather(-1, pick[:, None])[:, 0][v].tolist()
         res["point_best3"] += ious.max(-1).values[v].tolist()
         lm, _ = _decode(model, emb, boxes=s["boxes"][None], multimask=False)
-        res["box"] += _hard_iou(_up(lm, S)[0, :, 0], s["masks"])[v].tolist()
+        box_logits = _up(lm, S)[0, :, 0]
+        res["box"] += _hard_iou(box_logits, s["masks"])[v].tolist()
+        overlap += _prompt_overlap(box_logits > 0, s["masks"], v)
     model.train()
-    return {f"{k}_miou": float(np.mean(v)) for k, v in res.items()} | {"n_masks": len(res["point"])}
+    out = {f"{k}_miou": float(np.mean(v)) for k, v in res.items()} | {"n_masks": len(res["point"])}
+    return out | {"prompt_overlap": float(np.mean(overlap)) if overlap else float("nan")}
+
+
+def _prompt_overlap(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> list[float]:
+    """IoU between the predicted masks of every pair of prompts on different objects of one image, list[float].
+
+    Ground-truth instances are disjoint (0); a model that ignores its prompt and returns the same foreground for
+    every prompt scores 1. pred, target bool[P,S,S]; valid bool[P].
+    """
+    out = []
+    idx = [i for i in range(len(pred)) if valid[i]]
+    for a in idx:
+        for b in idx:
+            if a < b and not torch.equal(target[a], target[b]):
+                union = (pred[a] | pred[b]).sum()
+                out.append(float((pred[a] & pred[b]).sum() / union) if union > 0 else 0.0)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from backend.models.embedded import embedded_metrics, weights_path
-from backend.models.pretrain import (PretrainConfig, broken_fourier, farthest_interior_point, lr_at, make_sample,
-                                     pretrain, restart_prompt_side, training_loss)
+from backend.models.pretrain import (PretrainConfig, broken_fourier, farthest_interior_point, iou_head_grad_scale,
+                                     lr_at, make_sample, pretrain, restart_prompt_side, training_loss)
 from backend.models.registry import build_model
 
 
@@ -99,3 +99,37 @@ def test_lr_schedule_restarts_at_the_stage():
     assert lr_at(510, cfg, warmup_from=500) == pytest.approx(1e-3, rel=1e-3)  # peak right after warmup
     assert lr_at(1000, cfg, warmup_from=500) == pytest.approx(1e-4)  # floor at the end of the schedule
     assert lr_at(750, cfg, warmup_from=500) > lr_at(900, cfg, warmup_from=500)
+
+
+def test_iou_loss_gradient_into_the_trunk_is_scaled():
+    torch.manual_seed(0)
+    model = build_model("sam-tiny").train()
+    emb = model.vision_encoder(pixel_values=torch.randn(1, 3, 128, 128))[0]
+    pts, lab = torch.tensor([[[[30.0, 40.0]]]]), torch.ones(1, 1, 1, dtype=torch.long)
+
+    def grads(factor: float) -> tuple[float, float]:
+        model.zero_grad(set_to_none=True)
+        with iou_head_grad_scale(model, factor):
+            iou = model(image_embeddings=emb, input_points=pts, input_labels=lab, multimask_output=True).iou_scores
+        iou.sum().backward(retain_graph=True)
+        head = model.mask_decoder.iou_prediction_head.proj_out.weight.grad.abs().sum()
+        trunk = model.mask_decoder.iou_token.weight.grad.abs().sum()
+        return float(head), float(trunk)
+
+    h1, t1 = grads(1.0)
+    h01, t01 = grads(0.1)
+    assert h1 > 0 and t1 > 0
+    assert h01 == pytest.approx(h1, rel=1e-5)  # the head learns at full weight
+    assert t01 == pytest.approx(0.1 * t1, rel=1e-4)  # the trunk sees a tenth
+    assert not model.mask_decoder.iou_prediction_head._forward_pre_hooks  # the hook is removed afterwards
+
+
+def test_prompt_overlap_tells_prompt_use_from_foreground():
+    from backend.models.pretrain import _prompt_overlap
+
+    t = torch.zeros(3, 8, 8, dtype=torch.bool)
+    t[0, :4, :4], t[1, 4:, 4:], t[2, :4, :4] = True, True, True  # prompts 0 and 2 target the same object
+    fg = t[0] | t[1]
+    assert _prompt_overlap(t, t, torch.ones(3, dtype=torch.bool)) == [0.0, 0.0]  # pairs (0,1), (1,2)
+    assert _prompt_overlap(fg.expand(3, 8, 8), t, torch.ones(3, dtype=torch.bool)) == [1.0, 1.0]
+    assert _prompt_overlap(t, t, torch.tensor([True, False, False])) == []

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Re-derive everything that depends on the shipped sam-tiny weights, in order, after they change:
+#   bash scripts/refresh_shipped.sh            (about 40 minutes on 2 CPU cores)
+# 1. the shipped LoRA / RepSAM adapters and their SUMMARY.json (scripts/train_shipped_adapters.py)
+# 2. the layer-wise domain CKA reports, plot and regimes plan (bench/results/cka/, docs/images/cka_sam_tiny.png)
+# 3. bench/bench_sam_tiny.py (quality at 640x480) and the model card written from it
+# Each step writes its files atomically; rerun the script after an interruption.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=.venv/bin/python
+DOMAINS="tabletop transparent clutter bin sequence textureless"
+for d in natural $DOMAINS; do
+  [ -f "datasets/synth/$d/metadata.json" ] || $PY -m backend.data.synthetic --domain "$d" --n 40 --out "datasets/synth/$d" --seed 0
+done
+$PY scripts/train_shipped_adapters.py --steps "${ADAPTER_STEPS:-250}" --threads 2
+$PY -m backend.analysis --model sam-tiny --source datasets/synth/natural \
+  --target $(for d in $DOMAINS; do printf 'datasets/synth/%s ' "$d"; done) \
+  --seeds 5 --n-images 24 --out bench/results/cka/
+cp bench/results/cka/sam-tiny__natural.png docs/images/cka_sam_tiny.png
+$PY bench/bench_sam_tiny.py
+$PY scripts/write_model_card.py
