@@ -8,7 +8,7 @@ import numpy as np
 import open3d as o3d
 import trimesh
 
-__all__ = ["RayHits", "Raycaster", "INVALID_ID"]
+__all__ = ["RayHits", "Raycaster", "INVALID_ID", "make_rays"]
 
 INVALID_ID = int(o3d.t.geometry.RaycastingScene.INVALID_ID)
 
@@ -27,6 +27,29 @@ class RayHits:
     @property
     def hit(self) -> np.ndarray:
         return self.geometry >= 0
+
+
+_ROW = np.dtype((np.void, 12))  # one float32[3] row as a single item
+
+
+def make_rays(origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """float32[N, 6] rays [ox, oy, oz, dx, dy, dz] as open3d wants them.
+
+    origins: float[N, 3] or [3]; dirs: float[N, 3]."""
+    rays = np.empty((len(dirs), 6), np.float32)
+    o, d = np.asarray(origins), np.asarray(dirs)
+    if o.shape == d.shape and _rows_ok(o) and _rows_ok(d):  # whole-row copies: ~2x faster than the strided ones
+        pair = rays.view(_ROW)
+        pair[:, 0] = o.view(_ROW)[:, 0]
+        pair[:, 1] = d.view(_ROW)[:, 0]
+        return rays
+    rays[:, :3] = o
+    rays[:, 3:] = d
+    return rays
+
+
+def _rows_ok(a: np.ndarray) -> bool:
+    return a.dtype == np.float32 and a.ndim == 2 and a.shape[1] == 3 and a.flags.c_contiguous
 
 
 class Raycaster:
@@ -50,13 +73,6 @@ class Raycaster:
         self._identity = self._ids == list(range(len(self._ids)))
         self.n_meshes = len(meshes)
 
-    @staticmethod
-    def _rays(origins: np.ndarray, dirs: np.ndarray) -> o3d.core.Tensor:
-        rays = np.empty((len(dirs), 6), np.float32)
-        rays[:, :3] = origins
-        rays[:, 3:] = dirs
-        return o3d.core.Tensor.from_numpy(rays)  # zero copy (rays stays alive through the call)
-
     def _geometry(self, gid: np.ndarray) -> np.ndarray:
         """open3d geometry ids (uint32, INVALID_ID = miss) -> list indices (-1 = miss), int64."""
         if self._identity:
@@ -67,12 +83,17 @@ class Raycaster:
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> RayHits:
         """First hit along each ray. origins: float[N, 3] or [3]; dirs: float[N, 3] (need not be unit)."""
-        n = len(dirs)
+        if self.n_meshes == 0 or len(dirs) == 0:
+            return self.cast_rays(np.zeros((len(dirs), 6), np.float32))
+        return self.cast_rays(make_rays(origins, dirs))
+
+    def cast_rays(self, rays: np.ndarray) -> RayHits:
+        """`cast` of rays already packed as float32[N, 6] (`make_rays`)."""
+        n = len(rays)
         if self.n_meshes == 0 or n == 0:
             return RayHits(np.full(n, np.inf, np.float32), np.full(n, -1, np.int64), np.zeros(n, np.int64),
                            np.zeros((n, 2), np.float32))
-        rays = self._rays(origins, dirs)
-        r = self._scene.cast_rays(rays)
+        r = self._scene.cast_rays(_tensor(rays))
         return RayHits(r["t_hit"].numpy(), self._geometry(r["geometry_ids"].numpy()),
                        r["primitive_ids"].numpy().astype(np.int64), r["primitive_uvs"].numpy())
 
@@ -80,5 +101,17 @@ class Raycaster:
         """bool[N]: whether anything lies along origin + t * dir for t in (0, tfar)."""
         if self.n_meshes == 0 or len(dirs) == 0:
             return np.zeros(len(dirs), bool)
-        rays = self._rays(origins, dirs)
-        return self._scene.test_occlusions(rays, tnear=0.0, tfar=tfar).numpy()
+        return self.occluded_rays(make_rays(origins, dirs), tfar=tfar)
+
+    def occluded_rays(self, rays: np.ndarray, *, tfar: float = 1.0) -> np.ndarray:
+        """`occluded` of rays already packed as float32[N, 6] (`make_rays`)."""
+        if self.n_meshes == 0 or len(rays) == 0:
+            return np.zeros(len(rays), bool)
+        return self._scene.test_occlusions(_tensor(rays), tnear=0.0, tfar=tfar).numpy()
+
+
+def _tensor(rays: np.ndarray) -> o3d.core.Tensor:
+    """Zero-copy open3d view of float32[N, 6] rays (the array must stay alive through the call)."""
+    if rays.dtype != np.float32 or rays.ndim != 2 or rays.shape[1] != 6 or not rays.flags.c_contiguous:
+        raise ValueError(f"rays must be a C-contiguous float32[N, 6] array (make_rays), got {rays.dtype} {rays.shape}")
+    return o3d.core.Tensor.from_numpy(rays)

@@ -12,77 +12,22 @@ ones included: ClearGrasp's "opaque depth"), `normals` (float32[H, W, 3], camera
 
 from __future__ import annotations
 
-import weakref
 from functools import lru_cache
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from backend.data.frame import CameraIntrinsics, RGBDFrame
 from backend.data.synthetic import sensor as sn
-from backend.data.synthetic.raycast import Raycaster
+from backend.data.synthetic import vec3 as v3
+from backend.data.synthetic.normals import corner_normals
+from backend.data.synthetic.raycast import Raycaster, make_rays
 from backend.data.synthetic.scene import Scene
-from backend.data.synthetic.shading import albedo_at, environment, fresnel_schlick, refract, shade, to_srgb8
+from backend.data.synthetic.shading import (albedo_columns, environment, fresnel_schlick, refract, shade_columns,
+                                            to_srgb8)
 
 __all__ = ["SceneRaycaster", "render", "pixel_rays", "corner_normals"]
 
 _EPS = 1e-4
-_SMOOTH_ANGLE = np.radians(20)  # trimesh's smooth_shade crease angle
-_CORNER_CACHE: dict[int, tuple[weakref.ref, int, np.ndarray]] = {}
-
-
-def _smooth_corner_normals(mesh) -> np.ndarray:
-    """Per-corner unit normals float32[F, 3, 3] of `mesh` as `mesh.smooth_shaded.vertex_normals` would give them
-    (faces split into smooth patches at creases > 20 degrees, big flat facets kept flat, angle-weighted vertex
-    normals per patch), in the original face order, without building the split mesh."""
-    faces = np.asarray(mesh.faces, np.int64)
-    nf, nv = len(faces), len(mesh.vertices)
-    fn = np.asarray(mesh.face_normals, np.float64)
-    label = np.arange(nf)
-    adj = mesh.face_adjacency
-    if len(adj):
-        adj = adj[mesh.face_adjacency_angles < _SMOOTH_ANGLE]
-        areas = np.asarray(mesh.area_faces)
-        min_area = float(areas.sum()) / 10.0
-        facets = [f for f in mesh.facets if float(areas[f].sum()) > min_area]
-        if facets:
-            free = np.ones(nf, bool)
-            free[np.concatenate(facets)] = False
-            adj = adj[free[adj].all(axis=1)]
-        graph = coo_matrix((np.ones(len(adj), np.int8), (adj[:, 0], adj[:, 1])), shape=(nf, nf))
-        _, label = connected_components(graph, directed=False)
-        for k, f in enumerate(facets):
-            label[f] = nf + k
-    key = (label[:, None] * nv + faces).ravel()  # one smooth vertex per (patch, vertex)
-    uniq, inv = np.unique(key, return_inverse=True)
-    ang = np.asarray(mesh.face_angles, np.float64)
-    ok = np.einsum("ij,ij->i", fn, fn) > 0.5
-    w = np.where(ok[:, None], ang, 0.0)
-    if not ang[ok].all():  # thin faces with all-zero angles: equal weights where nothing else counts
-        tot = np.bincount(inv, weights=w.ravel(), minlength=len(uniq))
-        w = np.where(ok[:, None] & (tot[inv].reshape(-1, 3) <= 0), 1.0, w)
-    acc = np.empty((len(uniq), 3))
-    for c in range(3):
-        acc[:, c] = np.bincount(inv, weights=(w * fn[:, None, c]).ravel(), minlength=len(uniq))
-    acc /= np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-12)
-    return acc[inv].reshape(nf, 3, 3).astype(np.float32)
-
-
-def corner_normals(mesh) -> np.ndarray:
-    """`_smooth_corner_normals(mesh)`, cached per mesh object (and its content hash): objects shown in several
-    frames, scene subsets and library models are computed once."""
-    key, h = id(mesh), hash(mesh)
-    hit = _CORNER_CACHE.get(key)
-    if hit is not None and hit[0]() is mesh and hit[1] == h:
-        return hit[2]
-    cn = _smooth_corner_normals(mesh)
-    cn.setflags(write=False)
-    if len(_CORNER_CACHE) > 512:
-        for k in [k for k, v in _CORNER_CACHE.items() if v[0]() is None] or list(_CORNER_CACHE)[:256]:
-            _CORNER_CACHE.pop(k, None)
-    _CORNER_CACHE[key] = (weakref.ref(mesh), h, cn)
-    return cn
 
 
 class SceneRaycaster:
@@ -100,7 +45,7 @@ class SceneRaycaster:
             r, t = np.asarray(o.pose[:3, :3], np.float64), np.asarray(o.pose[:3, 3], np.float64)
             geometry.append(((np.asarray(o.mesh.vertices) @ r.T + t).astype(np.float32), np.asarray(o.mesh.faces)))
             cn = corner_normals(o.mesh)
-            corners.append(_xform(cn.reshape(-1, 3), r).reshape(-1, 3, 3))
+            corners.append(v3.stack(v3.transform(v3.columns(cn.reshape(-1, 3)), r)).reshape(-1, 3, 3))
         self.geometry = geometry  # world (vertices float32[V, 3], faces[F, 3]) per support, then per object
         self.materials = [s.material for s in scene.supports] + [o.material for o in scene.objects]
         self.instance = np.array([0] * self.n_supports + [o.instance_id for o in scene.objects] + [0], np.int32)  # -1 -> bg
@@ -111,7 +56,10 @@ class SceneRaycaster:
         self.refraction = np.array([mat.refraction_strength for mat in self.materials] + [0.0], np.float32)
         self.tint = np.array([mat.tint for mat in self.materials] + [(1.0, 1.0, 1.0)], np.float32)
         self._offsets = np.cumsum([0] + [len(f) for _, f in geometry])[:-1].astype(np.int64)
-        self._corners = np.concatenate(corners) if corners else np.zeros((0, 3, 3), np.float32)
+        c = np.concatenate(corners) if corners else np.zeros((0, 3, 3), np.float32)
+        # Rows: corner 0 (x, y, z) and the differences to corners 1 and 2, the terms of the interpolation in
+        # `normals`; columns: the faces of all geometry.
+        self._corners = np.ascontiguousarray(np.concatenate([c[:, 0], c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]], axis=1).T)
         self.all = Raycaster(geometry)
         opaque = [i for i, t in enumerate(self.transparent[:-1]) if not t]
         self._opaque_index = np.array(opaque + [-1], np.int64)
@@ -121,31 +69,47 @@ class SceneRaycaster:
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray, *, opaque_only: bool = False):
         """Cast rays; returns (t, geometry index into `self.geometry` (-1 = miss), triangle, uv)."""
+        return self.cast_rays(make_rays(origins, dirs), opaque_only=opaque_only)
+
+    def cast_rays(self, rays: np.ndarray, *, opaque_only: bool = False):
+        """`cast` of rays packed as float32[N, 6] (`raycast.make_rays`)."""
         if opaque_only and self.opaque is not self.all:
-            h = self.opaque.cast(origins, dirs)
+            h = self.opaque.cast_rays(rays)
             return h.t, self._opaque_index[h.geometry], h.triangle, h.uv  # index -1 -> -1
-        h = self.all.cast(origins, dirs)
+        h = self.all.cast_rays(rays)
         return h.t, h.geometry, h.triangle, h.uv
 
     def normals(self, geom: np.ndarray, tri: np.ndarray, uv: np.ndarray) -> np.ndarray:
         """Interpolated (smooth-shaded, creases kept) unit world normals at hits (geom >= 0), float32[N, 3]."""
-        c = self._corners[self._offsets[geom] + tri]
-        u, v = uv[:, 0:1], uv[:, 1:2]
-        c0 = c[:, 0]
-        out = c0 + u * (c[:, 1] - c0) + v * (c[:, 2] - c0)
-        return _unit(out)
+        return v3.stack(self.normal_columns(geom, tri, uv))
 
-    def albedo(self, geom: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(albedo float32[N, 3], specular float32[N], shininess float32[N]) at world points on `geom` (>= 0)."""
-        alb = np.empty((len(geom), 3), np.float32)
-        spec = np.empty(len(geom), np.float32)
-        shin = np.empty(len(geom), np.float32)
+    def normal_columns(self, geom: np.ndarray, tri: np.ndarray, uv: np.ndarray) -> v3.Cols:
+        """`normals` as (x, y, z) columns."""
+        c = np.take(self._corners, self._offsets[geom] + tri, axis=1)
+        u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
+        cols = []
+        for k in range(3):  # corner 0 + u (corner 1 - corner 0) + v (corner 2 - corner 0), per coordinate
+            x = c[3 + k] * u
+            x += c[k]
+            x += c[6 + k] * v
+            cols.append(x)
+        scale = 1.0 / np.sqrt(np.maximum(v3.dot(cols, cols), np.float32(1e-18)))
+        return tuple(x * scale for x in cols)
+
+    def albedo(self, geom: np.ndarray, points: v3.Cols) -> tuple[v3.Cols, np.ndarray, np.ndarray]:
+        """(albedo columns float32[N] x 3, specular float32[N], shininess float32[N]) at world points (columns)
+        on `geom` (>= 0)."""
+        n = len(geom)
+        alb = tuple(np.empty(n, np.float32) for _ in range(3))
+        spec = np.empty(n, np.float32)
+        shin = np.empty(n, np.float32)
         for g, sel in _groups(geom):
             w2l = self.world_to_local[g]
-            p = points[sel]
-            local = p if w2l is None else _xform(p, w2l[:3, :3], w2l[:3, 3])
+            p = v3.take(points, sel)
+            local = p if w2l is None else v3.transform(p, w2l[:3, :3], w2l[:3, 3])
             mat = self.materials[g]
-            alb[sel] = albedo_at(mat, local)
+            for dst, src in zip(alb, albedo_columns(mat, local)):
+                dst[sel] = src
             spec[sel], shin[sel] = mat.specular, mat.shininess
         return alb, spec, shin
 
@@ -158,14 +122,35 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _xform(p: np.ndarray, r: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
-    """p @ r.T + t for float32[N, 3] points (column-wise: (N, 3) @ (3, 3) BLAS calls are slow here)."""
-    r = np.asarray(r, np.float32)
-    out = p[:, 0:1] * r[:, 0]
-    out += p[:, 1:2] * r[:, 1]
-    out += p[:, 2:3] * r[:, 2]
-    if t is not None:
-        out += np.asarray(t, np.float32)
+    """p @ r.T + t for float32[N, 3] points (`vec3.transform` on its columns)."""
+    return v3.stack(v3.transform(v3.columns(p), r, t))
+
+
+def _offset_rays(points: v3.Cols, normals: v3.Cols, target: np.ndarray, *, to: v3.Cols | None = None) -> np.ndarray:
+    """Packed rays (float32[N, 6]) from points lifted 2 mm along their normals, with directions target - start
+    (or target - `to` if given), so that t in (0, 1) spans the way to the target."""
+    start = [normals[k] * np.float32(2e-3) for k in range(3)]
+    for k in range(3):
+        start[k] += points[k]
+    dirs = [np.subtract(target[k], start[k] if to is None else to[k]) for k in range(3)]
+    return v3.pack(start + dirs)
+
+
+def _scatter(n: int, idx: np.ndarray, rows: np.ndarray, fill) -> np.ndarray:
+    """float32[n, 3] holding `rows` at `idx` (from np.flatnonzero of a length-n mask) and `fill` elsewhere;
+    `rows` itself when `idx` covers everything."""
+    if len(idx) == n:
+        return rows
+    out = np.empty((n, 3), np.float32)
+    out[:] = fill
+    out[idx] = rows
     return out
+
+
+def _flip(v: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """v[mask] *= -1 in place for float32[N, 3] rows (a multiply by +-1: exact, and faster than masked rows)."""
+    v *= np.where(mask, np.float32(-1.0), np.float32(1.0))[:, None]
+    return v
 
 
 def _groups(geom: np.ndarray) -> list[tuple[int, np.ndarray]]:
@@ -180,26 +165,38 @@ def _groups(geom: np.ndarray) -> list[tuple[int, np.ndarray]]:
 
 
 @lru_cache(maxsize=8)
-def _camera_rays(k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """Camera-frame ray directions (z = 1) of every pixel, float32[H*W, 3], and 1 / their lengths."""
+def _camera_rays(k: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray, v3.Cols]:
+    """Camera-frame ray directions (z = 1) of every pixel, float32[H*W, 3], 1 / their lengths, and the
+    directions as columns."""
     u, v = np.meshgrid(np.arange(k.width, dtype=np.float32), np.arange(k.height, dtype=np.float32))
     d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1).reshape(-1, 3)
     inv = (1.0 / np.sqrt(np.einsum("ij,ij->i", d, d))).astype(np.float32)
-    d.setflags(write=False)
-    inv.setflags(write=False)
-    return d, inv
+    cols = v3.columns(d)
+    for a in (d, inv, *cols):
+        a.setflags(write=False)
+    return d, inv, cols
 
 
 def pixel_rays(camera: sn.Camera) -> tuple[np.ndarray, np.ndarray]:
     """World ray origin float32[3] and directions float32[H*W, 3] of every pixel (row-major), scaled so that
     the ray parameter t equals planar depth z. (Read-only arrays, cached for the last camera: a fixed camera
     renders several frames.)"""
+    origin, _, rays = _pixel_rays(camera)
+    return origin, rays[:, 3:]
+
+
+def _pixel_rays(camera: sn.Camera) -> tuple[np.ndarray, v3.Cols, np.ndarray]:
+    """(origin float32[3], direction columns, the rays packed as float32[H*W, 6] for the raycaster)."""
     key = (camera.intrinsics, camera.pose.tobytes())
     if _LAST_RAYS and _LAST_RAYS[0] == key:
         return _LAST_RAYS[1]
-    d_cam, _ = _camera_rays(camera.intrinsics)
-    out = (camera.pose[:3, 3].astype(np.float32), _xform(d_cam, camera.pose[:3, :3]))
-    for a in out:
+    origin = camera.pose[:3, 3].astype(np.float32)
+    dirs = v3.transform(_camera_rays(camera.intrinsics)[2], camera.pose[:3, :3])
+    rays = np.empty((len(dirs[0]), 6), np.float32)
+    rays[:, :3] = origin
+    v3.stack(dirs, out=rays[:, 3:])
+    out = (origin, dirs, rays)
+    for a in (origin, *dirs, rays):
         a.setflags(write=False)
     _LAST_RAYS[:] = [key, out]
     return out
@@ -208,24 +205,26 @@ def pixel_rays(camera: sn.Camera) -> tuple[np.ndarray, np.ndarray]:
 _LAST_RAYS: list = []
 
 
-def _shade_hits(rc: SceneRaycaster, points, normals, view, geom, shadows_on: bool) -> np.ndarray:
-    """Linear RGB of opaque hits (with shadow rays towards the key light)."""
+def _shade_hits(rc: SceneRaycaster, points: v3.Cols, normals: v3.Cols, view: v3.Cols, geom,
+                shadows_on: bool) -> np.ndarray:
+    """Linear RGB float32[N, 3] of opaque hits (with shadow rays towards the key light); vectors as columns."""
     scene = rc.scene
+    n = len(geom)
     alb, spec, shin = rc.albedo(geom, points)
-    vis = np.ones((len(points), len(scene.lights)), np.float32)
-    if shadows_on and len(points):
+    vis = np.ones((n, len(scene.lights)), np.float32)
+    if shadows_on and n:
         for li, light in enumerate(scene.lights[:1]):  # the key light casts shadows; fill lights do not
             pos = np.asarray(light.position, np.float32)
             # Points facing away from the light get nothing from it whatever the shadow: no ray needed.
-            lit = np.flatnonzero(np.einsum("ij,ij->i", normals, pos - points) > 0)
-            start = points[lit] + normals[lit] * np.float32(2e-3)
-            to_l = pos - start
-            occ = rc.opaque.occluded(start, to_l)
+            lit = np.flatnonzero(v3.dot(normals, tuple(pos[k] - points[k] for k in range(3))) > 0)
+            rays = _offset_rays(v3.take(points, lit), v3.take(normals, lit), pos)
+            occ = rc.opaque.occluded_rays(rays)
             vis[lit[occ], li] = 0.0
             if rc.glass is not None:  # glass casts a faint shadow
-                free = ~occ
-                vis[lit[free][rc.glass.occluded(start[free], to_l[free])], li] = 0.7
-    return shade(points, normals, view, alb, spec, shin, scene.lights, vis, ambient=scene.ambient)
+                free = np.flatnonzero(~occ)
+                vis[lit[free][rc.glass.occluded_rays(v3.rows(rays, free))], li] = 0.7
+    return shade_columns(points, normals, view, alb, spec, shin, scene.lights, vis, ambient=scene.ambient)
+
 
 def render(
     scene: Scene,
@@ -253,56 +252,58 @@ def render(
     rc = raycaster or SceneRaycaster(scene)
     k, model = camera.intrinsics, camera.model
     h, w = k.height, k.width
-    origin, dirs = pixel_rays(camera)
-    t, geom, tri, uv = rc.cast(origin, dirs)
+    origin, dirs, rays = _pixel_rays(camera)
+    t, geom, tri, uv = rc.cast_rays(rays)
     hit = geom >= 0
-    # Per-hit work runs on the compacted hit pixels only (index `hi` into the image).
+    # Per-hit work runs on the compacted hit pixels only (index `hi` into the image), vectors as columns.
     hi = np.flatnonzero(hit)
-    g = geom[hi]
-    th = t[hi]
+    g = v3.pick_rows(geom, hi)
+    th = v3.pick_rows(t, hi)
     depth_gt = np.zeros(h * w, np.float32)
     depth_gt[hi] = th
     inst = rc.instance[geom]
-    d_hit = dirs[hi]
-    points = d_hit * th[:, None]
-    points += origin
-    unit = d_hit * _camera_rays(k)[1][hi, None]
-    normals = rc.normals(g, tri[hi], uv[hi])
-    cos_signed = np.einsum("ij,ij->i", normals, unit)
-    back = cos_signed > 0
-    normals[back] *= -1  # thin shells and back faces: shade the side the camera sees
+    d_hit = v3.pick(dirs, hi)
+    points = tuple(np.add(d * th, origin[i]) for i, d in enumerate(d_hit))
+    inv_len = v3.pick_rows(_camera_rays(k)[1], hi)
+    unit = tuple(d * inv_len for d in d_hit)
+    normals = rc.normal_columns(g, v3.pick_rows(tri, hi), v3.pick_rows(uv, hi))
+    cos_signed = v3.dot(normals, unit)
+    sign = np.where(cos_signed > 0, np.float32(-1.0), np.float32(1.0))
+    normals = tuple(c * sign for c in normals)  # thin shells and back faces: shade the side the camera sees
     cos_inc = np.abs(cos_signed)
     glass_h = rc.transparent[g]
     glass = np.zeros(h * w, bool)
     glass[hi] = glass_h
 
     # -- colour ---------------------------------------------------------------------------------------------
-    rgb = np.empty((h * w, 3), np.float32)
-    rgb[:] = np.asarray(scene.background, np.float32)
     oi = np.flatnonzero(~glass_h)  # opaque hits, index into the hit arrays
-    p_o, n_o = points[oi], normals[oi]
-    rgb[hi[oi]] = _shade_hits(rc, p_o, n_o, -unit[oi], g[oi], sensor_cfg.shadows)
+    p_o, n_o = v3.pick(points, oi), v3.pick(normals, oi)
+    view_o = tuple(-c for c in v3.pick(unit, oi))
+    shaded = _shade_hits(rc, p_o, n_o, view_o, v3.pick_rows(g, oi), sensor_cfg.shadows)
+    rgb = _scatter(h * w, v3.pick_rows(hi, oi), shaded, np.asarray(scene.background, np.float32))
     behind_t = np.zeros(h * w, np.float32)
     if len(oi) < len(hi):
         gl = np.flatnonzero(glass_h)
         gi = hi[gl]
-        d, n = unit[gl], normals[gl]
+        d, n = v3.stack(v3.take(unit, gl)), v3.stack(v3.take(normals, gl))
         gg = g[gl]
         ior = rc.ior[gg]
         strength = rc.refraction[gg, None] if sensor_cfg.refraction else np.float32(0.0)
         bent = d + strength * (refract(d, n, 1.0 / ior) - d)
         bent = _unit(bent)
-        pg = points[gl]
+        pg = v3.stack(v3.take(points, gl))
         start = pg - n * np.float32(2e-3)
         tb, gb, trb, uvb = rc.cast(start, bent, opaque_only=True)
         bg = np.empty((len(gi), 3), np.float32)
         bg[:] = np.asarray(scene.background, np.float32)
         hb = np.flatnonzero(gb >= 0)
         if len(hb):
-            pb = start[hb] + bent[hb] * tb[hb, None]
-            nb = rc.normals(gb[hb], trb[hb], uvb[hb])
-            nb[np.einsum("ij,ij->i", nb, bent[hb]) > 0] *= -1
-            bg[hb] = _shade_hits(rc, pb, nb, -bent[hb], gb[hb], sensor_cfg.shadows)
+            bent_b = v3.pick_rows(bent, hb)
+            pb = v3.pick_rows(start, hb) + bent_b * v3.pick_rows(tb, hb)[:, None]
+            nb = rc.normals(v3.pick_rows(gb, hb), v3.pick_rows(trb, hb), v3.pick_rows(uvb, hb))
+            _flip(nb, np.einsum("ij,ij->i", nb, bent_b) > 0)
+            bg[hb] = _shade_hits(rc, v3.columns(pb), v3.columns(nb), v3.columns(-bent_b), v3.pick_rows(gb, hb),
+                                 sensor_cfg.shadows)
         tint = rc.tint[gg]
         fres = fresnel_schlick(cos_inc[gl], ior)[:, None]
         refl = environment(d - 2 * np.einsum("ij,ij->i", d, n)[:, None] * n)
@@ -317,7 +318,7 @@ def render(
         transmit = tint * (0.88 - 0.35 * rim**2)
         rgb[gi] = (1 - fres) * transmit * bg + fres * refl + spec
         # The straight ray through the glass: what a depth sensor reads behind it (planar z).
-        ts, gs, _, _ = rc.cast(origin, dirs[gi], opaque_only=True)
+        ts, gs, _, _ = rc.cast_rays(v3.rows(rays, gi), opaque_only=True)
         behind_t[gi] = np.where(gs >= 0, ts, 0.0)
 
     # -- sensor depth ---------------------------------------------------------------------------------------
@@ -338,25 +339,31 @@ def render(
         cos_full = np.zeros(h * w, np.float32)
         cos_full[hi] = cos_inc
         drop |= sn.grazing_dropout_mask(cos_full.reshape(h, w), rng, angle_deg=sensor_cfg.grazing_angle_deg) & hit.reshape(h, w)
-    if sensor_cfg.stereo_shadow and model.baseline > 0:
-        emitter = (origin + camera.pose[:3, 0] * model.baseline).astype(np.float32)
-        shadowed = np.zeros(h * w, bool)
-        shadowed[hi[oi]] = rc.opaque.occluded(p_o + n_o * np.float32(2e-3), emitter - p_o, tfar=1.0)
-        drop |= shadowed.reshape(h, w)
     if sensor_cfg.speckle_prob > 0:
         drop |= sn.speckle_mask((h, w), rng, prob=sensor_cfg.speckle_prob)
-    depth = np.where(drop, np.float32(0.0), depth)
     if sensor_cfg.range_limits:
-        depth[(depth < model.min_depth) | (depth > model.max_depth)] = 0.0
+        drop |= (depth < model.min_depth) | (depth > model.max_depth)
+    if sensor_cfg.stereo_shadow and model.baseline > 0:
+        # Rays only from the opaque hits whose reading survives everything else (no randomness is drawn here).
+        emitter = (origin + camera.pose[:3, 0] * model.baseline).astype(np.float32)
+        pix = v3.pick_rows(hi, oi)
+        keep = np.flatnonzero(~drop.ravel()[pix])
+        p_s = v3.pick(p_o, keep)
+        shadow_rays = _offset_rays(p_s, v3.pick(n_o, keep), emitter, to=p_s)
+        drop.ravel()[v3.pick_rows(pix, keep)[rc.opaque.occluded_rays(shadow_rays, tfar=1.0)]] = True
+    depth = np.where(drop, np.float32(0.0), depth)
 
-    img = to_srgb8(rgb.reshape(h, w, 3)).astype(np.float32)
-    if sensor_cfg.rgb_noise > 0:
-        img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(sensor_cfg.rgb_noise)
+    srgb = to_srgb8(rgb.reshape(h, w, 3))
+    if sensor_cfg.rgb_noise > 0:  # srgb + noise * sigma + 0.5, in float32
+        img = rng.standard_normal(srgb.shape, dtype=np.float32)
+        img *= np.float32(sensor_cfg.rgb_noise)
+        img += srgb
+    else:
+        img = srgb.astype(np.float32)
     img += np.float32(0.5)
-    img8 = np.clip(img, 0, 255).astype(np.uint8)
+    img8 = np.clip(img, 0, 255, out=img).astype(np.uint8)
 
-    cam_normals = np.zeros((h * w, 3), np.float32)
-    cam_normals[hi] = _xform(normals, camera.pose[:3, :3].T)
+    cam_normals = _scatter(h * w, hi, v3.stack(v3.transform(normals, camera.pose[:3, :3].T)), np.float32(0.0))
     meta = {
         "depth_gt": depth_gt.reshape(h, w),
         "normals": cam_normals.reshape(h, w, 3),
@@ -367,7 +374,7 @@ def render(
         "background_labels": np.where(hit & (inst == 0), _support_labels(rc)[geom], 0).reshape(h, w).astype(np.uint8),
     }
     if full_masks:
-        meta["full_masks"] = _full_masks(rc, camera, origin, dirs, (h, w))
+        meta["full_masks"] = _full_masks(rc, camera, origin, rays, (h, w))
     return RGBDFrame(rgb=img8, depth=depth.astype(np.float32, copy=False), intrinsics=k, instances=inst.reshape(h, w),
                      semantic=rc.cls[geom].reshape(h, w), meta=meta)
 
@@ -399,7 +406,7 @@ def _transparent_depth(depth, glass, behind_t, geom, rc, cfg, rng, shape) -> np.
     return out
 
 
-def _full_masks(rc: SceneRaycaster, camera: sn.Camera, origin, dirs, shape) -> dict[int, np.ndarray]:
+def _full_masks(rc: SceneRaycaster, camera: sn.Camera, origin, rays, shape) -> dict[int, np.ndarray]:
     """Unoccluded silhouette of every object, casting only the rays inside its projected bounding box."""
     h, w = shape
     k = camera.intrinsics
@@ -416,7 +423,7 @@ def _full_masks(rc: SceneRaycaster, camera: sn.Camera, origin, dirs, shape) -> d
             v0, v1 = int(max(np.floor(v.min()), 0)), int(min(np.ceil(v.max()) + 1, h))
             if u1 > u0 and v1 > v0:
                 idx = (np.arange(v0, v1)[:, None] * w + np.arange(u0, u1)[None, :]).ravel()
-                hits = Raycaster([(verts, faces)]).cast(origin, dirs[idx]).hit
+                hits = Raycaster([(verts, faces)]).cast_rays(v3.rows(rays, idx)).hit
                 mask.ravel()[idx[hits]] = True
         out[o.instance_id] = mask
     return out

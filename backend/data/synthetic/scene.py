@@ -116,19 +116,40 @@ def rest_rotation(mesh: trimesh.Trimesh, rng: np.random.Generator, *, lie_down: 
 
 
 class _HeightMap:
-    """Top surface height (m) of everything placed so far on a regular x/y grid over the workspace."""
+    """Top surface height (m) of everything placed so far on a regular x/y grid over the workspace.
+
+    The supports' heights are raycast on demand (`window`), one vertical ray per cell: placement reads only the
+    middle of the grid, and a cell's height does not depend on which other cells were cast with it."""
 
     def __init__(self, supports: list[Support], center: np.ndarray, half: np.ndarray, res: float) -> None:
         self.res = res
         self.origin = np.asarray(center[:2], np.float64) - half
         nx, ny = (np.ceil(2 * half / res).astype(int) + 1)
-        gx, gy = np.meshgrid(self.origin[0] + res * np.arange(nx), self.origin[1] + res * np.arange(ny), indexing="ij")
-        hits = Raycaster([s.mesh for s in supports]).cast(
-            np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, _HIGH)], np.tile([0.0, 0.0, -1.0], (gx.size, 1)))
-        self.h = np.where(np.isfinite(hits.t), _HIGH - hits.t, -np.inf).reshape(nx, ny)
+        self._x, self._y = self.origin[0] + res * np.arange(nx), self.origin[1] + res * np.arange(ny)
+        self._supports = Raycaster([s.mesh for s in supports])
+        self.h = np.full((nx, ny), np.nan)  # NaN: not cast yet
+
+    def window(self, ax: int, bx: int, ay: int, by: int) -> np.ndarray:
+        """The view h[ax:bx, ay:by], its support heights cast first where still missing."""
+        win = self.h[ax:bx, ay:by]
+        todo = np.isnan(win)
+        if todo.any():
+            gx, gy = np.meshgrid(self._x[ax:bx], self._y[ay:by], indexing="ij")
+            t = self._supports.cast_rays(_vertical_rays(np.c_[gx[todo], gy[todo]], _HIGH, -1.0)).t
+            win[todo] = np.where(np.isfinite(t), _HIGH - t, -np.inf)
+        return win
 
 
 _HIGH, _LOW = 20.0, -20.0
+
+
+def _vertical_rays(xy: np.ndarray, z: float, dz: float) -> np.ndarray:
+    """Packed rays float32[N, 6] from (x, y, z) along (0, 0, dz)."""
+    rays = np.zeros((len(xy), 6), np.float32)
+    rays[:, :2] = xy
+    rays[:, 2] = z
+    rays[:, 5] = dz
+    return rays
 
 
 def _profiles(verts: np.ndarray, faces: np.ndarray, res: float) -> tuple[np.ndarray, np.ndarray]:
@@ -139,11 +160,11 @@ def _profiles(verts: np.ndarray, faces: np.ndarray, res: float) -> tuple[np.ndar
     ky = np.arange(np.floor(lo[1] / res), np.ceil(hi[1] / res) + 1)
     gx, gy = np.meshgrid(kx * res, ky * res, indexing="ij")
     xy = np.c_[gx.ravel(), gy.ravel()]
-    rc = Raycaster([trimesh.Trimesh(verts, faces, process=False)])
-    up = rc.cast(np.c_[xy, np.full(len(xy), _LOW)], np.tile([0.0, 0.0, 1.0], (len(xy), 1)))
-    down = rc.cast(np.c_[xy, np.full(len(xy), _HIGH)], np.tile([0.0, 0.0, -1.0], (len(xy), 1)))
-    bottom = np.where(np.isfinite(up.t), _LOW + up.t, np.inf).reshape(gx.shape)
-    top = np.where(np.isfinite(down.t), _HIGH - down.t, -np.inf).reshape(gx.shape)
+    rays = np.concatenate([_vertical_rays(xy, _LOW, 1.0), _vertical_rays(xy, _HIGH, -1.0)])
+    t = Raycaster([(verts, faces)]).cast_rays(rays).t
+    up, down = t[:len(xy)], t[len(xy):]  # first hits from below and from above
+    bottom = np.where(np.isfinite(up), _LOW + up, np.inf).reshape(gx.shape)
+    top = np.where(np.isfinite(down), _HIGH - down, -np.inf).reshape(gx.shape)
     return bottom, top, int(kx[0]), int(ky[0])
 
 
@@ -184,6 +205,11 @@ def place_objects(
     margin = 0.15
     hmap = _HeightMap(supports, np.asarray(center), half + margin, res)
     nx, ny = hmap.h.shape
+    # Cast the supports' heights under every window the objects can be tried at in one go (the rest on demand).
+    reach = max([half.max()] + [float(np.ptp(m.vertices @ r.T, axis=0)[:2].max()) / 2 for m, r in meshes])
+    lo_c = np.floor((np.asarray(center[:2]) - reach - hmap.origin) / res).astype(int) - 2
+    hi_c = np.ceil((np.asarray(center[:2]) + reach - hmap.origin) / res).astype(int) + 3
+    hmap.window(max(lo_c[0], 0), min(hi_c[0], nx), max(lo_c[1], 0), min(hi_c[1], ny))
     out: list[tuple[int, np.ndarray]] = []
     for i, (mesh, rot) in enumerate(meshes):
         v = mesh.vertices @ rot.T
@@ -200,7 +226,7 @@ def place_objects(
             bx, by = ax + bottom.shape[0], ay + bottom.shape[1]
             if ax < 0 or ay < 0 or bx > nx or by > ny:
                 continue
-            window = hmap.h[ax:bx, ay:by]
+            window = hmap.window(ax, bx, ay, by)
             under = window[solid]
             if not np.isfinite(under).any():
                 continue

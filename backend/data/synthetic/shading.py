@@ -1,9 +1,8 @@
-"""Materials, procedural solid textures and the shading model of the synthetic renderer (pure numpy maths).
+"""Materials and the shading model of the synthetic renderer (pure numpy maths); textures: `textures`.
 
-Colours are linear RGB in [0, 1] until `to_srgb8` turns them into 8-bit sRGB. Textures are solid (3D)
-functions of the surface point in the object's own frame (metres), so no UV mapping is needed.
-Shading: albedo x (hemispherical ambient + Lambert) + Blinn-Phong specular, per point light, each light
-multiplied by a shadow factor in [0, 1] that the renderer gets from shadow rays.
+Colours are linear RGB in [0, 1] until `to_srgb8` turns them into 8-bit sRGB. Shading: albedo x
+(hemispherical ambient + Lambert) + Blinn-Phong specular, per point light, each light multiplied by a shadow
+factor in [0, 1] that the renderer gets from shadow rays.
 """
 
 from __future__ import annotations
@@ -13,15 +12,16 @@ from functools import lru_cache
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 
+from backend.data.synthetic.textures import TEXTURES, albedo_at, albedo_columns, value_noise
+from backend.data.synthetic.vec3 import Cols, dot
+
 __all__ = [
-    "TEXTURES", "Material", "Light", "albedo_at", "value_noise", "shade", "fresnel_schlick", "refract",
-    "environment", "to_srgb8",
+    "TEXTURES", "Material", "Light", "albedo_at", "albedo_columns", "value_noise", "shade", "shade_columns",
+    "fresnel_schlick", "refract", "environment", "to_srgb8",
 ]
 
-TEXTURES: tuple[str, ...] = ("none", "noise", "stripes", "checker", "blocks", "wood", "tiles")
 _DEPTH_MODES = (None, "missing", "background", "mixed")
 
 
@@ -111,138 +111,6 @@ class Light:
             raise ValueError(f"Light.intensity must be >= 0, got {self.intensity!r}")
 
 
-# -- procedural textures ----------------------------------------------------------------------------------
-
-
-def _hash3(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, seed: int) -> np.ndarray:
-    """Integer lattice hash -> float in [0, 1). Wrapping int64 arithmetic is intended."""
-    with np.errstate(over="ignore"):
-        n = ix * 374761393 + iy * 668265263 + iz * 1440662683 + np.int64(seed) * 1274126177
-        n = (n ^ (n >> 13)) * 1274126177
-        n = n ^ (n >> 16)
-    return (n & 0xFFFFFF).astype(np.float32) / np.float32(0x1000000)
-
-
-@lru_cache(maxsize=64)
-def _lattice(seed: int) -> np.ndarray:
-    """A periodic 32^3 lattice of uniform random values (the noise's control points), cached per seed."""
-    return np.random.default_rng(seed & 0x7FFFFFFF).random((32, 32, 32), dtype=np.float32)
-
-
-_REMAP_W = 1024  # cv2.remap wants maps under 32767 pixels a side: N lookups go in rows of this width
-
-
-@lru_cache(maxsize=64)
-def _noise_image(seed: int) -> np.ndarray:
-    """`_lattice(seed)` laid out for cv2.remap: float32[32 * 33, 32, 2] where rows k * 33 + x (x = 0..32, row 32
-    repeating row 0) hold z slices k (channel 0) and k + 1 (channel 1), columns are y (wrapped by cv2)."""
-    lat = _lattice(seed)
-    img = np.empty((32, 33, 32, 2), np.float32)
-    xs = np.r_[np.arange(32), 0]
-    img[..., 0] = lat[xs].transpose(2, 0, 1)
-    img[..., 1] = np.roll(lat, -1, axis=2)[xs].transpose(2, 0, 1)
-    img = img.reshape(32 * 33, 32, 2)
-    img.setflags(write=False)
-    return img
-
-
-def _lerp_lattice(seed: int, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Trilinear interpolation of the periodic lattice at float32[N] lattice coordinates: x / y bilinearly by
-    cv2.remap on two z slices at once (weights in 1/32 steps), then a linear blend in z."""
-    n = len(x)
-    m = -(-n // _REMAP_W) * _REMAP_W
-    fz = np.floor(z)
-    row = np.zeros(m, np.float32)
-    col = np.zeros(m, np.float32)
-    r = row[:n]
-    np.multiply(fz.astype(np.int32) & 31, 33, out=r, casting="unsafe")
-    r += x
-    r -= np.float32(32.0) * np.floor(x * np.float32(1 / 32))
-    col[:n] = y
-    if n and float(np.abs(col[:n]).max()) > 30000.0:  # cv2 keeps integer pixel positions in int16
-        col[:n] -= np.float32(32.0) * np.floor(col[:n] * np.float32(1 / 32))
-    fz = np.subtract(z, fz, out=fz)
-    both = cv2.remap(_noise_image(seed), col.reshape(-1, _REMAP_W), row.reshape(-1, _REMAP_W), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_WRAP).reshape(-1, 2)[:n]
-    v0 = both[:, 0]
-    return v0 + fz * (both[:, 1] - v0)
-
-
-def value_noise(p: np.ndarray, seed: int = 0, *, octaves: int = 2) -> np.ndarray:
-    """Smooth 3D value noise (fractal sum of `octaves`), float32[N] in [0, 1], for points float[N, 3] in lattice
-    units (period 32). Trilinear interpolation of a cached random lattice."""
-    q = np.asarray(p, np.float32)
-    x, y, z = (np.ascontiguousarray(q[:, i]) for i in range(3))
-    total = np.zeros(len(q), np.float32)
-    amp, norm = 1.0, 0.0
-    for o in range(octaves):
-        if o:
-            s = np.float32(2.03**o)
-            x, y, z = q[:, 0] * s, q[:, 1] * s, q[:, 2] * s
-        v = _lerp_lattice(seed + 7919 * o, x, y, z)
-        total += v if amp == 1.0 else np.float32(amp) * v
-        norm += amp
-        amp *= 0.5
-    total *= np.float32(1.0 / norm)
-    return total
-
-
-def albedo_at(material: Material, p_local: np.ndarray) -> np.ndarray:
-    """Albedo of `material` at surface points.
-
-    Args:
-        material: the surface's material.
-        p_local: float[N, 3] points in the object's (or support's) own frame, metres.
-
-    Returns:
-        float32[N, 3] linear RGB in [0, 1].
-    """
-    n = len(p_local)
-    a = np.asarray(material.albedo, np.float32)
-    b = np.asarray(material.color2, np.float32)
-    if material.texture == "none" or n == 0:
-        return np.broadcast_to(a, (n, 3)).copy()
-    q = np.asarray(p_local, np.float32) / np.float32(material.texture_scale)
-    seed = material.texture_seed
-    kind = material.texture
-    if kind == "noise":
-        t = value_noise(q, seed, octaves=2)[:, None]
-        out = a + (b - a) * np.clip((t - 0.3) * 1.6, 0, 1)
-    elif kind == "stripes":
-        t = 0.5 + 0.5 * np.sin(2 * np.pi * q[:, 2] + 0.7 * np.sin(q[:, 0] * 3.1))
-        out = a + (b - a) * (t > 0.5)[:, None]
-    elif kind == "checker":
-        parity = (np.floor(q[:, 0]) + np.floor(q[:, 1]) + np.floor(q[:, 2])).astype(np.int64) & 1
-        out = np.where(parity[:, None] == 1, b, a)
-    elif kind == "blocks":  # printed packaging: base colour, patches of the second colour, white print
-        cells = np.floor(q * np.array([1.0, 1.0, 2.5])).astype(np.int64)
-        h = _hash3(cells[:, 0], cells[:, 1], cells[:, 2], seed)
-        fine = _hash3(*np.floor(q * 6.0).astype(np.int64).T, seed + 1)
-        out = np.where((h > 0.55)[:, None], b, a)
-        out = np.where(((h > 0.85) & (fine > 0.35))[:, None], np.float32(0.92), out)
-    elif kind == "wood":  # planks along x with wavy growth rings and fine grain
-        plank = np.floor(q[:, 1] / 7.0).astype(np.int64)
-        ring = q[:, 1] + 1.4 * value_noise(q * np.float32([0.04, 0.5, 0.5]), seed, octaves=1) + 3.7 * plank
-        t = (ring - np.floor(ring)) ** 4
-        tone = 0.85 + 0.3 * _hash3(plank, np.zeros_like(plank), np.zeros_like(plank), seed)
-        grain = 0.9 + 0.1 * value_noise(q * np.float32([0.3, 6.0, 6.0]), seed + 3, octaves=1)
-        out = (a + (b - a) * t[:, None]) * (tone * grain)[:, None]
-    elif kind == "tiles":
-        fx, fy = q[:, 0] - np.floor(q[:, 0]), q[:, 1] - np.floor(q[:, 1])
-        grout = (fx < 0.03) | (fy < 0.03)
-        h = _hash3(np.floor(q[:, 0]).astype(np.int64), np.floor(q[:, 1]).astype(np.int64), np.zeros(n, np.int64), seed)
-        tile = a * (0.85 + 0.3 * h[:, None]) * (0.9 + 0.1 * value_noise(q * 4.0, seed + 5, octaves=1))[:, None]
-        out = np.where(grout[:, None], b, tile)
-    else:  # pragma: no cover - guarded by Material.__post_init__
-        raise ValueError(f"unknown texture {kind!r}")
-    out = np.asarray(out, np.float32)
-    if material.band is not None:
-        z = p_local[:, 2]
-        inside = (z >= material.band[0]) & (z <= material.band[1])
-        out = np.where(inside[:, None], out, a)
-    return np.clip(out, 0.0, 1.0).astype(np.float32)
-
-
 # -- lighting ---------------------------------------------------------------------------------------------
 
 
@@ -264,7 +132,7 @@ def shade(
         points: float[N, 3] world points, metres.
         normals: float[N, 3] unit world normals facing the viewer.
         view_dirs: float[N, 3] unit directions from the point towards the viewer.
-        albedo: float[N, 3] linear RGB. specular, shininess: float[N] per point.
+        albedo: float[N, 3] linear RGB. specular, shininess: float[N] per point (or one number for all).
         lights: the scene's point lights.
         shadows: float[N, L] visibility of each light in [0, 1] (1 = lit).
         ambient: hemispherical ambient level (sky from +z, half as much from below).
@@ -272,19 +140,63 @@ def shade(
     Returns:
         float32[N, 3] linear RGB (may exceed 1 on highlights; tone-mapped by `to_srgb8`).
     """
-    sky = np.float32(0.75 * ambient) + np.float32(0.25 * ambient) * normals[:, 2:3]
-    col = albedo * sky
-    for li, light in enumerate(lights):
-        to_l = np.asarray(light.position, np.float32) - points
-        dist2 = np.einsum("ij,ij->i", to_l, to_l)
-        l_dir = to_l * (1.0 / np.sqrt(np.maximum(dist2, 1e-12)))[:, None]
-        scale = shadows[:, li] * np.float32(light.intensity) / (1.0 + 0.15 * dist2)
-        ndl = np.clip(np.einsum("ij,ij->i", normals, l_dir), 0.0, None)
-        h = l_dir + view_dirs
-        ndh = np.clip(np.einsum("ij,ij->i", normals, h) / np.sqrt(np.maximum(np.einsum("ij,ij->i", h, h), 1e-12)), 0.0, 1.0)
-        spec = specular * np.power(ndh, shininess) * (ndl > 0)
-        col += (scale[:, None] * np.asarray(light.color, np.float32)) * (albedo * ndl[:, None] + spec[:, None])
-    return col.astype(np.float32, copy=False)
+    def cols(a):
+        a = np.asarray(a)
+        return tuple(np.ascontiguousarray(a[:, k]) for k in range(3))
+
+    return shade_columns(cols(points), cols(normals), cols(view_dirs), cols(albedo), specular, shininess, lights,
+                         np.asarray(shadows), ambient=ambient)
+
+
+def shade_columns(points: Cols, normals: Cols, view_dirs: Cols, albedo: Cols, specular: np.ndarray | float,
+                  shininess: np.ndarray | float, lights: list[Light], shadows: np.ndarray, *,
+                  ambient: float = 0.25) -> np.ndarray:
+    """`shade` with the four vector arguments given as (x, y, z) columns (float[N] each); float32[N, 3] out."""
+    # Blocks of rows, one coordinate at a time on contiguous columns: every temporary stays in the cache. The
+    # arithmetic (and its rounding order) is that of the textbook (N, 3) expressions in the comments.
+    n = len(points[0])
+    out = np.empty((n, 3), np.float32)
+    amb0, amb1 = np.float32(0.75 * ambient), np.float32(0.25 * ambient)
+    lit = [(np.asarray(l.position, np.float32), np.float32(l.intensity),
+            np.broadcast_to(np.asarray(l.color, np.float32), (3,))) for l in lights]  # a scalar colour is grey
+    for s in range(0, n, _SHADE_BLOCK):
+        e = min(s + _SHADE_BLOCK, n)
+        p, nrm, view, alb = ([c[s:e] for c in v] for v in (points, normals, view_dirs, albedo))
+        sky = amb1 * nrm[2]  # hemispherical ambient
+        sky += amb0
+        col = [a * sky for a in alb]
+        for li, (pos, intensity, color) in enumerate(lit):
+            to_l = [pos[k] - p[k] for k in range(3)]
+            dist2 = dot(to_l, to_l)
+            inv = 1.0 / np.sqrt(np.maximum(dist2, 1e-12))
+            l_dir = [c * inv for c in to_l]
+            scale = shadows[s:e, li] * intensity  # shadow * intensity / (1 + 0.15 dist2)
+            att = 0.15 * dist2
+            att += 1.0
+            scale /= att
+            ndl = np.clip(dot(nrm, l_dir), 0.0, None)
+            half = [l_dir[k] + view[k] for k in range(3)]
+            ndh = dot(nrm, half)
+            ndh /= np.sqrt(np.maximum(dot(half, half), 1e-12))
+            np.clip(ndh, 0.0, 1.0, out=ndh)
+            spec = _rows(specular, s, e) * np.power(ndh, _rows(shininess, s, e))
+            spec *= ndl > 0
+            for c in range(3):  # col += scale * color * (albedo * ndl + spec)
+                term = alb[c] * ndl
+                term += spec
+                term *= scale * color[c]
+                col[c] += term
+        for c in range(3):
+            out[s:e, c] = col[c]
+    return out
+
+
+_SHADE_BLOCK = 32768  # rows per block of `shade` (its ~20 float32 temporaries fit in the L2 cache)
+
+
+def _rows(v, s: int, e: int):
+    """v[s:e] of a per-point array; a scalar as it is (a Python float stays a weakly typed scalar)."""
+    return v[s:e] if np.ndim(v) else v
 
 
 def fresnel_schlick(cos_theta: np.ndarray, ior: float | np.ndarray) -> np.ndarray:
@@ -342,8 +254,8 @@ def to_srgb8(linear: np.ndarray) -> np.ndarray:
     """Tone-map linear RGB (any float array [..., 3]) to uint8 sRGB with a soft shoulder for highlights.
 
     A lookup table over sqrt(linear) (the curve is close to a square root, so its steps are even there)."""
-    x = np.maximum(np.asarray(linear, np.float32), np.float32(0.0))
-    idx = np.sqrt(x)
+    idx = np.maximum(np.asarray(linear, np.float32), np.float32(0.0))
+    np.sqrt(idx, out=idx)
     idx *= np.float32(_SRGB_LUT_N / _SRGB_SQRT_MAX)
     np.minimum(idx, np.float32(_SRGB_LUT_N), out=idx)
-    return _srgb_lut()[idx.astype(np.int32)]
+    return np.take(_srgb_lut(), idx.astype(np.int32))

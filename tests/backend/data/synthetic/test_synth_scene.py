@@ -10,7 +10,7 @@ from backend.data.synthetic.builder import build_scene, build_supports
 from backend.data.synthetic.domains import domain_config
 from backend.data.synthetic.objects import make_object
 from backend.data.synthetic.raycast import Raycaster
-from backend.data.synthetic.scene import place_objects, rest_rotation
+from backend.data.synthetic.scene import _HeightMap, place_objects, rest_rotation
 
 
 @pytest.mark.parametrize("domain, seed", [("clutter", 0), ("bin", 3)])
@@ -68,3 +68,19 @@ def test_scene_is_a_pure_function_of_the_rng():
     assert [o.material for o in a.objects] == [o.material for o in b.objects]
     sub = a.subset(2)
     assert len(sub.objects) == min(2, len(a.objects)) and len(a.objects) >= 2
+
+
+def test_height_map_cast_on_demand_equals_the_whole_grid_cast_at_once():
+    supports, support_z, _ = build_supports("bin", np.random.default_rng(4))
+    hm = _HeightMap(supports, np.array([0.02, -0.01, support_z]), np.array([0.3, 0.25]), 0.002)
+    nx, ny = hm.h.shape
+    assert np.isnan(hm.h).all()  # nothing cast before it is needed
+    part = hm.window(40, 90, 100, 130).copy()
+    hm.window(60, 200, 110, 170)  # overlaps the first window: only the missing cells are cast
+    whole = hm.window(0, nx, 0, ny)
+    gx, gy = np.meshgrid(hm._x, hm._y, indexing="ij")
+    t = Raycaster([s.mesh for s in supports]).cast(np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, 20.0)],
+                                                  np.tile([0.0, 0.0, -1.0], (gx.size, 1))).t
+    ref = np.where(np.isfinite(t), 20.0 - t, -np.inf).reshape(nx, ny)
+    assert np.array_equal(whole, ref) and np.array_equal(part, ref[40:90, 100:130])
+    assert np.isfinite(ref).any() and (ref > support_z - 0.05).any()
