@@ -6,7 +6,8 @@
 Per domain, RepSAM's ranks come from the measured domain CKA between the source domain (natural images) and the
 domain's training frames (backend.analysis), through `plan_ranks`; every baseline's size knob is matched to the
 encoder budget of that plan (`match_budget`). Each cell (variant, domain, seed) writes its own JSON under
-<out>/cells/ and is skipped when present, so an interrupted suite resumes. Tables (main, RGB-only, ablations,
+<out>/cells/ and is skipped when present and made on the same base weights (their sha256 is recorded), so an
+interrupted suite resumes, and cells of older weights are redone rather than mixed in. Tables (main, RGB-only, ablations,
 significance) are written as markdown and JSON by backend.training.tables.
 """
 
@@ -23,7 +24,7 @@ from typing import Any
 from backend.data.imageio import write_json
 from backend.errors import ConfigError, DatasetError
 
-__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "run_suite", "PROJECT_SEEDS"]
+__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "run_suite", "base_identity", "PROJECT_SEEDS"]
 
 PROJECT_SEEDS = (42, 123, 456, 789, 1024)
 
@@ -144,13 +145,41 @@ def _source_frames(suite: SuiteConfig, n: int):
     return [render_natural(rng, width=160, height=120) for _ in range(n)]
 
 
-def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategies: set[str]) -> dict[str, Any]:
-    """CKA report + RankPlans of one domain, cached in <out>/cka/<domain>.json."""
+def base_identity(suite: SuiteConfig) -> str:
+    """What the suite's base weights are, so results of other weights are never mixed in: "random:<model>",
+    or "<model>@sha256:<first 16 hex digits of the weights file>" ("embedded" = the shipped file)."""
+    if suite.weights == "random":
+        return f"random:{suite.model}"
+    import hashlib
+
+    from backend.models.embedded import weights_path
+
+    path = weights_path(suite.model) if suite.weights == "embedded" else Path(suite.weights)
+    if not path.is_file():
+        raise ConfigError(f"the suite's base weights {path} do not exist")
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return f"{suite.model}@sha256:{h.hexdigest()[:16]}"
+
+
+def _current(path: Path, base: str) -> dict[str, Any] | None:
+    """The JSON at `path` if it exists and was made on `base` (else None: it is redone and overwritten)."""
+    if not path.exists():
+        return None
+    d = json.loads(path.read_text())
+    return d if d.get("base") == base else None
+
+
+def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategies: set[str],
+                 *, base_id: str | None = None) -> dict[str, Any]:
+    """CKA report + RankPlans of one domain, cached in <out>/cka/<domain>.json (per base weights)."""
     path = out / "cka" / f"{domain}.json"
-    if path.exists():
-        cached = json.loads(path.read_text())
-        if strategies <= set(cached["plans"]):
-            return cached
+    base_id = base_id or base_identity(suite)
+    cached = _current(path, base_id)
+    if cached is not None and strategies <= set(cached["plans"]):
+        return cached
     from backend.analysis.allocation import plan_ranks
     from backend.analysis.layer_shift import AnalysisConfig, domain_layer_similarity
     from backend.models.adapters import encoder_params, module_shapes
@@ -172,7 +201,7 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
         plans[s] = {int(k): int(v) for k, v in plan.ranks.items()}
     shapes = module_shapes(base)
     repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
-    res = {"domain": domain, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes}
+    res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes}
     write_json(path, res)
     return res
 
@@ -207,7 +236,8 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
 
     out = Path(out)
     rows = variants(main_methods=suite.main_methods, ablations=suite.ablations)
-    write_json(out / "suite.json", {"suite": asdict(suite), "variants": [asdict(v) for v in rows]})
+    base_id = base_identity(suite)
+    write_json(out / "suite.json", {"suite": asdict(suite), "base": base_id, "variants": [asdict(v) for v in rows]})
     work = out / "work"
     todo = [(v, d, s) for d in suite.domains for v in rows for s in suite.seeds
             if set(v.tables) & {"main", "rgb"} or d in suite.ablation_domains]
@@ -215,24 +245,25 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
     for i, (v, d, s) in enumerate(todo):
         data = _domain_data(d, data_root)
         strategies = {r.strategy for r in rows if r.method == "repsam"}
-        plans = domain_plans(suite, d, data, out, strategies)
+        plans = domain_plans(suite, d, data, out, strategies, base_id=base_id)
         cfg, safe = cell_config(suite, v, d, data, s, plans, work)
         cell = out / "cells" / f"{safe}__{d}__s{s}.json"
-        if cell.exists():
+        if _current(cell, base_id) is not None:
             continue
         t0 = time.time()
         res = finetune(cfg, threads=threads, device=device)
         ev = res.metrics["eval"]
         for ds in ev["datasets"].values():
             ds.pop("per_instance", None)
-        write_json(cell, {"variant": v.label, "method": v.method, "domain": d, "seed": s, "tables": list(v.tables),
+        write_json(cell, {"variant": v.label, "method": v.method, "domain": d, "seed": s, "base": base_id,
+                          "tables": list(v.tables),
                           "trainable": res.trainable, "steps": res.steps_done, "seconds": round(time.time() - t0, 2),
                           "adapter": cfg.adapter.to_dict(), "eval": ev})
         if not keep_runs:
             shutil.rmtree(res.run_dir, ignore_errors=True)
         log(f"[{i + 1}/{len(todo)}] {v.label} / {d} / seed {s}: point mIoU {ev['overall']['point']['miou']:.3f} "
             f"({time.time() - t0:.1f} s, {time.time() - t_start:.0f} s so far)")
-    return write_tables(out, suite=suite, variants=rows)
+    return write_tables(out, suite=suite, variants=rows, base=base_id)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,9 +22,10 @@ TABLES = {"main": ("repsam", "Main table: RepSAM (CKA ranks + depth + edge loss)
 METRICS = (("point", "miou"), ("box", "miou"), ("point", "bf1_2px"), ("point", "bf1_diag"))
 
 
-def load_cells(out: Path) -> list[dict[str, Any]]:
-    """Every cell JSON of a suite folder."""
-    return [json.loads(p.read_text()) for p in sorted((Path(out) / "cells").glob("*.json"))]
+def load_cells(out: Path, *, base: str | None = None) -> list[dict[str, Any]]:
+    """Every cell JSON of a suite folder (only those made on base weights `base`, when given)."""
+    cells = [json.loads(p.read_text()) for p in sorted((Path(out) / "cells").glob("*.json"))]
+    return [c for c in cells if base is None or c.get("base") == base]
 
 
 def _score(cell: dict, domain: str, prompt: str, metric: str) -> float:
@@ -112,11 +113,13 @@ def to_markdown(tables: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_tables(out: Path, *, suite, variants: list) -> dict[str, Any]:
-    """Build the tables of a suite folder and write tables.json + tables.md (atomically)."""
+def write_tables(out: Path, *, suite, variants: list, base: str | None = None) -> dict[str, Any]:
+    """Build the tables of a suite folder (cells of base weights `base`, when given) and write tables.json +
+    tables.md (atomically)."""
     doms = {"main": tuple(suite.domains), "rgb": tuple(suite.domains),
             "ablation": tuple(suite.ablation_domains) or tuple(suite.domains)}
-    tables = build_tables(load_cells(out), variants=variants, domains=doms)
+    tables = build_tables(load_cells(out, base=base), variants=variants, domains=doms)
     write_json(Path(out) / "tables.json", tables)
-    atomic_write_bytes(Path(out) / "tables.md", to_markdown(tables).encode())
+    head = f"Base weights: `{base}` (cells of other weights are left out)\n\n" if base else ""
+    atomic_write_bytes(Path(out) / "tables.md", (head + to_markdown(tables)).encode())
     return tables

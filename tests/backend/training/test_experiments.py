@@ -33,3 +33,35 @@ def test_smoke_suite_end_to_end_and_resume(tmp_path):
     run_suite(SUITES["smoke"], out=tmp_path, threads=1, log=again.append)
     assert again == [] and [c.stat().st_mtime_ns for c in cells] == mtimes
     assert not (tmp_path / "work" / "runs" / "lora__toy__s42").exists()  # run folders removed by default
+
+
+def test_cells_of_other_base_weights_are_redone_not_mixed(tmp_path):
+    from dataclasses import replace
+
+    from backend.models.embedded import save_embedded
+    from backend.models.registry import build_model
+    from backend.training.experiments import base_identity
+
+    import torch
+
+    torch.manual_seed(3)
+    save_embedded(build_model("sam-tiny"), {"model": "sam-tiny", "step": 1}, root=tmp_path / "w")
+    weights = tmp_path / "w" / "sam-tiny.safetensors"
+    suite = replace(SUITES["smoke"], weights=str(weights), main_methods=("zero-shot",))
+    first = base_identity(suite)
+    assert first.startswith("sam-tiny@sha256:")
+    lines = []
+    run_suite(suite, out=tmp_path / "out", threads=1, log=lines.append)
+    n_first = len(lines)
+    assert n_first >= 1
+    cell = next((tmp_path / "out" / "cells").glob("zero-shot__*.json"))
+    assert json.loads(cell.read_text())["base"] == first
+    torch.manual_seed(4)
+    save_embedded(build_model("sam-tiny"), {"model": "sam-tiny", "step": 2}, root=tmp_path / "w")  # new weights
+    assert base_identity(suite) != first
+    again = []
+    run_suite(suite, out=tmp_path / "out", threads=1, log=again.append)
+    assert len(again) == n_first  # every cell redone on the new weights
+    assert json.loads(cell.read_text())["base"] == base_identity(suite)
+    assert json.loads((tmp_path / "out" / "cka" / "toy.json").read_text())["base"] == base_identity(suite)
+    assert base_identity(suite) in (tmp_path / "out" / "tables.md").read_text()
