@@ -120,6 +120,8 @@ def apply_method(model: nn.Module, cfg: AdapterConfig, *, total_steps: int, seed
         if cfg.method == "full":
             for p in model.parameters():
                 p.requires_grad_(True)
+            # the prompt Fourier matrix is a fixed buffer in Meta's SAM: full fine-tuning leaves it alone too
+            model.shared_image_embedding.positional_embedding.requires_grad_(False)
             return model
         for p in model.parameters():
             p.requires_grad_(False)

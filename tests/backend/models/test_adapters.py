@@ -55,7 +55,10 @@ def test_trainable_counts_match_shapes_and_decoder_is_trained(cfg, shapes):
 def test_full_and_zero_shot():
     base = _base()
     n = sum(p.numel() for p in base.parameters())
-    assert trainable_breakdown(apply_method(base, AdapterConfig(method="full"), total_steps=1, seed=0))["total"] == n
+    fourier = base.shared_image_embedding.positional_embedding.numel()  # fixed, as in Meta's SAM
+    full = apply_method(base, AdapterConfig(method="full"), total_steps=1, seed=0)
+    assert trainable_breakdown(full)["total"] == n - fourier
+    assert not full.shared_image_embedding.positional_embedding.requires_grad
     z = apply_method(_base(), AdapterConfig(method="zero-shot"), total_steps=1, seed=0)
     assert trainable_breakdown(z)["total"] == 0
 
