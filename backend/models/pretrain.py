@@ -63,7 +63,7 @@ class PretrainConfig:
     """
 
     model: str = "sam-tiny"
-    steps: int = 7500
+    steps: int = 12000
     batch_images: int = 8
     prompts_per_image: int = 8
     lr: float = 4e-4
@@ -529,7 +529,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workspace", type=Path, default=Path("sessions"), help="where checkpoints and logs go")
-    ap.add_argument("--steps", type=int, default=None, help="total steps of the schedule (default 7500)")
+    ap.add_argument("--steps", type=int, default=None, help="total steps of the schedule (default 12000)")
     ap.add_argument("--max-steps", type=int, default=None, help="stop after this many more steps")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop after this many minutes")
     ap.add_argument("--eval-every", type=int, default=None)
