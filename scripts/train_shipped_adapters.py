@@ -34,7 +34,7 @@ from backend.models.embedded import WEIGHTS_DIR, embedded_metrics, load_embedded
 from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig  # noqa: E402
 from backend.training.evaluator import evaluate  # noqa: E402
 from backend.training.model import AdaptedSAM  # noqa: E402
-from backend.training.run import load_run  # noqa: E402
+from backend.training.run import load_run, run_paths  # noqa: E402
 from backend.training.trainer import finetune  # noqa: E402
 from backend.atomic import atomic_write_json  # noqa: E402
 from bench._common import table  # noqa: E402
@@ -73,6 +73,7 @@ def main() -> None:
     }
     summary = {"weights_step": (embedded_metrics() or {}).get("step"), "plan": {str(k): v for k, v in plan.ranks.items()}}
     for key, cfg in runs.items():
+        shutil.rmtree(run_paths(cfg).root, ignore_errors=True)  # always a fresh run on the current weights
         res = finetune(cfg, progress=lambda ev: print(f"\r{key} step {ev.step}/{ev.total} loss {ev.loss:.3f}",
                                                       end="") if ev.phase == "train" else None)
         print()

@@ -146,22 +146,10 @@ def _source_frames(suite: SuiteConfig, n: int):
 
 
 def base_identity(suite: SuiteConfig) -> str:
-    """What the suite's base weights are, so results of other weights are never mixed in: "random:<model>",
-    or "<model>@sha256:<first 16 hex digits of the weights file>" ("embedded" = the shipped file)."""
-    if suite.weights == "random":
-        return f"random:{suite.model}"
-    import hashlib
+    """The suite's base weights (`backend.training.model.base_identity`: random, or the weights file's sha256)."""
+    from backend.training.model import base_identity as identity
 
-    from backend.models.embedded import weights_path
-
-    path = weights_path(suite.model) if suite.weights == "embedded" else Path(suite.weights)
-    if not path.is_file():
-        raise ConfigError(f"the suite's base weights {path} do not exist")
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return f"{suite.model}@sha256:{h.hexdigest()[:16]}"
+    return identity(suite.model, suite.weights)
 
 
 def _current(path: Path, base: str) -> dict[str, Any] | None:

@@ -75,6 +75,25 @@ class AdaptedSAM(nn.Module):
         return b
 
 
+def base_identity(model: str, weights: str) -> str:
+    """What a run's base weights are, so nothing made on other weights is resumed or mixed in: "random:<model>",
+    or "<model>@sha256:<first 16 hex digits of the weights file>" ("embedded" = the file shipped in the repo)."""
+    if weights == "random":
+        return f"random:{model}"
+    import hashlib
+
+    from backend.models.embedded import weights_path
+
+    path = weights_path(model) if weights == "embedded" else Path(weights)
+    if not path.is_file():
+        raise ConfigError(f"the base weights {path} do not exist")
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return f"{model}@sha256:{h.hexdigest()[:16]}"
+
+
 def build_base(model: str, weights: str, *, base_seed: int = 0) -> nn.Module:
     """A base SamModel with its weights: "embedded" (shipped), "random" (seeded) or a safetensors path."""
     model_spec(model)

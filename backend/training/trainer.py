@@ -23,7 +23,7 @@ from backend.training import run as runio
 from backend.training.config import FinetuneConfig
 from backend.training.data import batch_indices, load_frames, make_batch, prepare_frame, steps_for_epochs
 from backend.training.losses import iou_head_loss, segmentation_loss
-from backend.training.model import AdaptedSAM, build_adapted
+from backend.training.model import AdaptedSAM, base_identity, build_adapted
 from backend.training.prompts import corrective_points
 
 __all__ = ["ProgressEvent", "RunResult", "lr_at", "training_loss", "finetune"]
@@ -215,10 +215,14 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
     step, last_loss = 0, None
     ck = runio.load_checkpoint(paths)
+    base = base_identity(cfg.model, cfg.weights)
     if ck is not None:
         if ck.get("config") != cfg.to_dict():
             raise ConfigError(f"{paths.root} already holds a checkpoint of a different config; choose another "
                               "run_name or delete that folder to start over")
+        if ck.get("base") != base:
+            raise ConfigError(f"{paths.root} holds a checkpoint made on other base weights ({ck.get('base')}, now "
+                              f"{base}: {cfg.weights!r} changed); choose another run_name or delete that folder")
         missing = set(_resume_state(model)) - set(ck["model"])
         if missing:
             raise ConfigError(f"{paths.checkpoint} lacks {sorted(missing)[:3]}: it was written by another version")
@@ -237,7 +241,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
 
     def checkpoint(at: int) -> None:
         runio.save_checkpoint(paths, {"model": _resume_state(model), "optimizer": opt.state_dict() if opt else None,
-                                      "step": at, "loss": last_loss, "config": cfg.to_dict(),
+                                      "step": at, "loss": last_loss, "config": cfg.to_dict(), "base": base,
                                       "adalora": _adalora_state(model)})
 
     model.train()

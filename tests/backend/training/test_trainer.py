@@ -89,3 +89,21 @@ def test_a_different_config_in_the_same_run_folder_is_refused(tmp_path):
     finetune(tiny_config(tmp_path, run_name="x", steps=1), evaluate_at_end=False)
     with pytest.raises(ConfigError, match="different config"):
         finetune(tiny_config(tmp_path, run_name="x", steps=2), evaluate_at_end=False)
+
+
+def test_a_checkpoint_of_other_base_weights_is_not_resumed(tmp_path):
+    from backend.errors import ConfigError
+    from backend.models.embedded import save_embedded
+    from backend.models.registry import build_model
+
+    torch.manual_seed(0)
+    save_embedded(build_model("sam-tiny"), {"model": "sam-tiny", "step": 1}, root=tmp_path / "w")
+    weights = str(tmp_path / "w" / "sam-tiny.safetensors")
+    cfg = tiny_config(tmp_path / "ws", run_name="r", steps=4, weights=weights,
+                      adapter=AdapterConfig(method="lora", rank=4))
+    stopped = finetune(cfg, progress=lambda ev: ev.step < 1, evaluate_at_end=False)
+    assert stopped.steps_done == 1
+    torch.manual_seed(1)
+    save_embedded(build_model("sam-tiny"), {"model": "sam-tiny", "step": 2}, root=tmp_path / "w")  # same path, new weights
+    with pytest.raises(ConfigError, match="other base weights"):
+        finetune(cfg, evaluate_at_end=False)
