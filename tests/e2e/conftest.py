@@ -98,12 +98,20 @@ class Tab:
             time.sleep(0.5)
         return cam
 
-    def canvas_xy(self, p_cam):
-        """Page (x, y) where a point of the cloud (camera frame) is drawn."""
-        cam = self.ui.client.camera
+    def canvas_xy(self, p_cam, timeout=30.0):
+        """Page (x, y) where a point of the cloud (camera frame) is drawn.
+
+        Waits until the browser's camera shows the point: the camera the studio places on a scene switch can
+        reach the browser after the default camera has already looked settled to `wait_camera`."""
         pw = picking.quat_to_matrix(CAMERA_WXYZ) @ np.asarray(p_cam, np.float64)
-        scr, front = picking.project_to_screen(pw[None], cam.wxyz, cam.position, cam.fov, cam.aspect)
-        assert front[0]
+        deadline = time.monotonic() + timeout
+        while True:
+            cam = self.ui.client.camera
+            scr, front = picking.project_to_screen(pw[None], cam.wxyz, cam.position, cam.fov, cam.aspect)
+            if front[0] and np.all((scr[0] >= 0) & (scr[0] <= 1)):
+                break
+            assert time.monotonic() < deadline, f"the point {p_cam} never came into the browser camera's view"
+            time.sleep(0.25)
         box = self.page.locator("canvas").first.bounding_box()
         return box["x"] + scr[0, 0] * box["width"], box["y"] + scr[0, 1] * box["height"]
 
