@@ -171,6 +171,9 @@ def markdown_table(report: GraspReport) -> str:
     lines += ["", "Success: target lifted 15 cm and held 2 s. Collision: the robot touched a non-target object "
               "during approach. Slip: the target moved > 1 cm in the hand during lift/hold. Regrasp: a trial "
               "needed more than one attempt (at most 2 regrasps). * = significant at 0.05 after Holm."]
+    ids = {r["model"]: r["model_id"] for r in report.records if r.get("model_id") and r["model_id"] != r["model"]}
+    if ids:
+        lines += ["", "Weights: " + "; ".join(f"`{m}` = {ids[m]}" for m in report.models if m in ids) + "."]
     return "\n".join(lines) + "\n"
 
 

@@ -33,8 +33,14 @@ def config_fingerprint(cfg: TrialConfig) -> str:
     return hashlib.blake2b(json.dumps(cfg.to_dict(), sort_keys=True).encode(), digest_size=6).hexdigest()
 
 
-def load_records(path: Path, *, fingerprint: str, scenario: str) -> dict[tuple[str, int, int], dict[str, Any]]:
-    """Finished records of trials.jsonl keyed by (model, seed, trial); torn or foreign lines are ignored."""
+def load_records(path: Path, *, fingerprint: str, scenario: str,
+                 identities: dict[str, str] | None = None) -> dict[tuple[str, int, int], dict[str, Any]]:
+    """Finished records of trials.jsonl keyed by (model, seed, trial); torn or foreign lines are ignored.
+
+    Args:
+        identities: model name -> `model_identity`; a record of a listed model made with other weights (or
+            before records carried their identity) is ignored, so it is run again.
+    """
     out: dict[tuple[str, int, int], dict[str, Any]] = {}
     if not path.exists():
         return out
@@ -44,6 +50,10 @@ def load_records(path: Path, *, fingerprint: str, scenario: str) -> dict[tuple[s
         except json.JSONDecodeError:
             continue  # a line torn by a crash mid-write
         if isinstance(r, dict) and r.get("fingerprint") == fingerprint and r.get("scenario") == scenario:
+            if identities is not None and r.get("model") in identities:
+                want = identities[r["model"]]
+                if r.get("model_id", r["model"] if r["model"] in ("oracle", "box-only") else None) != want:
+                    continue  # made with other weights under the same name
             out[(r["model"], int(r["seed"]), int(r["trial"]))] = r
     return out
 
@@ -100,7 +110,8 @@ def _init_worker(device: str) -> None:
 
 
 def _run_unit(scenario: str, seed: int, trial: int, models: list[str], cfg_dict: dict[str, Any],
-              fingerprint: str, segmenters: _Segmenters | None = None) -> list[dict[str, Any]]:
+              fingerprint: str, identities: dict[str, str] | None = None,
+              segmenters: _Segmenters | None = None) -> list[dict[str, Any]]:
     from backend.grasping.trial import prepare_trial, run_trial
 
     segs = segmenters or _WORKER
@@ -113,6 +124,8 @@ def _run_unit(scenario: str, seed: int, trial: int, models: list[str], cfg_dict:
     for m in models:
         r = run_trial(prep, segs.get(m), model=m).to_dict()
         r["fingerprint"] = fingerprint
+        if identities is not None and m in identities:
+            r["model_id"] = identities[m]
         r["prepare_s"] = round(t_prep, 4)  # scene build + settle + first render, shared by the models
         out.append(r)
     return out
@@ -149,7 +162,10 @@ def run_evaluation(cfg: GraspEvalConfig, *, out_dir: str | os.PathLike[str] | No
     jsonl = out / "trials.jsonl"
     fp = config_fingerprint(cfg.trial)
     _end_torn_line(jsonl)
-    done = load_records(jsonl, fingerprint=fp, scenario=cfg.scenario)
+    from backend.grasping.segmenters import model_identity
+
+    identities = {m: model_identity(m) for m in cfg.models}
+    done = load_records(jsonl, fingerprint=fp, scenario=cfg.scenario, identities=identities)
     units = []
     for s in cfg.seeds:
         for t in range(cfg.trials):
@@ -182,12 +198,13 @@ def run_evaluation(cfg: GraspEvalConfig, *, out_dir: str | os.PathLike[str] | No
             for s, t, missing in units:
                 if should_stop is not None and should_stop():
                     break
-                record(_run_unit(cfg.scenario, s, t, missing, cfg_dict, fp))
+                record(_run_unit(cfg.scenario, s, t, missing, cfg_dict, fp, identities))
         else:
             ctx = mp.get_context("spawn")  # fresh interpreters: no forked torch / pybullet state
             with ProcessPoolExecutor(max_workers=cfg.workers, mp_context=ctx, initializer=_init_worker,
                                      initargs=(device,)) as pool:
-                futures = [pool.submit(_run_unit, cfg.scenario, s, t, missing, cfg_dict, fp) for s, t, missing in units]
+                futures = [pool.submit(_run_unit, cfg.scenario, s, t, missing, cfg_dict, fp, identities)
+                           for s, t, missing in units]
                 try:
                     for f in as_completed(futures):
                         record(f.result())

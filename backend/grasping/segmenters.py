@@ -24,7 +24,8 @@ from scipy import ndimage
 from backend.data.frame import RGBDFrame
 from backend.errors import PromptError
 
-__all__ = ["Segmenter", "interior_point", "oracle", "box_only", "ModelSegmenter", "make_segmenter", "mask_iou"]
+__all__ = ["Segmenter", "interior_point", "oracle", "box_only", "ModelSegmenter", "make_segmenter", "mask_iou",
+           "model_identity"]
 
 Segmenter = Callable[[RGBDFrame, tuple[float, float]], np.ndarray]
 
@@ -112,3 +113,63 @@ def make_segmenter(name: str, *, device: str = "cpu", weights_dir: str | Path | 
     # Names, checkpoint files and run directories are all resolved by the model layer.
     model = load_model(os.path.expanduser(name), device=device, weights_dir=weights_dir)
     return ModelSegmenter(model)
+
+
+_WEIGHT_SUFFIXES = (".safetensors", ".pth", ".pt", ".bin")
+
+
+def _sha16(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def model_identity(name: str) -> str:
+    """What a table row's weights are, so trials made with other weights under the same name are not reused.
+
+    `oracle` / `box-only` are themselves. A registry name is `base_identity` of its shipped weights ("random:..."
+    without them). A checkpoint file is its sha256; a run or adapter directory is the sha256 of its weight files
+    (`*.safetensors`, `*.pth`, `*.pt`, `*.bin`, adapter_config.json) plus, for a run trained on the shipped
+    weights ("weights": "embedded" in its config.json), the shipped base weights' identity: a re-pretrained
+    sam-tiny makes old adapter trials stale too.
+
+    Returns:
+        A short string, e.g. "sam-tiny@sha256:0123456789abcdef" or "dir:sha256:...+sam-tiny@sha256:...".
+    """
+    if name in ("oracle", "box-only"):
+        return name
+    import hashlib
+    import json
+
+    from backend.training.model import base_identity
+
+    path = Path(os.path.expanduser(name))
+    if path.is_file():
+        return f"file:sha256:{_sha16(path)}"
+    if path.is_dir():
+        h = hashlib.sha256()
+        for f in sorted(path.rglob("*")):
+            if f.is_file() and (f.suffix in _WEIGHT_SUFFIXES or f.name == "adapter_config.json"):
+                h.update(str(f.relative_to(path)).encode())
+                h.update(_sha16(f).encode())
+        ident = f"dir:sha256:{h.hexdigest()[:16]}"
+        cfg = path / "config.json"
+        if cfg.is_file():
+            try:
+                c = json.loads(cfg.read_text(encoding="utf-8"))
+            except (OSError, json.JSONDecodeError):
+                c = {}
+            if c.get("weights") == "embedded" and isinstance(c.get("model"), str):
+                try:
+                    ident += "+" + base_identity(c["model"], "embedded")
+                except Exception:  # noqa: BLE001 - no shipped weights for that model: the dir hash alone
+                    pass
+        return ident
+    try:
+        return base_identity(name, "embedded")
+    except Exception:  # noqa: BLE001 - a registry model without shipped weights runs random-init
+        return f"random:{name}"

@@ -81,3 +81,40 @@ def test_grasp_eval_job_run_function(tmp_path, fast_cfg):
     assert rep.progress_calls[-1] == 1.0
     assert any(a.endswith("grasping/grasping.json") for a in rep.artifacts)
     assert run is kind.run_function()
+
+
+def test_records_of_other_weights_are_not_reused(tmp_path):
+    """Rows are named by model; a re-pretrained sam-tiny or a retrained adapter must not reuse old trials."""
+    import torch
+    from safetensors.torch import save_file
+
+    from backend.grasping.runner import load_records
+    from backend.grasping.segmenters import model_identity
+
+    run = tmp_path / "run"
+    (run / "adapter").mkdir(parents=True)
+    save_file({"w": torch.zeros(3)}, str(run / "adapter" / "adapter_model.safetensors"))
+    (run / "train_log.jsonl").write_text("{}\n")
+    first = model_identity(str(run))
+    (run / "train_log.jsonl").write_text("{}\n{}\n")  # logs are not weights
+    assert model_identity(str(run)) == first
+    save_file({"w": torch.ones(3)}, str(run / "adapter" / "adapter_model.safetensors"))
+    second = model_identity(str(run))
+    assert second != first and second.startswith("dir:sha256:")
+    assert model_identity("sam-tiny").startswith("sam-tiny@sha256:")  # the shipped weights
+    assert model_identity("oracle") == "oracle"
+
+    jsonl = tmp_path / "trials.jsonl"
+    base = {"scenario": "standard", "seed": 1, "trial": 0, "fingerprint": "fp"}
+    lines = [dict(base, model="oracle"),  # references are themselves, old records included
+             dict(base, model=str(run), model_id=first),  # the adapter before retraining
+             dict(base, model="sam-tiny"),  # a record from before identities were written
+             dict(base, model="other", model_id="x")]  # a model this run does not list: kept as is
+    jsonl.write_text("".join(json.dumps(l) + "\n" for l in lines))
+    ids = {"oracle": "oracle", str(run): second, "sam-tiny": model_identity("sam-tiny")}
+    got = load_records(jsonl, fingerprint="fp", scenario="standard", identities=ids)
+    assert set(k[0] for k in got) == {"oracle", "other"}
+    lines[1]["model_id"] = second
+    jsonl.write_text("".join(json.dumps(l) + "\n" for l in lines))
+    got = load_records(jsonl, fingerprint="fp", scenario="standard", identities=ids)
+    assert (str(run), 1, 0) in got
