@@ -71,7 +71,10 @@ def main() -> None:
         "repsam": FinetuneConfig(run_name="shipped-repsam", adapter=AdapterConfig.from_plan(plan),
                                  depth=DepthConfig(enabled=True), loss=LossConfig(edge_weight=0.5), **common),
     }
-    summary = {"weights_step": (embedded_metrics() or {}).get("step"), "plan": {str(k): v for k, v in plan.ranks.items()}}
+    from backend.training.model import base_identity
+
+    summary = {"weights_step": (embedded_metrics() or {}).get("step"), "base": base_identity("sam-tiny", "embedded"),
+               "plan": {str(k): v for k, v in plan.ranks.items()}}
     for key, cfg in runs.items():
         shutil.rmtree(run_paths(cfg).root, ignore_errors=True)  # always a fresh run on the current weights
         res = finetune(cfg, progress=lambda ev: print(f"\r{key} step {ev.step}/{ev.total} loss {ev.loss:.3f}",

@@ -48,16 +48,32 @@ def shipped_adapter_dirs() -> dict[str, Path]:
     return out
 
 def stale_note(adapter_dir: Path) -> str:
-    """Non-empty when a shipped adapter was trained on other sam-tiny weights than the ones shipped now."""
+    """Non-empty when a shipped adapter was trained on other sam-tiny weights than the ones shipped now.
+
+    Compares the sha256 identity of the base weights recorded in SUMMARY.json ("base") with the shipped file's;
+    summaries written before identities were recorded fall back to the pretraining step.
+    """
     from backend.models.embedded import embedded_metrics
 
-    summary = adapter_dir.parent / "SUMMARY.json"
-    trained_on = json.loads(summary.read_text()).get("weights_step") if summary.exists() else None
+    summary_path = adapter_dir.parent / "SUMMARY.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    fix = "retrain with `python scripts/train_shipped_adapters.py`"
+    if summary.get("base"):
+        from backend.training.model import base_identity
+
+        try:
+            now_id = base_identity("sam-tiny", "embedded")
+        except Exception:  # noqa: BLE001 - no shipped weights at all: nothing to compare against
+            return ""
+        if summary["base"] == now_id:
+            return ""
+        return f"trained on sam-tiny weights {summary['base']}, but the shipped weights are {now_id}: {fix}"
+    trained_on = summary.get("weights_step")
     now = (embedded_metrics() or {}).get("step")
     if trained_on is None or trained_on == now:
         return ""
-    return (f"trained on sam-tiny weights of pretraining step {trained_on}, but the shipped weights are of step "
-            f"{now}: retrain with `python scripts/train_shipped_adapters.py`")
+    return f"trained on sam-tiny weights of pretraining step {trained_on}, but the shipped weights are of step {now}: {fix}"
+
 
 def run_dirs(workspace: Path) -> list[Path]:
     runs = Path(workspace) / "runs"

@@ -30,3 +30,17 @@ def test_stale_note_compares_the_adapters_base_step_with_the_shipped_weights(tmp
     (adapters / "SUMMARY.json").write_text(json.dumps({"weights_step": -1}))
     note = stale_note(adapters / "lora")
     assert ("train_shipped_adapters" in note) == (now is not None)
+
+
+def test_stale_note_prefers_the_base_weights_identity(tmp_path):
+    from backend.training.model import base_identity
+
+    adapters = tmp_path / "adapters"
+    (adapters / "lora").mkdir(parents=True)
+    now_step = (embedded_metrics() or {}).get("step")
+    # Same step, other weights (e.g. a re-pretraining that restarted the step count): stale by identity.
+    (adapters / "SUMMARY.json").write_text(json.dumps({"weights_step": now_step, "base": "sam-tiny@sha256:00"}))
+    note = stale_note(adapters / "lora")
+    assert "sam-tiny@sha256:00" in note and "train_shipped_adapters" in note
+    (adapters / "SUMMARY.json").write_text(json.dumps({"weights_step": -1, "base": base_identity("sam-tiny", "embedded")}))
+    assert stale_note(adapters / "lora") == ""
