@@ -6,7 +6,8 @@ Direction: LOW similarity (a block whose representation shifted most) gets a HIG
   when the thresholds put every block in one regime, the best contiguous 3-segment (least squares) fit of rho;
   when that fit is degenerate (constant rho, < 3 blocks), the paper's split 1-10 / 11-22 / 23-32 scaled to depth.
 - proportional (Theorem 1): r ∝ (1 − rho), scaled to the parameter budget, rounded to powers of two.
-- uniform, inverted (regimes with ranks reversed), random (regimes' ranks permuted, seeded) for ablations.
+- uniform, inverted (the regimes plan mirrored over depth: same ranks, same budget), random (regimes' ranks
+  permuted, seeded) for ablations.
 Parameter counts come from module shapes: LoRA on Linear(in, out) with rank r costs r·(in + out).
 """
 
@@ -310,11 +311,16 @@ def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[fl
     else:
         values = [sim[k] for k in layers]
         labels, method = regime_labels(values, thresholds=thresholds)
-        use = tuple(ranks) if strategy != "inverted" else tuple(ranks)[::-1]
-        chosen = {k: int(use[lab]) for k, lab in zip(layers, labels)}
+        chosen = {k: int(ranks[lab]) for k, lab in zip(layers, labels)}
         meta["regimes"] = labels
         if strategy == "inverted":
-            method = f"inverted ({'-'.join(map(str, use))}) of " + method
+            # Mirror the plan over depth (block i gets the rank of block L-1-i): the most shifted blocks get the
+            # least rank and the same multiset of ranks is used, so the budget is the regimes plan's whenever the
+            # blocks have equal shapes (reversing the three regime ranks instead changes the budget when the
+            # regimes have unequal lengths). For the paper's monotone 3-regime pattern both are the same.
+            before = [chosen[k] for k in layers]
+            chosen = {k: before[len(layers) - 1 - i] for i, k in enumerate(layers)}
+            method = "inverted (mirrored over depth) of " + method
         if strategy == "random":
             perm = np.random.default_rng(seed).permutation(len(layers))
             pool = [chosen[k] for k in layers]

@@ -162,35 +162,46 @@ def _current(path: Path, base: str) -> dict[str, Any] | None:
 
 def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategies: set[str],
                  *, base_id: str | None = None) -> dict[str, Any]:
-    """CKA report + RankPlans of one domain, cached in <out>/cka/<domain>.json (per base weights)."""
+    """CKA report + RankPlans of one domain, cached in <out>/cka/<domain>.json (per base weights).
+
+    The measured similarity (rho per block) is what is cached; the plans are recomputed from it on every call (a
+    pure, cheap function), so a change to the allocation rules reaches the cells, which are redone when their
+    adapter config differs from the one recorded.
+    """
     path = out / "cka" / f"{domain}.json"
     base_id = base_id or base_identity(suite)
     cached = _current(path, base_id)
-    if cached is not None and strategies <= set(cached["plans"]):
-        return cached
-    from backend.analysis.allocation import plan_ranks
-    from backend.analysis.layer_shift import AnalysisConfig, domain_layer_similarity
-    from backend.models.adapters import encoder_params, module_shapes
-    from backend.training.config import AdapterConfig
-    from backend.training.data import load_frames
-    from backend.training.model import build_base
+    if cached is not None:
+        rho = {int(k): float(v) for k, v in cached["rho"].items()}
+        shapes = [[tuple(m) for m in blk] for blk in cached["shapes"]]
+    else:
+        from backend.analysis.layer_shift import AnalysisConfig, domain_layer_similarity
+        from backend.models.adapters import module_shapes
+        from backend.training.data import load_frames
+        from backend.training.model import build_base
 
-    base = build_base(suite.model, suite.weights)
-    target = list(load_frames(data, split="train", max_frames=suite.cka_images))
-    source = _source_frames(suite, suite.cka_images)
-    n = min(len(target), len(source))
-    report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
-        n_images=max(2, n), seeds=PROJECT_SEEDS[: max(1, min(3, n // 2))], batch_size=4))
-    rho = {int(layer.layer): float(layer.value) for layer in report.layers}
-    budget = suite.budget_rank * sum(i + o for blk in module_shapes(base) for i, o in blk)
+        base = build_base(suite.model, suite.weights)
+        target = list(load_frames(data, split="train", max_frames=suite.cka_images))
+        source = _source_frames(suite, suite.cka_images)
+        n = min(len(target), len(source))
+        report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
+            n_images=max(2, n), seeds=PROJECT_SEEDS[: max(1, min(3, n // 2))], batch_size=4))
+        rho = {int(layer.layer): float(layer.value) for layer in report.layers}
+        shapes = module_shapes(base)
+    from backend.analysis.allocation import plan_ranks
+    from backend.models.adapters import encoder_params
+    from backend.training.config import AdapterConfig
+
+    layer_shapes = {i: {"attn.qkv": tuple(blk[0]), "attn.proj": tuple(blk[1])} for i, blk in enumerate(shapes)}
+    budget = suite.budget_rank * sum(i + o for blk in shapes for i, o in blk)
     plans = {}
-    for s in sorted(strategies | {"regimes"}):
-        plan = plan_ranks(report, s, budget=budget, shapes=base, seed=0)
+    for s in sorted(strategies | {"regimes"} | set((cached or {}).get("plans", {}))):
+        plan = plan_ranks(rho, s, budget=budget, shapes=layer_shapes, seed=0)
         plans[s] = {int(k): int(v) for k, v in plan.ranks.items()}
-    shapes = module_shapes(base)
     repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
     res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes}
-    write_json(path, res)
+    if json.loads(json.dumps(res)) != cached:
+        write_json(path, res)
     return res
 
 
@@ -236,8 +247,9 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
         plans = domain_plans(suite, d, data, out, strategies, base_id=base_id)
         cfg, safe = cell_config(suite, v, d, data, s, plans, work)
         cell = out / "cells" / f"{safe}__{d}__s{s}.json"
-        if _current(cell, base_id) is not None:
-            continue
+        done = _current(cell, base_id)
+        if done is not None and done.get("adapter") == json.loads(json.dumps(cfg.adapter.to_dict())):
+            continue  # made on these weights with this adapter (a changed rank plan is redone)
         t0 = time.time()
         res = finetune(cfg, threads=threads, device=device)
         ev = res.metrics["eval"]

@@ -59,6 +59,17 @@ def test_direction_and_budgets(tiny):
     assert rnd.ranks != regimes.ranks and plan_ranks(SIM, "random", shapes=tiny, seed=1).ranks == rnd.ranks
 
 
+def test_inverted_keeps_the_budget_when_regimes_have_unequal_lengths(tiny):
+    # 1 strongly shifted block, 4 middle, 7 barely shifted (like sam-tiny's measured CKA): reversing the three
+    # regime ranks would give 4 + 4*8 + 7*16 = 148 rank units against 16 + 32 + 28 = 76; mirroring keeps 76.
+    sim = [0.3] + [0.6] * 4 + [0.9] * 7
+    regimes = plan_ranks(sim, "regimes", shapes=tiny)
+    assert [regimes.ranks[i] for i in range(12)] == [16] + [8] * 4 + [4] * 7
+    inverted = plan_ranks(sim, "inverted", shapes=tiny)
+    assert [inverted.ranks[i] for i in range(12)] == [4] * 7 + [8] * 4 + [16]
+    assert inverted.trainable_params == regimes.trainable_params
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.lists(st.floats(0.0, 1.0), min_size=12, max_size=12), st.integers(1, 4))
 def test_proportional_is_monotone_powers_of_two_within_budget(values, scale):

@@ -34,6 +34,16 @@ def test_smoke_suite_end_to_end_and_resume(tmp_path):
     assert again == [] and [c.stat().st_mtime_ns for c in cells] == mtimes
     assert not (tmp_path / "work" / "runs" / "lora__toy__s42").exists()  # run folders removed by default
 
+    # A cell made with another rank plan (e.g. before an allocation rule changed) is redone; the others are kept.
+    stale = tmp_path / "cells" / "repsam__toy__s42.json"
+    rec = json.loads(stale.read_text())
+    rec["adapter"]["ranks"] = {k: 1 for k in rec["adapter"]["ranks"]}
+    stale.write_text(json.dumps(rec))
+    third = []
+    run_suite(SUITES["smoke"], out=tmp_path, threads=1, log=third.append)
+    assert len(third) == 1 and third[0].split("]")[1].startswith(" repsam / toy")
+    assert json.loads(stale.read_text())["adapter"]["ranks"] == {str(k): v for k, v in plan["plans"]["regimes"].items()}
+
 
 def test_cells_of_other_base_weights_are_redone_not_mixed(tmp_path):
     from dataclasses import replace
