@@ -51,10 +51,12 @@ class ModelRow:
     std: dict[str, float]
     reference: bool  # oracle / box-only
     test: dict[str, Any] | None = None  # paired t-test of success vs the baseline (None for baseline/references)
+    n_no_target: int = 0  # trials whose scene had no graspable target: recorded, left out of every rate
 
     def to_dict(self) -> dict[str, Any]:
-        return {"model": self.model, "n_trials": self.n_trials, "per_seed": self.per_seed, "mean": self.mean,
-                "std": self.std, "reference": self.reference, "test": self.test}
+        return {"model": self.model, "n_trials": self.n_trials, "n_no_target": self.n_no_target,
+                "per_seed": self.per_seed, "mean": self.mean, "std": self.std, "reference": self.reference,
+                "test": self.test}
 
 
 @dataclass
@@ -94,6 +96,8 @@ def aggregate(records: list[dict[str, Any]], *, scenario: str, models: list[str]
     """Build the report from trial records (dicts of `TrialResult.to_dict()`).
 
     Rates are computed per seed over its trials, then averaged over seeds (std with ddof=1; 0 for one seed).
+    Trials whose scene offered no graspable target (failure "no_target": decided before any model runs, the same
+    for every row) are counted but left out of every rate, since they say nothing about the model.
     Each non-reference model other than the baseline is tested on success against the baseline with a paired
     t-test over seeds (`backend.training.statistics.paired_ttest`), Holm-corrected as one family; with fewer than
     two seeds p is None.
@@ -106,11 +110,13 @@ def aggregate(records: list[dict[str, Any]], *, scenario: str, models: list[str]
     complete = True
     for m in models:
         per_seed: dict[str, list[float]] = {k: [] for k in METRICS}
-        n = 0
+        n = n_none = 0
         for s in seeds:
             recs = [by_key[(m, s, t)] for t in range(trials) if (m, s, t) in by_key]
             complete &= len(recs) == trials
             n += len(recs)
+            n_none += sum(r.get("failure") == "no_target" for r in recs)
+            recs = [r for r in recs if r.get("failure") != "no_target"]
             for k in METRICS:
                 per_seed[k].append(_finite_mean([_value(r, k) for r in recs]) if recs else float("nan"))
         mean = {k: _finite_mean(v) for k, v in per_seed.items()}
@@ -119,7 +125,7 @@ def aggregate(records: list[dict[str, Any]], *, scenario: str, models: list[str]
             a = np.asarray(v, np.float64)
             a = a[np.isfinite(a)]
             std[k] = float(a.std(ddof=1)) if a.size > 1 else 0.0
-        rows.append(ModelRow(m, n, per_seed, mean, std, m in REFERENCE_MODELS))
+        rows.append(ModelRow(m, n, per_seed, mean, std, m in REFERENCE_MODELS, n_no_target=n_none))
     if baseline is not None:
         base = next(r for r in rows if r.model == baseline)
         tested = [r for r in rows if not r.reference and r.model != baseline]
@@ -156,7 +162,9 @@ def markdown_table(report: GraspReport) -> str:
     cols = ["Model"] + [METRICS[k][0] + (" (%)" if METRICS[k][1] else "") for k in METRICS] + \
         [f"Δ success vs {report.baseline or '-'} (pp)", "p (Holm)"]
     lines = [f"Grasping, scenario `{report.scenario}`: {len(report.seeds)} seeds x {report.trials} trials"
-             + ("" if report.complete else " (INCOMPLETE: some trials missing)"), "",
+             + ("" if report.complete else " (INCOMPLETE: some trials missing)")
+             + (f"; {report.rows[0].n_no_target} scenes without a graspable target are left out of every row"
+                if report.rows and report.rows[0].n_no_target else ""), "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in report.rows:
         name = f"{r.model} (reference)" if r.reference else (f"{r.model} (baseline)" if r.model == report.baseline

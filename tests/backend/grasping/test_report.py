@@ -61,3 +61,15 @@ def test_missing_trials_mark_the_report_incomplete_and_json_has_no_nan(tmp_path)
     assert data["aggregates"][1]["mean"]["iou"] is None
     assert len(data["records"]) == 10
     assert "INCOMPLETE" in m.read_text()
+
+
+def test_scenes_without_a_graspable_target_are_left_out_of_every_rate():
+    recs = _records({"oracle": [1.0, 0.5], "zs": [0.5, 0.5]}, trials=4)
+    for r in recs:  # trial 3 of seed 1 had no graspable target: the same for every row, no model ran
+        if r["seed"] == 1 and r["trial"] == 3:
+            r.update(success=False, failure="no_target", iou=None, slip=False)
+    rep = aggregate(recs, scenario="standard", models=["oracle", "zs"], seeds=[1, 2], trials=4)
+    assert rep.complete and rep.row("oracle").n_trials == 8 and rep.row("oracle").n_no_target == 1
+    assert rep.row("oracle").per_seed["success"] == pytest.approx([1.0, 0.5])  # 3 of 3 scored, not 3 of 4
+    assert rep.row("zs").per_seed["success"] == pytest.approx([2 / 3, 0.5])
+    assert "1 scenes without a graspable target" in rep.markdown()
