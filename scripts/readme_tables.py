@@ -2,8 +2,10 @@
 
     .venv/bin/python scripts/readme_tables.py
 
-Reads bench/results/bench_sam_tiny.json (zero-shot quality at 640x480) and
-backend/models/weights/adapters/SUMMARY.json (shipped adapters on each domain's test split).
+Reads bench/results/bench_sam_tiny.json (zero-shot quality at 640x480),
+backend/models/weights/adapters/SUMMARY.json (shipped adapters on each domain's test split) and
+bench/results/grasping/<scenario>/grasping.json (the grasping summary: success and mask IoU per scenario, and
+each model's success difference from zero-shot with its Holm-corrected p).
 """
 
 from __future__ import annotations
@@ -31,6 +33,40 @@ def main() -> None:
         box = [t[d]["box"]["miou"] for d in DOMAINS]
         print(f"| {label} | " + " | ".join(f"{v:.3f}" for v in pts)
               + f" | {sum(pts) / len(pts):.3f} | {sum(box) / len(box):.3f} |")
+
+    grasping()
+
+
+SCENARIOS = ("standard", "transparent", "clutter", "bin")
+GRASP_LABELS = {"oracle": "oracle (GT mask)", "box-only": "box-only", "sam-tiny": "sam-tiny zero-shot",
+                "backend/models/weights/adapters/lora": "+ LoRA (shipped)",
+                "backend/models/weights/adapters/repsam": "+ RepSAM (shipped)"}
+
+
+def grasping() -> None:
+    reps = {}
+    for sc in SCENARIOS:
+        p = ROOT / "bench/results/grasping" / sc / "grasping.json"
+        if p.exists():
+            reps[sc] = json.loads(p.read_text())
+    if not reps:
+        return
+    first = next(iter(reps.values()))
+    print(f"\ngrasping ({len(first['seeds'])} seeds x {first['trials']} trials; complete: "
+          f"{all(r['complete'] for r in reps.values())}; no-target scenes: "
+          + ", ".join(f"{sc} {r['aggregates'][0].get('n_no_target', 0)}" for sc, r in reps.items()) + "):\n")
+    print("| model | " + " | ".join(f"{sc} success % (mask IoU)" for sc in reps) + " |")
+    print("|---" * (len(reps) + 1) + "|")
+    for m in first["models"]:
+        cells = []
+        for r in reps.values():
+            a = next(x for x in r["aggregates"] if x["model"] == m)
+            cell = f"{100 * a['mean']['success']:.1f} ± {100 * a['std']['success']:.1f} ({a['mean']['iou']:.2f})"
+            t = a.get("test")
+            if t and t.get("p_holm") is not None:
+                cell += f"; {100 * t['diff']:+.1f} pp, p {t['p_holm']:.2g}" + (" *" if t.get("significant") else "")
+            cells.append(cell)
+        print(f"| {GRASP_LABELS.get(m, m)} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
