@@ -50,10 +50,11 @@ def load_records(path: Path, *, fingerprint: str, scenario: str,
         except json.JSONDecodeError:
             continue  # a line torn by a crash mid-write
         if isinstance(r, dict) and r.get("fingerprint") == fingerprint and r.get("scenario") == scenario:
-            if identities is not None and r.get("model") in identities:
-                want = identities[r["model"]]
-                if r.get("model_id", r["model"] if r["model"] in ("oracle", "box-only") else None) != want:
-                    continue  # made with other weights under the same name
+            # A record without model_id predates identities: it stands for its bare name, which is only the
+            # identity of the references (oracle, box-only); any model's is rerun.
+            if identities is not None and r.get("model") in identities \
+                    and r.get("model_id", r["model"]) != identities[r["model"]]:
+                continue  # made with other weights under the same name
             out[(r["model"], int(r["seed"]), int(r["trial"]))] = r
     return out
 

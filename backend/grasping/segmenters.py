@@ -118,16 +118,6 @@ def make_segmenter(name: str, *, device: str = "cpu", weights_dir: str | Path | 
 _WEIGHT_SUFFIXES = (".safetensors", ".pth", ".pt", ".bin")
 
 
-def _sha16(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
-
-
 def model_identity(name: str) -> str:
     """What a table row's weights are, so trials made with other weights under the same name are not reused.
 
@@ -140,22 +130,25 @@ def model_identity(name: str) -> str:
     Returns:
         A short string, e.g. "sam-tiny@sha256:0123456789abcdef" or "dir:sha256:...+sam-tiny@sha256:...".
     """
-    if name in ("oracle", "box-only"):
+    from backend.grasping.config import REFERENCE_MODELS
+
+    if name in REFERENCE_MODELS:
         return name
     import hashlib
     import json
 
-    from backend.training.model import base_identity
+    from backend.errors import ConfigError
+    from backend.training.model import base_identity, file_sha16
 
     path = Path(os.path.expanduser(name))
     if path.is_file():
-        return f"file:sha256:{_sha16(path)}"
+        return f"file:sha256:{file_sha16(path)}"
     if path.is_dir():
         h = hashlib.sha256()
         for f in sorted(path.rglob("*")):
             if f.is_file() and (f.suffix in _WEIGHT_SUFFIXES or f.name == "adapter_config.json"):
                 h.update(str(f.relative_to(path)).encode())
-                h.update(_sha16(f).encode())
+                h.update(file_sha16(f).encode())
         ident = f"dir:sha256:{h.hexdigest()[:16]}"
         cfg = path / "config.json"
         if cfg.is_file():
@@ -166,10 +159,10 @@ def model_identity(name: str) -> str:
             if c.get("weights") == "embedded" and isinstance(c.get("model"), str):
                 try:
                     ident += "+" + base_identity(c["model"], "embedded")
-                except Exception:  # noqa: BLE001 - no shipped weights for that model: the dir hash alone
+                except ConfigError:  # no shipped weights for that model: the dir hash alone
                     pass
         return ident
     try:
         return base_identity(name, "embedded")
-    except Exception:  # noqa: BLE001 - a registry model without shipped weights runs random-init
+    except ConfigError:  # a registry model without shipped weights runs random-init
         return f"random:{name}"

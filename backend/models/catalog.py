@@ -59,11 +59,12 @@ def stale_note(adapter_dir: Path) -> str:
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     fix = "retrain with `python scripts/train_shipped_adapters.py`"
     if summary.get("base"):
+        from backend.errors import ConfigError
         from backend.training.model import base_identity
 
         try:
             now_id = base_identity("sam-tiny", "embedded")
-        except Exception:  # noqa: BLE001 - no shipped weights at all: nothing to compare against
+        except ConfigError:  # no shipped weights at all: nothing to compare against
             return ""
         if summary["base"] == now_id:
             return ""

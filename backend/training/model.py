@@ -18,7 +18,7 @@ from backend.models.depth_fusion import DepthFusion, load_depth_weights
 from backend.models.registry import build_model, model_spec
 from backend.training.config import FinetuneConfig
 
-__all__ = ["AdaptedSAM", "build_base", "build_adapted"]
+__all__ = ["AdaptedSAM", "base_identity", "file_sha16", "build_base", "build_adapted"]
 
 
 class AdaptedSAM(nn.Module):
@@ -80,18 +80,23 @@ def base_identity(model: str, weights: str) -> str:
     or "<model>@sha256:<first 16 hex digits of the weights file>" ("embedded" = the file shipped in the repo)."""
     if weights == "random":
         return f"random:{model}"
-    import hashlib
-
     from backend.models.embedded import weights_path
 
     path = weights_path(model) if weights == "embedded" else Path(weights)
     if not path.is_file():
         raise ConfigError(f"the base weights {path} do not exist")
+    return f"{model}@sha256:{file_sha16(path)}"
+
+
+def file_sha16(path: Path) -> str:
+    """The first 16 hex digits of a file's sha256 (read in 1 MiB chunks): how weights are identified."""
+    import hashlib
+
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
-    return f"{model}@sha256:{h.hexdigest()[:16]}"
+    return h.hexdigest()[:16]
 
 
 def build_base(model: str, weights: str, *, base_seed: int = 0) -> nn.Module:
