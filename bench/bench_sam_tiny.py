@@ -6,7 +6,9 @@ point farthest from the boundary; tight box), mIoU per object instance and bound
 project's evaluator at full resolution. Targets on natural: point mIoU >= 0.70, box mIoU >= 0.80.
 
 Usage: .venv/bin/python bench/bench_sam_tiny.py [--natural 48] [--synth datasets/synth] [--max-frames 20]
-Robotic domains are read from <synth>/<domain> (test split when it has one); missing ones are skipped.
+Robotic domains are read from <synth>/<domain> (test split when it has one); missing ones are skipped. All
+--natural images are evaluated (--max-frames applies to the robotic domains); the natural instances are also
+broken down by their area at the model's input, where small fragments are a few pixels.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from backend.training.model import AdaptedSAM  # noqa: E402
 
 DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
 NATURAL_SEED = 424242
+SIZE_BINS = ((0, 16), (16, 64), (64, 256), (256, 1e9))  # instance area at the model input, pixels
 
 
 def main() -> None:
@@ -44,14 +47,15 @@ def main() -> None:
     card = embedded_metrics("sam-tiny") or {}
     natural = [render_natural(np.random.default_rng([NATURAL_SEED, i]), width=640, height=480)
                for i in range(a.natural)]
-    data: dict[str, object] = {"natural (held-out)": natural}
+    data: dict[str, object] = {}
     for d in DOMAINS:
         root = a.synth / d
         if (root / "metadata.json").exists() or root.exists():
             data[d] = str(root)
-    res = evaluate(model, data, split=None, max_frames=a.max_frames if a.max_frames else None)
+    nat_res = evaluate(model, {"natural (held-out)": natural}, split=None).datasets  # all --natural images
+    res = evaluate(model, data, split=None, max_frames=a.max_frames if a.max_frames else None) if data else None
     rows = []
-    for name, r in res.datasets.items():
+    for name, r in (nat_res | (res.datasets if res else {})).items():
         rows.append({"dataset": name, "frames": r["n_frames"], "instances": r["n_instances"],
                      "point mIoU": r["point"]["miou"], "box mIoU": r["box"]["miou"],
                      "point BF1@2px": r["point"]["bf1_2px"], "box BF1@2px": r["box"]["bf1_2px"],
@@ -59,12 +63,27 @@ def main() -> None:
     cols = ["dataset", "frames", "instances", "point mIoU", "box mIoU", "point BF1@2px", "box BF1@2px", "ms/frame"]
     print(f"sam-tiny weights at pretraining step {card.get('step')}")
     print(table(rows, cols))
-    nat = res.datasets["natural (held-out)"]
+    nat = nat_res["natural (held-out)"]
+    # where the natural errors are: instances by their area at the model input (what the encoder sees)
+    scale = (sam.config.vision_config.image_size / max(natural[0].width, natural[0].height)) ** 2
+    areas = np.array([(f.instances == k).sum() * scale for f in natural for k in f.instance_ids])
+    pi, bi = np.array(nat["per_instance"]["point_iou"]), np.array(nat["per_instance"]["box_iou"])
+    assert len(areas) == len(pi), "per-instance scores and areas out of step"
+    size_rows = []
+    for lo, hi in SIZE_BINS:
+        sel = (areas >= lo) & (areas < hi)
+        if sel.any():
+            size_rows.append({"area at input (px)": f"[{lo}, {hi})" if hi < 1e9 else f">= {lo}", "instances": int(sel.sum()),
+                              "share": float(sel.mean()), "point mIoU": float(pi[sel].mean()),
+                              "box mIoU": float(bi[sel].mean())})
+    print(f"natural (held-out) by instance area at the {sam.config.vision_config.image_size} px input:")
+    print(table(size_rows, ["area at input (px)", "instances", "share", "point mIoU", "box mIoU"]))
     targets = {"point_miou>=0.70": nat["point"]["miou"] >= 0.70, "box_miou>=0.80": nat["box"]["miou"] >= 0.80}
     print("targets:", targets)
     write_result("bench_sam_tiny", {"machine": machine_info(), "weights_step": card.get("step"),
                                     "weights_card_metrics": card.get("metrics"), "rows": rows, "targets_met": targets,
-                                    "natural_seed": NATURAL_SEED, "resolution": "640x480"})
+                                    "natural_seed": NATURAL_SEED, "resolution": "640x480",
+                                    "natural_by_size": size_rows})
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ def main() -> None:
     spec = MODELS["sam-tiny"]
     cfg = card["config"]
     m = card["metrics"]
+    cam = "camera_point_miou" in m
     lines = [
         "# Model card: sam-tiny",
         "",
@@ -44,7 +45,9 @@ def main() -> None:
         "",
         "## Training (the recipe, `python -m backend.models.pretrain`)",
         f"- data: `natural` synthetic domain generated on the fly (seed {cfg['seed']}), curriculum from 1-4 objects to "
-        f"cluttered scenes over {cfg['curriculum_steps']} steps",
+        f"cluttered scenes over {cfg['curriculum_steps']} steps"
+        + (f"; each image rendered with its longest side drawn from {', '.join(map(str, cfg['render_sides']))} px and "
+           "resized to the input as a camera frame is" if "render_sides" in cfg else ""),
         f"- {cfg['batch_images']} images x {cfg['prompts_per_image']} prompts per step (half single points with the "
         f"3-mask min-loss, half jittered boxes), IoU-head MSE weight {cfg['iou_loss_weight']}, a corrective-click round "
         f"with mask feedback in {int(100 * cfg['correction_prob'])} % of steps",
@@ -55,11 +58,16 @@ def main() -> None:
         f"Held-out natural images during training (seed {card['eval']['seed']}, {card['eval']['images']} images at "
         f"{card['eval']['resolution']} px, farthest-interior point / tight box):",
         "",
-        "| point mIoU (IoU-head choice) | point mIoU (best of 3) | box mIoU |",
-        "|---|---|---|",
-        f"| {m['point_miou']:.3f} | {m['point_best3_miou']:.3f} | {m['box_miou']:.3f} |",
-        "",
+        "| rendered at | point mIoU (IoU-head choice) | point mIoU (best of 3) | box mIoU |",
+        "|---|---|---|---|",
+        f"| {card['eval']['resolution']} px | {m['point_miou']:.3f} | {m['point_best3_miou']:.3f} | {m['box_miou']:.3f} |",
     ]
+    if cam:
+        wh = "x".join(map(str, card["eval"].get("camera_wh", [640, 480])))
+        lines.append(f"| {wh}, resized (seed {card['eval'].get('camera_seed')}) | {m['camera_point_miou']:.3f} | "
+                     f"{m['camera_point_best3_miou']:.3f} | {m['camera_box_miou']:.3f} |")
+    lines += ["", f"This file was kept because it had the best held-out `{card.get('selected_on', 'point_miou')}`; "
+                  "masks are compared at the model's input resolution here, at the frame's in the benchmark below.", ""]
     if bench:
         lines += [f"`bench/bench_sam_tiny.py` at 640x480 (weights of step {bench.get('weights_step')}):", "",
                   "| dataset | instances | point mIoU | box mIoU | point BF1@2px |", "|---|---|---|---|---|"]
@@ -71,12 +79,12 @@ def main() -> None:
                       f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]
     lines += ["", "Learning curve (held-out evaluations; prompt overlap = IoU between the masks of two different "
                   "objects' box prompts in one image: 0 for ground truth, 1 when the prompt is ignored):", "",
-              "| step | stage | point mIoU | best of 3 | box mIoU | prompt overlap |", "|---|---|---|---|---|---|"]
+              "| step | stage | point mIoU | best of 3 | box mIoU | prompt overlap | 640x480 point | 640x480 box |",
+              "|---|---|---|---|---|---|---|---|"]
+    fmt = lambda c, k, d=3: f"{c[k]:.{d}f}" if k in c else ""  # noqa: E731
     lines += [f"| {c['step']} | {c.get('stage', 'fixed Fourier matrix')} | {c['point_miou']:.3f} | "
-              f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | "
-              f"{c['prompt_overlap']:.2f} |" if "prompt_overlap" in c else
-              f"| {c['step']} | {c.get('stage', 'fixed Fourier matrix')} | {c['point_miou']:.3f} | "
-              f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | |" for c in card.get("curve", [])]
+              f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | {fmt(c, 'prompt_overlap', 2)} | "
+              f"{fmt(c, 'camera_point_miou')} | {fmt(c, 'camera_box_miou')} |" for c in card.get("curve", [])]
     if any("stage" in c for c in card.get("curve", [])):
         first = max(c["step"] for c in card["curve"] if "stage" in c)
         lines += ["", f"Up to step {first} the prompt encoder's random Fourier matrix had transformers' initialisation "
@@ -91,7 +99,7 @@ def main() -> None:
               "- 128 px input: masks are coarse at 640x480 (one low-res mask pixel is 10 image pixels), which caps",
               "  boundary F1 for every method built on it;",
               "- pretraining resumes from this file (`python -m backend.models.pretrain`); the file is replaced when",
-              "  the held-out point mIoU improves."]
+              f"  the held-out `{card.get('selected_on', 'point_miou')}` improves."]
     (WEIGHTS_DIR / "MODEL_CARD.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {WEIGHTS_DIR / 'MODEL_CARD.md'}")
 

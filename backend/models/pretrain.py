@@ -5,12 +5,14 @@
 Recipe (what made a small SAM learn on 2 CPU cores): a 3-conv stem, many prompts per image decoded through one
 image embedding (half single points with the 3-mask min-loss, half boxes), an IoU-head loss weighted 10, one
 corrective-click round fed back with the previous mask logits, a curriculum from 1-4 objects to cluttered
-scenes, AdamW with warmup + cosine, and data generated on the fly in a worker process.
+scenes, AdamW with warmup + cosine, and data generated on the fly in a worker process, rendered at sizes from the
+input's up to camera frames (640 px) and resized to the input like any frame.
 
 A run can be cut off at any moment: a full checkpoint (weights, optimizer, step) is written atomically to the
 workspace every `ckpt_every` steps and the run resumes from it; without one it starts from the weights shipped in
 the repo (`backend/models/weights/sam-tiny.safetensors`, whose card records the step) with a fresh optimizer.
-Whenever the held-out point mIoU improves, the shipped weights and their card are replaced.
+Whenever the held-out metric `select_on` improves (default: point mIoU on 640x480 renders, the protocol of
+bench/bench_sam_tiny.py), the shipped weights and their card are replaced.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -35,9 +38,12 @@ from backend.models.embedded import embedded_metrics, load_state_into, save_embe
 from backend.models.preprocess import prepare_image
 from backend.models.registry import FOURIER_SCALE, build_model, model_spec
 
-__all__ = ["PretrainConfig", "pretrain", "evaluate_natural", "broken_fourier", "restart_prompt_side"]
+__all__ = ["PretrainConfig", "broken_fourier", "evaluate_heldout", "evaluate_natural", "pretrain", "restart_prompt_side"]
 
+SELECT_KEYS = ("camera_point_miou", "point_miou")
+CAMERA_WH = (640, 480)  # the held-out "camera" protocol: rendered at this size, resized to the model input
 EVAL_SEED = 990_001  # never used for training images (training streams use seeds < 2**31 from the run seed)
+CAMERA_EVAL_SEED = 990_002
 
 
 @dataclass
@@ -60,6 +66,13 @@ class PretrainConfig:
         seed: seed of the training image stream and of model init.
         eval_every, ckpt_every: steps between held-out evaluations / local checkpoints.
         eval_images: held-out natural images (seed EVAL_SEED) evaluated each time.
+        render_sides: longest sides (pixels) the training images are rendered at, drawn uniformly per image, then
+            resized to the model's input as any frame is (SAM's resize-longest-side, anti-aliased). Rendering only
+            at the input size (128) left the model unprepared for camera frames: at 640x480 the same scene
+            statistics give finer textures and smaller fragments after the resize (held-out point mIoU 0.49 at
+            128x96 vs 0.43 at 640x480 on the same seeds, step 7500).
+        select_on: held-out metric whose improvement replaces the shipped weights (`camera_point_miou`: rendered
+            at 640x480 and resized, as bench_sam_tiny.py measures; `point_miou`: rendered at the input size).
     """
 
     model: str = "sam-tiny"
@@ -78,6 +91,8 @@ class PretrainConfig:
     eval_every: int = 500
     ckpt_every: int = 100
     eval_images: int = 48
+    render_sides: tuple[int, ...] = (128, 256, 384, 640)
+    select_on: str = "camera_point_miou"
 
     def __post_init__(self) -> None:
         model_spec(self.model)
@@ -90,6 +105,12 @@ class PretrainConfig:
             raise ValueError("PretrainConfig.lr must be in (0, 1)")
         if not 0 <= self.correction_prob <= 1:
             raise ValueError("PretrainConfig.correction_prob must be in [0, 1]")
+        self.render_sides = tuple(int(v) for v in self.render_sides)
+        if not self.render_sides or min(self.render_sides) < model_spec(self.model).image_size:
+            raise ValueError("PretrainConfig.render_sides must be non-empty and each >= the model's input size "
+                             f"({model_spec(self.model).image_size}), got {self.render_sides}")
+        if self.select_on not in SELECT_KEYS:
+            raise ValueError(f"PretrainConfig.select_on must be one of {SELECT_KEYS}, got {self.select_on!r}")
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1)
@@ -114,11 +135,11 @@ def lr_at(step: int, cfg: PretrainConfig, *, warmup_from: int = 0) -> float:
 # ----------------------------------------------------------------------------------------------------------
 # data
 # ----------------------------------------------------------------------------------------------------------
-def _sizes(image_size: int, rng: np.random.Generator) -> tuple[int, int]:
-    """A random (width, height) with the longest side = image_size (square, 4:3, 3:4, 16:9)."""
+def _sizes(side: int, rng: np.random.Generator) -> tuple[int, int]:
+    """A random (width, height) with the longest side = `side` (square, 4:3, 3:4, 16:9)."""
     r = rng.choice([1.0, 0.75, 0.75, 0.5625])
-    short = int(round(image_size * r))
-    return (image_size, short) if rng.random() < 0.7 else (short, image_size)
+    short = int(round(side * r))
+    return (side, short) if rng.random() < 0.7 else (short, side)
 
 
 def farthest_interior_point(mask: np.ndarray) -> np.ndarray:
@@ -128,31 +149,67 @@ def farthest_interior_point(mask: np.ndarray) -> np.ndarray:
     return np.array([x, y], np.float64)
 
 
+def input_masks(instances: np.ndarray, ids: np.ndarray, resized_hw: tuple[int, int], image_size: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Instance masks at the model input: each instance's coverage area-resized to `resized_hw`, kept where it
+    covers at least half a pixel, placed top-left in a padded `image_size` square.
+
+    instances int32[H,W] (0 = background); ids int[N]. Returns (bool[M,S,S], kept ids int[M]) without the
+    instances that vanish at input resolution (a prompt on them would be ill-posed).
+    """
+    h, w = resized_hw
+    out, kept = [], []
+    for k in ids:
+        m = (instances == k).astype(np.float32)
+        if m.shape != (h, w):
+            m = cv2.resize(m, (w, h), interpolation=cv2.INTER_AREA)
+        m = m >= 0.5
+        if m.any():
+            full = np.zeros((image_size, image_size), bool)
+            full[:h, :w] = m
+            out.append(full)
+            kept.append(k)
+    if not out:
+        return np.zeros((0, image_size, image_size), bool), np.zeros(0, np.int64)
+    return np.stack(out), np.asarray(kept)
+
+
 def make_sample(rng: np.random.Generator, image_size: int, prompts: int, complexity: float,
-                *, deterministic: bool = False) -> dict[str, torch.Tensor]:
+                *, deterministic: bool = False, render_sides: tuple[int, ...] | None = None,
+                render_wh: tuple[int, int] | None = None) -> dict[str, torch.Tensor]:
     """One training (or evaluation) image with `prompts` target masks and their point/box prompts.
+
+    The image is rendered at `render_wh` (width, height) if given, else (training) at a random aspect ratio
+    whose longest side is drawn from `render_sides` (default: the input size), else (deterministic) at 4:3 of
+    the input size; then resized to the input like any frame. Renders at the input size are 2x supersampled;
+    larger ones are rendered directly (the resize anti-aliases them).
 
     Returns tensors: image float[3,S,S] normalised; masks bool[P,S,S] in the padded input frame;
     points float[P,2] (x, y) input pixels; boxes float[P,4] XYXY input pixels; valid bool[P].
     """
     n_lo = 1 + int(round(3 * complexity))
+    if render_wh is not None:
+        w, h = render_wh
+    elif deterministic:
+        w, h = image_size, int(image_size * 0.75)
+    else:
+        side = int(rng.choice(render_sides)) if render_sides else image_size
+        w, h = _sizes(side, rng)
     cfg = NaturalConfig(min_objects=1 if complexity < 0.5 else 2,
-                        max_objects=max(n_lo, 4 + int(round(8 * complexity))))
-    w, h = (image_size, int(image_size * 0.75)) if deterministic else _sizes(image_size, rng)
+                        max_objects=max(n_lo, 4 + int(round(8 * complexity))),
+                        supersample=2 if max(w, h) <= image_size else 1)
     frame = render_natural(rng, width=w, height=h, complexity=complexity, config=cfg)
-    x, geo = prepare_image(frame.rgb, image_size)  # already at model size: only normalise + pad
-    inst = np.zeros((image_size, image_size), np.int32)
-    inst[:h, :w] = frame.instances
-    ids = frame.instance_ids
+    x, geo = prepare_image(frame.rgb, image_size)
+    all_masks, ids = input_masks(frame.instances, frame.instance_ids, geo.resized_hw, image_size)
     S = image_size
     masks = np.zeros((prompts, S, S), bool)
     points = np.zeros((prompts, 2), np.float32)
     boxes = np.zeros((prompts, 4), np.float32)
     valid = np.zeros(prompts, bool)
     if len(ids):
-        chosen = ids[np.arange(prompts) % len(ids)] if deterministic else rng.choice(ids, size=prompts)
-        for p, k in enumerate(chosen):
-            m = inst == k
+        chosen = np.arange(prompts) % len(ids) if deterministic else rng.integers(len(ids), size=prompts)
+        for p, j_inst in enumerate(chosen):
+            m = all_masks[j_inst]
             ys, xs = np.nonzero(m)
             masks[p], valid[p] = m, True
             if deterministic:
@@ -185,8 +242,8 @@ class NaturalStream(torch.utils.data.IterableDataset):
         while True:
             rng = np.random.default_rng([self.cfg.seed, step])
             c = min(1.0, (step - self.stage_from) / max(self.cfg.curriculum_steps, 1))
-            samples = [make_sample(rng, self.image_size, self.cfg.prompts_per_image, c)
-                       for _ in range(self.cfg.batch_images)]
+            samples = [make_sample(rng, self.image_size, self.cfg.prompts_per_image, c,
+                                   render_sides=self.cfg.render_sides) for _ in range(self.cfg.batch_images)]
             yield step, {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
             step += 1
 
@@ -344,9 +401,11 @@ def _training_loss(model, batch: dict[str, torch.Tensor], cfg: PretrainConfig, r
 # evaluation
 # ----------------------------------------------------------------------------------------------------------
 @torch.no_grad()
-def evaluate_natural(model, *, n_images: int = 48, seed: int = EVAL_SEED, prompts: int = 4) -> dict[str, float]:
+def evaluate_natural(model, *, n_images: int = 48, seed: int = EVAL_SEED, prompts: int = 4,
+                     render_wh: tuple[int, int] | None = None) -> dict[str, float]:
     """Held-out mIoU at input resolution: point (farthest interior point; mask chosen by the IoU head and the
-    best of 3), and tight box. Images from `seed` (never used in training), full complexity, 4:3.
+    best of 3), and tight box. Images from `seed` (never used in training), full complexity, rendered at
+    `render_wh` (width, height) and resized to the input, or at 4:3 of the input size when None.
     `prompt_overlap`: mean IoU between the box masks of different objects in one image (0 for ground truth,
     1 for a model that ignores where it is prompted)."""
     model.eval()
@@ -355,7 +414,7 @@ def evaluate_natural(model, *, n_images: int = 48, seed: int = EVAL_SEED, prompt
     res: dict[str, list[float]] = {"point": [], "point_best3": [], "box": []}
     overlap: list[float] = []
     for _ in range(n_images):
-        s = make_sample(rng, S, prompts, 1.0, deterministic=True)
+        s = make_sample(rng, S, prompts, 1.0, deterministic=True, render_wh=render_wh)
         v = s["valid"]
         if not v.any():
             continue
@@ -375,6 +434,14 @@ def evaluate_natural(model, *, n_images: int = 48, seed: int = EVAL_SEED, prompt
     model.train()
     out = {f"{k}_miou": float(np.mean(v)) for k, v in res.items()} | {"n_masks": len(res["point"])}
     return out | {"prompt_overlap": float(np.mean(overlap)) if overlap else float("nan")}
+
+
+def evaluate_heldout(model, *, n_images: int = 48) -> dict[str, float]:
+    """Both held-out protocols: images rendered at the input size (`point_miou`, `box_miou`, ...) and camera
+    frames rendered at 640x480 then resized, as bench_sam_tiny.py feeds them (`camera_point_miou`, ...)."""
+    m = evaluate_natural(model, n_images=n_images)
+    cam = evaluate_natural(model, n_images=n_images, seed=CAMERA_EVAL_SEED, render_wh=CAMERA_WH)
+    return m | {f"camera_{k}": v for k, v in cam.items()}
 
 
 def _prompt_overlap(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> list[float]:
@@ -441,7 +508,8 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
     model = build_model(cfg.model).train()
     card = embedded_metrics(cfg.model, root=weights_root) or {}
     step, warmup_from = 0, 0
-    best = card.get("metrics", {}).get("point_miou", -1.0)
+    key = cfg.select_on
+    best = (card.get("metrics") or {}).get(key)
     curve = card.get("curve", [])
     ck = torch.load(ckpt_path, map_location="cpu", weights_only=True) if ckpt_path.exists() else None
     if ck is not None:
@@ -453,7 +521,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
             ck, model = None, build_model(cfg.model).train()
     if ck is not None:
         step, warmup_from = int(ck["step"]), int(ck.get("warmup_from", 0))
-        best, curve = float(ck.get("best", best)), ck.get("curve", curve) if isinstance(ck.get("curve"), list) else curve
+        curve = ck.get("curve", curve) if isinstance(ck.get("curve"), list) else curve
         print(f"[pretrain] resumed from {ckpt_path} at step {step}")
     elif weights_path(cfg.model, root=weights_root).exists() and card.get("step"):
         load_state_into(model, weights_path(cfg.model, root=weights_root))
@@ -464,6 +532,13 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
             best, curve = -1.0, [dict(c, stage="std-64 Fourier matrix (bug)") for c in curve]
             print("[pretrain] the shipped weights carry transformers' std-64 prompt Fourier matrix: keeping their "
                   "image encoder, re-initialising prompt encoder and mask decoder, restarting the curriculum")
+    if best is None:  # the shipped card predates this metric: measure the shipped weights, so only a better model replaces them
+        best = -1.0
+        if weights_path(cfg.model, root=weights_root).exists():
+            shipped = load_state_into(build_model(cfg.model), weights_path(cfg.model, root=weights_root))
+            best = evaluate_heldout(shipped.eval(), n_images=cfg.eval_images)[key]
+            print(f"[pretrain] shipped weights: held-out {key} {best:.3f} (the bar a new best must clear)")
+            del shipped
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
                             weight_decay=cfg.weight_decay)
     if ck is not None:
@@ -506,15 +581,20 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
                 f.write(json.dumps({"step": step, "lr": lr, "time": time.time(), **{k: round(v, 5) for k, v in ema.items()}}) + "\n")
         evaluated = step % cfg.eval_every == 0 or step == end
         if evaluated:
-            m = evaluate_natural(model, n_images=cfg.eval_images)
-            curve.append({"step": step, **m})
+            m = evaluate_heldout(model, n_images=cfg.eval_images)
+            stage = ("renders 128-640 px, resized" if max(cfg.render_sides) > model.repsam_spec.image_size
+                     else "fixed Fourier matrix")
+            curve.append({"step": step, "stage": stage, **m})
             print(f"\n[pretrain] step {step}: held-out point mIoU {m['point_miou']:.3f} "
-                  f"(best of 3 {m['point_best3_miou']:.3f}), box mIoU {m['box_miou']:.3f}")
-            if m["point_miou"] > best:
-                best = m["point_miou"]
+                  f"(best of 3 {m['point_best3_miou']:.3f}), box mIoU {m['box_miou']:.3f}; camera 640x480: point "
+                  f"{m['camera_point_miou']:.3f}, box {m['camera_box_miou']:.3f}")
+            if m[key] > best:
+                best = m[key]
                 save_embedded(model, {"model": cfg.model, "step": step, "config": asdict(cfg), "metrics": m,
-                                      "curve": curve, "eval": {"seed": EVAL_SEED, "images": cfg.eval_images,
-                                                               "resolution": model.repsam_spec.image_size}},
+                                      "curve": curve, "selected_on": key,
+                                      "eval": {"seed": EVAL_SEED, "images": cfg.eval_images,
+                                               "resolution": model.repsam_spec.image_size,
+                                               "camera_seed": CAMERA_EVAL_SEED, "camera_wh": list(CAMERA_WH)}},
                               root=weights_root)
                 print(f"[pretrain] new best: weights written to {weights_path(cfg.model, root=weights_root)}")
         if step % cfg.ckpt_every == 0 or evaluated or step == end:
@@ -523,7 +603,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
                                 "config": asdict(cfg)}, ckpt_path)
     if bar is not None:
         bar.close()
-    return {"step": step, "best_point_miou": best, "curve": curve}
+    return {"step": step, "best": {key: best}, "curve": curve}
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from backend.models.embedded import embedded_metrics, weights_path
-from backend.models.pretrain import (PretrainConfig, broken_fourier, farthest_interior_point, iou_head_grad_scale,
-                                     lr_at, make_sample, pretrain, restart_prompt_side, training_loss)
+from backend.models.embedded import embedded_metrics, save_embedded, weights_path
+from backend.models.pretrain import (PretrainConfig, broken_fourier, farthest_interior_point, input_masks,
+                                     iou_head_grad_scale, lr_at, make_sample, pretrain, restart_prompt_side,
+                                     training_loss)
 from backend.models.registry import build_model
 
 
@@ -15,6 +16,37 @@ def test_config_json_round_trip_and_validation():
     assert PretrainConfig.from_json(cfg.to_json()) == cfg
     with pytest.raises(ValueError, match="prompts_per_image"):
         PretrainConfig(prompts_per_image=3)
+    with pytest.raises(ValueError, match="render_sides"):
+        PretrainConfig(render_sides=(64, 640))  # below sam-tiny's 128 px input
+    with pytest.raises(ValueError, match="select_on"):
+        PretrainConfig(select_on="loss")
+
+
+def test_input_masks_area_resize_drops_vanishing_instances():
+    inst = np.zeros((480, 640), np.int32)
+    inst[0:240, 0:320] = 1  # a quarter of the frame -> 48 x 64 at 128 px
+    inst[400, 600] = 2  # one camera pixel: 1/25 of an input pixel, ill-posed as a prompt
+    masks, kept = input_masks(inst, np.array([1, 2]), (96, 128), 128)
+    assert kept.tolist() == [1] and masks.shape == (1, 128, 128)
+    assert masks[0].sum() == 48 * 64 and masks[0, :48, :64].all() and not masks[0, 96:].any()
+
+
+def test_camera_sized_render_is_resized_like_a_frame():
+    s = make_sample(np.random.default_rng(5), 128, 6, 1.0, deterministic=True, render_wh=(640, 480))
+    assert s["image"].shape == (3, 128, 128)
+    assert s["valid"].any() and not s["masks"][:, 96:].any()  # 640x480 -> 128x96, padding below
+    assert float(s["image"][:, 96:].abs().sum()) == 0.0
+    for m, p, v in zip(s["masks"], s["points"], s["valid"]):
+        if v:
+            x, y = p.long().tolist()
+            assert m[y, x]
+    rng = np.random.default_rng(6)
+    for _ in range(4):  # training renders at random sizes all land in the 128 px input
+        t = make_sample(rng, 128, 4, 1.0, render_sides=(256, 640))
+        for m, p, v in zip(t["masks"], t["points"], t["valid"]):
+            if v:
+                x, y = p.long().tolist()
+                assert m[y, x]
 
 
 def test_loss_gradient_reaches_encoder_stem_and_decoder():
@@ -59,6 +91,21 @@ def test_pretrain_writes_weights_and_resumes(tmp_path):
     assert (tmp_path / "ws" / "pretrain" / "sam-tiny" / "checkpoint.pt").exists()
     again = pretrain(cfg, workspace=tmp_path / "ws", max_steps=1, progress=False, weights_root=tmp_path / "w")
     assert again["step"] == 3  # resumed from the local checkpoint, not from 0
+
+
+@pytest.mark.slow
+def test_pretrain_keeps_shipped_weights_that_score_higher(tmp_path):
+    """A run replaces the shipped file only when its held-out `select_on` metric beats the card's."""
+    root = tmp_path / "w"
+    save_embedded(build_model("sam-tiny"), {"model": "sam-tiny", "step": 5, "metrics": {"camera_point_miou": 1.01}},
+                  root=root)
+    before = weights_path(root=root).read_bytes()
+    cfg = PretrainConfig(batch_images=1, prompts_per_image=2, eval_every=1, ckpt_every=1, eval_images=1,
+                         steps=100, warmup=2, render_sides=(128, 256))
+    out = pretrain(cfg, workspace=tmp_path / "ws", max_steps=2, progress=False, weights_root=root)
+    assert out["step"] == 7 and weights_path(root=root).read_bytes() == before
+    assert embedded_metrics(root=root)["step"] == 5
+    assert {"point_miou", "camera_point_miou", "camera_box_miou"} <= set(out["curve"][-1])
 
 
 def test_random_init_prompt_encoding_is_smooth_and_fixed():
