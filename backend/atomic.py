@@ -37,7 +37,10 @@ def atomic_path(path: str | Path, *, mode: int | None = None) -> Iterator[Path]:
 def atomic_write_bytes(path: str | Path, data: bytes, *, mode: int | None = None) -> Path:
     """Write bytes to `path` via a temp file in the same folder and a rename (never a half-written file)."""
     with atomic_path(path, mode=mode) as tmp:
-        tmp.write_bytes(data)
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())  # on disk before the rename makes it visible
     return Path(path)
 
 

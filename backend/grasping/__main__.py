@@ -15,7 +15,7 @@ from pathlib import Path
 
 from backend.errors import RepSAMError
 from backend.grasping.config import ROBOTS, SCENARIOS, GraspEvalConfig, TrialConfig
-from backend.grasping.report import atomic_write_text
+from backend.atomic import atomic_write_text
 
 
 def main(argv: list[str] | None = None) -> int:

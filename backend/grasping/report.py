@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
+from backend.atomic import atomic_write_text
 from backend.grasping.config import REFERENCE_MODELS
 
-__all__ = ["METRICS", "ModelRow", "GraspReport", "aggregate", "markdown_table", "write_report", "atomic_write_text"]
+__all__ = ["METRICS", "ModelRow", "GraspReport", "aggregate", "markdown_table", "write_report"]
 
 # name -> (per-trial value, column title, shown as a percentage)
 METRICS: dict[str, tuple[str, bool]] = {
@@ -183,18 +184,6 @@ def markdown_table(report: GraspReport) -> str:
     if ids:
         lines += ["", "Weights: " + "; ".join(f"`{m}` = {ids[m]}" for m in report.models if m in ids) + "."]
     return "\n".join(lines) + "\n"
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write a text file atomically (temp file in the same folder, fsync, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def write_report(report: GraspReport, out_dir: str | os.PathLike[str]) -> tuple[Path, Path]:

@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import torch
@@ -89,7 +90,16 @@ def base_identity(model: str, weights: str) -> str:
 
 
 def file_sha16(path: Path) -> str:
-    """The first 16 hex digits of a file's sha256 (read in 1 MiB chunks): how weights are identified."""
+    """The first 16 hex digits of a file's sha256 (read in 1 MiB chunks): how weights are identified.
+
+    Cached per (path, inode, size, modification time), so asking again about an unchanged file costs a stat
+    (an atomic replace gives a new inode even within the clock's resolution)."""
+    st = Path(path).stat()
+    return _sha16(str(Path(path).resolve()), st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=256)
+def _sha16(path: str, inode: int, size: int, mtime_ns: int) -> str:
     import hashlib
 
     h = hashlib.sha256()
