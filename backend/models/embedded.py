@@ -15,7 +15,7 @@ from backend.atomic import atomic_write_bytes, atomic_write_json
 from backend.errors import CheckpointError
 from backend.models.registry import build_model
 
-__all__ = ["WEIGHTS_DIR", "weights_path", "card_path", "save_embedded", "load_embedded", "embedded_metrics"]
+__all__ = ["WEIGHTS_DIR", "weights_path", "card_path", "save_embedded", "load_embedded", "embedded_metrics", "quality_line"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -46,6 +46,19 @@ def embedded_metrics(name: str = "sam-tiny", *, root: Path | None = None) -> dic
     """The card JSON of the shipped weights, or None when there are none."""
     p = card_path(name, root=root)
     return json.loads(p.read_text()) if p.exists() else None
+
+
+def quality_line(card: dict[str, Any] | None) -> str:
+    """One line on what the shipped weights measured (for model pickers), '' when the card has no metrics."""
+    m = (card or {}).get("metrics") or {}
+    step = (card or {}).get("step")
+    head = f"pretraining step {step}: " if step is not None else ""
+    if "camera_point_miou" in m:
+        return (f"{head}held-out natural 640x480 point mIoU {m['camera_point_miou']:.2f}, box "
+                f"{m['camera_box_miou']:.2f}")
+    if "point_miou" in m:
+        return f"{head}held-out natural point mIoU {m['point_miou']:.2f}, box {m.get('box_miou', float('nan')):.2f}"
+    return ""
 
 
 def load_state_into(model: SamModel, path: Path) -> SamModel:

@@ -22,7 +22,7 @@ from safetensors.torch import load_file
 from transformers import SamModel
 
 from backend.errors import CheckpointError, ModelError
-from backend.models.embedded import embedded_metrics, weights_path
+from backend.models.embedded import embedded_metrics, quality_line, weights_path
 from backend.models.handle import LoadedModel, ModelInfo
 from backend.models.meta_convert import Architecture, convert_meta_state_dict, infer_architecture, is_meta_layout
 from backend.models.registry import MODELS, ConvStem, build_model, model_spec
@@ -73,9 +73,11 @@ def list_models(*, weights_dir: str | Path | None = None) -> list[dict[str, Any]
         if name == EMBEDDED:
             p = weights_path(name)
             present = p.exists()
-            out.append({"name": name, "description": spec.description, "kind": "embedded", "available": present,
-                        "path": str(p) if present else None, "metrics": embedded_metrics(name) if present else None,
-                        "label": name})
+            card = embedded_metrics(name) if present else None
+            quality = quality_line(card)
+            out.append({"name": name, "description": spec.description + (f" ({quality})" if quality else ""),
+                        "kind": "embedded", "available": present, "path": str(p) if present else None,
+                        "metrics": card, "label": name})
         else:
             p = find_weights(name, weights_dir)
             out.append({"name": name, "description": spec.description, "kind": "real", "available": p is not None,

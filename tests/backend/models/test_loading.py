@@ -118,6 +118,10 @@ def test_names_random_and_embedded(tmp_path, monkeypatch):
     assert h.info.metrics == {"point_miou": 0.5, "step": 7}
     entry = {m["name"]: m for m in list_models()}["sam-tiny"]
     assert entry["available"] is True and entry["metrics"]["step"] == 7
+    embedded.save_embedded(random_model("sam-tiny", seed=3).base,
+                           {"step": 9, "metrics": {"camera_point_miou": 0.4567, "camera_box_miou": 0.5}})
+    entry = {m["name"]: m for m in list_models()}["sam-tiny"]
+    assert "step 9" in entry["description"] and "point mIoU 0.46, box 0.50" in entry["description"]
     # float16 on disk, float32 in memory, same values as the model that was saved (to fp16 precision)
     torch.testing.assert_close(_embed(h.base), _embed(random_model("sam-tiny", seed=3).base), atol=5e-2, rtol=5e-2)
 
