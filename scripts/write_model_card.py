@@ -74,6 +74,12 @@ def main() -> None:
         for r in bench["rows"]:
             lines.append(f"| {r['dataset']} | {r['instances']} | {r['point mIoU']:.3f} | {r['box mIoU']:.3f} | "
                          f"{r['point BF1@2px']:.3f} |")
+        if bench.get("natural_by_size"):
+            lines += ["", "Natural (held-out) instances by their area at the 128 px input (a 640x480 frame shrinks 5x per "
+                          "side, so a 30 px fragment becomes about one input pixel):", "",
+                      "| area at input (px) | instances | share | point mIoU | box mIoU |", "|---|---|---|---|---|"]
+            lines += [f"| {r['area at input (px)']} | {r['instances']} | {r['share']:.2f} | {r['point mIoU']:.3f} | "
+                      f"{r['box mIoU']:.3f} |" for r in bench["natural_by_size"]]
         met = bench["targets_met"]
         lines += ["", f"Quality targets on natural (point >= 0.70, box >= 0.80): "
                       f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]
@@ -85,8 +91,9 @@ def main() -> None:
     lines += [f"| {c['step']} | {c.get('stage', 'fixed Fourier matrix')} | {c['point_miou']:.3f} | "
               f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | {fmt(c, 'prompt_overlap', 2)} | "
               f"{fmt(c, 'camera_point_miou')} | {fmt(c, 'camera_box_miou')} |" for c in card.get("curve", [])]
-    if any("stage" in c for c in card.get("curve", [])):
-        first = max(c["step"] for c in card["curve"] if "stage" in c)
+    bug = [c["step"] for c in card.get("curve", []) if c.get("stage") == "std-64 Fourier matrix (bug)"]
+    if bug:
+        first = max(bug)
         lines += ["", f"Up to step {first} the prompt encoder's random Fourier matrix had transformers' initialisation "
                       "(std = hidden / 2 = 64, trainable) instead of Meta's (std 1, fixed): every point and box was "
                       "encoded as ~100 sine cycles across the image, a positional hash the decoder could not learn to "
@@ -94,6 +101,14 @@ def main() -> None:
                       "encoder of that run was kept and the prompt encoder and mask decoder were re-initialised with "
                       "the fixed matrix (`backend.models.pretrain.restart_prompt_side`); the curriculum and the LR "
                       "schedule restarted there."]
+    mixed = [c["step"] for c in card.get("curve", []) if c.get("stage", "").startswith("renders")]
+    if mixed:
+        lines += ["", f"Before step {min(mixed)} (its first evaluation) every training image was rendered at the 128 px "
+                      "input size. The benchmark feeds 640x480 frames resized to 128 px, whose textures are finer and "
+                      "whose small fragments shrink to a few pixels; the model scored clearly lower on them than on "
+                      "the same scenes rendered at 128x96 (the benchmark's two natural rows). Since then each training image is rendered with "
+                      "its longest side drawn from `render_sides` and resized like a frame, the held-out evaluation "
+                      "also runs on 640x480 renders, and that score (`camera_point_miou`) decides which weights ship."]
     lines += ["", "## Limits",
               "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
               "- 128 px input: masks are coarse at 640x480 (one low-res mask pixel is 10 image pixels), which caps",
