@@ -103,8 +103,8 @@ def main() -> None:
                       "schedule restarted there."]
     mixed = [c["step"] for c in card.get("curve", []) if c.get("stage", "").startswith("renders")]
     if mixed:
-        lines += ["", f"Before step {min(mixed)} (its first evaluation) every training image was rendered at the 128 px "
-                      "input size. The benchmark feeds 640x480 frames resized to 128 px, whose textures are finer and "
+        lines += ["", f"Until just before the evaluation at step {min(mixed)}, every training image was rendered at the "
+                      "128 px input size. The benchmark feeds 640x480 frames resized to 128 px, whose textures are finer and "
                       "whose small fragments shrink to a few pixels; the model scored clearly lower on them than on "
                       "the same scenes rendered at 128x96 (the benchmark's two natural rows). Since then each training image is rendered with "
                       "its longest side drawn from `render_sides` and resized like a frame, the held-out evaluation "
