@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from backend.models.embedded import WEIGHTS_DIR, card_path  # noqa: E402
+from backend.models.pretrain import FIXED_FOURIER_STAGE, FOURIER_BUG_STAGE, MIXED_RENDER_STAGE_PREFIX  # noqa: E402
 from backend.models.registry import MODELS  # noqa: E402
 
 
@@ -75,7 +76,7 @@ def main() -> None:
             lines.append(f"| {r['dataset']} | {r['instances']} | {r['point mIoU']:.3f} | {r['box mIoU']:.3f} | "
                          f"{r['point BF1@2px']:.3f} |")
         if bench.get("natural_by_size"):
-            lines += ["", "Natural (held-out) instances by their area at the 128 px input (a 640x480 frame shrinks 5x per "
+            lines += ["", f"Natural (held-out) instances by their area at the {spec.image_size} px input (a 640x480 frame shrinks 5x per "
                           "side, so a 30 px fragment becomes about one input pixel):", "",
                       "| area at input (px) | instances | share | point mIoU | box mIoU |", "|---|---|---|---|---|"]
             lines += [f"| {r['area at input (px)']} | {r['instances']} | {r['share']:.2f} | {r['point mIoU']:.3f} | "
@@ -88,10 +89,10 @@ def main() -> None:
               "| step | stage | point mIoU | best of 3 | box mIoU | prompt overlap | 640x480 point | 640x480 box |",
               "|---|---|---|---|---|---|---|---|"]
     fmt = lambda c, k, d=3: f"{c[k]:.{d}f}" if k in c else ""  # noqa: E731
-    lines += [f"| {c['step']} | {c.get('stage', 'fixed Fourier matrix')} | {c['point_miou']:.3f} | "
+    lines += [f"| {c['step']} | {c.get('stage', FIXED_FOURIER_STAGE)} | {c['point_miou']:.3f} | "
               f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | {fmt(c, 'prompt_overlap', 2)} | "
               f"{fmt(c, 'camera_point_miou')} | {fmt(c, 'camera_box_miou')} |" for c in card.get("curve", [])]
-    bug = [c["step"] for c in card.get("curve", []) if c.get("stage") == "std-64 Fourier matrix (bug)"]
+    bug = [c["step"] for c in card.get("curve", []) if c.get("stage") == FOURIER_BUG_STAGE]
     if bug:
         first = max(bug)
         lines += ["", f"Up to step {first} the prompt encoder's random Fourier matrix had transformers' initialisation "
@@ -101,10 +102,10 @@ def main() -> None:
                       "encoder of that run was kept and the prompt encoder and mask decoder were re-initialised with "
                       "the fixed matrix (`backend.models.pretrain.restart_prompt_side`); the curriculum and the LR "
                       "schedule restarted there."]
-    mixed = [c["step"] for c in card.get("curve", []) if c.get("stage", "").startswith("renders")]
+    mixed = [c["step"] for c in card.get("curve", []) if c.get("stage", "").startswith(MIXED_RENDER_STAGE_PREFIX)]
     if mixed:
         lines += ["", f"Until just before the evaluation at step {min(mixed)}, every training image was rendered at the "
-                      "128 px input size. The benchmark feeds 640x480 frames resized to 128 px, whose textures are finer and "
+                      f"{spec.image_size} px input size. The benchmark feeds 640x480 frames resized to {spec.image_size} px, whose textures are finer and "
                       "whose small fragments shrink to a few pixels; the model scored clearly lower on them than on "
                       "the same scenes rendered at 128x96 (the benchmark's two natural rows). Since then each training image is rendered with "
                       "its longest side drawn from `render_sides` and resized like a frame, the held-out evaluation "

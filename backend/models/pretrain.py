@@ -44,6 +44,18 @@ SELECT_KEYS = ("camera_point_miou", "point_miou")
 CAMERA_WH = (640, 480)  # the held-out "camera" protocol: rendered at this size, resized to the model input
 EVAL_SEED = 990_001  # never used for training images (training streams use seeds < 2**31 from the run seed)
 CAMERA_EVAL_SEED = 990_002
+# learning-curve stage labels (scripts/write_model_card.py explains each stage by them)
+FOURIER_BUG_STAGE = "std-64 Fourier matrix (bug)"
+FIXED_FOURIER_STAGE = "fixed Fourier matrix"
+MIXED_RENDER_STAGE_PREFIX = "renders "
+
+
+def curve_stage(cfg: PretrainConfig) -> str:
+    """The learning-curve stage label of evaluations made under `cfg`."""
+    size = model_spec(cfg.model).image_size
+    if max(cfg.render_sides) > size:
+        return f"{MIXED_RENDER_STAGE_PREFIX}{min(cfg.render_sides)}-{max(cfg.render_sides)} px, resized"
+    return FIXED_FOURIER_STAGE
 
 
 @dataclass
@@ -529,7 +541,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
         print(f"[pretrain] starting from the shipped weights at step {step} (fresh optimizer, re-warmup)")
         if broken_fourier(model):
             model = restart_prompt_side(model, cfg)
-            best, curve = -1.0, [dict(c, stage="std-64 Fourier matrix (bug)") for c in curve]
+            best, curve = -1.0, [dict(c, stage=FOURIER_BUG_STAGE) for c in curve]
             print("[pretrain] the shipped weights carry transformers' std-64 prompt Fourier matrix: keeping their "
                   "image encoder, re-initialising prompt encoder and mask decoder, restarting the curriculum")
     if best is None:  # the shipped card predates this metric: measure the shipped weights, so only a better model replaces them
@@ -582,9 +594,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
         evaluated = step % cfg.eval_every == 0 or step == end
         if evaluated:
             m = evaluate_heldout(model, n_images=cfg.eval_images)
-            stage = ("renders 128-640 px, resized" if max(cfg.render_sides) > model.repsam_spec.image_size
-                     else "fixed Fourier matrix")
-            curve.append({"step": step, "stage": stage, **m})
+            curve.append({"step": step, "stage": curve_stage(cfg), **m})
             print(f"\n[pretrain] step {step}: held-out point mIoU {m['point_miou']:.3f} "
                   f"(best of 3 {m['point_best3_miou']:.3f}), box mIoU {m['box_miou']:.3f}; camera 640x480: point "
                   f"{m['camera_point_miou']:.3f}, box {m['camera_box_miou']:.3f}")
@@ -599,7 +609,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
                 print(f"[pretrain] new best: weights written to {weights_path(cfg.model, root=weights_root)}")
         if step % cfg.ckpt_every == 0 or evaluated or step == end:
             _atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-                                "warmup_from": warmup_from, "best": best, "curve": curve,
+                                "warmup_from": warmup_from, "curve": curve,
                                 "config": asdict(cfg)}, ckpt_path)
     if bar is not None:
         bar.close()
