@@ -86,10 +86,11 @@ def main() -> None:
                       f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]
     lines += ["", "Learning curve (held-out evaluations; prompt overlap = IoU between the masks of two different "
                   "objects' box prompts in one image: 0 for ground truth, 1 when the prompt is ignored):", "",
-              "| step | stage | point mIoU | best of 3 | box mIoU | prompt overlap | 640x480 point | 640x480 box |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| step | stage | LR | point mIoU | best of 3 | box mIoU | prompt overlap | 640x480 point | 640x480 box |",
+              "|---|---|---|---|---|---|---|---|---|"]
     fmt = lambda c, k, d=3: f"{c[k]:.{d}f}" if k in c else ""  # noqa: E731
-    lines += [f"| {c['step']} | {c.get('stage', FIXED_FOURIER_STAGE)} | {c['point_miou']:.3f} | "
+    lr_text = lambda c: f"{c['lr']:.1e}" if "lr" in c else ""  # noqa: E731 - recorded since step 12000
+    lines += [f"| {c['step']} | {c.get('stage', FIXED_FOURIER_STAGE)} | {lr_text(c)} | {c['point_miou']:.3f} | "
               f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | {fmt(c, 'prompt_overlap', 2)} | "
               f"{fmt(c, 'camera_point_miou')} | {fmt(c, 'camera_box_miou')} |" for c in card.get("curve", [])]
     bug = [c["step"] for c in card.get("curve", []) if c.get("stage") == FOURIER_BUG_STAGE]

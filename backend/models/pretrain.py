@@ -1,6 +1,6 @@
 """Pretrain the embedded `sam-tiny` on the synthetic natural source domain, SAM-style, resumably.
 
-    python -m backend.models.pretrain [--steps N] [--workspace sessions] [--eval-every 500]
+    python -m backend.models.pretrain [--steps N] [--workspace sessions] [--eval-every 500] [--rewarm --lr 3e-4]
 
 Recipe (what made a small SAM learn on 2 CPU cores): a 3-conv stem, many prompts per image decoded through one
 image embedding (half single points with the 3-mask min-loss, half boxes), an IoU-head loss weighted 10, one
@@ -500,7 +500,7 @@ def _atomic_torch_save(obj: Any, path: Path) -> None:
 
 def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = None,
              max_minutes: float | None = None, threads: int | None = None, progress: bool = True,
-             weights_root: Path | None = None) -> dict[str, Any]:
+             weights_root: Path | None = None, rewarm: bool = False) -> dict[str, Any]:
     """Run (or resume) pretraining until `cfg.steps`, `max_steps` more steps, or `max_minutes` elapse.
 
     Args:
@@ -510,6 +510,9 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
         threads: torch threads of this process.
         progress: show a tqdm bar.
         weights_root: folder of the shipped weights and card (default: the repo's backend/models/weights).
+        rewarm: start a new learning-rate cycle at the resumed step (warmup to `cfg.lr`, cosine to `cfg.steps`),
+            keeping the weights, the optimizer state and the scene curriculum; the cycle's start is saved in the
+            checkpoint, so a later resume (without `rewarm`) continues the same cycle.
     """
     if threads:
         torch.set_num_threads(threads)
@@ -519,7 +522,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model).train()
     card = embedded_metrics(cfg.model, root=weights_root) or {}
-    step, warmup_from = 0, 0
+    step, warmup_from, lr_from = 0, 0, 0
     key = cfg.select_on
     best = (card.get("metrics") or {}).get(key)
     curve = card.get("curve", [])
@@ -533,11 +536,12 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
             ck, model = None, build_model(cfg.model).train()
     if ck is not None:
         step, warmup_from = int(ck["step"]), int(ck.get("warmup_from", 0))
+        lr_from = int(ck.get("lr_from", warmup_from))
         curve = ck.get("curve", curve) if isinstance(ck.get("curve"), list) else curve
         print(f"[pretrain] resumed from {ckpt_path} at step {step}")
     elif weights_path(cfg.model, root=weights_root).exists() and card.get("step"):
         load_state_into(model, weights_path(cfg.model, root=weights_root))
-        step = warmup_from = int(card["step"])
+        step = warmup_from = lr_from = int(card["step"])
         print(f"[pretrain] starting from the shipped weights at step {step} (fresh optimizer, re-warmup)")
         if broken_fourier(model):
             model = restart_prompt_side(model, cfg)
@@ -551,6 +555,11 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
             best = evaluate_heldout(shipped.eval(), n_images=cfg.eval_images)[key]
             print(f"[pretrain] shipped weights: held-out {key} {best:.3f} (the bar a new best must clear)")
             del shipped
+    if rewarm:
+        if step >= cfg.steps:
+            raise ValueError(f"rewarm at step {step} needs a schedule that ends later: pass --steps > {step}")
+        lr_from = step
+        print(f"[pretrain] new learning-rate cycle from step {step}: warmup to {cfg.lr:g}, cosine to step {cfg.steps}")
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
                             weight_decay=cfg.weight_decay)
     if ck is not None:
@@ -574,7 +583,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
         if max_minutes is not None and (time.time() - t0) / 60 > max_minutes:
             break
         s_step, batch = next(it)
-        lr = lr_at(step, cfg, warmup_from=warmup_from)
+        lr = lr_at(step, cfg, warmup_from=lr_from)
         for g in opt.param_groups:
             g["lr"] = lr
         loss, stats = training_loss(model, batch, cfg, rng)
@@ -594,14 +603,14 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
         evaluated = step % cfg.eval_every == 0 or step == end
         if evaluated:
             m = evaluate_heldout(model, n_images=cfg.eval_images)
-            curve.append({"step": step, "stage": curve_stage(cfg), **m})
+            curve.append({"step": step, "stage": curve_stage(cfg), "lr": lr, **m})
             print(f"\n[pretrain] step {step}: held-out point mIoU {m['point_miou']:.3f} "
                   f"(best of 3 {m['point_best3_miou']:.3f}), box mIoU {m['box_miou']:.3f}; camera 640x480: point "
                   f"{m['camera_point_miou']:.3f}, box {m['camera_box_miou']:.3f}")
             if m[key] > best:
                 best = m[key]
                 save_embedded(model, {"model": cfg.model, "step": step, "config": asdict(cfg), "metrics": m,
-                                      "curve": curve, "selected_on": key,
+                                      "curve": curve, "selected_on": key, "lr_cycle_from": lr_from,
                                       "eval": {"seed": EVAL_SEED, "images": cfg.eval_images,
                                                "resolution": model.repsam_spec.image_size,
                                                "camera_seed": CAMERA_EVAL_SEED, "camera_wh": list(CAMERA_WH)}},
@@ -609,30 +618,47 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
                 print(f"[pretrain] new best: weights written to {weights_path(cfg.model, root=weights_root)}")
         if step % cfg.ckpt_every == 0 or evaluated or step == end:
             _atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-                                "warmup_from": warmup_from, "curve": curve,
+                                "warmup_from": warmup_from, "lr_from": lr_from, "curve": curve,
                                 "config": asdict(cfg)}, ckpt_path)
     if bar is not None:
         bar.close()
     return {"step": step, "best": {key: best}, "curve": curve}
 
 
+def checkpoint_schedule(ckpt_path: Path) -> dict[str, Any]:
+    """`steps` and `lr` of the schedule a local checkpoint was written under ({} without a readable one)."""
+    if not Path(ckpt_path).exists():
+        return {}
+    try:
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a damaged checkpoint is reported where pretrain() loads it
+        print(f"[pretrain] could not read the schedule of {ckpt_path}: {e}")
+        return {}
+    conf = ck.get("config") or {}
+    return {k: conf[k] for k in ("steps", "lr") if k in conf}
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workspace", type=Path, default=Path("sessions"), help="where checkpoints and logs go")
-    ap.add_argument("--steps", type=int, default=None, help="total steps of the schedule (default 12000)")
+    ap.add_argument("--steps", type=int, default=None, help="total steps of the schedule (default: the local checkpoint's, else 12000)")
     ap.add_argument("--max-steps", type=int, default=None, help="stop after this many more steps")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop after this many minutes")
     ap.add_argument("--eval-every", type=int, default=None)
     ap.add_argument("--threads", type=int, default=None, help="torch threads for the training process")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--lr", type=float, default=None, help="peak learning rate (default 4e-4)")
+    ap.add_argument("--rewarm", action="store_true",
+                    help="start a new warmup + cosine cycle at the resumed step, up to --steps (which must be later)")
     a = ap.parse_args(argv)
     cfg = PretrainConfig()
-    if a.steps:
-        cfg.steps = a.steps
+    saved = checkpoint_schedule(a.workspace / "pretrain" / cfg.model / "checkpoint.pt")
+    cfg.steps = a.steps or saved.get("steps", cfg.steps)  # a resumed run keeps the schedule it was started with
+    cfg.lr = a.lr or saved.get("lr", cfg.lr)
     if a.eval_every:
         cfg.eval_every = a.eval_every
     out = pretrain(cfg, workspace=a.workspace, max_steps=a.max_steps, max_minutes=a.max_minutes,
-                   threads=a.threads, progress=not a.no_progress)
+                   threads=a.threads, progress=not a.no_progress, rewarm=a.rewarm)
     print(json.dumps({k: v for k, v in out.items() if k != "curve"}))
 
 

@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from backend.models.embedded import embedded_metrics, save_embedded, weights_path
-from backend.models.pretrain import (PretrainConfig, broken_fourier, farthest_interior_point, input_masks,
-                                     iou_head_grad_scale, lr_at, make_sample, pretrain, restart_prompt_side,
-                                     training_loss)
+from backend.models.pretrain import (PretrainConfig, broken_fourier, checkpoint_schedule, farthest_interior_point,
+                                     input_masks, iou_head_grad_scale, lr_at, make_sample, pretrain,
+                                     restart_prompt_side, training_loss)
 from backend.models.registry import build_model
 
 
@@ -91,6 +91,30 @@ def test_pretrain_writes_weights_and_resumes(tmp_path):
     assert (tmp_path / "ws" / "pretrain" / "sam-tiny" / "checkpoint.pt").exists()
     again = pretrain(cfg, workspace=tmp_path / "ws", max_steps=1, progress=False, weights_root=tmp_path / "w")
     assert again["step"] == 3  # resumed from the local checkpoint, not from 0
+
+
+def test_rewarm_starts_a_new_cycle_that_a_resume_continues(tmp_path):
+    ws, root = tmp_path / "ws", tmp_path / "w"
+    ckpt = ws / "pretrain" / "sam-tiny" / "checkpoint.pt"
+    kw = dict(batch_images=1, prompts_per_image=2, eval_every=100, ckpt_every=1, eval_images=1, warmup=4)
+    pretrain(PretrainConfig(steps=3, **kw), workspace=ws, max_steps=3, progress=False, weights_root=root)
+
+    def saved():
+        ck = torch.load(ckpt, weights_only=True)
+        return ck["step"], ck["lr_from"], ck["optimizer"]["param_groups"][0]["lr"]
+
+    assert saved()[:2] == (3, 0)
+    with pytest.raises(ValueError, match="--steps > 3"):
+        pretrain(PretrainConfig(steps=3, **kw), workspace=ws, rewarm=True, progress=False, weights_root=root)
+    cfg = PretrainConfig(steps=10, lr=1e-3, **kw)
+    pretrain(cfg, workspace=ws, max_steps=1, rewarm=True, progress=False, weights_root=root)
+    step, lr_from, lr = saved()
+    assert (step, lr_from) == (4, 3) and lr == pytest.approx(1e-3 / 4)  # first warmup step of the new cycle
+    assert checkpoint_schedule(ckpt) == {"steps": 10, "lr": 1e-3}
+    pretrain(cfg, workspace=ws, max_steps=1, progress=False, weights_root=root)  # plain resume: same cycle
+    step, lr_from, lr = saved()
+    assert (step, lr_from) == (5, 3) and lr == pytest.approx(lr_at(4, cfg, warmup_from=3)) and lr > 1e-3 / 4
+    assert checkpoint_schedule(tmp_path / "none.pt") == {}
 
 
 @pytest.mark.slow
