@@ -52,8 +52,12 @@ def main() -> None:
         f"- {cfg['batch_images']} images x {cfg['prompts_per_image']} prompts per step (half single points with the "
         f"3-mask min-loss, half jittered boxes), IoU-head MSE weight {cfg['iou_loss_weight']}, a corrective-click round "
         f"with mask feedback in {int(100 * cfg['correction_prob'])} % of steps",
-        f"- AdamW lr {cfg['lr']} (warmup {cfg['warmup']}, cosine over {cfg['steps']} steps), weight decay "
-        f"{cfg['weight_decay']}; this file is from step **{card['step']}**",
+        f"- AdamW, weight decay {cfg['weight_decay']}, in learning-rate cycles of {cfg['warmup']} warmup steps then "
+        f"cosine to {cfg['min_lr_ratio']} x the peak; the current cycle "
+        + (f"started at step {card['lr_cycle_from']} (`--rewarm`), peak {cfg['lr']}, ending at step {cfg['steps']}"
+           if "lr_cycle_from" in card else f"peaks at {cfg['lr']} and ends at step {cfg['steps']}")
+        + "; earlier cycles restarted at the stage changes of the learning curve below (its LR column is recorded "
+        f"from step 12000 on); this file is from step **{card['step']}**",
         "",
         "## Measured",
         f"Held-out natural images during training (seed {card['eval']['seed']}, {card['eval']['images']} images at "
@@ -111,6 +115,17 @@ def main() -> None:
                       "the same scenes rendered at 128x96 (the benchmark's two natural rows). Since then each training image is rendered with "
                       "its longest side drawn from `render_sides` and resized like a frame, the held-out evaluation "
                       "also runs on 640x480 renders, and that score (`camera_point_miou`) decides which weights ship."]
+    cyc = card.get("lr_cycle_from")
+    before = [c["camera_point_miou"] for c in card.get("curve", []) if c["step"] <= (cyc or -1) and "camera_point_miou" in c]
+    after = [c for c in card.get("curve", []) if c["step"] > (cyc or 10**9) and "camera_point_miou" in c]
+    if before and after:
+        low = min(after, key=lambda c: c["camera_point_miou"])
+        lines += ["", f"At step {cyc} the previous cycle had decayed to its floor and the 640x480 held-out score had "
+                      f"flattened ({min(before[-4:]):.3f}-{max(before[-4:]):.3f} over its last four evaluations), so a "
+                      f"new cycle started there (`--rewarm --lr {cfg['lr']}`): the 640x480 point "
+                      f"mIoU first dipped (lowest {low['camera_point_miou']:.3f} at step {low['step']}), then passed "
+                      f"the previous best ({max(before):.3f}) and reached {card['metrics']['camera_point_miou']:.3f} "
+                      f"at step {card['step']}."]
     lines += ["", "## Limits",
               "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
               "- 128 px input: masks are coarse at 640x480 (one low-res mask pixel is 10 image pixels), which caps",

@@ -492,6 +492,14 @@ def restart_prompt_side(model, cfg: PretrainConfig):
     return fresh
 
 
+def merge_curves(run: list[dict[str, Any]], shipped: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The learning curve of a resumed run: its checkpoint's evaluations, with the shipped card's fields winning
+    where both hold the same step (the card is the published record and may have been corrected, e.g. a stage
+    label), in step order."""
+    by_step = {c["step"]: c for c in shipped if isinstance(c, dict) and "step" in c}
+    return [dict(c, **by_step.get(c["step"], {})) for c in run if isinstance(c, dict) and "step" in c]
+
+
 def _atomic_torch_save(obj: Any, path: Path) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
@@ -537,7 +545,8 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
     if ck is not None:
         step, warmup_from = int(ck["step"]), int(ck.get("warmup_from", 0))
         lr_from = int(ck.get("lr_from", warmup_from))
-        curve = ck.get("curve", curve) if isinstance(ck.get("curve"), list) else curve
+        if isinstance(ck.get("curve"), list):
+            curve = merge_curves(ck["curve"], curve)
         print(f"[pretrain] resumed from {ckpt_path} at step {step}")
     elif weights_path(cfg.model, root=weights_root).exists() and card.get("step"):
         load_state_into(model, weights_path(cfg.model, root=weights_root))

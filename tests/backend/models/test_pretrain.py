@@ -6,7 +6,7 @@ import torch
 
 from backend.models.embedded import embedded_metrics, save_embedded, weights_path
 from backend.models.pretrain import (PretrainConfig, broken_fourier, checkpoint_schedule, farthest_interior_point,
-                                     input_masks, iou_head_grad_scale, lr_at, make_sample, pretrain,
+                                     input_masks, iou_head_grad_scale, lr_at, make_sample, merge_curves, pretrain,
                                      restart_prompt_side, training_loss)
 from backend.models.registry import build_model
 
@@ -204,3 +204,11 @@ def test_prompt_overlap_tells_prompt_use_from_foreground():
     assert _prompt_overlap(t, t, torch.ones(3, dtype=torch.bool)) == [0.0, 0.0]  # pairs (0,1), (1,2)
     assert _prompt_overlap(fg.expand(3, 8, 8), t, torch.ones(3, dtype=torch.bool)) == [1.0, 1.0]
     assert _prompt_overlap(t, t, torch.tensor([True, False, False])) == []
+
+
+def test_resumed_curve_keeps_the_cards_corrections():
+    run = [{"step": 5, "point_miou": 0.1}, {"step": 10, "point_miou": 0.2}, {"step": 15, "point_miou": 0.3}]
+    card = [{"step": 5, "point_miou": 0.1, "stage": "a"}, {"step": 10, "point_miou": 0.2, "stage": "b"}]
+    out = merge_curves(run, card)
+    assert [c.get("stage") for c in out] == ["a", "b", None]  # labels fixed in the card survive the resume
+    assert [c["point_miou"] for c in out] == [0.1, 0.2, 0.3]  # the run's newer evaluations are kept
