@@ -26,6 +26,7 @@ def main() -> None:
     bench = json.loads(bench_path.read_text()) if bench_path.exists() else None
     spec = MODELS["sam-tiny"]
     cfg = card["config"]
+    lr_steps = [c["step"] for c in card.get("curve", []) if "lr" in c]  # evaluations that recorded their LR
     m = card["metrics"]
     cam = "camera_point_miou" in m
     lines = [
@@ -56,8 +57,9 @@ def main() -> None:
         f"cosine to {cfg['min_lr_ratio']} x the peak; the current cycle "
         + (f"started at step {card['lr_cycle_from']} (`--rewarm`), peak {cfg['lr']}, ending at step {cfg['steps']}"
            if "lr_cycle_from" in card else f"peaks at {cfg['lr']} and ends at step {cfg['steps']}")
-        + "; earlier cycles restarted at the stage changes of the learning curve below (its LR column is recorded "
-        f"from step 12000 on); this file is from step **{card['step']}**",
+        + "; earlier cycles restarted at the stage changes of the learning curve below"
+        + (f" (its LR column is recorded from step {lr_steps[0]} on)" if lr_steps else "")
+        + f"; this file is from step **{card['step']}**",
         "",
         "## Measured",
         f"Held-out natural images during training (seed {card['eval']['seed']}, {card['eval']['images']} images at "
@@ -93,7 +95,7 @@ def main() -> None:
               "| step | stage | LR | point mIoU | best of 3 | box mIoU | prompt overlap | 640x480 point | 640x480 box |",
               "|---|---|---|---|---|---|---|---|---|"]
     fmt = lambda c, k, d=3: f"{c[k]:.{d}f}" if k in c else ""  # noqa: E731
-    lr_text = lambda c: f"{c['lr']:.1e}" if "lr" in c else ""  # noqa: E731 - recorded since step 12000
+    lr_text = lambda c: f"{c['lr']:.1e}" if "lr" in c else ""  # noqa: E731 - older evaluations did not record it
     lines += [f"| {c['step']} | {c.get('stage', FIXED_FOURIER_STAGE)} | {lr_text(c)} | {c['point_miou']:.3f} | "
               f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | {fmt(c, 'prompt_overlap', 2)} | "
               f"{fmt(c, 'camera_point_miou')} | {fmt(c, 'camera_box_miou')} |" for c in card.get("curve", [])]
@@ -116,8 +118,9 @@ def main() -> None:
                       "its longest side drawn from `render_sides` and resized like a frame, the held-out evaluation "
                       "also runs on 640x480 renders, and that score (`camera_point_miou`) decides which weights ship."]
     cyc = card.get("lr_cycle_from")
-    before = [c["camera_point_miou"] for c in card.get("curve", []) if c["step"] <= (cyc or -1) and "camera_point_miou" in c]
-    after = [c for c in card.get("curve", []) if c["step"] > (cyc or 10**9) and "camera_point_miou" in c]
+    cam = [c for c in card.get("curve", []) if "camera_point_miou" in c]
+    before = [c["camera_point_miou"] for c in cam if cyc is not None and c["step"] <= cyc]
+    after = [c for c in cam if cyc is not None and c["step"] > cyc]
     if before and after:
         low = min(after, key=lambda c: c["camera_point_miou"])
         lines += ["", f"At step {cyc} the previous cycle had decayed to its floor and the 640x480 held-out score had "
