@@ -9,7 +9,7 @@ Usage: .venv/bin/python bench/bench_sam_tiny.py [--natural 48] [--synth datasets
 Robotic domains are read from <synth>/<domain> (test split when it has one); missing ones are skipped. All
 --natural images are evaluated (--max-frames applies to the robotic domains); the natural instances are also
 broken down by their area at the model's input, where small fragments are a few pixels; the row "natural rendered
-at 128x96" evaluates the same seeds rendered directly at sam-tiny's input size (no resize of a camera frame).
+at SxS*3/4" (S = the model's input side) evaluates the same seeds rendered directly at sam-tiny's input size (no resize of a camera frame).
 """
 
 from __future__ import annotations
@@ -53,9 +53,10 @@ def main() -> None:
         root = a.synth / d
         if (root / "metadata.json").exists() or root.exists():
             data[d] = str(root)
-    small = [render_natural(np.random.default_rng([NATURAL_SEED, i]), width=128, height=96) for i in range(a.natural)]
+    S = int(sam.config.vision_config.image_size)
+    small = [render_natural(np.random.default_rng([NATURAL_SEED, i]), width=S, height=S * 3 // 4) for i in range(a.natural)]
     # all --natural images; the same seeds rendered at the input size show what the camera-frame resize costs
-    nat_res = evaluate(model, {"natural (held-out)": natural, "natural rendered at 128x96": small}, split=None).datasets
+    nat_res = evaluate(model, {"natural (held-out)": natural, f"natural rendered at {S}x{S * 3 // 4}": small}, split=None).datasets
     res = evaluate(model, data, split=None, max_frames=a.max_frames if a.max_frames else None) if data else None
     rows = []
     for name, r in (nat_res | (res.datasets if res else {})).items():

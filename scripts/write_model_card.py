@@ -20,6 +20,24 @@ from backend.models.pretrain import FIXED_FOURIER_STAGE, FOURIER_BUG_STAGE, MIXE
 from backend.models.registry import MODELS  # noqa: E402
 
 
+def curve_input_px(card: dict) -> list[int]:
+    """Input side (px) of each curve evaluation: its own `input_px`, else (evaluations written before the field
+    existed) the side before / after the card's recorded input change, else the registry's."""
+    change = card.get("input_resized") or {}
+    resized = [i for i, c in enumerate(card.get("curve", [])) if c.get("input_px") == change.get("to_px")
+               or str(c.get("stage", "")).startswith("input ")]
+    cut = resized[0] if resized and change else None
+    out = []
+    for i, c in enumerate(card.get("curve", [])):
+        if "input_px" in c:
+            out.append(int(c["input_px"]))
+        elif cut is not None:
+            out.append(int(change["from_px"] if i < cut else change["to_px"]))
+        else:
+            out.append(MODELS["sam-tiny"].image_size)
+    return out
+
+
 def main() -> None:
     card = json.loads(card_path().read_text())
     bench_path = ROOT / "bench" / "results" / "bench_sam_tiny.json"
@@ -29,6 +47,10 @@ def main() -> None:
     lr_steps = [c["step"] for c in card.get("curve", []) if "lr" in c]  # evaluations that recorded their LR
     m = card["metrics"]
     cam = "camera_point_miou" in m
+    curve = card.get("curve", [])
+    px = curve_input_px(card)
+    S = spec.image_size
+    shrink = 640 / S  # a 640x480 frame's scale-down per side at the input
     lines = [
         "# Model card: sam-tiny",
         "",
@@ -82,8 +104,8 @@ def main() -> None:
             lines.append(f"| {r['dataset']} | {r['instances']} | {r['point mIoU']:.3f} | {r['box mIoU']:.3f} | "
                          f"{r['point BF1@2px']:.3f} |")
         if bench.get("natural_by_size"):
-            lines += ["", f"Natural (held-out) instances by their area at the {spec.image_size} px input (a 640x480 frame shrinks 5x per "
-                          "side, so a 30 px fragment becomes about one input pixel):", "",
+            lines += ["", f"Natural (held-out) instances by their area at the {S} px input (a 640x480 frame shrinks "
+                          f"{shrink:.1f}x per side, so a fragment of {round(shrink ** 2)} px becomes about one input pixel):", "",
                       "| area at input (px) | instances | share | point mIoU | box mIoU |", "|---|---|---|---|---|"]
             lines += [f"| {r['area at input (px)']} | {r['instances']} | {r['share']:.2f} | {r['point mIoU']:.3f} | "
                       f"{r['box mIoU']:.3f} |" for r in bench["natural_by_size"]]
@@ -92,13 +114,13 @@ def main() -> None:
                       f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]
     lines += ["", "Learning curve (held-out evaluations; prompt overlap = IoU between the masks of two different "
                   "objects' box prompts in one image: 0 for ground truth, 1 when the prompt is ignored):", "",
-              "| step | stage | LR | point mIoU | best of 3 | box mIoU | prompt overlap | 640x480 point | 640x480 box |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| step | stage | input px | LR | point mIoU | best of 3 | box mIoU | prompt overlap | 640x480 point | 640x480 box |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     fmt = lambda c, k, d=3: f"{c[k]:.{d}f}" if k in c else ""  # noqa: E731
     lr_text = lambda c: f"{c['lr']:.1e}" if "lr" in c else ""  # noqa: E731 - older evaluations did not record it
-    lines += [f"| {c['step']} | {c.get('stage', FIXED_FOURIER_STAGE)} | {lr_text(c)} | {c['point_miou']:.3f} | "
+    lines += [f"| {c['step']} | {c.get('stage', FIXED_FOURIER_STAGE)} | {p} | {lr_text(c)} | {c['point_miou']:.3f} | "
               f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | {fmt(c, 'prompt_overlap', 2)} | "
-              f"{fmt(c, 'camera_point_miou')} | {fmt(c, 'camera_box_miou')} |" for c in card.get("curve", [])]
+              f"{fmt(c, 'camera_point_miou')} | {fmt(c, 'camera_box_miou')} |" for c, p in zip(curve, px)]
     bug = [c["step"] for c in card.get("curve", []) if c.get("stage") == FOURIER_BUG_STAGE]
     if bug:
         first = max(bug)
@@ -109,19 +131,38 @@ def main() -> None:
                       "encoder of that run was kept and the prompt encoder and mask decoder were re-initialised with "
                       "the fixed matrix (`backend.models.pretrain.restart_prompt_side`); the curriculum and the LR "
                       "schedule restarted there."]
-    mixed = [c["step"] for c in card.get("curve", []) if c.get("stage", "").startswith(MIXED_RENDER_STAGE_PREFIX)]
+    mixed = [(c["step"], p) for c, p in zip(curve, px) if c.get("stage", "").startswith(MIXED_RENDER_STAGE_PREFIX)]
     if mixed:
-        lines += ["", f"Until just before the evaluation at step {min(mixed)}, every training image was rendered at the "
-                      f"{spec.image_size} px input size. The benchmark feeds 640x480 frames resized to {spec.image_size} px, whose textures are finer and "
+        first, mpx = min(mixed)
+        lines += ["", f"Until just before the evaluation at step {first}, every training image was rendered at the "
+                      f"{mpx} px input size. The benchmark feeds 640x480 frames resized to the input, whose textures are finer and "
                       "whose small fragments shrink to a few pixels; the model scored clearly lower on them than on "
-                      "the same scenes rendered at 128x96 (the benchmark's two natural rows). Since then each training image is rendered with "
+                      "the same scenes rendered at the input size (the benchmark's two natural rows). Since then each training image is rendered with "
                       "its longest side drawn from `render_sides` and resized like a frame, the held-out evaluation "
                       "also runs on 640x480 renders, and that score (`camera_point_miou`) decides which weights ship."]
+    change = card.get("input_resized")
+    at = [i for i, p in enumerate(px) if change and i > 0 and p == change["to_px"] and px[i - 1] == change["from_px"]]
+    if at and "camera_point_miou" in curve[at[0]] and "camera_point_miou" in curve[at[0] - 1]:
+        b, a = curve[at[0] - 1], curve[at[0]]
+        lines += ["", f"At step {a['step']} the input grew from {change['from_px']} to {change['to_px']} px "
+                      "(`scripts/resize_embedded.py`): the encoder's position embedding and its global blocks' "
+                      "relative-position tables were interpolated to the larger token grid "
+                      "(`backend/models/resize.py`), as ViTDet and SAM do to run a pretrained encoder at another size. "
+                      f"Before any training at the new size, the 640x480 held-out point mIoU went from "
+                      f"{b['camera_point_miou']:.3f} to {a['camera_point_miou']:.3f} and box from "
+                      f"{b['camera_box_miou']:.3f} to {a['camera_box_miou']:.3f}: small fragments keep more input pixels. "
+                      f"Each step costs about 2.5x as much at {change['to_px']} px."]
     cyc = card.get("lr_cycle_from")
-    cam = [c for c in card.get("curve", []) if "camera_point_miou" in c]
+    cam = [c for c, p in zip(curve, px) if "camera_point_miou" in c and (not at or p == px[-1])]
     before = [c["camera_point_miou"] for c in cam if cyc is not None and c["step"] <= cyc]
     after = [c for c in cam if cyc is not None and c["step"] > cyc]
-    if before and after:
+    if at and cyc is not None and cyc >= curve[at[0]]["step"] and after:
+        low = min(after, key=lambda c: c["camera_point_miou"])
+        lines += ["", f"A new learning-rate cycle at the new size started at step {cyc} (`--rewarm --lr {cfg['lr']}`, "
+                      f"cosine to step {cfg['steps']}): the 640x480 point mIoU was lowest at step {low['step']} "
+                      f"({low['camera_point_miou']:.3f}) and reached {card['metrics']['camera_point_miou']:.3f} at step "
+                      f"{card['step']}."]
+    elif before and after:
         low = min(after, key=lambda c: c["camera_point_miou"])
         lines += ["", f"At step {cyc} the previous cycle had decayed to its floor and the 640x480 held-out score had "
                       f"flattened ({min(before[-4:]):.3f}-{max(before[-4:]):.3f} over its last four evaluations), so a "
@@ -131,7 +172,8 @@ def main() -> None:
                       f"at step {card['step']}."]
     lines += ["", "## Limits",
               "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
-              "- 128 px input: masks are coarse at 640x480 (one low-res mask pixel is 10 image pixels), which caps",
+              f"- {S} px input: masks are coarse at 640x480 (one low-res mask pixel is {640 / (4 * spec.grid):.1f} image "
+              "pixels), which caps",
               "  boundary F1 for every method built on it;",
               "- pretraining resumes from this file (`python -m backend.models.pretrain`); the file is replaced when",
               f"  the held-out `{card.get('selected_on', 'point_miou')}` improves."]

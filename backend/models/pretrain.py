@@ -103,7 +103,7 @@ class PretrainConfig:
     eval_every: int = 500
     ckpt_every: int = 100
     eval_images: int = 48
-    render_sides: tuple[int, ...] = (128, 256, 384, 640)
+    render_sides: tuple[int, ...] = (192, 256, 384, 640)
     select_on: str = "camera_point_miou"
 
     def __post_init__(self) -> None:
@@ -495,9 +495,20 @@ def restart_prompt_side(model, cfg: PretrainConfig):
 def merge_curves(run: list[dict[str, Any]], shipped: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The learning curve of a resumed run: its checkpoint's evaluations, with the shipped card's fields winning
     where both hold the same step (the card is the published record and may have been corrected, e.g. a stage
-    label), in step order."""
-    by_step = {c["step"]: c for c in shipped if isinstance(c, dict) and "step" in c}
-    return [dict(c, **by_step.get(c["step"], {})) for c in run if isinstance(c, dict) and "step" in c]
+    label), in step order. A step may hold several evaluations (e.g. before and after a change of input size);
+    the k-th at a step in the run matches the k-th at that step in the card."""
+    by_step: dict[tuple[int, int], dict[str, Any]] = {}
+    seen: dict[int, int] = {}
+    for c in shipped:
+        if isinstance(c, dict) and "step" in c:
+            k = seen[c["step"]] = seen.get(c["step"], -1) + 1
+            by_step[(c["step"], k)] = c
+    out, seen = [], {}
+    for c in run:
+        if isinstance(c, dict) and "step" in c:
+            k = seen[c["step"]] = seen.get(c["step"], -1) + 1
+            out.append(dict(c, **by_step.get((c["step"], k), {})))
+    return out
 
 
 def _atomic_torch_save(obj: Any, path: Path) -> None:
@@ -612,7 +623,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
         evaluated = step % cfg.eval_every == 0 or step == end
         if evaluated:
             m = evaluate_heldout(model, n_images=cfg.eval_images)
-            curve.append({"step": step, "stage": curve_stage(cfg), "lr": lr, **m})
+            curve.append({"step": step, "stage": curve_stage(cfg), "lr": lr, "input_px": model.repsam_spec.image_size, **m})
             print(f"\n[pretrain] step {step}: held-out point mIoU {m['point_miou']:.3f} "
                   f"(best of 3 {m['point_best3_miou']:.3f}), box mIoU {m['box_miou']:.3f}; camera 640x480: point "
                   f"{m['camera_point_miou']:.3f}, box {m['camera_box_miou']:.3f}")

@@ -48,7 +48,8 @@ def _activations(model, frames):
           for i, b in enumerate(enc.layers)]
     try:
         with torch.no_grad():
-            enc(torch.stack([prepare_image(f.rgb, 128)[0] for f in frames]))
+            S = model.config.vision_config.image_size
+            enc(torch.stack([prepare_image(f.rgb, S)[0] for f in frames]))
     finally:
         for h in hs:
             h.remove()
@@ -73,7 +74,7 @@ def test_domain_report_equals_cka_of_full_activations(model):
         assert ls.value == pytest.approx(np.mean(expected), abs=1e-9)
         assert ls.std == pytest.approx(np.std(expected, ddof=1), abs=1e-9)
         assert ls.mean_shift == pytest.approx(np.mean(shift), abs=1e-9)
-        assert ls.n_images == 6 and ls.n_tokens == 6 * 256
+        assert ls.n_images == 6 and ls.n_tokens == 6 * model.repsam_spec.grid ** 2
     # the same images through the same model twice score 1 and no shift
     same = analyze_layers(model, src, src, n_images=5, seeds=2)
     assert same.values == pytest.approx(np.ones(12), abs=1e-9)

@@ -10,10 +10,13 @@ from peft import PeftModel
 from backend.errors import ConfigError
 from backend.models.adapters import (adalora_orth_reg, apply_method, encoder_params, load_adapted, match_budget,
                                      module_shapes, sam_model, save_adapted, trainable_breakdown)
-from backend.models.registry import build_model
+from backend.models.registry import build_model, model_spec
 from backend.training.config import AdapterConfig
 
 RANKS = {0: 16, 1: 16, 2: 16, 3: 16, 4: 8, 5: 8, 6: 8, 7: 8, 8: 4, 9: 4, 10: 4, 11: 0}
+
+
+S = model_spec("sam-tiny").image_size  # sam-tiny's input side
 
 
 def _base(seed: int = 0):
@@ -104,7 +107,7 @@ def test_match_budget_picks_the_closest_size(method, shapes):
 
 @pytest.mark.parametrize("method", ["lora", "sam-adapter"])
 def test_adapters_start_as_identity(method):
-    x, pts = torch.randn(1, 3, 128, 128), torch.rand(1, 2, 1, 2) * 127
+    x, pts = torch.randn(1, 3, S, S), torch.rand(1, 2, 1, 2) * (S - 1)
     with torch.no_grad():
         ref = _decode(_base(), x, pts)
         got = _decode(apply_method(_base(), AdapterConfig(method=method), total_steps=1, seed=0), x, pts)
@@ -119,7 +122,7 @@ def test_save_and_load_reproduce_outputs(method, tmp_path):
         for p in model.parameters():
             if p.requires_grad:
                 p.add_(torch.randn_like(p) * 0.02)
-    x, pts = torch.randn(1, 3, 128, 128), torch.rand(1, 3, 1, 2) * 127
+    x, pts = torch.randn(1, 3, S, S), torch.rand(1, 3, 1, 2) * (S - 1)
     with torch.no_grad():
         ref = _decode(model.eval(), x, pts)
     save_adapted(model, cfg, tmp_path / "adapter")

@@ -126,7 +126,8 @@ def test_fusion_head_is_applied_and_keyed_and_reuses_the_encoder():
     plain.set_image(frame)
     fused = h.predictor(embedding_transform="depth", cache=cache)
     assert fused.set_image(frame)["cache_hit"] is False
-    assert head.calls == [((1, 128, 16, 16), (1, 1, 128, 128))]
+    S, g = h.image_size, h.spec.grid
+    assert head.calls == [((1, h.spec.out_channels, g, g), (1, 1, S, S))]
     assert not torch.allclose(fused.image_embedding, plain.image_embedding)
     assert cache.stats.hits == 1  # the raw encoder embedding was reused, only the head ran
     assert fused.set_image(frame)["cache_hit"] is True and len(head.calls) == 1

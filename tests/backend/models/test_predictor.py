@@ -27,7 +27,8 @@ def test_outputs_at_full_resolution(tiny, frame):
     pred = p.predict(prompt)
     assert pred.masks.shape == (3, frame.height, frame.width) and pred.masks.dtype == bool
     assert pred.scores.shape == (3,) and pred.scores.dtype == np.float32
-    assert pred.low_res_logits.shape == (3, 64, 64)
+    low = 4 * tiny.image_size // tiny.spec.patch  # the decoder's masks: 4x the embedding grid
+    assert pred.low_res_logits.shape == (3, low, low)
     assert set(pred.timings) == {"embed_ms", "decode_ms", "cache_hit"} and pred.timings["decode_ms"] > 0
     assert pred.best_mask.shape == (frame.height, frame.width)
     one = p.predict(prompt, multimask=False)
@@ -35,20 +36,22 @@ def test_outputs_at_full_resolution(tiny, frame):
 
 
 def test_matches_a_direct_samodel_forward(tiny):
-    # a 256x256 image: the model input is the image halved, so input coords are (x + 0.5) / 2 - 0.5 by hand
+    # a 256x256 image: the model input is the image scaled by s = S / 256, so input coords are (x + 0.5) * s - 0.5
     frame = make_frame(256, 256, seed=4)
     p = SamPredictor(tiny)
     p.set_image(frame)
     pts, box = np.array([[60.0, 70.0], [200.0, 30.0]]), np.array([40.0, 50.0, 130.0, 140.0])
     pred = p.predict(Prompt(points=pts, labels=[1, 0], box=box))
-    pixels, _ = prepare_image(frame.rgb, 128)
+    S = tiny.image_size
+    s = S / 256
+    pixels, _ = prepare_image(frame.rgb, S)
     with torch.no_grad():
-        out = tiny.base(pixel_values=pixels[None], input_points=torch.tensor((pts + 0.5) / 2 - 0.5).float()[None, None],
+        out = tiny.base(pixel_values=pixels[None], input_points=torch.tensor((pts + 0.5) * s - 0.5).float()[None, None],
                         input_labels=torch.tensor([[[1, 0]]]),
-                        input_boxes=torch.tensor((box + 0.5) / 2 - 0.5).float()[None, None])
+                        input_boxes=torch.tensor((box + 0.5) * s - 0.5).float()[None, None])
     torch.testing.assert_close(torch.from_numpy(pred.low_res_logits), out.pred_masks[0, 0], atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(torch.from_numpy(pred.scores), out.iou_scores[0, 0], atol=1e-5, rtol=1e-4)
-    full = torch.nn.functional.interpolate(out.pred_masks[0, 0][:, None], size=(128, 128), mode="bilinear",
+    full = torch.nn.functional.interpolate(out.pred_masks[0, 0][:, None], size=(S, S), mode="bilinear",
                                            align_corners=False)
     full = torch.nn.functional.interpolate(full, size=(256, 256), mode="bilinear", align_corners=False)[:, 0]
     assert (pred.masks == (full > 0).numpy()).mean() > 0.999
@@ -75,7 +78,8 @@ def test_mask_input_refines_and_is_checked(tiny, frame):
     first = p.predict(Prompt.point(40, 30))
     again = p.predict(Prompt.point(40, 30).with_mask(first.low_res_logits[first.best]))
     assert not np.allclose(again.low_res_logits, first.low_res_logits)
-    with pytest.raises(PromptError, match=r"takes low-res logits of shape \(64, 64\)"):
+    low = 4 * tiny.image_size // tiny.spec.patch
+    with pytest.raises(PromptError, match=rf"takes low-res logits of shape \({low}, {low}\)"):
         p.predict(Prompt.point(40, 30).with_mask(np.zeros((256, 256))))
 
 

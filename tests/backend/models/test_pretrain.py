@@ -8,7 +8,7 @@ from backend.models.embedded import embedded_metrics, save_embedded, weights_pat
 from backend.models.pretrain import (PretrainConfig, broken_fourier, checkpoint_schedule, farthest_interior_point,
                                      input_masks, iou_head_grad_scale, lr_at, make_sample, merge_curves, pretrain,
                                      restart_prompt_side, training_loss)
-from backend.models.registry import build_model
+from backend.models.registry import build_model, model_spec
 
 
 def test_config_json_round_trip_and_validation():
@@ -17,7 +17,7 @@ def test_config_json_round_trip_and_validation():
     with pytest.raises(ValueError, match="prompts_per_image"):
         PretrainConfig(prompts_per_image=3)
     with pytest.raises(ValueError, match="render_sides"):
-        PretrainConfig(render_sides=(64, 640))  # below sam-tiny's 128 px input
+        PretrainConfig(render_sides=(64, 640))  # below sam-tiny's 192 px input
     with pytest.raises(ValueError, match="select_on"):
         PretrainConfig(select_on="loss")
 
@@ -53,7 +53,7 @@ def test_loss_gradient_reaches_encoder_stem_and_decoder():
     torch.manual_seed(0)
     model = build_model("sam-tiny").train()
     rng = np.random.default_rng(0)
-    samples = [make_sample(rng, 128, 4, 0.5) for _ in range(2)]
+    samples = [make_sample(rng, model_spec("sam-tiny").image_size, 4, 0.5) for _ in range(2)]
     batch = {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
     loss, stats = training_loss(model, batch, PretrainConfig(batch_images=2, prompts_per_image=4,
                                                              correction_prob=1.0), rng)
@@ -125,7 +125,7 @@ def test_pretrain_keeps_shipped_weights_that_score_higher(tmp_path):
                   root=root)
     before = weights_path(root=root).read_bytes()
     cfg = PretrainConfig(batch_images=1, prompts_per_image=2, eval_every=1, ckpt_every=1, eval_images=1,
-                         steps=100, warmup=2, render_sides=(128, 256))
+                         steps=100, warmup=2, render_sides=(model_spec("sam-tiny").image_size, 256))
     out = pretrain(cfg, workspace=tmp_path / "ws", max_steps=2, progress=False, weights_root=root)
     assert out["step"] == 7 and weights_path(root=root).read_bytes() == before
     assert embedded_metrics(root=root)["step"] == 5
@@ -175,7 +175,8 @@ def test_lr_schedule_restarts_at_the_stage():
 def test_iou_loss_gradient_into_the_trunk_is_scaled():
     torch.manual_seed(0)
     model = build_model("sam-tiny").train()
-    emb = model.vision_encoder(pixel_values=torch.randn(1, 3, 128, 128))[0]
+    S = model_spec("sam-tiny").image_size
+    emb = model.vision_encoder(pixel_values=torch.randn(1, 3, S, S))[0]
     pts, lab = torch.tensor([[[[30.0, 40.0]]]]), torch.ones(1, 1, 1, dtype=torch.long)
 
     def grads(factor: float) -> tuple[float, float]:
@@ -212,3 +213,8 @@ def test_resumed_curve_keeps_the_cards_corrections():
     out = merge_curves(run, card)
     assert [c.get("stage") for c in out] == ["a", "b", None]  # labels fixed in the card survive the resume
     assert [c["point_miou"] for c in out] == [0.1, 0.2, 0.3]  # the run's newer evaluations are kept
+    # two evaluations at one step (the input size changed there): each keeps its own record
+    run = [{"step": 5, "point_miou": 0.1}, {"step": 5, "point_miou": 0.4}, {"step": 8, "point_miou": 0.5}]
+    card = [{"step": 5, "point_miou": 0.1, "input_px": 128}, {"step": 5, "point_miou": 0.4, "input_px": 192}]
+    out = merge_curves(run, card)
+    assert [(c["point_miou"], c.get("input_px")) for c in out] == [(0.1, 128), (0.4, 192), (0.5, None)]

@@ -13,12 +13,13 @@ from safetensors.torch import load_file
 from backend.errors import CheckpointError
 from backend.models.depth_fusion import DepthFusion, depth_input
 from backend.models.preprocess import prepare_image
-from backend.models.registry import build_model
+from backend.models.registry import build_model, model_spec
 from backend.training.data import toy_frame
 from backend.training.run import attach_run, load_run
 
 
-def _frame_inputs(S=128):
+def _frame_inputs(S: int | None = None):
+    S = S or model_spec("sam-tiny").image_size
     f = toy_frame(5)
     img, _ = prepare_image(f.rgb, S)
     return f, img[None], depth_input(f.depth, S)[None]
