@@ -40,17 +40,19 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workspace", type=Path, default=ROOT / "sessions")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--weights-root", type=Path, default=None, help="folder of the weights and card (default: the repo's)")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     spec = model_spec(NAME)
     model = build_model(NAME)
     target = model.state_dict()
-    raw = load_file(str(weights_path(NAME)))
+    root = a.weights_root
+    raw = load_file(str(weights_path(NAME, root=root)))
     old = int(raw["vision_encoder.pos_embed"].shape[1]) * spec.patch
     state, changed = resize_grid_tensors(raw, target)
-    card = embedded_metrics(NAME) or {}
+    card = embedded_metrics(NAME, root=root) or {}
     if changed:
-        _load_state(model, state, weights_path(NAME))
+        _load_state(model, state, weights_path(NAME, root=root))
         card_eval = card.get("eval") or {}
         m = evaluate_heldout(model.eval(), n_images=int(card_eval.get("images", 48)))
         entry = {"step": card.get("step"), "stage": stage_label(old, spec.image_size), "input_px": spec.image_size, **m}
@@ -58,7 +60,7 @@ def main(argv: list[str] | None = None) -> None:
         card = card | {"metrics": m, "curve": curve + [entry],
                        "eval": card_eval | {"resolution": spec.image_size},
                        "input_resized": {"step": card.get("step"), "from_px": old, "to_px": spec.image_size}}
-        save_embedded(model, card)
+        save_embedded(model, card, root=root)
         print(f"shipped weights: {old} -> {spec.image_size} px, {len(changed)} tensors interpolated; held-out "
               f"640x480 point mIoU {m['camera_point_miou']:.3f}, box {m['camera_box_miou']:.3f}")
     else:

@@ -161,7 +161,9 @@ def _load_state(model: SamModel, state: dict[str, torch.Tensor], path: Path) -> 
         )
     for k, v in own.items():
         if tuple(state[k].shape) != tuple(v.shape):
-            raise CheckpointError(f"{path}: tensor {k} has shape {tuple(state[k].shape)}, expected {tuple(v.shape)}")
+            hint = (": the weights were trained at another input size (for the embedded sam-tiny, "
+                    "`python scripts/resize_embedded.py` interpolates them to the registry's)") if k.endswith("pos_embed") else ""
+            raise CheckpointError(f"{path}: tensor {k} has shape {tuple(state[k].shape)}, expected {tuple(v.shape)}{hint}")
     model.load_state_dict({k: state[k].to(own[k].dtype) for k in own}, strict=True)
 
 

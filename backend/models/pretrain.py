@@ -547,6 +547,11 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
     curve = card.get("curve", [])
     ck = torch.load(ckpt_path, map_location="cpu", weights_only=True) if ckpt_path.exists() else None
     if ck is not None:
+        pe, want = ck["model"].get("vision_encoder.pos_embed"), model.vision_encoder.pos_embed
+        if pe is not None and tuple(pe.shape) != tuple(want.shape):
+            raise ValueError(f"{ckpt_path} was trained at {pe.shape[1] * model.repsam_spec.patch} px input, the registry's "
+                             f"{cfg.model} takes {model.repsam_spec.image_size} px: run `python scripts/resize_embedded.py "
+                             f"--workspace {workspace}` to interpolate it (and the shipped weights), then resume")
         model.load_state_dict(ck["model"])
         if broken_fourier(model):
             old = ckpt_path.with_name("checkpoint-broken-fourier.pt")
