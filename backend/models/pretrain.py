@@ -48,6 +48,8 @@ CAMERA_EVAL_SEED = 990_002
 FOURIER_BUG_STAGE = "std-64 Fourier matrix (bug)"
 FIXED_FOURIER_STAGE = "fixed Fourier matrix"
 MIXED_RENDER_STAGE_PREFIX = "renders "
+# card fields a run keeps from the card it resumed from: `input_resized` (step, from_px, to_px) of a change of input size
+CARRIED_CARD_KEYS = ("input_resized",)
 
 
 def curve_stage(cfg: PretrainConfig) -> str:
@@ -634,7 +636,8 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
                   f"{m['camera_point_miou']:.3f}, box {m['camera_box_miou']:.3f}")
             if m[key] > best:
                 best = m[key]
-                save_embedded(model, {"model": cfg.model, "step": step, "config": asdict(cfg), "metrics": m,
+                carried = {k: card[k] for k in CARRIED_CARD_KEYS if k in card}  # history the run does not re-measure
+                save_embedded(model, carried | {"model": cfg.model, "step": step, "config": asdict(cfg), "metrics": m,
                                       "curve": curve, "selected_on": key, "lr_cycle_from": lr_from,
                                       "eval": {"seed": EVAL_SEED, "images": cfg.eval_images,
                                                "resolution": model.repsam_spec.image_size,

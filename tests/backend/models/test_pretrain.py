@@ -1,10 +1,12 @@
 """sam-tiny pretraining: the loss reaches every part of the model, runs resume, shipped weights are written."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
 
-from backend.models.embedded import embedded_metrics, save_embedded, weights_path
+from backend.models.embedded import card_path, embedded_metrics, save_embedded, weights_path
 from backend.models.pretrain import (PretrainConfig, broken_fourier, checkpoint_schedule, farthest_interior_point,
                                      input_masks, iou_head_grad_scale, lr_at, make_sample, merge_curves, pretrain,
                                      restart_prompt_side, training_loss)
@@ -89,8 +91,14 @@ def test_pretrain_writes_weights_and_resumes(tmp_path):
     assert card["step"] == 2 and 0 <= card["metrics"]["point_miou"] <= 1
     assert weights_path(root=tmp_path / "w").exists()
     assert (tmp_path / "ws" / "pretrain" / "sam-tiny" / "checkpoint.pt").exists()
+    assert card["curve"][-1]["input_px"] == model_spec("sam-tiny").image_size
+    # history the run does not measure itself (a change of input size) survives the next card it writes
+    card = card | {"input_resized": {"step": 1, "from_px": 128, "to_px": 192}, "metrics": {"camera_point_miou": -1.0}}
+    card_path(root=tmp_path / "w").write_text(json.dumps(card))
     again = pretrain(cfg, workspace=tmp_path / "ws", max_steps=1, progress=False, weights_root=tmp_path / "w")
     assert again["step"] == 3  # resumed from the local checkpoint, not from 0
+    card = embedded_metrics(root=tmp_path / "w")
+    assert card["step"] == 3 and card["input_resized"] == {"step": 1, "from_px": 128, "to_px": 192}
 
 
 def test_rewarm_starts_a_new_cycle_that_a_resume_continues(tmp_path):
