@@ -150,8 +150,7 @@ def main() -> None:
                       "(`backend/models/resize.py`), as ViTDet and SAM do to run a pretrained encoder at another size. "
                       f"Before any training at the new size, the 640x480 held-out point mIoU went from "
                       f"{b['camera_point_miou']:.3f} to {a['camera_point_miou']:.3f} and box from "
-                      f"{b['camera_box_miou']:.3f} to {a['camera_box_miou']:.3f}: small fragments keep more input pixels. "
-                      f"Each step costs about 2.5x as much at {change['to_px']} px."]
+                      f"{b['camera_box_miou']:.3f} to {a['camera_box_miou']:.3f}: small fragments keep more input pixels."]
     cyc = card.get("lr_cycle_from")
     cam = [c for c, p in zip(curve, px) if "camera_point_miou" in c and (not at or p == px[-1])]
     before = [c["camera_point_miou"] for c in cam if cyc is not None and c["step"] <= cyc]
