@@ -36,6 +36,12 @@ def stage_label(old: int, new: int) -> str:
     return f"input {new} px (position embeddings interpolated from {old} px)"
 
 
+def _changes(card: dict) -> list[dict]:
+    """The card's earlier changes of input size (a single dict in cards written before the list)."""
+    ch = card.get("input_resized") or []
+    return [ch] if isinstance(ch, dict) else list(ch)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workspace", type=Path, default=ROOT / "sessions")
@@ -59,7 +65,7 @@ def main(argv: list[str] | None = None) -> None:
         curve = [c if "input_px" in c else dict(c, input_px=old) for c in card.get("curve", [])]
         card = card | {"metrics": m, "curve": curve + [entry],
                        "eval": card_eval | {"resolution": spec.image_size},
-                       "input_resized": {"step": card.get("step"), "from_px": old, "to_px": spec.image_size}}
+                       "input_resized": _changes(card) + [{"step": card.get("step"), "from_px": old, "to_px": spec.image_size}]}
         save_embedded(model, card, root=root)
         print(f"shipped weights: {old} -> {spec.image_size} px, {len(changed)} tensors interpolated; held-out "
               f"640x480 point mIoU {m['camera_point_miou']:.3f}, box {m['camera_box_miou']:.3f}")

@@ -20,19 +20,24 @@ from backend.models.pretrain import FIXED_FOURIER_STAGE, FOURIER_BUG_STAGE, MIXE
 from backend.models.registry import MODELS  # noqa: E402
 
 
+def input_changes(card: dict) -> list[dict]:
+    """The card's recorded changes of input size, oldest first: [{step, from_px, to_px}]."""
+    ch = card.get("input_resized") or []
+    return [ch] if isinstance(ch, dict) else list(ch)
+
+
 def curve_input_px(card: dict) -> list[int]:
     """Input side (px) of each curve evaluation: its own `input_px`, else (evaluations written before the field
-    existed) the side before / after the card's recorded input change, else the registry's."""
-    change = card.get("input_resized") or {}
-    resized = [i for i, c in enumerate(card.get("curve", [])) if c.get("input_px") == change.get("to_px")
-               or str(c.get("stage", "")).startswith("input ")]
-    cut = resized[0] if resized and change else None
+    existed) the side before the first recorded input change, else the registry's."""
+    changes = input_changes(card)
+    curve = card.get("curve", [])
+    first = next((i for i, c in enumerate(curve) if str(c.get("stage", "")).startswith("input ")), None)
     out = []
-    for i, c in enumerate(card.get("curve", [])):
+    for i, c in enumerate(curve):
         if "input_px" in c:
             out.append(int(c["input_px"]))
-        elif cut is not None:
-            out.append(int(change["from_px"] if i < cut else change["to_px"]))
+        elif changes and first is not None and i < first:
+            out.append(int(changes[0]["from_px"]))
         else:
             out.append(MODELS["sam-tiny"].image_size)
     return out
@@ -140,11 +145,15 @@ def main() -> None:
                       "the same scenes rendered at the input size (the benchmark's two natural rows). Since then each training image is rendered with "
                       "its longest side drawn from `render_sides` and resized like a frame, the held-out evaluation "
                       "also runs on 640x480 renders, and that score (`camera_point_miou`) decides which weights ship."]
-    change = card.get("input_resized")
-    at = [i for i, p in enumerate(px) if change and i > 0 and p == change["to_px"] and px[i - 1] == change["from_px"]]
-    if at and "camera_point_miou" in curve[at[0]] and "camera_point_miou" in curve[at[0] - 1]:
+    marks = []  # curve index of each change's first evaluation at the new size
+    for ch in input_changes(card):
+        at = [i for i, p in enumerate(px) if i > 0 and p == ch["to_px"] and px[i - 1] == ch["from_px"]
+              and str(curve[i].get("stage", "")).startswith("input ")]
+        if not at or "camera_point_miou" not in curve[at[0]] or "camera_point_miou" not in curve[at[0] - 1]:
+            continue
+        marks.append(at[0])
         b, a = curve[at[0] - 1], curve[at[0]]
-        lines += ["", f"At step {a['step']} the input grew from {change['from_px']} to {change['to_px']} px "
+        lines += ["", f"At step {a['step']} the input grew from {ch['from_px']} to {ch['to_px']} px "
                       "(`scripts/resize_embedded.py`): the encoder's position embedding and its global blocks' "
                       "relative-position tables were interpolated to the larger token grid "
                       "(`backend/models/resize.py`), as ViTDet and SAM do to run a pretrained encoder at another size. "
@@ -152,23 +161,31 @@ def main() -> None:
                       f"{b['camera_point_miou']:.3f} to {a['camera_point_miou']:.3f} and box from "
                       f"{b['camera_box_miou']:.3f} to {a['camera_box_miou']:.3f}: small fragments keep more input pixels."]
     cyc = card.get("lr_cycle_from")
-    cam = [c for c, p in zip(curve, px) if "camera_point_miou" in c and (not at or p == px[-1])]
+    # the input size the current cycle trained at: that of the last change at or before the cycle's start
+    start = max([i for i in marks if cyc is not None and curve[i]["step"] <= cyc], default=None)
+    cyc_px = px[start] if start is not None else px[0] if px else None
+    cam = [c for c, p in zip(curve, px) if "camera_point_miou" in c and p == cyc_px]
     before = [c["camera_point_miou"] for c in cam if cyc is not None and c["step"] <= cyc]
-    after = [c for c in cam if cyc is not None and c["step"] > cyc]
-    if at and cyc is not None and cyc >= curve[at[0]]["step"] and after:
+    after = [c for c, p in zip(curve, px) if "camera_point_miou" in c and p == cyc_px and cyc is not None
+             and c["step"] > cyc and not str(c.get("stage", "")).startswith("input ")]
+    if start is not None and after:
         low = min(after, key=lambda c: c["camera_point_miou"])
-        lines += ["", f"A new learning-rate cycle at the new size started at step {cyc} (`--rewarm --lr {cfg['lr']}`, "
+        lines += ["", f"A new learning-rate cycle at {cyc_px} px started at step {cyc} (`--rewarm --lr {cfg['lr']}`, "
                       f"cosine to step {cfg['steps']}): the 640x480 point mIoU was lowest at step {low['step']} "
-                      f"({low['camera_point_miou']:.3f}) and reached {card['metrics']['camera_point_miou']:.3f} at step "
-                      f"{card['step']}."]
+                      f"({low['camera_point_miou']:.3f}) and reached {after[-1]['camera_point_miou']:.3f} at step "
+                      f"{after[-1]['step']}."]
     elif before and after:
         low = min(after, key=lambda c: c["camera_point_miou"])
         lines += ["", f"At step {cyc} the previous cycle had decayed to its floor and the 640x480 held-out score had "
                       f"flattened ({min(before[-4:]):.3f}-{max(before[-4:]):.3f} over its last four evaluations), so a "
                       f"new cycle started there (`--rewarm --lr {cfg['lr']}`): the 640x480 point "
                       f"mIoU first dipped (lowest {low['camera_point_miou']:.3f} at step {low['step']}), then passed "
-                      f"the previous best ({max(before):.3f}) and reached {card['metrics']['camera_point_miou']:.3f} "
-                      f"at step {card['step']}."]
+                      f"the previous best ({max(before):.3f}) and reached {after[-1]['camera_point_miou']:.3f} "
+                      f"at step {after[-1]['step']}."]
+    if marks and px and curve[marks[-1]]["step"] == card["step"] and marks[-1] == len(curve) - 1:
+        lines += ["", f"This file is the step-{card['step']} weights at {px[-1]} px without training at that size: "
+                      "it scored higher on the held-out 640x480 evaluation than the same weights at "
+                      f"{px[marks[-1] - 1]} px, so it ships until a run trained at {px[-1]} px beats it."]
     lines += ["", "## Limits",
               "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
               f"- {S} px input: masks are coarse at 640x480 (one low-res mask pixel is {640 / (4 * spec.grid):.1f} image "

@@ -48,7 +48,7 @@ CAMERA_EVAL_SEED = 990_002
 FOURIER_BUG_STAGE = "std-64 Fourier matrix (bug)"
 FIXED_FOURIER_STAGE = "fixed Fourier matrix"
 MIXED_RENDER_STAGE_PREFIX = "renders "
-# card fields a run keeps from the card it resumed from: `input_resized` (step, from_px, to_px) of a change of input size
+# card fields a run keeps from the card it resumed from: `input_resized`, the changes of input size [{step, from_px, to_px}]
 CARRIED_CARD_KEYS = ("input_resized",)
 
 
@@ -105,7 +105,7 @@ class PretrainConfig:
     eval_every: int = 500
     ckpt_every: int = 100
     eval_images: int = 48
-    render_sides: tuple[int, ...] = (192, 256, 384, 640)
+    render_sides: tuple[int, ...] = (256, 384, 512, 640)
     select_on: str = "camera_point_miou"
 
     def __post_init__(self) -> None:

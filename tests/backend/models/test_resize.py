@@ -113,7 +113,7 @@ def test_resize_script_converts_shipped_weights_card_and_checkpoint(tmp_path):
     load_state_into(build_model("sam-tiny"), weights_path(root=root))  # now fits the registry's input size
     card = embedded_metrics(root=root)
     S = model_spec("sam-tiny").image_size
-    assert card["input_resized"] == {"step": 3, "from_px": 128, "to_px": S}
+    assert card["input_resized"] == [{"step": 3, "from_px": 128, "to_px": S}]
     assert [c["input_px"] for c in card["curve"]] == [128, S] and "camera_point_miou" in card["metrics"]
     out = torch.load(ck, weights_only=True)
     assert out["model"]["vision_encoder.pos_embed"].shape[1] == S // 8
