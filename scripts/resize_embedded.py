@@ -23,8 +23,8 @@ import torch  # noqa: E402
 from safetensors.torch import load_file  # noqa: E402
 
 from backend.models.embedded import embedded_metrics, save_embedded, weights_path  # noqa: E402
-from backend.models.loading import _load_state  # noqa: E402
-from backend.models.pretrain import _atomic_torch_save, evaluate_heldout  # noqa: E402
+from backend.models.loading import load_state  # noqa: E402
+from backend.models.pretrain import evaluate_heldout, save_checkpoint  # noqa: E402
 from backend.models.registry import build_model, model_spec  # noqa: E402
 from backend.models.resize import resize_grid_tensors  # noqa: E402
 
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
     state, changed = resize_grid_tensors(raw, target)
     card = embedded_metrics(NAME, root=root) or {}
     if changed:
-        _load_state(model, state, weights_path(NAME, root=root))
+        load_state(model, state, weights_path(NAME, root=root))
         card_eval = card.get("eval") or {}
         m = evaluate_heldout(model.eval(), n_images=int(card_eval.get("images", 48)))
         entry = {"step": card.get("step"), "stage": stage_label(old, spec.image_size), "input_px": spec.image_size, **m}
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> None:
     ck["curve"] = [c if "input_px" in c else dict(c, input_px=ck_old) for c in ck.get("curve", [])]
     if changed and card.get("step") == ck.get("step"):
         ck["curve"].append(card["curve"][-1])
-    _atomic_torch_save(ck, ck_path)
+    save_checkpoint(ck, ck_path)
     print(f"{ck_path}: {ck_old} -> {spec.image_size} px at step {ck.get('step')}, AdamW moments of "
           f"{len(drop)} tensors reset")
 

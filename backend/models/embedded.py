@@ -63,7 +63,7 @@ def quality_line(card: dict[str, Any] | None) -> str:
 
 def load_state_into(model: SamModel, path: Path) -> SamModel:
     """Load a safetensors state dict into `model` (strict), with errors that name the file."""
-    from backend.models.loading import _load_state
+    from backend.models.loading import load_state
 
     if not path.exists():
         raise CheckpointError(f"weights file {path} does not exist")
@@ -71,7 +71,7 @@ def load_state_into(model: SamModel, path: Path) -> SamModel:
         state = load_file(str(path))
     except (SafetensorError, OSError, ValueError) as e:
         raise CheckpointError(f"{path} is not a readable safetensors file ({e}); re-download or re-export it") from e
-    _load_state(model, state, path)
+    load_state(model, state, path)
     return model
 
 

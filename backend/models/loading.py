@@ -27,7 +27,7 @@ from backend.models.handle import LoadedModel, ModelInfo
 from backend.models.meta_convert import Architecture, convert_meta_state_dict, infer_architecture, is_meta_layout
 from backend.models.registry import MODELS, ConvStem, build_model, model_spec
 
-__all__ = ["list_models", "load_model", "load_checkpoint", "random_model", "find_weights", "RANDOM_PREFIX",
+__all__ = ["list_models", "load_model", "load_checkpoint", "load_state", "random_model", "find_weights", "RANDOM_PREFIX",
            "META_FILES"]
 
 RANDOM_PREFIX = "random:"
@@ -150,7 +150,8 @@ def _build(arch: Architecture) -> SamModel:
     return model.eval()
 
 
-def _load_state(model: SamModel, state: dict[str, torch.Tensor], path: Path) -> None:
+def load_state(model: SamModel, state: dict[str, torch.Tensor], path: Path) -> None:
+    """Load `state` into `model` strictly; `CheckpointError` naming `path` (where it came from) on any mismatch."""
     own = model.state_dict()
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]
@@ -177,7 +178,7 @@ def _load_hf_dir(path: Path) -> tuple[SamModel, Architecture]:
         if any(k.startswith("vision_encoder.patch_embed.projection.0.") for k in state):  # sam-tiny's conv stem
             arch = infer_architecture(state)
             model = _build(arch)
-            _load_state(model, state, weights)
+            load_state(model, state, weights)
             return model, arch
     try:
         model, info = SamModel.from_pretrained(str(path), local_files_only=True, output_loading_info=True)
@@ -221,7 +222,7 @@ def load_checkpoint(path: str | Path) -> tuple[SamModel, Architecture]:
     except CheckpointError as e:
         raise CheckpointError(f"{path}: {e}") from e
     model = _build(arch)
-    _load_state(model, state, path)
+    load_state(model, state, path)
     return model.eval(), arch
 
 

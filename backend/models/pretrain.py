@@ -38,7 +38,8 @@ from backend.models.embedded import embedded_metrics, load_state_into, save_embe
 from backend.models.preprocess import prepare_image
 from backend.models.registry import FOURIER_SCALE, build_model, model_spec
 
-__all__ = ["PretrainConfig", "broken_fourier", "evaluate_heldout", "evaluate_natural", "pretrain", "restart_prompt_side"]
+__all__ = ["PretrainConfig", "broken_fourier", "evaluate_heldout", "evaluate_natural", "pretrain", "restart_prompt_side",
+           "save_checkpoint"]
 
 SELECT_KEYS = ("camera_point_miou", "point_miou")
 CAMERA_WH = (640, 480)  # the held-out "camera" protocol: rendered at this size, resized to the model input
@@ -513,7 +514,8 @@ def merge_curves(run: list[dict[str, Any]], shipped: list[dict[str, Any]]) -> li
     return out
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
+def save_checkpoint(obj: dict[str, Any], path: Path) -> None:
+    """Write a pretraining checkpoint (weights, optimizer, step, curve, config) atomically: never half a file."""
     buf = io.BytesIO()
     torch.save(obj, buf)
     atomic_write_bytes(path, buf.getvalue())
@@ -645,7 +647,7 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
                               root=weights_root)
                 print(f"[pretrain] new best: weights written to {weights_path(cfg.model, root=weights_root)}")
         if step % cfg.ckpt_every == 0 or evaluated or step == end:
-            _atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+            save_checkpoint({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
                                 "warmup_from": warmup_from, "lr_from": lr_from, "curve": curve,
                                 "config": asdict(cfg)}, ckpt_path)
     if bar is not None:
