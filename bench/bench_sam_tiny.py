@@ -69,7 +69,7 @@ def main() -> None:
     print(table(rows, cols))
     nat = nat_res["natural (held-out)"]
     # where the natural errors are: instances by their area at the model input (what the encoder sees)
-    scale = (sam.config.vision_config.image_size / max(natural[0].width, natural[0].height)) ** 2
+    scale = (S / max(natural[0].width, natural[0].height)) ** 2
     areas = np.array([(f.instances == k).sum() * scale for f in natural for k in f.instance_ids])
     pi, bi = np.array(nat["per_instance"]["point_iou"]), np.array(nat["per_instance"]["box_iou"])
     assert len(areas) == len(pi), "per-instance scores and areas out of step"
@@ -80,7 +80,7 @@ def main() -> None:
             size_rows.append({"area at input (px)": f"[{lo}, {hi})" if hi < 1e9 else f">= {lo}", "instances": int(sel.sum()),
                               "share": float(sel.mean()), "point mIoU": float(pi[sel].mean()),
                               "box mIoU": float(bi[sel].mean())})
-    print(f"natural (held-out) by instance area at the {sam.config.vision_config.image_size} px input:")
+    print(f"natural (held-out) by instance area at the {S} px input:")
     print(table(size_rows, ["area at input (px)", "instances", "share", "point mIoU", "box mIoU"]))
     targets = {"point_miou>=0.70": nat["point"]["miou"] >= 0.70, "box_miou>=0.80": nat["box"]["miou"] >= 0.80}
     print("targets:", targets)

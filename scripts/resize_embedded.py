@@ -22,9 +22,9 @@ sys.path.insert(0, str(ROOT))
 import torch  # noqa: E402
 from safetensors.torch import load_file  # noqa: E402
 
-from backend.models.embedded import embedded_metrics, save_embedded, weights_path  # noqa: E402
+from backend.models.embedded import embedded_metrics, input_changes, save_embedded, weights_path  # noqa: E402
 from backend.models.loading import load_state  # noqa: E402
-from backend.models.pretrain import evaluate_heldout, save_checkpoint  # noqa: E402
+from backend.models.pretrain import INPUT_CHANGE_STAGE_PREFIX, evaluate_heldout, save_checkpoint  # noqa: E402
 from backend.models.registry import build_model, model_spec  # noqa: E402
 from backend.models.resize import resize_grid_tensors  # noqa: E402
 
@@ -33,13 +33,7 @@ NAME = "sam-tiny"
 
 def stage_label(old: int, new: int) -> str:
     """Curve label of the evaluation that records a change of input size."""
-    return f"input {new} px (position embeddings interpolated from {old} px)"
-
-
-def _changes(card: dict) -> list[dict]:
-    """The card's earlier changes of input size (a single dict in cards written before the list)."""
-    ch = card.get("input_resized") or []
-    return [ch] if isinstance(ch, dict) else list(ch)
+    return f"{INPUT_CHANGE_STAGE_PREFIX}{new} px (position embeddings interpolated from {old} px)"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -65,7 +59,7 @@ def main(argv: list[str] | None = None) -> None:
         curve = [c if "input_px" in c else dict(c, input_px=old) for c in card.get("curve", [])]
         card = card | {"metrics": m, "curve": curve + [entry],
                        "eval": card_eval | {"resolution": spec.image_size},
-                       "input_resized": _changes(card) + [{"step": card.get("step"), "from_px": old, "to_px": spec.image_size}]}
+                       "input_resized": input_changes(card) + [{"step": card.get("step"), "from_px": old, "to_px": spec.image_size}]}
         save_embedded(model, card, root=root)
         print(f"shipped weights: {old} -> {spec.image_size} px, {len(changed)} tensors interpolated; held-out "
               f"640x480 point mIoU {m['camera_point_miou']:.3f}, box {m['camera_box_miou']:.3f}")

@@ -15,32 +15,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from backend.models.embedded import WEIGHTS_DIR, card_path  # noqa: E402
-from backend.models.pretrain import FIXED_FOURIER_STAGE, FOURIER_BUG_STAGE, MIXED_RENDER_STAGE_PREFIX  # noqa: E402
+from backend.models.embedded import WEIGHTS_DIR, card_path, input_changes  # noqa: E402
+from backend.models.pretrain import (FIXED_FOURIER_STAGE, FOURIER_BUG_STAGE, INPUT_CHANGE_STAGE_PREFIX,  # noqa: E402
+                                     MIXED_RENDER_STAGE_PREFIX)
 from backend.models.registry import MODELS  # noqa: E402
 
 
-def input_changes(card: dict) -> list[dict]:
-    """The card's recorded changes of input size, oldest first: [{step, from_px, to_px}]."""
-    ch = card.get("input_resized") or []
-    return [ch] if isinstance(ch, dict) else list(ch)
-
-
 def curve_input_px(card: dict) -> list[int]:
-    """Input side (px) of each curve evaluation: its own `input_px`, else (evaluations written before the field
-    existed) the side before the first recorded input change, else the registry's."""
-    changes = input_changes(card)
-    curve = card.get("curve", [])
-    first = next((i for i, c in enumerate(curve) if str(c.get("stage", "")).startswith("input ")), None)
-    out = []
-    for i, c in enumerate(curve):
-        if "input_px" in c:
-            out.append(int(c["input_px"]))
-        elif changes and first is not None and i < first:
-            out.append(int(changes[0]["from_px"]))
-        else:
-            out.append(MODELS["sam-tiny"].image_size)
-    return out
+    """Input side (px) of each curve evaluation (`input_px`; evaluations before the field, all from runs at the
+    registry's size, default to it: scripts/resize_embedded.py fills it in before it changes the size)."""
+    return [int(c.get("input_px", MODELS["sam-tiny"].image_size)) for c in card.get("curve", [])]
 
 
 def main() -> None:
@@ -49,10 +33,10 @@ def main() -> None:
     bench = json.loads(bench_path.read_text()) if bench_path.exists() else None
     spec = MODELS["sam-tiny"]
     cfg = card["config"]
-    lr_steps = [c["step"] for c in card.get("curve", []) if "lr" in c]  # evaluations that recorded their LR
+    curve = card.get("curve", [])
+    lr_steps = [c["step"] for c in curve if "lr" in c]  # evaluations that recorded their LR
     m = card["metrics"]
     cam = "camera_point_miou" in m
-    curve = card.get("curve", [])
     px = curve_input_px(card)
     S = spec.image_size
     shrink = 640 / S  # a 640x480 frame's scale-down per side at the input
@@ -126,7 +110,7 @@ def main() -> None:
     lines += [f"| {c['step']} | {c.get('stage', FIXED_FOURIER_STAGE)} | {p} | {lr_text(c)} | {c['point_miou']:.3f} | "
               f"{c['point_best3_miou']:.3f} | {c['box_miou']:.3f} | {fmt(c, 'prompt_overlap', 2)} | "
               f"{fmt(c, 'camera_point_miou')} | {fmt(c, 'camera_box_miou')} |" for c, p in zip(curve, px)]
-    bug = [c["step"] for c in card.get("curve", []) if c.get("stage") == FOURIER_BUG_STAGE]
+    bug = [c["step"] for c in curve if c.get("stage") == FOURIER_BUG_STAGE]
     if bug:
         first = max(bug)
         lines += ["", f"Up to step {first} the prompt encoder's random Fourier matrix had transformers' initialisation "
@@ -148,7 +132,7 @@ def main() -> None:
     marks = []  # curve index of each change's first evaluation at the new size
     for ch in input_changes(card):
         at = [i for i, p in enumerate(px) if i > 0 and p == ch["to_px"] and px[i - 1] == ch["from_px"]
-              and str(curve[i].get("stage", "")).startswith("input ")]
+              and str(curve[i].get("stage", "")).startswith(INPUT_CHANGE_STAGE_PREFIX)]
         if not at or "camera_point_miou" not in curve[at[0]] or "camera_point_miou" not in curve[at[0] - 1]:
             continue
         marks.append(at[0])
@@ -164,10 +148,10 @@ def main() -> None:
     # the input size the current cycle trained at: that of the last change at or before the cycle's start
     start = max([i for i in marks if cyc is not None and curve[i]["step"] <= cyc], default=None)
     cyc_px = px[start] if start is not None else px[0] if px else None
-    cam = [c for c, p in zip(curve, px) if "camera_point_miou" in c and p == cyc_px]
-    before = [c["camera_point_miou"] for c in cam if cyc is not None and c["step"] <= cyc]
-    after = [c for c, p in zip(curve, px) if "camera_point_miou" in c and p == cyc_px and cyc is not None
-             and c["step"] > cyc and not str(c.get("stage", "")).startswith("input ")]
+    at_cyc_px = [c for c, p in zip(curve, px) if "camera_point_miou" in c and p == cyc_px and cyc is not None]
+    before = [c["camera_point_miou"] for c in at_cyc_px if c["step"] <= cyc]
+    after = [c for c in at_cyc_px if c["step"] > cyc
+             and not str(c.get("stage", "")).startswith(INPUT_CHANGE_STAGE_PREFIX)]
     if start is not None and after:
         low = min(after, key=lambda c: c["camera_point_miou"])
         lines += ["", f"A new learning-rate cycle at {cyc_px} px started at step {cyc} (`--rewarm --lr {cfg['lr']}`, "

@@ -15,7 +15,8 @@ from backend.atomic import atomic_write_bytes, atomic_write_json
 from backend.errors import CheckpointError
 from backend.models.registry import build_model
 
-__all__ = ["WEIGHTS_DIR", "weights_path", "card_path", "save_embedded", "load_embedded", "embedded_metrics", "quality_line"]
+__all__ = ["WEIGHTS_DIR", "weights_path", "card_path", "save_embedded", "load_embedded", "embedded_metrics", "quality_line",
+           "input_changes"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -46,6 +47,13 @@ def embedded_metrics(name: str = "sam-tiny", *, root: Path | None = None) -> dic
     """The card JSON of the shipped weights, or None when there are none."""
     p = card_path(name, root=root)
     return json.loads(p.read_text()) if p.exists() else None
+
+
+def input_changes(card: dict[str, Any]) -> list[dict[str, Any]]:
+    """The card's recorded changes of input size, oldest first: [{step, from_px, to_px}] (a single dict in cards
+    written before the list)."""
+    ch = card.get("input_resized") or []
+    return [ch] if isinstance(ch, dict) else list(ch)
 
 
 def quality_line(card: dict[str, Any] | None) -> str:

@@ -49,6 +49,7 @@ CAMERA_EVAL_SEED = 990_002
 FOURIER_BUG_STAGE = "std-64 Fourier matrix (bug)"
 FIXED_FOURIER_STAGE = "fixed Fourier matrix"
 MIXED_RENDER_STAGE_PREFIX = "renders "
+INPUT_CHANGE_STAGE_PREFIX = "input "  # the evaluation recording a change of input size (scripts/resize_embedded.py)
 # card fields a run keeps from the card it resumed from: `input_resized`, the changes of input size [{step, from_px, to_px}]
 CARRIED_CARD_KEYS = ("input_resized",)
 

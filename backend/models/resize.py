@@ -54,9 +54,11 @@ def resize_grid_tensors(state: dict[str, torch.Tensor], target: dict[str, torch.
         if tuple(v.shape) == want:
             out[k] = v
         elif k.endswith("pos_embed") and v.dim() == 4 and len(want) == 4 and want[3] == v.shape[3]:
-            out[k], _ = _resize_pos_embed(v, want), changed.append(k)
+            out[k] = _resize_pos_embed(v, want)
+            changed.append(k)
         elif k.endswith(("rel_pos_h", "rel_pos_w")) and v.dim() == 2 and len(want) == 2 and want[1] == v.shape[1]:
-            out[k], _ = _resize_rel_pos(v, want), changed.append(k)
+            out[k] = _resize_rel_pos(v, want)
+            changed.append(k)
         else:
             raise CheckpointError(f"tensor {k} has shape {tuple(v.shape)} but the model expects {want}: only "
                                   "position embeddings change with the input size, so this is another architecture")
