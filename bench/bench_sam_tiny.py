@@ -5,11 +5,18 @@ Held-out natural images (seed 424242+, never used in training: training streams 
 point farthest from the boundary; tight box), mIoU per object instance and boundary F1 at 2 px, through the
 project's evaluator at full resolution. Targets on natural: point mIoU >= 0.70, box mIoU >= 0.80.
 
-Usage: .venv/bin/python bench/bench_sam_tiny.py [--natural 48] [--synth datasets/synth] [--max-frames 20]
+Usage: .venv/bin/python bench/bench_sam_tiny.py [--natural 200] [--synth datasets/synth] [--max-frames 20]
+       [--weights FILE] [--seed N]
+--weights evaluates other sam-tiny weights (a .safetensors file or a pretraining checkpoint.pt) instead of the
+shipped ones; --seed draws the natural images from another seed. Choose between candidate weights on a
+validation seed (e.g. --seed 515151 --synth none), never on the default test seed, then report the default.
 Robotic domains are read from <synth>/<domain> (test split when it has one); missing ones are skipped. All
 --natural images are evaluated (--max-frames applies to the robotic domains); the natural instances are also
 broken down by their area at the model's input, where small fragments are a few pixels; the row "natural rendered
 at SxS*3/4" (S = the model's input side) evaluates the same seeds rendered directly at sam-tiny's input size (no resize of a camera frame).
+The natural mIoU comes with a 95 % interval from a bootstrap over frames (the instances of one frame share its
+scene, so frames are the unit). 200 frames since session 7: at the earlier 48 the interval was about +-0.04 and
+another seed's 48 frames scored 0.05 higher; the first 48 frames' scores are still printed for comparison.
 """
 
 from __future__ import annotations
@@ -26,27 +33,49 @@ import torch  # noqa: E402
 
 from bench._common import machine_info, table, write_result  # noqa: E402
 from backend.data.synthetic.natural import render_natural  # noqa: E402
-from backend.models.embedded import embedded_metrics, load_embedded  # noqa: E402
+from backend.models.embedded import embedded_metrics, load_embedded, load_state_into  # noqa: E402
+from backend.models.loading import load_state  # noqa: E402
+from backend.models.registry import build_model  # noqa: E402
 from backend.training.evaluator import evaluate  # noqa: E402
 from backend.training.model import AdaptedSAM  # noqa: E402
+from backend.training.statistics import frame_bootstrap_ci  # noqa: E402
 
 DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
 NATURAL_SEED = 424242
+FIRST_FRAMES = 48  # frames per benchmark run before session 7; their scores are printed for comparison
 SIZE_BINS = ((0, 16), (16, 64), (64, 256), (256, 1e9))  # instance area at the model input, pixels
+
+
+def load_weights(path: Path | None) -> tuple[torch.nn.Module, dict]:
+    """The shipped sam-tiny and its card, or sam-tiny with the weights in `path` (safetensors, or the `model`
+    entry of a pretraining checkpoint loaded with weights_only=True) and a card holding its step."""
+    if path is None:
+        return load_embedded("sam-tiny"), embedded_metrics("sam-tiny") or {}
+    model = build_model("sam-tiny", device="cpu")
+    if path.suffix == ".safetensors":
+        return load_state_into(model, path).eval(), {"step": None}
+    ck = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(ck, dict) or "model" not in ck:
+        raise SystemExit(f"{path} is neither safetensors nor a pretraining checkpoint (no 'model' entry)")
+    load_state(model, ck["model"], path)
+    return model.eval(), {"step": ck.get("step")}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--natural", type=int, default=48, help="held-out natural images")
+    ap.add_argument("--natural", type=int, default=200, help="held-out natural images")
     ap.add_argument("--synth", type=Path, default=ROOT / "datasets" / "synth")
     ap.add_argument("--max-frames", type=int, default=20, help="frames per robotic domain")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--weights", type=Path, default=None,
+                    help="other sam-tiny weights: .safetensors or a pretraining checkpoint.pt (default: shipped)")
+    ap.add_argument("--seed", type=int, default=NATURAL_SEED,
+                    help=f"seed of the natural images (default {NATURAL_SEED}, the test seed)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    sam = load_embedded("sam-tiny")
+    sam, card = load_weights(a.weights)
     model = AdaptedSAM(sam, None, method="zero-shot").eval()
-    card = embedded_metrics("sam-tiny") or {}
-    natural = [render_natural(np.random.default_rng([NATURAL_SEED, i]), width=640, height=480)
+    natural = [render_natural(np.random.default_rng([a.seed, i]), width=640, height=480)
                for i in range(a.natural)]
     data: dict[str, object] = {}
     for d in DOMAINS:
@@ -54,7 +83,7 @@ def main() -> None:
         if (root / "metadata.json").exists() or root.exists():
             data[d] = str(root)
     S = int(sam.config.vision_config.image_size)
-    small = [render_natural(np.random.default_rng([NATURAL_SEED, i]), width=S, height=S * 3 // 4) for i in range(a.natural)]
+    small = [render_natural(np.random.default_rng([a.seed, i]), width=S, height=S * 3 // 4) for i in range(a.natural)]
     # all --natural images; the same seeds rendered at the input size show what the camera-frame resize costs
     nat_res = evaluate(model, {"natural (held-out)": natural, f"natural rendered at {S}x{S * 3 // 4}": small}, split=None).datasets
     res = evaluate(model, data, split=None, max_frames=a.max_frames if a.max_frames else None) if data else None
@@ -65,7 +94,7 @@ def main() -> None:
                      "point BF1@2px": r["point"]["bf1_2px"], "box BF1@2px": r["box"]["bf1_2px"],
                      "ms/frame": r["latency_ms"]["frame"]})
     cols = ["dataset", "frames", "instances", "point mIoU", "box mIoU", "point BF1@2px", "box BF1@2px", "ms/frame"]
-    print(f"sam-tiny weights at pretraining step {card.get('step')}")
+    print(f"sam-tiny weights at pretraining step {card.get('step')} ({a.weights or 'shipped'}), natural seed {a.seed}")
     print(table(rows, cols))
     nat = nat_res["natural (held-out)"]
     # where the natural errors are: instances by their area at the model input (what the encoder sees)
@@ -73,6 +102,15 @@ def main() -> None:
     areas = np.array([(f.instances == k).sum() * scale for f in natural for k in f.instance_ids])
     pi, bi = np.array(nat["per_instance"]["point_iou"]), np.array(nat["per_instance"]["box_iou"])
     assert len(areas) == len(pi), "per-instance scores and areas out of step"
+    frame_of = np.repeat(np.arange(len(natural)), [len(f.instance_ids) for f in natural])
+    ci = {k: frame_bootstrap_ci(v, frame_of) for k, v in (("point", pi), ("box", bi))}
+    print(f"natural (held-out, {len(natural)} frames) with 95 % intervals from a bootstrap over frames: "
+          + ", ".join(f"{k} mIoU {c.mean:.3f} [{c.low:.3f}, {c.high:.3f}]" for k, c in ci.items()))
+    first = frame_of < FIRST_FRAMES  # the 48 frames the benchmark used until session 7, for comparison with old runs
+    first48 = {"point_miou": float(pi[first].mean()), "box_miou": float(bi[first].mean())}
+    if len(natural) > FIRST_FRAMES:
+        print(f"  its first {FIRST_FRAMES} frames (the earlier, smaller protocol): point {first48['point_miou']:.3f}, "
+              f"box {first48['box_miou']:.3f}")
     size_rows = []
     for lo, hi in SIZE_BINS:
         sel = (areas >= lo) & (areas < hi)
@@ -84,10 +122,16 @@ def main() -> None:
     print(table(size_rows, ["area at input (px)", "instances", "share", "point mIoU", "box mIoU"]))
     targets = {"point_miou>=0.70": nat["point"]["miou"] >= 0.70, "box_miou>=0.80": nat["box"]["miou"] >= 0.80}
     print("targets:", targets)
-    write_result("bench_sam_tiny", {"machine": machine_info(), "weights_step": card.get("step"),
+    # the shipped weights on the test seed are the benchmark; any other run is kept apart, one file per weights + seed
+    name = ("bench_sam_tiny" if a.weights is None and a.seed == NATURAL_SEED
+            else f"bench_sam_tiny__{a.weights.stem if a.weights else 'shipped'}__seed{a.seed}")
+    write_result(name, {"machine": machine_info(), "weights_step": card.get("step"),
+                                    "weights": str(a.weights or "shipped"),
                                     "weights_card_metrics": card.get("metrics"), "rows": rows, "targets_met": targets,
-                                    "natural_seed": NATURAL_SEED, "resolution": "640x480",
-                                    "natural_by_size": size_rows})
+                                    "natural_seed": a.seed, "resolution": "640x480",
+                                    "natural_by_size": size_rows, "natural_frames": len(natural),
+                                    f"natural_first{FIRST_FRAMES}": first48,
+                                    "natural_ci95_frame_bootstrap": {k: c.to_dict() for k, c in ci.items()}})
 
 
 if __name__ == "__main__":

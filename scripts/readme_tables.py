@@ -23,6 +23,11 @@ def main() -> None:
     print("| dataset | point mIoU | box mIoU | point BF1@2px |\n|---|---|---|---|")
     for r in bench["rows"]:
         print(f"| {r['dataset']} | {r['point mIoU']:.3f} | {r['box mIoU']:.3f} | {r['point BF1@2px']:.3f} |")
+    if bench.get("natural_ci95_frame_bootstrap"):
+        ci = bench["natural_ci95_frame_bootstrap"]
+        print(f"\nnatural, {bench['natural_frames']} frames, 95 % frame-bootstrap intervals: "
+              + ", ".join(f"{k} {c['mean']:.3f} [{c['low']:.3f}, {c['high']:.3f}]" for k, c in ci.items())
+              + f"; first 48 frames {bench.get('natural_first48')}")
     s = json.loads((ROOT / "backend/models/weights/adapters/SUMMARY.json").read_text())
     print(f"\nshipped adapters (weights step {s['weights_step']}):\n")
     print("| model | " + " | ".join(DOMAINS) + " | mean | box mean |\n|---" * 1 + "|---" * (len(DOMAINS) + 2) + "|")

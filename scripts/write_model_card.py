@@ -98,6 +98,15 @@ def main() -> None:
                       "| area at input (px) | instances | share | point mIoU | box mIoU |", "|---|---|---|---|---|"]
             lines += [f"| {r['area at input (px)']} | {r['instances']} | {r['share']:.2f} | {r['point mIoU']:.3f} | "
                       f"{r['box mIoU']:.3f} |" for r in bench["natural_by_size"]]
+        ci = bench.get("natural_ci95_frame_bootstrap")
+        if ci:
+            lines += ["", f"Natural (held-out, {bench['natural_frames']} frames), 95 % intervals from a bootstrap over "
+                          f"frames: point {ci['point']['mean']:.3f} [{ci['point']['low']:.3f}, {ci['point']['high']:.3f}], "
+                          f"box {ci['box']['mean']:.3f} [{ci['box']['low']:.3f}, {ci['box']['high']:.3f}]."]
+            f48 = bench.get("natural_first48")
+            if f48 and bench["natural_frames"] > 48:
+                lines[-1] += (f" Its first 48 frames (the benchmark's size before session 7): point "
+                              f"{f48['point_miou']:.3f}, box {f48['box_miou']:.3f}.")
         met = bench["targets_met"]
         lines += ["", f"Quality targets on natural (point >= 0.70, box >= 0.80): "
                       f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]

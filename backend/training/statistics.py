@@ -1,4 +1,5 @@
-"""Significance over seeds (scipy / statsmodels): paired t-test, 95 % confidence intervals, Holm–Bonferroni.
+"""Significance over seeds (scipy / statsmodels): paired t-test, 95 % confidence intervals, Holm–Bonferroni;
+and a frame-level bootstrap interval for an mIoU pooled over the instances of a set of frames.
 
 Methods are compared on the same seeds (and domains), so tests are paired: the i-th value of `a` and of `b`
 come from the same seed.
@@ -12,7 +13,7 @@ import numpy as np
 from scipy import stats
 from statsmodels.stats.multitest import multipletests
 
-__all__ = ["MeanCI", "PairedTest", "mean_ci", "paired_ttest", "holm", "compare_to_reference"]
+__all__ = ["MeanCI", "PairedTest", "mean_ci", "frame_bootstrap_ci", "paired_ttest", "holm", "compare_to_reference"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,35 @@ def mean_ci(values, *, level: float = 0.95) -> MeanCI:
     sd = float(x.std(ddof=1))
     half = float(stats.t.ppf(0.5 + level / 2, x.size - 1) * sd / np.sqrt(x.size))
     return MeanCI(m, m - half, m + half, sd, int(x.size), level)
+
+
+def frame_bootstrap_ci(values, frames, *, level: float = 0.95, n_resamples: int = 2000,
+                       seed: int = 0) -> MeanCI:
+    """Mean over instances with a percentile bootstrap interval that resamples whole frames.
+
+    Instances of one frame share its scene and are not independent, so the frames are the resampling unit
+    (a cluster bootstrap): each resample draws len(unique frames) frames with replacement and pools their
+    instances. `values` float[N] (e.g. per-instance IoU), `frames` int[N] (the frame each belongs to).
+    `std` is the bootstrap standard error; `n` the number of frames.
+    """
+    x = np.asarray(values, np.float64).ravel()
+    g = np.asarray(frames).ravel()
+    if x.size == 0 or x.size != g.size:
+        raise ValueError(f"frame_bootstrap_ci: {x.size} values and {g.size} frame labels; need equal, non-zero counts")
+    _, inv = np.unique(g, return_inverse=True)
+    sums, counts = np.bincount(inv, weights=x), np.bincount(inv).astype(np.float64)
+    m = float(x.mean())
+    if sums.size == 1:
+        return MeanCI(m, m, m, 0.0, 1, level)
+
+    def pooled(idx, axis=-1):  # idx: frame indices of one (or a batch of) resample(s)
+        idx = np.asarray(idx, np.intp)
+        return sums[idx].sum(axis) / counts[idx].sum(axis)
+
+    res = stats.bootstrap((np.arange(sums.size),), pooled, n_resamples=n_resamples, confidence_level=level,
+                          method="percentile", vectorized=True, rng=np.random.default_rng(seed))
+    lo, hi = res.confidence_interval
+    return MeanCI(m, float(lo), float(hi), float(res.standard_error), int(sums.size), level)
 
 
 def paired_ttest(a, b, *, name: str = "", level: float = 0.95) -> PairedTest:

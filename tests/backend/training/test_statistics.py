@@ -46,3 +46,31 @@ def test_compare_to_reference_family():
     assert set(res) == {"repsam vs lora", "repsam vs vera"}
     assert res["repsam vs lora"].significant and not res["repsam vs vera"].significant
     assert res["repsam vs lora"].p_holm == pytest.approx(min(1.0, 2 * min(r.p for r in res.values())))
+
+
+def test_frame_bootstrap_ci_resamples_frames_not_instances():
+    from backend.training.statistics import frame_bootstrap_ci
+
+    rng = np.random.default_rng(1)
+    # 40 frames of 8 instances; each frame's instances share a frame-level offset (correlated within a frame)
+    offsets = rng.normal(0, 0.15, 40)
+    frames = np.repeat(np.arange(40), 8)
+    values = 0.6 + offsets[frames] + rng.normal(0, 0.02, frames.size)
+    ci = frame_bootstrap_ci(values, frames)
+    assert ci.n == 40 and ci.low < values.mean() < ci.high
+    # treating the 320 instances as independent understates the uncertainty several-fold
+    naive = mean_ci(values)
+    assert (ci.high - ci.low) > 2 * (naive.high - naive.low)
+    # and the interval covers the frame-level truth (0.6) that the naive one misses far more often
+    assert ci.low < 0.6 + offsets.mean() + 0.05 and ci.high > 0.6 + offsets.mean() - 0.05
+
+
+def test_frame_bootstrap_ci_degenerate_and_bad_input():
+    from backend.training.statistics import frame_bootstrap_ci
+
+    one = frame_bootstrap_ci([0.2, 0.4], [7, 7])  # a single frame: no spread to resample
+    assert (one.low, one.mean, one.high, one.n) == (pytest.approx(0.3), pytest.approx(0.3), pytest.approx(0.3), 1)
+    with pytest.raises(ValueError, match="equal, non-zero"):
+        frame_bootstrap_ci([0.1, 0.2], [0])
+    with pytest.raises(ValueError, match="equal, non-zero"):
+        frame_bootstrap_ci([], [])
