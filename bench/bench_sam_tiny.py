@@ -15,8 +15,8 @@ Robotic domains are read from <synth>/<domain> (test split when it has one); mis
 broken down by their area at the model's input, where small fragments are a few pixels; the row "natural rendered
 at SxS*3/4" (S = the model's input side) evaluates the same seeds rendered directly at sam-tiny's input size (no resize of a camera frame).
 The natural mIoU comes with a 95 % interval from a bootstrap over frames (the instances of one frame share its
-scene, so frames are the unit). 200 frames since session 7: at the earlier 48 the interval was about +-0.04 and
-another seed's 48 frames scored 0.05 higher; the first 48 frames' scores are still printed for comparison.
+scene, so frames are the unit). 200 frames since the step-18800 weights: at the earlier 48 the interval was
+about +-0.04 and another seed's 48 frames scored 0.05 higher; the first 48 frames' scores are still printed.
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench._common import machine_info, table, write_result  # noqa: E402
 from backend.data.synthetic.natural import render_natural  # noqa: E402
 from backend.models.embedded import embedded_metrics, load_embedded, load_state_into  # noqa: E402
 from backend.models.loading import load_state  # noqa: E402
@@ -39,10 +38,11 @@ from backend.models.registry import build_model  # noqa: E402
 from backend.training.evaluator import evaluate  # noqa: E402
 from backend.training.model import AdaptedSAM  # noqa: E402
 from backend.training.statistics import frame_bootstrap_ci  # noqa: E402
+from bench._common import machine_info, table, write_result  # noqa: E402
 
 DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
 NATURAL_SEED = 424242
-FIRST_FRAMES = 48  # frames per benchmark run before session 7; their scores are printed for comparison
+FIRST_FRAMES = 48  # frames per benchmark run before the step-18800 weights; their scores are printed for comparison
 SIZE_BINS = ((0, 16), (16, 64), (64, 256), (256, 1e9))  # instance area at the model input, pixels
 
 
@@ -106,7 +106,7 @@ def main() -> None:
     ci = {k: frame_bootstrap_ci(v, frame_of) for k, v in (("point", pi), ("box", bi))}
     print(f"natural (held-out, {len(natural)} frames) with 95 % intervals from a bootstrap over frames: "
           + ", ".join(f"{k} mIoU {c.mean:.3f} [{c.low:.3f}, {c.high:.3f}]" for k, c in ci.items()))
-    first = frame_of < FIRST_FRAMES  # the 48 frames the benchmark used until session 7, for comparison with old runs
+    first = frame_of < FIRST_FRAMES  # the frames of the earlier, smaller protocol, to compare with old runs
     first48 = {"point_miou": float(pi[first].mean()), "box_miou": float(bi[first].mean())}
     if len(natural) > FIRST_FRAMES:
         print(f"  its first {FIRST_FRAMES} frames (the earlier, smaller protocol): point {first48['point_miou']:.3f}, "

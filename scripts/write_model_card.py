@@ -105,7 +105,7 @@ def main() -> None:
                           f"box {ci['box']['mean']:.3f} [{ci['box']['low']:.3f}, {ci['box']['high']:.3f}]."]
             f48 = bench.get("natural_first48")
             if f48 and bench["natural_frames"] > 48:
-                lines[-1] += (f" Its first 48 frames (the benchmark's size before session 7): point "
+                lines[-1] += (f" Its first 48 frames (the benchmark's size until the step-18800 weights): point "
                               f"{f48['point_miou']:.3f}, box {f48['box_miou']:.3f}.")
         met = bench["targets_met"]
         lines += ["", f"Quality targets on natural (point >= 0.70, box >= 0.80): "
