@@ -125,13 +125,11 @@ def main() -> None:
     # the shipped weights on the test seed are the benchmark; any other run is kept apart, one file per weights + seed
     name = ("bench_sam_tiny" if a.weights is None and a.seed == NATURAL_SEED
             else f"bench_sam_tiny__{a.weights.stem if a.weights else 'shipped'}__seed{a.seed}")
-    write_result(name, {"machine": machine_info(), "weights_step": card.get("step"),
-                                    "weights": str(a.weights or "shipped"),
-                                    "weights_card_metrics": card.get("metrics"), "rows": rows, "targets_met": targets,
-                                    "natural_seed": a.seed, "resolution": "640x480",
-                                    "natural_by_size": size_rows, "natural_frames": len(natural),
-                                    f"natural_first{FIRST_FRAMES}": first48,
-                                    "natural_ci95_frame_bootstrap": {k: c.to_dict() for k, c in ci.items()}})
+    write_result(name, {"machine": machine_info(), "weights_step": card.get("step"), "weights": str(a.weights or "shipped"),
+                        "weights_card_metrics": card.get("metrics"), "rows": rows, "targets_met": targets,
+                        "natural_seed": a.seed, "resolution": "640x480", "natural_by_size": size_rows,
+                        "natural_frames": len(natural), f"natural_first{FIRST_FRAMES}": first48,
+                        "natural_ci95_frame_bootstrap": {k: c.to_dict() for k, c in ci.items()}})
 
 
 if __name__ == "__main__":
