@@ -115,6 +115,15 @@ class Tab:
         box = self.page.locator("canvas").first.bounding_box()
         return box["x"] + scr[0, 0] * box["width"], box["y"] + scr[0, 1] * box["height"]
 
+    def click_scene(self, x, y):
+        """A real left click on the canvas at page (x, y), once the browser forwards scene clicks.
+
+        The browser learns that the server listens for scene clicks by a message of its own; a click before it
+        arrives is not sent (seen on a slow host), so wait for viser's click filter first."""
+        self.page.wait_for_function(
+            "() => !!(window.__viserPointer && window.__viserPointer.hasSceneClickFilter())", timeout=60_000)
+        self.page.mouse.click(x, y)
+
     def open_tab(self, name):
         self.page.get_by_role("tab", name=name).click()  # Mantine tabs switch on real pointer events
 

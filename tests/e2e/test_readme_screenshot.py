@@ -49,7 +49,7 @@ def test_full_size_screenshot(tmp_path, browser):
         tab.wait_camera()
         after = studio.events.last_seq
         x, y = tab.canvas_xy(st.cloud.points[i])
-        tab.page.mouse.click(x, y)
+        tab.click_scene(x, y)
         studio.events.wait("click", client_id=tab.cid, after=after, timeout=60)
         studio.events.wait("masks", client_id=tab.cid, after=after, timeout=300)
         ui.scene.color.value = "Model mask"

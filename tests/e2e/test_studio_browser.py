@@ -28,7 +28,7 @@ def _click_object(tab):
     i, obj = _object_point(tab.ui)
     x, y = tab.canvas_xy(tab.ui.state.cloud.points[i])
     after = tab.studio.events.last_seq
-    tab.page.mouse.click(x, y)
+    tab.click_scene(x, y)
     ev = tab.studio.events.wait("click", client_id=tab.cid, after=after, timeout=60)
     return ev, obj, after
 
