@@ -32,9 +32,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from backend.data.synthetic.natural import render_natural  # noqa: E402
-from backend.models.embedded import embedded_metrics, load_embedded, load_state_into  # noqa: E402
-from backend.models.loading import load_state  # noqa: E402
-from backend.models.registry import build_model  # noqa: E402
+from backend.models.embedded import embedded_metrics, load_embedded  # noqa: E402
+from backend.models.loading import load_checkpoint  # noqa: E402
 from backend.training.evaluator import evaluate  # noqa: E402
 from backend.training.model import AdaptedSAM  # noqa: E402
 from backend.training.statistics import frame_bootstrap_ci  # noqa: E402
@@ -47,18 +46,15 @@ SIZE_BINS = ((0, 16), (16, 64), (64, 256), (256, 1e9))  # instance area at the m
 
 
 def load_weights(path: Path | None) -> tuple[torch.nn.Module, dict]:
-    """The shipped sam-tiny and its card, or sam-tiny with the weights in `path` (safetensors, or the `model`
-    entry of a pretraining checkpoint loaded with weights_only=True) and a card holding its step."""
+    """The shipped sam-tiny and its card, or the model in `path` (safetensors, or a pretraining checkpoint whose
+    `model` entry `load_checkpoint` unwraps) and a card holding its step when the file records one."""
     if path is None:
         return load_embedded("sam-tiny"), embedded_metrics("sam-tiny") or {}
-    model = build_model("sam-tiny", device="cpu")
-    if path.suffix == ".safetensors":
-        return load_state_into(model, path).eval(), {"step": None}
-    ck = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(ck, dict) or "model" not in ck:
-        raise SystemExit(f"{path} is neither safetensors nor a pretraining checkpoint (no 'model' entry)")
-    load_state(model, ck["model"], path)
-    return model.eval(), {"step": ck.get("step")}
+    model, _ = load_checkpoint(path)
+    step = None
+    if path.suffix != ".safetensors":  # mmap: reads the step, not the tensors a second time
+        step = torch.load(path, map_location="cpu", weights_only=True, mmap=True).get("step")
+    return model, {"step": step}
 
 
 def main() -> None:
