@@ -103,10 +103,11 @@ def main() -> None:
     print(f"natural (held-out, {len(natural)} frames) with 95 % intervals from a bootstrap over frames: "
           + ", ".join(f"{k} mIoU {c.mean:.3f} [{c.low:.3f}, {c.high:.3f}]" for k, c in ci.items()))
     first = frame_of < FIRST_FRAMES  # the frames of the earlier, smaller protocol, to compare with old runs
-    first48 = {"point_miou": float(pi[first].mean()), "box_miou": float(bi[first].mean())}
+    first_rec = {"frames": min(FIRST_FRAMES, len(natural)), "point_miou": float(pi[first].mean()),
+                 "box_miou": float(bi[first].mean())}
     if len(natural) > FIRST_FRAMES:
-        print(f"  its first {FIRST_FRAMES} frames (the earlier, smaller protocol): point {first48['point_miou']:.3f}, "
-              f"box {first48['box_miou']:.3f}")
+        print(f"  its first {FIRST_FRAMES} frames (the earlier, smaller protocol): point {first_rec['point_miou']:.3f}, "
+              f"box {first_rec['box_miou']:.3f}")
     size_rows = []
     for lo, hi in SIZE_BINS:
         sel = (areas >= lo) & (areas < hi)
@@ -124,7 +125,7 @@ def main() -> None:
     write_result(name, {"machine": machine_info(), "weights_step": card.get("step"), "weights": str(a.weights or "shipped"),
                         "weights_card_metrics": card.get("metrics"), "rows": rows, "targets_met": targets,
                         "natural_seed": a.seed, "resolution": "640x480", "natural_by_size": size_rows,
-                        "natural_frames": len(natural), f"natural_first{FIRST_FRAMES}": first48,
+                        "natural_frames": len(natural), "natural_first_frames": first_rec,
                         "natural_ci95_frame_bootstrap": {k: c.to_dict() for k, c in ci.items()}})
 
 

@@ -27,7 +27,7 @@ def main() -> None:
         ci = bench["natural_ci95_frame_bootstrap"]
         print(f"\nnatural, {bench['natural_frames']} frames, 95 % frame-bootstrap intervals: "
               + ", ".join(f"{k} {c['mean']:.3f} [{c['low']:.3f}, {c['high']:.3f}]" for k, c in ci.items())
-              + f"; first 48 frames {bench.get('natural_first48')}")
+              + f"; first frames {bench.get('natural_first_frames')}")
     s = json.loads((ROOT / "backend/models/weights/adapters/SUMMARY.json").read_text())
     print(f"\nshipped adapters (weights step {s['weights_step']}):\n")
     print("| model | " + " | ".join(DOMAINS) + " | mean | box mean |\n|---" * 1 + "|---" * (len(DOMAINS) + 2) + "|")

@@ -103,10 +103,10 @@ def main() -> None:
             lines += ["", f"Natural (held-out, {bench['natural_frames']} frames), 95 % intervals from a bootstrap over "
                           f"frames: point {ci['point']['mean']:.3f} [{ci['point']['low']:.3f}, {ci['point']['high']:.3f}], "
                           f"box {ci['box']['mean']:.3f} [{ci['box']['low']:.3f}, {ci['box']['high']:.3f}]."]
-            f48 = bench.get("natural_first48")
-            if f48 and bench["natural_frames"] > 48:
-                lines[-1] += (f" Its first 48 frames (the benchmark's size until the step-18800 weights): point "
-                              f"{f48['point_miou']:.3f}, box {f48['box_miou']:.3f}.")
+            first = bench.get("natural_first_frames")
+            if first and bench["natural_frames"] > first["frames"]:
+                lines[-1] += (f" Its first {first['frames']} frames (the benchmark's size until the step-18800 weights): "
+                              f"point {first['point_miou']:.3f}, box {first['box_miou']:.3f}.")
         met = bench["targets_met"]
         lines += ["", f"Quality targets on natural (point >= 0.70, box >= 0.80): "
                       f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]

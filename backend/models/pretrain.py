@@ -107,7 +107,7 @@ class PretrainConfig:
     eval_every: int = 500
     ckpt_every: int = 100
     eval_images: int = 48
-    render_sides: tuple[int, ...] = (256, 384, 512, 640)
+    render_sides: tuple[int, ...] = (320, 384, 512, 640)
     select_on: str = "camera_point_miou"
 
     def __post_init__(self) -> None:
