@@ -132,8 +132,9 @@ def test_pretrain_keeps_shipped_weights_that_score_higher(tmp_path):
     save_embedded(build_model("sam-tiny"), {"model": "sam-tiny", "step": 5, "metrics": {"camera_point_miou": 1.01}},
                   root=root)
     before = weights_path(root=root).read_bytes()
+    size = model_spec("sam-tiny").image_size
     cfg = PretrainConfig(batch_images=1, prompts_per_image=2, eval_every=1, ckpt_every=1, eval_images=1,
-                         steps=100, warmup=2, render_sides=(model_spec("sam-tiny").image_size, model_spec("sam-tiny").image_size + 64))
+                         steps=100, warmup=2, render_sides=(size, size + 64))
     out = pretrain(cfg, workspace=tmp_path / "ws", max_steps=2, progress=False, weights_root=root)
     assert out["step"] == 7 and weights_path(root=root).read_bytes() == before
     assert embedded_metrics(root=root)["step"] == 5
