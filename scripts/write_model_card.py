@@ -176,9 +176,20 @@ def main() -> None:
                       f"the previous best ({max(before):.3f}) and reached {after[-1]['camera_point_miou']:.3f} "
                       f"at step {after[-1]['step']}."]
     if marks and px and curve[marks[-1]]["step"] == card["step"] and marks[-1] == len(curve) - 1:
-        lines += ["", f"This file is the step-{card['step']} weights at {px[-1]} px without training at that size: "
-                      "it scored higher on the held-out 640x480 evaluation than the same weights at "
-                      f"{px[marks[-1] - 1]} px, so it ships until a run trained at {px[-1]} px beats it."]
+        a, b = curve[marks[-1]], curve[marks[-1] - 1]
+        lines += ["", f"This file is the step-{card['step']} weights at {px[-1]} px without training at that size. "
+                      f"On the held-out 640x480 evaluation they score point {a['camera_point_miou']:.3f} / box "
+                      f"{a['camera_box_miou']:.3f} against {b['camera_point_miou']:.3f} / {b['camera_box_miou']:.3f} "
+                      f"at {px[marks[-1] - 1]} px; they ship until a run trained at {px[-1]} px beats them on "
+                      f"`{card.get('selected_on', 'camera_point_miou')}`."]
+    later = card.get("not_kept") or []
+    if later:
+        lines += ["", f"Later evaluations that did not replace these weights (selection on `{card.get('selected_on')}`, "
+                      "which they had to beat):", "",
+                  "| step | stage | input px | learning-rate cycle | 640x480 point mIoU | 640x480 box mIoU |", "|---|---|---|---|---|---|"]
+        lines += [f"| {e['step']} | {e.get('stage', '')} | {e.get('input_px', '')} | "
+                  f"steps {e.get('lr_cycle_from')}-{e.get('lr_cycle_to')}, peak {e.get('peak_lr')}, warmup {e.get('warmup')} | "
+                  f"{fmt(e, 'camera_point_miou')} | {fmt(e, 'camera_box_miou')} |" for e in later]
     lines += ["", "## Limits",
               "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
               f"- {S} px input: masks are coarse at 640x480 (one low-res mask pixel is {640 / (4 * spec.grid):.1f} image "

@@ -32,16 +32,17 @@ import torch
 import torch.nn.functional as F
 from scipy import ndimage
 
-from backend.atomic import atomic_write_bytes
+from backend.atomic import atomic_write_bytes, atomic_write_json
 from backend.data.synthetic.natural import NaturalConfig, render_natural
-from backend.models.embedded import embedded_metrics, load_state_into, save_embedded, weights_path
+from backend.models.embedded import card_path, embedded_metrics, load_state_into, save_embedded, weights_path
 from backend.models.preprocess import prepare_image
 from backend.models.registry import FOURIER_SCALE, build_model, model_spec
 
-__all__ = ["PretrainConfig", "broken_fourier", "evaluate_heldout", "evaluate_natural", "pretrain", "restart_prompt_side",
+__all__ = ["PretrainConfig", "broken_fourier", "default_render_sides", "record_not_kept", "evaluate_heldout", "evaluate_natural", "pretrain", "restart_prompt_side",
            "save_checkpoint"]
 
 SELECT_KEYS = ("camera_point_miou", "point_miou")
+DEFAULT_RENDER_SIDES = (384, 512, 640)  # with the input side, see default_render_sides
 CAMERA_WH = (640, 480)  # the held-out "camera" protocol: rendered at this size, resized to the model input
 EVAL_SEED = 990_001  # never used for training images (training streams use seeds < 2**31 from the run seed)
 CAMERA_EVAL_SEED = 990_002
@@ -86,7 +87,8 @@ class PretrainConfig:
             resized to the model's input as any frame is (SAM's resize-longest-side, anti-aliased). Rendering only
             at the input size (128) left the model unprepared for camera frames: at 640x480 the same scene
             statistics give finer textures and smaller fragments after the resize (held-out point mIoU 0.49 at
-            128x96 vs 0.43 at 640x480 on the same seeds, step 7500).
+            128x96 vs 0.43 at 640x480 on the same seeds, step 7500). Empty (the default): the model's input side
+            and each of 384 / 512 / 640 above it, so the sides follow the registry's `image_size`.
         select_on: held-out metric whose improvement replaces the shipped weights (`camera_point_miou`: rendered
             at 640x480 and resized, as bench_sam_tiny.py measures; `point_miou`: rendered at the input size).
     """
@@ -107,7 +109,7 @@ class PretrainConfig:
     eval_every: int = 500
     ckpt_every: int = 100
     eval_images: int = 48
-    render_sides: tuple[int, ...] = (320, 384, 512, 640)
+    render_sides: tuple[int, ...] = ()
     select_on: str = "camera_point_miou"
 
     def __post_init__(self) -> None:
@@ -121,8 +123,9 @@ class PretrainConfig:
             raise ValueError("PretrainConfig.lr must be in (0, 1)")
         if not 0 <= self.correction_prob <= 1:
             raise ValueError("PretrainConfig.correction_prob must be in [0, 1]")
-        self.render_sides = tuple(int(v) for v in self.render_sides)
-        if not self.render_sides or min(self.render_sides) < model_spec(self.model).image_size:
+        size = model_spec(self.model).image_size
+        self.render_sides = tuple(int(v) for v in self.render_sides) or default_render_sides(size)
+        if min(self.render_sides) < size:
             raise ValueError("PretrainConfig.render_sides must be non-empty and each >= the model's input size "
                              f"({model_spec(self.model).image_size}), got {self.render_sides}")
         if self.select_on not in SELECT_KEYS:
@@ -136,6 +139,11 @@ class PretrainConfig:
         d = json.loads(text)
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in known})
+
+
+def default_render_sides(image_size: int) -> tuple[int, ...]:
+    """Render sides (pixels, ascending) for a model input of `image_size` px: the input and 384 / 512 / 640 above it."""
+    return (image_size, *(s for s in DEFAULT_RENDER_SIDES if s > image_size))
 
 
 def lr_at(step: int, cfg: PretrainConfig, *, warmup_from: int = 0) -> float:
@@ -647,6 +655,9 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
                                                "camera_seed": CAMERA_EVAL_SEED, "camera_wh": list(CAMERA_WH)}},
                               root=weights_root)
                 print(f"[pretrain] new best: weights written to {weights_path(cfg.model, root=weights_root)}")
+            elif weights_path(cfg.model, root=weights_root).exists():
+                record_not_kept(cfg.model, curve[-1] | {"lr_cycle_from": lr_from, "lr_cycle_to": cfg.steps,
+                                                        "peak_lr": cfg.lr, "warmup": cfg.warmup}, root=weights_root)
         if step % cfg.ckpt_every == 0 or evaluated or step == end:
             save_checkpoint({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
                                 "warmup_from": warmup_from, "lr_from": lr_from, "curve": curve,
@@ -656,8 +667,20 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
     return {"step": step, "best": {key: best}, "curve": curve}
 
 
+def record_not_kept(name: str, entry: dict[str, Any], *, root: Path | None = None) -> None:
+    """Append a held-out evaluation that did not beat the shipped weights to their card's `not_kept` list.
+
+    The card's `curve` holds the evaluations of the run up to the shipped step; without this, evaluations after
+    it (a cycle that scored lower) would leave no trace in the repository. A later new best replaces the card
+    (its curve then includes them). Written atomically; the weights are untouched.
+    """
+    card = embedded_metrics(name, root=root) or {}
+    kept = [e for e in card.get("not_kept", []) if e.get("step") != entry.get("step")]
+    atomic_write_json(card_path(name, root=root), card | {"not_kept": kept + [entry]})
+
+
 def checkpoint_schedule(ckpt_path: Path) -> dict[str, Any]:
-    """`steps` and `lr` of the schedule a local checkpoint was written under ({} without a readable one)."""
+    """`steps`, `lr` and `warmup` of the schedule a local checkpoint was written under ({} without a readable one)."""
     if not Path(ckpt_path).exists():
         return {}
     try:
@@ -666,7 +689,7 @@ def checkpoint_schedule(ckpt_path: Path) -> dict[str, Any]:
         print(f"[pretrain] could not read the schedule of {ckpt_path}: {e}")
         return {}
     conf = ck.get("config") or {}
-    return {k: conf[k] for k in ("steps", "lr") if k in conf}
+    return {k: conf[k] for k in ("steps", "lr", "warmup") if k in conf}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -679,6 +702,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=None, help="torch threads for the training process")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--lr", type=float, default=None, help="peak learning rate (default 4e-4)")
+    ap.add_argument("--warmup", type=int, default=None, help="linear warmup steps of the cycle (default 300)")
     ap.add_argument("--rewarm", action="store_true",
                     help="start a new warmup + cosine cycle at the resumed step, up to --steps (which must be later)")
     a = ap.parse_args(argv)
@@ -686,6 +710,9 @@ def main(argv: list[str] | None = None) -> None:
     saved = checkpoint_schedule(a.workspace / "pretrain" / cfg.model / "checkpoint.pt")
     cfg.steps = a.steps or saved.get("steps", cfg.steps)  # a resumed run keeps the schedule it was started with
     cfg.lr = a.lr or saved.get("lr", cfg.lr)
+    cfg.warmup = a.warmup if a.warmup is not None else saved.get("warmup", cfg.warmup)
+    if cfg.warmup < 0:
+        ap.error(f"--warmup must be >= 0, got {cfg.warmup}")
     if a.eval_every:
         cfg.eval_every = a.eval_every
     out = pretrain(cfg, workspace=a.workspace, max_steps=a.max_steps, max_minutes=a.max_minutes,

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from backend.models.embedded import card_path, embedded_metrics, save_embedded, weights_path
-from backend.models.pretrain import (PretrainConfig, broken_fourier, checkpoint_schedule, farthest_interior_point,
+from backend.models.pretrain import (PretrainConfig, broken_fourier, checkpoint_schedule, default_render_sides,
+                                     farthest_interior_point,
                                      input_masks, iou_head_grad_scale, lr_at, make_sample, merge_curves, pretrain,
                                      restart_prompt_side, training_loss)
 from backend.models.registry import build_model, model_spec
@@ -19,9 +20,19 @@ def test_config_json_round_trip_and_validation():
     with pytest.raises(ValueError, match="prompts_per_image"):
         PretrainConfig(prompts_per_image=3)
     with pytest.raises(ValueError, match="render_sides"):
-        PretrainConfig(render_sides=(64, 640))  # below sam-tiny's 192 px input
+        PretrainConfig(render_sides=(64, 640))  # below sam-tiny's input side
     with pytest.raises(ValueError, match="select_on"):
         PretrainConfig(select_on="loss")
+
+
+def test_default_render_sides_follow_the_model_input():
+    size = model_spec("sam-tiny").image_size
+    assert PretrainConfig().render_sides == default_render_sides(size)
+    assert PretrainConfig().render_sides[0] == size
+    assert default_render_sides(320) == (320, 384, 512, 640)
+    assert default_render_sides(384) == (384, 512, 640)
+    assert default_render_sides(1024) == (1024,)
+    assert PretrainConfig(render_sides=(640,)).render_sides == (640,)  # an explicit choice is kept
 
 
 def test_input_masks_area_resize_drops_vanishing_instances():
@@ -118,7 +129,7 @@ def test_rewarm_starts_a_new_cycle_that_a_resume_continues(tmp_path):
     pretrain(cfg, workspace=ws, max_steps=1, rewarm=True, progress=False, weights_root=root)
     step, lr_from, lr = saved()
     assert (step, lr_from) == (4, 3) and lr == pytest.approx(1e-3 / 4)  # first warmup step of the new cycle
-    assert checkpoint_schedule(ckpt) == {"steps": 10, "lr": 1e-3}
+    assert checkpoint_schedule(ckpt) == {"steps": 10, "lr": 1e-3, "warmup": 4}
     pretrain(cfg, workspace=ws, max_steps=1, progress=False, weights_root=root)  # plain resume: same cycle
     step, lr_from, lr = saved()
     assert (step, lr_from) == (5, 3) and lr == pytest.approx(lr_at(4, cfg, warmup_from=3)) and lr > 1e-3 / 4
@@ -137,7 +148,12 @@ def test_pretrain_keeps_shipped_weights_that_score_higher(tmp_path):
                          steps=100, warmup=2, render_sides=(size, size + 64))
     out = pretrain(cfg, workspace=tmp_path / "ws", max_steps=2, progress=False, weights_root=root)
     assert out["step"] == 7 and weights_path(root=root).read_bytes() == before
-    assert embedded_metrics(root=root)["step"] == 5
+    card = embedded_metrics(root=root)
+    assert card["step"] == 5 and card["metrics"] == {"camera_point_miou": 1.01}
+    # the evaluations that lost are recorded in the card, once each, with their learning-rate cycle
+    assert [e["step"] for e in card["not_kept"]] == [6, 7]
+    assert card["not_kept"][-1]["camera_point_miou"] == out["curve"][-1]["camera_point_miou"]
+    assert card["not_kept"][-1]["lr_cycle_to"] == 100 and card["not_kept"][-1]["warmup"] == 2
     assert {"point_miou", "camera_point_miou", "camera_box_miou"} <= set(out["curve"][-1])
 
 
