@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Re-derive everything that depends on the shipped sam-tiny weights, in order, after they change:
-#   bash scripts/refresh_shipped.sh            (39 minutes on 2 CPU cores for step 19300 at the 320 px input)
+#   bash scripts/refresh_shipped.sh            (52 minutes on 2 CPU cores for step 19300 at the 384 px input)
 # 1. the shipped LoRA / RepSAM adapters and their SUMMARY.json (scripts/train_shipped_adapters.py)
 # 2. the layer-wise domain CKA reports, plot and regimes plan (bench/results/cka/, docs/images/cka_sam_tiny.png)
 # 3. bench/bench_sam_tiny.py (quality at 640x480) and the model card written from it

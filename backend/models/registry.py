@@ -60,9 +60,9 @@ class ModelSpec:
 
 MODELS: dict[str, ModelSpec] = {
     "sam-tiny": ModelSpec(
-        "sam-tiny", hidden=128, blocks=12, heads=4, global_attn=(2, 5, 8, 11), image_size=320, patch=8,
+        "sam-tiny", hidden=128, blocks=12, heads=4, global_attn=(2, 5, 8, 11), image_size=384, patch=8,
         out_channels=128, window=8, conv_stem=True, decoder_mlp=512,
-        description="SAM architecture at laptop size (12 blocks, width 128, 320 px), pretrained by this project "
+        description="SAM architecture at laptop size (12 blocks, width 128, 384 px), pretrained by this project "
         "on the synthetic natural domain; weights ship in the repo",
     ),
     "sam-vit-b": ModelSpec(
