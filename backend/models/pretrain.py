@@ -1,6 +1,6 @@
 """Pretrain the embedded `sam-tiny` on the synthetic natural source domain, SAM-style, resumably.
 
-    python -m backend.models.pretrain [--steps N] [--workspace sessions] [--eval-every 500] [--rewarm --lr 3e-4]
+    python -m backend.models.pretrain [--steps N] [--workspace sessions] [--eval-every 500] [--rewarm --lr 3e-4 --warmup 50]
 
 Recipe (what made a small SAM learn on 2 CPU cores): a 3-conv stem, many prompts per image decoded through one
 image embedding (half single points with the 3-mask min-loss, half boxes), an IoU-head loss weighted 10, one
@@ -12,7 +12,8 @@ A run can be cut off at any moment: a full checkpoint (weights, optimizer, step)
 workspace every `ckpt_every` steps and the run resumes from it; without one it starts from the weights shipped in
 the repo (`backend/models/weights/sam-tiny.safetensors`, whose card records the step) with a fresh optimizer.
 Whenever the held-out metric `select_on` improves (default: point mIoU on 640x480 renders, the protocol of
-bench/bench_sam_tiny.py), the shipped weights and their card are replaced.
+bench/bench_sam_tiny.py), the shipped weights and their card are replaced; an evaluation that does not beat them is
+appended to the card's `not_kept` list, so a cycle that lost still leaves its numbers in the repository.
 """
 
 from __future__ import annotations
@@ -38,8 +39,8 @@ from backend.models.embedded import card_path, embedded_metrics, load_state_into
 from backend.models.preprocess import prepare_image
 from backend.models.registry import FOURIER_SCALE, build_model, model_spec
 
-__all__ = ["PretrainConfig", "broken_fourier", "default_render_sides", "record_not_kept", "evaluate_heldout", "evaluate_natural", "pretrain", "restart_prompt_side",
-           "save_checkpoint"]
+__all__ = ["PretrainConfig", "broken_fourier", "default_render_sides", "evaluate_heldout", "evaluate_natural", "pretrain",
+           "record_not_kept", "restart_prompt_side", "save_checkpoint"]
 
 SELECT_KEYS = ("camera_point_miou", "point_miou")
 DEFAULT_RENDER_SIDES = (384, 512, 640)  # with the input side, see default_render_sides
@@ -126,8 +127,8 @@ class PretrainConfig:
         size = model_spec(self.model).image_size
         self.render_sides = tuple(int(v) for v in self.render_sides) or default_render_sides(size)
         if min(self.render_sides) < size:
-            raise ValueError("PretrainConfig.render_sides must be non-empty and each >= the model's input size "
-                             f"({model_spec(self.model).image_size}), got {self.render_sides}")
+            raise ValueError(f"PretrainConfig.render_sides must each be >= the model's input size ({size}), "
+                             f"got {self.render_sides} (leave it empty for the input side and 384 / 512 / 640 above it)")
         if self.select_on not in SELECT_KEYS:
             raise ValueError(f"PretrainConfig.select_on must be one of {SELECT_KEYS}, got {self.select_on!r}")
 

@@ -7,10 +7,21 @@ import pytest
 import torch
 
 from backend.models.embedded import card_path, embedded_metrics, save_embedded, weights_path
-from backend.models.pretrain import (PretrainConfig, broken_fourier, checkpoint_schedule, default_render_sides,
-                                     farthest_interior_point,
-                                     input_masks, iou_head_grad_scale, lr_at, make_sample, merge_curves, pretrain,
-                                     restart_prompt_side, training_loss)
+from backend.models.pretrain import (
+    PretrainConfig,
+    broken_fourier,
+    checkpoint_schedule,
+    default_render_sides,
+    farthest_interior_point,
+    input_masks,
+    iou_head_grad_scale,
+    lr_at,
+    make_sample,
+    merge_curves,
+    pretrain,
+    restart_prompt_side,
+    training_loss,
+)
 from backend.models.registry import build_model, model_spec
 
 
