@@ -23,7 +23,7 @@ import io
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -122,6 +122,8 @@ class PretrainConfig:
             raise ValueError("PretrainConfig.prompts_per_image must be an even number >= 2")
         if not 0 < self.lr < 1:
             raise ValueError("PretrainConfig.lr must be in (0, 1)")
+        if self.warmup < 0:
+            raise ValueError(f"PretrainConfig.warmup must be >= 0, got {self.warmup}")
         if not 0 <= self.correction_prob <= 1:
             raise ValueError("PretrainConfig.correction_prob must be in [0, 1]")
         size = model_spec(self.model).image_size
@@ -707,15 +709,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rewarm", action="store_true",
                     help="start a new warmup + cosine cycle at the resumed step, up to --steps (which must be later)")
     a = ap.parse_args(argv)
-    cfg = PretrainConfig()
-    saved = checkpoint_schedule(a.workspace / "pretrain" / cfg.model / "checkpoint.pt")
-    cfg.steps = a.steps or saved.get("steps", cfg.steps)  # a resumed run keeps the schedule it was started with
-    cfg.lr = a.lr or saved.get("lr", cfg.lr)
-    cfg.warmup = a.warmup if a.warmup is not None else saved.get("warmup", cfg.warmup)
-    if cfg.warmup < 0:
-        ap.error(f"--warmup must be >= 0, got {cfg.warmup}")
-    if a.eval_every:
-        cfg.eval_every = a.eval_every
+    base = PretrainConfig()
+    saved = checkpoint_schedule(a.workspace / "pretrain" / base.model / "checkpoint.pt")
+    try:  # replace() re-runs __post_init__, so the options get the config's own validation
+        cfg = replace(base, steps=a.steps or saved.get("steps", base.steps),  # a resume keeps its schedule
+                      lr=a.lr or saved.get("lr", base.lr),
+                      warmup=a.warmup if a.warmup is not None else saved.get("warmup", base.warmup),
+                      eval_every=a.eval_every or base.eval_every)
+    except ValueError as e:
+        ap.error(str(e))
     out = pretrain(cfg, workspace=a.workspace, max_steps=a.max_steps, max_minutes=a.max_minutes,
                    threads=a.threads, progress=not a.no_progress, rewarm=a.rewarm)
     print(json.dumps({k: v for k, v in out.items() if k != "curve"}))

@@ -34,6 +34,8 @@ def test_config_json_round_trip_and_validation():
         PretrainConfig(render_sides=(64, 640))  # below sam-tiny's input side
     with pytest.raises(ValueError, match="select_on"):
         PretrainConfig(select_on="loss")
+    with pytest.raises(ValueError, match="warmup"):
+        PretrainConfig(warmup=-1)
 
 
 def test_default_render_sides_follow_the_model_input():
