@@ -312,9 +312,13 @@ class ScenePanel:
         o, d = picking.ray_to_local(ev.ray_origin, ev.ray_direction, CAMERA_WXYZ, CAMERA_POS)
         # image click first: a ray that hits the image plane inside the image is a 2-D click
         if self._image_pixel(ev.ray_origin, ev.ray_direction) is not None:
+            self.ui.events.record(self.client.client_id, "scene_click", hit="image")
             return  # the image node's own on_click handles it
         i = picking.pick_point(cloud.points, o, d)
+        self.ui.events.record(self.client.client_id, "scene_click", hit="none" if i is None else "point")
         if i is None:
+            self.prompt_info.content = ("No point under that click: click on the point cloud or the image "
+                                        f"(prompt: {self.state.prompt.describe() if self.state.prompt else 'none'})")
             return
         x, y = picking.pixel_of_point(cloud.pixels, i)
         self.add_point(x, y, positive=positive)

@@ -115,14 +115,27 @@ class Tab:
         box = self.page.locator("canvas").first.bounding_box()
         return box["x"] + scr[0, 0] * box["width"], box["y"] + scr[0, 1] * box["height"]
 
-    def click_scene(self, x, y):
-        """A real left click on the canvas at page (x, y), once the browser forwards scene clicks.
+    def click_scene(self, x, y, *, tries=4, wait_s=20.0):
+        """A real left click on the canvas at page (x, y) that the studio received; the studio's event for it.
 
         The browser learns that the server listens for scene clicks by a message of its own; a click before it
-        arrives is not sent (seen on a slow host), so wait for viser's click filter first."""
+        arrives is not sent (seen on a slow host), so wait for viser's click filter first. On a loaded host a
+        click can still be lost between the browser and the server (no event at all, seen once in CI): the
+        click is repeated until the studio reports it ("scene_click" for a ray into the scene, "click" for the
+        image), at most `tries` times."""
         self.page.wait_for_function(
             "() => !!(window.__viserPointer && window.__viserPointer.hasSceneClickFilter())", timeout=60_000)
-        self.page.mouse.click(x, y)
+        for _ in range(tries):
+            after = self.studio.events.last_seq
+            self.page.mouse.click(x, y)
+            deadline = time.monotonic() + wait_s
+            while time.monotonic() < deadline:
+                got = [e for e in self.studio.events.events(client_id=self.cid, after=after)
+                       if e.name in ("scene_click", "click")]
+                if got:
+                    return got[0]
+                time.sleep(0.1)
+        raise AssertionError(f"the studio received none of {tries} clicks at page ({x:.0f}, {y:.0f})")
 
     def open_tab(self, name):
         self.page.get_by_role("tab", name=name).click()  # Mantine tabs switch on real pointer events

@@ -54,6 +54,17 @@ def test_scene_click_over_the_socket_adds_the_clicked_pixel(studio, connect):
     assert ev.data["labels"] == [1] and ui.state.prompt.labels == [1]
 
 
+def test_scene_click_into_empty_space_says_so_and_adds_nothing(studio, connect):
+    b, ui = connect()
+    after = studio.events.last_seq
+    b.click_scene((0, 0, 0), _world((0.0, 0.0, -1.0)))  # straight away from the scene
+    ev = studio.events.wait("scene_click", client_id=ui.client.client_id, after=after)
+    assert ev.data["hit"] == "none"
+    assert "No point under that click" in ui.scene.prompt_info.content
+    assert ui.state.prompt.points == [] and not studio.events.events("click", client_id=ui.client.client_id,
+                                                                     after=after)
+
+
 def test_image_click_maps_to_pixels(studio, connect):
     b, ui = connect()
     wxyz, pos, rw, rh = ui.scene._image_pose
