@@ -249,11 +249,14 @@ class Engine:
             self._predictors[entry.name] = (pred, lock)
             return self._predictors[entry.name]
 
-    def segment(self, frame: RGBDFrame, prompt, *, models: list[str], multimask: bool = False) -> dict[str, Any]:
+    def segment(self, frame: RGBDFrame, prompt, *, models: list[str], multimask: bool = False,
+                refine: bool = True) -> dict[str, Any]:
         """Run each model's predictor on `frame` with `prompt` (a `backend.models.prompt.Prompt`).
 
         Returns {model name: MaskPrediction(masks bool[K,H,W], scores float[K], low_res_logits, timings)}; with
         `multimask=False` K = 1 for multi-point/box prompts and the best-scored of 3 for a single point.
+        `refine`: each model's edge-aware mask upscale (sam-tiny's colour-guided filter; the real SAMs have
+        none); False gives SAM's plain bilinear upscale of the same logits.
         The image embedding of (model, adapter, frame) is cached, so a new click only runs the decoder.
         """
         out: dict[str, Any] = {}
@@ -263,7 +266,7 @@ class Engine:
             pred, lock = self._predictor(name)
             with lock:
                 pred.set_image(frame)
-                p = pred.predict(prompt, multimask=single)
+                p = pred.predict(prompt, multimask=single, refine=refine)
             if single and not multimask:
                 k = int(np.argmax(p.scores))
                 p = type(p)(masks=p.masks[k:k + 1], scores=p.scores[k:k + 1],

@@ -6,10 +6,13 @@ point farthest from the boundary; tight box), mIoU per object instance and bound
 project's evaluator at full resolution. Targets on natural: point mIoU >= 0.70, box mIoU >= 0.80.
 
 Usage: .venv/bin/python bench/bench_sam_tiny.py [--natural 200] [--synth datasets/synth] [--max-frames 20]
-       [--weights FILE] [--seed N]
+       [--weights FILE] [--seed N] [--refine model|none]
 --weights evaluates other sam-tiny weights (a .safetensors file or a pretraining checkpoint.pt) instead of the
 shipped ones; --seed draws the natural images from another seed. Choose between candidate weights on a
 validation seed (e.g. --seed 515151 --synth none), never on the default test seed, then report the default.
+Masks are upscaled to the frame as the studio shows them: for sam-tiny through the colour-guided filter of
+backend/models/refine.py (its parameters chosen on validation seed 515151); --refine none measures SAM's plain
+bilinear upscale of the same logits.
 Robotic domains are read from <synth>/<domain> (test split when it has one); missing ones are skipped. All
 --natural images are evaluated (--max-frames applies to the robotic domains); the natural instances are also
 broken down by their area at the model's input, where small fragments are a few pixels; the row "natural rendered
@@ -34,7 +37,7 @@ import torch  # noqa: E402
 from backend.data.synthetic.natural import render_natural  # noqa: E402
 from backend.models.embedded import embedded_metrics, load_embedded  # noqa: E402
 from backend.models.loading import load_checkpoint  # noqa: E402
-from backend.training.evaluator import evaluate  # noqa: E402
+from backend.training.evaluator import MODEL_DEFAULT, evaluate  # noqa: E402
 from backend.training.model import AdaptedSAM  # noqa: E402
 from backend.training.statistics import frame_bootstrap_ci  # noqa: E402
 from bench._common import machine_info, table, write_result  # noqa: E402
@@ -65,6 +68,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--weights", type=Path, default=None,
                     help="other sam-tiny weights: .safetensors or a pretraining checkpoint.pt (default: shipped)")
+    ap.add_argument("--refine", choices=("model", "none"), default="model",
+                    help="mask upscale: the model's own (sam-tiny: the colour-guided filter the studio applies, "
+                         "the benchmark) or none (SAM's bilinear upscale of the low-res logits)")
     ap.add_argument("--seed", type=int, default=NATURAL_SEED,
                     help=f"seed of the natural images (default {NATURAL_SEED}, the test seed)")
     a = ap.parse_args()
@@ -81,8 +87,11 @@ def main() -> None:
     S = int(sam.config.vision_config.image_size)
     small = [render_natural(np.random.default_rng([a.seed, i]), width=S, height=S * 3 // 4) for i in range(a.natural)]
     # all --natural images; the same seeds rendered at the input size show what the camera-frame resize costs
-    nat_res = evaluate(model, {"natural (held-out)": natural, f"natural rendered at {S}x{S * 3 // 4}": small}, split=None).datasets
-    res = evaluate(model, data, split=None, max_frames=a.max_frames if a.max_frames else None) if data else None
+    refine = MODEL_DEFAULT if a.refine == "model" else None
+    nat_res = evaluate(model, {"natural (held-out)": natural, f"natural rendered at {S}x{S * 3 // 4}": small}, split=None,
+                       refine=refine).datasets
+    res = evaluate(model, data, split=None, max_frames=a.max_frames if a.max_frames else None, refine=refine) \
+        if data else None
     rows = []
     for name, r in (nat_res | (res.datasets if res else {})).items():
         rows.append({"dataset": name, "frames": r["n_frames"], "instances": r["n_instances"],
@@ -90,7 +99,9 @@ def main() -> None:
                      "point BF1@2px": r["point"]["bf1_2px"], "box BF1@2px": r["box"]["bf1_2px"],
                      "ms/frame": r["latency_ms"]["frame"]})
     cols = ["dataset", "frames", "instances", "point mIoU", "box mIoU", "point BF1@2px", "box BF1@2px", "ms/frame"]
-    print(f"sam-tiny weights at pretraining step {card.get('step')} ({a.weights or 'shipped'}), natural seed {a.seed}")
+    mask_refine = nat_res["natural (held-out)"]["mask_refine"]
+    print(f"sam-tiny weights at pretraining step {card.get('step')} ({a.weights or 'shipped'}), natural seed {a.seed}, "
+          f"masks upscaled {'by the guided filter ' + str(mask_refine) if mask_refine else 'bilinearly (no refinement)'}")
     print(table(rows, cols))
     nat = nat_res["natural (held-out)"]
     # where the natural errors are: instances by their area at the model input (what the encoder sees)
@@ -120,10 +131,12 @@ def main() -> None:
     targets = {"point_miou>=0.70": nat["point"]["miou"] >= 0.70, "box_miou>=0.80": nat["box"]["miou"] >= 0.80}
     print("targets:", targets)
     # the shipped weights on the test seed are the benchmark; any other run is kept apart, one file per weights + seed
-    name = ("bench_sam_tiny" if a.weights is None and a.seed == NATURAL_SEED
-            else f"bench_sam_tiny__{a.weights.stem if a.weights else 'shipped'}__seed{a.seed}")
+    name = ("bench_sam_tiny" if a.weights is None and a.seed == NATURAL_SEED and a.refine == "model"
+            else f"bench_sam_tiny__{a.weights.stem if a.weights else 'shipped'}__seed{a.seed}"
+                 + ("__bilinear" if a.refine == "none" else ""))
     write_result(name, {"machine": machine_info(), "weights_step": card.get("step"), "weights": str(a.weights or "shipped"),
                         "weights_card_metrics": card.get("metrics"), "rows": rows, "targets_met": targets,
+                        "mask_refine": mask_refine,
                         "natural_seed": a.seed, "resolution": "640x480", "natural_by_size": size_rows,
                         "natural_frames": len(natural), "natural_first_frames": first_rec,
                         "natural_ci95_frame_bootstrap": {k: c.to_dict() for k, c in ci.items()}})

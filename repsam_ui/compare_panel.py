@@ -70,6 +70,10 @@ class ComparePanel:
         gui = self.client.gui
         with tab:
             self.models_folder = gui.add_folder("Models")
+            self.refine = gui.add_checkbox(
+                "Edge-aware masks", initial_value=True,
+                hint="masks follow the frame's colour edges (a guided filter, for sam-tiny and its fine-tunes, whose "
+                     "mask grid is coarse); untick for SAM's plain bilinear upscale of the same logits")
             self.segment_btn = gui.add_button("Segment again", hint="re-run every selected model on the prompt")
             self.status = gui.add_markdown("Click the point cloud or the image (Scene tab) to segment.")
             self.image = gui.add_image(compose_columns([], []), label="Masks", format="jpeg", jpeg_quality=88)
@@ -79,6 +83,7 @@ class ComparePanel:
                 self.accept_from = gui.add_dropdown("Mask from", options=["(no masks yet)"])
                 self.accept_btn = gui.add_button("Accept mask", color="green")
         self.segment_btn.on_click(lambda _: self.run(time.perf_counter()))
+        self.refine.on_update(lambda _: self._selection_changed())
         self.accept_btn.on_click(lambda _: self._accept())
         self.sync_models()
 
@@ -148,7 +153,7 @@ class ComparePanel:
         if self.state.prompt_gen != gen:
             return  # a newer prompt is waiting
         t1 = time.perf_counter()
-        preds = self.engine.segment(frame, prompt, models=models)
+        preds = self.engine.segment(frame, prompt, models=models, refine=bool(self.refine.value))
         t2 = time.perf_counter()
         infos = {m.name: m for m in self.ui.studio.models()}
         results: dict[str, ModelResult] = {}

@@ -154,6 +154,11 @@ class LoadedModel:
         return int(self.base.config.prompt_encoder_config.image_embedding_size)
 
     @property
+    def mask_refine(self):
+        """The default edge-aware mask upscale of this architecture (a `GuidedRefineConfig`), or None."""
+        return self.spec.mask_refine
+
+    @property
     def low_res_size(self) -> int:
         """Side of the decoder's low-res mask logits (4x the grid: 256 for real SAM, 64 for sam-tiny)."""
         return 4 * self.embedding_grid

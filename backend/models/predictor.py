@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import threading
 import time
+from collections import OrderedDict
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -29,6 +30,7 @@ from backend.models.handle import EmbeddingTransform, LoadedModel
 from backend.models.preprocess import InputGeometry, geometry, prepare_image, to_input_boxes, to_input_coords, \
     upscale_logits
 from backend.models.prompt import Prompt
+from backend.models.refine import GuidedRefineConfig, GuideStats, guide_stats, refine_masks
 
 __all__ = ["ACTIVE", "MaskPrediction", "SamPredictor", "image_hash"]
 
@@ -78,6 +80,7 @@ class _ImageState:
     geo: InputGeometry
     embed_ms: float
     cache_hit: bool
+    guide: GuideStats | None = None
 
 
 def image_hash(rgb: np.ndarray) -> str:
@@ -99,11 +102,15 @@ class SamPredictor:
             the model, or a callable `(embeddings [1,C,h,w], frame | None) -> [1,C,h,w]` (its `cache_id`
             attribute, or else its identity, is part of the cache key).
         cache: embedding cache (shared across predictors is fine); a private 8-entry one when None.
+        refine: how masks are upscaled to the frame: `ACTIVE` (the default) = the model's own
+            (`LoadedModel.mask_refine`: the colour-guided filter of `backend.models.refine` for sam-tiny, SAM's
+            bilinear upscale for the real SAMs), a `GuidedRefineConfig`, or None for the bilinear upscale.
     """
 
     def __init__(self, model: LoadedModel, *, adapter: str | None = ACTIVE,
                  embedding_transform: str | EmbeddingTransform | None | _Active = ACTIVE,
-                 cache: EmbeddingCache | None = None) -> None:
+                 cache: EmbeddingCache | None = None,
+                 refine: GuidedRefineConfig | None | _Active = ACTIVE) -> None:
         if not isinstance(model, LoadedModel):
             raise ModelError(f"SamPredictor needs a LoadedModel (from load_model), got {type(model).__name__}")
         self.model = model
@@ -115,6 +122,10 @@ class SamPredictor:
         self.transform = model.embedding_transform(embedding_transform) if isinstance(embedding_transform, str) \
             else embedding_transform
         self.cache = cache if cache is not None else EmbeddingCache(8)
+        self.refine: GuidedRefineConfig | None = model.mask_refine if refine is ACTIVE else refine  # type: ignore[assignment]
+        if self.refine is not None and not isinstance(self.refine, GuidedRefineConfig):
+            raise ModelError(f"SamPredictor(refine=...) takes a GuidedRefineConfig or None, got {type(refine).__name__}")
+        self._guides: OrderedDict[tuple[str, GuidedRefineConfig], GuideStats] = OrderedDict()
         self._state: _ImageState | None = None
         self._inflight: dict[EmbeddingKey, Future] = {}
         self._inflight_lock = threading.Lock()
@@ -188,10 +199,24 @@ class SamPredictor:
         adapter, raw_key, key = self._keys(chash)
         t0 = time.perf_counter()
         emb, hit = self._embedding(adapter, raw_key, key, rgb, frame)
+        guide = self._guide(chash, rgb)
         ms = (time.perf_counter() - t0) * 1e3
         geo = geometry((int(rgb.shape[0]), int(rgb.shape[1])), self.model.image_size)
-        self._state = _ImageState(key, adapter, emb, geo, ms, hit)
+        self._state = _ImageState(key, adapter, emb, geo, ms, hit, guide)
         return {"embed_ms": ms, "cache_hit": hit}
+
+    def _guide(self, chash: str, rgb: np.ndarray) -> GuideStats | None:
+        """The refinement's per-frame statistics (a few ms; the last 4 frames' are kept)."""
+        if self.refine is None:
+            return None
+        k = (chash, self.refine)
+        g = self._guides.get(k)
+        if g is None:
+            g = self._guides[k] = guide_stats(rgb, self.refine)
+            while len(self._guides) > 4:
+                self._guides.popitem(last=False)
+        self._guides.move_to_end(k)
+        return g
 
     def prefetch(self, image: RGBDFrame | np.ndarray) -> Future:
         """Start computing the embedding of `image` (e.g. the next frame) on a background thread.
@@ -241,12 +266,14 @@ class SamPredictor:
             raise ModelError("no image is set: call predictor.set_image(frame) before predict(prompt)")
         return self._state
 
-    def predict(self, prompt: Prompt, *, multimask: bool = True) -> MaskPrediction:
+    def predict(self, prompt: Prompt, *, multimask: bool = True, refine: bool = True) -> MaskPrediction:
         """Decode `prompt` against the current image's embedding.
 
         Args:
             prompt: points (x, y) / labels / box XYXY in original-image pixels, optional low-res mask logits.
             multimask: return SAM's 3 candidate masks (best for a single ambiguous click) instead of 1.
+            refine: upscale the masks with this predictor's `refine` filter when it has one; False = SAM's
+                bilinear upscale for this call (e.g. to compare the two).
 
         Raises:
             ModelError: no image set (call set_image first). PromptError: empty prompt, outside the image, bad shapes.
@@ -275,7 +302,10 @@ class SamPredictor:
             out = sam(image_embeddings=state.embedding.to(dev, dt), multimask_output=multimask, **kwargs)
         low = out.pred_masks[0, 0].float().cpu()
         scores = out.iou_scores[0, 0].float().cpu()
-        masks = upscale_logits(low, state.geo) > 0.0
+        if refine and state.guide is not None:
+            masks = torch.from_numpy(refine_masks(low, state.geo, state.guide))
+        else:
+            masks = upscale_logits(low, state.geo) > 0.0
         ms = (time.perf_counter() - t0) * 1e3
         return MaskPrediction(
             masks=masks.numpy(), scores=scores.numpy().astype(np.float32), low_res_logits=low.numpy(),

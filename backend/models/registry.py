@@ -15,6 +15,7 @@ from torch import nn
 from transformers import SamConfig, SamMaskDecoderConfig, SamModel, SamPromptEncoderConfig, SamVisionConfig
 
 from backend.errors import ModelError
+from backend.models.refine import GuidedRefineConfig
 
 __all__ = ["ModelSpec", "MODELS", "model_spec", "sam_config", "build_model", "ConvStem", "INIT_STD", "FOURIER_SCALE"]
 
@@ -37,6 +38,9 @@ class ModelSpec:
         patch: patch size in pixels; out_channels: image-embedding channels.
         window: windowed-attention size in tokens; conv_stem: a 3-conv stem replaces the single patch conv.
         decoder_mlp: mask-decoder MLP width; description: one line for `list_models()`.
+        mask_refine: the edge-aware upscale its masks get by default (`backend.models.refine`), or None for
+            SAM's bilinear upscale. Set where it was measured to help: sam-tiny, whose 96 px mask grid covers 6.7
+            frame pixels a logit at 640x480.
     """
 
     name: str
@@ -51,6 +55,7 @@ class ModelSpec:
     conv_stem: bool
     decoder_mlp: int
     description: str
+    mask_refine: GuidedRefineConfig | None = None
 
     @property
     def grid(self) -> int:
@@ -64,6 +69,7 @@ MODELS: dict[str, ModelSpec] = {
         out_channels=128, window=8, conv_stem=True, decoder_mlp=512,
         description="SAM architecture at laptop size (12 blocks, width 128, 384 px), pretrained by this project "
         "on the synthetic natural domain; weights ship in the repo",
+        mask_refine=GuidedRefineConfig(),
     ),
     "sam-vit-b": ModelSpec(
         "sam-vit-b", hidden=768, blocks=12, heads=12, global_attn=(2, 5, 8, 11), image_size=1024, patch=16,

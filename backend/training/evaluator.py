@@ -17,6 +17,7 @@ import torch
 from backend.data.frame import RGBDFrame
 from backend.models.depth_fusion import depth_input
 from backend.models.preprocess import prepare_image, to_input_boxes, to_input_coords, upscale_logits
+from backend.models.refine import GuidedRefineConfig, guide_stats, refine_masks
 from backend.training.metrics import boundary_f1, diagonal_tolerance, iou
 from backend.training.prompts import eval_prompts
 
@@ -46,11 +47,27 @@ class EvalResult:
         return float(self.overall[prompt][metric])
 
 
+MODEL_DEFAULT = "model"  # evaluate(..., refine=MODEL_DEFAULT): the model's own mask upscale (AdaptedSAM.mask_refine)
+
+
+def _refine_config(model, refine: GuidedRefineConfig | None | str) -> GuidedRefineConfig | None:
+    if refine == MODEL_DEFAULT:
+        return getattr(model, "mask_refine", None)
+    if refine is not None and not isinstance(refine, GuidedRefineConfig):
+        raise ValueError(f"evaluate(refine=...) takes {MODEL_DEFAULT!r}, a GuidedRefineConfig or None, got {refine!r}")
+    return refine
+
+
 @torch.no_grad()
-def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.device = "cpu") -> dict[str, Any]:
-    """Scores of `model` (an AdaptedSAM) on frames of one dataset (see EvalResult.datasets)."""
+def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.device = "cpu",
+                    refine: GuidedRefineConfig | None | str = MODEL_DEFAULT) -> dict[str, Any]:
+    """Scores of `model` (an AdaptedSAM) on frames of one dataset (see EvalResult.datasets).
+
+    `refine`: how masks are upscaled to the frame, as the predictor does it: the model's default (the guided
+    filter for sam-tiny), a `GuidedRefineConfig`, or None for SAM's bilinear upscale."""
     model.eval()
     S = model.image_size
+    rcfg = _refine_config(model, refine)
     per = {f"{p}_{m}": [] for p in PROMPTS for m in ("iou", "bf1_2px", "bf1_diag")}
     lat, lat_emb, n_frames = [], [], 0
     for frame in frames:
@@ -73,8 +90,13 @@ def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.d
         pick = sc[0].argmax(-1)
         point_low = lm[0, torch.arange(K), pick]
         lb, _ = model.decode(emb, boxes=bxs[None].to(device), multimask=False)
-        point_masks = (upscale_logits(point_low.float().cpu(), geo) > 0).numpy()
-        box_masks = (upscale_logits(lb[0, :, 0].float().cpu(), geo) > 0).numpy()
+        if rcfg is not None:
+            stats = guide_stats(frame.rgb, rcfg)
+            point_masks = refine_masks(point_low, geo, stats)
+            box_masks = refine_masks(lb[0, :, 0], geo, stats)
+        else:
+            point_masks = (upscale_logits(point_low.float().cpu(), geo) > 0).numpy()
+            box_masks = (upscale_logits(lb[0, :, 0].float().cpu(), geo) > 0).numpy()
         lat.append((time.perf_counter() - t0) * 1000)
         lat_emb.append((t1 - t0) * 1000)
         tol_diag = diagonal_tolerance(frame.height, frame.width)
@@ -84,7 +106,8 @@ def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.d
                 per[f"{name}_bf1_2px"].append(boundary_f1(pred, gt, tol_px=2.0)[0])
                 per[f"{name}_bf1_diag"].append(boundary_f1(pred, gt, tol_px=tol_diag)[0])
     mean = lambda v: float(np.mean(v)) if v else float("nan")  # noqa: E731
-    out: dict[str, Any] = {"n_frames": n_frames, "n_instances": len(per["point_iou"])}
+    out: dict[str, Any] = {"n_frames": n_frames, "n_instances": len(per["point_iou"]),
+                           "mask_refine": rcfg.to_dict() if rcfg is not None else None}
     for p in PROMPTS:
         out[p] = {"miou": mean(per[f"{p}_iou"]), "bf1_2px": mean(per[f"{p}_bf1_2px"]),
                   "bf1_diag": mean(per[f"{p}_bf1_diag"])}
@@ -95,7 +118,8 @@ def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.d
 
 def evaluate(model, dataset: str | Sequence[RGBDFrame] | Mapping[str, str | Sequence[RGBDFrame]], *,
              split: str | None = "test", name: str | None = None, fmt: str | None = None,
-             max_frames: int | None = None, device: str | torch.device | None = None) -> EvalResult:
+             max_frames: int | None = None, device: str | torch.device | None = None,
+             refine: GuidedRefineConfig | None | str = MODEL_DEFAULT) -> EvalResult:
     """Evaluate an AdaptedSAM (e.g. from `load_run`) with deterministic point and box prompts.
 
     Args:
@@ -106,6 +130,7 @@ def evaluate(model, dataset: str | Sequence[RGBDFrame] | Mapping[str, str | Sequ
         name: dataset name for a single dataset (default: its folder name, or "frames").
         max_frames: evaluate at most this many frames per dataset.
         device: where the model runs (default: the model's device).
+        refine: mask upscale (see `evaluate_frames`); the default is the model's own, as the studio shows it.
     """
     from backend.training.data import load_frames
 
@@ -116,7 +141,7 @@ def evaluate(model, dataset: str | Sequence[RGBDFrame] | Mapping[str, str | Sequ
     for nm, ds in items.items():
         frames = load_frames(ds, split=split, fmt=fmt, max_frames=max_frames) if isinstance(ds, str) else \
             list(ds)[: max_frames or None]
-        res.datasets[nm] = evaluate_frames(model, frames, device=dev)
+        res.datasets[nm] = evaluate_frames(model, frames, device=dev, refine=refine)
     for p in PROMPTS:
         res.overall[p] = {m: float(np.nanmean([d[p][m] for d in res.datasets.values()])) for m in METRICS}
     res.overall["latency_ms"] = {k: float(np.nanmean([d["latency_ms"][k] for d in res.datasets.values()]))

@@ -38,6 +38,7 @@ class AdaptedSAM(nn.Module):
         self.method = method
         spec = getattr(sam_model(sam), "repsam_spec", None) or getattr(sam, "repsam_spec", None)
         self.image_size = int(spec.image_size) if spec is not None else int(sam_model(sam).config.vision_config.image_size)
+        self.mask_refine = spec.mask_refine if spec is not None else None  # its default edge-aware mask upscale
 
     @property
     def uses_depth(self) -> bool:

@@ -235,3 +235,19 @@ def test_click_segments_with_every_selected_model_and_clear_removes_the_masks(st
     studio.events.wait("colors", client_id=ui.client.client_id, after=after)
     assert ui.state.results == {} and ui.compare.table.content == ""
     assert np.array_equal(ui.scene._points_handle.colors, ui.state.cloud.colors[ui.state.cloud.display])
+
+
+def test_edge_aware_masks_can_be_switched_off_in_the_compare_tab(studio, connect):
+    b, ui = connect()
+    i, _ = _object_point(ui)
+    after = studio.events.last_seq
+    b.click_scene((0, 0, 0), _world(ui.state.cloud.points[i]))
+    ev = studio.events.wait("masks", client_id=ui.client.client_id, after=after, timeout=120)
+    assert ui.compare.refine.value is True
+    refined = {n: r.mask.copy() for n, r in ui.state.results.items()}
+    b.set_value(ui.compare.refine, False)  # unticking re-runs the prompt with SAM's bilinear upscale
+    studio.events.wait("masks", client_id=ui.client.client_id, after=ev.seq, timeout=120)
+    plain = {n: r.mask for n, r in ui.state.results.items()}
+    assert plain.keys() == refined.keys()
+    # the studio's models all run on sam-tiny, whose masks the filter refines: the masks change
+    assert any(not np.array_equal(plain[n], refined[n]) for n in plain)

@@ -9,8 +9,9 @@ import torch
 from backend.errors import ModelError, PromptError
 from backend.models.cache import EmbeddingCache
 from backend.models.predictor import SamPredictor
-from backend.models.preprocess import prepare_image
+from backend.models.preprocess import prepare_image, upscale_logits
 from backend.models.prompt import Prompt
+from backend.models.refine import GuidedRefineConfig, guide_stats, refine_masks
 from tests.backend.models.sam_builders import make_frame
 
 
@@ -38,7 +39,7 @@ def test_outputs_at_full_resolution(tiny, frame):
 def test_matches_a_direct_samodel_forward(tiny):
     # a 256x256 image: the model input is the image scaled by s = S / 256, so input coords are (x + 0.5) * s - 0.5
     frame = make_frame(256, 256, seed=4)
-    p = SamPredictor(tiny)
+    p = SamPredictor(tiny, refine=None)  # SAM's own bilinear upscale (the default refinement is tested below)
     p.set_image(frame)
     pts, box = np.array([[60.0, 70.0], [200.0, 30.0]]), np.array([40.0, 50.0, 130.0, 140.0])
     pred = p.predict(Prompt(points=pts, labels=[1, 0], box=box))
@@ -55,6 +56,22 @@ def test_matches_a_direct_samodel_forward(tiny):
                                            align_corners=False)
     full = torch.nn.functional.interpolate(full, size=(256, 256), mode="bilinear", align_corners=False)[:, 0]
     assert (pred.masks == (full > 0).numpy()).mean() > 0.999
+
+
+def test_sam_tiny_masks_are_refined_by_default_and_can_be_plain(tiny, frame):
+    assert tiny.mask_refine == GuidedRefineConfig() and tiny.mask_refine is not None
+    prompt = Prompt(points=[[60, 50]], labels=[1])
+    default, plain = SamPredictor(tiny), SamPredictor(tiny, refine=None)
+    default.set_image(frame)
+    plain.set_image(frame)
+    a, b = default.predict(prompt), plain.predict(prompt)
+    np.testing.assert_array_equal(a.low_res_logits, b.low_res_logits)  # the same decode, upscaled two ways
+    geo = default._state.geo
+    want = refine_masks(torch.from_numpy(a.low_res_logits), geo, guide_stats(frame.rgb, GuidedRefineConfig()))
+    np.testing.assert_array_equal(a.masks, want)
+    np.testing.assert_array_equal(b.masks, (upscale_logits(torch.from_numpy(b.low_res_logits), geo) > 0).numpy())
+    with pytest.raises(ModelError, match="GuidedRefineConfig or None"):
+        SamPredictor(tiny, refine="guided")
 
 
 def test_cache_hits_and_keys(tiny):

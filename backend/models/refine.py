@@ -1,0 +1,233 @@
+"""Edge-aware mask refinement: SAM's low-res mask logits, upscaled through a colour-guided filter (pure torch).
+
+SAM decodes masks on a grid 4x coarser than its input (256 px for a 1024 px input; 96 px for sam-tiny's 384 px),
+so at a 640x480 frame one logit covers 2.5 (ViT-B) to 6.7 (sam-tiny) frame pixels and the bilinear upscale
+rounds corners and misses thin parts. The guided filter of He, Sun & Tang (ECCV 2010, TPAMI 2013) fits, in every
+window, a linear model from the frame's colour to the soft mask, so the upscaled mask follows the frame's colour
+edges; the fast variant (He & Sun 2015, arXiv:1505.00996) fits it on a `subsample`-times coarser grid and only
+applies it at full resolution, which is what lets the low-res logits go in without a full-resolution upscale.
+
+`guide_stats(rgb)` holds what depends on the frame alone (computed once per frame, cached beside the embedding);
+`refine_logits(low_res, geo, stats)` refines any number of masks of that frame at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from backend.models.preprocess import InputGeometry
+
+__all__ = ["GuidedRefineConfig", "GuideStats", "guide_stats", "refine_masks", "refine_logits", "guided_filter", "box_mean"]
+
+
+@dataclass(frozen=True)
+class GuidedRefineConfig:
+    """The guided filter's parameters.
+
+    Args:
+        radius: window radius in full-resolution frame pixels (the window is 2 r + 1 wide).
+        eps: regulariser added to the window's colour covariance, in squared [0, 1] colour units; smaller follows
+            weaker edges.
+        temperature: the logits are divided by it before the sigmoid, so the soft mask keeps a gradient across
+            the coarse boundary band instead of a 0/1 step.
+        subsample: the linear models are fitted on a grid this many times coarser than the frame (1 = the
+            original guided filter).
+    """
+
+    radius: int = 16
+    eps: float = 1e-4
+    temperature: float = 4.0
+    subsample: int = 4
+
+    def __post_init__(self) -> None:
+        if self.subsample < 1 or self.radius < self.subsample:
+            raise ValueError(f"GuidedRefineConfig: need subsample >= 1 and radius >= subsample, got radius "
+                             f"{self.radius}, subsample {self.subsample}")
+        if not (self.eps > 0 and self.temperature > 0):
+            raise ValueError(f"GuidedRefineConfig: eps and temperature must be > 0, got {self.eps}, {self.temperature}")
+
+    @property
+    def low_radius(self) -> int:
+        """Window radius on the coarse grid."""
+        return max(1, int(round(self.radius / self.subsample)))
+
+    def to_dict(self) -> dict[str, float]:
+        return {"radius": self.radius, "eps": self.eps, "temperature": self.temperature, "subsample": self.subsample}
+
+
+@dataclass(frozen=True)
+class GuideStats:
+    """What the filter needs of one frame (numpy, channels last).
+
+    Attributes:
+        full: float32[H, W, 3] the frame's colour in [0, 1].
+        low: float32[h, w, 3] the same on the coarse grid (h = ceil(H / subsample)).
+        mean: float32[h, w, 3] window means of `low`.
+        inv_cov: float32[h, w, 3, 3] inverse of the window colour covariance + eps I.
+        config: the parameters these were computed with.
+    """
+
+    full: np.ndarray
+    low: np.ndarray
+    mean: np.ndarray
+    inv_cov: np.ndarray
+    config: GuidedRefineConfig
+
+    @property
+    def hw(self) -> tuple[int, int]:
+        return int(self.full.shape[0]), int(self.full.shape[1])
+
+    @property
+    def planes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The three colour planes of `full`, each contiguous float32[H, W]."""
+        return self._planes
+
+    def __post_init__(self) -> None:
+        planes = lambda x, n: tuple(np.ascontiguousarray(x[..., c]) for c in range(n))  # noqa: E731
+        object.__setattr__(self, "_planes", planes(self.full, 3))
+        object.__setattr__(self, "low_planes", planes(self.low, 3))
+        object.__setattr__(self, "mean_planes", planes(self.mean, 3))
+        object.__setattr__(self, "inv_planes", planes(self.inv_cov.reshape(*self.inv_cov.shape[:2], 9), 9))
+
+    @property
+    def low_hw(self) -> tuple[int, int]:
+        return int(self.low.shape[0]), int(self.low.shape[1])
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.full, self.low, self.mean, self.inv_cov, *self._planes))
+
+
+def box_mean(x: np.ndarray, r: int) -> np.ndarray:
+    """Mean over (2 r + 1)^2 windows of float32[h, w] or [h, w, C], borders mirrored (OpenCV BORDER_REFLECT_101)."""
+    k = 2 * r + 1
+    if x.ndim == 3 and x.shape[2] > 4:  # OpenCV filters up to 4 channels at once fastest; split larger stacks
+        return np.concatenate([box_mean(np.ascontiguousarray(x[..., i:i + 4]), r) for i in range(0, x.shape[2], 4)],
+                              axis=2)
+    out = cv2.boxFilter(np.ascontiguousarray(x), -1, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT_101)
+    return out.reshape(x.shape)
+
+
+def guide_stats(rgb: np.ndarray, config: GuidedRefineConfig = GuidedRefineConfig()) -> GuideStats:
+    """Per-frame part of the filter for an RGB frame uint8[H, W, 3] (a few ms at 640x480)."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"guide_stats: expected an HxWx3 RGB frame, got shape {rgb.shape}")
+    H, W = rgb.shape[:2]
+    full = np.ascontiguousarray(rgb, dtype=np.float32) / np.float32(255.0)
+    s = config.subsample
+    low_hw = (-(-H // s), -(-W // s))
+    low = cv2.resize(full, (low_hw[1], low_hw[0]), interpolation=cv2.INTER_AREA) if s > 1 else full
+    r = config.low_radius
+    mean = box_mean(low, r)
+    iu = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+    second = box_mean(np.stack([low[..., i] * low[..., j] for i, j in iu], axis=2), r)
+    cov = np.empty((*low_hw, 3, 3), np.float32)
+    for n, (i, j) in enumerate(iu):
+        cov[..., i, j] = cov[..., j, i] = second[..., n] - mean[..., i] * mean[..., j]
+    cov += np.float32(config.eps) * np.eye(3, dtype=np.float32)
+    return GuideStats(full=full, low=low, mean=mean, inv_cov=np.linalg.inv(cov).astype(np.float32), config=config)
+
+
+def _low_grid_logits(low_res: torch.Tensor, geo: InputGeometry, low_hw: tuple[int, int]) -> torch.Tensor:
+    """SAM's low-res logits float[K, h0, w0] on the filter's coarse grid float32[K, h, w]: one bilinear resize of
+    the padded square to the coarse grid's scale, then the crop of the image (SAM's own upscale does the same in
+    two steps at the input and frame sizes; at the coarse grid one is enough)."""
+    side = max(1, int(round(geo.image_size * max(low_hw[0] / geo.resized_hw[0], low_hw[1] / geo.resized_hw[1]))))
+    x = low_res.detach().float().cpu().reshape(-1, 1, *low_res.shape[-2:])
+    x = F.interpolate(x, size=(side, side), mode="bilinear", align_corners=False)[:, 0, : low_hw[0], : low_hw[1]]
+    if tuple(x.shape[-2:]) != tuple(low_hw):  # rounding left the crop a cell short: resize the rest
+        x = F.interpolate(x[:, None], size=low_hw, mode="bilinear", align_corners=False)[:, 0]
+    return x.contiguous()
+
+
+def refine_masks(low_res: torch.Tensor, geo: InputGeometry, stats: GuideStats) -> np.ndarray:
+    """Refined masks bool[K, H, W] from SAM's low-res logits float[K, h0, w0] (the filter's output above 0.5).
+
+    `geo` maps the model input back to the frame (as for `upscale_logits`); `stats` are that frame's."""
+    return refine_logits(low_res, geo, stats) > 0.5
+
+
+def refine_logits(low_res: torch.Tensor, geo: InputGeometry, stats: GuideStats) -> np.ndarray:
+    """Refined soft masks float32[K, H, W] (threshold at 0.5) from SAM's low-res logits float[K, h0, w0].
+
+    `geo` maps the model input back to the frame (as for `upscale_logits`); `stats` are that frame's. The
+    values are the guided filter's output, about 0 off the object and 1 on it (not clipped), filled in only
+    inside the bounding box where the mask can be (0 elsewhere, see OFF_OBJECT)."""
+    if tuple(geo.orig_hw) != stats.hw:
+        raise ValueError(f"refine_logits: the masks are for a {tuple(geo.orig_hw)} frame but the guide is {stats.hw}")
+    cfg = stats.config
+    lead = tuple(low_res.shape[:-2])
+    p_all = torch.sigmoid(_low_grid_logits(low_res, geo, stats.low_hw) / cfg.temperature).numpy()
+    out = np.zeros((len(p_all), *stats.hw), np.float32)
+    for k, p in enumerate(p_all):
+        guided_filter(p, stats, out=out[k])
+    return out.reshape(*lead, *stats.hw)
+
+
+def guided_filter(p: np.ndarray, stats: GuideStats, *, out: np.ndarray | None = None) -> np.ndarray:
+    """The fast guided filter of a soft mask float32[h, w] on the coarse grid, guided by the frame: float32[H, W].
+
+    Filled in only inside the bounding box where the mask can be (0 elsewhere, see OFF_OBJECT)."""
+    cfg = stats.config
+    r = cfg.low_radius
+    H, W = stats.hw
+    s = cfg.subsample
+    if p.shape != stats.low_hw:
+        raise ValueError(f"guided_filter: the soft mask is {p.shape} but the guide's coarse grid is {stats.low_hw}")
+    p = np.ascontiguousarray(p, dtype=np.float32)
+    I, mI, inv, planes = stats.low_planes, stats.mean_planes, stats.inv_planes, stats.planes
+    out = np.zeros((H, W), np.float32) if out is None else out
+    mp = box_mean(p, r)
+    cov = [box_mean(I[c] * p, r) - mI[c] * mp for c in range(3)]  # window covariance of colour and mask
+    a = [inv[3 * i] * cov[0] + inv[3 * i + 1] * cov[1] + inv[3 * i + 2] * cov[2] for i in range(3)]
+    b = mp - a[0] * mI[0] - a[1] * mI[1] - a[2] * mI[2]
+    ab = [box_mean(x, r) for x in (*a, b)]
+    # Full resolution only where the mask can be: the bounding box of the coarse cells where the soft mask or
+    # the filter's output on the coarse grid exceeds OFF_OBJECT, grown by a window (elsewhere the output is
+    # that of a near-constant input well below 0.5; a test checks the result against the whole frame)
+    qc = ab[3] + ab[0] * I[0] + ab[1] * I[1] + ab[2] * I[2]
+    on = (p > OFF_OBJECT) | (qc > OFF_OBJECT)
+    rows, cols = np.flatnonzero(on.any(1)), np.flatnonzero(on.any(0))
+    if not len(rows):
+        return out
+    g = 2 * r + 1
+    y0, y1 = max(rows[0] - g, 0), min(rows[-1] + g + 1, stats.low_hw[0])
+    x0, x1 = max(cols[0] - g, 0), min(cols[-1] + g + 1, stats.low_hw[1])
+    Y0, Y1, X0, X1 = y0 * s, min(y1 * s, H), x0 * s, min(x1 * s, W)
+    up = _upscale_box(ab, (H, W), s, (y0, y1, x0, x1))
+    q = out[Y0:Y1, X0:X1]
+    np.multiply(up[0], planes[0][Y0:Y1, X0:X1], out=q)
+    for c in (1, 2):
+        q += up[c] * planes[c][Y0:Y1, X0:X1]
+    q += up[3]
+    return out
+
+
+OFF_OBJECT = 0.2  # soft-mask / coarse-output value below which a coarse cell is off the object (threshold 0.5)
+
+
+def _upscale_box(ab: list[np.ndarray], hw: tuple[int, int], s: int, box: tuple[int, int, int, int]) -> list[np.ndarray]:
+    """The full-grid bilinear upscale (cv2.resize, half-pixel centres) of coarse planes float32[h, w], for the
+    full-grid pixels of coarse cells y0:y1, x0:x1 only.
+
+    When the frame is exactly `s` times the coarse grid, resizing the crop grown by one coarse cell each side
+    by exactly `s` gives the same pixels as resizing the whole grid (every output pixel reads only the two
+    cells around it); otherwise the whole grid is resized and cropped."""
+    H, W = hw
+    h, w = ab[0].shape
+    y0, y1, x0, x1 = box
+    if s == 1:
+        return [x[y0:y1, x0:x1] for x in ab]
+    if (h * s, w * s) != (H, W):
+        return [cv2.resize(x, (W, H), interpolation=cv2.INTER_LINEAR)[y0 * s:min(y1 * s, H), x0 * s:min(x1 * s, W)]
+                for x in ab]
+    gy0, gy1, gx0, gx1 = max(y0 - 1, 0), min(y1 + 1, h), max(x0 - 1, 0), min(x1 + 1, w)
+    oy, ox = (y0 - gy0) * s, (x0 - gx0) * s
+    size = ((gx1 - gx0) * s, (gy1 - gy0) * s)
+    return [cv2.resize(np.ascontiguousarray(x[gy0:gy1, gx0:gx1]), size, interpolation=cv2.INTER_LINEAR)
+            [oy:oy + (y1 - y0) * s, ox:ox + (x1 - x0) * s] for x in ab]
