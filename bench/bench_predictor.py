@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -102,7 +103,8 @@ def bench_model(name: str, *, n_frames: int, n_prompts: int, allow_random: bool,
         "cache_hit_ms": {"mean": float(np.mean(hits)), "runs": len(hits)},
         "cache_speedup": float(np.mean(embed) / max(np.mean(hits), 1e-6)),
         "decode_ms": {"p50": pct(decode, 50), "p95": pct(decode, 95), "max": float(np.max(decode)), "runs": len(decode),
-                      "multimask": True, "includes": "prompt encode + mask decode + upscale to 640x480"},
+                      "multimask": True, "includes": "prompt encode + mask decode + upscale to 640x480"
+                      + (" (sam-tiny: the guided-filter refinement)" if handle.mask_refine is not None else "")},
     }
 
 
@@ -115,6 +117,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+        cv2.setNumThreads(args.threads)  # sam-tiny's mask refinement runs in OpenCV
     load_before = os.getloadavg()
     tiny_weights = weights_path("sam-tiny").exists()
     rows = [bench_model("sam-tiny", n_frames=3 if args.quick else 10, n_prompts=60 if args.quick else 300,
@@ -125,7 +128,7 @@ def main(argv: list[str] | None = None) -> dict:
     result = {
         "benchmark": "bench_predictor",
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+        "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(), "opencv_threads": cv2.getNumThreads(),
                     "torch": torch.__version__, "python": platform.python_version(), "platform": platform.platform()},
         "load_average": {"before": [round(x, 2) for x in load_before],
                          "after": [round(x, 2) for x in os.getloadavg()]},

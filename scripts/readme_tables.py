@@ -2,7 +2,8 @@
 
     .venv/bin/python scripts/readme_tables.py
 
-Reads bench/results/bench_sam_tiny.json (zero-shot quality at 640x480),
+Reads bench/results/bench_sam_tiny.json (zero-shot quality at 640x480; and its --refine none twin, the same
+logits with SAM's bilinear upscale, bench_sam_tiny__shipped__seed424242__bilinear.json),
 backend/models/weights/adapters/SUMMARY.json (shipped adapters on each domain's test split) and
 bench/results/grasping/<scenario>/grasping.json (the grasping summary: success and mask IoU per scenario, and
 each model's success difference from zero-shot with its Holm-corrected p).
@@ -20,9 +21,14 @@ DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless
 def main() -> None:
     bench = json.loads((ROOT / "bench/results/bench_sam_tiny.json").read_text())
     print(f"bench_sam_tiny (weights step {bench['weights_step']}, card {bench['weights_card_metrics']}):\n")
-    print("| dataset | point mIoU | box mIoU | point BF1@2px |\n|---|---|---|---|")
+    plain_path = ROOT / f"bench/results/bench_sam_tiny__shipped__seed{bench['natural_seed']}__bilinear.json"
+    plain = {r["dataset"]: r for r in json.loads(plain_path.read_text())["rows"]} if plain_path.exists() else {}
+    print(f"masks: {bench.get('mask_refine') or 'bilinear'}; bilinear columns from {plain_path.name if plain else '-'}\n")
+    print("| dataset | point mIoU | box mIoU | point BF1@2px | bilinear upscale: point / box / BF1 |\n|---|---|---|---|---|")
     for r in bench["rows"]:
-        print(f"| {r['dataset']} | {r['point mIoU']:.3f} | {r['box mIoU']:.3f} | {r['point BF1@2px']:.3f} |")
+        q = plain.get(r["dataset"])
+        extra = f"{q['point mIoU']:.3f} / {q['box mIoU']:.3f} / {q['point BF1@2px']:.3f}" if q else ""
+        print(f"| {r['dataset']} | {r['point mIoU']:.3f} | {r['box mIoU']:.3f} | {r['point BF1@2px']:.3f} | {extra} |")
     if bench.get("natural_ci95_frame_bootstrap"):
         ci = bench["natural_ci95_frame_bootstrap"]
         print(f"\nnatural, {bench['natural_frames']} frames, 95 % frame-bootstrap intervals: "

@@ -1,6 +1,6 @@
 """Train the LoRA and RepSAM adapters of sam-tiny that ship in the repo (one command, reproducible).
 
-    .venv/bin/python scripts/train_shipped_adapters.py [--steps 300] [--frames 40]
+    .venv/bin/python scripts/train_shipped_adapters.py [--steps 300] [--frames 40] [--eval-only]
 
 1. Renders the synthetic domains into datasets/synth/<domain> if missing (seed 0).
 2. Measures domain CKA of the shipped sam-tiny between `natural` and the mix of the six robotic domains and plans
@@ -12,11 +12,15 @@
    backend/models/weights/adapters/{lora,repsam}/, then evaluates zero-shot, LoRA and RepSAM on each domain's test
    split and writes backend/models/weights/adapters/SUMMARY.json (with the base weights' pretraining step: the
    studio labels the adapters stale when the shipped sam-tiny weights change).
+--eval-only skips steps 2-4 and re-evaluates the shipped adapters (their metrics.json evaluation and SUMMARY.json's
+test scores) with the current evaluator: for a change in how masks are scored or upscaled, not in the weights
+(training does not depend on the evaluator; nothing selects checkpoints by it).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 from pathlib import Path
@@ -34,7 +38,8 @@ from backend.models.embedded import WEIGHTS_DIR, embedded_metrics, load_embedded
 from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig  # noqa: E402
 from backend.training.evaluator import evaluate  # noqa: E402
 from backend.training.model import AdaptedSAM  # noqa: E402
-from backend.training.run import load_run, run_paths  # noqa: E402
+from backend.training.data import load_frames  # noqa: E402
+from backend.training.run import load_run, read_config, run_paths  # noqa: E402
 from backend.training.trainer import finetune  # noqa: E402
 from backend.atomic import atomic_write_json  # noqa: E402
 from bench._common import table  # noqa: E402
@@ -49,11 +54,26 @@ def main() -> None:
     ap.add_argument("--synth", type=Path, default=ROOT / "datasets" / "synth")
     ap.add_argument("--workspace", type=Path, default=ROOT / "sessions")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--eval-only", action="store_true", help="re-evaluate the shipped adapters; train nothing")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     for d in (*DOMAINS, "natural"):
         if not (a.synth / d / "metadata.json").exists():
             generate(d, a.frames, a.synth / d, seed=0, progress=True)
+    if a.eval_only:
+        summary = json.loads((WEIGHTS_DIR / "adapters" / "SUMMARY.json").read_text())
+        if summary.get("weights_step") != (embedded_metrics() or {}).get("step"):
+            raise SystemExit("--eval-only: the shipped adapters were trained on other sam-tiny weights "
+                             f"(step {summary.get('weights_step')}); train them again (without --eval-only)")
+        for key in ("lora", "repsam"):
+            run_dir = WEIGHTS_DIR / "adapters" / key
+            cfg = read_config(run_dir)
+            metrics = json.loads((run_dir / "metrics.json").read_text())
+            val = load_frames(cfg.dataset, split=cfg.val_split, fmt=cfg.fmt, max_frames=cfg.max_val_frames)
+            metrics["eval"] = evaluate(load_run(run_dir), val, name=Path(cfg.dataset).name or cfg.dataset).to_dict()
+            atomic_write_json(run_dir / "metrics.json", metrics)
+        evaluate_and_summarise(summary, a.synth)
+        return
     sam = load_embedded("sam-tiny")
     mix = [f for d in DOMAINS for f in open_dataset(a.synth / d, split="train").iter_frames(range(8))]
     report = analyze_layers(sam, a.synth / "natural", mix, n_images=min(40, len(mix)), seeds=5,
@@ -89,8 +109,13 @@ def main() -> None:
                 shutil.copy2(res.run_dir / name, out / name)
         shutil.copytree(res.run_dir / "adapter", out / "adapter")
         summary[key] = {"trainable": res.trainable, "steps": res.steps_done}
+    evaluate_and_summarise(summary, a.synth)
+
+
+def evaluate_and_summarise(summary: dict, synth: Path) -> None:
+    """Evaluate zero-shot and both shipped adapters on each domain's test split; write SUMMARY.json."""
     # per-domain test-split evaluation of zero-shot and both adapters, same deterministic prompts
-    tests = {d: str(a.synth / d) for d in DOMAINS}
+    tests = {d: str(synth / d) for d in DOMAINS}
     models = {"zero-shot": AdaptedSAM(load_embedded("sam-tiny"), None, method="zero-shot"),
               "lora": load_run(WEIGHTS_DIR / "adapters" / "lora"),
               "repsam": load_run(WEIGHTS_DIR / "adapters" / "repsam")}
@@ -103,6 +128,7 @@ def main() -> None:
                      "mean": round(ev.overall["point"]["miou"], 3), "box mean": round(ev.overall["box"]["miou"], 3)})
     print("test-split point mIoU (farthest interior point):")
     print(table(rows, ["model", *DOMAINS, "mean", "box mean"]))
+    summary["mask_refine"] = ev.datasets[DOMAINS[0]].get("mask_refine")  # how the test masks were upscaled
     atomic_write_json(WEIGHTS_DIR / "adapters" / "SUMMARY.json", summary)
 
 

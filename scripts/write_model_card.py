@@ -110,6 +110,7 @@ def main() -> None:
         met = bench["targets_met"]
         lines += ["", f"Quality targets on natural (point >= 0.70, box >= 0.80): "
                       f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]
+        lines += refinement_section(bench)
     lines += ["", "Learning curve (held-out evaluations; prompt overlap = IoU between the masks of two different "
                   "objects' box prompts in one image: 0 for ground truth, 1 when the prompt is ignored):", "",
               "| step | stage | input px | LR | point mIoU | best of 3 | box mIoU | prompt overlap | 640x480 point | 640x480 box |",
@@ -192,13 +193,45 @@ def main() -> None:
                   f"{fmt(e, 'camera_point_miou')} | {fmt(e, 'camera_box_miou')} |" for e in later]
     lines += ["", "## Limits",
               "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
-              f"- {S} px input: masks are coarse at 640x480 (one low-res mask pixel is {640 / (4 * spec.grid):.1f} image "
-              "pixels), which caps",
-              "  boundary F1 for every method built on it;",
+              f"- {S} px input: the decoder's masks are coarse at 640x480 (one low-res mask pixel is "
+              f"{640 / (4 * spec.grid):.1f} image pixels);",
+              "  the guided filter recovers boundaries only where the object's colour differs from what is next to it",
+              "  (weak for transparent or same-coloured neighbours), so boundary F1 stays capped there;",
               "- pretraining resumes from this file (`python -m backend.models.pretrain`); the file is replaced when",
               f"  the held-out `{card.get('selected_on', 'point_miou')}` improves."]
     (WEIGHTS_DIR / "MODEL_CARD.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {WEIGHTS_DIR / 'MODEL_CARD.md'}")
+
+
+def refinement_section(bench: dict) -> list[str]:
+    """How the benchmark's masks were upscaled, and the same weights' scores with SAM's plain bilinear upscale."""
+    cfg = bench.get("mask_refine")
+    if not cfg:
+        return ["", "Masks in this benchmark are SAM's bilinear upscale of the low-res logits (no refinement)."]
+    plain_path = ROOT / "bench" / "results" / f"bench_sam_tiny__shipped__seed{bench['natural_seed']}__bilinear.json"
+    out = ["", "## Mask refinement",
+           "The masks above (and in the studio, the evaluator and every experiment on sam-tiny) are upscaled to the frame "
+           "through a colour-guided filter (`backend/models/refine.py`: the fast guided filter of He et al.; radius "
+           f"{cfg['radius']} px, eps {cfg['eps']}, logits / {cfg['temperature']} through a sigmoid, fitted on a "
+           f"{cfg['subsample']}x coarser grid). Its parameters were chosen on validation seed 515151 (frames 0-59), "
+           "never on the test seed. The decoder's logits are the same; only the upscale differs."]
+    if plain_path.exists():
+        plain = json.loads(plain_path.read_text())
+        by_name = {r["dataset"]: r for r in plain["rows"]}
+        out += ["", "The same weights and logits with SAM's bilinear upscale (`bench/bench_sam_tiny.py --refine none`):", "",
+                "| dataset | point mIoU refined / bilinear | box mIoU refined / bilinear | point BF1@2px refined / bilinear |",
+                "|---|---|---|---|"]
+        for r in bench["rows"]:
+            q = by_name.get(r["dataset"])
+            if q:
+                out.append(f"| {r['dataset']} | {r['point mIoU']:.3f} / {q['point mIoU']:.3f} | {r['box mIoU']:.3f} / "
+                           f"{q['box mIoU']:.3f} | {r['point BF1@2px']:.3f} / {q['point BF1@2px']:.3f} |")
+        ci = plain.get("natural_ci95_frame_bootstrap")
+        if ci:
+            out += ["", f"Bilinear, natural (held-out), 95 % intervals: point {ci['point']['mean']:.3f} "
+                        f"[{ci['point']['low']:.3f}, {ci['point']['high']:.3f}], box {ci['box']['mean']:.3f} "
+                        f"[{ci['box']['low']:.3f}, {ci['box']['high']:.3f}]."]
+    return out
 
 
 if __name__ == "__main__":

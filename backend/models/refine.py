@@ -1,13 +1,13 @@
-"""Edge-aware mask refinement: SAM's low-res mask logits, upscaled through a colour-guided filter (pure torch).
+"""Edge-aware mask refinement: SAM's low-res mask logits, upscaled through a colour-guided filter (numpy + OpenCV).
 
-SAM decodes masks on a grid 4x coarser than its input (256 px for a 1024 px input; 96 px for sam-tiny's 384 px),
-so at a 640x480 frame one logit covers 2.5 (ViT-B) to 6.7 (sam-tiny) frame pixels and the bilinear upscale
-rounds corners and misses thin parts. The guided filter of He, Sun & Tang (ECCV 2010, TPAMI 2013) fits, in every
+SAM decodes masks on a grid 4x finer than its image embedding but coarser than its input (256 px for ViT-B's
+1024 px input, 192 px for sam-tiny's 384 px), so at a 640x480 frame one logit covers 2.5 (ViT-B) to 3.3 (sam-tiny)
+frame pixels; the bilinear upscale rounds corners and misses thin parts. The guided filter of He, Sun & Tang (ECCV 2010, TPAMI 2013) fits, in every
 window, a linear model from the frame's colour to the soft mask, so the upscaled mask follows the frame's colour
 edges; the fast variant (He & Sun 2015, arXiv:1505.00996) fits it on a `subsample`-times coarser grid and only
 applies it at full resolution, which is what lets the low-res logits go in without a full-resolution upscale.
 
-`guide_stats(rgb)` holds what depends on the frame alone (computed once per frame, cached beside the embedding);
+`guide_stats(rgb)` holds what depends on the frame alone (once per frame; the predictor keeps its last 4 frames');
 `refine_logits(low_res, geo, stats)` refines any number of masks of that frame at once.
 """
 
@@ -62,45 +62,33 @@ class GuidedRefineConfig:
 
 @dataclass(frozen=True)
 class GuideStats:
-    """What the filter needs of one frame (numpy, channels last).
+    """What the filter needs of one frame, as contiguous float32 planes (the full-resolution sums run on them).
 
     Attributes:
-        full: float32[H, W, 3] the frame's colour in [0, 1].
-        low: float32[h, w, 3] the same on the coarse grid (h = ceil(H / subsample)).
-        mean: float32[h, w, 3] window means of `low`.
-        inv_cov: float32[h, w, 3, 3] inverse of the window colour covariance + eps I.
+        planes: the frame's R, G, B in [0, 1], each float32[H, W].
+        low_planes: the same on the coarse grid, each float32[h, w] (h = ceil(H / subsample)).
+        mean_planes: window means of `low_planes`, each float32[h, w].
+        inv_planes: the 9 entries (row-major) of the inverse window colour covariance + eps I, each float32[h, w].
         config: the parameters these were computed with.
     """
 
-    full: np.ndarray
-    low: np.ndarray
-    mean: np.ndarray
-    inv_cov: np.ndarray
+    planes: tuple[np.ndarray, ...]
+    low_planes: tuple[np.ndarray, ...]
+    mean_planes: tuple[np.ndarray, ...]
+    inv_planes: tuple[np.ndarray, ...]
     config: GuidedRefineConfig
 
     @property
     def hw(self) -> tuple[int, int]:
-        return int(self.full.shape[0]), int(self.full.shape[1])
-
-    @property
-    def planes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The three colour planes of `full`, each contiguous float32[H, W]."""
-        return self._planes
-
-    def __post_init__(self) -> None:
-        planes = lambda x, n: tuple(np.ascontiguousarray(x[..., c]) for c in range(n))  # noqa: E731
-        object.__setattr__(self, "_planes", planes(self.full, 3))
-        object.__setattr__(self, "low_planes", planes(self.low, 3))
-        object.__setattr__(self, "mean_planes", planes(self.mean, 3))
-        object.__setattr__(self, "inv_planes", planes(self.inv_cov.reshape(*self.inv_cov.shape[:2], 9), 9))
+        return int(self.planes[0].shape[0]), int(self.planes[0].shape[1])
 
     @property
     def low_hw(self) -> tuple[int, int]:
-        return int(self.low.shape[0]), int(self.low.shape[1])
+        return int(self.low_planes[0].shape[0]), int(self.low_planes[0].shape[1])
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.full, self.low, self.mean, self.inv_cov, *self._planes))
+        return sum(a.nbytes for group in (self.planes, self.low_planes, self.mean_planes, self.inv_planes) for a in group)
 
 
 def box_mean(x: np.ndarray, r: int) -> np.ndarray:
@@ -126,11 +114,19 @@ def guide_stats(rgb: np.ndarray, config: GuidedRefineConfig = GuidedRefineConfig
     mean = box_mean(low, r)
     iu = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
     second = box_mean(np.stack([low[..., i] * low[..., j] for i, j in iu], axis=2), r)
-    cov = np.empty((*low_hw, 3, 3), np.float32)
-    for n, (i, j) in enumerate(iu):
-        cov[..., i, j] = cov[..., j, i] = second[..., n] - mean[..., i] * mean[..., j]
-    cov += np.float32(config.eps) * np.eye(3, dtype=np.float32)
-    return GuideStats(full=full, low=low, mean=mean, inv_cov=np.linalg.inv(cov).astype(np.float32), config=config)
+    # the window colour covariance + eps I, symmetric: its six entries, inverted in closed form (the adjugate over
+    # the determinant, in float64: ~20x faster than np.linalg.inv on the stack of 3x3 matrices)
+    k = {(i, j): (second[..., n] - mean[..., i] * mean[..., j]).astype(np.float64) for n, (i, j) in enumerate(iu)}
+    for i in range(3):
+        k[i, i] += config.eps
+    adj = {(0, 0): k[1, 1] * k[2, 2] - k[1, 2] ** 2, (0, 1): k[0, 2] * k[1, 2] - k[0, 1] * k[2, 2],
+           (0, 2): k[0, 1] * k[1, 2] - k[0, 2] * k[1, 1], (1, 1): k[0, 0] * k[2, 2] - k[0, 2] ** 2,
+           (1, 2): k[0, 1] * k[0, 2] - k[0, 0] * k[1, 2], (2, 2): k[0, 0] * k[1, 1] - k[0, 1] ** 2}
+    det = k[0, 0] * adj[0, 0] + k[0, 1] * adj[0, 1] + k[0, 2] * adj[0, 2]
+    inv = np.stack([adj[min(i, j), max(i, j)] / det for i in range(3) for j in range(3)], axis=-1).astype(np.float32)
+    planes = lambda x: tuple(np.ascontiguousarray(x[..., c]) for c in range(x.shape[-1]))  # noqa: E731
+    return GuideStats(planes=planes(full), low_planes=planes(low), mean_planes=planes(mean), inv_planes=planes(inv),
+                      config=config)
 
 
 def _low_grid_logits(low_res: torch.Tensor, geo: InputGeometry, low_hw: tuple[int, int]) -> torch.Tensor:

@@ -39,7 +39,7 @@ class ModelSpec:
         window: windowed-attention size in tokens; conv_stem: a 3-conv stem replaces the single patch conv.
         decoder_mlp: mask-decoder MLP width; description: one line for `list_models()`.
         mask_refine: the edge-aware upscale its masks get by default (`backend.models.refine`), or None for
-            SAM's bilinear upscale. Set where it was measured to help: sam-tiny, whose 96 px mask grid covers 6.7
+            SAM's bilinear upscale. Set where it was measured to help: sam-tiny, whose 192 px mask grid covers 3.3
             frame pixels a logit at 640x480.
     """
 

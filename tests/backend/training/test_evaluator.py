@@ -35,3 +35,20 @@ def test_deterministic_and_overall_is_mean_over_datasets(model):
     assert a.score("box", "miou") == pytest.approx((a.datasets["a"]["box"]["miou"] + a.datasets["b"]["box"]["miou"]) / 2)
     by_name = evaluate(model, "toy:2", split="test")
     assert by_name.datasets["toy:2"]["point"] == evaluate(model, frames, name="x").datasets["x"]["point"]
+
+
+def test_masks_are_scored_as_the_studio_shows_them(model):
+    """The model's own mask upscale by default (sam-tiny's guided filter), recorded; None = SAM's bilinear."""
+    from backend.models.refine import GuidedRefineConfig
+
+    frames = toy_frames("test", 2)
+    assert model.mask_refine == GuidedRefineConfig()  # the run is on sam-tiny
+    default = evaluate(model, frames, name="t").datasets["t"]
+    plain = evaluate(model, frames, name="t", refine=None).datasets["t"]
+    wide = evaluate(model, frames, name="t", refine=GuidedRefineConfig(radius=32, eps=1e-2)).datasets["t"]
+    assert default["mask_refine"] == GuidedRefineConfig().to_dict() and plain["mask_refine"] is None
+    assert wide["mask_refine"]["radius"] == 32
+    ious = [np.array(d["per_instance"]["point_iou"]) for d in (default, plain, wide)]
+    assert not np.array_equal(ious[0], ious[1]) and not np.array_equal(ious[0], ious[2])
+    with pytest.raises(ValueError, match="GuidedRefineConfig or None"):
+        evaluate(model, frames, refine="guided")
