@@ -109,8 +109,8 @@ def main() -> None:
                               f"point {first['point_miou']:.3f}, box {first['box_miou']:.3f}.")
         met = bench["targets_met"]
         lines += ["", f"Quality targets on natural (point >= 0.70, box >= 0.80): "
-                      f"{'met' if all(met.values()) else 'NOT met yet'} ({met})."]
-        lines += refinement_section(bench)
+                      f"{'met' if all(met.values()) else 'NOT met yet'} ({met})"
+                      + ("; masks refined as in \"Mask refinement\" below." if bench.get("mask_refine") else ".")]
     lines += ["", "Learning curve (held-out evaluations; prompt overlap = IoU between the masks of two different "
                   "objects' box prompts in one image: 0 for ground truth, 1 when the prompt is ignored):", "",
               "| step | stage | input px | LR | point mIoU | best of 3 | box mIoU | prompt overlap | 640x480 point | 640x480 box |",
@@ -191,12 +191,14 @@ def main() -> None:
         lines += [f"| {e['step']} | {e.get('stage', '')} | {e.get('input_px', '')} | "
                   f"steps {e.get('lr_cycle_from')}-{e.get('lr_cycle_to')}, peak {e.get('peak_lr')}, warmup {e.get('warmup')} | "
                   f"{fmt(e, 'camera_point_miou')} | {fmt(e, 'camera_box_miou')} |" for e in later]
+    if bench:
+        lines += refinement_section(bench)
     lines += ["", "## Limits",
               "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
               f"- {S} px input: the decoder's masks are coarse at 640x480 (one low-res mask pixel is "
               f"{640 / (4 * spec.grid):.1f} image pixels);",
-              "  the guided filter recovers boundaries only where the object's colour differs from what is next to it",
-              "  (weak for transparent or same-coloured neighbours), so boundary F1 stays capped there;",
+              "  the guided filter recovers boundaries only where the object's colour differs from what is next to it,",
+              "  and it lowers textureless box mIoU, where objects share their neighbours' colour (table above);",
               "- pretraining resumes from this file (`python -m backend.models.pretrain`); the file is replaced when",
               f"  the held-out `{card.get('selected_on', 'point_miou')}` improves."]
     (WEIGHTS_DIR / "MODEL_CARD.md").write_text("\n".join(lines) + "\n")
