@@ -24,6 +24,7 @@ from transformers import SamModel
 
 from backend.errors import CheckpointError, ModelError
 from backend.models.preprocess import geometry
+from backend.models.refine import GuidedRefineConfig
 from backend.models.registry import ModelSpec
 
 __all__ = ["ModelInfo", "LoadedModel", "EmbeddingTransform", "FusionTransform", "prepare_depth", "KINDS"]
@@ -154,13 +155,13 @@ class LoadedModel:
         return int(self.base.config.prompt_encoder_config.image_embedding_size)
 
     @property
-    def mask_refine(self):
-        """The default edge-aware mask upscale of this architecture (a `GuidedRefineConfig`), or None."""
+    def mask_refine(self) -> GuidedRefineConfig | None:
+        """The default edge-aware mask upscale of this architecture (`backend.models.refine`), or None."""
         return self.spec.mask_refine
 
     @property
     def low_res_size(self) -> int:
-        """Side of the decoder's low-res mask logits (4x the grid: 256 for real SAM, 64 for sam-tiny)."""
+        """Side of the decoder's low-res mask logits (4x the grid: 256 for real SAM, 192 for sam-tiny at 384 px)."""
         return 4 * self.embedding_grid
 
     @property

@@ -6,7 +6,8 @@
     pred = predictor.predict(prompt.with_mask(pred.low_res_logits[pred.best]))  # iterative refinement
 
 Coordinates are original-image pixels (x, y); the resize-longest-side + pad happens inside (preprocess.py) and
-masks come back at the frame's full resolution. Decoding goes through SamModel's own prompt path
+masks come back at the frame's full resolution: upscaled through the model's colour-guided filter where it has
+one (sam-tiny; `refine.py`), else bilinearly as SAM does. Decoding goes through SamModel's own prompt path
 (`model(image_embeddings=..., input_points=..., ...)`) in model-input pixel coordinates.
 """
 
@@ -49,7 +50,8 @@ class MaskPrediction:
     """The masks SAM proposes for one prompt.
 
     Args:
-        masks: bool[K, H, W] at the image's full resolution (K = 3 with multimask, else 1).
+        masks: bool[K, H, W] at the image's full resolution (K = 3 with multimask, else 1), upscaled from the
+            low-res logits by the predictor's `refine` filter, or bilinearly.
         scores: float32[K], the IoU head's predicted IoU of each mask.
         low_res_logits: float32[K, h, w] mask logits in the model's low-res padded frame (h = w = 4x the
             embedding grid); feed one back as `Prompt.mask_input` to refine.

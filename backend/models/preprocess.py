@@ -87,16 +87,14 @@ def to_input_boxes(boxes: np.ndarray, geo: InputGeometry) -> np.ndarray:
     return to_input_coords(b.reshape(*b.shape[:-1], 2, 2), geo).reshape(b.shape)
 
 
-def upscale_logits(low_res: torch.Tensor, geo: InputGeometry, size: tuple[int, int] | None = None) -> torch.Tensor:
+def upscale_logits(low_res: torch.Tensor, geo: InputGeometry) -> torch.Tensor:
     """Low-res mask logits float[..., h, w] -> logits at the original resolution float[..., H, W].
 
-    Upsamples to the padded input size, crops the padding, resizes to the original size (as SAM does), or to
-    `size` (height, width) when given (the same frame on another grid, e.g. the guided filter's coarse one).
+    Upsamples to the padded input size, crops the padding, resizes to the original size (as SAM does).
     """
     lead = low_res.shape[:-2]
     x = low_res.reshape(-1, 1, *low_res.shape[-2:]).float()
     x = F.interpolate(x, size=(geo.image_size, geo.image_size), mode="bilinear", align_corners=False)
     x = x[..., : geo.resized_hw[0], : geo.resized_hw[1]]
-    out = tuple(size) if size is not None else geo.orig_hw
-    x = F.interpolate(x, size=out, mode="bilinear", align_corners=False)
-    return x.reshape(*lead, *out)
+    x = F.interpolate(x, size=geo.orig_hw, mode="bilinear", align_corners=False)
+    return x.reshape(*lead, *geo.orig_hw)
