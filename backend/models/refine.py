@@ -168,7 +168,8 @@ def refine_logits(low_res: torch.Tensor, geo: InputGeometry, stats: GuideStats) 
 def guided_filter(p: np.ndarray, stats: GuideStats, *, out: np.ndarray | None = None) -> np.ndarray:
     """The fast guided filter of a soft mask float32[h, w] on the coarse grid, guided by the frame: float32[H, W].
 
-    Filled in only inside the bounding box where the mask can be (0 elsewhere, see OFF_OBJECT)."""
+    Filled in only inside the bounding box where the mask can be (see OFF_OBJECT); `out`, when given, must hold
+    zeros, since pixels outside the box are left as they are."""
     cfg = stats.config
     r = cfg.low_radius
     H, W = stats.hw
