@@ -12,7 +12,7 @@ configured data and workspace roots.
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -253,8 +253,8 @@ class Engine:
                 refine: bool = True) -> dict[str, Any]:
         """Run each model's predictor on `frame` with `prompt` (a `backend.models.prompt.Prompt`).
 
-        Returns {model name: MaskPrediction(masks bool[K,H,W], scores float[K], low_res_logits, timings)}; with
-        `multimask=False` K = 1 for multi-point/box prompts and the best-scored of 3 for a single point.
+        Returns {model name: MaskPrediction(masks bool[K,H,W], scores float[K], low_res_logits, timings,
+        upscale)}; with `multimask=False` K = 1 for multi-point/box prompts and the best-scored of 3 for a single point.
         `refine`: each model's edge-aware mask upscale (sam-tiny's colour-guided filter; the real SAMs have
         none); False gives SAM's plain bilinear upscale of the same logits.
         The image embedding of (model, adapter, frame) is cached, so a new click only runs the decoder.
@@ -269,8 +269,8 @@ class Engine:
                 p = pred.predict(prompt, multimask=single, refine=refine)
             if single and not multimask:
                 k = int(np.argmax(p.scores))
-                p = type(p)(masks=p.masks[k:k + 1], scores=p.scores[k:k + 1],
-                            low_res_logits=p.low_res_logits[k:k + 1], timings=p.timings)
+                p = replace(p, masks=p.masks[k:k + 1], scores=p.scores[k:k + 1],
+                            low_res_logits=p.low_res_logits[k:k + 1])
             out[name] = p
         return out
 

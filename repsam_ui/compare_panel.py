@@ -15,7 +15,7 @@ import numpy as np
 from repsam_ui import colors
 from repsam_ui.state import ModelResult
 
-__all__ = ["ComparePanel", "compose_columns"]
+__all__ = ["ComparePanel", "compose_columns", "upscale_note"]
 
 DEFAULT_KINDS = ("zero-shot", "lora", "repsam")
 
@@ -52,6 +52,17 @@ def compose_columns(tiles: list[np.ndarray], titles: list[str], *, tile_width: i
     for r in rows[1:]:
         out += [vgap, r]
     return np.concatenate(out, axis=0)
+
+
+def upscale_note(results: dict[str, ModelResult]) -> str:
+    """One line saying how each model's mask was upscaled to the frame (edge-aware filter or bilinear)."""
+    kinds = {r.upscale for r in results.values()}
+    if kinds == {"guided"}:
+        return "_Masks: edge-aware (colour-guided filter)._"
+    if kinds == {"bilinear"}:
+        return "_Masks: bilinear upscale (SAM's own)._"
+    by = lambda k: ", ".join(r.label for r in results.values() if r.upscale == k)  # noqa: E731
+    return f"_Masks: edge-aware for {by('guided')}; bilinear for {by('bilinear')}._"
 
 
 def _fmt(v, spec: str = ".3f") -> str:
@@ -169,7 +180,7 @@ class ComparePanel:
             total = float(tm.get("embed_ms", 0.0) or 0.0) + float(tm.get("decode_ms", 0.0) or 0.0)
             label = getattr(infos.get(name), "label", name)
             results[name] = ModelResult(name, label, mask, float(scores[k]) if scores.size else float("nan"),
-                                        metrics, tm, total)
+                                        metrics, tm, total, upscale=getattr(p, "upscale", "bilinear"))
         with self.state.lock:
             if self.state.prompt_gen != gen or self.state.frame_gen != frame_gen:
                 return
@@ -213,7 +224,7 @@ class ComparePanel:
             else:
                 rows.append(f"| {r.label} | {_fmt(r.score, '.2f')} | {ms} |")
         note = "" if labelled else "\n\n_This frame has no ground-truth labels: IoU and boundary F1 need them._"
-        self.table.content = head + "\n".join(rows) + note
+        self.table.content = head + "\n".join(rows) + note + "\n\n" + upscale_note(results)
         self.status.content = f"Prompt: {st.prompt.describe() if st.prompt else ''}"
         names = list(results)
         self.accept_from.options = names

@@ -51,6 +51,7 @@ class ModelResult:
     metrics: dict[str, Any] | None  # engine.score_mask: iou, boundary_f1, instance_id (None: frame has no labels)
     timings: dict[str, Any]  # embed_ms, decode_ms, cache_hit
     total_ms: float  # wall time of this model inside engine.segment, as seen by the studio
+    upscale: str = "bilinear"  # how the mask came from the logits: "guided" (edge-aware filter) or "bilinear"
 
 
 @dataclass

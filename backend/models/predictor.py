@@ -56,12 +56,14 @@ class MaskPrediction:
         low_res_logits: float32[K, h, w] mask logits in the model's low-res padded frame (h = w = 4x the
             embedding grid); feed one back as `Prompt.mask_input` to refine.
         timings: embed_ms (set_image time, ms), decode_ms (this prompt, ms), cache_hit (embedding came from cache).
+        upscale: how `masks` came from the logits: "guided" (the colour-guided filter) or "bilinear" (SAM's).
     """
 
     masks: np.ndarray
     scores: np.ndarray
     low_res_logits: np.ndarray
     timings: dict[str, Any]
+    upscale: str = "bilinear"
 
     @property
     def best(self) -> int:
@@ -304,7 +306,8 @@ class SamPredictor:
             out = sam(image_embeddings=state.embedding.to(dev, dt), multimask_output=multimask, **kwargs)
         low = out.pred_masks[0, 0].float().cpu()
         scores = out.iou_scores[0, 0].float().cpu()
-        if refine and state.guide is not None:
+        guided = refine and state.guide is not None
+        if guided:
             masks = torch.from_numpy(refine_masks(low, state.geo, state.guide))
         else:
             masks = upscale_logits(low, state.geo) > 0.0
@@ -312,4 +315,5 @@ class SamPredictor:
         return MaskPrediction(
             masks=masks.numpy(), scores=scores.numpy().astype(np.float32), low_res_logits=low.numpy(),
             timings={"embed_ms": state.embed_ms, "decode_ms": ms, "cache_hit": state.cache_hit},
+            upscale="guided" if guided else "bilinear",
         )

@@ -46,6 +46,10 @@ def test_segment_returns_full_resolution_masks_and_caches_the_embedding(engine):
     np.testing.assert_array_equal(first.masks, again.masks)
     three = engine.segment(f, prompt, models=names, multimask=True)["random:sam-tiny"]
     assert three.masks.shape[0] == 3
+    # sam-tiny's masks come through the guided filter, also when one of the three is kept; refine=False: bilinear
+    assert first.upscale == three.upscale == "guided"
+    plain = engine.segment(f, prompt, models=names, refine=False)["random:sam-tiny"]
+    assert plain.upscale == "bilinear" and plain.masks.shape == first.masks.shape
     with pytest.raises(ModelError, match="unknown model"):
         engine.segment(f, prompt, models=["nope"])
 

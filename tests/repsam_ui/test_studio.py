@@ -243,11 +243,11 @@ def test_edge_aware_masks_can_be_switched_off_in_the_compare_tab(studio, connect
     after = studio.events.last_seq
     b.click_scene((0, 0, 0), _world(ui.state.cloud.points[i]))
     ev = studio.events.wait("masks", client_id=ui.client.client_id, after=after, timeout=120)
-    assert ui.compare.refine.value is True
+    assert ui.compare.refine.value is True and "edge-aware (colour-guided filter)" in ui.compare.table.content
     refined = {n: r.mask.copy() for n, r in ui.state.results.items()}
     b.set_value(ui.compare.refine, False)  # unticking re-runs the prompt with SAM's bilinear upscale
     studio.events.wait("masks", client_id=ui.client.client_id, after=ev.seq, timeout=120)
     plain = {n: r.mask for n, r in ui.state.results.items()}
-    assert plain.keys() == refined.keys()
+    assert plain.keys() == refined.keys() and "bilinear upscale" in ui.compare.table.content
     # the studio's models all run on sam-tiny, whose masks the filter refines: the masks change
     assert any(not np.array_equal(plain[n], refined[n]) for n in plain)

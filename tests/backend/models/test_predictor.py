@@ -70,6 +70,7 @@ def test_sam_tiny_masks_are_refined_by_default_and_can_be_plain(tiny, frame):
     want = refine_masks(torch.from_numpy(a.low_res_logits), geo, guide_stats(frame.rgb, GuidedRefineConfig()))
     np.testing.assert_array_equal(a.masks, want)
     np.testing.assert_array_equal(b.masks, (upscale_logits(torch.from_numpy(b.low_res_logits), geo) > 0).numpy())
+    assert (a.upscale, b.upscale, default.predict(prompt, refine=False).upscale) == ("guided", "bilinear", "bilinear")
     with pytest.raises(ModelError, match="GuidedRefineConfig or None"):
         SamPredictor(tiny, refine="guided")
 
