@@ -28,10 +28,9 @@ from backend.data.frame import RGBDFrame
 from backend.errors import ModelError, PromptError
 from backend.models.cache import EmbeddingCache, EmbeddingKey
 from backend.models.handle import EmbeddingTransform, LoadedModel
-from backend.models.preprocess import InputGeometry, geometry, prepare_image, to_input_boxes, to_input_coords, \
-    upscale_logits
+from backend.models.preprocess import InputGeometry, geometry, prepare_image, to_input_boxes, to_input_coords
 from backend.models.prompt import Prompt
-from backend.models.refine import GuidedRefineConfig, GuideStats, guide_stats, refine_masks
+from backend.models.refine import GuidedRefineConfig, GuideStats, frame_masks, guide_stats
 
 __all__ = ["ACTIVE", "MaskPrediction", "SamPredictor", "image_hash"]
 
@@ -306,14 +305,11 @@ class SamPredictor:
             out = sam(image_embeddings=state.embedding.to(dev, dt), multimask_output=multimask, **kwargs)
         low = out.pred_masks[0, 0].float().cpu()
         scores = out.iou_scores[0, 0].float().cpu()
-        guided = refine and state.guide is not None
-        if guided:
-            masks = torch.from_numpy(refine_masks(low, state.geo, state.guide))
-        else:
-            masks = upscale_logits(low, state.geo) > 0.0
+        guide = state.guide if refine else None
+        masks = frame_masks(low, state.geo, guide)
         ms = (time.perf_counter() - t0) * 1e3
         return MaskPrediction(
-            masks=masks.numpy(), scores=scores.numpy().astype(np.float32), low_res_logits=low.numpy(),
+            masks=masks, scores=scores.numpy().astype(np.float32), low_res_logits=low.numpy(),
             timings={"embed_ms": state.embed_ms, "decode_ms": ms, "cache_hit": state.cache_hit},
-            upscale="guided" if guided else "bilinear",
+            upscale="bilinear" if guide is None else "guided",
         )

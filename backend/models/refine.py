@@ -20,9 +20,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from backend.models.preprocess import InputGeometry
+from backend.models.preprocess import InputGeometry, upscale_logits
 
-__all__ = ["GuidedRefineConfig", "GuideStats", "guide_stats", "refine_masks", "refine_logits", "guided_filter", "box_mean"]
+__all__ = ["GuidedRefineConfig", "GuideStats", "guide_stats", "frame_masks", "refine_masks", "refine_logits", "guided_filter", "box_mean"]
 
 
 @dataclass(frozen=True)
@@ -139,6 +139,15 @@ def _low_grid_logits(low_res: torch.Tensor, geo: InputGeometry, low_hw: tuple[in
     if tuple(x.shape[-2:]) != tuple(low_hw):  # rounding left the crop a cell short: resize the rest
         x = F.interpolate(x[:, None], size=low_hw, mode="bilinear", align_corners=False)[:, 0]
     return x.contiguous()
+
+
+def frame_masks(low_res: torch.Tensor, geo: InputGeometry, stats: GuideStats | None) -> np.ndarray:
+    """Masks bool[K, H, W] at the frame from SAM's low-res logits float[K, h0, w0]: through the guided filter
+    when `stats` (the frame's) are given, else SAM's bilinear upscale (logits > 0). The one place the
+    predictor and the evaluator turn logits into masks."""
+    if stats is None:
+        return (upscale_logits(low_res.detach().float().cpu(), geo) > 0).numpy()
+    return refine_masks(low_res, geo, stats)
 
 
 def refine_masks(low_res: torch.Tensor, geo: InputGeometry, stats: GuideStats) -> np.ndarray:

@@ -16,8 +16,8 @@ import torch
 
 from backend.data.frame import RGBDFrame
 from backend.models.depth_fusion import depth_input
-from backend.models.preprocess import prepare_image, to_input_boxes, to_input_coords, upscale_logits
-from backend.models.refine import GuidedRefineConfig, guide_stats, refine_masks
+from backend.models.preprocess import prepare_image, to_input_boxes, to_input_coords
+from backend.models.refine import GuidedRefineConfig, frame_masks, guide_stats
 from backend.training.metrics import boundary_f1, diagonal_tolerance, iou
 from backend.training.prompts import eval_prompts
 
@@ -90,13 +90,9 @@ def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.d
         pick = sc[0].argmax(-1)
         point_low = lm[0, torch.arange(K), pick]
         lb, _ = model.decode(emb, boxes=bxs[None].to(device), multimask=False)
-        if rcfg is not None:
-            stats = guide_stats(frame.rgb, rcfg)
-            point_masks = refine_masks(point_low, geo, stats)
-            box_masks = refine_masks(lb[0, :, 0], geo, stats)
-        else:
-            point_masks = (upscale_logits(point_low.float().cpu(), geo) > 0).numpy()
-            box_masks = (upscale_logits(lb[0, :, 0].float().cpu(), geo) > 0).numpy()
+        stats = guide_stats(frame.rgb, rcfg) if rcfg is not None else None
+        point_masks = frame_masks(point_low, geo, stats)
+        box_masks = frame_masks(lb[0, :, 0], geo, stats)
         lat.append((time.perf_counter() - t0) * 1000)
         lat_emb.append((t1 - t0) * 1000)
         tol_diag = diagonal_tolerance(frame.height, frame.width)
