@@ -38,9 +38,8 @@ from backend.models.embedded import WEIGHTS_DIR, embedded_metrics, load_embedded
 from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig  # noqa: E402
 from backend.training.evaluator import evaluate  # noqa: E402
 from backend.training.model import AdaptedSAM  # noqa: E402
-from backend.training.data import load_frames  # noqa: E402
 from backend.training.run import load_run, read_config, run_paths  # noqa: E402
-from backend.training.trainer import finetune  # noqa: E402
+from backend.training.trainer import finetune, validation_eval  # noqa: E402
 from backend.atomic import atomic_write_json  # noqa: E402
 from bench._common import table  # noqa: E402
 
@@ -67,10 +66,8 @@ def main() -> None:
                              f"(step {summary.get('weights_step')}); train them again (without --eval-only)")
         for key in ("lora", "repsam"):
             run_dir = WEIGHTS_DIR / "adapters" / key
-            cfg = read_config(run_dir)
             metrics = json.loads((run_dir / "metrics.json").read_text())
-            val = load_frames(cfg.dataset, split=cfg.val_split, fmt=cfg.fmt, max_frames=cfg.max_val_frames)
-            metrics["eval"] = evaluate(load_run(run_dir), val, name=Path(cfg.dataset).name or cfg.dataset).to_dict()
+            metrics["eval"] = validation_eval(load_run(run_dir), read_config(run_dir)).to_dict()
             atomic_write_json(run_dir / "metrics.json", metrics)
         evaluate_and_summarise(summary, a.synth)
         return

@@ -26,7 +26,7 @@ from backend.training.losses import iou_head_loss, segmentation_loss
 from backend.training.model import AdaptedSAM, base_identity, build_adapted
 from backend.training.prompts import corrective_points
 
-__all__ = ["ProgressEvent", "RunResult", "lr_at", "training_loss", "finetune"]
+__all__ = ["ProgressEvent", "RunResult", "lr_at", "training_loss", "finetune", "validation_eval"]
 
 
 @dataclass(frozen=True)
@@ -182,6 +182,14 @@ def _restore_adalora(model: AdaptedSAM, st: dict[str, Any] | None, device) -> No
     model.sam.peft_config[model.sam.active_adapter].rank_pattern = st["rank_pattern"]
 
 
+def validation_eval(model: AdaptedSAM, cfg: FinetuneConfig, *, device: str | torch.device | None = None):
+    """The run's end-of-training evaluation (metrics.json "eval"): `model` on `cfg.val_split` of its dataset."""
+    from backend.training.evaluator import evaluate
+
+    val = load_frames(cfg.dataset, split=cfg.val_split, fmt=cfg.fmt, max_frames=cfg.max_val_frames)
+    return evaluate(model, val, name=Path(cfg.dataset).name or cfg.dataset, device=device)
+
+
 def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, device: str | torch.device | None = None,
              threads: int | None = None, evaluate_at_end: bool = True) -> RunResult:
     """Train (or resume) the run of `config` in <workspace>/runs/<run_name>/ and evaluate it on `val_split`.
@@ -196,8 +204,6 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
 
     Returns: RunResult (completed=False when stopped by `progress`).
     """
-    from backend.training.evaluator import evaluate
-
     if threads:
         torch.set_num_threads(threads)
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
@@ -295,9 +301,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     if evaluate_at_end and cfg.val_split is not None:
         if progress is not None:
             progress(ProgressEvent(step, total, last_loss or 0.0, 0.0, time.time() - t0, None, "evaluate"))
-        val = load_frames(cfg.dataset, split=cfg.val_split, fmt=cfg.fmt, max_frames=cfg.max_val_frames)
-        ev = evaluate(model, val, name=Path(cfg.dataset).name or cfg.dataset, device=dev)
-        metrics["eval"] = ev.to_dict()
+        metrics["eval"] = validation_eval(model, cfg, device=dev).to_dict()
     runio.write_metrics(paths, metrics)
     result.metrics = metrics
     if progress is not None:
