@@ -121,20 +121,17 @@ class Tab:
         The browser learns that the server listens for scene clicks by a message of its own; a click before it
         arrives is not sent (seen on a slow host), so wait for viser's click filter first. On a loaded host a
         click can still be lost between the browser and the server (no event at all, seen once in CI): the
-        click is repeated until the studio reports it ("scene_click" for a ray into the scene, "click" for the
-        image), at most `tries` times."""
+        click is repeated until the studio reports its "scene_click" (recorded for every scene click, on the
+        cloud, the image or nothing), at most `tries` times."""
         self.page.wait_for_function(
             "() => !!(window.__viserPointer && window.__viserPointer.hasSceneClickFilter())", timeout=60_000)
         for _ in range(tries):
             after = self.studio.events.last_seq
             self.page.mouse.click(x, y)
-            deadline = time.monotonic() + wait_s
-            while time.monotonic() < deadline:
-                got = [e for e in self.studio.events.events(client_id=self.cid, after=after)
-                       if e.name in ("scene_click", "click")]
-                if got:
-                    return got[0]
-                time.sleep(0.1)
+            try:
+                return self.studio.events.wait("scene_click", client_id=self.cid, after=after, timeout=wait_s)
+            except TimeoutError:
+                continue
         raise AssertionError(f"the studio received none of {tries} clicks at page ({x:.0f}, {y:.0f})")
 
     def open_tab(self, name):
