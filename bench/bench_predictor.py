@@ -128,7 +128,8 @@ def main(argv: list[str] | None = None) -> dict:
     result = {
         "benchmark": "bench_predictor",
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(), "opencv_threads": cv2.getNumThreads(),
+        "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+                    "opencv_threads": cv2.getNumThreads(),
                     "torch": torch.__version__, "python": platform.python_version(), "platform": platform.platform()},
         "load_average": {"before": [round(x, 2) for x in load_before],
                          "after": [round(x, 2) for x in os.getloadavg()]},
