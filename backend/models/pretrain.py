@@ -89,7 +89,7 @@ class PretrainConfig:
             at the input size (128) left the model unprepared for camera frames: at 640x480 the same scene
             statistics give finer textures and smaller fragments after the resize (held-out point mIoU 0.49 at
             128x96 vs 0.43 at 640x480 on the same seeds, step 7500). Empty (the default): the model's input side
-            and each of 384 / 512 / 640 above it, so the sides follow the registry's `image_size`.
+            and each of DEFAULT_RENDER_SIDES above it, so the sides follow the registry's `image_size`.
         select_on: held-out metric whose improvement replaces the shipped weights (`camera_point_miou`: rendered
             at 640x480 and resized, as bench_sam_tiny.py measures; `point_miou`: rendered at the input size).
     """
@@ -130,7 +130,8 @@ class PretrainConfig:
         self.render_sides = tuple(int(v) for v in self.render_sides) or default_render_sides(size)
         if min(self.render_sides) < size:
             raise ValueError(f"PretrainConfig.render_sides must each be >= the model's input size ({size}), "
-                             f"got {self.render_sides} (leave it empty for the input side and 384 / 512 / 640 above it)")
+                             f"got {self.render_sides} (leave it empty for the input side and "
+                             f"{' / '.join(map(str, DEFAULT_RENDER_SIDES))} above it)")
         if self.select_on not in SELECT_KEYS:
             raise ValueError(f"PretrainConfig.select_on must be one of {SELECT_KEYS}, got {self.select_on!r}")
 
@@ -145,7 +146,8 @@ class PretrainConfig:
 
 
 def default_render_sides(image_size: int) -> tuple[int, ...]:
-    """Render sides (pixels, ascending) for a model input of `image_size` px: the input and 384 / 512 / 640 above it."""
+    """Render sides (pixels, ascending) for a model input of `image_size` px: the input and the DEFAULT_RENDER_SIDES
+    above it."""
     return (image_size, *(s for s in DEFAULT_RENDER_SIDES if s > image_size))
 
 
