@@ -13,9 +13,20 @@ from backend.atomic import atomic_write_json
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+def cpu_name() -> str:
+    """The CPU's model name (/proc/cpuinfo), so timings from different machines are never compared blindly."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
 def machine_info(**extra: Any) -> dict[str, Any]:
-    """Platform, processor, CPU count, Python and the 1/5/15-min load average (a loaded machine reads slower)."""
-    info = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+    """Platform, CPU name, CPU count, Python and the 1/5/15-min load average (a loaded machine reads slower)."""
+    info = {"platform": platform.platform(), "cpu": cpu_name(), "processor": platform.processor() or platform.machine(),
             "cpus": os.cpu_count(), "python": platform.python_version(),
             "load_avg": [round(x, 2) for x in os.getloadavg()]}
     try:

@@ -2,12 +2,14 @@
 
     .venv/bin/python bench/bench_cka.py            # prints a table, writes bench/results/bench_cka.json
 
-- time: analysis over N images (N/2 source + N/2 target, every block hooked, float64 moments) vs a plain forward
-  pass of the same encoder over the same N images with the same preprocessing (median of interleaved repeats);
+- time: the calibrated analysis (same-domain floor, valid tokens, every block hooked, float64 moments) of the
+  SHIPPED sam-tiny at its real input size over 640x480 synthetic natural frames (2N/3 source: two disjoint parts
+  for the floor, N/3 target) vs a plain forward pass of the same encoder over the same N images with the same
+  preprocessing (median of interleaved repeats, so background load hits every case alike);
 - memory: peak resident-set growth over the post-warm-up baseline (sampled every 2 ms; also the maxrss delta), one
-  fresh subprocess per point, for N = 8, 16, 32, streamed vs the
-  naive approach that keeps every block's tokens and forms n_tokens x n_tokens Gram matrices.
-Random-init sam-tiny, random images, one thread.
+  fresh subprocess per point, for N = 8, 16, 32 random 96x128 images through a random-init sam-tiny, streamed vs
+  the naive approach that keeps every block's tokens and forms n_tokens x n_tokens Gram matrices.
+One thread.
 """
 
 from __future__ import annotations
@@ -34,7 +36,10 @@ import torch  # noqa: E402
 from backend.analysis.cka import center_gram  # noqa: E402
 from backend.analysis.layer_shift import domain_layer_similarity, AnalysisConfig  # noqa: E402
 from backend.models.preprocess import prepare_image  # noqa: E402
+from backend.models.loading import load_model  # noqa: E402
 from backend.models.registry import build_model  # noqa: E402
+from backend.training.model import base_identity  # noqa: E402
+from bench._common import cpu_name  # noqa: E402
 
 OUT = ROOT / "bench" / "results" / "bench_cka.json"
 
@@ -49,16 +54,33 @@ def images(n: int, seed: int) -> list[Frame]:
     return [Frame(rng.integers(0, 256, size=(96, 128, 3), dtype=np.uint8)) for _ in range(n)]
 
 
+def natural_frames(n: int, seed: int) -> list:
+    """n synthetic natural frames at 640x480 (the renderer of the source domain)."""
+    from backend.data.synthetic.natural import render_natural
+
+    rng = np.random.default_rng(seed)
+    return [render_natural(rng, width=640, height=480) for _ in range(n)]
+
+
+def _encoder(model):
+    from backend.analysis.layer_shift import find_vision_encoder
+
+    return find_vision_encoder(model)
+
+
 def plain_forward(model, frames, batch: int) -> None:
-    enc = model.vision_encoder
+    enc = _encoder(model)
+    size = enc.config.image_size
     with torch.no_grad():
         for i in range(0, len(frames), batch):
-            enc(torch.stack([prepare_image(f.rgb, 128)[0] for f in frames[i:i + batch]]))
+            enc(torch.stack([prepare_image(f.rgb, size)[0] for f in frames[i:i + batch]]))
 
 
-def streamed(model, src, tgt, *, seeds: int, tokens: int | None, batch: int):
-    cfg = AnalysisConfig(n_images=len(src), seeds=(42, 123, 456, 789, 1024)[:seeds], tokens_per_image=tokens,
-                         batch_size=batch)
+def streamed(model, src, tgt, *, seeds: int, tokens: int | None, batch: int, floor: bool = False,
+             valid: str = "all"):
+    n = len(tgt) if floor else len(src)
+    cfg = AnalysisConfig(n_images=n, seeds=(42, 123, 456, 789, 1024)[:seeds], tokens_per_image=tokens,
+                         batch_size=batch, floor=floor, tokens=valid)
     return domain_layer_similarity(model, src, tgt, config=cfg)
 
 
@@ -144,7 +166,7 @@ def maxrss_mb() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--n", type=int, default=32, help="images for the timing run")
+    ap.add_argument("--n", type=int, default=24, help="images for the timing run (2/3 source, 1/3 target)")
     ap.add_argument("--tokens", type=int, default=64, help="tokens per image and block")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=3)
@@ -157,33 +179,37 @@ def main() -> None:
         print(json.dumps(memory_point(args.memory_point[0], int(args.memory_point[1]), args.tokens, args.batch)))
         return
 
-    model = build_model("sam-tiny")
-    src, tgt = images(args.n // 2, 1), images(args.n // 2, 2)
+    # timing: the shipped weights at their real input size, realistic frames, the calibrated default analysis
+    shipped = load_model("sam-tiny")
+    third = max(2, args.n // 3)
+    src, tgt = natural_frames(2 * third, 1), natural_frames(third, 2)
     both = src + tgt
-    plain_forward(model, both[: args.batch], args.batch)  # warm-up
+    plain_forward(shipped, both[: args.batch], args.batch)  # warm-up
     rows = {}
-    cases = {"streamed, 1 seed, %d tok" % args.tokens: dict(seeds=1, tokens=args.tokens),
-             "streamed, 5 seeds, %d tok" % args.tokens: dict(seeds=5, tokens=args.tokens),
-             "streamed, 5 seeds, all 256 tok": dict(seeds=5, tokens=None)}
-    times: dict[str, list[float]] = {"plain forward": [], **{k: [] for k in cases}, "naive Gram, %d tok" % args.tokens: []}
+    cases = {"calibrated (floor, valid tokens), 1 seed": dict(seeds=1, tokens=None, floor=True, valid="valid"),
+             "calibrated (floor, valid tokens), 5 seeds": dict(seeds=5, tokens=None, floor=True, valid="valid"),
+             f"calibrated, 5 seeds, {args.tokens} tok": dict(seeds=5, tokens=args.tokens, floor=True, valid="valid"),
+             "uncalibrated (no floor, all tokens), 5 seeds": dict(seeds=5, tokens=None)}
+    times: dict[str, list[float]] = {"plain forward": [], **{k: [] for k in cases}}
     for _ in range(args.repeats):  # interleaved, so background load hits every case alike
         t = time.perf_counter()
-        plain_forward(model, both, args.batch)
+        plain_forward(shipped, both, args.batch)
         times["plain forward"].append(time.perf_counter() - t)
         for name, kw in cases.items():
             t = time.perf_counter()
-            rep = streamed(model, src, tgt, batch=args.batch, **kw)
+            rep = streamed(shipped, src, tgt if kw.get("floor") else src[:third] + tgt, batch=args.batch, **kw) \
+                if kw.get("floor") else streamed(shipped, src[:len(both) // 2], both[len(both) // 2:],
+                                                 batch=args.batch, **kw)
             times[name].append(time.perf_counter() - t)
             rows[name] = rep
-        t = time.perf_counter()
-        rho_naive = naive(model, src, tgt, tokens=args.tokens, batch=args.batch)
-        times["naive Gram, %d tok" % args.tokens].append(time.perf_counter() - t)
     plain = statistics.median(times["plain forward"])
     timing = {k: {"median_s": round(statistics.median(v), 4), "runs_s": [round(x, 4) for x in v],
                   "ratio_to_plain": round(statistics.median(v) / plain, 3)} for k, v in times.items()}
-    # the naive Gram form and the streamed moments compute the same rho (same tokens only when all are kept)
-    full = naive(model, src, tgt, tokens=None, batch=args.batch)
-    agree = float(np.abs(full - rows["streamed, 5 seeds, all 256 tok"].values).max())
+    # the naive Gram form and the streamed moments compute the same rho (random model, all tokens kept)
+    model = build_model("sam-tiny")
+    rs, rt = images(8, 1), images(8, 2)
+    full = naive(model, rs, rt, tokens=None, batch=args.batch)
+    agree = float(np.abs(full - streamed(model, rs, rt, seeds=1, tokens=None, batch=args.batch).values).max())
 
     memory = []
     for method in ("streamed", "naive"):
@@ -193,24 +219,27 @@ def main() -> None:
                                  check=True, cwd=ROOT)
             memory.append(json.loads(res.stdout.strip().splitlines()[-1]))
 
-    print(f"sam-tiny (random init), {args.n} images ({args.n // 2} source + {args.n // 2} target), batch "
-          f"{args.batch}, 1 thread, median of {args.repeats}")
-    print(f"{'case':34} {'seconds':>9} {'x plain':>8}")
+    print(f"shipped sam-tiny at {_encoder(shipped).config.image_size} px, {len(both)} images at 640x480 "
+          f"({2 * third} source + {third} target), batch {args.batch}, 1 thread, median of {args.repeats}")
+    print(f"{'case':46} {'seconds':>9} {'x plain':>8}")
     for k, v in timing.items():
-        print(f"{k:34} {v['median_s']:>9.3f} {v['ratio_to_plain']:>8.3f}")
+        print(f"{k:46} {v['median_s']:>9.3f} {v['ratio_to_plain']:>8.3f}")
     print(f"max |rho_naive - rho_streamed| (all tokens): {agree:.2e}")
     print(f"{'memory':10} {'N':>4} {'peak RSS growth MB':>19} {'maxrss growth MB':>17} {'seconds':>8}")
     for m in memory:
         print(f"{m['method']:10} {m['n_images']:>4} {m['peak_rss_growth_mb']:>19.1f} {m['maxrss_growth_mb']:>17.1f} "
               f"{m['seconds']:>8.2f}")
 
-    result = {"machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                          "cpus": os.cpu_count(), "torch": torch.__version__, "threads": torch.get_num_threads(),
-                          "note": "2 shared cores; another process (sam-tiny pretraining) was running"},
+    result = {"machine": {"platform": platform.platform(), "cpu": cpu_name(), "cpus": os.cpu_count(),
+                          "torch": torch.__version__, "threads": torch.get_num_threads(),
+                          "load_avg_at_start": os.getloadavg()},
               "command": " ".join([Path(sys.executable).name, *sys.argv]),
-              "model": "random:sam-tiny", "n_images": args.n, "tokens_per_image": args.tokens, "batch": args.batch,
-              "timing": timing, "naive_vs_streamed_max_abs_diff": agree, "memory": memory, "memory_batch": args.mem_batch,
-              "measure": rows["streamed, 5 seeds, all 256 tok"].definition}
+              "model": base_identity("sam-tiny", "embedded"),
+              "timing_images": len(both), "frame_size": [480, 640], "tokens_per_image": args.tokens,
+              "batch": args.batch, "timing": timing, "naive_vs_streamed_max_abs_diff": agree,
+              "memory_model": "random:sam-tiny", "memory": memory, "memory_batch": args.mem_batch,
+              "measure": rows["calibrated (floor, valid tokens), 5 seeds"].definition,
+              "floor_test": rows["calibrated (floor, valid tokens), 5 seeds"].floor_test}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(result, indent=1))

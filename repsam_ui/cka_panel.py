@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import plotly.graph_objects as go
 
-__all__ = ["CkaPanel", "cka_figure", "report_title", "unique_titles", "regime_bands"]
+__all__ = ["CkaPanel", "cka_figure", "floor_summary", "report_title", "unique_titles", "regime_bands"]
 
 # regime shading by rank: most adapted (highest rank) warm, least adapted cool
 BAND_COLORS = ("rgba(240, 90, 60, 0.22)", "rgba(240, 180, 40, 0.20)", "rgba(60, 150, 240, 0.20)",
@@ -16,7 +16,7 @@ BAND_COLORS = ("rgba(240, 90, 60, 0.22)", "rgba(240, 180, 40, 0.20)", "rgba(60, 
 def report_title(r) -> str:
     """A short label of a report: 'sam-tiny · natural → transparent (domain)'."""
     short = lambda s: str(s).rstrip("/").split("/")[-1]  # noqa: E731
-    return f"{r.model} · {short(r.source)} → {short(r.target)} ({r.measure})"
+    return f"{r.model} · {short(r.source)} → {r.target_name} ({r.measure})"
 
 
 def unique_titles(reports: list) -> list[str]:
@@ -44,37 +44,71 @@ def regime_bands(layers: list, ranks: dict) -> list[tuple[int, int, int]]:
 
 
 def cka_figure(report, plan=None) -> go.Figure:
-    """Per-layer CKA (mean ± std) with the plan's regimes shaded and its ranks as bars on a second axis."""
+    """Per-layer CKA (mean ± std) with the same-domain floor as a band, the blocks shifted beyond it ringed, the
+    plan's regimes shaded and its ranks as bars on a second axis (ticks at the ranks the plan uses)."""
     layers = [ls.layer for ls in report.layers]
     vals = [ls.value for ls in report.layers]
-    stds = [getattr(ls, "std", 0.0) or 0.0 for ls in report.layers]
+    stds = [ls.std or 0.0 for ls in report.layers]
     fig = go.Figure()
     max_rank = 1
+    ranks_used: list[int] = []
     if plan is not None:
         bands = regime_bands(layers, plan.ranks)
         order = sorted({r for _, _, r in bands}, reverse=True)
-        for a, b, r in bands:
+        for j, (a, b, r) in enumerate(bands):
             fig.add_vrect(x0=a - 0.5, x1=b + 0.5, fillcolor=BAND_COLORS[min(order.index(r), 3)], line_width=0,
-                          layer="below", annotation_text=f"r={r}", annotation_position="top left",
-                          annotation_font_size=10)
+                          layer="below")
+            # one label per band at its centre; narrow neighbours alternate rows so labels never overlap
+            fig.add_annotation(x=(a + b) / 2, y=1.0 if j % 2 == 0 or b - a >= 2 else 0.93, yref="paper",
+                               text=f"r={r}", showarrow=False, font={"size": 10}, yanchor="bottom")
         rank_of = [plan.ranks.get(ly, plan.ranks.get(str(ly), 0)) for ly in layers]
         max_rank = max(rank_of + [1])
+        ranks_used = sorted(set(rank_of))
         fig.add_trace(go.Bar(x=layers, y=rank_of, name="LoRA rank", yaxis="y2", width=0.45,
                              marker_color="rgba(200, 200, 200, 0.45)"))
+    if report.has_floor:
+        lo = [ls.floor - (ls.floor_std or 0.0) for ls in report.layers]
+        hi = [ls.floor + (ls.floor_std or 0.0) for ls in report.layers]
+        fig.add_trace(go.Scatter(x=layers + layers[::-1], y=hi + lo[::-1], fill="toself", mode="lines",
+                                 line={"width": 0}, fillcolor="rgba(180, 180, 180, 0.25)", hoverinfo="skip",
+                                 name="same-domain floor ± std"))
     fig.add_trace(go.Scatter(x=layers, y=vals, mode="lines+markers", name=report.measure,
                              error_y={"type": "data", "array": stds, "visible": True, "thickness": 1},
                              line={"color": "#4dabf7", "width": 2}, marker={"size": 6}))
+    shifted = report.shifted_layers() if report.has_floor else []
+    if shifted:
+        fig.add_trace(go.Scatter(x=shifted, y=[vals[i] for i in shifted], mode="markers",
+                                 name="shifted beyond the floor",
+                                 marker={"size": 14, "symbol": "circle-open", "color": "#ff6b6b",
+                                         "line": {"width": 2}}))
+    lo_y = min([v - s for v, s in zip(vals, stds)] + ([ls.floor - (ls.floor_std or 0) for ls in report.layers]
+                                                       if report.has_floor else []))
     fig.update_layout(
-        margin={"l": 40, "r": 40, "t": 30, "b": 35}, height=300, template="plotly_dark",
+        margin={"l": 40, "r": 40, "t": 42, "b": 35}, height=300, template="plotly_dark",
         paper_bgcolor="rgba(0,0,0,0)", plot_bgcolor="rgba(0,0,0,0)",
-        title={"text": report_title(report), "font": {"size": 12}},
+        title={"text": report_title(report), "font": {"size": 12}, "y": 0.98},
         xaxis={"title": "encoder block", "dtick": 1 if len(layers) <= 16 else None},
-        yaxis={"title": "similarity", "range": [0, 1.05]},
+        yaxis={"title": "similarity", "range": [max(0.0, min(0.5, lo_y - 0.05)), 1.02]},
         yaxis2={"title": "rank", "overlaying": "y", "side": "right", "showgrid": False,
-                "range": [0, 2.2 * max_rank]},  # rank bars stay in the lower half, under the CKA curve
+                "range": [0, 2.2 * max_rank], "tickmode": "array", "tickvals": ranks_used,
+                "ticktext": [str(r) for r in ranks_used]},  # whole ranks; bars stay in the lower half
         legend={"orientation": "h", "y": -0.25, "font": {"size": 10}},
     )
     return fig
+
+
+def floor_summary(report) -> list[str]:
+    """Markdown lines: which blocks are shifted beyond the floor (or that the report has none), and warnings."""
+    if report.measure != "domain":
+        lines = []
+    elif not report.has_floor:
+        lines = ["No same-domain floor in this report: low values may be sampling noise. Re-run the analysis."]
+    else:
+        shifted = report.shifted_layers()
+        lines = [f"Shifted beyond the floor: **blocks {', '.join(map(str, shifted))}**" if shifted else
+                 "**No measurable shift above the floor**: the plan is uniform.",
+                 f"<small>{report.floor_test}</small>"]
+    return lines + [f"⚠ {w}" for w in report.warnings]
 
 
 class CkaPanel:
@@ -127,7 +161,7 @@ class CkaPanel:
         plan = self.engine.plan_ranks(r, strategy=self.strategy.value)
         self.plot.figure = cka_figure(r, plan)
         self.plot.visible = True
-        lines = [f"**{report_title(r)}**  ", f"<small>{getattr(r, 'definition', '')}</small>"]
+        lines = [f"**{report_title(r)}**  ", f"<small>{r.definition}</small>", *floor_summary(r)]
         if plan is not None:
             bands = regime_bands([ls.layer for ls in r.layers], plan.ranks)
             lines.append(f"\nPlan **{plan.strategy}**: " + ", ".join(

@@ -1,11 +1,14 @@
-"""Command line: per-block domain CKA between a source dataset and one or more target datasets.
+"""Command line: per-block domain CKA between a source dataset and one or more target datasets, with the
+same-domain floor; or the paired CKA between a base model and a fine-tuned one ("which blocks moved").
 
     python -m backend.analysis --model sam-tiny --source datasets/synth/natural \
         --target datasets/synth/transparent datasets/synth/clutter --seeds 5 --n-images 40 --out bench/results/cka/
+    python -m backend.analysis --measure paired --model sam-tiny --other sessions/runs/<run> \
+        --source datasets/synth/transparent
 
-Writes one report JSON per target and one combined PNG (or an ASCII plot when matplotlib is missing), and prints
-the per-layer table with the rank plan it implies. `--model random:sam-tiny` analyses a random-init model and
-labels it so.
+Writes one report JSON per target (and per-target rank plans) and one combined PNG (or an ASCII plot when
+matplotlib is missing), and prints the per-layer table with the floor, the shifted blocks and the plan.
+`--model random:sam-tiny` analyses a random-init model and labels it so.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from backend.errors import ModelError, RepSAMError
+from backend.errors import CheckpointError, ModelError, RepSAMError
 
 DEFAULT_OUT = Path("sessions") / "analysis"
 
@@ -26,33 +29,51 @@ def _slug(text: str) -> str:
 
 
 def load_model(name: str, *, device: str = "cpu"):
-    """`random:<name>` -> a random-init registry model; `<name>` -> the embedded pretrained weights."""
-    from backend.models.registry import build_model, model_spec
-
-    if name.startswith("random:"):
-        model_spec(name.removeprefix("random:"))
-        return build_model(name.removeprefix("random:"), device=device)
-    model_spec(name)
-    from backend.models.embedded import load_embedded
+    """A registry name (its pretrained weights), `random:<name>` (random init, seed 0, labelled so), or a path (a
+    checkpoint or fine-tune run folder): `backend.models.loading.load_model`."""
+    from backend.models.loading import load_model as load
 
     try:
-        return load_embedded(name, device=device)
-    except RepSAMError as e:
+        return load(Path(name).expanduser() if Path(name).expanduser().exists() else name, device=device)
+    except CheckpointError as e:
         raise ModelError(f"cannot load pretrained {name!r}: {e}. Use --model random:{name} for a random-init "
                          "model (labelled as such in the report)") from e
 
 
+def _bar(label: str, off: bool):
+    """A tqdm progress callback (None when off)."""
+    if off:
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(total=0, desc=label, unit="img", file=sys.stderr, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total, bar.n = total, done
+        bar.refresh()
+        if done >= total:
+            bar.close()
+    return progress
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m backend.analysis", description=__doc__.split("\n\n")[0])
-    p.add_argument("--model", default="sam-tiny", help="registry name (pretrained) or random:<name>")
-    p.add_argument("--source", required=True, help="source (natural-image) dataset directory")
-    p.add_argument("--target", required=True, nargs="+", help="one or more target dataset directories")
+    p.add_argument("--measure", choices=("domain", "paired"), default="domain",
+                   help="domain: source vs target through one model (default); paired: --model vs --other on the "
+                   "--source images")
+    p.add_argument("--model", default="sam-tiny", help="registry name (pretrained), random:<name>, or a path")
+    p.add_argument("--other", default=None, help="paired: the second model (a fine-tune run folder or checkpoint)")
+    p.add_argument("--source", required=True, help="source (natural-image) dataset directory; paired: the images")
+    p.add_argument("--target", nargs="+", default=[], help="domain: one or more target dataset directories")
+    p.add_argument("--tokens", choices=("valid", "all"), default="valid",
+                   help="valid: drop tokens whose patch lies wholly in the resize padding (default); all: keep them")
+    p.add_argument("--no-floor", action="store_true", help="domain: skip the same-domain floor (not recommended)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the report JSONs and the PNG")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (image subsets); the project's seeds first")
     p.add_argument("--n-images", type=int, default=40, help="images per seed subset and dataset")
     p.add_argument("--tokens-per-image", type=int, default=None, help="tokens kept per image and block (all if unset)")
     p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
-    p.add_argument("--plan", default="regimes", help="rank strategy to show beside the table, planned from the mean similarity over the targets "
+    p.add_argument("--plan", default="regimes", help="rank strategy planned per target and shown beside the table "
                    "(or 'none')")
     p.add_argument("--device", default="cpu", help="torch device of the model")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -69,41 +90,48 @@ def run(argv: Sequence[str] | None = None) -> int:
     if args.plan != "none" and args.plan not in STRATEGIES:
         print(f"error: --plan must be one of {', '.join(STRATEGIES)} or none, got {args.plan!r}", file=sys.stderr)
         return 2
+    if args.measure == "domain" and (not args.target or args.other):
+        print("error: --measure domain needs --target <dataset> [...] (and no --other)", file=sys.stderr)
+        return 2
+    if args.measure == "paired" and (args.target or not args.other):
+        print("error: --measure paired needs --other <run dir or checkpoint> and the images as --source, no --target",
+              file=sys.stderr)
+        return 2
     try:
         model = load_model(args.model, device=args.device)
+        other = load_model(args.other, device=args.device) if args.other else None
         reports = []
-        for target in args.target:
-            bar = None
-            if not args.no_progress:
-                from tqdm import tqdm
-
-                bar = tqdm(total=0, desc=f"{Path(target).name}", unit="img", file=sys.stderr, leave=False)
-
-            def progress(done: int, total: int, bar=bar) -> None:
-                if bar is not None:
-                    bar.total = total
-                    bar.n = done
-                    bar.refresh()
-
-            report = analyze_layers(model, args.source, target, measure="domain", n_images=args.n_images,
-                                    seeds=args.seeds, tokens_per_image=args.tokens_per_image,
-                                    batch_size=args.batch_size, progress=progress)
-            if bar is not None:
-                bar.close()
-            path = args.out / f"{_slug(report.model)}__{_slug(Path(args.source).name)}__{_slug(Path(target).name)}.json"
+        for target in (args.target or [None]):
+            report = analyze_layers(model, args.source, target, measure=args.measure, other=other,
+                                    n_images=args.n_images, seeds=args.seeds, tokens_per_image=args.tokens_per_image,
+                                    batch_size=args.batch_size, tokens=args.tokens, floor=not args.no_floor,
+                                    progress=_bar(Path(target or args.source).name, args.no_progress))
+            name = Path(target).name if target else f"paired-{report.target}"
+            path = args.out / f"{_slug(report.model)}__{_slug(Path(args.source).name)}__{_slug(name)}.json"
             report.save(path)
             print(f"wrote {path} ({report.seconds:.1f} s)")
+            for w in report.warnings:
+                print(f"WARNING: {w}", file=sys.stderr)
             reports.append(report)
-        plan = None
-        if args.plan != "none":
-            mean = {i: sum(r.layers[i].value for r in reports) / len(reports) for i in range(len(reports[0].layers))}
-            plan = plan_ranks(mean, args.plan, shapes=model)
-            plan_path = plan.save(args.out / "plans" / f"{_slug(reports[0].model)}__{_slug(Path(args.source).name)}__{args.plan}.json")
-            print(f"wrote {plan_path} (use it with: python -m backend.training --method repsam --ranks {plan_path})")
-        print(format_table(reports, plan=plan))
+        plans = []
+        if args.plan != "none" and args.measure == "domain":
+            for report in reports:
+                plan = plan_ranks(report, args.plan, shapes=model)
+                plans.append(plan)
+                plan_path = plan.save(args.out / "plans" / f"{_slug(report.model)}__{_slug(Path(args.source).name)}__"
+                                      f"{_slug(report.target_name)}__{args.plan}.json")
+                print(f"wrote {plan_path}: {plan.method} (use it with: python -m backend.training --method repsam "
+                      f"--ranks {plan_path})")
+        one = plans[0] if len(plans) == 1 else None
+        print(format_table(reports, plan=one))
+        if len(plans) > 1:
+            for report, plan in zip(reports, plans):
+                print(f"plan {plan.strategy} for {report.target_name}: ranks {[plan.ranks[i] for i in sorted(plan.ranks)]}"
+                      f"; {plan.method}; {plan.trainable_params:,} trainable LoRA parameters (budget {plan.budget:,})")
         print(ascii_plot(reports))
-        png = save_png(reports, args.out / f"{_slug(reports[0].model)}__{_slug(Path(args.source).name)}.png",
-                       plan=plan)
+        png = save_png(reports, args.out / f"{_slug(reports[0].model)}__{_slug(Path(args.source).name)}"
+                       f"{'' if args.measure == 'domain' else '__paired'}.png",
+                       plan=one)
         print(f"wrote {png}" if png is not None else "note: matplotlib is not installed, so no PNG was written "
               "(pip install matplotlib); the ASCII plot above shows the same values")
     except RepSAMError as e:

@@ -8,6 +8,10 @@ Direction: LOW similarity (a block whose representation shifted most) gets a HIG
 - proportional (Theorem 1): r ∝ (1 − rho), scaled to the parameter budget, rounded to powers of two.
 - uniform, inverted (the regimes plan mirrored over depth: same ranks, same budget), random (regimes' ranks
   permuted, seeded) for ablations.
+Calibration: given a report with the same-domain floor, regimes and proportional give extra rank only to the
+blocks whose shift beyond the floor is real (`LayerSimilarity.shifted`); every other block gets the least-shifted
+rank (regimes) or r = 1 (proportional, r ∝ the shift beyond the floor). With no shifted block the plan is uniform
+and says "no measurable shift above the floor"; inverted and random permute that plan's ranks.
 Parameter counts come from module shapes: LoRA on Linear(in, out) with rank r costs r·(in + out).
 """
 
@@ -231,12 +235,23 @@ def _similarity(report: Any) -> tuple[dict[int, float] | None, str | None, str |
     return {i: float(v) for i, v in enumerate(report)}, None, None
 
 
-def _proportional(sim: dict[int, float], cost: dict[int, int], budget: int, max_rank: dict[int, int]):
-    w = {k: max(0.0, 1.0 - v) for k, v in sim.items()}
-    total_w = sum(cost[k] * w[k] for k in sim)
+def _floor(report: Any, respect_floor: bool) -> tuple[set[int] | None, dict[str, Any]]:
+    """The shifted blocks of a report with a floor (None without one), and what the plan records of it."""
+    if not respect_floor or not isinstance(report, LayerSimilarityReport) or not report.has_floor:
+        return None, {}
+    if any(ls.shifted is None for ls in report.layers):
+        raise ConfigError("the report has a floor but its shift test could not be made (it needs >= 2 seeds, 5 "
+                          "recommended): re-run the analysis with more seeds, or plan with respect_floor=False")
+    shifted = set(report.shifted_layers())
+    return shifted, {"floor": {ls.layer: ls.floor for ls in report.layers}, "shifted": sorted(shifted),
+                     "shift": {ls.layer: ls.shift for ls in report.layers}, "floor_test": report.floor_test}
+
+
+def _proportional(w: dict[int, float], cost: dict[int, int], budget: int, max_rank: dict[int, int]):
+    total_w = sum(cost[k] * w[k] for k in w)
     if total_w <= 0:
         return None
-    target = {k: budget * w[k] / total_w for k in sim}  # continuous optimum, Σ cost·r = budget
+    target = {k: budget * w[k] / total_w for k in w}  # continuous optimum, Σ cost·r = budget
     ranks = {k: int(min(max_rank[k], 2 ** round(math.log2(t)) if t >= 1 else 1)) for k, t in target.items()}
     ratio = lambda k: ranks[k] / target[k] if target[k] > 0 else math.inf  # noqa: E731
     spent = lambda: sum(cost[k] * ranks[k] for k in ranks)  # noqa: E731
@@ -254,7 +269,7 @@ def _proportional(sim: dict[int, float], cost: dict[int, int], budget: int, max_
 def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[float] | None, strategy: str, *,
                budget: int | None = None, ranks: tuple[int, int, int] = (16, 8, 4),
                thresholds: tuple[float, float] = (0.5, 0.7), shapes: Any = None, seed: int = 0,
-               uniform_rank: int = 8, alpha_ratio: float = 2.0) -> RankPlan:
+               uniform_rank: int = 8, alpha_ratio: float = 2.0, respect_floor: bool = True) -> RankPlan:
     """Turn per-block similarity into LoRA ranks.
 
     Args:
@@ -268,6 +283,8 @@ def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[fl
             the report's registry model name.
         seed: the permutation seed of "random"; uniform_rank: the rank of the default budget.
         alpha_ratio: lora_alpha / r for every layer.
+        respect_floor: with a report that carries the same-domain floor, give extra rank only to the blocks
+            shifted beyond it (a uniform plan when none is); False plans from the raw rho.
     """
     if strategy not in STRATEGIES:
         raise ConfigError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
@@ -295,22 +312,31 @@ def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[fl
     if budget < sum(cost.values()):
         raise ConfigError(f"budget {budget} is below rank 1 on every layer ({sum(cost.values())} parameters)")
     layers = sorted(layer_shape)
-    method, meta = "", {}
-    if strategy == "uniform":
+    shifted, meta = _floor(report, respect_floor)
+    method = ""
+    if strategy == "uniform" or shifted == set():
         r = budget // sum(cost.values())
         chosen = {k: r for k in layers}
-        method = f"uniform r={r}"
+        method = f"uniform r={r}" if strategy == "uniform" else \
+            f"no measurable shift above the floor: uniform r={r} (asked for {strategy})"
     elif strategy == "proportional":
         max_rank = {k: min(min(s) for s in layer_shape[k].values()) for k in layers}
-        got = _proportional(sim, cost, budget, max_rank)
+        w = {k: max(0.0, 1.0 - v) for k, v in sim.items()} if shifted is None else \
+            {k: max(0.0, meta["shift"][k]) if k in shifted else 0.0 for k in layers}
+        got = _proportional(w, cost, budget, max_rank)
         if got is None:
             r = budget // sum(cost.values())
             chosen, method = {k: r for k in layers}, f"r ∝ (1 − rho) is 0 everywhere: uniform r={r}"
         else:
-            chosen, method = got, "r ∝ (1 − rho), scaled to the budget, powers of two"
+            chosen, method = got, "r ∝ (1 − rho), scaled to the budget, powers of two" if shifted is None else \
+                "r ∝ the shift beyond the floor ((1 − rho) − (1 − rho_floor)) on the shifted blocks, r = 1 elsewhere, " \
+                "scaled to the budget, powers of two"
     else:
         values = [sim[k] for k in layers]
         labels, method = regime_labels(values, thresholds=thresholds)
+        if shifted is not None:
+            labels = [lab if k in shifted else 2 for k, lab in zip(layers, labels)]
+            method += f"; extra rank only on the {len(shifted)} blocks shifted beyond the floor {sorted(shifted)}"
         chosen = {k: int(ranks[lab]) for k, lab in zip(layers, labels)}
         meta["regimes"] = labels
         if strategy == "inverted":

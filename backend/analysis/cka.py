@@ -16,7 +16,7 @@ A measure that is undefined (a representation with zero variance) returns nan.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 import torch
@@ -188,6 +188,16 @@ def _as_batched(x: ArrayLike, name: str) -> torch.Tensor:
     return t[None] if t.ndim == 2 else t
 
 
+def _mask(mask: ArrayLike | None, shape: tuple[int, int], device: torch.device) -> torch.Tensor | None:
+    """[B, t] float64 row mask (1 = keep) or None (all rows kept)."""
+    if mask is None:
+        return None
+    m = torch.as_tensor(mask).to(device=device, dtype=_F64)
+    if tuple(m.shape) != shape:
+        raise ValueError(f"mask must be [images={shape[0]}, rows={shape[1]}], got {tuple(m.shape)}")
+    return m
+
+
 def _weights(weights: ArrayLike | None, replicates: int, batch: int, device: torch.device) -> torch.Tensor:
     if weights is None:
         return torch.ones(replicates, batch, dtype=_F64, device=device)
@@ -213,18 +223,32 @@ class CovarianceAccumulator:
         self.gram = torch.zeros(replicates, dim, dim, dtype=_F64, device=self.device)
         self.shift: torch.Tensor | None = None
 
-    def update(self, x: ArrayLike, *, weights: ArrayLike | None = None) -> None:
-        """Add rows. x: [n, p] (one group) or [B, t, p] (B images of t tokens); weights: [R, B] counts per image."""
+    def update(self, x: ArrayLike, *, weights: ArrayLike | None = None, mask: ArrayLike | None = None) -> None:
+        """Add rows. x: [n, p] (one group) or [B, t, p] (B images of t tokens); weights: [R, B] counts per image;
+        mask: [B, t] (1 = a row to count, 0 = a padding row that adds nothing), None = every row."""
         xb = _as_batched(x, "x").to(self.device)
         if xb.shape[-1] != self.dim:
             raise ValueError(f"expected {self.dim} features, got {xb.shape[-1]}")
         w = _weights(weights, self.replicates, xb.shape[0], self.device)
+        m = _mask(mask, tuple(xb.shape[:2]), self.device)
         if self.shift is None:
-            self.shift = xb.reshape(-1, self.dim).mean(0)
+            rows = xb.reshape(-1, self.dim) if m is None else xb[m > 0]
+            self.shift = rows.mean(0) if rows.shape[0] else torch.zeros(self.dim, dtype=_F64, device=self.device)
         xb = xb - self.shift
-        self.n += w @ torch.full((xb.shape[0],), float(xb.shape[1]), dtype=_F64, device=self.device)
+        counts = torch.full((xb.shape[0],), float(xb.shape[1]), dtype=_F64, device=self.device)
+        if m is not None:
+            xb, counts = xb * m[:, :, None], m.sum(1)
+        self.n += w @ counts
         self.sum += w @ xb.sum(1)
         self.gram += torch.einsum("rb,bpq->rpq", w, xb.transpose(1, 2) @ xb)
+
+    def replicas(self, index: slice | Sequence[int]) -> "CovarianceAccumulator":
+        """A view holding only replicates `index` (shares nothing mutable with this one: slices are copies)."""
+        out = CovarianceAccumulator.__new__(CovarianceAccumulator)
+        out.dim, out.device, out.shift = self.dim, self.device, self.shift
+        out.n, out.sum, out.gram = self.n[index].clone(), self.sum[index].clone(), self.gram[index].clone()
+        out.replicates = int(out.n.shape[0])
+        return out
 
     def mean(self) -> torch.Tensor:
         """float64 [R, p] means (nan where a replicate has no rows)."""
@@ -299,19 +323,26 @@ class PairedAccumulator:
         self.shift_x: torch.Tensor | None = None
         self.shift_y: torch.Tensor | None = None
 
-    def update(self, x: ArrayLike, y: ArrayLike, *, weights: ArrayLike | None = None) -> None:
-        """Add paired rows: x [n, p] & y [n, q], or x [B, t, p] & y [B, t, q]; weights [R, B] counts per image."""
+    def update(self, x: ArrayLike, y: ArrayLike, *, weights: ArrayLike | None = None,
+               mask: ArrayLike | None = None) -> None:
+        """Add paired rows: x [n, p] & y [n, q], or x [B, t, p] & y [B, t, q]; weights [R, B] counts per image;
+        mask [B, t] (1 = a row to count, 0 = a padding row that adds nothing), None = every row."""
         xb, yb = _as_batched(x, "x").to(self.device), _as_batched(y, "y").to(self.device)
         if xb.shape[:2] != yb.shape[:2] or xb.shape[-1] != self.px or yb.shape[-1] != self.py:
             raise ValueError(f"expected paired rows with {self.px} and {self.py} features, got shapes "
                              f"{tuple(xb.shape)} and {tuple(yb.shape)}")
         w = _weights(weights, self.replicates, xb.shape[0], self.device)
+        m = _mask(mask, tuple(xb.shape[:2]), self.device)
         if self.shift_x is None:
-            self.shift_x, self.shift_y = xb.reshape(-1, self.px).mean(0), yb.reshape(-1, self.py).mean(0)
+            keep = (lambda t: t.reshape(-1, t.shape[-1])) if m is None else (lambda t: t[m > 0])  # noqa: E731
+            self.shift_x, self.shift_y = keep(xb).mean(0), keep(yb).mean(0)
         xb, yb = xb - self.shift_x, yb - self.shift_y
+        counts = torch.full((xb.shape[0],), float(xb.shape[1]), dtype=_F64, device=self.device)
+        if m is not None:
+            xb, yb, counts = xb * m[:, :, None], yb * m[:, :, None], m.sum(1)
         xt, yt = xb.transpose(1, 2), yb.transpose(1, 2)
         a, b = (xb * xb).sum(-1), (yb * yb).sum(-1)  # [B, t]
-        self.n += w @ torch.full((xb.shape[0],), float(xb.shape[1]), dtype=_F64, device=self.device)
+        self.n += w @ counts
         self.sx += w @ xb.sum(1)
         self.sy += w @ yb.sum(1)
         for name, m in (("xx", xt @ xb), ("yy", yt @ yb), ("xy", xt @ yb)):

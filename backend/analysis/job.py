@@ -28,19 +28,25 @@ def run_cka(config: CkaJobConfig, ctx) -> dict[str, Any]:
 
     root = Path(config.data_root)
     source = resolve_inside(config.source, [root], what="source dataset")
-    target = resolve_inside(config.target, [root], what="target dataset")
+    paired = config.measure == "paired"
+    target = None if paired else resolve_inside(config.target, [root], what="target dataset")
+    other = resolve_inside(config.other, [Path(ctx.workspace)], what="run to compare") if paired else None
     ctx.progress(0.0, message=f"loading {config.model}")
     model = load_model(config.model)
+    other_model = load_model(other) if paired else None
 
     def progress(done: int, total: int) -> None:
         ctx.progress(done / max(total, 1), step=done, message=f"{done}/{total} images")
 
-    report = analyze_layers(model, source, target, measure=config.measure, n_images=config.n_images,
-                            seeds=config.seeds, tokens_per_image=config.tokens_per_image, progress=progress)
-    name = config.name or _slug(f"{config.model}__{source.name}__{target.name}")
+    report = analyze_layers(model, source, target, measure=config.measure, other=other_model,
+                            n_images=config.n_images, seeds=config.seeds, tokens_per_image=config.tokens_per_image,
+                            tokens=config.tokens, floor=config.floor, progress=progress)
+    name = config.name or _slug(f"{config.model}__{source.name}__" +
+                                (f"paired-{other.name}" if paired else target.name))
     out = report_dir(ctx.workspace) / f"{name}.json"
     report.save(out)
     ctx.add_artifact(out)
     values = [layer.value for layer in report.layers]
     return {"report": str(out.relative_to(ctx.workspace)), "layers": len(values),
-            "min": min(values), "max": max(values), "measure": report.measure}
+            "min": min(values), "max": max(values), "measure": report.measure,
+            "shifted": report.shifted_layers() if report.has_floor else None, "warnings": list(report.warnings)}

@@ -18,11 +18,15 @@ class CkaJobConfig:
         model: registry name (`sam-tiny`), `random:<name>`, or a checkpoint path.
         source: dataset path of the source (natural) domain, inside the data root.
         target: dataset path of the target (robotic) domain.
-        measure: "domain" (the default of DESIGN.md) — "paired" needs two models and is CLI-only for now.
+        measure: "domain" (the default of DESIGN.md) or "paired" (`model` vs `other` on the `source` images: which
+            blocks a fine-tune moved; `target` is then unused).
         n_images: images per seed subset and domain.
         seeds: number of image subsets (mean ± std over them).
         tokens_per_image: tokens kept per image and block (None = all).
         name: file name of the report under <workspace>/analysis/ (derived from model/source/target if empty).
+        other: paired only: the second model, a fine-tune run folder inside the workspace (or a checkpoint path).
+        tokens: "valid" drops tokens wholly in the resize padding; "all" keeps them.
+        floor: domain only: also measure the same-domain floor and which blocks are shifted beyond it.
     """
 
     model: str = "sam-tiny"
@@ -35,12 +39,20 @@ class CkaJobConfig:
     name: str = ""
     data_root: str = "datasets"  # resolved by the submitter; paths are confined to it
     extra: dict[str, Any] = field(default_factory=dict)
+    other: str = ""  # the paired measure's second model
+    tokens: str = "valid"  # padding tokens pull every similarity towards 1
+    floor: bool = True  # without it nobody can tell noise from shift
 
     def __post_init__(self) -> None:
-        if self.measure != "domain":
-            raise ConfigError(f"CkaJobConfig.measure must be 'domain' for a job, got {self.measure!r}")
-        if not self.source or not self.target:
+        if self.measure not in ("domain", "paired"):
+            raise ConfigError(f"CkaJobConfig.measure must be 'domain' or 'paired', got {self.measure!r}")
+        if self.measure == "domain" and (not self.source or not self.target):
             raise ConfigError("CkaJobConfig.source and .target must name datasets")
+        if self.measure == "paired" and (not self.source or not self.other):
+            raise ConfigError("a paired CkaJobConfig needs .other (the fine-tune run to compare with .model) and "
+                              ".source (the images)")
+        if self.tokens not in ("valid", "all"):
+            raise ConfigError(f"CkaJobConfig.tokens must be 'valid' or 'all', got {self.tokens!r}")
         if self.n_images < 2:
             raise ConfigError(f"CkaJobConfig.n_images must be >= 2, got {self.n_images}")
         if not 1 <= self.seeds <= 20:

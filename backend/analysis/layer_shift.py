@@ -14,7 +14,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,17 +21,20 @@ import torch
 from torch import nn
 
 from backend.analysis.cka import CovarianceAccumulator, PairedAccumulator, domain_cka_from, mean_shift_from
-from backend.analysis.report import (MEAN_SHIFT_DEFINITION, LayerSimilarity, LayerSimilarityReport,
+from backend.analysis.floor import shift_test
+from backend.analysis.images import draw_domain_subsets, draw_subsets, resolve_images, size_warnings
+from backend.analysis.report import (MEAN_SHIFT_DEFINITION, TOKEN_MODES, LayerSimilarity, LayerSimilarityReport,
                                      definition)
-from backend.errors import ConfigError, DatasetError, ModelError
-from backend.models.preprocess import prepare_image
+from backend.analysis.taps import Taps, batches, blocks, encoder_geometry, membership, pixels, select_tokens, \
+    token_batch
+from backend.errors import ConfigError, ModelError
+from backend.models.preprocess import geometry
 
 __all__ = ["PROJECT_SEEDS", "AnalysisConfig", "seeds_for", "find_vision_encoder", "model_label", "resolve_images",
            "draw_subsets", "domain_layer_similarity", "paired_layer_similarity", "analyze_layers"]
 
 PROJECT_SEEDS = (42, 123, 456, 789, 1024)  # DESIGN.md's five seeds
 Progress = Callable[[int, int], None]
-_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
 
 def seeds_for(count: int) -> tuple[int, ...]:
@@ -54,6 +56,9 @@ class AnalysisConfig:
         batch_size: images per forward pass.
         debiased: paired measure only: the U-statistic (debiased) HSIC instead of the biased one.
         token_seed: seed of the token subsampling.
+        tokens: "valid" drops tokens whose patch lies wholly in the resize padding (default); "all" keeps them.
+        floor: domain measure: also measure the same-domain floor (source vs a disjoint part of the source).
+        alpha: family-wise error rate (Holm over the blocks) of the "shifted beyond the floor" test.
     """
 
     measure: str = "domain"  # which of DESIGN.md's two measures
@@ -63,6 +68,9 @@ class AnalysisConfig:
     batch_size: int = 8  # a forward pass batch that fits a laptop
     debiased: bool = False  # biased CKA is the standard; debiased removes the finite-n bias
     token_seed: int = 0  # fixes which tokens are kept
+    tokens: str = "valid"  # padding tokens pull every similarity towards 1
+    floor: bool = True  # without a floor nobody can tell sampling noise from a domain shift
+    alpha: float = 0.05  # the usual 5 % family-wise error over the blocks
 
     def __post_init__(self) -> None:
         if self.measure not in ("domain", "paired"):
@@ -78,6 +86,12 @@ class AnalysisConfig:
             raise ConfigError(f"AnalysisConfig.batch_size must be >= 1, got {self.batch_size}")
         if self.debiased and self.measure != "paired":
             raise ConfigError("AnalysisConfig.debiased applies to the paired measure only")
+        if self.tokens not in TOKEN_MODES:
+            raise ConfigError(f"AnalysisConfig.tokens must be one of {TOKEN_MODES}, got {self.tokens!r}")
+        if not 0 < self.alpha < 1:
+            raise ConfigError(f"AnalysisConfig.alpha must be in (0, 1), got {self.alpha}")
+        if self.measure == "paired":
+            object.__setattr__(self, "floor", False)  # the floor is a property of two image sets
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -131,166 +145,72 @@ def model_label(model: Any) -> str:
     return name if getattr(base, "repsam_pretrained", False) else f"random:{name}"
 
 
-def _blocks(encoder: nn.Module) -> list[nn.Module]:
-    return list(encoder.layers)
-
-
-# -- images ---------------------------------------------------------------------------------------------------
-class _Rgb:
-    __slots__ = ("rgb",)
-
-    def __init__(self, rgb: np.ndarray) -> None:
-        self.rgb = rgb
-
-
-class _ImageFolder(Sequence):
-    """A folder of RGB images (sorted by name) as a sequence of objects with `.rgb`."""
-
-    def __init__(self, root: Path) -> None:
-        self.root = root
-        self.paths = sorted(p for p in root.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES)
-
-    def __len__(self) -> int:
-        return len(self.paths)
-
-    def __getitem__(self, i):  # type: ignore[override]
-        from backend.data.imageio import read_rgb
-
-        return _Rgb(read_rgb(self.paths[i]))
-
-
-def resolve_images(data: Any) -> tuple[Sequence, str]:
-    """A sequence of frames with `.rgb` and a label, from a dataset, any sequence of frames, or a path.
-
-    Paths open with `backend.data.open_dataset`; a folder of plain RGB images is read as RGB-only frames.
-    """
-    if isinstance(data, (str, Path)):
-        root = Path(data).expanduser()
-        if not root.is_dir():
-            raise DatasetError(f"dataset {root} does not exist or is not a directory: check the path")
-        from backend.data import open_dataset
-
-        try:
-            return open_dataset(root), str(root)
-        except DatasetError:
-            folder = _ImageFolder(root)
-            if len(folder) == 0:
-                raise
-            return folder, str(root)
-    if not hasattr(data, "__getitem__") or not hasattr(data, "__len__"):
-        raise DatasetError(f"expected a dataset path or an indexable sequence of frames with .rgb, got {type(data)}")
-    return data, str(getattr(data, "root", type(data).__name__))
-
-
-def draw_subsets(n_available: int, n_images: int, seeds: Sequence[int], *, stream: int = 0) -> list[np.ndarray]:
-    """Per seed, a sorted subset of min(n_images, n_available) distinct indices of range(n_available)."""
-    if n_available < 2:
-        raise DatasetError(f"the analysis needs at least 2 images per dataset, found {n_available}")
-    k = min(n_images, n_available)
-    return [np.sort(np.random.default_rng([int(s), stream]).choice(n_available, size=k, replace=False))
-            for s in seeds]
-
-
-def _token_index(n_tokens: int, keep: int | None, *, seed: int, stream: int, image: int) -> torch.Tensor | None:
-    if keep is None or keep >= n_tokens:
-        return None
-    rng = np.random.default_rng([seed, stream, image])
-    return torch.from_numpy(np.sort(rng.choice(n_tokens, size=keep, replace=False)))
-
-
-def _pixels(frames: Sequence, indices: Sequence[int], image_size: int) -> torch.Tensor:
-    out = []
-    for i in indices:
-        rgb = getattr(frames[int(i)], "rgb", None)
-        if rgb is None:
-            raise DatasetError(f"item {i} of the dataset has no .rgb image")
-        out.append(prepare_image(rgb, image_size)[0])
-    return torch.stack(out)
-
-
-class _Taps:
-    """Forward hooks on every block; each call hands (block, tokens [B, t, p]) to `sink`."""
-
-    def __init__(self, encoder: nn.Module, sink: Callable[[int, torch.Tensor], None]) -> None:
-        self.sink = sink
-        self.index: torch.Tensor | None = None  # [B, k] token indices of the current batch, or None = all
-        self.handles = [b.register_forward_hook(self._hook(i)) for i, b in enumerate(_blocks(encoder))]
-
-    def _hook(self, layer: int):
-        def hook(module, args, output):
-            h = output[0] if isinstance(output, (tuple, list)) else output
-            tok = h.reshape(h.shape[0], -1, h.shape[-1])
-            if self.index is not None:
-                tok = torch.gather(tok, 1, self.index[:, :, None].to(tok.device).expand(-1, -1, tok.shape[-1]))
-            self.sink(layer, tok)
-        return hook
-
-    def close(self) -> None:
-        for h in self.handles:
-            h.remove()
-
-
-def _geometry(encoder: nn.Module) -> tuple[int, int, int, torch.device]:
-    cfg = encoder.config
-    grid = cfg.image_size // cfg.patch_size
-    return cfg.image_size, grid * grid, cfg.hidden_size, next(encoder.parameters()).device
-
-
-def _batches(order: np.ndarray, size: int):
-    for i in range(0, len(order), size):
-        yield order[i:i + size]
-
-
-def _membership(subsets: list[np.ndarray], batch: np.ndarray) -> torch.Tensor:
-    """[R, B] float64: 1 where seed r's subset contains image batch[b]."""
-    return torch.tensor(np.stack([np.isin(batch, s) for s in subsets]).astype(np.float64))
-
-
-def _run_domain(encoder, frames, subsets, cfg, stream, accs, progress, done, total):
-    image_size, n_tok, _, device = _geometry(encoder)
-    weights: dict[str, torch.Tensor] = {}
-    taps = _Taps(encoder, lambda layer, tok: accs[layer].update(tok, weights=weights["w"]))
-    try:
-        for batch in _batches(np.unique(np.concatenate(subsets)), cfg.batch_size):
-            weights["w"] = _membership(subsets, batch).to(device)
-            idx = [_token_index(n_tok, cfg.tokens_per_image, seed=cfg.token_seed, stream=stream, image=int(i))
-                   for i in batch]
-            taps.index = None if idx[0] is None else torch.stack(idx)
-            with torch.no_grad():
-                encoder(_pixels(frames, batch, image_size).to(device))
-            done += len(batch)
-            if progress is not None:
-                progress(done, total)
-    finally:
-        taps.close()
+def _run(encoders: Sequence[nn.Module], frames: Sequence, order: np.ndarray, cfg: AnalysisConfig, stream: int,
+         on_batch: Callable[[np.ndarray], None], sizes: set[tuple[int, int]], progress: Progress | None, done: int,
+         total: int) -> int:
+    """Run `frames[order]` through each encoder in batches, the taps' token selection set per batch."""
+    image_size, patch, n_tok, _, device = encoder_geometry(encoders[0])
+    for batch in batches(order, cfg.batch_size):
+        pix, geos = pixels(frames, batch, image_size)
+        sizes.update(g.orig_hw for g in geos)
+        sel = token_batch([select_tokens(g, patch, tokens=cfg.tokens, keep=cfg.tokens_per_image,
+                                         seed=cfg.token_seed, stream=stream, image=int(i))
+                           for g, i in zip(geos, batch)], n_tok)
+        on_batch(batch, sel)
+        with torch.no_grad():
+            for enc in encoders:
+                enc(pix.to(next(enc.parameters()).device))
+        done += len(batch)
+        if progress is not None:
+            progress(done, total)
     return done
 
 
-def _layers_report(values: np.ndarray, shifts: np.ndarray | None, n_images: int, n_tokens: int,
-                   definition_: str) -> tuple[LayerSimilarity, ...]:
+def _spread(v: np.ndarray) -> float:
+    return float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+
+
+def _layers_report(values: np.ndarray, shifts: np.ndarray | None, n_images: int, n_tokens: int, definition_: str,
+                   floor: np.ndarray | None = None, alpha: float = 0.05) -> tuple[tuple[LayerSimilarity, ...], str | None]:
+    """Per-block results from values [L, R] (and mean shifts, floors [L, R]); with the floor test's description."""
+    test = None if floor is None else shift_test(values, floor, alpha=alpha)
     out = []
     for layer in range(values.shape[0]):
         v = values[layer]
-        sd = float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
-        ms = None if shifts is None else shifts[layer]
-        out.append(LayerSimilarity(layer=layer, value=float(np.mean(v)), std=sd, n_images=n_images, n_tokens=n_tokens,
-                                   definition=definition_, per_seed=tuple(float(x) for x in v),
-                                   mean_shift=None if ms is None else float(np.mean(ms)),
-                                   mean_shift_std=None if ms is None else
-                                   (float(np.std(ms, ddof=1)) if len(ms) > 1 else 0.0)))
-    return tuple(out)
+        extra: dict[str, Any] = {}
+        if shifts is not None:
+            extra.update(mean_shift=float(np.mean(shifts[layer])), mean_shift_std=_spread(shifts[layer]))
+        if test is not None:
+            extra.update(floor=float(np.mean(floor[layer])), floor_std=_spread(floor[layer]),
+                         floor_per_seed=tuple(float(x) for x in floor[layer]), shift=test.shift[layer],
+                         shift_std=test.shift_std[layer], shift_p=test.p_value[layer],
+                         shift_p_holm=test.p_holm[layer], shifted=test.shifted[layer])
+        out.append(LayerSimilarity(layer=layer, value=float(np.mean(v)), std=_spread(v), n_images=n_images,
+                                   n_tokens=n_tokens, definition=definition_, per_seed=tuple(float(x) for x in v),
+                                   **extra))
+    return tuple(out), None if test is None else test.description
 
 
-def _notes(label: str, n_available: int, n_images: int, seeds: Sequence[int]) -> list[str]:
-    if len(seeds) > 1 and n_available <= n_images:
-        return [f"{label} has {n_available} images <= n_images={n_images}: every seed used all of them, so the "
-                "std over seeds is 0 (token subsampling is fixed per image)"]
-    return []
+def _token_count(sizes: int, n_tok: int, cfg: AnalysisConfig, valid: int) -> int:
+    k = valid if cfg.tokens == "valid" else n_tok
+    return sizes * (k if cfg.tokens_per_image is None else min(k, cfg.tokens_per_image))
+
+
+def _valid_tokens(frames: Sequence, encoder: nn.Module) -> int:
+    """Valid tokens of the first frame (the count a report states; frames of other sizes may differ)."""
+    image_size, patch, _, _, _ = encoder_geometry(encoder)
+    rgb = frames[0].rgb
+    return len(select_tokens(geometry(rgb.shape[:2], image_size), patch, tokens="valid", keep=None, seed=0,
+                             stream=0, image=0))
 
 
 def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: AnalysisConfig = AnalysisConfig(),
                             progress: Progress | None = None) -> LayerSimilarityReport:
-    """Per-block domain CKA (and mean-shift term) between a source and a target image set, one frozen model.
+    """Per-block domain CKA (and mean-shift term) between a source and a target image set, one frozen model,
+    with the same-domain floor and which blocks are shifted beyond it (`config.floor`).
+
+    Per seed the source gives two disjoint parts A and B and the target T, all of n images
+    (`images.draw_domain_subsets`); rho = CKA(A, T), floor = CKA(A, B). Every image is run through the model once.
 
     Args:
         model: a SamModel (or PEFT model / object with `.model`); it is run in inference mode, unchanged.
@@ -303,29 +223,72 @@ def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: Ana
     t0 = time.perf_counter()
     encoder = find_vision_encoder(model)
     (src, src_label), (tgt, tgt_label) = resolve_images(source), resolve_images(target)
-    _, n_tok, hidden, device = _geometry(encoder)
-    n_layers, seeds = len(_blocks(encoder)), config.seeds
-    sub_s = draw_subsets(len(src), config.n_images, seeds, stream=0)
-    sub_t = draw_subsets(len(tgt), config.n_images, seeds, stream=1)
-    total = len(np.unique(np.concatenate(sub_s))) + len(np.unique(np.concatenate(sub_t)))
-    acc_s = [CovarianceAccumulator(hidden, replicates=len(seeds), device=device) for _ in range(n_layers)]
-    acc_t = [CovarianceAccumulator(hidden, replicates=len(seeds), device=device) for _ in range(n_layers)]
-    done = _run_domain(encoder, src, sub_s, config, 0, acc_s, progress, 0, total)
-    _run_domain(encoder, tgt, sub_t, config, 1, acc_t, progress, done, total)
-    rho = np.stack([domain_cka_from(a, b) for a, b in zip(acc_s, acc_t)])  # [L, R]
-    shift = np.stack([mean_shift_from(a, b) for a, b in zip(acc_s, acc_t)])
-    k = n_tok if config.tokens_per_image is None else min(n_tok, config.tokens_per_image)
-    n_img = len(sub_s[0]) + len(sub_t[0])
-    notes = _notes(f"source {src_label}", len(src), config.n_images, seeds) + \
-        _notes(f"target {tgt_label}", len(tgt), config.n_images, seeds)
+    _, _, n_tok, hidden, device = encoder_geometry(encoder)
+    n_layers, seeds, r = len(blocks(encoder)), config.seeds, len(config.seeds)
+    notes: list[str] = []
+    if config.floor:
+        subs = draw_domain_subsets(len(src), len(tgt), config.n_images, seeds)
+        sub_a, sub_b, sub_t, n = subs.a, subs.b, subs.t, subs.size
+        if n < config.n_images:
+            notes.append(f"{n} images per subset, not n_images={config.n_images}: the floor needs two disjoint source "
+                         f"parts of the target's size (source has {len(src)}, target {len(tgt)} images)")
+        if r > 1 and not subs.independent:
+            notes.append(f"the {r} seeds' subsets share images (source {len(src)} < {2 * n * r} or target "
+                         f"{len(tgt)} < {n * r} images), so the spread over seeds understates the sampling noise "
+                         "and the shift test is optimistic: give more images for independent seeds")
+        src_sets = sub_a + sub_b
+    else:
+        sub_a, sub_t = draw_subsets(len(src), config.n_images, seeds, stream=0), \
+            draw_subsets(len(tgt), config.n_images, seeds, stream=1)
+        n, src_sets = len(sub_a[0]), sub_a
+        notes += _notes(f"source {src_label}", len(src), config.n_images, seeds) + \
+            _notes(f"target {tgt_label}", len(tgt), config.n_images, seeds)
+    order_s, order_t = np.unique(np.concatenate(src_sets)), np.unique(np.concatenate(sub_t))
+    total = len(order_s) + len(order_t)
+    acc_s = [CovarianceAccumulator(hidden, replicates=len(src_sets), device=device) for _ in range(n_layers)]
+    acc_t = [CovarianceAccumulator(hidden, replicates=r, device=device) for _ in range(n_layers)]
+    sizes_s: set[tuple[int, int]] = set()
+    sizes_t: set[tuple[int, int]] = set()
+    for accs, frames, sets, order, stream, sizes, done in ((acc_s, src, src_sets, order_s, 0, sizes_s, 0),
+                                                            (acc_t, tgt, sub_t, order_t, 1, sizes_t, len(order_s))):
+        state: dict[str, Any] = {}
+        taps = Taps(encoder, lambda layer, tok, mask, accs=accs, state=state:
+                    accs[layer].update(tok, weights=state["w"], mask=mask))
+
+        def on_batch(batch, sel, taps=taps, state=state, sets=sets):
+            state["w"] = membership(sets, batch).to(device)
+            taps.tokens = sel
+        try:
+            _run([encoder], frames, order, config, stream, on_batch, sizes, progress, done, total)
+        finally:
+            taps.close()
+    part_a = [a.replicas(slice(0, r)) for a in acc_s]
+    rho = np.stack([domain_cka_from(a, b) for a, b in zip(part_a, acc_t)])  # [L, R]
+    shift = np.stack([mean_shift_from(a, b) for a, b in zip(part_a, acc_t)])
+    floor = None
+    if config.floor:
+        floor = np.stack([domain_cka_from(a, s.replicas(slice(r, 2 * r))) for a, s in zip(part_a, acc_s)])
+    valid = _valid_tokens(tgt, encoder)
+    layers, floor_test = _layers_report(rho, shift, 2 * n, _token_count(2 * n, n_tok, config, valid),
+                                        definition("domain"), floor, config.alpha)
+    warnings = size_warnings(sizes_s, sizes_t, source=src_label, target=tgt_label)
     return LayerSimilarityReport(
         model=model_label(model), source=src_label, target=tgt_label, measure="domain",
-        definition=definition("domain"),
-        layers=_layers_report(rho, shift, n_img, n_img * k, definition("domain")),
-        n_images=n_img, tokens_per_image=config.tokens_per_image, seeds=seeds,
-        seconds=time.perf_counter() - t0, mean_shift_definition=MEAN_SHIFT_DEFINITION, notes=tuple(notes),
-        config={**config.to_dict(), "n_images_source": len(sub_s[0]), "n_images_target": len(sub_t[0]),
-                "n_layers": n_layers, "hidden": hidden, "counts": "n_images/n_tokens: source + target per seed"})
+        definition=definition("domain"), layers=layers, n_images=2 * n, tokens_per_image=config.tokens_per_image,
+        seeds=seeds, seconds=time.perf_counter() - t0, mean_shift_definition=MEAN_SHIFT_DEFINITION,
+        notes=tuple(notes), tokens=config.tokens, floor_test=floor_test, warnings=tuple(warnings),
+        image_sizes={"source": sorted([list(x) for x in sizes_s]), "target": sorted([list(x) for x in sizes_t])},
+        config={**config.to_dict(), "n_images_source": n, "n_images_target": n, "n_layers": n_layers,
+                "hidden": hidden, "counts": "n_images/n_tokens: source + target per seed",
+                "floor_images": f"{n} source images disjoint from the comparison's" if config.floor else None,
+                "independent_seeds": bool(config.floor and subs.independent)})
+
+
+def _notes(label: str, n_available: int, n_images: int, seeds: Sequence[int]) -> list[str]:
+    if len(seeds) > 1 and n_available <= n_images:
+        return [f"{label} has {n_available} images <= n_images={n_images}: every seed used all of them, so the "
+                "std over seeds is 0 (token subsampling is fixed per image)"]
+    return []
 
 
 def paired_layer_similarity(model_a: Any, model_b: Any, images: Any, *, config: AnalysisConfig = AnalysisConfig(
@@ -343,56 +306,51 @@ def paired_layer_similarity(model_a: Any, model_b: Any, images: Any, *, config: 
     t0 = time.perf_counter()
     enc_a, enc_b = find_vision_encoder(model_a), find_vision_encoder(model_b)
     frames, label = resolve_images(images)
-    size_a, n_tok, p, device = _geometry(enc_a)
-    size_b, n_tok_b, q, _ = _geometry(enc_b)
-    n_layers = len(_blocks(enc_a))
-    if len(_blocks(enc_b)) != n_layers or (size_a, n_tok) != (size_b, n_tok_b):
+    size_a, _, n_tok, p, device = encoder_geometry(enc_a)
+    size_b, _, n_tok_b, q, _ = encoder_geometry(enc_b)
+    n_layers = len(blocks(enc_a))
+    if len(blocks(enc_b)) != n_layers or (size_a, n_tok) != (size_b, n_tok_b):
         raise ModelError("paired CKA needs two encoders with the same depth, input size and token grid; got "
-                         f"{n_layers} vs {len(_blocks(enc_b))} blocks, {size_a} vs {size_b} px")
+                         f"{n_layers} vs {len(blocks(enc_b))} blocks, {size_a} vs {size_b} px")
     seeds = config.seeds
     subsets = draw_subsets(len(frames), config.n_images, seeds, stream=0)
     order = np.unique(np.concatenate(subsets))
     accs = [PairedAccumulator(p, q, replicates=len(seeds), device=device) for _ in range(n_layers)]
     held: dict[int, torch.Tensor] = {}
-    state: dict[str, torch.Tensor] = {}
+    state: dict[str, Any] = {}
     same = enc_a is enc_b  # one module seen twice: run it once and pair its tokens with themselves
     if same:
-        taps_a = taps_b = _Taps(enc_a, lambda layer, tok: accs[layer].update(tok, tok, weights=state["w"]))
+        taps = [Taps(enc_a, lambda layer, tok, mask: accs[layer].update(tok, tok, weights=state["w"], mask=mask))]
     else:
-        taps_a = _Taps(enc_a, lambda layer, tok: held.__setitem__(layer, tok))
-        taps_b = _Taps(enc_b, lambda layer, tok: accs[layer].update(held.pop(layer), tok, weights=state["w"]))
+        taps = [Taps(enc_a, lambda layer, tok, mask: held.__setitem__(layer, tok)),
+                Taps(enc_b, lambda layer, tok, mask: accs[layer].update(held.pop(layer), tok, weights=state["w"],
+                                                                        mask=mask))]
+
+    def on_batch(batch, sel):
+        state["w"] = membership(subsets, batch).to(device)
+        for t in taps:
+            t.tokens = sel
+    sizes: set[tuple[int, int]] = set()
     try:
-        for done, batch in enumerate(_batches(order, config.batch_size)):
-            state["w"] = _membership(subsets, batch).to(device)
-            idx = [_token_index(n_tok, config.tokens_per_image, seed=config.token_seed, stream=0, image=int(i))
-                   for i in batch]
-            taps_a.index = taps_b.index = None if idx[0] is None else torch.stack(idx)
-            pix = _pixels(frames, batch, size_a)
-            with torch.no_grad():
-                enc_a(pix.to(device))
-                if not same:
-                    enc_b(pix.to(next(enc_b.parameters()).device))
-            if progress is not None:
-                progress(min(len(order), (done + 1) * config.batch_size), len(order))
+        _run([enc_a] if same else [enc_a, enc_b], frames, order, config, 0, on_batch, sizes, progress, 0, len(order))
     finally:
-        taps_a.close()
-        if not same:
-            taps_b.close()
+        for t in taps:
+            t.close()
     values = np.stack([a.cka(debiased=config.debiased) for a in accs])
-    k = n_tok if config.tokens_per_image is None else min(n_tok, config.tokens_per_image)
     d = definition("paired", debiased=config.debiased)
     n_img = len(subsets[0])
+    layers, _ = _layers_report(values, None, n_img, _token_count(n_img, n_tok, config, _valid_tokens(frames, enc_a)), d)
     return LayerSimilarityReport(
         model=model_label(model_a), source=label, target=model_label(model_b), measure="paired", definition=d,
-        layers=_layers_report(values, None, n_img, n_img * k, d), n_images=n_img,
-        tokens_per_image=config.tokens_per_image, seeds=seeds, seconds=time.perf_counter() - t0,
-        notes=tuple(_notes(label, len(frames), config.n_images, seeds)),
+        layers=layers, n_images=n_img, tokens_per_image=config.tokens_per_image, seeds=seeds,
+        seconds=time.perf_counter() - t0, notes=tuple(_notes(label, len(frames), config.n_images, seeds)),
+        tokens=config.tokens, image_sizes={"images": sorted([list(x) for x in sizes])},
         config={**config.to_dict(), "n_layers": n_layers, "model_b": model_label(model_b)})
 
 
 def analyze_layers(model: Any, source: Any, target: Any = None, *, measure: str = "domain", other: Any = None,
                    n_images: int = 40, seeds: int | Sequence[int] = 5, tokens_per_image: int | None = None,
-                   batch_size: int = 8, debiased: bool = False,
+                   batch_size: int = 8, debiased: bool = False, tokens: str = "valid", floor: bool = True,
                    progress: Progress | None = None) -> LayerSimilarityReport:
     """The layer-wise analysis behind the studio and `python -m backend.analysis` (for `backend.api`).
 
@@ -405,6 +363,8 @@ def analyze_layers(model: Any, source: Any, target: Any = None, *, measure: str 
         n_images: images per seed subset and domain; seeds: how many seeds (the project's seeds first) or the seeds.
         tokens_per_image: tokens kept per image and block (None = all); batch_size: images per forward pass.
         debiased: paired only, the U-statistic CKA.
+        tokens: "valid" (drop tokens wholly in the resize padding) or "all".
+        floor: domain only, also measure the same-domain floor and test which blocks are shifted beyond it.
         progress: called as progress(images_done, images_total).
 
     Returns:
@@ -412,7 +372,8 @@ def analyze_layers(model: Any, source: Any, target: Any = None, *, measure: str 
     """
     seed_list = seeds_for(seeds) if isinstance(seeds, int) else tuple(seeds)
     cfg = AnalysisConfig(measure=measure, n_images=n_images, seeds=seed_list, tokens_per_image=tokens_per_image,
-                         batch_size=batch_size, debiased=debiased)
+                         batch_size=batch_size, debiased=debiased, tokens=tokens,
+                         floor=floor and measure == "domain")
     if measure == "domain":
         if target is None or other is not None:
             raise ConfigError("measure='domain' compares source and target images through one model: pass target=, "

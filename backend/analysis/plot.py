@@ -27,35 +27,51 @@ def _check(reports: Sequence[LayerSimilarityReport]) -> None:
 
 
 def _name(r: LayerSimilarityReport) -> str:
-    return Path(r.target).name or r.target
+    return r.target_name
 
 
 def format_table(reports: Sequence[LayerSimilarityReport], *, plan: RankPlan | None = None) -> str:
-    """A per-layer table: value ± std per report (column = target), mean-shift term, and ranks of `plan`."""
+    """A per-layer table: value ± std per report (column = target), its same-domain floor and whether the block
+    is shifted beyond it (`*`), the mean-shift term, and the ranks of `plan`."""
     _check(reports)
-    head = [f"measure: {reports[0].measure} — {reports[0].definition}",
-            f"model {reports[0].model}, source {reports[0].source}, seeds {list(reports[0].seeds)}, "
-            f"{reports[0].n_images} images per seed (source + target)"]
+    first = reports[0]
+    head = [f"measure: {first.measure} — {first.definition}",
+            f"model {first.model}, source {first.source}, seeds {list(first.seeds)}, "
+            f"{first.n_images} images per seed (source + target), tokens: {first.tokens}"]
     cols = ["layer"] + [f"{_name(r)[:18]:>18}" for r in reports]
-    has_shift = reports[0].measure == "domain"
+    has_floor = all(r.has_floor for r in reports)
+    has_shift = first.measure == "domain"
+    if has_floor:
+        cols += [f"{('floor ' + _name(r))[:17]:>17}" for r in reports]
     if has_shift:
-        cols += [f"{('shift ' + _name(r))[:14]:>14}" for r in reports]
+        cols += [f"{('mshift ' + _name(r))[:14]:>14}" for r in reports]
     if plan is not None:
         cols.append("rank")
     lines = head + ["  ".join(cols)]
-    for i in range(len(reports[0].layers)):
+    for i in range(len(first.layers)):
         row = [f"{i:>5}"] + [f"{r.layers[i].value:>9.4f} ± {r.layers[i].std:<6.4f}" for r in reports]
+        if has_floor:
+            row += [f"{r.layers[i].floor:>8.4f} ± {r.layers[i].floor_std:<6.4f}{'*' if r.layers[i].shifted else ' '}"
+                    for r in reports]
         if has_shift:
             row += [f"{r.layers[i].mean_shift if r.layers[i].mean_shift is not None else float('nan'):>14.4f}"
                     for r in reports]
         if plan is not None:
             row.append(f"{plan.ranks[i]:>4}")
         lines.append("  ".join(row))
+    if has_floor:
+        lines.append(f"floor: {first.floor_test}; * = shifted beyond the floor")
+        for r in reports:
+            shifted = r.shifted_layers()
+            lines.append(f"{_name(r)}: " + (f"blocks {shifted} shifted beyond the floor" if shifted else
+                                            "no measurable shift above the floor"))
+    elif has_shift:
+        lines.append("no same-domain floor in these reports: a low value may be sampling noise, not a shift")
     if plan is not None:
         lines.append(f"plan {plan.strategy}: {plan.method}; {plan.trainable_params:,} trainable LoRA parameters "
                      f"(budget {plan.budget:,})")
     for r in reports:
-        lines += [f"note: {n}" for n in r.notes]
+        lines += [f"note: {n}" for n in r.notes] + [f"WARNING: {w}" for w in r.warnings]
     return "\n".join(lines)
 
 
@@ -105,20 +121,35 @@ def save_png(reports: Sequence[LayerSimilarityReport], path: str | Path, *, plan
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(8, 4.8), dpi=110)
     layers = list(range(len(reports[0].layers)))
-    for r in reports:
-        ax.errorbar(layers, r.values, yerr=r.stds, marker="o", ms=3, capsize=2, label=_name(r))
+    if plan is not None:  # ranks behind the curves, as bars on whole-rank ticks
+        ax2 = ax.twinx()
+        ranks = [plan.ranks[i] for i in layers]
+        ax2.bar(layers, ranks, alpha=0.15, color="k", width=0.8)
+        ax2.set_ylabel(f"LoRA rank ({plan.strategy})")
+        ax2.set_yticks(sorted(set(ranks)))
+        ax2.set_ylim(0, max(ranks) * 1.15)
+        ax.set_zorder(ax2.get_zorder() + 1)
+        ax.patch.set_visible(False)
+    for j, r in enumerate(reports):
+        line = ax.errorbar(layers, r.values, yerr=r.stds, marker="o", ms=3, capsize=2, label=_name(r), zorder=3)
+        colour = line[0].get_color()
+        if r.has_floor:
+            lo = [ls.floor - ls.floor_std for ls in r.layers]
+            hi = [ls.floor + ls.floor_std for ls in r.layers]
+            ax.fill_between(layers, lo, hi, color=colour, alpha=0.12, lw=0,
+                            label="same-domain floor ± std" if j == 0 else None)
+            shifted = r.shifted_layers()
+            ax.scatter(shifted, [r.layers[i].value for i in shifted], s=60, facecolors="none", edgecolors=colour,
+                       linewidths=1.5, zorder=4, label="shifted beyond the floor" if j == 0 else None)
     ax.set_xlabel("encoder block (0-based)")
     ax.set_ylabel(f"{reports[0].measure} CKA")
     ax.set_xticks(layers)
     ax.grid(alpha=0.3)
-    if plan is not None:
-        ax2 = ax.twinx()
-        ax2.bar(layers, [plan.ranks[i] for i in layers], alpha=0.15, color="k", label=f"rank ({plan.strategy})")
-        ax2.set_ylabel(f"LoRA rank ({plan.strategy})")
     model = reports[0].model + (" (random init)" if reports[0].is_random else "")
     ax.set_title(f"{reports[0].measure} similarity per block — {model}, source {_name_src(reports[0])}", fontsize=9)
     ax.legend(fontsize=7, loc="best")
-    fig.text(0.01, 0.01, "\n".join(textwrap.wrap(reports[0].definition, 140)), fontsize=5.5, va="bottom")
+    foot = reports[0].definition + ("" if not reports[0].has_floor else " | " + str(reports[0].floor_test))
+    fig.text(0.01, 0.01, "\n".join(textwrap.wrap(foot, 140)), fontsize=5.5, va="bottom")
     fig.subplots_adjust(bottom=0.22)
     try:
         with atomic_path(path) as tmp:

@@ -17,10 +17,11 @@ import numpy as np
 from backend.atomic import atomic_write_json
 from backend.errors import ConfigError, RepSAMError
 
-__all__ = ["MEASURES", "DEFINITIONS", "MEAN_SHIFT_DEFINITION", "definition", "LayerSimilarity",
+__all__ = ["MEASURES", "TOKEN_MODES", "DEFINITIONS", "MEAN_SHIFT_DEFINITION", "definition", "LayerSimilarity",
            "LayerSimilarityReport", "ReportFileError"]
 
 MEASURES = ("domain", "paired")
+TOKEN_MODES = ("valid", "all")
 
 DEFINITIONS: dict[str, str] = {
     "domain": "domain CKA: rho_l = <S_s, S_t>_F / (||S_s||_F ||S_t||_F), S_s and S_t the centred (1/n) "
@@ -33,7 +34,9 @@ DEFINITIONS: dict[str, str] = {
 }
 MEAN_SHIFT_DEFINITION = "mean shift: ||mu_s - mu_t||^2 / (tr S_s + tr S_t) of block l's output tokens"
 
-_VERSION = 1
+_VERSION = 2  # 2: the same-domain floor, valid-token selection and size warnings
+_OPTIONAL_FLOATS = ("mean_shift", "mean_shift_std", "floor", "floor_std", "shift", "shift_std", "shift_p",
+                    "shift_p_holm")
 
 
 class ReportFileError(RepSAMError):
@@ -64,6 +67,12 @@ class LayerSimilarity:
         definition: what `value` is (one of `DEFINITIONS`).
         per_seed: the value of each seed, in `seeds` order.
         mean_shift / mean_shift_std: the mean-shift term over seeds (domain measure only, else None).
+        floor / floor_std / floor_per_seed: the same-domain floor (source vs a disjoint part of the source, same
+            sizes and seeds; domain measure only, else None / ()).
+        shift / shift_std: mean and std over seeds of (1 - value) - (1 - floor) = floor - value.
+        shift_p / shift_p_holm: one-sided p of "shift > 0" over seeds, raw and Holm-adjusted across the blocks.
+        shifted: True when the shift is distinguishable from zero (`shift_p_holm` < the report's alpha), None
+            when it could not be tested (one seed, no floor).
     """
 
     layer: int
@@ -75,21 +84,32 @@ class LayerSimilarity:
     per_seed: tuple[float, ...] = ()
     mean_shift: float | None = None
     mean_shift_std: float | None = None
+    floor: float | None = None
+    floor_std: float | None = None
+    floor_per_seed: tuple[float, ...] = ()
+    shift: float | None = None
+    shift_std: float | None = None
+    shift_p: float | None = None
+    shift_p_holm: float | None = None
+    shifted: bool | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
+        d.update({k: _num(getattr(self, k)) for k in _OPTIONAL_FLOATS})
         d.update(value=_num(self.value), std=_num(self.std), per_seed=[_num(v) for v in self.per_seed],
-                 mean_shift=_num(self.mean_shift), mean_shift_std=_num(self.mean_shift_std))
+                 floor_per_seed=[_num(v) for v in self.floor_per_seed])
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "LayerSimilarity":
         nan = float("nan")
-        return cls(layer=int(d["layer"]), value=nan if d["value"] is None else float(d["value"]),
-                   std=nan if d["std"] is None else float(d["std"]), n_images=int(d["n_images"]),
+        fl = lambda v: nan if v is None else float(v)  # noqa: E731
+        return cls(layer=int(d["layer"]), value=fl(d["value"]), std=fl(d["std"]), n_images=int(d["n_images"]),
                    n_tokens=int(d["n_tokens"]), definition=str(d["definition"]),
-                   per_seed=tuple(nan if v is None else float(v) for v in d.get("per_seed", ())),
-                   mean_shift=d.get("mean_shift"), mean_shift_std=d.get("mean_shift_std"))
+                   per_seed=tuple(fl(v) for v in d.get("per_seed", ())),
+                   floor_per_seed=tuple(fl(v) for v in d.get("floor_per_seed", ())),
+                   shifted=None if d.get("shifted") is None else bool(d["shifted"]),
+                   **{k: None if d.get(k) is None else float(d[k]) for k in _OPTIONAL_FLOATS})
 
 
 @dataclass(frozen=True)
@@ -105,6 +125,10 @@ class LayerSimilarityReport:
         seeds: the seeds that drew the image subsets; seconds: wall time of the analysis.
         notes: anything a reader must know (e.g. every seed saw the whole dataset).
         config: the resolved options of the run.
+        tokens: "valid" (tokens whose patch lies wholly in the resize padding were dropped) or "all".
+        floor_test: how `LayerSimilarity.shifted` was decided (None: the report has no floor).
+        warnings: what makes the numbers hard to read (e.g. source and target of different sizes).
+        image_sizes: "source" / "target" -> the distinct (height, width) of the images that entered.
     """
 
     model: str
@@ -120,12 +144,18 @@ class LayerSimilarityReport:
     mean_shift_definition: str | None = None
     notes: tuple[str, ...] = ()
     config: dict[str, Any] = field(default_factory=dict)
+    tokens: str = "valid"
+    floor_test: str | None = None
+    warnings: tuple[str, ...] = ()
+    image_sizes: dict[str, list[list[int]]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.measure not in MEASURES:
             raise ConfigError(f"LayerSimilarityReport.measure must be one of {MEASURES}, got {self.measure!r}")
         if [ls.layer for ls in self.layers] != list(range(len(self.layers))):
             raise ConfigError("LayerSimilarityReport.layers must list blocks 0..L-1 in order")
+        if self.tokens not in TOKEN_MODES:
+            raise ConfigError(f"LayerSimilarityReport.tokens must be one of {TOKEN_MODES}, got {self.tokens!r}")
 
     @property
     def values(self) -> np.ndarray:
@@ -146,13 +176,28 @@ class LayerSimilarityReport:
         """layer -> mean value."""
         return {ls.layer: ls.value for ls in self.layers}
 
+    @property
+    def has_floor(self) -> bool:
+        """True when every block carries the same-domain floor and its shift test."""
+        return self.floor_test is not None and all(ls.floor is not None for ls in self.layers)
+
+    def shifted_layers(self) -> list[int]:
+        """Blocks whose shift beyond the floor is real (empty without a floor)."""
+        return [ls.layer for ls in self.layers if ls.shifted]
+
+    @property
+    def target_name(self) -> str:
+        """A short name of the target: the dataset folder's name (or model B's name for the paired measure)."""
+        return Path(self.target).name or self.target
+
     def to_dict(self) -> dict[str, Any]:
         return {"version": _VERSION, "model": self.model, "source": self.source, "target": self.target,
                 "measure": self.measure, "definition": self.definition,
                 "mean_shift_definition": self.mean_shift_definition,
                 "layers": [ls.to_dict() for ls in self.layers], "n_images": self.n_images,
                 "tokens_per_image": self.tokens_per_image, "seeds": list(self.seeds), "seconds": self.seconds,
-                "notes": list(self.notes), "config": self.config}
+                "notes": list(self.notes), "config": self.config, "tokens": self.tokens,
+                "floor_test": self.floor_test, "warnings": list(self.warnings), "image_sizes": self.image_sizes}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "LayerSimilarityReport":
@@ -163,7 +208,9 @@ class LayerSimilarityReport:
                    n_images=int(d["n_images"]), tokens_per_image=d.get("tokens_per_image"),
                    seeds=tuple(int(s) for s in d["seeds"]), seconds=float(d["seconds"]),
                    mean_shift_definition=d.get("mean_shift_definition"), notes=tuple(d.get("notes", ())),
-                   config=dict(d.get("config", {})))
+                   config=dict(d.get("config", {})), tokens=d.get("tokens", "valid"),
+                   floor_test=d.get("floor_test"), warnings=tuple(d.get("warnings", ())),
+                   image_sizes=dict(d.get("image_sizes", {})))
 
     def save(self, path: str | Path) -> Path:
         """Write the report as JSON atomically (temp file + rename); returns the path."""

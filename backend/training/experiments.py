@@ -132,7 +132,9 @@ def _domain_data(domain: str, data_root: Path | None) -> str:
     return str(path)
 
 
-def _source_frames(suite: SuiteConfig, n: int):
+def _source_frames(suite: SuiteConfig, n: int, size: tuple[int, int]):
+    """n source frames; the synthetic natural set is rendered at `size` (height, width), the target's, so the
+    analysis compares like with like (a resolution change alone moves the shallow blocks)."""
     if suite.source != "natural":
         from backend.training.data import load_frames
 
@@ -142,7 +144,7 @@ def _source_frames(suite: SuiteConfig, n: int):
     from backend.data.synthetic.natural import render_natural
 
     rng = np.random.default_rng(990_777)  # a fixed natural set, apart from the pretraining seeds
-    return [render_natural(rng, width=160, height=120) for _ in range(n)]
+    return [render_natural(rng, width=size[1], height=size[0]) for _ in range(n)]
 
 
 def base_identity(suite: SuiteConfig) -> str:
@@ -171,8 +173,10 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
     path = out / "cka" / f"{domain}.json"
     base_id = base_id or base_identity(suite)
     cached = _current(path, base_id)
-    if cached is not None:
-        rho = {int(k): float(v) for k, v in cached["rho"].items()}
+    from backend.analysis.report import LayerSimilarityReport
+
+    if cached is not None and "report" in cached:
+        report = LayerSimilarityReport.from_dict(cached["report"])
         shapes = [[tuple(m) for m in blk] for blk in cached["shapes"]]
     else:
         from backend.analysis.layer_shift import AnalysisConfig, domain_layer_similarity
@@ -182,12 +186,13 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
 
         base = build_base(suite.model, suite.weights)
         target = list(load_frames(data, split="train", max_frames=suite.cka_images))
-        source = _source_frames(suite, suite.cka_images)
-        n = min(len(target), len(source))
+        # the floor needs two disjoint source parts of the target's size
+        source = _source_frames(suite, 2 * suite.cka_images, target[0].rgb.shape[:2])
+        n = min(len(target), len(source) // 2)
         report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
-            n_images=max(2, n), seeds=PROJECT_SEEDS[: max(1, min(3, n // 2))], batch_size=4))
-        rho = {int(layer.layer): float(layer.value) for layer in report.layers}
+            n_images=max(2, n), seeds=PROJECT_SEEDS[: max(2, min(5, n // 2))], batch_size=4))
         shapes = module_shapes(base)
+    rho = report.similarity()
     from backend.analysis.allocation import plan_ranks
     from backend.models.adapters import encoder_params
     from backend.training.config import AdapterConfig
@@ -196,10 +201,11 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
     budget = suite.budget_rank * sum(i + o for blk in shapes for i, o in blk)
     plans = {}
     for s in sorted(strategies | {"regimes"} | set((cached or {}).get("plans", {}))):
-        plan = plan_ranks(rho, s, budget=budget, shapes=layer_shapes, seed=0)
+        plan = plan_ranks(report, s, budget=budget, shapes=layer_shapes, seed=0)
         plans[s] = {int(k): int(v) for k, v in plan.ranks.items()}
     repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
-    res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes}
+    res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes,
+           "shifted": report.shifted_layers(), "report": report.to_dict()}
     if json.loads(json.dumps(res)) != cached:
         write_json(path, res)
     return res

@@ -6,7 +6,7 @@ import numpy as np
 
 from backend.analysis.allocation import plan_ranks
 from backend.analysis.report import LayerSimilarity, LayerSimilarityReport, definition
-from repsam_ui.cka_panel import cka_figure, regime_bands, report_title
+from repsam_ui.cka_panel import cka_figure, floor_summary, regime_bands, report_title
 
 
 def _report():
@@ -37,3 +37,35 @@ def test_figure_shows_values_regimes_and_ranks():
     assert [b[2] for b in bands] == [16, 8, 4]
     assert report_title(r) == "sam-tiny · natural → transparent (domain)"
     assert len(cka_figure(r).layout.shapes) == 0  # without a plan: no bands
+
+
+def _floored(shifted_blocks):
+    d = definition("domain")
+    layers = tuple(LayerSimilarity(i, 0.8 if i in shifted_blocks else 0.9, 0.01, 8, 512, d, floor=0.9,
+                                   floor_std=0.01, shift=0.1 if i in shifted_blocks else 0.0, shift_std=0.01,
+                                   shift_p=0.001, shift_p_holm=0.01, shifted=i in shifted_blocks)
+                   for i in range(12))
+    return LayerSimilarityReport(model="sam-tiny", source="natural", target="datasets/demo/bin", measure="domain",
+                                 definition=d, layers=layers, n_images=16, tokens_per_image=None,
+                                 seeds=(42, 123), seconds=1.0, floor_test="t-test over seeds, Holm",
+                                 warnings=("source and target differ in resolution",))
+
+
+def test_floor_band_shifted_blocks_and_whole_rank_ticks():
+    r = _floored({0, 1})
+    plan = plan_ranks(r, "regimes")
+    assert all(plan.ranks[i] == 4 for i in range(2, 12)) and plan.meta["shifted"] == [0, 1]
+    fig = cka_figure(r, plan)
+    names = [t.name for t in fig.data]
+    assert "same-domain floor ± std" in names
+    ring = fig.data[names.index("shifted beyond the floor")]
+    assert list(ring.x) == [0, 1]
+    assert list(fig.layout.yaxis2.tickvals) == sorted(set(plan.ranks.values()))
+    labels = [(a.x, a.y) for a in fig.layout.annotations]
+    assert len(labels) == len(set(labels)) == len(regime_bands(list(range(12)), plan.ranks))
+    text = "\n".join(floor_summary(r))
+    assert "blocks 0, 1" in text and "⚠ source and target differ" in text
+    none = _floored(set())
+    assert "No measurable shift" in "\n".join(floor_summary(none))
+    assert set(plan_ranks(none, "regimes").ranks.values()) == {8}
+    assert "ring" not in names and "shifted beyond the floor" not in [t.name for t in cka_figure(none).data]

@@ -1,0 +1,126 @@
+"""Forward hooks on a SAM image encoder's blocks, and which of each image's tokens enter the statistics.
+
+A 4:3 frame resized to SAM's square input leaves its bottom rows of patches on the zero padding (with identical
+position embeddings), which pulls every similarity towards 1. `select_tokens` drops the patches that lie wholly
+in the padding ("valid" tokens, the default) and optionally keeps a fixed random subset of the rest.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from backend.errors import DatasetError
+from backend.models.preprocess import InputGeometry, prepare_image
+
+__all__ = ["Taps", "TokenBatch", "blocks", "encoder_geometry", "select_tokens", "token_batch", "pixels",
+           "batches", "membership"]
+
+
+def blocks(encoder: nn.Module) -> list[nn.Module]:
+    """The encoder's transformer blocks in order."""
+    return list(encoder.layers)
+
+
+def encoder_geometry(encoder: nn.Module) -> tuple[int, int, int, int, torch.device]:
+    """(input side px, patch size px, tokens per image, hidden width, device) of a SAM vision encoder."""
+    cfg = encoder.config
+    grid = cfg.image_size // cfg.patch_size
+    return cfg.image_size, cfg.patch_size, grid * grid, cfg.hidden_size, next(encoder.parameters()).device
+
+
+def select_tokens(geo: InputGeometry, patch: int, *, tokens: str, keep: int | None, seed: int, stream: int,
+                  image: int) -> np.ndarray:
+    """Sorted token indices (row-major on the patch grid) of one image that enter the statistics.
+
+    Args:
+        geo: the image's resize geometry (`backend.models.preprocess.geometry`).
+        patch: patch side in input pixels.
+        tokens: "valid" drops patches that lie wholly in the padding (rows >= ceil(h'/patch) or columns
+            >= ceil(w'/patch) for the resized h' x w'); "all" keeps every patch.
+        keep: at most this many tokens, a fixed random subset per (seed, stream, image); None = all.
+    """
+    grid = geo.image_size // patch
+    if tokens == "valid":
+        rows, cols = (min(grid, math.ceil(s / patch)) for s in geo.resized_hw)
+        idx = (np.arange(rows)[:, None] * grid + np.arange(cols)[None, :]).ravel()
+    elif tokens == "all":
+        idx = np.arange(grid * grid)
+    else:
+        raise ValueError(f"tokens must be 'valid' or 'all', got {tokens!r}")
+    if keep is not None and keep < len(idx):
+        idx = np.sort(np.random.default_rng([seed, stream, image]).choice(idx, size=keep, replace=False))
+    return idx
+
+
+class TokenBatch:
+    """Token indices [B, k] of a batch (padded) and their mask [B, k] (None when nothing is padded or dropped)."""
+
+    __slots__ = ("index", "mask")
+
+    def __init__(self, index: torch.Tensor | None, mask: torch.Tensor | None) -> None:
+        self.index, self.mask = index, mask
+
+
+def token_batch(selections: Sequence[np.ndarray], n_tokens: int) -> TokenBatch:
+    """Stack per-image selections; pads shorter ones (index 0, mask 0). All tokens of all images -> no index."""
+    if all(len(s) == n_tokens for s in selections):
+        return TokenBatch(None, None)
+    k = max(len(s) for s in selections)
+    index = torch.zeros(len(selections), k, dtype=torch.long)
+    mask = torch.zeros(len(selections), k, dtype=torch.float64)
+    for i, s in enumerate(selections):
+        index[i, :len(s)] = torch.from_numpy(np.asarray(s, dtype=np.int64))
+        mask[i, :len(s)] = 1.0
+    return TokenBatch(index, None if bool(mask.all()) else mask)
+
+
+def pixels(frames: Sequence, indices: Sequence[int], image_size: int) -> tuple[torch.Tensor, list[InputGeometry]]:
+    """The model inputs float32 [B, 3, S, S] of frames[indices] and each image's resize geometry."""
+    out, geos = [], []
+    for i in indices:
+        rgb = getattr(frames[int(i)], "rgb", None)
+        if rgb is None:
+            raise DatasetError(f"item {i} of the dataset has no .rgb image")
+        x, geo = prepare_image(rgb, image_size)
+        out.append(x)
+        geos.append(geo)
+    return torch.stack(out), geos
+
+
+class Taps:
+    """Forward hooks on every block; each call hands (block, tokens [B, k, p], mask [B, k] | None) to `sink`."""
+
+    def __init__(self, encoder: nn.Module, sink: Callable[[int, torch.Tensor, torch.Tensor | None], None]) -> None:
+        self.sink = sink
+        self.tokens = TokenBatch(None, None)  # the current batch's selection
+        self.handles = [b.register_forward_hook(self._hook(i)) for i, b in enumerate(blocks(encoder))]
+
+    def _hook(self, layer: int):
+        def hook(module, args, output):
+            h = output[0] if isinstance(output, (tuple, list)) else output
+            tok = h.reshape(h.shape[0], -1, h.shape[-1])
+            index = self.tokens.index
+            if index is not None:
+                tok = torch.gather(tok, 1, index[:, :, None].to(tok.device).expand(-1, -1, tok.shape[-1]))
+            self.sink(layer, tok, self.tokens.mask)
+        return hook
+
+    def close(self) -> None:
+        for h in self.handles:
+            h.remove()
+
+
+def batches(order: np.ndarray, size: int) -> Iterator[np.ndarray]:
+    """Consecutive chunks of `order` of at most `size`."""
+    for i in range(0, len(order), size):
+        yield order[i:i + size]
+
+
+def membership(subsets: Sequence[np.ndarray], batch: np.ndarray) -> torch.Tensor:
+    """[R, B] float64: 1 where subset r contains image batch[b]."""
+    return torch.tensor(np.stack([np.isin(batch, s) for s in subsets]).astype(np.float64))
