@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -56,6 +57,11 @@ def main(argv: list[str] | None = None) -> int:
             print(md)
             print(f"wrote {out / 'grasping.json'} and {out / 'grasping.md'}")
         if len(scenarios) > 1:
+            from backend.grasping.family import family_markdown, write_family
+
+            fam = write_family(args.out)
+            tables.append(family_markdown(json.loads(fam.read_text())))
+            print(tables[-1])
             atomic_write_text(Path(args.out) / "grasping.md", "\n".join(tables))
     except RepSAMError as e:
         print(f"error: {e}", file=sys.stderr)

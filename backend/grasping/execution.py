@@ -37,11 +37,13 @@ class Execution:
     closed_width: float  # finger opening after closing (m)
     steps: int  # physics steps used
     touched: list[int] = field(default_factory=list)  # instance ids of non-target objects the robot touched
+    finger_on_target: float = 0.0  # share of the fingers' contact points on the target once closed (0..1)
 
     def to_dict(self) -> dict:
         return {"outcome": self.outcome, "collision": self.collision, "slip": self.slip,
                 "max_slip": round(self.max_slip, 5), "lifted": round(self.lifted, 5),
-                "closed_width": round(self.closed_width, 5), "steps": self.steps, "touched": self.touched}
+                "closed_width": round(self.closed_width, 5), "steps": self.steps, "touched": self.touched,
+                "finger_on_target": round(self.finger_on_target, 4)}
 
 
 def hand_target(grasp: Grasp, *, reference: np.ndarray, gripper: GripperGeometry) -> np.ndarray:
@@ -106,6 +108,17 @@ def _fingers_touch(world: SimWorld, robot: Robot, target: int) -> bool:
     return any(len(world.client.getContactPoints(bodyA=robot.body, bodyB=body, linkIndexA=j)) > 0 for j in robot.fingers)
 
 
+def finger_contact_share(world: SimWorld, robot: Robot, target: int) -> float:
+    """Share of the finger links' contact points that lie on the target (0 when the fingers touch nothing).
+
+    A grasp planned on a mask that leaked onto a neighbour closes partly on the neighbour: this is where a
+    better outline shows even when the lift still succeeds.
+    """
+    body = world.by_instance[target].body
+    contacts = [c for j in robot.fingers for c in world.client.getContactPoints(bodyA=robot.body, linkIndexA=j)]
+    return sum(c[2] == body for c in contacts) / len(contacts) if contacts else 0.0
+
+
 def execute_grasp(world: SimWorld, robot: Robot, grasp: Grasp, target: int, cfg: TrialConfig, *,
                   gripper: GripperGeometry | None = None, pregrasp: float = 0.10) -> Execution:
     """Try `grasp` on instance `target`; the hand starts wherever it is (normally the home pose).
@@ -137,9 +150,10 @@ def execute_grasp(world: SimWorld, robot: Robot, grasp: Grasp, target: int, cfg:
         monitor.active = False
         closed = robot.width()
         collision = bool(monitor.touched)
+        on_target = finger_contact_share(world, robot, target)
         if closed < 0.002 or not _fingers_touch(world, robot, target):
             return Execution("missed", collision, False, 0.0, float(world.object_position(target)[2]) - z_rest,
-                             closed, world.steps - steps0, sorted(monitor.touched))
+                             closed, world.steps - steps0, sorted(monitor.touched), on_target)
         rel0 = _target_in_hand(world, robot, target)
         max_slip = 0.0
 
@@ -164,7 +178,7 @@ def execute_grasp(world: SimWorld, robot: Robot, grasp: Grasp, target: int, cfg:
         else:
             outcome = "dropped"
         return Execution(outcome, collision, max_slip > cfg.slip_threshold, max_slip, lifted, closed,
-                         world.steps - steps0, sorted(monitor.touched))
+                         world.steps - steps0, sorted(monitor.touched), on_target)
     finally:
         world.remove_step_callback(monitor)
 

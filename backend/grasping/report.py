@@ -1,5 +1,8 @@
-"""Aggregate trial records into the paper's grasping table: rates per seed, mean +- std over seeds, and a paired
-t-test (over seeds) of each model against the zero-shot baseline with Holm correction.
+"""Aggregate trial records into the paper's grasping table: rates per seed, mean +- std over seeds, a paired
+t-test (over seeds) of each model against the zero-shot baseline with Holm correction, and beside it an exact
+McNemar test on the trials both models attempted (every trial is paired: same scene, same prompt), with its
+discordant counts; RepSAM rows are also compared with LoRA directly. The Holm family across scenarios is
+`backend.grasping.family`.
 
 Pure apart from `write_report` (atomic JSON / markdown writes).
 """
@@ -29,6 +32,8 @@ METRICS: dict[str, tuple[str, bool]] = {
     "regrasps": ("Regrasps / trial", False),
     "time_s": ("Time / grasp (s)", False),
     "iou": ("Mask IoU", False),
+    "grasp_offset_m": ("Grasp-centroid offset (cm)", False),
+    "finger_on_target": ("Finger contacts on target", True),
 }
 
 
@@ -37,8 +42,10 @@ def _value(rec: dict[str, Any], name: str) -> float:
         return float(rec["regrasps"] > 0)
     if name == "time_s":
         return float(rec["planning_s"] + rec["execution_s"] + rec["render_s"] + rec["segmentation_s"])
-    v = rec[name]
-    return float("nan") if v is None else float(v)
+    v = rec.get(name)  # records written before a metric existed lack it
+    if v is None:
+        return float("nan")
+    return 100.0 * float(v) if name == "grasp_offset_m" else float(v)
 
 
 @dataclass
@@ -53,11 +60,13 @@ class ModelRow:
     reference: bool  # oracle / box-only
     test: dict[str, Any] | None = None  # paired t-test of success vs the baseline (None for baseline/references)
     n_no_target: int = 0  # trials whose scene had no graspable target: recorded, left out of every rate
+    mcnemar: dict[str, Any] | None = None  # exact McNemar of success vs the baseline on paired trials
+    vs: dict[str, dict[str, Any]] = field(default_factory=dict)  # other model -> McNemar (e.g. RepSAM vs LoRA)
 
     def to_dict(self) -> dict[str, Any]:
         return {"model": self.model, "n_trials": self.n_trials, "n_no_target": self.n_no_target,
                 "per_seed": self.per_seed, "mean": self.mean, "std": self.std, "reference": self.reference,
-                "test": self.test}
+                "test": self.test, "mcnemar": self.mcnemar, "vs": self.vs}
 
 
 @dataclass
@@ -90,6 +99,37 @@ def _finite_mean(x: list[float]) -> float:
     a = np.asarray(x, np.float64)
     a = a[np.isfinite(a)]
     return float(a.mean()) if a.size else float("nan")
+
+
+def mcnemar_exact(records: list[dict[str, Any]], model: str, other: str, *, scenario: str) -> dict[str, Any]:
+    """Exact McNemar test of `model` vs `other` on success, over the trials both attempted (same seed and trial;
+    scenes without a graspable target left out).
+
+    Returns:
+        {"vs", "n_pairs", "both", "neither", "only_model" (b), "only_other" (c), "p"} with p the two-sided exact
+        binomial p of b vs c (1.0 when there is no discordant pair).
+    """
+    from statsmodels.stats.contingency_tables import mcnemar
+
+    by = {}
+    for r in records:
+        if r.get("scenario") == scenario and r.get("failure") != "no_target" and r["model"] in (model, other):
+            by.setdefault((r["seed"], r["trial"]), {})[r["model"]] = bool(r["success"])
+    pairs = [v for v in by.values() if len(v) == 2]
+    both = sum(v[model] and v[other] for v in pairs)
+    only_m = sum(v[model] and not v[other] for v in pairs)
+    only_o = sum(v[other] and not v[model] for v in pairs)
+    neither = len(pairs) - both - only_m - only_o
+    p = 1.0 if only_m + only_o == 0 else float(mcnemar([[both, only_m], [only_o, neither]], exact=True).pvalue)
+    return {"vs": other, "n_pairs": len(pairs), "both": both, "neither": neither, "only_model": only_m,
+            "only_other": only_o, "p": p}
+
+
+def direct_pairs(models: list[str]) -> list[tuple[str, str]]:
+    """(RepSAM-like, LoRA-like) model pairs compared directly: every model whose name says repsam against every
+    one whose name says lora (a row name or an adapter path)."""
+    low = {m: m.lower() for m in models}
+    return [(a, b) for a in models if "repsam" in low[a] for b in models if "lora" in low[b] and "repsam" not in low[b]]
 
 
 def aggregate(records: list[dict[str, Any]], *, scenario: str, models: list[str], seeds: list[int], trials: int,
@@ -146,6 +186,11 @@ def aggregate(records: list[dict[str, Any]], *, scenario: str, models: list[str]
                 r.test = {"vs": baseline, "diff": t.diff.mean, "ci": [t.diff.low, t.diff.high],
                           "t": t.t if math.isfinite(t.t) else None, "p": t.p, "p_holm": float(pa),
                           "significant": bool(rej), "n_seeds": int(t.diff.n)}
+        for r in tested:
+            r.mcnemar = mcnemar_exact(records, r.model, baseline, scenario=scenario)
+    for a, b in direct_pairs(list(models)):
+        row = next(r for r in rows if r.model == a)
+        row.vs[b] = mcnemar_exact(records, a, b, scenario=scenario)
     return GraspReport(scenario, list(models), list(seeds), int(trials), baseline, rows, list(records),
                        dict(config or {}), complete)
 
@@ -161,7 +206,7 @@ def _cell(row: ModelRow, k: str) -> str:
 def markdown_table(report: GraspReport) -> str:
     """The paper-style markdown table (rates in %, mean ± std over seeds, Δ success and Holm p vs baseline)."""
     cols = ["Model"] + [METRICS[k][0] + (" (%)" if METRICS[k][1] else "") for k in METRICS] + \
-        [f"Δ success vs {report.baseline or '-'} (pp)", "p (Holm)"]
+        [f"Δ success vs {report.baseline or '-'} (pp)", "p (Holm, this scenario)", "McNemar b / c, p"]
     lines = [f"Grasping, scenario `{report.scenario}`: {len(report.seeds)} seeds x {report.trials} trials"
              + ("" if report.complete else " (INCOMPLETE: some trials missing)")
              + (f"; {report.rows[0].n_no_target} scenes without a graspable target are left out of every row"
@@ -176,10 +221,18 @@ def markdown_table(report: GraspReport) -> str:
                 delta = f"{100 * r.test['diff']:+.1f}"
             if r.test.get("p_holm") is not None:
                 p = f"{r.test['p_holm']:.3g}" + (" *" if r.test.get("significant") else "")
-        lines.append("| " + " | ".join([name] + [_cell(r, k) for k in METRICS] + [delta, p]) + " |")
+        mc = "-" if r.mcnemar is None else \
+            f"{r.mcnemar['only_model']} / {r.mcnemar['only_other']}, {r.mcnemar['p']:.3g}"
+        lines.append("| " + " | ".join([name] + [_cell(r, k) for k in METRICS] + [delta, p, mc]) + " |")
     lines += ["", "Success: target lifted 15 cm and held 2 s. Collision: the robot touched a non-target object "
               "during approach. Slip: the target moved > 1 cm in the hand during lift/hold. Regrasp: a trial "
-              "needed more than one attempt (at most 2 regrasps). * = significant at 0.05 after Holm."]
+              "needed more than one attempt (at most 2 regrasps). * = significant at 0.05 after Holm within this "
+              "scenario; the table over all scenarios is corrected as one family (family.md). McNemar: exact test "
+              "on the trials both models attempted; b = trials only this model succeeded, c = only the baseline."]
+    for r in report.rows:
+        for other, m in r.vs.items():
+            lines.append(f"Direct: {r.model} vs {other}: {m['only_model']} trials only {r.model}, {m['only_other']} "
+                         f"only {other}, of {m['n_pairs']} paired; McNemar p = {m['p']:.3g} (uncorrected here).")
     ids = {r["model"]: r["model_id"] for r in report.records if r.get("model_id") and r["model_id"] != r["model"]}
     if ids:
         lines += ["", "Weights: " + "; ".join(f"`{m}` = {ids[m]}" for m in report.models if m in ids) + "."]

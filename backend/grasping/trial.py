@@ -83,6 +83,8 @@ class TrialResult:
     steps: int  # physics steps, all attempts
     target: dict[str, Any]
     attempts: list[dict[str, Any]]
+    grasp_offset_m: float = float("nan")  # first grasp's distance from the target's true centroid (m)
+    finger_on_target: float = float("nan")  # first grasp's share of finger contacts on the target (0..1)
 
     @property
     def attempts_outcomes(self) -> list[str]:
@@ -94,13 +96,16 @@ class TrialResult:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["iou"] = None if not np.isfinite(self.iou) else round(float(self.iou), 6)
+        for k in ("iou", "grasp_offset_m", "finger_on_target"):
+            v = getattr(self, k)
+            d[k] = None if not np.isfinite(v) else round(float(v), 6)
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "TrialResult":
         d = dict(d)
-        d["iou"] = float("nan") if d.get("iou") is None else float(d["iou"])
+        for k in ("iou", "grasp_offset_m", "finger_on_target"):
+            d[k] = float("nan") if d.get(k) is None else float(d[k])
         return cls(**d)
 
 
@@ -218,7 +223,7 @@ def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str, planner:
     t_plan = t_exec = t_render = t_seg = 0.0
     steps = 0
     success = collision = slip = False
-    first_iou = float("nan")
+    first_iou = first_offset = first_share = float("nan")
     if prep.target == 0:
         return TrialResult(model, prep.scenario, prep.seed, prep.trial, False, False, False, 0, "no_target",
                            first_iou, 0.0, 0.0, 0.0, 0.0, 0, {}, [])
@@ -270,11 +275,17 @@ def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str, planner:
                 rec["outcome"] = "no_grasp"
                 continue
             rec["grasp"] = grasp.to_dict()
+            offset = float(np.linalg.norm(np.asarray(grasp.position) - world.object_position(prep.target)))
+            rec["grasp_offset_m"] = round(offset, 5)
+            if attempt == 0:
+                first_offset = offset
             t0 = time.perf_counter()
             world.set_budget(cfg.max_steps)
             try:
                 ex = execute_grasp(world, robot, grasp, prep.target, cfg)
                 rec.update(ex.to_dict())
+                if attempt == 0:
+                    first_share = ex.finger_on_target
                 collision |= ex.collision
                 slip |= ex.slip
                 if ex.outcome == "success":
@@ -293,6 +304,7 @@ def run_trial(prep: PreparedTrial, segmenter: Segmenter, *, model: str, planner:
         world.close()
     failure = "" if success else attempts[-1].get("outcome", "unknown")
     return TrialResult(model, prep.scenario, prep.seed, prep.trial, success, collision, slip, len(attempts) - 1,
-                       failure, first_iou, t_plan, t_exec, t_render, t_seg, steps, dict(prep.target_info), attempts)
+                       failure, first_iou, t_plan, t_exec, t_render, t_seg, steps, dict(prep.target_info), attempts,
+                       first_offset, first_share)
 
 

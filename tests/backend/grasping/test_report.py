@@ -73,3 +73,33 @@ def test_scenes_without_a_graspable_target_are_left_out_of_every_rate():
     assert rep.row("oracle").per_seed["success"] == pytest.approx([1.0, 0.5])  # 3 of 3 scored, not 3 of 4
     assert rep.row("zs").per_seed["success"] == pytest.approx([2 / 3, 0.5])
     assert "1 scenes without a graspable target" in rep.markdown()
+
+
+def test_mcnemar_counts_discordant_trials_and_the_family_spans_scenarios(tmp_path):
+    from statsmodels.stats.contingency_tables import mcnemar
+
+    from backend.grasping.family import holm_family, write_family
+    from backend.grasping.report import mcnemar_exact
+
+    rates = {"zs": [0.3, 0.4, 0.3, 0.4], "lora": [0.6, 0.7, 0.6, 0.6], "repsam": [0.6, 0.8, 0.7, 0.7]}
+    recs = _records(rates)
+    recs.append({**_rec("zs", 1, 10, False), "failure": "no_target"})  # no target: never a pair
+    recs.append({**_rec("lora", 1, 10, False), "failure": "no_target"})
+    m = mcnemar_exact(recs, "lora", "zs", scenario="standard")
+    # trial t succeeds when t < rate * 10, so lora succeeds on every trial zs does: only b is discordant
+    assert m["n_pairs"] == 40 and m["only_other"] == 0 and m["only_model"] == 11 and m["both"] == 14
+    assert m["p"] == pytest.approx(mcnemar([[14, 11], [0, 15]], exact=True).pvalue)
+    rep = aggregate(recs, scenario="standard", models=list(rates), seeds=[1, 2, 3, 4], trials=10)
+    assert rep.row("lora").mcnemar["only_model"] == 11 and "lora" in rep.row("repsam").vs
+    assert "McNemar" in rep.markdown() and "Direct: repsam vs lora" in rep.markdown()
+    for sc in ("standard", "clutter"):
+        write_report(aggregate([{**r, "scenario": sc} for r in recs], scenario=sc, models=list(rates),
+                               seeds=[1, 2, 3, 4], trials=10), tmp_path / sc)
+    path = write_family(tmp_path)
+    fam = json.loads(path.read_text())
+    assert len(fam["ttest"]) == 4 and len(fam["mcnemar"]) == 6  # 2 models x 2 scenarios; + repsam vs lora x 2
+    raw = [f["p"] for f in fam["ttest"]]
+    assert [f["p_holm"] for f in fam["ttest"]] == pytest.approx(list(multipletests(raw, method="holm")[1]))
+    assert json.loads((tmp_path / "clutter" / "grasping.json").read_text())["family"] == fam
+    assert (tmp_path / "family.md").read_text().count("| clutter |") == 5
+    assert holm_family({})["ttest"] == []

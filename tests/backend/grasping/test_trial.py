@@ -30,6 +30,9 @@ def test_oracle_grasps_and_lifts_a_single_box(fast_cfg, ideal):
     assert a["lifted"] >= fast_cfg.success_height
     assert 0.04 < a["grasp"]["width"] < 0.075  # the box's 5 or 7 cm side, not its 8 cm height
     assert a["max_slip"] < fast_cfg.slip_threshold
+    # the mask-sensitive outcomes: the grasp sits on the box's centre and only the box is between the fingers
+    assert r.grasp_offset_m < 0.03 and a["grasp_offset_m"] == pytest.approx(r.grasp_offset_m, abs=1e-5)
+    assert r.finger_on_target == pytest.approx(1.0) and a["finger_on_target"] == pytest.approx(1.0)
 
 
 def test_panda_arm_grasps_the_same_box(fast_cfg, ideal):
