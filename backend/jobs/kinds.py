@@ -121,6 +121,13 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         resumable=True,
     ),
     JobKind(
+        "evaluate",
+        "backend.evaluation.config:EvaluateJobConfig",
+        "backend.evaluation.job:run_evaluate",
+        "dataset-level evaluation: every instance through each model, with attributes (failure browser)",
+        resumable=True,
+    ),
+    JobKind(
         "grasp_eval",
         "backend.grasping.config:GraspEvalConfig",
         "backend.grasping.job:run",

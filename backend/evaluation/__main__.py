@@ -1,0 +1,79 @@
+"""Command line: every labelled instance of a dataset split through one or more models, with attributes.
+
+    python -m backend.evaluation --model sam-tiny --model sessions/runs/lora-transparent-s42 \
+        --dataset datasets/synth/transparent --split test --prompt both --out sessions/evaluations/transparent
+
+Writes <out>/instances.jsonl (one record per instance, model and prompt), <out>/summary.json (per-model means and
+the same by area, depth validity, distance, border, occlusion and material) and prints the worst instances.
+Interrupted runs resume.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from backend.errors import RepSAMError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m backend.evaluation", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", action="append", required=True,
+                   help="registry name, fine-tune run folder or checkpoint (repeat to compare models)")
+    p.add_argument("--dataset", required=True, help="dataset root (any registered layout)")
+    p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
+    p.add_argument("--prompt", choices=("point", "box", "both"), default="both")
+    p.add_argument("--min-area", type=int, default=64, help="skip instances smaller than this (pixels)")
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--out", required=True, help="results folder")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--worst", type=int, default=10, help="print this many worst instances")
+    return p
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit status (2 for an error the user can fix)."""
+    args = build_parser().parse_args(argv)
+    from backend.evaluation.runner import EvaluationConfig, evaluate_dataset, read_records
+
+    try:
+        cfg = EvaluationConfig(models=tuple(args.model), dataset=args.dataset,
+                               split=None if args.split == "all" else args.split, prompt=args.prompt,
+                               min_area_px=args.min_area, max_frames=args.max_frames, out=args.out)
+        from tqdm import tqdm
+
+        bar = tqdm(total=0, unit="frame", file=sys.stderr)
+
+        def progress(done: int, total: int, msg: str) -> None:
+            bar.total, bar.n = total, done
+            bar.set_postfix_str(msg)
+            bar.refresh()
+        summary = evaluate_dataset(cfg, device=args.device, progress=progress)
+        bar.close()
+    except RepSAMError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{'model':40} {'prompt':6} {'n':>6} {'mIoU':>7} {'BF1':>7}")
+    for m, per in summary["overall"].items():
+        for p, st in per.items():
+            print(f"{m[-40:]:40} {p:6} {st['n']:>6} {st['iou'] or float('nan'):>7.3f} {st['bf1'] or float('nan'):>7.3f}")
+    for attr, order in summary["bins"].items():
+        print(f"\nby {attr}: " + "  ".join(order))
+        for m, per in summary["by"][attr].items():
+            for p, bins in per.items():
+                cells = "  ".join(f"{b}: {s['iou']:.2f} (n={s['n']})" for b, s in bins.items() if s["iou"] is not None)
+                print(f"  {m[-30:]:30} {p:5} {cells}")
+    recs = sorted((r for r in read_records(f"{args.out}/instances.jsonl") if not r.get("empty")),
+                  key=lambda r: r["iou"])
+    print(f"\nworst {args.worst}:")
+    for r in recs[: args.worst]:
+        print(f"  frame {r['frame_index']} instance {r['instance_id']} {r['model'][-30:]} {r['prompt']}: IoU "
+              f"{r['iou']:.3f}, area {r['area_px']} px, depth valid {r['depth_valid']:.2f}, "
+              f"material {r.get('material', '-')}")
+    print(f"wrote {args.out}/instances.jsonl and {args.out}/summary.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run())

@@ -1,0 +1,99 @@
+"""Configs of the dataset-level evaluation (light: no torch at import, so submitting an `evaluate` job is fast)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from backend.errors import ConfigError
+
+__all__ = ["PROMPT_KINDS", "EvaluationConfig", "EvaluateJobConfig"]
+
+PROMPT_KINDS = ("point", "box", "both")
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """One dataset-level evaluation (runtime settings such as the device are kept apart).
+
+    Args:
+        models: registry names (`sam-tiny`), fine-tune run folders or checkpoint paths, compared on the same
+            instances with the same prompts.
+        dataset: dataset root (any registered layout).
+        split: split evaluated (None = every frame).
+        prompt: "point", "box" or "both".
+        min_area_px: instances smaller than this many pixels are skipped (too small to prompt meaningfully).
+        max_frames: evaluate at most this many frames (None = all).
+        out: results folder (instances.jsonl, summary.json, config.json).
+    """
+
+    models: tuple[str, ...]
+    dataset: str
+    split: str | None = "test"  # never tune on what you report
+    prompt: str = "both"  # point prompts show ambiguity, boxes show boundary quality
+    min_area_px: int = 64  # below this a click is a guess
+    max_frames: int | None = None  # all
+    out: str = "sessions/evaluations/latest"
+
+    def __post_init__(self) -> None:
+        if not self.models:
+            raise ConfigError("EvaluationConfig.models must name at least one model")
+        object.__setattr__(self, "models", tuple(str(m) for m in self.models))
+        if len(set(self.models)) != len(self.models):
+            raise ConfigError(f"EvaluationConfig.models must be distinct, got {self.models}")
+        if self.prompt not in PROMPT_KINDS:
+            raise ConfigError(f"EvaluationConfig.prompt must be one of {PROMPT_KINDS}, got {self.prompt!r}")
+        if self.min_area_px < 1:
+            raise ConfigError(f"EvaluationConfig.min_area_px must be >= 1, got {self.min_area_px}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise ConfigError(f"EvaluationConfig.max_frames must be >= 1 or None, got {self.max_frames}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["models"] = list(self.models)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "EvaluationConfig":
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ConfigError(f"unknown EvaluationConfig fields {sorted(unknown)}")
+        return cls(**{**d, "models": tuple(d.get("models", ()))})
+
+
+@dataclass(frozen=True)
+class EvaluateJobConfig:
+    """An `evaluate` job: the evaluation of `EvaluationConfig` with its paths confined to the studio's roots.
+
+    Args:
+        models, split, prompt, min_area_px, max_frames: as in `EvaluationConfig`.
+        dataset: dataset path inside `data_root`.
+        name: folder of the results under <workspace>/evaluations/ (derived from the dataset if empty).
+        data_root: the data root the dataset must lie in (set by the submitter).
+    """
+
+    models: tuple[str, ...] = ("sam-tiny",)
+    dataset: str = "demo/transparent"
+    split: str | None = "test"
+    prompt: str = "both"
+    min_area_px: int = 64
+    max_frames: int | None = None
+    name: str = ""
+    data_root: str = "datasets"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "models", tuple(str(m) for m in self.models))
+        EvaluationConfig(models=self.models, dataset=self.dataset, split=self.split, prompt=self.prompt,
+                         min_area_px=self.min_area_px, max_frames=self.max_frames)  # the same validation
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["models"] = list(self.models)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "EvaluateJobConfig":
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ConfigError(f"unknown EvaluateJobConfig fields {sorted(unknown)}")
+        return cls(**{**d, "models": tuple(d.get("models", ("sam-tiny",)))})

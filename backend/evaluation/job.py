@@ -1,0 +1,39 @@
+"""The `evaluate` job kind: a dataset-level evaluation written into <workspace>/evaluations/<name>/."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+from backend.evaluation.config import EvaluateJobConfig, EvaluationConfig
+from backend.paths import resolve_inside
+
+__all__ = ["evaluations_dir", "run_evaluate"]
+
+
+def evaluations_dir(workspace: str | Path) -> Path:
+    """Where the evaluations of a workspace live."""
+    return Path(workspace) / "evaluations"
+
+
+def run_evaluate(config: EvaluateJobConfig, ctx) -> dict[str, Any]:
+    """Run (or resume, after a retry) the evaluation with progress; returns its per-model means."""
+    from backend.evaluation.runner import evaluate_dataset
+
+    dataset = resolve_inside(config.dataset, [Path(config.data_root)], what="dataset")
+    models = tuple(str(resolve_inside(m, [Path(ctx.workspace)], what="model")) if ("/" in m or m.startswith("."))
+                   else m for m in config.models)
+    name = config.name or re.sub(r"[^A-Za-z0-9._-]+", "-", f"{dataset.name}-{config.split or 'all'}").strip("-")
+    out = evaluations_dir(ctx.workspace) / name
+    cfg = EvaluationConfig(models=models, dataset=str(dataset), split=config.split, prompt=config.prompt,
+                           min_area_px=config.min_area_px, max_frames=config.max_frames, out=str(out))
+
+    def progress(done: int, total: int, message: str) -> None:
+        ctx.progress(done / max(total, 1), step=done, message=message)
+
+    summary = evaluate_dataset(cfg, progress=progress, should_stop=ctx.cancelled)
+    for f in ("instances.jsonl", "summary.json"):
+        ctx.add_artifact(out / f)
+    return {"evaluation": str(out.relative_to(ctx.workspace)), "complete": summary["complete"],
+            "overall": summary["overall"]}

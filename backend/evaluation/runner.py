@@ -1,0 +1,135 @@
+"""Evaluate models on every labelled instance of a dataset split and record why each one failed.
+
+Every instance at or above `min_area_px` is prompted deterministically, as the evaluator does it (the interior
+point farthest from the boundary, and the tight box), through each model's `SamPredictor` — the same code path
+as the studio's `Engine.segment`, so a record's IoU is what a person clicking there would see. A single point
+keeps SAM's best-scored of its three masks. Records are appended to `<out>/instances.jsonl` as each frame
+finishes, so an interrupted run resumes where it stopped; `<out>/summary.json` is rewritten at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.atomic import atomic_write_json
+from backend.data.dataset import open_dataset
+from backend.errors import ConfigError
+from backend.evaluation.attributes import instance_attributes
+from backend.evaluation.config import PROMPT_KINDS, EvaluationConfig
+from backend.evaluation.breakdown import summarize
+from backend.models.loading import load_model
+from backend.models.predictor import SamPredictor
+from backend.models.prompt import Prompt
+from backend.training.metrics import boundary_f1, iou
+from backend.training.prompts import eval_prompts
+
+__all__ = ["PROMPT_KINDS", "EvaluationConfig", "evaluate_dataset", "read_records"]
+
+Progress = Callable[[int, int, str], None]
+
+
+def read_records(path: str | Path) -> list[dict[str, Any]]:
+    """The records of an `instances.jsonl` (a torn last line, from a killed run, is ignored)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def _append(path: Path, records: Sequence[dict[str, Any]]) -> None:
+    """Append whole lines and fsync, so a crash leaves at most one torn line (skipped on resume)."""
+    with open(path, "a", encoding="utf-8") as f:
+        for r in records:
+            f.write(json.dumps(r, allow_nan=False) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _prompts(kind: str, mask: np.ndarray) -> list[tuple[str, Prompt]]:
+    point, box = eval_prompts(mask)
+    out = []
+    if kind in ("point", "both"):
+        out.append(("point", Prompt(points=point[None], labels=np.ones(1, dtype=np.int64))))
+    if kind in ("box", "both"):
+        out.append(("box", Prompt(box=box)))
+    return out
+
+
+def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress: Progress | None = None,
+                     should_stop: Callable[[], bool] | None = None, cache: Any = None) -> dict[str, Any]:
+    """Run (or resume) the evaluation of `config`; returns the summary (also written to summary.json).
+
+    Args:
+        config: what to evaluate.
+        device: torch device of the models.
+        progress: called as progress(frames_done, frames_total, message) after each frame.
+        should_stop: polled between frames; True stops early (records so far are kept).
+        cache: an embedding cache shared by the predictors (e.g. the studio's on-disk one); a private one if None.
+    """
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    saved = out / "config.json"
+    if saved.exists() and json.loads(saved.read_text()) != config.to_dict():
+        raise ConfigError(f"{out} holds an evaluation with another config ({saved}); choose another --out or "
+                          "delete that folder to start over")
+    atomic_write_json(saved, config.to_dict())
+    jsonl = out / "instances.jsonl"
+    done = {(r["frame_index"], r["model"]) for r in read_records(jsonl)}
+    ds = open_dataset(config.dataset, split=config.split)
+    name = Path(config.dataset).name
+    n = len(ds) if config.max_frames is None else min(len(ds), config.max_frames)
+    kwargs = {} if cache is None else {"cache": cache}
+    predictors = {m: SamPredictor(load_model(m, device=device), **kwargs) for m in config.models}
+    for frame in ds.iter_frames(range(n)):  # a corrupt frame is reported (ds.skipped) and skipped
+        index = int(frame.meta["index"])
+        if should_stop is not None and should_stop():
+            break
+        todo = [m for m in config.models if (index, m) not in done]
+        ids = [int(k) for k in frame.instance_ids if int((frame.instances == k).sum()) >= config.min_area_px]
+        records: list[dict[str, Any]] = []
+        attrs = {k: instance_attributes(frame, k) for k in ids} if todo else {}
+        for m in todo:
+            pred = predictors[m]
+            pred.set_image(frame)
+            for k in ids:
+                gt = frame.instances == k
+                for kind, prompt in _prompts(config.prompt, gt):
+                    p = pred.predict(prompt, multimask=kind == "point")
+                    best = int(np.argmax(p.scores))
+                    mask = p.masks[best]
+                    records.append({"dataset": name, "frame_index": index,
+                                    "frame_id": str(frame.meta.get("frame_id", index)), "instance_id": k,
+                                    "model": m, "prompt": kind, "iou": round(iou(mask, gt), 6),
+                                    "bf1": round(boundary_f1(mask, gt, tol_px=2.0)[0], 6),
+                                    "score": round(float(p.scores[best]), 6),
+                                    "point": [round(float(v), 2) for v in prompt.points[0]] if kind == "point"
+                                    else None,
+                                    "box": [round(float(v), 2) for v in prompt.box] if kind == "box" else None,
+                                    **attrs[k]})
+            if not ids:  # a frame without instances still counts as done for this model
+                records.append({"dataset": name, "frame_index": index, "model": m, "empty": True})
+        _append(jsonl, records)
+        done.update((index, m) for m in todo)
+        if progress is not None:
+            progress(index + 1, n, f"frame {index + 1}/{n}: {len(ids)} instances")
+    for pred in predictors.values():
+        pred.close()
+    records = [r for r in read_records(jsonl) if not r.get("empty")]
+    summary = {"config": config.to_dict(), "frames": n, "skipped_frames": [list(s) for s in ds.skipped],
+               "complete": len({r["frame_index"] for r in read_records(jsonl)}) + len(ds.skipped) >= n,
+               **summarize(records)}
+    atomic_write_json(out / "summary.json", summary)
+    return summary
+

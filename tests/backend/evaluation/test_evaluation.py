@@ -1,0 +1,81 @@
+"""Dataset-level evaluation on a generated transparent domain: records agree with the predictor the studio uses,
+attributes come from the frame, glass is broken out by material, an interrupted run resumes without repeats."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from backend.data.dataset import open_dataset
+from backend.data.synthetic.generate import generate
+from backend.evaluation.__main__ import run
+from backend.evaluation.breakdown import bin_of, fixed_broken, summarize
+from backend.evaluation.runner import EvaluationConfig, evaluate_dataset, read_records
+from backend.errors import ConfigError
+from backend.models.loading import load_model
+from backend.models.predictor import SamPredictor
+from backend.models.prompt import Prompt
+from backend.training.metrics import iou
+
+torch.set_num_threads(2)
+
+
+@pytest.fixture(scope="module")
+def transparent(tmp_path_factory):
+    return generate("transparent", 3, tmp_path_factory.mktemp("synth") / "transparent", seed=5, width=320, height=240)
+
+
+def test_cli_records_agree_with_the_predictor_and_break_glass_out(transparent, tmp_path):
+    out = tmp_path / "ev"
+    assert run(["--model", "sam-tiny", "--dataset", str(transparent), "--split", "all", "--prompt", "both",
+                "--out", str(out)]) == 0
+    recs = [r for r in read_records(out / "instances.jsonl") if not r.get("empty")]
+    assert recs and {r["prompt"] for r in recs} == {"point", "box"}
+    ds = open_dataset(transparent)
+    pred = SamPredictor(load_model("sam-tiny"))
+    for r in recs[:6]:  # the same prompt through the studio's predictor gives the recorded IoU
+        frame = ds[r["frame_index"]]
+        gt = frame.instances == r["instance_id"]
+        prompt = Prompt(points=np.array([r["point"]]), labels=np.ones(1, np.int64)) if r["prompt"] == "point" \
+            else Prompt(box=np.array(r["box"]))
+        pred.set_image(frame)
+        p = pred.predict(prompt, multimask=r["prompt"] == "point")
+        assert iou(p.masks[int(np.argmax(p.scores))], gt) == pytest.approx(r["iou"], abs=1e-4)
+        assert r["area_px"] == int(gt.sum())
+        assert r["depth_valid"] == pytest.approx(float((frame.depth[gt] > 0).mean()), abs=1e-4)
+    summary = json.loads((out / "summary.json").read_text())
+    assert "glass" in summary["bins"]["material"] and summary["complete"]
+    glass = summary["by"]["material"]["sam-tiny"]["point"]["glass"]
+    assert glass["n"] == sum(r["material"] == "glass" and r["prompt"] == "point" for r in recs)
+    assert glass["iou"] == pytest.approx(np.mean([r["iou"] for r in recs if r["material"] == "glass"
+                                                  and r["prompt"] == "point"]), abs=1e-9)
+
+
+def test_a_resumed_run_repeats_nothing_and_another_config_is_refused(transparent, tmp_path):
+    cfg = EvaluationConfig(models=("random:sam-tiny",), dataset=str(transparent), split=None, prompt="point",
+                           max_frames=2, out=str(tmp_path / "ev"))
+    stops = iter([False, True])
+    evaluate_dataset(cfg, should_stop=lambda: next(stops, True))  # stopped after the first frame
+    first = read_records(tmp_path / "ev" / "instances.jsonl")
+    assert {r["frame_index"] for r in first} == {0}
+    summary = evaluate_dataset(cfg)
+    again = read_records(tmp_path / "ev" / "instances.jsonl")
+    keys = [(r["frame_index"], r["model"], r.get("instance_id"), r.get("prompt")) for r in again]
+    assert len(keys) == len(set(keys)) and {r["frame_index"] for r in again} == {0, 1} and summary["complete"]
+    with pytest.raises(ConfigError, match="another config"):
+        evaluate_dataset(EvaluationConfig(models=("sam-tiny",), dataset=str(transparent), out=str(tmp_path / "ev")))
+
+
+def test_bins_summaries_and_fixed_broken():
+    assert bin_of("area_px", 100) == "< 256" and bin_of("area_px", 2000) == "1024-4096"
+    assert bin_of("area_px", 1e6) == ">= 16384" and bin_of("mean_depth_m", None) is None
+    base = {"dataset": "d", "frame_index": 0, "prompt": "point", "bf1": 0.5, "area_px": 500, "material": "glass"}
+    recs = [{**base, "instance_id": i, "model": m, "iou": v}
+            for i, (a, b) in enumerate([(0.2, 0.8), (0.9, 0.3), (0.6, 0.7), (0.4, 0.4)])
+            for m, v in (("zs", a), ("lora", b))]
+    fb = fixed_broken(recs, "zs", "lora")
+    assert (fb["n"], fb["better"], fb["worse"], fb["equal"], fb["fixed"], fb["broken"]) == (4, 2, 1, 1, 1, 1)
+    s = summarize(recs)
+    assert s["overall"]["zs"]["point"]["iou"] == pytest.approx(0.525)
+    assert s["by"]["area_px"]["lora"]["point"]["256-1024"]["n"] == 4 and s["bins"]["material"] == ["glass"]
