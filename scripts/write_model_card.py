@@ -193,6 +193,7 @@ def main() -> None:
                   f"{fmt(e, 'camera_point_miou')} | {fmt(e, 'camera_box_miou')} |" for e in later]
     if bench:
         lines += refinement_section(bench)
+    lines += history_section(card, curve, px)
     lines += ["", "## Limits",
               "- trained only on synthetic 2D shape scenes: it has never seen a photograph or depth;",
               f"- {S} px input: the decoder's masks are coarse at 640x480 (one low-res mask pixel is "
@@ -233,6 +234,47 @@ def refinement_section(bench: dict) -> list[str]:
             out += ["", f"Bilinear, natural (held-out), 95 % intervals: point {ci['point']['mean']:.3f} "
                         f"[{ci['point']['low']:.3f}, {ci['point']['high']:.3f}], box {ci['box']['mean']:.3f} "
                         f"[{ci['box']['low']:.3f}, {ci['box']['high']:.3f}]."]
+    return out
+
+
+def history_section(card: dict, curve: list[dict], px: list[int]) -> list[str]:
+    """What was tried when: the curve's stages (from the card JSON), the benchmark runs of other and earlier
+    weights on the validation seed (their JSON in bench/results/), and the hand-written notes of HISTORY.md."""
+    out = ["", "## History", "Stages of the pretraining run (consecutive evaluations of one stage and input size; "
+                              "the learning curve above has each of them):", "",
+           "| steps | stage | input px | evaluations | best 640x480 point mIoU (step) |", "|---|---|---|---|---|"]
+    groups: list[list[tuple[dict, int]]] = []
+    for c, p in zip(curve, px):
+        if groups and (groups[-1][-1][0].get("stage"), groups[-1][-1][1]) == (c.get("stage"), p):
+            groups[-1].append((c, p))
+        else:
+            groups.append([(c, p)])
+    for g in groups:
+        steps = [c["step"] for c, _ in g]
+        cam = [c for c, _ in g if "camera_point_miou" in c]
+        best = max(cam, key=lambda c: c["camera_point_miou"]) if cam else None
+        out.append(f"| {steps[0]}{'' if steps[0] == steps[-1] else f'-{steps[-1]}'} | "
+                   f"{g[0][0].get('stage', FIXED_FOURIER_STAGE)} | {g[0][1]} | {len(g)} | "
+                   + (f"{best['camera_point_miou']:.3f} ({best['step']})" if best else "") + " |")
+    runs = []
+    for path in sorted((ROOT / "bench" / "results").glob("bench_sam_tiny__*.json")):
+        b = json.loads(path.read_text())
+        ci = b.get("natural_ci95_frame_bootstrap")
+        if not ci:
+            continue
+        runs.append(f"| `{path.name}` | `{b.get('command', '')}` | {b.get('weights_step') or ''} | "
+                    f"{b.get('natural_seed')} | {b.get('natural_frames')} | "
+                    f"{'guided filter' if b.get('mask_refine') else 'bilinear'} | "
+                    f"{ci['point']['mean']:.3f} [{ci['point']['low']:.3f}, {ci['point']['high']:.3f}] | "
+                    f"{ci['box']['mean']:.3f} [{ci['box']['low']:.3f}, {ci['box']['high']:.3f}] |")
+    if runs:
+        out += ["", "`bench/bench_sam_tiny.py` runs of the shipped and of earlier weights at 640x480 (natural held-out "
+                    "frames, 95 % frame-bootstrap intervals; seed 515151 is the validation seed, never the test seed):",
+                "", "| JSON | command | recorded step | seed | frames | masks | point mIoU | box mIoU |",
+                "|---|---|---|---|---|---|---|---|"] + runs
+    notes = WEIGHTS_DIR / "HISTORY.md"
+    if notes.exists():
+        out += ["", notes.read_text().rstrip("\n")]
     return out
 
 
