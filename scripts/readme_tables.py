@@ -1,84 +1,558 @@
-"""Print README's sam-tiny quality tables from the JSON the benchmarks wrote (nothing typed by hand).
+"""Write docs/results.md and README's headline results table from the JSON the benchmarks wrote (nothing by hand).
 
-    .venv/bin/python scripts/readme_tables.py
+    python scripts/readme_tables.py            # rewrite docs/results.md and README's block between the markers
+    python scripts/readme_tables.py --check    # exit 1 (and say which) when either differs from what it would write
 
-Reads bench/results/bench_sam_tiny.json (zero-shot quality at 640x480; and its --refine none twin, the same
-logits with SAM's bilinear upscale, bench_sam_tiny__shipped__seed424242__bilinear.json),
-backend/models/weights/adapters/SUMMARY.json (shipped adapters on each domain's test split) and
-bench/results/grasping/<scenario>/grasping.json (the grasping summary: success and mask IoU per scenario, and
-each model's success difference from zero-shot with its Holm-corrected p).
+Reads, and only reads (no torch, no model: a test runs --check):
+- backend/models/weights/sam-tiny.json (the shipped weights' card) and sam-tiny.safetensors (their identity);
+- bench/results/bench_sam_tiny.json and its `--refine none` twin (zero-shot quality at 640x480);
+- backend/models/weights/adapters/SUMMARY.json (the shipped adapters on each domain's test split);
+- bench/results/cka/*.json and cka/plans/*.json (layer-wise domain CKA reports and their rank plans);
+- bench/results/experiments/<suite>/suite.json + tables.json (the experiment suite);
+- bench/results/grasping/<scenario>/grasping.json (the grasping evaluation);
+- bench/results/bench_{data,synthetic,predictor,cka,jobs,train,studio,grasping}.json (engine speed).
+
+Every table is stamped with the base weights it ran on. The shipped identity is the one
+`backend.training.model.base_identity("sam-tiny", "embedded")` gives ("sam-tiny@sha256:<first 16 hex digits of
+the file's sha256>"), computed here the same way without importing the engine. A table whose JSON records other
+weights gets "STALE: made on <id>, shipped weights are <id>" right above it. A JSON that records no identity
+says "weights not recorded"; it is marked stale only where the JSON proves a difference (a pretraining step, the
+card's held-out metrics or an input size that differ from the shipped card's).
 """
 
 from __future__ import annotations
 
+import argparse
+import hashlib
 import json
+import os
+import re
+import sys
+import tempfile
 from pathlib import Path
+from typing import Any, Iterable
 
 ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "bench" / "results"
+WEIGHTS = ROOT / "backend" / "models" / "weights"
+DOC = ROOT / "docs" / "results.md"
+README = ROOT / "README.md"
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
-
-
-def main() -> None:
-    bench = json.loads((ROOT / "bench/results/bench_sam_tiny.json").read_text())
-    print(f"bench_sam_tiny (weights step {bench['weights_step']}, card {bench['weights_card_metrics']}):\n")
-    plain_path = ROOT / f"bench/results/bench_sam_tiny__shipped__seed{bench['natural_seed']}__bilinear.json"
-    plain = {r["dataset"]: r for r in json.loads(plain_path.read_text())["rows"]} if plain_path.exists() else {}
-    print(f"masks: {bench.get('mask_refine') or 'bilinear'}; bilinear columns from {plain_path.name if plain else '-'}\n")
-    print("| dataset | point mIoU | box mIoU | point BF1@2px | bilinear upscale: point / box / BF1 |\n|---|---|---|---|---|")
-    for r in bench["rows"]:
-        q = plain.get(r["dataset"])
-        extra = f"{q['point mIoU']:.3f} / {q['box mIoU']:.3f} / {q['point BF1@2px']:.3f}" if q else ""
-        print(f"| {r['dataset']} | {r['point mIoU']:.3f} | {r['box mIoU']:.3f} | {r['point BF1@2px']:.3f} | {extra} |")
-    if bench.get("natural_ci95_frame_bootstrap"):
-        ci = bench["natural_ci95_frame_bootstrap"]
-        print(f"\nnatural, {bench['natural_frames']} frames, 95 % frame-bootstrap intervals: "
-              + ", ".join(f"{k} {c['mean']:.3f} [{c['low']:.3f}, {c['high']:.3f}]" for k, c in ci.items())
-              + f"; first frames {bench.get('natural_first_frames')}")
-    s = json.loads((ROOT / "backend/models/weights/adapters/SUMMARY.json").read_text())
-    print(f"\nshipped adapters (weights step {s['weights_step']}):\n")
-    print("| model | " + " | ".join(DOMAINS) + " | mean | box mean |\n|---" * 1 + "|---" * (len(DOMAINS) + 2) + "|")
-    for key, label in (("zero-shot", "sam-tiny zero-shot"), ("lora", "+ LoRA r 8 (RGB, no edge loss)"),
-                       ("repsam", "+ RepSAM (CKA ranks, depth fusion, edge loss)")):
-        t = s[key]["test"]
-        pts = [t[d]["point"]["miou"] for d in DOMAINS]
-        box = [t[d]["box"]["miou"] for d in DOMAINS]
-        print(f"| {label} | " + " | ".join(f"{v:.3f}" for v in pts)
-              + f" | {sum(pts) / len(pts):.3f} | {sum(box) / len(box):.3f} |")
-
-    grasping()
-
-
 SCENARIOS = ("standard", "transparent", "clutter", "bin")
+ID_RE = re.compile(r"(?:random:)?[A-Za-z0-9_.-]+@sha256:[0-9a-f]{16}")
 GRASP_LABELS = {"oracle": "oracle (GT mask)", "box-only": "box-only", "sam-tiny": "sam-tiny zero-shot",
                 "backend/models/weights/adapters/lora": "+ LoRA (shipped)",
                 "backend/models/weights/adapters/repsam": "+ RepSAM (shipped)"}
+ADAPTER_ROWS = (("zero-shot", "sam-tiny zero-shot"), ("lora", "+ LoRA r 8 (RGB, no edge loss)"),
+                ("repsam", "+ RepSAM (CKA ranks, depth fusion, edge loss)"))
+OLD_CKA = "(report format 1: regenerate with scripts/refresh_shipped.sh)"
 
 
-def grasping() -> None:
-    reps = {}
-    for sc in SCENARIOS:
-        p = ROOT / "bench/results/grasping" / sc / "grasping.json"
-        if p.exists():
-            reps[sc] = json.loads(p.read_text())
+# ---------------------------------------------------------------------------------------------------- identity
+def file_sha16(path: Path) -> str:
+    """First 16 hex digits of a file's sha256, as `backend.training.model.file_sha16`."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+class Shipped:
+    """The shipped sam-tiny: identity, pretraining step, input size and held-out metrics (from its card)."""
+
+    def __init__(self, root: Path = ROOT) -> None:
+        weights = root / "backend" / "models" / "weights"
+        self.identity = f"sam-tiny@sha256:{file_sha16(weights / 'sam-tiny.safetensors')}"
+        self.card = load(weights / "sam-tiny.json") or {}
+        self.step = self.card.get("step")
+        self.metrics = self.card.get("metrics")
+        resized = self.card.get("input_resized") or []
+        curve = self.card.get("curve") or [{}]
+        self.input_px = resized[-1]["to_px"] if resized else curve[-1].get("input_px")
+
+    def describe(self) -> str:
+        px = f", {self.input_px} px input" if self.input_px else ""
+        return f"`{self.identity}` (pretraining step {self.step}{px})"
+
+
+def stamp(shipped: Shipped, ids: Iterable[str] | None, *, unrecorded: str = "", differs: str = "") -> list[str]:
+    """The lines right above a table: which weights it ran on, and STALE when they are not the shipped ones.
+
+    ids: the base identities the table's JSON records (None or empty: not recorded); unrecorded: what the JSON
+    does record about its weights when it has no identity; differs: non-empty when that record proves the
+    weights differ from the shipped ones (it names what they were)."""
+    ids = sorted(set(ids or ()))
+    if ids:
+        lines = ["Weights: " + ", ".join(f"`{i}`" for i in ids) + "."]
+        other = [i for i in ids if i != shipped.identity]
+        if other:
+            lines.insert(0, f"**STALE: made on {', '.join(f'`{i}`' for i in other)}, shipped weights are "
+                            f"`{shipped.identity}`.**")
+        return lines
+    lines = ["Weights: weights not recorded" + (f" ({unrecorded})" if unrecorded else "") + "."]
+    if differs:
+        lines.insert(0, f"**STALE: made on {differs}, shipped weights are {shipped.describe()}.**")
+    return lines
+
+
+def base_ids(value: Any) -> set[str]:
+    """Every base-weights identity in a string (e.g. 'dir:sha256:...+sam-tiny@sha256:...'), random ones included."""
+    if not isinstance(value, str):
+        return set()
+    out = set(ID_RE.findall(value))
+    if value.startswith("random:"):
+        out.add(value.split("+")[0])
+    return out
+
+
+def recorded_ids(d: dict) -> set[str]:
+    """Identities a JSON records in one of the fields that hold them (top level or its config)."""
+    out: set[str] = set()
+    for src in (d, d.get("config") if isinstance(d.get("config"), dict) else {}):
+        for key in ("base", "base_identity", "weights_identity", "model_id"):
+            out |= base_ids(src.get(key))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------- helpers
+def load(path: Path) -> Any:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def rel(path: Path) -> str:
+    return path.relative_to(ROOT).as_posix()
+
+
+def _name(path: Path) -> str:
+    """A path relative to the repository when it is inside it (tests pass folders elsewhere)."""
+    try:
+        return rel(path)
+    except ValueError:
+        return path.name
+
+
+def f3(v: float | None) -> str:
+    return "" if v is None else f"{v:.3f}"
+
+
+def pm(mean: float, std: float, scale: float = 100.0, d: int = 1) -> str:
+    return f"{scale * mean:.{d}f} ± {scale * std:.{d}f}"
+
+
+def table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + \
+        ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def mean(xs: list[float]) -> float:
+    return sum(xs) / len(xs)
+
+
+# ---------------------------------------------------------------------------------------------------- sections
+def quality(shipped: Shipped) -> list[str]:
+    """sam-tiny zero-shot at 640x480 (bench/bench_sam_tiny.py), refined masks and the bilinear twin."""
+    p = RESULTS / "bench_sam_tiny.json"
+    bench = load(p)
+    if not bench:
+        return ["## sam-tiny zero-shot quality", "", f"No `{rel(p)}` yet: run `python bench/bench_sam_tiny.py`."]
+    twin_p = RESULTS / f"bench_sam_tiny__shipped__seed{bench['natural_seed']}__bilinear.json"
+    twin = load(twin_p)
+    plain = {r["dataset"]: r for r in twin["rows"]} if twin else {}
+    out = ["## sam-tiny zero-shot quality", "",
+           f"`{bench['command']}` at {bench.get('resolution', '640x480')}: every instance of the frames below, "
+           "farthest-interior-point and tight-box prompts; masks "
+           + ("upscaled through the colour-guided filter (" + ", ".join(f"{k} {v}" for k, v in
+                                                                        bench["mask_refine"].items()) + ")"
+              if bench.get("mask_refine") else "upscaled bilinearly")
+           + (f"; the last column is the same logits upscaled bilinearly (`{twin['command']}`, `{rel(twin_p)}`)"
+              if twin else "") + f". JSON: `{rel(p)}`.", ""]
+    out += _sam_tiny_stamp(shipped, bench, twin) + [""]
+    ci = bench.get("natural_ci95_frame_bootstrap") or {}
+    rows = []
+    for r in bench["rows"]:
+        q = plain.get(r["dataset"])
+        pt, bx = f3(r["point mIoU"]), f3(r["box mIoU"])
+        if r["dataset"].startswith("natural (held-out)") and ci:
+            pt += f" [{ci['point']['low']:.3f}, {ci['point']['high']:.3f}]"
+            bx += f" [{ci['box']['low']:.3f}, {ci['box']['high']:.3f}]"
+        rows.append([r["dataset"], str(r.get("frames", "")), str(r["instances"]), pt, bx, f3(r["point BF1@2px"])]
+                    + ([f"{q['point mIoU']:.3f} / {q['box mIoU']:.3f} / {q['point BF1@2px']:.3f}" if q else ""]
+                       if twin else []))
+    out += table(["dataset", "frames", "instances", "point mIoU", "box mIoU", "point BF1@2px"]
+                 + (["bilinear: point / box / BF1"] if twin else []), rows)
+    if ci:
+        out += ["", f"Brackets: 95 % intervals from a bootstrap over the {bench['natural_frames']} natural frames "
+                    "(whole frames resampled). Quality targets on natural: "
+                + ", ".join(f"`{k}` {'met' if v else 'NOT met'}" for k, v in bench["targets_met"].items()) + "."]
+    val_p = RESULTS / "bench_sam_tiny__shipped__seed515151.json"
+    val = load(val_p)
+    if val and val.get("natural_ci95_frame_bootstrap"):
+        c = val["natural_ci95_frame_bootstrap"]
+        out += ["", f"Validation seed {val['natural_seed']} (`{val['command']}`, `{rel(val_p)}`), "
+                    f"{val['natural_frames']} natural frames: point {c['point']['mean']:.3f} [{c['point']['low']:.3f}, "
+                    f"{c['point']['high']:.3f}], box {c['box']['mean']:.3f} [{c['box']['low']:.3f}, "
+                    f"{c['box']['high']:.3f}]. "
+                + " ".join(_sam_tiny_stamp(shipped, val, None))]
+    by_size = bench.get("natural_by_size")
+    if by_size:
+        out += ["", "Natural (held-out) instances by their area at the model's input:", ""]
+        out += table(["area at input (px)", "instances", "share", "point mIoU", "box mIoU"],
+                     [[str(r["area at input (px)"]), str(r["instances"]), f"{r['share']:.2f}", f3(r["point mIoU"]),
+                       f3(r["box mIoU"])] for r in by_size])
+    return out
+
+
+def _sam_tiny_stamp(shipped: Shipped, *benches: dict | None) -> list[str]:
+    """bench_sam_tiny records the weights' pretraining step and card metrics, not their sha256."""
+    ids: set[str] = set()
+    seen, differs = [], ""
+    for b in benches:
+        if not b:
+            continue
+        ids |= recorded_ids(b)
+        step = b.get("weights_step")
+        seen.append(f"`{b.get('weights')}` weights, pretraining step {step}")
+        if b.get("weights") not in (None, "shipped", "embedded") and step is None:
+            differs = differs or f"`{b.get('weights')}` (a file other than the shipped one)"
+        elif step is not None and step != shipped.step:
+            differs = differs or f"sam-tiny pretraining step {step} (sha256 not recorded)"
+        elif b.get("weights_card_metrics") is not None and b.get("weights_card_metrics") != shipped.metrics:
+            differs = differs or f"sam-tiny step {step} with other held-out card metrics (sha256 not recorded)"
+    if ids:
+        return stamp(shipped, ids)
+    seen = list(dict.fromkeys(seen))
+    same = "" if differs else "; step and held-out card metrics equal the shipped card's"
+    return stamp(shipped, None, unrecorded="; ".join(seen) + same, differs=differs)
+
+
+def adapters(shipped: Shipped, *, headline: bool = False) -> list[str]:
+    """The shipped LoRA / RepSAM adapters vs zero-shot on each domain's test split (SUMMARY.json)."""
+    p = WEIGHTS / "adapters" / "SUMMARY.json"
+    s = load(p)
+    if not s:
+        return [f"No `{rel(p)}` yet: run `python scripts/train_shipped_adapters.py`."]
+    rows = []
+    for key, label in ADAPTER_ROWS:
+        t = s[key]["test"]
+        pts = [t[d]["point"]["miou"] for d in DOMAINS]
+        box = [t[d]["box"]["miou"] for d in DOMAINS]
+        rows.append([label] + [f3(v) for v in pts] + [f3(mean(pts)), f3(mean(box))])
+    ids = recorded_ids(s)
+    lines = stamp(shipped, ids, unrecorded=f"pretraining step {s.get('weights_step')}")
+    tab = table(["model (point mIoU)", *DOMAINS, "mean", "box mean"], rows)
+    if headline:
+        return lines + [""] + tab
+    tr = {k: s[k].get("trainable", {}) for k in ("lora", "repsam")}
+    plan = s.get("plan") or {}
+    return ["## Shipped adapters", "",
+            f"`python scripts/train_shipped_adapters.py` ({s['lora'].get('steps')} steps each on the training splits "
+            "of all six domains), scored on each domain's test split with the farthest-interior-point prompt "
+            f"(point mIoU; box mIoU mean in the last column). JSON: `{rel(p)}`.", ""] + lines + [""] + tab + \
+        ["", f"Trainable: LoRA encoder {tr['lora'].get('encoder', 0):,} + decoder {tr['lora'].get('decoder', 0):,}; "
+             f"RepSAM encoder {tr['repsam'].get('encoder', 0):,} + decoder {tr['repsam'].get('decoder', 0):,} + depth "
+             f"head {tr['repsam'].get('depth', 0):,}. RepSAM's ranks per block: "
+             + " ".join(str(plan[k]) for k in sorted(plan, key=int)) + "."]
+
+
+def cka(shipped: Shipped, folder: Path = RESULTS / "cka") -> list[str]:
+    """Layer-wise domain CKA reports (version 2: value, floor and the shift test per block; version 1: a note)."""
+    reports = [(p, load(p)) for p in sorted(folder.glob("*.json"))]
+    reports = [(p, d) for p, d in reports if isinstance(d, dict) and "layers" in d]
+    out = ["## Layer-wise domain CKA", "",
+           "`python -m backend.analysis` (reports in `bench/results/cka/`, rerun by `scripts/refresh_shipped.sh`). "
+           "Per block: ρ (mean ± std over seeds) / the same-domain floor; `*` = shifted beyond the floor (one-sided "
+           "paired t-test over seeds of floor − ρ, Holm across blocks).", ""]
+    if (ROOT / "docs" / "images" / "cka_sam_tiny.png").exists():
+        out += ["![domain CKA per block](images/cka_sam_tiny.png)", ""]
+    old = [(p, d) for p, d in reports if int(d.get("version", 1)) < 2]
+    new = [(p, d) for p, d in reports if int(d.get("version", 1)) >= 2]
+    groups: dict[tuple, list[tuple[Path, dict]]] = {}
+    for p, d in new:
+        groups.setdefault((d["model"], d["source"], d["measure"], len(d["layers"])), []).append((p, d))
+    for (model, source, measure, n_layers), reps in groups.items():
+        out += [f"### {model}: {measure} CKA, source `{source}`", ""]
+        ids = set().union(*(recorded_ids(d) for _, d in reps))
+        out += stamp(shipped, ids, unrecorded=f"reports name the model `{model}`") + [""]
+        names = [_target(p, d) for p, d in reps]
+        rows = []
+        for i in range(n_layers):
+            row = [str(i)]
+            for _, d in reps:
+                ls = d["layers"][i]
+                cell = f"{f3(ls['value'])} ± {f3(ls['std'])}"
+                if ls.get("floor") is not None:
+                    cell += f" / {f3(ls['floor'])}" + (" *" if ls.get("shifted") else "")
+                row.append(cell)
+            rows.append(row)
+        out += table(["block", *names], rows) + [""]
+        for name, (p, d) in zip(names, reps):
+            shifted = [ls["layer"] for ls in d["layers"] if ls.get("shifted")]
+            has_floor = d.get("floor_test") is not None and all(ls.get("floor") is not None for ls in d["layers"])
+            verdict = (f"block{'s' if len(shifted) > 1 else ''} {', '.join(map(str, shifted))} shifted beyond the "
+                       "floor" if shifted
+                       else "no measurable shift above the floor") if has_floor else "no floor in this report"
+            cfg = d.get("config") or {}
+            n_s, n_t = cfg.get("n_images_source"), cfg.get("n_images_target")
+            extra = [f"tokens {d.get('tokens', 'valid')}",
+                     f"{n_s} source + {n_t} target images per seed" if n_s and n_t else
+                     f"{d.get('n_images')} images per seed (source + target)",
+                     f"seeds {', '.join(map(str, d.get('seeds', [])))}"]
+            out.append(f"- **{name}**: {verdict} ({'; '.join(extra)}; `{_name(p)}`)")
+            out += [f"  - warning: {w}" for w in d.get("warnings") or []]
+        tests = sorted({d["floor_test"] for _, d in reps if d.get("floor_test")})
+        out += [""] + [f"Floor test: {t}" for t in tests] + ([""] if tests else [])
+    if old:
+        out += ["Reports in the old format (no floor, no shift test): their numbers are not shown.", ""]
+        out += [f"- `{_name(p)}` ({_target(p, d)}): {OLD_CKA}" for p, d in old] + [""]
+    for p in sorted((folder / "plans").glob("*.json")):
+        plan = load(p)
+        ranks = plan.get("ranks") or {}
+        out.append(f"Rank plan `{_name(p)}` ({plan.get('strategy')}): ranks per block "
+                   + " ".join(str(ranks[k]) for k in sorted(ranks, key=int))
+                   + f"; {plan.get('trainable_params', 0):,} LoRA parameters (budget {plan.get('budget', 0):,})"
+                   + (f"; {plan['method']}" if plan.get("method") else "") + ". "
+                   + " ".join(stamp(shipped, recorded_ids(plan), unrecorded="a plan of the reports above")))
+    return out
+
+
+def _target(p: Path, d: dict) -> str:
+    t = str(d.get("target", ""))
+    return Path(t).name if t and t != "list" else p.stem
+
+
+def experiments(shipped: Shipped) -> list[str]:
+    """The experiment suite's main, RGB-only and ablation tables (tables.json) stamped with suite.json's base."""
+    out = ["## Experiment suite"]
+    for folder in sorted((RESULTS / "experiments").glob("*/")):
+        suite, tabs = load(folder / "suite.json"), load(folder / "tables.json")
+        if not suite or not tabs:
+            continue
+        cfg = suite.get("suite") or {}
+        out += ["", f"### Suite `{cfg.get('name', folder.name)}`", "",
+                f"`python -m backend.training.experiments --suite {cfg.get('name', folder.name)}`: "
+                f"{cfg.get('steps')} training steps per cell ({cfg.get('batch_images')} images × "
+                f"{cfg.get('prompts_per_image')} prompts), seeds {', '.join(map(str, cfg.get('seeds', [])))}, "
+                f"scored on each domain's test split (≤ {cfg.get('max_eval_frames')} frames). Full tables (box mIoU, "
+                f"boundary F1): `{rel(folder / 'tables.md')}`.", ""]
+        out += stamp(shipped, recorded_ids(suite)) + [""]
+        for key in ("main", "rgb", "ablation"):
+            t = tabs.get(key)
+            if t:
+                out += _suite_table(t) + [""]
+    return out
+
+
+def _suite_table(t: dict) -> list[str]:
+    ref = t.get("reference")
+    sig = {s["name"].split(" vs ", 1)[1]: s for s in t.get("significance", []) if " vs " in s["name"]}
+    doms = t["domains"]
+    rows = []
+    for r in t["rows"]:
+        s = sig.get(r["label"])
+        # the tests are "<reference> vs <row>": show the row minus the reference
+        delta = "–" if r["label"] == ref or not s else (
+            f"{-100 * s['diff']['mean']:+.2f} (p {s['p_holm']:.2g}{' *' if s.get('significant') else ''})")
+        cells = [pm(r["per_domain"][d]["mean"], r["per_domain"][d]["std"]) for d in doms] if len(doms) > 1 else []
+        rows.append([r["label"], *cells, pm(r["point_miou"]["mean"], r["point_miou"]["std"]),
+                     pm(r["point_bf1_2px"]["mean"], r["point_bf1_2px"]["std"]), delta, f"{r['trainable_encoder']:,}"])
+    head = ["method", *(doms if len(doms) > 1 else [])]
+    head += ["mean" if len(doms) > 1 else f"{doms[0]}", "BF1@2px", f"Δ vs {ref} (Holm p)", "encoder params"]
+    sig_rows = [name for name, x in sig.items() if x.get("significant")]
+    return [f"{t['title']}. {t.get('metric', '')}; Δ = row − {ref}, paired t-test over seeds, Holm across the "
+            "comparisons, * = significant at 0.05:", ""] + table(head, rows) + \
+        ["", f"Different from {ref} after Holm correction: " + (", ".join(sig_rows) if sig_rows else "none") + "."]
+
+
+def grasping(shipped: Shipped) -> list[str]:
+    reps = {sc: load(RESULTS / "grasping" / sc / "grasping.json") for sc in SCENARIOS}
+    reps = {sc: r for sc, r in reps.items() if r}
     if not reps:
-        return
+        return ["## Grasping", "", "No grasping results yet (`python -m backend.grasping`)."]
     first = next(iter(reps.values()))
-    print(f"\ngrasping ({len(first['seeds'])} seeds x {first['trials']} trials; complete: "
-          f"{all(r['complete'] for r in reps.values())}; no-target scenes: "
-          + ", ".join(f"{sc} {r['aggregates'][0].get('n_no_target', 0)}" for sc, r in reps.items()) + "):\n")
-    print("| model | " + " | ".join(f"{sc} success % (mask IoU)" for sc in reps) + " |")
-    print("|---" * (len(reps) + 1) + "|")
+    ids = set()
+    for r in reps.values():
+        for rec in r.get("records", []):
+            ids |= base_ids(rec.get("model_id"))
+    out = ["## Grasping", "",
+           f"`python -m backend.grasping --scenario all` ({len(first['seeds'])} seeds × {first['trials']} trials per "
+           "scenario, Panda arm). Success rate in %, mean ± std over seeds (mask IoU on the first view); for the "
+           f"other models, the difference from `{first.get('baseline')}` in percentage points and its Holm-corrected "
+           "paired-t p over seeds (* = significant at 0.05). Scenes without a graspable target are left out of "
+           "every row: " + ", ".join(f"{sc} {r['aggregates'][0].get('n_no_target', 0)}" for sc, r in reps.items())
+           + ". Complete: " + ("yes" if all(r.get("complete") for r in reps.values()) else "no")
+           + ". Full tables (collision, slip, regrasps, time per grasp): `bench/results/grasping/grasping.md`.", ""]
+    out += stamp(shipped, ids) + [""]
+    rows = []
     for m in first["models"]:
         cells = []
         for r in reps.values():
-            a = next(x for x in r["aggregates"] if x["model"] == m)
-            cell = f"{100 * a['mean']['success']:.1f} ± {100 * a['std']['success']:.1f} ({a['mean']['iou']:.2f})"
+            a = next((x for x in r["aggregates"] if x["model"] == m), None)
+            if a is None:
+                cells.append("")
+                continue
+            cell = f"{pm(a['mean']['success'], a['std']['success'])} ({a['mean']['iou']:.2f})"
             t = a.get("test")
             if t and t.get("p_holm") is not None:
-                cell += f"; {100 * t['diff']:+.1f} pp, p {t['p_holm']:.2g}" + (" *" if t.get("significant") else "")
+                cell += f"; {100 * t['diff']:+.1f}, p {t['p_holm']:.2g}" + (" *" if t.get("significant") else "")
             cells.append(cell)
-        print(f"| {GRASP_LABELS.get(m, m)} | " + " | ".join(cells) + " |")
+        rows.append([GRASP_LABELS.get(m, m), *cells])
+    return out + table(["model", *reps], rows)
+
+
+def speed(shipped: Shipped) -> list[str]:
+    """Engine speed from the bench/ scripts' JSON, one row per measurement with the weights it used."""
+    rows: list[list[str]] = []
+    stale: list[str] = []
+    none = "none (no model)"
+    d = load(RESULTS / "bench_data.json")
+    if d:
+        r = d["results"]["load+point_cloud"]
+        rows.append([f"load one {d['frame']['width']}×{d['frame']['height']} {d['frame']['format']} frame + its point "
+                     f"cloud ({d['frame']['points']:,} points)", f"{r['median_ms']:.1f} ms median, {r['p95_ms']:.1f} "
+                     f"ms p95", f"< {d['target_ms']['load+point_cloud']:g} ms", none, "`bench/bench_data.py`"])
+    d = load(RESULTS / "bench_synthetic.json")
+    if d:
+        w = d.get("parallel_workers")
+        rows.append([f"synthetic RGB-D frames per second at {'×'.join(map(str, d['resolution']))} (render + write), 1 "
+                     f"worker / {w} workers", ", ".join(f"{r['domain']} {r['fps']:.2f} / {r.get(f'fps_workers_{w}', 0):.2f}"
+                                                       for r in d["results"]), f"≥ {d['target_fps']:g}", none,
+                     f"`{d['command'].removeprefix('python ')}`"])
+    d = load(RESULTS / "bench_predictor.json")
+    if d:
+        for r in d["results"]:
+            w = r.get("weights", "")
+            wtxt = "random init" if w == "random" else f"{w}; identity not recorded"
+            if r.get("model") == "sam-tiny" and shipped.input_px and r.get("input_px") != shipped.input_px:
+                stale.append(f"{r['label']} at {r.get('input_px')} px (shipped input {shipped.input_px} px)")
+                wtxt += " **(STALE)**"
+            e, c, dc = r["embed_ms"], r["cache_hit_ms"], r["decode_ms"]
+            rows.append([f"{r['label']} ({r.get('input_px')} px input): image embedding of a {r.get('frame')} frame / "
+                         f"cache hit / prompt decode p50, p95 ({d['machine'].get('torch_threads')} thread, "
+                         f"{dc['runs']} prompts; {dc.get('includes', '')})",
+                         f"{e['mean']:.1f} ms / {c['mean']:.2g} ms / {dc['p50']:.1f}, {dc['p95']:.1f} ms",
+                         f"decode p95 ≤ {d['target']['decode_p95_ms']:g} ms" if r.get("model") == "sam-tiny" else "",
+                         wtxt, f"`{d['command'].removeprefix('python ')}`"])
+    d = load(RESULTS / "bench_cka.json")
+    if d:
+        t = d["timing"]
+        rows.append([f"layer-wise CKA over {d['n_images']} images vs a plain encoder forward",
+                     ", ".join(f"{k} {v['ratio_to_plain']:.2f}×" for k, v in t.items() if k != "plain forward"), "",
+                     d["model"], "`bench/bench_cka.py`"])
+        mem: dict[str, list[str]] = {}
+        for m in d["memory"]:
+            mem.setdefault(m["method"], []).append(f"{m['peak_rss_growth_mb']:.0f}")
+        ns = sorted({m["n_images"] for m in d["memory"]})
+        rows.append([f"CKA peak memory growth (MB), {' → '.join(map(str, ns))} images",
+                     "; ".join(f"{k} {' → '.join(v)}" for k, v in mem.items()), "", d["model"], "`bench/bench_cka.py`"])
+    d = load(RESULTS / "bench_jobs.json")
+    if d:
+        lat, th = d["latency"], d["throughput"]
+        rows.append(["jobs: submit → claimed / → first progress",
+                     f"{lat['submit_to_claimed_ms']['median']:.0f} ms / {lat['submit_to_first_progress_ms']['median']:.0f}"
+                     " ms median", "", none, "`bench/bench_jobs.py`"])
+        rows.append([f"jobs: {th['jobs']} trivial jobs, {d['settings']['workers']} workers",
+                     f"{th['jobs_per_s']:.1f} jobs/s, {th['lost']} lost, {th['run_twice']} run twice", "", none,
+                     "`bench/bench_jobs.py`"])
+    d = load(RESULTS / "bench_train.json")
+    if d:
+        s, t = d["setup"], d["timed"]
+        rows.append([f"fine-tune step, {s['batch_images']} images × {s['prompts_per_image']} prompts",
+                     ", ".join(f"{k} {v['step_ms_median']:.0f} ms ({v['time_vs_lora']:.2f}×, memory "
+                               f"{v['mem_vs_lora']:.2f}×)" for k, v in t.items()), "", s["model"],
+                     "`bench/bench_train.py`"])
+        rows.append(["trainable parameters (encoder; decoder and depth head separately)",
+                     ", ".join(f"{k} {v.get('encoder', v.get('total', 0)):,}" for k, v in d["trainable_params"].items()
+                               if k != "zero-shot"), "", s["model"], "`bench/bench_train.py`"])
+    d = load(RESULTS / "bench_studio.json")
+    if d:
+        rows.append([f"studio: scene switch → point cloud sent ({'×'.join(map(str, d['frame_size']))}, "
+                     f"{d['points_shown_mean']:,.0f} shown)", f"{d['scene_switch_to_cloud_sent']['median_ms']:.0f} ms "
+                     "median", "", none, "`bench/bench_studio.py`"])
+        rows.append([f"studio: click → masks in Compare for {', '.join(d['models'])} (server side)",
+                     f"{d['click_to_mask_first_click']['median_ms']:,.0f} ms first click on a frame, "
+                     f"{d['click_to_mask_cached']['median_ms']:,.0f} ms cached embeddings (medians)", "",
+                     "shipped sam-tiny and adapters; identity not recorded", "`bench/bench_studio.py`"])
+    d = load(RESULTS / "bench_grasping.json")
+    if d:
+        rows.append([f"grasping trials per minute per worker ({d['settings']['robot']}, "
+                     f"{' + '.join(d['settings']['models'])})",
+                     ", ".join(f"{r['scenario']} {r['trials_per_min_per_worker']:.1f}" for r in d["rows"])
+                     + f" (physics {min(r['physics_%'] for r in d['rows']):.0f}–"
+                       f"{max(r['physics_%'] for r in d['rows']):.0f} % of the time)", "", none,
+                     f"`{d['command'].removeprefix('python ')}`"])
+    out = ["## Engine speed", "",
+           "2 shared CPU cores unless the JSON says otherwise; each JSON records its machine and load average.", ""]
+    out += [f"**STALE: made on {'; '.join(stale)}, shipped weights are {shipped.describe()}.**"] if stale else []
+    out += ["Weights: per row (last but one column); rows on the shipped sam-tiny record its file, not its "
+            "identity (weights not recorded).", ""]
+    return out + table(["what", "result", "target", "weights", "script"], rows)
+
+
+# ---------------------------------------------------------------------------------------------------- documents
+def results_doc(shipped: Shipped) -> str:
+    parts = [["# Measured results", "",
+              "Written by `scripts/readme_tables.py` from the JSON that the scripts in `bench/` and the training "
+              "scripts wrote; do not edit by hand (`python scripts/readme_tables.py` rewrites it, `--check` tells "
+              "whether it is current; see [maintaining.md](maintaining.md)).", "",
+              f"Shipped weights: {shipped.describe()}; see "
+              "[the model card](../backend/models/weights/MODEL_CARD.md). Every table names the weights it ran on; "
+              "a table made on other weights is marked **STALE** right above it.", "",
+              "- [sam-tiny zero-shot quality](#sam-tiny-zero-shot-quality)", "- [Shipped adapters](#shipped-adapters)",
+              "- [Layer-wise domain CKA](#layer-wise-domain-cka)", "- [Experiment suite](#experiment-suite)",
+              "- [Grasping](#grasping)", "- [Engine speed](#engine-speed)"],
+             quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), grasping(shipped), speed(shipped)]
+    return "\n\n".join("\n".join(p).strip("\n") for p in parts) + "\n"
+
+
+def readme_block(shipped: Shipped) -> str:
+    """README's headline table: the shipped adapters against zero-shot, with its stamp and the link."""
+    s = load(WEIGHTS / "adapters" / "SUMMARY.json") or {}
+    steps = (s.get("lora") or {}).get("steps")
+    return "\n".join([BEGIN, "The shipped adapters against sam-tiny zero-shot on each domain's test split "
+                             f"(one training run of {steps} steps each: a demo, not the experiment).",
+                       *adapters(shipped, headline=True), "",
+                       "Every measured table (zero-shot quality, CKA, the five-seed experiment suite, grasping, "
+                       "speed), each stamped with its weights: [docs/results.md](docs/results.md), written by "
+                       "`scripts/readme_tables.py`.", END])
+
+
+def with_block(readme: str, block: str) -> str:
+    if BEGIN not in readme or END not in readme:
+        raise SystemExit(f"README.md has no {BEGIN} ... {END} block")
+    head, rest = readme.split(BEGIN, 1)
+    return head + block + rest.split(END, 1)[1]
+
+
+def atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 when a file is out of date")
+    a = ap.parse_args(argv)
+    shipped = Shipped()
+    want = {DOC: results_doc(shipped), README: with_block(README.read_text(encoding="utf-8"), readme_block(shipped))}
+    stale = [p for p, text in want.items() if not p.exists() or p.read_text(encoding="utf-8") != text]
+    if a.check:
+        for p in stale:
+            print(f"{rel(p)} is out of date: run python scripts/readme_tables.py", file=sys.stderr)
+        return 1 if stale else 0
+    for p in stale:
+        atomic_write(p, want[p])
+        print(f"wrote {rel(p)}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

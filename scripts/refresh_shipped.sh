@@ -4,6 +4,7 @@
 # 1. the shipped LoRA / RepSAM adapters and their SUMMARY.json (scripts/train_shipped_adapters.py)
 # 2. the layer-wise domain CKA reports, plot and regimes plan (bench/results/cka/, docs/images/cka_sam_tiny.png)
 # 3. bench/bench_sam_tiny.py (quality at 640x480) and the model card written from it
+# 4. docs/results.md and README's results block (scripts/readme_tables.py; tables of other weights are marked STALE)
 # Each step writes its files atomically; rerun the script after an interruption.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,3 +20,4 @@ $PY -m backend.analysis --model sam-tiny --source datasets/synth/natural \
 cp bench/results/cka/sam-tiny__natural.png docs/images/cka_sam_tiny.png
 $PY bench/bench_sam_tiny.py
 $PY scripts/write_model_card.py
+$PY scripts/readme_tables.py
