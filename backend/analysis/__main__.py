@@ -14,6 +14,7 @@ matplotlib is missing), and prints the per-layer table with the floor, the shift
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import re
 import sys
 from collections.abc import Sequence
@@ -38,6 +39,21 @@ def load_model(name: str, *, device: str = "cpu"):
     except CheckpointError as e:
         raise ModelError(f"cannot load pretrained {name!r}: {e}. Use --model random:{name} for a random-init "
                          "model (labelled as such in the report)") from e
+
+
+def _identity(name: str) -> str | None:
+    """`<model>@sha256:<16 hex>` of a registry model's shipped weights or a weights file; None otherwise."""
+    from backend.models.registry import MODELS
+
+    try:
+        from backend.training.model import base_identity
+
+        if name in MODELS:
+            return base_identity(name, "embedded")
+        path = Path(name).expanduser()
+        return base_identity("custom", str(path)) if path.is_file() else None
+    except RepSAMError:
+        return None
 
 
 def _bar(label: str, off: bool):
@@ -106,6 +122,9 @@ def run(argv: Sequence[str] | None = None) -> int:
                                     n_images=args.n_images, seeds=args.seeds, tokens_per_image=args.tokens_per_image,
                                     batch_size=args.batch_size, tokens=args.tokens, floor=not args.no_floor,
                                     progress=_bar(Path(target or args.source).name, args.no_progress))
+            base = _identity(args.model)
+            if base is not None:  # which weights: a report of other weights is stale, never mixed in
+                report = dataclasses.replace(report, config={**report.config, "base": base})
             name = Path(target).name if target else f"paired-{report.target}"
             path = args.out / f"{_slug(report.model)}__{_slug(Path(args.source).name)}__{_slug(name)}.json"
             report.save(path)
