@@ -1,6 +1,7 @@
 """RGB-D data: the frame type, dataset loaders for the published layouts, point clouds, synthetic domains."""
 
-from backend.data.dataset import RGBDDataset, detect_format, open_dataset, registered_formats
+from backend.data.dataset import RGBDDataset
+from backend.data.formats import detect_format, open_dataset, registered_formats
 from backend.data.frame import CameraIntrinsics, RGBDFrame
 from backend.data.pointcloud import point_cloud
 

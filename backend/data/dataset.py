@@ -1,4 +1,5 @@
-"""The dataset abstraction every format loader implements, and the format registry behind `open_dataset`."""
+"""The dataset abstraction every format loader implements, and the format registry each format module joins
+(`backend.data.formats` imports them all and opens a dataset by its format: `open_dataset`)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 from backend.data.frame import RGBDFrame
 from backend.errors import CorruptFrameError, DatasetError
 
-__all__ = ["RGBDDataset", "FormatSpec", "register_format", "registered_formats", "open_dataset", "detect_format"]
+__all__ = ["RGBDDataset", "FormatSpec", "register_format", "registered_formats"]
 
 log = logging.getLogger(__name__)
 
@@ -115,68 +116,5 @@ def register_format(spec: FormatSpec) -> FormatSpec:
 
 
 def registered_formats() -> dict[str, FormatSpec]:
-    """All registered formats, by name."""
-    import backend.data.formats  # noqa: F401  (registers the built-in formats)
-
+    """The formats registered so far, by name (importing `backend.data.formats` registers the built-in ones)."""
     return dict(_FORMATS)
-
-
-def detect_format(root: Path) -> str:
-    """Name of the format whose layout `root` has; `DatasetError` listing what was looked for otherwise."""
-    root = Path(root)
-    if not root.exists():
-        raise DatasetError(f"dataset root {root} does not exist: check the path (see datasets/README.md)")
-    if not root.is_dir():
-        raise DatasetError(f"dataset root {root} is a file, not a directory")
-    hits = [name for name, spec in registered_formats().items() if spec.detect(root)]
-    if not hits:
-        known = ", ".join(sorted(registered_formats()))
-        raise DatasetError(
-            f"{root} has no layout RepSAM Studio recognises (known formats: {known}); "
-            "pass fmt= explicitly or see datasets/README.md for the expected layouts"
-        )
-    if len(hits) > 1:
-        raise DatasetError(f"{root} matches several formats ({', '.join(hits)}): pass fmt= to choose one")
-    return hits[0]
-
-
-def open_dataset(
-    root: str | Path,
-    fmt: str | None = None,
-    *,
-    split: str | None = None,
-    camera: str | None = None,
-    strict: bool = False,
-) -> RGBDDataset:
-    """Open an RGB-D dataset in one of the registered published layouts.
-
-    Args:
-        root: the dataset's top directory (or a sub-folder the format accepts).
-        fmt: format name (`ocid`, `cleargrasp`, `graspnet`, `wisdom`, `ycbv`, `bop`, `repsam`); auto-detected
-            from the directory layout when None.
-        split: `train` / `val` / `test` (or a format-specific split, see `available_splits()`); None = all.
-        camera: sensor to read where a dataset has several (GraspNet: `realsense` | `kinect`).
-        strict: raise on the first corrupt frame while iterating instead of reporting and skipping it.
-    """
-    root = Path(root).expanduser()
-    if not root.exists():
-        raise DatasetError(f"dataset root {root} does not exist: check the path (see datasets/README.md)")
-    name = fmt or detect_format(root)
-    specs = registered_formats()
-    if name not in specs:
-        raise DatasetError(f"unknown dataset format {name!r}; known formats: {', '.join(sorted(specs))}")
-    spec = specs[name]
-    if split is not None:
-        ds_cls = spec.opener
-        allowed = getattr(ds_cls, "available_splits", lambda: ())()
-        if allowed and split not in allowed:
-            raise DatasetError(f"split {split!r} is not one of {name}'s splits {list(allowed)}")
-    kwargs = {"split": split, "strict": strict}
-    if camera is not None:
-        kwargs["camera"] = camera
-    try:
-        return spec.opener(root, **kwargs)
-    except TypeError as e:
-        if "camera" in str(e):
-            raise DatasetError(f"format {name} has a single sensor; do not pass camera={camera!r}") from e
-        raise

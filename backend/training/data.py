@@ -15,7 +15,9 @@ import cv2
 import numpy as np
 import torch
 
+from backend.data import open_dataset
 from backend.data.frame import CameraIntrinsics, RGBDFrame
+from backend.data.synthetic.natural import NaturalConfig, render_natural
 from backend.errors import DatasetError
 from backend.models.depth_fusion import depth_input
 from backend.models.preprocess import prepare_image
@@ -61,8 +63,6 @@ def prepare_frame(frame: RGBDFrame, image_size: int, *, min_area_px: int = 4) ->
 def toy_frame(seed: int, *, width: int = 96, height: int = 72) -> RGBDFrame:
     """A tiny procedural RGB-D frame: natural-domain shapes (backend.data.synthetic.natural) standing in front
     of a tilted plane at ~1 m, nearer the later (front) they are drawn, with 2 % of depth missing."""
-    from backend.data.synthetic.natural import NaturalConfig, render_natural
-
     rng = np.random.default_rng(seed)
     f = render_natural(rng, width=width, height=height, complexity=0.3,
                        config=NaturalConfig(min_objects=2, max_objects=4, supersample=1))
@@ -99,8 +99,6 @@ def load_frames(dataset: str, *, split: str | None, fmt: str | None = None,
         if max_frames:
             n = min(n or TOY_SPLITS.get(split or "train", (0, max_frames))[1], max_frames)
         return toy_frames(split, n)
-    from backend.data.dataset import open_dataset
-
     ds = open_dataset(dataset, fmt, split=split)
     n = len(ds) if max_frames is None else min(len(ds), max_frames)
     frames = list(ds.iter_frames(range(n)))

@@ -3,7 +3,7 @@
 Scene description (`scene.Scene`: meshes, poses, materials, lights) is kept apart from rendering
 (`render.render(scene, camera, sensor_cfg, rng) -> RGBDFrame`), so a physics simulator's object poses can be
 rendered with the same sensor and transparency model. `generate(domain, n, out, seed=...)` writes a dataset that
-`backend.data.dataset.open_dataset` reads; `ensure_demo(root)` keeps the studio's small demo set.
+`backend.data.open_dataset` reads; `ensure_demo(root)` keeps the studio's small demo set.
 
 CLI: `python -m backend.data.synthetic --domain transparent --n 200 --out datasets/synth/transparent --seed 0`.
 """

@@ -7,19 +7,14 @@ needed; value noise interpolates a cached random lattice with cv2.remap. Colours
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
+from backend.data.synthetic.material import TEXTURES, Material
 from backend.data.synthetic.vec3 import Cols
 
-if TYPE_CHECKING:  # shading imports this module for TEXTURES
-    from backend.data.synthetic.shading import Material
-
 __all__ = ["TEXTURES", "albedo_at", "albedo_columns", "value_noise"]
-
-TEXTURES: tuple[str, ...] = ("none", "noise", "stripes", "checker", "blocks", "wood", "tiles")
 
 
 def _hash3(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, seed: int) -> np.ndarray:

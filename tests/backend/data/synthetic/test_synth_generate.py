@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from backend.data.dataset import open_dataset
+from backend.data import open_dataset
 from backend.data.synthetic import ALL_DOMAINS, GENERATOR_VERSION, ensure_demo, generate
 from backend.data.synthetic.__main__ import main
 from backend.data.synthetic.generate import render_unit
@@ -142,7 +142,6 @@ def test_other_robotic_domains_load(tmp_path, domain):
 
 
 def test_natural_domain_uses_render_natural(tmp_path):
-    pytest.importorskip("backend.data.synthetic.natural", reason="natural.py (the lead's module) is not in yet")
     root = generate("natural", 2, tmp_path / "n", seed=0, width=W, height=H)
     f = open_dataset(root)[1]
     assert (f.depth == 0).all() and f.instance_ids.size > 0 and f.rgb.shape == (H, W, 3)
