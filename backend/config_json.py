@@ -11,7 +11,13 @@ from typing import Any, ClassVar
 
 from backend.errors import ConfigError
 
-__all__ = ["JsonConfig"]
+__all__ = ["JsonConfig", "require"]
+
+
+def require(ok: bool, cls: str, name: str, msg: str) -> None:
+    """Raise `ConfigError("<cls>.<name> <msg>")` unless `ok`: the validation line every config's `__post_init__` uses."""
+    if not ok:
+        raise ConfigError(f"{cls}.{name} {msg}")
 
 
 class JsonConfig:

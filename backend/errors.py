@@ -8,6 +8,7 @@ from __future__ import annotations
 
 __all__ = [
     "RepSAMError",
+    "Cancelled",
     "DatasetError",
     "CorruptFrameError",
     "ModelError",
@@ -53,3 +54,12 @@ class JobError(RepSAMError):
 
 class PathOutsideRootError(RepSAMError):
     """A path given by a user resolves outside the configured data or workspace roots."""
+
+
+class Cancelled(Exception):
+    """Raised inside a job (by `ctx.progress` / `ctx.raise_if_cancelled`) once cancel was requested.
+
+    Not a `RepSAMError` (nothing went wrong): let it propagate, and the executor records the job as cancelled.
+    Defined here, below every layer, so a job's run function (`backend.training.job`, ...) can catch it without
+    importing the job queue above it.
+    """

@@ -23,7 +23,7 @@ import torch  # noqa: E402
 from safetensors.torch import load_file  # noqa: E402
 
 from backend.models.embedded import embedded_metrics, input_changes, save_embedded, weights_path  # noqa: E402
-from backend.models.loading import load_state  # noqa: E402
+from backend.models.state_dict import load_state  # noqa: E402
 from backend.models.pretrain import INPUT_CHANGE_STAGE_PREFIX, evaluate_heldout, save_checkpoint  # noqa: E402
 from backend.models.registry import build_model, model_spec  # noqa: E402
 from backend.models.resize import resize_grid_tensors  # noqa: E402

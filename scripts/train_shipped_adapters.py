@@ -88,7 +88,7 @@ def main() -> None:
         "repsam": FinetuneConfig(run_name="shipped-repsam", adapter=AdapterConfig.from_plan(plan),
                                  depth=DepthConfig(enabled=True), loss=LossConfig(edge_weight=0.5), **common),
     }
-    from backend.training.model import base_identity
+    from backend.models.identity import base_identity
 
     summary = {"weights_step": (embedded_metrics() or {}).get("step"), "base": base_identity("sam-tiny", "embedded"),
                "plan": {str(k): v for k, v in plan.ranks.items()}}

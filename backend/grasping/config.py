@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from backend.config_json import JsonConfig
+from backend.config_json import JsonConfig, require
 from backend.errors import ConfigError
 
 __all__ = ["SCENARIOS", "REFERENCE_MODELS", "ROBOTS", "TrialConfig", "GraspEvalConfig"]
@@ -21,11 +21,6 @@ __all__ = ["SCENARIOS", "REFERENCE_MODELS", "ROBOTS", "TrialConfig", "GraspEvalC
 SCENARIOS: tuple[str, ...] = ("standard", "transparent", "clutter", "bin")
 REFERENCE_MODELS: tuple[str, ...] = ("oracle", "box-only")  # ground-truth mask, whole prompt box
 ROBOTS: tuple[str, ...] = ("panda", "floating")  # Franka Panda arm, or its hand alone moved by a constraint
-
-
-def _require(ok: bool, cls: str, name: str, msg: str) -> None:
-    if not ok:
-        raise ConfigError(f"{cls}.{name} {msg}")
 
 
 def _pos(x: Any) -> bool:
@@ -56,25 +51,25 @@ class TrialConfig(JsonConfig):
 
     def __post_init__(self) -> None:
         c = "TrialConfig"
-        _require(self.robot in ROBOTS, c, "robot", f"must be one of {ROBOTS}, got {self.robot!r}")
+        require(self.robot in ROBOTS, c, "robot", f"must be one of {ROBOTS}, got {self.robot!r}")
         for name in ("image_width", "image_height", "max_steps", "min_target_pixels", "planner_candidates"):
             v = getattr(self, name)
-            _require(isinstance(v, int) and not isinstance(v, bool) and v > 0, c, name,
+            require(isinstance(v, int) and not isinstance(v, bool) and v > 0, c, name,
                      f"must be a positive integer, got {v!r}")
-        _require(16 <= self.image_width <= 4096 and 16 <= self.image_height <= 4096, c, "image_width",
+        require(16 <= self.image_width <= 4096 and 16 <= self.image_height <= 4096, c, "image_width",
                  "and image_height must be between 16 and 4096 pixels")
-        _require(isinstance(self.sensor_noise, bool), c, "sensor_noise", f"must be true or false, got {self.sensor_noise!r}")
-        _require(_pos(self.time_step) and self.time_step <= 0.02, c, "time_step",
+        require(isinstance(self.sensor_noise, bool), c, "sensor_noise", f"must be true or false, got {self.sensor_noise!r}")
+        require(_pos(self.time_step) and self.time_step <= 0.02, c, "time_step",
                  f"must be in (0, 0.02] seconds, got {self.time_step!r}")
         for name in ("settle_s", "lift_height", "hold_s", "success_height", "slip_threshold", "gripper_force",
                      "finger_friction"):
-            _require(_pos(getattr(self, name)), c, name, f"must be a positive number, got {getattr(self, name)!r}")
-        _require(self.success_height < self.lift_height, c, "success_height",
+            require(_pos(getattr(self, name)), c, name, f"must be a positive number, got {getattr(self, name)!r}")
+        require(self.success_height < self.lift_height, c, "success_height",
                  f"must be below lift_height ({self.lift_height}), got {self.success_height!r}")
-        _require(isinstance(self.max_regrasps, int) and not isinstance(self.max_regrasps, bool)
+        require(isinstance(self.max_regrasps, int) and not isinstance(self.max_regrasps, bool)
                  and 0 <= self.max_regrasps <= 10, c, "max_regrasps",
                  f"must be an integer in [0, 10], got {self.max_regrasps!r}")
-        _require(isinstance(self.min_visible_fraction, (int, float)) and 0.0 <= self.min_visible_fraction <= 1.0,
+        require(isinstance(self.min_visible_fraction, (int, float)) and 0.0 <= self.min_visible_fraction <= 1.0,
                  c, "min_visible_fraction", f"must be in [0, 1], got {self.min_visible_fraction!r}")
 
     @property
@@ -111,10 +106,10 @@ class GraspEvalConfig(JsonConfig):
     def __post_init__(self) -> None:
         c = "GraspEvalConfig"
         models = _split_names(self.models)
-        _require(len(models) > 0, c, "models", "must name at least one model (e.g. oracle,box-only,sam-tiny)")
-        _require(len(set(models)) == len(models), c, "models", f"lists a model twice: {list(models)}")
+        require(len(models) > 0, c, "models", "must name at least one model (e.g. oracle,box-only,sam-tiny)")
+        require(len(set(models)) == len(models), c, "models", f"lists a model twice: {list(models)}")
         object.__setattr__(self, "models", models)
-        _require(self.scenario in SCENARIOS, c, "scenario", f"must be one of {SCENARIOS}, got {self.scenario!r}")
+        require(self.scenario in SCENARIOS, c, "scenario", f"must be one of {SCENARIOS}, got {self.scenario!r}")
         seeds = self.seeds
         if isinstance(seeds, str):
             seeds = _split_names(seeds)
@@ -122,17 +117,17 @@ class GraspEvalConfig(JsonConfig):
             seeds = tuple(int(s) for s in seeds)
         except (TypeError, ValueError):
             raise ConfigError(f"{c}.seeds must be integers, got {self.seeds!r}") from None
-        _require(len(seeds) > 0 and len(set(seeds)) == len(seeds) and all(s >= 0 for s in seeds), c, "seeds",
+        require(len(seeds) > 0 and len(set(seeds)) == len(seeds) and all(s >= 0 for s in seeds), c, "seeds",
                  f"must be distinct non-negative integers, got {self.seeds!r}")
         object.__setattr__(self, "seeds", seeds)
-        _require(isinstance(self.trials, int) and not isinstance(self.trials, bool) and 1 <= self.trials <= 10000,
+        require(isinstance(self.trials, int) and not isinstance(self.trials, bool) and 1 <= self.trials <= 10000,
                  c, "trials", f"must be an integer in [1, 10000], got {self.trials!r}")
-        _require(isinstance(self.workers, int) and not isinstance(self.workers, bool) and 1 <= self.workers <= 64,
+        require(isinstance(self.workers, int) and not isinstance(self.workers, bool) and 1 <= self.workers <= 64,
                  c, "workers", f"must be an integer in [1, 64], got {self.workers!r}")
-        _require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be a folder path")
+        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be a folder path")
         if isinstance(self.trial, dict):
             object.__setattr__(self, "trial", TrialConfig.from_dict(self.trial))
-        _require(isinstance(self.trial, TrialConfig), c, "trial", "must be a TrialConfig (or its JSON object)")
+        require(isinstance(self.trial, TrialConfig), c, "trial", "must be a TrialConfig (or its JSON object)")
 
     @property
     def baseline(self) -> str | None:

@@ -13,16 +13,19 @@ truth, so prompting is identical for every model.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from backend.data.frame import RGBDFrame
-from backend.errors import PromptError
+from backend.errors import ConfigError, PromptError
+from backend.grasping.config import REFERENCE_MODELS
+from backend.models.prompt import Prompt, farthest_interior_point
 
 __all__ = ["Segmenter", "interior_point", "oracle", "box_only", "ModelSegmenter", "make_segmenter", "mask_iou",
            "model_identity"]
@@ -39,8 +42,7 @@ def interior_point(mask: np.ndarray) -> tuple[float, float]:
     m = np.asarray(mask, bool)
     if not m.any():
         raise PromptError("cannot place a prompt point on an empty mask: the target is not visible")
-    dist = ndimage.distance_transform_edt(np.pad(m, 1))[1:-1, 1:-1]
-    y, x = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    x, y = farthest_interior_point(m)
     return float(x), float(y)
 
 
@@ -84,14 +86,14 @@ class ModelSegmenter:
     """
 
     def __init__(self, model: Any, *, multimask: bool = True, **predictor_kwargs: Any) -> None:
+        from backend.models.predictor import SamPredictor  # torch: loaded by model rows only, never by the references
+
         self.model = model
-        self.predictor = model.predictor(**predictor_kwargs)
+        self.predictor = SamPredictor(model, **predictor_kwargs)
         self.multimask = multimask
         self.last_timings: dict[str, Any] = {}
 
     def __call__(self, frame: RGBDFrame, point: tuple[float, float]) -> np.ndarray:
-        from backend.models.prompt import Prompt
-
         self.predictor.set_image(frame)
         pred = self.predictor.predict(Prompt.point(point[0], point[1]), multimask=self.multimask)
         self.last_timings = dict(pred.timings)
@@ -108,7 +110,7 @@ def make_segmenter(name: str, *, device: str = "cpu", weights_dir: str | Path | 
         return oracle
     if name == "box-only":
         return box_only
-    from backend.models.loading import load_model
+    from backend.models.loading import load_model  # torch: model rows only, never the references
 
     # Names, checkpoint files and run directories are all resolved by the model layer.
     model = load_model(os.path.expanduser(name), device=device, weights_dir=weights_dir)
@@ -130,15 +132,9 @@ def model_identity(name: str) -> str:
     Returns:
         A short string, e.g. "sam-tiny@sha256:0123456789abcdef" or "dir:sha256:...+sam-tiny@sha256:...".
     """
-    from backend.grasping.config import REFERENCE_MODELS
-
     if name in REFERENCE_MODELS:
         return name
-    import hashlib
-    import json
-
-    from backend.errors import ConfigError
-    from backend.training.model import base_identity, file_sha16
+    from backend.models.identity import base_identity, file_sha16  # torch: model rows only, never the references
 
     path = Path(os.path.expanduser(name))
     if path.is_file():

@@ -15,16 +15,9 @@ import time
 from pathlib import Path
 from typing import Protocol
 
-from backend.errors import JobError
+from backend.errors import Cancelled, JobError
 
 __all__ = ["JobContext", "Cancelled", "Reporter", "StoreReporter", "job_dirs"]
-
-
-class Cancelled(Exception):
-    """Raised inside a job (by `ctx.progress` / `ctx.raise_if_cancelled`) once cancel was requested.
-
-    Let it propagate: the executor records the job as cancelled.
-    """
 
 
 class Reporter(Protocol):

@@ -22,7 +22,7 @@ from backend.data.imageio import atomic_write_bytes
 from backend.errors import CheckpointError, ConfigError, ModelError
 from backend.models.sam_adapter import (insert_sam_adapters, load_sam_adapter_state, sam_adapter_params,
                                         sam_adapter_state)
-from backend.training.config import PEFT_METHODS, AdapterConfig
+from backend.models.adapter_config import PEFT_METHODS, AdapterConfig
 
 __all__ = ["target_regex", "peft_config", "apply_method", "sam_model", "trainable_count", "trainable_breakdown",
            "encoder_params", "match_budget", "adalora_orth_reg", "adalora_update", "save_adapted",

@@ -7,9 +7,12 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from backend.errors import RepSAMError
+from backend.errors import ConfigError, RepSAMError
+from backend.models.run_folder import RunPaths, finished_runs, read_run_model
 
 __all__ = ["ModelEntry", "model_catalog", "shipped_adapter_dirs", "stale_note", "run_dirs"]
+
+_RETRAIN = "retrain with `python scripts/train_shipped_adapters.py`"
 
 
 @dataclass(frozen=True)
@@ -35,56 +38,46 @@ class ModelEntry:
     run_dir: Path | None = None
 
 
-
 def shipped_adapter_dirs() -> dict[str, Path]:
     """Run folders of the adapters shipped with the repo for sam-tiny ({"LoRA": dir, "RepSAM": dir})."""
-    from backend.models.embedded import WEIGHTS_DIR
+    from backend.models.embedded import WEIGHTS_DIR  # torch: backend.api imports this module, torch-free at start-up
 
     out = {}
     for label, sub in (("LoRA", "lora"), ("RepSAM", "repsam")):
         d = WEIGHTS_DIR / "adapters" / sub
-        if (d / "config.json").exists():
+        if RunPaths(d).config.exists():
             out[label] = d
     return out
+
 
 def stale_note(adapter_dir: Path) -> str:
     """Non-empty when a shipped adapter was trained on other sam-tiny weights than the ones shipped now.
 
-    Compares the sha256 identity of the base weights recorded in SUMMARY.json ("base") with the shipped file's;
-    summaries written before identities were recorded fall back to the pretraining step.
+    Compares the sha256 identity of the base weights recorded in SUMMARY.json ("base") with the shipped file's.
     """
-    from backend.models.embedded import embedded_metrics
-
     summary_path = adapter_dir.parent / "SUMMARY.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-    fix = "retrain with `python scripts/train_shipped_adapters.py`"
-    if summary.get("base"):
-        from backend.errors import ConfigError
-        from backend.training.model import base_identity
+    if not summary.get("base"):
+        return f"{summary_path} does not record the base weights the adapter was trained on: {_RETRAIN}"
+    from backend.models.identity import base_identity  # torch: see shipped_adapter_dirs
 
-        try:
-            now_id = base_identity("sam-tiny", "embedded")
-        except ConfigError:  # no shipped weights at all: nothing to compare against
-            return ""
-        if summary["base"] == now_id:
-            return ""
-        return f"trained on sam-tiny weights {summary['base']}, but the shipped weights are {now_id}: {fix}"
-    trained_on = summary.get("weights_step")
-    now = (embedded_metrics() or {}).get("step")
-    if trained_on is None or trained_on == now:
+    try:
+        now_id = base_identity("sam-tiny", "embedded")
+    except ConfigError:  # no shipped weights at all: nothing to compare against
         return ""
-    return f"trained on sam-tiny weights of pretraining step {trained_on}, but the shipped weights are of step {now}: {fix}"
+    if summary["base"] == now_id:
+        return ""
+    return f"trained on sam-tiny weights {summary['base']}, but the shipped weights are {now_id}: {_RETRAIN}"
 
 
 def run_dirs(workspace: Path) -> list[Path]:
-    runs = Path(workspace) / "runs"
-    if not runs.exists():
-        return []
-    return sorted(d for d in runs.iterdir() if (d / "config.json").exists() and (d / "metrics.json").exists())
+    """Finished run folders of the workspace (`backend.models.run_folder.finished_runs`)."""
+    return finished_runs(workspace)
+
 
 def model_catalog(models: tuple[str, ...], workspace: Path) -> list[ModelEntry]:
     """Every model the studio can compare: configured bases (zero-shot), shipped adapters, finished runs."""
-    from backend.models.loading import list_models as _registry_models
+    from backend.models.loading import list_models as _registry_models  # torch: see shipped_adapter_dirs
 
     entries: list[ModelEntry] = []
     known = {m["name"]: m for m in _registry_models()}
@@ -113,14 +106,11 @@ def model_catalog(models: tuple[str, ...], workspace: Path) -> list[ModelEntry]:
                                       "domains by scripts/train_shipped_adapters.py", base="sam-tiny", run_dir=d))
     for d in run_dirs(workspace):
         try:
-            from backend.training.run import read_config
-
-            cfg = read_config(d)
+            run = read_run_model(d)
         except RepSAMError:
             continue
-        base = cfg.model if cfg.weights != "random" else f"random:{cfg.model}"
-        entries.append(ModelEntry(name=f"run:{d.name}", label=f"{d.name} ({cfg.adapter.method})", kind="run",
-                                  pretrained=cfg.weights != "random", description=f"fine-tune run {d}",
-                                  base=base, run_dir=d))
+        entries.append(ModelEntry(name=f"run:{d.name}", label=f"{d.name} ({run.adapter.method})", kind="run",
+                                  pretrained=run.weights != "random", description=f"fine-tune run {d}",
+                                  base=run.base, run_dir=d))
     return entries
 

@@ -20,16 +20,16 @@ from safetensors.torch import load_file
 from torch import nn
 
 from backend.errors import CheckpointError
+from backend.models.depth_config import DepthConfig
+from backend.models.preprocess import prepare_depth
 
 __all__ = ["depth_input", "normalise_depth", "DepthEncoder", "DepthFusion", "load_depth_weights"]
 
 
 def depth_input(depth: np.ndarray, image_size: int) -> torch.Tensor:
     """Depth in metres -> float32[1, S, S] in the padded model-input frame (longest side resized to `image_size`
-    by nearest neighbour, so holes stay 0; padding 0 = missing). Same as `backend.models.handle.prepare_depth`,
+    by nearest neighbour, so holes stay 0; padding 0 = missing). Same as `backend.models.preprocess.prepare_depth`,
     which the predictor uses, so training and inference see identical depth."""
-    from backend.models.handle import prepare_depth
-
     return prepare_depth(np.asarray(depth, np.float32), image_size)[0]
 
 
@@ -124,6 +124,12 @@ class DepthFusion(nn.Module):
         with torch.no_grad():
             self.gate[-1].weight.mul_(0.1)
             self.gate[-1].bias.fill_(gate_bias)
+
+    @classmethod
+    def from_config(cls, embed_dim: int, cfg: DepthConfig) -> "DepthFusion":
+        """The fusion module `cfg` describes, on an image embedding of `embed_dim` channels (weights fresh)."""
+        return cls(embed_dim, width=cfg.width, gate_hidden=cfg.gate_hidden, gate_bias=cfg.gate_bias,
+                   min_std_m=cfg.min_std_m)
 
     def forward(self, f_rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
         """f_rgb float[B, C, h, w] image embedding; depth float[B, 1, S, S] metres, 0 = missing (`depth_input`,

@@ -7,13 +7,13 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save
+from safetensors.torch import save
 from transformers import SamModel
 
 from backend.atomic import atomic_write_bytes, atomic_write_json
 from backend.errors import CheckpointError
 from backend.models.registry import build_model
+from backend.models.state_dict import load_state_into
 
 __all__ = ["WEIGHTS_DIR", "weights_path", "card_path", "save_embedded", "load_embedded", "embedded_metrics", "quality_line",
            "input_changes"]
@@ -50,10 +50,8 @@ def embedded_metrics(name: str = "sam-tiny", *, root: Path | None = None) -> dic
 
 
 def input_changes(card: dict[str, Any]) -> list[dict[str, Any]]:
-    """The card's recorded changes of input size, oldest first: [{step, from_px, to_px}] (a single dict in cards
-    written before the list)."""
-    ch = card.get("input_resized") or []
-    return [ch] if isinstance(ch, dict) else list(ch)
+    """The card's recorded changes of input size, oldest first: [{step, from_px, to_px}]."""
+    return list(card.get("input_resized") or [])
 
 
 def quality_line(card: dict[str, Any] | None) -> str:
@@ -69,26 +67,12 @@ def quality_line(card: dict[str, Any] | None) -> str:
     return ""
 
 
-def load_state_into(model: SamModel, path: Path) -> SamModel:
-    """Load a safetensors state dict into `model` (strict), with errors that name the file."""
-    from backend.models.loading import load_state
-
-    if not path.exists():
-        raise CheckpointError(f"weights file {path} does not exist")
-    try:
-        state = load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as e:
-        raise CheckpointError(f"{path} is not a readable safetensors file ({e}); re-download or re-export it") from e
-    load_state(model, state, path)
-    return model
-
-
 def load_embedded(name: str = "sam-tiny", *, device: str = "cpu") -> SamModel:
     """Build `name` and load the weights shipped in the repo (`CheckpointError` when they are missing)."""
     path = weights_path(name)
     if not path.exists():
         raise CheckpointError(
-            f"the embedded weights {path} are missing; train them with `python -m backend.models.pretrain` "
+            f"the embedded weights {path} are missing; train them with `python -m backend.training.pretrain` "
             "or check out the repository with its weights"
         )
     model = build_model(name, device="cpu")

@@ -16,18 +16,16 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 from transformers import SamModel
 
 from backend.errors import CheckpointError, ModelError
-from backend.models.preprocess import geometry
+from backend.models.preprocess import prepare_depth
 from backend.models.refine import GuidedRefineConfig
 from backend.models.registry import ModelSpec
 
-__all__ = ["ModelInfo", "LoadedModel", "EmbeddingTransform", "FusionTransform", "prepare_depth", "KINDS"]
+__all__ = ["ModelInfo", "LoadedModel", "EmbeddingTransform", "FusionTransform", "KINDS"]
 
 KINDS = ("embedded", "real", "random")
 EmbeddingTransform = Callable[[torch.Tensor, Any], torch.Tensor]
@@ -68,26 +66,6 @@ class ModelInfo:
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "pretrained": self.pretrained, "label": self.label}
-
-
-def prepare_depth(depth: np.ndarray, image_size: int) -> torch.Tensor:
-    """Depth in the model-input geometry, aligned with the image embedding.
-
-    Args:
-        depth: float[H, W] metres, 0 = missing.
-        image_size: model input side in pixels.
-
-    Returns:
-        float32[1, 1, image_size, image_size]: longest side resized to `image_size` (nearest, so holes stay 0 and
-        no depth is invented across edges), padded bottom/right with 0 (missing), like `prepare_image`.
-    """
-    d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[None, None]
-    geo = geometry((int(d.shape[2]), int(d.shape[3])), image_size)
-    if geo.resized_hw != geo.orig_hw:
-        d = F.interpolate(d, size=geo.resized_hw, mode="nearest-exact")
-    out = torch.zeros(1, 1, image_size, image_size)
-    out[..., : geo.resized_hw[0], : geo.resized_hw[1]] = d
-    return out
 
 
 class FusionTransform:
@@ -272,9 +250,3 @@ class LoadedModel:
             else:
                 self._peft.set_adapter(adapter)
                 yield self.base
-
-    def predictor(self, **kwargs: Any) -> Any:
-        """A `SamPredictor` on this model (keyword arguments as `SamPredictor`)."""
-        from backend.models.predictor import SamPredictor
-
-        return SamPredictor(self, **kwargs)

@@ -1,4 +1,5 @@
-"""Load SAM models by name or path: the embedded sam-tiny, Meta `.pth`, safetensors, Hugging Face dirs, random init.
+"""Load SAM models by name or path: the embedded sam-tiny, Meta `.pth`, safetensors, Hugging Face dirs, random init,
+and fine-tune run folders (their base with the run's adapter and depth head attached).
 
     load_model("sam-tiny")                          # the weights shipped in the repo
     load_model("/ckpt/sam_vit_b_01ec64.pth")        # Meta's checkpoint, converted on load (weights_only=True)
@@ -22,13 +23,18 @@ from safetensors.torch import load_file
 from transformers import SamModel
 
 from backend.errors import CheckpointError, ModelError
+from backend.models.adapter_config import PEFT_METHODS
+from backend.models.depth_config import DepthConfig
+from backend.models.depth_fusion import DepthFusion
 from backend.models.embedded import embedded_metrics, quality_line, weights_path
 from backend.models.handle import LoadedModel, ModelInfo
 from backend.models.meta_convert import Architecture, convert_meta_state_dict, infer_architecture, is_meta_layout
 from backend.models.registry import MODELS, ConvStem, build_model, model_spec
+from backend.models.run_folder import RunPaths, is_run_folder, read_run_model
+from backend.models.state_dict import load_state
 
-__all__ = ["list_models", "load_model", "load_checkpoint", "load_state", "random_model", "find_weights", "RANDOM_PREFIX",
-           "META_FILES"]
+__all__ = ["list_models", "load_model", "load_checkpoint", "random_model", "attach_run", "load_depth_head",
+           "find_weights", "RANDOM_PREFIX", "META_FILES"]
 
 RANDOM_PREFIX = "random:"
 EMBEDDED = "sam-tiny"
@@ -150,24 +156,6 @@ def _build(arch: Architecture) -> SamModel:
     return model.eval()
 
 
-def load_state(model: SamModel, state: dict[str, torch.Tensor], path: Path) -> None:
-    """Load `state` into `model` strictly; `CheckpointError` naming `path` (where it came from) on any mismatch."""
-    own = model.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    if missing or unexpected:
-        raise CheckpointError(
-            f"{path} does not match the SAM layout its shapes imply: {len(missing)} missing tensors "
-            f"(e.g. {missing[:3]}), {len(unexpected)} unexpected (e.g. {unexpected[:3]})"
-        )
-    for k, v in own.items():
-        if tuple(state[k].shape) != tuple(v.shape):
-            hint = (": the weights were trained at another input size (for the embedded sam-tiny, "
-                    "`python scripts/resize_embedded.py` interpolates them to the registry's)") if k.endswith("pos_embed") else ""
-            raise CheckpointError(f"{path}: tensor {k} has shape {tuple(state[k].shape)}, expected {tuple(v.shape)}{hint}")
-    model.load_state_dict({k: state[k].to(own[k].dtype) for k in own}, strict=True)
-
-
 def _load_hf_dir(path: Path) -> tuple[SamModel, Architecture]:
     if not (path / "config.json").exists():
         raise CheckpointError(f"{path} is a directory without config.json: expected a Hugging Face SamModel "
@@ -253,7 +241,7 @@ def load_model(name_or_path: str | os.PathLike, *, adapter: str | os.PathLike | 
     """
     key = str(name_or_path)
     run = Path(key).expanduser()
-    if (run / "config.json").exists() and (run / "adapter").is_dir():
+    if is_run_folder(run):
         return _load_run_dir(run, device=device, weights_dir=weights_dir)
     if key.startswith(RANDOM_PREFIX) or key == f"{EMBEDDED}-random":
         handle = random_model(key[len(RANDOM_PREFIX):] if key.startswith(RANDOM_PREFIX) else EMBEDDED, seed=seed,
@@ -266,7 +254,7 @@ def load_model(name_or_path: str | os.PathLike, *, adapter: str | os.PathLike | 
             elif key == EMBEDDED:
                 raise CheckpointError(
                     f"the embedded sam-tiny weights ({weights_path(key)}) are missing: train them with "
-                    "`python -m backend.models.pretrain`, check out the repo with its weights, or pass "
+                    "`python -m backend.training.pretrain`, check out the repo with its weights, or pass "
                     "allow_random=True / use `random:sam-tiny` for a random-init model"
                 )
             else:
@@ -290,22 +278,54 @@ def load_model(name_or_path: str | os.PathLike, *, adapter: str | os.PathLike | 
 
 
 def _load_run_dir(run: Path, *, device: str | torch.device, weights_dir: str | Path | None) -> LoadedModel:
-    """A fine-tune run folder (backend.training): its base model with the run's adapter (and depth head) active."""
-    from backend.training.run import attach_run, read_config
-
-    cfg = read_config(run)
-    if cfg.weights == "random":
-        base = f"{RANDOM_PREFIX}{cfg.model}"
-    elif cfg.weights == "embedded":
-        base = cfg.model
-    else:
-        base = cfg.weights
-    handle = load_model(base, device=device, weights_dir=weights_dir, seed=cfg.base_seed)
+    """A fine-tune run folder: its base model with the run's adapter (and depth head) active."""
+    spec = read_run_model(run)
+    handle = load_model(spec.base, device=device, weights_dir=weights_dir, seed=spec.base_seed)
     name = attach_run(handle, run)
     handle.set_adapter(name)
-    if cfg.depth.enabled:
+    if spec.depth.enabled:
         handle.active_fusion = name
     return handle
+
+
+def load_depth_head(root: str | Path, depth: DepthConfig, embed_dim: int) -> DepthFusion:
+    """The run's trained `DepthFusion` (eval mode) on an embedding of `embed_dim` channels.
+
+    `CheckpointError` when depth_head.safetensors is missing or does not fit `depth`."""
+    path = RunPaths(Path(root)).depth_head
+    if not path.exists():
+        raise CheckpointError(f"{path} is missing although the run fuses depth")
+    fusion = DepthFusion.from_config(embed_dim, depth)
+    try:
+        fusion.load_state_dict(load_file(str(path)), strict=True)
+    except Exception as e:  # safetensors and load_state_dict raise several types
+        raise CheckpointError(f"{path} does not fit the run's depth config ({e})") from e
+    return fusion.eval()
+
+
+def attach_run(handle: LoadedModel, root: str | Path, *, name: str | None = None) -> str:
+    """Attach a finished run to a predictor's `LoadedModel` (backend.models.loading.load_model): its PEFT adapter
+    and, for depth runs, its fusion head, both under `name` (default: the run folder name). Returns the name.
+
+    Use `SamPredictor(handle, adapter=name, embedding_transform=name if depth else None)`. Only the PEFT methods
+    can be attached (SAM-Adapter / full fine-tuning change the base: use `backend.training.run.load_run` for those).
+    The handle must hold the run's base weights (`ModelError` when it visibly does not).
+    """
+    paths = RunPaths(Path(root))
+    run = read_run_model(root)
+    name = name or paths.root.name
+    if run.adapter.method not in PEFT_METHODS:
+        raise ModelError(f"run {paths.root.name} uses {run.adapter.method!r}, which is not a PEFT adapter; load it "
+                         "with backend.training.run.load_run instead")
+    expected = f"random:{run.model}:seed{run.base_seed}" if run.weights == "random" else None
+    if getattr(handle.info, "name", run.model) != run.model or (expected and handle.model_id != expected):
+        raise ModelError(f"run {paths.root.name} was trained on {expected or run.model} ({run.weights} weights) but the "
+                         f"model is {handle.model_id}: load that base model first")
+    handle.load_adapter(paths.adapter, name=name)
+    if run.depth.enabled:
+        channels = int(handle.base.config.vision_config.output_channels)
+        handle.add_fusion(name, load_depth_head(root, run.depth, channels))
+    return name
 
 
 def _from_path(path: Path, *, device: str | torch.device, kind: str) -> LoadedModel:

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["PIXEL_MEAN", "PIXEL_STD", "InputGeometry", "geometry", "prepare_image", "to_input_coords",
+__all__ = ["PIXEL_MEAN", "PIXEL_STD", "InputGeometry", "geometry", "prepare_image", "prepare_depth", "to_input_coords",
            "to_input_boxes", "upscale_logits"]
 
 PIXEL_MEAN = (123.675, 116.28, 103.53)  # SAM's RGB normalisation, 0..255 scale
@@ -71,6 +71,26 @@ def prepare_image(rgb: np.ndarray | torch.Tensor, image_size: int) -> tuple[torc
     out = torch.zeros(3, image_size, image_size)
     out[:, : geo.resized_hw[0], : geo.resized_hw[1]] = x
     return out, geo
+
+
+def prepare_depth(depth: np.ndarray, image_size: int) -> torch.Tensor:
+    """Depth in the model-input geometry, aligned with the image embedding.
+
+    Args:
+        depth: float[H, W] metres, 0 = missing.
+        image_size: model input side in pixels.
+
+    Returns:
+        float32[1, 1, image_size, image_size]: longest side resized to `image_size` (nearest, so holes stay 0 and
+        no depth is invented across edges), padded bottom/right with 0 (missing), like `prepare_image`.
+    """
+    d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[None, None]
+    geo = geometry((int(d.shape[2]), int(d.shape[3])), image_size)
+    if geo.resized_hw != geo.orig_hw:
+        d = F.interpolate(d, size=geo.resized_hw, mode="nearest-exact")
+    out = torch.zeros(1, 1, image_size, image_size)
+    out[..., : geo.resized_hw[0], : geo.resized_hw[1]] = d
+    return out
 
 
 def to_input_coords(points: np.ndarray, geo: InputGeometry) -> np.ndarray:

@@ -10,10 +10,22 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
 from backend.errors import PromptError
 
-__all__ = ["Prompt"]
+__all__ = ["Prompt", "farthest_interior_point"]
+
+
+def farthest_interior_point(mask: np.ndarray) -> np.ndarray:
+    """Where a deterministic point prompt goes: the pixel (x, y) of a bool[H, W] mask farthest from its boundary
+    (distance-transform argmax, the image border counting as boundary; ties: the first in row-major order).
+
+    Returns float64[2] (x, y) pixels; (0, 0) for an empty mask (callers check emptiness first).
+    """
+    dt = ndimage.distance_transform_edt(np.pad(np.asarray(mask, bool), 1))[1:-1, 1:-1]
+    y, x = np.unravel_index(int(np.argmax(dt)), dt.shape)
+    return np.array([x, y], np.float64)
 
 
 def _as_array(value: Any, dtype: type, what: str) -> np.ndarray:

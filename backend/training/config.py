@@ -1,4 +1,5 @@
-"""Configs of fine-tuning: the adaptation method, depth fusion, loss, prompt sampling and the run itself.
+"""Configs of fine-tuning: loss, prompt sampling and the run itself (the adaptation method and depth fusion are
+configured by the model layer's `AdapterConfig` / `DepthConfig`, nested here).
 
 Light module (no torch): the job queue imports it at submit time to validate a config. Every config is a
 dataclass with defaults, validation in `__post_init__` (a `ConfigError`, which is a `ValueError`, naming the
@@ -9,114 +10,14 @@ threads, progress callback) are arguments of `finetune`, never fields here.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
-from backend.config_json import JsonConfig
+from backend.config_json import JsonConfig, require
 from backend.errors import ConfigError
+from backend.models.adapter_config import METHODS, PEFT_METHODS, AdapterConfig
+from backend.models.depth_config import DepthConfig
 
 __all__ = ["METHODS", "PEFT_METHODS", "AdapterConfig", "DepthConfig", "LossConfig", "PromptConfig",
            "FinetuneConfig"]
-
-METHODS = ("zero-shot", "full", "lora", "repsam", "dora", "adalora", "vera", "sam-adapter")
-PEFT_METHODS = ("lora", "repsam", "dora", "adalora", "vera")  # built through the PEFT library
-TARGETS = ("qkv", "proj")
-
-
-def _require(ok: bool, cls: str, name: str, msg: str) -> None:
-    if not ok:
-        raise ConfigError(f"{cls}.{name} {msg}")
-
-
-@dataclass
-class AdapterConfig(JsonConfig):
-    """How the image encoder adapts (the mask decoder is trained in every method except zero-shot).
-
-    Args:
-        method: one of METHODS. `zero-shot` trains nothing; `full` trains every weight; the PEFT methods put
-            adapters on the encoder's `attn.qkv` / `attn.proj` of every block; `sam-adapter` adds a bottleneck
-            adapter after each block's attention.
-        rank: LoRA / DoRA rank of every block (and RepSAM's rank of a block missing from `ranks`).
-        ranks: RepSAM's per-block ranks {block index: r} (from `RankPlan.ranks`); required for `repsam`.
-        alpha_ratio: LoRA alpha = alpha_ratio * r per block (alpha_pattern), so ranks do not change the scaling.
-        vera_rank: VeRA's shared projection rank (VeRA trains only the scaling vectors).
-        adapter_width: SAM-Adapter bottleneck width.
-        adalora_init_r, adalora_target_r: AdaLoRA starting rank per module and average final rank.
-        orth_reg_weight: AdaLoRA's orthogonal regulariser weight (added to our loss by hand).
-        targets: which attention projections get adapters (`qkv`, `proj`).
-        train_decoder: train the mask decoder too (modules_to_save); the project's methods all do.
-        dropout: LoRA dropout.
-    """
-
-    method: str = "lora"
-    rank: int = 8
-    ranks: dict[int, int] | None = None
-    alpha_ratio: float = 2.0
-    vera_rank: int = 256
-    adapter_width: int = 24
-    adalora_init_r: int = 12
-    adalora_target_r: int = 8
-    orth_reg_weight: float = 0.5
-    targets: tuple[str, ...] = TARGETS
-    train_decoder: bool = True
-    dropout: float = 0.0
-
-    def __post_init__(self) -> None:
-        c = "AdapterConfig"
-        _require(self.method in METHODS, c, "method", f"must be one of {METHODS}, got {self.method!r}")
-        for f in ("rank", "vera_rank", "adapter_width", "adalora_init_r", "adalora_target_r"):
-            v = getattr(self, f)
-            _require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
-        _require(self.adalora_target_r <= self.adalora_init_r, c, "adalora_target_r",
-                 f"must be <= adalora_init_r ({self.adalora_init_r}), got {self.adalora_target_r}")
-        _require(self.alpha_ratio > 0, c, "alpha_ratio", f"must be > 0, got {self.alpha_ratio}")
-        _require(self.orth_reg_weight >= 0, c, "orth_reg_weight", f"must be >= 0, got {self.orth_reg_weight}")
-        _require(0 <= self.dropout < 1, c, "dropout", f"must be in [0, 1), got {self.dropout}")
-        self.targets = tuple(self.targets)
-        _require(bool(self.targets) and all(t in TARGETS for t in self.targets), c, "targets",
-                 f"must be a non-empty subset of {TARGETS}, got {self.targets!r}")
-        if self.ranks is not None:
-            try:
-                self.ranks = {int(k): int(v) for k, v in dict(self.ranks).items()}
-            except (TypeError, ValueError) as e:
-                raise ConfigError(f"{c}.ranks must map block index -> rank (integers), got {self.ranks!r}") from e
-            bad = {k: v for k, v in self.ranks.items() if k < 0 or v < 0}
-            _require(not bad, c, "ranks", f"must hold block indices >= 0 and ranks >= 0, got {bad}")
-        _require(self.method != "repsam" or bool(self.ranks), c, "ranks",
-                 "is required for method 'repsam': pass RankPlan.ranks (see backend.analysis.allocation)")
-
-    @classmethod
-    def from_plan(cls, plan: Any, **kw: Any) -> "AdapterConfig":
-        """RepSAM's config from a `RankPlan` (backend.analysis.allocation) or a plain {block: rank} dict."""
-        ranks = getattr(plan, "ranks", plan)
-        return cls(method="repsam", ranks=dict(ranks), **kw)
-
-
-@dataclass
-class DepthConfig(JsonConfig):
-    """Gated depth fusion on the image embedding (see backend.models.depth_fusion).
-
-    Args:
-        enabled: fuse depth into the embedding before the mask decoder.
-        width: base channels of the ResNet-18-shaped depth encoder (64 = ResNet-18; 16 suits sam-tiny).
-        gate_hidden: hidden channels of the gate MLP.
-        gate_bias: initial gate bias (sigmoid(-4) ~ 0.018: fusion starts close to identity on F_rgb).
-        checkpoint: local safetensors of a pretrained depth encoder to load (None = train from scratch).
-        min_std_m: floor of the per-image depth standard deviation used to normalise depth, metres.
-    """
-
-    enabled: bool = False
-    width: int = 16
-    gate_hidden: int = 32
-    gate_bias: float = -4.0
-    checkpoint: str | None = None
-    min_std_m: float = 0.05
-
-    def __post_init__(self) -> None:
-        c = "DepthConfig"
-        for f in ("width", "gate_hidden"):
-            v = getattr(self, f)
-            _require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
-        _require(self.min_std_m > 0, c, "min_std_m", f"must be > 0 metres, got {self.min_std_m}")
 
 
 @dataclass
@@ -134,10 +35,10 @@ class LossConfig(JsonConfig):
     iou_weight: float = 1.0
 
     def __post_init__(self) -> None:
-        _require(self.edge_weight >= 0, "LossConfig", "edge_weight", f"must be >= 0, got {self.edge_weight}")
-        _require(isinstance(self.band_px, int) and self.band_px >= 1, "LossConfig", "band_px",
+        require(self.edge_weight >= 0, "LossConfig", "edge_weight", f"must be >= 0, got {self.edge_weight}")
+        require(isinstance(self.band_px, int) and self.band_px >= 1, "LossConfig", "band_px",
                  f"must be an integer >= 1, got {self.band_px!r}")
-        _require(self.iou_weight >= 0, "LossConfig", "iou_weight", f"must be >= 0, got {self.iou_weight}")
+        require(self.iou_weight >= 0, "LossConfig", "iou_weight", f"must be >= 0, got {self.iou_weight}")
 
 
 @dataclass
@@ -160,12 +61,12 @@ class PromptConfig(JsonConfig):
 
     def __post_init__(self) -> None:
         c = "PromptConfig"
-        _require(isinstance(self.prompts_per_image, int) and self.prompts_per_image >= 1, c, "prompts_per_image",
+        require(isinstance(self.prompts_per_image, int) and self.prompts_per_image >= 1, c, "prompts_per_image",
                  f"must be an integer >= 1, got {self.prompts_per_image!r}")
         for f in ("box_fraction", "correction_prob"):
-            _require(0 <= getattr(self, f) <= 1, c, f, f"must be in [0, 1], got {getattr(self, f)}")
-        _require(self.box_noise >= 0, c, "box_noise", f"must be >= 0, got {self.box_noise}")
-        _require(self.min_area_px >= 1, c, "min_area_px", f"must be >= 1, got {self.min_area_px}")
+            require(0 <= getattr(self, f) <= 1, c, f, f"must be in [0, 1], got {getattr(self, f)}")
+        require(self.box_noise >= 0, c, "box_noise", f"must be >= 0, got {self.box_noise}")
+        require(self.min_area_px >= 1, c, "min_area_px", f"must be >= 1, got {self.min_area_px}")
 
 
 @dataclass
@@ -236,22 +137,22 @@ class FinetuneConfig(JsonConfig):
                 setattr(self, k, sub.from_dict(v))
             elif not isinstance(v, sub):
                 raise ConfigError(f"{c}.{k} must be a {sub.__name__} or a dict, got {type(v).__name__}")
-        _require(isinstance(self.model, str) and bool(self.model), c, "model", "must be a registry name")
-        _require(bool(self.weights), c, "weights", "must be 'embedded', 'random' or a safetensors path")
-        _require(bool(self.dataset), c, "dataset", "must be a dataset root or 'toy'")
-        _require("/" not in self.run_name and "\\" not in self.run_name and self.run_name not in (".", ".."),
+        require(isinstance(self.model, str) and bool(self.model), c, "model", "must be a registry name")
+        require(bool(self.weights), c, "weights", "must be 'embedded', 'random' or a safetensors path")
+        require(bool(self.dataset), c, "dataset", "must be a dataset root or 'toy'")
+        require("/" not in self.run_name and "\\" not in self.run_name and self.run_name not in (".", ".."),
                  c, "run_name", f"must be a plain folder name, got {self.run_name!r}")
         for f in ("steps", "batch_images", "grad_accum", "ckpt_every", "log_every"):
             v = getattr(self, f)
-            _require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
+            require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
         for f in ("epochs", "max_train_frames", "max_val_frames"):
             v = getattr(self, f)
-            _require(v is None or (isinstance(v, int) and v >= 1), c, f, f"must be None or an integer >= 1, got {v!r}")
-        _require(0 < self.lr < 1, c, "lr", f"must be in (0, 1), got {self.lr}")
-        _require(self.weight_decay >= 0, c, "weight_decay", f"must be >= 0, got {self.weight_decay}")
-        _require(isinstance(self.warmup, int) and self.warmup >= 0, c, "warmup", f"must be an integer >= 0, got {self.warmup!r}")
-        _require(0 <= self.min_lr_ratio <= 1, c, "min_lr_ratio", f"must be in [0, 1], got {self.min_lr_ratio}")
-        _require(self.grad_clip >= 0, c, "grad_clip", f"must be >= 0, got {self.grad_clip}")
+            require(v is None or (isinstance(v, int) and v >= 1), c, f, f"must be None or an integer >= 1, got {v!r}")
+        require(0 < self.lr < 1, c, "lr", f"must be in (0, 1), got {self.lr}")
+        require(self.weight_decay >= 0, c, "weight_decay", f"must be >= 0, got {self.weight_decay}")
+        require(isinstance(self.warmup, int) and self.warmup >= 0, c, "warmup", f"must be an integer >= 0, got {self.warmup!r}")
+        require(0 <= self.min_lr_ratio <= 1, c, "min_lr_ratio", f"must be in [0, 1], got {self.min_lr_ratio}")
+        require(self.grad_clip >= 0, c, "grad_clip", f"must be >= 0, got {self.grad_clip}")
 
     @property
     def resolved_run_name(self) -> str:

@@ -147,7 +147,7 @@ def _source_frames(suite: SuiteConfig, n: int):
 
 def base_identity(suite: SuiteConfig) -> str:
     """The suite's base weights (`backend.training.model.base_identity`: random, or the weights file's sha256)."""
-    from backend.training.model import base_identity as identity
+    from backend.models.identity import base_identity as identity
 
     return identity(suite.model, suite.weights)
 

@@ -12,7 +12,9 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
+from backend.errors import Cancelled
 from backend.training.config import FinetuneConfig
+from backend.training.trainer import finetune
 
 __all__ = ["run_finetune"]
 
@@ -22,13 +24,10 @@ def run_finetune(config: FinetuneConfig, ctx) -> dict[str, Any]:
 
     Args:
         config: the run (its `workspace` is replaced by the job's workspace).
-        ctx: backend.jobs.context.JobContext.
+        ctx: the job's `backend.jobs.context.JobContext`.
 
     Returns: JSON-serialisable summary: run_dir (relative to the workspace), steps, trainable counts, overall scores.
     """
-    from backend.jobs.context import Cancelled
-    from backend.training.trainer import finetune
-
     cfg = replace(config, workspace=str(ctx.workspace))
 
     def progress(ev) -> bool:

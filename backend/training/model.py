@@ -7,7 +7,6 @@
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
 import torch
@@ -16,10 +15,12 @@ from torch import nn
 from backend.errors import ConfigError
 from backend.models.adapters import apply_method, sam_model, trainable_breakdown, trainable_count
 from backend.models.depth_fusion import DepthFusion, load_depth_weights
+from backend.models.embedded import load_embedded
+from backend.models.state_dict import load_state_into
 from backend.models.registry import build_model, model_spec
 from backend.training.config import FinetuneConfig
 
-__all__ = ["AdaptedSAM", "base_identity", "file_sha16", "build_base", "build_adapted"]
+__all__ = ["AdaptedSAM", "build_base", "build_adapted"]
 
 
 class AdaptedSAM(nn.Module):
@@ -77,53 +78,16 @@ class AdaptedSAM(nn.Module):
         return b
 
 
-def base_identity(model: str, weights: str) -> str:
-    """What a run's base weights are, so nothing made on other weights is resumed or mixed in: "random:<model>",
-    or "<model>@sha256:<first 16 hex digits of the weights file>" ("embedded" = the file shipped in the repo)."""
-    if weights == "random":
-        return f"random:{model}"
-    from backend.models.embedded import weights_path
-
-    path = weights_path(model) if weights == "embedded" else Path(weights)
-    if not path.is_file():
-        raise ConfigError(f"the base weights {path} do not exist")
-    return f"{model}@sha256:{file_sha16(path)}"
-
-
-def file_sha16(path: Path) -> str:
-    """The first 16 hex digits of a file's sha256 (read in 1 MiB chunks): how weights are identified.
-
-    Cached per (path, inode, size, modification time), so asking again about an unchanged file costs a stat
-    (an atomic replace gives a new inode even within the clock's resolution)."""
-    st = Path(path).stat()
-    return _sha16(str(Path(path).resolve()), st.st_ino, st.st_size, st.st_mtime_ns)
-
-
-@functools.lru_cache(maxsize=256)
-def _sha16(path: str, inode: int, size: int, mtime_ns: int) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
-
-
 def build_base(model: str, weights: str, *, base_seed: int = 0) -> nn.Module:
     """A base SamModel with its weights: "embedded" (shipped), "random" (seeded) or a safetensors path."""
     model_spec(model)
     if weights == "embedded":
-        from backend.models.embedded import load_embedded
-
         return load_embedded(model)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(base_seed)
         base = build_model(model)
     if weights == "random":
         return base
-    from backend.models.embedded import load_state_into
-
     return load_state_into(base, Path(weights)).eval()
 
 
@@ -138,9 +102,7 @@ def build_adapted(cfg: FinetuneConfig, *, total_steps: int, base: nn.Module | No
     if cfg.depth.enabled:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed + 1)
-            fusion = DepthFusion(C, width=cfg.depth.width, gate_hidden=cfg.depth.gate_hidden,
-                                 gate_bias=cfg.depth.gate_bias,
-                                 min_std_m=cfg.depth.min_std_m)
+            fusion = DepthFusion.from_config(C, cfg.depth)
         if cfg.depth.checkpoint:
             load_depth_weights(fusion, cfg.depth.checkpoint, encoder_only=True)
     return AdaptedSAM(sam, fusion, method=cfg.adapter.method)

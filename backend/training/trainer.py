@@ -19,11 +19,13 @@ import torch.nn.functional as F
 
 from backend.errors import ConfigError
 from backend.models.adapters import adalora_orth_reg, adalora_update
+from backend.models.identity import base_identity
 from backend.training import run as runio
+from backend.training.checkpoint import load_checkpoint, save_checkpoint
 from backend.training.config import FinetuneConfig
 from backend.training.data import batch_indices, load_frames, make_batch, prepare_frame, steps_for_epochs
 from backend.training.losses import iou_head_loss, segmentation_loss
-from backend.training.model import AdaptedSAM, base_identity, build_adapted
+from backend.training.model import AdaptedSAM, build_adapted
 from backend.training.prompts import corrective_points
 
 __all__ = ["ProgressEvent", "RunResult", "lr_at", "training_loss", "finetune", "validation_eval"]
@@ -220,7 +222,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
     step, last_loss = 0, None
-    ck = runio.load_checkpoint(paths)
+    ck = load_checkpoint(paths.checkpoint)
     base = base_identity(cfg.model, cfg.weights)
     if ck is not None:
         if ck.get("config") != cfg.to_dict():
@@ -246,7 +248,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     use_bf16 = cfg.bf16 and dev.type == "cuda"
 
     def checkpoint(at: int) -> None:
-        runio.save_checkpoint(paths, {"model": _resume_state(model), "optimizer": opt.state_dict() if opt else None,
+        save_checkpoint(paths.checkpoint, {"model": _resume_state(model), "optimizer": opt.state_dict() if opt else None,
                                       "step": at, "loss": last_loss, "config": cfg.to_dict(), "base": base,
                                       "adalora": _adalora_state(model)})
 

@@ -11,8 +11,10 @@ from torch import nn
 
 from backend.errors import CheckpointError, ModelError
 from backend.models.cache import EmbeddingCache
-from backend.models.handle import ModelInfo, prepare_depth
+from backend.models.handle import ModelInfo
 from backend.models.loading import load_model, random_model
+from backend.models.predictor import SamPredictor
+from backend.models.preprocess import prepare_depth
 from backend.models.prompt import Prompt
 from tests.backend.models.sam_builders import make_frame
 
@@ -30,7 +32,7 @@ def test_adapters_switch_without_reloading_the_base():
     h = random_model("sam-tiny", seed=0)
     frame = make_frame(seed=3)
     base_obj, qkv_w = h.base, h.base.vision_encoder.layers[0].attn.qkv.weight.detach().clone()
-    zero = h.predictor(adapter=None)
+    zero = SamPredictor(h, adapter=None)
     zero.set_image(frame)
     e0 = zero.image_embedding.clone()
 
@@ -40,7 +42,7 @@ def test_adapters_switch_without_reloading_the_base():
     embs = {}
     cache = EmbeddingCache(8)
     for name in (None, "one", "two", None):
-        p = h.predictor(adapter=name, cache=cache)
+        p = SamPredictor(h, adapter=name, cache=cache)
         p.set_image(frame)
         embs.setdefault(name, p.image_embedding)
     torch.testing.assert_close(embs[None], e0)  # zero-shot is the untouched base
@@ -50,11 +52,11 @@ def test_adapters_switch_without_reloading_the_base():
     assert h.adapter_id("one") == "one#v1"
     _add(h, "one", 5)  # re-adding bumps the version, so its old cache entries are never reused
     assert h.adapter_id("one") == "one#v2"
-    p = h.predictor(adapter="one", cache=cache)
+    p = SamPredictor(h, adapter="one", cache=cache)
     assert p.set_image(frame)["cache_hit"] is False
 
     h.set_adapter("two")
-    act = h.predictor(cache=cache)  # follows the model's active adapter
+    act = SamPredictor(h, cache=cache)  # follows the model's active adapter
     assert act.set_image(frame)["cache_hit"] is True
     torch.testing.assert_close(act.image_embedding, embs["two"])
     with pytest.raises(ModelError, match="no adapter named 'c'"):
@@ -67,7 +69,7 @@ def test_saved_adapter_loads_by_path(tmp_path):
     save_file({k: v.detach().clone().contiguous() for k, v in h.base.state_dict().items()}, str(base_path))
     _add(h, "tuned", 7)
     frame = make_frame(seed=5)
-    p = h.predictor(adapter="tuned")
+    p = SamPredictor(h, adapter="tuned")
     p.set_image(frame)
     ref = p.predict(Prompt.point(40, 30))
     h.peft.save_pretrained(tmp_path / "adapters", selected_adapters=["tuned"])
@@ -76,7 +78,7 @@ def test_saved_adapter_loads_by_path(tmp_path):
 
     loaded = load_model(base_path, adapter=src)
     assert loaded.adapters == ["tuned"] and loaded.active_adapter == "tuned"
-    q = loaded.predictor()
+    q = SamPredictor(loaded)
     q.set_image(frame)
     got = q.predict(Prompt.point(40, 30))
     np.testing.assert_allclose(got.low_res_logits, ref.low_res_logits, atol=1e-4, rtol=1e-4)
@@ -87,7 +89,7 @@ def test_saved_adapter_loads_by_path(tmp_path):
 def test_zero_shot_also_restores_a_trained_mask_decoder():
     h = random_model("sam-tiny", seed=0)
     frame = make_frame(seed=8)
-    p0 = h.predictor(adapter=None)
+    p0 = SamPredictor(h, adapter=None)
     p0.set_image(frame)
     ref = p0.predict(Prompt.point(40, 30)).low_res_logits
     _add(h, "dec", 3, modules_to_save=["mask_decoder"])
@@ -95,7 +97,7 @@ def test_zero_shot_also_restores_a_trained_mask_decoder():
         for name, prm in h.base.named_parameters():
             if "modules_to_save.dec" in name:
                 prm.add_(0.1)
-    zero, tuned = h.predictor(adapter=None), h.predictor(adapter="dec")
+    zero, tuned = SamPredictor(h, adapter=None), SamPredictor(h, adapter="dec")
     zero.set_image(frame)
     tuned.set_image(frame)
     np.testing.assert_allclose(zero.predict(Prompt.point(40, 30)).low_res_logits, ref, atol=1e-5)
@@ -122,9 +124,9 @@ def test_fusion_head_is_applied_and_keyed_and_reuses_the_encoder():
     h.add_fusion("depth", head)
     frame = make_frame(seed=6)
     cache = EmbeddingCache(8)
-    plain = h.predictor(cache=cache)
+    plain = SamPredictor(h, cache=cache)
     plain.set_image(frame)
-    fused = h.predictor(embedding_transform="depth", cache=cache)
+    fused = SamPredictor(h, embedding_transform="depth", cache=cache)
     assert fused.set_image(frame)["cache_hit"] is False
     S, g = h.image_size, h.spec.grid
     assert head.calls == [((1, h.spec.out_channels, g, g), (1, 1, S, S))]
@@ -137,7 +139,7 @@ def test_fusion_head_is_applied_and_keyed_and_reuses_the_encoder():
     with pytest.raises(ModelError, match="needs a frame"):
         fused.set_image(frame.rgb)
     with pytest.raises(ModelError, match="no depth-fusion head named 'x'"):
-        h.predictor(embedding_transform="x")
+        SamPredictor(h, embedding_transform="x")
 
 
 def test_prepare_depth_keeps_holes_and_aligns_with_the_image():
@@ -165,7 +167,7 @@ def test_the_project_depth_fusion_head_plugs_in():
     torch.manual_seed(0)
     h.add_fusion("repsam-depth", DepthFusion(h.spec.out_channels, width=16))
     frame = make_frame(seed=2)
-    p = h.predictor(embedding_transform="repsam-depth")
+    p = SamPredictor(h, embedding_transform="repsam-depth")
     p.set_image(frame)
     assert p.image_embedding.shape == (1, h.spec.out_channels, h.embedding_grid, h.embedding_grid)
     pred = p.predict(Prompt.point(40, 30))

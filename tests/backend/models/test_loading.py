@@ -105,7 +105,7 @@ def test_wrong_files_say_what_was_expected(tmp_path, meta_sam):
 
 def test_names_random_and_embedded(tmp_path, monkeypatch):
     monkeypatch.setattr(embedded, "WEIGHTS_DIR", tmp_path)  # never touch the real shipped weights
-    with pytest.raises(CheckpointError, match="backend.models.pretrain"):
+    with pytest.raises(CheckpointError, match="backend.training.pretrain"):
         load_model("sam-tiny")
     r = load_model("sam-tiny", allow_random=True)
     assert r.info.kind == "random" and not r.info.pretrained and "random init" in r.info.label
@@ -155,7 +155,6 @@ def test_real_sizes_need_local_weights(tmp_path):
         load_model("sam-vit-l", weights_dir=tmp_path)
 
 
-@pytest.mark.skipif(not embedded.weights_path("sam-tiny").exists(), reason="the shipped sam-tiny weights are not there yet")
 def test_shipped_weights_load_as_embedded():
     h = load_model("sam-tiny")
     assert h.info.kind == "embedded" and h.info.pretrained and h.info.name == "sam-tiny"

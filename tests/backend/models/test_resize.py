@@ -69,7 +69,7 @@ def _state_at_128() -> dict[str, torch.Tensor]:
 def test_weights_from_another_input_size_are_refused_with_the_fix(tmp_path):
     from safetensors.torch import save_file
 
-    from backend.models.embedded import load_state_into
+    from backend.models.state_dict import load_state_into
     from backend.models.pretrain import PretrainConfig, pretrain
     from backend.models.registry import build_model
 
@@ -90,7 +90,8 @@ def test_resize_script_converts_shipped_weights_card_and_checkpoint(tmp_path):
 
     from safetensors.torch import save_file
 
-    from backend.models.embedded import card_path, embedded_metrics, load_state_into, weights_path
+    from backend.models.embedded import card_path, embedded_metrics, weights_path
+    from backend.models.state_dict import load_state_into
     from backend.models.registry import build_model
 
     spec = importlib.util.spec_from_file_location("resize_embedded", "scripts/resize_embedded.py")

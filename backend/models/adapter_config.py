@@ -1,0 +1,84 @@
+"""How SAM's image encoder adapts: the method names and `AdapterConfig` (torch-free).
+
+Light on purpose (no torch, no PEFT): the job queue validates fine-tuning configs at submit time, and both the
+model layer (`backend.models.adapters` builds the method) and the training layer (`FinetuneConfig.adapter`)
+read it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from backend.config_json import JsonConfig, require
+from backend.errors import ConfigError
+
+__all__ = ["METHODS", "PEFT_METHODS", "TARGETS", "AdapterConfig"]
+
+METHODS = ("zero-shot", "full", "lora", "repsam", "dora", "adalora", "vera", "sam-adapter")
+PEFT_METHODS = ("lora", "repsam", "dora", "adalora", "vera")  # built through the PEFT library
+TARGETS = ("qkv", "proj")
+
+
+@dataclass
+class AdapterConfig(JsonConfig):
+    """How the image encoder adapts (the mask decoder is trained in every method except zero-shot).
+
+    Args:
+        method: one of METHODS. `zero-shot` trains nothing; `full` trains every weight; the PEFT methods put
+            adapters on the encoder's `attn.qkv` / `attn.proj` of every block; `sam-adapter` adds a bottleneck
+            adapter after each block's attention.
+        rank: LoRA / DoRA rank of every block (and RepSAM's rank of a block missing from `ranks`).
+        ranks: RepSAM's per-block ranks {block index: r} (from `RankPlan.ranks`); required for `repsam`.
+        alpha_ratio: LoRA alpha = alpha_ratio * r per block (alpha_pattern), so ranks do not change the scaling.
+        vera_rank: VeRA's shared projection rank (VeRA trains only the scaling vectors).
+        adapter_width: SAM-Adapter bottleneck width.
+        adalora_init_r, adalora_target_r: AdaLoRA starting rank per module and average final rank.
+        orth_reg_weight: AdaLoRA's orthogonal regulariser weight (added to our loss by hand).
+        targets: which attention projections get adapters (`qkv`, `proj`).
+        train_decoder: train the mask decoder too (modules_to_save); the project's methods all do.
+        dropout: LoRA dropout.
+    """
+
+    method: str = "lora"
+    rank: int = 8
+    ranks: dict[int, int] | None = None
+    alpha_ratio: float = 2.0
+    vera_rank: int = 256
+    adapter_width: int = 24
+    adalora_init_r: int = 12
+    adalora_target_r: int = 8
+    orth_reg_weight: float = 0.5
+    targets: tuple[str, ...] = TARGETS
+    train_decoder: bool = True
+    dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        c = "AdapterConfig"
+        require(self.method in METHODS, c, "method", f"must be one of {METHODS}, got {self.method!r}")
+        for f in ("rank", "vera_rank", "adapter_width", "adalora_init_r", "adalora_target_r"):
+            v = getattr(self, f)
+            require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
+        require(self.adalora_target_r <= self.adalora_init_r, c, "adalora_target_r",
+                 f"must be <= adalora_init_r ({self.adalora_init_r}), got {self.adalora_target_r}")
+        require(self.alpha_ratio > 0, c, "alpha_ratio", f"must be > 0, got {self.alpha_ratio}")
+        require(self.orth_reg_weight >= 0, c, "orth_reg_weight", f"must be >= 0, got {self.orth_reg_weight}")
+        require(0 <= self.dropout < 1, c, "dropout", f"must be in [0, 1), got {self.dropout}")
+        self.targets = tuple(self.targets)
+        require(bool(self.targets) and all(t in TARGETS for t in self.targets), c, "targets",
+                 f"must be a non-empty subset of {TARGETS}, got {self.targets!r}")
+        if self.ranks is not None:
+            try:
+                self.ranks = {int(k): int(v) for k, v in dict(self.ranks).items()}
+            except (TypeError, ValueError) as e:
+                raise ConfigError(f"{c}.ranks must map block index -> rank (integers), got {self.ranks!r}") from e
+            bad = {k: v for k, v in self.ranks.items() if k < 0 or v < 0}
+            require(not bad, c, "ranks", f"must hold block indices >= 0 and ranks >= 0, got {bad}")
+        require(self.method != "repsam" or bool(self.ranks), c, "ranks",
+                 "is required for method 'repsam': pass RankPlan.ranks (see backend.analysis.allocation)")
+
+    @classmethod
+    def from_plan(cls, plan: Any, **kw: Any) -> "AdapterConfig":
+        """RepSAM's config from a `RankPlan` (backend.analysis.allocation) or a plain {block: rank} dict."""
+        ranks = getattr(plan, "ranks", plan)
+        return cls(method="repsam", ranks=dict(ranks), **kw)

@@ -1,0 +1,234 @@
+"""Layers import downwards only (DESIGN.md): base <- data <- models <- analysis / training / evaluation <- jobs /
+grasping / sessions <- api <- ui. The UI (repsam_ui) reaches the engine through backend.api alone and never
+imports torch.
+
+Every import counts, at module level or inside a function, so a layer cannot be crossed by hiding the import.
+"""
+
+from __future__ import annotations
+
+import ast
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# package or module (dotted) -> layer rank; the longest matching prefix decides
+LAYERS: dict[str, int] = {
+    "backend": 0,  # backend/__init__.py
+    "backend.errors": 0,
+    "backend.paths": 0,
+    "backend.atomic": 0,
+    "backend.config_json": 0,
+    "backend.data": 1,
+    "backend.models": 2,
+    "backend.analysis": 3,
+    "backend.training": 3,
+    "backend.evaluation": 3,
+    "backend.jobs": 4,
+    "backend.grasping": 4,
+    "backend.sessions": 4,
+    "backend.api": 5,
+    "repsam_ui": 6,
+}
+UI = "repsam_ui"
+UI_MAY_IMPORT = ("backend.api", UI)  # besides the standard library and third-party packages
+UI_FORBIDDEN_LIBRARIES = ("torch", "torchvision", "transformers", "peft")  # all of them load torch
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One import that goes the wrong way: `path`:`line` imports `module`."""
+
+    path: Path
+    line: int
+    module: str
+    why: str
+
+    def __str__(self) -> str:
+        rel = self.path.relative_to(ROOT) if self.path.is_relative_to(ROOT) else self.path
+        return f"{rel}:{self.line}: imports {self.module} ({self.why})"
+
+
+def module_name(path: Path, root: Path) -> str:
+    """The dotted module a source file under `root` defines (`backend/models/__init__.py` -> `backend.models`)."""
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def imports_of(path: Path, root: Path) -> list[tuple[int, str]]:
+    """(line, dotted module) of every import in a file: module level, in functions, under `if TYPE_CHECKING`.
+
+    `from pkg import name` counts as importing `pkg.name` when that is a module or package under `root`, else `pkg`;
+    relative imports are resolved against the file's own package.
+    """
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    own = module_name(path, root).split(".")
+    package = own if path.name == "__init__.py" else own[:-1]
+    out: list[tuple[int, str]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = package[: len(package) - (node.level - 1)]
+                base = ".".join(up + ([base] if base else []))
+            for a in node.names:
+                sub = f"{base}.{a.name}"
+                is_module = (root / Path(*sub.split("."))).with_suffix(".py").exists() or \
+                    (root / Path(*sub.split("."))).is_dir()
+                out.append((node.lineno, sub if is_module else base))
+    return out
+
+
+def layer_of(module: str) -> tuple[str, int] | None:
+    """(the LAYERS key, its rank) of a project module; None for the standard library and third-party packages."""
+    parts = module.split(".")
+    for n in range(len(parts), 0, -1):
+        key = ".".join(parts[:n])
+        if key in LAYERS:
+            return key, LAYERS[key]
+    return None
+
+
+def violations(files: list[Path], root: Path) -> list[Violation]:
+    """Every import in `files` (under `root`) that reaches a higher layer, or that the UI may not make."""
+    bad: list[Violation] = []
+    for path in files:
+        here = layer_of(module_name(path, root))
+        if here is None:
+            continue
+        for line, mod in imports_of(path, root):
+            if here[0] == UI:
+                if mod.split(".")[0] in UI_FORBIDDEN_LIBRARIES:
+                    bad.append(Violation(path, line, mod, "the UI never imports torch"))
+                elif layer_of(mod) is not None and not any(mod == m or mod.startswith(m + ".") for m in UI_MAY_IMPORT):
+                    bad.append(Violation(path, line, mod, "the UI reaches the engine only through backend.api"))
+                continue
+            there = layer_of(mod)
+            if there is not None and there[1] > here[1]:
+                bad.append(Violation(path, line, mod, f"layer {here[0]} may not import the layer above it, {there[0]}"))
+    return bad
+
+
+def project_files() -> list[Path]:
+    return sorted(p for top in ("backend", UI) for p in (ROOT / top).rglob("*.py"))
+
+
+def test_every_import_goes_down_the_layers():
+    files = project_files()
+    assert len(files) > 100  # the walk found the packages
+    bad = violations(files, ROOT)
+    assert not bad, "imports against the layering (DESIGN.md):\n" + "\n".join(map(str, bad))
+
+
+def _tree(tmp_path: Path, files: dict[str, str]) -> list[Path]:
+    for rel, text in files.items():
+        p = tmp_path / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    return sorted(tmp_path.rglob("*.py"))
+
+
+def test_the_checker_names_file_line_and_import_of_each_violation(tmp_path):
+    files = _tree(tmp_path, {
+        "backend/__init__.py": "",
+        "backend/errors.py": "",
+        "backend/api.py": "from backend.models import registry\n",
+        "backend/models/__init__.py": "",
+        "backend/models/registry.py": "import numpy\nfrom backend.errors import X\n",
+        "backend/models/adapters.py": "import json\n\ndef f():\n    from backend.training.config import AdapterConfig\n",
+        "backend/models/loading.py": "from . import registry\nfrom ..training import run\n",
+        "backend/training/__init__.py": "",
+        "backend/training/config.py": "from backend.models import registry\n",
+        "backend/training/run.py": "",
+        "backend/data/__init__.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import backend.api\n",
+        "repsam_ui/__init__.py": "",
+        "repsam_ui/panel.py": "import viser\nfrom backend import api\nfrom repsam_ui import state\n",
+        "repsam_ui/state.py": "def f():\n    import torch\n    from backend.models.prompt import Prompt\n",
+    })
+    found = {(str(v.path.relative_to(tmp_path)), v.line, v.module) for v in violations(files, tmp_path)}
+    assert found == {
+        ("backend/models/adapters.py", 4, "backend.training.config"),  # a function-level import counts
+        ("backend/models/loading.py", 2, "backend.training.run"),  # relative imports are resolved
+        ("backend/data/__init__.py", 3, "backend.api"),  # so does one made for type checking only
+        ("repsam_ui/state.py", 2, "torch"),
+        ("repsam_ui/state.py", 3, "backend.models.prompt"),
+    }
+    text = str(next(v for v in violations(files, tmp_path) if v.line == 4))
+    assert "adapters.py:4: imports backend.training.config" in text and "models" in text and "training" in text
+
+
+@pytest.mark.parametrize("module, layer", [
+    ("backend.errors", "backend.errors"), ("backend.models.run_folder", "backend.models"),
+    ("backend.training.pretrain.loop", "backend.training"), ("backend.api", "backend.api"),
+    ("repsam_ui.server", "repsam_ui"), ("numpy", None), ("backend_other", None),
+])
+def test_layer_of_takes_the_longest_prefix(module, layer):
+    got = layer_of(module)
+    assert (got[0] if got else None) == layer
+
+
+def import_cycles(files: list[Path], root: Path) -> list[list[str]]:
+    """Groups of project modules that import each other, directly or round a loop (function-level imports count)."""
+    mods = {module_name(p, root): p for p in files}
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for m, p in mods.items():
+        for _, dep in imports_of(p, root):
+            parts = dep.split(".")
+            target = next((".".join(parts[:n]) for n in range(len(parts), 0, -1) if ".".join(parts[:n]) in mods), None)
+            if target is not None and target != m:
+                graph[m].add(target)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycles_hidden_in_functions():
+    cycles = import_cycles(project_files(), ROOT)
+    assert not cycles, "modules that import each other (move the shared piece down):\n" + "\n".join(map(str, cycles))
+
+
+def test_the_cycle_finder_sees_a_cycle_through_a_function_level_import(tmp_path):
+    files = _tree(tmp_path, {
+        "backend/__init__.py": "",
+        "backend/models/__init__.py": "",
+        "backend/models/a.py": "from backend.models import b\n",
+        "backend/models/b.py": "def f():\n    from backend.models.c import g\n",
+        "backend/models/c.py": "import backend.models.a\n",
+        "backend/models/d.py": "from backend.models import a\n",
+    })
+    assert import_cycles(files, tmp_path) == [["backend.models.a", "backend.models.b", "backend.models.c"]]
