@@ -7,7 +7,7 @@ fit: the encoder's position embedding and its global blocks' relative-position t
 This interpolates them (backend/models/resize.py), measures the held-out metrics of the result at the new size
 (the bar the next pretraining run must clear), and writes the weights and card atomically. A local checkpoint in
 <workspace>/pretrain/sam-tiny/ is converted too, its AdamW moments of the resized tensors dropped (they restart),
-so `python -m backend.models.pretrain` resumes from it. Running it again when nothing differs changes nothing.
+so `python -m backend.training.pretrain` resumes from it. Running it again when nothing differs changes nothing.
 """
 
 from __future__ import annotations
@@ -23,10 +23,12 @@ import torch  # noqa: E402
 from safetensors.torch import load_file  # noqa: E402
 
 from backend.models.embedded import embedded_metrics, input_changes, save_embedded, weights_path  # noqa: E402
-from backend.models.state_dict import load_state  # noqa: E402
-from backend.models.pretrain import INPUT_CHANGE_STAGE_PREFIX, evaluate_heldout, save_checkpoint  # noqa: E402
 from backend.models.registry import build_model, model_spec  # noqa: E402
 from backend.models.resize import resize_grid_tensors  # noqa: E402
+from backend.models.state_dict import load_state  # noqa: E402
+from backend.training.checkpoint import save_checkpoint  # noqa: E402
+from backend.training.pretrain.card import INPUT_CHANGE_STAGE_PREFIX  # noqa: E402
+from backend.training.pretrain.evaluate import evaluate_heldout  # noqa: E402
 
 NAME = "sam-tiny"
 
@@ -80,7 +82,7 @@ def main(argv: list[str] | None = None) -> None:
     ck["curve"] = [c if "input_px" in c else dict(c, input_px=ck_old) for c in ck.get("curve", [])]
     if changed and card.get("step") == ck.get("step"):
         ck["curve"].append(card["curve"][-1])
-    save_checkpoint(ck, ck_path)
+    save_checkpoint(ck_path, ck)
     print(f"{ck_path}: {ck_old} -> {spec.image_size} px at step {ck.get('step')}, AdamW moments of "
           f"{len(drop)} tensors reset")
 

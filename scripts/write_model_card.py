@@ -16,9 +16,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from backend.models.embedded import WEIGHTS_DIR, card_path, input_changes  # noqa: E402
-from backend.models.pretrain import (FIXED_FOURIER_STAGE, FOURIER_BUG_STAGE, INPUT_CHANGE_STAGE_PREFIX,  # noqa: E402
-                                     MIXED_RENDER_STAGE_PREFIX)
 from backend.models.registry import MODELS  # noqa: E402
+from backend.training.pretrain.card import (FIXED_FOURIER_STAGE, FOURIER_BUG_STAGE, INPUT_CHANGE_STAGE_PREFIX,  # noqa: E402
+                                            MIXED_RENDER_STAGE_PREFIX)
 
 
 def curve_input_px(card: dict) -> list[int]:
@@ -56,7 +56,7 @@ def main() -> None:
         f"{spec.grid}, low-res masks {4 * spec.grid} x {4 * spec.grid}",
         "- file: `sam-tiny.safetensors` (float16), loaded by `backend.models.loading.load_model('sam-tiny')`",
         "",
-        "## Training (the recipe, `python -m backend.models.pretrain`)",
+        "## Training (the recipe, `python -m backend.training.pretrain`)",
         f"- data: `natural` synthetic domain generated on the fly (seed {cfg['seed']}), curriculum from 1-4 objects to "
         f"cluttered scenes over {cfg['curriculum_steps']} steps"
         + (f"; each image rendered with its longest side drawn from {', '.join(map(str, cfg['render_sides']))} px and "
@@ -128,8 +128,8 @@ def main() -> None:
                       "encoded as ~100 sine cycles across the image, a positional hash the decoder could not learn to "
                       f"localise with, and both point and box mIoU stalled below 0.2. From step {first} on, the image "
                       "encoder of that run was kept and the prompt encoder and mask decoder were re-initialised with "
-                      "the fixed matrix (`backend.models.pretrain.restart_prompt_side`); the curriculum and the LR "
-                      "schedule restarted there."]
+                      "the fixed matrix (a one-off restart of that run, since removed from the code); the curriculum and "
+                      "the LR schedule restarted there."]
     mixed = [(c["step"], p) for c, p in zip(curve, px) if c.get("stage", "").startswith(MIXED_RENDER_STAGE_PREFIX)]
     if mixed:
         first, mpx = min(mixed)
@@ -199,7 +199,7 @@ def main() -> None:
               f"{640 / (4 * spec.grid):.1f} image pixels);",
               "  the guided filter recovers boundaries only where the object's colour differs from what is next to it,",
               "  and it lowers textureless box mIoU, where objects share their neighbours' colour (table above);",
-              "- pretraining resumes from this file (`python -m backend.models.pretrain`); the file is replaced when",
+              "- pretraining resumes from this file (`python -m backend.training.pretrain`); the file is replaced when",
               f"  the held-out `{card.get('selected_on', 'point_miou')}` improves."]
     (WEIGHTS_DIR / "MODEL_CARD.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {WEIGHTS_DIR / 'MODEL_CARD.md'}")

@@ -20,7 +20,7 @@ from backend.models.state_dict import load_state_into
 from backend.models.registry import build_model, model_spec
 from backend.training.config import FinetuneConfig
 
-__all__ = ["AdaptedSAM", "build_base", "build_adapted"]
+__all__ = ["AdaptedSAM", "decode_prompts", "build_base", "build_adapted"]
 
 
 class AdaptedSAM(nn.Module):
@@ -66,9 +66,8 @@ class AdaptedSAM(nn.Module):
 
         Returns: low-res logits float[B, P, M, 4h, 4w] and predicted IoU float[B, P, M] (M = 3 if multimask).
         """
-        out = self.sam(image_embeddings=emb, input_points=points, input_labels=labels, input_boxes=boxes,
-                       input_masks=masks, multimask_output=multimask)
-        return out.pred_masks, out.iou_scores
+        return decode_prompts(self.sam, emb, points=points, labels=labels, boxes=boxes, masks=masks,
+                              multimask=multimask)
 
     def trainable(self) -> dict[str, int]:
         """Exact trainable parameters: encoder, decoder, depth (fusion), other, total."""
@@ -76,6 +75,15 @@ class AdaptedSAM(nn.Module):
         b["depth"] = trainable_count(self.fusion)
         b["total"] += b["depth"]
         return b
+
+
+def decode_prompts(sam: nn.Module, emb: torch.Tensor, *, points: torch.Tensor | None = None,
+                   labels: torch.Tensor | None = None, boxes: torch.Tensor | None = None,
+                   masks: torch.Tensor | None = None, multimask: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """A SamModel's (or PeftModel's) prompt encoder + mask decoder on an embedding: see `AdaptedSAM.decode`."""
+    out = sam(image_embeddings=emb, input_points=points, input_labels=labels, input_boxes=boxes,
+              input_masks=masks, multimask_output=multimask)
+    return out.pred_masks, out.iou_scores
 
 
 def build_base(model: str, weights: str, *, base_seed: int = 0) -> nn.Module:

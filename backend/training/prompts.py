@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy import ndimage
 
 from backend.errors import PromptError
-from backend.models.pretrain import correction_points, farthest_interior_point
+from backend.models.prompt import farthest_interior_point
 
 __all__ = ["tight_box", "random_point", "jittered_box", "eval_prompts", "sample_prompts", "corrective_points",
            "farthest_interior_point"]
@@ -90,5 +91,19 @@ def sample_prompts(instances: np.ndarray, ids: np.ndarray, n: int, rng: np.rando
 def corrective_points(logits: torch.Tensor, target: torch.Tensor, rng: np.random.Generator
                       ) -> tuple[torch.Tensor, torch.Tensor]:
     """One corrective click per mask, well inside its larger error region (positive in a miss, negative in a
-    false alarm). logits float[N, S, S], target bool[N, S, S] -> points float32[N, 2] (x, y), labels int64[N]."""
-    return correction_points(logits, target, rng)
+    false alarm; the object itself when there is no error). logits float[N, S, S], target bool[N, S, S] -> points
+    float32[N, 2] (x, y), labels int64[N] (1 positive, 0 negative)."""
+    pred = (logits > 0).cpu().numpy()
+    tgt = target.cpu().numpy()
+    pts = np.zeros((len(pred), 2), np.float32)
+    lab = np.ones(len(pred), np.int64)
+    for i in range(len(pred)):
+        fn, fp = tgt[i] & ~pred[i], pred[i] & ~tgt[i]
+        region, lab[i] = (fn, 1) if fn.sum() >= fp.sum() else (fp, 0)
+        if region.sum() == 0:
+            region, lab[i] = tgt[i], 1
+        dt = ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1]
+        ys, xs = np.nonzero(dt >= max(dt.max() * 0.5, 1e-6))  # well inside the error region
+        j = int(rng.integers(len(xs))) if len(xs) else 0
+        pts[i] = (xs[j], ys[j]) if len(xs) else (0, 0)
+    return torch.from_numpy(pts), torch.from_numpy(lab)

@@ -6,7 +6,7 @@ one image embedding, corrective clicks, bf16 autocast on CUDA, atomic checkpoint
 
 from __future__ import annotations
 
-import math
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from backend.errors import ConfigError
 from backend.models.adapters import adalora_orth_reg, adalora_update
@@ -24,11 +23,13 @@ from backend.training import run as runio
 from backend.training.checkpoint import load_checkpoint, save_checkpoint
 from backend.training.config import FinetuneConfig
 from backend.training.data import batch_indices, load_frames, make_batch, prepare_frame, steps_for_epochs
-from backend.training.losses import iou_head_loss, segmentation_loss
+from backend.training.evaluator import evaluate
+from backend.training.losses import segmentation_loss
 from backend.training.model import AdaptedSAM, build_adapted
-from backend.training.prompts import corrective_points
+from backend.training.prompt_loss import prompted_loss
+from backend.training.schedule import lr_at
 
-__all__ = ["ProgressEvent", "RunResult", "lr_at", "training_loss", "finetune", "validation_eval"]
+__all__ = ["ProgressEvent", "RunResult", "training_loss", "finetune", "validation_eval"]
 
 
 @dataclass(frozen=True)
@@ -61,99 +62,27 @@ class RunResult:
     final_loss: float | None = None
 
 
-def lr_at(step: int, *, lr: float, warmup: int, total: int, min_lr_ratio: float) -> float:
-    """Linear warmup over `warmup` steps, then cosine decay to `min_lr_ratio * lr` at `total` (step 0-based)."""
-    if step < warmup:
-        return lr * (step + 1) / warmup
-    t = min((step - warmup) / max(total - warmup, 1), 1.0)
-    return lr * (min_lr_ratio + (1 - min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
-
-
-def _up(low: torch.Tensor, S: int) -> torch.Tensor:
-    lead = low.shape[:-2]
-    return F.interpolate(low.reshape(-1, 1, *low.shape[-2:]).float(), size=(S, S), mode="bilinear",
-                         align_corners=False).reshape(*lead, S, S)
-
-
-def _masked_mean(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    v = valid.float()
-    return (x * v).sum() / v.sum().clamp(min=1)
-
-
 def training_loss(model: AdaptedSAM, batch: dict[str, torch.Tensor], cfg: FinetuneConfig,
                   rng: np.random.Generator) -> tuple[torch.Tensor, dict[str, float]]:
-    """Loss of one micro-batch: point prompts (3 masks, min-loss), box prompts (1 mask), IoU head, an optional
-    corrective-click round with mask feedback, and AdaLoRA's orthogonal regulariser.
+    """Loss of one micro-batch: `prompted_loss` (points with 3-mask min-loss, boxes, IoU head, an optional
+    corrective-click round) with the edge-aware segmentation loss, plus AdaLoRA's orthogonal regulariser.
 
     Args:
         batch: `make_batch` output (tensors on the model's device).
         rng: draws the corrective clicks and whether this step has a correction round.
     """
     lc = cfg.loss
-    S = batch["image"].shape[-1]
-    B, P = batch["points"].shape[:2]
-    n_box = int(round(P * cfg.prompts.box_fraction))
-    n_pt = P - n_box
-    valid, gt = batch["valid"], batch["masks"]
+    P = batch["points"].shape[1]
     emb = model.embed(batch["image"], batch["depth"] if model.uses_depth else None)
-
-    def seg(lg, tg):
-        return segmentation_loss(lg, tg, edge_weight=lc.edge_weight, band_px=lc.band_px)
-
-    mask_l, iou_l, prev_low, prev_up = [], [], [], []
-    if n_pt:
-        lm, iou = model.decode(emb, points=batch["points"][:, :n_pt, None], multimask=True,
-                               labels=torch.ones(B, n_pt, 1, dtype=torch.long, device=emb.device))
-        up = _up(lm, S)
-        tg = gt[:, :n_pt, None].expand_as(up)
-        l3 = seg(up, tg)  # [B, n_pt, 3]
-        best = l3.argmin(-1)
-        mask_l.append(l3.gather(-1, best[..., None])[..., 0])
-        iou_l.append(iou_head_loss(iou.float(), up, tg).mean(-1))
-        idx = best[..., None, None, None]
-        prev_low.append(lm.gather(2, idx.expand(-1, -1, 1, *lm.shape[-2:])))
-        prev_up.append(up.gather(2, idx.expand(-1, -1, 1, S, S)))
-    if n_box:
-        lm, iou = model.decode(emb, boxes=batch["boxes"][:, n_pt:], multimask=False)
-        up = _up(lm, S)
-        tg = gt[:, n_pt:, None]
-        mask_l.append(seg(up, tg)[..., 0])
-        iou_l.append(iou_head_loss(iou.float(), up, tg)[..., 0])
-        prev_low.append(lm)
-        prev_up.append(up)
-    mask_loss, iou_loss = torch.cat(mask_l, 1), torch.cat(iou_l, 1)
-    total = _masked_mean(mask_loss + lc.iou_weight * iou_loss, valid)
-    stats = {"loss_mask": float(_masked_mean(mask_loss.detach(), valid))}
-    if rng.random() < cfg.prompts.correction_prob and bool(valid.any()):
-        low = torch.cat(prev_low, 1).detach().reshape(B * P, 1, *prev_low[0].shape[-2:])
-        upp = torch.cat(prev_up, 1).detach().reshape(B * P, S, S)
-        flat_gt = gt.reshape(B * P, S, S)
-        cpts, clab = corrective_points(upp, flat_gt, rng)
-        cpts, clab = cpts.to(emb.device), clab.to(emb.device)
-        emb_r = emb.repeat_interleave(P, 0)
-        is_pt = (torch.arange(P, device=emb.device) < n_pt).repeat(B)
-        fvalid = valid.reshape(-1)
-        l2 = torch.zeros(B * P, device=emb.device)
-        ip = (is_pt & fvalid).nonzero()[:, 0]
-        if len(ip):
-            first = batch["points"].reshape(B * P, 1, 2)[ip]
-            pts = torch.cat([first, cpts[ip, None]], 1)[:, None]  # [n, 1, 2, 2]
-            lab = torch.stack([torch.ones_like(clab[ip]), clab[ip]], 1)[:, None]
-            lm, _ = model.decode(emb_r[ip], points=pts, labels=lab, masks=low[ip], multimask=False)
-            l2[ip] = seg(_up(lm, S)[:, 0, 0], flat_gt[ip])
-        ib = (~is_pt & fvalid).nonzero()[:, 0]
-        if len(ib):
-            lm, _ = model.decode(emb_r[ib], points=cpts[ib, None, None], labels=clab[ib, None, None],
-                                 boxes=batch["boxes"].reshape(B * P, 1, 4)[ib], masks=low[ib], multimask=False)
-            l2[ib] = seg(_up(lm, S)[:, 0, 0], flat_gt[ib])
-        corr = _masked_mean(l2, fvalid)
-        total = total + corr
-        stats["loss_correction"] = float(corr.detach())
+    total, stats = prompted_loss(
+        model.decode, emb, batch, n_box=int(round(P * cfg.prompts.box_fraction)),
+        mask_loss=functools.partial(segmentation_loss, edge_weight=lc.edge_weight, band_px=lc.band_px),
+        iou_weight=lc.iou_weight, correction_prob=cfg.prompts.correction_prob, rng=rng)
     if cfg.adapter.method == "adalora" and cfg.adapter.orth_reg_weight > 0:
         reg = adalora_orth_reg(model.sam)
         total = total + cfg.adapter.orth_reg_weight * reg.to(total.device)
         stats["orth_reg"] = float(reg.detach())
-    stats["loss"] = float(total.detach())
+        stats["loss"] = float(total.detach())
     return total, stats
 
 
@@ -186,8 +115,6 @@ def _restore_adalora(model: AdaptedSAM, st: dict[str, Any] | None, device) -> No
 
 def validation_eval(model: AdaptedSAM, cfg: FinetuneConfig, *, device: str | torch.device | None = None):
     """The run's end-of-training evaluation (metrics.json "eval"): `model` on `cfg.val_split` of its dataset."""
-    from backend.training.evaluator import evaluate
-
     val = load_frames(cfg.dataset, split=cfg.val_split, fmt=cfg.fmt, max_frames=cfg.max_val_frames)
     return evaluate(model, val, name=Path(cfg.dataset).name or cfg.dataset, device=device)
 

@@ -69,9 +69,9 @@ def _state_at_128() -> dict[str, torch.Tensor]:
 def test_weights_from_another_input_size_are_refused_with_the_fix(tmp_path):
     from safetensors.torch import save_file
 
-    from backend.models.state_dict import load_state_into
-    from backend.models.pretrain import PretrainConfig, pretrain
     from backend.models.registry import build_model
+    from backend.models.state_dict import load_state_into
+    from backend.training.pretrain import PretrainConfig, pretrain
 
     assert model_spec("sam-tiny").image_size != 128  # the fixture is a genuinely different size
     path = tmp_path / "old.safetensors"
@@ -81,7 +81,7 @@ def test_weights_from_another_input_size_are_refused_with_the_fix(tmp_path):
     ck = tmp_path / "ws" / "pretrain" / "sam-tiny" / "checkpoint.pt"
     ck.parent.mkdir(parents=True)
     torch.save({"model": _state_at_128(), "optimizer": {}, "step": 3}, ck)
-    with pytest.raises(ValueError, match=r"trained at 128 px input.*resize_embedded"):
+    with pytest.raises(CheckpointError, match=r"trained at 128 px input.*resize_embedded"):
         pretrain(PretrainConfig(steps=5), workspace=tmp_path / "ws", progress=False, weights_root=tmp_path / "w")
 
 
@@ -91,8 +91,8 @@ def test_resize_script_converts_shipped_weights_card_and_checkpoint(tmp_path):
     from safetensors.torch import save_file
 
     from backend.models.embedded import card_path, embedded_metrics, weights_path
-    from backend.models.state_dict import load_state_into
     from backend.models.registry import build_model
+    from backend.models.state_dict import load_state_into
 
     spec = importlib.util.spec_from_file_location("resize_embedded", "scripts/resize_embedded.py")
     script = importlib.util.module_from_spec(spec)

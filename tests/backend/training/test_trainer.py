@@ -14,7 +14,8 @@ from backend.training.config import AdapterConfig
 from backend.training.data import load_frames, make_batch, prepare_frame
 from backend.training.model import build_adapted
 from backend.training.run import read_log
-from backend.training.trainer import finetune, lr_at, training_loss
+from backend.training.schedule import lr_at
+from backend.training.trainer import finetune, training_loss
 from tests.backend.training.conftest import tiny_config
 
 

@@ -7,22 +7,21 @@ import pytest
 import torch
 
 from backend.models.embedded import card_path, embedded_metrics, save_embedded, weights_path
-from backend.models.pretrain import (
+from backend.models.prompt import farthest_interior_point
+from backend.models.registry import FOURIER_SCALE, build_model, model_spec
+from backend.training.pretrain import (
     PretrainConfig,
-    broken_fourier,
     checkpoint_schedule,
     default_render_sides,
-    farthest_interior_point,
     input_masks,
     iou_head_grad_scale,
-    lr_at,
     make_sample,
     merge_curves,
     pretrain,
-    restart_prompt_side,
     training_loss,
 )
-from backend.models.registry import build_model, model_spec
+from backend.training.pretrain.evaluate import prompt_overlap
+from backend.training.schedule import lr_at
 
 
 def test_config_json_round_trip_and_validation():
@@ -117,12 +116,12 @@ def test_pretrain_writes_weights_and_resumes(tmp_path):
     assert (tmp_path / "ws" / "pretrain" / "sam-tiny" / "checkpoint.pt").exists()
     assert card["curve"][-1]["input_px"] == model_spec("sam-tiny").image_size
     # history the run does not measure itself (a change of input size) survives the next card it writes
-    card = card | {"input_resized": {"step": 1, "from_px": 128, "to_px": 192}, "metrics": {"camera_point_miou": -1.0}}
+    card = card | {"input_resized": [{"step": 1, "from_px": 128, "to_px": 192}], "metrics": {"camera_point_miou": -1.0}}
     card_path(root=tmp_path / "w").write_text(json.dumps(card))
     again = pretrain(cfg, workspace=tmp_path / "ws", max_steps=1, progress=False, weights_root=tmp_path / "w")
     assert again["step"] == 3  # resumed from the local checkpoint, not from 0
     card = embedded_metrics(root=tmp_path / "w")
-    assert card["step"] == 3 and card["input_resized"] == {"step": 1, "from_px": 128, "to_px": 192}
+    assert card["step"] == 3 and card["input_resized"] == [{"step": 1, "from_px": 128, "to_px": 192}]
 
 
 def test_rewarm_starts_a_new_cycle_that_a_resume_continues(tmp_path):
@@ -145,7 +144,7 @@ def test_rewarm_starts_a_new_cycle_that_a_resume_continues(tmp_path):
     assert checkpoint_schedule(ckpt) == {"steps": 10, "lr": 1e-3, "warmup": 4}
     pretrain(cfg, workspace=ws, max_steps=1, progress=False, weights_root=root)  # plain resume: same cycle
     step, lr_from, lr = saved()
-    assert (step, lr_from) == (5, 3) and lr == pytest.approx(lr_at(4, cfg, warmup_from=3)) and lr > 1e-3 / 4
+    assert (step, lr_from) == (5, 3) and lr == pytest.approx(_lr(4, cfg, start=3)) and lr > 1e-3 / 4
     assert checkpoint_schedule(tmp_path / "none.pt") == {}
 
 
@@ -175,39 +174,28 @@ def test_random_init_prompt_encoding_is_smooth_and_fixed():
     keeps nearby points close and far points apart, and the matrix is not trained (a buffer in Meta's SAM)."""
     model = build_model("sam-tiny")
     pe = model.shared_image_embedding.positional_embedding
-    assert not pe.requires_grad and not broken_fourier(model)
+    assert not pe.requires_grad and float(pe.std()) == pytest.approx(FOURIER_SCALE, rel=0.2)
     pts = torch.tensor([[[[40.0, 40.0], [42.0, 40.0], [110.0, 90.0]]]])
     emb = model.shared_image_embedding(pts, (128, 128))[0, 0]
     near, far = (emb[0] - emb[1]).norm(), (emb[0] - emb[2]).norm()
     assert near < 0.25 * far
     with torch.no_grad():
         pe.mul_(64)  # what transformers' init gives sam-tiny
-    assert broken_fourier(model)
     emb = model.shared_image_embedding(pts, (128, 128))[0, 0]
     assert (emb[0] - emb[1]).norm() > 0.5 * (emb[0] - emb[2]).norm()
 
 
-def test_restart_keeps_the_encoder_and_renews_the_prompt_side():
-    torch.manual_seed(1)
-    old = build_model("sam-tiny")
-    with torch.no_grad():
-        old.shared_image_embedding.positional_embedding.mul_(64)
-        for p in old.mask_decoder.parameters():
-            p.add_(1.0)
-    new = restart_prompt_side(old, PretrainConfig())
-    for (n, a), b in zip(old.vision_encoder.state_dict().items(), new.vision_encoder.state_dict().values()):
-        assert torch.equal(a, b), n
-    assert not broken_fourier(new)
-    a = old.mask_decoder.iou_prediction_head.proj_out.weight
-    assert not torch.allclose(a, new.mask_decoder.iou_prediction_head.proj_out.weight)
+def _lr(step: int, cfg: PretrainConfig, *, start: int) -> float:
+    return lr_at(step, lr=cfg.lr, warmup=cfg.warmup, total=cfg.steps, min_lr_ratio=cfg.min_lr_ratio, start=start)
 
 
 def test_lr_schedule_restarts_at_the_stage():
     cfg = PretrainConfig(steps=1000, warmup=10, lr=1e-3, min_lr_ratio=0.1)
-    assert lr_at(500, cfg, warmup_from=500) == pytest.approx(1e-4)  # first warmup step of a stage at 500
-    assert lr_at(510, cfg, warmup_from=500) == pytest.approx(1e-3, rel=1e-3)  # peak right after warmup
-    assert lr_at(1000, cfg, warmup_from=500) == pytest.approx(1e-4)  # floor at the end of the schedule
-    assert lr_at(750, cfg, warmup_from=500) > lr_at(900, cfg, warmup_from=500)
+    assert _lr(500, cfg, start=500) == pytest.approx(1e-4)  # first warmup step of a stage at 500
+    assert _lr(509, cfg, start=500) == pytest.approx(1e-3)  # peak at the end of the warmup
+    assert _lr(510, cfg, start=500) == pytest.approx(1e-3)  # and the cosine starts from it, without a jump
+    assert _lr(1000, cfg, start=500) == pytest.approx(1e-4)  # floor at the end of the schedule
+    assert _lr(750, cfg, start=500) > _lr(900, cfg, start=500)
 
 
 def test_iou_loss_gradient_into_the_trunk_is_scaled():
@@ -235,14 +223,12 @@ def test_iou_loss_gradient_into_the_trunk_is_scaled():
 
 
 def test_prompt_overlap_tells_prompt_use_from_foreground():
-    from backend.models.pretrain import _prompt_overlap
-
     t = torch.zeros(3, 8, 8, dtype=torch.bool)
     t[0, :4, :4], t[1, 4:, 4:], t[2, :4, :4] = True, True, True  # prompts 0 and 2 target the same object
     fg = t[0] | t[1]
-    assert _prompt_overlap(t, t, torch.ones(3, dtype=torch.bool)) == [0.0, 0.0]  # pairs (0,1), (1,2)
-    assert _prompt_overlap(fg.expand(3, 8, 8), t, torch.ones(3, dtype=torch.bool)) == [1.0, 1.0]
-    assert _prompt_overlap(t, t, torch.tensor([True, False, False])) == []
+    assert prompt_overlap(t, t, torch.ones(3, dtype=torch.bool)) == [0.0, 0.0]  # pairs (0,1), (1,2)
+    assert prompt_overlap(fg.expand(3, 8, 8), t, torch.ones(3, dtype=torch.bool)) == [1.0, 1.0]
+    assert prompt_overlap(t, t, torch.tensor([True, False, False])) == []
 
 
 def test_resumed_curve_keeps_the_cards_corrections():
