@@ -36,14 +36,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def ensure_demo(data_root: Path) -> Path | None:
+def ensure_demo(data_root: Path) -> Path:
     """Generate <data root>/demo/<domain>/ on first start (the engine's synthetic domains); reused afterwards."""
-    try:
-        from backend.data.synthetic import ensure_demo as _ensure_demo
-    except ImportError:
-        logging.getLogger("repsam").warning("the demo generator (backend.data.synthetic.ensure_demo) is not "
-                                            "available in this checkout; starting without the demo")
-        return None
+    from backend.data.synthetic import ensure_demo as _ensure_demo  # the renderer: only when the demo is wanted
+
     return _ensure_demo(data_root / "demo")
 
 
@@ -53,7 +49,7 @@ def build_engine(args: argparse.Namespace) -> Engine:
     extra = tuple(sorted({Path(m).expanduser().resolve().parent for m in models if Path(m).expanduser().exists()}))
     extra += (args.workspace / "annotations",)
     cfg = EngineConfig(data_root=args.data_root, workspace=args.workspace, models=models, device=args.device,
-                       start_worker=not args.no_worker, extra_roots=extra)
+                       extra_roots=extra)
     return Engine(cfg)
 
 

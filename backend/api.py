@@ -101,7 +101,6 @@ class EngineConfig:
         models: model names or checkpoint paths offered for comparison (besides shipped adapters and runs).
         device: torch device for interactive inference.
         cache_size: image embeddings kept in memory per model.
-        start_worker: start one local job-worker process (stopped on `close()`).
         extra_roots: further folders paths may point into (e.g. where real SAM checkpoints live).
         shipped_reports: also offer the CKA reports shipped in bench/results/cka (besides the workspace's).
     """
@@ -111,7 +110,6 @@ class EngineConfig:
     models: tuple[str, ...] = ("sam-tiny",)
     device: str = "cpu"
     cache_size: int = 32
-    start_worker: bool = True
     extra_roots: tuple[Path, ...] = field(default_factory=tuple)
     shipped_reports: bool = True
 

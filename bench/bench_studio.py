@@ -71,7 +71,7 @@ def main() -> int:
         data = tmp / "data"
         for d in ("transparent", "clutter"):
             generate(d, args.frames, data / d, seed=0, width=640, height=480)
-    eng = Engine(EngineConfig(data_root=data, workspace=tmp / "ws", start_worker=False))
+    eng = Engine(EngineConfig(data_root=data, workspace=tmp / "ws"))
     studio = Studio(eng, port=0, config=StudioConfig(max_display_points=args.max_points))
     b = FakeBrowser(studio.port)
     ev = studio.events.wait("connected", timeout=60)

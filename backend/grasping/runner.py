@@ -20,6 +20,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 from backend.grasping.config import GraspEvalConfig, TrialConfig
 from backend.grasping.report import GraspReport, aggregate, write_report
 
@@ -101,12 +103,9 @@ _WORKER: _Segmenters | None = None  # per worker process, set by _init_worker
 def _init_worker(device: str) -> None:
     global _WORKER
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch
+    import torch  # in the worker process only: the driver of a references-only run never loads it
 
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a dependency, but the references do not need it
-        pass
+    torch.set_num_threads(1)
     _WORKER = _Segmenters(device)
 
 
@@ -134,10 +133,6 @@ def _run_unit(scenario: str, seed: int, trial: int, models: list[str], cfg_dict:
 
 def _bar(total: int, enabled: bool):
     if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
         return None
     return tqdm(total=total, unit="trial", desc="grasping", file=sys.stderr, dynamic_ncols=True)
 

@@ -7,7 +7,6 @@ the same on every size. Variant hyperparameters live only here.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -171,5 +170,3 @@ def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
     model.repsam_spec = spec  # type: ignore[attr-defined]
     return model.eval()
 
-
-BUILDERS: dict[str, Callable[..., SamModel]] = {n: (lambda n=n, **kw: build_model(n, **kw)) for n in MODELS}

@@ -13,8 +13,7 @@ from tests.fixtures.datasets import make_ocid
 def engine(tmp_path):
     data = tmp_path / "data"
     make_ocid(data / "OCID-dataset", frames_per_seq=1)
-    eng = Engine(EngineConfig(data_root=data, workspace=tmp_path / "ws", models=("random:sam-tiny",),
-                              start_worker=False))
+    eng = Engine(EngineConfig(data_root=data, workspace=tmp_path / "ws", models=("random:sam-tiny",)))
     yield eng
     eng.close()
 

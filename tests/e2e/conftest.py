@@ -41,7 +41,7 @@ def e2e_root(tmp_path_factory):
 @pytest.fixture(scope="module")
 def engine(e2e_root):
     ws = e2e_root / "ws"
-    eng = Engine(EngineConfig(data_root=e2e_root / "data", workspace=ws, start_worker=True,
+    eng = Engine(EngineConfig(data_root=e2e_root / "data", workspace=ws,
                               extra_roots=(ws / "annotations",)))
     eng.start_worker()
     yield eng

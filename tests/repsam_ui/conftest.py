@@ -21,7 +21,7 @@ def data_root(tmp_path_factory):
 
 @pytest.fixture
 def engine(data_root, tmp_path):
-    eng = Engine(EngineConfig(data_root=data_root, workspace=tmp_path / "ws", start_worker=False))
+    eng = Engine(EngineConfig(data_root=data_root, workspace=tmp_path / "ws"))
     yield eng
     eng.close()
 

@@ -34,7 +34,7 @@ def test_repsam_without_a_report_says_what_to_do(tmp_path):
     from repsam_ui.server import Studio, StudioConfig
 
     engine = Engine(EngineConfig(data_root=tmp_path, workspace=tmp_path / "ws", models=("random:sam-tiny",),
-                                 start_worker=False, shipped_reports=False))
+                                 shipped_reports=False))
     studio = Studio(engine, port=0, config=StudioConfig(job_poll_s=0.2, max_display_points=5000))
     try:
         assert engine.cka_reports() == []

@@ -8,7 +8,6 @@ from pycocotools.coco import COCO
 
 from backend.api import open_dataset
 from repsam_ui import picking
-from repsam_ui.client_ui import TABS
 from repsam_ui.scene_panel import CAMERA_WXYZ
 from repsam_ui.state import ModelResult
 
@@ -35,7 +34,7 @@ def test_tab_loads_the_first_dataset_and_keeps_full_resolution(studio, connect):
     assert len(st.cloud.display) == min(valid, 5000)  # the browser gets the capped subset
     assert ui.scene._points_handle.points.shape == (len(st.cloud.display), 3)
     assert [d.name for d in studio.datasets()] == ["tabletop", "transparent"]
-    assert set(TABS) == {"Scene", "CKA", "Compare", "Jobs", "Session"}
+    assert all(p is not None for p in (ui.scene, ui.cka, ui.compare, ui.jobs, ui.session))  # every tab got its panel
 
 
 def test_scene_click_over_the_socket_adds_the_clicked_pixel(studio, connect):

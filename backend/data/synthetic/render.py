@@ -27,8 +27,6 @@ from backend.data.synthetic.shading import (albedo_columns, environment, fresnel
 
 __all__ = ["SceneRaycaster", "render", "pixel_rays", "corner_normals"]
 
-_EPS = 1e-4
-
 
 class SceneRaycaster:
     """The acceleration structures of one scene, built once and reused for every camera that views it."""

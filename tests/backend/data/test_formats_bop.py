@@ -65,6 +65,7 @@ def test_holdout_by_scene_when_scenes_are_single_images(tmp_path):
     parts = {s: open_dataset(root, split=s).ids for s in ("train", "val", "test")}
     pool = [i for i in open_dataset(root).ids if i.startswith("test/")]
     assert sorted(sum(parts.values(), [])) == sorted(pool)
-    assert all(parts.values()) or len(pool) < 3  # every split gets scenes once there are enough
+    assert len(pool) == 2  # the fixture's two single-image test scenes
+    assert parts["train"] == sorted(pool) and not parts["val"] and not parts["test"]  # too few to hold a scene out
     scenes = {s: {i.rsplit("/", 1)[0] for i in ids} for s, ids in parts.items()}
     assert not (scenes["train"] & scenes["test"]) and not (scenes["train"] & scenes["val"])
