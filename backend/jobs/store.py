@@ -5,7 +5,7 @@ own `JobStore` on the same file. Claims are atomic (`BEGIN IMMEDIATE`), and ever
 of a running attempt is fenced by that attempt's *lease* token: once a job was re-queued or cancelled,
 a stale process can no longer change it, so a job is never recorded as run twice.
 
-The schema is versioned with `PRAGMA user_version` and upgraded by the ordered `MIGRATIONS`; a database
+The connection, its write transactions and the schema upgrades are `backend.jobs.db.Database`'s; a database
 written by a newer version is refused with a clear error instead of being damaged.
 """
 
@@ -14,15 +14,15 @@ from __future__ import annotations
 import json
 import os
 import sqlite3
-import threading
 import time
 import uuid
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from backend.errors import ConfigError, JobError
+from backend.jobs.db import Database
 from backend.jobs.kinds import validate_config
-from backend.jobs.schema import MIGRATIONS, SCHEMA_VERSION, split_sql
+from backend.jobs.schema import MIGRATIONS, SCHEMA_VERSION
 from backend.jobs.spec import Claim, JobSpec, JobState, JobStatus, MetricPoint, Resources, WorkerInfo
 
 __all__ = ["JobStore", "Claim", "MetricPoint", "WorkerInfo", "MIGRATIONS", "SCHEMA_VERSION", "DEFAULT_DB_NAME"]
@@ -40,21 +40,10 @@ class JobStore:
     """
 
     def __init__(self, path: str | os.PathLike[str], *, timeout: float = 30.0) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = threading.RLock()
-        try:
-            self._db = sqlite3.connect(self.path, timeout=timeout, isolation_level=None, check_same_thread=False)
-            self._db.row_factory = sqlite3.Row
-            self._db.execute(f"PRAGMA busy_timeout = {int(timeout * 1000)}")
-            mode = self._db.execute("PRAGMA journal_mode = WAL").fetchone()[0]
-        except sqlite3.DatabaseError as exc:
-            raise JobError(f"{self.path} is not a usable job database ({exc}); move it away to start afresh") from exc
-        if mode.lower() != "wal":
-            raise JobError(f"{self.path}: cannot switch the job database to WAL mode (got {mode!r}); use a local disk")
-        self._db.execute("PRAGMA synchronous = NORMAL")
-        self._db.execute("PRAGMA foreign_keys = ON")
-        self._migrate()
+        self._database = Database(path, timeout=timeout)
+        self.path = self._database.path
+        self._write = self._database.write
+        self._query = self._database.query
 
     # ---- lifecycle -------------------------------------------------------------------------------
 
@@ -65,8 +54,7 @@ class JobStore:
 
     def close(self) -> None:
         """Close the connection (the handle is unusable afterwards)."""
-        with self._lock:
-            self._db.close()
+        self._database.close()
 
     def __enter__(self) -> JobStore:
         return self
@@ -76,56 +64,7 @@ class JobStore:
 
     def schema_version(self) -> int:
         """The database's `PRAGMA user_version`."""
-        with self._lock:
-            return int(self._db.execute("PRAGMA user_version").fetchone()[0])
-
-    def _migrate(self) -> None:
-        version = self.schema_version()
-        if version > SCHEMA_VERSION:
-            raise JobError(self._newer_message(version))
-        if version == SCHEMA_VERSION:
-            return
-        with self._write():
-            version = int(self._db.execute("PRAGMA user_version").fetchone()[0])  # another process may have won
-            if version > SCHEMA_VERSION:
-                raise JobError(self._newer_message(version))
-            for target in range(version + 1, SCHEMA_VERSION + 1):
-                for statement in split_sql(MIGRATIONS[target - 1]):
-                    self._db.execute(statement)
-                self._db.execute(f"PRAGMA user_version = {target}")
-
-    def _newer_message(self, version: int) -> str:
-        return (
-            f"{self.path} was written by a newer RepSAM Studio (job schema version {version}; this version "
-            f"understands up to {SCHEMA_VERSION}). Upgrade RepSAM Studio, or point --workspace elsewhere."
-        )
-
-    class _Tx:
-        def __init__(self, store: JobStore) -> None:
-            self.store = store
-
-        def __enter__(self) -> sqlite3.Connection:
-            self.store._lock.acquire()
-            try:
-                self.store._db.execute("BEGIN IMMEDIATE")
-            except BaseException:
-                self.store._lock.release()
-                raise
-            return self.store._db
-
-        def __exit__(self, exc_type: object, *rest: object) -> None:
-            try:
-                self.store._db.execute("COMMIT" if exc_type is None else "ROLLBACK")
-            finally:
-                self.store._lock.release()
-
-    def _write(self) -> JobStore._Tx:
-        """Context manager: one write transaction holding the database's write lock."""
-        return JobStore._Tx(self)
-
-    def _query(self, sql: str, params: Sequence[Any] = ()) -> list[sqlite3.Row]:
-        with self._lock:
-            return self._db.execute(sql, params).fetchall()
+        return self._database.schema_version()
 
     # ---- submitting and reading ------------------------------------------------------------------
 
