@@ -38,7 +38,7 @@ from backend.analysis.layer_shift import domain_layer_similarity, AnalysisConfig
 from backend.models.preprocess import prepare_image  # noqa: E402
 from backend.models.loading import load_model  # noqa: E402
 from backend.models.registry import build_model  # noqa: E402
-from backend.training.model import base_identity  # noqa: E402
+from backend.models.identity import base_identity  # noqa: E402
 from bench._common import cpu_name  # noqa: E402
 
 OUT = ROOT / "bench" / "results" / "bench_cka.json"

@@ -46,7 +46,7 @@ def _identity(name: str) -> str | None:
     from backend.models.registry import MODELS
 
     try:
-        from backend.training.model import base_identity
+        from backend.models.identity import base_identity
 
         if name in MODELS:
             return base_identity(name, "embedded")
