@@ -15,7 +15,7 @@ from backend.errors import ConfigError
 
 __all__ = ["METHODS", "PEFT_METHODS", "TARGETS", "AdapterConfig"]
 
-METHODS = ("zero-shot", "full", "lora", "repsam", "dora", "adalora", "vera", "sam-adapter")
+METHODS = ("zero-shot", "decoder-only", "full", "lora", "repsam", "dora", "adalora", "vera", "sam-adapter")
 PEFT_METHODS = ("lora", "repsam", "dora", "adalora", "vera")  # built through the PEFT library
 TARGETS = ("qkv", "proj")
 
@@ -25,7 +25,8 @@ class AdapterConfig(JsonConfig):
     """How the image encoder adapts (the mask decoder is trained in every method except zero-shot).
 
     Args:
-        method: one of METHODS. `zero-shot` trains nothing; `full` trains every weight; the PEFT methods put
+        method: one of METHODS. `zero-shot` trains nothing; `decoder-only` trains the mask decoder with the encoder
+            frozen (the positive control every encoder adapter is compared with); `full` trains every weight; the PEFT methods put
             adapters on the encoder's `attn.qkv` / `attn.proj` of every block; `sam-adapter` adds a bottleneck
             adapter after each block's attention.
         rank: LoRA / DoRA rank of every block (and RepSAM's rank of a block missing from `ranks`).

@@ -127,6 +127,10 @@ def apply_method(model: nn.Module, cfg: AdapterConfig, *, total_steps: int, seed
             p.requires_grad_(False)
         if cfg.method == "zero-shot":
             return model
+        if cfg.method == "decoder-only":  # the same decoder training as every method, no encoder adaptation
+            for p in model.mask_decoder.parameters():
+                p.requires_grad_(True)
+            return model
         if cfg.method == "sam-adapter":
             for p in insert_sam_adapters(model, cfg.adapter_width).parameters():
                 p.requires_grad_(True)
@@ -170,7 +174,7 @@ def encoder_params(cfg: AdapterConfig, shapes: list[list[tuple[int, int]]]) -> i
     """Exact trainable encoder parameters of `cfg` on modules of `shapes` (from `module_shapes`), counted from
     shapes alone (AdaLoRA: at its initial rank, before pruning)."""
     m = cfg.method
-    if m == "zero-shot":
+    if m in ("zero-shot", "decoder-only"):
         return 0
     if m == "sam-adapter":
         return sam_adapter_params(shapes[0][-1][1], cfg.adapter_width, len(shapes))
@@ -274,6 +278,8 @@ def save_adapted(model: nn.Module, cfg: AdapterConfig, directory: Path) -> Path 
         for f in tmp.iterdir():  # per-file atomic replace into the final folder
             f.replace(directory / f.name)
         tmp.rmdir()
+    elif cfg.method == "decoder-only":
+        _atomic_safetensors(model.mask_decoder.state_dict(), directory / "mask_decoder.safetensors")
     elif cfg.method == "sam-adapter":
         _atomic_safetensors(sam_adapter_state(model), directory / "sam_adapter.safetensors")
         _atomic_safetensors(model.mask_decoder.state_dict(), directory / "mask_decoder.safetensors")
@@ -304,6 +310,9 @@ def load_adapted(base: nn.Module, cfg: AdapterConfig, directory: Path) -> nn.Mod
         pm = PeftModel.from_pretrained(base, str(directory))
         pm.repsam_spec = spec  # type: ignore[attr-defined]
         return pm.eval()
+    if cfg.method == "decoder-only":
+        base.mask_decoder.load_state_dict(_load_st(directory / "mask_decoder.safetensors"))
+        return base.eval()
     if cfg.method == "sam-adapter":
         meta: dict[str, Any] = json.loads((directory / "sam_adapter.json").read_text())
         insert_sam_adapters(base, int(meta["width"]))

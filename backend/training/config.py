@@ -94,6 +94,9 @@ class FinetuneConfig(JsonConfig):
         seed: seed of prompt sampling, batch order and adapter initialisation.
         ckpt_every: steps between checkpoints (the last step always writes one).
         log_every: steps between lines of train_log.jsonl.
+        eval_at: steps at which the run also evaluates on val_split, one line each in curve.jsonl (a learning
+            curve; with min_lr_ratio = 1 the LR is constant after warmup, so step k of the curve is what a k-step
+            run would score). A resumed run never evaluates a step twice.
         bf16: bf16 autocast when running on CUDA (ignored on CPU).
         adapter, depth, loss, prompts: sub-configs.
     """
@@ -123,6 +126,7 @@ class FinetuneConfig(JsonConfig):
     seed: int = 42
     ckpt_every: int = 50
     log_every: int = 1
+    eval_at: tuple[int, ...] = ()  # no learning curve unless asked: each point costs an evaluation
     bf16: bool = True
     adapter: AdapterConfig = field(default_factory=AdapterConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
@@ -153,6 +157,9 @@ class FinetuneConfig(JsonConfig):
         require(isinstance(self.warmup, int) and self.warmup >= 0, c, "warmup", f"must be an integer >= 0, got {self.warmup!r}")
         require(0 <= self.min_lr_ratio <= 1, c, "min_lr_ratio", f"must be in [0, 1], got {self.min_lr_ratio}")
         require(self.grad_clip >= 0, c, "grad_clip", f"must be >= 0, got {self.grad_clip}")
+        self.eval_at = tuple(self.eval_at)
+        require(all(isinstance(v, int) and v >= 1 for v in self.eval_at) and list(self.eval_at) ==
+                sorted(set(self.eval_at)), c, "eval_at", f"must be increasing integers >= 1, got {self.eval_at!r}")
 
     @property
     def resolved_run_name(self) -> str:

@@ -8,6 +8,7 @@ layer reads runs back for prediction with `read_run_model` / `attach_run`). Ever
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,31 @@ def append_log(paths: RunPaths, record: dict[str, Any]) -> None:
     paths.root.mkdir(parents=True, exist_ok=True)
     with open(paths.log, "a") as f:
         f.write(json.dumps(record) + "\n")
+
+
+def curve_path(paths: RunPaths) -> Path:
+    """The run's learning curve: one JSON line per `FinetuneConfig.eval_at` step."""
+    return paths.root / "curve.jsonl"
+
+
+def read_curve(paths: RunPaths) -> list[dict[str, Any]]:
+    """The learning-curve points written so far ({"step", "eval"}), a torn last line ignored."""
+    path = curve_path(paths)
+    out = []
+    for line in path.read_text().splitlines() if path.exists() else ():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def append_curve(paths: RunPaths, record: dict[str, Any]) -> None:
+    """Append one learning-curve point (flushed and fsynced: a kill leaves at most a torn line)."""
+    with open(curve_path(paths), "a") as f:
+        f.write(json.dumps(record, allow_nan=False) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def read_log(paths: RunPaths) -> list[dict[str, Any]]:

@@ -182,6 +182,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     model.train()
     t0, start = time.time(), step
     stopped = False
+    curve_done = {int(r["step"]) for r in runio.read_curve(paths)}
     while step < total:
         lr = lr_at(step, lr=cfg.lr, warmup=cfg.warmup, total=total, min_lr_ratio=cfg.min_lr_ratio)
         for g in opt.param_groups:
@@ -210,8 +211,15 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
         if step % cfg.log_every == 0 or step == total:
             runio.append_log(paths, {"step": step, "lr": lr, "time": time.time(),
                                      **{k: round(v, 6) for k, v in stats_acc.items()}})
+        if step in cfg.eval_at and step not in curve_done and cfg.val_split is not None:
+            ev = validation_eval(model, cfg, device=dev).to_dict()
+            for d in ev["datasets"].values():
+                d.pop("per_instance", None)
+            runio.append_curve(paths, {"step": step, "lr": lr, "loss": last_loss, "eval": ev})
+            curve_done.add(step)
+            model.train()
         want_stop = progress is not None and progress(ProgressEvent(step, total, last_loss, lr, elapsed, eta)) is False
-        if step % cfg.ckpt_every == 0 or step == total or want_stop:
+        if step % cfg.ckpt_every == 0 or step == total or want_stop or step in cfg.eval_at:
             checkpoint(step)
         if want_stop:
             stopped = True
