@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,8 +26,8 @@ from backend.analysis.floor import shift_test
 from backend.analysis.images import draw_domain_subsets, draw_subsets, resolve_images, size_warnings
 from backend.analysis.report import (MEAN_SHIFT_DEFINITION, TOKEN_MODES, LayerSimilarity, LayerSimilarityReport,
                                      definition)
-from backend.analysis.taps import Taps, batches, blocks, encoder_geometry, membership, pixels, select_tokens, \
-    token_batch
+from backend.analysis.taps import (Taps, batches, blocks, encoder_geometry, encoder_id, find_vision_encoder,
+                                   membership, model_label, pixels, select_tokens, token_batch)
 from backend.errors import ConfigError, ModelError
 from backend.models.preprocess import geometry
 
@@ -106,45 +107,6 @@ class AnalysisConfig:
         return cls(**{**d, "seeds": tuple(d.get("seeds", PROJECT_SEEDS))})
 
 
-# -- models ---------------------------------------------------------------------------------------------------
-def find_vision_encoder(model: Any) -> nn.Module:
-    """The SAM image encoder (with `.layers`) of a SamModel, a PEFT-wrapped one, or an object with `.model`."""
-    seen = 0
-    while seen < 4 and model is not None:
-        enc = getattr(model, "vision_encoder", None)
-        if isinstance(enc, nn.Module) and hasattr(enc, "layers"):
-            return enc
-        if isinstance(model, nn.Module):
-            for name, mod in model.named_modules():
-                if name.endswith("vision_encoder") and hasattr(mod, "layers"):
-                    return mod
-        nxt = getattr(model, "model", None)
-        model, seen = (nxt if nxt is not None else getattr(model, "base", None)), seen + 1
-    raise ModelError("expected a SAM model (transformers SamModel, a PEFT model around one, a LoadedModel, or an "
-                     "object with a `.model` SamModel); load one with backend.models.loading.load_model")
-
-
-def model_label(model: Any) -> str:
-    """Registry name of a model, prefixed `random:` unless it carries pretrained weights."""
-    info = getattr(model, "info", None)  # a backend.models.handle.LoadedModel knows what it is
-    if info is not None and hasattr(info, "kind"):
-        return info.name if info.kind != "random" else f"random:{info.name}"
-    base = model
-    for _ in range(4):
-        if hasattr(base, "repsam_spec") or not hasattr(base, "model"):
-            break
-        base = base.model
-    spec = getattr(base, "repsam_spec", None)
-    if spec is None:
-        for m in (base.modules() if isinstance(base, nn.Module) else ()):
-            spec = getattr(m, "repsam_spec", None)
-            if spec is not None:
-                base = m
-                break
-    name = spec.name if spec is not None else type(base).__name__
-    return name if getattr(base, "repsam_pretrained", False) else f"random:{name}"
-
-
 def _run(encoders: Sequence[nn.Module], frames: Sequence, order: np.ndarray, cfg: AnalysisConfig, stream: int,
          on_batch: Callable[[np.ndarray], None], sizes: set[tuple[int, int]], progress: Progress | None, done: int,
          total: int) -> int:
@@ -205,7 +167,8 @@ def _valid_tokens(frames: Sequence, encoder: nn.Module) -> int:
 
 
 def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: AnalysisConfig = AnalysisConfig(),
-                            progress: Progress | None = None) -> LayerSimilarityReport:
+                            progress: Progress | None = None,
+                            source_cache: dict | None = None) -> LayerSimilarityReport:
     """Per-block domain CKA (and mean-shift term) between a source and a target image set, one frozen model,
     with the same-domain floor and which blocks are shifted beyond it (`config.floor`).
 
@@ -217,6 +180,8 @@ def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: Ana
         source, target: datasets (indexable sequences of frames with `.rgb` uint8[H, W, 3]) or dataset paths.
         config: the analysis options (`measure` must be "domain").
         progress: called as progress(images_done, images_total) after each batch.
+        source_cache: a dict kept across calls with one source and several targets: the source's moments are
+            computed once per (encoder, subsets, token settings) and reused (the results are identical).
     """
     if config.measure != "domain":
         raise ConfigError("domain_layer_similarity needs AnalysisConfig(measure='domain')")
@@ -244,13 +209,20 @@ def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: Ana
         notes += _notes(f"source {src_label}", len(src), config.n_images, seeds) + \
             _notes(f"target {tgt_label}", len(tgt), config.n_images, seeds)
     order_s, order_t = np.unique(np.concatenate(src_sets)), np.unique(np.concatenate(sub_t))
-    total = len(order_s) + len(order_t)
-    acc_s = [CovarianceAccumulator(hidden, replicates=len(src_sets), device=device) for _ in range(n_layers)]
+    key = (str(source) if isinstance(source, (str, Path)) else id(source), len(src), encoder_id(encoder), config.tokens, config.tokens_per_image, config.token_seed,
+           tuple(tuple(int(i) for i in x) for x in src_sets))
+    cached = None if source_cache is None else source_cache.get(key)
+    total = len(order_t) + (0 if cached else len(order_s))
     acc_t = [CovarianceAccumulator(hidden, replicates=r, device=device) for _ in range(n_layers)]
-    sizes_s: set[tuple[int, int]] = set()
     sizes_t: set[tuple[int, int]] = set()
-    for accs, frames, sets, order, stream, sizes, done in ((acc_s, src, src_sets, order_s, 0, sizes_s, 0),
-                                                            (acc_t, tgt, sub_t, order_t, 1, sizes_t, len(order_s))):
+    if cached is None:
+        acc_s = [CovarianceAccumulator(hidden, replicates=len(src_sets), device=device) for _ in range(n_layers)]
+        sizes_s: set[tuple[int, int]] = set()
+        passes = [(acc_s, src, src_sets, order_s, 0, sizes_s, 0), (acc_t, tgt, sub_t, order_t, 1, sizes_t, len(order_s))]
+    else:  # the same source subsets through the same encoder: reuse their moments (several targets, one source)
+        acc_s, sizes_s = cached
+        passes = [(acc_t, tgt, sub_t, order_t, 1, sizes_t, 0)]
+    for accs, frames, sets, order, stream, sizes, done in passes:
         state: dict[str, Any] = {}
         taps = Taps(encoder, lambda layer, tok, mask, accs=accs, state=state:
                     accs[layer].update(tok, weights=state["w"], mask=mask))
@@ -262,6 +234,8 @@ def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: Ana
             _run([encoder], frames, order, config, stream, on_batch, sizes, progress, done, total)
         finally:
             taps.close()
+    if source_cache is not None:
+        source_cache[key] = (acc_s, sizes_s)
     part_a = [a.replicas(slice(0, r)) for a in acc_s]
     rho = np.stack([domain_cka_from(a, b) for a, b in zip(part_a, acc_t)])  # [L, R]
     shift = np.stack([mean_shift_from(a, b) for a, b in zip(part_a, acc_t)])
@@ -351,7 +325,7 @@ def paired_layer_similarity(model_a: Any, model_b: Any, images: Any, *, config: 
 def analyze_layers(model: Any, source: Any, target: Any = None, *, measure: str = "domain", other: Any = None,
                    n_images: int = 40, seeds: int | Sequence[int] = 5, tokens_per_image: int | None = None,
                    batch_size: int = 8, debiased: bool = False, tokens: str = "valid", floor: bool = True,
-                   progress: Progress | None = None) -> LayerSimilarityReport:
+                   progress: Progress | None = None, source_cache: dict | None = None) -> LayerSimilarityReport:
     """The layer-wise analysis behind the studio and `python -m backend.analysis` (for `backend.api`).
 
     Args:
@@ -366,6 +340,8 @@ def analyze_layers(model: Any, source: Any, target: Any = None, *, measure: str 
         tokens: "valid" (drop tokens wholly in the resize padding) or "all".
         floor: domain only, also measure the same-domain floor and test which blocks are shifted beyond it.
         progress: called as progress(images_done, images_total).
+        source_cache: domain only: a dict kept across calls of one source with several targets (see
+            `domain_layer_similarity`).
 
     Returns:
         The `LayerSimilarityReport` (save it with `.save(path)`).
@@ -378,7 +354,8 @@ def analyze_layers(model: Any, source: Any, target: Any = None, *, measure: str 
         if target is None or other is not None:
             raise ConfigError("measure='domain' compares source and target images through one model: pass target=, "
                               "not other=")
-        return domain_layer_similarity(model, source, target, config=cfg, progress=progress)
+        return domain_layer_similarity(model, source, target, config=cfg, progress=progress,
+                                       source_cache=source_cache)
     if other is None or target is not None:
         raise ConfigError("measure='paired' compares two models on the same images: pass other=<second model> and "
                           "the images as source, with target=None")

@@ -9,16 +9,60 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from backend.errors import DatasetError
+from backend.errors import DatasetError, ModelError
 from backend.models.preprocess import InputGeometry, prepare_image
 
-__all__ = ["Taps", "TokenBatch", "blocks", "encoder_geometry", "select_tokens", "token_batch", "pixels",
+__all__ = ["find_vision_encoder", "model_label", "encoder_id", "Taps", "TokenBatch", "blocks", "encoder_geometry", "select_tokens", "token_batch", "pixels",
            "batches", "membership"]
+
+
+def find_vision_encoder(model: Any) -> nn.Module:
+    """The SAM image encoder (with `.layers`) of a SamModel, a PEFT-wrapped one, or an object with `.model`."""
+    seen = 0
+    while seen < 4 and model is not None:
+        enc = getattr(model, "vision_encoder", None)
+        if isinstance(enc, nn.Module) and hasattr(enc, "layers"):
+            return enc
+        if isinstance(model, nn.Module):
+            for name, mod in model.named_modules():
+                if name.endswith("vision_encoder") and hasattr(mod, "layers"):
+                    return mod
+        nxt = getattr(model, "model", None)
+        model, seen = (nxt if nxt is not None else getattr(model, "base", None)), seen + 1
+    raise ModelError("expected a SAM model (transformers SamModel, a PEFT model around one, a LoadedModel, or an "
+                     "object with a `.model` SamModel); load one with backend.models.loading.load_model")
+
+
+def model_label(model: Any) -> str:
+    """Registry name of a model, prefixed `random:` unless it carries pretrained weights."""
+    info = getattr(model, "info", None)  # a backend.models.handle.LoadedModel knows what it is
+    if info is not None and hasattr(info, "kind"):
+        return info.name if info.kind != "random" else f"random:{info.name}"
+    base = model
+    for _ in range(4):
+        if hasattr(base, "repsam_spec") or not hasattr(base, "model"):
+            break
+        base = base.model
+    spec = getattr(base, "repsam_spec", None)
+    if spec is None:
+        for m in (base.modules() if isinstance(base, nn.Module) else ()):
+            spec = getattr(m, "repsam_spec", None)
+            if spec is not None:
+                base = m
+                break
+    name = spec.name if spec is not None else type(base).__name__
+    return name if getattr(base, "repsam_pretrained", False) else f"random:{name}"
+
+
+def encoder_id(encoder: nn.Module) -> int:
+    """An id of the encoder's identity and weights version (in-place weight changes give a new id)."""
+    return hash((id(encoder), sum(int(p._version) for p in encoder.parameters())))
 
 
 def blocks(encoder: nn.Module) -> list[nn.Module]:

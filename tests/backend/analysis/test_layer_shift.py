@@ -192,3 +192,16 @@ def test_errors_name_the_fix(model, tmp_path):
     cfg = AnalysisConfig(measure="paired", n_images=7, seeds=(1, 2), tokens_per_image=5, debiased=True)
     assert AnalysisConfig.from_dict(cfg.to_dict()) == cfg
     assert seeds_for(7) == (42, 123, 456, 789, 1024, 2000, 2001)
+
+
+def test_one_source_several_targets_reuses_the_source_moments(model):
+    src, t1, t2 = _images(12, 8), _images(13, 4, tint=(150, 40, 10)), _images(14, 4, tint=(10, 150, 40))
+    totals = []
+    cache: dict = {}
+    got = [analyze_layers(model, src, t, n_images=2, seeds=2, source_cache=cache,
+                          progress=lambda done, total: totals.append(total)) for t in (t1, t2)]
+    alone = [analyze_layers(model, src, t, n_images=2, seeds=2) for t in (t1, t2)]
+    for a, b in zip(got, alone):
+        assert a.values == pytest.approx(b.values, abs=1e-12)
+        assert [ls.floor for ls in a.layers] == pytest.approx([ls.floor for ls in b.layers], abs=1e-12)
+    assert len(cache) == 1 and totals[-1] < totals[0]  # the second target ran only its own images
