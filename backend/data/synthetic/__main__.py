@@ -27,6 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--workers", type=int, default=1, help="worker processes (output does not depend on it)")
+    p.add_argument("--splits", default="0.8,0.1,0.1",
+                   help="train,val,test shares of the repsam layout's splits (whole scenes per split)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset written by this tool")
     p.add_argument("--demo", action="store_true", help=f"write the studio's demo set ({DEMO_FRAMES} frames per domain)")
     args = p.parse_args(argv)
@@ -39,10 +41,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.domain is None:
             p.error("--domain is required unless --demo is given")
         domains = ALL_DOMAINS if args.domain == "all" else (args.domain,)
+        try:
+            splits = tuple(float(v) for v in args.splits.split(","))
+        except ValueError:
+            p.error(f"--splits must be three numbers like 0.5,0.2,0.3, got {args.splits!r}")
         for d in domains:
             out = args.out / d if args.domain == "all" else args.out
             generate(d, args.n, out, seed=args.seed, width=args.width, height=args.height, workers=args.workers,
-                     overwrite=args.overwrite, progress=True)
+                     overwrite=args.overwrite, progress=True, splits=splits)
             print(f"wrote {args.n} {d} frames to {out}")
     except RepSAMError as e:
         print(f"error: {e}", file=sys.stderr)

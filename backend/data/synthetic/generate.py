@@ -149,7 +149,7 @@ def _metadata(domain: str, cfg: DomainConfig | None, n: int, seed: int, width: i
 
 def generate(domain: str, n: int, out: str | Path, *, seed: int, width: int = 640, height: int = 480,
              workers: int = 1, overwrite: bool = False, progress: bool = False, demo: bool = False,
-             config: DomainConfig | None = None) -> Path:
+             config: DomainConfig | None = None, splits: tuple[float, float, float] = (0.8, 0.1, 0.1)) -> Path:
     """Render `n` frames of a synthetic domain and write them as a dataset that `open_dataset(out)` reads.
 
     Args:
@@ -163,11 +163,15 @@ def generate(domain: str, n: int, out: str | Path, *, seed: int, width: int = 64
         progress: show a tqdm progress bar.
         demo: mark the dataset as the studio's demo set in metadata.json.
         config: a custom `DomainConfig` instead of the domain's preset (robotic domains only).
+        splits: train / val / test shares of the `repsam` layout's splits.json (whole scenes per split); the
+            OCID and BOP layouts keep their published split rules.
 
     Returns:
         The dataset root `out`.
     """
     _check_args(domain, n, width, height, workers)
+    if len(splits) != 3 or min(splits) < 0 or abs(sum(splits) - 1) > 1e-6:
+        raise DatasetError(f"splits must be three shares (train, val, test) summing to 1, got {splits}")
     out = Path(out).expanduser()
     if out.exists() and any(out.iterdir()):
         if not overwrite:
@@ -202,7 +206,15 @@ def generate(domain: str, n: int, out: str | Path, *, seed: int, width: int = 64
                     bar.update(a[4])
         layout = "repsam" if cfg is None else cfg.layout
         meta = _metadata(domain, cfg, n, seed, width, height, demo)
-        _writer(layout, tmp, cfg_json, seed).finalize(records, meta)
+        writer = _writer(layout, tmp, cfg_json, seed)
+        if layout == "repsam":
+            meta["splits"] = list(splits)
+            writer.finalize(records, meta, fractions=tuple(splits))
+        elif tuple(splits) != (0.8, 0.1, 0.1):
+            raise DatasetError(f"splits= applies to the repsam layout; {domain} is written as {layout}, whose "
+                               "split rules are that format's own")
+        else:
+            writer.finalize(records, meta)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -125,10 +125,11 @@ class RepsamWriter:
             ids.append(fid)
         return {"unit": unit, "ids": ids}
 
-    def finalize(self, records: list[dict[str, Any]], metadata: dict[str, Any]) -> None:
+    def finalize(self, records: list[dict[str, Any]], metadata: dict[str, Any], *,
+                 fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)) -> None:
         records = sorted(records, key=lambda r: r["unit"])
         ids = [i for r in records for i in r["ids"]]
-        splits = contiguous_splits([len(r["ids"]) for r in records])
+        splits = contiguous_splits([len(r["ids"]) for r in records], fractions=fractions)
         write_json(self.root / "splits.json", {k: [ids[i] for i in v] for k, v in splits.items()})
         write_json(self.root / "metadata.json", {**metadata, "format": "repsam", "format_version": 1})
 

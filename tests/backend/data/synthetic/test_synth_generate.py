@@ -200,3 +200,16 @@ def test_cli_writes_a_dataset(tmp_path, capsys):
     assert len(open_dataset(tmp_path / "c")) == 1
     assert main(["--domain", "clutter", "--n", "1", "--out", str(tmp_path / "c"), "--width", "64", "--height", "48"]) == 2
     assert "not empty" in capsys.readouterr().err
+
+
+def test_split_shares_of_the_repsam_layout(tmp_path):
+    root = generate("bin", 10, tmp_path / "b", seed=0, width=W, height=H, splits=(0.5, 0.2, 0.3))
+    splits = json.loads((root / "splits.json").read_text())
+    sizes = {k: len(v) for k, v in splits.items()}
+    assert sizes["train"] > sizes["test"] >= sizes["val"] >= 1 and sum(sizes.values()) == 10
+    assert len(open_dataset(root, split="test")) == sizes["test"]
+    assert json.loads((root / "metadata.json").read_text())["splits"] == [0.5, 0.2, 0.3]
+    with pytest.raises(DatasetError, match="sum"):
+        generate("bin", 2, tmp_path / "c", seed=0, width=W, height=H, splits=(0.5, 0.5, 0.5))
+    with pytest.raises(DatasetError, match="repsam layout"):
+        generate("tabletop", 2, tmp_path / "d", seed=0, width=W, height=H, splits=(0.5, 0.2, 0.3))
