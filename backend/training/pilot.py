@@ -1,0 +1,194 @@
+"""The study's pilot: learning curves of the positive control (decoder-only) and LoRA r 8, to choose the budget.
+
+    python -m backend.training.pilot --data-root datasets/study --domains transparent,clutter \
+        --out bench/results/experiments/study/pilot
+
+Per (domain, method, seed) one run trains to the largest step of `steps` at a constant learning rate after
+warmup (`min_lr_ratio = 1`), evaluating on the validation split at every step of `steps` (`eval_at`), so step k
+of a curve is what a k-step run scores. Runs are resumable; each finished curve is written to
+<out>/curves/<domain>__<method>__s<seed>.json at once, and <out>/pilot.json / pilot.md are rewritten after each.
+
+The budget is the smallest step at which, on every pilot domain, LoRA beats decoder-only in EVERY seed by more
+than the seed spread (the larger of the two methods' max - min over seeds at that step). With no such step the
+pilot says so: the encoder adapters cannot be told apart from decoder training at these budgets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from backend.data.imageio import write_json
+from backend.errors import ConfigError
+
+__all__ = ["PilotConfig", "run_pilot", "choose_budget"]
+
+
+@dataclass(frozen=True)
+class PilotConfig:
+    """The pilot's design.
+
+    Args:
+        domains: dataset folder names under the data root (the most shifted domains by the calibrated CKA).
+        methods: the positive control and the adapter it must beat.
+        seeds: run seeds (paired across methods).
+        steps: the learning curve's evaluation steps (the last is the run's length).
+        lr: learning rate of every run (constant after warmup); warmup: its linear warmup steps.
+        batch_images, prompts_per_image: training batch; max_train_frames / max_val_frames: data caps.
+        weights: base weights ("embedded" = the shipped sam-tiny).
+    """
+
+    domains: tuple[str, ...] = ("transparent", "clutter")
+    methods: tuple[str, ...] = ("decoder-only", "lora")
+    seeds: tuple[int, ...] = (42, 123)
+    steps: tuple[int, ...] = (25, 50, 100, 200, 400)
+    lr: float = 3e-4  # the middle of the study's grid (1e-4 / 3e-4 / 1e-3)
+    warmup: int = 10
+    batch_images: int = 2
+    prompts_per_image: int = 8
+    max_train_frames: int | None = None
+    max_val_frames: int | None = 24
+    weights: str = "embedded"
+    model: str = "sam-tiny"
+
+    def __post_init__(self) -> None:
+        if not self.domains or not self.seeds or len(self.methods) != 2:
+            raise ConfigError("PilotConfig needs domains, seeds and exactly two methods (control, adapter)")
+        if list(self.steps) != sorted(set(self.steps)) or self.steps[0] < 1:
+            raise ConfigError(f"PilotConfig.steps must be increasing positive steps, got {self.steps}")
+        if self.warmup >= self.steps[0]:
+            raise ConfigError(f"PilotConfig.warmup ({self.warmup}) must end before the first curve step")
+
+
+def _finetune_config(cfg: PilotConfig, domain: str, data: Path, method: str, seed: int, work: Path):
+    from backend.training.config import AdapterConfig, FinetuneConfig, LossConfig, PromptConfig
+
+    return FinetuneConfig(
+        run_name=f"{method}__{domain}__s{seed}", workspace=str(work), model=cfg.model, weights=cfg.weights,
+        dataset=str(data), train_split="train", val_split="val", max_train_frames=cfg.max_train_frames,
+        max_val_frames=cfg.max_val_frames, steps=cfg.steps[-1], batch_images=cfg.batch_images, lr=cfg.lr,
+        warmup=cfg.warmup, min_lr_ratio=1.0, seed=seed, ckpt_every=max(1, cfg.steps[0]), log_every=5,
+        eval_at=tuple(cfg.steps), adapter=AdapterConfig(method=method, rank=8),
+        loss=LossConfig(edge_weight=0.0), prompts=PromptConfig(prompts_per_image=cfg.prompts_per_image))
+
+
+def choose_budget(curves: dict[str, dict[str, dict[int, dict[int, float]]]], *, control: str,
+                  adapter: str) -> dict[str, Any]:
+    """The smallest step where `adapter` beats `control` in every seed by more than the seed spread, on every
+    domain.
+
+    Args:
+        curves: domain -> method -> seed -> step -> validation point mIoU.
+
+    Returns:
+        {"step": int | None, "per_step": {step: {domain: {"gain_min", "gain_mean", "spread", "clear"}}}, "rule"}.
+    """
+    steps = sorted({s for d in curves.values() for m in d.values() for c in m.values() for s in c})
+    per_step: dict[int, dict[str, Any]] = {}
+    chosen = None
+    for step in steps:
+        row = {}
+        for domain, by_method in curves.items():
+            seeds = sorted(set(by_method.get(control, {})) & set(by_method.get(adapter, {})))
+            pairs = [(by_method[control][s].get(step), by_method[adapter][s].get(step)) for s in seeds]
+            pairs = [(c, a) for c, a in pairs if c is not None and a is not None]
+            if not pairs:
+                row[domain] = None
+                continue
+            gains = [a - c for c, a in pairs]
+            spread = max(max(c for c, _ in pairs) - min(c for c, _ in pairs),
+                         max(a for _, a in pairs) - min(a for _, a in pairs))
+            row[domain] = {"gain_min": min(gains), "gain_mean": sum(gains) / len(gains), "spread": spread,
+                           "n_seeds": len(pairs), "clear": len(pairs) >= 2 and min(gains) > spread}
+        per_step[step] = row
+        if chosen is None and row and all(v is not None and v["clear"] for v in row.values()):
+            chosen = step
+    return {"step": chosen, "per_step": per_step,
+            "rule": f"smallest step where {adapter} beats {control} in every seed by more than the seed spread "
+                    "(max - min over seeds of either method) on every pilot domain"}
+
+
+def _markdown(cfg: PilotConfig, curves, choice, base: str) -> str:
+    lines = [f"# Pilot: {cfg.methods[0]} vs {cfg.methods[1]} (validation point mIoU), weights `{base}`", "",
+             f"lr {cfg.lr:g} constant after {cfg.warmup} warmup steps; batch {cfg.batch_images} images x "
+             f"{cfg.prompts_per_image} prompts; seeds {list(cfg.seeds)}; the shipped 384 px input.", ""]
+    head = "| domain | method | seed | " + " | ".join(f"step {s}" for s in cfg.steps) + " |"
+    lines += [head, "|" + "---|" * (3 + len(cfg.steps))]
+    for d, by_m in curves.items():
+        for m, by_s in by_m.items():
+            for s, c in sorted(by_s.items()):
+                lines.append(f"| {d} | {m} | {s} | " + " | ".join(f"{c[k]:.3f}" if k in c else "-" for k in cfg.steps)
+                             + " |")
+    lines += ["", f"Rule: {choice['rule']}.", ""]
+    for step, row in choice["per_step"].items():
+        cells = "; ".join(f"{d}: gain min {v['gain_min']:+.3f} vs spread {v['spread']:.3f}"
+                          + (" (clear)" if v["clear"] else "") for d, v in row.items() if v)
+        lines.append(f"- step {step}: {cells}")
+    lines += ["", f"**Chosen budget: {choice['step']} steps.**" if choice["step"] else
+              "**No step of the grid separates the two methods beyond the seed spread (yet).**"]
+    return "\n".join(lines) + "\n"
+
+
+def run_pilot(cfg: PilotConfig, *, data_root: Path, out: Path, threads: int | None = None, log=print) -> dict:
+    """Run the missing curves (resumable) and write curves/, pilot.json and pilot.md."""
+    from backend.models.identity import base_identity
+    from backend.training.run import read_curve, run_paths
+    from backend.training.trainer import finetune
+
+    out = Path(out)
+    base = base_identity(cfg.model, cfg.weights)
+    write_json(out / "config.json", {"pilot": asdict(cfg), "base": base})
+    curves: dict[str, dict[str, dict[int, dict[int, float]]]] = {}
+    for domain in cfg.domains:
+        data = Path(data_root) / domain
+        if not data.is_dir():
+            raise ConfigError(f"{data} does not exist: render the pilot's domains first (python -m "
+                              "backend.data.synthetic --domain <d> --splits 0.5,0.2,0.3 ...)")
+        for seed in cfg.seeds:
+            for method in cfg.methods:
+                fc = _finetune_config(cfg, domain, data, method, seed, out / "work")
+                path = out / "curves" / f"{domain}__{method}__s{seed}.json"
+                done = json.loads(path.read_text()) if path.exists() else None
+                if done is None or done.get("base") != base or \
+                        done.get("config") != json.loads(json.dumps(fc.to_dict())):
+                    finetune(fc, threads=threads, evaluate_at_end=False)
+                    points = read_curve(run_paths(fc))
+                    done = {"domain": domain, "method": method, "seed": seed, "base": base, "config": fc.to_dict(),
+                            "curve": [{"step": p["step"], "point_miou": p["eval"]["overall"]["point"]["miou"],
+                                       "box_miou": p["eval"]["overall"]["box"]["miou"], "loss": p["loss"]}
+                                      for p in points]}
+                    write_json(path, done)
+                    log(f"{domain} / {method} / seed {seed}: " + ", ".join(
+                        f"{p['step']}: {p['point_miou']:.3f}" for p in done["curve"]))
+                curves.setdefault(domain, {}).setdefault(method, {})[seed] = {
+                    int(p["step"]): float(p["point_miou"]) for p in done["curve"]}
+                choice = choose_budget(curves, control=cfg.methods[0], adapter=cfg.methods[1])
+                write_json(out / "pilot.json", {"base": base, "config": asdict(cfg), "curves": curves,
+                                                "choice": choice})
+                (out / "pilot.md").write_text(_markdown(cfg, curves, choice, base))
+    return json.loads((out / "pilot.json").read_text())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m backend.training.pilot", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data-root", type=Path, required=True)
+    ap.add_argument("--domains", default="transparent,clutter")
+    ap.add_argument("--seeds", default="42,123")
+    ap.add_argument("--steps", default="25,50,100,200,400")
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--max-val-frames", type=int, default=24)
+    ap.add_argument("--out", type=Path, default=Path("bench/results/experiments/study/pilot"))
+    ap.add_argument("--threads", type=int)
+    a = ap.parse_args(argv)
+    cfg = PilotConfig(domains=tuple(a.domains.split(",")), seeds=tuple(int(s) for s in a.seeds.split(",")),
+                      steps=tuple(int(s) for s in a.steps.split(",")), lr=a.lr, max_val_frames=a.max_val_frames)
+    res = run_pilot(cfg, data_root=a.data_root, out=a.out, threads=a.threads)
+    print((a.out / "pilot.md").read_text())
+    return 0 if res else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,36 @@
+"""The study's pilot on a tiny generated domain: curves per (method, seed), the budget rule, resume."""
+
+from __future__ import annotations
+
+import json
+
+from backend.data.synthetic.generate import generate
+from backend.training.pilot import PilotConfig, choose_budget, run_pilot
+
+
+def test_budget_rule_needs_every_seed_above_the_spread():
+    curves = {"d": {"ctl": {1: {10: 0.50, 20: 0.52}, 2: {10: 0.52, 20: 0.53}},
+                    "ad": {1: {10: 0.53, 20: 0.60}, 2: {10: 0.51, 20: 0.61}}}}
+    got = choose_budget(curves, control="ctl", adapter="ad")
+    assert got["step"] == 20  # at 10 one seed loses; at 20 both gain > 0.02 spread
+    assert not got["per_step"][10]["d"]["clear"] and got["per_step"][20]["d"]["gain_min"] > 0.07
+    assert choose_budget({"d": {"ctl": curves["d"]["ctl"], "ad": curves["d"]["ctl"]}}, control="ctl",
+                         adapter="ad")["step"] is None
+
+
+def test_pilot_writes_curves_and_resumes(tmp_path):
+    generate("bin", 6, tmp_path / "data" / "bin", seed=0, width=96, height=72, splits=(0.5, 0.25, 0.25))
+    cfg = PilotConfig(domains=("bin",), seeds=(42, 123), steps=(2, 3), warmup=1, batch_images=1,
+                      prompts_per_image=2, max_val_frames=2, weights="random")
+    logs = []
+    res = run_pilot(cfg, data_root=tmp_path / "data", out=tmp_path / "pilot", log=logs.append)
+    curves = sorted((tmp_path / "pilot" / "curves").glob("*.json"))
+    assert len(curves) == 4 and len(logs) == 4
+    one = json.loads(curves[0].read_text())
+    assert [p["step"] for p in one["curve"]] == [2, 3] and one["base"] == "random:sam-tiny"
+    assert set(res["curves"]["bin"]) == {"decoder-only", "lora"} and "step" in res["choice"]
+    assert "Chosen budget" in (tmp_path / "pilot" / "pilot.md").read_text() or \
+        "No step" in (tmp_path / "pilot" / "pilot.md").read_text()
+    logs.clear()
+    run_pilot(cfg, data_root=tmp_path / "data", out=tmp_path / "pilot", log=logs.append)
+    assert logs == []  # every curve was already there: nothing retrained
