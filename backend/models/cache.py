@@ -1,13 +1,20 @@
 """Image-embedding cache: a thread-safe in-memory LRU with an optional on-disk layer (safetensors, atomic writes).
 
-Keys are `EmbeddingKey(model_id, adapter_id, content_hash)`: the base weights, the encoder state (adapter and
-embedding transform, e.g. a depth-fusion head) and the frame content (`RGBDFrame.content_hash()`). A key names
-one embedding exactly, so entries never go stale; changing an adapter's weights changes its id.
+Keys are `EmbeddingKey(model_id, adapter_id, content_hash, transform)`: the base weights, the encoder state
+(adapter version and identity), the frame content (`RGBDFrame.content_hash()`) and the transform (the image
+preprocessing, plus e.g. a depth-fusion head applied to the embedding). A key names one embedding exactly, so
+entries never go stale; changing an adapter's weights changes its id.
+
+The disk layer is shared between processes (two studios on one workspace): every write goes to a unique temp
+file renamed onto the key's file, so two writers of one key both leave a whole file (the last rename wins) and a
+reader never sees half of one. A file that cannot be read, or whose recorded key is not the one asked for, is a
+miss: the caller recomputes and the file is rewritten.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -16,11 +23,14 @@ from typing import NamedTuple
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors import safe_open
+from safetensors.torch import save_file
 
 from backend.atomic import atomic_path
 
 __all__ = ["EmbeddingKey", "CacheStats", "EmbeddingCache"]
+
+log = logging.getLogger("repsam.cache")
 
 
 class EmbeddingKey(NamedTuple):
@@ -30,11 +40,14 @@ class EmbeddingKey(NamedTuple):
         model_id: id of the base weights (`LoadedModel.model_id`).
         adapter_id: encoder state: `base`, `<adapter>#v<n>`, plus `|<transform id>` when a transform was applied.
         content_hash: hash of the image (and depth) content.
+        transform: what was done to the image and the embedding: the preprocessing (`resize-longest:<side>`),
+            plus `|<transform id>` when an embedding transform (depth fusion) was applied.
     """
 
     model_id: str
     adapter_id: str
     content_hash: str
+    transform: str = ""
 
     def filename(self) -> str:
         """A file name safe on every filesystem, unique per key."""
@@ -102,7 +115,12 @@ class EmbeddingCache:
         with self._lock:
             self._insert(key, t)
         if self.disk_dir is not None:
-            self._write_disk(key, t)
+            try:
+                self._write_disk(key, t)
+            except OSError as e:  # a full or read-only disk costs a recompute later, never the result
+                with self._lock:
+                    self.stats.disk_errors += 1
+                log.warning("could not write the embedding cache file of %s: %s", key, e)
         return t
 
     def clear(self, *, disk: bool = False) -> None:
@@ -127,18 +145,32 @@ class EmbeddingCache:
         if not p.exists():
             return None
         try:
-            data = load_file(str(p))
-            return data["embedding"]
-        except (SafetensorError, OSError, KeyError, ValueError):
-            # a damaged cache file is a miss (counted): the embedding is recomputed and the file rewritten
+            st = p.stat()
+            with safe_open(str(p), framework="pt") as fh:
+                meta = fh.metadata() or {}
+                if tuple(meta.get(f, "") for f in EmbeddingKey._fields) != tuple(key):
+                    raise ValueError(f"{p.name} holds another key: {meta}")
+                t = fh.get_tensor("embedding")
+            if t.ndim != 4 or not t.is_floating_point() or not torch.isfinite(t).all():
+                raise ValueError(f"{p.name} holds no usable embedding: {t.dtype}{list(t.shape)}")
+            return t
+        except FileNotFoundError:  # removed meanwhile (another process found it damaged)
+            return None
+        except (SafetensorError, OSError, KeyError, ValueError, RuntimeError):
+            # a damaged cache file is a miss (counted): the embedding is recomputed and the file rewritten.
+            # Only the file that was read is removed, not one another process has put there meanwhile.
             with self._lock:
                 self.stats.disk_errors += 1
-            p.unlink(missing_ok=True)
+            try:
+                now = p.stat()
+                if (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns):
+                    p.unlink()
+            except (OSError, UnboundLocalError):
+                pass
             return None
 
     def _write_disk(self, key: EmbeddingKey, t: torch.Tensor) -> None:
         assert self.disk_dir is not None
         self.disk_dir.mkdir(parents=True, exist_ok=True)
         with atomic_path(self.disk_dir / key.filename()) as tmp:
-            save_file({"embedding": t}, str(tmp), metadata={"model_id": key.model_id, "adapter_id": key.adapter_id,
-                                                            "content_hash": key.content_hash})
+            save_file({"embedding": t}, str(tmp), metadata=dict(zip(EmbeddingKey._fields, key)))

@@ -17,7 +17,7 @@ import hashlib
 import threading
 import time
 from collections import OrderedDict
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +28,7 @@ from backend.data.frame import RGBDFrame
 from backend.errors import ModelError, PromptError
 from backend.models.cache import EmbeddingCache, EmbeddingKey
 from backend.models.handle import EmbeddingTransform, LoadedModel
+from backend.models.prediction import MaskPrediction
 from backend.models.preprocess import InputGeometry, geometry, prepare_image, to_input_boxes, to_input_coords
 from backend.models.prompt import Prompt
 from backend.models.refine import GuidedRefineConfig, GuideStats, frame_masks, guide_stats
@@ -42,37 +43,6 @@ class _Active:
 
 ACTIVE: Any = _Active()
 """Adapter choice meaning "whatever `LoadedModel.active_adapter` is when the image is set"."""
-
-
-@dataclass(frozen=True, eq=False)
-class MaskPrediction:
-    """The masks SAM proposes for one prompt.
-
-    Args:
-        masks: bool[K, H, W] at the image's full resolution (K = 3 with multimask, else 1), upscaled from the
-            low-res logits by the predictor's `refine` filter, or bilinearly.
-        scores: float32[K], the IoU head's predicted IoU of each mask.
-        low_res_logits: float32[K, h, w] mask logits in the model's low-res padded frame (h = w = 4x the
-            embedding grid); feed one back as `Prompt.mask_input` to refine.
-        timings: embed_ms (set_image time, ms), decode_ms (this prompt, ms), cache_hit (embedding came from cache).
-        upscale: how `masks` came from the logits: "guided" (the colour-guided filter) or "bilinear" (SAM's).
-    """
-
-    masks: np.ndarray
-    scores: np.ndarray
-    low_res_logits: np.ndarray
-    timings: dict[str, Any]
-    upscale: str = "bilinear"
-
-    @property
-    def best(self) -> int:
-        """Index of the mask with the highest predicted IoU."""
-        return int(np.argmax(self.scores))
-
-    @property
-    def best_mask(self) -> np.ndarray:
-        """bool[H, W], the highest-scoring mask."""
-        return self.masks[self.best]
 
 
 @dataclass(frozen=True)
@@ -108,12 +78,18 @@ class SamPredictor:
         refine: how masks are upscaled to the frame: `ACTIVE` (the default) = the model's own
             (`LoadedModel.mask_refine`: the colour-guided filter of `backend.models.refine` for sam-tiny, SAM's
             bilinear upscale for the real SAMs), a `GuidedRefineConfig`, or None for the bilinear upscale.
+        identity: a stable id of the adapter and transform weights (e.g. a hash of their files), added to the
+            cache key. In-process version counters restart at 1 in every process, so an on-disk cache shared
+            across restarts needs it to tell two different adapters of one name apart.
+        executor: where `prefetch` runs (e.g. one thread shared by every predictor of a process); a private
+            one-thread pool when None.
     """
 
     def __init__(self, model: LoadedModel, *, adapter: str | None = ACTIVE,
                  embedding_transform: str | EmbeddingTransform | None | _Active = ACTIVE,
                  cache: EmbeddingCache | None = None,
-                 refine: GuidedRefineConfig | None | _Active = ACTIVE) -> None:
+                 refine: GuidedRefineConfig | None | _Active = ACTIVE, identity: str = "",
+                 executor: Executor | None = None) -> None:
         if not isinstance(model, LoadedModel):
             raise ModelError(f"SamPredictor needs a LoadedModel (from load_model), got {type(model).__name__}")
         self.model = model
@@ -128,10 +104,13 @@ class SamPredictor:
         self.refine: GuidedRefineConfig | None = model.mask_refine if refine is ACTIVE else refine  # type: ignore[assignment]
         if self.refine is not None and not isinstance(self.refine, GuidedRefineConfig):
             raise ModelError(f"SamPredictor(refine=...) takes a GuidedRefineConfig or None, got {type(refine).__name__}")
+        self.identity = str(identity)
         self._guides: OrderedDict[tuple[str, GuidedRefineConfig], GuideStats] = OrderedDict()
+        self._guides_lock = threading.Lock()
         self._state: _ImageState | None = None
         self._inflight: dict[EmbeddingKey, Future] = {}
         self._inflight_lock = threading.Lock()
+        self._shared_executor = executor
         self._executor: ThreadPoolExecutor | None = None
 
     # ---- embedding ----------------------------------------------------------------------------------------------
@@ -163,9 +142,12 @@ class SamPredictor:
     def _keys(self, chash: str) -> tuple[str | None, EmbeddingKey, EmbeddingKey]:
         adapter = self.model.active_adapter if self.adapter is ACTIVE else self.adapter
         aid = self.model.adapter_id(adapter)
-        raw = EmbeddingKey(self.model.model_id, aid, chash)
+        if self.identity:
+            aid = f"{aid}@{self.identity}"
+        # the image transform: resize-longest-side to the model's input size, SAM's normalisation, zero pad
+        raw = EmbeddingKey(self.model.model_id, aid, chash, f"resize-longest:{self.model.image_size}")
         tid = self._transform_id()
-        return adapter, raw, (raw._replace(adapter_id=f"{aid}|{tid}") if tid else raw)
+        return adapter, raw, (raw._replace(transform=f"{raw.transform}|{tid}") if tid else raw)
 
     def _compute(self, adapter: str | None, raw_key: EmbeddingKey, key: EmbeddingKey, rgb: np.ndarray,
                  frame: RGBDFrame | None) -> torch.Tensor:
@@ -181,16 +163,50 @@ class SamPredictor:
                 emb = self.transform(emb.to(m.device, m.dtype), frame)
         return self.cache.put(key, emb)
 
-    def _embedding(self, adapter: str | None, raw_key: EmbeddingKey, key: EmbeddingKey, rgb: np.ndarray,
-                   frame: RGBDFrame | None) -> tuple[torch.Tensor, bool]:
+    def _ensure(self, adapter: str | None, raw_key: EmbeddingKey, key: EmbeddingKey, rgb: np.ndarray,
+                frame: RGBDFrame | None) -> tuple[torch.Tensor, bool]:
+        """The embedding of `key` and whether it was ready (cache) or being computed by another thread.
+
+        One computation per key at a time: a caller finding another thread computing the same key waits for it
+        instead of computing it twice (a click arriving during its frame's prefetch)."""
         emb = self.cache.get(key)
         if emb is not None:
             return emb, True
         with self._inflight_lock:
             fut = self._inflight.get(key)
-        if fut is not None:  # being prefetched: wait for it rather than computing it twice
-            return fut.result(), True
-        return self._compute(adapter, raw_key, key, rgb, frame), False
+            owner = fut is None
+            if owner:
+                fut = self._inflight[key] = Future()
+                fut.set_running_or_notify_cancel()
+        if not owner:
+            try:
+                return fut.result(), True
+            except Exception:  # noqa: BLE001 - the other computation failed: try once more here, raising our own error
+                return self._compute(adapter, raw_key, key, rgb, frame), False
+        try:
+            emb = self._compute(adapter, raw_key, key, rgb, frame)
+        except BaseException as e:
+            fut.set_exception(e)
+            raise
+        else:
+            fut.set_result(emb)
+        finally:
+            with self._inflight_lock:
+                self._inflight.pop(key, None)
+        return emb, False
+
+    def embed(self, image: RGBDFrame | np.ndarray) -> tuple[torch.Tensor, bool]:
+        """Compute (or fetch) the embedding of `image` into the cache without making it the current image.
+
+        Thread-safe. Returns (embedding float[1, C, h, w], whether it was already cached or being computed)."""
+        rgb, frame, chash = self._resolve(image)
+        adapter, raw_key, key = self._keys(chash)
+        return self._ensure(adapter, raw_key, key, rgb, frame)
+
+    def is_cached(self, image: RGBDFrame | np.ndarray) -> bool:
+        """Whether the embedding of `image` is in the cache (memory or disk)."""
+        _, _, chash = self._resolve(image)
+        return self._keys(chash)[2] in self.cache
 
     def set_image(self, image: RGBDFrame | np.ndarray) -> dict[str, Any]:
         """Compute or fetch the image embedding of `image` (an RGBDFrame, or a uint8[H, W, 3] RGB array).
@@ -201,7 +217,7 @@ class SamPredictor:
         rgb, frame, chash = self._resolve(image)
         adapter, raw_key, key = self._keys(chash)
         t0 = time.perf_counter()
-        emb, hit = self._embedding(adapter, raw_key, key, rgb, frame)
+        emb, hit = self._ensure(adapter, raw_key, key, rgb, frame)
         guide = self._guide(chash, rgb)
         ms = (time.perf_counter() - t0) * 1e3
         geo = geometry((int(rgb.shape[0]), int(rgb.shape[1])), self.model.image_size)
@@ -213,46 +229,43 @@ class SamPredictor:
         if self.refine is None:
             return None
         k = (chash, self.refine)
-        g = self._guides.get(k)
+        with self._guides_lock:
+            g = self._guides.get(k)
         if g is None:
-            g = self._guides[k] = guide_stats(rgb, self.refine)
+            g = guide_stats(rgb, self.refine)
+        with self._guides_lock:
+            self._guides[k] = g
+            self._guides.move_to_end(k)
             while len(self._guides) > 4:
                 self._guides.popitem(last=False)
-        self._guides.move_to_end(k)
         return g
 
     def prefetch(self, image: RGBDFrame | np.ndarray) -> Future:
         """Start computing the embedding of `image` (e.g. the next frame) on a background thread.
 
         Returns a Future resolving to the embedding; a later `set_image(image)` waits for it instead of recomputing.
+        Cancelling the Future before it starts drops the work.
         """
         rgb, frame, chash = self._resolve(image)
         adapter, raw_key, key = self._keys(chash)
-        with self._inflight_lock:
-            if key in self._inflight:
-                return self._inflight[key]
-            if key in self.cache:
-                fut: Future = Future()
-                fut.set_result(self.cache.get(key))
-                return fut
-            if self._executor is None:
-                self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sam-prefetch")
-            fut = self._executor.submit(self._compute, adapter, raw_key, key, rgb, frame)
-            self._inflight[key] = fut
-
-        def _done(_: Future, key: EmbeddingKey = key) -> None:
+        if key in self.cache:
+            fut: Future = Future()
+            fut.set_result(self.cache.get(key))
+            return fut
+        ex = self._shared_executor
+        if ex is None:
             with self._inflight_lock:
-                self._inflight.pop(key, None)
-
-        fut.add_done_callback(_done)
-        return fut
+                if self._executor is None:
+                    self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sam-prefetch")
+                ex = self._executor
+        return ex.submit(lambda: self._ensure(adapter, raw_key, key, rgb, frame)[0])
 
     def reset_image(self) -> None:
         """Forget the current image (the cache keeps its embedding)."""
         self._state = None
 
     def close(self) -> None:
-        """Stop the prefetch thread (waits for a running prefetch)."""
+        """Stop the private prefetch thread (waits for a running prefetch); a shared executor is its owner's."""
         if self._executor is not None:
             self._executor.shutdown(wait=True)
             self._executor = None
