@@ -11,21 +11,31 @@ configured data and workspace roots.
 
 from __future__ import annotations
 
+import hashlib
+import logging
+import os
 import threading
-from dataclasses import dataclass, field, replace
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from backend.analysis.allocation import RankPlan
 from backend.data import RGBDDataset, RGBDFrame, detect_format
 from backend.data import open_dataset as _open_dataset
 from backend.data.pointcloud import point_cloud as _point_cloud
-from backend.errors import DatasetError, ModelError, RepSAMError
+from backend.errors import ConfigError, DatasetError, MissingReportError, ModelError, RepSAMError
+from backend.jobs.spec import JobState, JobStatus, MetricPoint
 from backend.models.catalog import ModelEntry, model_catalog
+from backend.models.prediction import MaskPrediction
 from backend.models.prompt import Prompt
 from backend.paths import resolve_inside
 from backend.sessions import AnnotationSession, list_sessions
+from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig
 
 _REPO = Path(__file__).resolve().parent.parent
 
@@ -35,14 +45,28 @@ __all__ = [
     "SavedReport",
     "Engine",
     "DatasetInfo",
+    "Prefetch",
     "open_dataset",
     "frame",
     "point_cloud",
     "RepSAMError",
+    "ConfigError",
+    "MissingReportError",
     "Prompt",
+    "MaskPrediction",
+    "RankPlan",
+    "JobState",
+    "JobStatus",
+    "MetricPoint",
+    "FinetuneConfig",
+    "AdapterConfig",
+    "DepthConfig",
+    "LossConfig",
     "AnnotationSession",
     "list_sessions",
 ]
+
+log = logging.getLogger("repsam.engine")
 
 
 def open_dataset(root: str | Path, fmt: str | None = None, *, split: str | None = None, camera: str | None = None,
@@ -61,6 +85,20 @@ def point_cloud(frame: RGBDFrame, *, stride: int = 1, max_points: int | None = N
     """Valid-depth pixels as points float32[N,3] (metres, OpenCV camera frame), colours uint8[N,3], pixels
     int32[N,2] (x, y)."""
     return _point_cloud(frame, stride=stride, max_points=max_points)
+
+
+def _weights_identity(run_dir: Path) -> str:
+    """A content hash of a run folder's weight files (adapter, depth head) and config: the adapter's identity in
+    the on-disk embedding cache, the same in every process."""
+    h = hashlib.blake2b(digest_size=8)
+    files = sorted(p for p in Path(run_dir).rglob("*") if p.is_file() and (
+        p.suffix in (".safetensors", ".bin", ".pt") or p.name in ("config.json", "adapter_config.json")))
+    for p in files:
+        h.update(str(p.relative_to(run_dir)).encode())
+        with open(p, "rb") as fh:
+            for chunk in iter(lambda fh=fh: fh.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -104,6 +142,10 @@ class EngineConfig:
         start_worker: start one local job-worker process (stopped on `close()`).
         extra_roots: further folders paths may point into (e.g. where real SAM checkpoints live).
         shipped_reports: also offer the CKA reports shipped in bench/results/cka (besides the workspace's).
+        disk_cache: keep image embeddings on disk too (<workspace>/cache/embeddings), so reopening a dataset or
+            restarting the studio does not recompute them.
+        threads: torch threads for interactive work (embeddings, decoding); None = every core while no job
+            runs in this workspace, half of them while one does (the worker trains on the same machine).
     """
 
     data_root: Path = Path("datasets")
@@ -114,6 +156,8 @@ class EngineConfig:
     start_worker: bool = True
     extra_roots: tuple[Path, ...] = field(default_factory=tuple)
     shipped_reports: bool = True
+    disk_cache: bool = True
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         self.data_root = Path(self.data_root)
@@ -124,6 +168,80 @@ class EngineConfig:
             raise ValueError(f"EngineConfig.cache_size must be >= 1, got {self.cache_size}")
         if not self.models:
             raise ValueError("EngineConfig.models must name at least one model")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"EngineConfig.threads must be None or >= 1, got {self.threads}")
+
+
+class Prefetch:
+    """Background embedding of one frame for some models (`Engine.prefetch`); cancel it when the frame is left.
+
+    `done` holds {model: ms it took (0.0 when it was cached)} of the finished ones; callbacks added with
+    `on_ready` run (on the engine's thread) once every model's embedding is ready, never after `cancel()`.
+    """
+
+    def __init__(self, models: Sequence[str]) -> None:
+        self.models = tuple(models)
+        self.done: dict[str, float] = {}
+        self.errors: dict[str, BaseException] = {}
+        self.started = time.perf_counter()
+        self.finished: float | None = None
+        self._futures: list[Future] = []
+        self._callbacks: list[Callable[["Prefetch"], None]] = []
+        self._lock = threading.Lock()
+        self._cancelled = False
+        self._all = threading.Event()
+
+    @property
+    def cancelled(self) -> bool:
+        return self._cancelled
+
+    @property
+    def ready(self) -> bool:
+        """Every model's embedding is in the cache (or failed: see `errors`)."""
+        return self._all.is_set()
+
+    @property
+    def ready_ms(self) -> float | None:
+        """From `Engine.prefetch` to every embedding ready, ms (None until then)."""
+        return None if self.finished is None else (self.finished - self.started) * 1e3
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._all.wait(timeout)
+
+    def cancel(self) -> None:
+        """Drop the work not started yet (a running embedding finishes and stays cached)."""
+        with self._lock:
+            self._cancelled = True
+            self._callbacks.clear()
+        for f in self._futures:
+            f.cancel()
+
+    def on_ready(self, fn: Callable[["Prefetch"], None]) -> None:
+        with self._lock:
+            if not self._all.is_set():
+                self._callbacks.append(fn)
+                return
+            if self._cancelled:
+                return
+        fn(self)
+
+    def _finish(self, name: str, ms: float | None, error: BaseException | None) -> None:
+        with self._lock:
+            if error is not None:
+                self.errors[name] = error
+            else:
+                self.done[name] = float(ms or 0.0)
+            if len(self.done) + len(self.errors) < len(self.models) or self._all.is_set():
+                return
+            self.finished = time.perf_counter()
+            self._all.set()
+            callbacks = [] if self._cancelled else list(self._callbacks)
+            self._callbacks.clear()
+        for fn in callbacks:
+            try:
+                fn(self)
+            except Exception:  # noqa: BLE001 - a listener's error must not stop the engine's thread
+                log.exception("prefetch callback failed")
 
 
 class Engine:
@@ -143,6 +261,11 @@ class Engine:
         self._base_locks: dict[str, threading.Lock] = {}
         self._predictors: dict[str, Any] = {}
         self._cache = None
+        # one thread computes every background embedding (and the warm start): embeddings of one base model
+        # serialise on its lock anyway, and torch uses the cores inside each forward pass
+        self._embed_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="engine-embed")
+        self._threads_checked = 0.0
+        self._closed = False
 
     # -- paths --------------------------------------------------------------------------------------------
     def resolve_data_path(self, path: str | Path) -> Path:
@@ -194,8 +317,19 @@ class Engine:
         ds = dataset if isinstance(dataset, RGBDDataset) else self.open_dataset(dataset)
         return ds[index]
 
-    def point_cloud(self, frame: RGBDFrame, *, stride: int = 1, max_points: int | None = None):
+    def point_cloud(self, frame: RGBDFrame, *, stride: int = 1, max_points: int | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return point_cloud(frame, stride=stride, max_points=max_points)
+
+    def has_depth(self, dataset: str | Path) -> bool:
+        """Whether the first frame of a dataset has any valid depth (what depth fusion needs)."""
+        if str(dataset) == "toy":
+            return True
+        try:
+            ds = self.open_dataset(dataset)
+            return len(ds) > 0 and bool((ds[0].depth > 0).any())
+        except RepSAMError:
+            return False
 
 
     # -- models -------------------------------------------------------------------------------------------
@@ -219,6 +353,19 @@ class Engine:
                 self._base_locks[base] = threading.Lock()
             return self._bases[base], self._base_locks[base]
 
+    @property
+    def embedding_cache_dir(self) -> Path | None:
+        """Where image embeddings are kept on disk (None: memory only)."""
+        return self.config.workspace / "cache" / "embeddings" if self.config.disk_cache else None
+
+    def _embedding_cache(self):
+        with self._lock:
+            if self._cache is None:
+                from backend.models.cache import EmbeddingCache
+
+                self._cache = EmbeddingCache(self.config.cache_size, disk_dir=self.embedding_cache_dir)
+            return self._cache
+
     def _predictor(self, name: str):
         """The shared predictor of a model (base loaded once; adapters attached once).
 
@@ -230,13 +377,13 @@ class Engine:
                 return self._predictors[name]
         entry = self._entry(name)
         handle, lock = self._base(entry.base)
-        from backend.models.cache import EmbeddingCache
+        cache = self._embedding_cache()
         from backend.models.predictor import SamPredictor
 
         with self._lock:
-            if self._cache is None:
-                self._cache = EmbeddingCache(self.config.cache_size)
-            adapter, fusion = None, None
+            if name in self._predictors:
+                return self._predictors[name]
+            adapter, fusion, identity = None, None, ""
             if entry.run_dir is not None:
                 from backend.training.run import attach_run, read_config
 
@@ -245,33 +392,119 @@ class Engine:
                         attach_run(handle, entry.run_dir, name=entry.name)
                 adapter = entry.name
                 fusion = entry.name if read_config(entry.run_dir).depth.enabled else None
-            pred = SamPredictor(handle, adapter=adapter, embedding_transform=fusion, cache=self._cache)
+                identity = _weights_identity(entry.run_dir)
+            pred = SamPredictor(handle, adapter=adapter, embedding_transform=fusion, cache=cache, identity=identity,
+                                executor=self._embed_pool)
             self._predictors[entry.name] = (pred, lock)
             return self._predictors[entry.name]
 
-    def segment(self, frame: RGBDFrame, prompt, *, models: list[str], multimask: bool = False,
-                refine: bool = True) -> dict[str, Any]:
-        """Run each model's predictor on `frame` with `prompt` (a `backend.models.prompt.Prompt`).
+    def _tune_threads(self) -> None:
+        """Interactive work may use every core while no job runs here; half of them while one does."""
+        if self.config.threads is not None:
+            want = self.config.threads
+        else:
+            now = time.monotonic()
+            if now - self._threads_checked < 2.0:
+                return
+            self._threads_checked = now
+            cores = os.cpu_count() or 1
+            try:
+                busy = self._queue is not None and any(j.state == JobState.RUNNING for j in self.jobs(limit=20))
+            except Exception:  # noqa: BLE001 - a locked store must not stop a click
+                busy = False
+            want = max(1, cores // 2) if busy else cores
+        import torch
 
-        Returns {model name: MaskPrediction(masks bool[K,H,W], scores float[K], low_res_logits, timings,
-        upscale)}; with `multimask=False` K = 1 for multi-point/box prompts and the best-scored of 3 for a single point.
-        `refine`: each model's edge-aware mask upscale (sam-tiny's colour-guided filter; the real SAMs have
-        none); False gives SAM's plain bilinear upscale of the same logits.
+        if torch.get_num_threads() != want:
+            torch.set_num_threads(want)
+
+    def warm_up(self, models: Sequence[str] | None = None) -> Future:
+        """Load `models` (default: every configured base and shipped adapter) in the background.
+
+        Returns a Future of the names loaded; a model that fails to load is logged and skipped (the first click
+        on it reports the error)."""
+        names = list(models) if models is not None else [
+            e.name for e in self.list_models() if e.run_dir is None or e.kind in ("lora", "repsam")]
+
+        def work() -> list[str]:
+            loaded = []
+            for n in names:
+                try:
+                    self._predictor(n)
+                    loaded.append(n)
+                except Exception:  # noqa: BLE001
+                    log.exception("warm start: loading %s failed", n)
+            return loaded
+
+        return self._embed_pool.submit(work)
+
+    def prefetch(self, frame: RGBDFrame, models: Sequence[str]) -> Prefetch:
+        """Compute the image embeddings of `frame` for `models` in the background (cached, also on disk).
+
+        Returns a `Prefetch`: cancel it when the frame is left; `on_ready` runs when all are ready. A click on the
+        frame meanwhile waits for its model's running embedding instead of computing it twice."""
+        job = Prefetch(models)
+
+        def one(name: str) -> None:
+            if job.cancelled:
+                return
+            t0 = time.perf_counter()
+            try:
+                self._tune_threads()
+                pred, _ = self._predictor(name)
+                _, hit = pred.embed(frame)
+            except Exception as e:  # noqa: BLE001 - reported through the Prefetch (and again on the click)
+                log.warning("prefetching %s failed: %s", name, e)
+                job._finish(name, None, e)
+                return
+            job._finish(name, 0.0 if hit else (time.perf_counter() - t0) * 1e3, None)
+
+        if self._closed:
+            return job
+        job._futures = [self._embed_pool.submit(one, n) for n in models]
+        if not models:
+            job._finish("", 0.0, None)
+        return job
+
+    def is_embedded(self, frame: RGBDFrame, model: str) -> bool:
+        """Whether `model`'s embedding of `frame` is cached (a click then runs only the decoder)."""
+        with self._lock:
+            entry = self._predictors.get(model)
+        return entry is not None and entry[0].is_cached(frame)
+
+    def segment(self, frame: RGBDFrame, prompt: Prompt, *, models: Sequence[str], multimask: bool = False,
+                refine: bool = True, mask_inputs: dict[str, np.ndarray] | None = None
+                ) -> dict[str, MaskPrediction]:
+        """Run each model's predictor on `frame` with `prompt`.
+
+        Args:
+            prompt: points (x, y) / labels / box XYXY in frame pixels.
+            models: names from `list_models`.
+            multimask: for a single point (SAM's ambiguous case) return all 3 candidates, best-scored first by
+                `MaskPrediction.best` / `ranked`; otherwise (and for every other prompt) K = 1, the best one.
+            refine: each model's edge-aware mask upscale (sam-tiny's colour-guided filter; the real SAMs have
+                none); False gives SAM's plain bilinear upscale of the same logits.
+            mask_inputs: {model: float[h, w] low-res logits of its previous mask} for a corrective click (SAM's
+                iterative refinement: the previous prediction's `low_res_logits[k]`).
+
+        Returns:
+            {model: MaskPrediction} with masks bool[K, H, W] at the frame's resolution.
         The image embedding of (model, adapter, frame) is cached, so a new click only runs the decoder.
         """
-        out: dict[str, Any] = {}
-        # SAM's rule: one point is ambiguous (3 masks, keep the best-scored unless multimask); more is not.
-        single = len(prompt.points) == 1 and prompt.box is None
+        self._tune_threads()
+        out: dict[str, MaskPrediction] = {}
         for name in models:
             pred, lock = self._predictor(name)
+            p = prompt
+            logits = (mask_inputs or {}).get(name)
+            if logits is not None and logits.shape == (pred.model.low_res_size,) * 2:
+                p = prompt.with_mask(np.asarray(logits, np.float32))
+            # SAM's rule: one point is ambiguous (3 masks); more points, a box or a mask input are not.
+            single = len(p.points) == 1 and p.box is None and p.mask_input is None
             with lock:
                 pred.set_image(frame)
-                p = pred.predict(prompt, multimask=single, refine=refine)
-            if single and not multimask:
-                k = int(np.argmax(p.scores))
-                p = replace(p, masks=p.masks[k:k + 1], scores=p.scores[k:k + 1],
-                            low_res_logits=p.low_res_logits[k:k + 1])
-            out[name] = p
+                r = pred.predict(p, multimask=single, refine=refine)
+            out[name] = r if (multimask or r.k == 1) else r.only(r.best)
         return out
 
     def score_mask(self, frame: RGBDFrame, mask: np.ndarray) -> dict[str, float] | None:
@@ -293,7 +526,7 @@ class Engine:
         return {"iou": iou(mask, gt), "boundary_f1": f1, "instance_id": k}
 
     # -- analysis -----------------------------------------------------------------------------------------
-    def cka_reports(self) -> list["SavedReport"]:
+    def cka_reports(self) -> list[SavedReport]:
         """Saved layer-similarity reports: the workspace's (newest first), then those shipped in bench/results/cka."""
         from backend.analysis.report import LayerSimilarityReport
 
@@ -311,13 +544,31 @@ class Engine:
                 out.append(SavedReport(path=f, report=r))
         return out
 
-    def plan_ranks(self, report: Any, strategy: str = "regimes", **options: Any):
+    def plan_ranks(self, report: Any, strategy: str = "regimes", **options: Any) -> RankPlan:
         """The LoRA rank plan implied by a report (`backend.analysis.allocation.plan_ranks`)."""
         from backend.analysis.allocation import plan_ranks
 
         if isinstance(report, SavedReport):
             report = report.report
         return plan_ranks(report, strategy, **options)
+
+    def rank_plan(self, model: str, strategy: str = "regimes", **options: Any) -> RankPlan:
+        """RepSAM's ranks for fine-tuning `model`, from the newest CKA report measured on that model's base.
+
+        Raises:
+            MissingReportError: no report of this model exists (never another model's: ranks measured on other
+                weights would mean nothing here). Run a CKA analysis of this model first.
+        """
+        entries = {e.name: e for e in self.list_models()}
+        base = entries[model].base if model in entries else model
+        reports = [r for r in self.cka_reports() if r.model == base]
+        if not reports:
+            have = sorted({str(r.model) for r in self.cka_reports()})
+            raise MissingReportError(
+                f"RepSAM plans its ranks from a CKA report of {base}, and there is none yet"
+                + (f" (reports exist for {', '.join(have)} only)" if have else "")
+                + ": compute one (CKA tab, 'Compute new (job)'), or choose method 'lora'")
+        return self.plan_ranks(reports[0], strategy, **options)
 
     def analyze_layers(self, model: str, source: str | Path, target: str | Path, **options: Any):
         """Run the analysis in this process (scripts); the studio submits a `cka` job instead."""
@@ -363,16 +614,35 @@ class Engine:
                 config[key] = ";".join(str(self.resolve_data_path(v)) for v in value.split(";") if v)
         return self.queue.submit(kind, config, priority=priority)
 
-    def job(self, job_id: int):
+    def submit_finetune(self, config: FinetuneConfig, *, priority: int = 0) -> int:
+        """Queue a fine-tune of `config` in this engine's workspace; returns the job id.
+
+        The dataset path is confined to the data root (or the workspace, for an exported annotation session)
+        and the run lands in this engine's workspace whatever `config.workspace` said."""
+        if not isinstance(config, FinetuneConfig):
+            raise ConfigError(f"submit_finetune takes a FinetuneConfig, got {type(config).__name__}")
+        d = config.to_dict()
+        d["workspace"] = str(self.config.workspace.resolve())
+        ds = str(d["dataset"])
+        if ds != "toy":
+            try:
+                d["dataset"] = str(self.resolve_workspace_path(ds)) if Path(ds).is_absolute() else \
+                    str(self.resolve_data_path(ds))
+            except RepSAMError:
+                d["dataset"] = str(self.resolve_data_path(ds))
+        FinetuneConfig.from_dict(d)  # still valid after the rewrite
+        return self.queue.submit("finetune", d, priority=priority)
+
+    def job(self, job_id: int) -> JobStatus:
         return self.queue.status(job_id)
 
-    def jobs(self, *, limit: int = 100):
+    def jobs(self, *, limit: int = 100) -> list[JobStatus]:
         return self.queue.list(limit=limit)
 
-    def cancel_job(self, job_id: int):
+    def cancel_job(self, job_id: int) -> Any:
         return self.queue.cancel(job_id)
 
-    def job_metrics(self, job_id: int, *, name: str | None = None, after: int = 0):
+    def job_metrics(self, job_id: int, *, name: str | None = None, after: int = 0) -> list[MetricPoint]:
         return self.queue.metrics(job_id, name=name, after=after)
 
     def job_log(self, job_id: int, *, lines: int = 200) -> list[str]:
@@ -380,7 +650,9 @@ class Engine:
 
     # -- lifecycle ----------------------------------------------------------------------------------------
     def close(self) -> None:
-        """Stop the worker process this engine started."""
+        """Stop the worker process this engine started and the background embedding thread."""
+        self._closed = True
+        self._embed_pool.shutdown(wait=False, cancel_futures=True)
         with self._lock:
             if self._worker is not None:
                 self._worker.stop()

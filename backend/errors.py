@@ -16,6 +16,7 @@ __all__ = [
     "ConfigError",
     "JobError",
     "PathOutsideRootError",
+    "MissingReportError",
 ]
 
 
@@ -53,3 +54,7 @@ class JobError(RepSAMError):
 
 class PathOutsideRootError(RepSAMError):
     """A path given by a user resolves outside the configured data or workspace roots."""
+
+
+class MissingReportError(RepSAMError):
+    """A step needs an analysis result (e.g. a CKA report of this model) that has not been computed yet."""

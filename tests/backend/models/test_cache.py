@@ -70,3 +70,48 @@ def test_concurrent_use_keeps_the_bound_and_the_values():
     for th in threads:
         th.join()
     assert not errors and len(c) == 8
+
+
+def _hammer(disk_dir: str, value: float, rounds: int, q) -> None:
+    """A second process: write one key over and over, reading it back between writes."""
+    c = EmbeddingCache(1, disk_dir=disk_dir)
+    bad = 0
+    for _ in range(rounds):
+        c.put(_key(0), torch.full((1, 4, 8, 8), value))
+        c.clear()
+        got = c.get(_key(0))
+        if got is None or got.shape != (1, 4, 8, 8) or float(got.flatten()[0]) not in (1.0, 2.0) \
+                or not torch.all(got == got.flatten()[0]):
+            bad += 1
+    q.put(bad)
+
+
+def test_two_processes_writing_one_key_leave_a_whole_file(tmp_path):
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    procs = [ctx.Process(target=_hammer, args=(str(tmp_path), v, 60, q)) for v in (1.0, 2.0)]
+    for p in procs:
+        p.start()
+    bad = [q.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(timeout=60)
+    assert bad == [0, 0]  # every read saw one writer's whole tensor, never a torn or missing file
+    assert [p.name for p in tmp_path.iterdir()] == [_key(0).filename()]  # no temp files left behind
+    got = EmbeddingCache(1, disk_dir=tmp_path).get(_key(0))
+    assert got is not None and float(got.flatten()[0]) in (1.0, 2.0)
+
+
+def test_a_file_holding_another_key_or_garbage_values_is_a_miss(tmp_path):
+    from safetensors.torch import save_file
+
+    c = EmbeddingCache(4, disk_dir=tmp_path)
+    p = tmp_path / _key(0).filename()
+    save_file({"embedding": torch.ones(1, 4, 2, 2)}, str(p), metadata=dict(zip(EmbeddingKey._fields, _key(1))))
+    assert c.get(_key(0)) is None and c.stats.disk_errors == 1 and not p.exists()
+    save_file({"embedding": torch.full((1, 4, 2, 2), float("nan"))}, str(p),
+              metadata=dict(zip(EmbeddingKey._fields, _key(0))))
+    assert c.get(_key(0)) is None and c.stats.disk_errors == 2
+    c.put(_key(0), torch.ones(1, 4, 2, 2))  # the recomputed embedding replaces it
+    assert torch.equal(EmbeddingCache(4, disk_dir=tmp_path).get(_key(0)), torch.ones(1, 4, 2, 2))
