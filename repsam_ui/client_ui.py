@@ -11,7 +11,7 @@ from repsam_ui.cka_panel import CkaPanel
 from repsam_ui.compare_panel import ComparePanel
 from repsam_ui.jobs_panel import JobsPanel
 from repsam_ui.notify import notify_error, notify_info
-from repsam_ui.scene_panel import ScenePanel
+from repsam_ui.scene_panel import CAMERA_WXYZ, ScenePanel
 from repsam_ui.session_panel import SessionPanel
 from repsam_ui.state import ClientState, LatestRunner
 
@@ -33,17 +33,22 @@ class ClientUI:
         self.runner = LatestRunner(studio.pool, on_error=lambda e: self.notify_error(e, "loading the frame"))
         self.seg_runner = LatestRunner(studio.pool, on_error=lambda e: self._segment_failed(e))
         self.scene = self.compare = self.cka = self.jobs = self.session = None
+        self._prefetch = None  # the current frame's background embeddings
+        self._prefetch_next = None  # the next frame's, started once the current frame's are ready
+        self._closed = False
         gui = client.gui
         tabs = gui.add_tab_group()
         t = {name: tabs.add_tab(name) for name in TABS}
         self.scene = ScenePanel(self, t["Scene"])
-        self.compare = ComparePanel(self, t["Compare"])
+        self.compare = ComparePanel(self, t["Compare"], camera_wxyz=CAMERA_WXYZ)
         self.session = SessionPanel(self, t["Session"], name=studio.config.session_name)
         self.jobs = JobsPanel(self, t["Jobs"])
         self.cka = CkaPanel(self, t["CKA"])
         self.scene.start()
 
     def close(self) -> None:
+        self._closed = True
+        self._cancel_prefetch()
         if self.jobs is not None:
             self.jobs.close()
 
@@ -77,12 +82,53 @@ class ClientUI:
         return colors.model_color(names.index(name) if name in names else len(names))
 
     def on_frame_loaded(self) -> None:
-        self.compare._show({}, self.state.prompt_gen)
+        self.compare.clear_results()
         self.scene.prompt_info.content = "Click the cloud or the image: **positive** point; **Alt+click**: " \
                                          "negative; **Shift+drag**: box."
+        self.prefetch_frame()
 
-    def on_prompt_changed(self, t0: float | None = None) -> None:
-        self.compare.run(time.perf_counter() if t0 is None else t0)
+    def on_prompt_changed(self, t0: float | None = None, *, corrective: bool = False) -> None:
+        self.compare.run(time.perf_counter() if t0 is None else t0, corrective=corrective)
+
+    # -- background embeddings ----------------------------------------------------------------------------
+    def _cancel_prefetch(self) -> None:
+        for job in (self._prefetch, self._prefetch_next):
+            if job is not None:
+                job.cancel()
+        self._prefetch = self._prefetch_next = None
+
+    def prefetch_frame(self) -> None:
+        """Embed the current frame for every selected model in the background (work for a frame this tab has
+        left is cancelled); once they are ready, the next frame's are prefetched."""
+        with self.state.lock:
+            frame, gen, models = self.state.frame, self.state.frame_gen, list(self.state.selected_models)
+            dataset, index, n = self.state.dataset, self.state.frame_index, self.state.n_frames
+        self._cancel_prefetch()
+        if frame is None or not models or self._closed:
+            return
+        job = self.engine.prefetch(frame, models)
+        self._prefetch = job
+
+        def ready(job) -> None:
+            self.events.record(self.client.client_id, "embeddings_ready", frame_gen=gen, index=index,
+                               models=sorted(job.done), ready_ms=job.ready_ms,
+                               computed={k: v for k, v in job.done.items() if v > 0},
+                               errors={k: str(e) for k, e in job.errors.items()})
+            if index + 1 < n and self.state.frame_gen == gen and not self._closed:
+                self.background(lambda: self._prefetch_following(dataset, index + 1, gen, models), "prefetch")
+
+        job.on_ready(ready)
+
+    def _prefetch_following(self, dataset: str, index: int, gen: int, models: list[str]) -> None:
+        if self.state.frame_gen != gen or self._closed:
+            return
+        frame = self.engine.frame(dataset, index)
+        if self.state.frame_gen != gen:
+            return
+        job = self.engine.prefetch(frame, models)
+        self._prefetch_next = job
+        job.on_ready(lambda j: self.events.record(self.client.client_id, "next_frame_prefetched", index=index,
+                                                  ready_ms=j.ready_ms))
 
     def on_results(self) -> None:
         self.scene.refresh_colors()

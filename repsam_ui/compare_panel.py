@@ -1,8 +1,11 @@
-"""Compare tab: one column per selected model (mask over the RGB, predicted score, IoU / boundary F1 against
-ground truth when the frame has labels, latency), and accepting a mask into the annotation session.
+"""Compare tab: the models to compare, the same masks as large labelled panels in the viewport (`compare_view`)
+and as small columns here (mask over the RGB, predicted score, IoU / boundary F1 against ground truth when the
+frame has labels, latency), SAM's three candidates of a single click, a difference view of two models, and
+accepting a mask into the annotation session.
 
 Segmentation runs on the tab's own `LatestRunner` (one at a time, newest prompt wins); results that answer an
-outdated prompt are dropped.
+outdated prompt are dropped. A corrective click feeds each model's previous low-res logits back as its
+`mask_input` (SAM's iterative refinement).
 """
 
 from __future__ import annotations
@@ -13,11 +16,14 @@ import cv2
 import numpy as np
 
 from repsam_ui import colors
+from repsam_ui.compare_view import DIFF, GT, CompareView, Panel, difference_image, panel_image
 from repsam_ui.state import ModelResult
 
-__all__ = ["ComparePanel", "compose_columns", "upscale_note"]
+__all__ = ["ComparePanel", "compose_columns", "upscale_note", "CANDIDATES"]
 
 DEFAULT_KINDS = ("zero-shot", "lora", "repsam")
+CANDIDATES = ("best", "2nd", "3rd")  # SAM's three masks of a single click, by predicted IoU
+NO_DIFF = "(pick two models)"
 
 
 def compose_columns(tiles: list[np.ndarray], titles: list[str], *, tile_width: int = 320, per_row: int = 3,
@@ -72,21 +78,35 @@ def _fmt(v, spec: str = ".3f") -> str:
 class ComparePanel:
     """Model checkboxes, the side-by-side masks, the metrics table and the accept controls of one tab."""
 
-    def __init__(self, ui, tab) -> None:
+    def __init__(self, ui, tab, *, camera_wxyz) -> None:
         self.ui = ui
         self.client = ui.client
         self.state = ui.state
         self.engine = ui.engine
         self.checks: dict[str, object] = {}
+        self.view = CompareView(self.client, camera_wxyz=camera_wxyz, on_camera_back=self._camera_back)
         gui = self.client.gui
         with tab:
             self.models_folder = gui.add_folder("Models")
+            self.in_viewport = gui.add_checkbox(
+                "Compare in viewport", initial_value=True,
+                hint="show every model's mask as a large labelled panel in the 3-D view (with the ground truth); "
+                     "untick to look at the point cloud")
             self.refine = gui.add_checkbox(
                 "Edge-aware masks", initial_value=True,
                 hint="masks follow the frame's colour edges (a guided filter, for sam-tiny and its fine-tunes, whose "
                      "mask grid is coarse); untick for SAM's plain bilinear upscale of the same logits")
             self.segment_btn = gui.add_button("Segment again", hint="re-run every selected model on the prompt")
             self.status = gui.add_markdown("Click the point cloud or the image (Scene tab) to segment.")
+            with gui.add_folder("Candidates of a single click"):
+                self.candidate = gui.add_dropdown("Show", options=CANDIDATES, initial_value="best",
+                                                  hint="SAM proposes three masks for one click; step through them")
+                self.next_btn = gui.add_button("Next candidate", hint="the next of the three masks of every model")
+            with gui.add_folder("Difference", expand_by_default=False):
+                self.diff_on = gui.add_checkbox("Show difference", initial_value=False,
+                                                hint="a panel colouring where model A and model B disagree")
+                self.diff_a = gui.add_dropdown("Model A", options=[NO_DIFF])
+                self.diff_b = gui.add_dropdown("Model B", options=[NO_DIFF])
             self.image = gui.add_image(compose_columns([], []), label="Masks", format="jpeg", jpeg_quality=88)
             self.table = gui.add_markdown("")
             with gui.add_folder("Accept into session"):
@@ -96,10 +116,15 @@ class ComparePanel:
         self.segment_btn.on_click(lambda _: self.run(time.perf_counter()))
         self.refine.on_update(lambda _: self._selection_changed())
         self.accept_btn.on_click(lambda _: self._accept())
+        self.in_viewport.on_update(lambda _: self._redraw())
+        self.candidate.on_update(lambda _: self._candidate_changed())
+        self.next_btn.on_click(lambda _: self.step_candidate(1))
+        for h in (self.diff_on, self.diff_a, self.diff_b):
+            h.on_update(lambda _: self._redraw())
         self.sync_models()
 
     # -- model list ---------------------------------------------------------------------------------------
-    def sync_models(self) -> None:
+    def sync_models(self) -> list[str]:
         """Add a checkbox for every model the engine offers that has none yet (new fine-tunes appear here)."""
         infos = self.ui.studio.models()
         first = not self.checks
@@ -108,13 +133,11 @@ class ComparePanel:
             for m in infos:
                 if m.name in self.checks:
                     continue
-                kind = getattr(m, "kind", "")
-                label = getattr(m, "label", m.name)
-                if not getattr(m, "pretrained", True) and "random" not in label.lower():
+                label = m.label
+                if not m.pretrained and "random" not in label.lower():
                     label += " [not pretrained]"
-                on = (kind in DEFAULT_KINDS and len(self.checks) < 6) if first else False
-                cb = self.client.gui.add_checkbox(label, initial_value=on,
-                                                  hint=getattr(m, "description", None) or None)
+                on = (m.kind in DEFAULT_KINDS and len(self.checks) < 6) if first else False
+                cb = self.client.gui.add_checkbox(label, initial_value=on, hint=m.description or None)
                 cb.on_update(lambda _: self._selection_changed())
                 self.checks[m.name] = cb
                 new.append(m.name)
@@ -130,14 +153,26 @@ class ComparePanel:
     def _selection_changed(self, *, rerun: bool = True) -> None:
         sel = [n for n, cb in self.checks.items() if cb.value]
         with self.state.lock:
+            changed = sel != self.state.selected_models
             self.state.selected_models = sel
-        self.ui.scene.set_mask_options(sel) if self.ui.scene is not None else None
+        if self.ui.scene is not None:
+            self.ui.scene.set_mask_options(sel)
+        opts = sel if len(sel) >= 2 else [NO_DIFF]
+        for dd, k in ((self.diff_a, 0), (self.diff_b, 1)):
+            if tuple(dd.options) != tuple(opts):
+                dd.options = opts
+                dd.value = opts[min(k, len(opts) - 1)]
+        if changed and rerun:
+            self.ui.prefetch_frame()  # newly ticked models embed the frame in the background
         if rerun and self.state.prompt is not None and not self.state.prompt.is_empty:
             self.run(time.perf_counter())
 
     # -- segmentation -------------------------------------------------------------------------------------
-    def run(self, t0: float) -> None:
-        """Segment the current prompt with every selected model, in the background."""
+    def run(self, t0: float, *, corrective: bool = False) -> None:
+        """Segment the current prompt with every selected model, in the background.
+
+        `corrective`: the prompt is the previous one plus a click; each model whose previous mask answers that
+        previous prompt gets its low-res logits back as `mask_input`."""
         with self.state.lock:
             st = self.state
             if st.frame is None or st.prompt is None:
@@ -147,63 +182,119 @@ class ComparePanel:
             empty = st.prompt.is_empty
             prompt = None if empty else st.prompt.to_prompt()
             frame = st.frame
+            refine_from = {n: r.logits for n, r in st.results.items() if r.logits is not None} \
+                if corrective and st.results_for == gen - 1 else {}
         if empty:  # everything was undone or cleared: no masks any more
-            with self.state.lock:
-                self.state.results = {}
-                self.state.results_for = gen
-            self._show({}, gen)
+            self.clear_results()
             self.ui.on_results()
             return
         if not models:
             self.ui.notify_info("No model selected", "Tick at least one model in the Compare tab.")
             return
         self.status.content = f"_segmenting with {len(models)} model(s)…_"
-        self.ui.seg_runner.submit(lambda: self._segment(frame, prompt, models, gen, frame_gen, t0))
+        self.ui.seg_runner.submit(lambda: self._segment(frame, prompt, models, gen, frame_gen, t0, refine_from))
 
-    def _segment(self, frame, prompt, models, gen, frame_gen, t0) -> None:
+    def _segment(self, frame, prompt, models, gen, frame_gen, t0, refine_from) -> None:
         if self.state.prompt_gen != gen:
             return  # a newer prompt is waiting
         t1 = time.perf_counter()
-        preds = self.engine.segment(frame, prompt, models=models, refine=bool(self.refine.value))
+        preds = self.engine.segment(frame, prompt, models=models, multimask=True, refine=bool(self.refine.value),
+                                    mask_inputs=refine_from or None)
         t2 = time.perf_counter()
-        infos = {m.name: m for m in self.ui.studio.models()}
-        results: dict[str, ModelResult] = {}
-        for name in models:
-            p = preds.get(name)
-            if p is None:
-                continue
-            scores = np.asarray(p.scores, np.float64).reshape(-1)
-            k = int(np.argmax(scores)) if scores.size else 0
-            mask = np.asarray(p.masks[k], bool)
-            metrics = self.engine.score_mask(frame, mask)
-            tm = dict(getattr(p, "timings", {}) or {})
-            total = float(tm.get("embed_ms", 0.0) or 0.0) + float(tm.get("decode_ms", 0.0) or 0.0)
-            label = getattr(infos.get(name), "label", name)
-            results[name] = ModelResult(name, label, mask, float(scores[k]) if scores.size else float("nan"),
-                                        metrics, tm, total, upscale=getattr(p, "upscale", "bilinear"))
         with self.state.lock:
             if self.state.prompt_gen != gen or self.state.frame_gen != frame_gen:
                 return
+            rank = self.state.candidate_rank
+        results = self._results(frame, preds, rank)
+        with self.state.lock:
+            if self.state.prompt_gen != gen or self.state.frame_gen != frame_gen:
+                return
+            self.state.predictions = preds
             self.state.results = results
             self.state.results_for = gen
-        self._show(results, gen)
+        self._show(results)
         self.ui.on_results()
         t3 = time.perf_counter()
         self.ui.events.record(self.client.client_id, "masks", models=list(results), gen=gen,
                               click_to_mask_ms=(t3 - t0) * 1000, segment_ms=(t2 - t1) * 1000,
+                              corrective=sorted(refine_from), candidates={n: r.candidates for n, r in results.items()},
+                              cache_hits={n: bool(r.timings.get("cache_hit")) for n, r in results.items()},
                               areas={n: int(r.mask.sum()) for n, r in results.items()},
                               ious={n: (r.metrics or {}).get("iou") for n, r in results.items()})
 
-    def _show(self, results: dict[str, ModelResult], gen: int) -> None:
+    def _results(self, frame, preds: dict, rank: int) -> dict[str, ModelResult]:
+        """One `ModelResult` per model: its `rank`-th best candidate (the best, unless the person stepped)."""
+        infos = {m.name: m for m in self.ui.studio.models()}
+        out: dict[str, ModelResult] = {}
+        for name, p in preds.items():
+            k = p.candidate(rank) if p.k > 1 else 0
+            mask = np.asarray(p.masks[k], bool)
+            tm = dict(p.timings)
+            total = float(tm.get("embed_ms", 0.0)) + float(tm.get("decode_ms", 0.0))
+            label = infos[name].label if name in infos else name
+            out[name] = ModelResult(name, label, mask, float(p.scores[k]), self.engine.score_mask(frame, mask), tm,
+                                    total, upscale=p.upscale, logits=np.asarray(p.low_res_logits[k]), candidate=k,
+                                    candidates=p.k)
+        return out
+
+    # -- candidates ---------------------------------------------------------------------------------------
+    def step_candidate(self, step: int = 1) -> None:
+        """Show the next (or previous) of SAM's three candidates of a single click, for every model."""
+        i = CANDIDATES.index(self.candidate.value) if self.candidate.value in CANDIDATES else 0
+        self.candidate.value = CANDIDATES[(i + step) % len(CANDIDATES)]
+
+    def _candidate_changed(self) -> None:
+        rank = CANDIDATES.index(self.candidate.value) if self.candidate.value in CANDIDATES else 0
+        with self.state.lock:
+            self.state.candidate_rank = rank
+            preds, frame, gen = dict(self.state.predictions), self.state.frame, self.state.results_for
+        if not preds or not any(p.k > 1 for p in preds.values()):
+            return
+        self.ui.background(lambda: self._apply_candidate(preds, frame, gen, rank), "show candidate")
+
+    def _apply_candidate(self, preds, frame, gen, rank) -> None:
+        results = self._results(frame, preds, rank)
+        with self.state.lock:
+            if self.state.results_for != gen or self.state.predictions.keys() != preds.keys():
+                return
+            self.state.results = results
+        self._show(results)
+        self.ui.on_results()
+        self.ui.events.record(self.client.client_id, "candidate", rank=rank,
+                              chosen={n: r.candidate for n, r in results.items()})
+
+    # -- display ------------------------------------------------------------------------------------------
+    def clear_results(self) -> None:
+        """No masks (a new frame, or the prompt was cleared): empty columns, no viewport panels."""
+        with self.state.lock:
+            self.state.results = {}
+            self.state.predictions = {}
+            self.state.results_for = self.state.prompt_gen
+        if self.candidate.value != "best":
+            self.candidate.value = "best"
+        self._show({})
+
+    def _redraw(self) -> None:
+        with self.state.lock:
+            results = dict(self.state.results)
+        self.ui.background(lambda: self._show(results), "compare view")
+
+    def _camera_back(self) -> None:
+        if self.ui.scene is not None:
+            self.ui.scene.frame_camera()
+
+    def _show(self, results: dict[str, ModelResult]) -> None:
         st = self.state
         if not results:
             self.image.image = compose_columns([], [])
             self.table.content = ""
             self.status.content = "Click the point cloud or the image (Scene tab) to segment."
             self.accept_from.options = ["(no masks yet)"]
+            self.view.hide()
             return
         tiles, titles, cols = [], [], []
-        pts, lab, box = st.prompt.arrays() if st.prompt is not None else (np.zeros((0, 2)), np.zeros(0), None)
+        arrays = st.prompt.arrays() if st.prompt is not None else (np.zeros((0, 2)), np.zeros(0), None)
+        pts, lab, box = arrays
         for name, r in results.items():
             c = self.ui.model_color(name)
             tiles.append(colors.draw_prompt(colors.overlay_mask(st.frame.rgb, r.mask, c, alpha=0.5), pts, lab, box))
@@ -224,12 +315,45 @@ class ComparePanel:
             else:
                 rows.append(f"| {r.label} | {_fmt(r.score, '.2f')} | {ms} |")
         note = "" if labelled else "\n\n_This frame has no ground-truth labels: IoU and boundary F1 need them._"
-        self.table.content = head + "\n".join(rows) + note + "\n\n" + upscale_note(results)
+        k = max(r.candidates for r in results.values())
+        cand = f"\n\nShowing the **{self.candidate.value}** of {k} candidates." if k > 1 else ""
+        self.table.content = head + "\n".join(rows) + note + cand + "\n\n" + upscale_note(results)
         self.status.content = f"Prompt: {st.prompt.describe() if st.prompt else ''}"
         names = list(results)
         self.accept_from.options = names
         if self.accept_from.value not in names:
             self.accept_from.value = names[0]
+        if self.in_viewport.value:
+            self.view.show(self.panels(results, arrays), st.frame.rgb.shape[:2])
+        else:
+            self.view.hide()
+        self.ui.events.record(self.client.client_id, "compare_view", panels=self.view.keys)
+
+    def panels(self, results: dict[str, ModelResult], prompt) -> list[Panel]:
+        """The viewport panels of `results`: one per model, the ground truth, and the difference when chosen."""
+        frame = self.state.frame
+        out = []
+        for name, r in results.items():
+            m = r.metrics or {}
+            parts = [f"score {r.score:.2f}"]
+            if r.metrics:
+                parts += [f"IoU {_fmt(m.get('iou'))}", f"BF1 {_fmt(m.get('boundary_f1'))}"]
+            if r.candidates > 1:
+                parts.append(f"mask {self.candidate.value} of {r.candidates}")
+            out.append(Panel(name, panel_image(frame.rgb, r.mask, self.ui.model_color(name), title=r.label,
+                                               detail=" · ".join(parts), prompt=prompt)))
+        inst = next((r.metrics["instance_id"] for r in results.values() if r.metrics), None)
+        if inst is not None:
+            gt = frame.instances == inst
+            out.append(Panel(GT, panel_image(frame.rgb, gt, (255, 255, 255), title="ground truth",
+                                             detail=f"instance {inst} · {int(gt.sum()):,} px", prompt=prompt)))
+        a, b = self.diff_a.value, self.diff_b.value
+        if self.diff_on.value and a in results and b in results and a != b:
+            out.append(Panel(DIFF, difference_image(frame.rgb, results[a].mask, results[b].mask,
+                                                    self.ui.model_color(a), self.ui.model_color(b),
+                                                    title=f"{results[a].label} vs {results[b].label}",
+                                                    prompt=prompt)))
+        return out
 
     # -- accepting ----------------------------------------------------------------------------------------
     def _accept(self) -> None:
@@ -241,3 +365,7 @@ class ComparePanel:
             self.ui.notify_info("Nothing to accept", "Segment something first: click the object in the Scene tab.")
             return
         self.ui.session.accept(r, label=self.label.value, prompt=prompt)
+
+    def accept(self) -> None:
+        """Accept the chosen model's mask into the session (the button; also for tests and scripts)."""
+        self._accept()

@@ -74,8 +74,8 @@ class ScenePanel:
         self.color.on_update(lambda _: self._set_color_mode(self.color.value))
         self.mask_of.on_update(lambda _: self._set_mask_model(self.mask_of.value))
         self.point_size.on_update(lambda _: self._apply_point_size())
-        self.undo_btn.on_click(lambda _: self._edit_prompt(lambda p: p.undo()))
-        self.clear_btn.on_click(lambda _: self._edit_prompt(lambda p: p.clear()))
+        self.undo_btn.on_click(lambda _: self.undo())
+        self.clear_btn.on_click(lambda _: self.clear())
         scene = self.client.scene
         scene.on_click()(lambda ev: self._scene_click(ev, positive=self.mode.value != "negative"))
         scene.on_click(modifier="alt")(lambda ev: self._scene_click(ev, positive=False))
@@ -133,7 +133,7 @@ class ScenePanel:
                              f"{w}×{h} px · {len(points):,} points ({len(display):,} shown) · "
                              f"{'ground truth: %d objects' % len(np.unique(frame.instances[frame.instances > 0])) if labelled else 'no labels'}")
         if first:
-            self._frame_camera(frame)
+            self.frame_camera()
         self.ui.on_frame_loaded()
         self.ui.events.record(self.client.client_id, "cloud_sent", dataset=name, index=index,
                               points=len(points), shown=len(display),
@@ -170,10 +170,13 @@ class ScenePanel:
         self._image_pose = (IMAGE_WXYZ, pos, rw, rh)
         self._image_handle = scene.add_image("/rgbd_cam/image", self._image_pixels(), rw, rh, wxyz=IMAGE_WXYZ,
                                              position=pos, format="jpeg", jpeg_quality=90)
+        x_right = float(np.percentile(xs, 99)) if len(xs) else rw / 2
+        y_top = float(np.percentile(cloud.points[:, 1], 1)) if len(xs) else -rh / 2
+        self.ui.compare.view.set_anchor((x_left - 0.08 * rw - rw + x_right) / 2, min(y_top, pos[1] - rh / 2), zm, rw)
         self._image_handle.on_click(lambda ev: self._image_click(ev, positive=self.mode.value != "negative"))
         self._image_handle.on_click(modifier="alt")(lambda ev: self._image_click(ev, positive=False))
 
-    def _frame_camera(self, frame) -> None:
+    def frame_camera(self) -> None:
         """Point this client's viewer at the cloud and the image beside it."""
         if self._image_pose is None:
             return
@@ -285,7 +288,15 @@ class ScenePanel:
                 self.mask_of.value = "(none)"
 
     # -- prompts ------------------------------------------------------------------------------------------
-    def _edit_prompt(self, edit) -> None:
+    def undo(self) -> None:
+        """Undo the last prompt edit and re-segment."""
+        self._edit_prompt(lambda p: p.undo())
+
+    def clear(self) -> None:
+        """Remove every prompt point and the box."""
+        self._edit_prompt(lambda p: p.clear())
+
+    def _edit_prompt(self, edit, *, corrective: bool = False) -> None:
         t0 = time.perf_counter()
         with self.state.lock:
             if self.state.prompt is None:
@@ -298,16 +309,22 @@ class ScenePanel:
         self.prompt_info.content = f"Prompt: {self.state.prompt.describe()}"
         self.ui.events.record(self.client.client_id, "prompt", **self.state.prompt.to_dict())
         self.refresh_image()
-        self.ui.on_prompt_changed(t0)
+        self.ui.on_prompt_changed(t0, corrective=corrective)
 
     def add_point(self, x: float, y: float, *, positive: bool) -> None:
-        """Add a prompt point at pixel (x, y) and re-segment."""
-        self._edit_prompt(lambda p: p.add_point(x, y, positive=positive))
+        """Add a prompt point at pixel (x, y) and re-segment (a click after masks is a corrective click: each
+        model refines its previous mask)."""
+        self._edit_prompt(lambda p: p.add_point(x, y, positive=positive), corrective=True)
         self.ui.events.record(self.client.client_id, "click", x=x, y=y, positive=positive)
 
     def _scene_click(self, ev, *, positive: bool) -> None:
         cloud = self.state.cloud
         if cloud is None:
+            return
+        panel = self.ui.compare.view.pixel_at(ev.ray_origin, ev.ray_direction)
+        if panel is not None:  # a click on a comparison panel is a click on that pixel of the frame
+            self.ui.events.record(self.client.client_id, "scene_click", hit="panel", panel=panel[0])
+            self.add_point(panel[1], panel[2], positive=positive)
             return
         o, d = picking.ray_to_local(ev.ray_origin, ev.ray_direction, CAMERA_WXYZ, CAMERA_POS)
         # image click first: a ray that hits the image plane inside the image is a 2-D click

@@ -42,7 +42,7 @@ class Cloud:
 
 @dataclass
 class ModelResult:
-    """One model's answer to the current prompt (best of its multimask outputs) and its scores."""
+    """One model's answer to the current prompt (the chosen one of its candidate masks) and its scores."""
 
     name: str
     label: str
@@ -52,6 +52,9 @@ class ModelResult:
     timings: dict[str, Any]  # embed_ms, decode_ms, cache_hit
     total_ms: float  # wall time of this model inside engine.segment, as seen by the studio
     upscale: str = "bilinear"  # how the mask came from the logits: "guided" (edge-aware filter) or "bilinear"
+    logits: np.ndarray | None = None  # float32[h, w] low-res logits of `mask`: the next corrective click's mask_input
+    candidate: int = 0  # index of `mask` among the model's candidates
+    candidates: int = 1  # how many candidates the model returned (3 after a single click)
 
 
 @dataclass
@@ -66,6 +69,8 @@ class ClientState:
     cloud: Cloud | None = None
     prompt: PromptSet | None = None
     results: dict[str, ModelResult] = field(default_factory=dict)
+    predictions: dict[str, Any] = field(default_factory=dict)  # model -> MaskPrediction the results came from
+    candidate_rank: int = 0  # which of SAM's candidates is shown: 0 = best-scored, 1 = second, 2 = third
     results_for: int = -1  # prompt generation the results answer
     prompt_gen: int = 0  # bumped on every prompt edit
     frame_gen: int = 0  # bumped on every frame switch
@@ -84,6 +89,8 @@ class ClientState:
             else:
                 self.prompt = None
             self.results = {}
+            self.predictions = {}
+            self.candidate_rank = 0
             self.results_for = -1
             self.prompt_gen += 1
 
