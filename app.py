@@ -27,13 +27,34 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--model", action="append", default=None, metavar="NAME_OR_PATH",
                    help="model to offer: a registry name (sam-tiny, sam-vit-b, ...) or a path to a real SAM "
                         "checkpoint; repeatable (default: sam-tiny)")
-    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only; "
+                   "any other needs --allow-remote)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow binding a non-loopback host: the studio has NO authentication, so anyone who can reach "
+                        "the port can read the data root and launch jobs")
     p.add_argument("--port", type=int, default=8080, help="port (0 = any free port; default 8080)")
     p.add_argument("--no-worker", action="store_true", help="do not start a local job worker process")
     p.add_argument("--device", default="cpu", help="torch device for interactive inference (default cpu)")
     p.add_argument("--max-points", type=int, default=200_000, help="points sent to the browser per frame")
     p.add_argument("--no-demo", action="store_true", help="do not generate the demo dataset when it is missing")
+    p.add_argument("--no-warm-start", action="store_true",
+                   help="do not load the offered models in the background at start (the first click loads them)")
     return p.parse_args(argv)
+
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def check_host(host: str, allow_remote: bool) -> str | None:
+    """The warning to print for `host`, or None for loopback; SystemExit when remote binding was not allowed."""
+    if host in LOOPBACK or host.startswith("127."):
+        return None
+    msg = (f"WARNING: binding {host!r} serves RepSAM Studio beyond this machine. The studio has no authentication: "
+           "anyone who can reach the port can browse the data root, read the workspace and launch jobs.")
+    if not allow_remote:
+        raise SystemExit(f"{msg}\nRefusing to start: pass --allow-remote to accept this, or bind 127.0.0.1 "
+                         "(and reach it through an SSH tunnel).")
+    return msg
 
 
 def ensure_demo(data_root: Path) -> Path | None:
@@ -59,6 +80,9 @@ def build_engine(args: argparse.Namespace) -> Engine:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    warning = check_host(args.host, args.allow_remote)
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())  # a clean stop (worker and server) on SIGTERM too
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -67,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         print("checking the demo dataset (generated on first start, takes a while once)...", flush=True)
         ensure_demo(args.data_root)
     engine = build_engine(args)
+    if not args.no_warm_start:
+        engine.warm_up()  # the offered models load in the background while the page opens
     if not args.no_worker:
         engine.start_worker()
     studio = Studio(engine, host=args.host, port=args.port, config=StudioConfig(max_display_points=args.max_points))

@@ -133,7 +133,7 @@ class CkaPanel:
             lines.append(f"\nPlan **{plan.strategy}**: " + ", ".join(
                 f"blocks {a}–{b} → r={k}" if a != b else f"block {a} → r={k}" for a, b, k in bands))
             lines.append(f"\ntrainable parameters: **{int(plan.trainable_params):,}**"
-                         + (f" · {plan.method}" if getattr(plan, "method", "") else ""))
+                         + (f" · {plan.method}" if plan.method else ""))
         self.plan.content = "\n".join(lines)
         self.ui.events.record(self.client.client_id, "cka_drawn", report=report_title(r),
                               layers=len(r.layers))

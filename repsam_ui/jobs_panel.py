@@ -15,9 +15,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from backend.api import RepSAMError
+from backend.api import (AdapterConfig, DepthConfig, FinetuneConfig, JobStatus, LossConfig, MissingReportError,
+                         RepSAMError)
 
-__all__ = ["JobWatcher", "JobsPanel", "finetune_config", "run_name", "METHODS", "RANK_STRATEGIES"]
+__all__ = ["JobWatcher", "JobsPanel", "finetune_config", "method_defaults", "run_name", "METHODS", "RANK_STRATEGIES"]
 
 log = logging.getLogger("repsam_ui")
 
@@ -38,28 +39,23 @@ def run_name(method: str, dataset: str, *, depth_fusion: bool, when: float | Non
     return f"{method}{'-depth' if depth_fusion else ''}-{ds}-{stamp}"
 
 
-def finetune_config(*, method: str, dataset: str, workspace: str, steps: int, epochs: int | None,
-                    depth_fusion: bool, edge_loss: bool, edge_lambda: float, rank: int = 8,
-                    ranks: dict[int, int] | None = None, max_frames: int | None = None,
-                    model: str = "sam-tiny", run_name: str = "") -> dict:
-    """The "finetune" job config (backend.training.config.FinetuneConfig as JSON) the form describes."""
-    cfg = {
-        "run_name": run_name,
-        "workspace": workspace,
-        "model": model,
-        "dataset": dataset,
-        "steps": int(steps),
-        "epochs": int(epochs) if epochs else None,
-        "adapter": {"method": method, "rank": int(rank), **({"ranks": ranks} if ranks else {})},
-        "depth": {"enabled": bool(depth_fusion)},
-        "loss": {"edge_weight": float(edge_lambda) if edge_loss else 0.0},
-        "ckpt_every": max(1, int(steps)),
-        "warmup": min(20, max(0, int(steps) // 10)),
-    }
-    if max_frames:
-        cfg["max_train_frames"] = int(max_frames)
-        cfg["max_val_frames"] = int(max_frames)
-    return cfg
+def finetune_config(*, method: str, dataset: str, steps: int, epochs: int | None, depth_fusion: bool,
+                    edge_loss: bool, edge_lambda: float, rank: int = 8, ranks: dict[int, int] | None = None,
+                    max_frames: int | None = None, model: str = "sam-tiny", run_name: str = "") -> FinetuneConfig:
+    """The `FinetuneConfig` the launch form describes (validated here: a bad field raises `ConfigError`)."""
+    return FinetuneConfig(
+        run_name=run_name, model=model, dataset=dataset, steps=int(steps), epochs=int(epochs) if epochs else None,
+        adapter=AdapterConfig(method=method, rank=int(rank), ranks=ranks or None),
+        depth=DepthConfig(enabled=bool(depth_fusion)),
+        loss=LossConfig(edge_weight=float(edge_lambda) if edge_loss else 0.0),
+        ckpt_every=max(1, int(steps)), warmup=min(20, max(0, int(steps) // 10)),
+        max_train_frames=int(max_frames) if max_frames else None,
+        max_val_frames=int(max_frames) if max_frames else None)
+
+
+def method_defaults(method: str, *, has_depth: bool) -> dict:
+    """Launch-form defaults that follow the method: RepSAM fuses depth when the dataset has it."""
+    return {"depth_fusion": method == "repsam" and has_depth, "show_ranks": method == "repsam"}
 
 
 class JobWatcher:
@@ -144,13 +140,17 @@ class JobsPanel:
                                                 initial_value=datasets[1] if len(datasets) > 1 else "toy")
                 self.strategy = gui.add_dropdown("Ranks", options=RANK_STRATEGIES, initial_value="regimes",
                                                  hint="RepSAM rank allocation from the CKA report")
-                self.depth = gui.add_checkbox("Depth fusion", initial_value=False)
+                self.depth = gui.add_checkbox("Depth fusion", initial_value=False,
+                                              hint="on by default for RepSAM when the dataset has depth")
                 self.edge = gui.add_checkbox("Edge loss", initial_value=True)
                 self.edge_lambda = gui.add_number("Edge λ", initial_value=0.5, min=0.0, max=10.0, step=0.05)
                 self.steps = gui.add_number("Steps", initial_value=200, min=1, max=100000, step=1)
                 self.epochs = gui.add_number("Epochs (0 = use steps)", initial_value=0, min=0, max=1000, step=1)
                 self.max_frames = gui.add_number("Max frames (0 = all)", initial_value=0, min=0, max=100000, step=1)
                 self.launch_btn = gui.add_button("Launch fine-tune", color="green")
+                self.need_cka = gui.add_markdown("", visible=False)
+                self.need_cka_btn = gui.add_button("Run the CKA analysis RepSAM needs", visible=False,
+                                                   hint="a CKA job of the base model on the chosen target")
             with gui.add_folder("Launch a CKA analysis", expand_by_default=False):
                 names = datasets[1:] or ["(no datasets)"]
                 src = next((n for n in names if n.rstrip("/").endswith("natural")), names[0])
@@ -168,13 +168,29 @@ class JobsPanel:
                 self.watch = gui.add_dropdown("Job", options=["(none)"])
                 self.curve = gui.add_uplot((np.array([0.0, 1.0]), np.array([np.nan, np.nan])),
                                            ({"label": "step"}, {"label": "loss", "stroke": "#d9480f", "width": 2}),
+                                           scales={"x": {"time": False, "auto": True}, "y": {"auto": True}},
+                                           axes=({"label": "step"}, {"label": "loss"}),
                                            title="loss", aspect=1.8)
                 self.log = gui.add_markdown("")
         self.launch_btn.on_click(lambda _: self.ui.background(self.launch_finetune, "launch fine-tune"))
+        self.need_cka_btn.on_click(lambda _: self.ui.background(self._launch_needed_cka, "launch CKA"))
+        self.method.on_update(lambda _: self.ui.background(self.apply_method_defaults, "launch defaults"))
+        self.dataset.on_update(lambda _: self.ui.background(self.apply_method_defaults, "launch defaults"))
         self.cka_btn.on_click(lambda _: self.ui.background(
             lambda: self.launch_cka(self.cka_source.value, self.cka_target.value), "launch CKA"))
         self.watch.on_update(lambda _: self._watch(self.watch.value))
         self.ui.studio.watcher.add_listener(self.on_jobs)
+        self.ui.background(self.apply_method_defaults, "launch defaults")
+
+    def apply_method_defaults(self) -> None:
+        """Set the form's defaults for the chosen method and dataset (RepSAM: depth fusion when it has depth)."""
+        method = self.method.value
+        d = method_defaults(method, has_depth=self.engine.has_depth(self._dataset_path(self.dataset.value)))
+        self.depth.value = d["depth_fusion"]
+        self.strategy.visible = d["show_ranks"]
+        if method != "repsam":
+            self.need_cka.visible = self.need_cka_btn.visible = False
+        self.ui.events.record(self.client.client_id, "launch_defaults", method=method, **d)
 
     def close(self) -> None:
         self.ui.studio.watcher.remove_listener(self.on_jobs)
@@ -197,19 +213,33 @@ class JobsPanel:
         except RepSAMError:  # not in the workspace: it must be under the data root
             return str(self.engine.resolve_data_path(name))
 
-    def launch_finetune(self) -> int:
+    def launch_finetune(self) -> int | None:
+        """Queue the fine-tune the form describes; RepSAM without a CKA report of the base model offers to run one."""
         method = self.method.value
+        model = self.ui.studio.base_model() or "sam-tiny"
         ranks = None
         if method == "repsam":
-            ranks = self.ui.studio.rank_plan(self.strategy.value)
+            try:
+                ranks = dict(self.engine.rank_plan(model, self.strategy.value).ranks)
+            except MissingReportError as e:
+                self.need_cka.content = f"**RepSAM needs a CKA report of {model}.** {e}"
+                self.need_cka.visible = self.need_cka_btn.visible = True
+                raise
+        self.need_cka.visible = self.need_cka_btn.visible = False
         dataset = self._dataset_path(self.dataset.value)
-        cfg = finetune_config(method=method, dataset=dataset,
+        cfg = finetune_config(method=method, dataset=dataset, model=model.removeprefix("random:"),
                               run_name=run_name(method, dataset, depth_fusion=self.depth.value),
-                              workspace=str(self.engine.config.workspace), steps=int(self.steps.value),
-                              epochs=int(self.epochs.value) or None, depth_fusion=self.depth.value,
-                              edge_loss=self.edge.value, edge_lambda=float(self.edge_lambda.value), ranks=ranks,
+                              steps=int(self.steps.value), epochs=int(self.epochs.value) or None,
+                              depth_fusion=self.depth.value, edge_loss=self.edge.value,
+                              edge_lambda=float(self.edge_lambda.value), ranks=ranks,
                               max_frames=int(self.max_frames.value) or None)
-        return self._submit("finetune", cfg)
+        job_id = self.engine.submit_finetune(cfg)
+        return self._queued(job_id, "finetune")
+
+    def _launch_needed_cka(self) -> int:
+        src = self.cka_source.value
+        tgt = self.dataset.value if self.dataset.value != "toy" else self.cka_target.value
+        return self.launch_cka(src, tgt)
 
     def launch_cka(self, source: str, target: str) -> int:
         cfg = {"source": self._dataset_path(source), "target": self._dataset_path(target),
@@ -220,15 +250,18 @@ class JobsPanel:
         return self._submit("cka", cfg)
 
     def _submit(self, kind: str, cfg: dict) -> int:
-        job_id = self.engine.submit_job(kind, cfg)
+        return self._queued(self.engine.submit_job(kind, cfg), kind)
+
+    def _queued(self, job_id: int, kind: str) -> int:
         self.ui.studio.launched(job_id, self.client.client_id)
         self.ui.notify_info(f"{kind} job #{job_id} queued", "Follow it in the Jobs tab.", color="green", seconds=4)
-        self.ui.events.record(self.client.client_id, "job_submitted", id=job_id, kind=kind, config=cfg)
+        self.ui.events.record(self.client.client_id, "job_submitted", id=job_id, kind=kind,
+                              config=self.engine.job(job_id).config)
         self.ui.studio.watcher.poll()
         return job_id
 
     # -- the list -----------------------------------------------------------------------------------------
-    def on_jobs(self, jobs: list, changed: list[int]) -> None:
+    def on_jobs(self, jobs: list[JobStatus], changed: list[int]) -> None:
         gui = self.client.gui
         shown = jobs[:SHOWN_JOBS]
         ids = [j.id for j in shown]

@@ -24,6 +24,7 @@ def describe_error(exc: BaseException) -> tuple[str, str]:
             "ConfigError": "Bad setting",
             "JobError": "Job problem",
             "SessionError": "Session problem",
+            "MissingReportError": "Analysis needed first",
         }.get(type(exc).__name__, "Error")
         return title, str(exc)
     if isinstance(exc, ValueError):  # config validation (dataclass __post_init__) names the field

@@ -14,13 +14,10 @@ __all__ = ["PromptSet", "engine_prompt_class"]
 
 
 def engine_prompt_class():
-    """The engine's `Prompt` type (exported by backend.api; its light defining module until then)."""
-    from backend import api
+    """The engine's `Prompt` type (from the facade, `backend.api`)."""
+    from backend.api import Prompt
 
-    cls = getattr(api, "Prompt", None)
-    if cls is None:  # not yet re-exported by the facade; the module is torch-free
-        from backend.models.prompt import Prompt as cls  # noqa: N813
-    return cls
+    return Prompt
 
 
 @dataclass

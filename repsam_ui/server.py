@@ -154,16 +154,6 @@ class Studio:
                 return m
         return None
 
-    def rank_plan(self, strategy: str) -> dict[int, int]:
-        """Ranks {block: r} for RepSAM from the newest CKA report of the base model."""
-        reports = [r for r in self.engine.cka_reports() if r.model == self.base_model()] or \
-            list(self.engine.cka_reports())
-        if not reports:
-            raise ValueError("RepSAM needs a CKA report to plan its ranks: compute one in the CKA tab first, "
-                             "or choose method 'lora'")
-        plan = self.engine.plan_ranks(reports[0], strategy=strategy)  # newest first
-        return {int(k): int(v) for k, v in plan.ranks.items()}
-
     def open_session(self, root: Path, name: str):
         """The one `AnnotationSession` object of `root/name` (shared by every tab that opens it, so two tabs
         annotating the same session never overwrite each other's autosaves)."""

@@ -10,12 +10,8 @@ ANNOTATIONS_DIR = "annotations"
 
 
 def sessions_api():
-    """(AnnotationSession, list_sessions) from the engine facade (its defining module until re-exported)."""
-    from backend import api
-
-    if hasattr(api, "AnnotationSession") and hasattr(api, "list_sessions"):
-        return api.AnnotationSession, api.list_sessions
-    from backend.sessions import AnnotationSession, list_sessions
+    """(AnnotationSession, list_sessions) from the engine facade (`backend.api`)."""
+    from backend.api import AnnotationSession, list_sessions
 
     return AnnotationSession, list_sessions
 

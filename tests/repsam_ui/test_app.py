@@ -9,6 +9,8 @@ import time
 import urllib.request
 from pathlib import Path
 
+import pytest
+
 import app
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -22,10 +24,20 @@ def test_defaults_and_repeatable_models():
     assert a.model == ["sam-tiny", "/x/sam_vit_b.pth"] and a.port == 0 and a.no_worker
 
 
+def test_a_remote_host_needs_allow_remote_and_warns():
+    assert app.check_host("127.0.0.1", False) is None and app.check_host("localhost", False) is None
+    with pytest.raises(SystemExit, match="--allow-remote"):
+        app.check_host("0.0.0.0", False)
+    assert "no authentication" in app.check_host("0.0.0.0", True)
+    out = subprocess.run([sys.executable, "app.py", "--host", "0.0.0.0", "--no-demo", "--no-worker"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0 and "no authentication" in out.stderr and "--allow-remote" in out.stderr
+
+
 def test_help_lists_the_options():
     out = subprocess.run([sys.executable, "app.py", "--help"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
-    for opt in ("--data-root", "--workspace", "--model", "--host", "--port", "--no-worker"):
+    for opt in ("--data-root", "--workspace", "--model", "--host", "--port", "--no-worker", "--allow-remote"):
         assert opt in out.stdout
 
 
