@@ -56,6 +56,24 @@ def test_click_in_the_scene_prompts_the_clicked_object(open_tab):
     tab.shot("e2e_masks")
 
 
+def test_masks_appear_as_large_panels_in_the_viewport(open_tab):
+    """After a click the viewport shows one labelled panel per model and the ground truth (/compare/<model>)."""
+    tab = open_tab()
+    tab.wait_mounted()
+    _, _, after = _click_object(tab)
+    ev = tab.studio.events.wait("compare_view", client_id=tab.cid, after=after, timeout=120,
+                                where=lambda e: bool(e.data["panels"]))
+    models = tab.ui.state.selected_models
+    assert ev.data["panels"] == [*models, "ground-truth"] and len(models) == 3
+    for name in ev.data["panels"]:
+        tab.wait_mounted(f"/compare/{name}")
+    tab.page.wait_for_timeout(1500)  # the camera turns to the panels
+    tab.shot("e2e_compare_viewport")
+    tab.ui.compare.in_viewport.value = False  # the toggle removes them and turns back to the cloud
+    tab.page.wait_for_function(
+        f"() => !window.__viserMutable.nodeRefFromName['/compare/{models[0]}']", timeout=60_000)
+
+
 def test_second_page_keeps_its_own_prompts_and_masks(open_tab):
     a = open_tab()
     b = open_tab()
