@@ -339,7 +339,7 @@ class ComparePanel:
             if r.metrics:
                 parts += [f"IoU {_fmt(m.get('iou'))}", f"BF1 {_fmt(m.get('boundary_f1'))}"]
             if r.candidates > 1:
-                parts.append(f"mask {self.candidate.value} of {r.candidates}")
+                parts.append(f"mask {self.state.candidate_rank + 1}/{r.candidates}")
             out.append(Panel(name, panel_image(frame.rgb, r.mask, self.ui.model_color(name), title=r.label,
                                                detail=" · ".join(parts), prompt=prompt)))
         inst = next((r.metrics["instance_id"] for r in results.values() if r.metrics), None)
