@@ -266,6 +266,8 @@ class Engine:
         self._embed_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="engine-embed")
         self._threads_checked = 0.0
         self._closed = False
+        self._interactive = 0  # segment calls running: background prefetch waits for them
+        self._interactive_cond = threading.Condition()
 
     # -- paths --------------------------------------------------------------------------------------------
     def resolve_data_path(self, path: str | Path) -> Path:
@@ -438,16 +440,24 @@ class Engine:
 
         return self._embed_pool.submit(work)
 
-    def prefetch(self, frame: RGBDFrame, models: Sequence[str]) -> Prefetch:
+    def prefetch(self, frame: RGBDFrame, models: Sequence[str], *, background: bool = False) -> Prefetch:
         """Compute the image embeddings of `frame` for `models` in the background (cached, also on disk).
 
         Returns a `Prefetch`: cancel it when the frame is left; `on_ready` runs when all are ready. A click on the
-        frame meanwhile waits for its model's running embedding instead of computing it twice."""
+        frame meanwhile waits for its model's running embedding instead of computing it twice.
+        `background=True` (e.g. the next frame): each embedding starts only while no `segment` call runs, so
+        it delays a click by at most the one embedding already running."""
         job = Prefetch(models)
 
         def one(name: str) -> None:
             if job.cancelled:
                 return
+            if background:
+                with self._interactive_cond:
+                    while self._interactive and not job.cancelled and not self._closed:
+                        self._interactive_cond.wait(0.5)
+                if job.cancelled:
+                    return
             t0 = time.perf_counter()
             try:
                 self._tune_threads()
@@ -491,6 +501,16 @@ class Engine:
             {model: MaskPrediction} with masks bool[K, H, W] at the frame's resolution.
         The image embedding of (model, adapter, frame) is cached, so a new click only runs the decoder.
         """
+        with self._interactive_cond:
+            self._interactive += 1
+        try:
+            return self._segment(frame, prompt, models, multimask, refine, mask_inputs)
+        finally:
+            with self._interactive_cond:
+                self._interactive -= 1
+                self._interactive_cond.notify_all()
+
+    def _segment(self, frame, prompt, models, multimask, refine, mask_inputs) -> dict[str, MaskPrediction]:
         self._tune_threads()
         out: dict[str, MaskPrediction] = {}
         for name in models:

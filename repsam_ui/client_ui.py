@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 
@@ -36,6 +37,8 @@ class ClientUI:
         self._prefetch = None  # the current frame's background embeddings
         self._prefetch_next = None  # the next frame's, started once the current frame's are ready
         self._closed = False
+        self._timer: threading.Timer | None = None
+        self.last_activity = time.monotonic()  # the tab's last prompt edit or masks
         gui = client.gui
         tabs = gui.add_tab_group()
         t = {name: tabs.add_tab(name) for name in TABS}
@@ -82,16 +85,21 @@ class ClientUI:
         return colors.model_color(names.index(name) if name in names else len(names))
 
     def on_frame_loaded(self) -> None:
+        self.last_activity = time.monotonic()
         self.compare.clear_results()
         self.scene.prompt_info.content = "Click the cloud or the image: **positive** point; **Alt+click**: " \
                                          "negative; **Shift+drag**: box."
         self.prefetch_frame()
 
     def on_prompt_changed(self, t0: float | None = None, *, corrective: bool = False) -> None:
+        self.last_activity = time.monotonic()
         self.compare.run(time.perf_counter() if t0 is None else t0, corrective=corrective)
 
     # -- background embeddings ----------------------------------------------------------------------------
     def _cancel_prefetch(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
         for job in (self._prefetch, self._prefetch_next):
             if job is not None:
                 job.cancel()
@@ -115,9 +123,23 @@ class ClientUI:
                                computed={k: v for k, v in job.done.items() if v > 0},
                                errors={k: str(e) for k, e in job.errors.items()})
             if index + 1 < n and self.state.frame_gen == gen and not self._closed:
-                self.background(lambda: self._prefetch_following(dataset, index + 1, gen, models), "prefetch")
+                self._when_quiet(lambda: self.background(
+                    lambda: self._prefetch_following(dataset, index + 1, gen, models), "prefetch"), gen)
 
         job.on_ready(ready)
+
+    def _when_quiet(self, fn: Callable[[], None], gen: int) -> None:
+        """Run `fn` once this tab has had no click for `prefetch_next_after_s` (and still shows frame `gen`)."""
+        if self.state.frame_gen != gen or self._closed:
+            return
+        left = self.studio.config.prefetch_next_after_s - (time.monotonic() - self.last_activity)
+        if left <= 0:
+            fn()
+            return
+        t = threading.Timer(left + 0.05, lambda: self._when_quiet(fn, gen))
+        t.daemon = True
+        self._timer = t
+        t.start()
 
     def _prefetch_following(self, dataset: str, index: int, gen: int, models: list[str]) -> None:
         if self.state.frame_gen != gen or self._closed:
@@ -125,11 +147,12 @@ class ClientUI:
         frame = self.engine.frame(dataset, index)
         if self.state.frame_gen != gen:
             return
-        job = self.engine.prefetch(frame, models)
+        job = self.engine.prefetch(frame, models, background=True)
         self._prefetch_next = job
         job.on_ready(lambda j: self.events.record(self.client.client_id, "next_frame_prefetched", index=index,
                                                   ready_ms=j.ready_ms))
 
     def on_results(self) -> None:
+        self.last_activity = time.monotonic()
         self.scene.refresh_colors()
         self.scene.refresh_image()

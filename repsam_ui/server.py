@@ -34,18 +34,23 @@ class StudioConfig:
         job_poll_s: how often the job list refreshes, seconds.
         session_name: annotation session each new tab starts in.
         workers: threads running the tabs' background work (loads, segmentation, exports).
+        prefetch_next_after_s: the next frame's embeddings are computed once the current frame's are ready and
+            the tab has had no click for this long (a person still clicking on this frame gets the cores).
     """
 
     max_display_points: int = 200_000
     job_poll_s: float = 0.5
     session_name: str = "default"
     workers: int = 4
+    prefetch_next_after_s: float = 8.0
 
     def __post_init__(self) -> None:
         if self.max_display_points < 1000:
             raise ValueError(f"StudioConfig.max_display_points must be >= 1000, got {self.max_display_points}")
         if self.job_poll_s <= 0:
             raise ValueError(f"StudioConfig.job_poll_s must be > 0, got {self.job_poll_s}")
+        if self.prefetch_next_after_s < 0:
+            raise ValueError(f"StudioConfig.prefetch_next_after_s must be >= 0, got {self.prefetch_next_after_s}")
         if self.workers < 2:
             raise ValueError(f"StudioConfig.workers must be >= 2 (loads and segmentation overlap), got {self.workers}")
 

@@ -124,6 +124,9 @@ def test_opening_a_frame_embeds_it_and_then_the_next_in_the_background(studio, c
     assert ready.data["models"] == sorted(ui.state.selected_models) and not ready.data["errors"]
     nxt = studio.events.wait("next_frame_prefetched", client_id=cid, timeout=120)
     assert nxt.data["index"] == 1
+    # only once the tab has been quiet for a while: a person still clicking on this frame gets the cores
+    opened = studio.events.events("cloud_sent", client_id=cid)[-1]
+    assert nxt.time - opened.time >= studio.config.prefetch_next_after_s
     ev = _click_object(studio, b, ui)  # the click only decodes
     assert all(ev.data["cache_hits"].values())
     after = studio.events.last_seq
