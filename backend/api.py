@@ -11,13 +11,12 @@ configured data and workspace roots.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 import threading
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
+from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ from backend.errors import ConfigError, DatasetError, MissingReportError, ModelE
 from backend.jobs.spec import JobState, JobStatus, MetricPoint
 from backend.models.catalog import ModelEntry, model_catalog
 from backend.models.prediction import MaskPrediction
+from backend.models.prefetch import Prefetch, weights_identity
 from backend.models.prompt import Prompt
 from backend.paths import resolve_inside
 from backend.sessions import AnnotationSession, list_sessions
@@ -85,20 +85,6 @@ def point_cloud(frame: RGBDFrame, *, stride: int = 1, max_points: int | None = N
     """Valid-depth pixels as points float32[N,3] (metres, OpenCV camera frame), colours uint8[N,3], pixels
     int32[N,2] (x, y)."""
     return _point_cloud(frame, stride=stride, max_points=max_points)
-
-
-def _weights_identity(run_dir: Path) -> str:
-    """A content hash of a run folder's weight files (adapter, depth head) and config: the adapter's identity in
-    the on-disk embedding cache, the same in every process."""
-    h = hashlib.blake2b(digest_size=8)
-    files = sorted(p for p in Path(run_dir).rglob("*") if p.is_file() and (
-        p.suffix in (".safetensors", ".bin", ".pt") or p.name in ("config.json", "adapter_config.json")))
-    for p in files:
-        h.update(str(p.relative_to(run_dir)).encode())
-        with open(p, "rb") as fh:
-            for chunk in iter(lambda fh=fh: fh.read(1 << 20), b""):
-                h.update(chunk)
-    return h.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -170,78 +156,6 @@ class EngineConfig:
             raise ValueError("EngineConfig.models must name at least one model")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"EngineConfig.threads must be None or >= 1, got {self.threads}")
-
-
-class Prefetch:
-    """Background embedding of one frame for some models (`Engine.prefetch`); cancel it when the frame is left.
-
-    `done` holds {model: ms it took (0.0 when it was cached)} of the finished ones; callbacks added with
-    `on_ready` run (on the engine's thread) once every model's embedding is ready, never after `cancel()`.
-    """
-
-    def __init__(self, models: Sequence[str]) -> None:
-        self.models = tuple(models)
-        self.done: dict[str, float] = {}
-        self.errors: dict[str, BaseException] = {}
-        self.started = time.perf_counter()
-        self.finished: float | None = None
-        self._futures: list[Future] = []
-        self._callbacks: list[Callable[["Prefetch"], None]] = []
-        self._lock = threading.Lock()
-        self._cancelled = False
-        self._all = threading.Event()
-
-    @property
-    def cancelled(self) -> bool:
-        return self._cancelled
-
-    @property
-    def ready(self) -> bool:
-        """Every model's embedding is in the cache (or failed: see `errors`)."""
-        return self._all.is_set()
-
-    @property
-    def ready_ms(self) -> float | None:
-        """From `Engine.prefetch` to every embedding ready, ms (None until then)."""
-        return None if self.finished is None else (self.finished - self.started) * 1e3
-
-    def wait(self, timeout: float | None = None) -> bool:
-        return self._all.wait(timeout)
-
-    def cancel(self) -> None:
-        """Drop the work not started yet (a running embedding finishes and stays cached)."""
-        with self._lock:
-            self._cancelled = True
-            self._callbacks.clear()
-        for f in self._futures:
-            f.cancel()
-
-    def on_ready(self, fn: Callable[["Prefetch"], None]) -> None:
-        with self._lock:
-            if not self._all.is_set():
-                self._callbacks.append(fn)
-                return
-            if self._cancelled:
-                return
-        fn(self)
-
-    def _finish(self, name: str, ms: float | None, error: BaseException | None) -> None:
-        with self._lock:
-            if error is not None:
-                self.errors[name] = error
-            else:
-                self.done[name] = float(ms or 0.0)
-            if len(self.done) + len(self.errors) < len(self.models) or self._all.is_set():
-                return
-            self.finished = time.perf_counter()
-            self._all.set()
-            callbacks = [] if self._cancelled else list(self._callbacks)
-            self._callbacks.clear()
-        for fn in callbacks:
-            try:
-                fn(self)
-            except Exception:  # noqa: BLE001 - a listener's error must not stop the engine's thread
-                log.exception("prefetch callback failed")
 
 
 class Engine:
@@ -394,7 +308,7 @@ class Engine:
                         attach_run(handle, entry.run_dir, name=entry.name)
                 adapter = entry.name
                 fusion = entry.name if read_config(entry.run_dir).depth.enabled else None
-                identity = _weights_identity(entry.run_dir)
+                identity = weights_identity(entry.run_dir)
             pred = SamPredictor(handle, adapter=adapter, embedding_transform=fusion, cache=cache, identity=identity,
                                 executor=self._embed_pool)
             self._predictors[entry.name] = (pred, lock)
