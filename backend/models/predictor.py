@@ -165,7 +165,8 @@ class SamPredictor:
 
     def _ensure(self, adapter: str | None, raw_key: EmbeddingKey, key: EmbeddingKey, rgb: np.ndarray,
                 frame: RGBDFrame | None) -> tuple[torch.Tensor, bool]:
-        """The embedding of `key` and whether it was ready (cache) or being computed by another thread.
+        """The embedding of `key` and whether it was ready in the cache when asked (False also when this call
+        waited for another thread's running computation of it).
 
         One computation per key at a time: a caller finding another thread computing the same key waits for it
         instead of computing it twice (a click arriving during its frame's prefetch)."""
@@ -180,7 +181,7 @@ class SamPredictor:
                 fut.set_running_or_notify_cancel()
         if not owner:
             try:
-                return fut.result(), True
+                return fut.result(), False
             except Exception:  # noqa: BLE001 - the other computation failed: try once more here, raising our own error
                 return self._compute(adapter, raw_key, key, rgb, frame), False
         try:
@@ -198,7 +199,7 @@ class SamPredictor:
     def embed(self, image: RGBDFrame | np.ndarray) -> tuple[torch.Tensor, bool]:
         """Compute (or fetch) the embedding of `image` into the cache without making it the current image.
 
-        Thread-safe. Returns (embedding float[1, C, h, w], whether it was already cached or being computed)."""
+        Thread-safe. Returns (embedding float[1, C, h, w], whether it was already cached)."""
         rgb, frame, chash = self._resolve(image)
         adapter, raw_key, key = self._keys(chash)
         return self._ensure(adapter, raw_key, key, rgb, frame)
@@ -212,7 +213,8 @@ class SamPredictor:
         """Compute or fetch the image embedding of `image` (an RGBDFrame, or a uint8[H, W, 3] RGB array).
 
         Returns:
-            {"embed_ms": wall time in ms, "cache_hit": whether it came from the cache or a finished prefetch}.
+            {"embed_ms": wall time in ms, "cache_hit": whether it was in the cache (e.g. a finished prefetch);
+            False when it was computed here or still being prefetched (then this call waited for it)}.
         """
         rgb, frame, chash = self._resolve(image)
         adapter, raw_key, key = self._keys(chash)
