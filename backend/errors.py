@@ -17,6 +17,7 @@ __all__ = [
     "ConfigError",
     "JobError",
     "PathOutsideRootError",
+    "MissingReportError",
 ]
 
 
@@ -63,3 +64,7 @@ class Cancelled(Exception):
     Defined here, below every layer, so a job's run function (`backend.training.job`, ...) can catch it without
     importing the job queue above it.
     """
+
+
+class MissingReportError(RepSAMError):
+    """A step needs an analysis result (e.g. a CKA report of this model) that has not been computed yet."""

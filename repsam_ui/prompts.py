@@ -14,10 +14,10 @@ __all__ = ["PromptSet", "engine_prompt_class"]
 
 
 def engine_prompt_class():
-    """The engine's `Prompt` type (exported by backend.api)."""
-    from backend import api
+    """The engine's `Prompt` type (from the facade, `backend.api`)."""
+    from backend.api import Prompt
 
-    return api.Prompt
+    return Prompt
 
 
 @dataclass

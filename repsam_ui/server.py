@@ -34,18 +34,23 @@ class StudioConfig:
         job_poll_s: how often the job list refreshes, seconds.
         session_name: annotation session each new tab starts in.
         workers: threads running the tabs' background work (loads, segmentation, exports).
+        prefetch_next_after_s: the next frame's embeddings are computed once the current frame's are ready and
+            the tab has had no click for this long (a person still clicking on this frame gets the cores).
     """
 
     max_display_points: int = 200_000
     job_poll_s: float = 0.5
     session_name: str = "default"
     workers: int = 4
+    prefetch_next_after_s: float = 8.0
 
     def __post_init__(self) -> None:
         if self.max_display_points < 1000:
             raise ValueError(f"StudioConfig.max_display_points must be >= 1000, got {self.max_display_points}")
         if self.job_poll_s <= 0:
             raise ValueError(f"StudioConfig.job_poll_s must be > 0, got {self.job_poll_s}")
+        if self.prefetch_next_after_s < 0:
+            raise ValueError(f"StudioConfig.prefetch_next_after_s must be >= 0, got {self.prefetch_next_after_s}")
         if self.workers < 2:
             raise ValueError(f"StudioConfig.workers must be >= 2 (loads and segmentation overlap), got {self.workers}")
 
@@ -153,16 +158,6 @@ class Studio:
             if "/" not in m and not m.endswith((".pth", ".safetensors")):
                 return m
         return None
-
-    def rank_plan(self, strategy: str) -> dict[int, int]:
-        """Ranks {block: r} for RepSAM from the newest CKA report of the base model."""
-        reports = [r for r in self.engine.cka_reports() if r.model == self.base_model()] or \
-            list(self.engine.cka_reports())
-        if not reports:
-            raise ValueError("RepSAM needs a CKA report to plan its ranks: compute one in the CKA tab first, "
-                             "or choose method 'lora'")
-        plan = self.engine.plan_ranks(reports[0], strategy=strategy)  # newest first
-        return {int(k): int(v) for k, v in plan.ranks.items()}
 
     def open_session(self, root: Path, name: str):
         """The one `AnnotationSession` object of `root/name` (shared by every tab that opens it, so two tabs

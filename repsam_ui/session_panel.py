@@ -10,10 +10,10 @@ ANNOTATIONS_DIR = "annotations"
 
 
 def sessions_api():
-    """(AnnotationSession, list_sessions) from the engine facade."""
-    from backend import api
+    """(AnnotationSession, list_sessions) from the engine facade (`backend.api`)."""
+    from backend.api import AnnotationSession, list_sessions
 
-    return api.AnnotationSession, api.list_sessions
+    return AnnotationSession, list_sessions
 
 
 class SessionPanel:
