@@ -467,13 +467,31 @@ def speed(shipped: Shipped) -> list[str]:
                                if k != "zero-shot"), "", s["model"], "`bench/bench_train.py`"])
     d = load(RESULTS / "bench_studio.json")
     if d:
-        rows.append([f"studio: scene switch → point cloud sent ({'×'.join(map(str, d['frame_size']))}, "
-                     f"{d['points_shown_mean']:,.0f} shown)", f"{d['scene_switch_to_cloud_sent']['median_ms']:.0f} ms "
-                     "median", "", none, "`bench/bench_studio.py`"])
-        rows.append([f"studio: click → masks in Compare for {', '.join(d['models'])} (server side)",
-                     f"{d['click_to_mask_first_click']['median_ms']:,.0f} ms first click on a frame, "
-                     f"{d['click_to_mask_cached']['median_ms']:,.0f} ms cached embeddings (medians)", "",
-                     "shipped sam-tiny and adapters; identity not recorded", "`bench/bench_studio.py`"])
+        c = d["cached_click"]
+        studio_w = "shipped sam-tiny and adapters; identity not recorded"
+        cpu = d["machine"].get("cpu") or d["machine"].get("processor", "")
+        rows.append([f"studio: cached click → masks for {', '.join(d['models'])} ({cpu}, load "
+                     f"{'/'.join(f'{x:.1f}' for x in d['machine'].get('load_avg', [])) or 'n/a'})",
+                     f"{c['p50_ms']:,.0f} ms p50, {c['p95_ms']:,.0f} ms p95", "", studio_w, "`bench/bench_studio.py`"])
+        f = d["first_click_new_frame"]
+        rows.append([f"studio: first click on a new frame, {d['wait_s']:g} s after it opens",
+                     f"{f['p50_ms']:,.0f} ms p50 = {f['ratio_p50_to_cached']:.2f}× a cached click",
+                     "≤ 1.5× a cached click", studio_w, "`bench/bench_studio.py`"])
+        o, nc = d["frame_open_to_embeddings_ready"], d["newcomer"]
+        rows.append(["studio: frame open → every model's embedding ready (background)",
+                     f"{o['p50_ms'] / 1000:.1f} s p50 = {o['ratio_p50_to_cached']:.1f}× a cached click", "", studio_w,
+                     "`bench/bench_studio.py`"])
+        rows.append([f"studio: newcomer, start → first masks (click {d['wait_s']:g} s after the cloud shows)",
+                     f"{nc['start_to_first_masks_ms'] / 1000:.1f} s (+{nc['imports_s']:.1f} s imports); the click "
+                     f"itself {nc['click_to_masks_ms'] / 1000:.1f} s = {nc['ratio_to_cached_click']:.1f}× cached", "",
+                     studio_w, "`bench/bench_studio.py`"])
+    d = load(RESULTS / "bench_embedding.json")
+    if d:
+        base_ms = d["rows"][0]["embed ms"]
+        rows.append([f"sam-tiny embedding variants over {d['frames']} frames ({d['rule'].replace('|', '')}; load "
+                     f"{'/'.join(f'{x:.1f}' for x in d['machine'].get('load_avg', [])) or 'n/a'})",
+                     "; ".join(f"{r['variant']} {r['embed ms'] / base_ms:.2f}× ({r['ships']})" for r in d["rows"]), "",
+                     "shipped sam-tiny; identity not recorded", "`bench/bench_embedding.py`"])
     d = load(RESULTS / "bench_grasping.json")
     if d:
         rows.append([f"grasping trials per minute per worker ({d['settings']['robot']}, "
