@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from backend.atomic import atomic_write_json
-from backend.data.dataset import open_dataset
+from backend.data import open_dataset
 from backend.errors import ConfigError
 from backend.evaluation.attributes import instance_attributes
 from backend.evaluation.config import PROMPT_KINDS, EvaluationConfig

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from backend.data.dataset import open_dataset
+from backend.data import open_dataset
 from backend.data.synthetic.generate import generate
 from backend.evaluation.__main__ import run
 from backend.evaluation.breakdown import bin_of, fixed_broken, summarize
