@@ -157,6 +157,7 @@ class AnnotationSession:
         self.created = time.time()
         self.updated = self.created
         self.annotations: list[Annotation] = []
+        self.todo: list[dict[str, Any]] = []  # frames to annotate next: {"dataset", "frame_id", "note", "done"}
         self._lock = threading.RLock()
         self._written: set[int] = set()  # ids whose mask PNG is on disk
 
@@ -203,6 +204,16 @@ class AnnotationSession:
             if self.autosave:
                 self.save()
 
+    def add_todo(self, *, dataset: str, frame_id: str, note: str = "") -> None:
+        """Put a frame on the to-annotate list (once: a frame already listed keeps its first note)."""
+        with self._lock:
+            if any(t["dataset"] == str(dataset) and t["frame_id"] == str(frame_id) for t in self.todo):
+                return
+            self.todo.append({"dataset": str(dataset), "frame_id": str(frame_id), "note": note, "done": False})
+            self.updated = time.time()
+            if self.autosave:
+                self.save()
+
     def for_frame(self, dataset: str, frame_index: int) -> list[Annotation]:
         with self._lock:
             return [a for a in self.annotations if a.image_key == (str(dataset), int(frame_index))]
@@ -211,7 +222,8 @@ class AnnotationSession:
     def to_dict(self) -> dict[str, Any]:
         with self._lock:
             return {"version": SESSION_VERSION, "name": self.name, "created": self.created, "updated": self.updated,
-                    "categories": self.categories, "annotations": [a.to_dict() for a in self.annotations]}
+                    "categories": self.categories, "annotations": [a.to_dict() for a in self.annotations],
+                    "todo": [dict(t) for t in self.todo]}
 
     def save(self) -> Path:
         """Write the mask PNGs not yet on disk, then session.json (atomically); returns session.json's path."""
@@ -236,6 +248,7 @@ class AnnotationSession:
             raise SessionError(f"{f} is not a readable session file ({e}); restore it or start a new session") from e
         if d.get("version") != SESSION_VERSION:
             raise SessionError(f"{f} has session version {d.get('version')!r}; this studio reads {SESSION_VERSION}")
+        s.todo = [dict(t) for t in d.get("todo", [])]
         s.created = float(d.get("created", s.created))
         s.updated = float(d.get("updated", s.created))
         for ad in d.get("annotations", []):

@@ -128,10 +128,15 @@ class CkaPanel:
             self.plan = gui.add_markdown("")
             self.refresh_btn = gui.add_button("Refresh reports")
             self.compute_btn = gui.add_button("Compute new (job)", hint="a CKA job for the chosen source/target")
+            runs = [e.name for e in self.engine.list_models() if e.run_dir is not None] or ["(no fine-tuned model)"]
+            self.moved_model = gui.add_dropdown("Fine-tuned model", options=runs)
+            self.moved_btn = gui.add_button("Which blocks moved? (job)",
+                                            hint="paired CKA of the model against its frozen base on its training images")
         self.report.on_update(lambda _: self.ui.background(self.draw, "draw CKA"))
         self.strategy.on_update(lambda _: self.ui.background(self.draw, "rank plan"))
         self.refresh_btn.on_click(lambda _: self.ui.background(self.refresh, "load CKA reports"))
         self.compute_btn.on_click(lambda _: self.ui.background(self._compute, "launch CKA"))
+        self.moved_btn.on_click(lambda _: self.ui.background(self.launch_moved, "launch paired CKA"))
         self.ui.background(self.refresh, "load CKA reports")
 
     def refresh(self, *, select_newest: bool = False) -> None:
@@ -171,6 +176,13 @@ class CkaPanel:
         self.plan.content = "\n".join(lines)
         self.ui.events.record(self.client.client_id, "cka_drawn", report=report_title(r),
                               layers=len(r.layers))
+
+    def launch_moved(self) -> int:
+        """Queue the paired CKA of the chosen fine-tuned model against its base on the Scene tab's dataset (the
+        report shows up here)."""
+        job_id = self.engine.submit_paired_cka(self.moved_model.value, images=self.ui.state.dataset)
+        self.ui.jobs.queued(job_id, "cka")
+        return job_id
 
     def _compute(self) -> None:
         r = self.current()

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from repsam_ui import colors
 from repsam_ui.cka_panel import CkaPanel
 from repsam_ui.compare_panel import ComparePanel
+from repsam_ui.failures_panel import FailuresPanel
 from repsam_ui.jobs_panel import JobsPanel
 from repsam_ui.notify import notify_error, notify_info
 from repsam_ui.scene_panel import CAMERA_WXYZ, ScenePanel
@@ -19,7 +20,7 @@ from repsam_ui.state import ClientState, LatestRunner
 __all__ = ["ClientUI", "TABS"]
 
 log = logging.getLogger("repsam_ui")
-TABS = ("Scene", "CKA", "Compare", "Jobs", "Session")
+TABS = ("Scene", "CKA", "Compare", "Failures", "Jobs", "Session")
 
 
 class ClientUI:
@@ -47,6 +48,7 @@ class ClientUI:
         self.session = SessionPanel(self, t["Session"], name=studio.config.session_name)
         self.jobs = JobsPanel(self, t["Jobs"])
         self.cka = CkaPanel(self, t["CKA"])
+        self.failures = FailuresPanel(self, t["Failures"])
         self.scene.start()
 
     def close(self) -> None:

@@ -234,7 +234,7 @@ class JobsPanel:
                               edge_lambda=float(self.edge_lambda.value), ranks=ranks,
                               max_frames=int(self.max_frames.value) or None)
         job_id = self.engine.submit_finetune(cfg)
-        return self._queued(job_id, "finetune")
+        return self.queued(job_id, "finetune")
 
     def _launch_needed_cka(self) -> int:
         src = self.cka_source.value
@@ -250,9 +250,10 @@ class JobsPanel:
         return self._submit("cka", cfg)
 
     def _submit(self, kind: str, cfg: dict) -> int:
-        return self._queued(self.engine.submit_job(kind, cfg), kind)
+        return self.queued(self.engine.submit_job(kind, cfg), kind)
 
-    def _queued(self, job_id: int, kind: str) -> int:
+    def queued(self, job_id: int, kind: str) -> int:
+        """Announce a job this tab submitted (notification, event, the Jobs list follows it); returns its id."""
         self.ui.studio.launched(job_id, self.client.client_id)
         self.ui.notify_info(f"{kind} job #{job_id} queued", "Follow it in the Jobs tab.", color="green", seconds=4)
         self.ui.events.record(self.client.client_id, "job_submitted", id=job_id, kind=kind,

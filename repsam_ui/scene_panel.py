@@ -94,6 +94,20 @@ class ScenePanel:
         t0 = time.perf_counter()
         self.ui.runner.submit(lambda: self._load(dataset, index, t0))
 
+    def open_with_prompt(self, dataset: str, index: int, *, point: list[float] | None = None,
+                         box: list[float] | None = None) -> None:
+        """Load frame `index` of `dataset` and prompt it with one positive point (x, y) or an XYXY box: the
+        compared models segment it at once (the Failures tab opens an instance this way)."""
+        t0 = time.perf_counter()
+
+        def work() -> None:
+            self._load(dataset, index, t0)
+            if box is not None:
+                self._edit_prompt(lambda p: p.set_box(tuple(float(v) for v in box)))
+            elif point is not None:
+                self._edit_prompt(lambda p: p.add_point(float(point[0]), float(point[1]), positive=True))
+        self.ui.runner.submit(work)
+
     def _load(self, dataset: str, index: int, t0: float) -> None:
         eng = self.engine
         path = eng.resolve_data_path(dataset)  # PathOutsideRootError -> notification

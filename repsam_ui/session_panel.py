@@ -34,6 +34,9 @@ class SessionPanel:
             self.load_btn = gui.add_button("Load selected")
             self.summary = gui.add_markdown("")
             self.undo_btn = gui.add_button("Remove last annotation")
+            self.todo_info = gui.add_markdown("")
+            self.next_btn = gui.add_button("Open next frame to annotate", visible=False,
+                                           hint="frames the Failures tab sent here, worst first")
             with gui.add_folder("Export"):
                 self.export_btn = gui.add_button("Export COCO + PNG masks", color="blue")
                 self.train_btn = gui.add_button("Use as fine-tune dataset")
@@ -41,6 +44,7 @@ class SessionPanel:
         self.open_btn.on_click(lambda _: self.ui.background(lambda: self.open(self.name.value.strip()), "open session"))
         self.load_btn.on_click(lambda _: self.ui.background(lambda: self.open(self.saved.value), "load session"))
         self.undo_btn.on_click(lambda _: self.ui.background(self._remove_last, "remove annotation"))
+        self.next_btn.on_click(lambda _: self.ui.background(self.open_next, "open next frame"))
         self.export_btn.on_click(lambda _: self.ui.background(self.export, "export"))
         self.train_btn.on_click(lambda _: self.ui.background(self._to_finetune, "export for fine-tuning"))
         self.session = self.ui.studio.open_session(self.root, name)
@@ -82,6 +86,25 @@ class SessionPanel:
 
         self.ui.background(work, "accept mask")
 
+    def next_todo(self) -> tuple[dict, int] | None:
+        """The first listed frame without an annotation yet in this session, with its index in the dataset."""
+        for t in self.session.todo:
+            index = self.engine.frame_index(t["dataset"], t["frame_id"])
+            if not self.session.for_frame(t["dataset"], index):
+                return t, index
+        return None
+
+    def open_next(self) -> int | None:
+        """Open the next frame of the to-annotate list in the Scene tab; returns its index (None: all done)."""
+        nxt = self.next_todo()
+        if nxt is None:
+            self.ui.notify_info("Session", "every listed frame has an annotation", seconds=3)
+            return None
+        t, index = nxt
+        self.ui.scene.open(t["dataset"], index)
+        self.ui.events.record(self.client.client_id, "todo_opened", dataset=t["dataset"], index=index)
+        return index
+
     def _remove_last(self) -> None:
         if not len(self.session):
             raise ValueError("the session has no annotations to remove")
@@ -96,6 +119,10 @@ class SessionPanel:
             lines.append(f"- #{a.id} **{a.label}** · {a.dataset} frame {a.frame_index} · {a.model or 'manual'} · "
                          f"{a.area} px" + (f" · IoU {a.iou:.2f}" if a.iou is not None else ""))
         self.summary.content = "\n".join(lines)
+        todo = s.todo
+        self.next_btn.visible = bool(todo)
+        self.todo_info.content = "" if not todo else f"**To annotate**: {len(todo)} listed frame(s)  \n" + "\n".join(
+            f"- {t['dataset']} `{t['frame_id']}`: {t['note']}" for t in todo[:8])
         saved = self._list(self.root) or ["(none yet)"]
         if tuple(self.saved.options) != tuple(saved):
             self.saved.options = saved

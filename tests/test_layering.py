@@ -31,6 +31,7 @@ LAYERS: dict[str, int] = {
     "backend.grasping": 4,
     "backend.sessions": 4,
     "backend.api": 5,
+    "backend.facade": 5,  # the parts of backend.api.Engine
     "repsam_ui": 6,
 }
 UI = "repsam_ui"

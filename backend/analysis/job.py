@@ -30,7 +30,8 @@ def run_cka(config: CkaJobConfig, ctx) -> dict[str, Any]:
     source = resolve_inside(config.source, [root], what="source dataset")
     paired = config.measure == "paired"
     target = None if paired else resolve_inside(config.target, [root], what="target dataset")
-    other = resolve_inside(config.other, [Path(ctx.workspace)], what="run to compare") if paired else None
+    shipped = Path(__file__).resolve().parents[1] / "models" / "weights"  # adapters shipped with the repo
+    other = resolve_inside(config.other, [Path(ctx.workspace), shipped], what="run to compare") if paired else None
     ctx.progress(0.0, message=f"loading {config.model}")
     model = load_model(config.model)
     other_model = load_model(other) if paired else None

@@ -25,6 +25,7 @@ class EvaluationConfig:
         min_area_px: instances smaller than this many pixels are skipped (too small to prompt meaningfully).
         max_frames: evaluate at most this many frames (None = all).
         out: results folder (instances.jsonl, summary.json, config.json).
+        labels: the names records give the models (e.g. the studio's `sam-tiny+lora`); default: `models`.
     """
 
     models: tuple[str, ...]
@@ -34,11 +35,15 @@ class EvaluationConfig:
     min_area_px: int = 64  # below this a click is a guess
     max_frames: int | None = None  # all
     out: str = "sessions/evaluations/latest"
+    labels: tuple[str, ...] = ()  # shown instead of paths
 
     def __post_init__(self) -> None:
         if not self.models:
             raise ConfigError("EvaluationConfig.models must name at least one model")
         object.__setattr__(self, "models", tuple(str(m) for m in self.models))
+        object.__setattr__(self, "labels", tuple(str(m) for m in self.labels) or self.models)
+        if len(self.labels) != len(self.models) or len(set(self.labels)) != len(self.labels):
+            raise ConfigError(f"EvaluationConfig.labels must name each model once, got {self.labels}")
         if len(set(self.models)) != len(self.models):
             raise ConfigError(f"EvaluationConfig.models must be distinct, got {self.models}")
         if self.prompt not in PROMPT_KINDS:
@@ -50,7 +55,7 @@ class EvaluationConfig:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["models"] = list(self.models)
+        d["models"], d["labels"] = list(self.models), list(self.labels)
         return d
 
     @classmethod
@@ -58,7 +63,7 @@ class EvaluationConfig:
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ConfigError(f"unknown EvaluationConfig fields {sorted(unknown)}")
-        return cls(**{**d, "models": tuple(d.get("models", ()))})
+        return cls(**{**d, "models": tuple(d.get("models", ())), "labels": tuple(d.get("labels", ()))})
 
 
 @dataclass(frozen=True)
@@ -70,6 +75,7 @@ class EvaluateJobConfig:
         dataset: dataset path inside `data_root`.
         name: folder of the results under <workspace>/evaluations/ (derived from the dataset if empty).
         data_root: the data root the dataset must lie in (set by the submitter).
+        labels: the names records give the models (default: `models`).
     """
 
     models: tuple[str, ...] = ("sam-tiny",)
@@ -80,15 +86,18 @@ class EvaluateJobConfig:
     max_frames: int | None = None
     name: str = ""
     data_root: str = "datasets"
+    labels: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "models", tuple(str(m) for m in self.models))
+        object.__setattr__(self, "labels", tuple(str(m) for m in self.labels))
         EvaluationConfig(models=self.models, dataset=self.dataset, split=self.split, prompt=self.prompt,
-                         min_area_px=self.min_area_px, max_frames=self.max_frames)  # the same validation
+                         min_area_px=self.min_area_px, max_frames=self.max_frames,
+                         labels=self.labels)  # the same validation
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["models"] = list(self.models)
+        d["models"], d["labels"] = list(self.models), list(self.labels)
         return d
 
     @classmethod
@@ -96,4 +105,4 @@ class EvaluateJobConfig:
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ConfigError(f"unknown EvaluateJobConfig fields {sorted(unknown)}")
-        return cls(**{**d, "models": tuple(d.get("models", ("sam-tiny",)))})
+        return cls(**{**d, "models": tuple(d.get("models", ("sam-tiny",))), "labels": tuple(d.get("labels", ()))})

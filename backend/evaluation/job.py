@@ -9,7 +9,9 @@ from typing import Any
 from backend.evaluation.config import EvaluateJobConfig, EvaluationConfig
 from backend.paths import resolve_inside
 
-__all__ = ["evaluations_dir", "run_evaluate"]
+__all__ = ["evaluations_dir", "run_evaluate", "SHIPPED"]
+
+SHIPPED = Path(__file__).resolve().parents[1] / "models" / "weights"  # the adapters shipped with the repo
 
 
 def evaluations_dir(workspace: str | Path) -> Path:
@@ -22,12 +24,15 @@ def run_evaluate(config: EvaluateJobConfig, ctx) -> dict[str, Any]:
     from backend.evaluation.runner import evaluate_dataset
 
     dataset = resolve_inside(config.dataset, [Path(config.data_root)], what="dataset")
-    models = tuple(str(resolve_inside(m, [Path(ctx.workspace)], what="model")) if ("/" in m or m.startswith("."))
-                   else m for m in config.models)
+    # a model path must be a run in the workspace or an adapter shipped with the repository
+    roots = [Path(ctx.workspace), SHIPPED]
+    models = tuple(str(resolve_inside(m, roots, what="model")) if ("/" in m or m.startswith(".")) else m
+                   for m in config.models)
     name = config.name or re.sub(r"[^A-Za-z0-9._-]+", "-", f"{dataset.name}-{config.split or 'all'}").strip("-")
     out = evaluations_dir(ctx.workspace) / name
     cfg = EvaluationConfig(models=models, dataset=str(dataset), split=config.split, prompt=config.prompt,
-                           min_area_px=config.min_area_px, max_frames=config.max_frames, out=str(out))
+                           min_area_px=config.min_area_px, max_frames=config.max_frames, out=str(out),
+                           labels=config.labels or config.models)
 
     def progress(done: int, total: int, message: str) -> None:
         ctx.progress(done / max(total, 1), step=done, message=message)

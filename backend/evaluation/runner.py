@@ -86,6 +86,7 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
                           "delete that folder to start over")
     atomic_write_json(saved, config.to_dict())
     jsonl = out / "instances.jsonl"
+    label = dict(zip(config.models, config.labels))
     done = {(r["frame_index"], r["model"]) for r in read_records(jsonl)}
     ds = open_dataset(config.dataset, split=config.split)
     name = Path(config.dataset).name
@@ -96,7 +97,7 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
         index = int(frame.meta["index"])
         if should_stop is not None and should_stop():
             break
-        todo = [m for m in config.models if (index, m) not in done]
+        todo = [m for m in config.models if (index, label[m]) not in done]
         ids = [int(k) for k in frame.instance_ids if int((frame.instances == k).sum()) >= config.min_area_px]
         records: list[dict[str, Any]] = []
         attrs = {k: instance_attributes(frame, k) for k in ids} if todo else {}
@@ -110,8 +111,8 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
                     best = int(np.argmax(p.scores))
                     mask = p.masks[best]
                     records.append({"dataset": name, "frame_index": index,
-                                    "frame_id": str(frame.meta.get("frame_id", index)), "instance_id": k,
-                                    "model": m, "prompt": kind, "iou": round(iou(mask, gt), 6),
+                                    "frame_id": str(ds.ids[index]), "instance_id": k,
+                                    "model": label[m], "prompt": kind, "iou": round(iou(mask, gt), 6),
                                     "bf1": round(boundary_f1(mask, gt, tol_px=2.0)[0], 6),
                                     "score": round(float(p.scores[best]), 6),
                                     "point": [round(float(v), 2) for v in prompt.points[0]] if kind == "point"
@@ -119,9 +120,9 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
                                     "box": [round(float(v), 2) for v in prompt.box] if kind == "box" else None,
                                     **attrs[k]})
             if not ids:  # a frame without instances still counts as done for this model
-                records.append({"dataset": name, "frame_index": index, "model": m, "empty": True})
+                records.append({"dataset": name, "frame_index": index, "model": label[m], "empty": True})
         _append(jsonl, records)
-        done.update((index, m) for m in todo)
+        done.update((index, label[m]) for m in todo)
         if progress is not None:
             progress(index + 1, n, f"frame {index + 1}/{n}: {len(ids)} instances")
     for pred in predictors.values():

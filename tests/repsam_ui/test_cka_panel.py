@@ -69,3 +69,16 @@ def test_floor_band_shifted_blocks_and_whole_rank_ticks():
     assert "No measurable shift" in "\n".join(floor_summary(none))
     assert set(plan_ranks(none, "regimes").ranks.values()) == {8}
     assert "ring" not in names and "shifted beyond the floor" not in [t.name for t in cka_figure(none).data]
+
+
+def test_which_blocks_moved_is_a_paired_job_of_a_run_against_its_base(studio, connect, engine):
+    _, ui = connect()
+    runs = [e for e in engine.list_models() if e.run_dir is not None]
+    assert runs and ui.cka.moved_model.options[0] == runs[0].name
+    after = studio.events.last_seq
+    ui.cka.moved_model.value = runs[0].name
+    jid = ui.cka.launch_moved()
+    sub = studio.events.wait("job_submitted", client_id=ui.client.client_id, after=after, timeout=30)
+    cfg = engine.job(jid).config
+    assert sub.data["kind"] == "cka" and cfg["measure"] == "paired" and cfg["model"] == runs[0].base
+    assert cfg["other"] == str(runs[0].run_dir.resolve()) and cfg["source"].endswith(ui.state.dataset)

@@ -1,0 +1,1 @@
+"""Parts of the `backend.api.Engine` facade, one module per concern (import `backend.api`, not these)."""

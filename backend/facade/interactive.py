@@ -1,0 +1,241 @@
+"""The interactive half of the `Engine` facade: the model catalogue, shared predictors with their embedding cache,
+background prefetch and segmentation (a mixin of `backend.api.Engine`; the UI reaches it through that class)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from collections.abc import Sequence
+from concurrent.futures import Future
+from pathlib import Path
+
+import numpy as np
+
+from backend.data import RGBDFrame
+from backend.errors import ModelError
+from backend.jobs.spec import JobState
+from backend.models.catalog import ModelEntry, model_catalog
+from backend.models.prediction import MaskPrediction
+from backend.models.prefetch import Prefetch, weights_identity
+from backend.models.prompt import Prompt
+
+__all__ = ["InteractiveMixin"]
+
+log = logging.getLogger("repsam.engine")
+
+
+class InteractiveMixin:
+    """Models, predictors, prefetch and segmentation of an `Engine` (state set up by `Engine.__init__`)."""
+
+    def list_models(self) -> list[ModelEntry]:
+        """Every model the studio can compare: configured bases (zero-shot), shipped adapters, finished runs."""
+        return model_catalog(self.config.models, self.config.workspace)
+
+    def _entry(self, name: str) -> ModelEntry:
+        for e in self.list_models():
+            if e.name == name:
+                return e
+        raise ModelError(f"unknown model {name!r}; available: {', '.join(e.name for e in self.list_models())}")
+
+    def _base(self, base: str):
+        with self._lock:
+            if base not in self._bases:
+                from backend.models.loading import load_model
+
+                self._bases[base] = load_model(base, device=self.config.device,
+                                               allow_random=base.startswith("random:"))
+                self._base_locks[base] = threading.Lock()
+            return self._bases[base], self._base_locks[base]
+
+    @property
+    def embedding_cache_dir(self) -> Path | None:
+        """Where image embeddings are kept on disk (None: memory only)."""
+        return self.config.workspace / "cache" / "embeddings" if self.config.disk_cache else None
+
+    def _embedding_cache(self):
+        with self._lock:
+            if self._cache is None:
+                from backend.models.cache import EmbeddingCache
+
+                self._cache = EmbeddingCache(self.config.cache_size, disk_dir=self.embedding_cache_dir)
+            return self._cache
+
+    def _predictor(self, name: str):
+        """The shared predictor of a model (base loaded once; adapters attached once).
+
+        The catalogue (which reads the workspace's run folders) is consulted only the first time a name is used,
+        not on every click.
+        """
+        with self._lock:
+            if name in self._predictors:
+                return self._predictors[name]
+        entry = self._entry(name)
+        handle, lock = self._base(entry.base)
+        cache = self._embedding_cache()
+        from backend.models.predictor import SamPredictor
+
+        with self._lock:
+            if name in self._predictors:
+                return self._predictors[name]
+            adapter, fusion, identity = None, None, ""
+            if entry.run_dir is not None:
+                from backend.training.run import attach_run, read_config
+
+                with lock:
+                    if entry.name not in handle.adapters:
+                        attach_run(handle, entry.run_dir, name=entry.name)
+                adapter = entry.name
+                fusion = entry.name if read_config(entry.run_dir).depth.enabled else None
+                identity = weights_identity(entry.run_dir)
+            pred = SamPredictor(handle, adapter=adapter, embedding_transform=fusion, cache=cache, identity=identity,
+                                executor=self._embed_pool)
+            self._predictors[entry.name] = (pred, lock)
+            return self._predictors[entry.name]
+
+    def _tune_threads(self) -> None:
+        """Interactive work may use every core while no job runs here; half of them while one does."""
+        if self.config.threads is not None:
+            want = self.config.threads
+        else:
+            now = time.monotonic()
+            if now - self._threads_checked < 2.0:
+                return
+            self._threads_checked = now
+            cores = os.cpu_count() or 1
+            try:
+                busy = self._queue is not None and any(j.state == JobState.RUNNING for j in self.jobs(limit=20))
+            except Exception:  # noqa: BLE001 - a locked store must not stop a click
+                busy = False
+            want = max(1, cores // 2) if busy else cores
+        import torch
+
+        if torch.get_num_threads() != want:
+            torch.set_num_threads(want)
+
+    def warm_up(self, models: Sequence[str] | None = None) -> Future:
+        """Load `models` (default: every configured base and shipped adapter) in the background.
+
+        Returns a Future of the names loaded; a model that fails to load is logged and skipped (the first click
+        on it reports the error)."""
+        names = list(models) if models is not None else [
+            e.name for e in self.list_models() if e.run_dir is None or e.kind in ("lora", "repsam")]
+
+        def work() -> list[str]:
+            loaded = []
+            for n in names:
+                try:
+                    self._predictor(n)
+                    loaded.append(n)
+                except Exception:  # noqa: BLE001
+                    log.exception("warm start: loading %s failed", n)
+            return loaded
+
+        return self._embed_pool.submit(work)
+
+    def prefetch(self, frame: RGBDFrame, models: Sequence[str], *, background: bool = False) -> Prefetch:
+        """Compute the image embeddings of `frame` for `models` in the background (cached, also on disk).
+
+        Returns a `Prefetch`: cancel it when the frame is left; `on_ready` runs when all are ready. A click on the
+        frame meanwhile waits for its model's running embedding instead of computing it twice.
+        `background=True` (e.g. the next frame): each embedding starts only while no `segment` call runs, so
+        it delays a click by at most the one embedding already running."""
+        job = Prefetch(models)
+
+        def one(name: str) -> None:
+            if job.cancelled:
+                return
+            if background:
+                with self._interactive_cond:
+                    while self._interactive and not job.cancelled and not self._closed:
+                        self._interactive_cond.wait(0.5)
+                if job.cancelled:
+                    return
+            t0 = time.perf_counter()
+            try:
+                self._tune_threads()
+                pred, _ = self._predictor(name)
+                _, hit = pred.embed(frame)
+            except Exception as e:  # noqa: BLE001 - reported through the Prefetch (and again on the click)
+                log.warning("prefetching %s failed: %s", name, e)
+                job._finish(name, None, e)
+                return
+            job._finish(name, 0.0 if hit else (time.perf_counter() - t0) * 1e3, None)
+
+        if self._closed:
+            return job
+        job._futures = [self._embed_pool.submit(one, n) for n in models]
+        if not models:
+            job._finish("", 0.0, None)
+        return job
+
+    def is_embedded(self, frame: RGBDFrame, model: str) -> bool:
+        """Whether `model`'s embedding of `frame` is cached (a click then runs only the decoder)."""
+        with self._lock:
+            entry = self._predictors.get(model)
+        return entry is not None and entry[0].is_cached(frame)
+
+    def segment(self, frame: RGBDFrame, prompt: Prompt, *, models: Sequence[str], multimask: bool = False,
+                refine: bool = True, mask_inputs: dict[str, np.ndarray] | None = None
+                ) -> dict[str, MaskPrediction]:
+        """Run each model's predictor on `frame` with `prompt`.
+
+        Args:
+            prompt: points (x, y) / labels / box XYXY in frame pixels.
+            models: names from `list_models`.
+            multimask: for a single point (SAM's ambiguous case) return all 3 candidates, best-scored first by
+                `MaskPrediction.best` / `ranked`; otherwise (and for every other prompt) K = 1, the best one.
+            refine: each model's edge-aware mask upscale (sam-tiny's colour-guided filter; the real SAMs have
+                none); False gives SAM's plain bilinear upscale of the same logits.
+            mask_inputs: {model: float[h, w] low-res logits of its previous mask} for a corrective click (SAM's
+                iterative refinement: the previous prediction's `low_res_logits[k]`).
+
+        Returns:
+            {model: MaskPrediction} with masks bool[K, H, W] at the frame's resolution.
+        The image embedding of (model, adapter, frame) is cached, so a new click only runs the decoder.
+        """
+        with self._interactive_cond:
+            self._interactive += 1
+        try:
+            return self._segment(frame, prompt, models, multimask, refine, mask_inputs)
+        finally:
+            with self._interactive_cond:
+                self._interactive -= 1
+                self._interactive_cond.notify_all()
+
+    def _segment(self, frame, prompt, models, multimask, refine, mask_inputs) -> dict[str, MaskPrediction]:
+        self._tune_threads()
+        out: dict[str, MaskPrediction] = {}
+        for name in models:
+            pred, lock = self._predictor(name)
+            p = prompt
+            logits = (mask_inputs or {}).get(name)
+            if logits is not None and logits.shape == (pred.model.low_res_size,) * 2:
+                p = prompt.with_mask(np.asarray(logits, np.float32))
+            # SAM's rule: one point is ambiguous (3 masks); more points, a box or a mask input are not.
+            single = len(p.points) == 1 and p.box is None and p.mask_input is None
+            with lock:
+                pred.set_image(frame)
+                r = pred.predict(p, multimask=single, refine=refine)
+            out[name] = r if (multimask or r.k == 1) else r.only(r.best)
+        return out
+
+    def score_mask(self, frame: RGBDFrame, mask: np.ndarray) -> dict[str, float] | None:
+        """IoU and boundary F1 (2 px) of `mask` bool[H,W] against the ground-truth instance it overlaps most.
+
+        None when the frame has no labelled instance.
+        """
+        from backend.training.metrics import boundary_f1, iou
+
+        ids = frame.instance_ids
+        if len(ids) == 0:
+            return None
+        mask = np.asarray(mask, bool)
+        overlap = np.bincount(frame.instances[mask].ravel(), minlength=int(ids.max()) + 1)
+        overlap[0] = 0
+        k = int(np.argmax(overlap)) if overlap.max() > 0 else int(ids[0])
+        gt = frame.instances == k
+        f1, _, _ = boundary_f1(mask, gt, tol_px=2.0)
+        return {"iou": iou(mask, gt), "boundary_f1": f1, "instance_id": k}
+
