@@ -45,6 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--workspace")
     ap.add_argument("--run-name")
     ap.add_argument("--max-val-frames", type=int)
+    ap.add_argument("--eval-at", help="comma-separated steps to also evaluate at (a learning curve in curve.jsonl)")
     ap.add_argument("--device", help="cpu / cuda (default: cuda when available)")
     ap.add_argument("--threads", type=int, help="torch CPU threads")
     ap.add_argument("--no-progress", action="store_true")
@@ -65,7 +66,8 @@ def build_config(a: argparse.Namespace) -> FinetuneConfig:
     d = FinetuneConfig.from_json(Path(a.config).read_text()).to_dict() if a.config else FinetuneConfig().to_dict()
     top = {"dataset": a.dataset, "fmt": a.fmt, "steps": a.steps, "epochs": a.epochs, "batch_images": a.batch_images,
            "grad_accum": a.grad_accum, "lr": a.lr, "seed": a.seed, "weights": a.weights, "model": a.model,
-           "workspace": a.workspace, "run_name": a.run_name, "max_val_frames": a.max_val_frames}
+           "workspace": a.workspace, "run_name": a.run_name, "max_val_frames": a.max_val_frames,
+           "eval_at": [int(v) for v in a.eval_at.split(",") if v.strip()] if a.eval_at else None}
     d.update({k: v for k, v in top.items() if v is not None})
     ad = {"method": a.method, "rank": a.rank, "vera_rank": a.vera_rank, "adapter_width": a.adapter_width,
           "ranks": _ranks(a.ranks) if a.ranks else None}
