@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench._common import machine_info, table, write_result  # noqa: E402
+from bench._common import cpu_name, machine_info, table, write_result  # noqa: E402
 from backend.data.synthetic.natural import render_natural  # noqa: E402
 from backend.models.embedded import load_embedded  # noqa: E402
 from backend.models.preprocess import prepare_image  # noqa: E402
@@ -40,18 +40,6 @@ NATURAL_SEED = 424242
 RULE = 0.005
 warnings.filterwarnings("ignore", category=DeprecationWarning)
 warnings.filterwarnings("ignore", message=".*quantiz.*")
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or platform.machine()
 
 
 def time_embed(sam, pixels: torch.Tensor, reps: int) -> float:

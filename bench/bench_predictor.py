@@ -25,6 +25,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from backend.atomic import atomic_write_text  # noqa: E402
+from bench._common import cpu_name  # noqa: E402
 from backend.data.synthetic.natural import render_natural  # noqa: E402
 from backend.models.cache import EmbeddingCache  # noqa: E402
 from backend.models.embedded import weights_path  # noqa: E402
@@ -33,16 +34,6 @@ from backend.models.predictor import SamPredictor  # noqa: E402
 from backend.models.prompt import Prompt  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_predictor.json"
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _prompts(rng: np.random.Generator, n: int, w: int, h: int) -> list[Prompt]:
@@ -128,7 +119,7 @@ def main(argv: list[str] | None = None) -> dict:
     result = {
         "benchmark": "bench_predictor",
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+        "machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
                     "opencv_threads": cv2.getNumThreads(),
                     "torch": torch.__version__, "python": platform.python_version(), "platform": platform.platform()},
         "load_average": {"before": [round(x, 2) for x in load_before],

@@ -220,12 +220,7 @@ class CompareView:
         target = centre + np.array([(1 - usable) / 2 * view_w, 0.0, 0.0])
         eye = target - np.array([0.0, 0.0, dist])
         R = picking.quat_to_matrix(self.camera_wxyz)
-        try:
-            self.client.camera.position = tuple(R @ eye)
-            self.client.camera.look_at = tuple(R @ target)
-            self.client.camera.up_direction = tuple(R @ np.array([0.0, -1.0, 0.0]))
-        except Exception:  # noqa: BLE001 - a synthetic test client has no live camera
-            pass
+        picking.aim_camera(self.client, R, eye, target)
 
     def pixel_at(self, origin, direction) -> tuple[str, float, float] | None:
         """(panel key, x, y) frame pixel under a world ray when it hits a shown panel's image, else None."""

@@ -176,3 +176,14 @@ def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
     if xs.size == 0:
         return None
     return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
+
+
+def aim_camera(client, rotation: np.ndarray, eye: np.ndarray, target: np.ndarray) -> None:
+    """Point a client's camera from `eye` at `target` (both in the un-rotated frame, turned by `rotation` [3, 3]),
+    with image-up as up. A synthetic test client without a live camera is left alone."""
+    try:
+        client.camera.position = tuple(rotation @ eye)
+        client.camera.look_at = tuple(rotation @ target)
+        client.camera.up_direction = tuple(rotation @ np.array([0.0, -1.0, 0.0]))
+    except Exception:  # noqa: BLE001 - a synthetic test client has no live camera
+        pass

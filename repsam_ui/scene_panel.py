@@ -204,12 +204,7 @@ class ScenePanel:
         span = right - left
         mid = np.array([centre + 0.25 * span, pos[1], zm])  # content sits left of the GUI panel
         eye = np.array([mid[0] - 0.05 * span, pos[1] - 0.32 * span, zm - 0.9 * span])  # from a little above
-        try:
-            self.client.camera.position = tuple(R @ eye)
-            self.client.camera.look_at = tuple(R @ mid)
-            self.client.camera.up_direction = tuple(R @ np.array([0.0, -1.0, 0.0]))
-        except Exception:  # noqa: BLE001 - a synthetic test client has no live camera
-            pass
+        picking.aim_camera(self.client, R, eye, mid)
 
     # -- colours ------------------------------------------------------------------------------------------
     def _point_size(self) -> float:
