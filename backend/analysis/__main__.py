@@ -41,6 +41,32 @@ def load_model(name: str, *, device: str = "cpu"):
                          "model (labelled as such in the report)") from e
 
 
+def _replan(args, plan_ranks, format_table, ascii_plot, save_png) -> int:
+    """Plans, table and PNG from saved reports (allocation rules change without re-measuring)."""
+    from backend.analysis.report import LayerSimilarityReport
+
+    try:
+        reports = [LayerSimilarityReport.load(p) for p in args.reports]
+        plans = []
+        for path, report in zip(args.reports, reports):
+            if args.plan != "none" and report.measure == "domain":
+                plan = plan_ranks(report, args.plan)
+                plans.append(plan)
+                out = args.out / "plans" / f"{path.stem}__{args.plan}.json"
+                plan.save(out)
+                print(f"wrote {out}: ranks {[plan.ranks[i] for i in sorted(plan.ranks)]}; {plan.method}")
+        print(format_table(reports, plan=plans[0] if len(plans) == 1 else None))
+        print(ascii_plot(reports))
+        src = Path(reports[0].source).name
+        png = save_png(reports, args.out / f"{_slug(reports[0].model)}__{_slug(src)}.png",
+                       plan=plans[0] if len(plans) == 1 else None)
+        print(f"wrote {png}" if png is not None else "note: matplotlib is not installed, so no PNG was written")
+    except RepSAMError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _identity(name: str) -> str | None:
     """`<model>@sha256:<16 hex>` of a registry model's shipped weights or a weights file; None otherwise."""
     from backend.models.registry import MODELS
@@ -79,7 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "--source images")
     p.add_argument("--model", default="sam-tiny", help="registry name (pretrained), random:<name>, or a path")
     p.add_argument("--other", default=None, help="paired: the second model (a fine-tune run folder or checkpoint)")
-    p.add_argument("--source", required=True, help="source (natural-image) dataset directory; paired: the images")
+    p.add_argument("--source", help="source (natural-image) dataset directory; paired: the images")
+    p.add_argument("--reports", nargs="+", type=Path, default=[],
+                   help="saved report JSONs to re-plan and redraw instead of measuring (no model is run)")
     p.add_argument("--target", nargs="+", default=[], help="domain: one or more target dataset directories")
     p.add_argument("--tokens", choices=("valid", "all"), default="valid",
                    help="valid: drop tokens whose patch lies wholly in the resize padding (default); all: keep them")
@@ -106,6 +134,12 @@ def run(argv: Sequence[str] | None = None) -> int:
     if args.plan != "none" and args.plan not in STRATEGIES:
         print(f"error: --plan must be one of {', '.join(STRATEGIES)} or none, got {args.plan!r}", file=sys.stderr)
         return 2
+    if not args.reports and not args.source:
+        print("error: give --source (and --target) to measure, or --reports <json> ... to re-plan saved ones",
+              file=sys.stderr)
+        return 2
+    if args.reports:
+        return _replan(args, plan_ranks, format_table, ascii_plot, save_png)
     if args.measure == "domain" and (not args.target or args.other):
         print("error: --measure domain needs --target <dataset> [...] (and no --other)", file=sys.stderr)
         return 2

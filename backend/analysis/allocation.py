@@ -10,7 +10,8 @@ Direction: LOW similarity (a block whose representation shifted most) gets a HIG
   permuted, seeded) for ablations.
 Calibration: given a report with the same-domain floor, regimes and proportional give extra rank only to the
 blocks whose shift beyond the floor is real (`LayerSimilarity.shifted`); every other block gets the least-shifted
-rank (regimes) or r = 1 (proportional, r ∝ the shift beyond the floor). With no shifted block the plan is uniform
+rank (regimes: the shifted blocks split into the two upper regimes by the same rule, applied among them) or r = 1
+(proportional, r ∝ the shift beyond the floor). With no shifted block the plan is uniform
 and says "no measurable shift above the floor"; inverted and random permute that plan's ranks.
 Parameter counts come from module shapes: LoRA on Linear(in, out) with rank r costs r·(in + out).
 """
@@ -333,10 +334,19 @@ def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[fl
                 "scaled to the budget, powers of two"
     else:
         values = [sim[k] for k in layers]
-        labels, method = regime_labels(values, thresholds=thresholds)
-        if shifted is not None:
-            labels = [lab if k in shifted else 2 for k, lab in zip(layers, labels)]
-            method += f"; extra rank only on the {len(shifted)} blocks shifted beyond the floor {sorted(shifted)}"
+        if shifted is None:
+            labels, method = regime_labels(values, thresholds=thresholds)
+        else:  # shifted blocks share the two upper regimes, every other block gets the least rank
+            moved = [k for k in layers if k in shifted]
+            if len(moved) <= 2:
+                up, how = [0] * len(moved), "all of them in the most-shifted regime"
+            else:
+                up, how = regime_labels([sim[k] for k in moved], thresholds=thresholds)
+                up, how = [min(lab, 1) for lab in up], how + " among them, the upper two regimes"
+            regime_of = dict(zip(moved, up))
+            labels = [regime_of.get(k, 2) for k in layers]
+            method = (f"extra rank only on the {len(moved)} blocks shifted beyond the floor {moved} ({how}); "
+                      f"the others r={ranks[2]}")
         chosen = {k: int(ranks[lab]) for k, lab in zip(layers, labels)}
         meta["regimes"] = labels
         if strategy == "inverted":

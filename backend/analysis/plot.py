@@ -130,24 +130,30 @@ def save_png(reports: Sequence[LayerSimilarityReport], path: str | Path, *, plan
         ax2.set_ylim(0, max(ranks) * 1.15)
         ax.set_zorder(ax2.get_zorder() + 1)
         ax.patch.set_visible(False)
+    drawn: list[list[float]] = []  # targets measured against one source share their floor: draw it once
+    ringed = False
     for j, r in enumerate(reports):
         line = ax.errorbar(layers, r.values, yerr=r.stds, marker="o", ms=3, capsize=2, label=_name(r), zorder=3)
         colour = line[0].get_color()
         if r.has_floor:
-            lo = [ls.floor - ls.floor_std for ls in r.layers]
-            hi = [ls.floor + ls.floor_std for ls in r.layers]
-            ax.fill_between(layers, lo, hi, color=colour, alpha=0.12, lw=0,
-                            label="same-domain floor ± std" if j == 0 else None)
+            floor = [ls.floor for ls in r.layers]
+            if not any(all(abs(a - b) < 1e-9 for a, b in zip(floor, f)) for f in drawn):
+                lo = [ls.floor - ls.floor_std for ls in r.layers]
+                hi = [ls.floor + ls.floor_std for ls in r.layers]
+                ax.fill_between(layers, lo, hi, color="0.5" if len(reports) > 1 else colour, alpha=0.18, lw=0,
+                                label="same-domain floor ± std" if not drawn else None, zorder=1)
+                drawn.append(floor)
             shifted = r.shifted_layers()
             ax.scatter(shifted, [r.layers[i].value for i in shifted], s=60, facecolors="none", edgecolors=colour,
-                       linewidths=1.5, zorder=4, label="shifted beyond the floor" if j == 0 else None)
+                       linewidths=1.5, zorder=4, label="shifted beyond the floor" if shifted and not ringed else None)
+            ringed = ringed or bool(shifted)
+    ax.legend(fontsize=7, loc="lower left", ncol=2)
     ax.set_xlabel("encoder block (0-based)")
     ax.set_ylabel(f"{reports[0].measure} CKA")
     ax.set_xticks(layers)
     ax.grid(alpha=0.3)
     model = reports[0].model + (" (random init)" if reports[0].is_random else "")
     ax.set_title(f"{reports[0].measure} similarity per block — {model}, source {_name_src(reports[0])}", fontsize=9)
-    ax.legend(fontsize=7, loc="best")
     foot = reports[0].definition + ("" if not reports[0].has_floor else " | " + str(reports[0].floor_test))
     fig.text(0.01, 0.01, "\n".join(textwrap.wrap(foot, 140)), fontsize=5.5, va="bottom")
     fig.subplots_adjust(bottom=0.22)

@@ -132,3 +132,29 @@ def test_report_input_json_round_trip_and_errors(tiny, tmp_path):
         plan_ranks(SIM, "proportional", shapes=tiny, budget=10)
     with pytest.raises(ConfigError, match="does not exist"):
         RankPlan.load(tmp_path / "missing.json")
+
+
+def _floor_report(values, shifted):
+    d = DEFINITIONS["domain"]
+    layers = tuple(LayerSimilarity(i, float(v), 0.01, 16, 512, d, floor=0.9, floor_std=0.01, shift=0.9 - float(v),
+                                   shift_std=0.01, shift_p=0.001 if i in shifted else 0.5,
+                                   shift_p_holm=0.01 if i in shifted else 1.0, shifted=i in shifted)
+                   for i, v in enumerate(values))
+    return LayerSimilarityReport(model="sam-tiny", source="s", target="t", measure="domain", definition=d,
+                                 layers=layers, n_images=16, tokens_per_image=None, seeds=(1, 2, 3), seconds=0.0,
+                                 floor_test="test")
+
+
+def test_only_shifted_blocks_get_extra_rank(tiny):
+    one = plan_ranks(_floor_report([0.85] * 12, {1}), "regimes", shapes=tiny)  # rho above both thresholds
+    assert one.ranks[1] == 16 and all(one.ranks[k] == 4 for k in range(12) if k != 1)
+    values = [0.6, 0.62, 0.8, 0.82, 0.84, 0.86, 0.88, 0.88, 0.89, 0.89, 0.9, 0.9]
+    many = plan_ranks(_floor_report(values, {0, 1, 2, 3}), "regimes", shapes=tiny)
+    assert {many.ranks[k] for k in (0, 1, 2, 3)} <= {16, 8} and all(many.ranks[k] == 4 for k in range(4, 12))
+    assert many.ranks[0] >= many.ranks[3] and many.meta["shifted"] == [0, 1, 2, 3]
+    prop = plan_ranks(_floor_report(values, {0, 1}), "proportional", shapes=tiny)
+    assert prop.ranks[0] > prop.ranks[5] == 1 and prop.trainable_params <= prop.budget
+    with pytest.raises(ConfigError, match="seeds"):
+        untested = _floor_report(values, set())
+        layers = tuple(LayerSimilarity(**{**ls.__dict__, "shifted": None}) for ls in untested.layers)
+        plan_ranks(LayerSimilarityReport(**{**untested.__dict__, "layers": layers}), "regimes", shapes=tiny)

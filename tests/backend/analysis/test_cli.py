@@ -88,3 +88,19 @@ def test_report_json_round_trip_and_plots(tmp_path):
     assert save_png([_report([0.2, 0.3, 0.4]), _report([0.5, 0.6, 0.7], "u")], tmp_path / "p.png").exists()
     with pytest.raises(Exception, match="one measure"):
         format_table([_report([0.1, 0.2, 0.3]), _report([0.1, 0.2, 0.3], measure="paired")])
+
+
+def test_cli_replans_saved_reports_without_a_model(tmp_path, capsys):
+    d = DEFINITIONS["domain"]
+    layers = tuple(LayerSimilarity(i, 0.7, 0.01, 8, 64, d, floor=0.9, floor_std=0.01, shift=0.2, shift_std=0.01,
+                                   shift_p=0.001, shift_p_holm=0.01 if i < 3 else 1.0, shifted=i < 3)
+                   for i in range(12))
+    rep = LayerSimilarityReport(model="sam-tiny", source="a/natural", target="b/bin", measure="domain", definition=d,
+                                layers=layers, n_images=16, tokens_per_image=None, seeds=(1, 2), seconds=0.0,
+                                floor_test="t-test")
+    path = rep.save(tmp_path / "r.json")
+    assert run(["--reports", str(path), "--out", str(tmp_path / "o")]) == 0
+    plan = json.loads((tmp_path / "o" / "plans" / "r__regimes.json").read_text())
+    assert [plan["ranks"][str(i)] for i in range(3, 12)] == [4] * 9 and plan["meta"]["shifted"] == [0, 1, 2]
+    assert "blocks [0, 1, 2] shifted beyond the floor" in capsys.readouterr().out
+    assert run(["--no-progress"]) == 2
