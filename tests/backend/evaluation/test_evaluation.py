@@ -13,8 +13,7 @@ from backend.evaluation.__main__ import run
 from backend.evaluation.breakdown import bin_of, fixed_broken, summarize
 from backend.evaluation.runner import EvaluationConfig, evaluate_dataset, read_records
 from backend.errors import ConfigError
-from backend.models.loading import load_model
-from backend.models.predictor import SamPredictor
+from backend.api import Engine, EngineConfig
 from backend.models.prompt import Prompt
 from backend.training.metrics import iou
 
@@ -33,17 +32,19 @@ def test_cli_records_agree_with_the_predictor_and_break_glass_out(transparent, t
     recs = [r for r in read_records(out / "instances.jsonl") if not r.get("empty")]
     assert recs and {r["prompt"] for r in recs} == {"point", "box"}
     ds = open_dataset(transparent)
-    pred = SamPredictor(load_model("sam-tiny"))
-    for r in recs[:6]:  # the same prompt through the studio's predictor gives the recorded IoU
-        frame = ds[r["frame_index"]]
-        gt = frame.instances == r["instance_id"]
-        prompt = Prompt(points=np.array([r["point"]]), labels=np.ones(1, np.int64)) if r["prompt"] == "point" \
-            else Prompt(box=np.array(r["box"]))
-        pred.set_image(frame)
-        p = pred.predict(prompt, multimask=r["prompt"] == "point")
-        assert iou(p.masks[int(np.argmax(p.scores))], gt) == pytest.approx(r["iou"], abs=1e-4)
-        assert r["area_px"] == int(gt.sum())
-        assert r["depth_valid"] == pytest.approx(float((frame.depth[gt] > 0).mean()), abs=1e-4)
+    engine = Engine(EngineConfig(data_root=transparent.parent, workspace=tmp_path / "ws", disk_cache=False))
+    try:
+        for r in recs[:6]:  # the same prompt through the studio's Engine.segment gives the recorded IoU
+            frame = ds[r["frame_index"]]
+            gt = frame.instances == r["instance_id"]
+            prompt = Prompt(points=np.array([r["point"]]), labels=np.ones(1, np.int64)) if r["prompt"] == "point" \
+                else Prompt(box=np.array(r["box"]))
+            p = engine.segment(frame, prompt, models=["sam-tiny"])["sam-tiny"]
+            assert iou(p.masks[p.best], gt) == pytest.approx(r["iou"], abs=1e-4)
+            assert r["area_px"] == int(gt.sum())
+            assert r["depth_valid"] == pytest.approx(float((frame.depth[gt] > 0).mean()), abs=1e-4)
+    finally:
+        engine.close()
     summary = json.loads((out / "summary.json").read_text())
     assert "glass" in summary["bins"]["material"] and summary["complete"]
     glass = summary["by"]["material"]["sam-tiny"]["point"]["glass"]
