@@ -173,6 +173,9 @@ def main() -> None:
     ap.add_argument("--mem-batch", type=int, default=4, help="batch of the memory points (N=8 fills whole batches)")
     ap.add_argument("--memory-point", nargs=2, metavar=("METHOD", "N"), help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--timing-only", action="store_true",
+                    help="skip the naive-vs-streamed agreement and the memory points (the naive Gram form at the "
+                         "384 px input needs tens of GB)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.memory_point:
@@ -205,14 +208,14 @@ def main() -> None:
     plain = statistics.median(times["plain forward"])
     timing = {k: {"median_s": round(statistics.median(v), 4), "runs_s": [round(x, 4) for x in v],
                   "ratio_to_plain": round(statistics.median(v) / plain, 3)} for k, v in times.items()}
-    # the naive Gram form and the streamed moments compute the same rho (random model, all tokens kept)
-    model = build_model("sam-tiny")
-    rs, rt = images(8, 1), images(8, 2)
-    full = naive(model, rs, rt, tokens=None, batch=args.batch)
-    agree = float(np.abs(full - streamed(model, rs, rt, seeds=1, tokens=None, batch=args.batch).values).max())
-
-    memory = []
-    for method in ("streamed", "naive"):
+    agree, memory = None, []
+    if not args.timing_only:
+        # the naive Gram form and the streamed moments compute the same rho (random model, all tokens kept)
+        model = build_model("sam-tiny")
+        rs, rt = images(8, 1), images(8, 2)
+        full = naive(model, rs, rt, tokens=None, batch=args.batch)
+        agree = float(np.abs(full - streamed(model, rs, rt, seeds=1, tokens=None, batch=args.batch).values).max())
+    for method in ("streamed", "naive") if not args.timing_only else ():
         for n in (8, 16, 32):
             res = subprocess.run([sys.executable, __file__, "--memory-point", method, str(n), "--tokens",
                                   str(args.tokens), "--batch", str(args.mem_batch)], capture_output=True, text=True,
@@ -224,7 +227,8 @@ def main() -> None:
     print(f"{'case':46} {'seconds':>9} {'x plain':>8}")
     for k, v in timing.items():
         print(f"{k:46} {v['median_s']:>9.3f} {v['ratio_to_plain']:>8.3f}")
-    print(f"max |rho_naive - rho_streamed| (all tokens): {agree:.2e}")
+    if agree is not None:
+        print(f"max |rho_naive - rho_streamed| (all tokens): {agree:.2e}")
     print(f"{'memory':10} {'N':>4} {'peak RSS growth MB':>19} {'maxrss growth MB':>17} {'seconds':>8}")
     for m in memory:
         print(f"{m['method']:10} {m['n_images']:>4} {m['peak_rss_growth_mb']:>19.1f} {m['maxrss_growth_mb']:>17.1f} "

@@ -437,15 +437,19 @@ def speed(shipped: Shipped) -> list[str]:
     d = load(RESULTS / "bench_cka.json")
     if d:
         t = d["timing"]
-        rows.append([f"layer-wise CKA over {d['n_images']} images vs a plain encoder forward",
-                     ", ".join(f"{k} {v['ratio_to_plain']:.2f}×" for k, v in t.items() if k != "plain forward"), "",
-                     d["model"], "`bench/bench_cka.py`"])
+        n_img = d.get("timing_images", d.get("n_images"))
+        size = "×".join(map(str, d["frame_size"][::-1])) if d.get("frame_size") else "random"
+        rows.append([f"layer-wise CKA over {n_img} {size} images vs a plain encoder forward ({d['machine'].get('cpu', '')})",
+                     ", ".join(f"{k} {v['ratio_to_plain']:.2f}×" for k, v in t.items() if k != "plain forward"),
+                     "calibrated ≤ 1.2×", d["model"], "`bench/bench_cka.py`"])
         mem: dict[str, list[str]] = {}
-        for m in d["memory"]:
+        for m in d.get("memory", []):
             mem.setdefault(m["method"], []).append(f"{m['peak_rss_growth_mb']:.0f}")
-        ns = sorted({m["n_images"] for m in d["memory"]})
-        rows.append([f"CKA peak memory growth (MB), {' → '.join(map(str, ns))} images",
-                     "; ".join(f"{k} {' → '.join(v)}" for k, v in mem.items()), "", d["model"], "`bench/bench_cka.py`"])
+        if mem:
+            ns = sorted({m["n_images"] for m in d["memory"]})
+            rows.append([f"CKA peak memory growth (MB), {' → '.join(map(str, ns))} images",
+                         "; ".join(f"{k} {' → '.join(v)}" for k, v in mem.items()), "", d.get("memory_model", d["model"]),
+                         "`bench/bench_cka.py`"])
     d = load(RESULTS / "bench_jobs.json")
     if d:
         lat, th = d["latency"], d["throughput"]
