@@ -86,7 +86,7 @@ def test_prefetch_fills_the_disk_cache_that_a_restarted_engine_reads(engine, tmp
     files = list(engine.embedding_cache_dir.glob("*.safetensors"))
     assert files
     again = Engine(EngineConfig(data_root=engine.config.data_root, workspace=engine.config.workspace,
-                                models=("random:sam-tiny",), start_worker=False))
+                                models=("random:sam-tiny",)))
     try:
         p = again.segment(f, prompt, models=["random:sam-tiny"])["random:sam-tiny"]
         assert p.timings["cache_hit"]  # from disk: no recompute after a restart
@@ -94,7 +94,7 @@ def test_prefetch_fills_the_disk_cache_that_a_restarted_engine_reads(engine, tmp
         for x in files:  # damaged files are recomputed, not a crash
             x.write_bytes(b"not a safetensors file")
         fresh = Engine(EngineConfig(data_root=engine.config.data_root, workspace=engine.config.workspace,
-                                    models=("random:sam-tiny",), start_worker=False))
+                                    models=("random:sam-tiny",)))
         q = fresh.segment(f, prompt, models=["random:sam-tiny"])["random:sam-tiny"]
         assert not q.timings["cache_hit"] and fresh._cache.stats.disk_errors >= 1
         np.testing.assert_array_equal(q.masks, hit.masks)
@@ -130,7 +130,7 @@ def test_rank_plan_never_borrows_another_models_report(engine):
     with pytest.raises(MissingReportError, match="random:sam-tiny.*sam-tiny only"):
         engine.rank_plan("random:sam-tiny", "regimes")
     tiny = Engine(EngineConfig(data_root=engine.config.data_root, workspace=engine.config.workspace,
-                               models=("sam-tiny",), start_worker=False))
+                               models=("sam-tiny",)))
     try:
         plan = tiny.rank_plan("sam-tiny+repsam" if "sam-tiny+repsam" in [m.name for m in tiny.list_models()]
                               else "sam-tiny", "regimes")
