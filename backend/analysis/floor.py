@@ -12,7 +12,6 @@ level `alpha` after Holm's step-down correction across the blocks of the report 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
