@@ -37,7 +37,11 @@ def run_evaluate(config: EvaluateJobConfig, ctx) -> dict[str, Any]:
     def progress(done: int, total: int, message: str) -> None:
         ctx.progress(done / max(total, 1), step=done, message=message)
 
-    summary = evaluate_dataset(cfg, progress=progress, should_stop=ctx.cancelled)
+    from backend.models.cache import EmbeddingCache
+
+    # the studio's on-disk embedding cache of this workspace: frames it already embedded are not recomputed
+    cache = EmbeddingCache(32, disk_dir=Path(ctx.workspace) / "cache" / "embeddings")
+    summary = evaluate_dataset(cfg, progress=progress, should_stop=ctx.cancelled, cache=cache)
     for f in ("instances.jsonl", "summary.json"):
         ctx.add_artifact(out / f)
     return {"evaluation": str(out.relative_to(ctx.workspace)), "complete": summary["complete"],

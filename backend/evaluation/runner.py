@@ -25,6 +25,7 @@ from backend.evaluation.config import PROMPT_KINDS, EvaluationConfig
 from backend.evaluation.breakdown import summarize
 from backend.models.loading import load_model
 from backend.models.predictor import SamPredictor
+from backend.models.prefetch import weights_identity
 from backend.models.prompt import Prompt
 from backend.training.metrics import boundary_f1, iou
 from backend.training.prompts import eval_prompts
@@ -91,8 +92,13 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
     ds = open_dataset(config.dataset, split=config.split)
     name = Path(config.dataset).name
     n = len(ds) if config.max_frames is None else min(len(ds), config.max_frames)
-    kwargs = {} if cache is None else {"cache": cache}
-    predictors = {m: SamPredictor(load_model(m, device=device), **kwargs) for m in config.models}
+    predictors = {}
+    for m in config.models:
+        run = Path(m).expanduser()
+        # a run's adapter gets a content identity, so an on-disk cache shared by processes never mixes two runs
+        identity = weights_identity(run) if run.is_dir() else ""
+        predictors[m] = SamPredictor(load_model(m, device=device), identity=identity,
+                                     **({} if cache is None else {"cache": cache}))
     for frame in ds.iter_frames(range(n)):  # a corrupt frame is reported (ds.skipped) and skipped
         index = int(frame.meta["index"])
         if should_stop is not None and should_stop():

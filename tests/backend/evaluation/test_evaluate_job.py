@@ -22,6 +22,8 @@ def test_evaluate_job_runs_on_a_worker_and_the_engine_lists_it(tmp_path):
         eng.start_worker()
         st = eng.queue.wait(jid, timeout=300)
         assert st.state.value == "succeeded", "\n".join(eng.job_log(jid))
+        # the job filled the workspace's on-disk embedding cache (one embedding per model and frame)
+        assert len(list((tmp_path / "ws" / "cache" / "embeddings").glob("*.safetensors"))) >= 2
         (info,) = eng.evaluations()
         assert info.name == "one" and info.complete and info.models == ("sam-tiny", "sam-tiny+lora")
         recs = eng.evaluation_records("one")
