@@ -103,6 +103,9 @@ def floor_summary(report) -> list[str]:
         lines = []
     elif not report.has_floor:
         lines = ["No same-domain floor in this report: low values may be sampling noise. Re-run the analysis."]
+    elif any(ls.shifted is None for ls in report.layers):
+        lines = ["The same-domain floor is drawn but could not be tested (one seed): re-run with 2 or more seeds "
+                 "to tell a shift from sampling noise."]
     else:
         shifted = report.shifted_layers()
         lines = [f"Shifted beyond the floor: **blocks {', '.join(map(str, shifted))}**" if shifted else
@@ -163,10 +166,15 @@ class CkaPanel:
             self.plot.visible = False
             self.plan.content = "No CKA report yet: press **Compute new (job)** or launch one in the Jobs tab."
             return
-        plan = self.engine.plan_ranks(r, strategy=self.strategy.value)
+        untested = r.has_floor and any(ls.shifted is None for ls in r.layers)
+        # one seed cannot test the floor: plan from the raw similarity, and say so
+        plan = self.engine.plan_ranks(r, strategy=self.strategy.value, respect_floor=not untested)
         self.plot.figure = cka_figure(r, plan)
         self.plot.visible = True
         lines = [f"**{report_title(r)}**  ", f"<small>{r.definition}</small>", *floor_summary(r)]
+        if untested:
+            lines.append("⚠ The floor was not tested (it needs 2 or more seeds, 5 recommended): the plan below "
+                         "comes from the raw similarity, which may be sampling noise.")
         if plan is not None:
             bands = regime_bands([ls.layer for ls in r.layers], plan.ranks)
             lines.append(f"\nPlan **{plan.strategy}**: " + ", ".join(

@@ -23,12 +23,16 @@ def _object_point(ui):
     return int(i), int(obj)
 
 
-def _click_object(tab):
-    tab.wait_camera()
+def _click_object(tab, *, tries=3):
+    """Click the largest object's middle; a click computed from a camera the browser was still settling (seen on a
+    loaded CI host: the studio reported a click that hit nothing) is computed again from the settled camera."""
     i, obj = _object_point(tab.ui)
-    x, y = tab.canvas_xy(tab.ui.state.cloud.points[i])
-    after = tab.studio.events.last_seq
-    tab.click_scene(x, y)
+    for _ in range(tries):
+        tab.wait_camera()
+        x, y = tab.canvas_xy(tab.ui.state.cloud.points[i])
+        after = tab.studio.events.last_seq
+        if tab.click_scene(x, y).data.get("hit") != "none":
+            break
     ev = tab.studio.events.wait("click", client_id=tab.cid, after=after, timeout=60)
     return ev, obj, after
 
