@@ -194,7 +194,7 @@ class CkaPanel:
 
     def _compute(self) -> None:
         r = self.current()
-        if r is not None:
+        if r is not None and r.measure == "domain":  # the same source / target again
             self.ui.jobs.launch_cka(str(r.source), str(r.target))
         else:
             self.ui.jobs.launch_cka(self.ui.jobs.cka_source.value, self.ui.jobs.cka_target.value)
