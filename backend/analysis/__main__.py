@@ -151,13 +151,13 @@ def run(argv: Sequence[str] | None = None) -> int:
         model = load_model(args.model, device=args.device)
         other = load_model(args.other, device=args.device) if args.other else None
         reports, source_cache = [], {}
+        base = _identity(args.model)  # hashes the weights file: once, not per target
         for target in (args.target or [None]):
             report = analyze_layers(model, args.source, target, measure=args.measure, other=other,
                                     n_images=args.n_images, seeds=args.seeds, tokens_per_image=args.tokens_per_image,
                                     batch_size=args.batch_size, tokens=args.tokens, floor=not args.no_floor,
                                     progress=_bar(Path(target or args.source).name, args.no_progress),
                                     source_cache=source_cache if args.measure == "domain" else None)
-            base = _identity(args.model)
             if base is not None:  # which weights: a report of other weights is stale, never mixed in
                 report = dataclasses.replace(report, config={**report.config, "base": base})
             name = Path(target).name if target else f"paired-{report.target}"
