@@ -181,6 +181,10 @@ def generate(domain: str, n: int, out: str | Path, *, seed: int, width: int = 64
             raise DatasetError(f"{out} is not empty and was not written by {GENERATOR}: refusing to overwrite it")
     cfg = None if domain == "natural" else (config or domain_config(domain))
     cfg_json = cfg.to_json() if cfg else None
+    if cfg is not None and cfg.layout != "repsam" and tuple(splits) != (0.8, 0.1, 0.1):
+        raise DatasetError(f"splits= applies to the repsam layout; {domain} is written as {cfg.layout}, whose "
+                           "split rules are that format's own (OCID and BOP: 70/15/15 by sequence or scene): "
+                           "drop --splits, or render more frames for a larger test split")
     per = 1 if cfg is None else cfg.frames_per_scene
     units = [(u, u * per, min(per, n - u * per)) for u in range(math.ceil(n / per))]
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -210,9 +214,6 @@ def generate(domain: str, n: int, out: str | Path, *, seed: int, width: int = 64
         if layout == "repsam":
             meta["splits"] = list(splits)
             writer.finalize(records, meta, fractions=tuple(splits))
-        elif tuple(splits) != (0.8, 0.1, 0.1):
-            raise DatasetError(f"splits= applies to the repsam layout; {domain} is written as {layout}, whose "
-                               "split rules are that format's own")
         else:
             writer.finalize(records, meta)
     except BaseException:
