@@ -180,11 +180,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", default="25,50,100,200,400")
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--max-val-frames", type=int, default=24)
+    ap.add_argument("--batch-images", type=int, default=2, help="images per step (each decodes 8 prompts)")
     ap.add_argument("--out", type=Path, default=Path("bench/results/experiments/study/pilot"))
     ap.add_argument("--threads", type=int)
     a = ap.parse_args(argv)
     cfg = PilotConfig(domains=tuple(a.domains.split(",")), seeds=tuple(int(s) for s in a.seeds.split(",")),
-                      steps=tuple(int(s) for s in a.steps.split(",")), lr=a.lr, max_val_frames=a.max_val_frames)
+                      steps=tuple(int(s) for s in a.steps.split(",")), lr=a.lr, max_val_frames=a.max_val_frames,
+                      batch_images=a.batch_images)
     res = run_pilot(cfg, data_root=a.data_root, out=a.out, threads=a.threads)
     print((a.out / "pilot.md").read_text())
     return 0 if res else 1
