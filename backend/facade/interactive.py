@@ -120,7 +120,7 @@ class InteractiveMixin:
         Returns a Future of the names loaded; a model that fails to load is logged and skipped (the first click
         on it reports the error)."""
         names = list(models) if models is not None else [
-            e.name for e in self.list_models() if e.run_dir is None or e.kind in ("lora", "repsam")]
+            e.name for e in self.list_models() if e.run_dir is None or e.kind in ("lora", "repsam", "repsam-rgb")]
 
         def work() -> list[str]:
             loaded = []

@@ -22,7 +22,7 @@ class ModelEntry:
     Args:
         name: id passed to `Engine.segment` (`sam-tiny`, `sam-tiny+lora`, `run:<folder>`, or a checkpoint path).
         label: what the UI shows (random-init models say so).
-        kind: `zero-shot` | `lora` | `repsam` | `run` | `real` | `random`.
+        kind: `zero-shot` | `lora` | `repsam` | `repsam-rgb` | `run` | `real` | `random`.
         pretrained: False for random-init bases.
         description: one line.
         base: the base model it runs on (registry name, `random:<name>` or a path).
@@ -39,11 +39,12 @@ class ModelEntry:
 
 
 def shipped_adapter_dirs() -> dict[str, Path]:
-    """Run folders of the adapters shipped with the repo for sam-tiny ({"LoRA": dir, "RepSAM": dir})."""
+    """Run folders of the adapters shipped with the repo for sam-tiny ({"LoRA": dir, "RepSAM": dir, "RepSAM-RGB": dir},
+    those present)."""
     from backend.models.embedded import WEIGHTS_DIR  # torch: backend.api imports this module, torch-free at start-up
 
     out = {}
-    for label, sub in (("LoRA", "lora"), ("RepSAM", "repsam")):
+    for label, sub in (("LoRA", "lora"), ("RepSAM", "repsam"), ("RepSAM-RGB", "repsam-rgb")):
         d = WEIGHTS_DIR / "adapters" / sub
         if RunPaths(d).config.exists():
             out[label] = d
