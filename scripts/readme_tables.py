@@ -43,7 +43,8 @@ SCENARIOS = ("standard", "transparent", "clutter", "bin")
 ID_RE = re.compile(r"(?:random:)?[A-Za-z0-9_.-]+@sha256:[0-9a-f]{16}")
 GRASP_LABELS = {"oracle": "oracle (GT mask)", "box-only": "box-only", "sam-tiny": "sam-tiny zero-shot",
                 "backend/models/weights/adapters/lora": "+ LoRA (shipped)",
-                "backend/models/weights/adapters/repsam": "+ RepSAM (shipped)"}
+                "backend/models/weights/adapters/repsam": "+ RepSAM (shipped)",
+                "backend/models/weights/adapters/repsam-rgb": "+ RepSAM-RGB (shipped)"}
 ADAPTER_ROWS = (("zero-shot", "sam-tiny zero-shot"), ("lora", "+ LoRA r 8 (RGB, no edge loss)"),
                 ("repsam", "+ RepSAM (CKA ranks, depth fusion, edge loss)"))
 OLD_CKA = "(report format 1: regenerate with scripts/refresh_shipped.sh)"
@@ -365,8 +366,20 @@ def _suite_table(t: dict) -> list[str]:
         ["", f"Different from {ref} after Holm correction: " + (", ".join(sig_rows) if sig_rows else "none") + "."]
 
 
-def grasping(shipped: Shipped) -> list[str]:
-    reps = {sc: load(RESULTS / "grasping" / sc / "grasping.json") for sc in SCENARIOS}
+def _family_entries(reps: dict[str, dict]) -> tuple[dict, dict, dict | None]:
+    """The one-family Holm results of the grasping reports (backend.grasping.family), keyed (scenario, model) for
+    the seed-level t-tests and (scenario, model, vs) for the McNemar tests; empty when the reports predate it."""
+    fam = next((r["family"] for r in reps.values() if r.get("family")), None)
+    if fam is None:
+        return {}, {}, None
+    tt = {(f["scenario"], f["model"]): f for f in fam.get("ttest", [])}
+    mc = {(f["scenario"], f["model"], f["vs"]): f for f in fam.get("mcnemar", [])}
+    return tt, mc, fam
+
+
+def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
+    folder = folder or RESULTS / "grasping"
+    reps = {sc: load(folder / sc / "grasping.json") for sc in SCENARIOS}
     reps = {sc: r for sc, r in reps.items() if r}
     if not reps:
         return ["## Grasping", "", "No grasping results yet (`python -m backend.grasping`)."]
@@ -375,11 +388,16 @@ def grasping(shipped: Shipped) -> list[str]:
     for r in reps.values():
         for rec in r.get("records", []):
             ids |= base_ids(rec.get("model_id"))
+    tt, mc, fam = _family_entries(reps)
+    test_text = ("its paired-t p over seeds and the exact McNemar p over the paired trials (same scene, same prompt), "
+                 f"both Holm-corrected as one family over every comparison of the table ({fam['note']})"
+                 if fam else "its Holm-corrected paired-t p over seeds (Holm within each scenario: these reports "
+                 "predate the one-family correction and the McNemar test)")
     out = ["## Grasping", "",
            f"`python -m backend.grasping --scenario all` ({len(first['seeds'])} seeds × {first['trials']} trials per "
            "scenario, Panda arm). Success rate in %, mean ± std over seeds (mask IoU on the first view); for the "
-           f"other models, the difference from `{first.get('baseline')}` in percentage points and its Holm-corrected "
-           "paired-t p over seeds (* = significant at 0.05). Scenes without a graspable target are left out of "
+           f"other models, the difference from `{first.get('baseline')}` in percentage points and {test_text} "
+           "(* = significant at 0.05). Scenes without a graspable target are left out of "
            "every row: " + ", ".join(f"{sc} {r['aggregates'][0].get('n_no_target', 0)}" for sc, r in reps.items())
            + ". Complete: " + ("yes" if all(r.get("complete") for r in reps.values()) else "no")
            + ". Full tables (collision, slip, regrasps, time per grasp): `bench/results/grasping/grasping.md`.", ""]
@@ -387,18 +405,52 @@ def grasping(shipped: Shipped) -> list[str]:
     rows = []
     for m in first["models"]:
         cells = []
-        for r in reps.values():
+        for sc, r in reps.items():
             a = next((x for x in r["aggregates"] if x["model"] == m), None)
             if a is None:
                 cells.append("")
                 continue
             cell = f"{pm(a['mean']['success'], a['std']['success'])} ({a['mean']['iou']:.2f})"
             t = a.get("test")
-            if t and t.get("p_holm") is not None:
+            if fam and (sc, m) in tt:
+                f = tt[(sc, m)]
+                cell += f"; {100 * f['diff']:+.1f}, p {f['p_holm']:.2g}" + (" *" if f["significant"] else "")
+                c = mc.get((sc, m, first.get("baseline")))
+                if c:
+                    cell += (f"; McNemar {c['only_model']}/{c['only_other']}, p {c['p_holm']:.2g}"
+                             + (" *" if c["significant"] else ""))
+            elif t and t.get("p_holm") is not None:
                 cell += f"; {100 * t['diff']:+.1f}, p {t['p_holm']:.2g}" + (" *" if t.get("significant") else "")
             cells.append(cell)
         rows.append([GRASP_LABELS.get(m, m), *cells])
-    return out + table(["model", *reps], rows)
+    out += table(["model", *reps], rows)
+    if fam:
+        survivors = [f for f in fam.get("ttest", []) + fam.get("mcnemar", []) if f.get("significant")]
+        out += ["", "What survives the one-family correction: " + (
+            "; ".join(f"{GRASP_LABELS.get(f['model'], f['model'])} vs {GRASP_LABELS.get(f['vs'], f['vs'])} in "
+                      f"{f['scenario']} ({'McNemar' if 'n_pairs' in f else 't over seeds'}, p {f['p_holm']:.2g})"
+                      for f in survivors) if survivors else "nothing: no model differs from "
+            f"`{first.get('baseline')}` (or RepSAM from LoRA) beyond chance across the {len(reps)} scenarios") + "."]
+        direct = [f for f in fam.get("mcnemar", []) if f["vs"] != first.get("baseline")]
+        if direct:
+            out += ["", "RepSAM vs LoRA directly (McNemar, trials only one of the two grasped): " + "; ".join(
+                f"{GRASP_LABELS.get(f['model'], f['model'])} vs {GRASP_LABELS.get(f['vs'], f['vs'])} in {f['scenario']}: "
+                f"{f['only_model']} / {f['only_other']}, p {f['p_holm']:.2g}" for f in direct) + "."]
+    outline = [k for k in ("collision", "grasp_offset_m", "finger_on_target") if k in first["aggregates"][0]["mean"]]
+    if len(outline) == 3:
+        out += ["", "Outcomes that depend on the mask's outline (collision with neighbours in %, grasp point's offset "
+                "from the target's true centroid in cm, share of finger contacts on the target in %):", ""]
+        orows = []
+        for m in first["models"]:
+            cells = []
+            for r in reps.values():
+                a = next((x for x in r["aggregates"] if x["model"] == m), None)
+                cells.append("" if a is None else
+                             f"{100 * a['mean']['collision']:.0f} / {100 * a['mean']['grasp_offset_m']:.1f} / "
+                             f"{100 * a['mean']['finger_on_target']:.0f}")
+            orows.append([GRASP_LABELS.get(m, m), *cells])
+        out += table(["model", *reps], orows)
+    return out
 
 
 def speed(shipped: Shipped) -> list[str]:

@@ -89,3 +89,37 @@ def test_cka_version_2_table_and_verdicts(tables, tmp_path):
     assert "warning: sizes differ" in text
     assert "(sequence): (report format 1: regenerate with scripts/refresh_shipped.sh)" in text
     assert "Weights: weights not recorded" in text
+
+
+def _trials(scenario, model, seeds, trials, p_success, rng):
+    return [{"scenario": scenario, "model": model, "seed": s, "trial": t, "model_id": "sam-tiny@sha256:00000000000000aa",
+             "success": bool(rng.random() < p_success), "failure": None, "iou": 0.5, "collision": False,
+             "slip": False, "regrasps": 0, "planning_s": 1.0, "execution_s": 1.0, "render_s": 0.5,
+             "segmentation_s": 0.5, "grasp_offset_m": 0.01,
+             "finger_on_target": 1.0} for s in seeds for t in range(trials)]
+
+
+def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp_path):
+    """The README grasping table takes its p values from the one family over all scenarios (McNemar beside the
+    t-test) and names exactly the comparisons that survive; reports without a family say they predate it."""
+    import numpy as np
+
+    from backend.grasping.family import write_family
+    from backend.grasping.report import aggregate, write_report
+
+    rng = np.random.default_rng(0)
+    seeds, trials = [42, 123, 456], 30
+    models = ["oracle", "sam-tiny", "backend/models/weights/adapters/lora", "backend/models/weights/adapters/repsam"]
+    for sc, p_repsam in (("standard", 0.95), ("bin", 0.3)):
+        recs = (_trials(sc, "oracle", seeds, trials, 1.0, rng) + _trials(sc, "sam-tiny", seeds, trials, 0.3, rng)
+                + _trials(sc, models[2], seeds, trials, 0.3, rng) + _trials(sc, models[3], seeds, trials, p_repsam, rng))
+        write_report(aggregate(recs, scenario=sc, models=models, seeds=seeds, trials=trials), tmp_path / sc)
+    before = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
+    assert "predate the one-family correction" in before
+    write_family(tmp_path)
+    text = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
+    assert "one family over every comparison" in text and "McNemar" in text
+    survives = text.split("What survives the one-family correction:")[1].split("\n")[0]
+    assert "+ RepSAM (shipped) vs sam-tiny zero-shot in standard" in survives
+    assert "in bin" not in survives and "+ LoRA (shipped) vs sam-tiny" not in survives
+    assert "RepSAM vs LoRA directly" in text and "Outcomes that depend on the mask's outline" in text
