@@ -16,15 +16,21 @@ from backend.models.embedded import weights_path
 __all__ = ["base_identity", "file_sha16"]
 
 
-def base_identity(model: str, weights: str) -> str:
+def base_identity(model: str, weights: str, image_size: int | None = None) -> str:
     """What a run's base weights are, so nothing made on other weights is resumed or mixed in: "random:<model>",
-    or "<model>@sha256:<first 16 hex digits of the weights file>" ("embedded" = the file shipped in the repo)."""
+    or "<model>@sha256:<first 16 hex digits of the weights file>" ("embedded" = the file shipped in the repo);
+    with "@<image_size>px" appended when the base runs at another input size than its architecture's."""
+    suffix = ""
+    if image_size is not None:
+        from backend.models.registry import model_spec
+
+        suffix = "" if image_size == model_spec(model).image_size else f"@{image_size}px"
     if weights == "random":
-        return f"random:{model}"
+        return f"random:{model}{suffix}"
     path = weights_path(model) if weights == "embedded" else Path(weights)
     if not path.is_file():
         raise ConfigError(f"the base weights {path} do not exist")
-    return f"{model}@sha256:{file_sha16(path)}"
+    return f"{model}@sha256:{file_sha16(path)}{suffix}"
 
 
 def file_sha16(path: Path) -> str:

@@ -281,11 +281,25 @@ def _load_run_dir(run: Path, *, device: str | torch.device, weights_dir: str | P
     """A fine-tune run folder: its base model with the run's adapter (and depth head) active."""
     spec = read_run_model(run)
     handle = load_model(spec.base, device=device, weights_dir=weights_dir, seed=spec.base_seed)
+    if spec.image_size is not None and spec.image_size != handle.image_size:
+        handle = at_input_size_handle(handle, spec.image_size)
     name = attach_run(handle, run)
     handle.set_adapter(name)
     if spec.depth.enabled:
         handle.active_fusion = name
     return handle
+
+
+def at_input_size_handle(handle: LoadedModel, image_size: int) -> LoadedModel:
+    """A fresh `LoadedModel` of the same base weights run at `image_size` px (`backend.models.resize.at_input_size`);
+    its model_id says the size, so embeddings of the two sizes are never mixed in a cache."""
+    import dataclasses
+
+    from backend.models.resize import at_input_size
+
+    base = at_input_size(handle.base, image_size)
+    return LoadedModel(base, handle.info, spec=dataclasses.replace(handle.spec, image_size=image_size),
+                       model_id=f"{handle.model_id}@{image_size}px")
 
 
 def load_depth_head(root: str | Path, depth: DepthConfig, embed_dim: int) -> DepthFusion:
@@ -317,8 +331,12 @@ def attach_run(handle: LoadedModel, root: str | Path, *, name: str | None = None
     if run.adapter.method not in PEFT_METHODS:
         raise ModelError(f"run {paths.root.name} uses {run.adapter.method!r}, which is not a PEFT adapter; load it "
                          "with backend.training.run.load_run instead")
+    if run.image_size is not None and run.image_size != handle.image_size:
+        raise ModelError(f"run {paths.root.name} was trained at a {run.image_size} px input but the model runs at "
+                         f"{handle.image_size} px: load the run folder itself (load_model(<run folder>)), which "
+                         "builds its base at the run's size")
     expected = f"random:{run.model}:seed{run.base_seed}" if run.weights == "random" else None
-    if getattr(handle.info, "name", run.model) != run.model or (expected and handle.model_id != expected):
+    if getattr(handle.info, "name", run.model) != run.model or (expected and handle.model_id.removesuffix(f"@{handle.image_size}px") != expected):
         raise ModelError(f"run {paths.root.name} was trained on {expected or run.model} ({run.weights} weights) but the "
                          f"model is {handle.model_id}: load that base model first")
     handle.load_adapter(paths.adapter, name=name)

@@ -14,7 +14,7 @@ import torch.nn.functional as F
 
 from backend.errors import CheckpointError
 
-__all__ = ["resize_grid_tensors"]
+__all__ = ["resize_grid_tensors", "at_input_size"]
 
 
 def _resize_pos_embed(v: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
@@ -63,3 +63,48 @@ def resize_grid_tensors(state: dict[str, torch.Tensor], target: dict[str, torch.
             raise CheckpointError(f"tensor {k} has shape {tuple(v.shape)} but the model expects {want}: only "
                                   "position embeddings change with the input size, so this is another architecture")
     return out, changed
+
+
+def at_input_size(model, image_size: int):
+    """The same SAM (weights, prompt encoder, decoder) run at another input side: a new SamModel whose config says
+    `image_size` and whose grid tensors are interpolated (`resize_grid_tensors`). `model` is not modified.
+
+    Args:
+        model: a transformers SamModel built by this project (`backend.models.registry.build_model` or a loader).
+        image_size: the new padded input side in pixels; a multiple of the patch size, at least 4 patches.
+
+    Returns:
+        The new SamModel in eval mode (`repsam_spec` and `repsam_pretrained` carried over), or `model` itself when
+        it already runs at `image_size`.
+    """
+    import copy
+    import dataclasses
+
+    from transformers import SamModel
+
+    vc = model.config.vision_config
+    patch = int(vc.patch_size)
+    if not isinstance(image_size, int) or image_size % patch or image_size < 4 * patch:
+        raise CheckpointError(f"input size {image_size!r} px: it must be a multiple of the patch size ({patch} px) "
+                              f"and at least {4 * patch} px")
+    if int(vc.image_size) == image_size:
+        return model
+    config = copy.deepcopy(model.config)
+    config.vision_config.image_size = image_size
+    pc = config.prompt_encoder_config
+    pc.image_size = image_size
+    pc.image_embedding_size = image_size // int(pc.patch_size)  # derived once in the config's __init__
+    out = SamModel(config)
+    spec = getattr(model, "repsam_spec", None)
+    if spec is not None and getattr(spec, "conv_stem", False):
+        from backend.models.registry import ConvStem
+
+        out.vision_encoder.patch_embed.projection = ConvStem(spec.hidden, spec.patch)
+    state, _ = resize_grid_tensors(model.state_dict(), out.state_dict())
+    out.load_state_dict(state, strict=True)
+    out.shared_image_embedding.positional_embedding.requires_grad_(False)
+    if spec is not None:
+        out.repsam_spec = dataclasses.replace(spec, image_size=image_size)  # type: ignore[attr-defined]
+    if hasattr(model, "repsam_pretrained"):
+        out.repsam_pretrained = model.repsam_pretrained  # type: ignore[attr-defined]
+    return out.to(next(model.parameters()).device).eval()

@@ -68,6 +68,7 @@ class RunModel:
         base_seed: seed of a random base.
         adapter: the adaptation method.
         depth: the depth fusion (its head is depth_head.safetensors when enabled).
+        image_size: the input side the run trained at (None = the architecture's own).
     """
 
     model: str
@@ -75,6 +76,7 @@ class RunModel:
     base_seed: int
     adapter: AdapterConfig
     depth: DepthConfig
+    image_size: int | None = None
 
     @property
     def base(self) -> str:
@@ -103,7 +105,8 @@ def read_run_model(root: str | Path) -> RunModel:
     d = read_run_json(root)
     try:
         return RunModel(model=str(d["model"]), weights=str(d["weights"]), base_seed=int(d["base_seed"]),
-                        adapter=AdapterConfig.from_dict(d["adapter"]), depth=DepthConfig.from_dict(d["depth"]))
+                        adapter=AdapterConfig.from_dict(d["adapter"]), depth=DepthConfig.from_dict(d["depth"]),
+                        image_size=None if d.get("image_size") is None else int(d["image_size"]))
     except KeyError as e:
         raise CheckpointError(f"{RunPaths(Path(root)).config} lacks the field {e.args[0]!r}: not a run config") from e
     except (ConfigError, TypeError, ValueError) as e:

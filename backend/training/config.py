@@ -80,6 +80,10 @@ class FinetuneConfig(JsonConfig):
         weights: base weights: "embedded" (shipped with the repo), "random" (seeded by base_seed; tests and
             benchmarks only) or a path to a safetensors state dict.
         base_seed: torch seed of the random base initialisation (only used with weights="random").
+        image_size: the model's input side in pixels (None = the architecture's own, 384 for sam-tiny): the base
+            runs at this size with its position embeddings interpolated (`backend.models.resize.at_input_size`).
+            A smaller input trains several times faster (sam-tiny's encoder forward + backward at 256 px: 3.5x
+            fewer seconds than at 384 px); the run, its evaluation and the studio all use the run's size.
         dataset: dataset root (any registered layout) or "toy" (a tiny procedural RGB-D domain for demos).
         fmt: dataset format name (None = detect from the layout).
         train_split, val_split: splits used for training and for the final evaluation.
@@ -108,6 +112,7 @@ class FinetuneConfig(JsonConfig):
     model: str = "sam-tiny"
     weights: str = "embedded"
     base_seed: int = 0
+    image_size: int | None = None
     dataset: str = "toy"
     fmt: str | None = None
     train_split: str | None = "train"
@@ -149,6 +154,9 @@ class FinetuneConfig(JsonConfig):
         for f in ("steps", "batch_images", "grad_accum", "ckpt_every", "log_every"):
             v = getattr(self, f)
             require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
+        require(self.image_size is None or (isinstance(self.image_size, int) and not isinstance(self.image_size, bool)
+                                            and 32 <= self.image_size <= 4096 and self.image_size % 8 == 0),
+                c, "image_size", f"must be None or a multiple of 8 px in [32, 4096], got {self.image_size!r}")
         for f in ("epochs", "max_train_frames", "max_val_frames"):
             v = getattr(self, f)
             require(v is None or (isinstance(v, int) and v >= 1), c, f, f"must be None or an integer >= 1, got {v!r}")

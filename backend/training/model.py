@@ -86,24 +86,31 @@ def decode_prompts(sam: nn.Module, emb: torch.Tensor, *, points: torch.Tensor | 
     return out.pred_masks, out.iou_scores
 
 
-def build_base(model: str, weights: str, *, base_seed: int = 0) -> nn.Module:
-    """A base SamModel with its weights: "embedded" (shipped), "random" (seeded) or a safetensors path."""
+def build_base(model: str, weights: str, *, base_seed: int = 0, image_size: int | None = None) -> nn.Module:
+    """A base SamModel with its weights: "embedded" (shipped), "random" (seeded) or a safetensors path; run at
+    `image_size` px (None = the architecture's own input; `backend.models.resize.at_input_size`)."""
     model_spec(model)
     if weights == "embedded":
-        return load_embedded(model)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(base_seed)
-        base = build_model(model)
-    if weights == "random":
-        return base
-    return load_state_into(base, Path(weights)).eval()
+        base = load_embedded(model)
+    else:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(base_seed)
+            base = build_model(model)
+        if weights != "random":
+            base = load_state_into(base, Path(weights)).eval()
+    if image_size is not None:
+        from backend.models.resize import at_input_size
+
+        base = at_input_size(base, image_size)
+    return base
 
 
 def build_adapted(cfg: FinetuneConfig, *, total_steps: int, base: nn.Module | None = None) -> AdaptedSAM:
     """The model to train for `cfg`: base weights, the adapter method (seeded by cfg.seed) and depth fusion."""
     if cfg.adapter.method == "zero-shot" and cfg.depth.enabled:
         raise ConfigError("FinetuneConfig.depth.enabled needs training: zero-shot cannot use an untrained depth head")
-    base = base if base is not None else build_base(cfg.model, cfg.weights, base_seed=cfg.base_seed)
+    base = base if base is not None else build_base(cfg.model, cfg.weights, base_seed=cfg.base_seed,
+                                                     image_size=cfg.image_size)
     C = int(sam_model(base).config.vision_config.output_channels)
     sam = apply_method(base, cfg.adapter, total_steps=total_steps, seed=cfg.seed)
     fusion = None

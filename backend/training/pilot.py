@@ -39,6 +39,7 @@ class PilotConfig:
         lr: learning rate of every run (constant after warmup); warmup: its linear warmup steps.
         batch_images, prompts_per_image: training batch; max_train_frames / max_val_frames: data caps.
         weights: base weights ("embedded" = the shipped sam-tiny).
+        image_size: the model input side in px (None = the architecture's own, 384 for sam-tiny); the study's.
     """
 
     domains: tuple[str, ...] = ("transparent", "clutter")
@@ -53,6 +54,7 @@ class PilotConfig:
     max_val_frames: int | None = 24
     weights: str = "embedded"
     model: str = "sam-tiny"
+    image_size: int | None = None
 
     def __post_init__(self) -> None:
         if not self.domains or not self.seeds or len(self.methods) != 2:
@@ -68,6 +70,7 @@ def _finetune_config(cfg: PilotConfig, domain: str, data: Path, method: str, see
 
     return FinetuneConfig(
         run_name=f"{method}__{domain}__s{seed}", workspace=str(work), model=cfg.model, weights=cfg.weights,
+        image_size=cfg.image_size,
         dataset=str(data), train_split="train", val_split="val", max_train_frames=cfg.max_train_frames,
         max_val_frames=cfg.max_val_frames, steps=cfg.steps[-1], batch_images=cfg.batch_images, lr=cfg.lr,
         warmup=cfg.warmup, min_lr_ratio=1.0, seed=seed, ckpt_every=max(1, cfg.steps[0]), log_every=5,
@@ -114,7 +117,9 @@ def choose_budget(curves: dict[str, dict[str, dict[int, dict[int, float]]]], *, 
 def _markdown(cfg: PilotConfig, curves, choice, base: str) -> str:
     lines = [f"# Pilot: {cfg.methods[0]} vs {cfg.methods[1]} (validation point mIoU), weights `{base}`", "",
              f"lr {cfg.lr:g} constant after {cfg.warmup} warmup steps; batch {cfg.batch_images} images x "
-             f"{cfg.prompts_per_image} prompts; seeds {list(cfg.seeds)}; the shipped 384 px input.", ""]
+             f"{cfg.prompts_per_image} prompts; seeds {list(cfg.seeds)}; "
+             + (f"a {cfg.image_size} px input (the shipped weights' position embeddings interpolated)."
+                if cfg.image_size else "the architecture's own input size."), ""]
     head = "| domain | method | seed | " + " | ".join(f"step {s}" for s in cfg.steps) + " |"
     lines += [head, "|" + "---|" * (3 + len(cfg.steps))]
     for d, by_m in curves.items():
@@ -139,7 +144,7 @@ def run_pilot(cfg: PilotConfig, *, data_root: Path, out: Path, threads: int | No
     from backend.training.trainer import finetune
 
     out = Path(out)
-    base = base_identity(cfg.model, cfg.weights)
+    base = base_identity(cfg.model, cfg.weights, cfg.image_size)
     write_json(out / "config.json", {"pilot": asdict(cfg), "base": base})
     curves: dict[str, dict[str, dict[int, dict[int, float]]]] = {}
     for domain in cfg.domains:
@@ -181,12 +186,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--max-val-frames", type=int, default=24)
     ap.add_argument("--batch-images", type=int, default=2, help="images per step (each decodes 8 prompts)")
+    ap.add_argument("--image-size", type=int, help="model input side in px (default: the architecture's own)")
     ap.add_argument("--out", type=Path, default=Path("bench/results/experiments/study/pilot"))
     ap.add_argument("--threads", type=int)
     a = ap.parse_args(argv)
     cfg = PilotConfig(domains=tuple(a.domains.split(",")), seeds=tuple(int(s) for s in a.seeds.split(",")),
                       steps=tuple(int(s) for s in a.steps.split(",")), lr=a.lr, max_val_frames=a.max_val_frames,
-                      batch_images=a.batch_images)
+                      batch_images=a.batch_images, image_size=a.image_size)
     res = run_pilot(cfg, data_root=a.data_root, out=a.out, threads=a.threads)
     print((a.out / "pilot.md").read_text())
     return 0 if res else 1

@@ -110,7 +110,7 @@ def load_run(root: str | Path, *, device: str | torch.device = "cpu") -> Adapted
     cfg = read_config(root)
     if cfg.adapter.method != "zero-shot" and not paths.adapter.exists():
         raise CheckpointError(f"{paths.adapter} is missing: the run has not finished (see train_log.jsonl)")
-    base = build_base(cfg.model, cfg.weights, base_seed=cfg.base_seed)
+    base = build_base(cfg.model, cfg.weights, base_seed=cfg.base_seed, image_size=cfg.image_size)
     C = int(base.config.vision_config.output_channels)
     sam = load_adapted(base, cfg.adapter, paths.adapter)
     fusion = load_depth_head(root, cfg.depth, C) if cfg.depth.enabled else None

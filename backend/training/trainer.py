@@ -150,7 +150,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
     step, last_loss = 0, None
     ck = load_checkpoint(paths.checkpoint)
-    base = base_identity(cfg.model, cfg.weights)
+    base = base_identity(cfg.model, cfg.weights, cfg.image_size)
     if ck is not None:
         if ck.get("config") != cfg.to_dict():
             raise ConfigError(f"{paths.root} already holds a checkpoint of a different config; choose another "
