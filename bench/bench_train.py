@@ -134,7 +134,7 @@ def param_counts() -> dict[str, dict[str, int]]:
     from backend.training.config import AdapterConfig, DepthConfig
 
     out = {}
-    for m in ("zero-shot", "full", "lora", "repsam", "dora", "adalora", "vera", "sam-adapter"):
+    for m in ("zero-shot", "full", "lora", "repsam", "dora", "adalora", "vera", "bottleneck-adapter"):
         cfg = AdapterConfig(method=m, ranks=REPSAM_RANKS if m == "repsam" else None)
         out[m] = trainable_breakdown(apply_method(build_model("sam-tiny"), cfg, total_steps=10, seed=0))
     d = DepthConfig()

@@ -117,7 +117,7 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         "finetune",
         "backend.training.config:FinetuneConfig",
         "backend.training.job:run_finetune",
-        "fine-tune SAM (LoRA / RepSAM / DoRA / AdaLoRA / VeRA / SAM-Adapter / full); run folder in <workspace>/runs",
+        "fine-tune SAM (LoRA / RepSAM / DoRA / AdaLoRA / VeRA / bottleneck adapter / full); run folder in <workspace>/runs",
         resumable=True,
     ),
     JobKind(

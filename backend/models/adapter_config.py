@@ -13,9 +13,14 @@ from typing import Any
 from backend.config_json import JsonConfig, require
 from backend.errors import ConfigError
 
-__all__ = ["METHODS", "PEFT_METHODS", "TARGETS", "AdapterConfig"]
+__all__ = ["METHODS", "PEFT_METHODS", "TARGETS", "LEGACY_METHODS", "VERA_MAX_RANK", "AdapterConfig"]
 
-METHODS = ("zero-shot", "decoder-only", "full", "lora", "repsam", "dora", "adalora", "vera", "sam-adapter")
+METHODS = ("zero-shot", "decoder-only", "full", "lora", "repsam", "dora", "adalora", "vera", "bottleneck-adapter")
+# Older names still accepted (saved runs, cells, job specs), mapped to the current name on load. "sam-adapter" was
+# a plain bottleneck MLP after each block's attention, not Chen et al.'s (2023) SAM-Adapter (task-specific
+# high-frequency + patch-embedding prompts added before every block), so it is called what it is.
+LEGACY_METHODS = {"sam-adapter": "bottleneck-adapter"}
+VERA_MAX_RANK = 256  # VeRA's own choice for ViT-B/RoBERTa-base; capped at the layer width (vera_rank=None)
 PEFT_METHODS = ("lora", "repsam", "dora", "adalora", "vera")  # built through the PEFT library
 TARGETS = ("qkv", "proj")
 
@@ -27,13 +32,16 @@ class AdapterConfig(JsonConfig):
     Args:
         method: one of METHODS. `zero-shot` trains nothing; `decoder-only` trains the mask decoder with the encoder
             frozen (the positive control every encoder adapter is compared with); `full` trains every weight; the PEFT methods put
-            adapters on the encoder's `attn.qkv` / `attn.proj` of every block; `sam-adapter` adds a bottleneck
-            adapter after each block's attention.
+            adapters on the encoder's `attn.qkv` / `attn.proj` of every block; `bottleneck-adapter` adds a residual
+            bottleneck MLP after each block's attention (the legacy name `sam-adapter` is read as this: it is not
+            Chen et al.'s SAM-Adapter design).
         rank: LoRA / DoRA rank of every block (and RepSAM's rank of a block missing from `ranks`).
         ranks: RepSAM's per-block ranks {block index: r} (from `RankPlan.ranks`); required for `repsam`.
         alpha_ratio: LoRA alpha = alpha_ratio * r per block (alpha_pattern), so ranks do not change the scaling.
-        vera_rank: VeRA's shared projection rank (VeRA trains only the scaling vectors).
-        adapter_width: SAM-Adapter bottleneck width.
+        vera_rank: VeRA's shared random projection rank (VeRA trains only the scaling vectors); None = its own
+            configuration, min(VERA_MAX_RANK, the narrowest targeted layer's width). A rank above the width is
+            refused when the model is built (the shared projections could not be of full rank).
+        adapter_width: bottleneck-adapter width.
         adalora_init_r, adalora_target_r: AdaLoRA starting rank per module and average final rank.
         orth_reg_weight: AdaLoRA's orthogonal regulariser weight (added to our loss by hand).
         targets: which attention projections get adapters (`qkv`, `proj`).
@@ -45,7 +53,7 @@ class AdapterConfig(JsonConfig):
     rank: int = 8
     ranks: dict[int, int] | None = None
     alpha_ratio: float = 2.0
-    vera_rank: int = 256
+    vera_rank: int | None = None
     adapter_width: int = 24
     adalora_init_r: int = 12
     adalora_target_r: int = 8
@@ -56,9 +64,12 @@ class AdapterConfig(JsonConfig):
 
     def __post_init__(self) -> None:
         c = "AdapterConfig"
+        self.method = LEGACY_METHODS.get(self.method, self.method)
         require(self.method in METHODS, c, "method", f"must be one of {METHODS}, got {self.method!r}")
         for f in ("rank", "vera_rank", "adapter_width", "adalora_init_r", "adalora_target_r"):
             v = getattr(self, f)
+            if f == "vera_rank" and v is None:
+                continue
             require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
         require(self.adalora_target_r <= self.adalora_init_r, c, "adalora_target_r",
                  f"must be <= adalora_init_r ({self.adalora_init_r}), got {self.adalora_target_r}")

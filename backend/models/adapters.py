@@ -1,5 +1,5 @@
 """Adaptation methods of SAM's image encoder, built through PEFT (LoRA, RepSAM, DoRA, AdaLoRA, VeRA), plus
-SAM-Adapter, full fine-tuning and zero-shot; exact trainable-parameter counts and equal-budget matching.
+a bottleneck adapter, full fine-tuning, decoder-only and zero-shot; exact trainable-parameter counts and equal-budget matching.
 
 Every adapter method puts its modules on the encoder's `attn.qkv` / `attn.proj` of every block and trains the
 mask decoder (`modules_to_save=["mask_decoder"]`), so methods differ only in how the encoder adapts.
@@ -13,7 +13,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import peft
 import torch
+from packaging.version import Version
 from peft import AdaLoraConfig, LoraConfig, PeftConfig, PeftModel, VeraConfig, get_peft_model
 from safetensors.torch import load_file
 from torch import nn
@@ -22,13 +24,37 @@ from backend.data.imageio import atomic_write_bytes
 from backend.errors import CheckpointError, ConfigError, ModelError
 from backend.models.sam_adapter import (insert_sam_adapters, load_sam_adapter_state, sam_adapter_params,
                                         sam_adapter_state)
-from backend.models.adapter_config import PEFT_METHODS, AdapterConfig
+from backend.models.adapter_config import PEFT_METHODS, VERA_MAX_RANK, AdapterConfig
 
-__all__ = ["target_regex", "peft_config", "apply_method", "sam_model", "trainable_count", "trainable_breakdown",
+__all__ = ["PEFT_MIN_VERSION", "require_peft", "vera_rank", "target_regex", "peft_config", "apply_method", "sam_model", "trainable_count", "trainable_breakdown",
            "encoder_params", "match_budget", "adalora_orth_reg", "adalora_update", "save_adapted",
            "load_adapted", "module_shapes"]
 
 _DECODER = "mask_decoder"
+PEFT_MIN_VERSION = "0.15"  # older PEFT matches rank_pattern / alpha_pattern keys differently (RepSAM's ranks)
+
+
+def require_peft(version: str | None = None) -> None:
+    """Raise `ModelError` when the installed PEFT (or `version`) is older than PEFT_MIN_VERSION.
+
+    Before 0.15 PEFT keyed `rank_pattern` by a different match rule, so RepSAM's per-block ranks could silently
+    fall back to the default rank; the run would be mislabelled rather than fail."""
+    v = version or peft.__version__
+    if Version(v) < Version(PEFT_MIN_VERSION):
+        raise ModelError(f"peft {v} is installed but RepSAM Studio needs peft>={PEFT_MIN_VERSION} (older versions "
+                         f"key rank_pattern differently): pip install 'peft>={PEFT_MIN_VERSION}'")
+
+
+def vera_rank(cfg: AdapterConfig, shapes: list[list[tuple[int, int]]]) -> int:
+    """VeRA's shared projection rank on modules of `shapes`: `cfg.vera_rank`, or its own configuration
+    (min(VERA_MAX_RANK, the narrowest layer width)) when None. `ConfigError` when above the narrowest width."""
+    width = min(min(fin, fout) for blk in shapes for fin, fout in blk)
+    r = cfg.vera_rank if cfg.vera_rank is not None else min(VERA_MAX_RANK, width)
+    if r > width:
+        raise ConfigError(f"AdapterConfig.vera_rank={r} exceeds the narrowest adapted layer's width ({width}): "
+                          "VeRA's shared random projections would be rank-deficient; use vera_rank <= "
+                          f"{width} or None (its own configuration)")
+    return r
 
 
 def _block_key(i: int, targets: tuple[str, ...]) -> str:
@@ -69,14 +95,17 @@ def block_ranks(cfg: AdapterConfig, blocks: int) -> dict[int, int]:
     return {b: cfg.rank for b in range(blocks)}
 
 
-def peft_config(cfg: AdapterConfig, *, blocks: int, total_steps: int) -> PeftConfig:
+def peft_config(cfg: AdapterConfig, *, blocks: int, total_steps: int,
+                shapes: list[list[tuple[int, int]]] | None = None) -> PeftConfig:
     """The PEFT config of a PEFT method (`cfg.method` in PEFT_METHODS).
 
     Args:
         cfg: adapter config.
         blocks: encoder depth of the model.
         total_steps: optimisation steps of the run (AdaLoRA's budget schedule needs them).
+        shapes: `module_shapes` of the model (VeRA's rank fits the layer width; required for VeRA).
     """
+    require_peft()
     save = [_DECODER] if cfg.train_decoder else None
     targets = tuple(cfg.targets)
     if cfg.method in ("lora", "dora", "repsam"):
@@ -100,7 +129,9 @@ def peft_config(cfg: AdapterConfig, *, blocks: int, total_steps: int) -> PeftCon
                              lora_alpha=cfg.alpha_ratio * cfg.adalora_target_r, lora_dropout=cfg.dropout,
                              target_modules=target_regex(targets), modules_to_save=save)
     if cfg.method == "vera":
-        return VeraConfig(r=cfg.vera_rank, target_modules=target_regex(targets), vera_dropout=cfg.dropout,
+        if shapes is None:
+            raise ConfigError("peft_config: VeRA needs the model's module_shapes (its rank fits the layer width)")
+        return VeraConfig(r=vera_rank(cfg, shapes), target_modules=target_regex(targets), vera_dropout=cfg.dropout,
                           modules_to_save=save)
     raise ConfigError(f"AdapterConfig.method {cfg.method!r} is not a PEFT method ({PEFT_METHODS})")
 
@@ -112,7 +143,7 @@ def apply_method(model: nn.Module, cfg: AdapterConfig, *, total_steps: int, seed
         model: a base transformers SamModel (consumed: PEFT wraps it in place).
         cfg: the method.
         total_steps: steps of the run (AdaLoRA's schedule).
-        seed: torch seed of the adapter initialisation (LoRA A, VeRA projections, SAM-Adapter down).
+        seed: torch seed of the adapter initialisation (LoRA A, VeRA projections, bottleneck adapter down).
     """
     blocks = len(model.vision_encoder.layers)
     with torch.random.fork_rng(devices=[]):
@@ -131,14 +162,15 @@ def apply_method(model: nn.Module, cfg: AdapterConfig, *, total_steps: int, seed
             for p in model.mask_decoder.parameters():
                 p.requires_grad_(True)
             return model
-        if cfg.method == "sam-adapter":
+        if cfg.method == "bottleneck-adapter":
             for p in insert_sam_adapters(model, cfg.adapter_width).parameters():
                 p.requires_grad_(True)
             if cfg.train_decoder:
                 for p in model.mask_decoder.parameters():
                     p.requires_grad_(True)
             return model
-        pm = get_peft_model(model, peft_config(cfg, blocks=blocks, total_steps=total_steps))
+        shapes = module_shapes(model, tuple(cfg.targets))
+        pm = get_peft_model(model, peft_config(cfg, blocks=blocks, total_steps=total_steps, shapes=shapes))
     pm.repsam_spec = getattr(model, "repsam_spec", None)  # type: ignore[attr-defined]
     return pm
 
@@ -176,11 +208,12 @@ def encoder_params(cfg: AdapterConfig, shapes: list[list[tuple[int, int]]]) -> i
     m = cfg.method
     if m in ("zero-shot", "decoder-only"):
         return 0
-    if m == "sam-adapter":
+    if m == "bottleneck-adapter":
         return sam_adapter_params(shapes[0][-1][1], cfg.adapter_width, len(shapes))
     if m == "full":
         raise ConfigError("full fine-tuning has no adapter budget: count the model's parameters instead")
     ranks = block_ranks(cfg, len(shapes))
+    r_vera = vera_rank(cfg, shapes) if m == "vera" else 0
     n = 0
     for b, mods in enumerate(shapes):
         for fin, fout in mods:
@@ -191,7 +224,7 @@ def encoder_params(cfg: AdapterConfig, shapes: list[list[tuple[int, int]]]) -> i
             elif m == "adalora":
                 n += cfg.adalora_init_r * (fin + fout + 1)
             elif m == "vera":
-                n += cfg.vera_rank + fout
+                n += r_vera + fout
     return n
 
 
@@ -200,19 +233,21 @@ def match_budget(method: str, budget: int, shapes: list[list[tuple[int, int]]], 
     """The config of `method` whose encoder trainable-parameter count is closest to `budget`.
 
     Args:
-        method: lora | dora | adalora | vera | sam-adapter (RepSAM's budget is set by its RankPlan).
+        method: lora | dora | adalora | vera | bottleneck-adapter (RepSAM's budget is set by its RankPlan).
         budget: target number of trainable encoder parameters (e.g. `encoder_params` of uniform LoRA r=8).
         shapes: `module_shapes(model)`.
         base: other fields to keep (targets, alpha_ratio, ...).
 
-    AdaLoRA is matched on its final budget (target rank), starting from init_r = ceil(1.5 * target).
+    AdaLoRA is matched on its final budget (target rank), starting from init_r = ceil(1.5 * target). VeRA is
+    matched only up to the layer width (its rank cannot exceed it): a budget it cannot reach is a `ConfigError`
+    (compare VeRA in its own configuration instead).
     """
     base = base or AdapterConfig(method="lora")
-    field = {"lora": "rank", "dora": "rank", "vera": "vera_rank", "sam-adapter": "adapter_width",
+    field = {"lora": "rank", "dora": "rank", "vera": "vera_rank", "bottleneck-adapter": "adapter_width",
              "adalora": "adalora_target_r"}.get(method)
     if field is None:
         raise ConfigError(f"match_budget: method {method!r} has no single size knob; use lora, dora, adalora, "
-                          "vera or sam-adapter")
+                          "vera or bottleneck-adapter")
     if budget < 1:
         raise ConfigError(f"match_budget: budget must be >= 1 parameter, got {budget}")
 
@@ -227,9 +262,15 @@ def match_budget(method: str, budget: int, shapes: list[list[tuple[int, int]]], 
             return encoder_params(replace(c, adalora_init_r=v), shapes)
         return encoder_params(c, shapes)
 
+    if method == "vera":
+        width = min(min(fin, fout) for blk in shapes for fin, fout in blk)
+        if count(width) < budget:
+            raise ConfigError(f"match_budget: VeRA reaches at most {count(width):,} encoder parameters on these "
+                              f"layers (rank {width}, their width), below the budget {budget:,}: compare VeRA in its "
+                              "own configuration (vera_rank=None)")
     lo, hi = 1, 1
     while count(hi) < budget:
-        hi *= 2
+        hi = min(2 * hi, width) if method == "vera" else 2 * hi
     while hi - lo > 1:  # counts grow with the knob: bisect, then take the closer neighbour
         mid = (lo + hi) // 2
         lo, hi = (mid, hi) if count(mid) < budget else (lo, mid)
@@ -265,7 +306,7 @@ def save_adapted(model: nn.Module, cfg: AdapterConfig, directory: Path) -> Path 
     """Write what the method trained into `directory` (adapter/ of a run); None for zero-shot.
 
     PEFT methods: `save_pretrained` (adapter_config.json + adapter_model.safetensors, loadable by plain
-    `PeftModel.from_pretrained`). SAM-Adapter: sam_adapter.safetensors + mask_decoder.safetensors +
+    `PeftModel.from_pretrained`). Bottleneck adapter: sam_adapter.safetensors + mask_decoder.safetensors +
     sam_adapter.json. Full: model.safetensors (every weight).
     """
     directory = Path(directory)
@@ -280,7 +321,7 @@ def save_adapted(model: nn.Module, cfg: AdapterConfig, directory: Path) -> Path 
         tmp.rmdir()
     elif cfg.method == "decoder-only":
         _atomic_safetensors(model.mask_decoder.state_dict(), directory / "mask_decoder.safetensors")
-    elif cfg.method == "sam-adapter":
+    elif cfg.method == "bottleneck-adapter":
         _atomic_safetensors(sam_adapter_state(model), directory / "sam_adapter.safetensors")
         _atomic_safetensors(model.mask_decoder.state_dict(), directory / "mask_decoder.safetensors")
         atomic_write_bytes(directory / "sam_adapter.json", json.dumps({"width": cfg.adapter_width}).encode())
@@ -313,7 +354,7 @@ def load_adapted(base: nn.Module, cfg: AdapterConfig, directory: Path) -> nn.Mod
     if cfg.method == "decoder-only":
         base.mask_decoder.load_state_dict(_load_st(directory / "mask_decoder.safetensors"))
         return base.eval()
-    if cfg.method == "sam-adapter":
+    if cfg.method == "bottleneck-adapter":
         meta: dict[str, Any] = json.loads((directory / "sam_adapter.json").read_text())
         insert_sam_adapters(base, int(meta["width"]))
         load_sam_adapter_state(base, _load_st(directory / "sam_adapter.safetensors"))

@@ -308,7 +308,7 @@ def attach_run(handle: LoadedModel, root: str | Path, *, name: str | None = None
     and, for depth runs, its fusion head, both under `name` (default: the run folder name). Returns the name.
 
     Use `SamPredictor(handle, adapter=name, embedding_transform=name if depth else None)`. Only the PEFT methods
-    can be attached (SAM-Adapter / full fine-tuning change the base: use `backend.training.run.load_run` for those).
+    can be attached (bottleneck adapter / full fine-tuning change the base: use `backend.training.run.load_run` for those).
     The handle must hold the run's base weights (`ModelError` when it visibly does not).
     """
     paths = RunPaths(Path(root))

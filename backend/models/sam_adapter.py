@@ -1,4 +1,9 @@
-"""SAM-Adapter (Chen et al. 2023): a bottleneck MLP after each encoder block's attention, residual, zero-init.
+"""The bottleneck adapter (method `bottleneck-adapter`, formerly `sam-adapter`): a bottleneck MLP after each
+encoder block's attention, residual, zero-init (Houlsby-style).
+
+It is NOT Chen et al.'s (2023) SAM-Adapter, which adds prompts made from task-specific information (the image's
+high-frequency component and the patch embedding, through a per-block tuning MLP and a shared up-projection) to
+the input of every block; the old name survives only as an alias so saved runs still load.
 
 PEFT has no such method, so it is a small module here. The adapters live in `model.sam_adapter` (a ModuleList,
 one per block) and act through forward hooks on `vision_encoder.layers[i].attn.proj`, so the base weights keep
@@ -35,7 +40,7 @@ class BottleneckAdapter(nn.Module):
 
 
 def sam_adapter_params(dim: int, width: int, blocks: int) -> int:
-    """Exact trainable parameters of SAM-Adapter on `blocks` blocks of width `dim`: blocks * (2*dim*width + width + dim)."""
+    """Exact trainable parameters of the bottleneck adapter on `blocks` blocks of width `dim`: blocks * (2*dim*width + width + dim)."""
     return blocks * (2 * dim * width + width + dim)
 
 
@@ -47,7 +52,7 @@ def insert_sam_adapters(model: nn.Module, width: int) -> nn.ModuleList:
         width: bottleneck width.
     """
     if hasattr(model, "sam_adapter"):
-        raise ModelError("this model already has SAM-Adapter modules; build a fresh base model first")
+        raise ModelError("this model already has bottleneck-adapter modules; build a fresh base model first")
     layers = model.vision_encoder.layers
     dim = layers[0].attn.proj.out_features
     ref = layers[0].attn.proj.weight
@@ -61,7 +66,7 @@ def insert_sam_adapters(model: nn.Module, width: int) -> nn.ModuleList:
 def sam_adapter_state(model: nn.Module) -> dict[str, torch.Tensor]:
     """The adapter weights only (keys relative to `model.sam_adapter`)."""
     if not hasattr(model, "sam_adapter"):
-        raise ModelError("this model has no SAM-Adapter modules (insert_sam_adapters first)")
+        raise ModelError("this model has no bottleneck-adapter modules (insert_sam_adapters first)")
     return {k: v.detach().cpu().contiguous() for k, v in model.sam_adapter.state_dict().items()}
 
 
@@ -70,5 +75,5 @@ def load_sam_adapter_state(model: nn.Module, state: dict[str, torch.Tensor]) -> 
     try:
         model.sam_adapter.load_state_dict(state, strict=True)
     except (RuntimeError, AttributeError) as e:
-        raise CheckpointError(f"the SAM-Adapter weights do not fit this model ({e}); check the run's model and "
+        raise CheckpointError(f"the bottleneck-adapter weights do not fit this model ({e}); check the run's model and "
                               "adapter_width") from e

@@ -41,7 +41,7 @@ def shapes():
     AdapterConfig(method="dora", rank=3),
     AdapterConfig(method="adalora", adalora_init_r=6, adalora_target_r=4),
     AdapterConfig(method="vera", vera_rank=32),
-    AdapterConfig(method="sam-adapter", adapter_width=8),
+    AdapterConfig(method="bottleneck-adapter", adapter_width=8),
     AdapterConfig(method="repsam", ranks=RANKS),
 ], ids=lambda c: c.method)
 def test_trainable_counts_match_shapes_and_decoder_is_trained(cfg, shapes):
@@ -84,11 +84,13 @@ def test_repsam_rejects_blocks_outside_the_model():
         apply_method(_base(), AdapterConfig(method="repsam", ranks={12: 4}), total_steps=1, seed=0)
 
 
-@pytest.mark.parametrize("method", ["lora", "dora", "vera", "sam-adapter", "adalora"])
+@pytest.mark.parametrize("method", ["lora", "dora", "vera", "bottleneck-adapter", "adalora"])
 def test_match_budget_picks_the_closest_size(method, shapes):
     budget = encoder_params(AdapterConfig(method="lora", rank=8), shapes)  # 73,728 on sam-tiny
+    if method == "vera":  # VeRA tops out at rank = width (128 on sam-tiny): 9,216 parameters
+        budget = encoder_params(AdapterConfig(method="vera", vera_rank=50), shapes)
     cfg = match_budget(method, budget, shapes)
-    knob = {"lora": "rank", "dora": "rank", "vera": "vera_rank", "sam-adapter": "adapter_width",
+    knob = {"lora": "rank", "dora": "rank", "vera": "vera_rank", "bottleneck-adapter": "adapter_width",
             "adalora": "adalora_target_r"}[method]
     v = getattr(cfg, knob)
 
@@ -105,7 +107,7 @@ def test_match_budget_picks_the_closest_size(method, shapes):
         assert v == 8
 
 
-@pytest.mark.parametrize("method", ["lora", "sam-adapter"])
+@pytest.mark.parametrize("method", ["lora", "bottleneck-adapter"])
 def test_adapters_start_as_identity(method):
     x, pts = torch.randn(1, 3, S, S), torch.rand(1, 2, 1, 2) * (S - 1)
     with torch.no_grad():
@@ -114,7 +116,7 @@ def test_adapters_start_as_identity(method):
     torch.testing.assert_close(got, ref)
 
 
-@pytest.mark.parametrize("method", ["lora", "vera", "sam-adapter"])
+@pytest.mark.parametrize("method", ["lora", "vera", "bottleneck-adapter"])
 def test_save_and_load_reproduce_outputs(method, tmp_path):
     cfg = AdapterConfig(method=method, rank=4, vera_rank=16, adapter_width=8)
     model = apply_method(_base(), cfg, total_steps=1, seed=3)
@@ -126,7 +128,7 @@ def test_save_and_load_reproduce_outputs(method, tmp_path):
     with torch.no_grad():
         ref = _decode(model.eval(), x, pts)
     save_adapted(model, cfg, tmp_path / "adapter")
-    if method != "sam-adapter":  # plain PEFT loads it onto a fresh base
+    if method != "bottleneck-adapter":  # plain PEFT loads it onto a fresh base
         plain = PeftModel.from_pretrained(_base(), str(tmp_path / "adapter")).eval()
         with torch.no_grad():
             torch.testing.assert_close(_decode(plain, x, pts), ref)
@@ -149,3 +151,31 @@ def test_adalora_orth_reg_zero_for_orthonormal_factors_and_differentiable():
             elif "lora_B" in n:
                 p.copy_(torch.linalg.qr(torch.randn(p.shape[0], p.shape[1]))[0])  # orthonormal columns
     assert adalora_orth_reg(model).item() < 1e-4
+
+
+def test_vera_own_configuration_fits_the_width_and_a_wider_rank_is_refused(shapes):
+    from backend.models.adapter_config import VERA_MAX_RANK
+    from backend.models.adapters import vera_rank
+
+    width = min(min(i, o) for blk in shapes for i, o in blk)
+    assert vera_rank(AdapterConfig(method="vera"), shapes) == min(VERA_MAX_RANK, width)
+    with pytest.raises(ConfigError, match="vera_rank"):
+        vera_rank(AdapterConfig(method="vera", vera_rank=width + 1), shapes)
+    with pytest.raises(ConfigError, match="own configuration"):  # a LoRA r 8 budget needs a rank above the width
+        match_budget("vera", encoder_params(AdapterConfig(method="lora", rank=8), shapes), shapes)
+    model = apply_method(_base(), AdapterConfig(method="vera"), total_steps=1, seed=0)
+    assert trainable_breakdown(model)["encoder"] == encoder_params(AdapterConfig(method="vera"), shapes)
+
+
+def test_legacy_sam_adapter_name_is_read_as_the_bottleneck_adapter():
+    cfg = AdapterConfig.from_dict({"method": "sam-adapter", "adapter_width": 8})  # a saved run's adapter config
+    assert cfg.method == "bottleneck-adapter" and cfg.to_dict()["method"] == "bottleneck-adapter"
+
+
+def test_old_peft_is_refused_with_a_clear_error():
+    from backend.errors import ModelError
+    from backend.models.adapters import require_peft
+
+    require_peft()  # the installed one is new enough
+    with pytest.raises(ModelError, match="peft>=0.15"):
+        require_peft("0.13.2")
