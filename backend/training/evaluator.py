@@ -32,7 +32,9 @@ class EvalResult:
     """Scores per dataset and overall (mean over datasets).
 
     datasets[name] = {"n_frames", "n_instances", "point": {miou, bf1_2px, bf1_diag}, "box": {...},
-    "latency_ms": {"frame", "embed"}, "per_instance": {"point_iou": [...], "box_iou": [...]}}.
+    "latency_ms": {"frame", "embed"}, "per_instance": {"point_iou": [...], "box_iou": [...], "frame": [...]}}
+    ("frame": the position, among the evaluated frames, of the frame each instance belongs to; a frame bootstrap
+    resamples by it).
     overall = {"point": {...}, "box": {...}, "latency_ms": {...}}.
     """
 
@@ -69,7 +71,7 @@ def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.d
     S = model.image_size
     rcfg = _refine_config(model, refine)
     per = {f"{p}_{m}": [] for p in PROMPTS for m in ("iou", "bf1_2px", "bf1_diag")}
-    lat, lat_emb, n_frames = [], [], 0
+    lat, lat_emb, n_frames, frame_of = [], [], 0, []
     for frame in frames:
         ids = frame.instance_ids
         if not len(ids):
@@ -96,6 +98,7 @@ def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.d
         lat.append((time.perf_counter() - t0) * 1000)
         lat_emb.append((t1 - t0) * 1000)
         tol_diag = diagonal_tolerance(frame.height, frame.width)
+        frame_of += [n_frames - 1] * K
         for gt, pm, bm in zip(gts, point_masks, box_masks):
             for name, pred in (("point", pm), ("box", bm)):
                 per[f"{name}_iou"].append(iou(pred, gt))
@@ -109,6 +112,7 @@ def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.d
                   "bf1_diag": mean(per[f"{p}_bf1_diag"])}
     out["latency_ms"] = {"frame": mean(lat), "embed": mean(lat_emb)}
     out["per_instance"] = {f"{p}_iou": [round(v, 5) for v in per[f"{p}_iou"]] for p in PROMPTS}
+    out["per_instance"]["frame"] = frame_of
     return out
 
 

@@ -24,7 +24,8 @@ from typing import Any
 from backend.data.imageio import write_json
 from backend.errors import ConfigError, DatasetError
 
-__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "run_suite", "base_identity", "PROJECT_SEEDS"]
+__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "run_suite", "base_identity", "PROJECT_SEEDS",
+           "cell_config", "cell_adapter", "cell_key", "row_name", "domain_plans", "split_size", "CONTROL", "LORA_ROW"]
 
 PROJECT_SEEDS = (42, 123, 456, 789, 1024)
 
@@ -35,7 +36,8 @@ class Variant:
 
     Args:
         label: row name (unique); method: AdapterConfig.method; depth: depth fusion on;
-        edge_weight: lambda; strategy: RankPlan strategy (repsam only); tables: which tables it appears in.
+        edge_weight: lambda; strategy: RankPlan strategy (repsam only); tables: which tables it appears in;
+        rank: a fixed uniform LoRA/DoRA rank (None: matched to the RepSAM plan's encoder budget).
     """
 
     label: str
@@ -44,16 +46,51 @@ class Variant:
     edge_weight: float = 0.5
     strategy: str = "regimes"
     tables: tuple[str, ...] = ("main",)
+    rank: int | None = None
 
 
-BASELINES = ("zero-shot", "full", "lora", "dora", "adalora", "vera", "sam-adapter")
+BASELINES = ("zero-shot", "full", "lora", "dora", "adalora", "vera", "bottleneck-adapter")
+# the study's rows (the `study` design): the positive control first, then every encoder adapter
+STUDY_BASELINES = ("zero-shot", "decoder-only", "full", "dora", "adalora", "vera", "bottleneck-adapter")
+DESIGNS = ("classic", "study")
+CONTROL = "decoder-only"  # the positive control's row label (encoder frozen, the same decoder training)
+LORA_ROW = "LoRA r 8"  # the study's uniform LoRA row (the pilot's adapter)
 
 
 def variants(*, main_methods: tuple[str, ...] = BASELINES, ablations: bool = True,
-             lambdas: tuple[float, ...] = (0.25, 1.0), strategies: tuple[str, ...] = ("proportional", "inverted", "random")
-             ) -> list[Variant]:
-    """Rows: baselines (RGB) and RepSAM (CKA ranks + depth + edge) in `main`; baselines and RepSAM-RGB in `rgb`;
-    w/o CKA, w/o depth, w/o edge, rank strategies and the lambda sweep in `ablation`."""
+             lambdas: tuple[float, ...] = (0.25, 1.0), strategies: tuple[str, ...] = ("proportional", "inverted", "random"),
+             design: str = "classic") -> list[Variant]:
+    """The rows of a suite.
+
+    `classic`: baselines (RGB) and RepSAM (CKA ranks + depth + edge) in `main`; baselines and RepSAM-RGB in `rgb`;
+    w/o CKA, w/o depth, w/o edge, rank strategies and the lambda sweep in `ablation`.
+
+    `study` (the issue-22 protocol): one `main` table, all RGB with the plain loss (dice + BCE, edge weight 0, as
+    in the pilot) so that rows differ only in how the encoder adapts: zero-shot, decoder-only (the positive
+    control), LoRA r 8, RepSAM-RGB (calibrated regimes plan), the same rank multiset inverted and shuffled,
+    proportional, DoRA, AdaLoRA, VeRA (its own configuration), the bottleneck adapter, full fine-tuning. The
+    `ablation` table (ablation domains only) adds depth, the edge loss and the lambda sweep to RepSAM-RGB.
+    """
+    if design not in DESIGNS:
+        raise ConfigError(f"variants: design must be one of {DESIGNS}, got {design!r}")
+    if design == "study":
+        def base(m: str) -> Variant:
+            return Variant(m, m, edge_weight=0.0, tables=("main",))
+
+        out = [base(m) for m in main_methods if m in ("zero-shot", "decoder-only")]
+        out.append(Variant(LORA_ROW, "lora", edge_weight=0.0, rank=8, tables=("main",)))
+        out.append(Variant("repsam-rgb", "repsam", edge_weight=0.0, tables=("main", "ablation")))
+        names = {"inverted": "ranks: inverted", "random": "ranks: shuffled", "proportional": "ranks: proportional"}
+        out += [Variant(names.get(s, f"ranks: {s}"), "repsam", edge_weight=0.0, strategy=s, tables=("main",))
+                for s in strategies]
+        out += [base(m) for m in main_methods if m not in ("zero-shot", "decoder-only", "lora", "repsam")]
+        if ablations:
+            out.append(Variant("+ depth", "repsam", depth=True, edge_weight=0.0, tables=("ablation",)))
+            out.append(Variant("+ edge (lambda=0.5)", "repsam", edge_weight=0.5, tables=("ablation",)))
+            out.append(Variant("repsam", "repsam", depth=True, edge_weight=0.5, tables=("ablation",)))
+            out += [Variant(f"repsam lambda={lam:g}", "repsam", depth=True, edge_weight=lam, tables=("ablation",))
+                    for lam in lambdas]
+        return out
     out = [Variant(m, m, tables=("main", "rgb")) for m in main_methods if m != "repsam"]
     out.append(Variant("repsam", "repsam", depth=True, tables=("main", "ablation")))
     out.append(Variant("repsam-rgb", "repsam", depth=False, tables=("rgb", "ablation")))
@@ -77,6 +114,16 @@ class SuiteConfig:
         weights: base weights ("embedded" / "random" / path); model: registry name; budget_rank: the uniform
         LoRA rank whose budget bounds the plans; cka_images: images per domain for the CKA; source: source-domain
         frames for the CKA ("natural" = rendered on the fly); eval_split: split every cell is evaluated on.
+        design: the rows ("classic" or "study", see `variants`).
+        steps_source: where `steps` comes from (recorded in suite.json; `suite_from_pilot` sets it).
+        lr: every cell's learning rate when `lr_grid` is empty.
+        lr_grid: learning rates tried per method on the validation split (the `lr` stage, backend.training.study);
+            empty = no lr stage. vera_lr_grid: VeRA's own (higher) range.
+        lr_domains: domains of the lr stage (empty = the first domain); lr_val_frames: its validation frames.
+        min_test_frames: refuse a domain whose test split has fewer frames (0 = no check).
+        keep_adapter_seed: keep the trained adapters of this seed's cells in <out>/adapters/ (None = none).
+        moved_rows: rows whose kept adapters get the paired CKA base vs adapted per block ("which blocks moved");
+        moved_images: test frames per domain that analysis uses.
     """
 
     name: str
@@ -96,28 +143,92 @@ class SuiteConfig:
     eval_split: str = "test"
     main_methods: tuple[str, ...] = BASELINES
     ablations: bool = True
+    design: str = "classic"
+    steps_source: str = "fixed by the suite"
+    lr: float = 1e-4
+    lr_grid: tuple[float, ...] = ()
+    vera_lr_grid: tuple[float, ...] = ()
+    lr_domains: tuple[str, ...] = ()
+    lr_val_frames: int | None = 24
+    min_test_frames: int = 0
+    keep_adapter_seed: int | None = None
+    moved_rows: tuple[str, ...] = ()
+    moved_images: int = 16
 
     def __post_init__(self) -> None:
+        for f in ("domains", "ablation_domains", "seeds", "main_methods", "lr_grid", "vera_lr_grid", "lr_domains",
+                  "moved_rows"):
+            setattr(self, f, tuple(getattr(self, f)))  # JSON gives lists back
         if not self.domains:
             raise ConfigError("SuiteConfig.domains must name at least one domain")
         if not set(self.ablation_domains) <= set(self.domains):
             raise ConfigError(f"SuiteConfig.ablation_domains {self.ablation_domains} must be among domains {self.domains}")
+        if not set(self.lr_domains) <= set(self.domains):
+            raise ConfigError(f"SuiteConfig.lr_domains {self.lr_domains} must be among domains {self.domains}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ConfigError(f"SuiteConfig.seeds must be distinct and non-empty, got {self.seeds}")
-        for f in ("steps", "batch_images", "prompts_per_image", "budget_rank", "cka_images"):
+        for f in ("steps", "batch_images", "prompts_per_image", "budget_rank", "cka_images", "moved_images"):
             if getattr(self, f) < 1:
                 raise ConfigError(f"SuiteConfig.{f} must be >= 1, got {getattr(self, f)}")
+        if self.design not in DESIGNS:
+            raise ConfigError(f"SuiteConfig.design must be one of {DESIGNS}, got {self.design!r}")
+        for f in ("lr_grid", "vera_lr_grid"):
+            if any(not 0 < v < 1 for v in getattr(self, f)):
+                raise ConfigError(f"SuiteConfig.{f} must hold learning rates in (0, 1), got {getattr(self, f)}")
+        if not 0 < self.lr < 1:
+            raise ConfigError(f"SuiteConfig.lr must be in (0, 1), got {self.lr}")
+        if self.min_test_frames < 0:
+            raise ConfigError(f"SuiteConfig.min_test_frames must be >= 0, got {self.min_test_frames}")
+        if self.max_eval_frames is not None and self.max_eval_frames < self.min_test_frames:
+            raise ConfigError(f"SuiteConfig.max_eval_frames={self.max_eval_frames} caps the test split below "
+                              f"min_test_frames={self.min_test_frames}: use None (every test frame) or more")
+        if self.eval_split == "val" and self.lr_grid:
+            raise ConfigError("SuiteConfig.eval_split must not be the lr stage's validation split ('val')")
+        if self.keep_adapter_seed is not None and self.keep_adapter_seed not in self.seeds:
+            raise ConfigError(f"SuiteConfig.keep_adapter_seed {self.keep_adapter_seed} is not among seeds {self.seeds}")
+        if self.moved_rows and self.keep_adapter_seed is None:
+            raise ConfigError("SuiteConfig.moved_rows needs keep_adapter_seed (the analysis reads kept adapters)")
 
 
+# The study's cost on this machine (2 shared CPU cores; sam-tiny at its shipped 384 px input). The lead measured
+# a training step (2 images x 8 prompts) at several seconds on 1-2 shared cores: take t = 4 s/step, and about
+# 1 s per evaluated frame (embedding at 384 px, 2 decodes per instance, the guided upscale). With S steps:
+#   main cells: 11 trained rows x 3 domains x 5 seeds = 165, each 4 S + 40 s (40 test frames)
+#   zero-shot: 3 domains x 5 seeds = 15 evaluations, 40 s each
+#   ablation cells: 5 rows x 1 domain x 5 seeds = 25, each 4 S + 40 s
+#   lr stage: 8 trained methods x 3 learning rates x 1 seed x 1 domain = 24 runs, each 4 S + 24 s (24 val frames)
+#   total = 856 S + 8,776 s (+ the CKA of 3 domains and the moved-blocks analysis, a few minutes)
+# 8 CPU-hours (28,800 s) allow S ~ 23 steps per cell at 384 px; 100 steps would need ~26 hours. The pilot's
+# learning curves start at 25 steps: if it picks more than ~25, the study needs a smaller input (or fewer
+# rows/seeds) to fit -- that is a decision for the lead, not made here.
+STUDY_STEPS_PLACEHOLDER = 25
 SUITES: dict[str, SuiteConfig] = {
     "smoke": SuiteConfig("smoke", domains=("toy",), ablation_domains=(), seeds=(42,), steps=2, batch_images=1,
                          prompts_per_image=2, max_train_frames=4, max_eval_frames=2, weights="random", cka_images=4,
                          main_methods=("zero-shot", "lora"), ablations=False),
+    "study": SuiteConfig(
+        "study", domains=("textureless", "tabletop", "transparent"), ablation_domains=("transparent",),
+        steps=STUDY_STEPS_PLACEHOLDER, max_eval_frames=None, design="study", main_methods=STUDY_BASELINES,
+        steps_source="placeholder (what fits 8 CPU-hours at 384 px, see the arithmetic above SUITES): set it from "
+                     "pilot/pilot.json (choice.step) with suite_from_pilot once the pilot has finished",
+        lr_grid=(1e-4, 3e-4, 1e-3), vera_lr_grid=(1e-3, 3e-3, 1e-2), lr_domains=("textureless",),
+        min_test_frames=40, keep_adapter_seed=42, moved_rows=(LORA_ROW, "repsam-rgb")),
     # 305 cells (9 rows x 6 domains x 5 seeds + 7 ablation rows x 1 domain x 5 seeds); a 40-step RepSAM+depth cell
     # on sam-tiny measured 33 s on one shared CPU thread (training + 8-frame evaluation) -> about 3 hours
     "synthetic": SuiteConfig("synthetic", domains=("tabletop", "transparent", "clutter", "bin", "sequence",
                                                    "textureless"), ablation_domains=("transparent",)),
 }
+
+
+def split_size(data: str, split: str) -> int:
+    """Number of frames in `split` of a dataset root (or the toy domain), without reading them."""
+    from backend.training.data import TOY_SPLITS
+
+    if data == "toy" or data.startswith("toy:"):
+        return int(data.split(":", 1)[1]) if ":" in data else TOY_SPLITS[split][1]
+    from backend.data import open_dataset
+
+    return len(open_dataset(data, None, split=split))
 
 
 def _domain_data(domain: str, data_root: Path | None) -> str:
@@ -171,6 +282,11 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
     adapter config differs from the one recorded.
     """
     path = out / "cka" / f"{domain}.json"
+    n_test = split_size(data, suite.eval_split)
+    if n_test < suite.min_test_frames:
+        raise DatasetError(f"{data}: its {suite.eval_split!r} split has {n_test} frames, fewer than the suite's "
+                           f"min_test_frames={suite.min_test_frames}; render more test frames (the study's CIs need "
+                           "them), do not lower the bar")
     base_id = base_id or base_identity(suite)
     cached = _current(path, base_id)
     from backend.analysis.report import LayerSimilarityReport
@@ -205,29 +321,62 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
         plans[s] = {int(k): int(v) for k, v in plan.ranks.items()}
     repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
     res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes,
-           "shifted": report.shifted_layers(), "report": report.to_dict()}
+           "shifted": report.shifted_layers(), "report": report.to_dict(), "test_frames": n_test}
     if json.loads(json.dumps(res)) != cached:
         write_json(path, res)
     return res
 
 
-def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: int, plans: dict[str, Any], work: Path):
-    """The FinetuneConfig of one cell (baselines matched to the RepSAM plan's encoder budget)."""
+def cell_adapter(suite: SuiteConfig, v: Variant, plans: dict[str, Any]):
+    """The AdapterConfig of a row on one domain: RepSAM from the domain's plan, LoRA/DoRA at a fixed rank or
+    matched to the RepSAM plan's encoder budget, AdaLoRA and the bottleneck adapter matched to it, VeRA in its
+    own configuration (shared projections of a rank that fits the layer width, never budget-matched above it)."""
     from backend.models.adapters import match_budget
-    from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig, PromptConfig
+    from backend.training.config import AdapterConfig
 
     shapes = [[tuple(m) for m in blk] for blk in plans["shapes"]]
     if v.method == "repsam":
-        ad = AdapterConfig(method="repsam", ranks={int(k): r for k, r in plans["plans"][v.strategy].items()})
-    elif v.method in ("lora", "dora", "adalora", "vera", "sam-adapter"):
-        ad = match_budget(v.method, plans["budget"], shapes)
-    else:
-        ad = AdapterConfig(method=v.method)
-    safe = v.label.replace("/", "_").replace(" ", "_").replace(":", "").replace("(", "").replace(")", "")
+        return AdapterConfig(method="repsam", ranks={int(k): r for k, r in plans["plans"][v.strategy].items()})
+    if v.method in ("lora", "dora") and v.rank is not None:
+        return AdapterConfig(method=v.method, rank=v.rank)
+    if v.method == "vera":
+        return AdapterConfig(method="vera")
+    if v.method in ("lora", "dora", "adalora", "bottleneck-adapter"):
+        return match_budget(v.method, plans["budget"], shapes)
+    return AdapterConfig(method=v.method)
+
+
+def row_name(v: Variant) -> str:
+    """A row label as a file-name part ("LoRA r 8" -> "LoRA_r_8")."""
+    return v.label.replace("/", "_").replace(" ", "_").replace(":", "").replace("(", "").replace(")", "") \
+        .replace("+", "plus").replace("=", "")
+
+
+def cell_key(cfg) -> dict[str, Any]:
+    """What makes a cell's result: adapter, learning rate, steps, data caps, splits, depth and loss (a cell
+    recorded with another key is redone)."""
+    d = json.loads(json.dumps(cfg.to_dict()))
+    return {k: d[k] for k in ("adapter", "lr", "steps", "batch_images", "max_train_frames", "max_val_frames",
+                              "train_split", "val_split", "depth", "loss", "prompts", "weights", "model")}
+
+
+def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: int, plans: dict[str, Any], work: Path,
+                *, lrs: dict[str, Any] | None = None):
+    """The FinetuneConfig of one cell and its file-safe row name.
+
+    Args:
+        lrs: the lr stage's choice {method: {"lr": float, ...}} (`select_learning_rates`); a method missing from it
+            (or lrs None) trains at `suite.lr`.
+    """
+    from backend.training.config import DepthConfig, FinetuneConfig, LossConfig, PromptConfig
+
+    ad = cell_adapter(suite, v, plans)
+    lr = float(((lrs or {}).get(v.method) or {}).get("lr", suite.lr))
+    safe = row_name(v)
     return FinetuneConfig(run_name=f"{safe}__{domain}__s{seed}", workspace=str(work), model=suite.model,
                           weights=suite.weights, dataset=data, train_split="train", val_split=suite.eval_split,
                           max_train_frames=suite.max_train_frames, max_val_frames=suite.max_eval_frames,
-                          steps=suite.steps, batch_images=suite.batch_images, warmup=max(1, suite.steps // 10),
+                          steps=suite.steps, batch_images=suite.batch_images, lr=lr, warmup=max(1, suite.steps // 10),
                           seed=seed, ckpt_every=max(1, suite.steps // 4), log_every=max(1, suite.steps // 20),
                           adapter=ad, depth=DepthConfig(enabled=v.depth), loss=LossConfig(edge_weight=v.edge_weight),
                           prompts=PromptConfig(prompts_per_image=suite.prompts_per_image)), safe
@@ -236,46 +385,49 @@ def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: in
 def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, keep_runs: bool = False,
               threads: int | None = None, device: str | None = None, log=print) -> dict[str, Any]:
     """Run every missing cell of `suite` (resumable), then write the tables. Returns the tables' JSON."""
+    from backend.training.study import compact_eval, keep_cell_adapter, moved_blocks, select_learning_rates  # [study]
     from backend.training.tables import write_tables
     from backend.training.trainer import finetune
 
     out = Path(out)
-    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations)
+    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
     base_id = base_identity(suite)
     write_json(out / "suite.json", {"suite": asdict(suite), "base": base_id, "variants": [asdict(v) for v in rows]})
     work = out / "work"
     todo = [(v, d, s) for d in suite.domains for v in rows for s in suite.seeds
             if set(v.tables) & {"main", "rgb"} or d in suite.ablation_domains]
+    lrs = select_learning_rates(suite, out=out, data_root=data_root, threads=threads, device=device)  # [study]
     t_start = time.time()
     for i, (v, d, s) in enumerate(todo):
         data = _domain_data(d, data_root)
         strategies = {r.strategy for r in rows if r.method == "repsam"}
         plans = domain_plans(suite, d, data, out, strategies, base_id=base_id)
-        cfg, safe = cell_config(suite, v, d, data, s, plans, work)
+        cfg, safe = cell_config(suite, v, d, data, s, plans, work, lrs=lrs)
         cell = out / "cells" / f"{safe}__{d}__s{s}.json"
         done = _current(cell, base_id)
-        if done is not None and done.get("adapter") == json.loads(json.dumps(cfg.adapter.to_dict())):
-            continue  # made on these weights with this adapter (a changed rank plan is redone)
+        if done is not None and done.get("config") == cell_key(cfg):  # [study] adapter, lr, steps, data, ...
+            continue  # made on these weights with this config (a changed rank plan or lr is redone)
         t0 = time.time()
         res = finetune(cfg, threads=threads, device=device)
-        ev = res.metrics["eval"]
-        for ds in ev["datasets"].values():
-            ds.pop("per_instance", None)
+        ev = compact_eval(res.metrics["eval"])  # [study] keeps per-instance IoU + frame for the bootstrap
         write_json(cell, {"variant": v.label, "method": v.method, "domain": d, "seed": s, "base": base_id,
                           "tables": list(v.tables),
                           "trainable": res.trainable, "steps": res.steps_done, "seconds": round(time.time() - t0, 2),
-                          "adapter": cfg.adapter.to_dict(), "eval": ev})
+                          "adapter": cfg.adapter.to_dict(), "config": cell_key(cfg), "eval": ev})  # [study] config
+        keep_cell_adapter(suite, res.run_dir, out, f"{safe}__{d}__s{s}", s)  # [study] one seed's adapters
         if not keep_runs:
             shutil.rmtree(res.run_dir, ignore_errors=True)
         log(f"[{i + 1}/{len(todo)}] {v.label} / {d} / seed {s}: point mIoU {ev['overall']['point']['miou']:.3f} "
             f"({time.time() - t0:.1f} s, {time.time() - t_start:.0f} s so far)")
+    moved_blocks(suite, out=out, data_root=data_root, threads=threads, device=device, base=base_id)  # [study]
     return write_tables(out, suite=suite, variants=rows, base=base_id)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m backend.training.experiments", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--suite", choices=sorted(SUITES), default="smoke")
+    ap.add_argument("--suite", choices=sorted(SUITES), default="study")
+    ap.add_argument("--pilot", type=Path, help="set the steps from this pilot.json's chosen budget")  # [study]
     ap.add_argument("--data-root", type=Path, help="folder with one dataset per domain")
     ap.add_argument("--out", type=Path, help="results folder (default bench/results/experiments/<suite>)")
     ap.add_argument("--steps", type=int, help="override the suite's steps per cell")
@@ -294,6 +446,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.weights:
         over["weights"] = a.weights
     suite = replace(suite, **over) if over else suite
+    if a.pilot:  # [study]
+        from backend.training.study import suite_from_pilot
+
+        suite = suite_from_pilot(suite, a.pilot)
     out = a.out or Path("bench/results/experiments") / suite.name
     tables = run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads,
                        device=a.device)

@@ -13,7 +13,8 @@ import numpy as np
 from scipy import stats
 from statsmodels.stats.multitest import multipletests
 
-__all__ = ["MeanCI", "PairedTest", "mean_ci", "frame_bootstrap_ci", "paired_ttest", "holm", "compare_to_reference"]
+__all__ = ["MeanCI", "PairedTest", "BootstrapDiff", "mean_ci", "frame_bootstrap_ci", "paired_frame_bootstrap",
+           "paired_ttest", "holm", "compare_to_reference"]
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,57 @@ def frame_bootstrap_ci(values, frames, *, level: float = 0.95, n_resamples: int 
                           method="percentile", vectorized=True, rng=np.random.default_rng(seed))
     lo, hi = res.confidence_interval
     return MeanCI(m, float(lo), float(hi), float(res.standard_error), int(sums.size), level)
+
+
+@dataclass(frozen=True)
+class BootstrapDiff:
+    """A paired frame-bootstrap difference: the mean difference with its percentile interval, bootstrap standard
+    error, two-sided bootstrap p (twice the smaller tail share beyond 0) and the frames resampled."""
+
+    mean: float
+    low: float
+    high: float
+    se: float
+    p: float
+    n_frames: int
+    level: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def paired_frame_bootstrap(domains, *, level: float = 0.95, n_resamples: int = 2000, seed: int = 0) -> BootstrapDiff:
+    """Bootstrap interval of a paired difference pooled per domain and averaged over domains, resampling frames.
+
+    Two methods evaluated on the same frames give per-instance differences d (method a - method b, e.g. each
+    averaged over seeds first). Per domain the statistic is the instance-pooled mean of d; over domains, their
+    plain mean (as the tables average per-domain mIoU). Each resample draws, independently per domain, that
+    domain's frames with replacement (a stratified cluster bootstrap: instances of one frame stay together).
+
+    Args:
+        domains: a sequence of (d float[N], frames int[N]) pairs, one per domain.
+    """
+    parts = []
+    for d, g in domains:
+        x, f = np.asarray(d, np.float64).ravel(), np.asarray(g).ravel()
+        if x.size == 0 or x.size != f.size:
+            raise ValueError(f"paired_frame_bootstrap: {x.size} differences and {f.size} frame labels in a domain; "
+                             "need equal, non-zero counts")
+        _, inv = np.unique(f, return_inverse=True)
+        parts.append((np.bincount(inv, weights=x), np.bincount(inv).astype(np.float64)))
+    if not parts:
+        raise ValueError("paired_frame_bootstrap: no domains")
+    point = float(np.mean([s.sum() / c.sum() for s, c in parts]))
+    rng = np.random.default_rng(seed)
+    boot = np.zeros(n_resamples)
+    for s, c in parts:
+        idx = rng.integers(0, s.size, size=(n_resamples, s.size))
+        boot += s[idx].sum(1) / c[idx].sum(1)
+    boot /= len(parts)
+    lo, hi = np.quantile(boot, [(1 - level) / 2, (1 + level) / 2])
+    p = float(min(1.0, 2 * min(np.mean(boot <= 0), np.mean(boot >= 0))))
+    return BootstrapDiff(point, float(lo), float(hi), float(boot.std(ddof=1)), p,
+                         int(sum(s.size for s, _ in parts)), level)
 
 
 def paired_ttest(a, b, *, name: str = "", level: float = 0.95) -> PairedTest:

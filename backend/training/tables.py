@@ -1,6 +1,16 @@
-"""The experiment tables from the cell JSONs of a suite: main, RGB-only isolation, ablations and significance,
-as markdown (tables.md) and JSON (tables.json). Values are mean ± std over seeds; significance is a paired
-t-test over seeds (of the mean over the table's domains) with 95 % CIs and Holm–Bonferroni per table.
+"""The experiment tables from the cell JSONs of a suite, as markdown (tables.md) and JSON (tables.json).
+
+Values are mean ± std over seeds (point mIoU per domain; the mean over the table's domains). Every comparison
+has two tests side by side: a paired t-test over seeds (of the mean over the table's domains) with its 95 % CI,
+and a paired frame bootstrap (per instance, each method averaged over the seeds both have, resampling the test
+frames of every domain; every cell of a domain evaluates the same frames). They answer different questions: the
+t-test whether a difference survives retraining (seeds), the bootstrap whether it survives other test frames for
+these trained models (a seed-level offset can pass the bootstrap alone). Holm–Bonferroni runs over each
+family: in each table, the reference vs every other row; and, where the table has the positive control
+(`decoder-only`), every encoder adapter vs it (the gain over decoder training), with a plain verdict on whether
+LoRA beats it by more than the seed noise. Encoder parameters are exact per domain (RepSAM's plan and the rows
+matched to it differ by domain). The study's report adds the learning rates chosen on validation (lr.json) and
+which blocks moved (paired CKA base vs adapted, moved/*.json).
 """
 
 from __future__ import annotations
@@ -12,13 +22,18 @@ from typing import Any
 import numpy as np
 
 from backend.data.imageio import atomic_write_bytes, write_json
-from backend.training.statistics import compare_to_reference, mean_ci
+from backend.training.statistics import holm, mean_ci, paired_frame_bootstrap, paired_ttest
 
-__all__ = ["load_cells", "build_tables", "write_tables", "TABLES"]
+__all__ = ["load_cells", "build_tables", "write_tables", "to_markdown", "TABLES", "STUDY_TABLES", "CONTROL"]
 
 TABLES = {"main": ("repsam", "Main table: RepSAM (CKA ranks + depth + edge loss) vs baselines (RGB)"),
           "rgb": ("repsam-rgb", "RGB-only isolation: RepSAM without depth vs the same baselines"),
           "ablation": ("repsam", "Ablations (w/o CKA, w/o depth, w/o edge, rank strategies, lambda sweep)")}
+STUDY_TABLES = {"main": ("repsam-rgb", "Study: encoder adapters on the shipped weights (RGB, dice + BCE), with the "
+                                       "positive control decoder-only"),
+                "ablation": ("repsam", "Ablations of RepSAM (depth fusion, edge loss, lambda sweep)")}
+CONTROL = "decoder-only"
+NO_ENCODER = ("zero-shot", "decoder-only")  # rows that do not adapt the encoder
 METRICS = (("point", "miou"), ("box", "miou"), ("point", "bf1_2px"), ("point", "bf1_diag"))
 
 
@@ -28,34 +43,117 @@ def load_cells(out: Path, *, base: str | None = None) -> list[dict[str, Any]]:
     return [c for c in cells if base is None or c.get("base") == base]
 
 
-def _score(cell: dict, domain: str, prompt: str, metric: str) -> float:
+def _ds(cell: dict, domain: str) -> dict:
     ds = cell["eval"]["datasets"]
-    d = ds.get(domain) or next(iter(ds.values()))
-    return float(d[prompt][metric])
+    return ds.get(domain) or next(iter(ds.values()))
+
+
+def _score(cell: dict, domain: str, prompt: str, metric: str) -> float:
+    return float(_ds(cell, domain)[prompt][metric])
 
 
 def _fmt(m: float, sd: float, n: int) -> str:
     return f"{100 * m:.1f}" + (f" ± {100 * sd:.1f}" if n > 1 else "")
 
 
-def build_tables(cells: list[dict], *, variants: list, domains: dict[str, tuple[str, ...]]) -> dict[str, Any]:
-    """Tables as JSON. `domains[table]` lists the domains a table averages over."""
+def _instance_means(cells: list[dict], domain: str, seeds: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per-instance point IoU on `domain` averaged over `seeds`, with each instance's frame (None when a cell
+    has no per-instance record or the cells disagree on the frames)."""
+    recs = []
+    for s in seeds:
+        c = next((c for c in cells if c["seed"] == s and c["domain"] == domain), None)
+        inst = _ds(c, domain).get("instances") if c else None
+        if inst is None:
+            return None
+        recs.append(inst)
+    frames = np.asarray(recs[0]["frame"])
+    if any(np.asarray(r["frame"]).shape != frames.shape or not np.array_equal(r["frame"], frames) for r in recs):
+        return None
+    return np.mean([np.asarray(r["point_iou"], np.float64) for r in recs], axis=0), frames
+
+
+def _bootstrap(cells_a: list[dict], cells_b: list[dict], doms: tuple[str, ...]) -> dict | None:
+    """Paired frame bootstrap of a - b over the table's domains (seeds both have, per domain)."""
+    parts = []
+    for d in doms:
+        seeds = sorted({c["seed"] for c in cells_a if c["domain"] == d} & {c["seed"] for c in cells_b if c["domain"] == d})
+        a, b = _instance_means(cells_a, d, seeds), _instance_means(cells_b, d, seeds)
+        if not seeds or a is None or b is None or not np.array_equal(a[1], b[1]) or not a[0].size:
+            return None
+        parts.append((a[0] - b[0], a[1]))
+    return paired_frame_bootstrap(parts).to_dict() if parts else None
+
+
+def _family(pairs: list[tuple[str, str]], per_seed: dict[str, dict[int, float]], by_label: dict[str, list[dict]],
+            doms: tuple[str, ...], *, alpha: float = 0.05) -> list[dict] | None:
+    """Paired t-tests (seeds both rows completed) and frame bootstraps of a - b for each (a, b), Holm over the
+    family for each test."""
+    tests = []
+    for a, b in pairs:
+        common = sorted(set(per_seed.get(a, {})) & set(per_seed.get(b, {})))
+        if len(common) < 2:
+            continue
+        t = paired_ttest([per_seed[a][s] for s in common], [per_seed[b][s] for s in common], name=f"{a} vs {b}")
+        rec = t.to_dict()
+        rec.update({"a": a, "b": b, "seeds": common, "bootstrap": _bootstrap(by_label[a], by_label[b], doms)})
+        tests.append(rec)
+    if not tests:
+        return None
+    reject, p_adj = holm([t["p"] for t in tests], alpha=alpha)
+    for t, r, pa in zip(tests, reject, p_adj):
+        t["p_holm"], t["significant"] = float(pa), bool(r)
+    boots = [t for t in tests if t["bootstrap"] is not None]
+    if boots:
+        reject, p_adj = holm([t["bootstrap"]["p"] for t in boots], alpha=alpha)
+        for t, r, pa in zip(boots, reject, p_adj):
+            t["bootstrap"]["p_holm"], t["bootstrap"]["significant"] = float(pa), bool(r)
+    return tests
+
+
+def _control_verdict(tests: list[dict] | None, rows: dict[str, dict], lora: str | None) -> str:
+    """One plain sentence: does LoRA beat decoder-only by more than the seed noise?"""
+    t = next((t for t in tests or [] if t["a"] == lora), None)
+    if lora is None or t is None:
+        return "No verdict yet: LoRA vs decoder-only needs at least 2 seeds of both on every domain."
+    noise = max(rows[lora]["point_miou"]["std"], rows[CONTROL]["point_miou"]["std"])
+    gain = t["diff"]["mean"]
+    if t["significant"] and gain > noise:
+        return (f"{lora} beats decoder-only by {100 * gain:+.2f} mIoU points, more than the seed noise "
+                f"({100 * noise:.2f}) and significant after Holm (p {t['p_holm']:.4f}): encoder adapters are told "
+                "apart from decoder training at this budget.")
+    return (f"**{lora} does NOT beat decoder-only by more than the seed noise** (gain {100 * gain:+.2f} mIoU points vs "
+            f"seed std {100 * noise:.2f}; Holm p {t['p_holm']:.4f}). At this budget the encoder adapters cannot be "
+            "told apart from decoder training: differences between the encoder rows below are not evidence about "
+            "encoder adaptation.")
+
+
+def build_tables(cells: list[dict], *, variants: list, domains: dict[str, tuple[str, ...]],
+                 spec: dict[str, tuple[str, str]] | None = None, lrs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Tables as JSON. `domains[table]` lists the domains a table averages over; `spec` {table: (reference row,
+    title)} (default TABLES); `lrs` the lr stage's choice {method: {"lr", ...}} shown per row."""
     out: dict[str, Any] = {}
-    for table, (reference, title) in TABLES.items():
+    for table, (reference, title) in (spec or TABLES).items():
         rows_v = [v for v in variants if table in v.tables]
-        doms = domains[table]
-        rows = []
+        doms = tuple(domains.get(table, ()))
+        rows: list[dict] = []
         per_seed: dict[str, dict[int, float]] = {}
+        by_label: dict[str, list[dict]] = {}
         for v in rows_v:
             cs = [c for c in cells if c["variant"] == v.label and c["domain"] in doms]
             if not cs:
                 continue
+            by_label[v.label] = cs
             row: dict[str, Any] = {"label": v.label, "method": v.method, "depth": v.depth,
-                                   "edge_weight": v.edge_weight, "per_domain": {}}
+                                   "edge_weight": v.edge_weight, "per_domain": {}, "trainable_encoder": {},
+                                   "trainable_total": {}}
             for d in doms:
-                vals = [_score(c, d, "point", "miou") for c in cs if c["domain"] == d]
+                dc = [c for c in cs if c["domain"] == d]
+                vals = [_score(c, d, "point", "miou") for c in dc]
                 if vals:
-                    row["per_domain"][d] = {"mean": float(np.mean(vals)), "std": float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0, "n": len(vals)}
+                    row["per_domain"][d] = {"mean": float(np.mean(vals)), "n": len(vals),
+                                            "std": float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0}
+                    row["trainable_encoder"][d] = int(dc[0]["trainable"]["encoder"])
+                    row["trainable_total"][d] = int(dc[0]["trainable"]["total"])
             seeds = sorted({c["seed"] for c in cs})
             complete = [s for s in seeds if all(any(c["seed"] == s and c["domain"] == d for c in cs) for d in doms)]
             for prompt, metric in METRICS:
@@ -66,49 +164,92 @@ def build_tables(cells: list[dict], *, variants: list, domains: dict[str, tuple[
                     row[f"{prompt}_{metric}"] = {"mean": ci.mean, "std": ci.std, "n": ci.n}
                 if (prompt, metric) == ("point", "miou"):
                     per_seed[v.label] = dict(zip(complete, by_seed))
-            row["trainable_encoder"] = int(cs[0]["trainable"]["encoder"])
-            row["trainable_total"] = int(cs[0]["trainable"]["total"])
+            if lrs and v.method in lrs:
+                row["lr"] = float(lrs[v.method]["lr"])
             row["seconds_per_cell"] = float(np.mean([c["seconds"] for c in cs]))
             rows.append(row)
-        sig = None
-        if reference in per_seed:
-            common = sorted(set.intersection(*(set(d) for d in per_seed.values()))) if per_seed else []
-            if len(common) >= 2 and len(per_seed) >= 2:
-                scores = {k: [v[s] for s in common] for k, v in per_seed.items()}
-                sig = [t.to_dict() for t in compare_to_reference(scores, reference)]
+        labels = [r["label"] for r in rows]
+        sig = _family([(reference, b) for b in labels if b != reference], per_seed, by_label, doms) \
+            if reference in per_seed else None
+        control = None
+        if CONTROL in per_seed:
+            enc = [r["label"] for r in rows if r["method"] not in NO_ENCODER]
+            tests = _family([(a, CONTROL) for a in enc], per_seed, by_label, doms)
+            lora = next((r["label"] for r in rows if r["method"] == "lora" and not r["depth"]), None)
+            control = {"tests": tests, "verdict": _control_verdict(tests, {r["label"]: r for r in rows}, lora)}
         out[table] = {"title": title, "reference": reference, "domains": list(doms), "rows": rows,
-                      "significance": sig, "metric": "point mIoU (x100), mean ± std over seeds"}
+                      "significance": sig, "control": control, "metric": "point mIoU (x100), mean ± std over seeds"}
     return out
+
+
+def _params(d: dict[str, int], doms: list[str]) -> str:
+    vals = [d[x] for x in doms if x in d]
+    if not vals:
+        return "-"
+    return f"{vals[0]:,}" if len(set(vals)) == 1 else " / ".join(f"{v:,}" for v in vals)
+
+
+def _tests_md(tests: list[dict], gain: str) -> list[str]:
+    lines = [f"| comparison | {gain} (x100) | 95% CI (seeds) | t | p | p (Holm) | significant | frame bootstrap 95% CI "
+             "| p boot (Holm) |", "|---|---|---|---|---|---|---|---|---|"]
+    for s in tests:
+        d, b = s["diff"], s.get("bootstrap")
+        boot = (f"[{100 * b['low']:+.2f}, {100 * b['high']:+.2f}] ({b['n_frames']} frames) | {b['p_holm']:.4f}"
+                if b else "n/a | n/a")
+        lines.append(f"| {s['name']} | {100 * d['mean']:+.2f} | [{100 * d['low']:+.2f}, {100 * d['high']:+.2f}] | "
+                     f"{s['t']:.2f} | {s['p']:.4f} | {s['p_holm']:.4f} | {'yes' if s['significant'] else 'no'} | "
+                     f"{boot} |")
+    return lines + [""]
 
 
 def to_markdown(tables: dict[str, Any]) -> str:
     """The tables as markdown."""
     lines: list[str] = []
     for name, t in tables.items():
+        if name.startswith("_"):
+            continue
         lines += [f"## {t['title']}", "", f"Metric: {t['metric']}; domains: {', '.join(t['domains']) or '-'}", ""]
         if not t["rows"]:
             lines += ["(no cells yet)", ""]
             continue
-        head = ["method", *t["domains"], "mean", "box mIoU", "BF1@2px", "BF1@0.75%diag", "enc. params", "trainable"]
+        ctrl = t.get("control")
+        if ctrl:
+            lines += [f"Positive control: {ctrl['verdict']}", ""]
+        head = ["method", *t["domains"], "mean", "box mIoU", "BF1@2px", "BF1@0.75%diag",
+                "enc. params (" + " / ".join(t["domains"]) + ")", "trainable", "lr"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in t["rows"]:
             cells = [r["label"]] + [(_fmt(r["per_domain"][d]["mean"], r["per_domain"][d]["std"], r["per_domain"][d]["n"])
                                      if d in r["per_domain"] else "-") for d in t["domains"]]
             for k in ("point_miou", "box_miou", "point_bf1_2px", "point_bf1_diag"):
                 cells.append(_fmt(r[k]["mean"], r[k]["std"], r[k]["n"]) if k in r else "-")
-            cells += [f"{r['trainable_encoder']:,}", f"{r['trainable_total']:,}"]
+            cells += [_params(r["trainable_encoder"], t["domains"]), _params(r["trainable_total"], t["domains"]),
+                      f"{r['lr']:g}" if "lr" in r else "-"]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
-        lines += [f"### Significance ({name}): {t['reference']} vs each row, paired t-test over seeds, "
-                  "Holm–Bonferroni", ""]
+        if ctrl is not None:
+            lines += [f"### Gain over decoder-only ({name}): each encoder adapter - decoder-only, Holm–Bonferroni "
+                      "over this family", ""]
+            lines += _tests_md(ctrl["tests"], "gain") if ctrl["tests"] else \
+                ["n/a (needs at least 2 seeds with every domain done)", ""]
+        lines += [f"### Significance ({name}): {t['reference']} vs each row, paired t-test over seeds and paired "
+                  "frame bootstrap, Holm–Bonferroni over this family", ""]
         if not t["significance"]:
             lines += ["n/a (needs at least 2 seeds with every domain done)", ""]
             continue
-        lines += ["| comparison | Δ mIoU (x100) | 95% CI | t | p | p (Holm) | significant |", "|---|---|---|---|---|---|---|"]
-        for s in t["significance"]:
-            d = s["diff"]
-            lines.append(f"| {s['name']} | {100 * d['mean']:+.2f} | [{100 * d['low']:+.2f}, {100 * d['high']:+.2f}] | "
-                         f"{s['t']:.2f} | {s['p']:.4f} | {s['p_holm']:.4f} | {'yes' if s['significant'] else 'no'} |")
+        lines += _tests_md(t["significance"], "Δ mIoU")
+    moved = tables.get("_moved") or {}
+    if moved:
+        keys = sorted(moved)
+        blocks = sorted({int(b) for k in keys for b in moved[k]["cka"]})
+        lines += ["## Which blocks moved: paired CKA, frozen base vs adapted (1 = unchanged)", "",
+                  "Seed " + ", ".join(sorted({str(moved[k]['seed']) for k in keys})) + f"; {moved[keys[0]]['split']} "
+                  "frames of each domain; lower = the block's representation changed more.", "",
+                  "| block | " + " | ".join(f"{moved[k]['row']} / {moved[k]['domain']}" for k in keys) + " |",
+                  "|" + "---|" * (len(keys) + 1)]
+        for b in blocks:
+            lines.append(f"| {b} | " + " | ".join(f"{moved[k]['cka'].get(str(b), moved[k]['cka'].get(b, float('nan'))):.3f}"
+                                                   for k in keys) + " |")
         lines.append("")
     return "\n".join(lines)
 
@@ -116,10 +257,29 @@ def to_markdown(tables: dict[str, Any]) -> str:
 def write_tables(out: Path, *, suite, variants: list, base: str | None = None) -> dict[str, Any]:
     """Build the tables of a suite folder (cells of base weights `base`, when given) and write tables.json +
     tables.md (atomically)."""
+    out = Path(out)
+    design = getattr(suite, "design", "classic")
+    spec = STUDY_TABLES if design == "study" else TABLES
     doms = {"main": tuple(suite.domains), "rgb": tuple(suite.domains),
             "ablation": tuple(suite.ablation_domains) or tuple(suite.domains)}
-    tables = build_tables(load_cells(out, base=base), variants=variants, domains=doms)
-    write_json(Path(out) / "tables.json", tables)
+    lr_path = out / "lr.json"
+    lr_rec = json.loads(lr_path.read_text()) if lr_path.exists() else None
+    if lr_rec is not None and base is not None and lr_rec.get("base") != base:
+        lr_rec = None
+    tables = build_tables(load_cells(out, base=base), variants=variants, domains=doms, spec=spec,
+                          lrs=(lr_rec or {}).get("methods"))
+    moved = {p.stem: json.loads(p.read_text()) for p in sorted((out / "moved").glob("*.json"))}
+    moved = {k: {kk: v[kk] for kk in ("row", "domain", "seed", "split", "cka")} for k, v in moved.items()
+             if base is None or v.get("base") == base}
+    if moved:
+        tables["_moved"] = moved
+    write_json(out / "tables.json", tables)
     head = f"Base weights: `{base}` (cells of other weights are left out)\n\n" if base else ""
-    atomic_write_bytes(Path(out) / "tables.md", (head + to_markdown(tables)).encode())
+    head += (f"Steps per cell: {suite.steps} ({getattr(suite, 'steps_source', 'fixed by the suite')}); seeds "
+             f"{', '.join(map(str, suite.seeds))}.\n\n")
+    if lr_rec:
+        head += (f"Learning rates chosen on the validation split ({', '.join(lr_rec['domains'])}, seed "
+                 f"{lr_rec['seed']}; {lr_rec['rule']}): " + ", ".join(
+                     f"{m} {c['lr']:g}" for m, c in lr_rec["methods"].items()) + ".\n\n")
+    atomic_write_bytes(out / "tables.md", (head + to_markdown(tables)).encode())
     return tables

@@ -37,7 +37,7 @@ def test_smoke_suite_end_to_end_and_resume(tmp_path):
     # A cell made with another rank plan (e.g. before an allocation rule changed) is redone; the others are kept.
     stale = tmp_path / "cells" / "repsam__toy__s42.json"
     rec = json.loads(stale.read_text())
-    rec["adapter"]["ranks"] = {k: 1 for k in rec["adapter"]["ranks"]}
+    rec["config"]["adapter"]["ranks"] = {k: 1 for k in rec["config"]["adapter"]["ranks"]}
     stale.write_text(json.dumps(rec))
     third = []
     run_suite(SUITES["smoke"], out=tmp_path, threads=1, log=third.append)

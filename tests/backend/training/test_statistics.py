@@ -74,3 +74,27 @@ def test_frame_bootstrap_ci_degenerate_and_bad_input():
         frame_bootstrap_ci([0.1, 0.2], [0])
     with pytest.raises(ValueError, match="equal, non-zero"):
         frame_bootstrap_ci([], [])
+
+
+def test_paired_frame_bootstrap_pairs_frames_and_averages_domains():
+    from backend.training.statistics import frame_bootstrap_ci, paired_frame_bootstrap
+
+    rng = np.random.default_rng(2)
+    frames = np.repeat(np.arange(40), 6)
+    hard = rng.normal(0, 0.2, 40)[frames]  # frame difficulty, shared by both methods on the same frames
+    a = 0.5 + hard + rng.normal(0, 0.01, frames.size)
+    b = a - 0.02 + rng.normal(0, 0.01, frames.size)  # b is 2 points worse on every frame
+    one = paired_frame_bootstrap([(a - b, frames)])
+    assert one.mean == pytest.approx(np.mean(a - b)) and one.n_frames == 40
+    assert 0 < one.low < 0.02 < one.high and one.p < 0.01
+    # pairing removes the frame difficulty: unpaired intervals of a and b overlap, the paired one excludes 0
+    ca, cb = frame_bootstrap_ci(a, frames), frame_bootstrap_ci(b, frames)
+    assert ca.low < cb.high
+    # two domains: the statistic is the plain mean of the per-domain pooled means (as the tables average them)
+    other = (np.full(12, -0.04), np.repeat(np.arange(4), 3))
+    two = paired_frame_bootstrap([(a - b, frames), other])
+    assert two.mean == pytest.approx((np.mean(a - b) - 0.04) / 2) and two.n_frames == 44
+    same = paired_frame_bootstrap([(np.zeros(10), np.arange(10))])
+    assert same.p == 1.0 and same.low == same.high == 0.0
+    with pytest.raises(ValueError, match="equal, non-zero"):
+        paired_frame_bootstrap([(np.zeros(3), np.arange(2))])

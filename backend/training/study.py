@@ -1,0 +1,183 @@
+"""The study's stages around the cells (issue 22): the pilot's budget, the per-method learning rate chosen on the
+validation split, the compact per-instance record a cell keeps, one seed's adapters kept, and which blocks moved.
+
+    lr stage     <out>/lr/<method>__<domain>__lr<lr>.json (one per run, resumable) and <out>/lr.json (the choice)
+    adapters     <out>/adapters/<row>__<domain>__s<seed>/ (run folders without checkpoints; `keep_adapter_seed`)
+    moved        <out>/moved/<row>__<domain>.json: paired CKA, frozen base vs adapted, per block, on test frames
+
+The learning rate is chosen per method (not per row: RepSAM's rank strategies share RepSAM's) from
+`SuiteConfig.lr_grid` (VeRA from `vera_lr_grid`), one seed (the suite's first), on the validation split of
+`lr_domains`, by the highest mean validation point mIoU (ties: the smaller lr). The test split is never read.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from backend.data.imageio import write_json
+from backend.errors import ConfigError
+from backend.training.experiments import (SuiteConfig, Variant, _current, _domain_data, base_identity, cell_config,
+                                          cell_key, domain_plans, row_name, variants)
+
+__all__ = ["select_learning_rates", "lr_representatives", "suite_from_pilot", "compact_eval", "keep_cell_adapter",
+           "moved_blocks", "LR_RULE"]
+
+LR_RULE = "highest mean validation point mIoU over the lr domains, one seed; ties go to the smaller lr"
+
+
+def suite_from_pilot(suite: SuiteConfig, pilot_json: Path) -> SuiteConfig:
+    """`suite` with `steps` set to the pilot's chosen budget (`choice.step` of pilot.json) and `steps_source`
+    saying so. `ConfigError` when the pilot chose no step (LoRA never beat decoder-only beyond the seed spread)."""
+    path = Path(pilot_json)
+    if not path.exists():
+        raise ConfigError(f"{path} does not exist: run the pilot first (python -m backend.training.pilot)")
+    choice = json.loads(path.read_text()).get("choice") or {}
+    step = choice.get("step")
+    if not step:
+        raise ConfigError(f"{path} chose no budget: {choice.get('rule', 'no rule recorded')} never held on its "
+                          "grid, so the study cannot tell encoder adapters from decoder training at these budgets")
+    return replace(suite, steps=int(step), steps_source=f"{path}: choice.step = {step} ({choice.get('rule', '')})")
+
+
+
+def compact_eval(ev: dict[str, Any]) -> dict[str, Any]:
+    """A cell's evaluation as stored: the scores, plus per instance only the point / box IoU and frame index
+    (what the paired frame bootstrap of backend.training.tables needs), as short lists."""
+    for ds in ev["datasets"].values():
+        per = ds.pop("per_instance", None) or {}
+        if "frame" in per:
+            ds["instances"] = {"frame": per["frame"], "point_iou": [round(x, 4) for x in per["point_iou"]],
+                               "box_iou": [round(x, 4) for x in per["box_iou"]]}
+    return ev
+
+
+def keep_cell_adapter(suite: SuiteConfig, run_dir: Path, out: Path, name: str, seed: int) -> Path | None:
+    """Copy a finished cell's run folder (config, adapter, depth head, metrics; no checkpoints) to
+    <out>/adapters/<name> when `seed` is the suite's `keep_adapter_seed`; returns the copy (None otherwise)."""
+    if suite.keep_adapter_seed is None or seed != suite.keep_adapter_seed:
+        return None
+    dst = Path(out) / "adapters" / name
+    tmp = dst.with_name(dst.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(run_dir, tmp, ignore=shutil.ignore_patterns("checkpoint*", "ckpt*", "*.pt", "optim*"))
+    shutil.rmtree(dst, ignore_errors=True)
+    tmp.replace(dst)
+    return dst
+
+
+def lr_representatives(suite: SuiteConfig) -> dict[str, Variant]:
+    """The row whose config each trained method's lr is chosen with: per method the first main-table row
+    without depth (RepSAM: the regimes plan); zero-shot trains nothing and has none."""
+    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
+    reps: dict[str, Variant] = {}
+    for v in sorted(rows, key=lambda r: (r.depth, r.strategy != "regimes", "main" not in r.tables)):
+        if v.method != "zero-shot":
+            reps.setdefault(v.method, v)
+    return reps
+
+
+def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | None, threads: int | None = None,
+                          device: str | None = None, log=print) -> dict[str, Any]:
+    """Run the lr stage (resumable) and return {method: {"lr", "grid": {lr: val mIoU}, "row"}}; {} without a grid.
+
+    Each run is a cell's config (same steps, data, adapter) on the validation split of the lr domains, seed
+    `suite.seeds[0]`; its result is written to <out>/lr/ at once and the choice to <out>/lr.json.
+    """
+    if not suite.lr_grid:
+        return {}
+    from backend.training.trainer import finetune
+
+    out = Path(out)
+    base_id = base_identity(suite)
+    domains = suite.lr_domains or suite.domains[:1]
+    seed = suite.seeds[0]
+    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
+    strategies = {r.strategy for r in rows if r.method == "repsam"}
+    choice: dict[str, Any] = {}
+    for method, v in lr_representatives(suite).items():
+        grid = suite.vera_lr_grid if method == "vera" and suite.vera_lr_grid else suite.lr_grid
+        scores: dict[float, float] = {}
+        for lr in grid:
+            vals = []
+            for d in domains:
+                data = _domain_data(d, data_root)
+                plans = domain_plans(suite, d, data, out, strategies, base_id=base_id)
+                cfg, _ = cell_config(suite, v, d, data, seed, plans, out / "lr" / "work", lrs={method: {"lr": lr}})
+                cfg = replace(cfg, run_name=f"{method}__{d}__lr{lr:g}", val_split="val",
+                              max_val_frames=suite.lr_val_frames)
+                path = out / "lr" / f"{method}__{d}__lr{lr:g}.json"
+                done = _current(path, base_id)
+                if done is None or done.get("config") != cell_key(cfg):
+                    res = finetune(cfg, threads=threads, device=device)
+                    ov = res.metrics["eval"]["overall"]
+                    done = {"method": method, "row": v.label, "domain": d, "seed": seed, "lr": lr, "base": base_id,
+                            "split": "val", "config": cell_key(cfg), "val_point_miou": ov["point"]["miou"],
+                            "val_box_miou": ov["box"]["miou"]}
+                    write_json(path, done)
+                    shutil.rmtree(res.run_dir, ignore_errors=True)
+                    log(f"[lr] {method} / {d} / lr {lr:g}: val point mIoU {done['val_point_miou']:.3f}")
+                vals.append(float(done["val_point_miou"]))
+            m = sum(vals) / len(vals)
+            scores[lr] = m if math.isfinite(m) else -math.inf
+        best = max(grid, key=lambda lr: (scores[lr], -lr))
+        choice[method] = {"lr": best, "grid": {f"{lr:g}": scores[lr] for lr in grid}, "row": v.label}
+    write_json(out / "lr.json", {"base": base_id, "split": "val", "domains": list(domains), "seed": seed,
+                                 "steps": suite.steps, "rule": LR_RULE, "methods": choice})
+    return choice
+
+
+def moved_blocks(suite: SuiteConfig, *, out: Path, data_root: Path | None, threads: int | None = None,
+                 device: str | None = None, base: str | None = None, log=print) -> dict[str, Any]:
+    """Paired CKA between the frozen base and each kept adapter of `suite.moved_rows`, per block, on up to
+    `moved_images` test frames of every domain: which blocks the adaptation moved (1 - CKA). Cached per row and
+    domain in <out>/moved/ (redone when the kept run's config changes). Returns {"<row>__<domain>": record}."""
+    if not suite.moved_rows:
+        return {}
+    import torch
+
+    from backend.analysis.layer_shift import AnalysisConfig, paired_layer_similarity
+    from backend.training.data import load_frames
+    from backend.training.model import build_base
+    from backend.training.run import load_run
+
+    if threads:
+        torch.set_num_threads(threads)
+    out = Path(out)
+    base = base or base_identity(suite)
+    rows = {v.label: v for v in variants(main_methods=suite.main_methods, ablations=suite.ablations,
+                                         design=suite.design)}
+    missing = [r for r in suite.moved_rows if r not in rows]
+    if missing:
+        raise ConfigError(f"SuiteConfig.moved_rows names rows {missing} that the suite does not have")
+    res: dict[str, Any] = {}
+    for d in suite.domains:
+        frames = None
+        for label in suite.moved_rows:
+            name = f"{row_name(rows[label])}__{d}"
+            run = out / "adapters" / f"{name}__s{suite.keep_adapter_seed}"
+            if not (run / "config.json").exists():
+                log(f"[moved] {name}: no kept adapter at {run} (its cell has not run yet)")
+                continue
+            run_cfg = json.loads((run / "config.json").read_text())
+            path = out / "moved" / f"{name}.json"
+            done = _current(path, base)
+            if done is None or done.get("run_config") != run_cfg:
+                if frames is None:
+                    frames = list(load_frames(_domain_data(d, data_root), split=suite.eval_split,
+                                              max_frames=suite.moved_images))
+                adapted = load_run(run, device=device or "cpu")
+                ref = build_base(suite.model, suite.weights).to(device or "cpu").eval()
+                report = paired_layer_similarity(ref, adapted.sam, frames, config=AnalysisConfig(
+                    measure="paired", n_images=max(2, len(frames)), seeds=(0,), batch_size=4, floor=False))
+                done = {"row": label, "domain": d, "seed": suite.keep_adapter_seed, "base": base,
+                        "run_config": run_cfg, "n_images": len(frames), "split": suite.eval_split,
+                        "cka": {int(k): float(v) for k, v in report.similarity().items()}, "report": report.to_dict()}
+                write_json(path, done)
+                log(f"[moved] {name}: least similar block {min(done['cka'], key=done['cka'].get)}")
+            res[name] = done
+    return res
