@@ -14,10 +14,21 @@ def test_variants_cover_the_tables():
 
 
 def test_smoke_suite_end_to_end_and_resume(tmp_path):
+    from dataclasses import replace
+
     lines = []
-    tables = run_suite(SUITES["smoke"], out=tmp_path, threads=1, log=lines.append)
+    suite = replace(SUITES["smoke"], keep_adapter_seed=42, moved_rows=("lora",), moved_images=2)
+    tables = run_suite(suite, out=tmp_path, threads=1, log=lines.append)
     cells = sorted((tmp_path / "cells").glob("*.json"))
-    assert len(cells) == 4 and len(lines) == 4  # zero-shot, lora, repsam, repsam-rgb on toy, seed 42
+    cell_lines = [ln for ln in lines if ln.startswith("[") and not ln.startswith("[moved]")]
+    assert len(cells) == 4 and len(cell_lines) == 4  # zero-shot, lora, repsam, repsam-rgb on toy, seed 42
+    kept = tmp_path / "adapters" / "lora__toy__s42"  # the kept seed's adapters, without checkpoints
+    assert (kept / "adapter" / "adapter_config.json").exists() and not (kept / "checkpoint.pt").exists()
+    moved = json.loads((tmp_path / "moved" / "lora__toy.json").read_text())
+    assert len(moved["cka"]) == 12 and all(0 <= v <= 1 + 1e-6 for v in moved["cka"].values())
+    assert "Which blocks moved" in (tmp_path / "tables.md").read_text()
+    inst = json.loads(cells[0].read_text())["eval"]["datasets"]["toy"]
+    assert len(inst["instances"]["frame"]) == len(inst["instances"]["point_iou"]) == inst["n_instances"] > 0
     plan = json.loads((tmp_path / "cka" / "toy.json").read_text())
     assert len(plan["rho"]) == 12 and set(plan["plans"]["regimes"].values()) <= {4, 8, 16}
     by = {json.loads(c.read_text())["variant"]: json.loads(c.read_text()) for c in cells}
@@ -30,7 +41,7 @@ def test_smoke_suite_end_to_end_and_resume(tmp_path):
     assert "| repsam-rgb |" in md and "Significance" in md
     mtimes = [c.stat().st_mtime_ns for c in cells]
     again = []
-    run_suite(SUITES["smoke"], out=tmp_path, threads=1, log=again.append)
+    run_suite(suite, out=tmp_path, threads=1, log=again.append)
     assert again == [] and [c.stat().st_mtime_ns for c in cells] == mtimes
     assert not (tmp_path / "work" / "runs" / "lora__toy__s42").exists()  # run folders removed by default
 
@@ -40,7 +51,7 @@ def test_smoke_suite_end_to_end_and_resume(tmp_path):
     rec["config"]["adapter"]["ranks"] = {k: 1 for k in rec["config"]["adapter"]["ranks"]}
     stale.write_text(json.dumps(rec))
     third = []
-    run_suite(SUITES["smoke"], out=tmp_path, threads=1, log=third.append)
+    run_suite(suite, out=tmp_path, threads=1, log=third.append)
     assert len(third) == 1 and third[0].split("]")[1].startswith(" repsam / toy")
     assert json.loads(stale.read_text())["adapter"]["ranks"] == {str(k): v for k, v in plan["plans"]["regimes"].items()}
 

@@ -1,0 +1,129 @@
+"""The study's design (issue 22): its rows, suite validation, steps from the pilot, faithful baseline configs,
+the test-split floor, and the lr stage (chosen on validation, resumable, recorded)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, replace
+from types import SimpleNamespace
+
+import pytest
+
+from backend.errors import ConfigError, DatasetError
+from backend.training.experiments import (SUITES, SuiteConfig, cell_adapter, cell_config, domain_plans, main,
+                                          variants)
+from backend.training.study import compact_eval, select_learning_rates, suite_from_pilot
+
+SHAPES = [[(128, 384), (128, 128)]] * 12  # sam-tiny's attn.qkv / attn.proj
+PLANS = {"shapes": SHAPES, "budget": 86016,
+         "plans": {"regimes": {b: (16 if b < 4 else 8 if b < 8 else 4) for b in range(12)},
+                   "inverted": {b: (4 if b < 4 else 8 if b < 8 else 16) for b in range(12)},
+                   "random": {b: (8 if b % 3 else 16) for b in range(12)}}}
+
+
+def test_study_is_the_default_suite_and_round_trips():
+    import inspect
+
+    assert 'default="study"' in inspect.getsource(main)
+    s = SUITES["study"]
+    assert s.seeds == (42, 123, 456, 789, 1024) and set(s.domains) >= {"textureless", "tabletop", "transparent"}
+    assert s.max_eval_frames is None and s.min_test_frames >= 40 and s.eval_split == "test"
+    assert SuiteConfig(**json.loads(json.dumps(asdict(s)))) == s  # suite.json gives it back
+
+
+def test_study_rows():
+    rows = {v.label: v for v in variants(design="study", main_methods=SUITES["study"].main_methods)}
+    main_rows = {k for k, v in rows.items() if "main" in v.tables}
+    assert main_rows == {"zero-shot", "decoder-only", "LoRA r 8", "repsam-rgb", "ranks: inverted", "ranks: shuffled",
+                         "ranks: proportional", "dora", "adalora", "vera", "bottleneck-adapter", "full"}
+    assert all(not rows[k].depth and rows[k].edge_weight == 0 for k in main_rows)  # only the encoder differs
+    abl = {k: v for k, v in rows.items() if "main" not in v.tables}
+    assert {(v.depth, v.edge_weight) for v in abl.values()} == {(True, 0.0), (False, 0.5), (True, 0.5), (True, 0.25),
+                                                                 (True, 1.0)}
+    assert rows["ranks: shuffled"].strategy == "random" and rows["LoRA r 8"].rank == 8
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(max_eval_frames=24), "caps the test split"),
+    (dict(keep_adapter_seed=7), "keep_adapter_seed"),
+    (dict(lr_domains=("bin",)), "lr_domains"),
+    (dict(lr_grid=(0.0,)), "lr_grid"),
+    (dict(design="fancy"), "design"),
+])
+def test_suite_validation(bad, match):
+    with pytest.raises(ConfigError, match=match):
+        replace(SUITES["study"], **bad)
+
+
+def test_baselines_in_their_own_configuration():
+    suite = SUITES["study"]
+    rows = {v.label: v for v in variants(design="study", main_methods=suite.main_methods)}
+    vera = cell_adapter(suite, rows["vera"], PLANS)
+    assert vera.method == "vera" and vera.vera_rank is None  # own config: min(256, width) = 128 at build
+    assert cell_adapter(suite, rows["LoRA r 8"], PLANS).rank == 8
+    assert cell_adapter(suite, rows["ranks: inverted"], PLANS).ranks == PLANS["plans"]["inverted"]
+    from backend.models.adapters import encoder_params
+
+    dora = cell_adapter(suite, rows["dora"], PLANS)  # matched to the RepSAM plan's budget
+    assert abs(encoder_params(dora, SHAPES) - PLANS["budget"]) < 12 * 768
+    cfg, safe = cell_config(suite, rows["ranks: shuffled"], "tabletop", "/d", 42, PLANS, "/w",
+                            lrs={"repsam": {"lr": 3e-4}})
+    assert cfg.lr == 3e-4 and cfg.val_split == "test" and cfg.max_val_frames is None and "/" not in safe
+    assert cell_config(suite, rows["dora"], "tabletop", "/d", 42, PLANS, "/w")[0].lr == suite.lr
+
+
+def test_steps_from_the_pilot(tmp_path):
+    from backend.data.imageio import write_json
+
+    p = tmp_path / "pilot.json"
+    write_json(p, {"choice": {"step": 200, "rule": "smallest step where lora beats decoder-only"}})
+    s = suite_from_pilot(SUITES["study"], p)
+    assert s.steps == 200 and str(p) in s.steps_source and "lora beats" in s.steps_source
+    write_json(p, {"choice": {"step": None, "rule": "r"}})
+    with pytest.raises(ConfigError, match="chose no budget"):
+        suite_from_pilot(SUITES["study"], p)
+    with pytest.raises(ConfigError, match="run the pilot"):
+        suite_from_pilot(SUITES["study"], tmp_path / "none.json")
+
+
+def test_a_test_split_below_the_floor_is_refused(tmp_path):
+    suite = replace(SUITES["smoke"], min_test_frames=40, max_eval_frames=None)  # the toy test split has 8
+    with pytest.raises(DatasetError, match="fewer than the suite's min_test_frames=40"):
+        domain_plans(suite, "toy", "toy", tmp_path, {"regimes"})
+
+
+def test_compact_eval_keeps_instances_and_frames():
+    ev = {"datasets": {"d": {"point": {"miou": 0.5}, "per_instance": {"point_iou": [0.123456], "box_iou": [0.5],
+                                                                       "frame": [0]}}}}
+    ds = compact_eval(ev)["datasets"]["d"]
+    assert "per_instance" not in ds and ds["instances"] == {"frame": [0], "point_iou": [0.1235], "box_iou": [0.5]}
+
+
+def test_lr_stage_picks_the_best_validation_lr_resumes_and_never_reads_test(tmp_path, monkeypatch):
+    import backend.training.trainer as trainer
+
+    calls = []
+
+    def fake_finetune(cfg, **_):  # validation mIoU peaks at 1e-3 for decoder-only and at 1e-4 for repsam
+        calls.append(cfg)
+        best = 1e-3 if cfg.adapter.method == "decoder-only" else 1e-4
+        m = 0.5 - abs(cfg.lr - best)
+        (tmp_path / "runs" / cfg.run_name).mkdir(parents=True)
+        return SimpleNamespace(metrics={"eval": {"overall": {"point": {"miou": m}, "box": {"miou": m}}}},
+                               run_dir=tmp_path / "runs" / cfg.run_name)
+
+    monkeypatch.setattr(trainer, "finetune", fake_finetune)
+    import backend.training.study as study
+
+    monkeypatch.setattr(study, "domain_plans", lambda *a, **k: PLANS)  # the CKA is the smoke suite's business
+    suite = replace(SUITES["smoke"], main_methods=("zero-shot", "decoder-only"), lr_grid=(1e-4, 1e-3))
+    out = tmp_path / "out"
+    choice = select_learning_rates(suite, out=out, data_root=None, threads=1)
+    assert {m: c["lr"] for m, c in choice.items()} == {"decoder-only": 1e-3, "repsam": 1e-4}
+    assert len(calls) == 4 and {c.val_split for c in calls} == {"val"} and {c.lr for c in calls} == {1e-4, 1e-3}
+    rec = json.loads((out / "lr.json").read_text())
+    assert rec["split"] == "val" and rec["methods"]["repsam"]["grid"] == {"0.0001": 0.5, "0.001": pytest.approx(0.4991)}
+    assert len(list((out / "lr").glob("*.json"))) == 4 and not (tmp_path / "runs" / calls[0].run_name).exists()
+    calls.clear()
+    assert select_learning_rates(suite, out=out, data_root=None, threads=1) == choice and calls == []  # resumed
+    assert select_learning_rates(replace(suite, lr_grid=()), out=out, data_root=None) == {}
