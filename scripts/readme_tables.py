@@ -346,8 +346,16 @@ def experiments(shipped: Shipped) -> list[str]:
 
 def _suite_table(t: dict) -> list[str]:
     ref = t.get("reference")
-    sig = {s["name"].split(" vs ", 1)[1]: s for s in t.get("significance", []) if " vs " in s["name"]}
+    sig = {s["name"].split(" vs ", 1)[1]: s for s in t.get("significance") or [] if " vs " in s["name"]}
     doms = t["domains"]
+
+    def enc(r: dict) -> str:  # one count (older tables.json), or exact per domain
+        v = r["trainable_encoder"]
+        if isinstance(v, int):
+            return f"{v:,}"
+        vals = [v[d] for d in doms if d in v]
+        return "-" if not vals else f"{vals[0]:,}" if len(set(vals)) == 1 else " / ".join(f"{x:,}" for x in vals)
+
     rows = []
     for r in t["rows"]:
         s = sig.get(r["label"])
@@ -356,11 +364,12 @@ def _suite_table(t: dict) -> list[str]:
             f"{-100 * s['diff']['mean']:+.2f} (p {s['p_holm']:.2g}{' *' if s.get('significant') else ''})")
         cells = [pm(r["per_domain"][d]["mean"], r["per_domain"][d]["std"]) for d in doms] if len(doms) > 1 else []
         rows.append([r["label"], *cells, pm(r["point_miou"]["mean"], r["point_miou"]["std"]),
-                     pm(r["point_bf1_2px"]["mean"], r["point_bf1_2px"]["std"]), delta, f"{r['trainable_encoder']:,}"])
+                     pm(r["point_bf1_2px"]["mean"], r["point_bf1_2px"]["std"]), delta, enc(r)])
     head = ["method", *(doms if len(doms) > 1 else [])]
     head += ["mean" if len(doms) > 1 else f"{doms[0]}", "BF1@2px", f"Δ vs {ref} (Holm p)", "encoder params"]
     sig_rows = [name for name, x in sig.items() if x.get("significant")]
-    return [f"{t['title']}. {t.get('metric', '')}; Δ = row − {ref}, paired t-test over seeds, Holm across the "
+    control = [f"Positive control: {t['control']['verdict']}", ""] if t.get("control") else []
+    return control + [f"{t['title']}. {t.get('metric', '')}; Δ = row − {ref}, paired t-test over seeds, Holm across the "
             "comparisons, * = significant at 0.05:", ""] + table(head, rows) + \
         ["", f"Different from {ref} after Holm correction: " + (", ".join(sig_rows) if sig_rows else "none") + "."]
 

@@ -1,14 +1,24 @@
 """The experiment suites: methods x domains x seeds on one base model at equal trainable-parameter budgets.
 
     python -m backend.training.experiments --suite smoke        # 1 toy domain, 1 seed, a few steps (tests run it)
+    python -m backend.training.experiments --data-root datasets/study --pilot <out>/pilot/pilot.json   # the study
     python -m backend.training.experiments --suite synthetic --data-root datasets/synth
 
+The `study` suite (the default; design "study", see `variants`) is DESIGN.md's protocol: the positive control
+decoder-only beside every encoder adapter, steps from the pilot (`--pilot`, recorded as `steps_source` in
+suite.json), a learning rate per method chosen on the validation split before the cells (backend.training.study:
+<out>/lr/, <out>/lr.json), VeRA in its own configuration, test splits of at least `min_test_frames`, per-instance
+scores kept for the frame bootstrap, one seed's adapters kept (<out>/adapters/) for the paired CKA of base vs
+adapted per block (<out>/moved/). Its cost arithmetic is written above SUITES.
+
 Per domain, RepSAM's ranks come from the measured domain CKA between the source domain (natural images) and the
-domain's training frames (backend.analysis), through `plan_ranks`; every baseline's size knob is matched to the
-encoder budget of that plan (`match_budget`). Each cell (variant, domain, seed) writes its own JSON under
+domain's training frames (backend.analysis), through `plan_ranks`; DoRA's, AdaLoRA's and the bottleneck adapter's
+size knob is matched to the encoder budget of that plan (`match_budget`), and so is LoRA's in the classic design
+(the study's LoRA row is uniform r 8, the pilot's); VeRA runs in its own configuration (`cell_adapter`). Each cell (variant, domain, seed) writes its own JSON under
 <out>/cells/ and is skipped when present and made on the same base weights (their sha256 is recorded), so an
-interrupted suite resumes, and cells of older weights are redone rather than mixed in. Tables (main, RGB-only, ablations,
-significance) are written as markdown and JSON by backend.training.tables.
+interrupted suite resumes, and cells of older weights (or another adapter, lr, steps, data cap: `cell_key`) are
+redone rather than mixed in. Tables (main, RGB-only, ablations, significance) are written as markdown and JSON by
+backend.training.tables.
 """
 
 from __future__ import annotations
