@@ -1,5 +1,6 @@
 """Adaptation methods of SAM's image encoder, built through PEFT (LoRA, RepSAM, DoRA, AdaLoRA, VeRA), plus
-a bottleneck adapter, full fine-tuning, decoder-only and zero-shot; exact trainable-parameter counts and equal-budget matching.
+a bottleneck adapter, full fine-tuning, decoder-only and zero-shot; exact trainable-parameter counts and
+equal-budget matching.
 
 Every adapter method puts its modules on the encoder's `attn.qkv` / `attn.proj` of every block and trains the
 mask decoder (`modules_to_save=["mask_decoder"]`), so methods differ only in how the encoder adapts.
@@ -26,7 +27,8 @@ from backend.models.sam_adapter import (insert_sam_adapters, load_sam_adapter_st
                                         sam_adapter_state)
 from backend.models.adapter_config import PEFT_METHODS, VERA_MAX_RANK, AdapterConfig
 
-__all__ = ["PEFT_MIN_VERSION", "require_peft", "vera_rank", "target_regex", "peft_config", "apply_method", "sam_model", "trainable_count", "trainable_breakdown",
+__all__ = ["PEFT_MIN_VERSION", "require_peft", "vera_rank",
+           "target_regex", "peft_config", "apply_method", "sam_model", "trainable_count", "trainable_breakdown",
            "encoder_params", "match_budget", "adalora_orth_reg", "adalora_update", "save_adapted",
            "load_adapted", "module_shapes"]
 

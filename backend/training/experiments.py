@@ -14,10 +14,10 @@ adapted per block (<out>/moved/). Its cost arithmetic is written above SUITES.
 Per domain, RepSAM's ranks come from the measured domain CKA between the source domain (natural images) and the
 domain's training frames (backend.analysis), through `plan_ranks`; DoRA's, AdaLoRA's and the bottleneck adapter's
 size knob is matched to the encoder budget of that plan (`match_budget`), and so is LoRA's in the classic design
-(the study's LoRA row is uniform r 8, the pilot's); VeRA runs in its own configuration (`cell_adapter`). Each cell (variant, domain, seed) writes its own JSON under
-<out>/cells/ and is skipped when present and made on the same base weights (their sha256 is recorded), so an
-interrupted suite resumes, and cells of older weights (or another adapter, lr, steps, data cap: `cell_key`) are
-redone rather than mixed in. Tables (main, RGB-only, ablations, significance) are written as markdown and JSON by
+(the study's LoRA row is uniform r 8, the pilot's); VeRA runs in its own configuration (`cell_adapter`). Each cell
+(variant, domain, seed) writes its own JSON under <out>/cells/ and is skipped when present and made on the same
+base weights (their sha256 is recorded), so an interrupted suite resumes, and cells of older weights (or another
+adapter, lr, steps, data cap: `cell_key`) are redone rather than mixed in. Tables (main, RGB-only, ablations, significance) are written as markdown and JSON by
 backend.training.tables.
 """
 
@@ -201,16 +201,19 @@ class SuiteConfig:
 
 
 # The study's cost on this machine (2 shared CPU cores; sam-tiny at its shipped 384 px input). The lead measured
-# a training step (2 images x 8 prompts) at several seconds on 1-2 shared cores: take t = 4 s/step, and about
-# 1 s per evaluated frame (embedding at 384 px, 2 decodes per instance, the guided upscale). With S steps:
-#   main cells: 11 trained rows x 3 domains x 5 seeds = 165, each 4 S + 40 s (40 test frames)
-#   zero-shot: 3 domains x 5 seeds = 15 evaluations, 40 s each
-#   ablation cells: 5 rows x 1 domain x 5 seeds = 25, each 4 S + 40 s
-#   lr stage: 8 trained methods x 3 learning rates x 1 seed x 1 domain = 24 runs, each 4 S + 24 s (24 val frames)
-#   total = 856 S + 8,776 s (+ the CKA of 3 domains and the moved-blocks analysis, a few minutes)
-# 8 CPU-hours (28,800 s) allow S ~ 23 steps per cell at 384 px; 100 steps would need ~26 hours. The pilot's
-# learning curves start at 25 steps: if it picks more than ~25, the study needs a smaller input (or fewer
-# rows/seeds) to fit -- that is a decision for the lead, not made here.
+# a training step (2 images x 8 prompts) at several seconds on 1-2 shared cores: take t = 4 s/step. Evaluation was
+# measured at 3.2 s per test frame on 1 thread with the pilot running beside it (load average 4.8; zero-shot on 6
+# textureless test frames, 29 instances, 1.9 s of it the embedding); the test splits hold 42 / 40 / 48 frames
+# (textureless / tabletop / transparent), ~43 on average, so ~138 s per cell evaluation. With S steps per cell:
+#   main cells: 11 trained rows x 3 domains x 5 seeds = 165, each 4 S + 138 s
+#   zero-shot: 3 domains x 5 seeds = 15 evaluations, 138 s each
+#   ablation cells: 5 rows x 1 domain x 5 seeds = 25, each 4 S + 138 s
+#   lr stage: 8 trained methods x 3 learning rates x 1 seed x 1 domain = 24 runs, each 4 S + 77 s (24 val frames)
+#   total = 856 S + 30,100 s (+ the CKA of 3 domains and the moved-blocks analysis, a few minutes)
+# So at 384 px the evaluations alone (~8.4 h) exceed 8 CPU-hours on this loaded machine; on idle cores (about half
+# the per-frame time) ~16 steps would fit, and 100 steps would need ~32 hours. The study needs a smaller input (or
+# fewer evaluated cells) to fit: a decision for the lead, not made here. The placeholder below is the pilot's
+# first curve step until `suite_from_pilot` sets the chosen one.
 STUDY_STEPS_PLACEHOLDER = 25
 SUITES: dict[str, SuiteConfig] = {
     "smoke": SuiteConfig("smoke", domains=("toy",), ablation_domains=(), seeds=(42,), steps=2, batch_images=1,
@@ -219,8 +222,8 @@ SUITES: dict[str, SuiteConfig] = {
     "study": SuiteConfig(
         "study", domains=("textureless", "tabletop", "transparent"), ablation_domains=("transparent",),
         steps=STUDY_STEPS_PLACEHOLDER, max_eval_frames=None, design="study", main_methods=STUDY_BASELINES,
-        steps_source="placeholder (what fits 8 CPU-hours at 384 px, see the arithmetic above SUITES): set it from "
-                     "pilot/pilot.json (choice.step) with suite_from_pilot once the pilot has finished",
+        steps_source="placeholder (the pilot's first curve step; see the cost arithmetic above SUITES): set it "
+                     "from pilot/pilot.json (choice.step) with suite_from_pilot once the pilot has finished",
         lr_grid=(1e-4, 3e-4, 1e-3), vera_lr_grid=(1e-3, 3e-3, 1e-2), lr_domains=("textureless",),
         min_test_frames=40, keep_adapter_seed=42, moved_rows=(LORA_ROW, "repsam-rgb")),
     # 305 cells (9 rows x 6 domains x 5 seeds + 7 ablation rows x 1 domain x 5 seeds); a 40-step RepSAM+depth cell

@@ -76,7 +76,8 @@ def _bootstrap(cells_a: list[dict], cells_b: list[dict], doms: tuple[str, ...]) 
     """Paired frame bootstrap of a - b over the table's domains (seeds both have, per domain)."""
     parts = []
     for d in doms:
-        seeds = sorted({c["seed"] for c in cells_a if c["domain"] == d} & {c["seed"] for c in cells_b if c["domain"] == d})
+        seeds = sorted({c["seed"] for c in cells_a if c["domain"] == d}
+                       & {c["seed"] for c in cells_b if c["domain"] == d})
         a, b = _instance_means(cells_a, d, seeds), _instance_means(cells_b, d, seeds)
         if not seeds or a is None or b is None or not np.array_equal(a[1], b[1]) or not a[0].size:
             return None
@@ -219,8 +220,9 @@ def to_markdown(tables: dict[str, Any]) -> str:
                 "enc. params (" + " / ".join(t["domains"]) + ")", "trainable", "lr"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in t["rows"]:
-            cells = [r["label"]] + [(_fmt(r["per_domain"][d]["mean"], r["per_domain"][d]["std"], r["per_domain"][d]["n"])
-                                     if d in r["per_domain"] else "-") for d in t["domains"]]
+            pd = r["per_domain"]
+            cells = [r["label"]] + [(_fmt(pd[d]["mean"], pd[d]["std"], pd[d]["n"]) if d in pd else "-")
+                                    for d in t["domains"]]
             for k in ("point_miou", "box_miou", "point_bf1_2px", "point_bf1_diag"):
                 cells.append(_fmt(r[k]["mean"], r[k]["std"], r[k]["n"]) if k in r else "-")
             cells += [_params(r["trainable_encoder"], t["domains"]), _params(r["trainable_total"], t["domains"]),
@@ -248,8 +250,8 @@ def to_markdown(tables: dict[str, Any]) -> str:
                   "| block | " + " | ".join(f"{moved[k]['row']} / {moved[k]['domain']}" for k in keys) + " |",
                   "|" + "---|" * (len(keys) + 1)]
         for b in blocks:
-            lines.append(f"| {b} | " + " | ".join(f"{moved[k]['cka'].get(str(b), moved[k]['cka'].get(b, float('nan'))):.3f}"
-                                                   for k in keys) + " |")
+            vals = [moved[k]["cka"].get(str(b), moved[k]["cka"].get(b, float("nan"))) for k in keys]
+            lines.append(f"| {b} | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
         lines.append("")
     return "\n".join(lines)
 
