@@ -94,7 +94,8 @@ def frame_bootstrap_ci(values, frames, *, level: float = 0.95, n_resamples: int 
 @dataclass(frozen=True)
 class BootstrapDiff:
     """A paired frame-bootstrap difference: the mean difference with its percentile interval, bootstrap standard
-    error, two-sided bootstrap p (twice the smaller tail share beyond 0) and the frames resampled."""
+    error, two-sided bootstrap p (twice the smaller tail share beyond 0, as (k + 1) / (n + 1) so it is never 0)
+    and the frames resampled."""
 
     mean: float
     low: float
@@ -137,7 +138,8 @@ def paired_frame_bootstrap(domains, *, level: float = 0.95, n_resamples: int = 2
         boot += s[idx].sum(1) / c[idx].sum(1)
     boot /= len(parts)
     lo, hi = np.quantile(boot, [(1 - level) / 2, (1 + level) / 2])
-    p = float(min(1.0, 2 * min(np.mean(boot <= 0), np.mean(boot >= 0))))
+    tail = min(int(np.sum(boot <= 0)), int(np.sum(boot >= 0)))
+    p = float(min(1.0, 2 * (tail + 1) / (n_resamples + 1)))  # never 0: at most 1 / n_resamples resolution
     return BootstrapDiff(point, float(lo), float(hi), float(boot.std(ddof=1)), p,
                          int(sum(s.size for s, _ in parts)), level)
 

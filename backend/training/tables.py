@@ -244,14 +244,14 @@ def to_markdown(tables: dict[str, Any]) -> str:
     if moved:
         keys = sorted(moved)
         blocks = sorted({int(b) for k in keys for b in moved[k]["cka"]})
-        lines += ["## Which blocks moved: paired CKA, frozen base vs adapted (1 = unchanged)", "",
+        lines += ["## Which blocks moved: 1 - paired CKA, frozen base vs adapted (0 = unchanged)", "",
                   "Seed " + ", ".join(sorted({str(moved[k]['seed']) for k in keys})) + f"; {moved[keys[0]]['split']} "
-                  "frames of each domain; lower = the block's representation changed more.", "",
+                  "frames of each domain; higher = the block's representation changed more.", "",
                   "| block | " + " | ".join(f"{moved[k]['row']} / {moved[k]['domain']}" for k in keys) + " |",
                   "|" + "---|" * (len(keys) + 1)]
         for b in blocks:
             vals = [moved[k]["cka"].get(str(b), moved[k]["cka"].get(b, float("nan"))) for k in keys]
-            lines.append(f"| {b} | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
+            lines.append(f"| {b} | " + " | ".join(f"{1 - v:.3g}" for v in vals) + " |")
         lines.append("")
     return "\n".join(lines)
 

@@ -96,6 +96,6 @@ def test_write_tables_records_steps_source_and_lrs(tmp_path):
                {"row": "LoRA r 8", "domain": "textureless", "seed": 42, "split": "test", "cka": {"0": 0.99, "1": 0.7}})
     tables = write_tables(tmp_path, suite=suite, variants=variants(design="study", main_methods=suite.main_methods))
     md = (tmp_path / "tables.md").read_text()
-    assert "placeholder" in md and "lora 0.0003" in md and "| 1 | 0.700 |" in md
+    assert "placeholder" in md and "lora 0.0003" in md and "| 1 | 0.3 |" in md
     assert {r["label"]: r.get("lr") for r in tables["main"]["rows"]}["LoRA r 8"] == 3e-4
     assert json.loads((tmp_path / "tables.json").read_text())["_moved"]["LoRA_r_8__textureless"]["cka"]["1"] == 0.7
