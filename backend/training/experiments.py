@@ -131,7 +131,8 @@ class SuiteConfig:
             empty = no lr stage. vera_lr_grid: VeRA's own (higher) range.
         lr_domains: domains of the lr stage (empty = the first domain); lr_val_frames: its validation frames.
         min_test_frames: refuse a domain whose test split has fewer frames (0 = no check).
-        keep_adapter_seed: keep the trained adapters of this seed's cells in <out>/adapters/ (None = none).
+        keep_adapter_seed: keep the trained adapters of this seed's cells in <out>/adapters/ (None = none);
+        keep_rows: the rows whose adapters are kept (empty = every row).
         moved_rows: rows whose kept adapters get the paired CKA base vs adapted per block ("which blocks moved");
         moved_images: test frames per domain that analysis uses.
     """
@@ -162,12 +163,13 @@ class SuiteConfig:
     lr_val_frames: int | None = 24
     min_test_frames: int = 0
     keep_adapter_seed: int | None = None
+    keep_rows: tuple[str, ...] = ()
     moved_rows: tuple[str, ...] = ()
     moved_images: int = 16
 
     def __post_init__(self) -> None:
         for f in ("domains", "ablation_domains", "seeds", "main_methods", "lr_grid", "vera_lr_grid", "lr_domains",
-                  "moved_rows"):
+                  "moved_rows", "keep_rows"):
             setattr(self, f, tuple(getattr(self, f)))  # JSON gives lists back
         if not self.domains:
             raise ConfigError("SuiteConfig.domains must name at least one domain")
@@ -198,6 +200,8 @@ class SuiteConfig:
             raise ConfigError(f"SuiteConfig.keep_adapter_seed {self.keep_adapter_seed} is not among seeds {self.seeds}")
         if self.moved_rows and self.keep_adapter_seed is None:
             raise ConfigError("SuiteConfig.moved_rows needs keep_adapter_seed (the analysis reads kept adapters)")
+        if self.keep_rows and not set(self.moved_rows) <= set(self.keep_rows):
+            raise ConfigError(f"SuiteConfig.keep_rows {self.keep_rows} must include moved_rows {self.moved_rows}")
 
 
 # The study's cost on this machine (2 shared CPU cores; sam-tiny at its shipped 384 px input). The lead measured
@@ -225,7 +229,8 @@ SUITES: dict[str, SuiteConfig] = {
         steps_source="placeholder (the pilot's first curve step; see the cost arithmetic above SUITES): set it "
                      "from pilot/pilot.json (choice.step) with suite_from_pilot once the pilot has finished",
         lr_grid=(1e-4, 3e-4, 1e-3), vera_lr_grid=(1e-3, 3e-3, 1e-2), lr_domains=("textureless",),
-        min_test_frames=40, keep_adapter_seed=42, moved_rows=(LORA_ROW, "repsam-rgb")),
+        min_test_frames=40, keep_adapter_seed=42, moved_rows=(LORA_ROW, "repsam-rgb"),
+        keep_rows=(LORA_ROW, "repsam-rgb")),
     # 305 cells (9 rows x 6 domains x 5 seeds + 7 ablation rows x 1 domain x 5 seeds); a 40-step RepSAM+depth cell
     # on sam-tiny measured 33 s on one shared CPU thread (training + 8-frame evaluation) -> about 3 hours
     "synthetic": SuiteConfig("synthetic", domains=("tabletop", "transparent", "clutter", "bin", "sequence",

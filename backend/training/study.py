@@ -58,8 +58,13 @@ def compact_eval(ev: dict[str, Any]) -> dict[str, Any]:
 
 def keep_cell_adapter(suite: SuiteConfig, run_dir: Path, out: Path, name: str, seed: int) -> Path | None:
     """Copy a finished cell's run folder (config, adapter, depth head, metrics; no checkpoints) to
-    <out>/adapters/<name> when `seed` is the suite's `keep_adapter_seed`; returns the copy (None otherwise)."""
+    <out>/adapters/<name> (name "<row_name>__<domain>__s<seed>") when `seed` is the suite's `keep_adapter_seed`
+    and the row is among `keep_rows` (empty = every row); returns the copy (None otherwise)."""
     if suite.keep_adapter_seed is None or seed != suite.keep_adapter_seed:
+        return None
+    rows = {row_name(v) for v in variants(main_methods=suite.main_methods, ablations=suite.ablations,
+                                          design=suite.design) if not suite.keep_rows or v.label in suite.keep_rows}
+    if name.rsplit("__", 2)[0] not in rows:
         return None
     dst = Path(out) / "adapters" / name
     tmp = dst.with_name(dst.name + ".tmp")

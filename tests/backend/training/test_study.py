@@ -49,6 +49,7 @@ def test_study_rows():
     (dict(lr_domains=("bin",)), "lr_domains"),
     (dict(lr_grid=(0.0,)), "lr_grid"),
     (dict(design="fancy"), "design"),
+    (dict(keep_rows=("vera",)), "keep_rows"),
 ])
 def test_suite_validation(bad, match):
     with pytest.raises(ConfigError, match=match):
@@ -90,6 +91,20 @@ def test_a_test_split_below_the_floor_is_refused(tmp_path):
     suite = replace(SUITES["smoke"], min_test_frames=40, max_eval_frames=None)  # the toy test split has 8
     with pytest.raises(DatasetError, match="fewer than the suite's min_test_frames=40"):
         domain_plans(suite, "toy", "toy", tmp_path, {"regimes"})
+
+
+def test_only_the_chosen_seed_and_rows_keep_their_adapters(tmp_path):
+    from backend.training.study import keep_cell_adapter
+
+    run = tmp_path / "run"
+    (run / "adapter").mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    (run / "checkpoint.pt").write_bytes(b"x")
+    suite = SUITES["study"]  # keeps LoRA r 8 and RepSAM-RGB of seed 42
+    kept = keep_cell_adapter(suite, run, tmp_path / "out", "LoRA_r_8__tabletop__s42", 42)
+    assert kept is not None and (kept / "config.json").exists() and not (kept / "checkpoint.pt").exists()
+    assert keep_cell_adapter(suite, run, tmp_path / "out", "LoRA_r_8__tabletop__s123", 123) is None
+    assert keep_cell_adapter(suite, run, tmp_path / "out", "vera__tabletop__s42", 42) is None
 
 
 def test_compact_eval_keeps_instances_and_frames():
