@@ -135,6 +135,8 @@ class SuiteConfig:
         keep_rows: the rows whose adapters are kept (empty = every row).
         moved_rows: rows whose kept adapters get the paired CKA base vs adapted per block ("which blocks moved");
         moved_images: test frames per domain that analysis uses.
+        image_size: the model's input side in px for every cell, the CKA and the evaluations (None = the
+            architecture's own, 384 for sam-tiny); zero-shot is measured at the same size.
     """
 
     name: str
@@ -166,6 +168,7 @@ class SuiteConfig:
     keep_rows: tuple[str, ...] = ()
     moved_rows: tuple[str, ...] = ()
     moved_images: int = 16
+    image_size: int | None = None
 
     def __post_init__(self) -> None:
         for f in ("domains", "ablation_domains", "seeds", "main_methods", "lr_grid", "vera_lr_grid", "lr_domains",
@@ -204,20 +207,19 @@ class SuiteConfig:
             raise ConfigError(f"SuiteConfig.keep_rows {self.keep_rows} must include moved_rows {self.moved_rows}")
 
 
-# The study's cost on this machine (2 shared CPU cores; sam-tiny at its shipped 384 px input). The lead measured
-# a training step (2 images x 8 prompts) at several seconds on 1-2 shared cores: take t = 4 s/step. Evaluation was
-# measured at 3.2 s per test frame on 1 thread with the pilot running beside it (load average 4.8; zero-shot on 6
-# textureless test frames, 29 instances, 1.9 s of it the embedding); the test splits hold 42 / 40 / 48 frames
-# (textureless / tabletop / transparent), ~43 on average, so ~138 s per cell evaluation. With S steps per cell:
-#   main cells: 11 trained rows x 3 domains x 5 seeds = 165, each 4 S + 138 s
-#   zero-shot: 3 domains x 5 seeds = 15 evaluations, 138 s each
-#   ablation cells: 5 rows x 1 domain x 5 seeds = 25, each 4 S + 138 s
-#   lr stage: 8 trained methods x 3 learning rates x 1 seed x 1 domain = 24 runs, each 4 S + 77 s (24 val frames)
-#   total = 856 S + 30,100 s (+ the CKA of 3 domains and the moved-blocks analysis, a few minutes)
-# So at 384 px the evaluations alone (~8.4 h) exceed 8 CPU-hours on this loaded machine; on idle cores (about half
-# the per-frame time) ~16 steps would fit, and 100 steps would need ~32 hours. The study needs a smaller input (or
-# fewer evaluated cells) to fit: a decision for the lead, not made here. The placeholder below is the pilot's
-# first curve step until `suite_from_pilot` sets the chosen one.
+# The study's cost on this machine (2 shared CPU cores). At sam-tiny's shipped 384 px input an evaluation measured
+# 3.2 s per test frame on a loaded core and a training step several seconds: the evaluations alone (~8.4 h) would
+# exceed the study's 8 CPU-hours. So the study runs at a 256 px input (the shipped weights' position embeddings
+# interpolated; zero-shot is measured at 256 px too, and every table says so): the encoder's forward + backward is
+# 3.5x cheaper there (2.1-2.4 s vs 8.0 s per image, one thread, same process). The pilot's 256 px runs measured
+# 1.4 s/step (decoder-only) and 2.3 s/step (LoRA r 8) at 1 image x 8 prompts on a loaded core; an evaluation about
+# 1.3 s per test frame (~56 s per cell for the ~43-frame test splits). With S steps per cell (t = 2.3 s/step):
+#   main cells: 11 trained rows x 3 domains x 5 seeds = 165, each t S + 56 s; zero-shot: 15 evaluations
+#   ablation cells: 5 rows x 1 domain x 5 seeds = 25, each t S + 56 s
+#   lr stage: 8 trained methods x 3 learning rates x 1 seed x 1 domain = 24 runs, each t S + 31 s (24 val frames)
+#   total ~ 492 S + 12,200 s: 8 CPU-hours at S ~ 33; 100 steps ~ 17 CPU-hours (about 8.5 h on 2 local workers,
+#   `--workers 2`). The pilot's chosen budget sets S; if it is large, fewer seeds for the rank-control rows is the
+#   next lever. The placeholder below is the pilot's first curve step until `suite_from_pilot` sets the chosen one.
 STUDY_STEPS_PLACEHOLDER = 25
 SUITES: dict[str, SuiteConfig] = {
     "smoke": SuiteConfig("smoke", domains=("toy",), ablation_domains=(), seeds=(42,), steps=2, batch_images=1,
@@ -225,7 +227,8 @@ SUITES: dict[str, SuiteConfig] = {
                          main_methods=("zero-shot", "lora"), ablations=False),
     "study": SuiteConfig(
         "study", domains=("textureless", "tabletop", "transparent"), ablation_domains=("transparent",),
-        steps=STUDY_STEPS_PLACEHOLDER, max_eval_frames=None, design="study", main_methods=STUDY_BASELINES,
+        steps=STUDY_STEPS_PLACEHOLDER, batch_images=1, image_size=256, max_eval_frames=None, design="study",
+        main_methods=STUDY_BASELINES,
         steps_source="placeholder (the pilot's first curve step; see the cost arithmetic above SUITES): set it "
                      "from pilot/pilot.json (choice.step) with suite_from_pilot once the pilot has finished",
         lr_grid=(1e-4, 3e-4, 1e-3), vera_lr_grid=(1e-3, 3e-3, 1e-2), lr_domains=("textureless",),
@@ -280,7 +283,7 @@ def base_identity(suite: SuiteConfig) -> str:
     """The suite's base weights (`backend.training.model.base_identity`: random, or the weights file's sha256)."""
     from backend.models.identity import base_identity as identity
 
-    return identity(suite.model, suite.weights)
+    return identity(suite.model, suite.weights, suite.image_size)
 
 
 def _current(path: Path, base: str) -> dict[str, Any] | None:
@@ -318,7 +321,7 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
         from backend.training.data import load_frames
         from backend.training.model import build_base
 
-        base = build_base(suite.model, suite.weights)
+        base = build_base(suite.model, suite.weights, image_size=suite.image_size)
         target = list(load_frames(data, split="train", max_frames=suite.cka_images))
         # the floor needs two disjoint source parts of the target's size
         source = _source_frames(suite, 2 * suite.cka_images, target[0].rgb.shape[:2])
@@ -392,7 +395,8 @@ def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: in
     lr = float(((lrs or {}).get(v.method) or {}).get("lr", suite.lr))
     safe = row_name(v)
     return FinetuneConfig(run_name=f"{safe}__{domain}__s{seed}", workspace=str(work), model=suite.model,
-                          weights=suite.weights, dataset=data, train_split="train", val_split=suite.eval_split,
+                          weights=suite.weights, image_size=suite.image_size, dataset=data, train_split="train",
+                          val_split=suite.eval_split,
                           max_train_frames=suite.max_train_frames, max_val_frames=suite.max_eval_frames,
                           steps=suite.steps, batch_images=suite.batch_images, lr=lr, warmup=max(1, suite.steps // 10),
                           seed=seed, ckpt_every=max(1, suite.steps // 4), log_every=max(1, suite.steps // 20),

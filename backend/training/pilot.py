@@ -1,7 +1,6 @@
 """The study's pilot: learning curves of the positive control (decoder-only) and LoRA r 8, to choose the budget.
 
-    python -m backend.training.pilot --data-root datasets/study --domains transparent,clutter \
-        --out bench/results/experiments/study/pilot
+    python -m backend.training.pilot --data-root datasets/study --threads 1     # the study's pilot (defaults)
 
 Per (domain, method, seed) one run trains to the largest step of `steps` at a constant learning rate after
 warmup (`min_lr_ratio = 1`), evaluating on the validation split at every step of `steps` (`eval_at`), so step k
@@ -42,19 +41,19 @@ class PilotConfig:
         image_size: the model input side in px (None = the architecture's own, 384 for sam-tiny); the study's.
     """
 
-    domains: tuple[str, ...] = ("transparent", "clutter")
+    domains: tuple[str, ...] = ("textureless", "tabletop")  # the two most shifted by the calibrated CKA
     methods: tuple[str, ...] = ("decoder-only", "lora")
     seeds: tuple[int, ...] = (42, 123)
-    steps: tuple[int, ...] = (25, 50, 100, 200, 400)
+    steps: tuple[int, ...] = (25, 50, 100, 200)
     lr: float = 3e-4  # the middle of the study's grid (1e-4 / 3e-4 / 1e-3)
     warmup: int = 10
-    batch_images: int = 2
+    batch_images: int = 1  # the study's batch (SUITES["study"])
     prompts_per_image: int = 8
     max_train_frames: int | None = None
-    max_val_frames: int | None = 24
+    max_val_frames: int | None = 16
     weights: str = "embedded"
     model: str = "sam-tiny"
-    image_size: int | None = None
+    image_size: int | None = 256  # the study's input (see the cost arithmetic above SUITES in experiments.py)
 
     def __post_init__(self) -> None:
         if not self.domains or not self.seeds or len(self.methods) != 2:
@@ -180,19 +179,20 @@ def run_pilot(cfg: PilotConfig, *, data_root: Path, out: Path, threads: int | No
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m backend.training.pilot", description=__doc__.split("\n\n")[0])
     ap.add_argument("--data-root", type=Path, required=True)
-    ap.add_argument("--domains", default="transparent,clutter")
+    ap.add_argument("--domains", default="textureless,tabletop")
     ap.add_argument("--seeds", default="42,123")
-    ap.add_argument("--steps", default="25,50,100,200,400")
+    ap.add_argument("--steps", default="25,50,100,200")
     ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--max-val-frames", type=int, default=24)
-    ap.add_argument("--batch-images", type=int, default=2, help="images per step (each decodes 8 prompts)")
-    ap.add_argument("--image-size", type=int, help="model input side in px (default: the architecture's own)")
+    ap.add_argument("--max-val-frames", type=int, default=16)
+    ap.add_argument("--batch-images", type=int, default=1, help="images per step (each decodes 8 prompts)")
+    ap.add_argument("--image-size", type=int, default=256,
+                    help="model input side in px (the study's 256; 0 = the architecture's own)")
     ap.add_argument("--out", type=Path, default=Path("bench/results/experiments/study/pilot"))
     ap.add_argument("--threads", type=int)
     a = ap.parse_args(argv)
     cfg = PilotConfig(domains=tuple(a.domains.split(",")), seeds=tuple(int(s) for s in a.seeds.split(",")),
                       steps=tuple(int(s) for s in a.steps.split(",")), lr=a.lr, max_val_frames=a.max_val_frames,
-                      batch_images=a.batch_images, image_size=a.image_size)
+                      batch_images=a.batch_images, image_size=a.image_size or None)
     res = run_pilot(cfg, data_root=a.data_root, out=a.out, threads=a.threads)
     print((a.out / "pilot.md").read_text())
     return 0 if res else 1

@@ -36,7 +36,14 @@ def suite_from_pilot(suite: SuiteConfig, pilot_json: Path) -> SuiteConfig:
     path = Path(pilot_json)
     if not path.exists():
         raise ConfigError(f"{path} does not exist: run the pilot first (python -m backend.training.pilot)")
-    choice = json.loads(path.read_text()).get("choice") or {}
+    pilot = json.loads(path.read_text())
+    pc = pilot.get("config") or {}
+    for f in ("image_size", "batch_images"):
+        if f in pc and pc[f] != getattr(suite, f):
+            raise ConfigError(f"{path} ran with {f}={pc[f]} but the suite trains with {f}={getattr(suite, f)}: a "
+                              "budget in steps only transfers between runs of the same input size and batch; rerun "
+                              "the pilot with the suite's settings or change the suite")
+    choice = pilot.get("choice") or {}
     step = choice.get("step")
     if not step:
         raise ConfigError(f"{path} chose no budget: {choice.get('rule', 'no rule recorded')} never held on its "
@@ -176,7 +183,7 @@ def moved_blocks(suite: SuiteConfig, *, out: Path, data_root: Path | None, threa
                     frames = list(load_frames(_domain_data(d, data_root), split=suite.eval_split,
                                               max_frames=suite.moved_images))
                 adapted = load_run(run, device=device or "cpu")
-                ref = build_base(suite.model, suite.weights).to(device or "cpu").eval()
+                ref = build_base(suite.model, suite.weights, image_size=suite.image_size).to(device or "cpu").eval()
                 report = paired_layer_similarity(ref, adapted.sam, frames, config=AnalysisConfig(
                     measure="paired", n_images=max(2, len(frames)), seeds=(0,), batch_size=4, floor=False))
                 done = {"row": label, "domain": d, "seed": suite.keep_adapter_seed, "base": base,

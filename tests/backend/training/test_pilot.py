@@ -21,13 +21,13 @@ def test_budget_rule_needs_every_seed_above_the_spread():
 def test_pilot_writes_curves_and_resumes(tmp_path):
     generate("bin", 6, tmp_path / "data" / "bin", seed=0, width=96, height=72, splits=(0.5, 0.25, 0.25))
     cfg = PilotConfig(domains=("bin",), seeds=(42, 123), steps=(2, 3), warmup=1, batch_images=1,
-                      prompts_per_image=2, max_val_frames=2, weights="random")
+                      prompts_per_image=2, max_val_frames=2, weights="random", image_size=128)
     logs = []
     res = run_pilot(cfg, data_root=tmp_path / "data", out=tmp_path / "pilot", log=logs.append)
     curves = sorted((tmp_path / "pilot" / "curves").glob("*.json"))
     assert len(curves) == 4 and len(logs) == 4
     one = json.loads(curves[0].read_text())
-    assert [p["step"] for p in one["curve"]] == [2, 3] and one["base"] == "random:sam-tiny"
+    assert [p["step"] for p in one["curve"]] == [2, 3] and one["base"] == "random:sam-tiny@128px"
     assert set(res["curves"]["bin"]) == {"decoder-only", "lora"} and "step" in res["choice"]
     assert "Chosen budget" in (tmp_path / "pilot" / "pilot.md").read_text() or \
         "No step" in (tmp_path / "pilot" / "pilot.md").read_text()

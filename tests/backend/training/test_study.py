@@ -85,6 +85,22 @@ def test_steps_from_the_pilot(tmp_path):
         suite_from_pilot(SUITES["study"], p)
     with pytest.raises(ConfigError, match="run the pilot"):
         suite_from_pilot(SUITES["study"], tmp_path / "none.json")
+    write_json(p, {"config": {"image_size": 384, "batch_images": 1}, "choice": {"step": 200, "rule": "r"}})
+    with pytest.raises(ConfigError, match="image_size=384 but the suite trains with image_size=256"):
+        suite_from_pilot(SUITES["study"], p)
+
+
+def test_the_study_runs_at_256_px_and_records_it_in_every_identity(tmp_path):
+    from dataclasses import replace
+
+    from backend.training.experiments import base_identity
+
+    suite = SUITES["study"]
+    assert suite.image_size == 256 and suite.batch_images == 1
+    rows = {v.label: v for v in variants(main_methods=suite.main_methods, design="study")}
+    cfg, _ = cell_config(suite, rows["dora"], "tabletop", "/d", 42, PLANS, "/w")
+    assert cfg.image_size == 256
+    assert base_identity(replace(suite, weights="random")) == "random:sam-tiny@256px"
 
 
 def test_a_test_split_below_the_floor_is_refused(tmp_path):
