@@ -123,7 +123,7 @@ def load(path: Path) -> Any:
 
 
 def rel(path: Path) -> str:
-    return path.relative_to(ROOT).as_posix()
+    return path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else path.as_posix()
 
 
 def _name(path: Path) -> str:
@@ -325,7 +325,7 @@ def _target(p: Path, d: dict) -> str:
 
 def experiments(shipped: Shipped) -> list[str]:
     """The experiment suite's main, RGB-only and ablation tables (tables.json) stamped with suite.json's base."""
-    out = ["## Experiment suite"]
+    out = ["## Experiment suite"] + pilot(shipped)
     for folder in sorted((RESULTS / "experiments").glob("*/")):
         suite, tabs = load(folder / "suite.json"), load(folder / "tables.json")
         if not suite or not tabs:
@@ -343,6 +343,38 @@ def experiments(shipped: Shipped) -> list[str]:
             if t:
                 out += _suite_table(t) + [""]
     return out
+
+
+def pilot(shipped: Shipped, *, path: Path | None = None) -> list[str]:
+    """The study's pilot (backend.training.pilot): validation learning curves of the positive control and LoRA r 8,
+    the budget rule and what it chose so far, stamped with the pilot's base weights."""
+    path = path or RESULTS / "experiments" / "study" / "pilot" / "pilot.json"
+    d = load(path)
+    if not d:
+        return []
+    cfg, choice = d.get("config") or {}, d.get("choice") or {}
+    steps = [int(s) for s in cfg.get("steps", [])]
+    px = f"a {cfg['image_size']} px input" if cfg.get("image_size") else "the architecture's own input size"
+    out = ["", "### The study's pilot", "",
+           f"`python -m backend.training.pilot`: {' and '.join(cfg.get('methods', []))} on "
+           f"{', '.join(cfg.get('domains', []))}, seeds {', '.join(map(str, cfg.get('seeds', [])))}, lr "
+           f"{cfg.get('lr')} constant after warmup, {cfg.get('batch_images')} image(s) × {cfg.get('prompts_per_image')}"
+           f" prompts per step, {px}; validation point mIoU (≤ {cfg.get('max_val_frames')} frames) after k steps. "
+           f"Rule: {choice.get('rule', '')}. Curves: `{rel(path.parent / 'pilot.md')}`.", ""]
+    out += stamp(shipped, base_ids(d.get("base"))) + [""]
+    rows = []
+    for dom, by_m in (d.get("curves") or {}).items():
+        for m, by_s in by_m.items():
+            for seed, c in sorted(by_s.items()):
+                rows.append([dom, m, str(seed), *[f"{c[str(k)]:.3f}" if str(k) in c else "–" for k in steps]])
+    out += table(["domain", "method", "seed", *[f"step {k}" for k in steps]], rows)
+    done = sum(len(by_s) for by_m in (d.get("curves") or {}).values() for by_s in by_m.values())
+    want = len(cfg.get("domains", [])) * len(cfg.get("methods", [])) * len(cfg.get("seeds", []))
+    verdict = (f"**Chosen budget: {choice['step']} steps.**" if choice.get("step") else
+               f"**No budget chosen yet** ({done} of {want} curves done)" if done < want else
+               "**No step of the grid separates LoRA from decoder-only beyond the seed spread**: at these budgets "
+               "the encoder adapters cannot be told apart from decoder training.")
+    return out + ["", verdict]
 
 
 def _suite_table(t: dict) -> list[str]:

@@ -123,3 +123,23 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     assert "+ RepSAM (shipped) vs sam-tiny zero-shot in standard" in survives
     assert "in bin" not in survives and "+ LoRA (shipped) vs sam-tiny" not in survives
     assert "RepSAM vs LoRA directly" in text and "Outcomes that depend on the mask's outline" in text
+
+
+def test_pilot_section_shows_the_curves_and_what_the_rule_chose(tables, tmp_path):
+    from backend.training.pilot import PilotConfig, choose_budget
+
+    cfg = PilotConfig(steps=(25, 50))
+    curves = {"textureless": {"decoder-only": {42: {25: 0.40, 50: 0.45}, 123: {25: 0.41, 50: 0.44}},
+                              "lora": {42: {25: 0.40, 50: 0.60}, 123: {25: 0.42, 50: 0.61}}}}
+    import dataclasses
+
+    doc = {"base": "sam-tiny@sha256:00000000000000aa@256px", "config": dataclasses.asdict(cfg),
+           "curves": json.loads(json.dumps(curves)), "choice": choose_budget(curves, control="decoder-only",
+                                                                              adapter="lora")}
+    (tmp_path / "pilot.json").write_text(json.dumps(doc))
+    text = "\n".join(tables.pilot(fake_shipped(tables), path=tmp_path / "pilot.json"))
+    assert "| textureless | lora | 123 | 0.420 | 0.610 |" in text and "a 256 px input" in text
+    assert "**No budget chosen yet** (4 of 8 curves done)" in text  # two domains x two methods x two seeds wanted
+    doc["config"]["domains"] = ["textureless"]
+    (tmp_path / "pilot.json").write_text(json.dumps(doc))
+    assert "**Chosen budget: 50 steps.**" in "\n".join(tables.pilot(fake_shipped(tables), path=tmp_path / "pilot.json"))
