@@ -370,8 +370,8 @@ def pilot(shipped: Shipped, *, path: Path | None = None) -> list[str]:
     out += table(["domain", "method", "seed", *[f"step {k}" for k in steps]], rows)
     done = sum(len(by_s) for by_m in (d.get("curves") or {}).values() for by_s in by_m.values())
     want = len(cfg.get("domains", [])) * len(cfg.get("methods", [])) * len(cfg.get("seeds", []))
-    verdict = (f"**Chosen budget: {choice['step']} steps.**" if choice.get("step") else
-               f"**No budget chosen yet** ({done} of {want} curves done)" if done < want else
+    verdict = (f"**No budget chosen yet** ({done} of {want} curves done)" if done < want else
+               f"**Chosen budget: {choice['step']} steps.**" if choice.get("step") else
                "**No step of the grid separates LoRA from decoder-only beyond the seed spread**: at these budgets "
                "the encoder adapters cannot be told apart from decoder training.")
     return out + ["", verdict]

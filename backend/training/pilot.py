@@ -170,8 +170,10 @@ def run_pilot(cfg: PilotConfig, *, data_root: Path, out: Path, threads: int | No
                 curves.setdefault(domain, {}).setdefault(method, {})[seed] = {
                     int(p["step"]): float(p["point_miou"]) for p in done["curve"]}
                 choice = choose_budget(curves, control=cfg.methods[0], adapter=cfg.methods[1])
+                n_done = sum(len(by_s) for by_m in curves.values() for by_s in by_m.values())
+                complete = n_done == len(cfg.domains) * len(cfg.methods) * len(cfg.seeds)
                 write_json(out / "pilot.json", {"base": base, "config": asdict(cfg), "curves": curves,
-                                                "choice": choice})
+                                                "choice": choice, "complete": complete})
                 (out / "pilot.md").write_text(_markdown(cfg, curves, choice, base))
     return json.loads((out / "pilot.json").read_text())
 

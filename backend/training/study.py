@@ -43,6 +43,9 @@ def suite_from_pilot(suite: SuiteConfig, pilot_json: Path) -> SuiteConfig:
             raise ConfigError(f"{path} ran with {f}={pc[f]} but the suite trains with {f}={getattr(suite, f)}: a "
                               "budget in steps only transfers between runs of the same input size and batch; rerun "
                               "the pilot with the suite's settings or change the suite")
+    if pilot.get("complete") is False:
+        raise ConfigError(f"{path} is a pilot still running (not every curve is done): its choice may change; "
+                          "let it finish (python -m backend.training.pilot resumes)")
     choice = pilot.get("choice") or {}
     step = choice.get("step")
     if not step:

@@ -28,7 +28,7 @@ def test_pilot_writes_curves_and_resumes(tmp_path):
     assert len(curves) == 4 and len(logs) == 4
     one = json.loads(curves[0].read_text())
     assert [p["step"] for p in one["curve"]] == [2, 3] and one["base"] == "random:sam-tiny@128px"
-    assert set(res["curves"]["bin"]) == {"decoder-only", "lora"} and "step" in res["choice"]
+    assert set(res["curves"]["bin"]) == {"decoder-only", "lora"} and "step" in res["choice"] and res["complete"]
     assert "Chosen budget" in (tmp_path / "pilot" / "pilot.md").read_text() or \
         "No step" in (tmp_path / "pilot" / "pilot.md").read_text()
     logs.clear()

@@ -85,6 +85,9 @@ def test_steps_from_the_pilot(tmp_path):
         suite_from_pilot(SUITES["study"], p)
     with pytest.raises(ConfigError, match="run the pilot"):
         suite_from_pilot(SUITES["study"], tmp_path / "none.json")
+    write_json(p, {"complete": False, "choice": {"step": 200, "rule": "r"}})
+    with pytest.raises(ConfigError, match="still running"):
+        suite_from_pilot(SUITES["study"], p)
     write_json(p, {"config": {"image_size": 384, "batch_images": 1}, "choice": {"step": 200, "rule": "r"}})
     with pytest.raises(ConfigError, match="image_size=384 but the suite trains with image_size=256"):
         suite_from_pilot(SUITES["study"], p)
