@@ -42,6 +42,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int)
     ap.add_argument("--weights", help="'embedded', 'random' or a safetensors path")
     ap.add_argument("--model", help="registry name (default sam-tiny)")
+    ap.add_argument("--image-size", type=int, help="model input side in px (default: the model's own, 384 for "
+                    "sam-tiny; 256 trains about 3.5x faster)")
     ap.add_argument("--workspace")
     ap.add_argument("--run-name")
     ap.add_argument("--max-val-frames", type=int)
@@ -67,6 +69,7 @@ def build_config(a: argparse.Namespace) -> FinetuneConfig:
     top = {"dataset": a.dataset, "fmt": a.fmt, "steps": a.steps, "epochs": a.epochs, "batch_images": a.batch_images,
            "grad_accum": a.grad_accum, "lr": a.lr, "seed": a.seed, "weights": a.weights, "model": a.model,
            "workspace": a.workspace, "run_name": a.run_name, "max_val_frames": a.max_val_frames,
+           "image_size": a.image_size,
            "eval_at": [int(v) for v in a.eval_at.split(",") if v.strip()] if a.eval_at else None}
     d.update({k: v for k, v in top.items() if v is not None})
     ad = {"method": a.method, "rank": a.rank, "vera_rank": a.vera_rank, "adapter_width": a.adapter_width,

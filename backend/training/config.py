@@ -82,8 +82,8 @@ class FinetuneConfig(JsonConfig):
         base_seed: torch seed of the random base initialisation (only used with weights="random").
         image_size: the model's input side in pixels (None = the architecture's own, 384 for sam-tiny): the base
             runs at this size with its position embeddings interpolated (`backend.models.resize.at_input_size`).
-            A smaller input trains several times faster (sam-tiny's encoder forward + backward at 256 px: 3.5x
-            fewer seconds than at 384 px); the run, its evaluation and the studio all use the run's size.
+            A smaller input trains several times faster (bench/bench_input_size.py: a sam-tiny LoRA step at 256 px
+            took 1/4.0 of the time at 384 px); the run, its evaluation and the studio all use the run's size.
         dataset: dataset root (any registered layout) or "toy" (a tiny procedural RGB-D domain for demos).
         fmt: dataset format name (None = detect from the layout).
         train_split, val_split: splits used for training and for the final evaluation.
