@@ -128,6 +128,13 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         resumable=True,
     ),
     JobKind(
+        "experiment_cell",
+        "backend.training.cell_config:ExperimentCellConfig",
+        "backend.training.cell_job:run_experiment_cell",
+        "one (variant, domain, seed) cell of an experiment suite; its JSON lands in <out>/cells/",
+        resumable=True,
+    ),
+    JobKind(
         "grasp_eval",
         "backend.grasping.config:GraspEvalConfig",
         "backend.grasping.job:run",

@@ -2,6 +2,9 @@
 
     python -m backend.training.experiments --suite smoke        # 1 toy domain, 1 seed, a few steps (tests run it)
     python -m backend.training.experiments --suite synthetic --data-root datasets/synth
+    python -m backend.training.experiments --suite study --workers 2             # cells as jobs on 2 local workers
+    python -m backend.training.experiments --suite paper --data-root /data/bench --model sam-vit-h \
+        --weights /ckpt/sam_vit_h_4b8939.pth --device cuda --executor ray --ray-address auto [--dry-run]
 
 Per domain, RepSAM's ranks come from the measured domain CKA between the source domain (natural images) and the
 domain's training frames (backend.analysis), through `plan_ranks`; every baseline's size knob is matched to the
@@ -16,15 +19,17 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from backend.data.imageio import write_json
-from backend.errors import ConfigError, DatasetError
+from backend.errors import ConfigError, DatasetError, JobError
 
-__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "run_suite", "base_identity", "PROJECT_SEEDS"]
+__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "run_suite", "run_cell", "cell_state", "suite_cells",
+           "base_identity", "PROJECT_SEEDS"]
 
 PROJECT_SEEDS = (42, 123, 456, 789, 1024)
 
@@ -233,72 +238,186 @@ def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: in
                           prompts=PromptConfig(prompts_per_image=suite.prompts_per_image)), safe
 
 
-def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, keep_runs: bool = False,
-              threads: int | None = None, device: str | None = None, log=print) -> dict[str, Any]:
-    """Run every missing cell of `suite` (resumable), then write the tables. Returns the tables' JSON."""
-    from backend.training.tables import write_tables
+def suite_cells(suite: SuiteConfig) -> list[tuple[Variant, str, int]]:
+    """Every (variant, domain, seed) cell of `suite`, in the order the in-process run takes them."""
+    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations)
+    return [(v, d, s) for d in suite.domains for v in rows for s in suite.seeds
+            if set(v.tables) & {"main", "rgb"} or d in suite.ablation_domains]
+
+
+def write_suite_header(suite: SuiteConfig, out: Path, base_id: str) -> list[Variant]:
+    """Write <out>/suite.json (the suite, its base weights and rows) and return the rows."""
+    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations)
+    write_json(Path(out) / "suite.json", {"suite": asdict(suite), "base": base_id, "variants": [asdict(v) for v in rows]})
+    return rows
+
+
+def cell_state(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, out: Path,
+               data_root: Path | None = None, base_id: str | None = None):
+    """(FinetuneConfig, cell JSON path, current record or None) of one cell; None = it must be (re)run.
+
+    A record is current when it was made on `base_id` with the adapter the cell would train now (a changed rank
+    plan is redone). Computes (or reads the cache of) the domain's CKA plans.
+    """
+    out = Path(out)
+    base_id = base_id or base_identity(suite)
+    data = _domain_data(domain, data_root)
+    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations)
+    strategies = {r.strategy for r in rows if r.method == "repsam"}
+    plans = domain_plans(suite, domain, data, out, strategies, base_id=base_id)
+    cfg, safe = cell_config(suite, variant, domain, data, seed, plans, out / "work")
+    cell = out / "cells" / f"{safe}__{domain}__s{seed}.json"
+    done = _current(cell, base_id)
+    if done is not None and done.get("adapter") != json.loads(json.dumps(cfg.adapter.to_dict())):
+        done = None
+    return cfg, cell, done
+
+
+def run_cell(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, out: Path,
+             data_root: Path | None = None, base_id: str | None = None, threads: int | None = None,
+             device: str | None = None, keep_runs: bool = False, progress=None) -> dict[str, Any]:
+    """Run one cell (or return it when its JSON is current) and write <out>/cells/<cell>.json atomically.
+
+    A cell whose run folder holds a checkpoint (an interrupted attempt) resumes from it.
+
+    Args:
+        suite: the suite the cell belongs to; variant / domain / seed: the cell.
+        out: the suite folder; data_root: folder with one dataset per domain.
+        base_id: the suite's base identity (computed when None); threads: torch CPU threads; device: torch device.
+        keep_runs: keep the run folder (adapter) after the cell JSON is written.
+        progress: `backend.training.trainer.finetune`'s progress callback (returning False stops the run).
+
+    Returns:
+        The cell record, with "ran": True when it was computed now, False when it was already current, and
+        "completed": False when `progress` stopped it (no JSON written then).
+    """
     from backend.training.trainer import finetune
 
     out = Path(out)
-    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations)
+    base_id = base_id or base_identity(suite)
+    cfg, cell, done = cell_state(suite, variant, domain, seed, out=out, data_root=data_root, base_id=base_id)
+    if done is not None:
+        return {**done, "ran": False, "completed": True}  # made on these weights with this adapter
+    t0 = time.time()
+    res = finetune(cfg, threads=threads, device=device, progress=progress)
+    if not res.completed:
+        return {"variant": variant.label, "domain": domain, "seed": seed, "ran": True, "completed": False,
+                "steps": res.steps_done}
+    ev = res.metrics["eval"]
+    for ds in ev["datasets"].values():
+        ds.pop("per_instance", None)
+    rec = {"variant": variant.label, "method": variant.method, "domain": domain, "seed": seed, "base": base_id,
+           "tables": list(variant.tables),
+           "trainable": res.trainable, "steps": res.steps_done, "seconds": round(time.time() - t0, 2),
+           "adapter": cfg.adapter.to_dict(), "eval": ev}
+    write_json(cell, rec)
+    if not keep_runs:
+        shutil.rmtree(res.run_dir, ignore_errors=True)
+    return {**rec, "ran": True, "completed": True}
+
+
+def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, keep_runs: bool = False,
+              threads: int | None = None, device: str | None = None, log=print) -> dict[str, Any]:
+    """Run every missing cell of `suite` in this process, one after another (resumable), then write the tables.
+
+    Returns the tables' JSON. `backend.training.suite_driver.run_suite_jobs` runs the same cells as jobs.
+    """
+    from backend.training.tables import write_tables
+
+    out = Path(out)
     base_id = base_identity(suite)
-    write_json(out / "suite.json", {"suite": asdict(suite), "base": base_id, "variants": [asdict(v) for v in rows]})
-    work = out / "work"
-    todo = [(v, d, s) for d in suite.domains for v in rows for s in suite.seeds
-            if set(v.tables) & {"main", "rgb"} or d in suite.ablation_domains]
+    rows = write_suite_header(suite, out, base_id)
+    todo = suite_cells(suite)
     t_start = time.time()
     for i, (v, d, s) in enumerate(todo):
-        data = _domain_data(d, data_root)
-        strategies = {r.strategy for r in rows if r.method == "repsam"}
-        plans = domain_plans(suite, d, data, out, strategies, base_id=base_id)
-        cfg, safe = cell_config(suite, v, d, data, s, plans, work)
-        cell = out / "cells" / f"{safe}__{d}__s{s}.json"
-        done = _current(cell, base_id)
-        if done is not None and done.get("adapter") == json.loads(json.dumps(cfg.adapter.to_dict())):
-            continue  # made on these weights with this adapter (a changed rank plan is redone)
         t0 = time.time()
-        res = finetune(cfg, threads=threads, device=device)
-        ev = res.metrics["eval"]
-        for ds in ev["datasets"].values():
-            ds.pop("per_instance", None)
-        write_json(cell, {"variant": v.label, "method": v.method, "domain": d, "seed": s, "base": base_id,
-                          "tables": list(v.tables),
-                          "trainable": res.trainable, "steps": res.steps_done, "seconds": round(time.time() - t0, 2),
-                          "adapter": cfg.adapter.to_dict(), "eval": ev})
-        if not keep_runs:
-            shutil.rmtree(res.run_dir, ignore_errors=True)
-        log(f"[{i + 1}/{len(todo)}] {v.label} / {d} / seed {s}: point mIoU {ev['overall']['point']['miou']:.3f} "
-            f"({time.time() - t0:.1f} s, {time.time() - t_start:.0f} s so far)")
+        rec = run_cell(suite, v, d, s, out=out, data_root=data_root, base_id=base_id, threads=threads,
+                       device=device, keep_runs=keep_runs)
+        if not rec["ran"]:
+            continue
+        log(f"[{i + 1}/{len(todo)}] {v.label} / {d} / seed {s}: point mIoU "
+            f"{rec['eval']['overall']['point']['miou']:.3f} ({time.time() - t0:.1f} s, {time.time() - t_start:.0f} s so far)")
     return write_tables(out, suite=suite, variants=rows, base=base_id)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """CLI: run a suite in this process (default), on local workers (--workers N) or on Ray; or --dry-run it."""
     ap = argparse.ArgumentParser(prog="python -m backend.training.experiments", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--suite", choices=sorted(SUITES), default="smoke")
-    ap.add_argument("--data-root", type=Path, help="folder with one dataset per domain")
+    ap.add_argument("--suite", choices=sorted(SUITES) + ["paper"], default="smoke",
+                    help="a named suite; 'paper' = the paper's design on the benchmarks found under --data-root")
+    ap.add_argument("--data-root", type=Path, help="folder with one dataset per domain (paper: the six benchmarks)")
     ap.add_argument("--out", type=Path, help="results folder (default bench/results/experiments/<suite>)")
     ap.add_argument("--steps", type=int, help="override the suite's steps per cell")
     ap.add_argument("--seeds", help="comma-separated seeds overriding the suite's")
-    ap.add_argument("--weights", help="override the base weights (embedded / random / path)")
+    ap.add_argument("--model", help="override the base model (registry name: sam-tiny, sam-vit-b/l/h)")
+    ap.add_argument("--weights", help="override the base weights (embedded / random / HF folder / Meta .pth)")
     ap.add_argument("--keep-runs", action="store_true", help="keep each cell's run folder (adapters)")
-    ap.add_argument("--threads", type=int)
-    ap.add_argument("--device")
+    ap.add_argument("--threads", type=int, help="torch CPU threads per cell")
+    ap.add_argument("--device", help="torch device of every cell (cpu, cuda); with Ray, cuda reserves 1 GPU per cell")
+    ap.add_argument("--workers", type=int, default=0,
+                    help="0: every cell in this process (default); N: cells as jobs on N local workers, or N at once "
+                         "on Ray")
+    ap.add_argument("--executor", choices=("local", "ray"), default="local", help="where cell jobs run (--workers >= 1)")
+    ap.add_argument("--ray-address", help="Ray cluster address (with --executor ray; default: a local Ray)")
+    ap.add_argument("--workspace", default="sessions",
+                    help="job store of the cell jobs (default sessions: the studio's Jobs tab shows the suite)")
+    ap.add_argument("--heartbeat-timeout", type=float, default=30.0,
+                    help="seconds of worker silence after which its cell is re-queued")
+    ap.add_argument("--dry-run", action="store_true",
+                    help="list the cells and estimate CPU/GPU hours from a measured cell; runs nothing else")
+    ap.add_argument("--json", type=Path, help="with --dry-run: also write the estimate as JSON here")
     a = ap.parse_args(argv)
-    suite = SUITES[a.suite]
-    over: dict[str, Any] = {}
-    if a.steps:
-        over["steps"] = a.steps
-    if a.seeds:
-        over["seeds"] = tuple(int(s) for s in a.seeds.split(","))
-    if a.weights:
-        over["weights"] = a.weights
-    suite = replace(suite, **over) if over else suite
-    out = a.out or Path("bench/results/experiments") / suite.name
-    tables = run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads,
-                       device=a.device)
+    try:
+        if a.suite == "paper":
+            from backend.training.paper_suite import paper_suite
+
+            suite = paper_suite(a.data_root, model=a.model, weights=a.weights)
+        else:
+            suite = SUITES[a.suite]
+        over: dict[str, Any] = {}
+        if a.steps:
+            over["steps"] = a.steps
+        if a.seeds:
+            over["seeds"] = tuple(int(s) for s in a.seeds.split(","))
+        if a.weights and a.suite != "paper":
+            over["weights"] = a.weights
+        if a.model and a.suite != "paper":
+            over["model"] = a.model
+        suite = replace(suite, **over) if over else suite
+        out = a.out or Path("bench/results/experiments") / suite.name
+        if a.executor == "ray" and a.workers < 1:
+            a.workers = 2
+        if a.dry_run:
+            from backend.training.estimate import estimate_suite, format_estimate
+
+            est = estimate_suite(suite, data_root=a.data_root, device=a.device, threads=a.threads,
+                                 workers=max(a.workers, 1), out=out)
+            print(format_estimate(est))
+            if a.json:
+                write_json(a.json, est)
+                print(f"wrote {a.json}")
+            return 0
+        if a.workers == 0:
+            run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads, device=a.device)
+            print((out / "tables.md").read_text())
+            return 0
+        from backend.training.suite_driver import DriverConfig, run_suite_jobs
+
+        driver = DriverConfig(workspace=a.workspace, workers=a.workers, executor=a.executor,
+                              ray_address=a.ray_address, device=a.device, threads=a.threads or 1,
+                              heartbeat_timeout=a.heartbeat_timeout, keep_runs=a.keep_runs)
+        res = run_suite_jobs(suite, out=out, data_root=a.data_root, driver=driver)
+    except (ConfigError, DatasetError, JobError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print((out / "tables.md").read_text())
-    return 0 if tables else 1
+    if res.failed:
+        print(f"{len(res.failed)} cell(s) failed: " + "; ".join(f"{f['variant']} / {f['domain']} / s{f['seed']} "
+                                                              f"(job {f['job']}): {f['error']}" for f in res.failed),
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":

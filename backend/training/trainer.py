@@ -192,7 +192,8 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
             rng = np.random.default_rng([cfg.seed, step, micro])
             idx = batch_indices(step, micro, n_frames=len(prepared), batch_images=cfg.batch_images,
                                 grad_accum=cfg.grad_accum, seed=cfg.seed)
-            batch = {k: v.to(dev) for k, v in make_batch([prepared[i] for i in idx], cfg.prompts, rng).items()}
+            batch = {k: (v.pin_memory().to(dev, non_blocking=True) if dev.type == "cuda" else v.to(dev))  # pinned on CUDA
+                     for k, v in make_batch([prepared[i] for i in idx], cfg.prompts, rng).items()}
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_bf16):
                 loss, stats = training_loss(model, batch, cfg, rng)
             (loss / cfg.grad_accum).backward()

@@ -1,0 +1,81 @@
+"""Config of the `experiment_cell` job kind: one (variant, domain, seed) cell of an experiment suite.
+
+Light module (no torch at import): the job queue imports it at submit time to validate a cell. The suite travels
+as its JSON (`dataclasses.asdict(SuiteConfig)`), so a worker rebuilds exactly the suite the driver ran, and the
+cell is checked against it (the variant is one of the suite's rows, the domain one of its domains, the seed one of
+its seeds) before anything is stored.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from backend.config_json import JsonConfig, require
+from backend.errors import ConfigError
+
+__all__ = ["ExperimentCellConfig", "suite_from_dict", "DEVICE_PATTERN"]
+
+DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
+
+
+def suite_from_dict(data: dict[str, Any]):
+    """`SuiteConfig` from its JSON dict (lists back to tuples); unknown fields raise ConfigError."""
+    from backend.training.experiments import SuiteConfig
+
+    if not isinstance(data, dict):
+        raise ConfigError(f"ExperimentCellConfig.suite must be a SuiteConfig JSON object, got {type(data).__name__}")
+    known = {f.name: f for f in fields(SuiteConfig)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"ExperimentCellConfig.suite: unknown SuiteConfig field(s) {unknown}")
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return SuiteConfig(**kw)
+
+
+@dataclass(frozen=True)
+class ExperimentCellConfig(JsonConfig):
+    """One cell of a suite, run as a job (resumable: a re-queued attempt continues from the run's checkpoint).
+
+    Runtime-only settings (device, threads, keep_runs) are fields because a job must say where and how it runs;
+    nothing in them changes what a cell computes except the device's numerics (bf16 autocast on CUDA).
+    """
+
+    suite: dict[str, Any] = field(default_factory=dict)  # the SuiteConfig as JSON (its name names the run)
+    variant: str = ""  # row label of the tables, one of the suite's variants (e.g. "repsam")
+    domain: str = ""  # one of suite.domains
+    seed: int = 42  # one of suite.seeds
+    out: str = ""  # the suite folder (cells/, cka/, work/); absolute, on a filesystem every node sees
+    data_root: str | None = None  # folder with one dataset per domain (None: built-in "toy" only)
+    base: str = ""  # the suite's base-weights identity, computed once by the driver (recorded in the cell)
+    device: str | None = None  # torch device ("cpu", "cuda", "cuda:1"; None: cuda when available)
+    threads: int | None = None  # torch CPU threads of the cell (None: leave as is)
+    keep_runs: bool = False  # keep the cell's run folder (its adapter) after the cell JSON is written
+
+    def __post_init__(self) -> None:
+        c = "ExperimentCellConfig"
+        suite = suite_from_dict(self.suite)
+        from backend.training.experiments import variants
+
+        labels = [v.label for v in variants(main_methods=suite.main_methods, ablations=suite.ablations)]
+        require(self.variant in labels, c, "variant", f"must be one of the suite's rows {labels}, got {self.variant!r}")
+        require(self.domain in suite.domains, c, "domain", f"must be one of {list(suite.domains)}, got {self.domain!r}")
+        require(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed in suite.seeds, c, "seed",
+                f"must be one of the suite's seeds {list(suite.seeds)}, got {self.seed!r}")
+        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be the suite folder")
+        require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
+                f"must be a folder path or null, got {self.data_root!r}")
+        require(isinstance(self.base, str) and self.base != "", c, "base",
+                "must be the suite's base identity (backend.training.experiments.base_identity)")
+        require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
+                c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
+        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
+                                         and self.threads >= 1), c, "threads",
+                f"must be an integer >= 1 or null, got {self.threads!r}")
+        require(isinstance(self.keep_runs, bool), c, "keep_runs", f"must be true or false, got {self.keep_runs!r}")
+
+    @property
+    def key(self) -> tuple[str, str, str, int]:
+        """(suite folder, variant, domain, seed): what identifies the cell among the queue's jobs."""
+        return (self.out, self.variant, self.domain, self.seed)

@@ -1,0 +1,99 @@
+"""The `experiment_cell` job kind's run function: one suite cell, resumable, on the device it names.
+
+    JobKind("experiment_cell", "backend.training.cell_config:ExperimentCellConfig",
+            "backend.training.cell_job:run_experiment_cell", resumable=True)
+
+The cell trains in `<out>/work/runs/<cell>/` (stable across attempts), so a re-queued attempt resumes from that
+run's checkpoint; its JSON lands in `<out>/cells/` atomically when it finishes, and a cell whose JSON is already
+current is not run again. Cancelling stops after the current step, writes a checkpoint, then raises `Cancelled`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from backend.errors import Cancelled
+from backend.training.cell_config import ExperimentCellConfig, suite_from_dict
+
+__all__ = ["DeviceSettings", "device_settings", "run_experiment_cell"]
+
+
+@dataclass(frozen=True)
+class DeviceSettings:
+    """How a cell uses its device: the torch device, bf16 autocast and pinned host memory (both CUDA only)."""
+
+    device: str  # the torch device string the cell runs on
+    autocast_bf16: bool  # training steps under torch.autocast("cuda", bfloat16) (FinetuneConfig.bf16 on CUDA)
+    pin_memory: bool  # batches are copied from pinned host memory (non-blocking) to the device
+
+
+def device_settings(device: str | None, *, cuda_available: bool | None = None) -> DeviceSettings:
+    """The settings a cell runs with on `device` (None: cuda when available, else cpu).
+
+    Args:
+        device: "cpu", "cuda", "cuda:<n>", "mps" or None.
+        cuda_available: override torch.cuda.is_available() (tests of the plumbing on a CPU machine).
+    """
+    if cuda_available is None:
+        import torch
+
+        cuda_available = torch.cuda.is_available()
+    dev = device or ("cuda" if cuda_available else "cpu")
+    cuda = dev.startswith("cuda")
+    return DeviceSettings(device=dev, autocast_bf16=cuda, pin_memory=cuda)
+
+
+def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
+    """Run (or resume, or skip when current) one cell; progress and the loss go to `ctx`.
+
+    Returns: JSON summary: variant, domain, seed, ran (False: its JSON was already current), cell (its JSON path),
+    point mIoU, seconds, the device settings used.
+    """
+    from backend.errors import ConfigError
+    from backend.training.experiments import run_cell, variants
+
+    suite = suite_from_dict(config.suite)
+    rows = {v.label: v for v in variants(main_methods=suite.main_methods, ablations=suite.ablations)}
+    variant = rows[config.variant]
+    dev = device_settings(config.device)
+    if dev.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(f"cell {config.variant} / {config.domain} / seed {config.seed} asks for device "
+                              f"{dev.device!r} but this node has no CUDA; submit with --device cpu or run it on a GPU node")
+    ctx.log(f"cell {config.variant} / {config.domain} / seed {config.seed} of suite {suite.name} on {dev.device} "
+            f"(bf16 autocast {'on' if dev.autocast_bf16 else 'off'}, pinned memory {'on' if dev.pin_memory else 'off'}), "
+            f"attempt {ctx.attempt}")
+
+    def progress(ev) -> bool:
+        if ctx.cancelled():
+            return False
+        try:
+            if ev.phase == "train":
+                ctx.metric("loss", ev.loss, step=ev.step)
+                ctx.progress(min(ev.step / max(ev.total, 1), 1.0) * 0.9, step=ev.step,
+                             message=f"{config.variant} / {config.domain} / s{config.seed}: step {ev.step}/{ev.total}")
+            else:
+                ctx.progress(0.9 if ev.phase == "evaluate" else 0.99, step=ev.step, message=ev.phase)
+        except Cancelled:
+            return False
+        return True
+
+    rec = run_cell(suite, variant, config.domain, config.seed, out=Path(config.out),
+                   data_root=Path(config.data_root) if config.data_root else None, base_id=config.base,
+                   threads=config.threads, device=dev.device, keep_runs=config.keep_runs, progress=progress)
+    if not rec["completed"]:
+        ctx.log(f"stopped at step {rec['steps']}; checkpoint written, the cell resumes when run again")
+        ctx.raise_if_cancelled()
+        raise Cancelled("cell stopped before it finished")
+    if rec["ran"]:
+        ctx.log(f"cell written: {config.variant} / {config.domain} / seed {config.seed} "
+                f"point mIoU {rec['eval']['overall']['point']['miou']:.4f} in {rec['seconds']} s")
+    else:
+        ctx.log("cell already current (made on these weights with this adapter): not run again")
+    return {"variant": config.variant, "domain": config.domain, "seed": config.seed, "ran": rec["ran"],
+            "point_miou": rec["eval"]["overall"]["point"]["miou"], "seconds": rec.get("seconds"),
+            "device": dev.device, "autocast_bf16": dev.autocast_bf16, "pin_memory": dev.pin_memory}

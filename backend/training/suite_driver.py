@@ -1,0 +1,270 @@
+"""Run an experiment suite as jobs: submit the missing cells, serve them on local workers or Ray, build the tables.
+
+    run_suite_jobs(suite, out=..., driver=DriverConfig(workspace="sessions", workers=2))
+    python -m backend.training.experiments --suite study --workers 2
+    python -m backend.training.experiments --suite paper ... --executor ray --ray-address auto --device cuda
+
+The driver computes each domain's CKA plans once (cached in <out>/cka/), decides which cells are missing (the same
+rule as the in-process `run_suite`: a cell JSON made on these base weights with this adapter is kept), and submits
+one `experiment_cell` job per missing cell into the workspace's store. A cell already queued or running there (a
+previous driver was stopped) is adopted, never submitted twice. Then it serves the queue:
+
+- local: `workers` worker processes (`python -m backend.jobs.worker`, one cell each at a time); a worker that dies
+  is replaced, and its cell is re-queued once its heartbeat expired (it resumes from the cell's checkpoint);
+- ray: one worker loop in this process with the Ray executor, running up to `workers` cells at once as Ray tasks,
+  each reserving `threads` CPUs and, with a CUDA device, one GPU.
+
+Tables are rewritten from the cell JSONs as cells land, so a long suite shows partial tables, and a progress line
+(cells done / running / failed, ETA) goes to `log` after every change. The studio's Jobs tab shows the same line.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from backend.errors import ConfigError, JobError
+
+__all__ = ["DriverConfig", "SuiteRunResult", "run_suite_jobs", "submit_cells"]
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """How the cells are run (runtime only: nothing here changes what a cell computes, apart from the device)."""
+
+    workspace: str = "sessions"  # job store (<workspace>/jobs.sqlite3); the studio's workspace shows the suite
+    workers: int = 2  # local: worker processes; ray: cells running at once
+    executor: str = "local"  # "local" (worker processes on this machine) or "ray" (tasks on a Ray cluster)
+    ray_address: str | None = None  # Ray cluster ("auto", "ray://head:10001"); None: a local Ray (or the one running)
+    device: str | None = None  # torch device of every cell (None: cuda where available)
+    threads: int | None = 1  # torch CPU threads per cell (= CPUs a Ray task reserves)
+    gpus_per_cell: float | None = None  # GPUs a Ray task reserves (None: 1 with a cuda device, else 0)
+    heartbeat_timeout: float = 30.0  # a cell whose worker is silent this long (s) is re-queued
+    poll_interval: float = 0.5  # seconds between the driver's looks at the store
+    max_attempts: int = 3  # runs a cell may take when workers die under it
+    keep_runs: bool = False  # keep each cell's run folder (adapter)
+    timeout_s: float | None = None  # give up waiting after this long (None: wait for every cell)
+
+    def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise ConfigError(f"DriverConfig.executor must be one of {list(EXECUTORS)}, got {self.executor!r}")
+        if not isinstance(self.workers, int) or self.workers < 1:
+            raise ConfigError(f"DriverConfig.workers must be an integer >= 1, got {self.workers!r}")
+        if self.ray_address is not None and self.executor != "ray":
+            raise ConfigError("DriverConfig.ray_address needs executor='ray' (--executor ray)")
+        if self.threads is not None and self.threads < 1:
+            raise ConfigError(f"DriverConfig.threads must be >= 1 or None, got {self.threads!r}")
+        if self.gpus_per_cell is not None and self.gpus_per_cell < 0:
+            raise ConfigError(f"DriverConfig.gpus_per_cell must be >= 0, got {self.gpus_per_cell!r}")
+        if not 0.5 <= self.heartbeat_timeout <= 3600:
+            raise ConfigError(f"DriverConfig.heartbeat_timeout must be in [0.5, 3600] s, got {self.heartbeat_timeout!r}")
+        if self.max_attempts < 1:
+            raise ConfigError(f"DriverConfig.max_attempts must be >= 1, got {self.max_attempts!r}")
+
+    def resources(self) -> dict[str, float]:
+        """What one cell reserves on Ray: `threads` CPUs, and one GPU per cell on a CUDA device (unless set)."""
+        gpus = self.gpus_per_cell
+        if gpus is None:
+            gpus = 1.0 if (self.device or "").startswith("cuda") else 0.0
+        return {"num_cpus": float(self.threads or 1), "num_gpus": float(gpus)}
+
+
+@dataclass(frozen=True)
+class SuiteRunResult:
+    """What a driven suite run did."""
+
+    tables: dict[str, Any]  # the tables' JSON (backend.training.tables)
+    submitted: list[int]  # job ids this run submitted
+    adopted: list[int]  # job ids of cells already queued or running that this run waited for
+    skipped: int  # cells already current in <out>/cells/ (not submitted)
+    failed: list[dict[str, Any]]  # {"job", "variant", "domain", "seed", "error"} of every cell that did not succeed
+
+
+def _cell_job_config(suite, v, d: str, s: int, *, out: Path, data_root: Path | None, base_id: str,
+                     driver: DriverConfig) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    return {"suite": asdict(suite), "variant": v.label, "domain": d, "seed": s, "out": str(out),
+            "data_root": None if data_root is None else str(Path(data_root).resolve()), "base": base_id,
+            "device": driver.device, "threads": driver.threads, "keep_runs": driver.keep_runs}
+
+
+def submit_cells(suite, *, out: Path, data_root: Path | None, driver: DriverConfig, queue,
+                 log: Callable[[str], None] = print) -> tuple[list[int], list[int], int]:
+    """Submit a job for every missing cell of `suite` (adopting cells already queued or running).
+
+    Returns:
+        (submitted job ids, adopted job ids, number of cells already current).
+    """
+    from backend.training.experiments import base_identity, cell_state, suite_cells
+
+    base_id = base_identity(suite)
+    live = {}
+    for st in queue.list(states=["queued", "running"], kind="experiment_cell"):
+        c = st.config
+        live[(c.get("out"), c.get("variant"), c.get("domain"), c.get("seed"), c.get("base"))] = st.id
+    submitted, adopted, skipped = [], [], 0
+    for v, d, s in suite_cells(suite):
+        _, _, done = cell_state(suite, v, d, s, out=out, data_root=data_root, base_id=base_id)
+        if done is not None:
+            skipped += 1
+            continue
+        key = (str(out), v.label, d, s, base_id)
+        if key in live:
+            adopted.append(live[key])
+            continue
+        cfg = _cell_job_config(suite, v, d, s, out=out, data_root=data_root, base_id=base_id, driver=driver)
+        submitted.append(queue.submit("experiment_cell", cfg, resources=driver.resources(),
+                                      max_attempts=driver.max_attempts))
+    log(f"{suite.name}: {skipped} cell(s) already done, {len(submitted)} submitted, {len(adopted)} already in the "
+        f"queue of {Path(driver.workspace).resolve() / 'jobs.sqlite3'}")
+    return submitted, adopted, skipped
+
+
+class _LocalPool:
+    """`workers` local worker processes on the workspace; a dead one is replaced (its cell is re-queued)."""
+
+    def __init__(self, driver: DriverConfig, log: Callable[[str], None]) -> None:
+        from backend.jobs.launcher import start_worker_process
+
+        self._start = lambda: start_worker_process(driver.workspace, concurrency=1,
+                                                   heartbeat_timeout=driver.heartbeat_timeout,
+                                                   poll_interval=min(0.2, driver.heartbeat_timeout / 4))
+        self.log = log
+        self.workers = [self._start() for _ in range(driver.workers)]
+        self.restarts = 0
+
+    def check(self) -> None:
+        for i, w in enumerate(self.workers):
+            if not w.alive:
+                self.restarts += 1
+                self.log(f"worker pid {w.pid} exited (code {w.popen.returncode}); starting a replacement "
+                         "(its cell is re-queued once its heartbeat expired)")
+                self.workers[i] = self._start()
+
+    def close(self) -> None:
+        for w in self.workers:
+            w.stop()
+
+
+class _RayPool:
+    """One worker loop with the Ray executor in a thread of this process."""
+
+    def __init__(self, driver: DriverConfig, log: Callable[[str], None]) -> None:
+        from backend.jobs.worker import Worker, WorkerConfig
+
+        self.worker = Worker(WorkerConfig(workspace=str(driver.workspace), concurrency=driver.workers,
+                                          heartbeat_timeout=driver.heartbeat_timeout,
+                                          poll_interval=min(0.2, driver.heartbeat_timeout / 4), executor="ray",
+                                          ray_address=driver.ray_address))
+        self.error: BaseException | None = None
+
+        def serve() -> None:
+            try:
+                self.worker.run()
+            except BaseException as exc:  # noqa: BLE001 - re-raised by check() in the driver's thread
+                self.error = exc
+
+        self.thread = threading.Thread(target=serve, name="suite-ray-worker", daemon=True)
+        self.thread.start()
+        log(f"Ray worker {self.worker.id}: up to {driver.workers} cell(s) at once, {driver.resources()} each")
+
+    def check(self) -> None:
+        if self.error is not None or not self.thread.is_alive():
+            raise JobError(f"the Ray worker loop stopped: {self.error!r}")
+
+    def close(self) -> None:
+        self.worker.stop()
+        self.thread.join(60)
+
+
+def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: DriverConfig | None = None,
+                   log: Callable[[str], None] = print) -> SuiteRunResult:
+    """Run every missing cell of `suite` as an `experiment_cell` job and write the tables as cells land.
+
+    Args:
+        suite: the `SuiteConfig`.
+        out: suite folder (cells/, cka/, tables); must be visible at the same path on every Ray node.
+        data_root: folder with one dataset per domain.
+        driver: workspace, executor, workers, device (default: 2 local workers on "sessions").
+        log: receives one line per event (submits, landed cells, progress).
+
+    Returns:
+        A `SuiteRunResult`; its `failed` lists cells that failed (their jobs' logs say why).
+    """
+    from backend.jobs.client import JobQueue
+    from backend.training.experiments import base_identity, domain_plans, variants, write_suite_header
+    from backend.training.experiments import _domain_data  # noqa: PLC2701 - same concept, one module apart
+    from backend.training.suite_progress import format_progress, suite_progress
+    from backend.training.tables import write_tables
+
+    driver = driver or DriverConfig()
+    out = Path(out).resolve()
+    base_id = base_identity(suite)
+    rows = write_suite_header(suite, out, base_id)
+    strategies = {r.strategy for r in rows if r.method == "repsam"}
+    for d in suite.domains:  # the CKA plans once per domain, here, before any cell needs them
+        domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id)
+    queue = JobQueue(driver.workspace)
+    try:
+        submitted, adopted, skipped = submit_cells(suite, out=out, data_root=data_root, driver=driver, queue=queue,
+                                                   log=log)
+        ids = submitted + adopted
+        failed: list[dict[str, Any]] = []
+        if ids:
+            pool = _RayPool(driver, log) if driver.executor == "ray" else _LocalPool(driver, log)
+            try:
+                failed = _wait(queue, ids, pool, driver, log, lambda: write_tables(
+                    out, suite=suite, variants=variants(main_methods=suite.main_methods, ablations=suite.ablations),
+                    base=base_id), format_progress, suite_progress)
+            finally:
+                pool.close()
+        tables = write_tables(out, suite=suite, variants=rows, base=base_id)
+    finally:
+        queue.close()
+    return SuiteRunResult(tables=tables, submitted=submitted, adopted=adopted, skipped=skipped, failed=failed)
+
+
+def _wait(queue, ids: list[int], pool, driver: DriverConfig, log, rewrite_tables, format_progress,
+          suite_progress) -> list[dict[str, Any]]:
+    """Serve until every job in `ids` is done; rewrite the tables whenever a cell lands. Returns the failures."""
+    pending = set(ids)
+    failed: list[dict[str, Any]] = []
+    last_line = ""
+    deadline = None if driver.timeout_s is None else time.monotonic() + driver.timeout_s
+    while pending:
+        pool.check()
+        wanted = set(ids)
+        statuses = [st for st in queue.list(kind="experiment_cell") if st.id in wanted]
+        landed = False
+        for st in statuses:
+            if st.id in pending and st.done:
+                pending.discard(st.id)
+                c = st.config
+                if st.state.value == "succeeded":
+                    landed = True
+                    log(f"cell {c['variant']} / {c['domain']} / seed {c['seed']}: point mIoU "
+                        f"{st.result['point_miou']:.3f} (job {st.id}, attempt {st.attempts})")
+                else:
+                    failed.append({"job": st.id, "variant": c["variant"], "domain": c["domain"], "seed": c["seed"],
+                                   "error": st.error or st.state.value})
+                    log(f"cell {c['variant']} / {c['domain']} / seed {c['seed']} {st.state.value}: {st.error} "
+                        f"(`python -m backend.jobs log {st.id} --workspace {driver.workspace}`)")
+        if landed:
+            rewrite_tables()
+        progress = suite_progress(statuses, parallel=driver.workers)
+        line = format_progress(progress[0]) if progress else ""
+        if line and line.split(", ETA")[0] != last_line.split(", ETA")[0]:
+            log(line)
+        last_line = line
+        if pending:
+            if deadline is not None and time.monotonic() > deadline:
+                raise JobError(f"{len(pending)} cell(s) still not done after {driver.timeout_s:g} s (jobs "
+                               f"{sorted(pending)[:10]}); run the suite again to resume them")
+            time.sleep(driver.poll_interval)
+    return failed
