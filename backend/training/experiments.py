@@ -352,6 +352,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", help="comma-separated seeds overriding the suite's")
     ap.add_argument("--model", help="override the base model (registry name: sam-tiny, sam-vit-b/l/h)")
     ap.add_argument("--weights", help="override the base weights (embedded / random / HF folder / Meta .pth)")
+    ap.add_argument("--methods", help="comma list of baseline rows overriding the suite's (RepSAM rows always run)")
+    ap.add_argument("--no-ablations", action="store_true", help="leave the ablation rows out")
+    ap.add_argument("--allow-missing", action="store_true",
+                    help="paper: run on the benchmarks found under --data-root when some of the six are absent")
     ap.add_argument("--keep-runs", action="store_true", help="keep each cell's run folder (adapters)")
     ap.add_argument("--threads", type=int, help="torch CPU threads per cell")
     ap.add_argument("--device", help="torch device of every cell (cpu, cuda); with Ray, cuda reserves 1 GPU per cell")
@@ -372,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.suite == "paper":
             from backend.training.paper_suite import paper_suite
 
-            suite = paper_suite(a.data_root, model=a.model, weights=a.weights)
+            suite = paper_suite(a.data_root, model=a.model, weights=a.weights, allow_missing=a.allow_missing)
         else:
             suite = SUITES[a.suite]
         over: dict[str, Any] = {}
@@ -380,6 +384,10 @@ def main(argv: list[str] | None = None) -> int:
             over["steps"] = a.steps
         if a.seeds:
             over["seeds"] = tuple(int(s) for s in a.seeds.split(","))
+        if a.methods:
+            over["main_methods"] = tuple(m.strip() for m in a.methods.split(",") if m.strip())
+        if a.no_ablations:
+            over["ablations"] = False
         if a.weights and a.suite != "paper":
             over["weights"] = a.weights
         if a.model and a.suite != "paper":
