@@ -23,7 +23,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-__all__ = ["measure_cell", "estimate_suite", "format_estimate"]
+__all__ = ["measure_cell", "estimate_suite", "format_estimate", "main"]
 
 
 def measure_cell(suite, *, data_root: Path | None, device: str | None = None, threads: int | None = None,
@@ -168,3 +168,32 @@ def format_estimate(est: dict[str, Any], *, max_rows: int = 40) -> str:
               f"{wall:.2f} h wall-clock at {t['workers']} cell(s) at once"
               + ("" if math.isfinite(wall) else "")]
     return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI (the arguments of `python -m backend.training.experiments ... --dry-run`): print, optionally write JSON."""
+    import sys
+
+    from backend.data.imageio import write_json
+    from backend.errors import ConfigError, DatasetError
+    from backend.training.experiments import build_parser, suite_from_args
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    a = build_parser().parse_args(argv)
+    try:
+        suite = suite_from_args(a)
+        out = a.out or Path("bench/results/experiments") / suite.name
+        est = estimate_suite(suite, data_root=a.data_root, device=a.device, threads=a.threads,
+                             workers=max(a.workers, 1), out=out)
+    except (ConfigError, DatasetError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_estimate(est))
+    if a.json:
+        write_json(a.json, {**est, "command": "python -m backend.training.experiments " + " ".join(argv)})
+        print(f"wrote {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

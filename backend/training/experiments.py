@@ -29,7 +29,8 @@ from backend.data.imageio import write_json
 from backend.errors import ConfigError, DatasetError, JobError
 
 __all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "run_suite", "run_cell", "cell_state", "suite_cells",
-           "base_identity", "PROJECT_SEEDS"]
+           "base_identity", "PROJECT_SEEDS",
+           "build_parser", "suite_from_args"]
 
 PROJECT_SEEDS = (42, 123, 456, 789, 1024)
 
@@ -320,7 +321,7 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
               threads: int | None = None, device: str | None = None, log=print) -> dict[str, Any]:
     """Run every missing cell of `suite` in this process, one after another (resumable), then write the tables.
 
-    Returns the tables' JSON. `backend.training.suite_driver.run_suite_jobs` runs the same cells as jobs.
+    Returns the tables' JSON. `backend.jobs.suite_driver.run_suite_jobs` runs the same cells as jobs.
     """
     from backend.training.tables import write_tables
 
@@ -340,8 +341,8 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
     return write_tables(out, suite=suite, variants=rows, base=base_id)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """CLI: run a suite in this process (default), on local workers (--workers N) or on Ray; or --dry-run it."""
+def build_parser() -> argparse.ArgumentParser:
+    """The suite command line (shared with `backend.jobs.suite_driver`, which runs --workers N)."""
     ap = argparse.ArgumentParser(prog="python -m backend.training.experiments", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--suite", choices=sorted(SUITES) + ["paper"], default="smoke",
@@ -352,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", help="comma-separated seeds overriding the suite's")
     ap.add_argument("--model", help="override the base model (registry name: sam-tiny, sam-vit-b/l/h)")
     ap.add_argument("--weights", help="override the base weights (embedded / random / HF folder / Meta .pth)")
+    ap.add_argument("--cka-images", type=int, help="override the images per domain of the CKA (paper: 500)")
     ap.add_argument("--methods", help="comma list of baseline rows overriding the suite's (RepSAM rows always run)")
     ap.add_argument("--no-ablations", action="store_true", help="leave the ablation rows out")
     ap.add_argument("--allow-missing", action="store_true",
@@ -371,60 +373,57 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dry-run", action="store_true",
                     help="list the cells and estimate CPU/GPU hours from a measured cell; runs nothing else")
     ap.add_argument("--json", type=Path, help="with --dry-run: also write the estimate as JSON here")
+    return ap
+
+
+def suite_from_args(a: argparse.Namespace) -> SuiteConfig:
+    """The SuiteConfig the parsed command line names (a named suite or the paper's, with the overrides)."""
+    if a.suite == "paper":
+        from backend.training.paper_suite import paper_design
+
+        suite = SuiteConfig(**paper_design(a.data_root, model=a.model, weights=a.weights,
+                                           allow_missing=a.allow_missing))
+    else:
+        suite = SUITES[a.suite]
+    over: dict[str, Any] = {}
+    if a.steps:
+        over["steps"] = a.steps
+    if a.seeds:
+        over["seeds"] = tuple(int(s) for s in a.seeds.split(","))
+    if a.cka_images:
+        over["cka_images"] = a.cka_images
+    if a.methods:
+        over["main_methods"] = tuple(m.strip() for m in a.methods.split(",") if m.strip())
+    if a.no_ablations:
+        over["ablations"] = False
+    if a.weights and a.suite != "paper":
+        over["weights"] = a.weights
+    if a.model and a.suite != "paper":
+        over["model"] = a.model
+    return replace(suite, **over) if over else suite
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: run a suite in this process (default). --dry-run hands over to `python -m backend.training.estimate` and
+    --workers N / --executor ray to `python -m backend.jobs.suite_driver` (the job queue is a layer above
+    training), with the same arguments."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = build_parser()
     a = ap.parse_args(argv)
+    import subprocess
+
+    if a.dry_run:  # the estimate measures a cell with the trainer: its own module and process
+        return subprocess.call([sys.executable, "-m", "backend.training.estimate", *argv])
+    if a.workers >= 1 or a.executor == "ray":
+        return subprocess.call([sys.executable, "-m", "backend.jobs.suite_driver", *argv])
     try:
-        if a.suite == "paper":
-            from backend.training.paper_suite import paper_suite
-
-            suite = paper_suite(a.data_root, model=a.model, weights=a.weights, allow_missing=a.allow_missing)
-        else:
-            suite = SUITES[a.suite]
-        over: dict[str, Any] = {}
-        if a.steps:
-            over["steps"] = a.steps
-        if a.seeds:
-            over["seeds"] = tuple(int(s) for s in a.seeds.split(","))
-        if a.methods:
-            over["main_methods"] = tuple(m.strip() for m in a.methods.split(",") if m.strip())
-        if a.no_ablations:
-            over["ablations"] = False
-        if a.weights and a.suite != "paper":
-            over["weights"] = a.weights
-        if a.model and a.suite != "paper":
-            over["model"] = a.model
-        suite = replace(suite, **over) if over else suite
+        suite = suite_from_args(a)
         out = a.out or Path("bench/results/experiments") / suite.name
-        if a.executor == "ray" and a.workers < 1:
-            a.workers = 2
-        if a.dry_run:
-            from backend.training.estimate import estimate_suite, format_estimate
-
-            est = estimate_suite(suite, data_root=a.data_root, device=a.device, threads=a.threads,
-                                 workers=max(a.workers, 1), out=out)
-            print(format_estimate(est))
-            if a.json:
-                write_json(a.json, est)
-                print(f"wrote {a.json}")
-            return 0
-        if a.workers == 0:
-            run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads, device=a.device)
-            print((out / "tables.md").read_text())
-            return 0
-        from backend.training.suite_driver import DriverConfig, run_suite_jobs
-
-        driver = DriverConfig(workspace=a.workspace, workers=a.workers, executor=a.executor,
-                              ray_address=a.ray_address, device=a.device, threads=a.threads or 1,
-                              heartbeat_timeout=a.heartbeat_timeout, keep_runs=a.keep_runs)
-        res = run_suite_jobs(suite, out=out, data_root=a.data_root, driver=driver)
+        run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads, device=a.device)
     except (ConfigError, DatasetError, JobError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print((out / "tables.md").read_text())
-    if res.failed:
-        print(f"{len(res.failed)} cell(s) failed: " + "; ".join(f"{f['variant']} / {f['domain']} / s{f['seed']} "
-                                                              f"(job {f['job']}): {f['error']}" for f in res.failed),
-              file=sys.stderr)
-        return 1
     return 0
 
 

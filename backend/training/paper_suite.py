@@ -19,16 +19,18 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 from backend.errors import ConfigError, DatasetError
 
-__all__ = ["PAPER_FORMATS", "PAPER_EPOCHS", "PAPER_BATCH", "find_benchmarks", "paper_suite"]
+__all__ = ["PAPER_FORMATS", "PAPER_EPOCHS", "PAPER_BATCH", "PAPER_SEEDS", "find_benchmarks", "paper_design"]
 
 PAPER_FORMATS = {"ocid": "OCID", "cleargrasp": "ClearGrasp", "graspnet": "GraspNet-1Billion", "wisdom": "WISDOM",
                  "ycbv": "YCB-Video", "bop": "LINEMOD (BOP)"}
 PAPER_EPOCHS = 50
 PAPER_BATCH = 8
 PAPER_CKA_IMAGES = 500
+PAPER_SEEDS = (42, 123, 456, 789, 1024)
 ABLATION_PREFERENCE = ("cleargrasp", "ocid", "graspnet", "wisdom", "ycbv", "bop")
 
 
@@ -58,9 +60,9 @@ def find_benchmarks(data_root: Path) -> dict[str, str]:
     return found
 
 
-def paper_suite(data_root: Path | None, *, model: str | None = None, weights: str | None = None,
-                allow_missing: bool = False, epochs: int = PAPER_EPOCHS):
-    """The paper's SuiteConfig on the benchmarks under `data_root`.
+def paper_design(data_root: Path | None, *, model: str | None = None, weights: str | None = None,
+                 allow_missing: bool = False, epochs: int = PAPER_EPOCHS) -> dict[str, Any]:
+    """The paper's suite on the benchmarks under `data_root`, as `SuiteConfig` keyword arguments.
 
     Args:
         data_root: folder with the six benchmark folders (any names: each is recognised by its layout).
@@ -73,7 +75,6 @@ def paper_suite(data_root: Path | None, *, model: str | None = None, weights: st
         ConfigError: no weights; DatasetError: no data root, or benchmarks missing without `allow_missing`.
     """
     from backend.data.formats import open_dataset
-    from backend.training.experiments import PROJECT_SEEDS, SuiteConfig
 
     if data_root is None:
         raise DatasetError("--suite paper needs --data-root: a folder with the six benchmark folders "
@@ -94,6 +95,6 @@ def paper_suite(data_root: Path | None, *, model: str | None = None, weights: st
     mean_train = sum(n_train) / len(n_train)
     steps = max(1, epochs * math.ceil(mean_train / PAPER_BATCH))
     ablation = next(found[f] for f in ABLATION_PREFERENCE if f in found)
-    return SuiteConfig("paper", domains=domains, ablation_domains=(ablation,), seeds=PROJECT_SEEDS, steps=steps,
-                       batch_images=PAPER_BATCH, max_train_frames=None, max_eval_frames=None,
-                       weights=str(weights), model=model or "sam-vit-h", cka_images=PAPER_CKA_IMAGES)
+    return {"name": "paper", "domains": domains, "ablation_domains": (ablation,), "seeds": PAPER_SEEDS,
+            "steps": steps, "batch_images": PAPER_BATCH, "max_train_frames": None, "max_eval_frames": None,
+            "weights": str(weights), "model": model or "sam-vit-h", "cka_images": PAPER_CKA_IMAGES}

@@ -18,7 +18,7 @@ from backend.errors import ConfigError
 from backend.jobs import JobQueue
 from backend.jobs.kinds import validate_config
 from backend.training.experiments import SUITES, base_identity, run_suite, suite_cells
-from backend.training.suite_driver import DriverConfig, run_suite_jobs
+from backend.jobs.suite_driver import DriverConfig, run_suite_jobs
 
 # the smoke suite at its smallest: zero-shot, repsam, repsam-rgb on the toy domain, one seed, one step
 TINY = replace(SUITES["smoke"], name="tiny", main_methods=("zero-shot",), steps=1, max_train_frames=2,

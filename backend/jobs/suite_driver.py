@@ -1,7 +1,7 @@
 """Run an experiment suite as jobs: submit the missing cells, serve them on local workers or Ray, build the tables.
 
     run_suite_jobs(suite, out=..., driver=DriverConfig(workspace="sessions", workers=2))
-    python -m backend.training.experiments --suite study --workers 2
+    python -m backend.training.experiments --suite study --workers 2   (hands over to python -m backend.jobs.suite_driver)
     python -m backend.training.experiments --suite paper ... --executor ray --ray-address auto --device cuda
 
 The driver computes each domain's CKA plans once (cached in <out>/cka/), decides which cells are missing (the same
@@ -28,7 +28,7 @@ from typing import Any, Callable
 
 from backend.errors import ConfigError, JobError
 
-__all__ = ["DriverConfig", "SuiteRunResult", "run_suite_jobs", "submit_cells"]
+__all__ = ["DriverConfig", "SuiteRunResult", "run_suite_jobs", "submit_cells", "main"]
 
 EXECUTORS = ("local", "ray")
 
@@ -268,3 +268,34 @@ def _wait(queue, ids: list[int], pool, driver: DriverConfig, log, rewrite_tables
                                f"{sorted(pending)[:10]}); run the suite again to resume them")
             time.sleep(driver.poll_interval)
     return failed
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI (the arguments of `python -m backend.training.experiments`): run the suite's cells as jobs."""
+    import sys
+
+    from backend.errors import DatasetError
+    from backend.training.experiments import build_parser, suite_from_args
+
+    a = build_parser().parse_args(argv)
+    try:
+        suite = suite_from_args(a)
+        out = a.out or Path("bench/results/experiments") / suite.name
+        driver = DriverConfig(workspace=a.workspace, workers=max(a.workers, 1 if a.executor == "local" else 2),
+                              executor=a.executor, ray_address=a.ray_address, device=a.device,
+                              threads=a.threads or 1, heartbeat_timeout=a.heartbeat_timeout, keep_runs=a.keep_runs)
+        res = run_suite_jobs(suite, out=out, data_root=a.data_root, driver=driver, log=lambda s: print(s, flush=True))
+    except (ConfigError, DatasetError, JobError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print((Path(out) / "tables.md").read_text())
+    if res.failed:
+        print(f"{len(res.failed)} cell(s) failed: " + "; ".join(
+            f"{f['variant']} / {f['domain']} / s{f['seed']} (job {f['job']}): {f['error']}" for f in res.failed),
+            file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
