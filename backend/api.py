@@ -308,6 +308,15 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
     def job_log(self, job_id: int, *, lines: int = 200) -> list[str]:
         return self.queue.log_tail(job_id, lines=lines)
 
+    def suite_progress(self) -> list[dict[str, Any]]:
+        """Experiment suites run as `experiment_cell` jobs in this workspace, newest first: cells done / running /
+        queued / failed, mean cell time and ETA (`backend.training.suite_progress.SuiteProgress` fields), plus
+        "line", the one-line summary the CLI prints."""
+        from backend.training.suite_progress import format_progress, suite_progress
+
+        return [{**p.to_dict(), "line": format_progress(p)}
+                for p in suite_progress(self.queue.list(kind="experiment_cell"))]
+
     # -- lifecycle ----------------------------------------------------------------------------------------
     def close(self) -> None:
         """Stop the worker process this engine started and the background embedding thread."""

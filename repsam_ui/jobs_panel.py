@@ -163,6 +163,7 @@ class JobsPanel:
                 self.cka_btn = gui.add_button("Compute CKA")
             self.list_folder = gui.add_folder("Jobs")
             with self.list_folder:
+                self.suites = gui.add_markdown("", visible=False)  # experiment suites run as cell jobs
                 self.empty = gui.add_markdown("_no jobs yet_")
             with gui.add_folder("Watch"):
                 self.watch = gui.add_dropdown("Job", options=["(none)"])
@@ -270,6 +271,9 @@ class JobsPanel:
             for h in self._rows.pop(jid).values():
                 h.remove()
         self.empty.visible = not shown
+        cells = {j.id for j in jobs if j.kind == "experiment_cell"}
+        if cells and (set(changed) & cells or not self.suites.visible):
+            self._show_suites()
         for j in shown:
             row = self._rows.get(j.id)
             if row is None:
@@ -290,6 +294,12 @@ class JobsPanel:
             self._watch(opts[0])
         if self._watched is not None:
             self._refresh_watch(self._watched in changed)
+
+    def _show_suites(self) -> None:
+        """One line per experiment suite in the queue: cells done / running / queued / failed and the ETA."""
+        lines = [f"- {p['line']}" for p in self.engine.suite_progress()[:5]]
+        self.suites.content = "**Experiment suites**  \n" + "\n".join(lines) if lines else ""
+        self.suites.visible = bool(lines)
 
     def _update_row(self, row: dict, j) -> None:
         state = j.state.value

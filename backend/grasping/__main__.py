@@ -2,6 +2,7 @@
 
     python -m backend.grasping --models oracle,box-only,sam-tiny,runs/lora --scenario transparent \
         --seeds 42,123 --trials 25 --workers 2 --out bench/results/grasping/
+    python -m backend.grasping ... --executor ray --ray-address auto    # one job per (model, seed) on Ray
 
 `--scenario all` (or a comma list) runs each scenario into `<out>/<scenario>/` and writes a combined
 `<out>/grasping.md`; a single scenario writes straight into `<out>`. Interrupted runs resume.
@@ -27,7 +28,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="standard", help=f"one of {', '.join(SCENARIOS)}, a comma list, or 'all'")
     ap.add_argument("--seeds", default="42,123,456,789,1024", help="comma list of scene seeds")
     ap.add_argument("--trials", type=int, default=25, help="trials per seed")
-    ap.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="parallel worker processes (with --executor: queue workers, or shards at once on Ray)")
+    ap.add_argument("--executor", choices=("pool", "local", "ray"), default="pool",
+                    help="pool: a process pool in this run (default); local / ray: one job per (model, seed) on the "
+                         "job queue, served by local worker processes or a Ray cluster")
+    ap.add_argument("--ray-address", help="Ray cluster address (with --executor ray; default: a local Ray)")
+    ap.add_argument("--workspace", default="sessions", help="job store of the shard jobs (with --executor)")
     ap.add_argument("--out", default="bench/results/grasping", help="results folder")
     ap.add_argument("--robot", choices=ROBOTS, default="panda", help="panda arm, or the floating hand (faster)")
     ap.add_argument("--size", default="640x480", help="rendered image WIDTHxHEIGHT")
@@ -51,7 +58,13 @@ def main(argv: list[str] | None = None) -> int:
             cfg = GraspEvalConfig(models=args.models, scenario=sc, seeds=args.seeds, trials=args.trials,
                                   out=args.out, workers=args.workers, trial=trial)
             out = Path(args.out) if len(scenarios) == 1 else Path(args.out) / sc
-            report = run_evaluation(cfg, out_dir=out, show_bar=not args.no_bar, device=args.device)
+            if args.executor == "pool":
+                report = run_evaluation(cfg, out_dir=out, show_bar=not args.no_bar, device=args.device)
+            else:
+                from backend.grasping.sharded import run_sharded
+
+                report = run_sharded(cfg, out_dir=out, executor=args.executor, workers=args.workers,
+                                     workspace=args.workspace, ray_address=args.ray_address, device=args.device)
             md = report.markdown()
             tables.append(md)
             print(md)

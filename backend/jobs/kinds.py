@@ -141,6 +141,13 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         "grasping evaluation in simulation: success / collision / slip per segmentation model",
         resumable=True,
     ),
+    JobKind(
+        "grasp_shard",
+        "backend.grasping.shard_config:GraspShardConfig",
+        "backend.grasping.sharded:run_shard",
+        "one (scenario, model, seed) shard of a grasping evaluation (merged by python -m backend.grasping --executor)",
+        resumable=True,
+    ),
 )
 
 _REGISTRY: dict[str, JobKind] = {kind.name: kind for kind in _BUILTIN_KINDS}

@@ -20,7 +20,6 @@ Tables are rewritten from the cell JSONs as cells land, so a long suite shows pa
 
 from __future__ import annotations
 
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -126,63 +125,6 @@ def submit_cells(suite, *, out: Path, data_root: Path | None, driver: DriverConf
     return submitted, adopted, skipped
 
 
-class _LocalPool:
-    """`workers` local worker processes on the workspace; a dead one is replaced (its cell is re-queued)."""
-
-    def __init__(self, driver: DriverConfig, log: Callable[[str], None]) -> None:
-        from backend.jobs.launcher import start_worker_process
-
-        self._start = lambda: start_worker_process(driver.workspace, concurrency=1,
-                                                   heartbeat_timeout=driver.heartbeat_timeout,
-                                                   poll_interval=min(0.2, driver.heartbeat_timeout / 4))
-        self.log = log
-        self.workers = [self._start() for _ in range(driver.workers)]
-        self.restarts = 0
-
-    def check(self) -> None:
-        for i, w in enumerate(self.workers):
-            if not w.alive:
-                self.restarts += 1
-                self.log(f"worker pid {w.pid} exited (code {w.popen.returncode}); starting a replacement "
-                         "(its cell is re-queued once its heartbeat expired)")
-                self.workers[i] = self._start()
-
-    def close(self) -> None:
-        for w in self.workers:
-            w.stop()
-
-
-class _RayPool:
-    """One worker loop with the Ray executor in a thread of this process."""
-
-    def __init__(self, driver: DriverConfig, log: Callable[[str], None]) -> None:
-        from backend.jobs.worker import Worker, WorkerConfig
-
-        self.worker = Worker(WorkerConfig(workspace=str(driver.workspace), concurrency=driver.workers,
-                                          heartbeat_timeout=driver.heartbeat_timeout,
-                                          poll_interval=min(0.2, driver.heartbeat_timeout / 4), executor="ray",
-                                          ray_address=driver.ray_address))
-        self.error: BaseException | None = None
-
-        def serve() -> None:
-            try:
-                self.worker.run()
-            except BaseException as exc:  # noqa: BLE001 - re-raised by check() in the driver's thread
-                self.error = exc
-
-        self.thread = threading.Thread(target=serve, name="suite-ray-worker", daemon=True)
-        self.thread.start()
-        log(f"Ray worker {self.worker.id}: up to {driver.workers} cell(s) at once, {driver.resources()} each")
-
-    def check(self) -> None:
-        if self.error is not None or not self.thread.is_alive():
-            raise JobError(f"the Ray worker loop stopped: {self.error!r}")
-
-    def close(self) -> None:
-        self.worker.stop()
-        self.thread.join(60)
-
-
 def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: DriverConfig | None = None,
                    log: Callable[[str], None] = print) -> SuiteRunResult:
     """Run every missing cell of `suite` as an `experiment_cell` job and write the tables as cells land.
@@ -198,6 +140,7 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
         A `SuiteRunResult`; its `failed` lists cells that failed (their jobs' logs say why).
     """
     from backend.jobs.client import JobQueue
+    from backend.jobs.pool import start_pool
     from backend.training.experiments import base_identity, domain_plans, variants, write_suite_header
     from backend.training.experiments import _domain_data  # noqa: PLC2701 - same concept, one module apart
     from backend.training.suite_progress import format_progress, suite_progress
@@ -217,7 +160,8 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
         ids = submitted + adopted
         failed: list[dict[str, Any]] = []
         if ids:
-            pool = _RayPool(driver, log) if driver.executor == "ray" else _LocalPool(driver, log)
+            pool = start_pool(driver.executor, workspace=driver.workspace, workers=driver.workers,
+                              heartbeat_timeout=driver.heartbeat_timeout, ray_address=driver.ray_address, log=log)
             try:
                 failed = _wait(queue, ids, pool, driver, log, lambda: write_tables(
                     out, suite=suite, variants=variants(main_methods=suite.main_methods, ablations=suite.ablations),

@@ -353,6 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seeds", help="comma-separated seeds overriding the suite's")
     ap.add_argument("--model", help="override the base model (registry name: sam-tiny, sam-vit-b/l/h)")
     ap.add_argument("--weights", help="override the base weights (embedded / random / HF folder / Meta .pth)")
+    ap.add_argument("--batch-images", type=int, help="override the images per training step (paper: 8)")
     ap.add_argument("--cka-images", type=int, help="override the images per domain of the CKA (paper: 500)")
     ap.add_argument("--methods", help="comma list of baseline rows overriding the suite's (RepSAM rows always run)")
     ap.add_argument("--no-ablations", action="store_true", help="leave the ablation rows out")
@@ -390,6 +391,8 @@ def suite_from_args(a: argparse.Namespace) -> SuiteConfig:
         over["steps"] = a.steps
     if a.seeds:
         over["seeds"] = tuple(int(s) for s in a.seeds.split(","))
+    if a.batch_images:
+        over["batch_images"] = a.batch_images
     if a.cka_images:
         over["cka_images"] = a.cka_images
     if a.methods:

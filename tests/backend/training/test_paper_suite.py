@@ -1,14 +1,11 @@
-"""`--suite paper` on tiny fixtures in the real benchmark layouts: detection, refusal, and a run through a local
-worker with a random tiny model (the path a cluster user takes, at toy size)."""
+"""`--suite paper` on tiny fixtures in the real benchmark layouts: detection by layout and refusals."""
 
 from __future__ import annotations
-
-import json
 
 import pytest
 
 from backend.errors import ConfigError, DatasetError
-from backend.training.experiments import SuiteConfig, main
+from backend.training.experiments import SuiteConfig
 from backend.training.paper_suite import PAPER_FORMATS, find_benchmarks, paper_design
 
 
@@ -43,17 +40,4 @@ def test_missing_benchmarks_are_refused_unless_allowed(tmp_path):
     assert len(PAPER_FORMATS) == 6
 
 
-def test_paper_suite_through_a_local_worker(tmp_path, capfd):
-    make_wisdom(tmp_path / "data" / "WISDOM")
-    out, ws = tmp_path / "out", tmp_path / "ws"
-    rc = main(["--suite", "paper", "--data-root", str(tmp_path / "data"), "--model", "sam-tiny", "--weights", "random",
-               "--allow-missing", "--methods", "zero-shot", "--no-ablations", "--seeds", "42", "--steps", "1",
-               "--cka-images", "3", "--workers", "1", "--workspace", str(ws), "--out", str(out), "--threads", "1", "--device", "cpu"])
-    printed = capfd.readouterr().out
-    assert rc == 0, printed
-    cells = [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*.json"))]
-    assert sorted(c["variant"] for c in cells) == ["repsam", "repsam-rgb", "zero-shot"]
-    assert {c["domain"] for c in cells} == {"WISDOM"} and all(c["eval"]["datasets"] for c in cells)
-    header = json.loads((out / "suite.json").read_text())["suite"]
-    assert header["batch_images"] == 8 and header["model"] == "sam-tiny" and header["name"] == "paper"
-    assert "| repsam |" in printed and "WISDOM" in printed
+# The paper suite end to end through local workers and Ray: tests/backend/training/test_suite_jobs.py

@@ -1,5 +1,6 @@
-"""Suite cells as `experiment_cell` jobs: through 2 real local workers (one killed mid-suite) and through a local
-Ray, the tables equal the in-process run's; no cell is lost and none is computed twice."""
+"""Suite cells as `experiment_cell` jobs, on the path a cluster user takes: the paper suite (smoke-sized: one seed,
+one step, a random tiny model) on a WISDOM fixture in its real layout. Through 2 real local workers (one SIGKILLed
+mid-cell) and through a local Ray, the tables equal the in-process run's; no cell is lost and none runs twice."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import shutil
 import signal
 import threading
 import time
-from dataclasses import replace
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -17,60 +18,63 @@ import pytest
 from backend.errors import ConfigError
 from backend.jobs import JobQueue
 from backend.jobs.kinds import validate_config
-from backend.training.experiments import SUITES, base_identity, run_suite, suite_cells
-from backend.jobs.suite_driver import DriverConfig, run_suite_jobs
+from backend.jobs.suite_driver import DriverConfig
+from backend.jobs.suite_driver import main as driver_main
+from backend.training.experiments import SUITES
+from backend.training.experiments import main as experiments_main
+from tests.fixtures.datasets import make_wisdom
 
-# the smoke suite at its smallest: zero-shot, repsam, repsam-rgb on the toy domain, one seed, one step
-TINY = replace(SUITES["smoke"], name="tiny", main_methods=("zero-shot",), steps=1, max_train_frames=2,
-               max_eval_frames=1, cka_images=2)
+N_CELLS = 3  # zero-shot, repsam, repsam-rgb on WISDOM, seed 42
 
 
-def _comparable(tables: dict) -> dict:
-    """The tables without wall-clock figures (the only thing allowed to differ between executors)."""
-    text = json.dumps(tables, sort_keys=True)
-    data = json.loads(text)
+def _argv(data: Path, out: Path, *extra: str) -> list[str]:
+    return ["--suite", "paper", "--data-root", str(data), "--model", "sam-tiny", "--weights", "random",
+            "--allow-missing", "--methods", "zero-shot", "--no-ablations", "--seeds", "42", "--steps", "1",
+            "--cka-images", "3", "--batch-images", "1", "--threads", "1", "--device", "cpu", "--out", str(out), *extra]
 
+
+def _tables(out: Path) -> dict:
+    """tables.json without wall-clock figures (the only thing allowed to differ between executors)."""
     def strip(x):
         if isinstance(x, dict):
             return {k: strip(v) for k, v in x.items() if k != "seconds_per_cell"}
-        if isinstance(x, list):
-            return [strip(v) for v in x]
-        return x
+        return [strip(v) for v in x] if isinstance(x, list) else x
 
-    return strip(data)
+    return strip(json.loads((out / "tables.json").read_text()))
 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """The in-process run of TINY (the path the jobs must reproduce)."""
-    out = tmp_path_factory.mktemp("ref")
-    tables = run_suite(TINY, out=out, threads=1, log=lambda _: None)
-    return out, tables
+    """Data root with a WISDOM fixture, and the in-process run of the suite on it (what the jobs must reproduce)."""
+    root = tmp_path_factory.mktemp("paper")
+    make_wisdom(root / "data" / "WISDOM")
+    assert experiments_main(_argv(root / "data", root / "ref")) == 0
+    assert len(list((root / "ref" / "cells").glob("*.json"))) == N_CELLS
+    return root
 
 
-def _seeded(reference, dest: Path) -> Path:
-    """A fresh suite folder holding only the reference's cached CKA plans (the cells must all run again)."""
-    shutil.copytree(reference[0] / "cka", dest / "cka")
-    return dest
+def _fresh_out(reference: Path, name: str) -> Path:
+    """A suite folder holding only the reference's cached CKA plans (every cell must run again)."""
+    out = reference / name
+    shutil.copytree(reference / "ref" / "cka", out / "cka")
+    return out
 
 
 def test_cell_config_is_validated_at_submit(tmp_path):
-    from dataclasses import asdict
-
-    good = {"suite": asdict(TINY), "variant": "repsam", "domain": "toy", "seed": 42, "out": str(tmp_path),
-            "base": base_identity(TINY)}
+    good = {"suite": asdict(SUITES["smoke"]), "variant": "repsam", "domain": "toy", "seed": 42, "out": str(tmp_path),
+            "base": "sam-tiny@random"}
     assert validate_config("experiment_cell", good)["device"] is None
     for bad, field in (({"variant": "nope"}, "variant"), ({"seed": 7}, "seed"), ({"domain": "ocid"}, "domain"),
-                       ({"device": "gpu0"}, "device"), ({"threads": 0}, "threads")):
+                       ({"device": "gpu0"}, "device"), ({"threads": 0}, "threads"), ({"base": ""}, "base")):
         with pytest.raises(ConfigError, match=field):
             validate_config("experiment_cell", {**good, **bad})
 
 
-def test_device_plumbing_on_cpu(tmp_path):
+def test_device_plumbing_on_cpu():
     from backend.training.cell_job import device_settings
 
-    assert device_settings("cpu") == device_settings(None, cuda_available=False)
     cpu = device_settings("cpu")
+    assert cpu == device_settings(None, cuda_available=False)
     assert cpu.device == "cpu" and not cpu.autocast_bf16 and not cpu.pin_memory
     gpu = device_settings("cuda:1", cuda_available=True)
     assert gpu.device == "cuda:1" and gpu.autocast_bf16 and gpu.pin_memory
@@ -81,8 +85,16 @@ def test_device_plumbing_on_cpu(tmp_path):
         DriverConfig(ray_address="auto")
 
 
+def test_queue_runs_are_handed_to_the_jobs_layer_with_the_same_arguments(tmp_path, capfd):
+    rc = experiments_main(["--suite", "paper", "--data-root", str(tmp_path / "nowhere"), "--weights", "random",
+                           "--workers", "2", "--workspace", str(tmp_path / "ws")])
+    assert rc == 2 and "is not a folder" in capfd.readouterr().err  # reported by python -m backend.jobs.suite_driver
+
+
 def _kill_a_worker_mid_cell(workspace: Path, killed: list, stop: threading.Event) -> None:
     """Wait for a cell that is training (past its first progress report) and SIGKILL the worker running it."""
+    while not stop.is_set() and not (workspace / "jobs.sqlite3").exists():
+        time.sleep(0.05)
     with JobQueue(workspace) as q:
         while not stop.is_set():
             for st in q.list(states=["running"], kind="experiment_cell"):
@@ -93,56 +105,53 @@ def _kill_a_worker_mid_cell(workspace: Path, killed: list, stop: threading.Event
             time.sleep(0.05)
 
 
-def test_two_local_workers_one_killed_mid_suite(reference, tmp_path):
-    out = _seeded(reference, tmp_path / "out")
-    ws = tmp_path / "ws"
+def test_two_local_workers_one_killed_mid_suite(reference, capfd):
+    out, ws = _fresh_out(reference, "local"), reference / "ws-local"
     killed: list[int] = []
     stop = threading.Event()
     killer = threading.Thread(target=_kill_a_worker_mid_cell, args=(ws, killed, stop), daemon=True)
     killer.start()
-    lines: list[str] = []
     try:
-        res = run_suite_jobs(TINY, out=out, driver=DriverConfig(workspace=str(ws), workers=2, heartbeat_timeout=2.0,
-                                                                poll_interval=0.1, timeout_s=240), log=lines.append)
+        rc = driver_main(_argv(reference / "data", out, "--workers", "2", "--workspace", str(ws),
+                               "--heartbeat-timeout", "2"))
     finally:
         stop.set()
+    printed = capfd.readouterr().out
+    assert rc == 0, printed
     assert killed, "no worker was killed mid-cell: the test did not test anything"
-    assert res.failed == [] and res.skipped == 0 and len(res.submitted) == len(suite_cells(TINY)) == 3
-    assert _comparable(res.tables) == _comparable(reference[1])
+    assert _tables(out) == _tables(reference / "ref")
     with JobQueue(ws) as q:
         jobs = q.list(kind="experiment_cell")
-        assert len(jobs) == 3 and {j.state.value for j in jobs} == {"succeeded"}  # one job per cell, none lost
-        by_id = {j.id: j for j in jobs}
-        assert by_id[killed[0]].attempts == 2 and "re-queued" in "\n".join(q.log_tail(killed[0], lines=400))
+        assert len(jobs) == N_CELLS and {j.state.value for j in jobs} == {"succeeded"}  # one job per cell, none lost
+        assert {j.id: j for j in jobs}[killed[0]].attempts == 2
+        assert "re-queued" in "\n".join(q.log_tail(killed[0], lines=400))
         written = sum("\n".join(q.log_tail(j.id, lines=400)).count("cell written:") for j in jobs)
-    assert written == 3  # each cell computed to the end exactly once (the killed attempt never wrote its cell)
-    assert any("starting a replacement" in ln for ln in lines) and any("3/3 cells done" in ln for ln in lines)
+    assert written == N_CELLS  # each cell computed to its end exactly once (the killed attempt never wrote its cell)
+    assert "starting a replacement" in printed and f"{N_CELLS}/{N_CELLS} cells done" in printed
     assert sorted(p.name for p in (out / "cells").glob("*.json")) == \
-        sorted(p.name for p in (reference[0] / "cells").glob("*.json"))
+        sorted(p.name for p in (reference / "ref" / "cells").glob("*.json"))
 
-    # resuming a finished suite submits nothing and starts no worker
-    again = run_suite_jobs(TINY, out=out, driver=DriverConfig(workspace=str(ws), workers=2), log=lines.append)
-    assert again.submitted == [] and again.adopted == [] and again.skipped == 3
+    # run again: every cell is current, nothing is submitted and no worker starts
+    assert driver_main(_argv(reference / "data", out, "--workers", "2", "--workspace", str(ws))) == 0
+    assert f"{N_CELLS} cell(s) already done, 0 submitted" in capfd.readouterr().out
 
 
 @pytest.mark.ray
-def test_local_ray_gives_the_same_tables(reference, tmp_path):
+def test_local_ray_gives_the_same_tables(reference, capfd):
     os.environ.setdefault("RAY_ENABLE_UV_RUN_RUNTIME_ENV", "0")
     ray = pytest.importorskip("ray", reason="the optional 'ray' extra is not installed")
     import backend
 
     root = str(Path(backend.__file__).resolve().parent.parent)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
-             runtime_env={"env_vars": {"PYTHONPATH": root, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0",
-                                       "OMP_NUM_THREADS": "1"}})
+             runtime_env={"env_vars": {"PYTHONPATH": root, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0", "OMP_NUM_THREADS": "1"}})
+    out, ws = _fresh_out(reference, "ray"), reference / "ws-ray"
     try:
-        out = _seeded(reference, tmp_path / "out")
-        res = run_suite_jobs(TINY, out=out, driver=DriverConfig(workspace=str(tmp_path / "ws"), workers=2,
-                                                                executor="ray", poll_interval=0.1, timeout_s=240),
-                             log=lambda _: None)
+        rc = driver_main(_argv(reference / "data", out, "--executor", "ray", "--workers", "2", "--workspace", str(ws)))
     finally:
         ray.shutdown()
-    assert res.failed == [] and len(res.submitted) == 3
-    assert _comparable(res.tables) == _comparable(reference[1])
-    with JobQueue(tmp_path / "ws") as q:
-        assert all("on Ray node" in "\n".join(q.log_tail(j.id)) for j in q.list(kind="experiment_cell"))
+    assert rc == 0, capfd.readouterr()
+    assert _tables(out) == _tables(reference / "ref")
+    with JobQueue(ws) as q:
+        jobs = q.list(kind="experiment_cell")
+        assert len(jobs) == N_CELLS and all("on Ray node" in "\n".join(q.log_tail(j.id)) for j in jobs)

@@ -1,0 +1,135 @@
+"""A grasping evaluation spread over the job queue: one `grasp_shard` job per (scenario, model, seed).
+
+    python -m backend.grasping --models oracle,box-only,sam-tiny --scenario all --executor ray --ray-address auto
+    python -m backend.grasping ... --executor local --workers 4
+
+Each shard runs `run_evaluation` for one model and one seed into `<out>/shards/<model>__s<seed>/` (its own
+trials.jsonl, so no two processes append to one file, and a re-queued shard resumes its trials). The driver is the
+only writer of `<out>/trials.jsonl`: it merges each landed shard's records there (records already present are not
+added twice), and the report (`grasping.json`, `grasping.md`) is built from the merged records exactly as the
+in-process runner builds it. Shards whose trials are all in `<out>/trials.jsonl` are not submitted again.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+from backend.errors import JobError
+from backend.grasping.config import GraspEvalConfig
+from backend.grasping.report import GraspReport
+
+__all__ = ["run_sharded", "shard_dir", "run_shard"]
+
+
+def shard_dir(out: Path, model: str, seed: int) -> Path:
+    """`<out>/shards/<model as a file name>__s<seed>/`."""
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", model).strip("_") or "model"
+    return Path(out) / "shards" / f"{safe}__s{seed}"
+
+
+def run_shard(config, ctx) -> dict[str, Any]:
+    """Run function of the `grasp_shard` kind: the shard's trials into its folder, resumably."""
+    from backend.grasping.runner import run_evaluation
+
+    def progress(done: int, total: int, msg: str) -> None:
+        ctx.progress(done / max(total, 1), step=done, message=msg)
+
+    rep = run_evaluation(config.eval, out_dir=config.out, progress=progress, show_bar=False, device=config.device,
+                         should_stop=ctx.cancelled)
+    ctx.raise_if_cancelled()
+    return {"model": config.eval.models[0], "seed": config.eval.seeds[0], "complete": rep.complete,
+            "out": config.out}
+
+
+def _merge(cfg: GraspEvalConfig, out: Path, shard: Path, identities: dict[str, str], fp: str) -> int:
+    from backend.grasping.runner import _append_line, _end_torn_line, load_records
+
+    jsonl = out / "trials.jsonl"
+    _end_torn_line(jsonl)
+    have = load_records(jsonl, fingerprint=fp, scenario=cfg.scenario, identities=identities)
+    new = load_records(shard / "trials.jsonl", fingerprint=fp, scenario=cfg.scenario, identities=identities)
+    added = 0
+    for key in sorted(new):
+        if key not in have:
+            _append_line(jsonl, new[key])
+            added += 1
+    return added
+
+
+def run_sharded(cfg: GraspEvalConfig, *, out_dir: str | Path, executor: str = "local", workers: int = 2,
+                workspace: str | Path = "sessions", ray_address: str | None = None, device: str = "cpu",
+                heartbeat_timeout: float = 30.0, poll_interval: float = 0.5, timeout_s: float | None = None,
+                log: Callable[[str], None] = print) -> GraspReport:
+    """Run (or resume) `cfg` as one job per (model, seed) on local workers or Ray, then write the report.
+
+    Args:
+        cfg: the evaluation (its `workers` is ignored: parallelism is the queue's).
+        out_dir: results folder (trials.jsonl, grasping.json, grasping.md, shards/).
+        executor: "local" (worker processes) or "ray"; workers: local processes, or shards at once on Ray.
+        workspace: job store of the shard jobs; device: torch device of the models.
+        timeout_s: give up waiting after this long (None: wait for every shard).
+
+    Returns:
+        The report over every record of this configuration in `out_dir` (as `run_evaluation` returns it).
+    """
+    from backend.grasping.runner import config_fingerprint, load_records, run_evaluation
+    from backend.grasping.segmenters import model_identity
+    from backend.jobs.client import JobQueue
+    from backend.jobs.pool import start_pool
+
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    fp = config_fingerprint(cfg.trial)
+    identities = {m: model_identity(m) for m in cfg.models}
+    done = load_records(out / "trials.jsonl", fingerprint=fp, scenario=cfg.scenario, identities=identities)
+    shards = [(m, s) for m in cfg.models for s in cfg.seeds if any((m, s, t) not in done for t in range(cfg.trials))]
+    queue = JobQueue(workspace)
+    ids: dict[int, tuple[str, int]] = {}
+    try:
+        for m, s in shards:
+            sub = replace(cfg, models=(m,), seeds=(s,), workers=1, out=str(shard_dir(out, m, s)))
+            job = queue.submit("grasp_shard", {"eval": sub.to_dict(), "out": str(shard_dir(out, m, s)),
+                                               "device": device},
+                               resources={"num_cpus": 1, "num_gpus": 1 if device.startswith("cuda") else 0})
+            ids[job] = (m, s)
+        log(f"grasping {cfg.scenario}: {len(cfg.models) * len(cfg.seeds) - len(shards)} shard(s) already done, "
+            f"{len(ids)} submitted (model x seed)")
+        failed = []
+        if ids:
+            pool = start_pool(executor, workspace=str(workspace), workers=workers, heartbeat_timeout=heartbeat_timeout,
+                              ray_address=ray_address, log=log)
+            pending = set(ids)
+            deadline = None if timeout_s is None else time.monotonic() + timeout_s
+            try:
+                while pending:
+                    pool.check()
+                    for j in sorted(pending):
+                        st = queue.status(j)
+                        if not st.done:
+                            continue
+                        pending.discard(j)
+                        m, s = ids[j]
+                        if st.state.value == "succeeded":
+                            n = _merge(cfg, out, shard_dir(out, m, s), identities, fp)
+                            log(f"shard {m} / seed {s}: {n} trial(s) merged ({len(ids) - len(pending)}/{len(ids)})")
+                        else:
+                            failed.append((m, s, st.error))
+                            log(f"shard {m} / seed {s} {st.state.value}: {st.error}")
+                    if pending:
+                        if deadline is not None and time.monotonic() > deadline:
+                            raise JobError(f"{len(pending)} grasp shard(s) not done after {timeout_s:g} s; run again "
+                                           "to resume them")
+                        time.sleep(poll_interval)
+            finally:
+                pool.close()
+        if failed:
+            raise JobError(f"{len(failed)} grasp shard(s) failed: " + "; ".join(f"{m} / seed {s}: {e}"
+                                                                                for m, s, e in failed))
+    finally:
+        queue.close()
+    # every record is merged now: the runner only aggregates and writes the report
+    return run_evaluation(replace(cfg, workers=1), out_dir=out, show_bar=False, device=device)

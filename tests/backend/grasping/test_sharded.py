@@ -1,0 +1,44 @@
+"""Grasp trials as `grasp_shard` jobs (one per model x seed) on 2 real local workers: the same records and table as
+the in-process runner; a finished evaluation submits nothing again."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from backend.errors import ConfigError
+from backend.grasping.config import GraspEvalConfig
+from backend.grasping.runner import run_evaluation
+from backend.grasping.sharded import run_sharded
+from backend.jobs import JobQueue
+from backend.jobs.kinds import validate_config
+
+
+def _stable(rec: dict) -> dict:
+    """A trial record without its wall-clock timings."""
+    return {k: v for k, v in rec.items() if not k.endswith("_s") and k != "timings"}
+
+
+def test_shard_config_holds_one_model_and_one_seed(fast_cfg):
+    two = GraspEvalConfig(models=("oracle", "box-only"), seeds=(5,), trials=1, trial=fast_cfg)
+    with pytest.raises(ConfigError, match="one model and one seed"):
+        validate_config("grasp_shard", {"eval": two.to_dict(), "out": "x"})
+
+
+def test_sharded_run_equals_the_in_process_run(tmp_path, fast_cfg):
+    cfg = GraspEvalConfig(models=("oracle", "box-only"), scenario="standard", seeds=(5, 6), trials=1, trial=fast_cfg)
+    ref = run_evaluation(cfg, out_dir=tmp_path / "ref", show_bar=False)
+    lines: list[str] = []
+    rep = run_sharded(cfg, out_dir=tmp_path / "jobs", executor="local", workers=2, workspace=tmp_path / "ws",
+                      poll_interval=0.1, timeout_s=240, log=lines.append)
+    assert rep.complete and rep.markdown() == ref.markdown()
+    got = json.loads((tmp_path / "jobs" / "grasping.json").read_text())["records"]
+    want = json.loads((tmp_path / "ref" / "grasping.json").read_text())["records"]
+    assert [_stable(r) for r in got] == [_stable(r) for r in want]
+    with JobQueue(tmp_path / "ws") as q:
+        jobs = q.list(kind="grasp_shard")
+    assert len(jobs) == 4 and {j.state.value for j in jobs} == {"succeeded"}
+    assert len((tmp_path / "jobs" / "trials.jsonl").read_text().splitlines()) == 4  # merged once each
+    again = run_sharded(cfg, out_dir=tmp_path / "jobs", workspace=tmp_path / "ws", log=lines.append)
+    assert again.complete and "4 shard(s) already done, 0 submitted" in lines[-1]
