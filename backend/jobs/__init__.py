@@ -58,6 +58,11 @@ Job kinds (`backend.jobs.kinds`)
     the failure paths: "fail_at_step": k (raises), "crash_at_step": k with "crash": "segfault" | "kill" |
     "exit" and optionally "crash_on_attempts": [1].
 
+    Built-in kinds `experiment_cell` (one suite cell; `backend.training.cell_job`) and `grasp_shard` (one
+    (scenario, model, seed) of a grasping evaluation; `backend.grasping.sharded`) are what the drivers submit:
+    `python -m backend.jobs.suite_driver` (= `python -m backend.training.experiments --workers N`) and
+    `python -m backend.grasping --executor local|ray`. Both start their own workers (`backend.jobs.pool`).
+
 Executors
     local (default): one child process per attempt in its own process group; it dies with its worker
     (PR_SET_PDEATHSIG + watchdog); cancel is cooperative, then the group is killed after --cancel-grace s.

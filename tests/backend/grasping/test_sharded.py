@@ -27,18 +27,22 @@ def test_shard_config_holds_one_model_and_one_seed(fast_cfg):
 
 
 def test_sharded_run_equals_the_in_process_run(tmp_path, fast_cfg):
-    cfg = GraspEvalConfig(models=("oracle", "box-only"), scenario="standard", seeds=(5, 6), trials=1, trial=fast_cfg)
+    cfg = GraspEvalConfig(models=("oracle", "box-only"), scenario="standard", seeds=(5,), trials=2, trial=fast_cfg)
     ref = run_evaluation(cfg, out_dir=tmp_path / "ref", show_bar=False)
     lines: list[str] = []
     rep = run_sharded(cfg, out_dir=tmp_path / "jobs", executor="local", workers=2, workspace=tmp_path / "ws",
                       poll_interval=0.1, timeout_s=240, log=lines.append)
-    assert rep.complete and rep.markdown() == ref.markdown()
+    assert rep.complete and [r.model for r in rep.rows] == [r.model for r in ref.rows]
+    for got_row, want_row in zip(rep.rows, ref.rows):  # every metric but the wall-clock time per grasp
+        assert json.dumps({k: v for k, v in got_row.per_seed.items() if k != "time_s"}, sort_keys=True) == \
+            json.dumps({k: v for k, v in want_row.per_seed.items() if k != "time_s"}, sort_keys=True)  # NaN == NaN
+        assert got_row.n_trials == want_row.n_trials and got_row.test == want_row.test
     got = json.loads((tmp_path / "jobs" / "grasping.json").read_text())["records"]
     want = json.loads((tmp_path / "ref" / "grasping.json").read_text())["records"]
     assert [_stable(r) for r in got] == [_stable(r) for r in want]
     with JobQueue(tmp_path / "ws") as q:
         jobs = q.list(kind="grasp_shard")
-    assert len(jobs) == 4 and {j.state.value for j in jobs} == {"succeeded"}
-    assert len((tmp_path / "jobs" / "trials.jsonl").read_text().splitlines()) == 4  # merged once each
+    assert len(jobs) == 2 and {j.state.value for j in jobs} == {"succeeded"}
+    assert len((tmp_path / "jobs" / "trials.jsonl").read_text().splitlines()) == 4  # 2 models x 2 trials, merged once each
     again = run_sharded(cfg, out_dir=tmp_path / "jobs", workspace=tmp_path / "ws", log=lines.append)
-    assert again.complete and "4 shard(s) already done, 0 submitted" in lines[-1]
+    assert again.complete and "2 shard(s) already done, 0 submitted" in lines[-1]

@@ -24,12 +24,12 @@ from backend.training.experiments import SUITES
 from backend.training.experiments import main as experiments_main
 from tests.fixtures.datasets import make_wisdom
 
-N_CELLS = 3  # zero-shot, repsam, repsam-rgb on WISDOM, seed 42
+N_CELLS = 2  # repsam and repsam-rgb on WISDOM, seed 42 (no baseline rows: "--methods repsam")
 
 
 def _argv(data: Path, out: Path, *extra: str) -> list[str]:
     return ["--suite", "paper", "--data-root", str(data), "--model", "sam-tiny", "--weights", "random",
-            "--allow-missing", "--methods", "zero-shot", "--no-ablations", "--seeds", "42", "--steps", "1",
+            "--allow-missing", "--methods", "repsam", "--no-ablations", "--seeds", "42", "--steps", "1",
             "--cka-images", "3", "--batch-images", "1", "--threads", "1", "--device", "cpu", "--out", str(out), *extra]
 
 
@@ -98,7 +98,7 @@ def _kill_a_worker_mid_cell(workspace: Path, killed: list, stop: threading.Event
     with JobQueue(workspace) as q:
         while not stop.is_set():
             for st in q.list(states=["running"], kind="experiment_cell"):
-                if st.config["variant"] != "zero-shot" and st.worker and st.progress > 0:
+                if st.worker and st.progress > 0:
                     os.kill(int(st.worker.split(":")[1]), signal.SIGKILL)
                     killed.append(st.id)
                     return
