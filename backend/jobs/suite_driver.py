@@ -141,9 +141,8 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     """
     from backend.jobs.client import JobQueue
     from backend.jobs.pool import start_pool
-    from backend.training.experiments import base_identity, domain_plans, variants, write_suite_header
+    from backend.training.experiments import base_identity, domain_plans, write_suite_header
     from backend.training.experiments import _domain_data  # noqa: PLC2701 - same concept, one module apart
-    from backend.training.suite_progress import format_progress, suite_progress
     from backend.training.tables import write_tables
 
     driver = driver or DriverConfig()
@@ -163,9 +162,8 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
             pool = start_pool(driver.executor, workspace=driver.workspace, workers=driver.workers,
                               heartbeat_timeout=driver.heartbeat_timeout, ray_address=driver.ray_address, log=log)
             try:
-                failed = _wait(queue, ids, pool, driver, log, lambda: write_tables(
-                    out, suite=suite, variants=variants(main_methods=suite.main_methods, ablations=suite.ablations),
-                    base=base_id), format_progress, suite_progress)
+                failed = _wait(queue, ids, pool, driver, log,
+                               lambda: write_tables(out, suite=suite, variants=rows, base=base_id))
             finally:
                 pool.close()
         tables = write_tables(out, suite=suite, variants=rows, base=base_id)
@@ -174,9 +172,11 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     return SuiteRunResult(tables=tables, submitted=submitted, adopted=adopted, skipped=skipped, failed=failed)
 
 
-def _wait(queue, ids: list[int], pool, driver: DriverConfig, log, rewrite_tables, format_progress,
-          suite_progress) -> list[dict[str, Any]]:
+def _wait(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None],
+          rewrite_tables: Callable[[], Any]) -> list[dict[str, Any]]:
     """Serve until every job in `ids` is done; rewrite the tables whenever a cell lands. Returns the failures."""
+    from backend.training.suite_progress import format_progress, suite_progress
+
     pending = set(ids)
     failed: list[dict[str, Any]] = []
     last_line = ""

@@ -8,8 +8,9 @@ its seeds) before anything is stored.
 
 from __future__ import annotations
 
+import json
 import re
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from backend.config_json import JsonConfig, require
@@ -56,6 +57,7 @@ class ExperimentCellConfig(JsonConfig):
     def __post_init__(self) -> None:
         c = "ExperimentCellConfig"
         suite = suite_from_dict(self.suite)
+        object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))  # its JSON form (lists, not tuples)
         from backend.training.experiments import variants
 
         labels = [v.label for v in variants(main_methods=suite.main_methods, ablations=suite.ablations)]

@@ -8,7 +8,7 @@ device (or the one given). Per cell:
 
 (zero-shot cells train no step). Every trained method is charged RepSAM's step time: the adapters differ in
 parameters, not in the encoder's forward/backward, which dominates (the `full` row is the exception and is
-marked as a lower bound). A batch too large to measure on a CPU is measured at one image and scaled linearly.
+marked as a lower bound). On a CPU the step is measured at one image and scaled linearly to the suite's batch.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def measure_cell(suite, *, data_root: Path | None, device: str | None = None, th
         suite: the SuiteConfig; data_root: its datasets; device: torch device (None: cuda when available).
         steps: training steps timed (the first is a warm-up, left out of the mean when there are more).
         eval_frames: evaluation frames timed.
-        batch_images: images per step during the measurement (None: the suite's; on a CPU at most 2).
+        batch_images: images per step during the measurement (None: the suite's on CUDA, 1 on a CPU).
 
     Returns:
         {"device", "setup_s", "step_s", "measured_batch", "eval_s_per_frame", "steps_timed", "frames_timed"}.
@@ -57,7 +57,7 @@ def measure_cell(suite, *, data_root: Path | None, device: str | None = None, th
     uniform = {i: suite.budget_rank for i in range(len(shapes))}  # the plan's cost, without computing the CKA
     plans = {"plans": {s: uniform for s in {r.strategy for r in rows} | {"regimes"}}, "shapes": shapes,
              "budget": suite.budget_rank * sum(i + o for blk in shapes for i, o in blk)}
-    batch = batch_images or (suite.batch_images if dev.startswith("cuda") else min(suite.batch_images, 2))
+    batch = batch_images or (suite.batch_images if dev.startswith("cuda") else 1)
     with tempfile.TemporaryDirectory(prefix="repsam-estimate-") as tmp:
         cfg, _ = cell_config(suite, v, domain, data, suite.seeds[0], plans, Path(tmp))
         cfg = replace(cfg, steps=steps, warmup=1, ckpt_every=steps, log_every=1, batch_images=batch,

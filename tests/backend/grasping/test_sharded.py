@@ -3,6 +3,7 @@ the in-process runner; a finished evaluation submits nothing again."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from backend.errors import ConfigError
 from backend.grasping.config import GraspEvalConfig
 from backend.grasping.runner import run_evaluation
+from backend.grasping.shard_config import GraspShardConfig
 from backend.grasping.sharded import run_sharded
 from backend.jobs import JobQueue
 from backend.jobs.kinds import validate_config
@@ -22,6 +24,8 @@ def _stable(rec: dict) -> dict:
 
 def test_shard_config_holds_one_model_and_one_seed(fast_cfg):
     two = GraspEvalConfig(models=("oracle", "box-only"), seeds=(5,), trials=1, trial=fast_cfg)
+    one = GraspShardConfig(eval=dataclasses.replace(two, models=("oracle",)), out="x")
+    assert GraspShardConfig.from_json(one.to_json()) == one
     with pytest.raises(ConfigError, match="one model and one seed"):
         validate_config("grasp_shard", {"eval": two.to_dict(), "out": "x"})
 

@@ -19,6 +19,7 @@ from backend.errors import ConfigError
 from backend.jobs import JobQueue
 from backend.jobs.kinds import validate_config
 from backend.jobs.suite_driver import DriverConfig
+from backend.training.cell_config import ExperimentCellConfig
 from backend.jobs.suite_driver import main as driver_main
 from backend.training.experiments import SUITES
 from backend.training.experiments import main as experiments_main
@@ -64,6 +65,8 @@ def test_cell_config_is_validated_at_submit(tmp_path):
     good = {"suite": asdict(SUITES["smoke"]), "variant": "repsam", "domain": "toy", "seed": 42, "out": str(tmp_path),
             "base": "sam-tiny@random"}
     assert validate_config("experiment_cell", good)["device"] is None
+    cfg = ExperimentCellConfig.from_dict(good)
+    assert ExperimentCellConfig.from_json(cfg.to_json()) == cfg and cfg.key == (str(tmp_path), "repsam", "toy", 42)
     for bad, field in (({"variant": "nope"}, "variant"), ({"seed": 7}, "seed"), ({"domain": "ocid"}, "domain"),
                        ({"device": "gpu0"}, "device"), ({"threads": 0}, "threads"), ({"base": ""}, "base")):
         with pytest.raises(ConfigError, match=field):
