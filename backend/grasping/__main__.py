@@ -41,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ideal-sensor", action="store_true", help="no sensor noise / transparent-depth corruption")
     ap.add_argument("--device", default="cpu", help="torch device of the models")
     ap.add_argument("--no-bar", action="store_true", help="no progress bar")
+    ap.add_argument("--dry-run", action="store_true",
+                    help="list the (scenario, model, seed) shards and estimate device hours from one measured trial")
+    ap.add_argument("--json", help="with --dry-run: also write the estimate as JSON here")
     args = ap.parse_args(argv)
 
     from backend.grasping.runner import run_evaluation
@@ -53,6 +56,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         trial = TrialConfig(robot=args.robot, image_width=w, image_height=h, sensor_noise=not args.ideal_sensor)
+        if args.dry_run:
+            from backend.grasping.estimate import estimate_evaluation, format_grasp_estimate
+
+            cfgs = [GraspEvalConfig(models=args.models, scenario=sc, seeds=args.seeds, trials=args.trials,
+                                    out=args.out, workers=args.workers, trial=trial) for sc in scenarios]
+            est = estimate_evaluation(cfgs, device=args.device, workers=args.workers)
+            print(format_grasp_estimate(est))
+            if args.json:
+                atomic_write_text(Path(args.json), json.dumps(
+                    {**est, "command": "python -m backend.grasping " + " ".join(argv if argv is not None else
+                                                                                  sys.argv[1:])}, indent=1))
+                print(f"wrote {args.json}")
+            return 0
         tables = []
         for sc in scenarios:
             cfg = GraspEvalConfig(models=args.models, scenario=sc, seeds=args.seeds, trials=args.trials,

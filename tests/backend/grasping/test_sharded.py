@@ -50,3 +50,18 @@ def test_sharded_run_equals_the_in_process_run(tmp_path, fast_cfg):
     assert len((tmp_path / "jobs" / "trials.jsonl").read_text().splitlines()) == 4  # 2 models x 2 trials, merged once each
     again = run_sharded(cfg, out_dir=tmp_path / "jobs", workspace=tmp_path / "ws", log=lines.append)
     assert again.complete and "2 shard(s) already done, 0 submitted" in lines[-1]
+
+
+def test_dry_run_estimates_every_shard_from_a_measured_trial(fast_cfg):
+    from backend.grasping.estimate import estimate_evaluation, format_grasp_estimate
+
+    cfg = GraspEvalConfig(models=("oracle", "box-only"), scenario="standard", seeds=(5, 6, 7), trials=4, trial=fast_cfg)
+    est = estimate_evaluation([cfg], device="cpu", workers=2)
+    me = est["measurement"]["scenarios"]["standard"]
+    assert me["prepare_s"] > 0 and set(me["trial_s"]) == {"oracle", "box-only"}
+    assert [(x["model"], x["seed"]) for x in est["shards"]] == [(m, s) for m in cfg.models for s in cfg.seeds]
+    oracle = est["shards"][0]["seconds"]
+    assert oracle == pytest.approx(est["measurement"]["load_s"]["oracle"] + 4 * (me["prepare_s"] + me["trial_s"]["oracle"]),
+                                   abs=0.1)
+    assert est["totals"]["wall_hours"] == pytest.approx(est["totals"]["device_hours"] / 2, abs=1e-3)
+    assert "6 shards (scenario x model x seed), 24 trials" in format_grasp_estimate(est)
