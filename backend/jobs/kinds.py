@@ -128,6 +128,12 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         resumable=True,
     ),
     JobKind(
+        "experiment_plans",
+        "backend.training.cell_config:ExperimentPlansConfig",
+        "backend.training.cell_job:run_experiment_plans",
+        "one domain's CKA report and rank plans of an experiment suite (<out>/cka/<domain>.json), before its cells",
+    ),
+    JobKind(
         "experiment_cell",
         "backend.training.cell_config:ExperimentCellConfig",
         "backend.training.cell_job:run_experiment_cell",

@@ -4,7 +4,8 @@
     python -m backend.training.experiments --suite study --workers 2   (hands over to python -m backend.jobs.suite_driver)
     python -m backend.training.experiments --suite paper ... --executor ray --ray-address auto --device cuda
 
-The driver computes each domain's CKA plans once (cached in <out>/cka/), decides which cells are missing (the same
+The driver has each domain's CKA plans computed once, as `experiment_plans` jobs on the workers (cached in
+<out>/cka/; skipped when cached), decides which cells are missing (the same
 rule as the in-process `run_suite`: a cell JSON made on these base weights with this adapter is kept), and submits
 one `experiment_cell` job per missing cell into the workspace's store. A cell already queued or running there (a
 previous driver was stopped) is adopted, never submitted twice. Then it serves the queue:
@@ -125,6 +126,55 @@ def submit_cells(suite, *, out: Path, data_root: Path | None, driver: DriverConf
     return submitted, adopted, skipped
 
 
+def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driver: DriverConfig, queue,
+                 log: Callable[[str], None] = print) -> list[int]:
+    """Submit an `experiment_plans` job for every domain whose CKA plans are not cached for these base weights
+    (adopting one already queued or running). Returns the job ids to wait for."""
+    from backend.training.experiments import _current  # noqa: PLC2701 - the suite's own cache rule
+
+    live = {(st.config.get("out"), st.config.get("domain"), st.config.get("base")): st.id
+            for st in queue.list(states=["queued", "running"], kind="experiment_plans")}
+    ids = []
+    for d in suite.domains:
+        cached = _current(Path(out) / "cka" / f"{d}.json", base_id)
+        if cached is not None and "report" in cached:
+            continue
+        key = (str(out), d, base_id)
+        if key in live:
+            ids.append(live[key])
+            continue
+        from dataclasses import asdict
+
+        ids.append(queue.submit("experiment_plans", {
+            "suite": asdict(suite), "domain": d, "out": str(out), "base": base_id, "threads": driver.threads,
+            "data_root": None if data_root is None else str(Path(data_root).resolve())},
+            resources={"num_cpus": float(driver.threads or 1), "num_gpus": 0.0}, max_attempts=driver.max_attempts))
+    if ids:
+        log(f"{suite.name}: CKA plans of {len(ids)} domain(s) submitted as jobs")
+    return ids
+
+
+def _wait_plans(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None]) -> list[str]:
+    """Serve until every plans job is done; returns "domain (job id): error" of those that did not succeed."""
+    pending, bad = set(ids), []
+    deadline = None if driver.timeout_s is None else time.monotonic() + driver.timeout_s
+    while pending:
+        pool.check()
+        for j in sorted(pending):
+            st = queue.status(j)
+            if st.done:
+                pending.discard(j)
+                if st.state.value == "succeeded":
+                    log(f"CKA plans of {st.config['domain']} done (job {j})")
+                else:
+                    bad.append(f"{st.config['domain']} (job {j}): {st.error or st.state.value}")
+        if pending:
+            if deadline is not None and time.monotonic() > deadline:
+                raise JobError(f"CKA plans jobs {sorted(pending)} not done after {driver.timeout_s:g} s")
+            time.sleep(driver.poll_interval)
+    return bad
+
+
 def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: DriverConfig | None = None,
                    log: Callable[[str], None] = print) -> SuiteRunResult:
     """Run every missing cell of `suite` as an `experiment_cell` job and write the tables as cells land.
@@ -141,8 +191,8 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     """
     from backend.jobs.client import JobQueue
     from backend.jobs.pool import start_pool
-    from backend.training.experiments import base_identity, domain_plans, write_suite_header
     from backend.training.experiments import _domain_data  # noqa: PLC2701 - same concept, one module apart
+    from backend.training.experiments import base_identity, domain_plans, write_suite_header
     from backend.training.tables import write_tables
 
     driver = driver or DriverConfig()
@@ -150,24 +200,37 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     base_id = base_identity(suite)
     rows = write_suite_header(suite, out, base_id)
     strategies = {r.strategy for r in rows if r.method == "repsam"}
-    for d in suite.domains:  # the CKA plans once per domain, here, before any cell needs them
-        domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id)
     queue = JobQueue(driver.workspace)
+    pool = None
+
+    def workers():
+        nonlocal pool
+        if pool is None:
+            pool = start_pool(driver.executor, workspace=driver.workspace, workers=driver.workers,
+                              heartbeat_timeout=driver.heartbeat_timeout, ray_address=driver.ray_address, log=log)
+        return pool
+
     try:
+        plan_ids = submit_plans(suite, out=out, data_root=data_root, base_id=base_id, driver=driver, queue=queue,
+                                log=log)
+        if plan_ids:  # each domain's CKA on a worker (in parallel on a cluster), before any of its cells
+            bad = _wait_plans(queue, plan_ids, workers(), driver, log)
+            if bad:
+                raise JobError("the CKA plans of " + "; ".join(bad) + f" failed; their logs: `python -m backend.jobs "
+                               f"log <id> --workspace {driver.workspace}`")
+        for d in suite.domains:  # cached now: reads <out>/cka/<domain>.json
+            domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id)
         submitted, adopted, skipped = submit_cells(suite, out=out, data_root=data_root, driver=driver, queue=queue,
                                                    log=log)
         ids = submitted + adopted
         failed: list[dict[str, Any]] = []
         if ids:
-            pool = start_pool(driver.executor, workspace=driver.workspace, workers=driver.workers,
-                              heartbeat_timeout=driver.heartbeat_timeout, ray_address=driver.ray_address, log=log)
-            try:
-                failed = _wait(queue, ids, pool, driver, log,
-                               lambda: write_tables(out, suite=suite, variants=rows, base=base_id))
-            finally:
-                pool.close()
+            failed = _wait(queue, ids, workers(), driver, log,
+                           lambda: write_tables(out, suite=suite, variants=rows, base=base_id))
         tables = write_tables(out, suite=suite, variants=rows, base=base_id)
     finally:
+        if pool is not None:
+            pool.close()
         queue.close()
     return SuiteRunResult(tables=tables, submitted=submitted, adopted=adopted, skipped=skipped, failed=failed)
 

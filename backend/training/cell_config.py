@@ -16,7 +16,7 @@ from typing import Any
 from backend.config_json import JsonConfig, require
 from backend.errors import ConfigError
 
-__all__ = ["ExperimentCellConfig", "suite_from_dict", "DEVICE_PATTERN"]
+__all__ = ["ExperimentCellConfig", "ExperimentPlansConfig", "suite_from_dict", "DEVICE_PATTERN"]
 
 DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
 
@@ -81,3 +81,28 @@ class ExperimentCellConfig(JsonConfig):
     def key(self) -> tuple[str, str, str, int]:
         """(suite folder, variant, domain, seed): what identifies the cell among the queue's jobs."""
         return (self.out, self.variant, self.domain, self.seed)
+
+
+@dataclass(frozen=True)
+class ExperimentPlansConfig(JsonConfig):
+    """One domain's CKA report and rank plans of a suite (`<out>/cka/<domain>.json`), run as a job before its cells."""
+
+    suite: dict[str, Any] = field(default_factory=dict)  # the SuiteConfig as JSON
+    domain: str = ""  # one of suite.domains
+    out: str = ""  # the suite folder
+    data_root: str | None = None  # folder with one dataset per domain
+    base: str = ""  # the suite's base-weights identity
+    threads: int | None = None  # torch CPU threads of the analysis (None: leave as is)
+
+    def __post_init__(self) -> None:
+        c = "ExperimentPlansConfig"
+        suite = suite_from_dict(self.suite)
+        object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))
+        require(self.domain in suite.domains, c, "domain", f"must be one of {list(suite.domains)}, got {self.domain!r}")
+        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be the suite folder")
+        require(isinstance(self.base, str) and self.base != "", c, "base", "must be the suite's base identity")
+        require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
+                f"must be a folder path or null, got {self.data_root!r}")
+        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
+                                         and self.threads >= 1), c, "threads",
+                f"must be an integer >= 1 or null, got {self.threads!r}")

@@ -17,7 +17,7 @@ from typing import Any
 from backend.errors import Cancelled
 from backend.training.cell_config import ExperimentCellConfig, suite_from_dict
 
-__all__ = ["DeviceSettings", "device_settings", "run_experiment_cell"]
+__all__ = ["DeviceSettings", "device_settings", "run_experiment_cell", "run_experiment_plans"]
 
 
 @dataclass(frozen=True)
@@ -97,3 +97,21 @@ def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
     return {"variant": config.variant, "domain": config.domain, "seed": config.seed, "ran": rec["ran"],
             "point_miou": rec["eval"]["overall"]["point"]["miou"], "seconds": rec.get("seconds"),
             "device": dev.device, "autocast_bf16": dev.autocast_bf16, "pin_memory": dev.pin_memory}
+
+
+def run_experiment_plans(config, ctx) -> dict[str, Any]:
+    """Run function of `experiment_plans`: one domain's CKA plans into `<out>/cka/<domain>.json` (cached per base)."""
+    from backend.training.experiments import _domain_data, domain_plans, variants
+
+    suite = suite_from_dict(config.suite)
+    if config.threads:
+        import torch
+
+        torch.set_num_threads(config.threads)
+    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations)
+    data_root = Path(config.data_root) if config.data_root else None
+    ctx.progress(0.0, message=f"CKA plans of {config.domain} ({suite.cka_images} images, {suite.model})")
+    plans = domain_plans(suite, config.domain, _domain_data(config.domain, data_root), Path(config.out),
+                         {r.strategy for r in rows if r.method == "repsam"}, base_id=config.base)
+    ctx.log(f"plans of {config.domain}: regimes {plans['plans']['regimes']}, encoder budget {plans['budget']:,}")
+    return {"domain": config.domain, "budget": plans["budget"], "shifted": plans["shifted"]}

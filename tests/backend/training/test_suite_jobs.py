@@ -71,6 +71,10 @@ def test_cell_config_is_validated_at_submit(tmp_path):
                        ({"device": "gpu0"}, "device"), ({"threads": 0}, "threads"), ({"base": ""}, "base")):
         with pytest.raises(ConfigError, match=field):
             validate_config("experiment_cell", {**good, **bad})
+    plans = {k: good[k] for k in ("suite", "domain", "out", "base")}
+    assert validate_config("experiment_plans", plans)["threads"] is None
+    with pytest.raises(ConfigError, match="domain"):
+        validate_config("experiment_plans", {**plans, "domain": "ocid"})
 
 
 def test_device_plumbing_on_cpu():
@@ -148,7 +152,7 @@ def test_local_ray_gives_the_same_tables(reference, capfd):
     root = str(Path(backend.__file__).resolve().parent.parent)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
              runtime_env={"env_vars": {"PYTHONPATH": root, "RAY_ENABLE_UV_RUN_RUNTIME_ENV": "0", "OMP_NUM_THREADS": "1"}})
-    out, ws = _fresh_out(reference, "ray"), reference / "ws-ray"
+    out, ws = reference / "ray", reference / "ws-ray"  # nothing cached: the CKA plans run as a job too
     try:
         rc = driver_main(_argv(reference / "data", out, "--executor", "ray", "--workers", "2", "--workspace", str(ws)))
     finally:
@@ -158,3 +162,7 @@ def test_local_ray_gives_the_same_tables(reference, capfd):
     with JobQueue(ws) as q:
         jobs = q.list(kind="experiment_cell")
         assert len(jobs) == N_CELLS and all("on Ray node" in "\n".join(q.log_tail(j.id)) for j in jobs)
+        [plans] = q.list(kind="experiment_plans")
+        assert plans.state.value == "succeeded" and plans.config["domain"] == "WISDOM"
+    ours, ref = (json.loads((o / "cka" / "WISDOM.json").read_text()) for o in (out, reference / "ref"))
+    assert ours["rho"] == ref["rho"] and ours["plans"] == ref["plans"]
