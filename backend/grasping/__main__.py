@@ -69,18 +69,19 @@ def main(argv: list[str] | None = None) -> int:
                                                                                   sys.argv[1:])}, indent=1))
                 print(f"wrote {args.json}")
             return 0
-        tables = []
-        for sc in scenarios:
-            cfg = GraspEvalConfig(models=args.models, scenario=sc, seeds=args.seeds, trials=args.trials,
-                                  out=args.out, workers=args.workers, trial=trial)
-            out = Path(args.out) if len(scenarios) == 1 else Path(args.out) / sc
-            if args.executor == "pool":
-                report = run_evaluation(cfg, out_dir=out, show_bar=not args.no_bar, device=args.device)
-            else:
-                from backend.grasping.sharded import run_sharded
+        evaluations = [(GraspEvalConfig(models=args.models, scenario=sc, seeds=args.seeds, trials=args.trials,
+                                        out=args.out, workers=args.workers, trial=trial),
+                        Path(args.out) if len(scenarios) == 1 else Path(args.out) / sc) for sc in scenarios]
+        if args.executor == "pool":  # one scenario after another, each table printed as it is done
+            reports = (run_evaluation(cfg, out_dir=out, show_bar=not args.no_bar, device=args.device)
+                       for cfg, out in evaluations)
+        else:  # every scenario's (model, seed) shards on the queue at once
+            from backend.grasping.sharded import run_sharded_many
 
-                report = run_sharded(cfg, out_dir=out, executor=args.executor, workers=args.workers,
-                                     workspace=args.workspace, ray_address=args.ray_address, device=args.device)
+            reports = run_sharded_many(evaluations, executor=args.executor, workers=args.workers,
+                                       workspace=args.workspace, ray_address=args.ray_address, device=args.device)
+        tables = []
+        for (_, out), report in zip(evaluations, reports):
             md = report.markdown()
             tables.append(md)
             print(md)

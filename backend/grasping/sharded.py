@@ -22,7 +22,7 @@ from backend.errors import JobError
 from backend.grasping.config import GraspEvalConfig
 from backend.grasping.report import GraspReport
 
-__all__ = ["run_sharded", "shard_dir", "run_shard"]
+__all__ = ["run_sharded", "run_sharded_many", "shard_dir", "run_shard"]
 
 
 def shard_dir(out: Path, model: str, seed: int) -> Path:
@@ -60,44 +60,54 @@ def _merge(cfg: GraspEvalConfig, out: Path, shard: Path, identities: dict[str, s
     return added
 
 
-def run_sharded(cfg: GraspEvalConfig, *, out_dir: str | Path, executor: str = "local", workers: int = 2,
-                workspace: str | Path = "sessions", ray_address: str | None = None, device: str = "cpu",
-                heartbeat_timeout: float = 30.0, poll_interval: float = 0.5, timeout_s: float | None = None,
-                log: Callable[[str], None] = print) -> GraspReport:
-    """Run (or resume) `cfg` as one job per (model, seed) on local workers or Ray, then write the report.
+def run_sharded(cfg: GraspEvalConfig, *, out_dir: str | Path, **options: Any) -> GraspReport:
+    """Run (or resume) one evaluation as one job per (model, seed); see `run_sharded_many` for the options."""
+    return run_sharded_many([(cfg, Path(out_dir))], **options)[0]
+
+
+def run_sharded_many(evaluations: list[tuple[GraspEvalConfig, Path]], *, executor: str = "local", workers: int = 2,
+                     workspace: str | Path = "sessions", ray_address: str | None = None, device: str = "cpu",
+                     heartbeat_timeout: float = 30.0, poll_interval: float = 0.5, timeout_s: float | None = None,
+                     log: Callable[[str], None] = print) -> list[GraspReport]:
+    """Run (or resume) evaluations (e.g. one per scenario) as one job per (scenario, model, seed), all on one pool.
 
     Args:
-        cfg: the evaluation (its `workers` is ignored: parallelism is the queue's).
-        out_dir: results folder (trials.jsonl, grasping.json, grasping.md, shards/).
+        evaluations: (config, results folder) pairs; each folder gets trials.jsonl, grasping.json/.md, shards/.
         executor: "local" (worker processes) or "ray"; workers: local processes, or shards at once on Ray.
-        workspace: job store of the shard jobs; device: torch device of the models.
+        workspace: job store of the shard jobs; device: torch device of the models (one GPU per shard on CUDA).
         timeout_s: give up waiting after this long (None: wait for every shard).
 
     Returns:
-        The report over every record of this configuration in `out_dir` (as `run_evaluation` returns it).
+        Per evaluation, the report over every record of its configuration in its folder (as `run_evaluation`
+        returns it). Raises JobError when a shard failed (the others are merged and kept).
     """
     from backend.grasping.runner import config_fingerprint, load_records, run_evaluation
     from backend.grasping.segmenters import model_identity
     from backend.jobs.client import JobQueue
     from backend.jobs.pool import start_pool
 
-    out = Path(out_dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    fp = config_fingerprint(cfg.trial)
-    identities = {m: model_identity(m) for m in cfg.models}
-    done = load_records(out / "trials.jsonl", fingerprint=fp, scenario=cfg.scenario, identities=identities)
-    shards = [(m, s) for m in cfg.models for s in cfg.seeds if any((m, s, t) not in done for t in range(cfg.trials))]
+    plans = []
+    for cfg, out_dir in evaluations:
+        out = Path(out_dir).resolve()
+        out.mkdir(parents=True, exist_ok=True)
+        fp = config_fingerprint(cfg.trial)
+        identities = {m: model_identity(m) for m in cfg.models}
+        done = load_records(out / "trials.jsonl", fingerprint=fp, scenario=cfg.scenario, identities=identities)
+        shards = [(m, s) for m in cfg.models for s in cfg.seeds
+                  if any((m, s, t) not in done for t in range(cfg.trials))]
+        plans.append((cfg, out, fp, identities, shards))
     queue = JobQueue(workspace)
-    ids: dict[int, tuple[str, int]] = {}
+    ids: dict[int, tuple[int, str, int]] = {}  # job -> (evaluation index, model, seed)
     try:
-        for m, s in shards:
-            sub = replace(cfg, models=(m,), seeds=(s,), workers=1, out=str(shard_dir(out, m, s)))
-            job = queue.submit("grasp_shard", {"eval": sub.to_dict(), "out": str(shard_dir(out, m, s)),
-                                               "device": device},
-                               resources={"num_cpus": 1, "num_gpus": 1 if device.startswith("cuda") else 0})
-            ids[job] = (m, s)
-        log(f"grasping {cfg.scenario}: {len(cfg.models) * len(cfg.seeds) - len(shards)} shard(s) already done, "
-            f"{len(ids)} submitted (model x seed)")
+        for i, (cfg, out, _, _, shards) in enumerate(plans):
+            for m, s in shards:
+                sub = replace(cfg, models=(m,), seeds=(s,), workers=1, out=str(shard_dir(out, m, s)))
+                job = queue.submit("grasp_shard", {"eval": sub.to_dict(), "out": str(shard_dir(out, m, s)),
+                                                   "device": device},
+                                   resources={"num_cpus": 1, "num_gpus": 1 if device.startswith("cuda") else 0})
+                ids[job] = (i, m, s)
+            log(f"grasping {cfg.scenario}: {len(cfg.models) * len(cfg.seeds) - len(shards)} shard(s) already done, "
+                f"{len(shards)} submitted (model x seed)")
         failed = []
         if ids:
             pool = start_pool(executor, workspace=str(workspace), workers=workers, heartbeat_timeout=heartbeat_timeout,
@@ -112,13 +122,15 @@ def run_sharded(cfg: GraspEvalConfig, *, out_dir: str | Path, executor: str = "l
                         if not st.done:
                             continue
                         pending.discard(j)
-                        m, s = ids[j]
+                        i, m, s = ids[j]
+                        cfg, out, fp, identities, _ = plans[i]
                         if st.state.value == "succeeded":
                             n = _merge(cfg, out, shard_dir(out, m, s), identities, fp)
-                            log(f"shard {m} / seed {s}: {n} trial(s) merged ({len(ids) - len(pending)}/{len(ids)})")
+                            log(f"shard {cfg.scenario} / {m} / seed {s}: {n} trial(s) merged "
+                                f"({len(ids) - len(pending)}/{len(ids)})")
                         else:
-                            failed.append((m, s, st.error))
-                            log(f"shard {m} / seed {s} {st.state.value}: {st.error}")
+                            failed.append((cfg.scenario, m, s, st.error))
+                            log(f"shard {cfg.scenario} / {m} / seed {s} {st.state.value}: {st.error}")
                     if pending:
                         if deadline is not None and time.monotonic() > deadline:
                             raise JobError(f"{len(pending)} grasp shard(s) not done after {timeout_s:g} s; run again "
@@ -127,9 +139,10 @@ def run_sharded(cfg: GraspEvalConfig, *, out_dir: str | Path, executor: str = "l
             finally:
                 pool.close()
         if failed:
-            raise JobError(f"{len(failed)} grasp shard(s) failed: " + "; ".join(f"{m} / seed {s}: {e}"
-                                                                                for m, s, e in failed))
+            raise JobError(f"{len(failed)} grasp shard(s) failed: " + "; ".join(
+                f"{sc} / {m} / seed {s}: {e}" for sc, m, s, e in failed))
     finally:
         queue.close()
-    # every record is merged now: the runner only aggregates and writes the report
-    return run_evaluation(replace(cfg, workers=1), out_dir=out, show_bar=False, device=device)
+    # every record is merged now: the runner only aggregates and writes each report
+    return [run_evaluation(replace(cfg, workers=1), out_dir=out, show_bar=False, device=device)
+            for cfg, out, _, _, _ in plans]
