@@ -128,10 +128,30 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         resumable=True,
     ),
     JobKind(
+        "experiment_plans",
+        "backend.training.cell_config:ExperimentPlansConfig",
+        "backend.training.cell_job:run_experiment_plans",
+        "one domain's CKA report and rank plans of an experiment suite (<out>/cka/<domain>.json), before its cells",
+    ),
+    JobKind(
+        "experiment_cell",
+        "backend.training.cell_config:ExperimentCellConfig",
+        "backend.training.cell_job:run_experiment_cell",
+        "one (variant, domain, seed) cell of an experiment suite; its JSON lands in <out>/cells/",
+        resumable=True,
+    ),
+    JobKind(
         "grasp_eval",
         "backend.grasping.config:GraspEvalConfig",
         "backend.grasping.job:run",
         "grasping evaluation in simulation: success / collision / slip per segmentation model",
+        resumable=True,
+    ),
+    JobKind(
+        "grasp_shard",
+        "backend.grasping.shard_config:GraspShardConfig",
+        "backend.grasping.sharded:run_shard",
+        "one (scenario, model, seed) shard of a grasping evaluation (merged by python -m backend.grasping --executor)",
         resumable=True,
     ),
 )

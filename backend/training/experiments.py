@@ -3,13 +3,17 @@
     python -m backend.training.experiments --suite smoke        # 1 toy domain, 1 seed, a few steps (tests run it)
     python -m backend.training.experiments --data-root datasets/study --pilot <out>/pilot/pilot.json   # the study
     python -m backend.training.experiments --suite synthetic --data-root datasets/synth
+    python -m backend.training.experiments --suite study --workers 2             # cells as jobs on 2 local workers
+    python -m backend.training.experiments --suite paper --data-root /data/bench --model sam-vit-h \
+        --weights /ckpt/sam_vit_h_4b8939.pth --device cuda --executor ray --ray-address auto [--dry-run]
 
 The `study` suite (the default; design "study", see `variants`) is DESIGN.md's protocol: the positive control
 decoder-only beside every encoder adapter, steps from the pilot (`--pilot`, recorded as `steps_source` in
 suite.json), a learning rate per method chosen on the validation split before the cells (backend.training.study:
 <out>/lr/, <out>/lr.json), VeRA in its own configuration, test splits of at least `min_test_frames`, per-instance
 scores kept for the frame bootstrap, one seed's adapters kept (<out>/adapters/) for the paired CKA of base vs
-adapted per block (<out>/moved/). Its cost arithmetic is written above SUITES.
+adapted per block (<out>/moved/). Its cost arithmetic is written above SUITES in backend/training/suite.py, which
+defines the suites; this module runs them.
 
 Per domain, RepSAM's ranks come from the measured domain CKA between the source domain (natural images) and the
 domain's training frames (backend.analysis), through `plan_ranks`; DoRA's, AdaLoRA's and the bottleneck adapter's
@@ -24,459 +28,193 @@ backend.training.tables.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
+import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from backend.data.imageio import write_json
-from backend.errors import ConfigError, DatasetError
+from backend.errors import ConfigError, DatasetError, JobError
 
-__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "run_suite", "base_identity", "PROJECT_SEEDS",
-           "cell_config", "cell_adapter", "cell_key", "row_name", "domain_plans", "split_size", "CONTROL", "LORA_ROW"]
+# the suite's definition lives in backend.training.suite; its public names are re-exported here for callers
+from backend.training.suite import (CONTROL, LORA_ROW, PROJECT_SEEDS, SUITES, SuiteConfig, Variant, base_identity,
+                                    cell_adapter, cell_config, cell_key, cell_state, domain_plans, row_name,
+                                    split_size, suite_cells, suite_rows, variants, write_suite_header)
 
-PROJECT_SEEDS = (42, 123, 456, 789, 1024)
-
-
-@dataclass(frozen=True)
-class Variant:
-    """One row of the tables: a method with its depth / edge / rank-strategy settings.
-
-    Args:
-        label: row name (unique); method: AdapterConfig.method; depth: depth fusion on;
-        edge_weight: lambda; strategy: RankPlan strategy (repsam only); tables: which tables it appears in;
-        rank: a fixed uniform LoRA/DoRA rank (None: matched to the RepSAM plan's encoder budget).
-    """
-
-    label: str
-    method: str
-    depth: bool = False
-    edge_weight: float = 0.5
-    strategy: str = "regimes"
-    tables: tuple[str, ...] = ("main",)
-    rank: int | None = None
+__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "run_suite", "run_cell", "cell_state",
+           "suite_cells", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key", "row_name",
+           "domain_plans", "split_size", "CONTROL", "LORA_ROW", "build_parser", "suite_from_args"]
 
 
-BASELINES = ("zero-shot", "full", "lora", "dora", "adalora", "vera", "bottleneck-adapter")
-# the study's rows (the `study` design): the positive control first, then every encoder adapter
-STUDY_BASELINES = ("zero-shot", "decoder-only", "full", "dora", "adalora", "vera", "bottleneck-adapter")
-DESIGNS = ("classic", "study")
-CONTROL = "decoder-only"  # the positive control's row label (encoder frozen, the same decoder training)
-LORA_ROW = "LoRA r 8"  # the study's uniform LoRA row (the pilot's adapter)
+def run_cell(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, out: Path,
+             data_root: Path | None = None, base_id: str | None = None, threads: int | None = None,
+             device: str | None = None, keep_runs: bool = False, progress=None,
+             lrs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run one cell (or return it when its JSON is current) and write <out>/cells/<cell>.json atomically.
 
-
-def variants(*, main_methods: tuple[str, ...] = BASELINES, ablations: bool = True,
-             lambdas: tuple[float, ...] = (0.25, 1.0), strategies: tuple[str, ...] = ("proportional", "inverted", "random"),
-             design: str = "classic") -> list[Variant]:
-    """The rows of a suite.
-
-    `classic`: baselines (RGB) and RepSAM (CKA ranks + depth + edge) in `main`; baselines and RepSAM-RGB in `rgb`;
-    w/o CKA, w/o depth, w/o edge, rank strategies and the lambda sweep in `ablation`.
-
-    `study` (the issue-22 protocol): one `main` table, all RGB with the plain loss (dice + BCE, edge weight 0, as
-    in the pilot) so that rows differ only in how the encoder adapts: zero-shot, decoder-only (the positive
-    control), LoRA r 8, RepSAM-RGB (calibrated regimes plan), the same rank multiset inverted and shuffled,
-    proportional, DoRA, AdaLoRA, VeRA (its own configuration), the bottleneck adapter, full fine-tuning. The
-    `ablation` table (ablation domains only) adds depth, the edge loss and the lambda sweep to RepSAM-RGB.
-    """
-    if design not in DESIGNS:
-        raise ConfigError(f"variants: design must be one of {DESIGNS}, got {design!r}")
-    if design == "study":
-        def base(m: str) -> Variant:
-            return Variant(m, m, edge_weight=0.0, tables=("main",))
-
-        out = [base(m) for m in main_methods if m in ("zero-shot", "decoder-only")]
-        out.append(Variant(LORA_ROW, "lora", edge_weight=0.0, rank=8, tables=("main",)))
-        out.append(Variant("repsam-rgb", "repsam", edge_weight=0.0, tables=("main", "ablation")))
-        names = {"inverted": "ranks: inverted", "random": "ranks: shuffled", "proportional": "ranks: proportional"}
-        out += [Variant(names.get(s, f"ranks: {s}"), "repsam", edge_weight=0.0, strategy=s, tables=("main",))
-                for s in strategies]
-        out += [base(m) for m in main_methods if m not in ("zero-shot", "decoder-only", "lora", "repsam")]
-        if ablations:
-            out.append(Variant("+ depth", "repsam", depth=True, edge_weight=0.0, tables=("ablation",)))
-            out.append(Variant("+ edge (lambda=0.5)", "repsam", edge_weight=0.5, tables=("ablation",)))
-            out.append(Variant("repsam", "repsam", depth=True, edge_weight=0.5, tables=("ablation",)))
-            out += [Variant(f"repsam lambda={lam:g}", "repsam", depth=True, edge_weight=lam, tables=("ablation",))
-                    for lam in lambdas]
-        return out
-    out = [Variant(m, m, tables=("main", "rgb")) for m in main_methods if m != "repsam"]
-    out.append(Variant("repsam", "repsam", depth=True, tables=("main", "ablation")))
-    out.append(Variant("repsam-rgb", "repsam", depth=False, tables=("rgb", "ablation")))
-    if ablations:
-        out.append(Variant("w/o CKA (uniform LoRA)", "lora", depth=True, tables=("ablation",)))
-        out.append(Variant("w/o edge", "repsam", depth=True, edge_weight=0.0, tables=("ablation",)))
-        out += [Variant(f"ranks: {s}", "repsam", depth=True, strategy=s, tables=("ablation",)) for s in strategies]
-        out += [Variant(f"lambda={lam:g}", "repsam", depth=True, edge_weight=lam, tables=("ablation",))
-                for lam in lambdas]
-    return out
-
-
-@dataclass
-class SuiteConfig:
-    """One suite.
+    A cell whose run folder holds a checkpoint (an interrupted attempt) resumes from it.
 
     Args:
-        name: suite name (output folder); domains: dataset folder names under data_root ("toy" = built-in);
-        ablation_domains: domains the ablation rows run on; seeds: run seeds (paired across methods);
-        steps, batch_images, prompts_per_image: training size per cell; max_train_frames / max_eval_frames;
-        weights: base weights ("embedded" / "random" / path); model: registry name; budget_rank: the uniform
-        LoRA rank whose budget bounds the plans; cka_images: images per domain for the CKA; source: source-domain
-        frames for the CKA ("natural" = rendered on the fly); eval_split: split every cell is evaluated on.
-        design: the rows ("classic" or "study", see `variants`).
-        steps_source: where `steps` comes from (recorded in suite.json; `suite_from_pilot` sets it).
-        lr: every cell's learning rate when `lr_grid` is empty.
-        lr_grid: learning rates tried per method on the validation split (the `lr` stage, backend.training.study);
-            empty = no lr stage. vera_lr_grid: VeRA's own (higher) range.
-        lr_domains: domains of the lr stage (empty = the first domain); lr_val_frames: its validation frames.
-        min_test_frames: refuse a domain whose test split has fewer frames (0 = no check).
-        keep_adapter_seed: keep the trained adapters of this seed's cells in <out>/adapters/ (None = none);
-        keep_rows: the rows whose adapters are kept (empty = every row).
-        moved_rows: rows whose kept adapters get the paired CKA base vs adapted per block ("which blocks moved");
-        moved_images: test frames per domain that analysis uses.
-        image_size: the model's input side in px for every cell, the CKA and the evaluations (None = the
-            architecture's own, 384 for sam-tiny); zero-shot is measured at the same size.
+        suite: the suite the cell belongs to; variant / domain / seed: the cell.
+        out: the suite folder; data_root: folder with one dataset per domain.
+        base_id: the suite's base identity (computed when None); threads: torch CPU threads; device: torch device.
+        keep_runs: keep the run folder (adapter) after the cell JSON is written.
+        progress: `backend.training.trainer.finetune`'s progress callback (returning False stops the run).
+        lrs: the lr stage's choice (default: <out>/lr.json when it exists, else every cell at `suite.lr`).
+
+    Returns:
+        The cell record, with "ran": True when it was computed now, False when it was already current, and
+        "completed": False when `progress` stopped it (no JSON written then).
     """
+    from backend.training.study import compact_eval, keep_cell_adapter
+    from backend.training.trainer import finetune
 
-    name: str
-    domains: tuple[str, ...]
-    ablation_domains: tuple[str, ...]
-    seeds: tuple[int, ...] = PROJECT_SEEDS
-    steps: int = 40
-    batch_images: int = 2
-    prompts_per_image: int = 8
-    max_train_frames: int | None = 64
-    max_eval_frames: int | None = 24
-    weights: str = "embedded"
-    model: str = "sam-tiny"
-    budget_rank: int = 8
-    cka_images: int = 16
-    source: str = "natural"
-    eval_split: str = "test"
-    main_methods: tuple[str, ...] = BASELINES
-    ablations: bool = True
-    design: str = "classic"
-    steps_source: str = "fixed by the suite"
-    lr: float = 1e-4
-    lr_grid: tuple[float, ...] = ()
-    vera_lr_grid: tuple[float, ...] = ()
-    lr_domains: tuple[str, ...] = ()
-    lr_val_frames: int | None = 24
-    min_test_frames: int = 0
-    keep_adapter_seed: int | None = None
-    keep_rows: tuple[str, ...] = ()
-    moved_rows: tuple[str, ...] = ()
-    moved_images: int = 16
-    image_size: int | None = None
-
-    def __post_init__(self) -> None:
-        for f in ("domains", "ablation_domains", "seeds", "main_methods", "lr_grid", "vera_lr_grid", "lr_domains",
-                  "moved_rows", "keep_rows"):
-            setattr(self, f, tuple(getattr(self, f)))  # JSON gives lists back
-        if not self.domains:
-            raise ConfigError("SuiteConfig.domains must name at least one domain")
-        if not set(self.ablation_domains) <= set(self.domains):
-            raise ConfigError(f"SuiteConfig.ablation_domains {self.ablation_domains} must be among domains {self.domains}")
-        if not set(self.lr_domains) <= set(self.domains):
-            raise ConfigError(f"SuiteConfig.lr_domains {self.lr_domains} must be among domains {self.domains}")
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise ConfigError(f"SuiteConfig.seeds must be distinct and non-empty, got {self.seeds}")
-        for f in ("steps", "batch_images", "prompts_per_image", "budget_rank", "cka_images", "moved_images"):
-            if getattr(self, f) < 1:
-                raise ConfigError(f"SuiteConfig.{f} must be >= 1, got {getattr(self, f)}")
-        if self.design not in DESIGNS:
-            raise ConfigError(f"SuiteConfig.design must be one of {DESIGNS}, got {self.design!r}")
-        for f in ("lr_grid", "vera_lr_grid"):
-            if any(not 0 < v < 1 for v in getattr(self, f)):
-                raise ConfigError(f"SuiteConfig.{f} must hold learning rates in (0, 1), got {getattr(self, f)}")
-        if not 0 < self.lr < 1:
-            raise ConfigError(f"SuiteConfig.lr must be in (0, 1), got {self.lr}")
-        if self.min_test_frames < 0:
-            raise ConfigError(f"SuiteConfig.min_test_frames must be >= 0, got {self.min_test_frames}")
-        if self.max_eval_frames is not None and self.max_eval_frames < self.min_test_frames:
-            raise ConfigError(f"SuiteConfig.max_eval_frames={self.max_eval_frames} caps the test split below "
-                              f"min_test_frames={self.min_test_frames}: use None (every test frame) or more")
-        if self.eval_split == "val" and self.lr_grid:
-            raise ConfigError("SuiteConfig.eval_split must not be the lr stage's validation split ('val')")
-        if self.keep_adapter_seed is not None and self.keep_adapter_seed not in self.seeds:
-            raise ConfigError(f"SuiteConfig.keep_adapter_seed {self.keep_adapter_seed} is not among seeds {self.seeds}")
-        if self.moved_rows and self.keep_adapter_seed is None:
-            raise ConfigError("SuiteConfig.moved_rows needs keep_adapter_seed (the analysis reads kept adapters)")
-        if self.keep_rows and not set(self.moved_rows) <= set(self.keep_rows):
-            raise ConfigError(f"SuiteConfig.keep_rows {self.keep_rows} must include moved_rows {self.moved_rows}")
-
-
-# The study's cost on this machine (2 shared CPU cores). At sam-tiny's shipped 384 px input an evaluation measured
-# 3.2 s per test frame on a loaded core and a training step several seconds: the evaluations alone (~8.4 h) would
-# exceed the study's 8 CPU-hours. So the study runs at a 256 px input (the shipped weights' position embeddings
-# interpolated; zero-shot is measured at 256 px too, and every table says so): the encoder's forward + backward is
-# 3.5x cheaper there (2.1-2.4 s vs 8.0 s per image, one thread, same process). The pilot's 256 px runs measured
-# 1.4 s/step (decoder-only) and 2.3 s/step (LoRA r 8) at 1 image x 8 prompts on a loaded core; an evaluation about
-# 1.3 s per test frame (~56 s per cell for the ~43-frame test splits). With S steps per cell (t = 2.3 s/step):
-#   main cells: 11 trained rows x 3 domains x 5 seeds = 165, each t S + 56 s; zero-shot: 15 evaluations
-#   ablation cells: 5 rows x 1 domain x 5 seeds = 25, each t S + 56 s
-#   lr stage: 8 trained methods x 3 learning rates x 1 seed x 1 domain = 24 runs, each t S + 31 s (24 val frames)
-#   total ~ 492 S + 12,200 s: 8 CPU-hours at S ~ 33; 100 steps ~ 17 CPU-hours (about 8.5 h on 2 local workers,
-#   `--workers 2`). The pilot's chosen budget sets S; if it is large, fewer seeds for the rank-control rows is the
-#   next lever. The placeholder below is the pilot's first curve step until `suite_from_pilot` sets the chosen one.
-STUDY_STEPS_PLACEHOLDER = 25
-SUITES: dict[str, SuiteConfig] = {
-    "smoke": SuiteConfig("smoke", domains=("toy",), ablation_domains=(), seeds=(42,), steps=2, batch_images=1,
-                         prompts_per_image=2, max_train_frames=4, max_eval_frames=2, weights="random", cka_images=4,
-                         main_methods=("zero-shot", "lora"), ablations=False),
-    "study": SuiteConfig(
-        "study", domains=("textureless", "tabletop", "transparent"), ablation_domains=("transparent",),
-        steps=STUDY_STEPS_PLACEHOLDER, batch_images=1, image_size=256, max_eval_frames=None, design="study",
-        main_methods=STUDY_BASELINES,
-        steps_source="placeholder (the pilot's first curve step; see the cost arithmetic above SUITES): set it "
-                     "from pilot/pilot.json (choice.step) with suite_from_pilot once the pilot has finished",
-        lr_grid=(1e-4, 3e-4, 1e-3), vera_lr_grid=(1e-3, 3e-3, 1e-2), lr_domains=("textureless",),
-        min_test_frames=40, keep_adapter_seed=42, moved_rows=(LORA_ROW, "repsam-rgb"),
-        keep_rows=(LORA_ROW, "repsam-rgb")),
-    # 305 cells (9 rows x 6 domains x 5 seeds + 7 ablation rows x 1 domain x 5 seeds); a 40-step RepSAM+depth cell
-    # on sam-tiny measured 33 s on one shared CPU thread (training + 8-frame evaluation) -> about 3 hours
-    "synthetic": SuiteConfig("synthetic", domains=("tabletop", "transparent", "clutter", "bin", "sequence",
-                                                   "textureless"), ablation_domains=("transparent",)),
-}
-
-
-def split_size(data: str, split: str) -> int:
-    """Number of frames in `split` of a dataset root (or the toy domain), without reading them."""
-    from backend.training.data import TOY_SPLITS
-
-    if data == "toy" or data.startswith("toy:"):
-        return int(data.split(":", 1)[1]) if ":" in data else TOY_SPLITS[split][1]
-    from backend.data import open_dataset
-
-    return len(open_dataset(data, None, split=split))
-
-
-def _domain_data(domain: str, data_root: Path | None) -> str:
-    if domain == "toy":
-        return "toy"
-    if data_root is None:
-        raise DatasetError(f"domain {domain!r} needs --data-root (a folder with one dataset per domain, e.g. the "
-                           "synthetic generator's output)")
-    path = data_root / domain
-    if not path.is_dir():
-        raise DatasetError(f"{path} does not exist: generate the synthetic domains into {data_root} first")
-    return str(path)
-
-
-def _source_frames(suite: SuiteConfig, n: int, size: tuple[int, int]):
-    """n source frames; the synthetic natural set is rendered at `size` (height, width), the target's, so the
-    analysis compares like with like (a resolution change alone moves the shallow blocks)."""
-    if suite.source != "natural":
-        from backend.training.data import load_frames
-
-        return list(load_frames(suite.source, split="train", max_frames=n))
-    import numpy as np
-
-    from backend.data.synthetic.natural import render_natural
-
-    rng = np.random.default_rng(990_777)  # a fixed natural set, apart from the pretraining seeds
-    return [render_natural(rng, width=size[1], height=size[0]) for _ in range(n)]
-
-
-def base_identity(suite: SuiteConfig) -> str:
-    """The suite's base weights (`backend.training.model.base_identity`: random, or the weights file's sha256)."""
-    from backend.models.identity import base_identity as identity
-
-    return identity(suite.model, suite.weights, suite.image_size)
-
-
-def _current(path: Path, base: str) -> dict[str, Any] | None:
-    """The JSON at `path` if it exists and was made on `base` (else None: it is redone and overwritten)."""
-    if not path.exists():
-        return None
-    d = json.loads(path.read_text())
-    return d if d.get("base") == base else None
-
-
-def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategies: set[str],
-                 *, base_id: str | None = None) -> dict[str, Any]:
-    """CKA report + RankPlans of one domain, cached in <out>/cka/<domain>.json (per base weights).
-
-    The measured similarity (rho per block) is what is cached; the plans are recomputed from it on every call (a
-    pure, cheap function), so a change to the allocation rules reaches the cells, which are redone when their
-    adapter config differs from the one recorded.
-    """
-    path = out / "cka" / f"{domain}.json"
-    n_test = split_size(data, suite.eval_split)
-    if n_test < suite.min_test_frames:
-        raise DatasetError(f"{data}: its {suite.eval_split!r} split has {n_test} frames, fewer than the suite's "
-                           f"min_test_frames={suite.min_test_frames}; render more test frames (the study's CIs need "
-                           "them), do not lower the bar")
+    out = Path(out)
     base_id = base_id or base_identity(suite)
-    cached = _current(path, base_id)
-    from backend.analysis.report import LayerSimilarityReport
-
-    if cached is not None and "report" in cached:
-        report = LayerSimilarityReport.from_dict(cached["report"])
-        shapes = [[tuple(m) for m in blk] for blk in cached["shapes"]]
-    else:
-        from backend.analysis.layer_shift import AnalysisConfig, domain_layer_similarity
-        from backend.models.adapters import module_shapes
-        from backend.training.data import load_frames
-        from backend.training.model import build_base
-
-        base = build_base(suite.model, suite.weights, image_size=suite.image_size)
-        target = list(load_frames(data, split="train", max_frames=suite.cka_images))
-        # the floor needs two disjoint source parts of the target's size
-        source = _source_frames(suite, 2 * suite.cka_images, target[0].rgb.shape[:2])
-        n = min(len(target), len(source) // 2)
-        report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
-            n_images=max(2, n), seeds=PROJECT_SEEDS[: max(2, min(5, n // 2))], batch_size=4))
-        shapes = module_shapes(base)
-    rho = report.similarity()
-    from backend.analysis.allocation import plan_ranks
-    from backend.models.adapters import encoder_params
-    from backend.training.config import AdapterConfig
-
-    layer_shapes = {i: {"attn.qkv": tuple(blk[0]), "attn.proj": tuple(blk[1])} for i, blk in enumerate(shapes)}
-    budget = suite.budget_rank * sum(i + o for blk in shapes for i, o in blk)
-    plans = {}
-    for s in sorted(strategies | {"regimes"} | set((cached or {}).get("plans", {}))):
-        plan = plan_ranks(report, s, budget=budget, shapes=layer_shapes, seed=0)
-        plans[s] = {int(k): int(v) for k, v in plan.ranks.items()}
-    repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
-    res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes,
-           "shifted": report.shifted_layers(), "report": report.to_dict(), "test_frames": n_test}
-    if json.loads(json.dumps(res)) != cached:
-        write_json(path, res)
-    return res
-
-
-def cell_adapter(suite: SuiteConfig, v: Variant, plans: dict[str, Any]):
-    """The AdapterConfig of a row on one domain: RepSAM from the domain's plan, LoRA/DoRA at a fixed rank or
-    matched to the RepSAM plan's encoder budget, AdaLoRA and the bottleneck adapter matched to it, VeRA in its
-    own configuration (shared projections of a rank that fits the layer width, never budget-matched above it)."""
-    from backend.models.adapters import match_budget
-    from backend.training.config import AdapterConfig
-
-    shapes = [[tuple(m) for m in blk] for blk in plans["shapes"]]
-    if v.method == "repsam":
-        return AdapterConfig(method="repsam", ranks={int(k): r for k, r in plans["plans"][v.strategy].items()})
-    if v.method in ("lora", "dora") and v.rank is not None:
-        return AdapterConfig(method=v.method, rank=v.rank)
-    if v.method == "vera":
-        return AdapterConfig(method="vera")
-    if v.method in ("lora", "dora", "adalora", "bottleneck-adapter"):
-        return match_budget(v.method, plans["budget"], shapes)
-    return AdapterConfig(method=v.method)
-
-
-def row_name(v: Variant) -> str:
-    """A row label as a file-name part ("LoRA r 8" -> "LoRA_r_8")."""
-    return v.label.replace("/", "_").replace(" ", "_").replace(":", "").replace("(", "").replace(")", "") \
-        .replace("+", "plus").replace("=", "")
-
-
-def cell_key(cfg) -> dict[str, Any]:
-    """What makes a cell's result: adapter, learning rate, steps, data caps, splits, depth and loss (a cell
-    recorded with another key is redone)."""
-    d = json.loads(json.dumps(cfg.to_dict()))
-    return {k: d[k] for k in ("adapter", "lr", "steps", "batch_images", "max_train_frames", "max_val_frames",
-                              "train_split", "val_split", "depth", "loss", "prompts", "weights", "model")}
-
-
-def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: int, plans: dict[str, Any], work: Path,
-                *, lrs: dict[str, Any] | None = None):
-    """The FinetuneConfig of one cell and its file-safe row name.
-
-    Args:
-        lrs: the lr stage's choice {method: {"lr": float, ...}} (`select_learning_rates`); a method missing from it
-            (or lrs None) trains at `suite.lr`.
-    """
-    from backend.training.config import DepthConfig, FinetuneConfig, LossConfig, PromptConfig
-
-    ad = cell_adapter(suite, v, plans)
-    lr = float(((lrs or {}).get(v.method) or {}).get("lr", suite.lr))
-    safe = row_name(v)
-    return FinetuneConfig(run_name=f"{safe}__{domain}__s{seed}", workspace=str(work), model=suite.model,
-                          weights=suite.weights, image_size=suite.image_size, dataset=data, train_split="train",
-                          val_split=suite.eval_split,
-                          max_train_frames=suite.max_train_frames, max_val_frames=suite.max_eval_frames,
-                          steps=suite.steps, batch_images=suite.batch_images, lr=lr, warmup=max(1, suite.steps // 10),
-                          seed=seed, ckpt_every=max(1, suite.steps // 4), log_every=max(1, suite.steps // 20),
-                          adapter=ad, depth=DepthConfig(enabled=v.depth), loss=LossConfig(edge_weight=v.edge_weight),
-                          prompts=PromptConfig(prompts_per_image=suite.prompts_per_image)), safe
+    cfg, cell, done = cell_state(suite, variant, domain, seed, out=out, data_root=data_root, base_id=base_id,
+                                 lrs=lrs)
+    if done is not None:
+        return {**done, "ran": False, "completed": True}  # made on these weights with this config
+    t0 = time.time()
+    res = finetune(cfg, threads=threads, device=device, progress=progress)
+    if not res.completed:
+        return {"variant": variant.label, "domain": domain, "seed": seed, "ran": True, "completed": False,
+                "steps": res.steps_done}
+    ev = compact_eval(res.metrics["eval"])  # per-instance IoU + frame kept for the paired frame bootstrap
+    rec = {"variant": variant.label, "method": variant.method, "domain": domain, "seed": seed, "base": base_id,
+           "tables": list(variant.tables),
+           "trainable": res.trainable, "steps": res.steps_done, "seconds": round(time.time() - t0, 2),
+           "adapter": cfg.adapter.to_dict(), "config": cell_key(cfg), "eval": ev}
+    write_json(cell, rec)
+    keep_cell_adapter(suite, res.run_dir, out, cell.stem, seed)  # one seed's adapters, for "which blocks moved"
+    if not keep_runs:
+        shutil.rmtree(res.run_dir, ignore_errors=True)
+    return {**rec, "ran": True, "completed": True}
 
 
 def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, keep_runs: bool = False,
               threads: int | None = None, device: str | None = None, log=print) -> dict[str, Any]:
-    """Run every missing cell of `suite` (resumable), then write the tables. Returns the tables' JSON."""
-    from backend.training.study import compact_eval, keep_cell_adapter, moved_blocks, select_learning_rates  # [study]
+    """Run every missing cell of `suite` in this process, one after another (resumable), then write the tables.
+
+    The lr stage (`select_learning_rates`) runs first and the moved-blocks analysis last. Returns the tables'
+    JSON. `backend.jobs.suite_driver.run_suite_jobs` runs the same cells as jobs.
+    """
+    from backend.training.study import moved_blocks, select_learning_rates
     from backend.training.tables import write_tables
-    from backend.training.trainer import finetune
 
     out = Path(out)
-    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
     base_id = base_identity(suite)
-    write_json(out / "suite.json", {"suite": asdict(suite), "base": base_id, "variants": [asdict(v) for v in rows]})
-    work = out / "work"
-    todo = [(v, d, s) for d in suite.domains for v in rows for s in suite.seeds
-            if set(v.tables) & {"main", "rgb"} or d in suite.ablation_domains]
-    lrs = select_learning_rates(suite, out=out, data_root=data_root, threads=threads, device=device)  # [study]
+    rows = write_suite_header(suite, out, base_id)
+    lrs = select_learning_rates(suite, out=out, data_root=data_root, threads=threads, device=device)
+    todo = suite_cells(suite)
     t_start = time.time()
     for i, (v, d, s) in enumerate(todo):
-        data = _domain_data(d, data_root)
-        strategies = {r.strategy for r in rows if r.method == "repsam"}
-        plans = domain_plans(suite, d, data, out, strategies, base_id=base_id)
-        cfg, safe = cell_config(suite, v, d, data, s, plans, work, lrs=lrs)
-        cell = out / "cells" / f"{safe}__{d}__s{s}.json"
-        done = _current(cell, base_id)
-        if done is not None and done.get("config") == cell_key(cfg):  # [study] adapter, lr, steps, data, ...
-            continue  # made on these weights with this config (a changed rank plan or lr is redone)
         t0 = time.time()
-        res = finetune(cfg, threads=threads, device=device)
-        ev = compact_eval(res.metrics["eval"])  # [study] keeps per-instance IoU + frame for the bootstrap
-        write_json(cell, {"variant": v.label, "method": v.method, "domain": d, "seed": s, "base": base_id,
-                          "tables": list(v.tables),
-                          "trainable": res.trainable, "steps": res.steps_done, "seconds": round(time.time() - t0, 2),
-                          "adapter": cfg.adapter.to_dict(), "config": cell_key(cfg), "eval": ev})  # [study] config
-        keep_cell_adapter(suite, res.run_dir, out, f"{safe}__{d}__s{s}", s)  # [study] one seed's adapters
-        if not keep_runs:
-            shutil.rmtree(res.run_dir, ignore_errors=True)
-        log(f"[{i + 1}/{len(todo)}] {v.label} / {d} / seed {s}: point mIoU {ev['overall']['point']['miou']:.3f} "
-            f"({time.time() - t0:.1f} s, {time.time() - t_start:.0f} s so far)")
-    moved_blocks(suite, out=out, data_root=data_root, threads=threads, device=device, base=base_id)  # [study]
+        rec = run_cell(suite, v, d, s, out=out, data_root=data_root, base_id=base_id, threads=threads,
+                       device=device, keep_runs=keep_runs, lrs=lrs)
+        if not rec["ran"]:
+            continue
+        log(f"[{i + 1}/{len(todo)}] {v.label} / {d} / seed {s}: point mIoU "
+            f"{rec['eval']['overall']['point']['miou']:.3f} ({time.time() - t0:.1f} s, {time.time() - t_start:.0f} s so far)")
+    moved_blocks(suite, out=out, data_root=data_root, threads=threads, device=device, base=base_id)
     return write_tables(out, suite=suite, variants=rows, base=base_id)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The suite command line (shared with `backend.jobs.suite_driver`, which runs --workers N)."""
     ap = argparse.ArgumentParser(prog="python -m backend.training.experiments", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--suite", choices=sorted(SUITES), default="study")
-    ap.add_argument("--pilot", type=Path, help="set the steps from this pilot.json's chosen budget")  # [study]
-    ap.add_argument("--data-root", type=Path, help="folder with one dataset per domain")
+    ap.add_argument("--suite", choices=sorted(SUITES) + ["paper"], default="study",
+                    help="a named suite; 'paper' = the paper's design on the benchmarks found under --data-root")
+    ap.add_argument("--pilot", type=Path, help="set the steps from this pilot.json's chosen budget")
+    ap.add_argument("--data-root", type=Path, help="folder with one dataset per domain (paper: the six benchmarks)")
     ap.add_argument("--out", type=Path, help="results folder (default bench/results/experiments/<suite>)")
     ap.add_argument("--steps", type=int, help="override the suite's steps per cell")
     ap.add_argument("--seeds", help="comma-separated seeds overriding the suite's")
-    ap.add_argument("--weights", help="override the base weights (embedded / random / path)")
+    ap.add_argument("--model", help="override the base model (registry name: sam-tiny, sam-vit-b/l/h)")
+    ap.add_argument("--weights", help="override the base weights (embedded / random / HF folder / Meta .pth)")
+    ap.add_argument("--batch-images", type=int, help="override the images per training step (paper: 8)")
+    ap.add_argument("--cka-images", type=int, help="override the images per domain of the CKA (paper: 500)")
+    ap.add_argument("--methods", help="comma list of baseline rows overriding the suite's (RepSAM rows always run)")
+    ap.add_argument("--no-ablations", action="store_true", help="leave the ablation rows out")
+    ap.add_argument("--allow-missing", action="store_true",
+                    help="paper: run on the benchmarks found under --data-root when some of the six are absent")
     ap.add_argument("--keep-runs", action="store_true", help="keep each cell's run folder (adapters)")
-    ap.add_argument("--threads", type=int)
-    ap.add_argument("--device")
-    a = ap.parse_args(argv)
-    suite = SUITES[a.suite]
+    ap.add_argument("--threads", type=int, help="torch CPU threads per cell")
+    ap.add_argument("--device", help="torch device of every cell (cpu, cuda); with Ray, cuda reserves 1 GPU per cell")
+    ap.add_argument("--workers", type=int, default=0,
+                    help="0: every cell in this process (default); N: cells as jobs on N local workers, or N at once "
+                         "on Ray")
+    ap.add_argument("--executor", choices=("local", "ray"), default="local", help="where cell jobs run (--workers >= 1)")
+    ap.add_argument("--ray-address", help="Ray cluster address (with --executor ray; default: a local Ray)")
+    ap.add_argument("--workspace", default="sessions",
+                    help="job store of the cell jobs (default sessions: the studio's Jobs tab shows the suite)")
+    ap.add_argument("--heartbeat-timeout", type=float, default=30.0,
+                    help="seconds of worker silence after which its cell is re-queued")
+    ap.add_argument("--dry-run", action="store_true",
+                    help="list the cells and estimate CPU/GPU hours from a measured cell; runs nothing else")
+    ap.add_argument("--json", type=Path, help="with --dry-run: also write the estimate as JSON here")
+    return ap
+
+
+def suite_from_args(a: argparse.Namespace) -> SuiteConfig:
+    """The SuiteConfig the parsed command line names (a named suite or the paper's, with the overrides)."""
+    if a.suite == "paper":
+        from backend.training.paper_suite import paper_design
+
+        suite = SuiteConfig(**paper_design(a.data_root, model=a.model, weights=a.weights,
+                                           allow_missing=a.allow_missing))
+    else:
+        suite = SUITES[a.suite]
     over: dict[str, Any] = {}
     if a.steps:
         over["steps"] = a.steps
     if a.seeds:
         over["seeds"] = tuple(int(s) for s in a.seeds.split(","))
-    if a.weights:
+    if a.batch_images:
+        over["batch_images"] = a.batch_images
+    if a.cka_images:
+        over["cka_images"] = a.cka_images
+    if a.methods:
+        over["main_methods"] = tuple(m.strip() for m in a.methods.split(",") if m.strip())
+    if a.no_ablations:
+        over["ablations"] = False
+    if a.weights and a.suite != "paper":
         over["weights"] = a.weights
+    if a.model and a.suite != "paper":
+        over["model"] = a.model
     suite = replace(suite, **over) if over else suite
-    if a.pilot:  # [study]
+    if getattr(a, "pilot", None):
         from backend.training.study import suite_from_pilot
 
         suite = suite_from_pilot(suite, a.pilot)
-    out = a.out or Path("bench/results/experiments") / suite.name
-    tables = run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads,
-                       device=a.device)
+    return suite
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: run a suite in this process (default). --dry-run hands over to `python -m backend.training.estimate` and
+    --workers N / --executor ray to `python -m backend.jobs.suite_driver` (the job queue is a layer above
+    training), with the same arguments."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    import subprocess
+
+    if a.dry_run:  # the estimate measures a cell with the trainer: its own module and process
+        return subprocess.call([sys.executable, "-m", "backend.training.estimate", *argv])
+    if a.workers >= 1 or a.executor == "ray":
+        return subprocess.call([sys.executable, "-m", "backend.jobs.suite_driver", *argv])
+    try:
+        suite = suite_from_args(a)
+        out = a.out or Path("bench/results/experiments") / suite.name
+        run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads, device=a.device)
+    except (ConfigError, DatasetError, JobError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print((out / "tables.md").read_text())
-    return 0 if tables else 1
+    return 0
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ class PilotConfig:
     max_val_frames: int | None = 16
     weights: str = "embedded"
     model: str = "sam-tiny"
-    image_size: int | None = 256  # the study's input (see the cost arithmetic above SUITES in experiments.py)
+    image_size: int | None = 256  # the study's input (see the cost arithmetic above SUITES in backend/training/suite.py)
 
     def __post_init__(self) -> None:
         if not self.domains or not self.seeds or len(self.methods) != 2:

@@ -21,8 +21,8 @@ from typing import Any
 
 from backend.data.imageio import write_json
 from backend.errors import ConfigError
-from backend.training.experiments import (SuiteConfig, Variant, _current, _domain_data, base_identity, cell_config,
-                                          cell_key, domain_plans, row_name, variants)
+from backend.training.suite import (SuiteConfig, Variant, _current, _domain_data, base_identity, cell_config,
+                                    cell_key, domain_plans, row_name, variants)
 
 __all__ = ["select_learning_rates", "lr_representatives", "suite_from_pilot", "compact_eval", "keep_cell_adapter",
            "moved_blocks", "LR_RULE"]

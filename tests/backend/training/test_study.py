@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from backend.errors import ConfigError, DatasetError
-from backend.training.experiments import (SUITES, SuiteConfig, cell_adapter, cell_config, domain_plans, main,
+from backend.training.experiments import (SUITES, SuiteConfig, cell_adapter, cell_config, domain_plans,
                                           variants)
 from backend.training.study import compact_eval, select_learning_rates, suite_from_pilot
 
@@ -22,9 +22,9 @@ PLANS = {"shapes": SHAPES, "budget": 86016,
 
 
 def test_study_is_the_default_suite_and_round_trips():
-    import inspect
+    from backend.training.experiments import build_parser
 
-    assert 'default="study"' in inspect.getsource(main)
+    assert build_parser().parse_args([]).suite == "study"
     s = SUITES["study"]
     assert s.seeds == (42, 123, 456, 789, 1024) and set(s.domains) >= {"textureless", "tabletop", "transparent"}
     assert s.max_eval_frames is None and s.min_test_frames >= 40 and s.eval_split == "test"

@@ -1,0 +1,316 @@
+"""Run an experiment suite as jobs: submit the missing cells, serve them on local workers or Ray, build the tables.
+
+    run_suite_jobs(suite, out=..., driver=DriverConfig(workspace="sessions", workers=2))
+    python -m backend.training.experiments --suite study --workers 2   (hands over to python -m backend.jobs.suite_driver)
+    python -m backend.training.experiments --suite paper ... --executor ray --ray-address auto --device cuda
+
+The driver has each domain's CKA plans computed once, as `experiment_plans` jobs on the workers (cached in
+<out>/cka/; skipped when cached), decides which cells are missing (the same
+rule as the in-process `run_suite`: a cell JSON made on these base weights with this adapter is kept), and submits
+one `experiment_cell` job per missing cell into the workspace's store. A cell already queued or running there (a
+previous driver was stopped) is adopted, never submitted twice. Then it serves the queue:
+
+- local: `workers` worker processes (`python -m backend.jobs.worker`, one cell each at a time); a worker that dies
+  is replaced, and its cell is re-queued once its heartbeat expired (it resumes from the cell's checkpoint);
+- ray: one worker loop in this process with the Ray executor, running up to `workers` cells at once as Ray tasks,
+  each reserving `threads` CPUs and, with a CUDA device, one GPU.
+
+Tables are rewritten from the cell JSONs as cells land, so a long suite shows partial tables, and a progress line
+(cells done / running / failed, ETA) goes to `log` after every change. The studio's Jobs tab shows the same line.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from backend.errors import ConfigError, JobError
+
+__all__ = ["DriverConfig", "SuiteRunResult", "run_suite_jobs", "submit_cells", "main"]
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """How the cells are run (runtime only: nothing here changes what a cell computes, apart from the device)."""
+
+    workspace: str = "sessions"  # job store (<workspace>/jobs.sqlite3); the studio's workspace shows the suite
+    workers: int = 2  # local: worker processes; ray: cells running at once
+    executor: str = "local"  # "local" (worker processes on this machine) or "ray" (tasks on a Ray cluster)
+    ray_address: str | None = None  # Ray cluster ("auto", "ray://head:10001"); None: a local Ray (or the one running)
+    device: str | None = None  # torch device of every cell (None: cuda where available)
+    threads: int | None = 1  # torch CPU threads per cell (= CPUs a Ray task reserves)
+    gpus_per_cell: float | None = None  # GPUs a Ray task reserves (None: 1 with a cuda device, else 0)
+    heartbeat_timeout: float = 30.0  # a cell whose worker is silent this long (s) is re-queued
+    poll_interval: float = 0.5  # seconds between the driver's looks at the store
+    max_attempts: int = 3  # runs a cell may take when workers die under it
+    keep_runs: bool = False  # keep each cell's run folder (adapter)
+    timeout_s: float | None = None  # give up waiting after this long (None: wait for every cell)
+
+    def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise ConfigError(f"DriverConfig.executor must be one of {list(EXECUTORS)}, got {self.executor!r}")
+        if not isinstance(self.workers, int) or self.workers < 1:
+            raise ConfigError(f"DriverConfig.workers must be an integer >= 1, got {self.workers!r}")
+        if self.ray_address is not None and self.executor != "ray":
+            raise ConfigError("DriverConfig.ray_address needs executor='ray' (--executor ray)")
+        if self.threads is not None and self.threads < 1:
+            raise ConfigError(f"DriverConfig.threads must be >= 1 or None, got {self.threads!r}")
+        if self.gpus_per_cell is not None and self.gpus_per_cell < 0:
+            raise ConfigError(f"DriverConfig.gpus_per_cell must be >= 0, got {self.gpus_per_cell!r}")
+        if not 0.5 <= self.heartbeat_timeout <= 3600:
+            raise ConfigError(f"DriverConfig.heartbeat_timeout must be in [0.5, 3600] s, got {self.heartbeat_timeout!r}")
+        if self.max_attempts < 1:
+            raise ConfigError(f"DriverConfig.max_attempts must be >= 1, got {self.max_attempts!r}")
+
+    def resources(self) -> dict[str, float]:
+        """What one cell reserves on Ray: `threads` CPUs, and one GPU per cell on a CUDA device (unless set)."""
+        gpus = self.gpus_per_cell
+        if gpus is None:
+            gpus = 1.0 if (self.device or "").startswith("cuda") else 0.0
+        return {"num_cpus": float(self.threads or 1), "num_gpus": float(gpus)}
+
+
+@dataclass(frozen=True)
+class SuiteRunResult:
+    """What a driven suite run did."""
+
+    tables: dict[str, Any]  # the tables' JSON (backend.training.tables)
+    submitted: list[int]  # job ids this run submitted
+    adopted: list[int]  # job ids of cells already queued or running that this run waited for
+    skipped: int  # cells already current in <out>/cells/ (not submitted)
+    failed: list[dict[str, Any]]  # {"job", "variant", "domain", "seed", "error"} of every cell that did not succeed
+
+
+def _cell_job_config(suite, v, d: str, s: int, *, out: Path, data_root: Path | None, base_id: str,
+                     driver: DriverConfig) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    return {"suite": asdict(suite), "variant": v.label, "domain": d, "seed": s, "out": str(out),
+            "data_root": None if data_root is None else str(Path(data_root).resolve()), "base": base_id,
+            "device": driver.device, "threads": driver.threads, "keep_runs": driver.keep_runs}
+
+
+def submit_cells(suite, *, out: Path, data_root: Path | None, driver: DriverConfig, queue,
+                 log: Callable[[str], None] = print) -> tuple[list[int], list[int], int]:
+    """Submit a job for every missing cell of `suite` (adopting cells already queued or running).
+
+    Returns:
+        (submitted job ids, adopted job ids, number of cells already current).
+    """
+    from backend.training.suite import base_identity, cell_state, suite_cells
+
+    base_id = base_identity(suite)
+    live = {}
+    for st in queue.list(states=["queued", "running"], kind="experiment_cell"):
+        c = st.config
+        live[(c.get("out"), c.get("variant"), c.get("domain"), c.get("seed"), c.get("base"))] = st.id
+    submitted, adopted, skipped = [], [], 0
+    for v, d, s in suite_cells(suite):
+        _, _, done = cell_state(suite, v, d, s, out=out, data_root=data_root, base_id=base_id)
+        if done is not None:
+            skipped += 1
+            continue
+        key = (str(out), v.label, d, s, base_id)
+        if key in live:
+            adopted.append(live[key])
+            continue
+        cfg = _cell_job_config(suite, v, d, s, out=out, data_root=data_root, base_id=base_id, driver=driver)
+        submitted.append(queue.submit("experiment_cell", cfg, resources=driver.resources(),
+                                      max_attempts=driver.max_attempts))
+    log(f"{suite.name}: {skipped} cell(s) already done, {len(submitted)} submitted, {len(adopted)} already in the "
+        f"queue of {Path(driver.workspace).resolve() / 'jobs.sqlite3'}")
+    return submitted, adopted, skipped
+
+
+def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driver: DriverConfig, queue,
+                 log: Callable[[str], None] = print) -> list[int]:
+    """Submit an `experiment_plans` job for every domain whose CKA plans are not cached for these base weights
+    (adopting one already queued or running). Returns the job ids to wait for."""
+    from backend.training.suite import _current  # noqa: PLC2701 - the suite's own cache rule
+
+    live = {(st.config.get("out"), st.config.get("domain"), st.config.get("base")): st.id
+            for st in queue.list(states=["queued", "running"], kind="experiment_plans")}
+    ids = []
+    for d in suite.domains:
+        cached = _current(Path(out) / "cka" / f"{d}.json", base_id)
+        if cached is not None and "report" in cached:
+            continue
+        key = (str(out), d, base_id)
+        if key in live:
+            ids.append(live[key])
+            continue
+        from dataclasses import asdict
+
+        ids.append(queue.submit("experiment_plans", {
+            "suite": asdict(suite), "domain": d, "out": str(out), "base": base_id, "threads": driver.threads,
+            "data_root": None if data_root is None else str(Path(data_root).resolve())},
+            resources={"num_cpus": float(driver.threads or 1), "num_gpus": 0.0}, max_attempts=driver.max_attempts))
+    if ids:
+        log(f"{suite.name}: CKA plans of {len(ids)} domain(s) submitted as jobs")
+    return ids
+
+
+def _wait_plans(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None]) -> list[str]:
+    """Serve until every plans job is done; returns "domain (job id): error" of those that did not succeed."""
+    pending, bad = set(ids), []
+    deadline = None if driver.timeout_s is None else time.monotonic() + driver.timeout_s
+    while pending:
+        pool.check()
+        for j in sorted(pending):
+            st = queue.status(j)
+            if st.done:
+                pending.discard(j)
+                if st.state.value == "succeeded":
+                    log(f"CKA plans of {st.config['domain']} done (job {j})")
+                else:
+                    bad.append(f"{st.config['domain']} (job {j}): {st.error or st.state.value}")
+        if pending:
+            if deadline is not None and time.monotonic() > deadline:
+                raise JobError(f"CKA plans jobs {sorted(pending)} not done after {driver.timeout_s:g} s")
+            time.sleep(driver.poll_interval)
+    return bad
+
+
+def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: DriverConfig | None = None,
+                   log: Callable[[str], None] = print) -> SuiteRunResult:
+    """Run every missing cell of `suite` as an `experiment_cell` job and write the tables as cells land.
+
+    Args:
+        suite: the `SuiteConfig`.
+        out: suite folder (cells/, cka/, tables); must be visible at the same path on every Ray node.
+        data_root: folder with one dataset per domain.
+        driver: workspace, executor, workers, device (default: 2 local workers on "sessions").
+        log: receives one line per event (submits, landed cells, progress).
+
+    Returns:
+        A `SuiteRunResult`; its `failed` lists cells that failed (their jobs' logs say why).
+    """
+    from backend.jobs.client import JobQueue
+    from backend.jobs.pool import start_pool
+    from backend.training.suite import _domain_data  # noqa: PLC2701 - same concept, one module apart
+    from backend.training.suite import base_identity, domain_plans, write_suite_header
+    from backend.training.study import moved_blocks, select_learning_rates
+    from backend.training.tables import write_tables
+
+    driver = driver or DriverConfig()
+    out = Path(out).resolve()
+    base_id = base_identity(suite)
+    rows = write_suite_header(suite, out, base_id)
+    strategies = {r.strategy for r in rows if r.method == "repsam"}
+    queue = JobQueue(driver.workspace)
+    pool = None
+
+    def workers():
+        nonlocal pool
+        if pool is None:
+            pool = start_pool(driver.executor, workspace=driver.workspace, workers=driver.workers,
+                              heartbeat_timeout=driver.heartbeat_timeout, ray_address=driver.ray_address, log=log)
+        return pool
+
+    try:
+        plan_ids = submit_plans(suite, out=out, data_root=data_root, base_id=base_id, driver=driver, queue=queue,
+                                log=log)
+        if plan_ids:  # each domain's CKA on a worker (in parallel on a cluster), before any of its cells
+            bad = _wait_plans(queue, plan_ids, workers(), driver, log)
+            if bad:
+                raise JobError("the CKA plans of " + "; ".join(bad) + f" failed; their logs: `python -m backend.jobs "
+                               f"log <id> --workspace {driver.workspace}`")
+        for d in suite.domains:  # cached now: reads <out>/cka/<domain>.json
+            domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id)
+        if suite.lr_grid:  # the lr stage (resumable, one seed) in this process: every cell reads <out>/lr.json
+            log(f"{suite.name}: learning-rate stage on the validation split (resumes from {out / 'lr'})")
+            select_learning_rates(suite, out=out, data_root=data_root, threads=driver.threads, device=driver.device,
+                                  log=log)
+        submitted, adopted, skipped = submit_cells(suite, out=out, data_root=data_root, driver=driver, queue=queue,
+                                                   log=log)
+        ids = submitted + adopted
+        failed: list[dict[str, Any]] = []
+        if ids:
+            failed = _wait(queue, ids, workers(), driver, log,
+                           lambda: write_tables(out, suite=suite, variants=rows, base=base_id))
+        if not failed:  # which blocks moved: the kept adapters of the suite's moved rows
+            moved_blocks(suite, out=out, data_root=data_root, threads=driver.threads, device=driver.device,
+                         base=base_id, log=log)
+        tables = write_tables(out, suite=suite, variants=rows, base=base_id)
+    finally:
+        if pool is not None:
+            pool.close()
+        queue.close()
+    return SuiteRunResult(tables=tables, submitted=submitted, adopted=adopted, skipped=skipped, failed=failed)
+
+
+def _wait(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None],
+          rewrite_tables: Callable[[], Any]) -> list[dict[str, Any]]:
+    """Serve until every job in `ids` is done; rewrite the tables whenever a cell lands. Returns the failures."""
+    from backend.training.suite_progress import format_progress, suite_progress
+
+    pending = set(ids)
+    failed: list[dict[str, Any]] = []
+    last_line = ""
+    deadline = None if driver.timeout_s is None else time.monotonic() + driver.timeout_s
+    while pending:
+        pool.check()
+        wanted = set(ids)
+        statuses = [st for st in queue.list(kind="experiment_cell") if st.id in wanted]
+        landed = False
+        for st in statuses:
+            if st.id in pending and st.done:
+                pending.discard(st.id)
+                c = st.config
+                if st.state.value == "succeeded":
+                    landed = True
+                    log(f"cell {c['variant']} / {c['domain']} / seed {c['seed']}: point mIoU "
+                        f"{st.result['point_miou']:.3f} (job {st.id}, attempt {st.attempts})")
+                else:
+                    failed.append({"job": st.id, "variant": c["variant"], "domain": c["domain"], "seed": c["seed"],
+                                   "error": st.error or st.state.value})
+                    log(f"cell {c['variant']} / {c['domain']} / seed {c['seed']} {st.state.value}: {st.error} "
+                        f"(`python -m backend.jobs log {st.id} --workspace {driver.workspace}`)")
+        if landed:
+            rewrite_tables()
+        progress = suite_progress(statuses, parallel=driver.workers)
+        line = format_progress(progress[0]) if progress else ""
+        if line and line.split(", ETA")[0] != last_line.split(", ETA")[0]:
+            log(line)
+        last_line = line
+        if pending:
+            if deadline is not None and time.monotonic() > deadline:
+                raise JobError(f"{len(pending)} cell(s) still not done after {driver.timeout_s:g} s (jobs "
+                               f"{sorted(pending)[:10]}); run the suite again to resume them")
+            time.sleep(driver.poll_interval)
+    return failed
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI (the arguments of `python -m backend.training.experiments`): run the suite's cells as jobs."""
+    import sys
+
+    from backend.errors import DatasetError
+    from backend.training.experiments import build_parser, suite_from_args
+
+    a = build_parser().parse_args(argv)
+    try:
+        suite = suite_from_args(a)
+        out = a.out or Path("bench/results/experiments") / suite.name
+        driver = DriverConfig(workspace=a.workspace, workers=max(a.workers, 1 if a.executor == "local" else 2),
+                              executor=a.executor, ray_address=a.ray_address, device=a.device,
+                              threads=a.threads or 1, heartbeat_timeout=a.heartbeat_timeout, keep_runs=a.keep_runs)
+        res = run_suite_jobs(suite, out=out, data_root=a.data_root, driver=driver, log=lambda s: print(s, flush=True))
+    except (ConfigError, DatasetError, JobError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print((Path(out) / "tables.md").read_text())
+    if res.failed:
+        print(f"{len(res.failed)} cell(s) failed: " + "; ".join(
+            f"{f['variant']} / {f['domain']} / s{f['seed']} (job {f['job']}): {f['error']}" for f in res.failed),
+            file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

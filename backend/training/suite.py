@@ -1,0 +1,433 @@
+"""The experiment suites' definition: rows (`Variant`, `variants`), `SuiteConfig`, the named `SUITES`, and what one
+cell is (its CKA rank plans, adapter, FinetuneConfig, identity and whether its record is current).
+
+The runners build on it: `backend.training.experiments` (in process, the CLI), `backend.training.study` (the lr
+stage, kept adapters, which blocks moved), `backend.training.cell_job` and `backend.jobs.suite_driver` (cells as
+jobs on local workers or Ray). Nothing here trains.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from backend.data.imageio import write_json
+from backend.errors import ConfigError, DatasetError
+
+__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "suite_cells", "write_suite_header",
+           "suite_lrs", "cell_state", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key",
+           "row_name", "domain_plans", "split_size", "CONTROL", "LORA_ROW", "BASELINES", "STUDY_BASELINES"]
+
+PROJECT_SEEDS = (42, 123, 456, 789, 1024)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of the tables: a method with its depth / edge / rank-strategy settings.
+
+    Args:
+        label: row name (unique); method: AdapterConfig.method; depth: depth fusion on;
+        edge_weight: lambda; strategy: RankPlan strategy (repsam only); tables: which tables it appears in;
+        rank: a fixed uniform LoRA/DoRA rank (None: matched to the RepSAM plan's encoder budget).
+    """
+
+    label: str
+    method: str
+    depth: bool = False
+    edge_weight: float = 0.5
+    strategy: str = "regimes"
+    tables: tuple[str, ...] = ("main",)
+    rank: int | None = None
+
+
+BASELINES = ("zero-shot", "full", "lora", "dora", "adalora", "vera", "bottleneck-adapter")
+# the study's rows (the `study` design): the positive control first, then every encoder adapter
+STUDY_BASELINES = ("zero-shot", "decoder-only", "full", "dora", "adalora", "vera", "bottleneck-adapter")
+DESIGNS = ("classic", "study")
+CONTROL = "decoder-only"  # the positive control's row label (encoder frozen, the same decoder training)
+LORA_ROW = "LoRA r 8"  # the study's uniform LoRA row (the pilot's adapter)
+
+
+def variants(*, main_methods: tuple[str, ...] = BASELINES, ablations: bool = True,
+             lambdas: tuple[float, ...] = (0.25, 1.0), strategies: tuple[str, ...] = ("proportional", "inverted", "random"),
+             design: str = "classic") -> list[Variant]:
+    """The rows of a suite.
+
+    `classic`: baselines (RGB) and RepSAM (CKA ranks + depth + edge) in `main`; baselines and RepSAM-RGB in `rgb`;
+    w/o CKA, w/o depth, w/o edge, rank strategies and the lambda sweep in `ablation`.
+
+    `study` (the issue-22 protocol): one `main` table, all RGB with the plain loss (dice + BCE, edge weight 0, as
+    in the pilot) so that rows differ only in how the encoder adapts: zero-shot, decoder-only (the positive
+    control), LoRA r 8, RepSAM-RGB (calibrated regimes plan), the same rank multiset inverted and shuffled,
+    proportional, DoRA, AdaLoRA, VeRA (its own configuration), the bottleneck adapter, full fine-tuning. The
+    `ablation` table (ablation domains only) adds depth, the edge loss and the lambda sweep to RepSAM-RGB.
+    """
+    if design not in DESIGNS:
+        raise ConfigError(f"variants: design must be one of {DESIGNS}, got {design!r}")
+    if design == "study":
+        def base(m: str) -> Variant:
+            return Variant(m, m, edge_weight=0.0, tables=("main",))
+
+        out = [base(m) for m in main_methods if m in ("zero-shot", "decoder-only")]
+        out.append(Variant(LORA_ROW, "lora", edge_weight=0.0, rank=8, tables=("main",)))
+        out.append(Variant("repsam-rgb", "repsam", edge_weight=0.0, tables=("main", "ablation")))
+        names = {"inverted": "ranks: inverted", "random": "ranks: shuffled", "proportional": "ranks: proportional"}
+        out += [Variant(names.get(s, f"ranks: {s}"), "repsam", edge_weight=0.0, strategy=s, tables=("main",))
+                for s in strategies]
+        out += [base(m) for m in main_methods if m not in ("zero-shot", "decoder-only", "lora", "repsam")]
+        if ablations:
+            out.append(Variant("+ depth", "repsam", depth=True, edge_weight=0.0, tables=("ablation",)))
+            out.append(Variant("+ edge (lambda=0.5)", "repsam", edge_weight=0.5, tables=("ablation",)))
+            out.append(Variant("repsam", "repsam", depth=True, edge_weight=0.5, tables=("ablation",)))
+            out += [Variant(f"repsam lambda={lam:g}", "repsam", depth=True, edge_weight=lam, tables=("ablation",))
+                    for lam in lambdas]
+        return out
+    out = [Variant(m, m, tables=("main", "rgb")) for m in main_methods if m != "repsam"]
+    out.append(Variant("repsam", "repsam", depth=True, tables=("main", "ablation")))
+    out.append(Variant("repsam-rgb", "repsam", depth=False, tables=("rgb", "ablation")))
+    if ablations:
+        out.append(Variant("w/o CKA (uniform LoRA)", "lora", depth=True, tables=("ablation",)))
+        out.append(Variant("w/o edge", "repsam", depth=True, edge_weight=0.0, tables=("ablation",)))
+        out += [Variant(f"ranks: {s}", "repsam", depth=True, strategy=s, tables=("ablation",)) for s in strategies]
+        out += [Variant(f"lambda={lam:g}", "repsam", depth=True, edge_weight=lam, tables=("ablation",))
+                for lam in lambdas]
+    return out
+
+
+@dataclass
+class SuiteConfig:
+    """One suite.
+
+    Args:
+        name: suite name (output folder); domains: dataset folder names under data_root ("toy" = built-in);
+        ablation_domains: domains the ablation rows run on; seeds: run seeds (paired across methods);
+        steps, batch_images, prompts_per_image: training size per cell; max_train_frames / max_eval_frames;
+        weights: base weights ("embedded" / "random" / path); model: registry name; budget_rank: the uniform
+        LoRA rank whose budget bounds the plans; cka_images: images per domain for the CKA; source: source-domain
+        frames for the CKA ("natural" = rendered on the fly); eval_split: split every cell is evaluated on.
+        design: the rows ("classic" or "study", see `variants`).
+        steps_source: where `steps` comes from (recorded in suite.json; `suite_from_pilot` sets it).
+        lr: every cell's learning rate when `lr_grid` is empty.
+        lr_grid: learning rates tried per method on the validation split (the `lr` stage, backend.training.study);
+            empty = no lr stage. vera_lr_grid: VeRA's own (higher) range.
+        lr_domains: domains of the lr stage (empty = the first domain); lr_val_frames: its validation frames.
+        min_test_frames: refuse a domain whose test split has fewer frames (0 = no check).
+        keep_adapter_seed: keep the trained adapters of this seed's cells in <out>/adapters/ (None = none);
+        keep_rows: the rows whose adapters are kept (empty = every row).
+        moved_rows: rows whose kept adapters get the paired CKA base vs adapted per block ("which blocks moved");
+        moved_images: test frames per domain that analysis uses.
+        image_size: the model's input side in px for every cell, the CKA and the evaluations (None = the
+            architecture's own, 384 for sam-tiny); zero-shot is measured at the same size.
+    """
+
+    name: str
+    domains: tuple[str, ...]
+    ablation_domains: tuple[str, ...]
+    seeds: tuple[int, ...] = PROJECT_SEEDS
+    steps: int = 40
+    batch_images: int = 2
+    prompts_per_image: int = 8
+    max_train_frames: int | None = 64
+    max_eval_frames: int | None = 24
+    weights: str = "embedded"
+    model: str = "sam-tiny"
+    budget_rank: int = 8
+    cka_images: int = 16
+    source: str = "natural"
+    eval_split: str = "test"
+    main_methods: tuple[str, ...] = BASELINES
+    ablations: bool = True
+    design: str = "classic"
+    steps_source: str = "fixed by the suite"
+    lr: float = 1e-4
+    lr_grid: tuple[float, ...] = ()
+    vera_lr_grid: tuple[float, ...] = ()
+    lr_domains: tuple[str, ...] = ()
+    lr_val_frames: int | None = 24
+    min_test_frames: int = 0
+    keep_adapter_seed: int | None = None
+    keep_rows: tuple[str, ...] = ()
+    moved_rows: tuple[str, ...] = ()
+    moved_images: int = 16
+    image_size: int | None = None
+
+    def __post_init__(self) -> None:
+        for f in ("domains", "ablation_domains", "seeds", "main_methods", "lr_grid", "vera_lr_grid", "lr_domains",
+                  "moved_rows", "keep_rows"):
+            setattr(self, f, tuple(getattr(self, f)))  # JSON gives lists back
+        if not self.domains:
+            raise ConfigError("SuiteConfig.domains must name at least one domain")
+        if not set(self.ablation_domains) <= set(self.domains):
+            raise ConfigError(f"SuiteConfig.ablation_domains {self.ablation_domains} must be among domains {self.domains}")
+        if not set(self.lr_domains) <= set(self.domains):
+            raise ConfigError(f"SuiteConfig.lr_domains {self.lr_domains} must be among domains {self.domains}")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"SuiteConfig.seeds must be distinct and non-empty, got {self.seeds}")
+        for f in ("steps", "batch_images", "prompts_per_image", "budget_rank", "cka_images", "moved_images"):
+            if getattr(self, f) < 1:
+                raise ConfigError(f"SuiteConfig.{f} must be >= 1, got {getattr(self, f)}")
+        if self.design not in DESIGNS:
+            raise ConfigError(f"SuiteConfig.design must be one of {DESIGNS}, got {self.design!r}")
+        for f in ("lr_grid", "vera_lr_grid"):
+            if any(not 0 < v < 1 for v in getattr(self, f)):
+                raise ConfigError(f"SuiteConfig.{f} must hold learning rates in (0, 1), got {getattr(self, f)}")
+        if not 0 < self.lr < 1:
+            raise ConfigError(f"SuiteConfig.lr must be in (0, 1), got {self.lr}")
+        if self.min_test_frames < 0:
+            raise ConfigError(f"SuiteConfig.min_test_frames must be >= 0, got {self.min_test_frames}")
+        if self.max_eval_frames is not None and self.max_eval_frames < self.min_test_frames:
+            raise ConfigError(f"SuiteConfig.max_eval_frames={self.max_eval_frames} caps the test split below "
+                              f"min_test_frames={self.min_test_frames}: use None (every test frame) or more")
+        if self.eval_split == "val" and self.lr_grid:
+            raise ConfigError("SuiteConfig.eval_split must not be the lr stage's validation split ('val')")
+        if self.keep_adapter_seed is not None and self.keep_adapter_seed not in self.seeds:
+            raise ConfigError(f"SuiteConfig.keep_adapter_seed {self.keep_adapter_seed} is not among seeds {self.seeds}")
+        if self.moved_rows and self.keep_adapter_seed is None:
+            raise ConfigError("SuiteConfig.moved_rows needs keep_adapter_seed (the analysis reads kept adapters)")
+        if self.keep_rows and not set(self.moved_rows) <= set(self.keep_rows):
+            raise ConfigError(f"SuiteConfig.keep_rows {self.keep_rows} must include moved_rows {self.moved_rows}")
+
+
+# The study's cost on this machine (2 shared CPU cores). At sam-tiny's shipped 384 px input an evaluation measured
+# 3.2 s per test frame on a loaded core and a training step several seconds: the evaluations alone (~8.4 h) would
+# exceed the study's 8 CPU-hours. So the study runs at a 256 px input (the shipped weights' position embeddings
+# interpolated; zero-shot is measured at 256 px too, and every table says so): the encoder's forward + backward is
+# 3.5x cheaper there (2.1-2.4 s vs 8.0 s per image, one thread, same process). The pilot's 256 px runs measured
+# 1.4 s/step (decoder-only) and 2.3 s/step (LoRA r 8) at 1 image x 8 prompts on a loaded core; an evaluation about
+# 1.3 s per test frame (~56 s per cell for the ~43-frame test splits). With S steps per cell (t = 2.3 s/step):
+#   main cells: 11 trained rows x 3 domains x 5 seeds = 165, each t S + 56 s; zero-shot: 15 evaluations
+#   ablation cells: 5 rows x 1 domain x 5 seeds = 25, each t S + 56 s
+#   lr stage: 8 trained methods x 3 learning rates x 1 seed x 1 domain = 24 runs, each t S + 31 s (24 val frames)
+#   total ~ 492 S + 12,200 s: 8 CPU-hours at S ~ 33; 100 steps ~ 17 CPU-hours (about 8.5 h on 2 local workers,
+#   `--workers 2`). The pilot's chosen budget sets S; if it is large, fewer seeds for the rank-control rows is the
+#   next lever. The placeholder below is the pilot's first curve step until `suite_from_pilot` sets the chosen one.
+STUDY_STEPS_PLACEHOLDER = 25
+SUITES: dict[str, SuiteConfig] = {
+    "smoke": SuiteConfig("smoke", domains=("toy",), ablation_domains=(), seeds=(42,), steps=2, batch_images=1,
+                         prompts_per_image=2, max_train_frames=4, max_eval_frames=2, weights="random", cka_images=4,
+                         main_methods=("zero-shot", "lora"), ablations=False),
+    "study": SuiteConfig(
+        "study", domains=("textureless", "tabletop", "transparent"), ablation_domains=("transparent",),
+        steps=STUDY_STEPS_PLACEHOLDER, batch_images=1, image_size=256, max_eval_frames=None, design="study",
+        main_methods=STUDY_BASELINES,
+        steps_source="placeholder (the pilot's first curve step; see the cost arithmetic above SUITES): set it "
+                     "from pilot/pilot.json (choice.step) with suite_from_pilot once the pilot has finished",
+        lr_grid=(1e-4, 3e-4, 1e-3), vera_lr_grid=(1e-3, 3e-3, 1e-2), lr_domains=("textureless",),
+        min_test_frames=40, keep_adapter_seed=42, moved_rows=(LORA_ROW, "repsam-rgb"),
+        keep_rows=(LORA_ROW, "repsam-rgb")),
+    # 305 cells (9 rows x 6 domains x 5 seeds + 7 ablation rows x 1 domain x 5 seeds); a 40-step RepSAM+depth cell
+    # on sam-tiny measured 33 s on one shared CPU thread (training + 8-frame evaluation) -> about 3 hours
+    "synthetic": SuiteConfig("synthetic", domains=("tabletop", "transparent", "clutter", "bin", "sequence",
+                                                   "textureless"), ablation_domains=("transparent",)),
+}
+
+
+def split_size(data: str, split: str) -> int:
+    """Number of frames in `split` of a dataset root (or the toy domain), without reading them."""
+    from backend.training.data import TOY_SPLITS
+
+    if data == "toy" or data.startswith("toy:"):
+        return int(data.split(":", 1)[1]) if ":" in data else TOY_SPLITS[split][1]
+    from backend.data import open_dataset
+
+    return len(open_dataset(data, None, split=split))
+
+
+def _domain_data(domain: str, data_root: Path | None) -> str:
+    if domain == "toy":
+        return "toy"
+    if data_root is None:
+        raise DatasetError(f"domain {domain!r} needs --data-root (a folder with one dataset per domain, e.g. the "
+                           "synthetic generator's output)")
+    path = data_root / domain
+    if not path.is_dir():
+        raise DatasetError(f"{path} does not exist: generate the synthetic domains into {data_root} first")
+    return str(path)
+
+
+def _source_frames(suite: SuiteConfig, n: int, size: tuple[int, int]):
+    """n source frames; the synthetic natural set is rendered at `size` (height, width), the target's, so the
+    analysis compares like with like (a resolution change alone moves the shallow blocks)."""
+    if suite.source != "natural":
+        from backend.training.data import load_frames
+
+        return list(load_frames(suite.source, split="train", max_frames=n))
+    import numpy as np
+
+    from backend.data.synthetic.natural import render_natural
+
+    rng = np.random.default_rng(990_777)  # a fixed natural set, apart from the pretraining seeds
+    return [render_natural(rng, width=size[1], height=size[0]) for _ in range(n)]
+
+
+def base_identity(suite: SuiteConfig) -> str:
+    """The suite's base weights (`backend.training.model.base_identity`: random, or the weights file's sha256)."""
+    from backend.models.identity import base_identity as identity
+
+    return identity(suite.model, suite.weights, suite.image_size)
+
+
+def _current(path: Path, base: str) -> dict[str, Any] | None:
+    """The JSON at `path` if it exists and was made on `base` (else None: it is redone and overwritten)."""
+    if not path.exists():
+        return None
+    d = json.loads(path.read_text())
+    return d if d.get("base") == base else None
+
+
+def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategies: set[str],
+                 *, base_id: str | None = None) -> dict[str, Any]:
+    """CKA report + RankPlans of one domain, cached in <out>/cka/<domain>.json (per base weights).
+
+    The measured similarity (rho per block) is what is cached; the plans are recomputed from it on every call (a
+    pure, cheap function), so a change to the allocation rules reaches the cells, which are redone when their
+    adapter config differs from the one recorded.
+    """
+    path = out / "cka" / f"{domain}.json"
+    n_test = split_size(data, suite.eval_split)
+    if n_test < suite.min_test_frames:
+        raise DatasetError(f"{data}: its {suite.eval_split!r} split has {n_test} frames, fewer than the suite's "
+                           f"min_test_frames={suite.min_test_frames}; render more test frames (the study's CIs need "
+                           "them), do not lower the bar")
+    base_id = base_id or base_identity(suite)
+    cached = _current(path, base_id)
+    from backend.analysis.report import LayerSimilarityReport
+
+    if cached is not None and "report" in cached:
+        report = LayerSimilarityReport.from_dict(cached["report"])
+        shapes = [[tuple(m) for m in blk] for blk in cached["shapes"]]
+    else:
+        from backend.analysis.layer_shift import AnalysisConfig, domain_layer_similarity
+        from backend.models.adapters import module_shapes
+        from backend.training.data import load_frames
+        from backend.training.model import build_base
+
+        base = build_base(suite.model, suite.weights, image_size=suite.image_size)
+        target = list(load_frames(data, split="train", max_frames=suite.cka_images))
+        # the floor needs two disjoint source parts of the target's size
+        source = _source_frames(suite, 2 * suite.cka_images, target[0].rgb.shape[:2])
+        n = min(len(target), len(source) // 2)
+        report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
+            n_images=max(2, n), seeds=PROJECT_SEEDS[: max(2, min(5, n // 2))], batch_size=4))
+        shapes = module_shapes(base)
+    rho = report.similarity()
+    from backend.analysis.allocation import plan_ranks
+    from backend.models.adapters import encoder_params
+    from backend.training.config import AdapterConfig
+
+    layer_shapes = {i: {"attn.qkv": tuple(blk[0]), "attn.proj": tuple(blk[1])} for i, blk in enumerate(shapes)}
+    budget = suite.budget_rank * sum(i + o for blk in shapes for i, o in blk)
+    plans = {}
+    for s in sorted(strategies | {"regimes"} | set((cached or {}).get("plans", {}))):
+        plan = plan_ranks(report, s, budget=budget, shapes=layer_shapes, seed=0)
+        plans[s] = {int(k): int(v) for k, v in plan.ranks.items()}
+    repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
+    res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes,
+           "shifted": report.shifted_layers(), "report": report.to_dict(), "test_frames": n_test}
+    if json.loads(json.dumps(res)) != cached:
+        write_json(path, res)
+    return res
+
+
+def cell_adapter(suite: SuiteConfig, v: Variant, plans: dict[str, Any]):
+    """The AdapterConfig of a row on one domain: RepSAM from the domain's plan, LoRA/DoRA at a fixed rank or
+    matched to the RepSAM plan's encoder budget, AdaLoRA and the bottleneck adapter matched to it, VeRA in its
+    own configuration (shared projections of a rank that fits the layer width, never budget-matched above it)."""
+    from backend.models.adapters import match_budget
+    from backend.training.config import AdapterConfig
+
+    shapes = [[tuple(m) for m in blk] for blk in plans["shapes"]]
+    if v.method == "repsam":
+        return AdapterConfig(method="repsam", ranks={int(k): r for k, r in plans["plans"][v.strategy].items()})
+    if v.method in ("lora", "dora") and v.rank is not None:
+        return AdapterConfig(method=v.method, rank=v.rank)
+    if v.method == "vera":
+        return AdapterConfig(method="vera")
+    if v.method in ("lora", "dora", "adalora", "bottleneck-adapter"):
+        return match_budget(v.method, plans["budget"], shapes)
+    return AdapterConfig(method=v.method)
+
+
+def row_name(v: Variant) -> str:
+    """A row label as a file-name part ("LoRA r 8" -> "LoRA_r_8")."""
+    return v.label.replace("/", "_").replace(" ", "_").replace(":", "").replace("(", "").replace(")", "") \
+        .replace("+", "plus").replace("=", "")
+
+
+def cell_key(cfg) -> dict[str, Any]:
+    """What makes a cell's result: adapter, learning rate, steps, data caps, splits, depth and loss (a cell
+    recorded with another key is redone)."""
+    d = json.loads(json.dumps(cfg.to_dict()))
+    return {k: d[k] for k in ("adapter", "lr", "steps", "batch_images", "max_train_frames", "max_val_frames",
+                              "train_split", "val_split", "depth", "loss", "prompts", "weights", "model")}
+
+
+def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: int, plans: dict[str, Any], work: Path,
+                *, lrs: dict[str, Any] | None = None):
+    """The FinetuneConfig of one cell and its file-safe row name.
+
+    Args:
+        lrs: the lr stage's choice {method: {"lr": float, ...}} (`select_learning_rates`); a method missing from it
+            (or lrs None) trains at `suite.lr`.
+    """
+    from backend.training.config import DepthConfig, FinetuneConfig, LossConfig, PromptConfig
+
+    ad = cell_adapter(suite, v, plans)
+    lr = float(((lrs or {}).get(v.method) or {}).get("lr", suite.lr))
+    safe = row_name(v)
+    return FinetuneConfig(run_name=f"{safe}__{domain}__s{seed}", workspace=str(work), model=suite.model,
+                          weights=suite.weights, image_size=suite.image_size, dataset=data, train_split="train",
+                          val_split=suite.eval_split,
+                          max_train_frames=suite.max_train_frames, max_val_frames=suite.max_eval_frames,
+                          steps=suite.steps, batch_images=suite.batch_images, lr=lr, warmup=max(1, suite.steps // 10),
+                          seed=seed, ckpt_every=max(1, suite.steps // 4), log_every=max(1, suite.steps // 20),
+                          adapter=ad, depth=DepthConfig(enabled=v.depth), loss=LossConfig(edge_weight=v.edge_weight),
+                          prompts=PromptConfig(prompts_per_image=suite.prompts_per_image)), safe
+
+
+def suite_rows(suite: SuiteConfig) -> list[Variant]:
+    """The rows of `suite` (its design, baselines and ablations)."""
+    return variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
+
+
+def suite_cells(suite: SuiteConfig) -> list[tuple[Variant, str, int]]:
+    """Every (variant, domain, seed) cell of `suite`, in the order the in-process run takes them."""
+    return [(v, d, s) for d in suite.domains for v in suite_rows(suite) for s in suite.seeds
+            if set(v.tables) & {"main", "rgb"} or d in suite.ablation_domains]
+
+
+def write_suite_header(suite: SuiteConfig, out: Path, base_id: str) -> list[Variant]:
+    """Write <out>/suite.json (the suite, its base weights and rows) and return the rows."""
+    rows = suite_rows(suite)
+    write_json(Path(out) / "suite.json", {"suite": asdict(suite), "base": base_id, "variants": [asdict(v) for v in rows]})
+    return rows
+
+
+def suite_lrs(out: Path) -> dict[str, Any]:
+    """The lr stage's choice recorded in <out>/lr.json ({method: {"lr", ...}}; {} before the stage has run)."""
+    path = Path(out) / "lr.json"
+    return dict(json.loads(path.read_text()).get("methods") or {}) if path.exists() else {}
+
+
+def cell_state(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, out: Path,
+               data_root: Path | None = None, base_id: str | None = None, lrs: dict[str, Any] | None = None):
+    """(FinetuneConfig, cell JSON path, current record or None) of one cell; None = it must be (re)run.
+
+    A record is current when it was made on `base_id` with the config the cell would train now (`cell_key`:
+    adapter, learning rate, steps, data, depth, loss; a changed rank plan or lr is redone). Computes (or reads the
+    cache of) the domain's CKA plans. `lrs`: the lr stage's choice (default: <out>/lr.json when it exists).
+    """
+    out = Path(out)
+    base_id = base_id or base_identity(suite)
+    data = _domain_data(domain, data_root)
+    strategies = {r.strategy for r in suite_rows(suite) if r.method == "repsam"}
+    plans = domain_plans(suite, domain, data, out, strategies, base_id=base_id)
+    cfg, safe = cell_config(suite, variant, domain, data, seed, plans, out / "work",
+                            lrs=suite_lrs(out) if lrs is None else lrs)
+    cell = out / "cells" / f"{safe}__{domain}__s{seed}.json"
+    done = _current(cell, base_id)
+    if done is not None and done.get("config") != cell_key(cfg):
+        done = None
+    return cfg, cell, done
