@@ -3,21 +3,14 @@ says where its settings came from otherwise."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
+from tests.fixtures.scripts import load_script
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("train_shipped_adapters", ROOT / "scripts" / "train_shipped_adapters.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("train_shipped_adapters")
 
 
 def test_the_flags_are_used_without_a_study_settings_file(script, tmp_path):
