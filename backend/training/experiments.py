@@ -137,6 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--weights", help="override the base weights (embedded / random / HF folder / Meta .pth)")
     ap.add_argument("--batch-images", type=int, help="override the images per training step (paper: 8)")
     ap.add_argument("--cka-images", type=int, help="override the images per domain of the CKA (paper: 500)")
+    ap.add_argument("--image-size", type=int, help="override the model input side in px (the study: 256; "
+                    "default: the suite's)")
     ap.add_argument("--methods", help="comma list of baseline rows overriding the suite's (RepSAM rows always run)")
     ap.add_argument("--no-ablations", action="store_true", help="leave the ablation rows out")
     ap.add_argument("--allow-missing", action="store_true",
@@ -177,6 +179,8 @@ def suite_from_args(a: argparse.Namespace) -> SuiteConfig:
         over["batch_images"] = a.batch_images
     if a.cka_images:
         over["cka_images"] = a.cka_images
+    if a.image_size:
+        over["image_size"] = a.image_size
     if a.methods:
         over["main_methods"] = tuple(m.strip() for m in a.methods.split(",") if m.strip())
     if a.no_ablations:

@@ -207,7 +207,7 @@ STUDY_STEPS_PLACEHOLDER = 25
 SUITES: dict[str, SuiteConfig] = {
     "smoke": SuiteConfig("smoke", domains=("toy",), ablation_domains=(), seeds=(42,), steps=2, batch_images=1,
                          prompts_per_image=2, max_train_frames=4, max_eval_frames=2, weights="random", cka_images=4,
-                         main_methods=("zero-shot", "lora"), ablations=False),
+                         main_methods=("zero-shot", "lora"), ablations=False, image_size=128),  # tests: fast
     "study": SuiteConfig(
         "study", domains=("textureless", "tabletop", "transparent"), ablation_domains=("transparent",),
         steps=STUDY_STEPS_PLACEHOLDER, batch_images=1, image_size=256, max_eval_frames=None, design="study",

@@ -11,7 +11,7 @@ from backend.analysis.layer_shift import analyze_layers
 from backend.analysis.plot import format_table
 from backend.analysis.report import LayerSimilarityReport
 from backend.data.synthetic.natural import render_natural
-from backend.models.loading import load_model
+from backend.models.loading import at_input_size_handle, load_model
 from tests.fixtures.datasets import make_ocid
 
 torch.set_num_threads(2)
@@ -25,6 +25,7 @@ def _natural(seed: int, n: int) -> list:
 @pytest.mark.slow
 def test_natural_vs_natural_is_no_shift_and_a_uniform_plan():
     model = load_model("sam-tiny")
+    model = at_input_size_handle(model, 256)  # the shipped weights at the study's input: 2-4x less compute
     n, seeds = 6, (42, 123, 456)
     source, target = _natural(42, 2 * n * len(seeds)), _natural(123, n * len(seeds))  # two renderer seeds
     report = analyze_layers(model, source, target, n_images=n, seeds=seeds, batch_size=6)

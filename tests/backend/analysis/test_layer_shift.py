@@ -36,8 +36,12 @@ def _images(seed, n, tint=None):
 
 @pytest.fixture(scope="module")
 def model():
+    """A random sam-tiny at a 128 px input (a 16 x 16 grid): every identity below holds at any input size, and the
+    module runs about 9x fewer tokens than at 384 px."""
+    from backend.models.resize import at_input_size
+
     torch.manual_seed(0)
-    return build_model("sam-tiny")
+    return at_input_size(build_model("sam-tiny"), 128)
 
 
 def _activations(model, frames):

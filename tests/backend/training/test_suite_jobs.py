@@ -31,7 +31,7 @@ N_CELLS = 2  # repsam and repsam-rgb on WISDOM, seed 42 (no baseline rows: "--me
 def _argv(data: Path, out: Path, *extra: str) -> list[str]:
     return ["--suite", "paper", "--data-root", str(data), "--model", "sam-tiny", "--weights", "random",
             "--allow-missing", "--methods", "repsam", "--no-ablations", "--seeds", "42", "--steps", "1",
-            "--cka-images", "3", "--batch-images", "1", "--threads", "1", "--device", "cpu", "--out", str(out), *extra]
+            "--cka-images", "3", "--batch-images", "1", "--image-size", "128", "--threads", "1", "--device", "cpu", "--out", str(out), *extra]
 
 
 def _tables(out: Path) -> dict:
@@ -131,7 +131,8 @@ def test_two_local_workers_one_killed_mid_suite(reference, capfd):
         jobs = q.list(kind="experiment_cell")
         assert len(jobs) == N_CELLS and {j.state.value for j in jobs} == {"succeeded"}  # one job per cell, none lost
         assert {j.id: j for j in jobs}[killed[0]].attempts == 2
-        assert "re-queued" in "\n".join(q.log_tail(killed[0], lines=400))
+        log = "\n".join(q.log_tail(killed[0], lines=400))
+        assert "attempt 1 of kind 'experiment_cell'" in log and "attempt 2" in log  # the second attempt resumed it
         written = sum("\n".join(q.log_tail(j.id, lines=400)).count("cell written:") for j in jobs)
     assert written == N_CELLS  # each cell computed to its end exactly once (the killed attempt never wrote its cell)
     assert "starting a replacement" in printed and f"{N_CELLS}/{N_CELLS} cells done" in printed
