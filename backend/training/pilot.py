@@ -77,6 +77,21 @@ def _finetune_config(cfg: PilotConfig, domain: str, data: Path, method: str, see
         loss=LossConfig(edge_weight=0.0), prompts=PromptConfig(prompts_per_image=cfg.prompts_per_image))
 
 
+_METHOD_KNOBS = {"vera_rank": "vera", "adapter_width": "bottleneck-adapter", "adalora_init_r": "adalora",
+                 "adalora_target_r": "adalora", "orth_reg_weight": "adalora"}
+
+
+def _same_run(config: dict) -> dict:
+    """What makes two curves the same run: the config without where its run folder lives, with the dataset named
+    by its folder (an --out or --data-root given as an absolute or a relative path names the same pilot), and without
+    the adapter knobs of other methods (a changed VeRA default does not redo a LoRA curve)."""
+    out = {k: v for k, v in config.items() if k != "workspace"}
+    out["dataset"] = str(out.get("dataset", "")).rstrip("/").replace("\\", "/").split("/")[-1]
+    ad = dict(out.get("adapter") or {})
+    out["adapter"] = {k: v for k, v in ad.items() if _METHOD_KNOBS.get(k, ad.get("method")) == ad.get("method")}
+    return out
+
+
 def choose_budget(curves: dict[str, dict[str, dict[int, dict[int, float]]]], *, control: str,
                   adapter: str) -> dict[str, Any]:
     """The smallest step where `adapter` beats `control` in every seed by more than the seed spread, on every
@@ -113,7 +128,7 @@ def choose_budget(curves: dict[str, dict[str, dict[int, dict[int, float]]]], *, 
                     "(max - min over seeds of either method) on every pilot domain"}
 
 
-def _markdown(cfg: PilotConfig, curves, choice, base: str) -> str:
+def _markdown(cfg: PilotConfig, curves, choice, base: str, complete: bool = False) -> str:
     lines = [f"# Pilot: {cfg.methods[0]} vs {cfg.methods[1]} (validation point mIoU), weights `{base}`", "",
              f"lr {cfg.lr:g} constant after {cfg.warmup} warmup steps; batch {cfg.batch_images} images x "
              f"{cfg.prompts_per_image} prompts; seeds {list(cfg.seeds)}; "
@@ -132,6 +147,7 @@ def _markdown(cfg: PilotConfig, curves, choice, base: str) -> str:
                           + (" (clear)" if v["clear"] else "") for d, v in row.items() if v)
         lines.append(f"- step {step}: {cells}")
     lines += ["", f"**Chosen budget: {choice['step']} steps.**" if choice["step"] else
+              "**No step of the grid separates the two methods beyond the seed spread.**" if complete else
               "**No step of the grid separates the two methods beyond the seed spread (yet).**"]
     return "\n".join(lines) + "\n"
 
@@ -157,7 +173,7 @@ def run_pilot(cfg: PilotConfig, *, data_root: Path, out: Path, threads: int | No
                 path = out / "curves" / f"{domain}__{method}__s{seed}.json"
                 done = json.loads(path.read_text()) if path.exists() else None
                 if done is None or done.get("base") != base or \
-                        done.get("config") != json.loads(json.dumps(fc.to_dict())):
+                        _same_run(done.get("config") or {}) != _same_run(json.loads(json.dumps(fc.to_dict()))):
                     finetune(fc, threads=threads, evaluate_at_end=False)
                     points = read_curve(run_paths(fc))
                     done = {"domain": domain, "method": method, "seed": seed, "base": base, "config": fc.to_dict(),
@@ -174,7 +190,7 @@ def run_pilot(cfg: PilotConfig, *, data_root: Path, out: Path, threads: int | No
                 complete = n_done == len(cfg.domains) * len(cfg.methods) * len(cfg.seeds)
                 write_json(out / "pilot.json", {"base": base, "config": asdict(cfg), "curves": curves,
                                                 "choice": choice, "complete": complete})
-                (out / "pilot.md").write_text(_markdown(cfg, curves, choice, base))
+                (out / "pilot.md").write_text(_markdown(cfg, curves, choice, base, complete))
     return json.loads((out / "pilot.json").read_text())
 
 

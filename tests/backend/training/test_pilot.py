@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from backend.data.synthetic.generate import generate
-from backend.training.pilot import PilotConfig, choose_budget, run_pilot
+from backend.training.pilot import PilotConfig, _same_run, choose_budget, run_pilot
 
 
 def test_budget_rule_needs_every_seed_above_the_spread():
@@ -34,3 +34,15 @@ def test_pilot_writes_curves_and_resumes(tmp_path):
     logs.clear()
     run_pilot(cfg, data_root=tmp_path / "data", out=tmp_path / "pilot", log=logs.append)
     assert logs == []  # every curve was already there: nothing retrained
+
+
+def test_a_curve_is_the_same_run_wherever_its_folders_are_named_from():
+    from backend.training.config import AdapterConfig, FinetuneConfig
+
+    a = FinetuneConfig(workspace="/abs/pilot/work", dataset="/abs/study/tabletop",
+                       adapter=AdapterConfig(method="lora", rank=8, vera_rank=256)).to_dict()
+    b = FinetuneConfig(workspace="rel/pilot/work", dataset="datasets/study/tabletop",
+                       adapter=AdapterConfig(method="lora", rank=8)).to_dict()
+    assert _same_run(a) == _same_run(b)  # paths and another method's knob do not make another run
+    assert _same_run(a) != _same_run({**b, "lr": 1e-3})
+    assert _same_run(a) != _same_run({**b, "adapter": {**b["adapter"], "rank": 4}})
