@@ -93,6 +93,9 @@ class FinetuneConfig(JsonConfig):
         batch_images: images per micro-batch (each image decodes prompts.prompts_per_image prompts).
         grad_accum: micro-batches accumulated per optimisation step.
         lr, weight_decay: AdamW (paper: 1e-4, 0.01).
+        decoder_lr: the mask decoder's learning rate when it differs from the adapter's (None = `lr` for every
+            trainable weight). The study trains every row's decoder alike: the lr the positive control chose, while
+            each encoder method keeps its own (VeRA's higher range would otherwise also over-train the decoder).
         warmup: linear warmup steps; min_lr_ratio: cosine floor as a fraction of lr.
         grad_clip: max gradient norm (0 = no clipping).
         seed: seed of prompt sampling, batch order and adapter initialisation.
@@ -124,6 +127,7 @@ class FinetuneConfig(JsonConfig):
     batch_images: int = 2
     grad_accum: int = 1
     lr: float = 1e-4
+    decoder_lr: float | None = None
     weight_decay: float = 0.01
     warmup: int = 20
     min_lr_ratio: float = 0.01
@@ -161,6 +165,8 @@ class FinetuneConfig(JsonConfig):
             v = getattr(self, f)
             require(v is None or (isinstance(v, int) and v >= 1), c, f, f"must be None or an integer >= 1, got {v!r}")
         require(0 < self.lr < 1, c, "lr", f"must be in (0, 1), got {self.lr}")
+        require(self.decoder_lr is None or 0 < self.decoder_lr < 1, c, "decoder_lr",
+                f"must be None or in (0, 1), got {self.decoder_lr}")
         require(self.weight_decay >= 0, c, "weight_decay", f"must be >= 0, got {self.weight_decay}")
         require(isinstance(self.warmup, int) and self.warmup >= 0, c, "warmup", f"must be an integer >= 0, got {self.warmup!r}")
         require(0 <= self.min_lr_ratio <= 1, c, "min_lr_ratio", f"must be in [0, 1], got {self.min_lr_ratio}")

@@ -85,6 +85,9 @@ def _same_run(config: dict) -> dict:
     """What makes two curves the same run: the config without where its run folder lives, with the dataset named
     by its folder (an --out or --data-root given as an absolute or a relative path names the same pilot), and without
     the adapter knobs of other methods (a changed VeRA default does not redo a LoRA curve)."""
+    from backend.training.config import FinetuneConfig
+
+    config = FinetuneConfig.from_dict(config).to_dict() if config else {}  # older curves: new fields' defaults
     out = {k: v for k, v in config.items() if k != "workspace"}
     out["dataset"] = str(out.get("dataset", "")).rstrip("/").replace("\\", "/").split("/")[-1]
     ad = dict(out.get("adapter") or {})

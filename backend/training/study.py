@@ -21,13 +21,14 @@ from typing import Any
 
 from backend.data.imageio import write_json
 from backend.errors import ConfigError
-from backend.training.suite import (SuiteConfig, Variant, _current, _domain_data, base_identity, cell_config,
-                                    cell_key, domain_plans, row_name, variants)
+from backend.training.suite import (CONTROL_METHOD, SuiteConfig, Variant, _current, _domain_data, base_identity,
+                                    cell_config, cell_key, domain_plans, row_name, variants)
 
 __all__ = ["select_learning_rates", "lr_representatives", "suite_from_pilot", "compact_eval", "keep_cell_adapter",
            "moved_blocks", "LR_RULE"]
 
-LR_RULE = "highest mean validation point mIoU over the lr domains, one seed; ties go to the smaller lr"
+LR_RULE = ("highest mean validation point mIoU over the lr domains, one seed; ties go to the smaller lr; the "
+           "positive control's lr is chosen first and trains every other row's decoder")
 
 
 def suite_from_pilot(suite: SuiteConfig, pilot_json: Path) -> SuiteConfig:
@@ -114,7 +115,8 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
     rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
     strategies = {r.strategy for r in rows if r.method == "repsam"}
     choice: dict[str, Any] = {}
-    for method, v in lr_representatives(suite).items():
+    reps = lr_representatives(suite)  # the positive control first: its lr is every other row's decoder lr
+    for method, v in sorted(reps.items(), key=lambda kv: kv[0] != CONTROL_METHOD):
         grid = suite.vera_lr_grid if method == "vera" and suite.vera_lr_grid else suite.lr_grid
         scores: dict[float, float] = {}
         for lr in grid:
@@ -122,7 +124,9 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
             for d in domains:
                 data = _domain_data(d, data_root)
                 plans = domain_plans(suite, d, data, out, strategies, base_id=base_id)
-                cfg, _ = cell_config(suite, v, d, data, seed, plans, out / "lr" / "work", lrs={method: {"lr": lr}})
+                # the control's choice (made first) fixes every other method's decoder lr, as in the cells
+                trial = {**{k: c for k, c in choice.items() if k == CONTROL_METHOD}, method: {"lr": lr}}
+                cfg, _ = cell_config(suite, v, d, data, seed, plans, out / "lr" / "work", lrs=trial)
                 cfg = replace(cfg, run_name=f"{method}__{d}__lr{lr:g}", val_split="val",
                               max_val_frames=suite.lr_val_frames)
                 path = out / "lr" / f"{method}__{d}__lr{lr:g}.json"

@@ -48,6 +48,7 @@ STUDY_BASELINES = ("zero-shot", "decoder-only", "full", "dora", "adalora", "vera
 DESIGNS = ("classic", "study")
 CONTROL = "decoder-only"  # the positive control's row label (encoder frozen, the same decoder training)
 LORA_ROW = "LoRA r 8"  # the study's uniform LoRA row (the pilot's adapter)
+CONTROL_METHOD = "decoder-only"  # the positive control's method (its chosen lr is every row's decoder lr)
 
 
 def variants(*, main_methods: tuple[str, ...] = BASELINES, ablations: bool = True,
@@ -360,8 +361,9 @@ def cell_key(cfg) -> dict[str, Any]:
     """What makes a cell's result: adapter, learning rate, steps, data caps, splits, depth and loss (a cell
     recorded with another key is redone)."""
     d = json.loads(json.dumps(cfg.to_dict()))
-    return {k: d[k] for k in ("adapter", "lr", "steps", "batch_images", "max_train_frames", "max_val_frames",
-                              "train_split", "val_split", "depth", "loss", "prompts", "weights", "model")}
+    keys = ("adapter", "lr", "decoder_lr", "steps", "batch_images", "max_train_frames", "max_val_frames",
+            "train_split", "val_split", "depth", "loss", "prompts", "weights", "model", "image_size")
+    return {k: d.get(k) for k in keys}
 
 
 def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: int, plans: dict[str, Any], work: Path,
@@ -370,18 +372,23 @@ def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: in
 
     Args:
         lrs: the lr stage's choice {method: {"lr": float, ...}} (`select_learning_rates`); a method missing from it
-            (or lrs None) trains at `suite.lr`.
+            (or lrs None) trains at `suite.lr`. When it holds the positive control's ("decoder-only"), every
+            other row's mask decoder trains at that lr (`FinetuneConfig.decoder_lr`), its adapter at its own.
     """
     from backend.training.config import DepthConfig, FinetuneConfig, LossConfig, PromptConfig
 
     ad = cell_adapter(suite, v, plans)
     lr = float(((lrs or {}).get(v.method) or {}).get("lr", suite.lr))
+    # every row's decoder trains alike: at the lr the positive control chose (its only trainable part)
+    control = ((lrs or {}).get(CONTROL_METHOD) or {}).get("lr")
+    decoder_lr = None if control is None or v.method in ("decoder-only", "zero-shot") else float(control)
     safe = row_name(v)
     return FinetuneConfig(run_name=f"{safe}__{domain}__s{seed}", workspace=str(work), model=suite.model,
                           weights=suite.weights, image_size=suite.image_size, dataset=data, train_split="train",
                           val_split=suite.eval_split,
                           max_train_frames=suite.max_train_frames, max_val_frames=suite.max_eval_frames,
-                          steps=suite.steps, batch_images=suite.batch_images, lr=lr, warmup=max(1, suite.steps // 10),
+                          steps=suite.steps, batch_images=suite.batch_images, lr=lr, decoder_lr=decoder_lr,
+                          warmup=max(1, suite.steps // 10),
                           seed=seed, ckpt_every=max(1, suite.steps // 4), log_every=max(1, suite.steps // 20),
                           adapter=ad, depth=DepthConfig(enabled=v.depth), loss=LossConfig(edge_weight=v.edge_weight),
                           prompts=PromptConfig(prompts_per_image=suite.prompts_per_image)), safe

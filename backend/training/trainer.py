@@ -119,6 +119,20 @@ def validation_eval(model: AdaptedSAM, cfg: FinetuneConfig, *, device: str | tor
     return evaluate(model, val, name=Path(cfg.dataset).name or cfg.dataset, device=device)
 
 
+def _optimizer(model: torch.nn.Module, cfg: FinetuneConfig) -> torch.optim.Optimizer | None:
+    """AdamW over the trainable weights: one group at `cfg.lr`, or, with `cfg.decoder_lr`, the mask decoder's
+    weights in a second group whose lr is scaled by decoder_lr / lr (the schedule multiplies both alike)."""
+    named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    if not named:
+        return None
+    if cfg.decoder_lr is None or cfg.decoder_lr == cfg.lr:
+        return torch.optim.AdamW([p for _, p in named], lr=cfg.lr, weight_decay=cfg.weight_decay)
+    dec = [p for n, p in named if "mask_decoder" in n]
+    rest = [p for n, p in named if "mask_decoder" not in n]
+    groups = [{"params": rest, "lr_scale": 1.0}, {"params": dec, "lr_scale": cfg.decoder_lr / cfg.lr}]
+    return torch.optim.AdamW([g for g in groups if g["params"]], lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+
 def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, device: str | torch.device | None = None,
              threads: int | None = None, evaluate_at_end: bool = True) -> RunResult:
     """Train (or resume) the run of `config` in <workspace>/runs/<run_name>/ and evaluate it on `val_split`.
@@ -146,13 +160,13 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     model = build_adapted(cfg, total_steps=total).to(dev)
     S = model.image_size
     prepared = [prepare_frame(f, S, min_area_px=cfg.prompts.min_area_px) for f in frames]
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay) if params else None
+    opt = _optimizer(model, cfg)
+    params = [p for g in opt.param_groups for p in g["params"]] if opt is not None else []
     step, last_loss = 0, None
     ck = load_checkpoint(paths.checkpoint)
     base = base_identity(cfg.model, cfg.weights, cfg.image_size)
     if ck is not None:
-        if ck.get("config") != cfg.to_dict():
+        if FinetuneConfig.from_dict(ck.get("config") or {}).to_dict() != cfg.to_dict():  # older files: defaults
             raise ConfigError(f"{paths.root} already holds a checkpoint of a different config; choose another "
                               "run_name or delete that folder to start over")
         if ck.get("base") != base:
@@ -186,7 +200,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     while step < total:
         lr = lr_at(step, lr=cfg.lr, warmup=cfg.warmup, total=total, min_lr_ratio=cfg.min_lr_ratio)
         for g in opt.param_groups:
-            g["lr"] = lr
+            g["lr"] = lr * g.get("lr_scale", 1.0)
         stats_acc: dict[str, float] = {}
         for micro in range(cfg.grad_accum):
             rng = np.random.default_rng([cfg.seed, step, micro])

@@ -161,3 +161,13 @@ def test_lr_stage_picks_the_best_validation_lr_resumes_and_never_reads_test(tmp_
     calls.clear()
     assert select_learning_rates(suite, out=out, data_root=None, threads=1) == choice and calls == []  # resumed
     assert select_learning_rates(replace(suite, lr_grid=()), out=out, data_root=None) == {}
+
+
+def test_every_rows_decoder_trains_at_the_controls_lr():
+    suite = SUITES["study"]
+    rows = {v.label: v for v in variants(main_methods=suite.main_methods, design="study")}
+    lrs = {"decoder-only": {"lr": 3e-4}, "vera": {"lr": 1e-2}}
+    vera, _ = cell_config(suite, rows["vera"], "tabletop", "/d", 42, PLANS, "/w", lrs=lrs)
+    control, _ = cell_config(suite, rows["decoder-only"], "tabletop", "/d", 42, PLANS, "/w", lrs=lrs)
+    assert (vera.lr, vera.decoder_lr) == (1e-2, 3e-4) and (control.lr, control.decoder_lr) == (3e-4, None)
+    assert cell_config(suite, rows["vera"], "tabletop", "/d", 42, PLANS, "/w", lrs={})[0].decoder_lr is None

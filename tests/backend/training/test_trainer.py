@@ -108,3 +108,19 @@ def test_a_checkpoint_of_other_base_weights_is_not_resumed(tmp_path):
     save_embedded(build_model("sam-tiny"), {"model": "sam-tiny", "step": 2}, root=tmp_path / "w")  # same path, new weights
     with pytest.raises(ConfigError, match="other base weights"):
         finetune(cfg, evaluate_at_end=False)
+
+
+def test_a_decoder_lr_trains_the_decoder_in_its_own_group():
+    from backend.training.trainer import _optimizer
+
+    cfg = tiny_config("/tmp/unused", adapter=AdapterConfig(method="lora", rank=2), lr=1e-3, decoder_lr=2e-4)
+    model = build_adapted(cfg, total_steps=1)
+    opt = _optimizer(model, cfg)
+    assert len(opt.param_groups) == 2
+    adapter, decoder = opt.param_groups
+    assert decoder["lr_scale"] == pytest.approx(0.2) and adapter["lr_scale"] == 1.0
+    names = {id(p): n for n, p in model.named_parameters()}
+    assert all("mask_decoder" in names[id(p)] for p in decoder["params"])
+    assert all("lora_" in names[id(p)] for p in adapter["params"])  # LoRA trains only its factors besides
+    one = _optimizer(model, tiny_config("/tmp/unused", adapter=AdapterConfig(method="lora", rank=2)))
+    assert len(one.param_groups) == 1  # no decoder_lr: every weight at lr, as before
