@@ -9,6 +9,7 @@ finishes, so an interrupted run resumes where it stopped; `<out>/summary.json` i
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Callable, Sequence
@@ -36,17 +37,27 @@ Progress = Callable[[int, int, str], None]
 
 
 def read_records(path: str | Path) -> list[dict[str, Any]]:
-    """The records of an `instances.jsonl` (a torn last line, from a killed run, is ignored)."""
+    """The records of an `instances.jsonl` (a torn last line, from a killed run, is ignored).
+
+    Parsed once per version of the file (path, inode, size, modification time): the Failures tab redraws and the
+    engine's listing read the same file many times while it only grows. Each call returns fresh dicts."""
     path = Path(path)
-    if not path.exists():
+    try:
+        st = path.stat()
+    except OSError:
         return []
+    return [dict(r) for r in _parsed(str(path.resolve()), st.st_ino, st.st_size, st.st_mtime_ns)]
+
+
+@functools.lru_cache(maxsize=32)
+def _parsed(path: str, inode: int, size: int, mtime_ns: int) -> tuple[dict[str, Any], ...]:
     out = []
-    for line in path.read_text().splitlines():
+    for line in Path(path).read_text().splitlines():
         try:
             out.append(json.loads(line))
         except json.JSONDecodeError:
             continue
-    return out
+    return tuple(out)
 
 
 def _append(path: Path, records: Sequence[dict[str, Any]]) -> None:
