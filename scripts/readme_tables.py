@@ -629,7 +629,7 @@ def readme_block(shipped: Shipped) -> str:
                              f"(one training run of {steps} steps each: a demo, not the experiment).",
                        *adapters(shipped, headline=True), "",
                        "Every measured table (zero-shot quality, CKA, the five-seed experiment suite, grasping, "
-                       "speed), each stamped with its weights: [docs/results.md](docs/results.md), written by "
+                       "speed), each stamped with its weights (the experiment suite and grasping tables, made on retired weights, are marked STALE until rerun): [docs/results.md](docs/results.md), written by "
                        "`scripts/readme_tables.py`.", END])
 
 
