@@ -13,7 +13,6 @@ in-process runner builds it. Shards whose trials are all in `<out>/trials.jsonl`
 from __future__ import annotations
 
 import re
-import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
@@ -84,7 +83,7 @@ def run_sharded_many(evaluations: list[tuple[GraspEvalConfig, Path]], *, executo
     from backend.grasping.runner import config_fingerprint, load_records, run_evaluation
     from backend.grasping.segmenters import model_identity
     from backend.jobs.client import JobQueue
-    from backend.jobs.pool import start_pool
+    from backend.jobs.pool import serve_until_done, start_pool
 
     plans = []
     for cfg, out_dir in evaluations:
@@ -112,30 +111,23 @@ def run_sharded_many(evaluations: list[tuple[GraspEvalConfig, Path]], *, executo
         if ids:
             pool = start_pool(executor, workspace=str(workspace), workers=workers, heartbeat_timeout=heartbeat_timeout,
                               ray_address=ray_address, log=log)
-            pending = set(ids)
-            deadline = None if timeout_s is None else time.monotonic() + timeout_s
+
+            def done(st) -> None:
+                i, m, s = ids[st.id]
+                cfg, out, fp, identities, _ = plans[i]
+                if st.state.value == "succeeded":
+                    n = _merge(cfg, out, shard_dir(out, m, s), identities, fp)
+                    merged.append(st.id)
+                    log(f"shard {cfg.scenario} / {m} / seed {s}: {n} trial(s) merged ({len(merged) + len(failed)}"
+                        f"/{len(ids)})")
+                else:
+                    failed.append((cfg.scenario, m, s, st.error))
+                    log(f"shard {cfg.scenario} / {m} / seed {s} {st.state.value}: {st.error}")
+
+            merged: list[int] = []
             try:
-                while pending:
-                    pool.check()
-                    for j in sorted(pending):
-                        st = queue.status(j)
-                        if not st.done:
-                            continue
-                        pending.discard(j)
-                        i, m, s = ids[j]
-                        cfg, out, fp, identities, _ = plans[i]
-                        if st.state.value == "succeeded":
-                            n = _merge(cfg, out, shard_dir(out, m, s), identities, fp)
-                            log(f"shard {cfg.scenario} / {m} / seed {s}: {n} trial(s) merged "
-                                f"({len(ids) - len(pending)}/{len(ids)})")
-                        else:
-                            failed.append((cfg.scenario, m, s, st.error))
-                            log(f"shard {cfg.scenario} / {m} / seed {s} {st.state.value}: {st.error}")
-                    if pending:
-                        if deadline is not None and time.monotonic() > deadline:
-                            raise JobError(f"{len(pending)} grasp shard(s) not done after {timeout_s:g} s; run again "
-                                           "to resume them")
-                        time.sleep(poll_interval)
+                serve_until_done(queue, pool, ids, kind="grasp_shard", on_done=done, timeout_s=timeout_s,
+                                 poll_interval=poll_interval, what="grasp shard(s)")
             finally:
                 pool.close()
         if failed:

@@ -12,11 +12,12 @@ and picked up by a live (or the replacement) worker, which resumes it from its c
 from __future__ import annotations
 
 import threading
-from typing import Callable, Protocol
+import time
+from typing import Any, Callable, Iterable, Protocol
 
 from backend.errors import ConfigError, JobError
 
-__all__ = ["WorkerPool", "LocalPool", "RayPool", "start_pool"]
+__all__ = ["WorkerPool", "LocalPool", "RayPool", "start_pool", "serve_until_done"]
 
 
 class WorkerPool(Protocol):
@@ -102,3 +103,34 @@ def start_pool(executor: str, *, workspace: str, workers: int, heartbeat_timeout
         return RayPool(workspace, workers=workers, heartbeat_timeout=heartbeat_timeout, ray_address=ray_address,
                        log=log)
     raise ConfigError(f"executor must be 'local' or 'ray', got {executor!r}")
+
+
+def serve_until_done(queue, pool: WorkerPool, ids: Iterable[int], *, kind: str, on_done: Callable[[Any], None],
+                     timeout_s: float | None, poll_interval: float, what: str,
+                     on_round: Callable[[list], None] | None = None) -> None:
+    """Keep `pool` serving until every job in `ids` is done (one query of the store per round).
+
+    Args:
+        queue: the `JobQueue` the jobs are in; kind: their job kind.
+        on_done: called once with each job's status as it finishes (succeeded, failed or cancelled).
+        timeout_s: raise `JobError` when jobs are still pending after this many seconds (None: wait for all).
+        poll_interval: seconds between rounds; what: how the timeout message names the jobs.
+        on_round: called after every round with the statuses of `ids` (e.g. to print progress).
+    """
+    wanted = set(ids)
+    pending = set(wanted)
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while pending:
+        pool.check()
+        statuses = [st for st in queue.list(kind=kind) if st.id in wanted]
+        for st in sorted(statuses, key=lambda st: st.id):
+            if st.id in pending and st.done:
+                pending.discard(st.id)
+                on_done(st)
+        if on_round is not None:
+            on_round(statuses)
+        if pending:
+            if deadline is not None and time.monotonic() > deadline:
+                raise JobError(f"{len(pending)} {what} still not done after {timeout_s:g} s (jobs "
+                               f"{sorted(pending)[:10]}); run again to resume them")
+            time.sleep(poll_interval)

@@ -21,12 +21,12 @@ Tables are rewritten from the cell JSONs as cells land, so a long suite shows pa
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 from backend.errors import ConfigError, JobError
+from backend.jobs.pool import serve_until_done
 
 __all__ = ["DriverConfig", "SuiteRunResult", "run_suite_jobs", "submit_cells", "main"]
 
@@ -156,22 +156,16 @@ def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driv
 
 def _wait_plans(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None]) -> list[str]:
     """Serve until every plans job is done; returns "domain (job id): error" of those that did not succeed."""
-    pending, bad = set(ids), []
-    deadline = None if driver.timeout_s is None else time.monotonic() + driver.timeout_s
-    while pending:
-        pool.check()
-        for j in sorted(pending):
-            st = queue.status(j)
-            if st.done:
-                pending.discard(j)
-                if st.state.value == "succeeded":
-                    log(f"CKA plans of {st.config['domain']} done (job {j})")
-                else:
-                    bad.append(f"{st.config['domain']} (job {j}): {st.error or st.state.value}")
-        if pending:
-            if deadline is not None and time.monotonic() > deadline:
-                raise JobError(f"CKA plans jobs {sorted(pending)} not done after {driver.timeout_s:g} s")
-            time.sleep(driver.poll_interval)
+    bad: list[str] = []
+
+    def done(st) -> None:
+        if st.state.value == "succeeded":
+            log(f"CKA plans of {st.config['domain']} done (job {st.id})")
+        else:
+            bad.append(f"{st.config['domain']} (job {st.id}): {st.error or st.state.value}")
+
+    serve_until_done(queue, pool, ids, kind="experiment_plans", on_done=done, timeout_s=driver.timeout_s,
+                     poll_interval=driver.poll_interval, what="CKA plans job(s)")
     return bad
 
 
@@ -248,40 +242,34 @@ def _wait(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str]
     """Serve until every job in `ids` is done; rewrite the tables whenever a cell lands. Returns the failures."""
     from backend.training.suite_progress import format_progress, suite_progress
 
-    pending = set(ids)
     failed: list[dict[str, Any]] = []
-    last_line = ""
-    deadline = None if driver.timeout_s is None else time.monotonic() + driver.timeout_s
-    while pending:
-        pool.check()
-        wanted = set(ids)
-        statuses = [st for st in queue.list(kind="experiment_cell") if st.id in wanted]
-        landed = False
-        for st in statuses:
-            if st.id in pending and st.done:
-                pending.discard(st.id)
-                c = st.config
-                if st.state.value == "succeeded":
-                    landed = True
-                    log(f"cell {c['variant']} / {c['domain']} / seed {c['seed']}: point mIoU "
-                        f"{st.result['point_miou']:.3f} (job {st.id}, attempt {st.attempts})")
-                else:
-                    failed.append({"job": st.id, "variant": c["variant"], "domain": c["domain"], "seed": c["seed"],
-                                   "error": st.error or st.state.value})
-                    log(f"cell {c['variant']} / {c['domain']} / seed {c['seed']} {st.state.value}: {st.error} "
-                        f"(`python -m backend.jobs log {st.id} --workspace {driver.workspace}`)")
+    landed = []
+    last_line = [""]
+
+    def done(st) -> None:
+        c = st.config
+        if st.state.value == "succeeded":
+            landed.append(st.id)
+            log(f"cell {c['variant']} / {c['domain']} / seed {c['seed']}: point mIoU "
+                f"{st.result['point_miou']:.3f} (job {st.id}, attempt {st.attempts})")
+        else:
+            failed.append({"job": st.id, "variant": c["variant"], "domain": c["domain"], "seed": c["seed"],
+                           "error": st.error or st.state.value})
+            log(f"cell {c['variant']} / {c['domain']} / seed {c['seed']} {st.state.value}: {st.error} "
+                f"(`python -m backend.jobs log {st.id} --workspace {driver.workspace}`)")
+
+    def round_(statuses: list) -> None:
         if landed:
             rewrite_tables()
+            landed.clear()
         progress = suite_progress(statuses, parallel=driver.workers)
         line = format_progress(progress[0]) if progress else ""
-        if line and line.split(", ETA")[0] != last_line.split(", ETA")[0]:
+        if line and line.split(", ETA")[0] != last_line[0].split(", ETA")[0]:
             log(line)
-        last_line = line
-        if pending:
-            if deadline is not None and time.monotonic() > deadline:
-                raise JobError(f"{len(pending)} cell(s) still not done after {driver.timeout_s:g} s (jobs "
-                               f"{sorted(pending)[:10]}); run the suite again to resume them")
-            time.sleep(driver.poll_interval)
+        last_line[0] = line
+
+    serve_until_done(queue, pool, ids, kind="experiment_cell", on_done=done, timeout_s=driver.timeout_s,
+                     poll_interval=driver.poll_interval, what="cell(s)", on_round=round_)
     return failed
 
 
