@@ -35,7 +35,10 @@ class PilotConfig:
         methods: the positive control and the adapter it must beat.
         seeds: run seeds (paired across methods).
         steps: the learning curve's evaluation steps (the last is the run's length).
-        lr: learning rate of every run (constant after warmup); warmup: its linear warmup steps.
+        lr: learning rate of the control and of every mask decoder (constant after warmup); warmup: its linear
+            warmup steps.
+        adapter_lr: the adapter's encoder weights' own rate (None = `lr`), its decoder staying at `lr`, as in the
+            study, where every row's decoder trains at the control's chosen rate.
         batch_images, prompts_per_image: training batch; max_train_frames / max_val_frames: data caps.
         weights: base weights ("embedded" = the shipped sam-tiny).
         image_size: the model input side in px (None = the architecture's own, 384 for sam-tiny); the study's.
@@ -46,6 +49,7 @@ class PilotConfig:
     seeds: tuple[int, ...] = (42, 123)
     steps: tuple[int, ...] = (25, 50, 100, 200)
     lr: float = 3e-4  # the middle of the study's grid (1e-4 / 3e-4 / 1e-3)
+    adapter_lr: float | None = None
     warmup: int = 10
     batch_images: int = 1  # the study's batch (SUITES["study"])
     prompts_per_image: int = 8
@@ -60,6 +64,8 @@ class PilotConfig:
             raise ConfigError("PilotConfig needs domains, seeds and exactly two methods (control, adapter)")
         if list(self.steps) != sorted(set(self.steps)) or self.steps[0] < 1:
             raise ConfigError(f"PilotConfig.steps must be increasing positive steps, got {self.steps}")
+        if self.adapter_lr is not None and not 0 < self.adapter_lr < 1:
+            raise ConfigError(f"PilotConfig.adapter_lr must be None or in (0, 1), got {self.adapter_lr}")
         if self.warmup >= self.steps[0]:
             raise ConfigError(f"PilotConfig.warmup ({self.warmup}) must end before the first curve step")
 
@@ -67,12 +73,15 @@ class PilotConfig:
 def _finetune_config(cfg: PilotConfig, domain: str, data: Path, method: str, seed: int, work: Path):
     from backend.training.config import AdapterConfig, FinetuneConfig, LossConfig, PromptConfig
 
+    own = cfg.adapter_lr is not None and method != cfg.methods[0] and cfg.adapter_lr != cfg.lr
+    lr, decoder_lr = (cfg.adapter_lr, cfg.lr) if own else (cfg.lr, None)
     return FinetuneConfig(
         run_name=f"{method}__{domain}__s{seed}", workspace=str(work), model=cfg.model, weights=cfg.weights,
         image_size=cfg.image_size,
         dataset=str(data), train_split="train", val_split="val", max_train_frames=cfg.max_train_frames,
-        max_val_frames=cfg.max_val_frames, steps=cfg.steps[-1], batch_images=cfg.batch_images, lr=cfg.lr,
-        warmup=cfg.warmup, min_lr_ratio=1.0, seed=seed, ckpt_every=max(1, cfg.steps[0]), log_every=5,
+        max_val_frames=cfg.max_val_frames, steps=cfg.steps[-1], batch_images=cfg.batch_images, lr=lr,
+        decoder_lr=decoder_lr, warmup=cfg.warmup, min_lr_ratio=1.0, seed=seed, ckpt_every=max(1, cfg.steps[0]),
+        log_every=5,
         eval_at=tuple(cfg.steps), adapter=AdapterConfig(method=method, rank=8),
         loss=LossConfig(edge_weight=0.0), prompts=PromptConfig(prompts_per_image=cfg.prompts_per_image))
 
@@ -132,8 +141,11 @@ def choose_budget(curves: dict[str, dict[str, dict[int, dict[int, float]]]], *, 
 
 
 def _markdown(cfg: PilotConfig, curves, choice, base: str, complete: bool = False) -> str:
+    rates = f"lr {cfg.lr:g}" if cfg.adapter_lr in (None, cfg.lr) else \
+        f"{cfg.methods[1]}'s encoder adapter at lr {cfg.adapter_lr:g}, every mask decoder at {cfg.lr:g},"
     lines = [f"# Pilot: {cfg.methods[0]} vs {cfg.methods[1]} (validation point mIoU), weights `{base}`", "",
-             f"lr {cfg.lr:g} constant after {cfg.warmup} warmup steps; batch {cfg.batch_images} images x "
+             f"{rates} constant after {cfg.warmup} warmup steps; {cfg.max_val_frames or 'all'} validation "
+             f"frames; batch {cfg.batch_images} images x "
              f"{cfg.prompts_per_image} prompts; seeds {list(cfg.seeds)}; "
              + (f"a {cfg.image_size} px input (the shipped weights' position embeddings interpolated)."
                 if cfg.image_size else "the architecture's own input size."), ""]
@@ -203,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domains", default="textureless,tabletop")
     ap.add_argument("--seeds", default="42,123")
     ap.add_argument("--steps", default="25,50,100,200")
-    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--lr", type=float, default=3e-4, help="the control's and every mask decoder's rate")
+    ap.add_argument("--adapter-lr", type=float, help="the adapter's encoder rate (default: --lr)")
     ap.add_argument("--max-val-frames", type=int, default=16)
     ap.add_argument("--batch-images", type=int, default=1, help="images per step (each decodes 8 prompts)")
     ap.add_argument("--image-size", type=int, default=256,
@@ -212,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int)
     a = ap.parse_args(argv)
     cfg = PilotConfig(domains=tuple(a.domains.split(",")), seeds=tuple(int(s) for s in a.seeds.split(",")),
-                      steps=tuple(int(s) for s in a.steps.split(",")), lr=a.lr, max_val_frames=a.max_val_frames,
+                      steps=tuple(int(s) for s in a.steps.split(",")), lr=a.lr, adapter_lr=a.adapter_lr,
+                      max_val_frames=a.max_val_frames,
                       batch_images=a.batch_images, image_size=a.image_size or None)
     res = run_pilot(cfg, data_root=a.data_root, out=a.out, threads=a.threads)
     print((a.out / "pilot.md").read_text())

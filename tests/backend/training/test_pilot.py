@@ -46,3 +46,22 @@ def test_a_curve_is_the_same_run_wherever_its_folders_are_named_from():
     assert _same_run(a) == _same_run(b)  # paths and another method's knob do not make another run
     assert _same_run(a) != _same_run({**b, "lr": 1e-3})
     assert _same_run(a) != _same_run({**b, "adapter": {**b["adapter"], "rank": 4}})
+
+
+def test_the_adapters_encoder_rate_is_its_own_and_every_decoder_trains_at_the_controls():
+    from pathlib import Path
+
+    from backend.training.pilot import _finetune_config
+
+    cfg = PilotConfig(lr=3e-4, adapter_lr=1e-3)
+    ctl = _finetune_config(cfg, "d", Path("d"), "decoder-only", 42, Path("w"))
+    ad = _finetune_config(cfg, "d", Path("d"), "lora", 42, Path("w"))
+    assert (ctl.lr, ctl.decoder_lr) == (3e-4, None)
+    assert (ad.lr, ad.decoder_lr) == (1e-3, 3e-4)  # the study's rule: decoder at the control's rate
+    same = _finetune_config(PilotConfig(lr=3e-4), "d", Path("d"), "lora", 42, Path("w"))
+    assert (same.lr, same.decoder_lr) == (3e-4, None)
+    import pytest
+
+    from backend.errors import ConfigError
+    with pytest.raises(ConfigError, match="adapter_lr"):
+        PilotConfig(adapter_lr=2.0)
