@@ -134,6 +134,13 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         "one domain's CKA report and rank plans of an experiment suite (<out>/cka/<domain>.json), before its cells",
     ),
     JobKind(
+        "experiment_lr",
+        "backend.training.cell_config:ExperimentLrConfig",
+        "backend.training.cell_job:run_experiment_lr",
+        "one learning-rate trial of an experiment suite's lr stage (validation split; JSON in <out>/lr/)",
+        resumable=True,
+    ),
+    JobKind(
         "experiment_cell",
         "backend.training.cell_config:ExperimentCellConfig",
         "backend.training.cell_job:run_experiment_cell",

@@ -154,6 +154,47 @@ def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driv
     return ids
 
 
+def submit_lr_trials(suite, trials, *, out: Path, data_root: Path | None, base_id: str, driver: DriverConfig,
+                     queue, log: Callable[[str], None] = print) -> list[int]:
+    """Submit an `experiment_lr` job for every trial (adopting one already queued or running); returns the ids."""
+    from dataclasses import asdict
+
+    live = {}
+    for st in queue.list(states=["queued", "running"], kind="experiment_lr"):
+        c = st.config
+        live[(c.get("out"), c.get("method"), c.get("domain"), c.get("lr"), c.get("control_lr"), c.get("base"))] = st.id
+    ids = []
+    for t in trials:
+        key = (str(out), t.method, t.domain, t.lr, t.control_lr, base_id)
+        if key in live:
+            ids.append(live[key])
+            continue
+        ids.append(queue.submit("experiment_lr", {
+            "suite": asdict(suite), "method": t.method, "domain": t.domain, "lr": t.lr, "control_lr": t.control_lr,
+            "out": str(out), "base": base_id, "device": driver.device, "threads": driver.threads,
+            "data_root": None if data_root is None else str(Path(data_root).resolve())},
+            resources=driver.resources(), max_attempts=driver.max_attempts))
+    log(f"{suite.name}: {len(trials)} learning-rate trial(s) as jobs")
+    return ids
+
+
+def _wait_lr(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None]) -> list[str]:
+    """Serve until every lr job is done; returns "method / domain / lr (job id): error" of those that failed."""
+    bad: list[str] = []
+
+    def done(st) -> None:
+        c = st.config
+        name = f"{c['method']} / {c['domain']} / lr {c['lr']:g}"
+        if st.state.value == "succeeded":
+            log(f"[lr] {name}: val point mIoU {st.result['val_point_miou']:.3f} (job {st.id})")
+        else:
+            bad.append(f"{name} (job {st.id}): {st.error or st.state.value}")
+
+    serve_until_done(queue, pool, ids, kind="experiment_lr", on_done=done, timeout_s=driver.timeout_s,
+                     poll_interval=driver.poll_interval, what="lr trial job(s)")
+    return bad
+
+
 def _wait_plans(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None]) -> list[str]:
     """Serve until every plans job is done; returns "domain (job id): error" of those that did not succeed."""
     bad: list[str] = []
@@ -215,10 +256,19 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
                                f"log <id> --workspace {driver.workspace}`")
         for d in suite.domains:  # cached now: reads <out>/cka/<domain>.json
             domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id)
-        if suite.lr_grid:  # the lr stage (resumable, one seed) in this process: every cell reads <out>/lr.json
+        if suite.lr_grid:  # the lr stage (resumable, one seed): two waves of jobs; every cell reads <out>/lr.json
             log(f"{suite.name}: learning-rate stage on the validation split (resumes from {out / 'lr'})")
+
+            def run_trials(trials) -> None:
+                ids = submit_lr_trials(suite, trials, out=out, data_root=data_root, base_id=base_id, driver=driver,
+                                       queue=queue, log=log)
+                bad = _wait_lr(queue, ids, workers(), driver, log)
+                if bad:
+                    raise JobError("the lr trials " + "; ".join(bad) + f" failed; their logs: `python -m "
+                                   f"backend.jobs log <id> --workspace {driver.workspace}`")
+
             select_learning_rates(suite, out=out, data_root=data_root, threads=driver.threads, device=driver.device,
-                                  log=log)
+                                  log=log, run_trials=run_trials)
         submitted, adopted, skipped = submit_cells(suite, out=out, data_root=data_root, driver=driver, queue=queue,
                                                    log=log)
         ids = submitted + adopted

@@ -16,7 +16,7 @@ from typing import Any
 from backend.config_json import JsonConfig, require
 from backend.errors import ConfigError
 
-__all__ = ["ExperimentCellConfig", "ExperimentPlansConfig", "suite_from_dict", "DEVICE_PATTERN"]
+__all__ = ["ExperimentCellConfig", "ExperimentPlansConfig", "ExperimentLrConfig", "suite_from_dict", "DEVICE_PATTERN"]
 
 DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
 
@@ -103,6 +103,48 @@ class ExperimentPlansConfig(JsonConfig):
         require(isinstance(self.base, str) and self.base != "", c, "base", "must be the suite's base identity")
         require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
                 f"must be a folder path or null, got {self.data_root!r}")
+        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
+                                         and self.threads >= 1), c, "threads",
+                f"must be an integer >= 1 or null, got {self.threads!r}")
+
+
+@dataclass(frozen=True)
+class ExperimentLrConfig(JsonConfig):
+    """One run of a suite's lr stage (`backend.training.study.LrTrial`) as a job; its JSON lands in <out>/lr/."""
+
+    suite: dict[str, Any] = field(default_factory=dict)  # the SuiteConfig as JSON
+    method: str = ""  # a trained method of the suite (its lr representative row is trained)
+    domain: str = ""  # one of suite.lr_domains (or the first domain)
+    lr: float = 0.0  # the rate tried, one of the method's grid
+    control_lr: float | None = None  # the positive control's chosen rate (this method's decoder); None: the control
+    out: str = ""  # the suite folder
+    data_root: str | None = None  # folder with one dataset per domain
+    base: str = ""  # the suite's base-weights identity
+    device: str | None = None  # torch device (None: cuda when available)
+    threads: int | None = None  # torch CPU threads (None: leave as is)
+
+    def __post_init__(self) -> None:
+        c = "ExperimentLrConfig"
+        suite = suite_from_dict(self.suite)
+        object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))
+        from backend.training.study import _lr_grid, lr_representatives  # noqa: PLC2701 - the stage's own grid rule
+
+        methods = sorted(lr_representatives(suite))
+        require(self.method in methods, c, "method", f"must be one of the suite's trained methods {methods}, "
+                f"got {self.method!r}")
+        grid = list(_lr_grid(suite, self.method))
+        require(isinstance(self.lr, (int, float)) and self.lr in grid, c, "lr",
+                f"must be one of {self.method}'s grid {grid}, got {self.lr!r}")
+        domains = list(suite.lr_domains or suite.domains[:1])
+        require(self.domain in domains, c, "domain", f"must be one of the lr domains {domains}, got {self.domain!r}")
+        require(self.control_lr is None or (isinstance(self.control_lr, (int, float)) and 0 < self.control_lr < 1),
+                c, "control_lr", f"must be null or a rate in (0, 1), got {self.control_lr!r}")
+        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be the suite folder")
+        require(isinstance(self.base, str) and self.base != "", c, "base", "must be the suite's base identity")
+        require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
+                f"must be a folder path or null, got {self.data_root!r}")
+        require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
+                c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
         require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
                                          and self.threads >= 1), c, "threads",
                 f"must be an integer >= 1 or null, got {self.threads!r}")

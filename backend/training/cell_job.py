@@ -17,7 +17,7 @@ from typing import Any
 from backend.errors import Cancelled
 from backend.training.cell_config import ExperimentCellConfig, suite_from_dict
 
-__all__ = ["DeviceSettings", "device_settings", "run_experiment_cell", "run_experiment_plans"]
+__all__ = ["DeviceSettings", "device_settings", "run_experiment_cell", "run_experiment_plans", "run_experiment_lr"]
 
 
 @dataclass(frozen=True)
@@ -115,3 +115,37 @@ def run_experiment_plans(config, ctx) -> dict[str, Any]:
                          {r.strategy for r in rows if r.method == "repsam"}, base_id=config.base)
     ctx.log(f"plans of {config.domain}: regimes {plans['plans']['regimes']}, encoder budget {plans['budget']:,}")
     return {"domain": config.domain, "budget": plans["budget"], "shifted": plans["shifted"]}
+
+
+def run_experiment_lr(config, ctx) -> dict[str, Any]:
+    """Run function of `experiment_lr`: one lr-stage trial (resumable), its JSON into <out>/lr/."""
+    from backend.training.study import LrTrial, run_lr_trial
+
+    suite = suite_from_dict(config.suite)
+    trial = LrTrial(config.method, config.domain, float(config.lr), config.control_lr)
+    dev = device_settings(config.device)
+    ctx.log(f"lr trial {trial.method} / {trial.domain} / lr {trial.lr:g} (decoder at "
+            f"{'its own rate' if trial.control_lr is None else f'{trial.control_lr:g}'}) on {dev.device}, "
+            f"attempt {ctx.attempt}")
+
+    def progress(ev) -> bool:
+        if ctx.cancelled():
+            return False
+        try:
+            if ev.phase == "train":
+                ctx.metric("loss", ev.loss, step=ev.step)
+                ctx.progress(min(ev.step / max(ev.total, 1), 1.0) * 0.9, step=ev.step,
+                             message=f"lr {trial.method} / {trial.domain} / {trial.lr:g}: step {ev.step}/{ev.total}")
+            else:
+                ctx.progress(0.9 if ev.phase == "evaluate" else 0.99, step=ev.step, message=ev.phase)
+        except Cancelled:
+            return False
+        return True
+
+    rec = run_lr_trial(suite, trial, out=Path(config.out), data_root=Path(config.data_root) if config.data_root
+                       else None, base_id=config.base, threads=config.threads, device=dev.device, progress=progress,
+                       log=ctx.log)
+    if rec is None:
+        ctx.raise_if_cancelled()
+        raise Cancelled("lr trial stopped before it finished")
+    return {"method": trial.method, "domain": trial.domain, "lr": trial.lr, "val_point_miou": rec["val_point_miou"]}

@@ -140,6 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--image-size", type=int, help="override the model input side in px (the study: 256; "
                     "default: the suite's)")
     ap.add_argument("--methods", help="comma list of baseline rows overriding the suite's (RepSAM rows always run)")
+    ap.add_argument("--lr-grid", help="comma list of learning rates the lr stage tries per method on the validation "
+                    "split (VeRA keeps its own range), or 'none' for no lr stage (every cell at the suite's lr)")
     ap.add_argument("--no-ablations", action="store_true", help="leave the ablation rows out")
     ap.add_argument("--allow-missing", action="store_true",
                     help="paper: run on the benchmarks found under --data-root when some of the six are absent")
@@ -185,6 +187,11 @@ def suite_from_args(a: argparse.Namespace) -> SuiteConfig:
         over["main_methods"] = tuple(m.strip() for m in a.methods.split(",") if m.strip())
     if a.no_ablations:
         over["ablations"] = False
+    if getattr(a, "lr_grid", None):
+        grid = () if a.lr_grid.strip().lower() == "none" else tuple(float(x) for x in a.lr_grid.split(",") if x.strip())
+        over["lr_grid"] = grid
+        if not grid:
+            over["vera_lr_grid"] = ()
     if a.weights and a.suite != "paper":
         over["weights"] = a.weights
     if a.model and a.suite != "paper":

@@ -15,16 +15,18 @@ from __future__ import annotations
 import json
 import math
 import shutil
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from backend.data.imageio import write_json
 from backend.errors import ConfigError
+from backend.training.config import FinetuneConfig
 from backend.training.suite import (CONTROL_METHOD, SuiteConfig, Variant, _current, _domain_data, base_identity,
                                     cell_config, cell_key, domain_plans, row_name, variants)
 
-__all__ = ["select_learning_rates", "lr_representatives", "suite_from_pilot", "compact_eval", "keep_cell_adapter",
+__all__ = ["select_learning_rates", "LrTrial", "lr_trial_config", "lr_trial_result", "run_lr_trial", "lr_representatives", "suite_from_pilot", "compact_eval", "keep_cell_adapter",
            "moved_blocks", "LR_RULE"]
 
 LR_RULE = ("highest mean validation point mIoU over the lr domains, one seed; ties go to the smaller lr; the "
@@ -97,55 +99,133 @@ def lr_representatives(suite: SuiteConfig) -> dict[str, Variant]:
     return reps
 
 
+@dataclass(frozen=True)
+class LrTrial:
+    """One run of the lr stage: `method`'s representative row on `domain`'s validation split at `lr`.
+
+    `control_lr` is the positive control's chosen rate, at which this method's mask decoder trains (None for the
+    control itself, whose trials run first)."""
+
+    method: str
+    domain: str
+    lr: float
+    control_lr: float | None = None
+
+
+def _lr_grid(suite: SuiteConfig, method: str) -> tuple[float, ...]:
+    return suite.vera_lr_grid if method == "vera" and suite.vera_lr_grid else suite.lr_grid
+
+
+def lr_trial_config(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root: Path | None,
+                    base_id: str | None = None) -> tuple[FinetuneConfig, Path]:
+    """The trial's FinetuneConfig (a cell's config on the validation split, seed `suite.seeds[0]`) and the JSON path
+    its result is written to (<out>/lr/<method>__<domain>__lr<lr>.json)."""
+    out = Path(out)
+    base_id = base_id or base_identity(suite)
+    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
+    reps = lr_representatives(suite)
+    if trial.method not in reps:
+        raise ConfigError(f"the lr stage has no method {trial.method!r}; the suite trains {sorted(reps)}")
+    data = _domain_data(trial.domain, data_root)
+    plans = domain_plans(suite, trial.domain, data, out, {r.strategy for r in rows if r.method == "repsam"},
+                         base_id=base_id)
+    lrs: dict[str, Any] = {trial.method: {"lr": trial.lr}}
+    if trial.control_lr is not None and trial.method != CONTROL_METHOD:
+        lrs[CONTROL_METHOD] = {"lr": trial.control_lr}
+    cfg, _ = cell_config(suite, reps[trial.method], trial.domain, data, suite.seeds[0], plans, out / "lr" / "work",
+                         lrs=lrs)
+    cfg = replace(cfg, run_name=f"{trial.method}__{trial.domain}__lr{trial.lr:g}", val_split="val",
+                  max_val_frames=suite.lr_val_frames)
+    return cfg, out / "lr" / f"{trial.method}__{trial.domain}__lr{trial.lr:g}.json"
+
+
+def lr_trial_result(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root: Path | None,
+                    base_id: str | None = None) -> dict[str, Any] | None:
+    """The trial's result if it is current (made on these weights with this config), else None."""
+    base_id = base_id or base_identity(suite)
+    cfg, path = lr_trial_config(suite, trial, out=out, data_root=data_root, base_id=base_id)
+    done = _current(path, base_id)
+    return done if done is not None and done.get("config") == cell_key(cfg) else None
+
+
+def run_lr_trial(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root: Path | None,
+                 base_id: str | None = None, threads: int | None = None, device: str | None = None,
+                 progress=None, log=print) -> dict[str, Any] | None:
+    """Run one trial (resumable from its run's checkpoint; skipped when current) and write its JSON atomically.
+
+    Returns: the record {"method", "row", "domain", "seed", "lr", "val_point_miou", ...}; None when `progress`
+    stopped the run (its checkpoint is written; running the trial again continues it).
+    """
+    from backend.training.trainer import finetune
+
+    base_id = base_id or base_identity(suite)
+    done = lr_trial_result(suite, trial, out=out, data_root=data_root, base_id=base_id)
+    if done is not None:
+        return done
+    cfg, path = lr_trial_config(suite, trial, out=out, data_root=data_root, base_id=base_id)
+    res = finetune(cfg, threads=threads, device=device, progress=progress)
+    if not res.completed:
+        return None
+    ov = res.metrics["eval"]["overall"]
+    done = {"method": trial.method, "row": lr_representatives(suite)[trial.method].label, "domain": trial.domain,
+            "seed": suite.seeds[0], "lr": trial.lr, "base": base_id, "split": "val", "config": cell_key(cfg),
+            "val_point_miou": ov["point"]["miou"], "val_box_miou": ov["box"]["miou"]}
+    write_json(path, done)
+    shutil.rmtree(res.run_dir, ignore_errors=True)
+    log(f"[lr] {trial.method} / {trial.domain} / lr {trial.lr:g}: val point mIoU {done['val_point_miou']:.3f}")
+    return done
+
+
+RunTrials = Callable[[list[LrTrial]], None]  # runs the given trials (in this process, or as jobs) and returns
+
+
 def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | None, threads: int | None = None,
-                          device: str | None = None, log=print) -> dict[str, Any]:
+                          device: str | None = None, log=print, run_trials: RunTrials | None = None) -> dict[str, Any]:
     """Run the lr stage (resumable) and return {method: {"lr", "grid": {lr: val mIoU}, "row"}}; {} without a grid.
 
-    Each run is a cell's config (same steps, data, adapter) on the validation split of the lr domains, seed
-    `suite.seeds[0]`; its result is written to <out>/lr/ at once and the choice to <out>/lr.json.
+    Two waves: the positive control's trials, then every other method's (whose decoders train at the control's
+    chosen rate). The trials of a wave missing a current result go to `run_trials` together (default: one after
+    another in this process; the job driver runs them as parallel `experiment_lr` jobs). Each result is written to
+    <out>/lr/ at once and the choice to <out>/lr.json.
     """
     if not suite.lr_grid:
         return {}
-    from backend.training.trainer import finetune
-
     out = Path(out)
     base_id = base_identity(suite)
     domains = suite.lr_domains or suite.domains[:1]
-    seed = suite.seeds[0]
-    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
-    strategies = {r.strategy for r in rows if r.method == "repsam"}
+    reps = lr_representatives(suite)
+    methods = sorted(reps, key=lambda m: m != CONTROL_METHOD)
+    waves = [[m for m in methods if m == CONTROL_METHOD], [m for m in methods if m != CONTROL_METHOD]]
+
+    def in_process(trials: list[LrTrial]) -> None:
+        for t in trials:
+            run_lr_trial(suite, t, out=out, data_root=data_root, base_id=base_id, threads=threads, device=device,
+                         log=log)
+
     choice: dict[str, Any] = {}
-    reps = lr_representatives(suite)  # the positive control first: its lr is every other row's decoder lr
-    for method, v in sorted(reps.items(), key=lambda kv: kv[0] != CONTROL_METHOD):
-        grid = suite.vera_lr_grid if method == "vera" and suite.vera_lr_grid else suite.lr_grid
-        scores: dict[float, float] = {}
-        for lr in grid:
-            vals = []
-            for d in domains:
-                data = _domain_data(d, data_root)
-                plans = domain_plans(suite, d, data, out, strategies, base_id=base_id)
-                # the control's choice (made first) fixes every other method's decoder lr, as in the cells
-                trial = {**{k: c for k, c in choice.items() if k == CONTROL_METHOD}, method: {"lr": lr}}
-                cfg, _ = cell_config(suite, v, d, data, seed, plans, out / "lr" / "work", lrs=trial)
-                cfg = replace(cfg, run_name=f"{method}__{d}__lr{lr:g}", val_split="val",
-                              max_val_frames=suite.lr_val_frames)
-                path = out / "lr" / f"{method}__{d}__lr{lr:g}.json"
-                done = _current(path, base_id)
-                if done is None or done.get("config") != cell_key(cfg):
-                    res = finetune(cfg, threads=threads, device=device)
-                    ov = res.metrics["eval"]["overall"]
-                    done = {"method": method, "row": v.label, "domain": d, "seed": seed, "lr": lr, "base": base_id,
-                            "split": "val", "config": cell_key(cfg), "val_point_miou": ov["point"]["miou"],
-                            "val_box_miou": ov["box"]["miou"]}
-                    write_json(path, done)
-                    shutil.rmtree(res.run_dir, ignore_errors=True)
-                    log(f"[lr] {method} / {d} / lr {lr:g}: val point mIoU {done['val_point_miou']:.3f}")
-                vals.append(float(done["val_point_miou"]))
-            m = sum(vals) / len(vals)
-            scores[lr] = m if math.isfinite(m) else -math.inf
-        best = max(grid, key=lambda lr: (scores[lr], -lr))
-        choice[method] = {"lr": best, "grid": {f"{lr:g}": scores[lr] for lr in grid}, "row": v.label}
-    write_json(out / "lr.json", {"base": base_id, "split": "val", "domains": list(domains), "seed": seed,
+    for wave in waves:
+        control_lr = choice.get(CONTROL_METHOD, {}).get("lr")
+        trials = [LrTrial(m, d, lr, None if m == CONTROL_METHOD else control_lr)
+                  for m in wave for lr in _lr_grid(suite, m) for d in domains]
+        pending = [t for t in trials if lr_trial_result(suite, t, out=out, data_root=data_root, base_id=base_id) is None]
+        if pending:
+            (run_trials or in_process)(pending)
+        results = {t: lr_trial_result(suite, t, out=out, data_root=data_root, base_id=base_id) for t in trials}
+        missing = [t for t, r in results.items() if r is None]
+        if missing:
+            raise ConfigError("the lr stage's runs " + ", ".join(f"{t.method} / {t.domain} / lr {t.lr:g}"
+                              for t in missing) + " did not finish; run the suite again to resume them")
+        for m in wave:
+            grid = _lr_grid(suite, m)
+            scores = {}
+            for lr in grid:
+                vals = [float(results[LrTrial(m, d, lr, None if m == CONTROL_METHOD else control_lr)]["val_point_miou"])
+                        for d in domains]
+                mean = sum(vals) / len(vals)
+                scores[lr] = mean if math.isfinite(mean) else -math.inf
+            best = max(grid, key=lambda lr: (scores[lr], -lr))
+            choice[m] = {"lr": best, "grid": {f"{lr:g}": scores[lr] for lr in grid}, "row": reps[m].label}
+    write_json(out / "lr.json", {"base": base_id, "split": "val", "domains": list(domains), "seed": suite.seeds[0],
                                  "steps": suite.steps, "rule": LR_RULE, "methods": choice})
     return choice
 

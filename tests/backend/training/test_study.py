@@ -144,7 +144,7 @@ def test_lr_stage_picks_the_best_validation_lr_resumes_and_never_reads_test(tmp_
         m = 0.5 - abs(cfg.lr - best)
         (tmp_path / "runs" / cfg.run_name).mkdir(parents=True)
         return SimpleNamespace(metrics={"eval": {"overall": {"point": {"miou": m}, "box": {"miou": m}}}},
-                               run_dir=tmp_path / "runs" / cfg.run_name)
+                               run_dir=tmp_path / "runs" / cfg.run_name, completed=True)
 
     monkeypatch.setattr(trainer, "finetune", fake_finetune)
     import backend.training.study as study

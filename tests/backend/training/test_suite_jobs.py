@@ -167,3 +167,31 @@ def test_local_ray_gives_the_same_tables(reference, capfd):
         assert plans.state.value == "succeeded" and plans.config["domain"] == "WISDOM"
     ours, ref = (json.loads((o / "cka" / "WISDOM.json").read_text()) for o in (out, reference / "ref"))
     assert ours["rho"] == ref["rho"] and ours["plans"] == ref["plans"]
+
+
+def test_the_lr_stage_runs_as_jobs_in_two_waves_and_chooses_what_the_in_process_stage_chooses(tmp_path, capfd):
+    """The smoke suite with an lr grid: the positive control's trials, then RepSAM's at the control's decoder rate,
+    each an `experiment_lr` job on 2 real local workers; lr.json and every trial's score equal the in-process run's."""
+    argv = ["--suite", "smoke", "--methods", "zero-shot,decoder-only", "--no-ablations", "--lr-grid", "1e-4,1e-3",
+            "--steps", "1", "--threads", "1", "--device", "cpu"]
+    assert experiments_main([*argv, "--out", str(tmp_path / "ref")]) == 0
+    ref = json.loads((tmp_path / "ref" / "lr.json").read_text())
+    ws = tmp_path / "ws"
+    assert driver_main([*argv, "--out", str(tmp_path / "jobs"), "--workers", "2", "--workspace", str(ws)]) == 0
+    got = json.loads((tmp_path / "jobs" / "lr.json").read_text())
+    assert got["methods"] == ref["methods"] and set(got["methods"]) == {"decoder-only", "repsam"}
+    with JobQueue(ws) as q:
+        jobs = sorted(q.list(kind="experiment_lr"), key=lambda j: j.id)
+    assert len(jobs) == 4 and {j.state.value for j in jobs} == {"succeeded"}
+    assert [j.config["method"] for j in jobs] == ["decoder-only"] * 2 + ["repsam"] * 2  # the control's wave first
+    control = ref["methods"]["decoder-only"]["lr"]
+    assert {j.config["control_lr"] for j in jobs[2:]} == {control}  # RepSAM's decoder at the control's choice
+    for name in sorted(p.name for p in (tmp_path / "ref" / "lr").glob("*.json")):
+        a, b = (json.loads((tmp_path / d / "lr" / name).read_text()) for d in ("ref", "jobs"))
+        assert a["val_point_miou"] == pytest.approx(b["val_point_miou"], abs=1e-6) and a["config"] == b["config"]
+    assert capfd.readouterr().out.count("smoke: 2 learning-rate trial(s) as jobs") == 2  # two waves of 2
+    # run again: every trial is current, no lr job is submitted
+    assert driver_main([*argv, "--out", str(tmp_path / "jobs"), "--workers", "2", "--workspace", str(ws)]) == 0
+    with JobQueue(ws) as q:
+        assert len(q.list(kind="experiment_lr")) == 4
+    assert "learning-rate trial(s) as jobs" not in capfd.readouterr().out
