@@ -22,10 +22,20 @@ def farthest_interior_point(mask: np.ndarray) -> np.ndarray:
     (distance-transform argmax, the image border counting as boundary; ties: the first in row-major order).
 
     Returns float64[2] (x, y) pixels; (0, 0) for an empty mask (callers check emptiness first).
+
+    The transform runs on the mask's bounding box padded by one False pixel: for a pixel inside, the padding pixel
+    straight across is at least as near as anything beyond it, so the distances (and the row-major tie order) are
+    those of the full frame.
     """
-    dt = ndimage.distance_transform_edt(np.pad(np.asarray(mask, bool), 1))[1:-1, 1:-1]
+    m = np.asarray(mask, bool)
+    rows = np.flatnonzero(m.any(axis=1))
+    if rows.size == 0:
+        return np.zeros(2, np.float64)
+    cols = np.flatnonzero(m.any(axis=0))
+    r0, c0 = int(rows[0]), int(cols[0])
+    dt = ndimage.distance_transform_edt(np.pad(m[r0:int(rows[-1]) + 1, c0:int(cols[-1]) + 1], 1))[1:-1, 1:-1]
     y, x = np.unravel_index(int(np.argmax(dt)), dt.shape)
-    return np.array([x, y], np.float64)
+    return np.array([x + c0, y + r0], np.float64)
 
 
 def _as_array(value: Any, dtype: type, what: str) -> np.ndarray:

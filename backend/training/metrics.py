@@ -13,7 +13,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["iou", "mask_boundary", "boundary_f1", "diagonal_tolerance", "DIAG_FRACTION"]
+__all__ = ["iou", "mask_boundary", "boundary_f1", "diagonal_tolerance", "bbox_slices", "DIAG_FRACTION"]
 
 DIAG_FRACTION = 0.0075
 
@@ -34,6 +34,15 @@ def mask_boundary(mask: np.ndarray) -> np.ndarray:
     return m & ~ndimage.binary_erosion(np.pad(m, 1), structure=ndimage.generate_binary_structure(2, 1))[1:-1, 1:-1]
 
 
+def bbox_slices(mask: np.ndarray) -> tuple[slice, slice] | None:
+    """(rows, cols) slices of the tight bounding box of a bool[H, W] mask's True pixels; None when it has none."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+
+
 def diagonal_tolerance(height: int, width: int, fraction: float = DIAG_FRACTION) -> float:
     """`fraction` of the image diagonal, in pixels."""
     return fraction * math.hypot(height, width)
@@ -47,10 +56,17 @@ def boundary_f1(pred: np.ndarray, gt: np.ndarray, *, tol_px: float = 2.0) -> tup
         tol_px: matching tolerance in pixels.
 
     Both boundaries empty -> (1, 1, 1); exactly one empty -> (0, 0, 0) with the defined side's value kept.
+
+    Computed inside the bounding box of pred | gt, which holds every boundary pixel of both (outside it both
+    masks are False, as beyond the image border), so the distances are those of the full frame, exactly.
     """
     pred, gt = np.asarray(pred, bool), np.asarray(gt, bool)
     if pred.shape != gt.shape:
         raise ValueError(f"boundary_f1: masks differ in shape {pred.shape} vs {gt.shape}")
+    box = bbox_slices(pred | gt)
+    if box is None:
+        return 1.0, 1.0, 1.0
+    pred, gt = pred[box], gt[box]
     bp, bg = mask_boundary(pred), mask_boundary(gt)
     n_p, n_g = int(bp.sum()), int(bg.sum())
     if n_p == 0 and n_g == 0:

@@ -46,3 +46,51 @@ def test_boundary_f1_is_symmetric(dx, dy, tol):
     fa, pa, ra = boundary_f1(a, b, tol_px=tol)
     fb, pb, rb = boundary_f1(b, a, tol_px=tol)
     assert fa == pytest.approx(fb) and pa == pytest.approx(rb) and ra == pytest.approx(pb)
+
+
+def _full_frame_bf1(pred, gt, tol):
+    """The definition on the whole frame (what the bounding-box computation must reproduce exactly)."""
+    from scipy import ndimage
+
+    bp, bg = mask_boundary(pred), mask_boundary(gt)
+    if not bp.any() or not bg.any():
+        return None
+    p = float((ndimage.distance_transform_edt(~bg)[bp] <= tol).mean())
+    r = float((ndimage.distance_transform_edt(~bp)[bg] <= tol).mean())
+    return (0.0 if p + r == 0 else 2 * p * r / (p + r)), p, r
+
+
+def _blob(rng, h, w):
+    m = np.zeros((h, w), bool)
+    for _ in range(rng.integers(1, 4)):  # a few overlapping rectangles and discs, some cut by the border
+        y, x = rng.integers(-10, h + 10), rng.integers(-10, w + 10)
+        r = rng.integers(2, 25)
+        yy, xx = np.ogrid[:h, :w]
+        m |= ((yy - y) ** 2 + (xx - x) ** 2 <= r * r) if rng.random() < 0.5 else \
+            ((abs(yy - y) <= r) & (abs(xx - x) <= rng.integers(1, 30)))
+    return m
+
+
+def test_cropped_boundary_f1_and_interior_point_equal_the_full_frame_definitions():
+    from scipy import ndimage
+
+    from backend.models.prompt import farthest_interior_point
+
+    rng = np.random.default_rng(0)
+    checked = border = 0
+    for _ in range(300):
+        h, w = int(rng.integers(20, 90)), int(rng.integers(20, 90))
+        a, b = _blob(rng, h, w), _blob(rng, h, w)
+        if rng.random() < 0.3:
+            b = np.roll(a, (int(rng.integers(-3, 4)), int(rng.integers(-3, 4))), axis=(0, 1))
+        for tol in (1.0, 2.0, 4.5):
+            want = _full_frame_bf1(a, b, tol)
+            if want is not None:
+                assert boundary_f1(a, b, tol_px=tol) == pytest.approx(want, abs=0), (tol, a.sum(), b.sum())
+                checked += 1
+        if a.any():
+            dt = ndimage.distance_transform_edt(np.pad(a, 1))[1:-1, 1:-1]
+            y, x = np.unravel_index(int(np.argmax(dt)), dt.shape)
+            assert farthest_interior_point(a).tolist() == [x, y]
+            border += bool(a[0].any() or a[-1].any() or a[:, 0].any() or a[:, -1].any())
+    assert checked > 500 and border > 30  # many pairs compared, many masks cut by the image border
