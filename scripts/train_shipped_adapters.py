@@ -11,8 +11,8 @@
    - RepSAM-RGB: the same rank plan and edge loss without depth (separates the rank plan from depth fusion in the
      grasping table).
    Steps, batch and each method's learning rate come from the study's settings file
-   (bench/results/experiments/study/settings.json: {"steps", "batch_images", "lr": {"lora": .., "repsam": ..},
-   "source"}) when it exists, so the shipped adapters use the study's LoRA and RepSAM settings; otherwise from the
+   (bench/results/experiments/study/settings.json, written by the study's lr stage: {"steps", "batch_images",
+   "lr": {"lora": .., "repsam": ..}, "decoder_lr", "source"}) when it exists, so the shipped adapters use the study's LoRA and RepSAM settings; otherwise from the
    flags (the defaults the adapters were first trained with), and SUMMARY.json says which.
 4. Copies each run folder (config, PEFT adapter, depth head, metrics; not the optimizer checkpoint) to
    backend/models/weights/adapters/{lora,repsam,repsam-rgb}/, then evaluates zero-shot and the adapters on each domain's test
@@ -58,7 +58,8 @@ def study_settings(path: Path, *, steps: int, batch_images: int, lr: float) -> d
     """Training settings of the shipped adapters: the study's (when its settings file exists) or the flags'.
 
     Returns:
-        {"steps": int, "batch_images": int, "lr": {"lora": float, "repsam": float}, "source": str}.
+        {"steps": int, "batch_images": int, "lr": {"lora": float, "repsam": float}, "decoder_lr": float | None
+        (the study's positive-control rate, at which every mask decoder trains), "source": str}.
     """
     if path.exists():
         d = json.loads(path.read_text())
@@ -68,8 +69,9 @@ def study_settings(path: Path, *, steps: int, batch_images: int, lr: float) -> d
                              f"{sorted(missing) or 'an lr entry'}: rewrite it from the study, or delete it to use the flags")
         return {"steps": int(d["steps"]), "batch_images": int(d["batch_images"]),
                 "lr": {k: float(d["lr"][k]) for k in ("lora", "repsam")},
+                "decoder_lr": None if d.get("decoder_lr") is None else float(d["decoder_lr"]),
                 "source": str(path.relative_to(ROOT) if path.is_relative_to(ROOT) else path)}
-    return {"steps": steps, "batch_images": batch_images, "lr": {"lora": lr, "repsam": lr},
+    return {"steps": steps, "batch_images": batch_images, "lr": {"lora": lr, "repsam": lr}, "decoder_lr": None,
             "source": "flags (no study settings file yet)"}
 
 
@@ -120,7 +122,7 @@ def main() -> None:
     data = ";".join(str(a.synth / d) for d in DOMAINS)
     common = dict(workspace=str(a.workspace), model="sam-tiny", weights="embedded", dataset=data,
                   steps=settings["steps"], batch_images=settings["batch_images"], seed=42, train_split="train",
-                  val_split="test")
+                  val_split="test", decoder_lr=settings["decoder_lr"])
     runs = {
         "lora": FinetuneConfig(run_name="shipped-lora", adapter=AdapterConfig(method="lora", rank=8),
                                depth=DepthConfig(enabled=False), loss=LossConfig(edge_weight=0.0),

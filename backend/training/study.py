@@ -1,7 +1,8 @@
 """The study's stages around the cells (issue 22): the pilot's budget, the per-method learning rate chosen on the
 validation split, the compact per-instance record a cell keeps, one seed's adapters kept, and which blocks moved.
 
-    lr stage     <out>/lr/<method>__<domain>__lr<lr>.json (one per run, resumable) and <out>/lr.json (the choice)
+    lr stage     <out>/lr/<method>__<domain>__lr<lr>.json (one per run, resumable), <out>/lr.json (the choice) and
+                 <out>/settings.json (steps, batch and LoRA / RepSAM / decoder rates: the shipped adapters' settings)
     adapters     <out>/adapters/<row>__<domain>__s<seed>/ (run folders without checkpoints; `keep_adapter_seed`)
     moved        <out>/moved/<row>__<domain>.json: paired CKA, frozen base vs adapted, per block, on test frames
 
@@ -227,6 +228,13 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
             choice[m] = {"lr": best, "grid": {f"{lr:g}": scores[lr] for lr in grid}, "row": reps[m].label}
     write_json(out / "lr.json", {"base": base_id, "split": "val", "domains": list(domains), "seed": suite.seeds[0],
                                  "steps": suite.steps, "rule": LR_RULE, "methods": choice})
+    if {"lora", "repsam"} <= set(choice):  # what the shipped adapters train with (scripts/train_shipped_adapters.py)
+        write_json(out / "settings.json", {
+            "steps": suite.steps, "batch_images": suite.batch_images, "image_size": suite.image_size,
+            "lr": {m: choice[m]["lr"] for m in ("lora", "repsam")},
+            "decoder_lr": choice.get(CONTROL_METHOD, {}).get("lr"),
+            "source": f"{suite.name} suite: steps from {suite.steps_source or 'the suite'}; learning rates from "
+                      f"lr.json ({LR_RULE})"})
     return choice
 
 
