@@ -325,7 +325,7 @@ def _target(p: Path, d: dict) -> str:
 
 def experiments(shipped: Shipped) -> list[str]:
     """The experiment suite's main, RGB-only and ablation tables (tables.json) stamped with suite.json's base."""
-    out = ["## Experiment suite"] + pilot(shipped)
+    out = ["## Experiment suite"] + pilots(shipped)
     for folder in sorted((RESULTS / "experiments").glob("*/")):
         suite, tabs = load(folder / "suite.json"), load(folder / "tables.json")
         if not suite or not tabs:
@@ -345,9 +345,24 @@ def experiments(shipped: Shipped) -> list[str]:
     return out
 
 
-def pilot(shipped: Shipped, *, path: Path | None = None) -> list[str]:
-    """The study's pilot (backend.training.pilot): validation learning curves of the positive control and LoRA r 8,
-    the budget rule and what it chose so far, stamped with the pilot's base weights."""
+def pilots(shipped: Shipped) -> list[str]:
+    """Every pilot of the study (<study>/pilot*/pilot.json): the first pilot, then the later ones by folder name."""
+    study = RESULTS / "experiments" / "study"
+    paths = sorted(study.glob("pilot*/pilot.json"), key=lambda q: (q.parent.name != "pilot", q.parent.name))
+    if not paths:
+        return []
+    out = ["", "### The study's pilot", "",
+           "`python -m backend.training.pilot`: learning curves of the positive control (decoder-only) and LoRA r 8, "
+           "validation point mIoU after k steps. The study's budget is the smallest step at which LoRA beats the "
+           "control in every seed by more than the seed spread on every pilot domain."]
+    for path in paths:
+        out += pilot(shipped, path=path, heading=f"#### `{path.parent.name}`")
+    return out
+
+
+def pilot(shipped: Shipped, *, path: Path | None = None, heading: str = "### The study's pilot") -> list[str]:
+    """One pilot (backend.training.pilot): its settings, curves, the rule's gain vs spread per step and what it chose
+    so far, stamped with the pilot's base weights."""
     path = path or RESULTS / "experiments" / "study" / "pilot" / "pilot.json"
     d = load(path)
     if not d:
@@ -355,12 +370,15 @@ def pilot(shipped: Shipped, *, path: Path | None = None) -> list[str]:
     cfg, choice = d.get("config") or {}, d.get("choice") or {}
     steps = [int(s) for s in cfg.get("steps", [])]
     px = f"a {cfg['image_size']} px input" if cfg.get("image_size") else "the architecture's own input size"
-    out = ["", "### The study's pilot", "",
-           f"`python -m backend.training.pilot`: {' and '.join(cfg.get('methods', []))} on "
-           f"{', '.join(cfg.get('domains', []))}, seeds {', '.join(map(str, cfg.get('seeds', [])))}, lr "
-           f"{cfg.get('lr')} constant after warmup, {cfg.get('batch_images')} image(s) × {cfg.get('prompts_per_image')}"
-           f" prompts per step, {px}; validation point mIoU (≤ {cfg.get('max_val_frames')} frames) after k steps. "
-           f"Rule: {choice.get('rule', '')}. Curves: `{rel(path.parent / 'pilot.md')}`.", ""]
+    methods = cfg.get("methods", [])
+    rates = (f"lr {cfg.get('lr')} for every run" if cfg.get("adapter_lr") in (None, cfg.get("lr")) else
+             f"{methods[-1] if methods else 'the adapter'}'s encoder at lr {cfg.get('adapter_lr')}, every mask decoder "
+             f"(the control's included) at lr {cfg.get('lr')}")
+    out = ["", heading, "",
+           f"{' and '.join(methods)} on {', '.join(cfg.get('domains', []))}, seeds "
+           f"{', '.join(map(str, cfg.get('seeds', [])))}; {rates}, constant after warmup; {cfg.get('batch_images')} "
+           f"image(s) × {cfg.get('prompts_per_image')} prompts per step, {px}; ≤ {cfg.get('max_val_frames')} validation "
+           f"frames. Curves: `{rel(path.parent / 'pilot.md')}`.", ""]
     out += stamp(shipped, base_ids(d.get("base"))) + [""]
     rows = []
     for dom, by_m in (d.get("curves") or {}).items():
@@ -368,9 +386,22 @@ def pilot(shipped: Shipped, *, path: Path | None = None) -> list[str]:
             for seed, c in sorted(by_s.items()):
                 rows.append([dom, m, str(seed), *[f"{c[str(k)]:.3f}" if str(k) in c else "–" for k in steps]])
     out += table(["domain", "method", "seed", *[f"step {k}" for k in steps]], rows)
+    per_step = choice.get("per_step") or {}
+    lines = []
+    for step in steps:
+        row = per_step.get(str(step)) or {}
+        cells = "; ".join(f"{dom}: LoRA − control {v['gain_min']:+.3f} (worst seed) vs spread {v['spread']:.3f}"
+                          + (" **clear**" if v.get("clear") else "") for dom, v in row.items() if v)
+        if cells:
+            lines.append(f"- step {step}: {cells}")
+    if lines:
+        out += [""] + lines
     done = sum(len(by_s) for by_m in (d.get("curves") or {}).values() for by_s in by_m.values())
     want = len(cfg.get("domains", [])) * len(cfg.get("methods", [])) * len(cfg.get("seeds", []))
-    verdict = (f"**No budget chosen yet** ({done} of {want} curves done)" if done < want else
+    stopped = path.parent / "SUPERSEDED.md"  # a pilot stopped on purpose says why (one line, written by hand)
+    verdict = (f"**Stopped after {done} of {want} curves, superseded**: {stopped.read_text().strip()}"
+               if stopped.exists() and done < want else
+               f"**No budget chosen yet** ({done} of {want} curves done)" if done < want else
                f"**Chosen budget: {choice['step']} steps.**" if choice.get("step") else
                "**No step of the grid separates LoRA from decoder-only beyond the seed spread**: at these budgets "
                "the encoder adapters cannot be told apart from decoder training.")

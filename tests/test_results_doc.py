@@ -141,3 +141,22 @@ def test_pilot_section_shows_the_curves_and_what_the_rule_chose(tables, tmp_path
     doc["config"]["domains"] = ["textureless"]
     (tmp_path / "pilot.json").write_text(json.dumps(doc))
     assert "**Chosen budget: 50 steps.**" in "\n".join(tables.pilot(fake_shipped(tables), path=tmp_path / "pilot.json"))
+
+
+def test_a_pilot_stopped_on_purpose_says_why_and_every_pilot_is_listed(tables, tmp_path, monkeypatch):
+    from backend.training.pilot import PilotConfig
+    import dataclasses
+
+    study = tmp_path / "experiments" / "study"
+    for name, n in (("pilot", 2), ("pilot2", 1)):
+        (study / name).mkdir(parents=True)
+        doc = {"base": "sam-tiny@sha256:00000000000000aa@256px", "config": dataclasses.asdict(PilotConfig(steps=(25,))),
+               "curves": {"textureless": {"decoder-only": {str(s): {"25": 0.4} for s in (42, 123)[:n]}}},
+               "choice": {"step": None, "per_step": {}}}
+        (study / name / "pilot.json").write_text(json.dumps(doc))
+    (study / "pilot2" / "SUPERSEDED.md").write_text("the decoder was unstable\n")
+    monkeypatch.setattr(tables, "RESULTS", tmp_path)
+    text = "\n".join(tables.pilots(fake_shipped(tables)))
+    assert text.index("#### `pilot`") < text.index("#### `pilot2`")
+    assert "**Stopped after 1 of 8 curves, superseded**: the decoder was unstable" in text
+    assert "**No budget chosen yet** (2 of 8 curves done)" in text  # the other, without a note, is still running
