@@ -147,8 +147,8 @@ def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driv
 
         ids.append(queue.submit("experiment_plans", {
             "suite": asdict(suite), "domain": d, "out": str(out), "base": base_id, "threads": driver.threads,
-            "data_root": None if data_root is None else str(Path(data_root).resolve())},
-            resources={"num_cpus": float(driver.threads or 1), "num_gpus": 0.0}, max_attempts=driver.max_attempts))
+            "device": driver.device, "data_root": None if data_root is None else str(Path(data_root).resolve())},
+            resources=driver.resources(), max_attempts=driver.max_attempts))
     if ids:
         log(f"{suite.name}: CKA plans of {len(ids)} domain(s) submitted as jobs")
     return ids

@@ -93,9 +93,12 @@ class ExperimentPlansConfig(JsonConfig):
     data_root: str | None = None  # folder with one dataset per domain
     base: str = ""  # the suite's base-weights identity
     threads: int | None = None  # torch CPU threads of the analysis (None: leave as is)
+    device: str | None = None  # torch device the encoder runs on (None: cpu)
 
     def __post_init__(self) -> None:
         c = "ExperimentPlansConfig"
+        require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
+                c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
         suite = suite_from_dict(self.suite)
         object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))
         require(self.domain in suite.domains, c, "domain", f"must be one of {list(suite.domains)}, got {self.domain!r}")

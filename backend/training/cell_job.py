@@ -110,9 +110,19 @@ def run_experiment_plans(config, ctx) -> dict[str, Any]:
         torch.set_num_threads(config.threads)
     rows = suite_rows(suite)
     data_root = Path(config.data_root) if config.data_root else None
-    ctx.progress(0.0, message=f"CKA plans of {config.domain} ({suite.cka_images} images, {suite.model})")
+    ctx.progress(0.0, message=f"CKA plans of {config.domain} ({suite.cka_images} images, {suite.model}, "
+                              f"{config.device or 'cpu'})")
+    dev = device_settings(config.device).device if config.device else "cpu"
+    if dev.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            from backend.errors import ConfigError
+
+            raise ConfigError(f"the CKA plans of {config.domain} ask for device {dev!r} but this node has no CUDA; "
+                              "submit with --device cpu or run it on a GPU node")
     plans = domain_plans(suite, config.domain, _domain_data(config.domain, data_root), Path(config.out),
-                         {r.strategy for r in rows if r.method == "repsam"}, base_id=config.base)
+                         {r.strategy for r in rows if r.method == "repsam"}, base_id=config.base, device=dev)
     ctx.log(f"plans of {config.domain}: regimes {plans['plans']['regimes']}, encoder budget {plans['budget']:,}")
     return {"domain": config.domain, "budget": plans["budget"], "shifted": plans["shifted"]}
 

@@ -42,6 +42,7 @@ from backend.errors import ConfigError, DatasetError, JobError
 from backend.training.suite import (CONTROL, LORA_ROW, PROJECT_SEEDS, SUITES, SuiteConfig, Variant, base_identity,
                                     cell_adapter, cell_config, cell_key, cell_state, domain_plans, row_name,
                                     split_size, suite_cells, suite_rows, variants, write_suite_header)
+from backend.training.suite import _domain_data  # noqa: PLC2701 - the suite's own data rule
 
 __all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "run_suite", "run_cell", "cell_state",
            "suite_cells", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key", "row_name",
@@ -107,6 +108,13 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
     out = Path(out)
     base_id = base_identity(suite)
     rows = write_suite_header(suite, out, base_id)
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    strategies = {r.strategy for r in rows if r.method == "repsam"}
+    for d in suite.domains:  # each domain's CKA plans on `device` first (cached in <out>/cka/)
+        domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id, device=device)
     lrs = select_learning_rates(suite, out=out, data_root=data_root, threads=threads, device=device)
     todo = suite_cells(suite)
     t_start = time.time()

@@ -279,8 +279,10 @@ def _current(path: Path, base: str) -> dict[str, Any] | None:
 
 
 def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategies: set[str],
-                 *, base_id: str | None = None) -> dict[str, Any]:
+                 *, base_id: str | None = None, device: str | None = None) -> dict[str, Any]:
     """CKA report + RankPlans of one domain, cached in <out>/cka/<domain>.json (per base weights).
+
+    `device`: where the encoder runs when the report is not cached ("cuda" for a ViT-H's 500-image CKA; None: cpu).
 
     The measured similarity (rho per block) is what is cached; the plans are recomputed from it on every call (a
     pure, cheap function), so a change to the allocation rules reaches the cells, which are redone when their
@@ -305,7 +307,7 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
         from backend.training.data import load_frames
         from backend.training.model import build_base
 
-        base = build_base(suite.model, suite.weights, image_size=suite.image_size)
+        base = build_base(suite.model, suite.weights, image_size=suite.image_size).to(device or "cpu")
         target = list(load_frames(data, split="train", max_frames=suite.cka_images))
         # the floor needs two disjoint source parts of the target's size
         source = _source_frames(suite, 2 * suite.cka_images, target[0].rgb.shape[:2])

@@ -75,6 +75,31 @@ def test_cell_config_is_validated_at_submit(tmp_path):
     assert validate_config("experiment_plans", plans)["threads"] is None
     with pytest.raises(ConfigError, match="domain"):
         validate_config("experiment_plans", {**plans, "domain": "ocid"})
+    assert validate_config("experiment_plans", {**plans, "device": "cuda:0"})["device"] == "cuda:0"
+    with pytest.raises(ConfigError, match="device"):
+        validate_config("experiment_plans", {**plans, "device": "gpu"})
+    lr = {**plans, "method": "repsam", "lr": 1e-4, "control_lr": 3e-4}
+    smoke_lr = {**lr, "suite": {**asdict(SUITES["smoke"]), "lr_grid": [1e-4, 1e-3]}}
+    assert validate_config("experiment_lr", smoke_lr)["lr"] == 1e-4
+    for bad, field in (({"method": "vera"}, "method"), ({"lr": 3e-4}, "lr"), ({"control_lr": 2.0}, "control_lr"),
+                       ({"domain": "ocid"}, "domain")):
+        with pytest.raises(ConfigError, match=field):
+            validate_config("experiment_lr", {**smoke_lr, **bad})
+
+
+def test_a_gpu_cka_job_on_a_node_without_cuda_says_so(tmp_path):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this node has CUDA")
+    from backend.training.cell_config import ExperimentPlansConfig
+    from backend.training.cell_job import run_experiment_plans
+
+    cfg = ExperimentPlansConfig(suite=asdict(SUITES["smoke"]), domain="toy", out=str(tmp_path), base="b",
+                                device="cuda")
+    ctx = type("Ctx", (), {"progress": lambda self, *a, **k: None, "log": lambda self, *a: None})()
+    with pytest.raises(ConfigError, match="has no CUDA"):
+        run_experiment_plans(cfg, ctx)
 
 
 def test_device_plumbing_on_cpu():
