@@ -178,36 +178,39 @@ def submit_lr_trials(suite, trials, *, out: Path, data_root: Path | None, base_i
     return ids
 
 
-def _wait_lr(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None]) -> list[str]:
-    """Serve until every lr job is done; returns "method / domain / lr (job id): error" of those that failed."""
+def _wait_stage(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None], *, kind: str,
+                name: Callable[[dict], str], landed: Callable[[Any], str], what: str) -> list[str]:
+    """Serve until every job of a stage before the cells (CKA plans, lr trials) is done; logs `landed(status)` for
+    each success and returns "<name> (job id): error" of those that did not succeed."""
     bad: list[str] = []
 
     def done(st) -> None:
-        c = st.config
-        name = f"{c['method']} / {c['domain']} / lr {c['lr']:g}"
         if st.state.value == "succeeded":
-            log(f"[lr] {name}: val point mIoU {st.result['val_point_miou']:.3f} (job {st.id})")
+            log(landed(st))
         else:
-            bad.append(f"{name} (job {st.id}): {st.error or st.state.value}")
+            bad.append(f"{name(st.config)} (job {st.id}): {st.error or st.state.value}")
 
-    serve_until_done(queue, pool, ids, kind="experiment_lr", on_done=done, timeout_s=driver.timeout_s,
-                     poll_interval=driver.poll_interval, what="lr trial job(s)")
+    serve_until_done(queue, pool, ids, kind=kind, on_done=done, timeout_s=driver.timeout_s,
+                     poll_interval=driver.poll_interval, what=what)
     return bad
+
+
+def _lr_name(c: dict) -> str:
+    return f"{c['method']} / {c['domain']} / lr {c['lr']:g}"
+
+
+def _wait_lr(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None]) -> list[str]:
+    """Serve until every lr job is done; returns "method / domain / lr (job id): error" of those that failed."""
+    return _wait_stage(queue, ids, pool, driver, log, kind="experiment_lr", name=_lr_name, what="lr trial job(s)",
+                       landed=lambda st: f"[lr] {_lr_name(st.config)}: val point mIoU "
+                                         f"{st.result['val_point_miou']:.3f} (job {st.id})")
 
 
 def _wait_plans(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None]) -> list[str]:
     """Serve until every plans job is done; returns "domain (job id): error" of those that did not succeed."""
-    bad: list[str] = []
-
-    def done(st) -> None:
-        if st.state.value == "succeeded":
-            log(f"CKA plans of {st.config['domain']} done (job {st.id})")
-        else:
-            bad.append(f"{st.config['domain']} (job {st.id}): {st.error or st.state.value}")
-
-    serve_until_done(queue, pool, ids, kind="experiment_plans", on_done=done, timeout_s=driver.timeout_s,
-                     poll_interval=driver.poll_interval, what="CKA plans job(s)")
-    return bad
+    return _wait_stage(queue, ids, pool, driver, log, kind="experiment_plans", name=lambda c: c["domain"],
+                       what="CKA plans job(s)", landed=lambda st: f"CKA plans of {st.config['domain']} done "
+                                                                  f"(job {st.id})")
 
 
 def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: DriverConfig | None = None,

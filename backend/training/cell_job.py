@@ -45,6 +45,27 @@ def device_settings(device: str | None, *, cuda_available: bool | None = None) -
     return DeviceSettings(device=dev, autocast_bf16=cuda, pin_memory=cuda)
 
 
+def _trainer_progress(ctx, label: str):
+    """The trainer's progress callback for a job: the loss as a metric, progress to 90 % while training (then
+    evaluate, done), and False (stop after a checkpoint) once the job is cancelled."""
+
+    def progress(ev) -> bool:
+        if ctx.cancelled():
+            return False
+        try:
+            if ev.phase == "train":
+                ctx.metric("loss", ev.loss, step=ev.step)
+                ctx.progress(min(ev.step / max(ev.total, 1), 1.0) * 0.9, step=ev.step,
+                             message=f"{label}: step {ev.step}/{ev.total}")
+            else:
+                ctx.progress(0.9 if ev.phase == "evaluate" else 0.99, step=ev.step, message=ev.phase)
+        except Cancelled:
+            return False
+        return True
+
+    return progress
+
+
 def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
     """Run (or resume, or skip when current) one cell; progress and the loss go to `ctx`.
 
@@ -68,20 +89,7 @@ def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
             f"(bf16 autocast {'on' if dev.autocast_bf16 else 'off'}, pinned memory {'on' if dev.pin_memory else 'off'}), "
             f"attempt {ctx.attempt}")
 
-    def progress(ev) -> bool:
-        if ctx.cancelled():
-            return False
-        try:
-            if ev.phase == "train":
-                ctx.metric("loss", ev.loss, step=ev.step)
-                ctx.progress(min(ev.step / max(ev.total, 1), 1.0) * 0.9, step=ev.step,
-                             message=f"{config.variant} / {config.domain} / s{config.seed}: step {ev.step}/{ev.total}")
-            else:
-                ctx.progress(0.9 if ev.phase == "evaluate" else 0.99, step=ev.step, message=ev.phase)
-        except Cancelled:
-            return False
-        return True
-
+    progress = _trainer_progress(ctx, f"{config.variant} / {config.domain} / s{config.seed}")
     rec = run_cell(suite, variant, config.domain, config.seed, out=Path(config.out),
                    data_root=Path(config.data_root) if config.data_root else None, base_id=config.base,
                    threads=config.threads, device=dev.device, keep_runs=config.keep_runs, progress=progress)
@@ -138,20 +146,7 @@ def run_experiment_lr(config, ctx) -> dict[str, Any]:
             f"{'its own rate' if trial.control_lr is None else f'{trial.control_lr:g}'}) on {dev.device}, "
             f"attempt {ctx.attempt}")
 
-    def progress(ev) -> bool:
-        if ctx.cancelled():
-            return False
-        try:
-            if ev.phase == "train":
-                ctx.metric("loss", ev.loss, step=ev.step)
-                ctx.progress(min(ev.step / max(ev.total, 1), 1.0) * 0.9, step=ev.step,
-                             message=f"lr {trial.method} / {trial.domain} / {trial.lr:g}: step {ev.step}/{ev.total}")
-            else:
-                ctx.progress(0.9 if ev.phase == "evaluate" else 0.99, step=ev.step, message=ev.phase)
-        except Cancelled:
-            return False
-        return True
-
+    progress = _trainer_progress(ctx, f"lr {trial.method} / {trial.domain} / {trial.lr:g}")
     rec = run_lr_trial(suite, trial, out=Path(config.out), data_root=Path(config.data_root) if config.data_root
                        else None, base_id=config.base, threads=config.threads, device=dev.device, progress=progress,
                        log=ctx.log)
