@@ -139,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--pilot", type=Path, help="set the steps from this pilot.json's chosen budget")
     ap.add_argument("--data-root", type=Path, help="folder with one dataset per domain (paper: the six benchmarks)")
     ap.add_argument("--out", type=Path, help="results folder (default bench/results/experiments/<suite>)")
-    ap.add_argument("--steps", type=int, help="override the suite's steps per cell")
+    ap.add_argument("--steps", type=int, help="override the suite's steps per cell (with --pilot: over its choice, "
+                    "or the budget to run at when the pilot chose none; recorded as the suite's steps_source)")
     ap.add_argument("--seeds", help="comma-separated seeds overriding the suite's")
     ap.add_argument("--model", help="override the base model (registry name: sam-tiny, sam-vit-b/l/h)")
     ap.add_argument("--weights", help="override the base weights (embedded / random / HF folder / Meta .pth)")
@@ -183,6 +184,7 @@ def suite_from_args(a: argparse.Namespace) -> SuiteConfig:
     over: dict[str, Any] = {}
     if a.steps:
         over["steps"] = a.steps
+        over["steps_source"] = f"--steps {a.steps} on the command line"
     if a.seeds:
         over["seeds"] = tuple(int(s) for s in a.seeds.split(","))
     if a.batch_images:
@@ -208,7 +210,7 @@ def suite_from_args(a: argparse.Namespace) -> SuiteConfig:
     if getattr(a, "pilot", None):
         from backend.training.study import suite_from_pilot
 
-        suite = suite_from_pilot(suite, a.pilot)
+        suite = suite_from_pilot(suite, a.pilot, steps=a.steps or None)
     return suite
 
 

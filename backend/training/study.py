@@ -34,9 +34,18 @@ LR_RULE = ("highest mean validation point mIoU over the lr domains, one seed; ti
            "positive control's lr is chosen first and trains every other row's decoder")
 
 
-def suite_from_pilot(suite: SuiteConfig, pilot_json: Path) -> SuiteConfig:
+def suite_from_pilot(suite: SuiteConfig, pilot_json: Path, *, steps: int | None = None) -> SuiteConfig:
     """`suite` with `steps` set to the pilot's chosen budget (`choice.step` of pilot.json) and `steps_source`
-    saying so. `ConfigError` when the pilot chose no step (LoRA never beat decoder-only beyond the seed spread)."""
+    saying so.
+
+    Args:
+        steps: a budget the user chose (`--steps`). Over a pilot that chose a budget it wins; over one that chose
+            none it is the only way to run (the suite records that the pilot separated nothing, so every table
+            says the rank comparisons cannot be read unless an encoder row beats the positive control).
+
+    Raises: ConfigError for a missing, still running, or other-size pilot, and for a pilot that chose no budget
+        when `steps` is not given.
+    """
     path = Path(pilot_json)
     if not path.exists():
         raise ConfigError(f"{path} does not exist: run the pilot first (python -m backend.training.pilot)")
@@ -52,11 +61,20 @@ def suite_from_pilot(suite: SuiteConfig, pilot_json: Path) -> SuiteConfig:
                           "let it finish (python -m backend.training.pilot resumes)")
     choice = pilot.get("choice") or {}
     step = choice.get("step")
+    rule = choice.get("rule", "no rule recorded")
+    if not step and steps is None:
+        raise ConfigError(f"{path} chose no budget: {rule} never held on its grid, so the study cannot tell encoder "
+                          "adapters from decoder training at these budgets. To measure every row against the "
+                          "control anyway, give the budget yourself (--steps N); the suite records that the pilot "
+                          "chose none")
     if not step:
-        raise ConfigError(f"{path} chose no budget: {choice.get('rule', 'no rule recorded')} never held on its "
-                          "grid, so the study cannot tell encoder adapters from decoder training at these budgets")
-    return replace(suite, steps=int(step), steps_source=f"{path}: choice.step = {step} ({choice.get('rule', '')})")
-
+        return replace(suite, steps=int(steps), steps_source=(
+            f"--steps {steps} given: the pilot {path} chose no budget ({rule} never held on its grid), so the rank "
+            "comparisons cannot be read unless an encoder row beats decoder-only"))
+    if steps is not None and int(steps) != int(step):
+        return replace(suite, steps=int(steps), steps_source=f"--steps {steps} given over the pilot {path}'s "
+                                                             f"choice of {step} ({rule})")
+    return replace(suite, steps=int(step), steps_source=f"{path}: choice.step = {step} ({rule})")
 
 
 def compact_eval(ev: dict[str, Any]) -> dict[str, Any]:

@@ -80,9 +80,13 @@ def test_steps_from_the_pilot(tmp_path):
     write_json(p, {"choice": {"step": 200, "rule": "smallest step where lora beats decoder-only"}})
     s = suite_from_pilot(SUITES["study"], p)
     assert s.steps == 200 and str(p) in s.steps_source and "lora beats" in s.steps_source
+    over = suite_from_pilot(SUITES["study"], p, steps=50)
+    assert over.steps == 50 and "given over the pilot" in over.steps_source and "choice of 200" in over.steps_source
     write_json(p, {"choice": {"step": None, "rule": "r"}})
-    with pytest.raises(ConfigError, match="chose no budget"):
+    with pytest.raises(ConfigError, match="chose no budget.*--steps N"):
         suite_from_pilot(SUITES["study"], p)
+    anyway = suite_from_pilot(SUITES["study"], p, steps=50)  # the user's budget, and the record of why
+    assert anyway.steps == 50 and "chose no budget" in anyway.steps_source and "cannot be read" in anyway.steps_source
     with pytest.raises(ConfigError, match="run the pilot"):
         suite_from_pilot(SUITES["study"], tmp_path / "none.json")
     write_json(p, {"complete": False, "choice": {"step": 200, "rule": "r"}})
