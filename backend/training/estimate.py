@@ -108,6 +108,32 @@ def _eval_frames(suite, domain: str, data_root: Path | None) -> int:
     return len(load_frames(_domain_data(domain, data_root), split=suite.eval_split, max_frames=None))
 
 
+def _lr_trials(suite, m: dict[str, Any], scale: float, data_root: Path | None, out: Path | None,
+               base: str) -> list[dict[str, Any]]:
+    """The lr stage's trials (one per method, rate and lr domain) with their estimated seconds; `done` when its
+    JSON in <out>/lr/ was made on these weights (the CKA is not computed to check the rest of its key)."""
+    if not suite.lr_grid:
+        return []
+    from backend.training.study import _lr_grid, lr_representatives  # noqa: PLC2701 - the stage's own grid rule
+    from backend.training.suite import _domain_data, split_size
+
+    trials = []
+    for d in suite.lr_domains or suite.domains[:1]:
+        n_val = split_size(_domain_data(d, data_root), "val")
+        frames = n_val if suite.lr_val_frames is None else min(n_val, suite.lr_val_frames)
+        for method in lr_representatives(suite):
+            for lr in _lr_grid(suite, method):
+                path = None if out is None else Path(out) / "lr" / f"{method}__{d}__lr{lr:g}.json"
+                try:
+                    done = path is not None and json.loads(path.read_text()).get("base") == base
+                except (OSError, json.JSONDecodeError):
+                    done = False
+                trials.append({"method": method, "domain": d, "lr": lr, "steps": suite.steps, "val_frames": frames,
+                               "seconds": round(m["setup_s"] + suite.steps * m["step_s"] * scale
+                                                + frames * m["eval_s_per_frame"], 1), "done": done})
+    return trials
+
+
 def estimate_suite(suite, *, data_root: Path | None = None, device: str | None = None, threads: int | None = None,
                    workers: int = 1, out: Path | None = None, measure: dict[str, Any] | None = None
                    ) -> dict[str, Any]:
@@ -132,13 +158,18 @@ def estimate_suite(suite, *, data_root: Path | None = None, device: str | None =
                       "seconds": round(sec, 1), "done": (v.label, d, s) in done,
                       "lower_bound": v.method == "full"})
     todo = [c for c in cells if not c["done"]]
-    dev_h = sum(c["seconds"] for c in todo) / 3600
+    lr_trials = _lr_trials(suite, m, scale, data_root, out, base)
+    lr_todo = [t for t in lr_trials if not t["done"]]
+    dev_h = (sum(c["seconds"] for c in todo) + sum(t["seconds"] for t in lr_todo)) / 3600
     kind = "GPU" if m["device"].startswith("cuda") else "CPU"
     return {"machine": {"host": socket.gethostname(), "platform": platform.platform(),
                         "processor": platform.processor() or platform.machine()},
             "suite": suite.name, "model": suite.model, "weights": suite.weights, "base": base,
-            "measurement": m, "batch_scale": scale, "cells": cells,
-            "totals": {"cells": len(cells), "to_run": len(todo), "device": m["device"], "kind": kind,
+            "measurement": m, "batch_scale": scale, "cells": cells, "lr_trials": lr_trials,
+            "totals": {"cells": len(cells), "to_run": len(todo), "lr_trials": len(lr_trials),
+                       "lr_trials_to_run": len(lr_todo),
+                       "lr_hours": round(sum(t["seconds"] for t in lr_todo) / 3600, 3),
+                       "device": m["device"], "kind": kind,
                        "device_hours": round(dev_h, 3), "workers": workers,
                        "wall_hours": round(dev_h / max(workers, 1), 3)}}
 
@@ -164,7 +195,11 @@ def format_estimate(est: dict[str, Any], *, max_rows: int = 40) -> str:
         lines.append(f"| {v} | {d} | {len(cs)} | {c['steps']} | {c['eval_frames']} | {c['seconds']:.0f}{lb} | "
                      f"{sum(not x['done'] for x in cs)} |")
     wall = t["wall_hours"]
-    lines += ["", f"total: {t['device_hours']:.2f} {t['kind']}-hours for {t['to_run']} cells; "
+    if t.get("lr_trials"):
+        lines += ["", f"lr stage: {t['lr_trials']} trials on the validation split ({t['lr_trials_to_run']} to run), "
+                      f"{t['lr_hours']:.2f} {t['kind']}-hours"]
+    lines += ["", f"total: {t['device_hours']:.2f} {t['kind']}-hours for {t['to_run']} cells"
+              + (f" and {t['lr_trials_to_run']} lr trials" if t.get("lr_trials") else "") + "; "
               f"{wall:.2f} h wall-clock at {t['workers']} cell(s) at once"
               + ("" if math.isfinite(wall) else "")]
     return "\n".join(lines)

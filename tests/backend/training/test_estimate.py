@@ -38,3 +38,19 @@ def test_a_real_cell_is_measured():
     m = measure_cell(suite, data_root=None, device="cpu", threads=1, steps=2, eval_frames=1)
     assert m["device"] == "cpu" and m["measured_batch"] == 1 and m["steps_timed"] == 2 and m["frames_timed"] == 1
     assert m["step_s"] > 0 and m["eval_s_per_frame"] > 0 and m["cell"] == "repsam / toy / seed 42"
+
+
+def test_the_lr_stage_is_charged_too(tmp_path):
+    suite = replace(SUITES["smoke"], batch_images=4, lr_grid=(1e-4, 1e-3), lr_val_frames=2)
+    write_json(tmp_path / "lr" / "lora__toy__lr0.0001.json", {"base": base_identity(suite), "val_point_miou": 0.5})
+    write_json(tmp_path / "lr" / "lora__toy__lr0.001.json", {"base": "other-weights", "val_point_miou": 0.5})
+    est = estimate_suite(suite, out=tmp_path, workers=2, measure=MEASURED)
+    trials = {(t["method"], t["lr"]): t for t in est["lr_trials"]}
+    assert set(trials) == {("lora", 1e-4), ("lora", 1e-3), ("repsam", 1e-4), ("repsam", 1e-3)}
+    assert trials[("lora", 1e-4)]["done"] and not trials[("lora", 1e-3)]["done"]  # other weights: to run again
+    assert trials[("repsam", 1e-3)]["seconds"] == pytest.approx(2.0 + 2 * 1.5 * 4 + 2 * 0.5)
+    t = est["totals"]
+    assert (t["lr_trials"], t["lr_trials_to_run"]) == (4, 3) and t["lr_hours"] == pytest.approx(3 * 15 / 3600, abs=1e-3)
+    cells = sum(c["seconds"] for c in est["cells"] if not c["done"])
+    assert t["device_hours"] == pytest.approx((cells + 3 * 15) / 3600, abs=1e-3)
+    assert "lr stage: 4 trials on the validation split (3 to run)" in format_estimate(est)
