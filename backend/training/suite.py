@@ -195,15 +195,17 @@ class SuiteConfig:
 # 3.2 s per test frame on a loaded core and a training step several seconds: the evaluations alone (~8.4 h) would
 # exceed the study's 8 CPU-hours. So the study runs at a 256 px input (the shipped weights' position embeddings
 # interpolated; zero-shot is measured at 256 px too, and every table says so): the encoder's forward + backward is
-# 3.5x cheaper there (2.1-2.4 s vs 8.0 s per image, one thread, same process). The pilot's 256 px runs measured
-# 1.4 s/step (decoder-only) and 2.3 s/step (LoRA r 8) at 1 image x 8 prompts on a loaded core; an evaluation about
-# 1.3 s per test frame (~56 s per cell for the ~43-frame test splits). With S steps per cell (t = 2.3 s/step):
-#   main cells: 11 trained rows x 3 domains x 5 seeds = 165, each t S + 56 s; zero-shot: 15 evaluations
-#   ablation cells: 5 rows x 1 domain x 5 seeds = 25, each t S + 56 s
-#   lr stage: 8 trained methods x 3 learning rates x 1 seed x 1 domain = 24 runs, each t S + 31 s (24 val frames)
-#   total ~ 492 S + 12,200 s: 8 CPU-hours at S ~ 33; 100 steps ~ 17 CPU-hours (about 8.5 h on 2 local workers,
-#   `--workers 2`). The pilot's chosen budget sets S; if it is large, fewer seeds for the rank-control rows is the
-#   next lever. The placeholder below is the pilot's first curve step until `suite_from_pilot` sets the chosen one.
+# 3.5x cheaper there (2.1-2.4 s vs 8.0 s per image, one thread, same process). The pilots' 256 px runs measured
+# 1.4 s/step (decoder-only) and 2.3 s/step (LoRA r 8) at 1 image x 8 prompts on a loaded core; an evaluation, with
+# the metrics on each mask's bounding box (bench/bench_eval_speed.py: 1.8x), about 0.7 s per test frame (~30 s per
+# cell for the ~43-frame test splits). With S steps per cell (t = 2.3 s/step):
+#   main cells: 11 trained rows x 3 domains x 5 seeds = 165, each t S + 30 s; zero-shot: 15 evaluations
+#   ablation cells: 5 rows x 1 domain x 5 seeds = 25, each t S + 30 s
+#   lr stage: 8 trained methods x 3 learning rates x 1 seed x 1 domain = 24 runs, each t S + 17 s (24 val frames)
+#   total ~ 492 S + 6,600 s. Neither pilot found a budget (LoRA never beat decoder-only beyond the seed spread up to
+#   400 steps), so the study runs at the budget that fits 8 CPU-hours, S = 50 (`--steps 50`, recorded in
+#   steps_source): the dry run (bench/results/experiments/study/dry_run.json) measured 1.6 s/step and 0.8 s/frame,
+#   7.2 CPU-hours with the lr stage. The placeholder below is the pilot's first curve step.
 STUDY_STEPS_PLACEHOLDER = 25
 SUITES: dict[str, SuiteConfig] = {
     "smoke": SuiteConfig("smoke", domains=("toy",), ablation_domains=(), seeds=(42,), steps=2, batch_images=1,
