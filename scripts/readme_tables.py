@@ -328,21 +328,77 @@ def experiments(shipped: Shipped) -> list[str]:
     out = ["## Experiment suite"] + pilots(shipped)
     for folder in sorted((RESULTS / "experiments").glob("*/")):
         suite, tabs = load(folder / "suite.json"), load(folder / "tables.json")
-        if not suite or not tabs:
+        cfg = (suite or {}).get("suite") or {}
+        if not suite or not (tabs or cfg.get("design") == "study"):  # a study shows its state before any cell
             continue
-        cfg = suite.get("suite") or {}
+        tabs = tabs or {}
         out += ["", f"### Suite `{cfg.get('name', folder.name)}`", "",
                 f"`python -m backend.training.experiments --suite {cfg.get('name', folder.name)}`: "
                 f"{cfg.get('steps')} training steps per cell ({cfg.get('batch_images')} images × "
                 f"{cfg.get('prompts_per_image')} prompts), seeds {', '.join(map(str, cfg.get('seeds', [])))}, "
-                f"scored on each domain's test split (≤ {cfg.get('max_eval_frames')} frames). Full tables (box mIoU, "
+                + (f"a {cfg['image_size']} px input, " if cfg.get("image_size") else "")
+                + "scored on each domain's test split ("
+                + (f"≤ {cfg['max_eval_frames']} frames" if cfg.get("max_eval_frames") else "every frame")
+                + "). Full tables (box mIoU, "
                 f"boundary F1): `{rel(folder / 'tables.md')}`.", ""]
         out += stamp(shipped, recorded_ids(suite)) + [""]
+        if cfg.get("design") == "study":
+            out += _study_state(folder, suite, tabs)
         for key in ("main", "rgb", "ablation"):
             t = tabs.get(key)
             if t:
                 out += _suite_table(t) + [""]
+                if (t.get("control") or {}).get("tests"):
+                    out += _control_tests(t) + [""]
+        if tabs.get("_moved"):
+            out += _moved_table(tabs["_moved"]) + [""]
     return out
+
+
+def _study_state(folder: Path, suite: dict, tabs: dict) -> list[str]:
+    """How far a study is, where its steps came from and the learning rates chosen on validation."""
+    cfg, base = suite.get("suite") or {}, suite.get("base")
+    done = 0
+    for c in (folder / "cells").glob("*.json"):
+        try:
+            done += json.loads(c.read_text()).get("base") == base
+        except (OSError, json.JSONDecodeError):
+            continue
+    total = suite.get("n_cells")
+    out = [f"**Progress: {done}{f' of {total}' if total else ''} cells done** (cells land as they finish; the tables "
+           "below hold what has landed). Steps: " + str(cfg.get("steps_source", "fixed by the suite")) + "."]
+    lr = load(folder / "lr.json")
+    if lr and lr.get("base") == base:
+        out += ["", f"Learning rates chosen on the validation split ({', '.join(lr.get('domains', []))}, seed "
+                    f"{lr.get('seed')}; {lr.get('rule')}): " + ", ".join(
+                        f"{m} {c['lr']:g} (grid " + ", ".join(f"{k}: {v:.3f}" for k, v in c.get("grid", {}).items())
+                        + ")" for m, c in (lr.get("methods") or {}).items()) + "."]
+    elif lr is None:
+        out += ["", "Learning-rate stage: not finished yet."]
+    return out + [""]
+
+
+def _control_tests(t: dict) -> list[str]:
+    """The positive-control family: each encoder adapter minus decoder-only, Holm over that family."""
+    rows = []
+    for s in t["control"]["tests"]:
+        d, b = s["diff"], s.get("bootstrap")
+        rows.append([s["name"], f"{100 * d['mean']:+.2f}", f"[{100 * d['low']:+.2f}, {100 * d['high']:+.2f}]",
+                     f"{s['p_holm']:.2g}" + (" *" if s.get("significant") else ""),
+                     f"[{100 * b['low']:+.2f}, {100 * b['high']:+.2f}]" if b else "–"])
+    return [f"Gain over decoder-only ({t['title']}): each encoder adapter − decoder-only in point mIoU × 100, paired "
+            "over seeds, Holm over this family; beside it the paired frame bootstrap CI:", ""] + \
+        table(["comparison", "gain", "95% CI (seeds)", "Holm p", "95% CI (frames)"], rows)
+
+
+def _moved_table(moved: dict) -> list[str]:
+    """Which blocks moved: 1 − paired CKA between the frozen base and each kept adapter, per block."""
+    keys = sorted(moved)
+    blocks = sorted({int(b) for k in keys for b in moved[k]["cka"]})
+    rows = [[str(b), *[f"{1 - moved[k]['cka'].get(str(b), float('nan')):.3g}" for k in keys]] for b in blocks]
+    return ["Which blocks moved: 1 − paired CKA, frozen base vs adapted (seed "
+            + ", ".join(sorted({str(moved[k]["seed"]) for k in keys})) + " adapters; 0 = unchanged):", ""] + \
+        table(["block", *[f"{moved[k]['row']} / {moved[k]['domain']}" for k in keys]], rows)
 
 
 def pilots(shipped: Shipped) -> list[str]:

@@ -160,3 +160,30 @@ def test_a_pilot_stopped_on_purpose_says_why_and_every_pilot_is_listed(tables, t
     assert text.index("#### `pilot`") < text.index("#### `pilot2`")
     assert "**Stopped after 1 of 8 curves, superseded**: the decoder was unstable" in text
     assert "**No budget chosen yet** (2 of 8 curves done)" in text  # the other, without a note, is still running
+
+
+def test_a_running_study_shows_its_progress_rates_control_family_and_moved_blocks(tables, tmp_path, monkeypatch):
+    base = "sam-tiny@sha256:00000000000000aa@256px"
+    study = tmp_path / "experiments" / "study"
+    (study / "cells").mkdir(parents=True)
+    (study / "suite.json").write_text(json.dumps({"suite": {"name": "study", "design": "study", "steps": 50,
+                                                            "steps_source": "--steps 50 given", "seeds": [42],
+                                                            "image_size": 256, "max_eval_frames": None},
+                                                  "base": base, "n_cells": 205}))
+    for i, b in enumerate((base, base, "other")):
+        (study / "cells" / f"c{i}.json").write_text(json.dumps({"base": b}))
+    (study / "lr.json").write_text(json.dumps({"base": base, "domains": ["textureless"], "seed": 42, "rule": "best val",
+                                               "methods": {"lora": {"lr": 1e-3, "grid": {"0.001": 0.47}}}}))
+    test = {"name": "LoRA r 8 - decoder-only", "diff": {"mean": 0.004, "low": -0.01, "high": 0.02}, "p_holm": 0.8,
+            "significant": False, "bootstrap": {"low": -0.005, "high": 0.012}}
+    main = {"title": "Main", "reference": "repsam-rgb", "domains": ["tabletop"], "rows": [], "significance": [],
+            "control": {"verdict": "**LoRA r 8 does NOT beat decoder-only**", "tests": [test]}}
+    moved = {"lora__tabletop": {"row": "LoRA r 8", "domain": "tabletop", "seed": 42, "split": "test",
+                                "cka": {"0": 0.99, "1": 0.9}}}
+    (study / "tables.json").write_text(json.dumps({"main": main, "_moved": moved}))
+    monkeypatch.setattr(tables, "RESULTS", tmp_path)
+    text = "\n".join(tables.experiments(fake_shipped(tables)))
+    assert "**Progress: 2 of 205 cells done**" in text and "Steps: --steps 50 given." in text  # other weights left out
+    assert "lora 0.001 (grid 0.001: 0.470)" in text and "every frame" in text and "a 256 px input" in text
+    assert "| LoRA r 8 - decoder-only | +0.40 | [-1.00, +2.00] | 0.8 | [-0.50, +1.20] |" in text
+    assert "| 1 | 0.1 |" in text  # 1 - CKA of block 1

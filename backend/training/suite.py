@@ -410,9 +410,10 @@ def suite_cells(suite: SuiteConfig) -> list[tuple[Variant, str, int]]:
 
 
 def write_suite_header(suite: SuiteConfig, out: Path, base_id: str) -> list[Variant]:
-    """Write <out>/suite.json (the suite, its base weights and rows) and return the rows."""
+    """Write <out>/suite.json (the suite, its base weights, rows and number of cells) and return the rows."""
     rows = suite_rows(suite)
-    write_json(Path(out) / "suite.json", {"suite": asdict(suite), "base": base_id, "variants": [asdict(v) for v in rows]})
+    write_json(Path(out) / "suite.json", {"suite": asdict(suite), "base": base_id, "variants": [asdict(v) for v in rows],
+                                          "n_cells": len(suite_cells(suite))})
     return rows
 
 
