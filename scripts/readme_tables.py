@@ -491,7 +491,14 @@ def _suite_table(t: dict) -> list[str]:
     control = [f"Positive control: {t['control']['verdict']}", ""] if t.get("control") else []
     return control + [f"{t['title']}. {t.get('metric', '')}; Δ = row − {ref}, paired t-test over seeds, Holm across the "
             "comparisons, * = significant at 0.05:", ""] + table(head, rows) + \
-        ["", f"Different from {ref} after Holm correction: " + (", ".join(sig_rows) if sig_rows else "none") + "."]
+        ["", f"Different from {ref} after Holm correction: " + (", ".join(sig_rows) if sig_rows else "none") + "."] + \
+        _same_as(t)
+
+
+def _same_as(t: dict) -> list[str]:
+    """Rows whose cells on a domain are another row's (the same adapter trained there): tables.json's notes."""
+    notes = t.get("same_as_notes") or []
+    return ["", *notes] if notes else []
 
 
 def _family_entries(reps: dict[str, dict]) -> tuple[dict, dict, dict | None]:

@@ -28,6 +28,7 @@ backend.training.tables.
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 import time
@@ -46,7 +47,25 @@ from backend.training.suite import _domain_data  # noqa: PLC2701 - the suite's o
 
 __all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "run_suite", "run_cell", "cell_state",
            "suite_cells", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key", "row_name",
-           "domain_plans", "split_size", "CONTROL", "LORA_ROW", "build_parser", "suite_from_args"]
+           "domain_plans", "split_size", "CONTROL", "LORA_ROW", "build_parser", "suite_from_args", "same_config_cell"]
+
+
+def same_config_cell(out: Path, cfg, domain: str, seed: int, base_id: str, *, skip: Path | None = None
+                     ) -> dict[str, Any] | None:
+    """A current cell of another row in <out>/cells/ that trained exactly `cfg` (same `cell_key`: adapter, rates,
+    steps, data, depth, loss) on `domain` with `seed` and these weights; None when there is none. The trainer is
+    deterministic for a config and seed, so such a row's result is that cell's, not worth training again."""
+    key = cell_key(cfg)
+    for p in sorted((Path(out) / "cells").glob(f"*__{domain}__s{seed}.json")):
+        if skip is not None and p.resolve() == Path(skip).resolve():
+            continue
+        try:
+            c = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if c.get("base") == base_id and c.get("domain") == domain and c.get("seed") == seed and c.get("config") == key:
+            return c
+    return None
 
 
 def run_cell(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, out: Path,
@@ -67,7 +86,8 @@ def run_cell(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, ou
 
     Returns:
         The cell record, with "ran": True when it was computed now, False when it was already current, and
-        "completed": False when `progress` stopped it (no JSON written then).
+        "completed": False when `progress` stopped it (no JSON written then). A cell whose exact config another
+        row already trained here (`same_config_cell`) is written from that cell, with "same_as": that row.
     """
     from backend.training.study import compact_eval, keep_cell_adapter
     from backend.training.trainer import finetune
@@ -78,6 +98,12 @@ def run_cell(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, ou
                                  lrs=lrs)
     if done is not None:
         return {**done, "ran": False, "completed": True}  # made on these weights with this config
+    twin = same_config_cell(out, cfg, domain, seed, base_id, skip=cell)
+    if twin is not None:  # another row trains exactly this adapter here (e.g. inverted/shuffled of a uniform plan)
+        rec = {**twin, "variant": variant.label, "method": variant.method, "tables": list(variant.tables),
+               "seconds": 0.0, "same_as": twin.get("same_as", twin["variant"])}
+        write_json(cell, rec)
+        return {**rec, "ran": True, "completed": True}
     t0 = time.time()
     res = finetune(cfg, threads=threads, device=device, progress=progress)
     if not res.completed:

@@ -24,7 +24,7 @@ import numpy as np
 from backend.data.imageio import atomic_write_bytes, write_json
 from backend.training.statistics import holm, mean_ci, paired_frame_bootstrap, paired_ttest
 
-__all__ = ["load_cells", "build_tables", "write_tables", "to_markdown", "TABLES", "STUDY_TABLES", "CONTROL"]
+__all__ = ["same_as_notes", "load_cells", "build_tables", "write_tables", "to_markdown", "TABLES", "STUDY_TABLES", "CONTROL"]
 
 TABLES = {"main": ("repsam", "Main table: RepSAM (CKA ranks + depth + edge loss) vs baselines (RGB)"),
           "rgb": ("repsam-rgb", "RGB-only isolation: RepSAM without depth vs the same baselines"),
@@ -168,6 +168,9 @@ def build_tables(cells: list[dict], *, variants: list, domains: dict[str, tuple[
             if lrs and v.method in lrs:
                 row["lr"] = float(lrs[v.method]["lr"])
             row["seconds_per_cell"] = float(np.mean([c["seconds"] for c in cs]))
+            twins = {c["domain"]: c["same_as"] for c in cs if c.get("same_as")}
+            if twins:  # cells copied from another row that trained the same adapter there
+                row["same_as"] = twins
             rows.append(row)
         labels = [r["label"] for r in rows]
         sig = _family([(reference, b) for b in labels if b != reference], per_seed, by_label, doms) \
@@ -179,7 +182,8 @@ def build_tables(cells: list[dict], *, variants: list, domains: dict[str, tuple[
             lora = next((r["label"] for r in rows if r["method"] == "lora" and not r["depth"]), None)
             control = {"tests": tests, "verdict": _control_verdict(tests, {r["label"]: r for r in rows}, lora)}
         out[table] = {"title": title, "reference": reference, "domains": list(doms), "rows": rows,
-                      "significance": sig, "control": control, "metric": "point mIoU (x100), mean ± std over seeds"}
+                      "significance": sig, "control": control, "metric": "point mIoU (x100), mean ± std over seeds",
+                      "same_as_notes": same_as_notes(rows)}
     return out
 
 
@@ -201,6 +205,20 @@ def _tests_md(tests: list[dict], gain: str) -> list[str]:
                      f"{s['t']:.2f} | {s['p']:.4f} | {s['p_holm']:.4f} | {'yes' if s['significant'] else 'no'} | "
                      f"{boot} |")
     return lines + [""]
+
+
+def same_as_notes(rows: list[dict]) -> list[str]:
+    """One line per row whose cells on some domains were copied from another row that trains the same adapter there
+    (a rank plan that is uniform on a domain makes its inverted and shuffled controls the same plan)."""
+    out = []
+    for r in rows:
+        by_twin: dict[str, list[str]] = {}
+        for d, twin in sorted((r.get("same_as") or {}).items()):
+            by_twin.setdefault(twin, []).append(d)
+        for twin, doms in by_twin.items():
+            out.append(f"- {r['label']} on {', '.join(doms)}: the same adapter as {twin} there (same config and "
+                       "seed), so its cells are that row's, not trained again.")
+    return out
 
 
 def to_markdown(tables: dict[str, Any]) -> str:
@@ -229,6 +247,8 @@ def to_markdown(tables: dict[str, Any]) -> str:
                       f"{r['lr']:g}" if "lr" in r else "-"]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+        notes = t.get("same_as_notes") or []
+        lines += notes + ([""] if notes else [])
         if ctrl is not None:
             lines += [f"### Gain over decoder-only ({name}): each encoder adapter - decoder-only, Holm–Bonferroni "
                       "over this family", ""]

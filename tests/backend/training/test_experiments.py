@@ -86,3 +86,29 @@ def test_cells_of_other_base_weights_are_redone_not_mixed(tmp_path):
     assert json.loads(cell.read_text())["base"] == base_identity(suite)
     assert json.loads((tmp_path / "out" / "cka" / "toy.json").read_text())["base"] == base_identity(suite)
     assert base_identity(suite) in (tmp_path / "out" / "tables.md").read_text()
+
+
+def test_a_row_that_trains_another_rows_adapter_is_copied_not_trained_again(tmp_path, monkeypatch):
+    """A uniform rank plan (the calibrated CKA gives one on textureless and transparent) makes the inverted and
+    shuffled controls the same adapter as repsam-rgb: their cells are copied from it and the tables say so."""
+    from dataclasses import replace
+
+    import backend.training.experiments as experiments
+    import backend.training.suite as suite_mod
+
+    uniform = {b: 8 for b in range(12)}
+    plans = {"shapes": [[(128, 384), (128, 128)]] * 12, "budget": 8 * 12 * (128 + 384 + 128 + 128),
+             "plans": {"regimes": uniform, "inverted": uniform, "random": dict(uniform), "proportional": uniform},
+             "shifted": list(range(12))}
+    monkeypatch.setattr(suite_mod, "domain_plans", lambda *a, **k: plans)
+    monkeypatch.setattr(experiments, "domain_plans", lambda *a, **k: plans)
+    suite = replace(SUITES["smoke"], design="study", main_methods=("zero-shot", "decoder-only"), steps=1)
+    run_suite(suite, out=tmp_path, threads=1, log=lambda s: None)
+    cells = {json.loads(p.read_text())["variant"]: json.loads(p.read_text()) for p in (tmp_path / "cells").glob("*.json")}
+    assert len(cells) == 7
+    for row in ("ranks: inverted", "ranks: shuffled", "ranks: proportional"):
+        assert cells[row]["same_as"] == "repsam-rgb" and cells[row]["seconds"] == 0.0
+        assert cells[row]["eval"] == cells["repsam-rgb"]["eval"] and cells[row]["variant"] == row
+    assert "same_as" not in cells["repsam-rgb"] and "same_as" not in cells["LoRA r 8"]  # another method: trained
+    text = (tmp_path / "tables.md").read_text()
+    assert "- ranks: inverted on toy: the same adapter as repsam-rgb there" in text
