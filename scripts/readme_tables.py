@@ -46,7 +46,8 @@ GRASP_LABELS = {"oracle": "oracle (GT mask)", "box-only": "box-only", "sam-tiny"
                 "backend/models/weights/adapters/repsam": "+ RepSAM (shipped)",
                 "backend/models/weights/adapters/repsam-rgb": "+ RepSAM-RGB (shipped)"}
 ADAPTER_ROWS = (("zero-shot", "sam-tiny zero-shot"), ("lora", "+ LoRA r 8 (RGB, no edge loss)"),
-                ("repsam", "+ RepSAM (CKA ranks, depth fusion, edge loss)"))
+                ("repsam", "+ RepSAM (CKA ranks, depth fusion, edge loss)"),
+                ("repsam-rgb", "+ RepSAM-RGB (CKA ranks, edge loss, no depth)"))
 OLD_CKA = "(report format 1: regenerate with scripts/refresh_shipped.sh)"
 
 
@@ -236,6 +237,8 @@ def adapters(shipped: Shipped, *, headline: bool = False) -> list[str]:
         return [f"No `{rel(p)}` yet: run `python scripts/train_shipped_adapters.py`."]
     rows = []
     for key, label in ADAPTER_ROWS:
+        if "test" not in (s.get(key) or {}):  # an adapter not shipped (yet)
+            continue
         t = s[key]["test"]
         pts = [t[d]["point"]["miou"] for d in DOMAINS]
         box = [t[d]["box"]["miou"] for d in DOMAINS]
@@ -245,7 +248,7 @@ def adapters(shipped: Shipped, *, headline: bool = False) -> list[str]:
     tab = table(["model (point mIoU)", *DOMAINS, "mean", "box mean"], rows)
     if headline:
         return lines + [""] + tab
-    tr = {k: s[k].get("trainable", {}) for k in ("lora", "repsam")}
+    tr = {k: (s.get(k) or {}).get("trainable", {}) for k in ("lora", "repsam", "repsam-rgb")}
     plan = s.get("plan") or {}
     return ["## Shipped adapters", "",
             f"`python scripts/train_shipped_adapters.py` ({s['lora'].get('steps')} steps each on the training splits "
@@ -253,7 +256,9 @@ def adapters(shipped: Shipped, *, headline: bool = False) -> list[str]:
             f"(point mIoU; box mIoU mean in the last column). JSON: `{rel(p)}`.", ""] + lines + [""] + tab + \
         ["", f"Trainable: LoRA encoder {tr['lora'].get('encoder', 0):,} + decoder {tr['lora'].get('decoder', 0):,}; "
              f"RepSAM encoder {tr['repsam'].get('encoder', 0):,} + decoder {tr['repsam'].get('decoder', 0):,} + depth "
-             f"head {tr['repsam'].get('depth', 0):,}. RepSAM's ranks per block: "
+             f"head {tr['repsam'].get('depth', 0):,}"
+             + (f"; RepSAM-RGB encoder {tr['repsam-rgb'].get('encoder', 0):,} + decoder "
+                f"{tr['repsam-rgb'].get('decoder', 0):,}" if tr["repsam-rgb"] else "") + ". RepSAM's ranks per block: "
              + " ".join(str(plan[k]) for k in sorted(plan, key=int)) + "."]
 
 
@@ -482,9 +487,11 @@ def _suite_table(t: dict) -> list[str]:
         # the tests are "<reference> vs <row>": show the row minus the reference
         delta = "–" if r["label"] == ref or not s else (
             f"{-100 * s['diff']['mean']:+.2f} (p {s['p_holm']:.2g}{' *' if s.get('significant') else ''})")
-        cells = [pm(r["per_domain"][d]["mean"], r["per_domain"][d]["std"]) for d in doms] if len(doms) > 1 else []
-        rows.append([r["label"], *cells, pm(r["point_miou"]["mean"], r["point_miou"]["std"]),
-                     pm(r["point_bf1_2px"]["mean"], r["point_bf1_2px"]["std"]), delta, enc(r)])
+        def cell(x: dict | None) -> str:  # a domain or a mean not landed yet (a running study) shows "–"
+            return pm(x["mean"], x["std"]) if x else "–"
+
+        cells = [cell(r["per_domain"].get(d)) for d in doms] if len(doms) > 1 else []
+        rows.append([r["label"], *cells, cell(r.get("point_miou")), cell(r.get("point_bf1_2px")), delta, enc(r)])
     head = ["method", *(doms if len(doms) > 1 else [])]
     head += ["mean" if len(doms) > 1 else f"{doms[0]}", "BF1@2px", f"Δ vs {ref} (Holm p)", "encoder params"]
     sig_rows = [name for name, x in sig.items() if x.get("significant")]
@@ -718,13 +725,17 @@ def results_doc(shipped: Shipped) -> str:
 def readme_block(shipped: Shipped) -> str:
     """README's headline table: the shipped adapters against zero-shot, with its stamp and the link."""
     s = load(WEIGHTS / "adapters" / "SUMMARY.json") or {}
-    steps = (s.get("lora") or {}).get("steps")
+    lora = s.get("lora") or {}
+    steps, source = lora.get("steps"), str(lora.get("settings") or "")
+    how = (f"the study's settings, `{source}`: {lora.get('batch_images')} image per step, lr {lora.get('lr'):g}"
+           if source.endswith("settings.json") else "settings from the script's flags")
     return "\n".join([BEGIN, "The shipped adapters against sam-tiny zero-shot on each domain's test split "
-                             f"(one training run of {steps} steps each: a demo, not the experiment).",
+                             f"(one training run of {steps} steps each at {how}: a demo, not the experiment).",
                        *adapters(shipped, headline=True), "",
-                       "Every measured table (zero-shot quality, CKA, the five-seed experiment suite, grasping, "
-                       "speed), each stamped with its weights (the experiment suite and grasping tables, made on retired weights, are marked STALE until rerun): [docs/results.md](docs/results.md), written by "
-                       "`scripts/readme_tables.py`.", END])
+                       "Every measured table (zero-shot quality, CKA, the study, the five-seed `synthetic` suite, "
+                       "grasping, speed), each stamped with its weights (tables made on retired weights are marked "
+                       "STALE until rerun; the study's fill in as its cells land): [docs/results.md](docs/results.md), "
+                       "written by `scripts/readme_tables.py`.", END])
 
 
 def with_block(readme: str, block: str) -> str:
