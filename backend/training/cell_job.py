@@ -45,6 +45,18 @@ def device_settings(device: str | None, *, cuda_available: bool | None = None) -
     return DeviceSettings(device=dev, autocast_bf16=cuda, pin_memory=cuda)
 
 
+def _require_device(device: str, what: str) -> None:
+    """ConfigError when `what` (a cell, a CKA plans or lr job) asks for CUDA on a node without it."""
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            from backend.errors import ConfigError
+
+            raise ConfigError(f"{what} asks for device {device!r} but this node has no CUDA; submit with --device "
+                              "cpu or run it on a GPU node")
+
+
 def _trainer_progress(ctx, label: str):
     """The trainer's progress callback for a job: the loss as a metric, progress to 90 % while training (then
     evaluate, done), and False (stop after a checkpoint) once the job is cancelled."""
@@ -72,19 +84,13 @@ def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
     Returns: JSON summary: variant, domain, seed, ran (False: its JSON was already current), cell (its JSON path),
     point mIoU, seconds, the device settings used.
     """
-    from backend.errors import ConfigError
     from backend.training.experiments import run_cell, suite_rows
 
     suite = suite_from_dict(config.suite)
     rows = {v.label: v for v in suite_rows(suite)}
     variant = rows[config.variant]
     dev = device_settings(config.device)
-    if dev.device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise ConfigError(f"cell {config.variant} / {config.domain} / seed {config.seed} asks for device "
-                              f"{dev.device!r} but this node has no CUDA; submit with --device cpu or run it on a GPU node")
+    _require_device(dev.device, f"cell {config.variant} / {config.domain} / seed {config.seed}")
     ctx.log(f"cell {config.variant} / {config.domain} / seed {config.seed} of suite {suite.name} on {dev.device} "
             f"(bf16 autocast {'on' if dev.autocast_bf16 else 'off'}, pinned memory {'on' if dev.pin_memory else 'off'}), "
             f"attempt {ctx.attempt}")
@@ -120,15 +126,8 @@ def run_experiment_plans(config, ctx) -> dict[str, Any]:
     data_root = Path(config.data_root) if config.data_root else None
     ctx.progress(0.0, message=f"CKA plans of {config.domain} ({suite.cka_images} images, {suite.model}, "
                               f"{config.device or 'cpu'})")
-    dev = device_settings(config.device).device if config.device else "cpu"
-    if dev.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            from backend.errors import ConfigError
-
-            raise ConfigError(f"the CKA plans of {config.domain} ask for device {dev!r} but this node has no CUDA; "
-                              "submit with --device cpu or run it on a GPU node")
+    dev = config.device or "cpu"
+    _require_device(dev, f"the CKA plans of {config.domain}")
     plans = domain_plans(suite, config.domain, _domain_data(config.domain, data_root), Path(config.out),
                          {r.strategy for r in rows if r.method == "repsam"}, base_id=config.base, device=dev)
     ctx.log(f"plans of {config.domain}: regimes {plans['plans']['regimes']}, encoder budget {plans['budget']:,}")
@@ -142,6 +141,7 @@ def run_experiment_lr(config, ctx) -> dict[str, Any]:
     suite = suite_from_dict(config.suite)
     trial = LrTrial(config.method, config.domain, float(config.lr), config.control_lr)
     dev = device_settings(config.device)
+    _require_device(dev.device, f"lr trial {trial.method} / {trial.domain} / lr {trial.lr:g}")
     ctx.log(f"lr trial {trial.method} / {trial.domain} / lr {trial.lr:g} (decoder at "
             f"{'its own rate' if trial.control_lr is None else f'{trial.control_lr:g}'}) on {dev.device}, "
             f"attempt {ctx.attempt}")
