@@ -5,7 +5,12 @@ view) and every model runs it once. Per (scenario, model, seed) shard:
 
     seconds = trials x (prepare_s + trial_s[model])
 
-(the process pool shares one preparation between the models of a trial; a shard on the queue prepares its own).
+since a shard on the queue (`--executor local|ray`) prepares its own trials. The process pool (`--executor pool`,
+the default) prepares each (seed, trial) once for all models, so its total is charged separately:
+
+    pool seconds = sum over scenarios of seeds x trials x (prepare_s + sum over models of trial_s[model])
+                   + workers x sum of load_s (each pool process loads every model once)
+
 Model loading is measured apart and charged once per shard.
 """
 
@@ -26,7 +31,8 @@ def estimate_evaluation(configs: list[GraspEvalConfig], *, device: str = "cpu", 
 
     Returns:
         JSON-ready dict: machine, measurement {scenario: {prepare_s, load_s: {model}, trial_s: {model}}}, shards
-        [{scenario, model, seed, trials, seconds}], totals (shards, device_hours, wall_hours at `workers`).
+        [{scenario, model, seed, trials, seconds}], totals (shards, device_hours and wall_hours at `workers` for
+        queue shards; pool_device_hours and pool_wall_hours for the process pool).
     """
     from backend.grasping.segmenters import make_segmenter
     from backend.grasping.trial import prepare_trial, run_trial
@@ -58,11 +64,17 @@ def estimate_evaluation(configs: list[GraspEvalConfig], *, device: str = "cpu", 
                 shards.append({"scenario": cfg.scenario, "model": m, "seed": s, "trials": cfg.trials,
                                "seconds": round(sec, 1)})
     dev_h = sum(x["seconds"] for x in shards) / 3600
+    pool_s = sum(len(cfg.seeds) * cfg.trials * (measured[cfg.scenario]["prepare_s"]
+                                                + sum(measured[cfg.scenario]["trial_s"][m] for m in cfg.models))
+                 for cfg in configs)
+    pool_s += max(workers, 1) * sum(load_s.values())
+    pool_h = pool_s / 3600
     return {"machine": {"host": socket.gethostname(), "platform": platform.platform()}, "device": device,
             "measurement": {"load_s": load_s, "scenarios": measured}, "shards": shards,
             "totals": {"shards": len(shards), "trials": sum(x["trials"] for x in shards),
                        "kind": "GPU" if device.startswith("cuda") else "CPU", "device_hours": round(dev_h, 3),
-                       "workers": workers, "wall_hours": round(dev_h / max(workers, 1), 3)}}
+                       "workers": workers, "wall_hours": round(dev_h / max(workers, 1), 3),
+                       "pool_device_hours": round(pool_h, 3), "pool_wall_hours": round(pool_h / max(workers, 1), 3)}}
 
 
 def format_grasp_estimate(est: dict[str, Any]) -> str:
@@ -79,6 +91,10 @@ def format_grasp_estimate(est: dict[str, Any]) -> str:
         me = est["measurement"]["scenarios"][sc]
         lines.append(f"| {sc} | {m} | {len(xs)} | {xs[0]['trials']} | {est['measurement']['load_s'][m]:.1f} | "
                      f"{me['prepare_s']:.1f} | {me['trial_s'][m]:.1f} | {xs[0]['seconds']:.0f} |")
-    lines += ["", f"total: {t['device_hours']:.2f} {t['kind']}-hours; {t['wall_hours']:.2f} h wall-clock at "
-              f"{t['workers']} shard(s) at once"]
+    lines += ["", f"total as queue shards (--executor local|ray): {t['device_hours']:.2f} {t['kind']}-hours; "
+              f"{t['wall_hours']:.2f} h wall-clock at {t['workers']} shard(s) at once"]
+    if "pool_device_hours" in t:
+        lines.append(f"total in the process pool (--executor pool, one preparation per trial for all models): "
+                     f"{t['pool_device_hours']:.2f} {t['kind']}-hours; {t['pool_wall_hours']:.2f} h wall-clock at "
+                     f"{t['workers']} worker(s)")
     return "\n".join(lines)
