@@ -1,4 +1,4 @@
-"""Write docs/results.md and README's headline results table from the JSON the benchmarks wrote (nothing by hand).
+"""Write docs/results.md, README's headline results table and its study block from the JSON the benchmarks wrote (nothing by hand).
 
     python scripts/readme_tables.py            # rewrite docs/results.md and README's block between the markers
     python scripts/readme_tables.py --check    # exit 1 (and say which) when either differs from what it would write
@@ -38,6 +38,7 @@ WEIGHTS = ROOT / "backend" / "models" / "weights"
 DOC = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+STUDY_BEGIN, STUDY_END = "<!-- study:begin -->", "<!-- study:end -->"
 DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
 SCENARIOS = ("standard", "transparent", "clutter", "bin")
 ID_RE = re.compile(r"(?:random:)?[A-Za-z0-9_.-]+@sha256:[0-9a-f]{16}")
@@ -355,6 +356,8 @@ def experiments(shipped: Shipped) -> list[str]:
                 out += _suite_table(t) + [""]
                 if (t.get("control") or {}).get("tests"):
                     out += _control_tests(t) + [""]
+        if tabs.get("_findings"):
+            out += ["#### What the study shows, per domain", "", *tabs["_findings"]["markdown"], ""]
         if tabs.get("_moved"):
             out += _moved_table(tabs["_moved"]) + [""]
     return out
@@ -738,11 +741,29 @@ def readme_block(shipped: Shipped) -> str:
                        "written by `scripts/readme_tables.py`.", END])
 
 
-def with_block(readme: str, block: str) -> str:
-    if BEGIN not in readme or END not in readme:
-        raise SystemExit(f"README.md has no {BEGIN} ... {END} block")
-    head, rest = readme.split(BEGIN, 1)
-    return head + block + rest.split(END, 1)[1]
+def study_block(shipped: Shipped, folder: Path | None = None) -> str:
+    """README's study block: how far the study is and what each of its questions shows per domain so far."""
+    folder = folder or RESULTS / "experiments" / "study"
+    suite, tabs = load(folder / "suite.json") or {}, load(folder / "tables.json") or {}
+    lines = [STUDY_BEGIN]
+    f = tabs.get("_findings")
+    if suite and f:
+        done = sum(1 for c in (folder / "cells").glob("*.json") if load(c).get("base") == suite.get("base"))
+        stale = stamp(shipped, recorded_ids(suite))
+        lines += [f"What the study shows so far ({done} of {suite.get('n_cells', '?')} cells; {f['rule']}; "
+                  f"family of {f['family_size']}; every number from `{rel(folder / 'tables.json')}`):", "",
+                  *[f"- {q['statement']}" for q in f["questions"]], "", *stale,
+                  "Tables, tests and the blocks that moved: [docs/results.md](docs/results.md#suite-study)."]
+    else:
+        lines += ["The study has no tables yet: [docs/results.md](docs/results.md#suite-study) shows its progress."]
+    return "\n".join(lines + [STUDY_END])
+
+
+def with_block(readme: str, block: str, begin: str = BEGIN, end: str = END) -> str:
+    if begin not in readme or end not in readme:
+        raise SystemExit(f"README.md has no {begin} ... {end} block")
+    head, rest = readme.split(begin, 1)
+    return head + block + rest.split(end, 1)[1]
 
 
 def atomic_write(path: Path, text: str) -> None:
@@ -762,7 +783,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--check", action="store_true", help="write nothing; exit 1 when a file is out of date")
     a = ap.parse_args(argv)
     shipped = Shipped()
-    want = {DOC: results_doc(shipped), README: with_block(README.read_text(encoding="utf-8"), readme_block(shipped))}
+    readme = with_block(README.read_text(encoding="utf-8"), readme_block(shipped))
+    readme = with_block(readme, study_block(shipped), STUDY_BEGIN, STUDY_END)
+    want = {DOC: results_doc(shipped), README: readme}
     stale = [p for p, text in want.items() if not p.exists() or p.read_text(encoding="utf-8") != text]
     if a.check:
         for p in stale:

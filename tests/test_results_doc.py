@@ -187,3 +187,29 @@ def test_a_running_study_shows_its_progress_rates_control_family_and_moved_block
     assert "lora 0.001 (grid 0.001: 0.470)" in text and "every frame" in text and "a 256 px input" in text
     assert "| LoRA r 8 - decoder-only | +0.40 | [-1.00, +2.00] | 0.8 | [-0.50, +1.20] |" in text
     assert "| 1 | 0.1 |" in text  # 1 - CKA of block 1
+
+
+def test_the_study_findings_reach_the_results_doc_and_readmes_study_block(tables, tmp_path, monkeypatch):
+    base = "sam-tiny@sha256:00000000000000aa@256px"
+    study = tmp_path / "experiments" / "study"
+    (study / "cells").mkdir(parents=True)
+    (study / "suite.json").write_text(json.dumps({"suite": {"name": "study", "design": "study", "steps": 50,
+                                                            "seeds": [42]}, "base": base, "n_cells": 205}))
+    (study / "cells" / "c0.json").write_text(json.dumps({"base": base}))
+    findings = {"rule": "per domain, Holm", "family_size": 3,
+                "questions": [{"statement": "Encoder adaptation beats decoder-only: tabletop: holds (Δ +0.43)."}],
+                "markdown": ["- Encoder adaptation beats decoder-only: tabletop: holds (Δ +0.43).", "",
+                             "| question | domain |", "|---|---|", "| LoRA r 8 − decoder-only | tabletop |"]}
+    (study / "tables.json").write_text(json.dumps({"_findings": findings}))
+    monkeypatch.setattr(tables, "RESULTS", tmp_path)
+    text = "\n".join(tables.experiments(fake_shipped(tables)))
+    assert "#### What the study shows, per domain" in text and "| LoRA r 8 − decoder-only | tabletop |" in text
+    block = tables.study_block(fake_shipped(tables), study)
+    assert block.startswith(tables.STUDY_BEGIN) and block.endswith(tables.STUDY_END)
+    assert "What the study shows so far (1 of 205 cells; per domain, Holm; family of 3;" in block
+    assert "- Encoder adaptation beats decoder-only: tabletop: holds (Δ +0.43)." in block
+    assert "STALE" not in block  # made on the shipped weights (fake_shipped's identity)
+    other = tables.study_block(fake_shipped(tables, identity="sam-tiny@sha256:00000000000000bb"), study)
+    assert "**STALE: made on" in other
+    (study / "tables.json").write_text(json.dumps({}))
+    assert "has no tables yet" in tables.study_block(fake_shipped(tables), study)

@@ -156,6 +156,21 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
     return write_tables(out, suite=suite, variants=rows, base=base_id)
 
 
+def rewrite_tables(suite: SuiteConfig, out: Path) -> dict[str, Any]:
+    """Rewrite `<out>/tables.json` and `tables.md` from the cells already there (nothing trains).
+
+    Raises:
+        ConfigError: `out` holds no suite.json (no suite ran there).
+    """
+    from backend.training.tables import write_tables
+
+    out = Path(out)
+    if not (out / "suite.json").exists():
+        raise ConfigError(f"{out} holds no suite.json: run the suite there first (or point --out at its folder)")
+    base_id = base_identity(suite)
+    return write_tables(out, suite=suite, variants=suite_rows(suite), base=base_id)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The suite command line (shared with `backend.jobs.suite_driver`, which runs --workers N)."""
     ap = argparse.ArgumentParser(prog="python -m backend.training.experiments", description=__doc__,
@@ -192,6 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="job store of the cell jobs (default sessions: the studio's Jobs tab shows the suite)")
     ap.add_argument("--heartbeat-timeout", type=float, default=30.0,
                     help="seconds of worker silence after which its cell is re-queued")
+    ap.add_argument("--tables-only", action="store_true",
+                    help="rewrite tables.json / tables.md from the cells already in --out (trains nothing; safe "
+                         "beside a running suite)")
     ap.add_argument("--dry-run", action="store_true",
                     help="list the cells and estimate CPU/GPU hours from a measured cell; runs nothing else")
     ap.add_argument("--json", type=Path, help="with --dry-run: also write the estimate as JSON here")
@@ -256,6 +274,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         suite = suite_from_args(a)
         out = a.out or Path("bench/results/experiments") / suite.name
+        if a.tables_only:
+            rewrite_tables(suite, out)
+            print((out / "tables.md").read_text())
+            return 0
         run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads, device=a.device)
     except (ConfigError, DatasetError, JobError) as exc:
         print(f"error: {exc}", file=sys.stderr)

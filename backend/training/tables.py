@@ -10,7 +10,8 @@ family: in each table, the reference vs every other row; and, where the table ha
 (`decoder-only`), every encoder adapter vs it (the gain over decoder training), with a plain verdict on whether
 LoRA beats it by more than the seed noise. Encoder parameters are exact per domain (RepSAM's plan and the rows
 matched to it differ by domain). The study's report adds the learning rates chosen on validation (lr.json) and
-which blocks moved (paired CKA base vs adapted, moved/*.json).
+which blocks moved (paired CKA base vs adapted, moved/*.json) and its questions tested per domain
+(`backend.training.findings`: where the rank plans actually differ, and at which budgets).
 """
 
 from __future__ import annotations
@@ -260,6 +261,10 @@ def to_markdown(tables: dict[str, Any]) -> str:
             lines += ["n/a (needs at least 2 seeds with every domain done)", ""]
             continue
         lines += _tests_md(t["significance"], "Δ mIoU")
+    if tables.get("_findings"):
+        from backend.training.findings import findings_markdown
+
+        lines += ["## What the study shows, per domain", "", *findings_markdown(tables["_findings"]), ""]
     moved = tables.get("_moved") or {}
     if moved:
         keys = sorted(moved)
@@ -288,13 +293,18 @@ def write_tables(out: Path, *, suite, variants: list, base: str | None = None) -
     lr_rec = json.loads(lr_path.read_text()) if lr_path.exists() else None
     if lr_rec is not None and base is not None and lr_rec.get("base") != base:
         lr_rec = None
-    tables = build_tables(load_cells(out, base=base), variants=variants, domains=doms, spec=spec,
+    cells = load_cells(out, base=base)
+    tables = build_tables(cells, variants=variants, domains=doms, spec=spec,
                           lrs=(lr_rec or {}).get("methods"))
     moved = {p.stem: json.loads(p.read_text()) for p in sorted((out / "moved").glob("*.json"))}
     moved = {k: {kk: v[kk] for kk in ("row", "domain", "seed", "split", "cka")} for k, v in moved.items()
              if base is None or v.get("base") == base}
     if moved:
         tables["_moved"] = moved
+    if design == "study":
+        from backend.training.findings import study_findings
+
+        tables["_findings"] = study_findings(cells, tuple(suite.domains))
     write_json(out / "tables.json", tables)
     head = f"Base weights: `{base}` (cells of other weights are left out)\n\n" if base else ""
     head += (f"Steps per cell: {suite.steps} ({getattr(suite, 'steps_source', 'fixed by the suite')}); seeds "

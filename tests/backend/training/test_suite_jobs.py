@@ -220,3 +220,17 @@ def test_the_lr_stage_runs_as_jobs_in_two_waves_and_chooses_what_the_in_process_
     with JobQueue(ws) as q:
         assert len(q.list(kind="experiment_lr")) == 4
     assert "learning-rate trial(s) as jobs" not in capfd.readouterr().out
+
+
+def test_tables_only_rewrites_the_tables_from_the_cells_and_trains_nothing(reference, tmp_path, capsys):
+    out = tmp_path / "copy"
+    shutil.copytree(reference / "ref", out)
+    (out / "tables.json").unlink()
+    (out / "tables.md").unlink()
+    cells_before = sorted((p.name, p.stat().st_mtime_ns) for p in (out / "cells").glob("*.json"))
+    assert experiments_main([*_argv(reference / "data", out), "--tables-only"]) == 0
+    assert _tables(out) == _tables(reference / "ref") and (out / "tables.md").exists()
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in (out / "cells").glob("*.json")) == cells_before
+    # a folder where no suite ran: a clear error, nothing written
+    assert experiments_main([*_argv(reference / "data", tmp_path / "empty"), "--tables-only"]) == 2
+    assert "holds no suite.json" in capsys.readouterr().err and not (tmp_path / "empty" / "tables.json").exists()

@@ -1,0 +1,178 @@
+"""What a study shows: its questions tested per domain, with the budgets they are compared at.
+
+The study's main table averages every row over its domains and tests the reference against each other row. That
+average hides the two things the rank-allocation question needs:
+- where the calibrated CKA finds no block-wise shift, the regimes plan is uniform, so RepSAM-RGB, its inverted
+  and its shuffled controls are the very adapter LoRA r 8 is (difference exactly 0), and averaging those domains
+  in dilutes the one domain where the plans differ;
+- the regimes plan (16 / 8 / 4 by regime) is not budget-matched to LoRA r 8, so "RepSAM-RGB beats LoRA" on a
+  domain where its plan has more parameters is not an equal-budget result. The equal-budget comparisons are the
+  plan against the same rank multiset inverted and shuffled, and the proportional plan (scaled to LoRA r 8's
+  budget) against LoRA r 8.
+
+`study_findings` therefore tests each question per domain: a paired t-test over the seeds both rows completed
+and a paired frame bootstrap on that domain's test frames, Holm–Bonferroni over the whole family (every question
+on every domain where the two rows differ), and records each side's exact encoder parameters. A pair whose
+per-seed scores are identical is recorded as the same adapter and left out of the family. Each question gets a
+plain statement built from those numbers (no hand-written result).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from backend.training.statistics import holm, paired_frame_bootstrap, paired_ttest
+
+__all__ = ["QUESTIONS", "study_findings", "findings_markdown"]
+
+# (key, row a, row b, what "a beats b" would mean). Row labels as `backend.training.suite.variants(design="study")`
+# names them.
+QUESTIONS: tuple[tuple[str, str, str, str], ...] = (
+    ("control", "LoRA r 8", "decoder-only",
+     "encoder adaptation (LoRA r 8) beats training the mask decoder alone (the positive control)"),
+    ("plan_vs_uniform", "repsam-rgb", "LoRA r 8",
+     "the CKA regimes plan (RepSAM-RGB) beats uniform LoRA r 8 (the paper's claim)"),
+    ("proportional_vs_uniform", "ranks: proportional", "LoRA r 8",
+     "the proportional plan (r ∝ 1 − ρ, Theorem 1) beats uniform LoRA r 8 at LoRA r 8's budget"),
+    ("order_inverted", "repsam-rgb", "ranks: inverted",
+     "the CKA ordering beats the same ranks inverted (equal budget)"),
+    ("order_shuffled", "repsam-rgb", "ranks: shuffled",
+     "the CKA ordering beats the same ranks shuffled (equal budget)"),
+)
+
+
+def _score(cell: dict[str, Any], domain: str) -> float:
+    ds = cell["eval"]["datasets"]
+    return float((ds.get(domain) or next(iter(ds.values())))["point"]["miou"])
+
+
+def _instances(cell: dict[str, Any], domain: str) -> tuple[np.ndarray, np.ndarray] | None:
+    ds = cell["eval"]["datasets"]
+    inst = (ds.get(domain) or next(iter(ds.values()))).get("instances")
+    if not inst:
+        return None
+    return np.asarray(inst["point_iou"], np.float64), np.asarray(inst["frame"])
+
+
+def _bootstrap(ca: dict[int, dict], cb: dict[int, dict], seeds: list[int], domain: str) -> dict[str, Any] | None:
+    """Paired frame bootstrap of a - b on one domain (per instance, each row averaged over `seeds`)."""
+    a = [_instances(ca[s], domain) for s in seeds]
+    b = [_instances(cb[s], domain) for s in seeds]
+    if any(x is None for x in a + b):
+        return None
+    frames = a[0][1]
+    if any(x[1].shape != frames.shape or not np.array_equal(x[1], frames) for x in a + b) or not frames.size:
+        return None
+    diff = np.mean([x[0] for x in a], axis=0) - np.mean([x[0] for x in b], axis=0)
+    return paired_frame_bootstrap([(diff, frames)]).to_dict()
+
+
+def _pair(cells: list[dict[str, Any]], a: str, b: str, domain: str) -> dict[str, Any] | None:
+    """The record of one question on one domain (None when either row has no cell there)."""
+    ca = {c["seed"]: c for c in cells if c["variant"] == a and c["domain"] == domain}
+    cb = {c["seed"]: c for c in cells if c["variant"] == b and c["domain"] == domain}
+    if not ca or not cb:
+        return None
+    seeds = sorted(set(ca) & set(cb))
+    rec: dict[str, Any] = {"domain": domain, "a": a, "b": b, "seeds": seeds,
+                           "params_a": int(next(iter(ca.values()))["trainable"]["encoder"]),
+                           "params_b": int(next(iter(cb.values()))["trainable"]["encoder"]),
+                           "n_a": len(ca), "n_b": len(cb)}
+    rec["equal_budget"] = rec["params_a"] == rec["params_b"]
+    va = np.array([_score(ca[s], domain) for s in seeds])
+    vb = np.array([_score(cb[s], domain) for s in seeds])
+    rec["mean_a"] = float(va.mean()) if seeds else None
+    rec["mean_b"] = float(vb.mean()) if seeds else None
+    rec["identical"] = bool(seeds) and bool(np.all(va == vb))
+    # the seed noise the difference is read against: the larger std over seeds of the two rows on this domain
+    rec["seed_std"] = float(max(np.std(va, ddof=1), np.std(vb, ddof=1))) if len(seeds) > 1 else None
+    if len(seeds) < 2 or rec["identical"]:
+        return rec
+    t = paired_ttest(va, vb, name=f"{a} vs {b} on {domain}")
+    rec.update({"diff": t.diff.to_dict(), "t": t.t, "p": t.p, "bootstrap": _bootstrap(ca, cb, seeds, domain)})
+    return rec
+
+
+def _statement(text: str, recs: list[dict[str, Any]]) -> str:
+    """One sentence per question from its per-domain records."""
+    if not recs:
+        return f"{text[0].upper()}{text[1:]}: not measured yet."
+    parts = []
+    for r in recs:
+        budget = "" if r["equal_budget"] or not r["params_b"] else \
+            f", at {r['params_a'] / r['params_b']:.2f}× the encoder parameters ({r['params_a']:,} vs {r['params_b']:,})"
+        if r["identical"]:
+            parts.append(f"{r['domain']}: the same adapter (identical scores in {len(r['seeds'])} seeds)")
+        elif "p_holm" not in r:
+            parts.append(f"{r['domain']}: pending ({len(r['seeds'])} paired seed(s))")
+        else:
+            d = r["diff"]
+            verdict = ("holds" if d["mean"] > 0 else "reversed") if r["significant"] else "not shown"
+            if r["significant"] and r["seed_std"] is not None and abs(d["mean"]) < r["seed_std"]:
+                verdict += f", by less than the seed std ({100 * r['seed_std']:.2f})"
+            parts.append(f"{r['domain']}: {verdict} (Δ {100 * d['mean']:+.2f} points, 95% CI [{100 * d['low']:+.2f}, "
+                         f"{100 * d['high']:+.2f}], Holm p {r['p_holm']:.3g}, {len(r['seeds'])} seeds{budget})")
+    return f"{text[0].upper()}{text[1:]}: " + "; ".join(parts) + "."
+
+
+def study_findings(cells: list[dict[str, Any]], domains: tuple[str, ...] | list[str], *, alpha: float = 0.05
+                   ) -> dict[str, Any]:
+    """Every question of `QUESTIONS` on every domain, Holm over the family.
+
+    Args:
+        cells: cell records of one suite (one base weights), as `backend.training.tables.load_cells` gives them.
+        domains: the domains to test on (the study's main domains).
+
+    Returns:
+        JSON-ready {"questions": [{key, a, b, text, per_domain: [record], statement}], "family_size", "alpha",
+        "rule", "markdown" (the lines of `findings_markdown`)}. A record: domain, a, b, seeds (paired), params_a / params_b (exact encoder parameters),
+        equal_budget, mean_a / mean_b (point mIoU), identical, seed_std (the larger std over seeds of the two
+        rows; a significant difference below it is said to be so); where tested, diff {mean, low, high, ...} of a - b,
+        t, p, p_holm, significant, bootstrap {mean, low, high, p, p_holm, significant, n_frames} or None.
+    """
+    questions = []
+    for key, a, b, text in QUESTIONS:
+        recs = [r for d in domains if (r := _pair(cells, a, b, d)) is not None]
+        questions.append({"key": key, "a": a, "b": b, "text": text, "per_domain": recs})
+    tested = [r for q in questions for r in q["per_domain"] if "p" in r]
+    if tested:
+        reject, p_adj = holm([r["p"] for r in tested], alpha=alpha)
+        for r, rej, pa in zip(tested, reject, p_adj):
+            r["p_holm"], r["significant"] = float(pa), bool(rej)
+        boots = [r for r in tested if r.get("bootstrap")]
+        if boots:
+            reject, p_adj = holm([r["bootstrap"]["p"] for r in boots], alpha=alpha)
+            for r, rej, pa in zip(boots, reject, p_adj):
+                r["bootstrap"]["p_holm"], r["bootstrap"]["significant"] = float(pa), bool(rej)
+    for q in questions:
+        q["statement"] = _statement(q["text"], q["per_domain"])
+    out = {"questions": questions, "family_size": len(tested), "alpha": alpha,
+           "rule": "per domain: paired t-test over the seeds both rows completed, paired frame bootstrap on the "
+                   "domain's test frames; Holm–Bonferroni over every (question, domain) whose rows differ; "
+                   "identical per-seed scores = the same adapter, left out of the family"}
+    out["markdown"] = findings_markdown(out)  # what reports print as is (they read JSON, not this module)
+    return out
+
+
+def findings_markdown(findings: dict[str, Any]) -> list[str]:
+    """The findings as a statement list and a per-domain table (markdown lines)."""
+    lines = [f"Each question per domain ({findings['rule']}; family of {findings['family_size']}):", ""]
+    lines += [f"- {q['statement']}" for q in findings["questions"]]
+    rows = []
+    for q in findings["questions"]:
+        for r in q["per_domain"]:
+            d, b = r.get("diff"), r.get("bootstrap")
+            rows.append("| " + " | ".join([
+                f"{r['a']} − {r['b']}", r["domain"], str(len(r["seeds"])),
+                f"{r['params_a']:,} / {r['params_b']:,}",
+                "same adapter" if r["identical"] else (f"{100 * d['mean']:+.2f}" if d else "–"),
+                f"[{100 * d['low']:+.2f}, {100 * d['high']:+.2f}]" if d else "–",
+                (f"{r['p_holm']:.3g}" + (" *" if r["significant"] else "")) if "p_holm" in r else "–",
+                (f"[{100 * b['low']:+.2f}, {100 * b['high']:+.2f}], Holm p {b['p_holm']:.3g}"
+                 if b and "p_holm" in b else "–")]) + " |")
+    if rows:
+        lines += ["", "| question | domain | seeds | encoder params (a / b) | Δ (x100) | 95% CI (seeds) | Holm p "
+                  "| frame bootstrap 95% CI |", "|---|---|---|---|---|---|---|---|", *rows]
+    return lines
