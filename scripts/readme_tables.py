@@ -1,4 +1,4 @@
-"""Write docs/results.md, README's headline results table and its study block from the JSON the benchmarks wrote (nothing by hand).
+"""Write docs/results.md, README's headline results table and its study and grasping blocks from the JSON the benchmarks wrote (nothing by hand).
 
     python scripts/readme_tables.py            # rewrite docs/results.md and README's block between the markers
     python scripts/readme_tables.py --check    # exit 1 (and say which) when either differs from what it would write
@@ -39,6 +39,7 @@ DOC = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 STUDY_BEGIN, STUDY_END = "<!-- study:begin -->", "<!-- study:end -->"
+GRASP_BEGIN, GRASP_END = "<!-- grasping:begin -->", "<!-- grasping:end -->"
 DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
 SCENARIOS = ("standard", "transparent", "clutter", "bin")
 ID_RE = re.compile(r"(?:random:)?[A-Za-z0-9_.-]+@sha256:[0-9a-f]{16}")
@@ -522,12 +523,13 @@ def _family_entries(reps: dict[str, dict]) -> tuple[dict, dict, dict | None]:
     return tt, mc, fam
 
 
-def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
-    folder = folder or RESULTS / "grasping"
+def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
+    """The grasping report's pieces (intro, stamp, success table, what survives Holm, RepSAM vs LoRA, outline
+    outcomes) from <folder>/<scenario>/grasping.json; None when no scenario has a report."""
     reps = {sc: load(folder / sc / "grasping.json") for sc in SCENARIOS}
     reps = {sc: r for sc, r in reps.items() if r}
     if not reps:
-        return ["## Grasping", "", "No grasping results yet (`python -m backend.grasping`)."]
+        return None
     first = next(iter(reps.values()))
     ids = set()
     for r in reps.values():
@@ -538,15 +540,17 @@ def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
                  f"both Holm-corrected as one family over every comparison of the table ({fam['note']})"
                  if fam else "its Holm-corrected paired-t p over seeds (Holm within each scenario: these reports "
                  "predate the one-family correction and the McNemar test)")
-    out = ["## Grasping", "",
+    parts: dict[str, list[str]] = {"survivors": [], "direct": [], "outline": []}
+    parts["intro"] = [
            f"`python -m backend.grasping --scenario all` ({len(first['seeds'])} seeds × {first['trials']} trials per "
            "scenario, Panda arm). Success rate in %, mean ± std over seeds (mask IoU on the first view); for the "
            f"other models, the difference from `{first.get('baseline')}` in percentage points and {test_text} "
            "(* = significant at 0.05). Scenes without a graspable target are left out of "
            "every row: " + ", ".join(f"{sc} {r['aggregates'][0].get('n_no_target', 0)}" for sc, r in reps.items())
            + ". Complete: " + ("yes" if all(r.get("complete") for r in reps.values()) else "no")
-           + ". Full tables (collision, slip, regrasps, time per grasp): `bench/results/grasping/grasping.md`.", ""]
-    out += stamp(shipped, ids) + [""]
+           + ". Full tables (collision, slip, regrasps, time per grasp): `bench/results/grasping/grasping.md`."]
+    parts["stamp"] = stamp(shipped, ids)
+    parts["current"] = [] if fam is None or any(x.startswith("**STALE") for x in parts["stamp"]) else ["yes"]
     rows = []
     for m in first["models"]:
         cells = []
@@ -568,22 +572,22 @@ def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
                 cell += f"; {100 * t['diff']:+.1f}, p {t['p_holm']:.2g}" + (" *" if t.get("significant") else "")
             cells.append(cell)
         rows.append([GRASP_LABELS.get(m, m), *cells])
-    out += table(["model", *reps], rows)
+    parts["table"] = table(["model", *reps], rows)
     if fam:
         survivors = [f for f in fam.get("ttest", []) + fam.get("mcnemar", []) if f.get("significant")]
-        out += ["", "What survives the one-family correction: " + (
+        parts["survivors"] = ["What survives the one-family correction: " + (
             "; ".join(f"{GRASP_LABELS.get(f['model'], f['model'])} vs {GRASP_LABELS.get(f['vs'], f['vs'])} in "
                       f"{f['scenario']} ({'McNemar' if 'n_pairs' in f else 't over seeds'}, p {f['p_holm']:.2g})"
                       for f in survivors) if survivors else "nothing: no model differs from "
             f"`{first.get('baseline')}` (or RepSAM from LoRA) beyond chance across the {len(reps)} scenarios") + "."]
         direct = [f for f in fam.get("mcnemar", []) if f["vs"] != first.get("baseline")]
         if direct:
-            out += ["", "RepSAM vs LoRA directly (McNemar, trials only one of the two grasped): " + "; ".join(
+            parts["direct"] = ["RepSAM vs LoRA directly (McNemar, trials only one of the two grasped): " + "; ".join(
                 f"{GRASP_LABELS.get(f['model'], f['model'])} vs {GRASP_LABELS.get(f['vs'], f['vs'])} in {f['scenario']}: "
                 f"{f['only_model']} / {f['only_other']}, p {f['p_holm']:.2g}" for f in direct) + "."]
     outline = [k for k in ("collision", "grasp_offset_m", "finger_on_target") if k in first["aggregates"][0]["mean"]]
     if len(outline) == 3:
-        out += ["", "Outcomes that depend on the mask's outline (collision with neighbours in %, grasp point's offset "
+        parts["outline"] = ["Outcomes that depend on the mask's outline (collision with neighbours in %, grasp point's offset "
                 "from the target's true centroid in cm, share of finger contacts on the target in %):", ""]
         orows = []
         for m in first["models"]:
@@ -594,8 +598,44 @@ def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
                              f"{100 * a['mean']['collision']:.0f} / {100 * a['mean']['grasp_offset_m']:.1f} / "
                              f"{100 * a['mean']['finger_on_target']:.0f}")
             orows.append([GRASP_LABELS.get(m, m), *cells])
-        out += table(["model", *reps], orows)
+        parts["outline"] += table(["model", *reps], orows)
+    return parts
+
+
+def _join(*blocks: list[str]) -> list[str]:
+    """Non-empty blocks of lines, one blank line between them."""
+    out: list[str] = []
+    for b in blocks:
+        if b:
+            out += ([""] if out else []) + b
     return out
+
+
+def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
+    """docs/results.md's grasping section: every piece of the report."""
+    p = _grasp_parts(shipped, folder or RESULTS / "grasping")
+    if p is None:
+        return ["## Grasping", "", "No grasping results yet (`python -m backend.grasping`)."]
+    return ["## Grasping", ""] + _join(p["intro"], p["stamp"], p["table"], p["survivors"], p["direct"], p["outline"])
+
+
+def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:
+    """README's grasping block: the stamp, the success table and only what survives the one-family correction."""
+    p = _grasp_parts(shipped, folder or RESULTS / "grasping")
+    lines = [GRASP_BEGIN]
+    if p is None:
+        lines += ["No grasping results yet: run the command above."]
+    elif not p["current"]:  # made on other weights, or before the one-family correction: not a headline
+        lines += _join(p["stamp"], ["The committed grasping reports predate the shipped weights or the one-family "
+                                    "Holm correction, so no result is claimed here until the command above has "
+                                    "rerun them; their tables stay, marked, in "
+                                    "[docs/results.md](docs/results.md#grasping)."])
+    else:
+        lines += _join(p["stamp"], ["Success rate in % (mean ± std over seeds, first-view mask IoU), Δ vs zero-shot "
+                                    "with Holm p; every test and outcome: "
+                                    "[docs/results.md](docs/results.md#grasping)."], p["table"], p["survivors"],
+                       p["direct"])
+    return "\n".join(lines + [GRASP_END])
 
 
 def speed(shipped: Shipped) -> list[str]:
@@ -785,6 +825,7 @@ def main(argv: list[str] | None = None) -> int:
     shipped = Shipped()
     readme = with_block(README.read_text(encoding="utf-8"), readme_block(shipped))
     readme = with_block(readme, study_block(shipped), STUDY_BEGIN, STUDY_END)
+    readme = with_block(readme, grasping_block(shipped), GRASP_BEGIN, GRASP_END)
     want = {DOC: results_doc(shipped), README: readme}
     stale = [p for p, text in want.items() if not p.exists() or p.read_text(encoding="utf-8") != text]
     if a.check:

@@ -114,7 +114,13 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
         write_report(aggregate(recs, scenario=sc, models=models, seeds=seeds, trials=trials), tmp_path / sc)
     before = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
     assert "predate the one-family correction" in before
+    block = tables.grasping_block(fake_shipped(tables), folder=tmp_path)  # README claims nothing from such reports
+    assert "no result is claimed here" in block and "| model |" not in block
     write_family(tmp_path)
+    block = tables.grasping_block(fake_shipped(tables), folder=tmp_path)
+    assert block.startswith(tables.GRASP_BEGIN) and "| model | standard | bin |" in block
+    assert "What survives the one-family correction:" in block and "+ RepSAM (shipped) vs sam-tiny zero-shot in " \
+        "standard" in block and "Outcomes that depend" not in block  # the outline table stays in results.md
     text = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
     assert "one family over every comparison" in text and "McNemar" in text
     survives = text.split("What survives the one-family correction:")[1].split("\n")[0]
