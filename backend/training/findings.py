@@ -7,8 +7,8 @@ average hides the two things the rank-allocation question needs:
   in dilutes the one domain where the plans differ;
 - the regimes plan (16 / 8 / 4 by regime) is not budget-matched to LoRA r 8, so "RepSAM-RGB beats LoRA" on a
   domain where its plan has more parameters is not an equal-budget result. The equal-budget comparisons are the
-  plan against the same rank multiset inverted and shuffled, and the proportional plan (scaled to LoRA r 8's
-  budget) against LoRA r 8.
+  plan against uniform LoRA matched to its budget and against the same rank multiset inverted and shuffled, and
+  the proportional plan (scaled to LoRA r 8's budget) against LoRA r 8.
 
 `study_findings` therefore tests each question per domain: a paired t-test over the seeds both rows completed
 and a paired frame bootstrap on that domain's test frames, Holm–Bonferroni over the whole family (every question
@@ -34,6 +34,8 @@ QUESTIONS: tuple[tuple[str, str, str, str], ...] = (
      "encoder adaptation (LoRA r 8) beats training the mask decoder alone (the positive control)"),
     ("plan_vs_uniform", "repsam-rgb", "LoRA r 8",
      "the CKA regimes plan (RepSAM-RGB) beats uniform LoRA r 8 (the paper's claim)"),
+    ("plan_vs_uniform_budget", "repsam-rgb", "LoRA at plan budget",
+     "the CKA regimes plan beats uniform LoRA at the plan's own budget (equal budget)"),
     ("proportional_vs_uniform", "ranks: proportional", "LoRA r 8",
      "the proportional plan (r ∝ 1 − ρ, Theorem 1) beats uniform LoRA r 8 at LoRA r 8's budget"),
     ("order_inverted", "repsam-rgb", "ranks: inverted",

@@ -18,7 +18,7 @@ from backend.errors import ConfigError, DatasetError
 
 __all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "suite_cells", "write_suite_header",
            "suite_lrs", "cell_state", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key",
-           "row_name", "domain_plans", "split_size", "CONTROL", "LORA_ROW", "BASELINES", "STUDY_BASELINES"]
+           "row_name", "domain_plans", "split_size", "CONTROL", "LORA_ROW", "LORA_BUDGET_ROW", "BASELINES", "STUDY_BASELINES"]
 
 PROJECT_SEEDS = (42, 123, 456, 789, 1024)
 
@@ -48,6 +48,9 @@ STUDY_BASELINES = ("zero-shot", "decoder-only", "full", "dora", "adalora", "vera
 DESIGNS = ("classic", "study")
 CONTROL = "decoder-only"  # the positive control's row label (encoder frozen, the same decoder training)
 LORA_ROW = "LoRA r 8"  # the study's uniform LoRA row (the pilot's adapter)
+# uniform LoRA at the regimes plan's own encoder budget (the equal-budget uniform baseline of the paper's rule, whose
+# 16 / 8 / 4 ranks are not scaled to LoRA r 8's budget); where the plan is uniform r 8 it is LoRA r 8 itself
+LORA_BUDGET_ROW = "LoRA at plan budget"
 CONTROL_METHOD = "decoder-only"  # the positive control's method (its chosen lr is every row's decoder lr)
 
 
@@ -61,7 +64,7 @@ def variants(*, main_methods: tuple[str, ...] = BASELINES, ablations: bool = Tru
 
     `study` (the issue-22 protocol): one `main` table, all RGB with the plain loss (dice + BCE, edge weight 0, as
     in the pilot) so that rows differ only in how the encoder adapts: zero-shot, decoder-only (the positive
-    control), LoRA r 8, RepSAM-RGB (calibrated regimes plan), the same rank multiset inverted and shuffled,
+    control), LoRA r 8, uniform LoRA at the regimes plan's budget, RepSAM-RGB (calibrated regimes plan), the same rank multiset inverted and shuffled,
     proportional, DoRA, AdaLoRA, VeRA (its own configuration), the bottleneck adapter, full fine-tuning. The
     `ablation` table (ablation domains only) adds depth, the edge loss and the lambda sweep to RepSAM-RGB.
     """
@@ -73,6 +76,7 @@ def variants(*, main_methods: tuple[str, ...] = BASELINES, ablations: bool = Tru
 
         out = [base(m) for m in main_methods if m in ("zero-shot", "decoder-only")]
         out.append(Variant(LORA_ROW, "lora", edge_weight=0.0, rank=8, tables=("main",)))
+        out.append(Variant(LORA_BUDGET_ROW, "lora", edge_weight=0.0, rank=None, tables=("main",)))
         out.append(Variant("repsam-rgb", "repsam", edge_weight=0.0, tables=("main", "ablation")))
         names = {"inverted": "ranks: inverted", "random": "ranks: shuffled", "proportional": "ranks: proportional"}
         out += [Variant(names.get(s, f"ranks: {s}"), "repsam", edge_weight=0.0, strategy=s, tables=("main",))

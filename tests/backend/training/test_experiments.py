@@ -105,7 +105,9 @@ def test_a_row_that_trains_another_rows_adapter_is_copied_not_trained_again(tmp_
     suite = replace(SUITES["smoke"], design="study", main_methods=("zero-shot", "decoder-only"), steps=1)
     run_suite(suite, out=tmp_path, threads=1, log=lambda s: None)
     cells = {json.loads(p.read_text())["variant"]: json.loads(p.read_text()) for p in (tmp_path / "cells").glob("*.json")}
-    assert len(cells) == 7
+    assert len(cells) == 8
+    # uniform LoRA matched to a uniform r 8 plan's budget is LoRA r 8 (same method, same config): copied
+    assert cells["LoRA at plan budget"]["same_as"] == "LoRA r 8" and cells["LoRA at plan budget"]["seconds"] == 0.0
     for row in ("ranks: inverted", "ranks: shuffled", "ranks: proportional"):
         assert cells[row]["same_as"] == "repsam-rgb" and cells[row]["seconds"] == 0.0
         assert cells[row]["eval"] == cells["repsam-rgb"]["eval"] and cells[row]["variant"] == row

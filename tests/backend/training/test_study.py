@@ -34,13 +34,14 @@ def test_study_is_the_default_suite_and_round_trips():
 def test_study_rows():
     rows = {v.label: v for v in variants(design="study", main_methods=SUITES["study"].main_methods)}
     main_rows = {k for k, v in rows.items() if "main" in v.tables}
-    assert main_rows == {"zero-shot", "decoder-only", "LoRA r 8", "repsam-rgb", "ranks: inverted", "ranks: shuffled",
+    assert main_rows == {"zero-shot", "decoder-only", "LoRA r 8", "LoRA at plan budget", "repsam-rgb", "ranks: inverted", "ranks: shuffled",
                          "ranks: proportional", "dora", "adalora", "vera", "bottleneck-adapter", "full"}
     assert all(not rows[k].depth and rows[k].edge_weight == 0 for k in main_rows)  # only the encoder differs
     abl = {k: v for k, v in rows.items() if "main" not in v.tables}
     assert {(v.depth, v.edge_weight) for v in abl.values()} == {(True, 0.0), (False, 0.5), (True, 0.5), (True, 0.25),
                                                                  (True, 1.0)}
     assert rows["ranks: shuffled"].strategy == "random" and rows["LoRA r 8"].rank == 8
+    assert rows["LoRA at plan budget"].method == "lora" and rows["LoRA at plan budget"].rank is None  # matched
 
 
 @pytest.mark.parametrize("bad, match", [
@@ -67,6 +68,8 @@ def test_baselines_in_their_own_configuration():
 
     dora = cell_adapter(suite, rows["dora"], PLANS)  # matched to the RepSAM plan's budget
     assert abs(encoder_params(dora, SHAPES) - PLANS["budget"]) < 12 * 768
+    lora = cell_adapter(suite, rows["LoRA at plan budget"], PLANS)  # uniform, at the plan's own budget
+    assert lora.method == "lora" and not lora.ranks and abs(encoder_params(lora, SHAPES) - PLANS["budget"]) < 12 * 768
     cfg, safe = cell_config(suite, rows["ranks: shuffled"], "tabletop", "/d", 42, PLANS, "/w",
                             lrs={"repsam": {"lr": 3e-4}})
     assert cfg.lr == 3e-4 and cfg.val_split == "test" and cfg.max_val_frames is None and "/" not in safe
