@@ -25,14 +25,23 @@ from tqdm import tqdm
 from backend.grasping.config import GraspEvalConfig, TrialConfig
 from backend.grasping.report import GraspReport, aggregate, write_report
 
-__all__ = ["run_evaluation", "load_records", "config_fingerprint", "Progress"]
+__all__ = ["run_evaluation", "load_records", "config_fingerprint", "Progress", "TRIAL_PROTOCOL"]
 
 Progress = Callable[[int, int, str], None]  # (done, total, message)
 
 
+# The trial protocol's version: bump it when a code change alters what a trial under the same settings records
+# (outcomes or fields), so that records made before it are run again instead of mixed in.
+# 2: the outline outcomes (grasp offset, finger contacts) and the silhouette fallback for lost depth; records made
+#    before them (the reference rows' included, whose identity is their bare name) lack those or ran without it.
+TRIAL_PROTOCOL = 2
+
+
 def config_fingerprint(cfg: TrialConfig) -> str:
-    """Short hash of the trial settings: records made under other settings are not reused."""
-    return hashlib.blake2b(json.dumps(cfg.to_dict(), sort_keys=True).encode(), digest_size=6).hexdigest()
+    """Short hash of the trial settings and `TRIAL_PROTOCOL`: records made under other settings, or by an older
+    protocol, are not reused."""
+    doc = {**cfg.to_dict(), "protocol": TRIAL_PROTOCOL}
+    return hashlib.blake2b(json.dumps(doc, sort_keys=True).encode(), digest_size=6).hexdigest()
 
 
 def load_records(path: Path, *, fingerprint: str, scenario: str,

@@ -42,6 +42,24 @@ def test_run_resume_and_extend(tmp_path, fast_cfg):
     assert len(_lines(jsonl)) == 4
 
 
+def test_records_of_an_older_trial_protocol_are_run_again(tmp_path, fast_cfg, monkeypatch):
+    """A reference row's identity is its bare name, so only the protocol version in the fingerprint tells its
+    records made by older trial code (without the outline outcomes) from current ones."""
+    import backend.grasping.runner as runner
+
+    cfg = GraspEvalConfig(models=("oracle",), scenario="standard", seeds=(5,), trials=1, trial=fast_cfg)
+    monkeypatch.setattr(runner, "TRIAL_PROTOCOL", runner.TRIAL_PROTOCOL - 1)
+    old_fp = config_fingerprint(fast_cfg)
+    run_evaluation(cfg, out_dir=tmp_path, show_bar=False)
+    monkeypatch.undo()
+    assert config_fingerprint(fast_cfg) != old_fp
+    seen = []
+    rep = run_evaluation(cfg, out_dir=tmp_path, show_bar=False, progress=lambda d, t, m: seen.append(m))
+    assert len(seen) == 1 and rep.row("oracle").n_trials == 1  # run again, not reused
+    recs = [json.loads(l) for l in _lines(tmp_path / "trials.jsonl")]
+    assert [r["fingerprint"] for r in recs] == [old_fp, config_fingerprint(fast_cfg)]
+
+
 class _Reporter:
     """A real in-memory implementation of backend.jobs.context.Reporter."""
 
