@@ -506,6 +506,22 @@ def _suite_table(t: dict) -> list[str]:
         _same_as(t)
 
 
+def _family_sentence(t: dict) -> str | None:
+    """One sentence on a table's reference-vs-every-row family: which rows differ after Holm, by how much (None
+    while the family has no test yet)."""
+    tests = [x for x in t.get("significance") or [] if " vs " in x.get("name", "")]
+    if not tests:
+        return None
+    ref, doms = t["reference"], ", ".join(t["domains"])
+    sig = [x for x in tests if x.get("significant")]
+    where = f"({'mean over ' if len(t['domains']) > 1 else 'on '}{doms}, Holm over its {len(tests)} comparisons)"
+    if not sig:
+        return f"{t['title']} {where}: no row differs from {ref}."
+    return f"{t['title']} {where}: " + "; ".join(
+        f"{x['name'].split(' vs ', 1)[1]} − {ref} {-100 * x['diff']['mean']:+.2f} points (Holm p {x['p_holm']:.2g})"
+        for x in sig) + f" differ from {ref}; the other {len(tests) - len(sig)} rows do not."
+
+
 def _same_as(t: dict) -> list[str]:
     """Rows whose cells on a domain are another row's (the same adapter trained there): tables.json's notes."""
     notes = t.get("same_as_notes") or []
@@ -792,7 +808,9 @@ def study_block(shipped: Shipped, folder: Path | None = None) -> str:
         stale = stamp(shipped, recorded_ids(suite))
         lines += [f"What the study shows so far ({done} of {suite.get('n_cells', '?')} cells; {f['rule']}; "
                   f"family of {f['family_size']}; every number from `{rel(folder / 'tables.json')}`):", "",
-                  *[f"- {q['statement']}" for q in f["questions"]], "", *stale,
+                  *[f"- {q['statement']}" for q in f["questions"]],
+                  *[f"- {x}" for x in (_family_sentence(tabs[k]) for k in ("main", "ablation") if tabs.get(k)) if x],
+                  "", *stale,
                   "Tables, tests and the blocks that moved: [docs/results.md](docs/results.md#suite-study)."]
     else:
         lines += ["The study has no tables yet: [docs/results.md](docs/results.md#suite-study) shows its progress."]

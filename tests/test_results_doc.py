@@ -206,7 +206,11 @@ def test_the_study_findings_reach_the_results_doc_and_readmes_study_block(tables
                 "questions": [{"statement": "Encoder adaptation beats decoder-only: tabletop: holds (Δ +0.43)."}],
                 "markdown": ["- Encoder adaptation beats decoder-only: tabletop: holds (Δ +0.43).", "",
                              "| question | domain |", "|---|---|", "| LoRA r 8 − decoder-only | tabletop |"]}
-    (study / "tables.json").write_text(json.dumps({"_findings": findings}))
+    sig = [{"name": "repsam vs + depth", "diff": {"mean": -0.012}, "p_holm": 0.01, "significant": True},
+           {"name": "repsam vs + edge (lambda=0.5)", "diff": {"mean": 0.001}, "p_holm": 0.9, "significant": False}]
+    ablation = {"title": "Ablations of RepSAM", "reference": "repsam", "domains": ["transparent"], "rows": [],
+                "significance": sig}
+    (study / "tables.json").write_text(json.dumps({"_findings": findings, "ablation": ablation}))
     monkeypatch.setattr(tables, "RESULTS", tmp_path)
     text = "\n".join(tables.experiments(fake_shipped(tables)))
     assert "#### What the study shows, per domain" in text and "| LoRA r 8 − decoder-only | tabletop |" in text
@@ -214,6 +218,8 @@ def test_the_study_findings_reach_the_results_doc_and_readmes_study_block(tables
     assert block.startswith(tables.STUDY_BEGIN) and block.endswith(tables.STUDY_END)
     assert "What the study shows so far (1 of 205 cells; per domain, Holm; family of 3;" in block
     assert "- Encoder adaptation beats decoder-only: tabletop: holds (Δ +0.43)." in block
+    assert ("- Ablations of RepSAM (on transparent, Holm over its 2 comparisons): + depth − repsam +1.20 points "
+            "(Holm p 0.01) differ from repsam; the other 1 rows do not.") in block
     assert "STALE" not in block  # made on the shipped weights (fake_shipped's identity)
     other = tables.study_block(fake_shipped(tables, identity="sam-tiny@sha256:00000000000000bb"), study)
     assert "**STALE: made on" in other

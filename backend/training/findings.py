@@ -106,7 +106,8 @@ def _statement(text: str, recs: list[dict[str, Any]]) -> str:
         budget = "" if r["equal_budget"] or not r["params_b"] else \
             f", at {r['params_a'] / r['params_b']:.2f}× the encoder parameters ({r['params_a']:,} vs {r['params_b']:,})"
         if r["identical"]:
-            parts.append(f"{r['domain']}: the same adapter (identical scores in {len(r['seeds'])} seeds)")
+            n = len(r["seeds"])
+            parts.append(f"{r['domain']}: the same adapter (identical scores in {n} seed{'s' if n > 1 else ''})")
         elif "p_holm" not in r:
             parts.append(f"{r['domain']}: pending ({len(r['seeds'])} paired seed(s))")
         else:
