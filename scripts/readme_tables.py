@@ -506,6 +506,25 @@ def _suite_table(t: dict) -> list[str]:
         _same_as(t)
 
 
+def _moved_sentence(moved: dict) -> str | None:
+    """One sentence on which blocks moved: the largest 1 − paired CKA and whether the deepest third of the blocks
+    moved more than the shallowest third in every kept adapter (None without a moved analysis)."""
+    if not moved:
+        return None
+    best = max(((1 - v, int(b), m) for m in moved.values() for b, v in m["cka"].items()), key=lambda x: x[0])
+    deeper = []
+    for m in moved.values():
+        blocks = sorted(int(b) for b in m["cka"])
+        k = max(1, len(blocks) // 3)
+        lo = sum(1 - m["cka"][str(b)] for b in blocks[:k]) / k
+        hi = sum(1 - m["cka"][str(b)] for b in blocks[-k:]) / k
+        deeper.append(hi > lo)
+    return (f"Which blocks moved (1 − paired CKA, frozen base vs adapted, seed {best[2]['seed']} adapters): at most "
+            f"{best[0]:.3g} (block {best[1]}, {best[2]['row']} on {best[2]['domain']}); the deepest third of the blocks "
+            + ("moved more than the shallowest third in every one of the " if all(deeper) else
+               f"moved more than the shallowest third in {sum(deeper)} of the ") + f"{len(deeper)} adapters.")
+
+
 def _family_sentence(t: dict) -> str | None:
     """One sentence on a table's reference-vs-every-row family: which rows differ after Holm, by how much (None
     while the family has no test yet)."""
@@ -806,10 +825,13 @@ def study_block(shipped: Shipped, folder: Path | None = None) -> str:
     if suite and f:
         done = sum(1 for c in (folder / "cells").glob("*.json") if load(c).get("base") == suite.get("base"))
         stale = stamp(shipped, recorded_ids(suite))
-        lines += [f"What the study shows so far ({done} of {suite.get('n_cells', '?')} cells; {f['rule']}; "
+        total = suite.get("n_cells")
+        lines += [f"What the study shows{' so far' if total is None or done < total else ''} ({done} of "
+                  f"{total or '?'} cells; {f['rule']}; "
                   f"family of {f['family_size']}; every number from `{rel(folder / 'tables.json')}`):", "",
                   *[f"- {q['statement']}" for q in f["questions"]],
                   *[f"- {x}" for x in (_family_sentence(tabs[k]) for k in ("main", "ablation") if tabs.get(k)) if x],
+                  *[f"- {x}" for x in [_moved_sentence(tabs.get("_moved") or {})] if x],
                   "", *stale,
                   "Tables, tests and the blocks that moved: [docs/results.md](docs/results.md#suite-study)."]
     else:

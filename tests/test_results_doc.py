@@ -210,7 +210,9 @@ def test_the_study_findings_reach_the_results_doc_and_readmes_study_block(tables
            {"name": "repsam vs + edge (lambda=0.5)", "diff": {"mean": 0.001}, "p_holm": 0.9, "significant": False}]
     ablation = {"title": "Ablations of RepSAM", "reference": "repsam", "domains": ["transparent"], "rows": [],
                 "significance": sig}
-    (study / "tables.json").write_text(json.dumps({"_findings": findings, "ablation": ablation}))
+    moved = {"a": {"row": "LoRA r 8", "domain": "tabletop", "seed": 42, "cka": {"0": 1.0, "1": 0.999, "2": 0.99}},
+             "b": {"row": "repsam-rgb", "domain": "tabletop", "seed": 42, "cka": {"0": 0.98, "1": 0.999, "2": 0.999}}}
+    (study / "tables.json").write_text(json.dumps({"_findings": findings, "ablation": ablation, "_moved": moved}))
     monkeypatch.setattr(tables, "RESULTS", tmp_path)
     text = "\n".join(tables.experiments(fake_shipped(tables)))
     assert "#### What the study shows, per domain" in text and "| LoRA r 8 − decoder-only | tabletop |" in text
@@ -220,6 +222,9 @@ def test_the_study_findings_reach_the_results_doc_and_readmes_study_block(tables
     assert "- Encoder adaptation beats decoder-only: tabletop: holds (Δ +0.43)." in block
     assert ("- Ablations of RepSAM (on transparent, Holm over its 2 comparisons): + depth − repsam +1.20 points "
             "(Holm p 0.01) differ from repsam; the other 1 rows do not.") in block
+    assert "What the study shows so far (1 of 205" in block  # 1 of 205: still running
+    assert "at most 0.02 (block 0, repsam-rgb on tabletop); the deepest third of the blocks moved more than the " \
+        "shallowest third in 1 of the 2 adapters." in block
     assert "STALE" not in block  # made on the shipped weights (fake_shipped's identity)
     other = tables.study_block(fake_shipped(tables, identity="sam-tiny@sha256:00000000000000bb"), study)
     assert "**STALE: made on" in other
