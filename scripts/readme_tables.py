@@ -629,9 +629,11 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
             cells = []
             for r in reps.values():
                 a = next((x for x in r["aggregates"] if x["model"] == m), None)
-                cells.append("" if a is None else
-                             f"{100 * a['mean']['collision']:.0f} / {100 * a['mean']['grasp_offset_m']:.1f} / "
-                             f"{100 * a['mean']['finger_on_target']:.0f}")
+                mm = (a or {}).get("mean") or {}
+                # a report written before the outline outcomes existed (a scenario not rerun yet) shows "–"
+                cells.append("–" if not all(k in mm for k in outline) else
+                             f"{100 * mm['collision']:.0f} / {100 * mm['grasp_offset_m']:.1f} / "
+                             f"{100 * mm['finger_on_target']:.0f}")
             orows.append([GRASP_LABELS.get(m, m), *cells])
         parts["outline"] += table(["model", *reps], orows)
     return parts

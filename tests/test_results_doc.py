@@ -127,6 +127,14 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     assert "+ RepSAM (shipped) vs sam-tiny zero-shot in standard" in survives
     assert "in bin" not in survives and "+ LoRA (shipped) vs sam-tiny" not in survives
     assert "RepSAM vs LoRA directly" in text and "Outcomes that depend on the mask's outline" in text
+    # a scenario whose report predates the outline outcomes (not rerun yet) shows "–" there, and nothing breaks
+    bin_json = tmp_path / "bin" / "grasping.json"
+    old = json.loads(bin_json.read_text())
+    for a in old["aggregates"]:
+        a["mean"].pop("grasp_offset_m", None)
+    bin_json.write_text(json.dumps(old))
+    text = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
+    assert "| – |" in text.split("Outcomes that depend on the mask's outline")[1]
 
 
 def test_pilot_section_shows_the_curves_and_what_the_rule_chose(tables, tmp_path):
