@@ -1,4 +1,4 @@
-"""Write docs/results.md, README's headline results table and its study and grasping blocks from the JSON the benchmarks wrote (nothing by hand).
+"""Write docs/results.md and README's results and grasping blocks from the JSON the benchmarks wrote (nothing by hand).
 
     python scripts/readme_tables.py            # rewrite docs/results.md and README's block between the markers
     python scripts/readme_tables.py --check    # exit 1 (and say which) when either differs from what it would write
@@ -232,7 +232,8 @@ def _sam_tiny_stamp(shipped: Shipped, *benches: dict | None) -> list[str]:
 
 
 def adapters(shipped: Shipped, *, headline: bool = False) -> list[str]:
-    """The shipped LoRA / RepSAM adapters vs zero-shot on each domain's test split (SUMMARY.json)."""
+    """The shipped LoRA / RepSAM adapters vs zero-shot on each domain's test split (SUMMARY.json); `headline`: only
+    the weights stamp (README links the table)."""
     p = WEIGHTS / "adapters" / "SUMMARY.json"
     s = load(p)
     if not s:
@@ -247,9 +248,9 @@ def adapters(shipped: Shipped, *, headline: bool = False) -> list[str]:
         rows.append([label] + [f3(v) for v in pts] + [f3(mean(pts)), f3(mean(box))])
     ids = recorded_ids(s)
     lines = stamp(shipped, ids, unrecorded=f"pretraining step {s.get('weights_step')}")
-    tab = table(["model (point mIoU)", *DOMAINS, "mean", "box mean"], rows)
     if headline:
-        return lines + [""] + tab
+        return lines
+    tab = table(["model (point mIoU)", *DOMAINS, "mean", "box mean"], rows)
     tr = {k: (s.get(k) or {}).get("trainable", {}) for k in ("lora", "repsam", "repsam-rgb")}
     plan = s.get("plan") or {}
     return ["## Shipped adapters", "",
@@ -351,6 +352,7 @@ def experiments(shipped: Shipped) -> list[str]:
         out += stamp(shipped, recorded_ids(suite)) + [""]
         if cfg.get("design") == "study":
             out += _study_state(folder, suite, tabs)
+            out += study_block(shipped, folder).splitlines()[1:-1] + [""]
         for key in ("main", "rgb", "ablation"):
             t = tabs.get(key)
             if t:
@@ -663,7 +665,7 @@ def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:
     if p is None:
         lines += ["No grasping results yet: run the command above."]
     elif not p["current"]:  # made on other weights, or before the one-family correction: not a headline
-        lines += _join(p["stamp"], ["The committed grasping reports predate the shipped weights or the one-family "
+        lines += _join(p["stamp"][:1], ["The committed grasping reports predate the shipped weights or the one-family "
                                     "Holm correction, so no result is claimed here until the command above has "
                                     "rerun them; their tables stay, marked, in "
                                     "[docs/results.md](docs/results.md#grasping)."])
@@ -803,15 +805,16 @@ def results_doc(shipped: Shipped) -> str:
 
 
 def readme_block(shipped: Shipped) -> str:
-    """README's headline table: the shipped adapters against zero-shot, with its stamp and the link."""
+    """README's results block: what the shipped adapters are, their weights stamp, and the links to the tables."""
     s = load(WEIGHTS / "adapters" / "SUMMARY.json") or {}
     lora = s.get("lora") or {}
     steps, source = lora.get("steps"), str(lora.get("settings") or "")
     how = (f"the study's settings, `{source}`: {lora.get('batch_images')} image per step, lr {lora.get('lr'):g}"
            if source.endswith("settings.json") else "settings from the script's flags")
-    return "\n".join([BEGIN, "The shipped adapters against sam-tiny zero-shot on each domain's test split "
-                             f"(one training run of {steps} steps each at {how}: a demo, not the experiment).",
-                       *adapters(shipped, headline=True), "",
+    return "\n".join([BEGIN, "The shipped adapters (one training run of "
+                             f"{steps} steps each at {how}: a demo, not the experiment) against sam-tiny zero-shot on "
+                             "each domain's test split: [docs/results.md](docs/results.md#shipped-adapters).",
+                       *adapters(shipped, headline=True),
                        "Every measured table (zero-shot quality, CKA, the study, the five-seed `synthetic` suite, "
                        "grasping, speed), each stamped with its weights (tables made on retired weights are marked "
                        "STALE until rerun; the study's fill in as its cells land): [docs/results.md](docs/results.md), "
@@ -819,7 +822,8 @@ def readme_block(shipped: Shipped) -> str:
 
 
 def study_block(shipped: Shipped, folder: Path | None = None) -> str:
-    """README's study block: how far the study is and what each of its questions shows per domain so far."""
+    """The study's summary (between markers): how far it is and what each of its questions shows per domain; the
+    results doc prints it at the head of the study's section."""
     folder = folder or RESULTS / "experiments" / "study"
     suite, tabs = load(folder / "suite.json") or {}, load(folder / "tables.json") or {}
     lines = [STUDY_BEGIN]
@@ -835,7 +839,7 @@ def study_block(shipped: Shipped, folder: Path | None = None) -> str:
                   *[f"- {x}" for x in (_family_sentence(tabs[k]) for k in ("main", "ablation") if tabs.get(k)) if x],
                   *[f"- {x}" for x in [_moved_sentence(tabs.get("_moved") or {})] if x],
                   "", *stale,
-                  "Tables, tests and the blocks that moved: [docs/results.md](docs/results.md#suite-study)."]
+                  "Tables, tests and the blocks that moved: below."]
     else:
         lines += ["The study has no tables yet: [docs/results.md](docs/results.md#suite-study) shows its progress."]
     return "\n".join(lines + [STUDY_END])
@@ -866,7 +870,6 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     shipped = Shipped()
     readme = with_block(README.read_text(encoding="utf-8"), readme_block(shipped))
-    readme = with_block(readme, study_block(shipped), STUDY_BEGIN, STUDY_END)
     readme = with_block(readme, grasping_block(shipped), GRASP_BEGIN, GRASP_END)
     want = {DOC: results_doc(shipped), README: readme}
     stale = [p for p, text in want.items() if not p.exists() or p.read_text(encoding="utf-8") != text]
