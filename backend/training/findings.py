@@ -23,7 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from backend.training.statistics import holm, paired_frame_bootstrap, paired_ttest
+from backend.training.statistics import holm, paired_ttest
+# the tables' own per-cell score and paired frame bootstrap (one definition for the tables and the findings)
+from backend.training.tables import _bootstrap, _score  # noqa: PLC2701
 
 __all__ = ["QUESTIONS", "study_findings", "findings_markdown"]
 
@@ -45,32 +47,6 @@ QUESTIONS: tuple[tuple[str, str, str, str], ...] = (
 )
 
 
-def _score(cell: dict[str, Any], domain: str) -> float:
-    ds = cell["eval"]["datasets"]
-    return float((ds.get(domain) or next(iter(ds.values())))["point"]["miou"])
-
-
-def _instances(cell: dict[str, Any], domain: str) -> tuple[np.ndarray, np.ndarray] | None:
-    ds = cell["eval"]["datasets"]
-    inst = (ds.get(domain) or next(iter(ds.values()))).get("instances")
-    if not inst:
-        return None
-    return np.asarray(inst["point_iou"], np.float64), np.asarray(inst["frame"])
-
-
-def _bootstrap(ca: dict[int, dict], cb: dict[int, dict], seeds: list[int], domain: str) -> dict[str, Any] | None:
-    """Paired frame bootstrap of a - b on one domain (per instance, each row averaged over `seeds`)."""
-    a = [_instances(ca[s], domain) for s in seeds]
-    b = [_instances(cb[s], domain) for s in seeds]
-    if any(x is None for x in a + b):
-        return None
-    frames = a[0][1]
-    if any(x[1].shape != frames.shape or not np.array_equal(x[1], frames) for x in a + b) or not frames.size:
-        return None
-    diff = np.mean([x[0] for x in a], axis=0) - np.mean([x[0] for x in b], axis=0)
-    return paired_frame_bootstrap([(diff, frames)]).to_dict()
-
-
 def _pair(cells: list[dict[str, Any]], a: str, b: str, domain: str) -> dict[str, Any] | None:
     """The record of one question on one domain (None when either row has no cell there)."""
     ca = {c["seed"]: c for c in cells if c["variant"] == a and c["domain"] == domain}
@@ -83,8 +59,8 @@ def _pair(cells: list[dict[str, Any]], a: str, b: str, domain: str) -> dict[str,
                            "params_b": int(next(iter(cb.values()))["trainable"]["encoder"]),
                            "n_a": len(ca), "n_b": len(cb)}
     rec["equal_budget"] = rec["params_a"] == rec["params_b"]
-    va = np.array([_score(ca[s], domain) for s in seeds])
-    vb = np.array([_score(cb[s], domain) for s in seeds])
+    va = np.array([_score(ca[s], domain, "point", "miou") for s in seeds])
+    vb = np.array([_score(cb[s], domain, "point", "miou") for s in seeds])
     rec["mean_a"] = float(va.mean()) if seeds else None
     rec["mean_b"] = float(vb.mean()) if seeds else None
     rec["identical"] = bool(seeds) and bool(np.all(va == vb))
@@ -93,7 +69,8 @@ def _pair(cells: list[dict[str, Any]], a: str, b: str, domain: str) -> dict[str,
     if len(seeds) < 2 or rec["identical"]:
         return rec
     t = paired_ttest(va, vb, name=f"{a} vs {b} on {domain}")
-    rec.update({"diff": t.diff.to_dict(), "t": t.t, "p": t.p, "bootstrap": _bootstrap(ca, cb, seeds, domain)})
+    boot = _bootstrap(list(ca.values()), list(cb.values()), (domain,))
+    rec.update({"diff": t.diff.to_dict(), "t": t.t, "p": t.p, "bootstrap": boot})
     return rec
 
 
