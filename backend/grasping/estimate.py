@@ -32,7 +32,8 @@ def estimate_evaluation(configs: list[GraspEvalConfig], *, device: str = "cpu", 
     Returns:
         JSON-ready dict: machine, measurement {scenario: {prepare_s, load_s: {model}, trial_s: {model}}}, shards
         [{scenario, model, seed, trials, seconds}], totals (shards, device_hours and wall_hours at `workers` for
-        queue shards; pool_device_hours and pool_wall_hours for the process pool).
+        queue shards; pool_device_hours and pool_wall_hours for the process pool; device_s and pool_device_s
+        the same device totals in seconds, unrounded to hours).
     """
     from backend.grasping.segmenters import make_segmenter
     from backend.grasping.trial import prepare_trial, run_trial
@@ -73,6 +74,7 @@ def estimate_evaluation(configs: list[GraspEvalConfig], *, device: str = "cpu", 
             "measurement": {"load_s": load_s, "scenarios": measured}, "shards": shards,
             "totals": {"shards": len(shards), "trials": sum(x["trials"] for x in shards),
                        "kind": "GPU" if device.startswith("cuda") else "CPU", "device_hours": round(dev_h, 3),
+                       "device_s": round(dev_h * 3600, 1), "pool_device_s": round(pool_s, 1),
                        "workers": workers, "wall_hours": round(dev_h / max(workers, 1), 3),
                        "pool_device_hours": round(pool_h, 3), "pool_wall_hours": round(pool_h / max(workers, 1), 3)}}
 

@@ -23,9 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from backend.training.cell_scores import cell_bootstrap, cell_score
 from backend.training.statistics import holm, paired_ttest
-# the tables' own per-cell score and paired frame bootstrap (one definition for the tables and the findings)
-from backend.training.tables import _bootstrap, _score  # noqa: PLC2701
 
 __all__ = ["QUESTIONS", "study_findings", "findings_markdown"]
 
@@ -59,8 +58,8 @@ def _pair(cells: list[dict[str, Any]], a: str, b: str, domain: str) -> dict[str,
                            "params_b": int(next(iter(cb.values()))["trainable"]["encoder"]),
                            "n_a": len(ca), "n_b": len(cb)}
     rec["equal_budget"] = rec["params_a"] == rec["params_b"]
-    va = np.array([_score(ca[s], domain, "point", "miou") for s in seeds])
-    vb = np.array([_score(cb[s], domain, "point", "miou") for s in seeds])
+    va = np.array([cell_score(ca[s], domain, "point", "miou") for s in seeds])
+    vb = np.array([cell_score(cb[s], domain, "point", "miou") for s in seeds])
     rec["mean_a"] = float(va.mean()) if seeds else None
     rec["mean_b"] = float(vb.mean()) if seeds else None
     rec["identical"] = bool(seeds) and bool(np.all(va == vb))
@@ -69,7 +68,7 @@ def _pair(cells: list[dict[str, Any]], a: str, b: str, domain: str) -> dict[str,
     if len(seeds) < 2 or rec["identical"]:
         return rec
     t = paired_ttest(va, vb, name=f"{a} vs {b} on {domain}")
-    boot = _bootstrap(list(ca.values()), list(cb.values()), (domain,))
+    boot = cell_bootstrap(list(ca.values()), list(cb.values()), (domain,))
     rec.update({"diff": t.diff.to_dict(), "t": t.t, "p": t.p, "bootstrap": boot})
     return rec
 

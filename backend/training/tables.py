@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from backend.data.imageio import atomic_write_bytes, write_json
-from backend.training.statistics import holm, mean_ci, paired_frame_bootstrap, paired_ttest
+from backend.training.cell_scores import cell_bootstrap, cell_score
+from backend.training.statistics import holm, mean_ci, paired_ttest
 
 __all__ = ["same_as_notes", "load_cells", "build_tables", "write_tables", "to_markdown", "TABLES", "STUDY_TABLES", "CONTROL"]
 
@@ -44,46 +45,8 @@ def load_cells(out: Path, *, base: str | None = None) -> list[dict[str, Any]]:
     return [c for c in cells if base is None or c.get("base") == base]
 
 
-def _ds(cell: dict, domain: str) -> dict:
-    ds = cell["eval"]["datasets"]
-    return ds.get(domain) or next(iter(ds.values()))
-
-
-def _score(cell: dict, domain: str, prompt: str, metric: str) -> float:
-    return float(_ds(cell, domain)[prompt][metric])
-
-
 def _fmt(m: float, sd: float, n: int) -> str:
     return f"{100 * m:.1f}" + (f" ± {100 * sd:.1f}" if n > 1 else "")
-
-
-def _instance_means(cells: list[dict], domain: str, seeds: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
-    """Per-instance point IoU on `domain` averaged over `seeds`, with each instance's frame (None when a cell
-    has no per-instance record or the cells disagree on the frames)."""
-    recs = []
-    for s in seeds:
-        c = next((c for c in cells if c["seed"] == s and c["domain"] == domain), None)
-        inst = _ds(c, domain).get("instances") if c else None
-        if inst is None:
-            return None
-        recs.append(inst)
-    frames = np.asarray(recs[0]["frame"])
-    if any(np.asarray(r["frame"]).shape != frames.shape or not np.array_equal(r["frame"], frames) for r in recs):
-        return None
-    return np.mean([np.asarray(r["point_iou"], np.float64) for r in recs], axis=0), frames
-
-
-def _bootstrap(cells_a: list[dict], cells_b: list[dict], doms: tuple[str, ...]) -> dict | None:
-    """Paired frame bootstrap of a - b over the table's domains (seeds both have, per domain)."""
-    parts = []
-    for d in doms:
-        seeds = sorted({c["seed"] for c in cells_a if c["domain"] == d}
-                       & {c["seed"] for c in cells_b if c["domain"] == d})
-        a, b = _instance_means(cells_a, d, seeds), _instance_means(cells_b, d, seeds)
-        if not seeds or a is None or b is None or not np.array_equal(a[1], b[1]) or not a[0].size:
-            return None
-        parts.append((a[0] - b[0], a[1]))
-    return paired_frame_bootstrap(parts).to_dict() if parts else None
 
 
 def _family(pairs: list[tuple[str, str]], per_seed: dict[str, dict[int, float]], by_label: dict[str, list[dict]],
@@ -97,7 +60,7 @@ def _family(pairs: list[tuple[str, str]], per_seed: dict[str, dict[int, float]],
             continue
         t = paired_ttest([per_seed[a][s] for s in common], [per_seed[b][s] for s in common], name=f"{a} vs {b}")
         rec = t.to_dict()
-        rec.update({"a": a, "b": b, "seeds": common, "bootstrap": _bootstrap(by_label[a], by_label[b], doms)})
+        rec.update({"a": a, "b": b, "seeds": common, "bootstrap": cell_bootstrap(by_label[a], by_label[b], doms)})
         tests.append(rec)
     if not tests:
         return None
@@ -150,7 +113,7 @@ def build_tables(cells: list[dict], *, variants: list, domains: dict[str, tuple[
                                    "trainable_total": {}}
             for d in doms:
                 dc = [c for c in cs if c["domain"] == d]
-                vals = [_score(c, d, "point", "miou") for c in dc]
+                vals = [cell_score(c, d, "point", "miou") for c in dc]
                 if vals:
                     row["per_domain"][d] = {"mean": float(np.mean(vals)), "n": len(vals),
                                             "std": float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0}
@@ -159,7 +122,7 @@ def build_tables(cells: list[dict], *, variants: list, domains: dict[str, tuple[
             seeds = sorted({c["seed"] for c in cs})
             complete = [s for s in seeds if all(any(c["seed"] == s and c["domain"] == d for c in cs) for d in doms)]
             for prompt, metric in METRICS:
-                by_seed = [float(np.mean([_score(c, c["domain"], prompt, metric) for c in cs if c["seed"] == s]))
+                by_seed = [float(np.mean([cell_score(c, c["domain"], prompt, metric) for c in cs if c["seed"] == s]))
                            for s in complete]
                 if by_seed:
                     ci = mean_ci(by_seed)

@@ -67,6 +67,8 @@ def test_dry_run_estimates_every_shard_from_a_measured_trial(fast_cfg):
     # The pool prepares each (seed, trial) once for both models: cheaper than two shards that each prepare it.
     pool_s = 3 * 4 * (me["prepare_s"] + sum(me["trial_s"].values())) + 2 * sum(est["measurement"]["load_s"].values())
     assert est["totals"]["pool_device_hours"] == pytest.approx(pool_s / 3600, abs=1e-3)
-    assert est["totals"]["pool_device_hours"] < est["totals"]["device_hours"]
+    # compared in seconds: a tiny run rounds both to the same thousandth of an hour
+    assert est["totals"]["pool_device_s"] == pytest.approx(pool_s, abs=0.1)
+    assert est["totals"]["pool_device_s"] < est["totals"]["device_s"]
     assert "process pool" in format_grasp_estimate(est)
     assert "6 shards (scenario x model x seed), 24 trials" in format_grasp_estimate(est)
