@@ -38,7 +38,6 @@ WEIGHTS = ROOT / "backend" / "models" / "weights"
 DOC = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
-STUDY_BEGIN, STUDY_END = "<!-- study:begin -->", "<!-- study:end -->"
 GRASP_BEGIN, GRASP_END = "<!-- grasping:begin -->", "<!-- grasping:end -->"
 DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")
 SCENARIOS = ("standard", "transparent", "clutter", "bin")
@@ -352,7 +351,7 @@ def experiments(shipped: Shipped) -> list[str]:
         out += stamp(shipped, recorded_ids(suite)) + [""]
         if cfg.get("design") == "study":
             out += _study_state(folder, suite, tabs)
-            out += study_block(shipped, folder).splitlines()[1:-1] + [""]
+            out += study_summary(shipped, folder) + [""]
         for key in ("main", "rgb", "ablation"):
             t = tabs.get(key)
             if t:
@@ -821,12 +820,12 @@ def readme_block(shipped: Shipped) -> str:
                        "written by `scripts/readme_tables.py`.", END])
 
 
-def study_block(shipped: Shipped, folder: Path | None = None) -> str:
-    """The study's summary (between markers): how far it is and what each of its questions shows per domain; the
-    results doc prints it at the head of the study's section."""
+def study_summary(shipped: Shipped, folder: Path | None = None) -> list[str]:
+    """The study's summary lines: how far it is and what each of its questions shows per domain; the results doc
+    prints them at the head of the study's section."""
     folder = folder or RESULTS / "experiments" / "study"
     suite, tabs = load(folder / "suite.json") or {}, load(folder / "tables.json") or {}
-    lines = [STUDY_BEGIN]
+    lines: list[str] = []
     f = tabs.get("_findings")
     if suite and f:
         done = sum(1 for c in (folder / "cells").glob("*.json") if load(c).get("base") == suite.get("base"))
@@ -842,7 +841,7 @@ def study_block(shipped: Shipped, folder: Path | None = None) -> str:
                   "Tables, tests and the blocks that moved: below."]
     else:
         lines += ["The study has no tables yet: [docs/results.md](docs/results.md#suite-study) shows its progress."]
-    return "\n".join(lines + [STUDY_END])
+    return lines
 
 
 def with_block(readme: str, block: str, begin: str = BEGIN, end: str = END) -> str:

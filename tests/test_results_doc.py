@@ -203,7 +203,7 @@ def test_a_running_study_shows_its_progress_rates_control_family_and_moved_block
     assert "| 1 | 0.1 |" in text  # 1 - CKA of block 1
 
 
-def test_the_study_findings_reach_the_results_doc_and_readmes_study_block(tables, tmp_path, monkeypatch):
+def test_the_study_findings_reach_the_results_doc_summary(tables, tmp_path, monkeypatch):
     base = "sam-tiny@sha256:00000000000000aa@256px"
     study = tmp_path / "experiments" / "study"
     (study / "cells").mkdir(parents=True)
@@ -224,8 +224,8 @@ def test_the_study_findings_reach_the_results_doc_and_readmes_study_block(tables
     monkeypatch.setattr(tables, "RESULTS", tmp_path)
     text = "\n".join(tables.experiments(fake_shipped(tables)))
     assert "#### What the study shows, per domain" in text and "| LoRA r 8 − decoder-only | tabletop |" in text
-    block = tables.study_block(fake_shipped(tables), study)
-    assert block.startswith(tables.STUDY_BEGIN) and block.endswith(tables.STUDY_END)
+    block = "\n".join(tables.study_summary(fake_shipped(tables), study))
+    assert block in text  # the results doc prints the summary at the head of the study's section
     assert "What the study shows so far (1 of 205 cells; per domain, Holm; family of 3;" in block
     assert "- Encoder adaptation beats decoder-only: tabletop: holds (Δ +0.43)." in block
     assert ("- Ablations of RepSAM (on transparent, Holm over its 2 comparisons): + depth − repsam +1.20 points "
@@ -234,7 +234,7 @@ def test_the_study_findings_reach_the_results_doc_and_readmes_study_block(tables
     assert "at most 0.02 (block 0, repsam-rgb on tabletop); the deepest third of the blocks moved more than the " \
         "shallowest third in 1 of the 2 adapters." in block
     assert "STALE" not in block  # made on the shipped weights (fake_shipped's identity)
-    other = tables.study_block(fake_shipped(tables, identity="sam-tiny@sha256:00000000000000bb"), study)
+    other = "\n".join(tables.study_summary(fake_shipped(tables, identity="sam-tiny@sha256:00000000000000bb"), study))
     assert "**STALE: made on" in other
     (study / "tables.json").write_text(json.dumps({}))
-    assert "has no tables yet" in tables.study_block(fake_shipped(tables), study)
+    assert "has no tables yet" in "\n".join(tables.study_summary(fake_shipped(tables), study))
