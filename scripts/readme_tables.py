@@ -633,7 +633,8 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
                 mm = (a or {}).get("mean") or {}
                 # a report written before the outline outcomes existed (a scenario not rerun yet) shows "–"
                 cells.append("–" if not all(k in mm for k in outline) else
-                             f"{100 * mm['collision']:.0f} / {100 * mm['grasp_offset_m']:.1f} / "
+                             # the report's aggregate of grasp_offset_m is already in cm (report.METRICS)
+                             f"{100 * mm['collision']:.0f} / {mm['grasp_offset_m']:.1f} / "
                              f"{100 * mm['finger_on_target']:.0f}")
             orows.append([GRASP_LABELS.get(m, m), *cells])
         parts["outline"] += table(["model", *reps], orows)

@@ -127,6 +127,9 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     assert "+ RepSAM (shipped) vs sam-tiny zero-shot in standard" in survives
     assert "in bin" not in survives and "+ LoRA (shipped) vs sam-tiny" not in survives
     assert "RepSAM vs LoRA directly" in text and "Outcomes that depend on the mask's outline" in text
+    # collision 0 %, grasp offset 0.01 m = 1.0 cm (the report aggregates it in cm), every finger contact on target
+    outline = text.split("Outcomes that depend on the mask's outline")[1]
+    assert "| oracle (GT mask) | 0 / 1.0 / 100 | 0 / 1.0 / 100 |" in outline
     # a scenario whose report predates the outline outcomes (not rerun yet) shows "–" there, and nothing breaks
     bin_json = tmp_path / "bin" / "grasping.json"
     old = json.loads(bin_json.read_text())

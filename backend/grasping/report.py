@@ -23,7 +23,8 @@ from backend.grasping.config import REFERENCE_MODELS
 
 __all__ = ["METRICS", "ModelRow", "GraspReport", "aggregate", "markdown_table", "write_report"]
 
-# name -> (per-trial value, column title, shown as a percentage)
+# name -> (column title, shown as a percentage). Aggregates (per_seed / mean / std) hold each metric in the unit its
+# column shows: grasp_offset_m is per trial in metres (the records) but aggregated in cm (`_value`).
 METRICS: dict[str, tuple[str, bool]] = {
     "success": ("Success", True),
     "collision": ("Collision", True),
