@@ -638,7 +638,48 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
                              f"{100 * mm['finger_on_target']:.0f}")
             orows.append([GRASP_LABELS.get(m, m), *cells])
         parts["outline"] += table(["model", *reps], orows)
+    parts["outline_tests"], parts["outline_survivors"] = _outline_tests(fam, first.get("baseline"))
     return parts
+
+
+OUTLINE_NAMES = {"grasp_offset_m": "grasp offset", "finger_on_target": "finger contacts on target",
+                 "collision": "collisions"}
+
+
+def _outline_tests(fam: dict | None, baseline: str | None) -> tuple[list[str], list[str]]:
+    """The family's paired tests of the outline outcomes (`backend.grasping.outline`, written into family.json)
+    as a table (one row per scenario and comparison) and the sentence naming those that survive their Holm family."""
+    out = (fam or {}).get("outline") or {}
+    tests = out.get("tests") or []
+    if not tests:
+        return [], []
+
+    def eff(f: dict) -> str:
+        e = (f"{f['only_model']} / {f['only_other']}" if f["test"] == "mcnemar"
+             else f"{f['mean_diff']:+.1f} {f['unit']}")
+        return f"{e}, p {f['p_holm']:.2g}" + (" *" if f["significant"] else "")
+
+    def label(m: str) -> str:
+        return GRASP_LABELS.get(m, m)
+
+    rows: dict[tuple[str, str, str], dict[str, str]] = {}
+    for f in tests:
+        rows.setdefault((f["scenario"], f["model"], f["vs"]), {})[f["outcome"]] = eff(f)
+    lines = [f"Paired tests of those outcomes on the trials both models attempted ({out['note']}; Δ = model − the "
+             "model it is compared with, mean over the paired trials; collisions as trials only this model / only "
+             "the other collided; p Holm-corrected over the whole outline family, * = significant at 0.05):", ""]
+    lines += table(["scenario", "model vs", *OUTLINE_NAMES.values()],
+                   [[sc, f"{label(m)} vs {label(v)}", *[r.get(k, "") for k in OUTLINE_NAMES]]
+                    for (sc, m, v), r in rows.items()])
+    surv = [f for f in tests if f["significant"]]
+    sentence = ("Outline outcomes that survive their own Holm family (" + f"{len(tests)} paired tests): " + (
+        "; ".join(f"{label(f['model'])} vs {label(f['vs'])} in {f['scenario']}: {OUTLINE_NAMES[f['outcome']]} "
+                  + (f"{f['only_model']} / {f['only_other']} trials" if f["test"] == "mcnemar"
+                     else f"{f['mean_diff']:+.1f} {f['unit']}") + f" (p {f['p_holm']:.2g}, "
+                  + ("better" if f.get("better") else "worse") + ")" for f in surv)
+        if surv else f"none: no adapter's grasps differ from `{baseline}`'s (or RepSAM's from LoRA's) in "
+                     "offset, finger contacts or collisions beyond chance") + ".")
+    return lines, [sentence]
 
 
 def _join(*blocks: list[str]) -> list[str]:
@@ -655,7 +696,8 @@ def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
     p = _grasp_parts(shipped, folder or RESULTS / "grasping")
     if p is None:
         return ["## Grasping", "", "No grasping results yet (`python -m backend.grasping`)."]
-    return ["## Grasping", ""] + _join(p["intro"], p["stamp"], p["table"], p["survivors"], p["direct"], p["outline"])
+    return ["## Grasping", ""] + _join(p["intro"], p["stamp"], p["table"], p["survivors"], p["direct"], p["outline"],
+                                       p["outline_tests"], p["outline_survivors"])
 
 
 def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:
@@ -673,7 +715,7 @@ def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:
         lines += _join(p["stamp"], ["Success rate in % (mean ± std over seeds, first-view mask IoU), Δ vs zero-shot "
                                     "with Holm p; every test and outcome: "
                                     "[docs/results.md](docs/results.md#grasping)."], p["table"], p["survivors"],
-                       p["direct"])
+                       p["direct"], p["outline_survivors"])
     return "\n".join(lines + [GRASP_END])
 
 

@@ -111,6 +111,9 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     for sc, p_repsam in (("standard", 0.95), ("bin", 0.3)):
         recs = (_trials(sc, "oracle", seeds, trials, 1.0, rng) + _trials(sc, "sam-tiny", seeds, trials, 0.3, rng)
                 + _trials(sc, models[2], seeds, trials, 0.3, rng) + _trials(sc, models[3], seeds, trials, p_repsam, rng))
+        if sc == "standard":  # RepSAM grasps 0.5 cm nearer the centroid than every other model on every trial
+            for r in recs:
+                r["grasp_offset_m"] = 0.005 if r["model"] == models[3] else 0.01
         write_report(aggregate(recs, scenario=sc, models=models, seeds=seeds, trials=trials), tmp_path / sc)
     before = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
     assert "predate the one-family correction" in before
@@ -130,6 +133,15 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     # collision 0 %, grasp offset 0.01 m = 1.0 cm (the report aggregates it in cm), every finger contact on target
     outline = text.split("Outcomes that depend on the mask's outline")[1]
     assert "| oracle (GT mask) | 0 / 1.0 / 100 | 0 / 1.0 / 100 |" in outline
+    assert "| + RepSAM (shipped) | 0 / 0.5 / 100 | 0 / 1.0 / 100 |" in outline
+    # the outline family (Wilcoxon on the paired trials): RepSAM's offset gain survives, equal outcomes do not
+    assert "| standard | + RepSAM (shipped) vs sam-tiny zero-shot | -0.5 cm, p " in outline
+    assert "| bin | + RepSAM (shipped) vs sam-tiny zero-shot | +0.0 cm, p 1 | +0.0 pp, p 1 | 0 / 0, p 1 |" in outline
+    surv = outline.split("Outline outcomes that survive their own Holm family (")[1].split("\n")[0]
+    assert "+ RepSAM (shipped) vs sam-tiny zero-shot in standard: grasp offset -0.5 cm" in surv and "better" in surv
+    assert "+ RepSAM (shipped) vs + LoRA (shipped) in standard: grasp offset -0.5 cm" in surv
+    assert "in bin" not in surv and "finger" not in surv and "collisions" not in surv
+    assert "Outline outcomes that survive their own Holm family" in block  # README names them too
     # a scenario whose report predates the outline outcomes (not rerun yet) shows "–" there, and nothing breaks
     bin_json = tmp_path / "bin" / "grasping.json"
     old = json.loads(bin_json.read_text())

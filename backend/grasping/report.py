@@ -102,9 +102,10 @@ def _finite_mean(x: list[float]) -> float:
     return float(a.mean()) if a.size else float("nan")
 
 
-def mcnemar_exact(records: list[dict[str, Any]], model: str, other: str, *, scenario: str) -> dict[str, Any]:
-    """Exact McNemar test of `model` vs `other` on success, over the trials both attempted (same seed and trial;
-    scenes without a graspable target left out).
+def mcnemar_exact(records: list[dict[str, Any]], model: str, other: str, *, scenario: str,
+                  outcome: str = "success") -> dict[str, Any]:
+    """Exact McNemar test of `model` vs `other` on a yes/no `outcome` of the records (success; or e.g. collision),
+    over the trials both attempted (same seed and trial; scenes without a graspable target left out).
 
     Returns:
         {"vs", "n_pairs", "both", "neither", "only_model" (b), "only_other" (c), "p"} with p the two-sided exact
@@ -115,7 +116,7 @@ def mcnemar_exact(records: list[dict[str, Any]], model: str, other: str, *, scen
     by = {}
     for r in records:
         if r.get("scenario") == scenario and r.get("failure") != "no_target" and r["model"] in (model, other):
-            by.setdefault((r["seed"], r["trial"]), {})[r["model"]] = bool(r["success"])
+            by.setdefault((r["seed"], r["trial"]), {})[r["model"]] = bool(r[outcome])
     pairs = [v for v in by.values() if len(v) == 2]
     both = sum(v[model] and v[other] for v in pairs)
     only_m = sum(v[model] and not v[other] for v in pairs)

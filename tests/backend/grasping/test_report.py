@@ -101,5 +101,6 @@ def test_mcnemar_counts_discordant_trials_and_the_family_spans_scenarios(tmp_pat
     raw = [f["p"] for f in fam["ttest"]]
     assert [f["p_holm"] for f in fam["ttest"]] == pytest.approx(list(multipletests(raw, method="holm")[1]))
     assert json.loads((tmp_path / "clutter" / "grasping.json").read_text())["family"] == fam
-    assert (tmp_path / "family.md").read_text().count("| clutter |") == 5
+    success_tests = (tmp_path / "family.md").read_text().split("Outline outcomes")[0]
+    assert success_tests.count("| clutter |") == 5
     assert holm_family({})["ttest"] == []
