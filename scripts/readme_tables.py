@@ -654,10 +654,12 @@ def _outline_tests(fam: dict | None, baseline: str | None) -> tuple[list[str], l
     if not tests:
         return [], []
 
+    def effect(f: dict) -> str:  # "6 / 15" (trials only this model / only the other) or "-1.6 cm"
+        return (f"{f['only_model']} / {f['only_other']}" if f["test"] == "mcnemar"
+                else f"{f['mean_diff']:+.1f} {f['unit']}")
+
     def eff(f: dict) -> str:
-        e = (f"{f['only_model']} / {f['only_other']}" if f["test"] == "mcnemar"
-             else f"{f['mean_diff']:+.1f} {f['unit']}")
-        return f"{e}, p {f['p_holm']:.2g}" + (" *" if f["significant"] else "")
+        return f"{effect(f)}, p {f['p_holm']:.2g}" + (" *" if f["significant"] else "")
 
     def label(m: str) -> str:
         return GRASP_LABELS.get(m, m)
@@ -674,8 +676,7 @@ def _outline_tests(fam: dict | None, baseline: str | None) -> tuple[list[str], l
     surv = [f for f in tests if f["significant"]]
     sentence = ("Outline outcomes that survive their own Holm family (" + f"{len(tests)} paired tests): " + (
         "; ".join(f"{label(f['model'])} vs {label(f['vs'])} in {f['scenario']}: {OUTLINE_NAMES[f['outcome']]} "
-                  + (f"{f['only_model']} / {f['only_other']} trials" if f["test"] == "mcnemar"
-                     else f"{f['mean_diff']:+.1f} {f['unit']}") + f" (p {f['p_holm']:.2g}, "
+                  + effect(f) + (" trials" if f["test"] == "mcnemar" else "") + f" (p {f['p_holm']:.2g}, "
                   + ("better" if f.get("better") else "worse") + ")" for f in surv)
         if surv else f"none: no adapter's grasps differ from `{baseline}`'s (or RepSAM's from LoRA's) in "
                      "offset, finger contacts or collisions beyond chance") + ".")
