@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from backend.grasping.config import REFERENCE_MODELS
-from backend.grasping.report import direct_pairs, mcnemar_exact
+from backend.grasping.report import direct_pairs, mcnemar_exact, paired_trials
 
 __all__ = ["OUTLINE_OUTCOMES", "outline_tests"]
 
@@ -32,13 +32,10 @@ OUTLINE_OUTCOMES: dict[str, tuple[str, str, float, bool]] = {
 }
 
 
-def _paired(records: list[dict[str, Any]], model: str, other: str, key: str) -> tuple[np.ndarray, np.ndarray]:
+def _paired(records: list[dict[str, Any]], model: str, other: str, key: str,
+            scenario: str) -> tuple[np.ndarray, np.ndarray]:
     """Values of `key` for the trials both models attempted and both recorded (no_target scenes left out)."""
-    by: dict[tuple[int, int], dict[str, float]] = {}
-    for r in records:
-        if r["model"] in (model, other) and r.get("failure") != "no_target" and r.get(key) is not None:
-            by.setdefault((r["seed"], r["trial"]), {})[r["model"]] = float(r[key])
-    pairs = [v for _, v in sorted(by.items()) if len(v) == 2]
+    pairs = paired_trials(records, model, other, scenario=scenario, key=key)
     return (np.array([v[model] for v in pairs], np.float64), np.array([v[other] for v in pairs], np.float64))
 
 
@@ -78,7 +75,7 @@ def outline_tests(reports: dict[str, dict[str, Any]], *, alpha: float = 0.05) ->
 
     tests: list[dict[str, Any]] = []
     for scenario in sorted(reports):
-        records = [r for r in reports[scenario].get("records", []) if r.get("scenario", scenario) == scenario]
+        records = [r for r in reports[scenario].get("records", []) if r.get("scenario") == scenario]
         if not records:
             continue
         for model, other in _comparisons(reports[scenario]):
@@ -93,7 +90,7 @@ def outline_tests(reports: dict[str, dict[str, Any]], *, alpha: float = 0.05) ->
                                p=m["p"], better=(m["only_model"] < m["only_other"]) == lower_better
                                if m["only_model"] != m["only_other"] else None)
                 else:
-                    a, b = _paired(records, model, other, key)
+                    a, b = _paired(records, model, other, key, scenario)
                     if a.size == 0:
                         continue
                     eff = float(np.mean(a - b) * scale)

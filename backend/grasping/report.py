@@ -102,6 +102,18 @@ def _finite_mean(x: list[float]) -> float:
     return float(a.mean()) if a.size else float("nan")
 
 
+def paired_trials(records: list[dict[str, Any]], model: str, other: str, *, scenario: str,
+                  key: str) -> list[dict[str, Any]]:
+    """{model: value, other: value} of record field `key` for every trial of `scenario` both models recorded it on
+    (same seed and trial; scenes without a graspable target and missing values left out), in (seed, trial) order."""
+    by: dict[tuple[int, int], dict[str, Any]] = {}
+    for r in records:
+        if (r.get("scenario") == scenario and r.get("failure") != "no_target" and r["model"] in (model, other)
+                and r.get(key) is not None):
+            by.setdefault((r["seed"], r["trial"]), {})[r["model"]] = r[key]
+    return [v for _, v in sorted(by.items()) if len(v) == 2]
+
+
 def mcnemar_exact(records: list[dict[str, Any]], model: str, other: str, *, scenario: str,
                   outcome: str = "success") -> dict[str, Any]:
     """Exact McNemar test of `model` vs `other` on a yes/no `outcome` of the records (success; or e.g. collision),
@@ -113,11 +125,8 @@ def mcnemar_exact(records: list[dict[str, Any]], model: str, other: str, *, scen
     """
     from statsmodels.stats.contingency_tables import mcnemar
 
-    by = {}
-    for r in records:
-        if r.get("scenario") == scenario and r.get("failure") != "no_target" and r["model"] in (model, other):
-            by.setdefault((r["seed"], r["trial"]), {})[r["model"]] = bool(r[outcome])
-    pairs = [v for v in by.values() if len(v) == 2]
+    pairs = [{k: bool(v) for k, v in pr.items()}
+             for pr in paired_trials(records, model, other, scenario=scenario, key=outcome)]
     both = sum(v[model] and v[other] for v in pairs)
     only_m = sum(v[model] and not v[other] for v in pairs)
     only_o = sum(v[other] and not v[model] for v in pairs)
