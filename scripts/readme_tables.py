@@ -587,20 +587,23 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
            + ". Full tables (collision, slip, regrasps, time per grasp): `bench/results/grasping/grasping.md`."]
     parts["stamp"] = stamp(shipped, ids)
     parts["current"] = [] if fam is None or any(x.startswith("**STALE") for x in parts["stamp"]) else ["yes"]
-    rows = []
+    rows, short_rows = [], []
     for m in first["models"]:
-        cells = []
+        cells, short = [], []
         for sc, r in reps.items():
             a = next((x for x in r["aggregates"] if x["model"] == m), None)
             if a is None:
                 cells.append("")
+                short.append("")
                 continue
             cell = f"{pm(a['mean']['success'], a['std']['success'])} ({a['mean']['iou']:.2f})"
+            c = mc.get((sc, m, first.get("baseline")))
+            short.append(cell + ("" if not c else f" · {c['only_model']} / {c['only_other']}"
+                                 + (" *" if c["significant"] else "")))
             t = a.get("test")
             if fam and (sc, m) in tt:
                 f = tt[(sc, m)]
                 cell += f"; {100 * f['diff']:+.1f}, p {f['p_holm']:.2g}" + (" *" if f["significant"] else "")
-                c = mc.get((sc, m, first.get("baseline")))
                 if c:
                     cell += (f"; McNemar {c['only_model']}/{c['only_other']}, p {c['p_holm']:.2g}"
                              + (" *" if c["significant"] else ""))
@@ -608,7 +611,10 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
                 cell += f"; {100 * t['diff']:+.1f}, p {t['p_holm']:.2g}" + (" *" if t.get("significant") else "")
             cells.append(cell)
         rows.append([GRASP_LABELS.get(m, m), *cells])
+        short_rows.append([GRASP_LABELS.get(m, m), *short])
     parts["table"] = table(["model", *reps], rows)
+    parts["short_table"] = table(["model", *reps], short_rows)
+    parts["reading"] = _grasp_reading(fam, first.get("baseline"), list(reps)) if fam else []
     if fam:
         survivors = [f for f in fam.get("ttest", []) + fam.get("mcnemar", []) if f.get("significant")]
         parts["survivors"] = ["What survives the one-family correction: " + (
@@ -644,6 +650,68 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
 
 OUTLINE_NAMES = {"grasp_offset_m": "grasp offset", "finger_on_target": "finger contacts on target",
                  "collision": "collisions"}
+
+
+def _grasp_reading(fam: dict, baseline: str | None, scenarios: list[str]) -> list[str]:
+    """README's plain reading of the grasping family: per model, the scenarios where its per-trial McNemar test vs
+    the baseline survives the one-family Holm (and where not); whether any seed-level t-test survives; RepSAM vs
+    LoRA directly; and per comparison the outline outcomes that survive their own family. Only survivors are
+    called differences; the rest is stated as counts."""
+    def label(m: str) -> str:
+        return GRASP_LABELS.get(m, m)
+
+    def where(fs: list[dict]) -> str:
+        return ", ".join(f"{f['scenario']} ({f['only_model']} / {f['only_other']}, p {f['p_holm']:.2g})" for f in fs)
+
+    def order(fs: list[dict]) -> list[dict]:  # the table's scenario order, not the family's alphabetical one
+        return sorted(fs, key=lambda f: scenarios.index(f["scenario"]) if f["scenario"] in scenarios else len(scenarios))
+
+    mcn = order(fam.get("mcnemar", []))
+    lines = [f"What survives one Holm family over the table's comparisons ({fam['note']}), in plain words:", ""]
+    for m in dict.fromkeys(f["model"] for f in mcn if f["vs"] == baseline):
+        fs = [f for f in mcn if f["model"] == m and f["vs"] == baseline]
+        won = [f for f in fs if f["significant"] and f["only_model"] > f["only_other"]]
+        lost = [f for f in fs if f["significant"] and f["only_model"] < f["only_other"]]
+        rest = [f["scenario"] for f in fs if not f["significant"]]
+        said = ([f"grasps more targets than {label(baseline)} on the paired trials in {where(won)}"] if won else []) \
+            + ([f"fewer in {where(lost)}"] if lost else [])
+        lines.append(f"- {label(m)}: " + ("; ".join(said) if said else f"no difference from {label(baseline)} "
+                                                                        "survives")
+                     + (f"; not beyond chance in {', '.join(rest)}" if rest and said else "") + ".")
+    tt = fam.get("ttest", [])
+    if tt:
+        surv = [f for f in tt if f["significant"]]
+        lines.append("- Seed-level t-tests: " + (
+            "; ".join(f"{label(f['model'])} in {f['scenario']} ({100 * f['diff']:+.1f} pp, p {f['p_holm']:.2g})"
+                      for f in surv) if surv else
+            f"none survives ({max(f['n_seeds'] or 0 for f in tt)} seeds per scenario; smallest Holm p "
+            f"{min(f['p_holm'] for f in tt):.2g})") + ".")
+    direct = [f for f in mcn if f["vs"] != baseline]
+    for m, v in dict.fromkeys((f["model"], f["vs"]) for f in direct):
+        fs = [f for f in direct if (f["model"], f["vs"]) == (m, v)]
+        surv = [f for f in fs if f["significant"]]
+        counts = ", ".join(f"{f['scenario']} {f['only_model']} / {f['only_other']}" for f in fs if not f["significant"])
+        lines.append(f"- {label(m)} vs {label(v)} directly: " + (f"differ in {where(surv)}" if surv else
+                     "no difference survives") + (f" (trials only one of the two grasped: {counts})" if counts else "")
+                     + ".")
+    tests = order(((fam.get("outline") or {}).get("tests")) or [])
+    if tests:
+        lines += ["", f"Outline outcomes, as their own Holm family ({len(tests)} paired "
+                  "tests: grasp offset from the true centroid, finger contacts on the target, collisions):", ""]
+        surv = [f for f in tests if f["significant"]]
+        for m, v in dict.fromkeys((f["model"], f["vs"]) for f in surv):
+            fs = [f for f in surv if (f["model"], f["vs"]) == (m, v)]
+            lines.append(f"- {label(m)} vs {label(v)}: " + "; ".join(
+                f"{OUTLINE_NAMES[f['outcome']]} {f['mean_diff']:+.1f} {f['unit']} in {f['scenario']} "
+                f"(p {f['p_holm']:.2g}, {'better' if f.get('better') else 'worse'})" if f["test"] != "mcnemar" else
+                f"{OUTLINE_NAMES[f['outcome']]} {f['only_model']} / {f['only_other']} trials in {f['scenario']} "
+                f"(p {f['p_holm']:.2g}, {'better' if f.get('better') else 'worse'})" for f in fs) + ".")
+        if not surv:
+            lines.append("- none survives.")
+        quiet = [s for s in scenarios if not any(f["scenario"] == s for f in surv)]
+        if surv and quiet:
+            lines.append(f"- Nothing survives in {', '.join(quiet)}.")
+    return lines
 
 
 def _outline_tests(fam: dict | None, baseline: str | None) -> tuple[list[str], list[str]]:
@@ -713,10 +781,11 @@ def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:
                                     "rerun them; their tables stay, marked, in "
                                     "[docs/results.md](docs/results.md#grasping)."])
     else:
-        lines += _join(p["stamp"], ["Success rate in % (mean ± std over seeds, first-view mask IoU), Δ vs zero-shot "
-                                    "with Holm p; every test and outcome: "
-                                    "[docs/results.md](docs/results.md#grasping)."], p["table"], p["survivors"],
-                       p["direct"], p["outline_survivors"])
+        lines += _join(p["stamp"], ["Success rate in % (mean ± std over seeds; first-view mask IoU in brackets). For "
+                                    "an adapter, b / c: paired trials (same scene, same prompt) only it / only "
+                                    "zero-shot grasped; * = its exact McNemar test survives the one-family Holm "
+                                    "correction. Every test and outcome: "
+                                    "[docs/results.md](docs/results.md#grasping)."], p["short_table"], p["reading"])
     return "\n".join(lines + [GRASP_END])
 
 

@@ -108,9 +108,10 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     rng = np.random.default_rng(0)
     seeds, trials = [42, 123, 456], 30
     models = ["oracle", "sam-tiny", "backend/models/weights/adapters/lora", "backend/models/weights/adapters/repsam"]
-    for sc, p_repsam in (("standard", 0.95), ("bin", 0.3)):
+    # RepSAM far better than zero-shot in standard only; LoRA far worse in bin only; everything else equal
+    for sc, p_lora, p_repsam in (("standard", 0.3, 0.95), ("bin", 0.02, 0.3)):
         recs = (_trials(sc, "oracle", seeds, trials, 1.0, rng) + _trials(sc, "sam-tiny", seeds, trials, 0.3, rng)
-                + _trials(sc, models[2], seeds, trials, 0.3, rng) + _trials(sc, models[3], seeds, trials, p_repsam, rng))
+                + _trials(sc, models[2], seeds, trials, p_lora, rng) + _trials(sc, models[3], seeds, trials, p_repsam, rng))
         if sc == "standard":  # RepSAM grasps 0.5 cm nearer the centroid than every other model on every trial
             for r in recs:
                 r["grasp_offset_m"] = 0.005 if r["model"] == models[3] else 0.01
@@ -122,13 +123,22 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     write_family(tmp_path)
     block = tables.grasping_block(fake_shipped(tables), folder=tmp_path)
     assert block.startswith(tables.GRASP_BEGIN) and "| model | standard | bin |" in block
-    assert "What survives the one-family correction:" in block and "+ RepSAM (shipped) vs sam-tiny zero-shot in " \
-        "standard" in block and "Outcomes that depend" not in block  # the outline table stays in results.md
+    assert "Outcomes that depend" not in block  # the outline outcomes' table stays in results.md
+    # the plain reading names per model where its McNemar survives, in the table's scenario order, and no more
+    assert "- + RepSAM (shipped): grasps more targets than sam-tiny zero-shot on the paired trials in standard (" \
+        in block and "not beyond chance in bin." in block
+    assert "- + LoRA (shipped): fewer in bin (" in block and "not beyond chance in standard." in block
+    assert "- + RepSAM (shipped) vs + LoRA (shipped) directly: differ in standard (" in block
+    assert "Seed-level t-tests:" in block
+    repsam_row = next(x for x in block.splitlines() if x.startswith("| + RepSAM (shipped) |"))
+    assert repsam_row.split("|")[2].strip().endswith("*") and not repsam_row.split("|")[3].strip().endswith("*")
     text = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
     assert "one family over every comparison" in text and "McNemar" in text
     survives = text.split("What survives the one-family correction:")[1].split("\n")[0]
     assert "+ RepSAM (shipped) vs sam-tiny zero-shot in standard" in survives
-    assert "in bin" not in survives and "+ LoRA (shipped) vs sam-tiny" not in survives
+    assert "+ RepSAM (shipped) vs sam-tiny zero-shot in bin" not in survives
+    assert "+ LoRA (shipped) vs sam-tiny zero-shot in bin" in survives
+    assert "+ LoRA (shipped) vs sam-tiny zero-shot in standard" not in survives
     assert "RepSAM vs LoRA directly" in text and "Outcomes that depend on the mask's outline" in text
     # collision 0 %, grasp offset 0.01 m = 1.0 cm (the report aggregates it in cm), every finger contact on target
     outline = text.split("Outcomes that depend on the mask's outline")[1]
@@ -141,7 +151,8 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     assert "+ RepSAM (shipped) vs sam-tiny zero-shot in standard: grasp offset -0.5 cm" in surv and "better" in surv
     assert "+ RepSAM (shipped) vs + LoRA (shipped) in standard: grasp offset -0.5 cm" in surv
     assert "in bin" not in surv and "finger" not in surv and "collisions" not in surv
-    assert "Outline outcomes that survive their own Holm family" in block  # README names them too
+    assert "- + RepSAM (shipped) vs sam-tiny zero-shot: grasp offset -0.5 cm in standard (p " in block  # README too
+    assert "- Nothing survives in bin." in block
     # a scenario whose report predates the outline outcomes (not rerun yet) shows "–" there, and nothing breaks
     bin_json = tmp_path / "bin" / "grasping.json"
     old = json.loads(bin_json.read_text())
