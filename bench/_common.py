@@ -2,41 +2,16 @@
 
 from __future__ import annotations
 
-import os
-import platform
 import sys
 from pathlib import Path
 from typing import Any
 
 from backend.atomic import atomic_write_json
+from backend.machine import cpu_name, machine_info
+
+__all__ = ["RESULTS", "cpu_name", "machine_info", "table", "write_result"]
 
 RESULTS = Path(__file__).resolve().parent / "results"
-
-
-def cpu_name() -> str:
-    """The CPU's model name (/proc/cpuinfo), so timings from different machines are never compared blindly."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown"
-
-
-def machine_info(**extra: Any) -> dict[str, Any]:
-    """Platform, CPU name, CPU count, Python and the 1/5/15-min load average (a loaded machine reads slower)."""
-    info = {"platform": platform.platform(), "cpu": cpu_name(), "processor": platform.processor() or platform.machine(),
-            "cpus": os.cpu_count(), "python": platform.python_version(),
-            "load_avg": [round(x, 2) for x in os.getloadavg()]}
-    try:
-        import torch
-
-        info["torch"] = torch.__version__
-        info["torch_threads"] = torch.get_num_threads()
-    except ImportError:
-        pass
-    return {**info, **extra}
 
 
 def write_result(name: str, result: dict[str, Any]) -> Path:

@@ -33,7 +33,7 @@ import viser  # noqa: E402
 
 import app  # noqa: E402
 from bench._common import machine_info, write_result  # noqa: E402
-from bench.bench_embedding import cpu_name  # noqa: E402
+from bench._common import cpu_name  # noqa: E402
 from backend.data.synthetic import generate  # noqa: E402
 from repsam_ui import picking  # noqa: E402
 from repsam_ui.scene_panel import CAMERA_WXYZ  # noqa: E402

@@ -22,6 +22,7 @@ LAYERS: dict[str, int] = {
     "backend.paths": 0,
     "backend.atomic": 0,
     "backend.config_json": 0,
+    "backend.machine": 0,
     "backend.data": 1,
     "backend.models": 2,
     "backend.analysis": 3,

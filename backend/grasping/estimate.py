@@ -16,12 +16,11 @@ Model loading is measured apart and charged once per shard.
 
 from __future__ import annotations
 
-import platform
-import socket
 import time
 from typing import Any
 
 from backend.grasping.config import GraspEvalConfig
+from backend.machine import machine_info
 
 __all__ = ["estimate_evaluation", "format_grasp_estimate"]
 
@@ -70,7 +69,7 @@ def estimate_evaluation(configs: list[GraspEvalConfig], *, device: str = "cpu", 
                  for cfg in configs)
     pool_s += max(workers, 1) * sum(load_s.values())
     pool_h = pool_s / 3600
-    return {"machine": {"host": socket.gethostname(), "platform": platform.platform()}, "device": device,
+    return {"machine": machine_info(), "device": device,
             "measurement": {"load_s": load_s, "scenarios": measured}, "shards": shards,
             "totals": {"shards": len(shards), "trials": sum(x["trials"] for x in shards),
                        "kind": "GPU" if device.startswith("cuda") else "CPU", "device_hours": round(dev_h, 3),
@@ -83,7 +82,7 @@ def format_grasp_estimate(est: dict[str, Any]) -> str:
     """The estimate as a printable table (one row per scenario and model)."""
     t = est["totals"]
     lines = [f"grasping: {t['shards']} shards (scenario x model x seed), {t['trials']} trials, measured on "
-             f"{est['device']} ({est['machine']['host']})", "",
+             f"{est['device']} ({est['machine']['host']}, {est['machine'].get('cpu', '?')})", "",
              "| scenario | model | seeds | trials/seed | load s | prepare s/trial | model s/trial | s/shard |",
              "|---|---|---|---|---|---|---|---|"]
     rows: dict[tuple[str, str], list[dict]] = {}

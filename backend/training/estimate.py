@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import json
 import math
-import platform
-import socket
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
+
+from backend.machine import machine_info
 
 __all__ = ["measure_cell", "estimate_suite", "format_estimate", "main"]
 
@@ -162,8 +162,7 @@ def estimate_suite(suite, *, data_root: Path | None = None, device: str | None =
     lr_todo = [t for t in lr_trials if not t["done"]]
     dev_h = (sum(c["seconds"] for c in todo) + sum(t["seconds"] for t in lr_todo)) / 3600
     kind = "GPU" if m["device"].startswith("cuda") else "CPU"
-    return {"machine": {"host": socket.gethostname(), "platform": platform.platform(),
-                        "processor": platform.processor() or platform.machine()},
+    return {"machine": machine_info(),
             "suite": suite.name, "model": suite.model, "weights": suite.weights, "base": base,
             "measurement": m, "batch_scale": scale, "cells": cells, "lr_trials": lr_trials,
             "totals": {"cells": len(cells), "to_run": len(todo), "lr_trials": len(lr_trials),
@@ -178,7 +177,7 @@ def format_estimate(est: dict[str, Any], *, max_rows: int = 40) -> str:
     """The estimate as a printable table (cells grouped by variant and domain)."""
     m, t = est["measurement"], est["totals"]
     lines = [f"suite {est['suite']}: {t['cells']} cells ({t['to_run']} to run) on {est['model']} "
-             f"({est['weights']}), measured on {m['device']} ({est['machine']['host']})",
+             f"({est['weights']}), measured on {m['device']} ({est['machine']['host']}, {est['machine'].get('cpu', '?')})",
              f"measured cell {m['cell']}: setup {m['setup_s']} s, {m['step_s']} s/step at batch {m['measured_batch']}"
              + (f" (x{est['batch_scale']:g} for the suite's batch)" if est["batch_scale"] != 1 else "")
              + f", evaluation {m['eval_s_per_frame']} s/frame", "",

@@ -72,3 +72,8 @@ def test_dry_run_estimates_every_shard_from_a_measured_trial(fast_cfg):
     assert est["totals"]["pool_device_s"] < est["totals"]["device_s"]
     assert "process pool" in format_grasp_estimate(est)
     assert "6 shards (scenario x model x seed), 24 trials" in format_grasp_estimate(est)
+    # the CPU it was measured on travels with the numbers (estimates from two machines are not comparable)
+    from backend.machine import cpu_name
+
+    assert est["machine"]["cpu"] == cpu_name() and est["machine"]["cpus"] >= 1
+    assert cpu_name() in format_grasp_estimate(est).splitlines()[0]

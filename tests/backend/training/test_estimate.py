@@ -30,6 +30,9 @@ def test_every_cell_is_charged_from_the_measurement(tmp_path):
     assert est["totals"]["wall_hours"] == pytest.approx(todo / 3600 / 2, abs=1e-3)
     text = format_estimate(est)
     assert "8 cells (7 to run)" in text and "| repsam | toy | 2 | 2 | 2 | 15 | 2 |" in text
+    from backend.machine import cpu_name
+
+    assert est["machine"]["cpu"] == cpu_name() and cpu_name() in text  # which CPU the seconds were measured on
     json.dumps(est, allow_nan=False)
 
 
