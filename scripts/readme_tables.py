@@ -576,7 +576,7 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
                  f"both Holm-corrected as one family over every comparison of the table ({fam['note']})"
                  if fam else "its Holm-corrected paired-t p over seeds (Holm within each scenario: these reports "
                  "predate the one-family correction and the McNemar test)")
-    parts: dict[str, list[str]] = {"survivors": [], "direct": [], "outline": []}
+    parts: dict[str, list[str]] = {"outline": []}
     parts["intro"] = [
            f"`python -m backend.grasping --scenario all` ({len(first['seeds'])} seeds × {first['trials']} trials per "
            "scenario, Panda arm). Success rate in %, mean ± std over seeds (mask IoU on the first view); for the "
@@ -615,18 +615,6 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
     parts["table"] = table(["model", *reps], rows)
     parts["short_table"] = table(["model", *reps], short_rows)
     parts["reading"] = _grasp_reading(fam, first.get("baseline"), list(reps)) if fam else []
-    if fam:
-        survivors = [f for f in fam.get("ttest", []) + fam.get("mcnemar", []) if f.get("significant")]
-        parts["survivors"] = ["What survives the one-family correction: " + (
-            "; ".join(f"{GRASP_LABELS.get(f['model'], f['model'])} vs {GRASP_LABELS.get(f['vs'], f['vs'])} in "
-                      f"{f['scenario']} ({'McNemar' if 'n_pairs' in f else 't over seeds'}, p {f['p_holm']:.2g})"
-                      for f in survivors) if survivors else "nothing: no model differs from "
-            f"`{first.get('baseline')}` (or RepSAM from LoRA) beyond chance across the {len(reps)} scenarios") + "."]
-        direct = [f for f in fam.get("mcnemar", []) if f["vs"] != first.get("baseline")]
-        if direct:
-            parts["direct"] = ["RepSAM vs LoRA directly (McNemar, trials only one of the two grasped): " + "; ".join(
-                f"{GRASP_LABELS.get(f['model'], f['model'])} vs {GRASP_LABELS.get(f['vs'], f['vs'])} in {f['scenario']}: "
-                f"{f['only_model']} / {f['only_other']}, p {f['p_holm']:.2g}" for f in direct) + "."]
     outline = [k for k in ("collision", "grasp_offset_m", "finger_on_target") if k in first["aggregates"][0]["mean"]]
     if len(outline) == 3:
         parts["outline"] = ["Outcomes that depend on the mask's outline (collision with neighbours in %, grasp point's offset "
@@ -644,7 +632,7 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
                              f"{100 * mm['finger_on_target']:.0f}")
             orows.append([GRASP_LABELS.get(m, m), *cells])
         parts["outline"] += table(["model", *reps], orows)
-    parts["outline_tests"], parts["outline_survivors"] = _outline_tests(fam, first.get("baseline"))
+    parts["outline_tests"] = _outline_tests(fam)
     return parts
 
 
@@ -702,10 +690,9 @@ def _grasp_reading(fam: dict, baseline: str | None, scenarios: list[str]) -> lis
         for m, v in dict.fromkeys((f["model"], f["vs"]) for f in surv):
             fs = [f for f in surv if (f["model"], f["vs"]) == (m, v)]
             lines.append(f"- {label(m)} vs {label(v)}: " + "; ".join(
-                f"{OUTLINE_NAMES[f['outcome']]} {f['mean_diff']:+.1f} {f['unit']} in {f['scenario']} "
-                f"(p {f['p_holm']:.2g}, {'better' if f.get('better') else 'worse'})" if f["test"] != "mcnemar" else
-                f"{OUTLINE_NAMES[f['outcome']]} {f['only_model']} / {f['only_other']} trials in {f['scenario']} "
-                f"(p {f['p_holm']:.2g}, {'better' if f.get('better') else 'worse'})" for f in fs) + ".")
+                f"{OUTLINE_NAMES[f['outcome']]} {_outline_effect(f)}{' trials' if f['test'] == 'mcnemar' else ''} "
+                f"in {f['scenario']} (p {f['p_holm']:.2g}, {'better' if f.get('better') else 'worse'})"
+                for f in fs) + ".")
         if not surv:
             lines.append("- none survives.")
         quiet = [s for s in scenarios if not any(f["scenario"] == s for f in surv)]
@@ -714,41 +701,28 @@ def _grasp_reading(fam: dict, baseline: str | None, scenarios: list[str]) -> lis
     return lines
 
 
-def _outline_tests(fam: dict | None, baseline: str | None) -> tuple[list[str], list[str]]:
-    """The family's paired tests of the outline outcomes (`backend.grasping.outline`, written into family.json)
-    as a table (one row per scenario and comparison) and the sentence naming those that survive their Holm family."""
+def _outline_tests(fam: dict | None) -> list[str]:
+    """The family's paired tests of the outline outcomes (`backend.grasping.outline`, written into family.json) as a
+    table, one row per scenario and comparison (what survives is said by `_grasp_reading`)."""
     out = (fam or {}).get("outline") or {}
     tests = out.get("tests") or []
     if not tests:
-        return [], []
-
-    def effect(f: dict) -> str:  # "6 / 15" (trials only this model / only the other) or "-1.6 cm"
-        return (f"{f['only_model']} / {f['only_other']}" if f["test"] == "mcnemar"
-                else f"{f['mean_diff']:+.1f} {f['unit']}")
-
-    def eff(f: dict) -> str:
-        return f"{effect(f)}, p {f['p_holm']:.2g}" + (" *" if f["significant"] else "")
-
-    def label(m: str) -> str:
-        return GRASP_LABELS.get(m, m)
-
+        return []
     rows: dict[tuple[str, str, str], dict[str, str]] = {}
     for f in tests:
-        rows.setdefault((f["scenario"], f["model"], f["vs"]), {})[f["outcome"]] = eff(f)
+        rows.setdefault((f["scenario"], f["model"], f["vs"]), {})[f["outcome"]] = (
+            f"{_outline_effect(f)}, p {f['p_holm']:.2g}" + (" *" if f["significant"] else ""))
     lines = [f"Paired tests of those outcomes on the trials both models attempted ({out['note']}; Δ = model − the "
              "model it is compared with, mean over the paired trials; collisions as trials only this model / only "
              "the other collided; p Holm-corrected over the whole outline family, * = significant at 0.05):", ""]
-    lines += table(["scenario", "model vs", *OUTLINE_NAMES.values()],
-                   [[sc, f"{label(m)} vs {label(v)}", *[r.get(k, "") for k in OUTLINE_NAMES]]
-                    for (sc, m, v), r in rows.items()])
-    surv = [f for f in tests if f["significant"]]
-    sentence = ("Outline outcomes that survive their own Holm family (" + f"{len(tests)} paired tests): " + (
-        "; ".join(f"{label(f['model'])} vs {label(f['vs'])} in {f['scenario']}: {OUTLINE_NAMES[f['outcome']]} "
-                  + effect(f) + (" trials" if f["test"] == "mcnemar" else "") + f" (p {f['p_holm']:.2g}, "
-                  + ("better" if f.get("better") else "worse") + ")" for f in surv)
-        if surv else f"none: no adapter's grasps differ from `{baseline}`'s (or RepSAM's from LoRA's) in "
-                     "offset, finger contacts or collisions beyond chance") + ".")
-    return lines, [sentence]
+    return lines + table(["scenario", "model vs", *OUTLINE_NAMES.values()],
+                         [[sc, f"{GRASP_LABELS.get(m, m)} vs {GRASP_LABELS.get(v, v)}",
+                           *[r.get(k, "") for k in OUTLINE_NAMES]] for (sc, m, v), r in rows.items()])
+
+
+def _outline_effect(f: dict) -> str:
+    """One outline test's effect: "6 / 15" (trials only this model / only the other collided) or "-1.6 cm"."""
+    return f"{f['only_model']} / {f['only_other']}" if f["test"] == "mcnemar" else f"{f['mean_diff']:+.1f} {f['unit']}"
 
 
 def _join(*blocks: list[str]) -> list[str]:
@@ -765,8 +739,8 @@ def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
     p = _grasp_parts(shipped, folder or RESULTS / "grasping")
     if p is None:
         return ["## Grasping", "", "No grasping results yet (`python -m backend.grasping`)."]
-    return ["## Grasping", ""] + _join(p["intro"], p["stamp"], p["table"], p["survivors"], p["direct"], p["outline"],
-                                       p["outline_tests"], p["outline_survivors"])
+    return ["## Grasping", ""] + _join(p["intro"], p["stamp"], p["table"], p["reading"], p["outline"],
+                                       p["outline_tests"])
 
 
 def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:

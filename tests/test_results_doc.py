@@ -134,12 +134,10 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     assert repsam_row.split("|")[2].strip().endswith("*") and not repsam_row.split("|")[3].strip().endswith("*")
     text = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
     assert "one family over every comparison" in text and "McNemar" in text
-    survives = text.split("What survives the one-family correction:")[1].split("\n")[0]
-    assert "+ RepSAM (shipped) vs sam-tiny zero-shot in standard" in survives
-    assert "+ RepSAM (shipped) vs sam-tiny zero-shot in bin" not in survives
-    assert "+ LoRA (shipped) vs sam-tiny zero-shot in bin" in survives
-    assert "+ LoRA (shipped) vs sam-tiny zero-shot in standard" not in survives
-    assert "RepSAM vs LoRA directly" in text and "Outcomes that depend on the mask's outline" in text
+    # results.md reads the family the same way as README, under the full table
+    reading = text.split("What survives one Holm family")[1].split("Outcomes that depend on the mask's outline")[0]
+    assert "- + RepSAM (shipped): grasps more targets than sam-tiny zero-shot on the paired trials in standard (" \
+        in reading and "- + LoRA (shipped): fewer in bin (" in reading and "directly: differ in standard" in reading
     # collision 0 %, grasp offset 0.01 m = 1.0 cm (the report aggregates it in cm), every finger contact on target
     outline = text.split("Outcomes that depend on the mask's outline")[1]
     assert "| oracle (GT mask) | 0 / 1.0 / 100 | 0 / 1.0 / 100 |" in outline
@@ -147,12 +145,11 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     # the outline family (Wilcoxon on the paired trials): RepSAM's offset gain survives, equal outcomes do not
     assert "| standard | + RepSAM (shipped) vs sam-tiny zero-shot | -0.5 cm, p " in outline
     assert "| bin | + RepSAM (shipped) vs sam-tiny zero-shot | +0.0 cm, p 1 | +0.0 pp, p 1 | 0 / 0, p 1 |" in outline
-    surv = outline.split("Outline outcomes that survive their own Holm family (")[1].split("\n")[0]
-    assert "+ RepSAM (shipped) vs sam-tiny zero-shot in standard: grasp offset -0.5 cm" in surv and "better" in surv
-    assert "+ RepSAM (shipped) vs + LoRA (shipped) in standard: grasp offset -0.5 cm" in surv
-    assert "in bin" not in surv and "finger" not in surv and "collisions" not in surv
-    assert "- + RepSAM (shipped) vs sam-tiny zero-shot: grasp offset -0.5 cm in standard (p " in block  # README too
-    assert "- Nothing survives in bin." in block
+    surv = block.split("Outline outcomes, as their own Holm family (")[1]
+    assert "- + RepSAM (shipped) vs sam-tiny zero-shot: grasp offset -0.5 cm in standard (p " in surv and "better" in surv
+    assert "- + RepSAM (shipped) vs + LoRA (shipped): grasp offset -0.5 cm in standard (p " in surv
+    bullets = [x for x in surv.split(tables.GRASP_END)[0].splitlines() if x.startswith("- ")]
+    assert "- Nothing survives in bin." in bullets and not any("finger" in x or "collisions" in x for x in bullets)
     # a scenario whose report predates the outline outcomes (not rerun yet) shows "–" there, and nothing breaks
     bin_json = tmp_path / "bin" / "grasping.json"
     old = json.loads(bin_json.read_text())
