@@ -902,8 +902,8 @@ def readme_block(shipped: Shipped) -> str:
                              "each domain's test split: [docs/results.md](docs/results.md#shipped-adapters).",
                        *adapters(shipped, headline=True),
                        "Every measured table (zero-shot quality, CKA, the study, the five-seed `synthetic` suite, "
-                       "grasping, speed), each stamped with its weights (tables made on retired weights are marked "
-                       "STALE until rerun; the study's fill in as its cells land): [docs/results.md](docs/results.md), "
+                       "grasping, speed), each stamped with its weights (a table made on retired weights is marked "
+                       "STALE until it is rerun): [docs/results.md](docs/results.md), "
                        "written by `scripts/readme_tables.py`.", END])
 
 
