@@ -641,28 +641,37 @@ OUTLINE_NAMES = {"grasp_offset_m": "grasp offset", "finger_on_target": "finger c
 
 
 def _grasp_reading(fam: dict, baseline: str | None, scenarios: list[str]) -> list[str]:
-    """README's plain reading of the grasping family: per model, the scenarios where its per-trial McNemar test vs
-    the baseline survives the one-family Holm (and where not); whether any seed-level t-test survives; RepSAM vs
-    LoRA directly; and per comparison the outline outcomes that survive their own family. Only survivors are
-    called differences; the rest is stated as counts."""
+    """The plain reading of the grasping family (README and results.md): what survives the one-family Holm on success
+    (`_success_reading`), then what survives the outline outcomes' own family (`_outline_reading`). Only survivors
+    are called differences; the rest is stated as counts. Listed in the table's scenario order."""
+    def order(fs: list[dict]) -> list[dict]:  # the family lists its scenarios alphabetically
+        rank = {sc: i for i, sc in enumerate(scenarios)}
+        return sorted(fs, key=lambda f: rank.get(f["scenario"], len(rank)))
+
+    tests = order(((fam.get("outline") or {}).get("tests")) or [])
+    return _success_reading(fam, order(fam.get("mcnemar", [])), baseline) + (
+        _outline_reading(tests, scenarios) if tests else [])
+
+
+def _where(fs: list[dict]) -> str:
+    """McNemar results as "standard (28 / 3, p 8.8e-05), bin (...)": trials only the model / only the other grasped."""
+    return ", ".join(f"{f['scenario']} ({f['only_model']} / {f['only_other']}, p {f['p_holm']:.2g})" for f in fs)
+
+
+def _success_reading(fam: dict, mcn: list[dict], baseline: str | None) -> list[str]:
+    """Per model, the scenarios where its per-trial McNemar test vs the baseline survives (more or fewer grasps) and
+    where not; whether any seed-level t-test survives; each direct comparison (RepSAM vs LoRA)."""
     def label(m: str) -> str:
         return GRASP_LABELS.get(m, m)
 
-    def where(fs: list[dict]) -> str:
-        return ", ".join(f"{f['scenario']} ({f['only_model']} / {f['only_other']}, p {f['p_holm']:.2g})" for f in fs)
-
-    def order(fs: list[dict]) -> list[dict]:  # the table's scenario order, not the family's alphabetical one
-        return sorted(fs, key=lambda f: scenarios.index(f["scenario"]) if f["scenario"] in scenarios else len(scenarios))
-
-    mcn = order(fam.get("mcnemar", []))
     lines = [f"What survives one Holm family over the table's comparisons ({fam['note']}), in plain words:", ""]
     for m in dict.fromkeys(f["model"] for f in mcn if f["vs"] == baseline):
         fs = [f for f in mcn if f["model"] == m and f["vs"] == baseline]
         won = [f for f in fs if f["significant"] and f["only_model"] > f["only_other"]]
         lost = [f for f in fs if f["significant"] and f["only_model"] < f["only_other"]]
         rest = [f["scenario"] for f in fs if not f["significant"]]
-        said = ([f"grasps more targets than {label(baseline)} on the paired trials in {where(won)}"] if won else []) \
-            + ([f"fewer in {where(lost)}"] if lost else [])
+        said = [f"grasps {word} targets than {label(baseline)} on the paired trials in {_where(x)}"
+                for word, x in (("more", won), ("fewer", lost)) if x]
         lines.append(f"- {label(m)}: " + ("; ".join(said) if said else f"no difference from {label(baseline)} "
                                                                         "survives")
                      + (f"; not beyond chance in {', '.join(rest)}" if rest and said else "") + ".")
@@ -679,25 +688,28 @@ def _grasp_reading(fam: dict, baseline: str | None, scenarios: list[str]) -> lis
         fs = [f for f in direct if (f["model"], f["vs"]) == (m, v)]
         surv = [f for f in fs if f["significant"]]
         counts = ", ".join(f"{f['scenario']} {f['only_model']} / {f['only_other']}" for f in fs if not f["significant"])
-        lines.append(f"- {label(m)} vs {label(v)} directly: " + (f"differ in {where(surv)}" if surv else
+        lines.append(f"- {label(m)} vs {label(v)} directly: " + (f"differ in {_where(surv)}" if surv else
                      "no difference survives") + (f" (trials only one of the two grasped: {counts})" if counts else "")
                      + ".")
-    tests = order(((fam.get("outline") or {}).get("tests")) or [])
-    if tests:
-        lines += ["", f"Outline outcomes, as their own Holm family ({len(tests)} paired "
-                  "tests: grasp offset from the true centroid, finger contacts on the target, collisions):", ""]
-        surv = [f for f in tests if f["significant"]]
-        for m, v in dict.fromkeys((f["model"], f["vs"]) for f in surv):
-            fs = [f for f in surv if (f["model"], f["vs"]) == (m, v)]
-            lines.append(f"- {label(m)} vs {label(v)}: " + "; ".join(
-                f"{OUTLINE_NAMES[f['outcome']]} {_outline_effect(f)}{' trials' if f['test'] == 'mcnemar' else ''} "
-                f"in {f['scenario']} (p {f['p_holm']:.2g}, {'better' if f.get('better') else 'worse'})"
-                for f in fs) + ".")
-        if not surv:
-            lines.append("- none survives.")
-        quiet = [s for s in scenarios if not any(f["scenario"] == s for f in surv)]
-        if surv and quiet:
-            lines.append(f"- Nothing survives in {', '.join(quiet)}.")
+    return lines
+
+
+def _outline_reading(tests: list[dict], scenarios: list[str]) -> list[str]:
+    """Per comparison, the outline outcomes that survive their own Holm family (better or worse), and the scenarios
+    where nothing does."""
+    lines = ["", f"Outline outcomes, as their own Holm family ({len(tests)} paired tests: grasp offset from the true "
+             "centroid, finger contacts on the target, collisions):", ""]
+    surv = [f for f in tests if f["significant"]]
+    for m, v in dict.fromkeys((f["model"], f["vs"]) for f in surv):
+        fs = [f for f in surv if (f["model"], f["vs"]) == (m, v)]
+        lines.append(f"- {GRASP_LABELS.get(m, m)} vs {GRASP_LABELS.get(v, v)}: " + "; ".join(
+            f"{OUTLINE_NAMES[f['outcome']]} {_outline_effect(f)}{' trials' if f['test'] == 'mcnemar' else ''} "
+            f"in {f['scenario']} (p {f['p_holm']:.2g}, {'better' if f.get('better') else 'worse'})" for f in fs) + ".")
+    quiet = [s for s in scenarios if not any(f["scenario"] == s for f in surv)]
+    if not surv:
+        lines.append("- None survives.")
+    elif quiet:
+        lines.append(f"- Nothing survives in {', '.join(quiet)}.")
     return lines
 
 

@@ -127,7 +127,8 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     # the plain reading names per model where its McNemar survives, in the table's scenario order, and no more
     assert "- + RepSAM (shipped): grasps more targets than sam-tiny zero-shot on the paired trials in standard (" \
         in block and "not beyond chance in bin." in block
-    assert "- + LoRA (shipped): fewer in bin (" in block and "not beyond chance in standard." in block
+    fewer = "- + LoRA (shipped): grasps fewer targets than sam-tiny zero-shot on the paired trials in bin ("
+    assert fewer in block and "not beyond chance in standard." in block
     assert "- + RepSAM (shipped) vs + LoRA (shipped) directly: differ in standard (" in block
     assert "Seed-level t-tests:" in block
     repsam_row = next(x for x in block.splitlines() if x.startswith("| + RepSAM (shipped) |"))
@@ -137,7 +138,7 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     # results.md reads the family the same way as README, under the full table
     reading = text.split("What survives one Holm family")[1].split("Outcomes that depend on the mask's outline")[0]
     assert "- + RepSAM (shipped): grasps more targets than sam-tiny zero-shot on the paired trials in standard (" \
-        in reading and "- + LoRA (shipped): fewer in bin (" in reading and "directly: differ in standard" in reading
+        in reading and fewer in reading and "directly: differ in standard" in reading
     # collision 0 %, grasp offset 0.01 m = 1.0 cm (the report aggregates it in cm), every finger contact on target
     outline = text.split("Outcomes that depend on the mask's outline")[1]
     assert "| oracle (GT mask) | 0 / 1.0 / 100 | 0 / 1.0 / 100 |" in outline
@@ -146,7 +147,8 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     assert "| standard | + RepSAM (shipped) vs sam-tiny zero-shot | -0.5 cm, p " in outline
     assert "| bin | + RepSAM (shipped) vs sam-tiny zero-shot | +0.0 cm, p 1 | +0.0 pp, p 1 | 0 / 0, p 1 |" in outline
     surv = block.split("Outline outcomes, as their own Holm family (")[1]
-    assert "- + RepSAM (shipped) vs sam-tiny zero-shot: grasp offset -0.5 cm in standard (p " in surv and "better" in surv
+    assert "- + RepSAM (shipped) vs sam-tiny zero-shot: grasp offset -0.5 cm in standard (p " in surv
+    assert "better" in surv
     assert "- + RepSAM (shipped) vs + LoRA (shipped): grasp offset -0.5 cm in standard (p " in surv
     bullets = [x for x in surv.split(tables.GRASP_END)[0].splitlines() if x.startswith("- ")]
     assert "- Nothing survives in bin." in bullets and not any("finger" in x or "collisions" in x for x in bullets)
