@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -350,7 +351,12 @@ def load_adapted(base: nn.Module, cfg: AdapterConfig, directory: Path) -> nn.Mod
         if not (directory / "adapter_config.json").exists():
             raise CheckpointError(f"{directory} has no adapter_config.json: not a PEFT adapter folder")
         spec = getattr(base, "repsam_spec", None)
-        pm = PeftModel.from_pretrained(base, str(directory))
+        with warnings.catch_warnings():
+            # AdaLoRA saves its pruned ranks as rank_pattern keys "<module>.lora_E"; PEFT resizes the modules by them
+            # on load, but first warns that those keys name no module (they name a parameter): not a problem
+            warnings.filterwarnings("ignore", message="The following rank_pattern keys did not match",
+                                    category=RuntimeWarning)
+            pm = PeftModel.from_pretrained(base, str(directory))
         pm.repsam_spec = spec  # type: ignore[attr-defined]
         return pm.eval()
     if cfg.method == "decoder-only":

@@ -86,6 +86,26 @@ def test_adalora_adds_orth_reg_and_allocates(tmp_path):
     assert (res.run_dir / "adapter" / "adapter_config.json").exists()
 
 
+def test_an_adalora_run_with_pruned_ranks_loads_back_exactly_and_quietly(tmp_path):
+    """AdaLoRA prunes ranks during training; the saved run loads with those ranks and scores as the trained model
+    did, without PEFT's warning about its rank_pattern keys."""
+    import warnings
+
+    from backend.training.evaluator import evaluate
+    from backend.training.run import load_run
+
+    cfg = tiny_config(tmp_path, steps=10, image_size=128,
+                      adapter=AdapterConfig(method="adalora", adalora_init_r=4, adalora_target_r=2))
+    res = finetune(cfg)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        model = load_run(res.run_dir)
+    ranks = [v.shape[0] for k, v in model.sam.state_dict().items() if "lora_E" in k]
+    assert ranks and min(ranks) < 4 and sum(ranks) < 4 * len(ranks)  # the budget schedule pruned some ranks
+    got = evaluate(model, cfg.dataset, split=cfg.val_split, max_frames=cfg.max_val_frames).to_dict()
+    assert got["datasets"]["toy:4"]["point"] == res.metrics["eval"]["datasets"]["toy:4"]["point"]
+
+
 def test_a_different_config_in_the_same_run_folder_is_refused(tmp_path):
     finetune(tiny_config(tmp_path, run_name="x", steps=1), evaluate_at_end=False)
     with pytest.raises(ConfigError, match="different config"):
