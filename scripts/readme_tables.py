@@ -362,7 +362,37 @@ def experiments(shipped: Shipped) -> list[str]:
             out += ["#### What the study shows, per domain", "", *tabs["_findings"]["markdown"], ""]
         if tabs.get("_moved"):
             out += _moved_table(tabs["_moved"]) + [""]
+        if cfg.get("design") == "study":
+            out += adapter_motion(shipped) + [""]
     return out
+
+
+def adapter_motion(shipped: Shipped, path: Path = RESULTS / "bench_adapter_motion.json") -> list[str]:
+    """How far each PEFT row moved the encoder's weights in the study's budget (bench/bench_adapter_motion.py),
+    and the row that moved it least against the positive control; [] before the benchmark has run."""
+    d = load(path)
+    if not d or not d.get("rows"):
+        return []
+    rows, rel = d["rows"], "sum |dW| / LoRA's"  # the benchmark's column names
+    least = min(rows, key=lambda r: r[rel])
+    gap = least["point mIoU (study)"] - d["decoder_only_point_miou"]
+    return ["#### How far each adapter moves the encoder", "",
+            f"`python bench/bench_adapter_motion.py`: each row's {d['domain']} cell (seed {d['seed']}) retrained "
+            f"exactly as the study trained it ({d['steps']} steps), then the weight change ΔW of every adapted "
+            "`attn.qkv` / `attn.proj` read by probing the layer with the identity; ||ΔW||_F / ||W||_F per layer "
+            f"(mean, max), the encoder's total ||ΔW||_F against LoRA r 8's, and the cell's point mIoU from the study "
+            f"(decoder-only: {d['decoder_only_point_miou']:.4f}). Measured on {d['machine'].get('cpu', '?')}.", "",
+            *stamp(shipped, base_ids(d.get("base"))), "",
+            *table(["row", "encoder params", "lr", "mean ‖ΔW‖/‖W‖", "max ‖ΔW‖/‖W‖", "total ‖ΔW‖ / LoRA r 8's",
+                    "point mIoU"],
+                   [[r["row"], f"{r['encoder params']:,}", f"{r['lr']:g}", f"{r['mean |dW|/|W|']:.2e}",
+                     f"{r['max |dW|/|W|']:.2e}", f"{r[rel]:.2f}", f"{r['point mIoU (study)']:.4f}"]
+                    for r in rows]), "",
+            f"{least['row']} moved the encoder least: {least[rel]:.2f}× as far as LoRA r 8, and its "
+            f"point mIoU is {gap:+.4f} from decoder-only's."
+            + (" PEFT's AdaLoRA starts its singular values E at zero and its A, B at std 0.02, so ΔW = B·diag(E)·A "
+               "grows from a product of three small factors (LoRA starts B at zero and A at Kaiming scale, so its first "
+               "steps move ΔW directly)." if least["method"] == "adalora" else "")]
 
 
 def _study_state(folder: Path, suite: dict, tabs: dict) -> list[str]:

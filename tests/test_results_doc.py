@@ -263,3 +263,29 @@ def test_the_study_findings_reach_the_results_doc_summary(tables, tmp_path, monk
     assert "**STALE: made on" in other
     (study / "tables.json").write_text(json.dumps({}))
     assert "has no tables yet" in "\n".join(tables.study_summary(fake_shipped(tables), study))
+
+
+def test_adapter_motion_names_the_row_that_moved_the_encoder_least(tables, tmp_path):
+    def row(label, method, rel, miou):
+        return {"row": label, "method": method, "encoder params": 1000, "lr": 3e-4, "mean |dW|/|W|": rel / 10,
+                "max |dW|/|W|": rel / 5, "sum |dW| / LoRA's": rel, "point mIoU (study)": miou}
+
+    path = tmp_path / "motion.json"
+    assert tables.adapter_motion(fake_shipped(tables), path) == []  # before the benchmark has run
+    d = {"domain": "textureless", "seed": 42, "steps": 50, "base": "sam-tiny@sha256:00000000000000aa",
+         "machine": {"cpu": "Test CPU"}, "decoder_only_point_miou": 0.4546,
+         "rows": [row("LoRA r 8", "lora", 1.0, 0.461), row("adalora", "adalora", 0.104, 0.4548),
+                  row("vera", "vera", 3.03, 0.469)]}
+    path.write_text(json.dumps(d))
+    text = "\n".join(tables.adapter_motion(fake_shipped(tables), path))
+    assert "| adalora | 1,000 | 0.0003 | 1.04e-02 | 2.08e-02 | 0.10 | 0.4548 |" in text
+    assert "adalora moved the encoder least: 0.10× as far as LoRA r 8, and its point mIoU is +0.0002 from " \
+        "decoder-only's. PEFT's AdaLoRA starts its singular values E at zero" in text
+    assert "Test CPU" in text and "STALE" not in text
+    d["rows"] = d["rows"][::2]  # without AdaLoRA: the least-moving row is named, with no AdaLoRA explanation
+    path.write_text(json.dumps(d))
+    text = "\n".join(tables.adapter_motion(fake_shipped(tables), path))
+    assert "LoRA r 8 moved the encoder least: 1.00×" in text and "AdaLoRA" not in text
+    d["base"] = "sam-tiny@sha256:00000000000000bb"  # made on other weights
+    path.write_text(json.dumps(d))
+    assert "STALE" in "\n".join(tables.adapter_motion(fake_shipped(tables), path))
