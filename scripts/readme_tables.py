@@ -617,19 +617,16 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
            + ". Full tables (collision, slip, regrasps, time per grasp): `bench/results/grasping/grasping.md`."]
     parts["stamp"] = stamp(shipped, ids)
     parts["current"] = [] if fam is None or any(x.startswith("**STALE") for x in parts["stamp"]) else ["yes"]
-    rows, short_rows = [], []
+    rows = []
     for m in first["models"]:
-        cells, short = [], []
+        cells = []
         for sc, r in reps.items():
             a = next((x for x in r["aggregates"] if x["model"] == m), None)
             if a is None:
                 cells.append("")
-                short.append("")
                 continue
             cell = f"{pm(a['mean']['success'], a['std']['success'])} ({a['mean']['iou']:.2f})"
             c = mc.get((sc, m, first.get("baseline")))
-            short.append(cell + ("" if not c else f" · {c['only_model']} / {c['only_other']}"
-                                 + (" *" if c["significant"] else "")))
             t = a.get("test")
             if fam and (sc, m) in tt:
                 f = tt[(sc, m)]
@@ -641,9 +638,7 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
                 cell += f"; {100 * t['diff']:+.1f}, p {t['p_holm']:.2g}" + (" *" if t.get("significant") else "")
             cells.append(cell)
         rows.append([GRASP_LABELS.get(m, m), *cells])
-        short_rows.append([GRASP_LABELS.get(m, m), *short])
     parts["table"] = table(["model", *reps], rows)
-    parts["short_table"] = table(["model", *reps], short_rows)
     parts["reading"] = _grasp_reading(fam, first.get("baseline"), list(reps)) if fam else []
     outline = [k for k in ("collision", "grasp_offset_m", "finger_on_target") if k in first["aggregates"][0]["mean"]]
     if len(outline) == 3:
@@ -694,7 +689,7 @@ def _success_reading(fam: dict, mcn: list[dict], baseline: str | None) -> list[s
     def label(m: str) -> str:
         return GRASP_LABELS.get(m, m)
 
-    lines = [f"What survives one Holm family over the table's comparisons ({fam['note']}), in plain words:", ""]
+    lines = [f"What survives one Holm family over the table's comparisons ({fam['note']}), in plain words:"]
     for m in dict.fromkeys(f["model"] for f in mcn if f["vs"] == baseline):
         fs = [f for f in mcn if f["model"] == m and f["vs"] == baseline]
         won = [f for f in fs if f["significant"] and f["only_model"] > f["only_other"]]
@@ -727,8 +722,8 @@ def _success_reading(fam: dict, mcn: list[dict], baseline: str | None) -> list[s
 def _outline_reading(tests: list[dict], scenarios: list[str]) -> list[str]:
     """Per comparison, the outline outcomes that survive their own Holm family (better or worse), and the scenarios
     where nothing does."""
-    lines = ["", f"Outline outcomes, as their own Holm family ({len(tests)} paired tests: grasp offset from the true "
-             "centroid, finger contacts on the target, collisions):", ""]
+    lines = ["", f"Outline outcomes, as their own Holm family ({len(tests)} paired tests, Wilcoxon signed-rank and "
+             "exact McNemar: grasp offset from the true centroid, finger contacts on the target, collisions):"]
     surv = [f for f in tests if f["significant"]]
     for m, v in dict.fromkeys((f["model"], f["vs"]) for f in surv):
         fs = [f for f in surv if (f["model"], f["vs"]) == (m, v)]
@@ -786,7 +781,8 @@ def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
 
 
 def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:
-    """README's grasping block: the stamp, the success table and only what survives the one-family correction."""
+    """README's grasping block: the stamp and the plain reading of what survives the one-family correction (the
+    success table stays in docs/results.md)."""
     p = _grasp_parts(shipped, folder or RESULTS / "grasping")
     lines = [GRASP_BEGIN]
     if p is None:
@@ -797,11 +793,8 @@ def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:
                                     "rerun them; their tables stay, marked, in "
                                     "[docs/results.md](docs/results.md#grasping)."])
     else:
-        lines += _join(p["stamp"], ["Success rate in % (mean ± std over seeds; first-view mask IoU in brackets). For "
-                                    "an adapter, b / c: paired trials (same scene, same prompt) only it / only "
-                                    "zero-shot grasped; * = its exact McNemar test survives the one-family Holm "
-                                    "correction. Every test and outcome: "
-                                    "[docs/results.md](docs/results.md#grasping)."], p["short_table"], p["reading"])
+        lines += _join(p["stamp"], p["reading"], ["Success rates per scenario and model, the seed-level tests and every "
+                                                  "outcome: [docs/results.md](docs/results.md#grasping)."])
     return "\n".join(lines + [GRASP_END])
 
 
@@ -939,13 +932,16 @@ def readme_block(shipped: Shipped) -> str:
     steps, source = lora.get("steps"), str(lora.get("settings") or "")
     how = (f"the study's settings, `{source}`: {lora.get('batch_images')} image per step, lr {lora.get('lr'):g}"
            if source.endswith("settings.json") else "settings from the script's flags")
+    synthetic = load(RESULTS / "experiments" / "synthetic" / "suite.json")
+    stale = bool(synthetic) and stamp(shipped, recorded_ids(synthetic))[0].startswith("**STALE")
     return "\n".join([BEGIN, "The shipped adapters (one training run of "
                              f"{steps} steps each at {how}: a demo, not the experiment) against sam-tiny zero-shot on "
                              "each domain's test split: [docs/results.md](docs/results.md#shipped-adapters).",
                        *adapters(shipped, headline=True),
-                       "Every measured table (zero-shot quality, CKA, the study, the five-seed `synthetic` suite, "
-                       "grasping, speed), each stamped with its weights (a table made on retired weights is marked "
-                       "STALE until it is rerun): [docs/results.md](docs/results.md), "
+                       "Every measured table (zero-shot quality, CKA, the study, the five-seed `synthetic` suite"
+                       + (" (**STALE**: retired weights, superseded by the study)" if stale else "")
+                       + ", grasping, speed), each stamped with its weights (a table made on retired weights is "
+                       "marked STALE until it is rerun): [docs/results.md](docs/results.md), "
                        "written by `scripts/readme_tables.py`.", END])
 
 

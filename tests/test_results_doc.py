@@ -122,8 +122,8 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     assert "no result is claimed here" in block and "| model |" not in block
     write_family(tmp_path)
     block = tables.grasping_block(fake_shipped(tables), folder=tmp_path)
-    assert block.startswith(tables.GRASP_BEGIN) and "| model | standard | bin |" in block
-    assert "Outcomes that depend" not in block  # the outline outcomes' table stays in results.md
+    assert block.startswith(tables.GRASP_BEGIN) and "| model |" not in block  # the tables stay in results.md
+    assert "Outcomes that depend" not in block and "docs/results.md#grasping" in block
     # the plain reading names per model where its McNemar survives, in the table's scenario order, and no more
     assert "- + RepSAM (shipped): grasps more targets than sam-tiny zero-shot on the paired trials in standard (" \
         in block and "not beyond chance in bin." in block
@@ -131,9 +131,10 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     assert fewer in block and "not beyond chance in standard." in block
     assert "- + RepSAM (shipped) vs + LoRA (shipped) directly: differ in standard (" in block
     assert "Seed-level t-tests:" in block
-    repsam_row = next(x for x in block.splitlines() if x.startswith("| + RepSAM (shipped) |"))
-    assert repsam_row.split("|")[2].strip().endswith("*") and not repsam_row.split("|")[3].strip().endswith("*")
     text = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
+    assert "| model | standard | bin |" in text
+    repsam_row = next(x for x in text.splitlines() if x.startswith("| + RepSAM (shipped) |"))
+    assert repsam_row.split("|")[2].strip().endswith("*") and not repsam_row.split("|")[3].strip().endswith("*")
     assert "one family over every comparison" in text and "McNemar" in text
     # results.md reads the family the same way as README, under the full table
     reading = text.split("What survives one Holm family")[1].split("Outcomes that depend on the mask's outline")[0]
@@ -289,3 +290,12 @@ def test_adapter_motion_names_the_row_that_moved_the_encoder_least(tables, tmp_p
     d["base"] = "sam-tiny@sha256:00000000000000bb"  # made on other weights
     path.write_text(json.dumps(d))
     assert "STALE" in "\n".join(tables.adapter_motion(fake_shipped(tables), path))
+
+
+def test_readme_results_line_marks_the_synthetic_suite_stale_only_on_other_weights(tables):
+    suite = json.loads((tables.RESULTS / "experiments" / "synthetic" / "suite.json").read_text())
+    (made_on,) = tables.recorded_ids(suite)
+    shipped = fake_shipped(tables)
+    assert "`synthetic` suite (**STALE**: retired weights" in tables.readme_block(shipped)
+    shipped.identity = made_on  # as if the suite had been rerun on the shipped weights
+    assert "`synthetic` suite, grasping" in tables.readme_block(shipped)
