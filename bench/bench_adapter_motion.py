@@ -38,9 +38,9 @@ STUDY = ROOT / "bench" / "results" / "experiments" / "study"
 ROWS = "LoRA r 8,dora,adalora,vera"
 
 
-def study_suite(folder: Path = STUDY) -> SuiteConfig:
-    """The committed study's SuiteConfig, from its suite.json (lists back to tuples)."""
-    d = json.loads((folder / "suite.json").read_text())["suite"]
+def study_suite(header: dict) -> SuiteConfig:
+    """The committed study's SuiteConfig, from its suite.json header (lists back to tuples)."""
+    d = header["suite"]
     names = {f.name for f in fields(SuiteConfig)}
     return SuiteConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in names})
 
@@ -69,7 +69,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    suite = study_suite()
+    header = json.loads((STUDY / "suite.json").read_text())
+    suite = study_suite(header)
     data = Path(a.data_root) / a.domain
     if not data.exists():
         sys.exit(f"{data} does not exist: render the study's domains first (bash scripts/render_study.sh)")
@@ -113,7 +114,7 @@ def main() -> None:
                   "max |dW|/|W|": f"{r['max |dW|/|W|']:.2e}"} for r in rows], cols))
     path = write_result("bench_adapter_motion", {
         "benchmark": "bench_adapter_motion", "machine": machine_info(threads=a.threads), "domain": a.domain,
-        "seed": a.seed, "steps": suite.steps, "base": json.loads((STUDY / "suite.json").read_text())["base"],
+        "seed": a.seed, "steps": suite.steps, "base": header["base"],
         "decoder_only_point_miou": control_miou, "rows": rows, "layers": detail})
     print(f"\nwrote {path}")
 

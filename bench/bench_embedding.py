@@ -154,7 +154,7 @@ def main() -> int:
           f"load {os.getloadavg()[0]:.2f}")
     print(table(rows, ["variant", "embed ms", "point mIoU", "d mIoU", "ships"]))
     path = write_result("bench_embedding", {
-        "benchmark": "bench_embedding", "machine": machine_info(cpu=cpu_name()), "frames": a.frames,
+        "benchmark": "bench_embedding", "machine": machine_info(), "frames": a.frames,
         "rule": f"ship only if faster and |d point mIoU| <= {RULE}", "rows": rows, **out})
     print(f"wrote {path}")
     return 0

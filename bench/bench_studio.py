@@ -168,7 +168,7 @@ def main() -> int:
     ratio = lambda v: v / c50  # noqa: E731
     res = {
         "benchmark": "bench_studio",
-        "machine": machine_info(cpu=cpu_name(), viser=viser.__version__, load_avg_before=load_before),
+        "machine": machine_info(viser=viser.__version__, load_avg_before=load_before),
         "frame_size": [640, 480], "models": models, "wait_s": a.wait,
         "newcomer": {"start_to_first_masks_ms": newcomer_ms, "plus_imports_ms": newcomer_ms + imports * 1000,
                      "imports_s": imports, "click_to_masks_ms": newcomer_click_ms,
