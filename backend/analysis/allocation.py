@@ -1,14 +1,21 @@
 """CKA-guided LoRA rank allocation: per-block similarity -> `RankPlan` -> PEFT `rank_pattern` / `alpha_pattern`.
 
 Direction: LOW similarity (a block whose representation shifted most) gets a HIGH rank. Strategies
-(DESIGN.md, "Rank allocation"):
-- regimes: three regimes from thresholds on rho (rho < t0 -> ranks[0], t0 <= rho < t1 -> ranks[1], else ranks[2]);
+(docs/design.md, "Rank allocation"):
+- paper: the paper's rule verbatim on the raw rho of each block: rho < t0 -> ranks[0], t0 <= rho < t1 -> ranks[1],
+  else ranks[2] (16 / 8 / 4 at 0.5 / 0.7). No fallback: a plan that is not contiguous, or uniform because every block
+  lies in one regime, is what the rule says.
+- calibrated: the paper's rank for every block shifted beyond the same-domain floor, the least rank (ranks[2]) for
+  every other block. The floor can only lower a rank, never raise one; with no block shifted the plan is uniform at
+  the least rank.
+- regimes (round one's rule, kept under its name so its committed results stay reproducible): three regimes from thresholds on rho (rho < t0 -> ranks[0], t0 <= rho < t1 -> ranks[1], else ranks[2]);
   when the thresholds put every block in one regime, the best contiguous 3-segment (least squares) fit of rho;
   when that fit is degenerate (constant rho, < 3 blocks), the paper's split 1-10 / 11-22 / 23-32 scaled to depth.
 - proportional (Theorem 1): r ∝ (1 − rho), scaled to the parameter budget, rounded to powers of two.
-- uniform, inverted (the regimes plan mirrored over depth: same ranks, same budget), random (regimes' ranks
-  permuted, seeded) for ablations.
-Calibration: given a report with the same-domain floor, regimes and proportional give extra rank only to the
+- uniform, inverted (a rule's plan mirrored over depth: same ranks, same budget), random (a rule's ranks permuted,
+  seeded) for ablations; the rule they permute is `base` (default regimes; the strategy string "inverted:paper" or
+  "random:paper:2" names base and seed, see `parse_strategy`).
+Calibration (regimes and proportional): given a report with the same-domain floor, regimes and proportional give extra rank only to the
 blocks whose shift beyond the floor is real (`LayerSimilarity.shifted`); every other block gets the least-shifted
 rank (regimes: the shifted blocks split into the two upper regimes by the same rule, applied among them) or r = 1
 (proportional, r ∝ the shift beyond the floor). With no shifted block the plan is uniform
@@ -32,11 +39,12 @@ from backend.analysis.report import LayerSimilarityReport
 from backend.atomic import atomic_write_json
 from backend.errors import ConfigError
 
-__all__ = ["TARGETS", "STRATEGIES", "PAPER_SPLIT", "LayerShapes", "layer_shapes", "lora_params", "paper_split",
-           "contiguous_fit", "regime_labels", "RankPlan", "plan_ranks"]
+__all__ = ["TARGETS", "STRATEGIES", "RULES", "parse_strategy", "PAPER_SPLIT", "LayerShapes", "layer_shapes", "lora_params", "paper_split",
+           "contiguous_fit", "regime_labels", "paper_labels", "RankPlan", "plan_ranks"]
 
 TARGETS = ("attn.qkv", "attn.proj")  # the encoder's attention projections (DESIGN.md, Adapters)
-STRATEGIES = ("regimes", "proportional", "uniform", "inverted", "random")
+STRATEGIES = ("paper", "calibrated", "regimes", "proportional", "uniform", "inverted", "random")
+RULES = ("paper", "calibrated", "regimes")  # the rules a plan is made by; inverted / random permute one of them
 PAPER_SPLIT = (10, 22, 32)  # ViT-H blocks 1-10 / 11-22 / 23-32
 LayerShapes = dict[int, dict[str, tuple[int, int]]]  # layer -> target -> (in_features, out_features)
 
@@ -267,6 +275,44 @@ def _proportional(w: dict[int, float], cost: dict[int, int], budget: int, max_ra
         ranks[k] *= 2
 
 
+def parse_strategy(spec: str) -> tuple[str, str, int]:
+    """A strategy string -> (strategy, base rule, seed).
+
+    "paper" -> ("paper", "paper", 0); "inverted:paper" -> ("inverted", "paper", 0); "random:paper:2" ->
+    ("random", "paper", 2); a bare "inverted" / "random" permutes "regimes" (round one's rule).
+
+    Raises: ConfigError naming what is wrong.
+    """
+    parts = str(spec).split(":")
+    strategy = parts[0]
+    if strategy not in STRATEGIES or len(parts) > 3 or (len(parts) > 1 and strategy not in ("inverted", "random")):
+        raise ConfigError(f"strategy must be one of {STRATEGIES}, or 'inverted:<rule>' / 'random:<rule>:<seed>' with "
+                          f"a rule of {RULES}; got {spec!r}")
+    base = parts[1] if len(parts) > 1 else ("regimes" if strategy in ("inverted", "random", "proportional",
+                                                                        "uniform") else strategy)
+    if base not in RULES:
+        raise ConfigError(f"strategy {spec!r}: the rule it permutes must be one of {RULES}, got {base!r}")
+    try:
+        seed = int(parts[2]) if len(parts) > 2 else 0
+    except ValueError as e:
+        raise ConfigError(f"strategy {spec!r}: the permutation seed must be an integer") from e
+    return strategy, base, seed
+
+
+def paper_labels(values: Sequence[float], *, thresholds: tuple[float, float] = (0.5, 0.7)) -> tuple[list[int], str]:
+    """The paper's regime per block from raw rho, verbatim (0: rho < t0, 1: t0 <= rho < t1, 2: rho >= t1), and how
+    the plan reads (the number of contiguous runs; one regime everywhere is a uniform plan, as the rule says)."""
+    lo, hi = thresholds
+    labels = [0 if x < lo else (1 if x < hi else 2) for x in np.asarray(values, dtype=np.float64)]
+    runs = 1 + sum(a != b for a, b in zip(labels, labels[1:]))
+    how = f"the paper's thresholds {lo}/{hi} on raw rho"
+    if len(set(labels)) == 1:
+        how += " (every block in one regime: uniform, as the rule says)"
+    elif runs > 3:
+        how += f" (not contiguous: {runs} runs, as the rule says)"
+    return labels, how
+
+
 def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[float] | None, strategy: str, *,
                budget: int | None = None, ranks: tuple[int, int, int] = (16, 8, 4),
                thresholds: tuple[float, float] = (0.5, 0.7), shapes: Any = None, seed: int = 0,
@@ -275,7 +321,8 @@ def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[fl
 
     Args:
         report: a `LayerSimilarityReport`, or layer -> rho, or rho per layer [L] (None only for "uniform").
-        strategy: "regimes" | "proportional" | "uniform" | "inverted" | "random".
+        strategy: "paper" | "calibrated" | "regimes" | "proportional" | "uniform" | "inverted" | "random", or
+            "inverted:<rule>" / "random:<rule>:<seed>" (`parse_strategy`; `seed` is then the string's).
         budget: trainable-parameter budget (default: uniform `uniform_rank` on the same targets); proportional and
             uniform are scaled to it, the regime-based plans report it beside their own count.
         ranks: ranks of the (most shifted, middle, least shifted) regimes.
@@ -287,8 +334,10 @@ def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[fl
         respect_floor: with a report that carries the same-domain floor, give extra rank only to the blocks
             shifted beyond it (a uniform plan when none is); False plans from the raw rho.
     """
-    if strategy not in STRATEGIES:
-        raise ConfigError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    spec = strategy
+    strategy, rule, spec_seed = parse_strategy(spec)
+    if ":" in spec:
+        seed = spec_seed
     if len(ranks) != 3 or any(int(r) < 1 for r in ranks):
         raise ConfigError(f"ranks must be three positive ranks (most shifted, middle, least shifted), got {ranks}")
     if len(thresholds) != 2 or not thresholds[0] < thresholds[1]:
@@ -314,8 +363,12 @@ def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[fl
         raise ConfigError(f"budget {budget} is below rank 1 on every layer ({sum(cost.values())} parameters)")
     layers = sorted(layer_shape)
     shifted, meta = _floor(report, respect_floor)
+    if rule == "calibrated" and shifted is None:
+        raise ConfigError("the calibrated rule needs a report with the same-domain floor and its shift test "
+                          "(analyse with floor=True and >= 2 seeds), and respect_floor=True")
+    meta["rule"] = rule
     method = ""
-    if strategy == "uniform" or shifted == set():
+    if strategy == "uniform" or (shifted == set() and rule == "regimes"):
         r = budget // sum(cost.values())
         chosen = {k: r for k in layers}
         method = f"uniform r={r}" if strategy == "uniform" else \
@@ -334,7 +387,16 @@ def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[fl
                 "scaled to the budget, powers of two"
     else:
         values = [sim[k] for k in layers]
-        if shifted is None:
+        if rule == "paper":  # raw rho, the floor not consulted (it is still recorded in meta)
+            labels, method = paper_labels(values, thresholds=thresholds)
+        elif rule == "calibrated":  # the paper's rank where shifted beyond the floor, the least rank elsewhere
+            paper, how = paper_labels(values, thresholds=thresholds)
+            labels = [lab if k in shifted else 2 for k, lab in zip(layers, paper)]
+            kept = [k for k in layers if k in shifted]
+            method = (f"calibrated: {how} on the {len(kept)} blocks shifted beyond the floor {kept}, r={ranks[2]} on "
+                      "the others" if kept else
+                      f"calibrated: no measurable shift above the floor: uniform r={ranks[2]} (the least rank)")
+        elif shifted is None:
             labels, method = regime_labels(values, thresholds=thresholds)
         else:  # shifted blocks share the two upper regimes, every other block gets the least rank
             moved = [k for k in layers if k in shifted]
@@ -361,7 +423,8 @@ def plan_ranks(report: LayerSimilarityReport | Mapping[int, float] | Sequence[fl
             perm = np.random.default_rng(seed).permutation(len(layers))
             pool = [chosen[k] for k in layers]
             chosen = {k: int(pool[j]) for k, j in zip(layers, perm)}
-            method = f"random permutation (seed {seed}) of the regimes ranks; " + method
+            method = f"random permutation (seed {seed}) of the {rule} ranks; " + method
+    meta["spec"] = spec
     per_layer = lora_params(layer_shape, chosen)
     return RankPlan(ranks=chosen, strategy=strategy, trainable_params=sum(per_layer.values()),
                     per_layer_params=per_layer, budget=budget, shapes=layer_shape, method=method, similarity=sim,

@@ -162,16 +162,17 @@ def submit_lr_trials(suite, trials, *, out: Path, data_root: Path | None, base_i
     live = {}
     for st in queue.list(states=["queued", "running"], kind="experiment_lr"):
         c = st.config
-        live[(c.get("out"), c.get("method"), c.get("domain"), c.get("lr"), c.get("control_lr"), c.get("base"))] = st.id
+        live[(c.get("out"), c.get("method"), c.get("domain"), c.get("lr"), c.get("control_lr"), c.get("seed"),
+              c.get("base"))] = st.id
     ids = []
     for t in trials:
-        key = (str(out), t.method, t.domain, t.lr, t.control_lr, base_id)
+        key = (str(out), t.method, t.domain, t.lr, t.control_lr, t.seed, base_id)
         if key in live:
             ids.append(live[key])
             continue
         ids.append(queue.submit("experiment_lr", {
             "suite": asdict(suite), "method": t.method, "domain": t.domain, "lr": t.lr, "control_lr": t.control_lr,
-            "out": str(out), "base": base_id, "device": driver.device, "threads": driver.threads,
+            "seed": t.seed, "out": str(out), "base": base_id, "device": driver.device, "threads": driver.threads,
             "data_root": None if data_root is None else str(Path(data_root).resolve())},
             resources=driver.resources(), max_attempts=driver.max_attempts))
     log(f"{suite.name}: {len(trials)} learning-rate trial(s) as jobs")

@@ -120,6 +120,7 @@ class ExperimentLrConfig(JsonConfig):
     domain: str = ""  # one of suite.lr_domains (or the first domain)
     lr: float = 0.0  # the rate tried, one of the method's grid
     control_lr: float | None = None  # the positive control's chosen rate (this method's decoder); None: the control
+    seed: int | None = None  # one of suite.lr_seeds (None: the suite's first seed)
     out: str = ""  # the suite folder
     data_root: str | None = None  # folder with one dataset per domain
     base: str = ""  # the suite's base-weights identity
@@ -136,8 +137,11 @@ class ExperimentLrConfig(JsonConfig):
         require(self.method in methods, c, "method", f"must be one of the suite's trained methods {methods}, "
                 f"got {self.method!r}")
         grid = list(_lr_grid(suite, self.method))
-        require(isinstance(self.lr, (int, float)) and self.lr in grid, c, "lr",
-                f"must be one of {self.method}'s grid {grid}, got {self.lr!r}")
+        require(isinstance(self.lr, (int, float)) and (self.lr in grid or (suite.lr_extend and 0 < self.lr < 1)),
+                c, "lr", f"must be one of {self.method}'s grid {grid} (or a step past it when the suite extends its "
+                f"grid), got {self.lr!r}")
+        require(self.seed is None or self.seed in suite.lr_seeds, c, "seed",
+                f"must be null or one of the suite's lr seeds {list(suite.lr_seeds)}, got {self.seed!r}")
         domains = list(suite.lr_domains or suite.domains[:1])
         require(self.domain in domains, c, "domain", f"must be one of the lr domains {domains}, got {self.domain!r}")
         require(self.control_lr is None or (isinstance(self.control_lr, (int, float)) and 0 < self.control_lr < 1),

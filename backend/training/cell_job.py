@@ -139,7 +139,7 @@ def run_experiment_lr(config, ctx) -> dict[str, Any]:
     from backend.training.study import LrTrial, run_lr_trial
 
     suite = suite_from_dict(config.suite)
-    trial = LrTrial(config.method, config.domain, float(config.lr), config.control_lr)
+    trial = LrTrial(config.method, config.domain, float(config.lr), config.control_lr, config.seed)
     dev = device_settings(config.device)
     _require_device(dev.device, f"lr trial {trial.method} / {trial.domain} / lr {trial.lr:g}")
     ctx.log(f"lr trial {trial.method} / {trial.domain} / lr {trial.lr:g} (decoder at "

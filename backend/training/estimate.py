@@ -122,13 +122,15 @@ def _lr_trials(suite, m: dict[str, Any], scale: float, data_root: Path | None, o
         n_val = split_size(_domain_data(d, data_root), "val")
         frames = n_val if suite.lr_val_frames is None else min(n_val, suite.lr_val_frames)
         for method in lr_representatives(suite):
-            for lr in _lr_grid(suite, method):
-                path = None if out is None else Path(out) / "lr" / f"{method}__{d}__lr{lr:g}.json"
+            for lr, seed in [(lr, s) for lr in _lr_grid(suite, method) for s in (suite.lr_seeds or (None,))]:
+                name = f"{method}__{d}__lr{lr:g}" + ("" if seed is None else f"__s{seed}")
+                path = None if out is None else Path(out) / "lr" / f"{name}.json"
                 try:
                     done = path is not None and json.loads(path.read_text()).get("base") == base
                 except (OSError, json.JSONDecodeError):
                     done = False
-                trials.append({"method": method, "domain": d, "lr": lr, "steps": suite.steps, "val_frames": frames,
+                trials.append({"method": method, "domain": d, "lr": lr, "seed": seed, "steps": suite.steps,
+                               "val_frames": frames,
                                "seconds": round(m["setup_s"] + suite.steps * m["step_s"] * scale
                                                 + frames * m["eval_s_per_frame"], 1), "done": done})
     return trials

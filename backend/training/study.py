@@ -28,10 +28,21 @@ from backend.training.suite import (CONTROL_METHOD, SuiteConfig, Variant, _curre
                                     cell_config, cell_key, domain_plans, row_name, variants)
 
 __all__ = ["select_learning_rates", "LrTrial", "lr_trial_config", "lr_trial_result", "run_lr_trial", "lr_representatives", "suite_from_pilot", "compact_eval", "keep_cell_adapter",
-           "moved_blocks", "LR_RULE"]
+           "moved_blocks", "LR_RULE", "lr_rule"]
 
 LR_RULE = ("highest mean validation point mIoU over the lr domains, one seed; ties go to the smaller lr; the "
            "positive control's lr is chosen first and trains every other row's decoder")
+
+
+def lr_rule(suite: SuiteConfig) -> str:
+    """The lr stage's choice rule in words, as this suite runs it."""
+    if not suite.lr_seeds and not suite.lr_extend:
+        return LR_RULE
+    n = len(suite.lr_seeds) or 1
+    return (f"highest mean validation point mIoU over the lr domains and {n} seed{'s' if n > 1 else ''}; ties go to "
+            "the smaller lr" + ("; when an edge of the grid wins, one step past it (the grid's ratio) is tried and "
+                                "the choice made again" if suite.lr_extend else "") +
+            "; the positive control's lr is chosen first and trains every other row's decoder")
 
 
 def suite_from_pilot(suite: SuiteConfig, pilot_json: Path, *, steps: int | None = None) -> SuiteConfig:
@@ -123,12 +134,13 @@ class LrTrial:
     """One run of the lr stage: `method`'s representative row on `domain`'s validation split at `lr`.
 
     `control_lr` is the positive control's chosen rate, at which this method's mask decoder trains (None for the
-    control itself, whose trials run first)."""
+    control itself, whose trials run first). `seed`: the trial's seed (one of `SuiteConfig.lr_seeds`)."""
 
     method: str
     domain: str
     lr: float
     control_lr: float | None = None
+    seed: int | None = None  # None: the suite's first seed (round one's single-seed stage)
 
 
 def _lr_grid(suite: SuiteConfig, method: str) -> tuple[float, ...]:
@@ -151,11 +163,11 @@ def lr_trial_config(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root:
     lrs: dict[str, Any] = {trial.method: {"lr": trial.lr}}
     if trial.control_lr is not None and trial.method != CONTROL_METHOD:
         lrs[CONTROL_METHOD] = {"lr": trial.control_lr}
-    cfg, _ = cell_config(suite, reps[trial.method], trial.domain, data, suite.seeds[0], plans, out / "lr" / "work",
-                         lrs=lrs)
-    cfg = replace(cfg, run_name=f"{trial.method}__{trial.domain}__lr{trial.lr:g}", val_split="val",
-                  max_val_frames=suite.lr_val_frames)
-    return cfg, out / "lr" / f"{trial.method}__{trial.domain}__lr{trial.lr:g}.json"
+    seed = suite.seeds[0] if trial.seed is None else trial.seed
+    cfg, _ = cell_config(suite, reps[trial.method], trial.domain, data, seed, plans, out / "lr" / "work", lrs=lrs)
+    name = f"{trial.method}__{trial.domain}__lr{trial.lr:g}" + ("" if trial.seed is None else f"__s{seed}")
+    cfg = replace(cfg, run_name=name, val_split="val", max_val_frames=suite.lr_val_frames)
+    return cfg, out / "lr" / f"{name}.json"
 
 
 def lr_trial_result(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root: Path | None,
@@ -187,7 +199,7 @@ def run_lr_trial(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root: Pa
         return None
     ov = res.metrics["eval"]["overall"]
     done = {"method": trial.method, "row": lr_representatives(suite)[trial.method].label, "domain": trial.domain,
-            "seed": suite.seeds[0], "lr": trial.lr, "base": base_id, "split": "val", "config": cell_key(cfg),
+            "seed": suite.seeds[0] if trial.seed is None else trial.seed, "lr": trial.lr, "base": base_id, "split": "val", "config": cell_key(cfg),
             "val_point_miou": ov["point"]["miou"], "val_box_miou": ov["box"]["miou"]}
     write_json(path, done)
     shutil.rmtree(res.run_dir, ignore_errors=True)
@@ -221,11 +233,13 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
             run_lr_trial(suite, t, out=out, data_root=data_root, base_id=base_id, threads=threads, device=device,
                          log=log)
 
-    choice: dict[str, Any] = {}
-    for wave in waves:
-        control_lr = choice.get(CONTROL_METHOD, {}).get("lr")
-        trials = [LrTrial(m, d, lr, None if m == CONTROL_METHOD else control_lr)
-                  for m in wave for lr in _lr_grid(suite, m) for d in domains]
+    seeds: tuple[int | None, ...] = tuple(suite.lr_seeds) or (None,)
+
+    def trials_of(m: str, grid: tuple[float, ...], control_lr: float | None) -> list[LrTrial]:
+        return [LrTrial(m, d, lr, None if m == CONTROL_METHOD else control_lr, s)
+                for lr in grid for d in domains for s in seeds]
+
+    def run_pending(trials: list[LrTrial]) -> dict[LrTrial, dict[str, Any]]:
         pending = [t for t in trials if lr_trial_result(suite, t, out=out, data_root=data_root, base_id=base_id) is None]
         if pending:
             (run_trials or in_process)(pending)
@@ -234,25 +248,58 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
         if missing:
             raise ConfigError("the lr stage's runs " + ", ".join(f"{t.method} / {t.domain} / lr {t.lr:g}"
                               for t in missing) + " did not finish; run the suite again to resume them")
+        return results  # type: ignore[return-value]
+
+    def curve(m: str, grid: tuple[float, ...], results: dict[LrTrial, dict[str, Any]], control_lr) -> dict[float, float]:
+        scores = {}
+        for lr in grid:
+            vals = [float(results[t]["val_point_miou"]) for t in trials_of(m, (lr,), control_lr)]
+            mean = sum(vals) / len(vals)
+            scores[lr] = mean if math.isfinite(mean) else -math.inf
+        return scores
+
+    choice: dict[str, Any] = {}
+    for wave in waves:
+        control_lr = choice.get(CONTROL_METHOD, {}).get("lr")
+        grids = {m: tuple(_lr_grid(suite, m)) for m in wave}
+        results = run_pending([t for m in wave for t in trials_of(m, grids[m], control_lr)])
+        extended: dict[str, list[float]] = {m: [] for m in wave}
+        if suite.lr_extend:  # one step past a winning edge (the grid's own ratio), once per edge
+            ext = {}
+            for m in wave:
+                g = sorted(grids[m])
+                sc = curve(m, tuple(g), results, control_lr)
+                best = max(g, key=lambda lr: (sc[lr], -lr))
+                if len(g) >= 2 and best == g[0]:
+                    ext[m] = float(f"{g[0] * g[0] / g[1]:.3g}")
+                elif len(g) >= 2 and best == g[-1]:
+                    ext[m] = float(f"{g[-1] * g[-1] / g[-2]:.3g}")
+            if ext:
+                results.update(run_pending([t for m, lr in ext.items() for t in trials_of(m, (lr,), control_lr)]))
+                for m, lr in ext.items():
+                    grids[m] = tuple(sorted(grids[m] + (lr,)))
+                    extended[m].append(lr)
         for m in wave:
-            grid = _lr_grid(suite, m)
-            scores = {}
-            for lr in grid:
-                vals = [float(results[LrTrial(m, d, lr, None if m == CONTROL_METHOD else control_lr)]["val_point_miou"])
-                        for d in domains]
-                mean = sum(vals) / len(vals)
-                scores[lr] = mean if math.isfinite(mean) else -math.inf
+            grid = grids[m]
+            scores = curve(m, grid, results, control_lr)
             best = max(grid, key=lambda lr: (scores[lr], -lr))
-            choice[m] = {"lr": best, "grid": {f"{lr:g}": scores[lr] for lr in grid}, "row": reps[m].label}
+            per_seed = {f"{lr:g}": {str(s if s is not None else suite.seeds[0]):
+                                    [float(results[LrTrial(m, d, lr, None if m == CONTROL_METHOD else control_lr, s)]
+                                           ["val_point_miou"]) for d in domains] for s in seeds} for lr in grid}
+            edge = best in (min(grid), max(grid)) and len(grid) > 1
+            choice[m] = {"lr": best, "grid": {f"{lr:g}": scores[lr] for lr in grid}, "row": reps[m].label,
+                         "curve": per_seed, "extended": extended[m], "edge_wins": edge}
     write_json(out / "lr.json", {"base": base_id, "split": "val", "domains": list(domains), "seed": suite.seeds[0],
-                                 "steps": suite.steps, "rule": LR_RULE, "methods": choice})
+                                 "seeds": [s if s is not None else suite.seeds[0] for s in seeds],
+                                 "extend": suite.lr_extend, "steps": suite.steps, "rule": lr_rule(suite),
+                                 "methods": choice})
     if {"lora", "repsam"} <= set(choice):  # what the shipped adapters train with (scripts/train_shipped_adapters.py)
         write_json(out / "settings.json", {
             "steps": suite.steps, "batch_images": suite.batch_images, "image_size": suite.image_size,
             "lr": {m: choice[m]["lr"] for m in ("lora", "repsam")},
             "decoder_lr": choice.get(CONTROL_METHOD, {}).get("lr"),
             "source": f"{suite.name} suite: steps from {suite.steps_source or 'the suite'}; learning rates from "
-                      f"lr.json ({LR_RULE})"})
+                      f"lr.json ({lr_rule(suite)})"})
     return choice
 
 

@@ -18,7 +18,7 @@ from backend.errors import ConfigError, DatasetError
 
 __all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "suite_cells", "write_suite_header",
            "suite_lrs", "cell_state", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key",
-           "row_name", "domain_plans", "split_size", "CONTROL", "LORA_ROW", "LORA_BUDGET_ROW", "BASELINES", "STUDY_BASELINES"]
+           "row_name", "domain_plans", "split_size", "domain_seeds", "study2_rows", "PAPER_ROW", "CALIBRATED_ROW", "CONTROL", "LORA_ROW", "LORA_BUDGET_ROW", "BASELINES", "STUDY_BASELINES"]
 
 PROJECT_SEEDS = (42, 123, 456, 789, 1024)
 
@@ -31,6 +31,7 @@ class Variant:
         label: row name (unique); method: AdapterConfig.method; depth: depth fusion on;
         edge_weight: lambda; strategy: RankPlan strategy (repsam only); tables: which tables it appears in;
         rank: a fixed uniform LoRA/DoRA rank (None: matched to the RepSAM plan's encoder budget).
+        budget_of: the rank strategy whose plan's encoder budget a budget-matched row is matched to.
     """
 
     label: str
@@ -40,12 +41,18 @@ class Variant:
     strategy: str = "regimes"
     tables: tuple[str, ...] = ("main",)
     rank: int | None = None
+    budget_of: str = "regimes"  # LoRA/DoRA/AdaLoRA/bottleneck rows without a rank match this rule's plan budget
 
 
 BASELINES = ("zero-shot", "full", "lora", "dora", "adalora", "vera", "bottleneck-adapter")
 # the study's rows (the `study` design): the positive control first, then every encoder adapter
 STUDY_BASELINES = ("zero-shot", "decoder-only", "full", "dora", "adalora", "vera", "bottleneck-adapter")
-DESIGNS = ("classic", "study")
+DESIGNS = ("classic", "study", "study2")
+# study2 (issue 34): the paper's rule verbatim and the calibrated rule, each against uniform LoRA at its own budget,
+# its ranks inverted and shuffled (three permutations), proportional, the control and LoRA r 8; the edge-loss sweep
+PAPER_ROW, CALIBRATED_ROW = "RepSAM (paper rule)", "RepSAM (calibrated rule)"
+SHUFFLES = (1, 2, 3)  # permutation seeds of the paper plan's shuffled controls
+LAMBDAS2 = (0.0, 0.25, 0.5, 1.0)  # the edge-loss sweep of study2 (paper rule + depth), a pre-specified trend test
 CONTROL = "decoder-only"  # the positive control's row label (encoder frozen, the same decoder training)
 LORA_ROW = "LoRA r 8"  # the study's uniform LoRA row (the pilot's adapter)
 # uniform LoRA at the regimes plan's own encoder budget (the equal-budget uniform baseline of the paper's rule, whose
@@ -70,6 +77,8 @@ def variants(*, main_methods: tuple[str, ...] = BASELINES, ablations: bool = Tru
     """
     if design not in DESIGNS:
         raise ConfigError(f"variants: design must be one of {DESIGNS}, got {design!r}")
+    if design == "study2":
+        return study2_rows(ablations=ablations)
     if design == "study":
         def base(m: str) -> Variant:
             return Variant(m, m, edge_weight=0.0, tables=("main",))
@@ -101,6 +110,28 @@ def variants(*, main_methods: tuple[str, ...] = BASELINES, ablations: bool = Tru
     return out
 
 
+def study2_rows(*, ablations: bool = True) -> list[Variant]:
+    """The rows of study2 (bench/results/experiments/study2/PLAN.md), all RGB with dice + BCE in `main`:
+    decoder-only, LoRA r 8, the paper rule and uniform LoRA at its budget, the calibrated rule and uniform LoRA at its
+    budget, the paper plan inverted and shuffled (SHUFFLES), proportional; `ablation` (ablation domains): the paper
+    rule with depth fusion at each edge-loss weight of LAMBDAS2."""
+    def row(label: str, method: str, **kw: Any) -> Variant:
+        return Variant(label, method, edge_weight=kw.pop("edge_weight", 0.0), tables=kw.pop("tables", ("main",)), **kw)
+
+    out = [row(CONTROL, "decoder-only"), row(LORA_ROW, "lora", rank=8),
+           row(PAPER_ROW, "repsam", strategy="paper"),
+           row("LoRA at paper-rule budget", "lora", budget_of="paper"),
+           row(CALIBRATED_ROW, "repsam", strategy="calibrated"),
+           row("LoRA at calibrated-rule budget", "lora", budget_of="calibrated"),
+           row("paper ranks inverted", "repsam", strategy="inverted:paper")]
+    out += [row(f"paper ranks shuffled {k}", "repsam", strategy=f"random:paper:{k}") for k in SHUFFLES]
+    out.append(row("ranks: proportional", "repsam", strategy="proportional"))
+    if ablations:
+        out += [row(f"paper rule + depth, lambda={lam:g}", "repsam", strategy="paper", depth=True, edge_weight=lam,
+                    tables=("ablation",)) for lam in LAMBDAS2]
+    return out
+
+
 @dataclass
 class SuiteConfig:
     """One suite.
@@ -125,6 +156,15 @@ class SuiteConfig:
         moved_images: test frames per domain that analysis uses.
         image_size: the model's input side in px for every cell, the CKA and the evaluations (None = the
             architecture's own, 384 for sam-tiny); zero-shot is measured at the same size.
+        domain_seeds: per domain, the seeds its main cells run (None or a missing domain: `seeds`).
+        ablation_seeds: the seeds of the ablation rows (empty: the domain's seeds).
+        cka_seeds: 0: the CKA draws its seeds' subsets from `cka_images` frames (they share images); N >= 1: N
+            seeds of `cka_images` frames each, drawn from N x cka_images train frames and 2 N x cka_images natural
+            images, so that every seed sees images no other seed sees (`independent_seeds` in the report).
+        lr_seeds: the seeds of the lr stage (empty: the suite's first seed); lr_extend: when a grid's edge wins,
+            try one step past it (the grid's ratio) and choose again.
+        seed_major: run the cells seed by seed (every row and domain of a seed before the next seed), so a stopped
+            suite holds complete pairs.
     """
 
     name: str
@@ -157,11 +197,29 @@ class SuiteConfig:
     moved_rows: tuple[str, ...] = ()
     moved_images: int = 16
     image_size: int | None = None
+    domain_seeds: dict[str, tuple[int, ...]] | None = None
+    ablation_seeds: tuple[int, ...] = ()
+    cka_seeds: int = 0
+    lr_seeds: tuple[int, ...] = ()
+    lr_extend: bool = False
+    seed_major: bool = False
 
     def __post_init__(self) -> None:
         for f in ("domains", "ablation_domains", "seeds", "main_methods", "lr_grid", "vera_lr_grid", "lr_domains",
-                  "moved_rows", "keep_rows"):
+                  "moved_rows", "keep_rows", "ablation_seeds", "lr_seeds"):
             setattr(self, f, tuple(getattr(self, f)))  # JSON gives lists back
+        if self.domain_seeds is not None:
+            self.domain_seeds = {str(k): tuple(int(x) for x in v) for k, v in dict(self.domain_seeds).items()}
+            for d, ss in self.domain_seeds.items():
+                if d not in self.domains or not ss or not set(ss) <= set(self.seeds):
+                    raise ConfigError(f"SuiteConfig.domain_seeds[{d!r}] = {ss}: the domain must be one of "
+                                      f"{self.domains} and its seeds a non-empty subset of seeds {self.seeds}")
+        for f in ("ablation_seeds", "lr_seeds"):
+            if not set(getattr(self, f)) <= set(self.seeds):
+                raise ConfigError(f"SuiteConfig.{f} {getattr(self, f)} must be among seeds {self.seeds}")
+        if self.cka_seeds < 0:
+            raise ConfigError(f"SuiteConfig.cka_seeds must be >= 0 (0: the seeds re-split cka_images), got "
+                              f"{self.cka_seeds}")
         if not self.domains:
             raise ConfigError("SuiteConfig.domains must name at least one domain")
         if not set(self.ablation_domains) <= set(self.domains):
@@ -224,6 +282,17 @@ SUITES: dict[str, SuiteConfig] = {
         lr_grid=(1e-4, 3e-4, 1e-3), vera_lr_grid=(1e-3, 3e-3, 1e-2), lr_domains=("textureless",),
         min_test_frames=40, keep_adapter_seed=42, moved_rows=(LORA_ROW, "repsam-rgb"),
         keep_rows=(LORA_ROW, "repsam-rgb")),
+    # round two (issue 34; bench/results/experiments/study2/PLAN.md): the rank rules where they can differ, with
+    # power. 11 main rows x (10 + 10 + 5 seeds) + 4 edge-loss rows x 5 seeds on transparent = 295 cells; the lr stage
+    # 3 methods x 3+ lrs x 3 domains x 2 seeds. Independent CKA: 5 seeds x 16 train frames (80) and 160 natural.
+    "study2": SuiteConfig(
+        "study2", domains=("textureless", "tabletop", "transparent"), ablation_domains=("transparent",),
+        seeds=PROJECT_SEEDS + (2000, 2001, 2002, 2003, 2004), domain_seeds={"tabletop": PROJECT_SEEDS},
+        ablation_seeds=PROJECT_SEEDS, steps=50, batch_images=1, image_size=256, max_eval_frames=None,
+        design="study2", main_methods=("decoder-only",),
+        steps_source="50 steps, as round one (neither pilot chose a budget; bench/results/experiments/study2/PLAN.md)",
+        lr_grid=(1e-4, 3e-4, 1e-3), lr_domains=("textureless", "tabletop", "transparent"), lr_seeds=(42, 123),
+        lr_extend=True, min_test_frames=40, cka_images=16, cka_seeds=5, seed_major=True),
     # 305 cells (9 rows x 6 domains x 5 seeds + 7 ablation rows x 1 domain x 5 seeds); a 40-step RepSAM+depth cell
     # on sam-tiny measured 33 s on one shared CPU thread (training + 8-frame evaluation) -> about 3 hours
     "synthetic": SuiteConfig("synthetic", domains=("tabletop", "transparent", "clutter", "bin", "sequence",
@@ -314,12 +383,26 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
         from backend.training.model import build_base
 
         base = build_base(suite.model, suite.weights, image_size=suite.image_size).to(device or "cpu")
-        target = list(load_frames(data, split="train", max_frames=suite.cka_images))
-        # the floor needs two disjoint source parts of the target's size
-        source = _source_frames(suite, 2 * suite.cka_images, target[0].rgb.shape[:2])
-        n = min(len(target), len(source) // 2)
-        report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
-            n_images=max(2, n), seeds=PROJECT_SEEDS[: max(2, min(5, n // 2))], batch_size=4))
+        if suite.cka_seeds:  # independent seeds: each draws its own train frames and its own two natural halves
+            from backend.analysis.layer_shift import seeds_for
+
+            k, n = suite.cka_seeds, suite.cka_images
+            target = list(load_frames(data, split="train", max_frames=n * k))
+            if len(target) < n * k:
+                raise DatasetError(f"{data}: the CKA's {k} independent seeds of {n} frames need {n * k} train frames, "
+                                   f"the train split has {len(target)}; render more train frames (never use test)")
+            source = _source_frames(suite, 2 * n * k, target[0].rgb.shape[:2])
+            report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
+                n_images=n, seeds=seeds_for(k), batch_size=4))
+            if not report.meta.get("independent_seeds"):
+                raise ConfigError(f"{domain}: the CKA's seeds are not independent ({report.meta}); this is a bug")
+        else:
+            target = list(load_frames(data, split="train", max_frames=suite.cka_images))
+            # the floor needs two disjoint source parts of the target's size
+            source = _source_frames(suite, 2 * suite.cka_images, target[0].rgb.shape[:2])
+            n = min(len(target), len(source) // 2)
+            report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
+                n_images=max(2, n), seeds=PROJECT_SEEDS[: max(2, min(5, n // 2))], batch_size=4))
         shapes = module_shapes(base)
     rho = report.similarity()
     from backend.analysis.allocation import plan_ranks
@@ -329,12 +412,16 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
     layer_shapes = {i: {"attn.qkv": tuple(blk[0]), "attn.proj": tuple(blk[1])} for i, blk in enumerate(shapes)}
     budget = suite.budget_rank * sum(i + o for blk in shapes for i, o in blk)
     plans = {}
-    for s in sorted(strategies | {"regimes"} | set((cached or {}).get("plans", {}))):
+    bases = {s.split(":")[1] for s in strategies if ":" in s}  # the rules the permutations permute
+    for s in sorted(strategies | bases | {"regimes"} | set((cached or {}).get("plans", {}))):
         plan = plan_ranks(report, s, budget=budget, shapes=layer_shapes, seed=0)
         plans[s] = {int(k): int(v) for k, v in plan.ranks.items()}
     repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
     res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes,
            "shifted": report.shifted_layers(), "report": report.to_dict(), "test_frames": n_test}
+    rules = sorted({s.split(":")[1] if ":" in s else s for s in strategies} & {"paper", "calibrated"})
+    if rules:  # the encoder budget of each rule's plan (what its budget-matched LoRA row is matched to)
+        res["budgets"] = {r: encoder_params(AdapterConfig(method="repsam", ranks=plans[r]), shapes) for r in rules}
     if json.loads(json.dumps(res)) != cached:
         write_json(path, res)
     return res
@@ -355,14 +442,15 @@ def cell_adapter(suite: SuiteConfig, v: Variant, plans: dict[str, Any]):
     if v.method == "vera":
         return AdapterConfig(method="vera")
     if v.method in ("lora", "dora", "adalora", "bottleneck-adapter"):
-        return match_budget(v.method, plans["budget"], shapes)
+        budget = plans["budget"] if v.budget_of == "regimes" else plans["budgets"][v.budget_of]
+        return match_budget(v.method, budget, shapes)
     return AdapterConfig(method=v.method)
 
 
 def row_name(v: Variant) -> str:
     """A row label as a file-name part ("LoRA r 8" -> "LoRA_r_8")."""
     return v.label.replace("/", "_").replace(" ", "_").replace(":", "").replace("(", "").replace(")", "") \
-        .replace("+", "plus").replace("=", "")
+        .replace("+", "plus").replace("=", "").replace(",", "")
 
 
 def cell_key(cfg) -> dict[str, Any]:
@@ -407,10 +495,23 @@ def suite_rows(suite: SuiteConfig) -> list[Variant]:
     return variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
 
 
+def domain_seeds(suite: SuiteConfig, domain: str, variant: Variant | None = None) -> tuple[int, ...]:
+    """The seeds `variant`'s cells run on `domain` (`domain_seeds`, `ablation_seeds` for ablation-only rows)."""
+    main = (suite.domain_seeds or {}).get(domain, suite.seeds)
+    if variant is not None and not set(variant.tables) & {"main", "rgb"} and suite.ablation_seeds:
+        return tuple(s for s in suite.seeds if s in suite.ablation_seeds)
+    return tuple(main)
+
+
 def suite_cells(suite: SuiteConfig) -> list[tuple[Variant, str, int]]:
-    """Every (variant, domain, seed) cell of `suite`, in the order the in-process run takes them."""
-    return [(v, d, s) for d in suite.domains for v in suite_rows(suite) for s in suite.seeds
-            if set(v.tables) & {"main", "rgb"} or d in suite.ablation_domains]
+    """Every (variant, domain, seed) cell of `suite`, in the order the in-process run takes them (domain by domain,
+    or seed by seed when `seed_major`)."""
+    cells = [(v, d, s) for d in suite.domains for v in suite_rows(suite) for s in domain_seeds(suite, d, v)
+             if set(v.tables) & {"main", "rgb"} or d in suite.ablation_domains]
+    if suite.seed_major:
+        order = {s: i for i, s in enumerate(suite.seeds)}
+        cells.sort(key=lambda c: (order[c[2]], "main" not in c[0].tables))  # stable: domain, row order within
+    return cells
 
 
 def write_suite_header(suite: SuiteConfig, out: Path, base_id: str) -> list[Variant]:

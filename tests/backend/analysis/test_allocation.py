@@ -115,7 +115,7 @@ def test_report_input_json_round_trip_and_errors(tiny, tmp_path):
     report = LayerSimilarityReport(model="random:sam-tiny", source="a", target="b", measure="domain",
                                    definition=DEFINITIONS["domain"], layers=layers, n_images=10,
                                    tokens_per_image=None, seeds=(42,), seconds=1.0)
-    for strategy in STRATEGIES:
+    for strategy in (s for s in STRATEGIES if s != "calibrated"):  # calibrated needs a floor (tested below)
         plan = plan_ranks(report, strategy)  # shapes from the report's registry name
         assert plan.definition == DEFINITIONS["domain"]
         back = RankPlan.load(plan.save(tmp_path / f"{strategy}.json"))
@@ -158,3 +158,48 @@ def test_only_shifted_blocks_get_extra_rank(tiny):
         untested = _floor_report(values, set())
         layers = tuple(LayerSimilarity(**{**ls.__dict__, "shifted": None}) for ls in untested.layers)
         plan_ranks(LayerSimilarityReport(**{**untested.__dict__, "layers": layers}), "regimes", shapes=tiny)
+
+
+def test_paper_rule_is_verbatim_where_every_block_is_shifted_in_the_middle_band(tiny):
+    """Every block shifted beyond the floor and every rho in 0.5-0.7 except a few above: the paper's rule gives its
+    16 / 8 / 4 mix from the raw rho (round one's `regimes` rule collapsed this to uniform r 8)."""
+    rho = [0.62, 0.6, 0.65, 0.71, 0.72, 0.66, 0.69, 0.74, 0.75, 0.8, 0.78, 0.77]  # textureless-like
+    rep = _floor_report(rho, set(range(12)))
+    paper = plan_ranks(rep, "paper", shapes=tiny)
+    assert list(paper.ranks.values()) == [8, 8, 8, 4, 4, 8, 8, 4, 4, 4, 4, 4]
+    assert "not contiguous" in paper.method and paper.meta["rule"] == "paper"
+    assert set(plan_ranks(rep, "regimes", shapes=tiny).ranks.values()) == {8}  # the collapsing variant, kept
+    # the calibrated rule equals the paper's where every block is shifted ...
+    assert plan_ranks(rep, "calibrated", shapes=tiny).ranks == paper.ranks
+    # ... and gives the least rank to a block not shifted beyond the floor, never more than the paper's
+    cal = plan_ranks(_floor_report(rho, {0, 5}), "calibrated", shapes=tiny)
+    assert list(cal.ranks.values()) == [8, 4, 4, 4, 4, 8, 4, 4, 4, 4, 4, 4]
+    assert all(cal.ranks[k] <= paper.ranks[k] for k in range(12))
+    low = _floor_report([0.3] + rho[1:], {0})
+    assert plan_ranks(low, "calibrated", shapes=tiny).ranks[0] == 16  # rho < 0.5 and shifted: the paper's 16
+    none = plan_ranks(_floor_report(rho, set()), "calibrated", shapes=tiny)
+    assert set(none.ranks.values()) == {4} and "no measurable shift" in none.method
+    # the paper's rule ignores the floor: the same plan with no block shifted
+    assert plan_ranks(_floor_report(rho, set()), "paper", shapes=tiny).ranks == paper.ranks
+    # every rho above 0.7: the rule says uniform r 4, and says so
+    flat = plan_ranks(_floor_report([0.9] * 12, set(range(12))), "paper", shapes=tiny)
+    assert set(flat.ranks.values()) == {4} and "uniform, as the rule says" in flat.method
+
+
+def test_permutations_of_a_named_rule_keep_its_rank_multiset(tiny):
+    rho = [0.62, 0.6, 0.65, 0.71, 0.72, 0.66, 0.69, 0.74, 0.75, 0.8, 0.78, 0.77]
+    rep = _floor_report(rho, set(range(12)))
+    paper = plan_ranks(rep, "paper", shapes=tiny)
+    inv = plan_ranks(rep, "inverted:paper", shapes=tiny)
+    assert list(inv.ranks.values()) == list(paper.ranks.values())[::-1]
+    shuffles = [plan_ranks(rep, f"random:paper:{k}", shapes=tiny) for k in (1, 2, 3)]
+    for sh in shuffles:
+        assert sorted(sh.ranks.values()) == sorted(paper.ranks.values()) and sh.trainable_params == paper.trainable_params
+        assert sh.meta["rule"] == "paper" and sh.strategy == "random"
+    assert len({tuple(sh.ranks.values()) for sh in shuffles}) == 3  # three different permutations
+    assert plan_ranks(rep, "random:paper:2", shapes=tiny).seed == 2
+    for bad in ("random:nope", "paper:regimes", "inverted:paper:x", "bogus"):
+        with pytest.raises(ConfigError, match="strategy"):
+            plan_ranks(rep, bad, shapes=tiny)
+    with pytest.raises(ConfigError, match="floor"):
+        plan_ranks(rho, "calibrated", shapes=tiny)  # no report, no floor: the calibrated rule cannot be made
