@@ -10,7 +10,7 @@ import numpy as np
 
 from backend.training.statistics import paired_frame_bootstrap
 
-__all__ = ["cell_score", "cell_bootstrap"]
+__all__ = ["cell_score", "cell_bootstrap", "instance_means"]
 
 
 def _ds(cell: dict, domain: str) -> dict:
@@ -23,7 +23,7 @@ def cell_score(cell: dict, domain: str, prompt: str, metric: str) -> float:
     return float(_ds(cell, domain)[prompt][metric])
 
 
-def _instance_means(cells: list[dict], domain: str, seeds: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+def instance_means(cells: list[dict], domain: str, seeds: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
     """Per-instance point IoU on `domain` averaged over `seeds`, with each instance's frame (None when a cell
     has no per-instance record or the cells disagree on the frames)."""
     recs = []
@@ -45,7 +45,7 @@ def cell_bootstrap(cells_a: list[dict], cells_b: list[dict], doms: tuple[str, ..
     for d in doms:
         seeds = sorted({c["seed"] for c in cells_a if c["domain"] == d}
                        & {c["seed"] for c in cells_b if c["domain"] == d})
-        a, b = _instance_means(cells_a, d, seeds), _instance_means(cells_b, d, seeds)
+        a, b = instance_means(cells_a, d, seeds), instance_means(cells_b, d, seeds)
         if not seeds or a is None or b is None or not np.array_equal(a[1], b[1]) or not a[0].size:
             return None
         parts.append((a[0] - b[0], a[1]))

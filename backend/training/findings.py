@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from backend.training.cell_scores import cell_bootstrap, cell_score
-from backend.training.statistics import holm, paired_ttest
+from backend.training.statistics import holm, paired_effect_size, paired_ttest
 
 __all__ = ["QUESTIONS", "study_findings", "findings_markdown"]
 
@@ -63,13 +63,14 @@ def _pair(cells: list[dict[str, Any]], a: str, b: str, domain: str) -> dict[str,
     rec["mean_a"] = float(va.mean()) if seeds else None
     rec["mean_b"] = float(vb.mean()) if seeds else None
     rec["identical"] = bool(seeds) and bool(np.all(va == vb))
-    # the seed noise the difference is read against: the larger std over seeds of the two rows on this domain
-    rec["seed_std"] = float(max(np.std(va, ddof=1), np.std(vb, ddof=1))) if len(seeds) > 1 else None
     if len(seeds) < 2 or rec["identical"]:
         return rec
     t = paired_ttest(va, vb, name=f"{a} vs {b} on {domain}")
     boot = cell_bootstrap(list(ca.values()), list(cb.values()), (domain,))
-    rec.update({"diff": t.diff.to_dict(), "t": t.t, "p": t.p, "bootstrap": boot})
+    # the paired effect size (mean / sd of the per-seed differences): the rows share each seed's offsets, so the
+    # gain is read against the spread of the differences, not against either row's own spread over seeds
+    rec.update({"diff": t.diff.to_dict(), "t": t.t, "p": t.p, "bootstrap": boot, "d_z": paired_effect_size(va, vb),
+                "wins": int(np.sum(va > vb)), "losses": int(np.sum(va < vb))})
     return rec
 
 
@@ -89,10 +90,10 @@ def _statement(text: str, recs: list[dict[str, Any]]) -> str:
         else:
             d = r["diff"]
             verdict = ("holds" if d["mean"] > 0 else "reversed") if r["significant"] else "not shown"
-            if r["significant"] and r["seed_std"] is not None and abs(d["mean"]) < r["seed_std"]:
-                verdict += f", by less than the seed std ({100 * r['seed_std']:.2f})"
-            parts.append(f"{r['domain']}: {verdict} (Δ {100 * d['mean']:+.2f} points, 95% CI [{100 * d['low']:+.2f}, "
-                         f"{100 * d['high']:+.2f}], Holm p {r['p_holm']:.3g}, {len(r['seeds'])} seeds{budget})")
+            dz = "" if r.get("d_z") is None else f", paired d_z {r['d_z']:+.1f}, {r['wins']} of {len(r['seeds'])} seeds"
+            parts.append(f"{r['domain']}: {verdict} (Δ {100 * d['mean']:+.2f} points, paired 95% CI "
+                         f"[{100 * d['low']:+.2f}, {100 * d['high']:+.2f}]{dz}, Holm p {r['p_holm']:.3g}, "
+                         f"{len(r['seeds'])} seeds{budget})")
     return f"{text[0].upper()}{text[1:]}: " + "; ".join(parts) + "."
 
 
@@ -107,9 +108,8 @@ def study_findings(cells: list[dict[str, Any]], domains: tuple[str, ...] | list[
     Returns:
         JSON-ready {"questions": [{key, a, b, text, per_domain: [record], statement}], "family_size", "alpha",
         "rule", "markdown" (the lines of `findings_markdown`)}. A record: domain, a, b, seeds (paired), params_a / params_b (exact encoder parameters),
-        equal_budget, mean_a / mean_b (point mIoU), identical, seed_std (the larger std over seeds of the two
-        rows; a significant difference below it is said to be so); where tested, diff {mean, low, high, ...} of a - b,
-        t, p, p_holm, significant, bootstrap {mean, low, high, p, p_holm, significant, n_frames} or None.
+        equal_budget, mean_a / mean_b (point mIoU), identical; where tested, diff {mean, low, high, ...} of a - b,
+        t, p, p_holm, significant, d_z (paired effect size), wins / losses (seeds where a > b / a < b), bootstrap {mean, low, high, p, p_holm, significant, n_frames} or None.
     """
     questions = []
     for key, a, b, text in QUESTIONS:

@@ -13,8 +13,11 @@ import numpy as np
 from scipy import stats
 from statsmodels.stats.multitest import multipletests
 
-__all__ = ["MeanCI", "PairedTest", "BootstrapDiff", "mean_ci", "frame_bootstrap_ci", "paired_frame_bootstrap",
-           "paired_ttest", "holm", "compare_to_reference"]
+N_RESAMPLES = 10_000  # bootstrap resamples: a p value resolves to 2 / 10,001 (2,000 floored it at 0.001)
+
+__all__ = ["N_RESAMPLES", "MeanCI", "PairedTest", "BootstrapDiff", "mean_ci", "frame_bootstrap_ci", "paired_frame_bootstrap",
+           "paired_ttest", "holm", "compare_to_reference", "paired_effect_size", "min_detectable_effect", "TrendTest",
+           "linear_trend_test"]
 
 
 @dataclass(frozen=True)
@@ -62,7 +65,7 @@ def mean_ci(values, *, level: float = 0.95) -> MeanCI:
     return MeanCI(m, m - half, m + half, sd, int(x.size), level)
 
 
-def frame_bootstrap_ci(values, frames, *, level: float = 0.95, n_resamples: int = 2000,
+def frame_bootstrap_ci(values, frames, *, level: float = 0.95, n_resamples: int = N_RESAMPLES,
                        seed: int = 0) -> MeanCI:
     """Mean over instances with a percentile bootstrap interval that resamples whole frames.
 
@@ -109,7 +112,7 @@ class BootstrapDiff:
         return asdict(self)
 
 
-def paired_frame_bootstrap(domains, *, level: float = 0.95, n_resamples: int = 2000, seed: int = 0) -> BootstrapDiff:
+def paired_frame_bootstrap(domains, *, level: float = 0.95, n_resamples: int = N_RESAMPLES, seed: int = 0) -> BootstrapDiff:
     """Bootstrap interval of a paired difference pooled per domain and averaged over domains, resampling frames.
 
     Two methods evaluated on the same frames give per-instance differences d (method a - method b, e.g. each
@@ -147,8 +150,9 @@ def paired_frame_bootstrap(domains, *, level: float = 0.95, n_resamples: int = 2
 def paired_ttest(a, b, *, name: str = "", level: float = 0.95) -> PairedTest:
     """Paired two-sided t-test of `a` vs `b` (same length >= 2, paired by position, e.g. by seed).
 
-    A zero-variance difference gives t = ±inf, p = 0 when the mean difference is non-zero, and t = 0, p = 1
-    when a == b everywhere.
+    Only an exactly constant difference is untestable by the t statistic: a == b everywhere gives t = 0, p = 1; a
+    constant non-zero difference gives t = ±inf, p = 0. Differences that merely look constant (e.g. ~1e-9 apart, the
+    float noise of two near-identical runs) are tested as they are, by scipy.
     """
     a, b = np.asarray(a, np.float64).ravel(), np.asarray(b, np.float64).ravel()
     if a.shape != b.shape:
@@ -157,7 +161,7 @@ def paired_ttest(a, b, *, name: str = "", level: float = 0.95) -> PairedTest:
         raise ValueError("paired_ttest needs at least 2 paired values (seeds)")
     d = a - b
     ci = mean_ci(d, level=level)
-    if np.allclose(d, d[0]):
+    if np.all(d == d[0]):  # exact: np.allclose's atol 1e-8 turned ~1e-9 noise into t = ±inf, p = 0
         t, p = (0.0, 1.0) if d[0] == 0 else (float(np.sign(d[0]) * np.inf), 0.0)
     else:
         res = stats.ttest_rel(a, b)
@@ -184,3 +188,64 @@ def compare_to_reference(scores: dict[str, list[float]], reference: str, *, alph
              for k, v in scores.items() if k != reference]
     reject, p_adj = holm([t.p for t in tests], alpha=alpha)
     return [PairedTest(t.name, t.diff, t.t, t.p, float(pa), bool(r)) for t, pa, r in zip(tests, p_adj, reject)]
+
+
+def paired_effect_size(a, b) -> float | None:
+    """d_z of a paired comparison: mean / sd of the differences a - b (ddof 1); None when n < 2 or the sd is 0."""
+    d = np.asarray(a, np.float64).ravel() - np.asarray(b, np.float64).ravel()
+    if d.size < 2:
+        return None
+    sd = float(d.std(ddof=1))
+    return None if sd == 0 else float(d.mean() / sd)
+
+
+def min_detectable_effect(sd: float, n: int, *, alpha: float = 0.05, power: float = 0.8) -> float | None:
+    """The true mean difference a two-sided paired t-test at `alpha` detects with probability `power`, given the sd of
+    the paired differences and n pairs: (t_{1-alpha/2, n-1} + t_{power, n-1}) * sd / sqrt(n) (the usual
+    normal-approximation bound with t quantiles). None when n < 2. Same units as `sd`."""
+    if n < 2 or not np.isfinite(sd):
+        return None
+    df = n - 1
+    return float((stats.t.ppf(1 - alpha / 2, df) + stats.t.ppf(power, df)) * sd / np.sqrt(n))
+
+
+@dataclass(frozen=True)
+class TrendTest:
+    """A pre-specified linear trend over a dose (e.g. the edge-loss weight): per replicate (seed) the least-squares
+    slope of the outcome on `x`, and a two-sided one-sample t-test of the slopes against 0."""
+
+    x: tuple[float, ...]
+    slope: MeanCI
+    t: float
+    p: float
+    slopes: tuple[float, ...]
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["slope"] = self.slope.to_dict()
+        return d
+
+
+def linear_trend_test(x, y, *, level: float = 0.95) -> TrendTest:
+    """Linear contrast over doses `x` float[K] for outcomes `y` float[n, K] (row = one seed, column = one dose).
+
+    The contrast weights are the centred doses, so the per-seed statistic is the least-squares slope
+    Σ (x_k - x̄) y_k / Σ (x_k - x̄)²; the slopes are tested against 0 with a one-sample t-test (n >= 2).
+    """
+    xv = np.asarray(x, np.float64).ravel()
+    yv = np.asarray(y, np.float64)
+    if yv.ndim != 2 or yv.shape[1] != xv.size or xv.size < 2:
+        raise ValueError(f"linear_trend_test: y must be [n seeds, {xv.size} doses], got {yv.shape}")
+    if yv.shape[0] < 2:
+        raise ValueError("linear_trend_test needs at least 2 replicates (seeds)")
+    w = xv - xv.mean()
+    if not np.any(w):
+        raise ValueError("linear_trend_test: the doses are all equal")
+    slopes = yv @ w / float(w @ w)
+    ci = mean_ci(slopes, level=level)
+    if np.all(slopes == slopes[0]):
+        t, p = (0.0, 1.0) if slopes[0] == 0 else (float(np.sign(slopes[0]) * np.inf), 0.0)
+    else:
+        res = stats.ttest_1samp(slopes, 0.0)
+        t, p = float(res.statistic), float(res.pvalue)
+    return TrendTest(tuple(float(v) for v in xv), ci, t, p, tuple(float(s) for s in slopes))

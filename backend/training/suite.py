@@ -394,8 +394,8 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
             source = _source_frames(suite, 2 * n * k, target[0].rgb.shape[:2])
             report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
                 n_images=n, seeds=seeds_for(k), batch_size=4))
-            if not report.meta.get("independent_seeds"):
-                raise ConfigError(f"{domain}: the CKA's seeds are not independent ({report.meta}); this is a bug")
+            if not report.config.get("independent_seeds"):
+                raise ConfigError(f"{domain}: the CKA's seeds are not independent ({report.notes}); this is a bug")
         else:
             target = list(load_frames(data, split="train", max_frames=suite.cka_images))
             # the floor needs two disjoint source parts of the target's size

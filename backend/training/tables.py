@@ -8,7 +8,7 @@ t-test whether a difference survives retraining (seeds), the bootstrap whether i
 these trained models (a seed-level offset can pass the bootstrap alone). Holm–Bonferroni runs over each
 family: in each table, the reference vs every other row; and, where the table has the positive control
 (`decoder-only`), every encoder adapter vs it (the gain over decoder training), with a plain verdict on whether
-LoRA beats it by more than the seed noise. Encoder parameters are exact per domain (RepSAM's plan and the rows
+LoRA beats it, paired over the seeds. Encoder parameters are exact per domain (RepSAM's plan and the rows
 matched to it differ by domain). The study's report adds the learning rates chosen on validation (lr.json) and
 which blocks moved (paired CKA base vs adapted, moved/*.json) and its questions tested per domain
 (`backend.training.findings`: where the rank plans actually differ, and at which budgets).
@@ -26,7 +26,8 @@ from backend.data.imageio import atomic_write_bytes, write_json
 from backend.training.cell_scores import cell_bootstrap, cell_score
 from backend.training.statistics import holm, mean_ci, paired_ttest
 
-__all__ = ["same_as_notes", "load_cells", "build_tables", "write_tables", "to_markdown", "TABLES", "STUDY_TABLES", "CONTROL"]
+__all__ = ["same_as_notes", "load_cells", "build_tables", "write_tables", "to_markdown", "TABLES", "STUDY_TABLES",
+           "STUDY2_TABLES", "CONTROL"]
 
 TABLES = {"main": ("repsam", "Main table: RepSAM (CKA ranks + depth + edge loss) vs baselines (RGB)"),
           "rgb": ("repsam-rgb", "RGB-only isolation: RepSAM without depth vs the same baselines"),
@@ -34,6 +35,10 @@ TABLES = {"main": ("repsam", "Main table: RepSAM (CKA ranks + depth + edge loss)
 STUDY_TABLES = {"main": ("repsam-rgb", "Study: encoder adapters on the shipped weights (RGB, dice + BCE), with the "
                                        "positive control decoder-only"),
                 "ablation": ("repsam", "Ablations of RepSAM (depth fusion, edge loss, lambda sweep)")}
+STUDY2_TABLES = {"main": ("RepSAM (paper rule)", "Study round two: the paper's rank rule and the calibrated rule against "
+                                                 "uniform LoRA at their budgets, their orderings, the control (RGB, "
+                                                 "dice + BCE)"),
+                 "ablation": ("paper rule + depth, lambda=0.5", "Edge-loss sweep: the paper rule with depth fusion")}
 CONTROL = "decoder-only"
 NO_ENCODER = ("zero-shot", "decoder-only")  # rows that do not adapt the encoder
 METRICS = (("point", "miou"), ("box", "miou"), ("point", "bf1_2px"), ("point", "bf1_diag"))
@@ -76,20 +81,21 @@ def _family(pairs: list[tuple[str, str]], per_seed: dict[str, dict[int, float]],
 
 
 def _control_verdict(tests: list[dict] | None, rows: dict[str, dict], lora: str | None) -> str:
-    """One plain sentence: does LoRA beat decoder-only by more than the seed noise?"""
+    """One plain sentence: does LoRA beat decoder-only, paired over the seeds (the rows share each seed's offsets,
+    so the gain is read against the spread of the paired differences, not against either row's own seed spread)?"""
     t = next((t for t in tests or [] if t["a"] == lora), None)
     if lora is None or t is None:
         return "No verdict yet: LoRA vs decoder-only needs at least 2 seeds of both on every domain."
-    noise = max(rows[lora]["point_miou"]["std"], rows[CONTROL]["point_miou"]["std"])
-    gain = t["diff"]["mean"]
-    if t["significant"] and gain > noise:
-        return (f"{lora} beats decoder-only by {100 * gain:+.2f} mIoU points, more than the seed noise "
-                f"({100 * noise:.2f}) and significant after Holm (p {t['p_holm']:.4f}): encoder adapters are told "
+    d = t["diff"]
+    gain, n = d["mean"], len(t["seeds"])
+    dz = "" if not d.get("std") else f", paired d_z {gain / d['std']:+.1f}"
+    paired = f"paired over {n} seeds: 95% CI [{100 * d['low']:+.2f}, {100 * d['high']:+.2f}]{dz}, Holm p {t['p_holm']:.4f}"
+    if t["significant"] and gain > 0:
+        return (f"{lora} beats decoder-only by {100 * gain:+.2f} mIoU points ({paired}): encoder adapters are told "
                 "apart from decoder training at this budget.")
-    return (f"**{lora} does NOT beat decoder-only by more than the seed noise** (gain {100 * gain:+.2f} mIoU points vs "
-            f"seed std {100 * noise:.2f}; Holm p {t['p_holm']:.4f}). At this budget the encoder adapters cannot be "
-            "told apart from decoder training: differences between the encoder rows below are not evidence about "
-            "encoder adaptation.")
+    return (f"**{lora} does NOT beat decoder-only** (gain {100 * gain:+.2f} mIoU points; {paired}). At this budget the "
+            "encoder adapters cannot be told apart from decoder training: differences between the encoder rows below "
+            "are not evidence about encoder adaptation.")
 
 
 def build_tables(cells: list[dict], *, variants: list, domains: dict[str, tuple[str, ...]],
@@ -249,7 +255,7 @@ def write_tables(out: Path, *, suite, variants: list, base: str | None = None) -
     tables.md (atomically)."""
     out = Path(out)
     design = getattr(suite, "design", "classic")
-    spec = STUDY_TABLES if design == "study" else TABLES
+    spec = {"study": STUDY_TABLES, "study2": STUDY2_TABLES}.get(design, TABLES)
     doms = {"main": tuple(suite.domains), "rgb": tuple(suite.domains),
             "ablation": tuple(suite.ablation_domains) or tuple(suite.domains)}
     lr_path = out / "lr.json"
@@ -268,13 +274,22 @@ def write_tables(out: Path, *, suite, variants: list, base: str | None = None) -
         from backend.training.findings import study_findings
 
         tables["_findings"] = study_findings(cells, tuple(suite.domains))
+    if design == "study2":
+        from backend.training.rank_findings import study2_report
+
+        tables["_study2"] = study2_report(cells, suite, out)
     write_json(out / "tables.json", tables)
     head = f"Base weights: `{base}` (cells of other weights are left out)\n\n" if base else ""
     head += (f"Steps per cell: {suite.steps} ({getattr(suite, 'steps_source', 'fixed by the suite')}); seeds "
              f"{', '.join(map(str, suite.seeds))}.\n\n")
     if lr_rec:
-        head += (f"Learning rates chosen on the validation split ({', '.join(lr_rec['domains'])}, seed "
-                 f"{lr_rec['seed']}; {lr_rec['rule']}): " + ", ".join(
+        head += (f"Learning rates chosen on the validation split ({', '.join(lr_rec['domains'])}, "
+                 f"seed{'s' if len(lr_rec.get('seeds') or [0]) > 1 else ''} "
+                 f"{', '.join(map(str, lr_rec.get('seeds') or [lr_rec['seed']]))}; {lr_rec['rule']}): " + ", ".join(
                      f"{m} {c['lr']:g}" for m, c in lr_rec["methods"].items()) + ".\n\n")
+    if design == "study2":
+        from backend.training.rank_findings import study2_markdown
+
+        head += "\n".join(study2_markdown(tables["_study2"])) + "\n\n"
     atomic_write_bytes(out / "tables.md", (head + to_markdown(tables)).encode())
     return tables

@@ -1,6 +1,6 @@
 """The study's questions per domain, from hand-made cells (no training): identical adapters are said to be the
 same and left out of the family, budgets are compared exactly, Holm runs over the whole family, and the
-statement says what the numbers say (including a significant gain smaller than the seed noise)."""
+statement says what the numbers say (a paired gain is read with its paired effect size, never against the unpaired seed std)."""
 
 from __future__ import annotations
 
@@ -88,8 +88,13 @@ def test_no_difference_is_not_shown_and_a_significant_gain_below_the_seed_noise_
     f = study_findings(cells, ("tabletop",))
     q = {x["key"]: x for x in f["questions"]}
     ctrl = q["control"]["per_domain"][0]
-    assert ctrl["significant"] and ctrl["seed_std"] > abs(ctrl["diff"]["mean"])
-    assert "holds, by less than the seed std" in q["control"]["statement"]
+    # the gain is below each row's own spread over seeds but the pairs move together: it is read paired (d_z), and
+    # no sentence compares it with the unpaired seed std
+    row_std = max(np.std([c["eval"]["datasets"]["tabletop"]["point"]["miou"] for c in cells if c["variant"] == v], ddof=1)
+                  for v in ("decoder-only", "LoRA r 8"))
+    assert ctrl["significant"] and row_std > abs(ctrl["diff"]["mean"]) and ctrl["d_z"] > 3 and ctrl["wins"] == 5
+    assert "tabletop: holds (Δ" in q["control"]["statement"] and "seed std" not in q["control"]["statement"]
+    assert "paired d_z" in q["control"]["statement"]
     plan = q["plan_vs_uniform"]["per_domain"][0]
     assert not plan["identical"] and not plan["significant"] and "tabletop: not shown" in q["plan_vs_uniform"]["statement"]
 

@@ -98,3 +98,35 @@ def test_paired_frame_bootstrap_pairs_frames_and_averages_domains():
     assert same.p == 1.0 and same.low == same.high == 0.0
     with pytest.raises(ValueError, match="equal, non-zero"):
         paired_frame_bootstrap([(np.zeros(3), np.arange(2))])
+
+
+def test_paired_ttest_tests_near_identical_pairs_instead_of_calling_them_infinite():
+    from scipy import stats as st
+
+    a = np.array([0.5, 0.6, 0.7, 0.55])
+    b = a - np.array([1e-9, 2e-9, 1.5e-9, 1.2e-9])  # float noise of near-identical runs, not a constant shift
+    t = paired_ttest(a, b)
+    assert np.isfinite(t.t) and 0 < t.p < 1
+    assert t.p == pytest.approx(st.ttest_rel(a, b).pvalue)
+    assert paired_ttest(a, a - 0.25).p == 0.0  # an exactly constant difference is still called so
+
+
+def test_trend_test_recovers_a_known_slope_and_mde_matches_a_simulation():
+    from backend.training.statistics import linear_trend_test, min_detectable_effect, paired_effect_size
+
+    rng = np.random.default_rng(0)
+    lam = [0.0, 0.25, 0.5, 1.0]
+    y = 0.55 - 0.04 * np.array(lam)[None, :] + rng.normal(0, 0.004, size=(5, 4))
+    tr = linear_trend_test(lam, y)
+    assert tr.slope.mean == pytest.approx(-0.04, abs=0.006) and tr.p < 0.01 and len(tr.slopes) == 5
+    flat = linear_trend_test(lam, 0.55 + rng.normal(0, 0.004, size=(5, 4)))
+    assert flat.p > 0.05 or abs(flat.slope.mean) < 0.01
+    with pytest.raises(ValueError, match="doses"):
+        linear_trend_test(lam, y[:, :3])
+    # the MDE: a true effect of that size is detected in ~80 % of simulated 10-seed studies
+    sd, n = 0.01, 10
+    mde = min_detectable_effect(sd, n)
+    hits = sum(paired_ttest(rng.normal(mde, sd, n), np.zeros(n)).p < 0.05 for _ in range(2000))
+    assert 0.74 < hits / 2000 < 0.86
+    assert min_detectable_effect(sd, n, alpha=0.005) > mde and min_detectable_effect(sd, 1) is None
+    assert paired_effect_size([1, 2, 3], [0, 0, 0]) == pytest.approx(2.0) and paired_effect_size([1], [0]) is None

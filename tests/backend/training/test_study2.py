@@ -98,3 +98,18 @@ def test_lr_stage_two_seeds_extends_a_winning_edge(tmp_path, monkeypatch):
     assert rec["seeds"] == [42, 123] and "one step past it" in rec["rule"]
     calls.clear()
     assert select_learning_rates(suite, out=out, data_root=None, threads=1) == choice and calls == []  # resumed
+
+
+def test_independent_cka_seeds_draw_disjoint_images_and_plan_both_rules(tmp_path):
+    """The CKA of a suite with cka_seeds: each seed its own train frames and natural halves (the report says
+    independent_seeds), the paper and calibrated plans with their budgets; too few train frames is refused."""
+    from backend.errors import DatasetError
+    from backend.training.suite import domain_plans
+
+    suite = replace(SUITES["smoke"], cka_images=2, cka_seeds=3)
+    res = domain_plans(suite, "toy", "toy", tmp_path, {"paper", "calibrated", "random:paper:1"})
+    assert res["report"]["config"]["independent_seeds"] is True and len(res["report"]["seeds"]) == 3
+    assert set(res["plans"]) >= {"paper", "calibrated", "random:paper:1", "regimes"}
+    assert set(res["budgets"]) == {"paper", "calibrated"} and all(v > 0 for v in res["budgets"].values())
+    with pytest.raises(DatasetError, match="train frames"):
+        domain_plans(replace(suite, cka_images=6), "toy", "toy", tmp_path / "b", {"paper"})  # 18 > 16 toy frames

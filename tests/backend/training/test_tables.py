@@ -68,7 +68,7 @@ def test_lora_clearly_above_decoder_only_is_said_so_and_every_adapter_is_compare
 
 def test_lora_within_seed_noise_of_decoder_only_is_said_plainly():
     t = _tables(_cells({"decoder-only": 0.0, "LoRA r 8": 0.004, "repsam-rgb": 0.0}, noise=0.02, enc={}))["main"]
-    assert "does NOT beat decoder-only by more than the seed noise" in t["control"]["verdict"]
+    assert "does NOT beat decoder-only" in t["control"]["verdict"] and "seed noise" not in t["control"]["verdict"]
     assert "does NOT beat decoder-only" in to_markdown({"main": t})
 
 
