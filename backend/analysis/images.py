@@ -19,7 +19,8 @@ from backend.data import open_dataset
 from backend.data.imageio import read_rgb
 from backend.errors import DatasetError
 
-__all__ = ["resolve_images", "draw_subsets", "DomainSubsets", "draw_domain_subsets", "size_warnings"]
+__all__ = ["resolve_images", "draw_subsets", "DomainSubsets", "draw_domain_subsets", "size_warnings", "scene_of",
+           "draw_group_halves"]
 
 _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
@@ -146,3 +147,34 @@ def size_warnings(source_sizes: set[tuple[int, int]], target_sizes: set[tuple[in
     return [f"source and target differ in {what}: source {source} is {fmt(source_sizes)}, target {target} is "
             f"{fmt(target_sizes)} (width x height); the shallow blocks then also see the size change. Render or "
             "resize both sets to one size for a like-with-like comparison"]
+
+
+def scene_of(frame: Any) -> str:
+    """The scene a frame belongs to (frames of one scene are correlated): BOP's scene_id, OCID's / repsam's
+    sequence, else the frame id's folder; a frame with none of these is its own scene."""
+    meta = getattr(frame, "meta", None) or {}
+    for key in ("scene_id", "sequence", "scene"):
+        if meta.get(key) is not None:
+            return str(meta[key])
+    fid = str(meta.get("frame_id", meta.get("index", id(frame))))
+    return fid.rsplit("/", 1)[0] if "/" in fid else fid
+
+
+def draw_group_halves(groups: Sequence[str], n_images: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two scene-disjoint subsets of frame indices: the scenes split at random into two halves (seeded), then up
+    to `n_images` frames drawn from each half (as many as the smaller half holds). `groups[i]` is frame i's scene.
+
+    Raises: DatasetError when there are fewer than 2 scenes or a half would hold fewer than 2 frames.
+    """
+    g = np.asarray([str(x) for x in groups])
+    scenes = np.unique(g)
+    if scenes.size < 2:
+        raise DatasetError(f"scene-disjoint halves need at least 2 scenes, found {scenes.size}")
+    rng = np.random.default_rng([int(seed), 7])
+    perm = rng.permutation(scenes)
+    half = set(perm[: scenes.size // 2].tolist())
+    ia, ib = np.flatnonzero([x in half for x in g]), np.flatnonzero([x not in half for x in g])
+    n = min(n_images, ia.size, ib.size)
+    if n < 2:
+        raise DatasetError(f"scene-disjoint halves of {ia.size} and {ib.size} frames are too small for 2 images each")
+    return np.sort(rng.choice(ia, n, replace=False)), np.sort(rng.choice(ib, n, replace=False))

@@ -41,7 +41,8 @@ from backend.errors import ConfigError, DatasetError, JobError
 
 # the suite's definition lives in backend.training.suite; its public names are re-exported here for callers
 from backend.training.suite import (CONTROL, LORA_ROW, PROJECT_SEEDS, SUITES, SuiteConfig, Variant, base_identity,
-                                    cell_adapter, cell_config, cell_key, cell_state, domain_plans, row_name,
+                                    cell_adapter, cell_config, cell_key, cell_state, domain_plans,
+                                    domain_target_floor, row_name,
                                     split_size, suite_cells, suite_rows, variants, write_suite_header)
 from backend.training.suite import _domain_data  # noqa: PLC2701 - the suite's own data rule
 
@@ -141,6 +142,8 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
     strategies = {r.strategy for r in rows if r.method == "repsam"}
     for d in suite.domains:  # each domain's CKA plans on `device` first (cached in <out>/cka/)
         domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id, device=device)
+        if suite.cka_seeds:  # with independent CKA seeds, the target-vs-target floor beside them (a diagnostic)
+            domain_target_floor(suite, d, _domain_data(d, data_root), out, base_id=base_id, device=device)
     lrs = select_learning_rates(suite, out=out, data_root=data_root, threads=threads, device=device)
     todo = suite_cells(suite)
     t_start = time.time()

@@ -195,6 +195,15 @@ def rank_findings_markdown(f: dict[str, Any], trend: dict[str, Any] | None = Non
             lines.append(f"| {d} | {p['shifted']} | {p['paper']} | {p['budgets'].get('paper', 0):,} | "
                          f"{p['calibrated']} | {p['budgets'].get('calibrated', 0):,} | {p['proportional']} |")
         lines.append("")
+        floors = [(d, p) for d, p in plans.items() if p.get("target_floor") and p.get("source_floor")]
+        if floors:
+            lines += ["Same-domain floors (mean domain CKA over blocks): the source floor (two natural halves) beside "
+                      "the target floor (two scene-disjoint halves of the train split); a target floor below the "
+                      "source floor means the target's frames are correlated within scenes:", ""]
+            lines += [f"- {d}: source floor {np.mean(p['source_floor']):.3f}, target floor "
+                      f"{np.mean(p['target_floor']):.3f} (lowest block {int(np.argmin(p['target_floor']))}: "
+                      f"{min(p['target_floor']):.3f}); ρ {np.mean(list(p['rho'].values())):.3f}" for d, p in floors]
+            lines.append("")
     lines += [f"Each question per domain ({f['rule']}; family of {f['family_size']}, alpha {f['alpha']}):", "",
               "| question | domain | seeds | verdict | Δ (points) | 95% CI | d_z | wins/losses | Holm p | MDE "
               "(points) | frame bootstrap 95% CI | trainable a / b (total) |",
@@ -237,7 +246,11 @@ def _plans(out, domains) -> dict[str, dict[str, Any]]:
         plan = lambda k: [int(c["plans"][k][str(b)] if str(b) in c["plans"][k] else c["plans"][k][b])  # noqa: E731
                           for b in range(len(c["shapes"]))] if k in c["plans"] else None
         cfg = (c.get("report") or {}).get("config") or {}
-        res[d] = {"shifted": c.get("shifted"), "paper": plan("paper"), "calibrated": plan("calibrated"),
+        tf_path = Path(out) / "cka" / f"{d}__target_floor.json"
+        tf = json.loads(tf_path.read_text()) if tf_path.exists() else None
+        floor = [ls.get("floor") for ls in (c.get("report") or {}).get("layers", [])]
+        res[d] = {"target_floor": None if tf is None else [tf["rho"][str(b)] for b in range(len(c["shapes"]))],
+                  "source_floor": floor if floor and None not in floor else None, "shifted": c.get("shifted"), "paper": plan("paper"), "calibrated": plan("calibrated"),
                   "proportional": plan("proportional"), "budgets": c.get("budgets", {}),
                   "lora8_budget": 8 * sum(i + o for blk in c["shapes"] for i, o in blk),
                   "independent_seeds": cfg.get("independent_seeds"), "rho": c.get("rho")}

@@ -18,7 +18,7 @@ from backend.errors import ConfigError, DatasetError
 
 __all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "suite_cells", "write_suite_header",
            "suite_lrs", "cell_state", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key",
-           "row_name", "domain_plans", "split_size", "domain_seeds", "study2_rows", "PAPER_ROW", "CALIBRATED_ROW", "CONTROL", "LORA_ROW", "LORA_BUDGET_ROW", "BASELINES", "STUDY_BASELINES"]
+           "row_name", "domain_plans", "domain_target_floor", "split_size", "domain_seeds", "study2_rows", "PAPER_ROW", "CALIBRATED_ROW", "CONTROL", "LORA_ROW", "LORA_BUDGET_ROW", "BASELINES", "STUDY_BASELINES"]
 
 PROJECT_SEEDS = (42, 123, 456, 789, 1024)
 
@@ -424,6 +424,29 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
         res["budgets"] = {r: encoder_params(AdapterConfig(method="repsam", ranks=plans[r]), shapes) for r in rules}
     if json.loads(json.dumps(res)) != cached:
         write_json(path, res)
+    return res
+
+
+def domain_target_floor(suite: SuiteConfig, domain: str, data: str, out: Path, *, base_id: str | None = None,
+                        device: str | None = None) -> dict[str, Any]:
+    """The target-vs-target floor of one domain (`backend.analysis.target_floor`: scene-disjoint halves of its train
+    split, `cka_images` frames per half, the CKA's seeds), cached in <out>/cka/<domain>__target_floor.json per base
+    weights. A diagnostic beside the plans (no rule reads it)."""
+    path = out / "cka" / f"{domain}__target_floor.json"
+    base_id = base_id or base_identity(suite)
+    cached = _current(path, base_id)
+    if cached is not None:
+        return cached
+    from backend.analysis.layer_shift import seeds_for
+    from backend.analysis.target_floor import target_floor
+    from backend.training.data import load_frames
+    from backend.training.model import build_base
+
+    base = build_base(suite.model, suite.weights, image_size=suite.image_size).to(device or "cpu")
+    frames = load_frames(data, split="train", max_frames=None)  # lazy: read as the halves need them
+    res = {"domain": domain, "base": base_id, "split": "train",
+           **target_floor(base, frames, n_images=suite.cka_images, seeds=seeds_for(max(2, suite.cka_seeds or 5)))}
+    write_json(path, res)
     return res
 
 

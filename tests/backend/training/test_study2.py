@@ -113,3 +113,26 @@ def test_independent_cka_seeds_draw_disjoint_images_and_plan_both_rules(tmp_path
     assert set(res["budgets"]) == {"paper", "calibrated"} and all(v > 0 for v in res["budgets"].values())
     with pytest.raises(DatasetError, match="train frames"):
         domain_plans(replace(suite, cka_images=6), "toy", "toy", tmp_path / "b", {"paper"})  # 18 > 16 toy frames
+
+
+def test_target_floor_from_scene_disjoint_halves(tmp_path):
+    """Two halves of one domain never share a scene; the floor is per block, cached per base weights."""
+    import numpy as np
+
+    from backend.analysis.images import draw_group_halves, scene_of
+    from backend.training.suite import domain_target_floor
+
+    groups = ["a", "a", "b", "b", "c", "c", "d", "d", "e", "e"]
+    for seed in (1, 2, 3):
+        ia, ib = draw_group_halves(groups, 3, seed)
+        assert not {groups[i] for i in ia} & {groups[i] for i in ib} and len(ia) == len(ib) >= 2
+    assert scene_of(SimpleNamespace(meta={"scene_id": 3})) == "3" and \
+        scene_of(SimpleNamespace(meta={"frame_id": "test/000001/000004"})) == "test/000001"
+    with pytest.raises(Exception, match="2 scenes"):
+        draw_group_halves(["a"] * 6, 2, 0)
+    suite = replace(SUITES["smoke"], cka_images=3, cka_seeds=2)
+    res = domain_target_floor(suite, "toy", "toy", tmp_path)
+    assert len(res["rho"]) == 12 and all(0 < v <= 1 for v in res["rho"].values()) and res["n_images"] == 3
+    assert np.asarray(res["per_seed"]).shape == (2, 12)
+    assert domain_target_floor(suite, "toy", "toy", tmp_path) == json.loads(
+        (tmp_path / "cka" / "toy__target_floor.json").read_text())  # cached
