@@ -336,7 +336,7 @@ def experiments(shipped: Shipped) -> list[str]:
     for folder in sorted((RESULTS / "experiments").glob("*/")):
         suite, tabs = load(folder / "suite.json"), load(folder / "tables.json")
         cfg = (suite or {}).get("suite") or {}
-        if not suite or not (tabs or cfg.get("design") == "study"):  # a study shows its state before any cell
+        if not suite or not (tabs or cfg.get("design") in ("study", "study2")):  # a study shows its state early
             continue
         tabs = tabs or {}
         out += ["", f"### Suite `{cfg.get('name', folder.name)}`", "",
@@ -352,6 +352,9 @@ def experiments(shipped: Shipped) -> list[str]:
         if cfg.get("design") == "study":
             out += _study_state(folder, suite, tabs)
             out += study_summary(shipped, folder) + [""]
+        if cfg.get("design") == "study2":
+            out += study2_section(folder, suite, tabs)
+            continue
         for key in ("main", "rgb", "ablation"):
             t = tabs.get(key)
             if t:
@@ -360,6 +363,8 @@ def experiments(shipped: Shipped) -> list[str]:
                     out += _control_tests(t) + [""]
         if tabs.get("_findings"):
             out += ["#### What the study shows, per domain", "", *tabs["_findings"]["markdown"], ""]
+        if tabs.get("_trend_post_hoc"):
+            out += _trend_lines(tabs["_trend_post_hoc"], "Post hoc, not pre-registered (round two pre-registers it)")
         if tabs.get("_moved"):
             out += _moved_table(tabs["_moved"]) + [""]
         if cfg.get("design") == "study":
@@ -416,6 +421,46 @@ def _study_state(folder: Path, suite: dict, tabs: dict) -> list[str]:
     elif lr is None:
         out += ["", "Learning-rate stage: not finished yet."]
     return out + [""]
+
+
+def study2_section(folder: Path, suite: dict, tabs: dict) -> list[str]:
+    """Study round two: its pre-registered plan, how far its stages are (CKA, lr stage, cells) and, from its
+    tables.json, the per-domain questions with their verdicts (interim until every cell has landed)."""
+    cfg, base = suite.get("suite") or {}, suite.get("base")
+    out = [f"Pre-registered: [{rel(folder / 'PLAN.md')}](../{rel(folder / 'PLAN.md')}) (committed before its first "
+           "cell; later changes are appended there with a date and a reason)."]
+    cka = [d for d in cfg.get("domains", []) if (load(folder / "cka" / f"{d}.json") or {}).get("base") == base]
+    indep = [d for d in cka if ((load(folder / "cka" / f"{d}.json") or {}).get("report") or {}).get("config", {})
+             .get("independent_seeds")]
+    out += ["", f"CKA for the plans: {len(cka)} of {len(cfg.get('domains', []))} domains measured"
+            + (f" (independent seeds: {', '.join(indep) or 'none'})" if cka else "") + "."]
+    trials = [t for t in (load(p) for p in sorted((folder / "lr").glob("*.json"))) if t and t.get("base") == base]
+    lr = load(folder / "lr.json")
+    if lr and lr.get("base") == base:
+        out += ["", f"Learning rates chosen on the validation splits ({', '.join(lr.get('domains', []))}; seeds "
+                    f"{', '.join(map(str, lr.get('seeds') or [lr.get('seed')]))}; {lr.get('rule')}): " + "; ".join(
+                        f"{m} {c['lr']:g} (curve " + ", ".join(f"{k}: {v:.3f}" for k, v in c.get("grid", {}).items())
+                        + (", edge still wins" if c.get("edge_wins") else "") + ")"
+                        for m, c in (lr.get("methods") or {}).items()) + "."]
+    else:
+        out += ["", f"Learning-rate stage: {len(trials)} trial(s) done, not finished yet."]
+    rep = tabs.get("_study2")
+    if rep:
+        out += ["", *rep["markdown"]]
+    else:
+        out += ["", f"**Interim: 0 of {suite.get('n_cells', '?')} cells have landed.**"]
+    return out + [""]
+
+
+def _trend_lines(tr: dict, label: str) -> list[str]:
+    """The edge-loss trend test (a linear contrast over lambda across seeds) in one paragraph."""
+    t = tr["trend"]
+    return [f"{label}: the linear trend of point mIoU over the edge-loss weight on {tr['domain']} ({tr['rule']}; "
+            f"{len(tr['seeds'])} seeds): " + ", ".join(f"λ {lam:g}: {100 * m:.1f}" for lam, m in
+                                                        zip(tr["lambdas"], tr["means"]))
+            + f"; slope {100 * t['slope']['mean']:+.2f} points per unit λ, 95% CI [{100 * t['slope']['low']:+.2f}, "
+              f"{100 * t['slope']['high']:+.2f}], p {t['p']:.3g}, negative in "
+              f"{sum(x < 0 for x in t['slopes'])} of {len(t['slopes'])} seeds.", ""]
 
 
 def _control_tests(t: dict) -> list[str]:
@@ -509,8 +554,8 @@ def _suite_table(t: dict) -> list[str]:
     sig = {s["name"].split(" vs ", 1)[1]: s for s in t.get("significance") or [] if " vs " in s["name"]}
     doms = t["domains"]
 
-    def enc(r: dict) -> str:  # one count (older tables.json), or exact per domain
-        v = r["trainable_encoder"]
+    def enc(r: dict, key: str = "trainable_encoder") -> str:  # one count (older tables.json), or exact per domain
+        v = r.get(key) or {}
         if isinstance(v, int):
             return f"{v:,}"
         vals = [v[d] for d in doms if d in v]
@@ -526,9 +571,11 @@ def _suite_table(t: dict) -> list[str]:
             return pm(x["mean"], x["std"]) if x else "–"
 
         cells = [cell(r["per_domain"].get(d)) for d in doms] if len(doms) > 1 else []
-        rows.append([r["label"], *cells, cell(r.get("point_miou")), cell(r.get("point_bf1_2px")), delta, enc(r)])
+        rows.append([r["label"], *cells, cell(r.get("point_miou")), cell(r.get("point_bf1_2px")), delta, enc(r),
+                     enc(r, "trainable_total")])
     head = ["method", *(doms if len(doms) > 1 else [])]
-    head += ["mean" if len(doms) > 1 else f"{doms[0]}", "BF1@2px", f"Δ vs {ref} (Holm p)", "encoder params"]
+    head += ["mean" if len(doms) > 1 else f"{doms[0]}", "BF1@2px", f"Δ vs {ref} (Holm p)", "encoder params",
+             "trained params (all parts: encoder, decoder, depth branch)"]
     sig_rows = [name for name, x in sig.items() if x.get("significant")]
     control = [f"Positive control: {t['control']['verdict']}", ""] if t.get("control") else []
     return control + [f"{t['title']}. {t.get('metric', '')}; Δ = row − {ref}, paired t-test over seeds, Holm across the "

@@ -299,3 +299,28 @@ def test_readme_results_line_marks_the_synthetic_suite_stale_only_on_other_weigh
     assert "`synthetic` suite (**STALE**: retired weights" in tables.readme_block(shipped)
     shipped.identity = made_on  # as if the suite had been rerun on the shipped weights
     assert "`synthetic` suite, grasping" in tables.readme_block(shipped)
+
+
+def test_study2_shows_its_plan_stages_and_interim_verdicts(tables, tmp_path, monkeypatch):
+    base = "sam-tiny@sha256:00000000000000aa@256px"
+    s2 = tmp_path / "experiments" / "study2"
+    (s2 / "lr").mkdir(parents=True)
+    (s2 / "cka").mkdir()
+    (s2 / "suite.json").write_text(json.dumps({"suite": {"name": "study2", "design": "study2", "steps": 50,
+                                                         "seeds": [42, 123], "domains": ["transparent", "tabletop"]},
+                                               "base": base, "n_cells": 295}))
+    (s2 / "cka" / "transparent.json").write_text(json.dumps({"base": base, "report": {"config": {
+        "independent_seeds": True}}}))
+    (s2 / "lr" / "lora__transparent__lr0.001__s42.json").write_text(json.dumps({"base": base}))
+    monkeypatch.setattr(tables, "RESULTS", tmp_path)
+    text = "\n".join(tables.experiments(fake_shipped(tables)))
+    assert "PLAN.md" in text and "CKA for the plans: 1 of 2 domains measured (independent seeds: transparent)" in text
+    assert "Learning-rate stage: 1 trial(s) done, not finished yet." in text and "Interim: 0 of 295 cells" in text
+    (s2 / "lr.json").write_text(json.dumps({"base": base, "domains": ["transparent"], "seeds": [42, 123], "rule": "r",
+                                            "methods": {"repsam": {"lr": 3.33e-3, "edge_wins": True,
+                                                                   "grid": {"0.001": 0.4, "0.00333": 0.45}}}}))
+    (s2 / "tables.json").write_text(json.dumps({"_study2": {"markdown": ["**Interim: 3 of 295 cells have landed**",
+                                                                         "| q | transparent | untested |"]}}))
+    text = "\n".join(tables.experiments(fake_shipped(tables)))
+    assert "repsam 0.00333 (curve 0.001: 0.400, 0.00333: 0.450, edge still wins)" in text
+    assert "**Interim: 3 of 295 cells have landed**" in text and "| q | transparent | untested |" in text

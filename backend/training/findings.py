@@ -90,10 +90,12 @@ def _statement(text: str, recs: list[dict[str, Any]]) -> str:
         else:
             d = r["diff"]
             verdict = ("holds" if d["mean"] > 0 else "reversed") if r["significant"] else "not shown"
-            dz = "" if r.get("d_z") is None else f", paired d_z {r['d_z']:+.1f}, {r['wins']} of {len(r['seeds'])} seeds"
+            n = len(r["seeds"])
+            seeds = f"{n} seeds" if r.get("d_z") is None else \
+                f"paired d_z {r['d_z']:+.1f}, higher in {r['wins']} of {n} seeds"
             parts.append(f"{r['domain']}: {verdict} (Δ {100 * d['mean']:+.2f} points, paired 95% CI "
-                         f"[{100 * d['low']:+.2f}, {100 * d['high']:+.2f}]{dz}, Holm p {r['p_holm']:.3g}, "
-                         f"{len(r['seeds'])} seeds{budget})")
+                         f"[{100 * d['low']:+.2f}, {100 * d['high']:+.2f}], {seeds}, Holm p {r['p_holm']:.3g}"
+                         f"{budget})")
     return f"{text[0].upper()}{text[1:]}: " + "; ".join(parts) + "."
 
 

@@ -152,10 +152,12 @@ def rank_findings(cells: list[dict[str, Any]], domains: tuple[str, ...] | list[s
 
 
 def edge_trend(cells: list[dict[str, Any]], domain: str, *, lambdas: tuple[float, ...] = LAMBDAS2,
-               alpha: float = 0.05) -> dict[str, Any] | None:
+               alpha: float = 0.05, rows: dict[float, str] | None = None) -> dict[str, Any] | None:
     """Family F2: the pre-specified linear trend of point mIoU over the edge-loss weight on `domain` (the rows
-    "paper rule + depth, lambda=<l>"), over the seeds every lambda completed; and each lambda against 0.5 (Holm)."""
-    rows = {lam: f"paper rule + depth, lambda={lam:g}" for lam in lambdas}
+    "paper rule + depth, lambda=<l>", or `rows` {lambda: row label}), over the seeds every lambda completed; and
+    each lambda against 0.5 (Holm)."""
+    rows = rows or {lam: f"paper rule + depth, lambda={lam:g}" for lam in lambdas}
+    lambdas = tuple(sorted(rows))
     per = {lam: {c["seed"]: cell_score(c, domain, "point", "miou") for c in cells
                  if c["variant"] == r and c["domain"] == domain} for lam, r in rows.items()}
     seeds = sorted(set.intersection(*(set(v) for v in per.values())))
@@ -175,7 +177,7 @@ def edge_trend(cells: list[dict[str, Any]], domain: str, *, lambdas: tuple[float
     return {"domain": domain, "lambdas": list(lambdas), "seeds": seeds, "means": y.mean(axis=0).tolist(),
             "trend": tr.to_dict(), "significant": bool(tr.p < alpha), "alpha": alpha, "pairwise_vs_0.5": pairs,
             "rule": "per seed the least-squares slope of point mIoU on lambda; a two-sided one-sample t-test of the "
-                    "slopes against 0 (one pre-specified test); beside it each lambda vs 0.5, Holm over those"}
+                    "slopes against 0; beside it each lambda vs 0.5, Holm over those"}
 
 
 def _side_name(rows: list[str]) -> str:
@@ -265,9 +267,11 @@ def study2_report(cells: list[dict[str, Any]], suite, out) -> dict[str, Any]:
     done = {(c["variant"], c["domain"], c["seed"]) for c in cells} & want
     expected = {d: len(domain_seeds(suite, d)) for d in suite.domains}
     trend = edge_trend(cells, suite.ablation_domains[0]) if suite.ablation_domains else None
-    return {"cells_done": len(done), "cells_total": len(want), "complete": len(done) == len(want),
-            "findings": rank_findings(cells, suite.domains, expected=expected), "trend": trend,
-            "plans": _plans(out, suite.domains)}
+    rep = {"cells_done": len(done), "cells_total": len(want), "complete": len(done) == len(want),
+           "findings": rank_findings(cells, suite.domains, expected=expected), "trend": trend,
+           "plans": _plans(out, suite.domains)}
+    rep["markdown"] = study2_markdown(rep)  # what reports print as is (they read JSON, not this module)
+    return rep
 
 
 def study2_markdown(report: dict[str, Any]) -> list[str]:

@@ -274,6 +274,13 @@ def write_tables(out: Path, *, suite, variants: list, base: str | None = None) -
         from backend.training.findings import study_findings
 
         tables["_findings"] = study_findings(cells, tuple(suite.domains))
+        if suite.ablation_domains:  # round one's lambda sweep read as a trend: post hoc (round two pre-registers it)
+            from backend.training.rank_findings import edge_trend
+
+            trend = edge_trend(cells, suite.ablation_domains[0], rows={
+                0.0: "+ depth", 0.25: "repsam lambda=0.25", 0.5: "repsam", 1.0: "repsam lambda=1"})
+            if trend:
+                tables["_trend_post_hoc"] = trend
     if design == "study2":
         from backend.training.rank_findings import study2_report
 
