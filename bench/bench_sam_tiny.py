@@ -1,7 +1,7 @@
 """Benchmark: quality of the shipped sam-tiny weights.
 
 Held-out natural images (seed 424242+, never used in training: training streams use seeds [0, step]) at
-640x480, and zero-shot on each synthetic robotic domain, with the deterministic prompts of DESIGN.md (interior
+640x480, and zero-shot on each synthetic robotic domain, with the deterministic prompts of docs/design.md (interior
 point farthest from the boundary; tight box), mIoU per object instance and boundary F1 at 2 px, through the
 project's evaluator at full resolution. Targets on natural: point mIoU >= 0.70, box mIoU >= 0.80.
 

@@ -1,4 +1,4 @@
-"""Layers import downwards only (DESIGN.md): base <- data <- models <- analysis / training / evaluation <- jobs /
+"""Layers import downwards only (docs/design.md): base <- data <- models <- analysis / training / evaluation <- jobs /
 grasping / sessions <- api <- ui. The UI (repsam_ui) reaches the engine through backend.api alone and never
 imports torch.
 
@@ -126,7 +126,7 @@ def test_every_import_goes_down_the_layers():
     files = project_files()
     assert len(files) > 100  # the walk found the packages
     bad = violations(files, ROOT)
-    assert not bad, "imports against the layering (DESIGN.md):\n" + "\n".join(map(str, bad))
+    assert not bad, "imports against the layering (docs/design.md):\n" + "\n".join(map(str, bad))
 
 
 def _tree(tmp_path: Path, files: dict[str, str]) -> list[Path]:

@@ -42,7 +42,7 @@ from backend.errors import ConfigError
 __all__ = ["TARGETS", "STRATEGIES", "RULES", "parse_strategy", "PAPER_SPLIT", "LayerShapes", "layer_shapes", "lora_params", "paper_split",
            "contiguous_fit", "regime_labels", "paper_labels", "RankPlan", "plan_ranks"]
 
-TARGETS = ("attn.qkv", "attn.proj")  # the encoder's attention projections (DESIGN.md, Adapters)
+TARGETS = ("attn.qkv", "attn.proj")  # the encoder's attention projections (docs/design.md, Adapters)
 STRATEGIES = ("paper", "calibrated", "regimes", "proportional", "uniform", "inverted", "random")
 RULES = ("paper", "calibrated", "regimes")  # the rules a plan is made by; inverted / random permute one of them
 PAPER_SPLIT = (10, 22, 32)  # ViT-H blocks 1-10 / 11-22 / 23-32

@@ -1,4 +1,4 @@
-"""Linear CKA and the domain-similarity measures of DESIGN.md, as pure maths: arrays in, numbers out.
+"""Linear CKA and the domain-similarity measures of docs/design.md, as pure maths: arrays in, numbers out.
 
 Numpy or torch at the boundary, torch float64 inside. No IO, no hooks, no seeding here.
 

@@ -18,7 +18,7 @@ class CkaJobConfig:
         model: registry name (`sam-tiny`), `random:<name>`, or a checkpoint path.
         source: dataset path of the source (natural) domain, inside the data root.
         target: dataset path of the target (robotic) domain.
-        measure: "domain" (the default of DESIGN.md) or "paired" (`model` vs `other` on the `source` images: which
+        measure: "domain" (the default of docs/design.md) or "paired" (`model` vs `other` on the `source` images: which
             blocks a fine-tune moved; `target` is then unused).
         n_images: images per seed subset and domain.
         seeds: number of image subsets (mean ± std over them).

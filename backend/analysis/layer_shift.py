@@ -1,6 +1,6 @@
 """Collect per-block activations of a frozen SAM image encoder with forward hooks and stream them into CKA moments.
 
-Two measures (DESIGN.md, "The method, made precise"):
+Two measures (docs/design.md, "The method, made precise"):
 - domain: source images and target images through ONE model; per block the unpaired domain CKA of the two token
   covariances, plus the mean-shift term.
 - paired: the SAME images through TWO models (e.g. frozen vs adapted); per block the linear CKA of their tokens.
@@ -34,7 +34,7 @@ from backend.models.preprocess import geometry
 __all__ = ["PROJECT_SEEDS", "AnalysisConfig", "seeds_for", "find_vision_encoder", "model_label", "resolve_images",
            "draw_subsets", "domain_layer_similarity", "paired_layer_similarity", "analyze_layers"]
 
-PROJECT_SEEDS = (42, 123, 456, 789, 1024)  # DESIGN.md's five seeds
+PROJECT_SEEDS = (42, 123, 456, 789, 1024)  # docs/design.md's five seeds
 Progress = Callable[[int, int], None]
 
 
@@ -62,7 +62,7 @@ class AnalysisConfig:
         alpha: family-wise error rate (Holm over the blocks) of the "shifted beyond the floor" test.
     """
 
-    measure: str = "domain"  # which of DESIGN.md's two measures
+    measure: str = "domain"  # which of docs/design.md's two measures
     n_images: int = 40  # the paper's Table 1 used 500; 40 keeps a CPU run in minutes
     seeds: tuple[int, ...] = PROJECT_SEEDS  # mean ± std over image subsets, as in Table 1
     tokens_per_image: int | None = None  # subsampling bounds the accumulate cost on large grids

@@ -1,4 +1,4 @@
-"""Gated depth fusion on SAM's image embedding (DESIGN.md):
+"""Gated depth fusion on SAM's image embedding (docs/design.md):
 
     F_fused = W_f [F_rgb; F_d] + g ⊙ F_d,    g = σ(MLP([F_rgb; F_d]))
 

@@ -7,7 +7,7 @@
     python -m backend.training.experiments --suite paper --data-root /data/bench --model sam-vit-h \
         --weights /ckpt/sam_vit_h_4b8939.pth --device cuda --executor ray --ray-address auto [--dry-run]
 
-The `study` suite (the default; design "study", see `variants`) is DESIGN.md's protocol: the positive control
+The `study` suite (the default; design "study", see `variants`) is docs/design.md's protocol: the positive control
 decoder-only beside every encoder adapter, steps from the pilot (`--pilot`, recorded as `steps_source` in
 suite.json), a learning rate per method chosen on the validation split before the cells (backend.training.study:
 <out>/lr/, <out>/lr.json), VeRA in its own configuration, test splits of at least `min_test_frames`, per-instance
