@@ -98,12 +98,16 @@ class RGBDDataset(ABC, Sequence):
 
 @dataclass(frozen=True)
 class FormatSpec:
-    """A registered dataset format: its name, a cheap detector and the dataset class that reads it."""
+    """A registered dataset format: its name, a cheap detector and the dataset class that reads it.
+
+    `files`: the format's root may be a single file (a recording's `.bag`), not only a folder.
+    """
 
     name: str
     detect: Callable[[Path], bool]
     opener: Callable[..., RGBDDataset]
     description: str = ""
+    files: bool = False
 
 
 _FORMATS: dict[str, FormatSpec] = {}

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from backend.data.dataset import RGBDDataset, registered_formats
 from backend.data.formats import bop, cleargrasp, graspnet, ocid, repsam, wisdom, ycbv  # noqa: F401  (registers them)
+from backend.data.recording import dataset as _recording  # noqa: F401  (registers "recording": bags, MCAP)
 from backend.errors import DatasetError
 
 __all__ = ["detect_format", "open_dataset", "registered_formats"]
@@ -20,9 +21,11 @@ def detect_format(root: Path) -> str:
     root = Path(root)
     if not root.exists():
         raise DatasetError(f"dataset root {root} does not exist: check the path (see datasets/README.md)")
-    if not root.is_dir():
-        raise DatasetError(f"dataset root {root} is a file, not a directory")
-    hits = [name for name, spec in registered_formats().items() if spec.detect(root)]
+    is_file = not root.is_dir()
+    hits = [name for name, spec in registered_formats().items() if (spec.files or not is_file) and spec.detect(root)]
+    if is_file and not hits:
+        raise DatasetError(f"dataset root {root} is a file, not a directory (the only files RepSAM Studio opens are "
+                           "recordings: .bag, .mcap, .db3)")
     if not hits:
         known = ", ".join(sorted(registered_formats()))
         raise DatasetError(
@@ -46,7 +49,7 @@ def open_dataset(
 
     Args:
         root: the dataset's top directory (or a sub-folder the format accepts).
-        fmt: format name (`ocid`, `cleargrasp`, `graspnet`, `wisdom`, `ycbv`, `bop`, `repsam`); auto-detected
+        fmt: format name (`ocid`, `cleargrasp`, `graspnet`, `wisdom`, `ycbv`, `bop`, `repsam`, `recording`); auto-detected
             from the directory layout when None.
         split: `train` / `val` / `test` (or a format-specific split, see `available_splits()`); None = all.
         camera: sensor to read where a dataset has several (GraspNet: `realsense` | `kinect`).
