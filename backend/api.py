@@ -22,6 +22,7 @@ import numpy as np
 from backend.analysis.allocation import RankPlan
 from backend.data import RGBDDataset, RGBDFrame, detect_format
 from backend.data import open_dataset as _open_dataset
+from backend.data.recording.source import BAG_SUFFIXES
 from backend.data.pointcloud import point_cloud as _point_cloud
 from backend.errors import ConfigError, DatasetError, MissingReportError, RepSAMError
 from backend.jobs.spec import JobState, JobStatus, MetricPoint
@@ -197,6 +198,12 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
                 return
             if depth >= max_depth:
                 return
+            for f in sorted(p for p in d.iterdir() if p.is_file() and p.suffix in BAG_SUFFIXES):
+                try:  # a recording (.bag / .mcap / .db3) is a dataset in one file
+                    n = len(self.open_dataset(f))
+                except RepSAMError:
+                    n = 0
+                found.append(DatasetInfo(str(f.relative_to(root)), f, "recording", n))
             for c in sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith(".")):
                 walk(c, depth + 1)
 
