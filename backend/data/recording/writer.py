@@ -17,7 +17,7 @@ import numpy as np
 from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from backend.data.frame import CameraIntrinsics
 
@@ -80,6 +80,8 @@ class BagWriter:
         self.path, self.kind = Path(path), kind
         if kind == "ros1":
             self.store = get_typestore(Stores.ROS1_NOETIC)
+            if _TYPES["tf"] not in self.store.types:  # noetic's store has no tf2_msgs: add its one-line definition
+                self.store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", _TYPES["tf"]))
             self._w: Any = Writer1(self.path)
         elif kind in ("ros2", "mcap"):
             self.store = get_typestore(Stores.ROS2_HUMBLE)
