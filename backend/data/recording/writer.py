@@ -78,6 +78,7 @@ class BagWriter:
 
     def __init__(self, path: str | Path, *, kind: BagKind = "ros2") -> None:
         self.path, self.kind = Path(path), kind
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         if kind == "ros1":
             self.store = get_typestore(Stores.ROS1_NOETIC)
             if _TYPES["tf"] not in self.store.types:  # noetic's store has no tf2_msgs: add its one-line definition
