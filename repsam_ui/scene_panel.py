@@ -143,7 +143,8 @@ class ScenePanel:
             self.frame.value = index
         h, w = frame.rgb.shape[:2]
         labelled = int(frame.instances.max()) > 0
-        self.info.content = (f"**{name}** · frame {index + 1}/{n} · `{frame.meta.get('frame_id', index)}`  \n"
+        stamp = f" · t = {frame.meta['time_s']:.3f} s" if "time_s" in frame.meta else ""  # recordings
+        self.info.content = (f"**{name}** · frame {index + 1}/{n} · `{frame.meta.get('frame_id', index)}`{stamp}  \n"
                              f"{w}×{h} px · {len(points):,} points ({len(display):,} shown) · "
                              f"{'ground truth: %d objects' % len(np.unique(frame.instances[frame.instances > 0])) if labelled else 'no labels'}")
         if first:
