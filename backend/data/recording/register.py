@@ -36,20 +36,25 @@ def register_depth(depth: np.ndarray, depth_k: CameraIntrinsics, colour_k: Camer
     T = np.asarray(T_colour_depth, np.float64).reshape(4, 4)
     H, W = colour_k.height, colour_k.width
     v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    R, t = T[:3, :3], T[:3, 3]
+    z = depth[v, u]
+    x = z * ((np.arange(depth_k.width, dtype=np.float32) - np.float32(depth_k.cx)) / np.float32(depth_k.fx))[u]
+    y = z * ((np.arange(depth_k.height, dtype=np.float32) - np.float32(depth_k.cy)) / np.float32(depth_k.fy))[v]
+    R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
+    p = [R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)]  # pixel centres in the colour camera
+    # the footprint's corners (+-0.5 px in the depth image) sit at p -+ z * half, half = R (0.5/fx, 0.5/fy, 0)
+    half = (R[:, 0] * np.float32(0.5 / depth_k.fx) + R[:, 1] * np.float32(0.5 / depth_k.fy)).astype(np.float32)
+    fx, fy, cx, cy = (np.float32(a) for a in (colour_k.fx, colour_k.fy, colour_k.cx, colour_k.cy))
 
-    def project(du: float, dv: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = (u + du - depth_k.cx) / depth_k.fx * z
-        y = (v + dv - depth_k.cy) / depth_k.fy * z
-        p = R @ np.stack([x, y, z]) + t[:, None]
-        zc = p[2]
+    def project(sign: float) -> tuple[np.ndarray, np.ndarray]:
+        q = [p[i] + np.float32(sign) * half[i] * z for i in range(3)]
         with np.errstate(divide="ignore", invalid="ignore"):
-            return p[0] / zc * colour_k.fx + colour_k.cx, p[1] / zc * colour_k.fy + colour_k.cy, zc
+            return q[0] / q[2] * fx + cx, q[1] / q[2] * fy + cy
 
-    x0, y0, _ = project(-0.5, -0.5)
-    x1, y1, _ = project(0.5, 0.5)
-    xc, yc, zc = project(0.0, 0.0)
+    zc = p[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc, yc = p[0] / zc * fx + cx, p[1] / zc * fy + cy
+    x0, y0 = project(-1.0)
+    x1, y1 = project(1.0)
     # colour pixels whose centres lie in the footprint [a, b); at least the one under the footprint's centre
     xa, xb = np.ceil(np.minimum(x0, x1)), np.ceil(np.maximum(x0, x1)) - 1
     ya, yb = np.ceil(np.minimum(y0, y1)), np.ceil(np.maximum(y0, y1)) - 1
@@ -61,12 +66,16 @@ def register_depth(depth: np.ndarray, depth_k: CameraIntrinsics, colour_k: Camer
     xa, ya = np.maximum(xa, 0).astype(np.int64), np.maximum(ya, 0).astype(np.int64)
     xb = np.minimum(np.minimum(xb, W - 1).astype(np.int64), xa + max_footprint - 1)
     yb = np.minimum(np.minimum(yb, H - 1).astype(np.int64), ya + max_footprint - 1)
-    out = np.full(H * W, np.inf)
+    out = np.full(H * W, np.inf, np.float32)
     span_x = int((xb - xa).max(initial=0))
     span_y = int((yb - ya).max(initial=0))
+    base = ya * W + xa
     for dy in range(span_y + 1):
         for dx in range(span_x + 1):
+            if dx == 0 and dy == 0:
+                np.minimum.at(out, base, zc)
+                continue
             sel = (xa + dx <= xb) & (ya + dy <= yb)
-            np.minimum.at(out, (ya[sel] + dy) * W + xa[sel] + dx, zc[sel])
-    out[~np.isfinite(out)] = 0.0
-    return out.reshape(H, W).astype(np.float32)
+            np.minimum.at(out, base[sel] + (dy * W + dx), zc[sel])
+    out[np.isinf(out)] = 0.0
+    return out.reshape(H, W)
