@@ -56,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         out = extract(args.bag, args.out, config=cfg, overwrite=args.overwrite,
                       progress=lambda i, n: print(f"\r{i}/{n} frames", end="", file=sys.stderr, flush=True))
-        print(f"\nwrote {out} ({time.perf_counter() - t0:.1f} s); open it with --data-root {out.parent}", file=sys.stderr)
+        print(f"\nwrote {out} ({time.perf_counter() - t0:.1f} s); open it with --data-root {out.parent}",
+              file=sys.stderr)
         return 0
     except (RepSAMError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

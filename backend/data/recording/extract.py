@@ -52,8 +52,9 @@ def extract(bag: str | Path, out: str | Path, *, config: RecordingConfig | None 
                 frame = ds[i]  # CorruptFrameError propagates: strict
                 writer.write_unit(0, [frame], i, {})
                 m = frame.meta
-                frames_info.append({"id": f"{i:06d}", "colour_index": m["colour_index"], "depth_index": m["depth_index"],
-                                    "colour_timestamp_ns": m["timestamp_ns"], "depth_timestamp_ns": m["depth_timestamp_ns"]})
+                frames_info.append({"id": f"{i:06d}", "colour_index": m["colour_index"],
+                                    "depth_index": m["depth_index"], "colour_timestamp_ns": m["timestamp_ns"],
+                                    "depth_timestamp_ns": m["depth_timestamp_ns"]})
                 if progress:
                     progress(i + 1, len(ds))
             ids = [f["id"] for f in frames_info]

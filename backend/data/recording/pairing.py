@@ -48,7 +48,8 @@ class Pairing:
         s = (f"{len(self.pairs)} pairs within {ms:g} ms; {len(self.unpaired_colour)} colour and "
              f"{len(self.unpaired_depth)} depth frames unpaired; {len(self.gaps)} gaps")
         if self.gaps:
-            s += " (" + ", ".join(f"{(b - a) / 1e9:.3f} s" for a, b in self.gaps[:5]) + (", ..." if len(self.gaps) > 5 else "") + ")"
+            more = ", ..." if len(self.gaps) > 5 else ""
+            s += " (" + ", ".join(f"{(b - a) / 1e9:.3f} s" for a, b in self.gaps[:5]) + more + ")"
         return s
 
 

@@ -26,7 +26,8 @@ def inspect_recording(path: str | Path, config: RecordingConfig | None = None) -
     with BagSource(path) as src:
         topics = []
         for name, t in src.topics.items():
-            row: dict[str, Any] = {"topic": name, "type": t.msgtype, "count": t.count, "rate_hz": _rate(src.times(name))}
+            row: dict[str, Any] = {"topic": name, "type": t.msgtype, "count": t.count,
+                                   "rate_hz": _rate(src.times(name))}
             if t.msgtype in (IMAGE, COMPRESSED) and t.count:
                 msg = src.read(name, 0)[1]
                 if t.msgtype == IMAGE:

@@ -137,7 +137,8 @@ class BagSource:
 
     def _conn(self, topic: str) -> Any:
         if topic not in self._conns:
-            raise DatasetError(f"recording {self.path} has no topic {topic!r}; it has: {', '.join(sorted(self._conns))}")
+            raise DatasetError(f"recording {self.path} has no topic {topic!r}; it has: "
+                               f"{', '.join(sorted(self._conns))}")
         return self._conns[topic]
 
     def times(self, topic: str) -> list[int]:

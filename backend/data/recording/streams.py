@@ -202,9 +202,9 @@ def plan_streams(src: BagSource, config: RecordingConfig | None = None) -> Strea
     dk = intrinsics_from_info(src.read_first(dinfo), f"{dinfo} message 0") if dinfo else None
     if ck is None and dk is None:
         if (cw, ch) != (dw, dh):
-            raise DatasetError(f"recording {src.path}: colour {colour} message 0 is {cw}x{ch} and depth {depth} message "
-                               f"0 is {dw}x{dh}, and the bag has no CameraInfo for either, so depth can't be registered "
-                               "to colour; record the camera_info topics too")
+            raise DatasetError(f"recording {src.path}: colour {colour} message 0 is {cw}x{ch} and depth {depth} "
+                               f"message 0 is {dw}x{dh}, and the bag has no CameraInfo for either, so depth can't be "
+                               "registered to colour; record the camera_info topics too")
         f = 0.5 * cw / np.tan(np.radians(30.0))
         ck = CameraIntrinsics(f, f, (cw - 1) / 2, (ch - 1) / 2, cw, ch)
         notes.append("no CameraInfo: intrinsics assumed (60 deg horizontal field of view); point clouds are "

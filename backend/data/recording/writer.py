@@ -119,7 +119,8 @@ class BagWriter:
         msgtype = msg.__msgtype__
         if topic not in self._conns:
             self._conns[topic] = self._w.add_connection(topic, msgtype, typestore=self.store)
-        data = self.store.serialize_ros1(msg, msgtype) if self.kind == "ros1" else self.store.serialize_cdr(msg, msgtype)
+        ser = self.store.serialize_ros1 if self.kind == "ros1" else self.store.serialize_cdr
+        data = ser(msg, msgtype)
         self._w.write(self._conns[topic], int(t_ns), data)
 
     def raw_image(self, topic: str, t_ns: int, data: bytes, *, width: int, height: int, encoding: str, step: int,
