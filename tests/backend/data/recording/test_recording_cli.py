@@ -1,5 +1,5 @@
 """`python -m backend.data.recording inspect / extract` on all three bag kinds, and a recording's frames going
-through an annotation session into a dataset a fine-tune job trains on."""
+through an annotation session into a fine-tune run and an evaluation."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ def test_the_cli_runs_as_a_module_and_reports_errors_without_a_traceback(tmp_pat
 
 
 @pytest.mark.slow  # a real (one-step) fine-tune: model build and torch start-up, ~30 s on 2 shared cores
-def test_recording_frames_go_through_a_session_into_a_finetune_run(tmp_path, rig):
+def test_recording_frames_go_through_a_session_into_a_finetune_run_and_an_evaluation(tmp_path, rig):
     bag = aligned_recording(tmp_path / "data" / "robot.bag", rig, kind="ros1")
     rec = open_dataset(bag)
     s = AnnotationSession(tmp_path / "ws" / "annotations", "robot")
@@ -86,3 +86,12 @@ def test_recording_frames_go_through_a_session_into_a_finetune_run(tmp_path, rig
 
     run = finetune(tiny_config(tmp_path / "ws", dataset=str(paths["root"]), steps=1, max_val_frames=1))
     assert (run.run_dir / "train_log.jsonl").is_file() and np.isfinite(run.final_loss)
+    # what the Failures tab runs ("all" frames of the annotated recording), with the run just trained
+    from backend.evaluation.config import EvaluationConfig
+    from backend.evaluation.runner import evaluate_dataset, read_records
+
+    ev = tmp_path / "ws" / "evaluations" / "robot"
+    evaluate_dataset(EvaluationConfig(models=(str(run.run_dir),), dataset=str(paths["root"]), split=None,
+                                      prompt="point", min_area_px=1, out=str(ev)))
+    recs = [r for r in read_records(ev / "instances.jsonl") if not r.get("empty")]
+    assert sorted({r["frame_index"] for r in recs}) == [0, 1, 2, 3] and all(0 <= r["iou"] <= 1 for r in recs)

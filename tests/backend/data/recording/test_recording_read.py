@@ -36,6 +36,10 @@ def test_16uc1_round_trip_is_bit_exact_in_every_bag_kind(tmp_path, rig, kind):
         assert f.intrinsics == rig.colour_k
         assert f.meta["colour_index"] == i and f.meta["timestamp_ns"] == stamps(4)[i]
     ds.close()
+    if kind != "ros1":  # the storage file alone (a bare .db3 / .mcap) opens too
+        bare = open_dataset(next(p for p in path.iterdir() if p.suffix in (".db3", ".mcap")))
+        assert len(bare) == 4 and np.array_equal(bare[3].rgb, rig.colour[3].rgb)
+        bare.close()
 
 
 @pytest.mark.parametrize("kind", ["ros1", "mcap"])
