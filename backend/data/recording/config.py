@@ -17,7 +17,7 @@ class RecordingConfig:
         depth_topic: depth image topic; None = the only depth stream (an aligned one is preferred).
         tolerance_ms: colour and depth pair only when their bag times are at most this far apart.
         depth_scale: metres per unit of integer depth; None = the recording's `Depth Units` or 0.001 (mm).
-        start_s, end_s: time window in seconds from the recording's first message; None = unbounded.
+        start_s, end_s: time window in seconds from the first colour or depth message; None = unbounded.
         every: keep every N-th pair (after the window).
         rate_hz: keep at most this many pairs per second (after `every`); None = all.
         register: reproject depth into the colour camera; None = only when the depth is not already aligned.

@@ -32,6 +32,7 @@ INFO = "sensor_msgs/msg/CameraInfo"
 TF = "tf2_msgs/msg/TFMessage"
 _RS = re.compile(r"^/device_(\d+)/sensor_(\d+)/(Color|Depth)_(\d+)/image/data$")
 _DEPTH_ENC = ("16UC1", "mono16", "32FC1")
+_INFRARED = re.compile(r"infra|/ir[0-9]?(/|_|$)", re.IGNORECASE)
 
 
 @dataclass(frozen=True)
@@ -111,6 +112,10 @@ def _choose(kind: str, cands: list[str], given: str | None, src: BagSource) -> s
         aligned = [c for c in uniq if "aligned" in c]
         if len(aligned) == 1:
             return aligned[0]
+    if len(uniq) > 1 and kind == "colour":  # infrared imagers publish mono8 too: a colour camera beats them
+        visible = [c for c in uniq if not _INFRARED.search(c)]
+        if len(visible) == 1:
+            return visible[0]
     if len(uniq) > 1:
         raise DatasetError(f"recording {src.path} has several {kind} streams: {', '.join(uniq)}; choose one with "
                            f"--{kind}-topic (or {kind}_topic= in RecordingConfig)")
@@ -195,6 +200,7 @@ def plan_streams(src: BagSource, config: RecordingConfig | None = None) -> Strea
     c0, d0 = src.read(colour, 0)[1], src.read(depth, 0)[1]
     cframe, dframe = str(c0.header.frame_id), str(d0.header.frame_id)
     notes: list[str] = []
+    same_camera = False  # no CameraInfo to tell the cameras apart: depth is taken as aligned
     cw, ch = _size(c0, f"{colour} message 0")
     dw, dh = _size(d0, f"{depth} message 0")
     cinfo, dinfo = _info_topic(src, colour, cframe), _info_topic(src, depth, dframe)
@@ -207,19 +213,20 @@ def plan_streams(src: BagSource, config: RecordingConfig | None = None) -> Strea
                                "registered to colour; record the camera_info topics too")
         f = 0.5 * cw / np.tan(np.radians(30.0))
         ck = CameraIntrinsics(f, f, (cw - 1) / 2, (ch - 1) / 2, cw, ch)
+        same_camera = True
         notes.append("no CameraInfo: intrinsics assumed (60 deg horizontal field of view); point clouds are "
                      "only roughly to scale")
     if ck is None:
         if (cw, ch) != (dw, dh):
             raise DatasetError(f"recording {src.path}: colour {colour} ({cw}x{ch}) has no CameraInfo and its size "
                                f"differs from depth {depth} message 0 ({dw}x{dh}); record the colour camera_info")
-        ck = dk
+        ck, same_camera = dk, True
         notes.append(f"no colour CameraInfo: the depth camera's ({dinfo}) is used")
     if dk is None:
         if (cw, ch) != (dw, dh):
             raise DatasetError(f"recording {src.path}: depth {depth} message 0 ({dw}x{dh}) has no CameraInfo and its "
                                f"size differs from colour {colour} ({cw}x{ch}); record the depth camera_info")
-        dk = ck
+        dk, same_camera = ck, True
         notes.append("no depth CameraInfo: depth taken as aligned to colour")
     if (ck.width, ck.height) != (cw, ch):
         raise DatasetError(f"recording {src.path}: CameraInfo {cinfo} is {ck.width}x{ck.height} but {colour} message 0 "
@@ -238,7 +245,11 @@ def plan_streams(src: BagSource, config: RecordingConfig | None = None) -> Strea
     if cfg.depth_scale is not None:
         scale, scale_src = float(cfg.depth_scale), "configured"
     # alignment and extrinsic
-    aligned = "aligned" in depth or dframe == cframe or dk == ck and dframe in ("", cframe)
+    if rs:  # RealSense bags say nothing by frame id: aligned only when the depth stream is the colour camera
+        T_rs = _realsense_extrinsic(src, colour, depth)
+        aligned = same_camera or "aligned" in depth.lower() or (dk == ck and (T_rs is None or np.allclose(T_rs, np.eye(4))))
+    else:
+        aligned = same_camera or "aligned" in depth or (dframe == cframe and dframe != "")
     T, t_src = None, "none needed (aligned)"
     if not aligned or cfg.register:
         T = _realsense_extrinsic(src, colour, depth) if rs else _tf_static(src, cframe, dframe)

@@ -33,6 +33,7 @@ REALSENSE_TOPICS = {
     "colour": "/device_0/sensor_1/Color_0/image/data",
     "colour_info": "/device_0/sensor_1/Color_0/info/camera_info",
     "colour_tf": "/device_0/sensor_1/Color_0/tf/0",
+    "infrared": "/device_0/sensor_0/Infrared_1/image/data",
 }
 
 _TYPES = {
@@ -246,7 +247,8 @@ def write_recording(
     else:
         cinfo = colour_topic.rsplit("/", 1)[0] + "/camera_info"
         dinfo = depth_topic.rsplit("/", 1)[0] + "/camera_info"
-    cframe, dframe = "camera_color_optical_frame", "camera_depth_optical_frame"
+    # RealSense recordings are read by topic, not frame id: the same (empty) frame id for both tests exactly that
+    cframe, dframe = ("", "") if rs else ("camera_color_optical_frame", "camera_depth_optical_frame")
     t0 = min([t for t, _ in colour] + [t for t, _ in depth])
     with BagWriter(path, kind=kind) as w:
         if rs:
@@ -259,6 +261,8 @@ def write_recording(
         msgs = [(t, 0, a) for t, a in colour] + [(t, 1, a) for t, a in depth]
         for t, which, arr in sorted(msgs, key=lambda m: (m[0], m[1])):
             if which == 0:
+                if rs:  # a D4xx recording also holds its infrared imager (mono8): it must not pass for colour
+                    w.image(REALSENSE_TOPICS["infrared"], t, arr[:, :, 1], "mono8", frame_id=cframe)
                 if camera_info:
                     w.camera_info(cinfo, t, colour_k, frame_id=cframe)
                 _colour(w, colour_topic, t, arr, colour_encoding, cframe)

@@ -73,6 +73,8 @@ def test_realsense_viewer_tree_with_depth_units_and_extrinsics(tmp_path, rig):
     ds = open_dataset(path)
     plan = ds.plan
     assert plan.realsense and plan.colour_topic == "/device_0/sensor_1/Color_0/image/data"
+    assert "/device_0/sensor_0/Infrared_1/image/data" in ds.source.topics  # mono8, not taken for colour
+    assert not plan.aligned  # both streams have the same (empty) frame id: the extrinsics decide
     assert plan.depth_scale == pytest.approx(0.0001) and "Depth Units" in plan.depth_scale_source
     assert plan.depth_info == "/device_0/sensor_0/Depth_0/info/camera_info"
     assert np.allclose(plan.T_colour_depth, T_COLOUR_DEPTH, atol=1e-6)
