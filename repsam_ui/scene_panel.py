@@ -144,9 +144,12 @@ class ScenePanel:
         h, w = frame.rgb.shape[:2]
         labelled = int(frame.instances.max()) > 0
         stamp = f" · t = {frame.meta['time_s']:.3f} s" if "time_s" in frame.meta else ""  # recordings
+        if "gap_before_s" in frame.meta:
+            stamp += f" (after a {frame.meta['gap_before_s']:.2f} s gap)"
         self.info.content = (f"**{name}** · frame {index + 1}/{n} · `{frame.meta.get('frame_id', index)}`{stamp}  \n"
                              f"{w}×{h} px · {len(points):,} points ({len(display):,} shown) · "
-                             f"{'ground truth: %d objects' % len(np.unique(frame.instances[frame.instances > 0])) if labelled else 'no labels'}")
+                             f"{'ground truth: %d objects' % len(np.unique(frame.instances[frame.instances > 0])) if labelled else 'no labels'}"
+                             + (f"  \n{frame.meta['pairing']}" if "pairing" in frame.meta else ""))
         if first:
             self.frame_camera()
         self.ui.on_frame_loaded()

@@ -41,7 +41,7 @@ def test_a_bag_opens_as_a_point_cloud_and_a_click_segments_an_object(rec_studio,
         ui = tab.ui
         assert ui.state.dataset == "robot.bag" and ui.state.n_frames == 2
         body = tab.page.inner_text("body")
-        assert "robot.bag" in body and "t = 0.000 s" in body
+        assert "robot.bag" in body and "t = 0.000 s" in body and "2 pairs within 15 ms" in body
         # the cloud is the registered depth in the colour camera: its pixels see the rig's true depth
         st = ui.state
         px = st.cloud.pixels

@@ -3,8 +3,9 @@
 Opening reads the bag's index, decodes the first message of each candidate topic (to classify it) and pairs
 the timestamps; `dataset[i]` then decodes one colour and one depth message and registers depth to colour.
 Frames are `RGBDFrame`s in the colour camera (metres, 0 = missing, no labels: instances are all 0), with
-`meta["timestamp_ns"]` (the colour message's bag time), `meta["time_s"]` (from the recording's start) and the
-topics and message indices they came from.
+`meta["timestamp_ns"]` (the colour message's bag time), `meta["time_s"]` (from the recording's start), the
+topics and message indices they came from, the pairing's summary and `meta["gap_before_s"]` when a gap of the
+pairing lies between the previous frame and this one.
 """
 
 from __future__ import annotations
@@ -118,7 +119,14 @@ class RecordingDataset(RGBDDataset):
             "time_s": (pair.t_colour - self.t0) / 1e9, "source": str(self.root),
             "colour_topic": plan.colour_topic, "depth_topic": plan.depth_topic,
             "colour_index": pair.colour, "depth_index": pair.depth, "registered": not plan.aligned,
+            "pairing": self.pairing.summary(),
         }
+        k = int(frame_id)
+        if k > 0:  # a gap of the pairing (dropped frames) between the previous frame and this one
+            prev = self.selected[k - 1].t_colour
+            gaps = [(a, b) for a, b in self.pairing.gaps if prev <= a and b <= pair.t_colour]
+            if gaps:
+                meta["gap_before_s"] = max(b - a for a, b in gaps) / 1e9
         return RGBDFrame(rgb=rgb, depth=depth, intrinsics=ck, instances=np.zeros(rgb.shape[:2], np.int32), meta=meta)
 
 

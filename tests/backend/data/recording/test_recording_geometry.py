@@ -100,7 +100,10 @@ def test_pairing_with_jitter_and_a_dropped_depth_frame(tmp_path, rig):
     assert [(q.colour, q.depth) for q in p.pairs] == [(i, i if i < 5 else i - 1) for i in range(n) if i != 5]
     assert len(p.gaps) == 1 and p.gaps[0] == (tc[4], tc[6])
     assert "7 pairs" in p.summary() and "1 colour" in p.summary()
-    assert [f.meta["colour_index"] for f in ds] == [0, 1, 2, 3, 4, 6, 7]
+    frames = list(ds)
+    assert [f.meta["colour_index"] for f in frames] == [0, 1, 2, 3, 4, 6, 7]
+    assert [i for i, f in enumerate(frames) if "gap_before_s" in f.meta] == [5]  # frame 6 follows the gap
+    assert frames[5].meta["gap_before_s"] == pytest.approx((tc[6] - tc[4]) / 1e9)
     ds.close()
 
 
