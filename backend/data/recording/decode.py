@@ -98,14 +98,21 @@ def decode_depth(msg: Any, where: str, *, scale: float = 0.001) -> np.ndarray:
 
     Args:
         msg: `Image` 16UC1 / mono16 (units of `scale` metres), 32FC1 (metres; NaN/Inf -> 0), or `CompressedImage`
-            compressedDepth png.
+            compressedDepth png, or a plain `compressed` 16UC1 png.
         scale: metres per unit of integer depth (0.001 = millimetres; RealSense's `Depth Units`).
     """
     if hasattr(msg, "format"):
-        if not is_compressed_depth(msg):
-            raise CorruptFrameError(f"{where}: CompressedImage {msg.format!r} is not compressedDepth; depth must be an "
-                                    f"Image ({', '.join(DEPTH_ENCODINGS)}) or compressedDepth png")
-        depth = _compressed_depth(msg, where, scale)
+        enc = str(msg.format).split(";")[0].strip()
+        if is_compressed_depth(msg):
+            depth = _compressed_depth(msg, where, scale)
+        elif enc in ("16UC1", "mono16"):  # image_transport's plain `compressed` png of 16-bit depth
+            img = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+            if img is None or img.dtype != np.uint16 or img.ndim != 2:
+                raise CorruptFrameError(f"{where}: CompressedImage {msg.format!r} is not a 16-bit single-channel png")
+            depth = img.astype(np.float32) * np.float32(scale)
+        else:
+            raise CorruptFrameError(f"{where}: CompressedImage {msg.format!r} is not depth; depth must be an Image "
+                                    f"({', '.join(DEPTH_ENCODINGS)}), compressedDepth png or a 16UC1 png")
     else:
         arr = _raw_array(msg, where)
         if arr.dtype == np.uint8:

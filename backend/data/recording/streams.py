@@ -80,8 +80,9 @@ def image_topics(src: BagSource) -> tuple[list[str], list[str]]:
         if topic.msgtype not in (IMAGE, COMPRESSED) or topic.count == 0:
             continue
         msg = src.read(name, 0)[1]
-        if topic.msgtype == COMPRESSED:
-            (depth if is_compressed_depth(msg) else colour).append(name)
+        if topic.msgtype == COMPRESSED:  # compressedDepth, or a plain 16-bit png of depth ("16UC1; png compressed")
+            enc = str(msg.format).split(";")[0].strip()
+            (depth if is_compressed_depth(msg) or enc in _DEPTH_ENC else colour).append(name)
         elif str(msg.encoding) in _DEPTH_ENC:
             depth.append(name)
         else:
@@ -183,10 +184,10 @@ def _realsense_extrinsic(src: BagSource, colour_topic: str, depth_topic: str) ->
     return np.linalg.inv(T_ref_colour) @ T_ref_depth
 
 
-def _size(msg: Any, where: str) -> tuple[int, int]:
+def _size(msg: Any, where: str, *, depth: bool) -> tuple[int, int]:
     if hasattr(msg, "width"):
         return int(msg.width), int(msg.height)
-    arr = decode_depth(msg, where) if is_compressed_depth(msg) else decode_colour(msg, where)
+    arr = decode_depth(msg, where) if depth else decode_colour(msg, where)
     return arr.shape[1], arr.shape[0]
 
 
@@ -201,8 +202,8 @@ def plan_streams(src: BagSource, config: RecordingConfig | None = None) -> Strea
     cframe, dframe = str(c0.header.frame_id), str(d0.header.frame_id)
     notes: list[str] = []
     same_camera = False  # no CameraInfo to tell the cameras apart: depth is taken as aligned
-    cw, ch = _size(c0, f"{colour} message 0")
-    dw, dh = _size(d0, f"{depth} message 0")
+    cw, ch = _size(c0, f"{colour} message 0", depth=False)
+    dw, dh = _size(d0, f"{depth} message 0", depth=True)
     cinfo, dinfo = _info_topic(src, colour, cframe), _info_topic(src, depth, dframe)
     ck = intrinsics_from_info(src.read_first(cinfo), f"{cinfo} message 0") if cinfo else None
     dk = intrinsics_from_info(src.read_first(dinfo), f"{dinfo} message 0") if dinfo else None

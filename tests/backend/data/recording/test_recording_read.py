@@ -57,6 +57,39 @@ def test_compressed_depth_png_round_trip_is_exact_in_millimetres(tmp_path, rig):
     ds.close()
 
 
+def test_a_realsense_ros_driver_topic_set_chooses_colour_and_aligned_depth(tmp_path, rig):
+    """realsense2_camera publishes colour (+ /compressed), infrared mono8, raw and aligned depth, and a 16UC1 png
+    `compressed` twin of the depth: the colour camera and the aligned depth are chosen, nothing is ambiguous."""
+    import cv2
+
+    from backend.data.recording.writer import BagWriter
+
+    w = BagWriter(tmp_path / "rs_driver", kind="ros2")
+    for i, t in enumerate(stamps(2)):
+        f = rig.colour[i]
+        mm = np.round(f.depth * 1000).astype(np.uint16)
+        w.camera_info("/camera/color/camera_info", t, rig.colour_k)
+        w.camera_info("/camera/aligned_depth_to_color/camera_info", t, rig.colour_k)
+        w.image("/camera/color/image_raw", t, f.rgb, "rgb8")
+        w.compressed("/camera/color/image_raw/compressed", t, "rgb8; jpeg compressed bgr8",
+                     cv2.imencode(".jpg", f.rgb[:, :, ::-1])[1].tobytes())
+        w.image("/camera/infra1/image_rect_raw", t, f.rgb[:, :, 0], "mono8")
+        w.image("/camera/depth/image_rect_raw", t, mm, "16UC1")
+        w.image("/camera/aligned_depth_to_color/image_raw", t, mm, "16UC1")
+        w.compressed("/camera/aligned_depth_to_color/image_raw/compressed", t, "16UC1; png compressed",
+                     cv2.imencode(".png", mm)[1].tobytes())
+    w.close()
+    ds = open_dataset(tmp_path / "rs_driver")
+    assert (ds.plan.colour_topic, ds.plan.depth_topic) == ("/camera/color/image_raw",
+                                                           "/camera/aligned_depth_to_color/image_raw")
+    assert ds.plan.aligned and np.array_equal(_units(ds[1].depth), _units(rig.colour[1].depth))
+    ds.close()
+    png = RecordingDataset(tmp_path / "rs_driver", config=RecordingConfig(
+        depth_topic="/camera/aligned_depth_to_color/image_raw/compressed"))
+    assert np.array_equal(_units(png[0].depth), _units(rig.colour[0].depth))
+    png.close()
+
+
 @pytest.mark.parametrize("enc", ["bgr8", "rgba8", "bgra8", "png"])
 def test_colour_encodings_decode_to_the_same_rgb(tmp_path, rig, enc):
     ds = open_dataset(aligned_recording(tmp_path / ("c.bag" if enc == "png" else "c"), rig,
