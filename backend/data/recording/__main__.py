@@ -21,7 +21,8 @@ from backend.errors import RepSAMError
 def _config(args: argparse.Namespace) -> RecordingConfig:
     return RecordingConfig(colour_topic=args.colour_topic, depth_topic=args.depth_topic, tolerance_ms=args.tolerance_ms,
                            depth_scale=args.depth_scale, start_s=args.start, end_s=args.end,
-                           every=getattr(args, "every", 1), rate_hz=getattr(args, "rate", None))
+                           every=getattr(args, "every", 1), rate_hz=getattr(args, "rate", None),
+                           time_source=args.time_source)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
         s.add_argument("--depth-topic")
         s.add_argument("--tolerance-ms", type=float, default=RecordingConfig.tolerance_ms,
                        help="largest colour/depth time difference that pairs (default %(default)s ms)")
+        s.add_argument("--time-source", choices=("bag", "header"), default="bag",
+                       help="pair by bag (arrival) time from the index, or by header stamps (reads every image once)")
         s.add_argument("--depth-scale", type=float, help="metres per depth unit (default: recording's, or 0.001)")
         s.add_argument("--start", type=float, help="seconds from the recording's start")
         s.add_argument("--end", type=float, help="seconds from the recording's start")

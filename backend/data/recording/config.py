@@ -21,6 +21,8 @@ class RecordingConfig:
         every: keep every N-th pair (after the window).
         rate_hz: keep at most this many pairs per second (after `every`); None = all.
         register: reproject depth into the colour camera; None = only when the depth is not already aligned.
+        time_source: pair by "bag" time (the recorder's receive time, read from the index: nothing else is read)
+            or by "header" stamp (the camera's capture time; reads every colour and depth message once on open).
     """
 
     colour_topic: str | None = None  # several colour streams in a bag are common (raw + rectified)
@@ -32,6 +34,7 @@ class RecordingConfig:
     every: int = 1
     rate_hz: float | None = None
     register: bool | None = None
+    time_source: str = "bag"  # a driver stamps capture time in the header; the bag records arrival
 
     def __post_init__(self) -> None:
         if not (self.tolerance_ms >= 0):
@@ -46,6 +49,8 @@ class RecordingConfig:
             v = getattr(self, name)
             if v is not None and not (v >= 0):
                 raise ValueError(f"RecordingConfig.{name} must be >= 0 seconds, got {v!r}")
+        if self.time_source not in ("bag", "header"):
+            raise ValueError(f"RecordingConfig.time_source must be 'bag' or 'header', got {self.time_source!r}")
         if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
             raise ValueError(f"RecordingConfig.end_s ({self.end_s}) must be after start_s ({self.start_s})")
 

@@ -69,10 +69,11 @@ class RecordingDataset(RGBDDataset):
         self.source = BagSource(root)
         try:
             self.plan: StreamPlan = plan_streams(self.source, self.config)
-            tc = self.source.times(self.plan.colour_topic)
-            td = self.source.times(self.plan.depth_topic)
+            stamps = self.source.header_stamps if self.config.time_source == "header" else self.source.times
+            tc = stamps(self.plan.colour_topic)
+            td = stamps(self.plan.depth_topic)
             self.pairing: Pairing = pair_by_time(tc, td, tolerance_ns=int(round(self.config.tolerance_ms * 1e6)))
-            self.t0 = min(tc[0], td[0])
+            self.t0 = min(min(tc), min(td))
             self.selected: list[Pair] = select_pairs(self.pairing.pairs, self.config, self.t0)
         except BaseException:
             self.source.close()

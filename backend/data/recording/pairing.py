@@ -1,4 +1,4 @@
-"""Pair colour and depth frames by timestamp: pure functions on sorted timestamp lists (nanoseconds).
+"""Pair colour and depth frames by timestamp: pure functions on timestamp lists (nanoseconds).
 
 A colour frame pairs with the depth frame nearest in time when they are at most `tolerance_ns` apart and each
 is the other's nearest (one-to-one). A colour frame with no depth within tolerance is left unpaired and
@@ -62,11 +62,21 @@ def _nearest(src: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def pair_by_time(t_colour: list[int], t_depth: list[int], *, tolerance_ns: int, gap_factor: float = 1.5) -> Pairing:
-    """Pair two sorted timestamp lists (ns) one-to-one within `tolerance_ns` (see the module docstring)."""
+    """Pair two timestamp lists (ns, one per message in index order) one-to-one within `tolerance_ns` (see the
+    module docstring). Lists need not be sorted (header stamps may not follow arrival order); the pairs are in
+    colour time order and their indices are the messages' positions in the given lists."""
     if tolerance_ns < 0:
         raise ValueError(f"tolerance_ns must be >= 0, got {tolerance_ns}")
-    tc = np.asarray(t_colour, np.int64)
-    td = np.asarray(t_depth, np.int64)
+    oc = np.argsort(np.asarray(t_colour, np.int64), kind="stable")
+    od = np.argsort(np.asarray(t_depth, np.int64), kind="stable")
+    p = _pair_sorted(np.asarray(t_colour, np.int64)[oc], np.asarray(t_depth, np.int64)[od], int(tolerance_ns),
+                     gap_factor)
+    return Pairing([Pair(int(oc[q.colour]), int(od[q.depth]), q.t_colour, q.t_depth) for q in p.pairs],
+                   sorted(int(oc[i]) for i in p.unpaired_colour), sorted(int(od[j]) for j in p.unpaired_depth),
+                   p.gaps, p.tolerance_ns)
+
+
+def _pair_sorted(tc: np.ndarray, td: np.ndarray, tolerance_ns: int, gap_factor: float) -> Pairing:
     if len(tc) == 0 or len(td) == 0:
         return Pairing([], list(range(len(tc))), list(range(len(td))), [], int(tolerance_ns))
     c2d = _nearest(tc, td)

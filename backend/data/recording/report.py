@@ -41,12 +41,14 @@ def inspect_recording(path: str | Path, config: RecordingConfig | None = None) -
         except DatasetError as e:
             out["problem"] = str(e)
             return out
-        tc, td = src.times(plan.colour_topic), src.times(plan.depth_topic)
+        stamps = src.header_stamps if cfg.time_source == "header" else src.times
+        tc, td = stamps(plan.colour_topic), stamps(plan.depth_topic)
         pairing = pair_by_time(tc, td, tolerance_ns=int(round(cfg.tolerance_ms * 1e6)))
         out["plan"] = plan.to_dict()
         out["pairing"] = {"pairs": len(pairing.pairs), "unpaired_colour": len(pairing.unpaired_colour),
                           "unpaired_depth": len(pairing.unpaired_depth), "tolerance_ms": cfg.tolerance_ms,
-                          "gaps_s": [[(a - tc[0]) / 1e9, (b - tc[0]) / 1e9] for a, b in pairing.gaps],
+                          "time_source": cfg.time_source,
+                          "gaps_s": [[(a - min(tc)) / 1e9, (b - min(tc)) / 1e9] for a, b in pairing.gaps],
                           "summary": pairing.summary()}
         return out
 
@@ -73,7 +75,7 @@ def format_report(rep: dict[str, Any]) -> str:
         "layout: " + ("RealSense Viewer" if p["realsense"] else "ROS camera driver"),
         "registration: " + ("none (depth already aligned to colour)" if p["aligned"]
                             else f"depth -> colour, extrinsic from {p['extrinsic_source']}"),
-        f"pairing: {rep['pairing']['summary']}",
+        f"pairing ({rep['pairing']['time_source']} times): {rep['pairing']['summary']}",
     ]
     lines += [f"missing / assumed: {n}" for n in p["notes"]] or ["missing: nothing"]
     return "\n".join(lines)

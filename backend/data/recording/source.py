@@ -114,7 +114,7 @@ class BagSource:
         self._conns: dict[str, Any] = {}
         for c in self._reader.connections:
             self._conns.setdefault(c.topic, c)
-        self._times: dict[str, list[int]] = {}
+        self._times: dict[Any, list[int]] = {}  # topic -> bag times; ("header", topic) -> header stamps
 
     def __enter__(self) -> "BagSource":
         return self
@@ -177,6 +177,28 @@ class BagSource:
                                     f"not be read ({type(e).__name__}: {e}); the bag is truncated or corrupt") from None
         raise CorruptFrameError(f"recording {self.path}: message {index} of topic {topic!r} is in the index but not "
                                 "in the data; the bag is truncated or corrupt")
+
+    def header_stamps(self, topic: str) -> list[int]:
+        """`header.stamp` (ns) of every message of `topic`, in index order, read from the raw bytes (the header
+        leads every stamped message: ROS 1 `seq, secs, nsecs`; CDR `encapsulation, sec, nanosec`).
+
+        Unlike `times`, this reads every message of the topic once (no message is deserialised)."""
+        if ("header", topic) not in self._times:
+            conn = self._conn(topic)
+            ros1 = not self._reader.is2
+            stamps: list[int] = []
+            with self._lock:
+                for k, (_, _, raw) in enumerate(self._reader.messages(connections=[conn])):
+                    if len(raw) < 12:
+                        raise CorruptFrameError(f"recording {self.path}: message {k} of topic {topic!r} is too short "
+                                                "to hold a header")
+                    if ros1:
+                        sec, nsec = struct.unpack_from("<II", raw, 4)
+                    else:
+                        sec, nsec = struct.unpack_from("<iI" if raw[1] == 1 else ">iI", raw, 4)
+                    stamps.append(int(sec) * 10**9 + int(nsec))
+            self._times[("header", topic)] = stamps  # type: ignore[index]
+        return self._times[("header", topic)]  # type: ignore[index]
 
     def read_first(self, topic: str) -> Any | None:
         """The first message of `topic`, or None when the topic is absent or empty."""

@@ -31,7 +31,7 @@ def test_inspect_and_extract_every_bag_kind(tmp_path, rig, kind, capsys):
     text = capsys.readouterr().out
     assert f"({kind} bag)" in text and "rgb8 48x36" in text and "16UC1 48x36" in text
     assert "colour: /camera/color/image_raw" in text and "registration: none (depth already aligned" in text
-    assert "pairing: 4 pairs within 15 ms" in text and "missing: nothing" in text
+    assert "pairing (bag times): 4 pairs within 15 ms" in text and "missing: nothing" in text
     out = tmp_path / "datasets" / "rec"
     assert main(["extract", str(bag), "--out", str(out), "--every", "2"]) == 0
     ds = open_dataset(out)

@@ -115,3 +115,47 @@ def test_pairing_never_pairs_beyond_the_tolerance_and_is_one_to_one():
     assert [(q.colour, q.depth) for q in p.pairs] == [(0, 0)] and p.unpaired_colour == [1]
     with pytest.raises(ValueError):
         pair_by_time([0], [0], tolerance_ns=-1)
+
+
+def test_header_stamps_pair_what_arrival_times_would_not(tmp_path, rig):
+    """Depth arrives 25 ms after its capture (a busy USB bus): by bag time it pairs with the next colour frame,
+    by header stamp (capture time) with its own; stamps out of arrival order map back to their messages."""
+    from backend.data.recording.writer import BagWriter
+
+    n = 4
+    cap = stamps(n)
+    for kind, name in (("ros1", "late.bag"), ("ros2", "late")):
+        w = BagWriter(tmp_path / name, kind=kind)
+        for i, t in enumerate(cap):
+            f = rig.colour[i % 3]
+            for topic, info, arr, enc, arrive in (
+                    ("/cam/color/image_raw", "/cam/color/camera_info", f.rgb, "rgb8", t + 2_000_000),
+                    ("/cam/aligned_depth_to_color/image_raw", "/cam/aligned_depth_to_color/camera_info",
+                     np.round(f.depth * 1000).astype(np.uint16), "16UC1", t + 27_000_000)):
+                hdr = w.header(t, "cam")
+                w.write(info, w._t("sensor_msgs/msg/CameraInfo")(**_info_fields(w, hdr, rig.colour_k)), arrive)
+                w.write(topic, w._t("sensor_msgs/msg/Image")(
+                    header=hdr, height=arr.shape[0], width=arr.shape[1], encoding=enc, is_bigendian=0,
+                    step=arr.strides[0], data=np.frombuffer(arr.tobytes(), np.uint8)), arrive)
+        w.close()
+        by_bag = RecordingDataset(tmp_path / name)
+        # by arrival, each depth frame lands 8 ms from the NEXT colour frame: the wrong frames pair
+        assert [(q.colour, q.depth) for q in by_bag.pairing.pairs] == [(i + 1, i) for i in range(n - 1)]
+        by_bag.close()
+        ds = RecordingDataset(tmp_path / name, config=RecordingConfig(time_source="header"))
+        assert len(ds) == n and [f.meta["timestamp_ns"] for f in ds] == cap
+        assert np.array_equal(ds[3].rgb, rig.colour[0].rgb)
+        ds.close()
+    p = pair_by_time([300, 100, 200], [101, 199, 302], tolerance_ns=5)  # unsorted (header) stamps
+    assert [(q.colour, q.depth) for q in p.pairs] == [(1, 0), (2, 1), (0, 2)]
+
+
+def _info_fields(w, hdr, k):
+    K = k.K.reshape(-1)
+    P = np.hstack([k.K, np.zeros((3, 1))]).reshape(-1)
+    arrays = dict(d=np.zeros(5), k=K, r=np.eye(3).reshape(-1), p=P)
+    if w.kind == "ros1":
+        arrays = {n.upper(): v for n, v in arrays.items()}
+    roi = w._t("sensor_msgs/msg/RegionOfInterest")(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    return dict(header=hdr, height=k.height, width=k.width, distortion_model="plumb_bob", binning_x=0, binning_y=0,
+                roi=roi, **arrays)
