@@ -3,9 +3,10 @@
 Each depth pixel's footprint (its corners at +-0.5 px) is deprojected with the depth intrinsics, moved into the
 colour camera by the extrinsic, projected with the colour intrinsics, and the colour pixels whose centres it
 covers (at least the one under its centre) get the point's depth along the colour camera's axis.
-(librealsense rounds the corners outwards, which paints 2x2 pixels per depth pixel even under an identity mapping; covering centres keeps an identity
-mapping exact.) Where several depth pixels land on one colour pixel the nearest
-wins; colour pixels nothing lands on are holes (0 = missing). Distortion is not modelled (rectified streams).
+(librealsense rounds the corners outwards, which paints 2x2 pixels per depth pixel even under an identity
+mapping; covering centres keeps an identity mapping exact.) Where several depth pixels land on one colour pixel
+the nearest wins; colour pixels nothing lands on are holes (0 = missing). Distortion is not modelled (rectified
+streams).
 """
 
 from __future__ import annotations

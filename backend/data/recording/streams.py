@@ -248,7 +248,8 @@ def plan_streams(src: BagSource, config: RecordingConfig | None = None) -> Strea
     # alignment and extrinsic
     if rs:  # RealSense bags say nothing by frame id: aligned only when the depth stream is the colour camera
         T_rs = _realsense_extrinsic(src, colour, depth)
-        aligned = same_camera or "aligned" in depth.lower() or (dk == ck and (T_rs is None or np.allclose(T_rs, np.eye(4))))
+        identity = T_rs is None or np.allclose(T_rs, np.eye(4))
+        aligned = same_camera or "aligned" in depth.lower() or (dk == ck and identity)
     else:
         aligned = same_camera or "aligned" in depth or (dframe == cframe and dframe != "")
     T, t_src = None, "none needed (aligned)"
