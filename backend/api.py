@@ -251,23 +251,29 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
             return self._queue
 
     def start_worker(self, *, concurrency: int = 1) -> None:
-        """Start the local worker process (idempotent); it exits with this process."""
+        """Start the local worker process (idempotent); it exits with this process.
+
+        Its jobs read datasets only under this engine's data root (and extra roots) and models only from the
+        workspace, the shipped adapters and the extra roots: the roots are the worker's, never a job's."""
         with self._lock:
             if self._worker is None:
-                self._worker = self.queue.start_worker(concurrency=concurrency)
+                roots = (self.config.data_root, *self.config.extra_roots)
+                self._worker = self.queue.start_worker(concurrency=concurrency, data_roots=roots,
+                                                       model_roots=self.config.extra_roots)
 
     def submit_job(self, kind: str, config: dict[str, Any], *, priority: int = 0) -> int:
         """Validate and enqueue a job; returns its id (`JobError`/`ConfigError` when the config is bad).
 
-        Kinds whose config has a `data_root` field get this engine's data root, and their dataset paths are
-        checked against it here, before anything is stored.
+        Dataset paths are checked against this engine's data root here, before anything is stored (the worker
+        checks them again against its own roots); every other field is validated by the kind's config class,
+        so a websocket client that bypasses the form's limits gets the same `ConfigError` as the CLI.
         """
+        if not isinstance(config, dict):
+            raise ConfigError(f"a job config must be a JSON object, got {type(config).__name__}")
         config = dict(config)
         from backend.jobs.kinds import get_kind
 
         fields = getattr(get_kind(kind).config_class(), "__dataclass_fields__", {})
-        if "data_root" in fields:
-            config["data_root"] = str(self.config.data_root.resolve())
         for key in ("source", "target", "dataset"):
             value = config.get(key)
             if key in fields and isinstance(value, str) and value and not value.startswith("toy"):

@@ -6,18 +6,54 @@ Light on purpose (json + dataclasses only): job configs are imported at submit t
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, fields
 from typing import Any, ClassVar
 
 from backend.errors import ConfigError
 
-__all__ = ["JsonConfig", "require"]
+__all__ = ["JsonConfig", "require", "require_int", "require_number", "require_str", "require_strings"]
 
 
 def require(ok: bool, cls: str, name: str, msg: str) -> None:
     """Raise `ConfigError("<cls>.<name> <msg>")` unless `ok`: the validation line every config's `__post_init__` uses."""
     if not ok:
         raise ConfigError(f"{cls}.{name} {msg}")
+
+
+def require_int(v: Any, cls: str, name: str, *, lo: int, hi: int, none_ok: bool = False) -> None:
+    """`v` is an integer (not a bool, not 1.5) in [lo, hi] (or None when `none_ok`); else ConfigError naming the field."""
+    if v is None and none_ok:
+        return
+    require(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, cls, name,
+            f"must be an integer in [{lo}, {hi}]{' or null' if none_ok else ''}, got {v!r}")
+
+
+def require_number(v: Any, cls: str, name: str, *, lo: float, hi: float, none_ok: bool = False) -> None:
+    """`v` is a finite real number (not a bool) in [lo, hi] (or None when `none_ok`)."""
+    if v is None and none_ok:
+        return
+    require(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and lo <= v <= hi, cls,
+            name, f"must be a number in [{lo:g}, {hi:g}]{' or null' if none_ok else ''}, got {v!r}")
+
+
+def require_str(v: Any, cls: str, name: str, *, empty_ok: bool = True, none_ok: bool = False,
+                max_len: int = 4096) -> None:
+    """`v` is a string of at most `max_len` characters (non-empty unless `empty_ok`; or None when `none_ok`)."""
+    if v is None and none_ok:
+        return
+    require(isinstance(v, str) and len(v) <= max_len and (empty_ok or v != ""), cls, name,
+            f"must be a{'' if empty_ok else ' non-empty'} string of at most {max_len} characters"
+            f"{' or null' if none_ok else ''}, got {v!r}"[:400])
+
+
+def require_strings(v: Any, cls: str, name: str, *, max_items: int, min_items: int = 0) -> tuple[str, ...]:
+    """`v` is a list/tuple of `min_items`..`max_items` non-empty strings (a bare string is refused, not split into
+    characters); returns it as a tuple."""
+    require(isinstance(v, (list, tuple)) and min_items <= len(v) <= max_items
+            and all(isinstance(x, str) and 0 < len(x) <= 4096 for x in v), cls, name,
+            f"must be a list of {min_items} to {max_items} non-empty strings, got {v!r}"[:400])
+    return tuple(v)
 
 
 class JsonConfig:

@@ -2,11 +2,36 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
-from backend.errors import PathOutsideRootError
+from backend.errors import ConfigError, PathOutsideRootError
 
-__all__ = ["resolve_inside"]
+__all__ = ["resolve_inside", "check_name", "NAME_PATTERN"]
+
+# A name a user gives to something a job or the studio writes (an evaluation, a report, a run, a session): one
+# path component, never "." / "..", no separator, so `<root>/<kind>/<name>` always stays under `<root>/<kind>`.
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._+=-]{0,127}")
+
+
+def check_name(value: object, *, field: str, allow_empty: bool = True) -> str:
+    """Require `value` to be a plain folder/file name (letters, digits, `._+=-`, at most 128 characters).
+
+    Args:
+        value: the name as submitted (JSON).
+        field: what names it in the error ("EvaluateJobConfig.name").
+        allow_empty: accept "" (the caller derives a name then).
+
+    Returns:
+        The name.
+
+    Raises:
+        ConfigError: naming the field, the value and what a name may hold.
+    """
+    if isinstance(value, str) and ((allow_empty and value == "") or NAME_PATTERN.fullmatch(value)):
+        return value
+    raise ConfigError(f"{field} must be a plain name (letters, digits and ._+=-, at most 128 characters, not "
+                      f"starting with '.' or '-', no '/'), got {value!r}: it names a folder inside the workspace")
 
 
 def resolve_inside(path: str | Path, roots: list[Path] | tuple[Path, ...], *, what: str = "path") -> Path:

@@ -5,9 +5,14 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from backend.config_json import require, require_int, require_str
 from backend.errors import ConfigError
+from backend.paths import check_name
 
-__all__ = ["CkaJobConfig"]
+__all__ = ["CkaJobConfig", "MAX_IMAGES", "MAX_TOKENS"]
+
+MAX_IMAGES = 2000  # images per subset and domain: activations of all of them are held at once
+MAX_TOKENS = 4096  # tokens kept per image and block (sam-vit-h has 4096 per image)
 
 
 @dataclass
@@ -23,7 +28,8 @@ class CkaJobConfig:
         n_images: images per seed subset and domain.
         seeds: number of image subsets (mean ± std over them).
         tokens_per_image: tokens kept per image and block (None = all).
-        name: file name of the report under <workspace>/analysis/ (derived from model/source/target if empty).
+        name: file name of the report under <workspace>/analysis/ (a plain name; derived from model/source/target
+            if empty).
         other: paired only: the second model, a fine-tune run folder inside the workspace (or a checkpoint path).
         tokens: "valid" drops tokens wholly in the resize padding; "all" keeps them.
         floor: domain only: also measure the same-domain floor and which blocks are shifted beyond it.
@@ -37,13 +43,23 @@ class CkaJobConfig:
     seeds: int = 5
     tokens_per_image: int | None = 64
     name: str = ""
-    data_root: str = "datasets"  # resolved by the submitter; paths are confined to it
     extra: dict[str, Any] = field(default_factory=dict)
     other: str = ""  # the paired measure's second model
     tokens: str = "valid"  # padding tokens pull every similarity towards 1
     floor: bool = True  # without it nobody can tell noise from shift
 
     def __post_init__(self) -> None:
+        c = "CkaJobConfig"
+        for f in ("model", "source", "target", "other"):
+            require_str(getattr(self, f), c, f)
+        require(self.model != "", c, "model", "must name a model")
+        require_int(self.n_images, c, "n_images", lo=2, hi=MAX_IMAGES)
+        require_int(self.seeds, c, "seeds", lo=1, hi=20)
+        require_int(self.tokens_per_image, c, "tokens_per_image", lo=1, hi=MAX_TOKENS, none_ok=True)
+        require(isinstance(self.floor, bool), c, "floor", f"must be true or false, got {self.floor!r}")
+        require(isinstance(self.extra, dict) and len(str(self.extra)) <= 4096, c, "extra",
+                f"must be a small JSON object, got {type(self.extra).__name__}")
+        check_name(self.name, field="CkaJobConfig.name")
         if self.measure not in ("domain", "paired"):
             raise ConfigError(f"CkaJobConfig.measure must be 'domain' or 'paired', got {self.measure!r}")
         if self.measure == "domain" and (not self.source or not self.target):
@@ -65,6 +81,11 @@ class CkaJobConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "CkaJobConfig":
+        if not isinstance(d, dict):
+            raise ConfigError(f"a CkaJobConfig must be a JSON object, got {type(d).__name__}")
+        if "data_root" in d:
+            raise ConfigError("CkaJobConfig has no data_root: the data root is the worker's setting (--data-root), "
+                              "never a job's; give the datasets relative to it")
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ConfigError(f"unknown CkaJobConfig fields {sorted(unknown)}; known: {sorted(cls.__dataclass_fields__)}")

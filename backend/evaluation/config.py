@@ -5,11 +5,44 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from backend.config_json import require, require_int, require_str, require_strings
 from backend.errors import ConfigError
+from backend.paths import check_name
 
-__all__ = ["PROMPT_KINDS", "EvaluationConfig", "EvaluateJobConfig"]
+__all__ = ["PROMPT_KINDS", "EvaluationConfig", "EvaluateJobConfig", "MAX_MODELS", "MAX_FRAMES"]
 
 PROMPT_KINDS = ("point", "box", "both")
+MAX_MODELS = 16  # models compared in one evaluation (each is loaded at once)
+MAX_FRAMES = 1_000_000  # more frames than any published RGB-D set holds
+
+
+def _check_fields(c: str, models: object, labels: object, dataset: object, split: object, prompt: object,
+                  min_area_px: object, max_frames: object) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The checks both configs share: types, ranges and sizes, each error naming the field; returns the tuples."""
+    models = require_strings(models, c, "models", min_items=1, max_items=MAX_MODELS)
+    labels = require_strings(labels, c, "labels", max_items=MAX_MODELS) or models
+    require_str(dataset, c, "dataset", empty_ok=False)
+    require_str(split, c, "split", none_ok=True, max_len=64)
+    require(prompt in PROMPT_KINDS, c, "prompt", f"must be one of {PROMPT_KINDS}, got {prompt!r}")
+    require_int(min_area_px, c, "min_area_px", lo=1, hi=10**8)
+    require_int(max_frames, c, "max_frames", lo=1, hi=MAX_FRAMES, none_ok=True)
+    if len(labels) != len(models) or len(set(labels)) != len(labels):
+        raise ConfigError(f"{c}.labels must name each model once, got {labels}")
+    if len(set(models)) != len(models):
+        raise ConfigError(f"{c}.models must be distinct, got {models}")
+    return models, labels
+
+
+def _tuples(cls: type, d: object) -> dict[str, Any]:
+    if not isinstance(d, dict):
+        raise ConfigError(f"a {cls.__name__} must be a JSON object, got {type(d).__name__}")
+    unknown = set(d) - set(cls.__dataclass_fields__)
+    if "data_root" in unknown:
+        raise ConfigError(f"{cls.__name__} has no data_root: the data root is the worker's setting (--data-root), "
+                          "never a job's; give the dataset relative to it")
+    if unknown:
+        raise ConfigError(f"unknown {cls.__name__} fields {sorted(unknown)}; known: {sorted(cls.__dataclass_fields__)}")
+    return {**d, **{k: tuple(d[k]) for k in ("models", "labels") if isinstance(d.get(k), list)}}
 
 
 @dataclass(frozen=True)
@@ -38,20 +71,11 @@ class EvaluationConfig:
     labels: tuple[str, ...] = ()  # shown instead of paths
 
     def __post_init__(self) -> None:
-        if not self.models:
-            raise ConfigError("EvaluationConfig.models must name at least one model")
-        object.__setattr__(self, "models", tuple(str(m) for m in self.models))
-        object.__setattr__(self, "labels", tuple(str(m) for m in self.labels) or self.models)
-        if len(self.labels) != len(self.models) or len(set(self.labels)) != len(self.labels):
-            raise ConfigError(f"EvaluationConfig.labels must name each model once, got {self.labels}")
-        if len(set(self.models)) != len(self.models):
-            raise ConfigError(f"EvaluationConfig.models must be distinct, got {self.models}")
-        if self.prompt not in PROMPT_KINDS:
-            raise ConfigError(f"EvaluationConfig.prompt must be one of {PROMPT_KINDS}, got {self.prompt!r}")
-        if self.min_area_px < 1:
-            raise ConfigError(f"EvaluationConfig.min_area_px must be >= 1, got {self.min_area_px}")
-        if self.max_frames is not None and self.max_frames < 1:
-            raise ConfigError(f"EvaluationConfig.max_frames must be >= 1 or None, got {self.max_frames}")
+        models, labels = _check_fields("EvaluationConfig", self.models, self.labels, self.dataset, self.split,
+                                       self.prompt, self.min_area_px, self.max_frames)
+        require_str(self.out, "EvaluationConfig", "out", empty_ok=False)
+        object.__setattr__(self, "models", models)
+        object.__setattr__(self, "labels", labels)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -60,10 +84,7 @@ class EvaluationConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "EvaluationConfig":
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ConfigError(f"unknown EvaluationConfig fields {sorted(unknown)}")
-        return cls(**{**d, "models": tuple(d.get("models", ())), "labels": tuple(d.get("labels", ()))})
+        return cls(**_tuples(cls, d))
 
 
 @dataclass(frozen=True)
@@ -72,10 +93,12 @@ class EvaluateJobConfig:
 
     Args:
         models, split, prompt, min_area_px, max_frames: as in `EvaluationConfig`.
-        dataset: dataset path inside `data_root`.
-        name: folder of the results under <workspace>/evaluations/ (derived from the dataset if empty).
-        data_root: the data root the dataset must lie in (set by the submitter).
+        dataset: dataset path under the worker's data root (relative to it, or absolute inside it).
+        name: folder of the results under <workspace>/evaluations/ (a plain name; derived from the dataset if
+            empty).
         labels: the names records give the models (default: `models`).
+
+    The data root is the worker's setting (`--data-root`), never part of the job.
     """
 
     models: tuple[str, ...] = ("sam-tiny",)
@@ -85,15 +108,14 @@ class EvaluateJobConfig:
     min_area_px: int = 64
     max_frames: int | None = None
     name: str = ""
-    data_root: str = "datasets"
     labels: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "models", tuple(str(m) for m in self.models))
-        object.__setattr__(self, "labels", tuple(str(m) for m in self.labels))
-        EvaluationConfig(models=self.models, dataset=self.dataset, split=self.split, prompt=self.prompt,
-                         min_area_px=self.min_area_px, max_frames=self.max_frames,
-                         labels=self.labels)  # the same validation
+        models, _ = _check_fields("EvaluateJobConfig", self.models, self.labels, self.dataset, self.split,
+                                  self.prompt, self.min_area_px, self.max_frames)  # the same validation
+        object.__setattr__(self, "models", models)
+        object.__setattr__(self, "labels", tuple(self.labels))
+        check_name(self.name, field="EvaluateJobConfig.name")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -102,7 +124,4 @@ class EvaluateJobConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "EvaluateJobConfig":
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ConfigError(f"unknown EvaluateJobConfig fields {sorted(unknown)}")
-        return cls(**{**d, "models": tuple(d.get("models", ("sam-tiny",))), "labels": tuple(d.get("labels", ()))})
+        return cls(**_tuples(cls, d))

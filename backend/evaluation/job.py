@@ -7,11 +7,10 @@ from pathlib import Path
 from typing import Any
 
 from backend.evaluation.config import EvaluateJobConfig, EvaluationConfig
-from backend.paths import resolve_inside
+from backend.models.confine import SHIPPED_WEIGHTS as SHIPPED
+from backend.models.confine import confine_model, model_roots
 
 __all__ = ["evaluations_dir", "run_evaluate", "SHIPPED"]
-
-SHIPPED = Path(__file__).resolve().parents[1] / "models" / "weights"  # the adapters shipped with the repo
 
 
 def evaluations_dir(workspace: str | Path) -> Path:
@@ -23,13 +22,14 @@ def run_evaluate(config: EvaluateJobConfig, ctx) -> dict[str, Any]:
     """Run (or resume, after a retry) the evaluation with progress; returns its per-model means."""
     from backend.evaluation.runner import evaluate_dataset
 
-    dataset = resolve_inside(config.dataset, [Path(config.data_root)], what="dataset")
-    # a model path must be a run in the workspace or an adapter shipped with the repository
-    roots = [Path(ctx.workspace), SHIPPED]
-    models = tuple(str(resolve_inside(m, roots, what="model")) if ("/" in m or m.startswith(".")) else m
-                   for m in config.models)
-    name = config.name or re.sub(r"[^A-Za-z0-9._-]+", "-", f"{dataset.name}-{config.split or 'all'}").strip("-")
-    out = evaluations_dir(ctx.workspace) / name
+    # every path is checked before anything is written: the dataset under the worker's data roots, each model a
+    # registry name or a path under the workspace / shipped weights / the worker's model roots, the output folder
+    # a plain name inside <workspace>/evaluations
+    dataset = ctx.dataset_path(config.dataset)
+    roots = model_roots(ctx.workspace, ctx.model_roots)
+    models = tuple(confine_model(m, roots) for m in config.models)
+    name = config.name or re.sub(r"[^A-Za-z0-9._=+-]+", "-", f"{dataset.name}-{config.split or 'all'}").strip("-.")
+    out = ctx.output_path("evaluations", name)
     cfg = EvaluationConfig(models=models, dataset=str(dataset), split=config.split, prompt=config.prompt,
                            min_area_px=config.min_area_px, max_frames=config.max_frames, out=str(out),
                            labels=config.labels or config.models)

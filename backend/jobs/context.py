@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Protocol
 
 from backend.errors import Cancelled, JobError
+from backend.paths import check_name, resolve_inside
 
 __all__ = ["JobContext", "Cancelled", "Reporter", "StoreReporter", "job_dirs"]
 
@@ -57,13 +58,21 @@ class JobContext:
         workspace: the workspace root.
         run_dir: the job's output folder (stable across retries).
         checkpoint_dir: folder for resumable state (stable across retries; empty on a first run).
+        data_roots: the worker's data roots (its `--data-root`): datasets a job reads lie under one of them.
+        model_roots: further folders the worker lets jobs read models from (its `--model-root`), besides the
+            workspace and the adapters shipped with the repository.
+
+    A job config never carries a root: what a job may read and write is the worker's configuration.
     """
 
     def __init__(self, *, job_id: int, attempt: int, workspace: str | os.PathLike[str], reporter: Reporter,
-                 cancel_poll_s: float = 0.25) -> None:
+                 cancel_poll_s: float = 0.25, data_roots: tuple[str | os.PathLike[str], ...] = (),
+                 model_roots: tuple[str | os.PathLike[str], ...] = ()) -> None:
         self.job_id = int(job_id)
         self.attempt = int(attempt)
         self.workspace = Path(workspace).resolve()
+        self.data_roots = tuple(Path(r).resolve() for r in data_roots)
+        self.model_roots = tuple(Path(r).resolve() for r in model_roots)
         self.run_dir, self.checkpoint_dir = job_dirs(self.workspace, self.job_id)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
@@ -71,6 +80,26 @@ class JobContext:
         self._cancel_poll_s = cancel_poll_s
         self._last_poll = 0.0
         self._stop = False
+
+    def dataset_path(self, path: str, *, what: str = "dataset") -> Path:
+        """A dataset path of the config, resolved under the worker's data roots (relative: under the first).
+
+        Raises:
+            PathOutsideRootError: it resolves outside every data root (or the worker has none).
+        """
+        return resolve_inside(path, self.data_roots, what=what)
+
+    def output_path(self, folder: str, name: str, suffix: str = "") -> Path:
+        """`<workspace>/<folder>/<name><suffix>`, the one way a job names what it writes outside its run_dir.
+
+        `name` must be a plain name (`backend.paths.check_name`) and the result must resolve inside the
+        workspace (a symlinked folder cannot lead out), checked before anything is written.
+
+        Raises:
+            ConfigError: `name` is not a plain name. PathOutsideRootError: the path resolves outside.
+        """
+        check_name(name, field="job output name", allow_empty=False)
+        return resolve_inside(self.workspace / folder / f"{name}{suffix}", [self.workspace], what="job output")
 
     def progress(self, fraction: float, *, step: int | None = None, message: str = "") -> None:
         """Report the fraction done (0..1) of this attempt, optionally the step and a short message.

@@ -80,7 +80,8 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
                          heartbeat_timeout: float = 30.0, poll_interval: float = 0.1,
                          executor: str = "local", ray_address: str | None = None,
                          log_path: str | os.PathLike[str] | None = None, exit_with_parent: bool = True,
-                         ready_timeout: float = 30.0) -> WorkerProcess:
+                         ready_timeout: float = 30.0, data_roots: tuple[str | os.PathLike[str], ...] = (),
+                         model_roots: tuple[str | os.PathLike[str], ...] = ()) -> WorkerProcess:
     """Start `python -m backend.jobs.worker` on a workspace and wait until it serves the queue.
 
     Args:
@@ -93,6 +94,8 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
         log_path: where its stdout/stderr go (default `<workspace>/logs/worker-<time>.log`).
         exit_with_parent: stop the worker when this process dies.
         ready_timeout: seconds to wait for it to register in the store.
+        data_roots: folders its jobs may read datasets from (empty: the worker's default, `datasets`).
+        model_roots: further folders its jobs may load models from.
 
     Returns:
         A handle; call `.stop()` when done (also done at interpreter exit).
@@ -110,6 +113,8 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
            "--poll-interval", str(poll_interval), "--executor", executor]
     if ray_address is not None:
         cmd += ["--ray-address", ray_address]
+    cmd += [a for r in data_roots for a in ("--data-root", str(Path(r).resolve()))]
+    cmd += [a for r in model_roots for a in ("--model-root", str(Path(r).resolve()))]
     if exit_with_parent:
         cmd += ["--exit-with-parent", str(os.getpid())]
     env = dict(os.environ, PYTHONUNBUFFERED="1",

@@ -63,8 +63,10 @@ class ProcessExecutor:
 
     name = "local"
 
-    def __init__(self, store: JobStore, workspace: Path, *, cancel_grace_s: float = 3.0) -> None:
+    def __init__(self, store: JobStore, workspace: Path, *, cancel_grace_s: float = 3.0,
+                 data_roots: tuple[str, ...] = (), model_roots: tuple[str, ...] = ()) -> None:
         self.store = store
+        self.data_roots, self.model_roots = tuple(data_roots), tuple(model_roots)
         self.workspace = Path(workspace).resolve()
         self.cancel_grace_s = cancel_grace_s
         self._running: dict[int, _Running] = {}
@@ -84,6 +86,8 @@ class ProcessExecutor:
         cmd = [sys.executable, "-m", "backend.jobs.child", "--db", str(self.store.path.resolve()),
                "--workspace", str(self.workspace), "--job", str(claim.job_id), "--lease", claim.lease,
                "--attempt", str(claim.attempt), "--parent-pid", str(os.getpid())]
+        cmd += [a for r in self.data_roots for a in ("--data-root", r)]
+        cmd += [a for r in self.model_roots for a in ("--model-root", r)]
         with open(log_path, "ab") as log_file:
             try:
                 popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,

@@ -108,7 +108,8 @@ class _LineForwarder(io.TextIOBase):
             self._buffer = ""
 
 
-def _run_task(relay: Any, job_id: int, attempt: int, kind_name: str, config: dict, workspace: str) -> dict:
+def _run_task(relay: Any, job_id: int, attempt: int, kind_name: str, config: dict, workspace: str,
+              roots: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())) -> dict:
     """Body of the Ray task: one attempt of a job, reporting through the relay."""
     import contextlib
 
@@ -124,7 +125,8 @@ def _run_task(relay: Any, job_id: int, attempt: int, kind_name: str, config: dic
                   f"{ray.get_runtime_context().get_node_id()[:12]} pid {os.getpid()}")
             try:
                 kind = get_kind(kind_name)
-                ctx = JobContext(job_id=job_id, attempt=attempt, workspace=workspace, reporter=reporter)
+                ctx = JobContext(job_id=job_id, attempt=attempt, workspace=workspace, reporter=reporter,
+                                 data_roots=roots[0], model_roots=roots[1])
                 result = kind.run_function()(kind.build_config(config), ctx)
                 result = {} if result is None else result
                 if not isinstance(result, dict):
@@ -156,13 +158,16 @@ class RayExecutor:
         workspace: the workspace root (must be visible at the same path on every Ray node).
         address: Ray cluster address; None starts (or reuses, when already initialised here) a local Ray.
         cancel_grace_s: seconds a cancelled task may take to stop before `ray.cancel(force=True)`.
+        data_roots, model_roots: the worker's roots, handed to every task's `JobContext`.
     """
 
     name = "ray"
 
     def __init__(self, store: JobStore, workspace: Path, *, address: str | None = None,
-                 cancel_grace_s: float = 3.0) -> None:
+                 cancel_grace_s: float = 3.0, data_roots: tuple[str, ...] = (),
+                 model_roots: tuple[str, ...] = ()) -> None:
         self.ray = ray = import_ray()
+        self._roots = (tuple(data_roots), tuple(model_roots))
         self.store = store
         self.workspace = str(Path(workspace).resolve())
         self.cancel_grace_s = cancel_grace_s
@@ -189,7 +194,7 @@ class RayExecutor:
         if res.memory_gb is not None:
             options["memory"] = int(res.memory_gb * 2**30)
         ref = self._remote.options(**options).remote(self._relay, claim.job_id, claim.attempt, claim.kind,
-                                                     claim.config, self.workspace)
+                                                     claim.config, self.workspace, self._roots)
         self._tasks[claim.job_id] = _Task(claim, ref)
         self.store.append_log(claim.job_id, claim.attempt,
                               [f"[worker] submitted to Ray with {options} (attempt {claim.attempt})"])

@@ -43,8 +43,15 @@ class WorkerConfig:
     cancel_grace_s: float = 3.0  # Seconds a cancelled job may take to stop before it is killed.
     executor: str = "local"  # "local" (child processes) or "ray" (tasks on a Ray cluster).
     ray_address: str | None = None  # Ray cluster to connect to ("auto", "ray://host:10001"); None: local Ray.
+    data_roots: tuple[str, ...] = ("datasets",)  # Jobs read datasets only under these (the first: relative paths).
+    model_roots: tuple[str, ...] = ()  # Further folders jobs may read models from (besides workspace, shipped).
 
     def __post_init__(self) -> None:
+        for name in ("data_roots", "model_roots"):
+            roots = getattr(self, name)
+            if isinstance(roots, str) or not all(isinstance(r, str) and r for r in roots):
+                raise ValueError(f"{name} must be a list of folder paths, got {roots!r}")
+            object.__setattr__(self, name, tuple(str(Path(r).expanduser().resolve()) for r in roots))
         if not isinstance(self.workspace, str) or not self.workspace:
             raise ValueError(f"workspace must be a non-empty path, got {self.workspace!r}")
         if not isinstance(self.concurrency, int) or isinstance(self.concurrency, bool) or self.concurrency < 1:
@@ -118,10 +125,12 @@ class Worker:
             from backend.jobs.ray_executor import RayExecutor
 
             return RayExecutor(self.store, self.workspace, address=self.config.ray_address,
-                               cancel_grace_s=self.config.cancel_grace_s)
+                               cancel_grace_s=self.config.cancel_grace_s, data_roots=self.config.data_roots,
+                               model_roots=self.config.model_roots)
         from backend.jobs.process import ProcessExecutor
 
-        return ProcessExecutor(self.store, self.workspace, cancel_grace_s=self.config.cancel_grace_s)
+        return ProcessExecutor(self.store, self.workspace, cancel_grace_s=self.config.cancel_grace_s,
+                               data_roots=self.config.data_roots, model_roots=self.config.model_roots)
 
     def stop(self) -> None:
         """Ask the loop to stop after its current turn (safe from signal handlers and other threads)."""
@@ -192,6 +201,11 @@ def _parse(argv: list[str] | None) -> tuple[WorkerConfig, int | None]:
     parser.add_argument("--executor", choices=EXECUTORS, default="local",
                         help="local: one child process per job; ray: Ray tasks on a cluster")
     parser.add_argument("--ray-address", default=None, help="Ray cluster address (with --executor ray)")
+    parser.add_argument("--data-root", action="append", default=None, metavar="DIR",
+                        help="jobs read datasets only under this folder (repeatable; default: datasets)")
+    parser.add_argument("--model-root", action="append", default=[], metavar="DIR",
+                        help="a further folder jobs may load models from (repeatable; the workspace's runs and "
+                             "the shipped adapters are always allowed)")
     parser.add_argument("--exit-with-parent", type=int, default=None, metavar="PID",
                         help="stop cleanly when process PID (the studio that started this worker) is gone")
     args = parser.parse_args(argv)
@@ -199,7 +213,8 @@ def _parse(argv: list[str] | None) -> tuple[WorkerConfig, int | None]:
         config = WorkerConfig(workspace=args.workspace, concurrency=args.concurrency,
                               heartbeat_timeout=args.heartbeat_timeout, poll_interval=args.poll_interval,
                               cancel_grace_s=args.cancel_grace, executor=args.executor,
-                              ray_address=args.ray_address)
+                              ray_address=args.ray_address, data_roots=tuple(args.data_root or ("datasets",)),
+                              model_roots=tuple(args.model_root))
     except ValueError as exc:
         parser.error(str(exc))
         raise  # unreachable

@@ -13,7 +13,7 @@ from typing import Any
 from backend.config_json import JsonConfig, require
 from backend.errors import ConfigError
 
-__all__ = ["METHODS", "PEFT_METHODS", "TARGETS", "LEGACY_METHODS", "VERA_MAX_RANK", "AdapterConfig"]
+__all__ = ["METHODS", "PEFT_METHODS", "TARGETS", "LEGACY_METHODS", "VERA_MAX_RANK", "MAX_RANK", "AdapterConfig"]
 
 METHODS = ("zero-shot", "decoder-only", "full", "lora", "repsam", "dora", "adalora", "vera", "bottleneck-adapter")
 # Older names still accepted (saved runs, cells, job specs), mapped to the current name on load. "sam-adapter" was
@@ -21,6 +21,10 @@ METHODS = ("zero-shot", "decoder-only", "full", "lora", "repsam", "dora", "adalo
 # high-frequency + patch-embedding prompts added before every block), so it is called what it is.
 LEGACY_METHODS = {"sam-adapter": "bottleneck-adapter"}
 VERA_MAX_RANK = 256  # VeRA's own choice for ViT-B/RoBERTa-base; capped at the layer width (vera_rank=None)
+# Largest rank / adapter width a config may ask for: above the widest SAM layer (ViT-H, 1280) a rank adds no capacity
+# and only allocates (r = 10^6 would need ~15 GB before failing).
+MAX_RANK = 2048
+MAX_BLOCKS = 256  # block indices of `ranks` (ViT-H has 32 blocks)
 PEFT_METHODS = ("lora", "repsam", "dora", "adalora", "vera")  # built through the PEFT library
 TARGETS = ("qkv", "proj")
 
@@ -65,12 +69,14 @@ class AdapterConfig(JsonConfig):
     def __post_init__(self) -> None:
         c = "AdapterConfig"
         self.method = LEGACY_METHODS.get(self.method, self.method)
-        require(self.method in METHODS, c, "method", f"must be one of {METHODS}, got {self.method!r}")
+        require(isinstance(self.method, str) and self.method in METHODS, c, "method",
+                f"must be one of {METHODS}, got {self.method!r}")
         for f in ("rank", "vera_rank", "adapter_width", "adalora_init_r", "adalora_target_r"):
             v = getattr(self, f)
             if f == "vera_rank" and v is None:
                 continue
-            require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
+            require(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_RANK, c, f,
+                    f"must be an integer in [1, {MAX_RANK}], got {v!r}")
         require(self.adalora_target_r <= self.adalora_init_r, c, "adalora_target_r",
                  f"must be <= adalora_init_r ({self.adalora_init_r}), got {self.adalora_target_r}")
         require(self.alpha_ratio > 0, c, "alpha_ratio", f"must be > 0, got {self.alpha_ratio}")
@@ -84,8 +90,9 @@ class AdapterConfig(JsonConfig):
                 self.ranks = {int(k): int(v) for k, v in dict(self.ranks).items()}
             except (TypeError, ValueError) as e:
                 raise ConfigError(f"{c}.ranks must map block index -> rank (integers), got {self.ranks!r}") from e
-            bad = {k: v for k, v in self.ranks.items() if k < 0 or v < 0}
-            require(not bad, c, "ranks", f"must hold block indices >= 0 and ranks >= 0, got {bad}")
+            bad = {k: v for k, v in self.ranks.items() if not (0 <= k < MAX_BLOCKS and 0 <= v <= MAX_RANK)}
+            require(not bad, c, "ranks", f"must hold block indices in [0, {MAX_BLOCKS}) and ranks in "
+                    f"[0, {MAX_RANK}], got {dict(list(bad.items())[:5])}")
         require(self.method != "repsam" or bool(self.ranks), c, "ranks",
                  "is required for method 'repsam': pass RankPlan.ranks (see backend.analysis.allocation)")
 

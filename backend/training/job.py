@@ -13,6 +13,8 @@ from dataclasses import replace
 from typing import Any
 
 from backend.errors import Cancelled
+from backend.models.confine import model_roots
+from backend.paths import resolve_inside
 from backend.training.config import FinetuneConfig
 from backend.training.trainer import finetune
 
@@ -28,7 +30,15 @@ def run_finetune(config: FinetuneConfig, ctx) -> dict[str, Any]:
 
     Returns: JSON-serialisable summary: run_dir (relative to the workspace), steps, trainable counts, overall scores.
     """
+    # what the run reads is confined before anything is written: the dataset to the worker's data roots (or the
+    # workspace, where exported annotation sessions live), a weights file to the model roots; the run folder is a
+    # plain name (FinetuneConfig.run_name) inside this job's workspace
     cfg = replace(config, workspace=str(ctx.workspace))
+    if cfg.dataset != "toy" and not cfg.dataset.startswith("toy:"):
+        cfg = replace(cfg, dataset=str(resolve_inside(cfg.dataset, [*ctx.data_roots, ctx.workspace], what="dataset")))
+    if cfg.weights not in ("embedded", "random"):
+        cfg = replace(cfg, weights=str(resolve_inside(cfg.weights, model_roots(ctx.workspace, ctx.model_roots),
+                                                      what="weights file")))
 
     def progress(ev) -> bool:
         if ctx.cancelled():
