@@ -14,6 +14,7 @@ import threading
 from pathlib import Path
 
 from backend.api import Engine, EngineConfig
+from backend.errors import RepSAMError
 from repsam_ui.server import Studio, StudioConfig
 
 
@@ -86,11 +87,21 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_demo:
         print("checking the demo dataset (generated on first start, takes a while once)...", flush=True)
         ensure_demo(args.data_root)
-    engine = build_engine(args)
+    try:
+        engine = build_engine(args)
+        engine.queue  # noqa: B018 - opens (and checks) the job database now, not in the first click's callback
+    except RepSAMError as exc:  # a damaged job database, an unusable workspace: say which file and what to do
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
     if not args.no_warm_start:
         engine.warm_up()  # the offered models load in the background while the page opens
     if not args.no_worker:
-        engine.start_worker()
+        try:
+            engine.start_worker()
+        except RepSAMError as exc:
+            engine.close()
+            print(f"error: {exc}", file=sys.stderr, flush=True)
+            return 2
     studio = Studio(engine, host=args.host, port=args.port, config=StudioConfig(max_display_points=args.max_points))
     print(f"RepSAM Studio ready: {studio.url}", flush=True)
     try:

@@ -177,7 +177,10 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
 
     # -- data ---------------------------------------------------------------------------------------------
     def list_datasets(self, *, max_depth: int = 3) -> list[DatasetInfo]:
-        """Datasets found under the data root (a folder is reported once, at the top of its layout)."""
+        """Datasets found under the data root (a folder is reported once, at the top of its layout).
+
+        Only what can be opened is listed: a folder (or symlink) that resolves outside the data root, or a
+        dataset that does not open, is left out, so it never becomes the studio's default."""
         root = self.config.data_root.resolve()
         found: list[DatasetInfo] = []
         if not root.exists():
@@ -192,13 +195,14 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
                 try:
                     n = len(self.open_dataset(d))
                 except RepSAMError:
-                    n = 0
+                    return
                 found.append(DatasetInfo(str(d.relative_to(root)), d, fmt, n))
                 return
             if depth >= max_depth:
                 return
             for c in sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith(".")):
-                walk(c, depth + 1)
+                if c.resolve().is_relative_to(root):  # a symlink out of the data root cannot be opened
+                    walk(c, depth + 1)
 
         walk(root, 0)
         return found

@@ -7,6 +7,7 @@ every worker and executor alike. The module-level functions (`submit_job`, `job`
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
@@ -101,8 +102,13 @@ class JobQueue:
         Raises:
             ConfigError: unknown kind or invalid config (nothing is stored).
         """
+        if config is None:
+            config = {}
+        if not isinstance(config, dict):
+            raise ConfigError(f"the config of a {kind!r} job must be a JSON object, got {type(config).__name__} "
+                              f"{json.dumps(config)[:80] if isinstance(config, (list, str, int, float)) else ''}")
         try:
-            spec = JobSpec(kind=kind, config=dict(config or {}), priority=priority,
+            spec = JobSpec(kind=kind, config=dict(config), priority=priority,
                            resources=resources if resources is not None else Resources(), max_attempts=max_attempts)
         except ValueError as exc:
             raise ConfigError(f"invalid job spec: {exc}") from None

@@ -38,12 +38,17 @@ class Database:
             self.conn.execute(f"PRAGMA busy_timeout = {int(timeout * 1000)}")
             mode = self.conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
         except sqlite3.DatabaseError as exc:
-            raise JobError(f"{self.path} is not a usable job database ({exc}); move it away to start afresh") from exc
+            raise JobError(f"{self.path} is not a usable job database ({exc}); move it away (e.g. to "
+                           f"{self.path.name}.broken) to start afresh") from exc
         if mode.lower() != "wal":
             raise JobError(f"{self.path}: cannot switch the job database to WAL mode (got {mode!r}); use a local disk")
-        self.conn.execute("PRAGMA synchronous = NORMAL")
-        self.conn.execute("PRAGMA foreign_keys = ON")
-        self._migrate()
+        try:
+            self.conn.execute("PRAGMA synchronous = NORMAL")
+            self.conn.execute("PRAGMA foreign_keys = ON")
+            self._migrate()
+        except sqlite3.DatabaseError as exc:
+            raise JobError(f"{self.path} is not a usable job database ({exc}); move it away (e.g. to "
+                           f"{self.path.name}.broken) to start afresh") from exc
 
     def close(self) -> None:
         """Close the connection (the handle is unusable afterwards)."""

@@ -119,14 +119,17 @@ class JobStore:
     def _status(self, row: sqlite3.Row) -> JobStatus:
         artifacts = [r["path"] for r in self._query(
             "SELECT path FROM job_artifacts WHERE job_id = ? ORDER BY t, path", (row["id"],))]
+        config, resources, problem = _decode_row(row)
+        result = _json_or_none(row["result"])
+        error = row["error"] or problem
         return JobStatus(
             id=row["id"], kind=row["kind"], state=JobState(row["state"]), progress=float(row["progress"]),
             message=row["message"], created=row["created"], started=row["started"], finished=row["finished"],
             artifacts=tuple(artifacts), step=row["step"], priority=row["priority"], attempts=row["attempts"],
             max_attempts=row["max_attempts"], worker=row["worker_id"], heartbeat=row["heartbeat"],
             cancel_requested=bool(row["cancel_requested"]),
-            result=json.loads(row["result"]) if row["result"] is not None else None, error=row["error"],
-            config=json.loads(row["config"]), resources=Resources.from_dict(json.loads(row["resources"])),
+            result=result if isinstance(result, dict) else None, error=error,
+            config=config if config is not None else {}, resources=resources,
         )
 
     def pid(self, job_id: int) -> int | None:
@@ -185,9 +188,16 @@ class JobStore:
         lease = uuid.uuid4().hex
         now = time.time()
         with self._write() as db:
-            row = db.execute(sql, params).fetchone()
-            if row is None:
-                return None
+            while True:
+                row = db.execute(sql, params).fetchone()
+                if row is None:
+                    return None
+                config, resources, problem = _decode_row(row)
+                if problem is None:
+                    break
+                # a damaged row fails on its own, with the reason; the queue goes on with the next job
+                db.execute("UPDATE jobs SET state = 'failed', error = ?, message = ?, finished = ?, updated = ?"
+                           " WHERE id = ? AND state = 'queued'", (problem, problem[:300], now, now, row["id"]))
             attempt = row["attempts"] + 1
             cur = db.execute(
                 "UPDATE jobs SET state = 'running', attempts = ?, lease = ?, worker_id = ?, pid = NULL,"
@@ -197,8 +207,7 @@ class JobStore:
             )
             if cur.rowcount != 1:  # cannot happen under BEGIN IMMEDIATE; never hand out a job twice
                 return None
-        return Claim(row["id"], lease, attempt, row["kind"], json.loads(row["config"]),
-                     Resources.from_dict(json.loads(row["resources"])))
+        return Claim(row["id"], lease, attempt, row["kind"], config, resources)
 
     def _fenced(self, job_id: int, lease: str, sets: str, params: Sequence[Any]) -> bool:
         with self._write() as db:
@@ -350,3 +359,31 @@ class JobStore:
                                (time.time() - alive_within,))
         return [WorkerInfo(r["id"], r["host"], r["pid"], r["executor"], r["concurrency"], r["started"],
                            r["heartbeat"], r["stopped"]) for r in rows]
+
+
+def _json_or_none(text: Any) -> Any:
+    try:
+        return json.loads(text) if text is not None else None
+    except (TypeError, ValueError):
+        return None
+
+
+def _decode_row(row: sqlite3.Row) -> tuple[dict[str, Any] | None, Resources, str | None]:
+    """(config, resources, problem) of a job row: the one place stored JSON is read back.
+
+    A row whose config is not a JSON object (or whose resources do not parse) gets `problem`, a message naming
+    the job and what to do, instead of raising: listing, status and claiming go on, and that job fails alone.
+    """
+    config = _json_or_none(row["config"])
+    try:
+        resources = Resources.from_dict(_json_or_none(row["resources"]))
+        bad_resources = None
+    except (TypeError, ValueError) as exc:
+        resources, bad_resources = Resources(), str(exc)
+    if not isinstance(config, dict):
+        return None, resources, (f"the stored config of job {row['id']} is not a JSON object (its database row was "
+                                 f"damaged: {str(row['config'])[:60]!r}); resubmit the job")
+    if bad_resources is not None:
+        return config, resources, (f"the stored resources of job {row['id']} are unreadable ({bad_resources}); "
+                                   "resubmit the job")
+    return config, resources, None

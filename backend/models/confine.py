@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
+from backend.errors import ModelError
 from backend.paths import resolve_inside
 
 __all__ = ["SHIPPED_WEIGHTS", "is_registry_name", "confine_model", "model_roots"]
@@ -42,7 +43,14 @@ def confine_model(name: str, roots: Sequence[str | Path], *, what: str = "model"
 
     Raises:
         PathOutsideRootError: the name is no registry name and resolves outside every root.
+        ModelError: it resolves inside but nothing is there (checked before the job writes anything).
     """
     if is_registry_name(name):
         return name
-    return str(resolve_inside(name, [Path(r) for r in roots], what=what))
+    path = resolve_inside(name, [Path(r) for r in roots], what=what)
+    if not path.exists():
+        from backend.models.registry import MODELS
+
+        raise ModelError(f"{what} {name!r} is neither a registry name ({', '.join(MODELS)}, random:<name>) nor an "
+                         f"existing run folder or checkpoint: {path} does not exist")
+    return str(path)
