@@ -35,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
 def run(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (2 for an error the user can fix)."""
     args = build_parser().parse_args(argv)
-    from backend.evaluation.runner import EvaluationConfig, evaluate_dataset, read_records
+    from backend.evaluation.records import scan_records
+    from backend.evaluation.runner import EvaluationConfig, evaluate_dataset
 
     try:
         cfg = EvaluationConfig(models=tuple(args.model), dataset=args.dataset,
@@ -64,12 +65,16 @@ def run(argv: Sequence[str] | None = None) -> int:
             for p, bins in per.items():
                 cells = "  ".join(f"{b}: {s['iou']:.2f} (n={s['n']})" for b, s in bins.items() if s["iou"] is not None)
                 print(f"  {m[-30:]:30} {p:5} {cells}")
-    recs = sorted((r for r in read_records(f"{args.out}/instances.jsonl") if not r.get("empty")),
-                  key=lambda r: r["iou"])
+    scan = scan_records(f"{args.out}/instances.jsonl")
+    for n, why in scan.skipped[:10]:
+        print(f"warning: {args.out}/instances.jsonl line {n} skipped: {why}", file=sys.stderr)
+    if len(scan.skipped) > 10:
+        print(f"warning: {len(scan.skipped) - 10} more lines skipped", file=sys.stderr)
+    recs = sorted((r for r in scan.records if not r.get("empty")), key=lambda r: r["iou"])
     print(f"\nworst {args.worst}:")
     for r in recs[: args.worst]:
         print(f"  frame {r['frame_index']} instance {r['instance_id']} {r['model'][-30:]} {r['prompt']}: IoU "
-              f"{r['iou']:.3f}, area {r['area_px']} px, depth valid {r['depth_valid']:.2f}, "
+              f"{r['iou']:.3f}, area {r.get('area_px', '-')} px, depth valid {r.get('depth_valid', float('nan')):.2f}, "
               f"material {r.get('material', '-')}")
     print(f"wrote {args.out}/instances.jsonl and {args.out}/summary.json")
     return 0

@@ -9,9 +9,7 @@ finishes, so an interrupted run resumes where it stopped; `<out>/summary.json` i
 
 from __future__ import annotations
 
-import functools
 import json
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,7 @@ from backend.data import open_dataset
 from backend.errors import ConfigError
 from backend.evaluation.attributes import instance_attributes
 from backend.evaluation.config import PROMPT_KINDS, EvaluationConfig
+from backend.evaluation.records import append_records, done_frames, read_records, scan_records
 from backend.evaluation.breakdown import summarize
 from backend.models.loading import load_model
 from backend.models.predictor import SamPredictor
@@ -36,37 +35,13 @@ __all__ = ["PROMPT_KINDS", "EvaluationConfig", "evaluate_dataset", "read_records
 Progress = Callable[[int, int, str], None]
 
 
-def read_records(path: str | Path) -> list[dict[str, Any]]:
-    """The records of an `instances.jsonl` (a torn last line, from a killed run, is ignored).
-
-    Parsed once per version of the file (path, inode, size, modification time): the Failures tab redraws and the
-    engine's listing read the same file many times while it only grows. Each call returns fresh dicts."""
-    path = Path(path)
+def _saved_config(path: Path) -> Any:
+    """The config.json of an existing evaluation folder; a damaged one is a ConfigError saying what to do."""
     try:
-        st = path.stat()
-    except OSError:
-        return []
-    return [dict(r) for r in _parsed(str(path.resolve()), st.st_ino, st.st_size, st.st_mtime_ns)]
-
-
-@functools.lru_cache(maxsize=32)
-def _parsed(path: str, inode: int, size: int, mtime_ns: int) -> tuple[dict[str, Any], ...]:
-    out = []
-    for line in Path(path).read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return tuple(out)
-
-
-def _append(path: Path, records: Sequence[dict[str, Any]]) -> None:
-    """Append whole lines and fsync, so a crash leaves at most one torn line (skipped on resume)."""
-    with open(path, "a", encoding="utf-8") as f:
-        for r in records:
-            f.write(json.dumps(r, allow_nan=False) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
+        return json.loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, OSError) as exc:
+        raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {exc}); delete that evaluation folder to "
+                          "start it over, or choose another --out / name") from None
 
 
 def _prompts(kind: str, mask: np.ndarray) -> list[tuple[str, Prompt]]:
@@ -93,13 +68,13 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     saved = out / "config.json"
-    if saved.exists() and json.loads(saved.read_text()) != config.to_dict():
+    if saved.exists() and _saved_config(saved) != config.to_dict():
         raise ConfigError(f"{out} holds an evaluation with another config ({saved}); choose another --out or "
                           "delete that folder to start over")
     atomic_write_json(saved, config.to_dict())
     jsonl = out / "instances.jsonl"
     label = dict(zip(config.models, config.labels))
-    done = {(r["frame_index"], r["model"]) for r in read_records(jsonl)}
+    done = done_frames(read_records(jsonl))  # a frame whose batch a crash cut short is redone
     ds = open_dataset(config.dataset, split=config.split)
     name = Path(config.dataset).name
     n = len(ds) if config.max_frames is None else min(len(ds), config.max_frames)
@@ -138,16 +113,22 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
                                     **attrs[k]})
             if not ids:  # a frame without instances still counts as done for this model
                 records.append({"dataset": name, "frame_index": index, "model": label[m], "empty": True})
-        _append(jsonl, records)
+        for r in records:  # how many records each (frame, model) batch holds: a torn batch is seen as unfinished
+            r["batch"] = sum(1 for q in records if q["model"] == r["model"])
+        append_records(jsonl, records)
         done.update((index, label[m]) for m in todo)
         if progress is not None:
             progress(index + 1, n, f"frame {index + 1}/{n}: {len(ids)} instances")
     for pred in predictors.values():
         pred.close()
-    records = [r for r in read_records(jsonl) if not r.get("empty")]
+    scan = scan_records(jsonl)
+    records = [r for r in scan.records if not r.get("empty")]
+    whole = done_frames(scan.records)
     summary = {"config": config.to_dict(), "frames": n, "skipped_frames": [list(s) for s in ds.skipped],
-               "complete": len({r["frame_index"] for r in read_records(jsonl)}) + len(ds.skipped) >= n,
+               "skipped_lines": [list(s) for s in scan.skipped[:100]], "n_skipped_lines": len(scan.skipped),
+               "complete": all(len({i for i, lab in whole if lab == label[m]}) + len(ds.skipped) >= n
+                               for m in config.models),
                **summarize(records)}
-    atomic_write_json(out / "summary.json", summary)
+    atomic_write_json(out / "summary.json", summary, allow_nan=False)
     return summary
 

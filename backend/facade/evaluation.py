@@ -11,6 +11,7 @@ from typing import Any
 
 from backend.errors import ConfigError
 from backend.evaluation.breakdown import fixed_broken
+from backend.evaluation.config import EvaluationConfig
 from backend.evaluation.runner import read_records
 from backend.sessions import AnnotationSession
 
@@ -29,6 +30,14 @@ class EvaluationInfo:
     prompt: str
     complete: bool
     n_records: int
+
+
+def _read_config(folder: Path) -> EvaluationConfig | None:
+    """An evaluation folder's config.json, validated; None when it is missing or damaged in any way."""
+    try:
+        return EvaluationConfig.from_dict(json.loads((folder / "config.json").read_bytes().decode("utf-8")))
+    except (OSError, ValueError, TypeError):  # ConfigError is a ValueError; so are JSON and UTF-8 errors
+        return None
 
 
 class EvaluationMixin:
@@ -53,19 +62,21 @@ class EvaluationMixin:
                                             "name": name, "min_area_px": min_area_px}, priority=priority)
 
     def evaluations(self) -> list[EvaluationInfo]:
-        """The workspace's evaluations, newest first (a folder without a readable config is skipped)."""
+        """The workspace's evaluations, newest first.
+
+        A folder whose config.json is missing or damaged is left out (one bad evaluation never hides the others);
+        bad lines of an instances.jsonl are skipped (`backend.evaluation.records.scan_records` names them)."""
         out = []
         root = self.evaluations_dir
         dirs = sorted((d for d in root.iterdir() if d.is_dir()), key=lambda d: d.stat().st_mtime,
                       reverse=True) if root.exists() else []
         for d in dirs:
-            try:
-                cfg = json.loads((d / "config.json").read_text())
-            except (OSError, json.JSONDecodeError):
+            cfg = _read_config(d)
+            if cfg is None:
                 continue
             summary = self._summary(d)
-            out.append(EvaluationInfo(d.name, d, tuple(cfg.get("labels") or cfg["models"]), cfg["dataset"],
-                                      cfg.get("split"), cfg.get("prompt", "both"), bool(summary.get("complete")),
+            out.append(EvaluationInfo(d.name, d, cfg.labels, cfg.dataset, cfg.split, cfg.prompt,
+                                      bool(summary.get("complete")),
                                       sum(1 for r in read_records(d / "instances.jsonl") if not r.get("empty"))))
         return out
 
@@ -79,9 +90,10 @@ class EvaluationMixin:
     @staticmethod
     def _summary(path: Path) -> dict[str, Any]:
         try:
-            return json.loads((path / "summary.json").read_text())
-        except (OSError, json.JSONDecodeError):
+            summary = json.loads((path / "summary.json").read_bytes().decode("utf-8"))
+        except (OSError, ValueError):
             return {}
+        return summary if isinstance(summary, dict) else {}
 
     def evaluation_summary(self, name: str) -> dict[str, Any]:
         """summary.json of an evaluation (per-model means and breakdowns by attribute), {} while it runs."""
@@ -103,8 +115,11 @@ class EvaluationMixin:
 
     def evaluation_dataset(self, name: str) -> tuple[str, str | None]:
         """(dataset path, split) an evaluation ran on, to open its frames."""
-        cfg = json.loads((self._evaluation_dir(name) / "config.json").read_text())
-        return cfg["dataset"], cfg.get("split")
+        cfg = _read_config(self._evaluation_dir(name))
+        if cfg is None:
+            raise ConfigError(f"the config.json of evaluation {name!r} is damaged; delete {self.evaluations_dir / name} "
+                              "and run the evaluation again")
+        return cfg.dataset, cfg.split
 
     def fixed_broken(self, name: str, model_a: str, model_b: str, *, prompt: str = "point",
                      threshold: float = 0.5) -> dict[str, Any]:

@@ -80,3 +80,44 @@ def test_bins_summaries_and_fixed_broken():
     s = summarize(recs)
     assert s["overall"]["zs"]["point"]["iou"] == pytest.approx(0.525)
     assert s["by"]["area_px"]["lora"]["point"]["256-1024"]["n"] == 4 and s["bins"]["material"] == ["glass"]
+
+
+def test_bad_files_never_lose_records_crash_the_cli_or_hide_other_evaluations(transparent, tmp_path):
+    """Issue 35, item 6: a torn tail then a resume keeps every record; bad lines are skipped and reported (CLI exit
+    0, no NaN in summary.json); a damaged config.json is a ConfigError; one bad evaluation hides no other."""
+    ws = tmp_path / "ws"
+    out = ws / "evaluations" / "good"
+    cfg = EvaluationConfig(models=("random:sam-tiny",), dataset=str(transparent), split=None, prompt="point",
+                           max_frames=2, out=str(out))
+    stops = iter([False, True])
+    evaluate_dataset(cfg, should_stop=lambda: next(stops, True))  # frame 0 only
+    jsonl = out / "instances.jsonl"
+    whole = jsonl.read_bytes()
+    n0 = len(read_records(jsonl))
+    assert n0 >= 2
+    jsonl.write_bytes(whole[:-20])  # killed while writing frame 0's last record
+    summary = evaluate_dataset(cfg)  # resumes: the torn batch is redone, then frame 1
+    recs = read_records(jsonl)
+    assert summary["complete"] and len([r for r in recs if r["frame_index"] == 0]) == n0
+    assert all(r["batch"] == sum(q["frame_index"] == r["frame_index"] for q in recs) for r in recs)
+    # garbage appended by hand: skipped and reported by the CLI, never a traceback or NaN
+    with jsonl.open("ab") as f:
+        f.write(b'[1, 2]\n{"foo": 1}\n\xff\xfe\n' + json.dumps({**recs[0], "iou": float("nan")}).encode() + b"\n")
+    assert run(["--model", "random:sam-tiny", "--dataset", str(transparent), "--split", "all", "--prompt", "point",
+                "--max-frames", "2", "--out", str(out)]) == 0
+    text = (out / "summary.json").read_text()
+    saved = json.loads(text, parse_constant=lambda c: pytest.fail(f"summary.json holds {c}"))
+    assert saved["n_skipped_lines"] == 4 and saved["complete"]
+    # other evaluations: one with a damaged config.json, one whose config is a JSON list
+    for name, content in (("broken", b'{"models": ['), ("listed", b"[1, 2]"), ("binary", b"\xff\xfe")):
+        (ws / "evaluations" / name).mkdir()
+        (ws / "evaluations" / name / "config.json").write_bytes(content)
+    with pytest.raises(ConfigError, match="damaged"):
+        evaluate_dataset(EvaluationConfig(models=("random:sam-tiny",), dataset=str(transparent),
+                                          out=str(ws / "evaluations" / "broken")))
+    engine = Engine(EngineConfig(data_root=transparent.parent, workspace=ws, models=("random:sam-tiny",)))
+    try:
+        assert [e.name for e in engine.evaluations()] == ["good"]
+        assert len(engine.evaluation_records("good")) == len(recs)
+    finally:
+        engine.close()
