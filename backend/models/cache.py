@@ -31,6 +31,7 @@ from backend.atomic import atomic_path
 __all__ = ["EmbeddingKey", "CacheStats", "EmbeddingCache"]
 
 log = logging.getLogger("repsam.cache")
+MAX_ABS = 1e4  # an embedding leaves SAM's neck through a LayerNorm: values beyond this are a damaged file
 
 
 class EmbeddingKey(NamedTuple):
@@ -92,14 +93,20 @@ class EmbeddingCache:
                 return True
         return self.disk_dir is not None and (self.disk_dir / key.filename()).exists()
 
-    def get(self, key: EmbeddingKey) -> torch.Tensor | None:
-        """The cached embedding float[1, C, h, w] (CPU) or None; a disk hit is promoted to memory."""
+    def get(self, key: EmbeddingKey, *, shape: tuple[int, ...] | None = None) -> torch.Tensor | None:
+        """The cached embedding float[1, C, h, w] (CPU) or None; a disk hit is promoted to memory.
+
+        Args:
+            key: the embedding's identity.
+            shape: the shape the caller can use ((1, C, h, w) of its model); an entry of another shape is a miss
+                (and a disk file of another shape is removed), never served.
+        """
         with self._lock:
-            if key in self._items:
+            if key in self._items and (shape is None or tuple(self._items[key].shape) == tuple(shape)):
                 self._items.move_to_end(key)
                 self.stats.hits += 1
                 return self._items[key]
-        t = self._read_disk(key)
+        t = self._read_disk(key, shape)
         with self._lock:
             if t is None:
                 self.stats.misses += 1
@@ -117,7 +124,7 @@ class EmbeddingCache:
         if self.disk_dir is not None:
             try:
                 self._write_disk(key, t)
-            except OSError as e:  # a full or read-only disk costs a recompute later, never the result
+            except (OSError, SafetensorError) as e:  # a full or read-only disk costs only the cache, never the result
                 with self._lock:
                     self.stats.disk_errors += 1
                 log.warning("could not write the embedding cache file of %s: %s", key, e)
@@ -138,7 +145,7 @@ class EmbeddingCache:
             self._items.popitem(last=False)
             self.stats.evictions += 1
 
-    def _read_disk(self, key: EmbeddingKey) -> torch.Tensor | None:
+    def _read_disk(self, key: EmbeddingKey, shape: tuple[int, ...] | None = None) -> torch.Tensor | None:
         if self.disk_dir is None:
             return None
         p = self.disk_dir / key.filename()
@@ -151,7 +158,9 @@ class EmbeddingCache:
                 if tuple(meta.get(f, "") for f in EmbeddingKey._fields) != tuple(key):
                     raise ValueError(f"{p.name} holds another key: {meta}")
                 t = fh.get_tensor("embedding")
-            if t.ndim != 4 or not t.is_floating_point() or not torch.isfinite(t).all():
+            if (t.ndim != 4 or t.dtype not in (torch.float32, torch.float16, torch.bfloat16)
+                    or (shape is not None and tuple(t.shape) != tuple(shape))
+                    or not torch.isfinite(t).all() or float(t.abs().max()) > MAX_ABS):
                 raise ValueError(f"{p.name} holds no usable embedding: {t.dtype}{list(t.shape)}")
             return t
         except FileNotFoundError:  # removed meanwhile (another process found it damaged)

@@ -149,11 +149,16 @@ class SamPredictor:
         tid = self._transform_id()
         return adapter, raw, (raw._replace(transform=f"{raw.transform}|{tid}") if tid else raw)
 
+    def _embedding_shape(self) -> tuple[int, int, int, int]:
+        """(1, C, grid, grid): the only shape of embedding the mask decoder takes (a cached one of another is a miss)."""
+        g = self.model.embedding_grid
+        return (1, int(self.model.base.config.vision_config.output_channels), g, g)
+
     def _compute(self, adapter: str | None, raw_key: EmbeddingKey, key: EmbeddingKey, rgb: np.ndarray,
                  frame: RGBDFrame | None) -> torch.Tensor:
         m = self.model
         with m.using(adapter) as sam, torch.no_grad():
-            emb = self.cache.get(raw_key) if key != raw_key else None
+            emb = self.cache.get(raw_key, shape=self._embedding_shape()) if key != raw_key else None
             if emb is None:
                 pixels, _ = prepare_image(rgb, m.image_size)
                 emb = sam.get_image_embeddings(pixels[None].to(m.device, m.dtype))
@@ -170,7 +175,7 @@ class SamPredictor:
 
         One computation per key at a time: a caller finding another thread computing the same key waits for it
         instead of computing it twice (a click arriving during its frame's prefetch)."""
-        emb = self.cache.get(key)
+        emb = self.cache.get(key, shape=self._embedding_shape())
         if emb is not None:
             return emb, True
         with self._inflight_lock:
@@ -252,7 +257,7 @@ class SamPredictor:
         adapter, raw_key, key = self._keys(chash)
         if key in self.cache:
             fut: Future = Future()
-            fut.set_result(self.cache.get(key))
+            fut.set_result(self.cache.get(key, shape=self._embedding_shape()))
             return fut
         ex = self._shared_executor
         if ex is None:
