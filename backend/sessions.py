@@ -14,7 +14,11 @@ when given a frame loader) that a fine-tune job can train on.
 from __future__ import annotations
 
 import json
+import math
+import os
 import re
+import shutil
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -45,11 +49,33 @@ def encode_rle(mask: np.ndarray) -> dict[str, Any]:
     return {"size": [int(rle["size"][0]), int(rle["size"][1])], "counts": rle["counts"].decode("ascii")}
 
 
+MAX_MASK_PIXELS = 1 << 26  # 64 Mpx: beyond any RGB-D camera; a larger RLE would allocate before failing
+
+
 def decode_rle(rle: dict[str, Any]) -> np.ndarray:
-    """bool[H, W] mask of a COCO RLE (counts as str or bytes)."""
+    """bool[H, W] mask of a COCO RLE (counts as str or bytes).
+
+    Raises:
+        SessionError: not an RLE, or a size that is not [H, W] with 1 <= H*W <= MAX_MASK_PIXELS (checked before
+            anything is allocated).
+    """
+    size = rle.get("size") if isinstance(rle, dict) else None
+    if not (isinstance(size, (list, tuple)) and len(size) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in size)
+            and size[0] * size[1] <= MAX_MASK_PIXELS and isinstance(rle.get("counts"), (str, bytes))):
+        raise SessionError(f"not a COCO RLE of at most {MAX_MASK_PIXELS} pixels: size "
+                           f"{size if isinstance(size, (list, tuple)) else type(size).__name__}"[:200])
     counts = rle["counts"]
     r = {"size": list(rle["size"]), "counts": counts.encode("ascii") if isinstance(counts, str) else counts}
     return mask_utils.decode(r).astype(bool)
+
+
+def _finite(v: Any) -> float:
+    """A finite float (UNIX time) or ValueError/TypeError."""
+    x = float(v) if not isinstance(v, (bool, str)) else float("nan")
+    if not math.isfinite(x):
+        raise ValueError(repr(v)[:40])
+    return x
 
 
 def _check_name(name: str) -> str:
@@ -243,21 +269,40 @@ class AnnotationSession:
             known = ", ".join(list_sessions(root)) or "none yet"
             raise SessionError(f"no session {name!r} under {Path(root)} (sessions there: {known})")
         try:
-            d = json.loads(f.read_text("utf-8"))
-        except (OSError, json.JSONDecodeError) as e:
+            d = json.loads(f.read_bytes().decode("utf-8"))
+        except (OSError, ValueError) as e:  # JSON and UTF-8 errors are ValueErrors
             raise SessionError(f"{f} is not a readable session file ({e}); restore it or start a new session") from e
+        if not isinstance(d, dict):
+            raise SessionError(f"{f} holds a JSON {type(d).__name__}, not a session; restore it or start a new one")
         if d.get("version") != SESSION_VERSION:
             raise SessionError(f"{f} has session version {d.get('version')!r}; this studio reads {SESSION_VERSION}")
-        s.todo = [dict(t) for t in d.get("todo", [])]
-        s.created = float(d.get("created", s.created))
-        s.updated = float(d.get("updated", s.created))
-        for ad in d.get("annotations", []):
-            mask = None
-            if "rle" not in ad:
-                mask = read_image(s.path / "masks" / f"{ad['id']}.png") > 0
-            s.annotations.append(Annotation.from_dict(ad, mask=mask))
-            if (s.path / "masks" / f"{ad['id']}.png").is_file():
-                s._written.add(int(ad["id"]))
+        todo, anns = d.get("todo", []), d.get("annotations", [])
+        if not (isinstance(todo, list) and all(isinstance(t, dict) for t in todo)):
+            raise SessionError(f"{f}: todo must be a list of objects, got {str(todo)[:80]!r}")
+        if not (isinstance(anns, list) and all(isinstance(a, dict) for a in anns)):
+            raise SessionError(f"{f}: annotations must be a list of objects, got {str(anns)[:80]!r}")
+        s.todo = [dict(t) for t in todo]
+        try:
+            s.created = _finite(d.get("created", s.created))
+            s.updated = _finite(d.get("updated", s.created))
+        except (TypeError, ValueError) as e:
+            raise SessionError(f"{f}: created/updated must be UNIX times, got {e}") from None
+        for i, ad in enumerate(anns):
+            ann_id = ad.get("id")
+            if not (isinstance(ann_id, int) and not isinstance(ann_id, bool) and 0 <= ann_id < 2**53):
+                # checked before any file is opened: the id names masks/<id>.png
+                raise SessionError(f"{f}: annotation {i} has id {str(ann_id)[:60]!r}, not an integer >= 0")
+            png = s.path / "masks" / f"{ann_id}.png"
+            try:
+                mask = None if "rle" in ad else read_image(png) > 0
+                s.annotations.append(Annotation.from_dict(ad, mask=mask))
+            except SessionError as e:
+                raise SessionError(f"{f}: annotation {i} (id {ann_id}): {e}") from None
+            except (RepSAMError, KeyError, TypeError, ValueError, OverflowError, AttributeError) as e:
+                raise SessionError(f"{f}: annotation {i} (id {ann_id}) is damaged ({type(e).__name__}: {e}); "
+                                   "restore the file or remove that annotation") from None
+            if png.is_file():
+                s._written.add(ann_id)
         return s
 
     @classmethod
@@ -316,52 +361,69 @@ class AnnotationSession:
         Returns:
             {"coco": path, "masks": folder, "root": out_dir}.
         """
-        out = Path(out_dir)
+        final = Path(out_dir)
         with self._lock:
             if not self.annotations:
                 raise SessionError(f"session {self.name!r} has no annotations yet: accept a mask before exporting")
-            imgs = self.images()
-            cat_id = {c: i + 1 for i, c in enumerate(self.categories)}
-            stems = {(ds, idx): f"{k:06d}" for k, (ds, idx, _, _) in enumerate(imgs)}
-            files: dict[tuple[str, int], str] = {}
-            first_k = None
-            for ds, idx, fid, (h, w) in imgs:
-                stem = stems[(ds, idx)]
-                inst = np.zeros((h, w), np.uint16)
-                sem = np.zeros((h, w), np.uint16)
-                for n, a in enumerate(self.for_frame(ds, idx), start=1):
-                    inst[a.mask] = n
-                    sem[a.mask] = cat_id[a.label]
-                write_png(out / "masks" / f"{stem}.png", inst)
-                if frame_loader is None:
-                    continue
-                fr = frame_loader(ds, idx)
-                if fr.rgb.shape[:2] != (h, w):
-                    raise SessionError(f"frame {idx} of {ds} is now {fr.rgb.shape[1]}x{fr.rgb.shape[0]} but its "
-                                       f"masks are {w}x{h}: the dataset changed since annotating")
-                fdir = out / "frames" / stem
-                write_png(fdir / "rgb.png", fr.rgb, rgb=True)
-                write_png(fdir / "depth.png", np.round(np.clip(fr.depth, 0, 65.535) * 1000).astype(np.uint16))
-                write_png(fdir / "instances.png", inst)
-                write_png(fdir / "semantic.png", sem)
-                write_json(fdir / "meta.json", {"intrinsics": fr.intrinsics.to_dict(), "source_dataset": ds,
-                                                "source_index": int(idx), "source_frame_id": fid})
-                files[(ds, idx)] = f"frames/{stem}/rgb.png"
-                first_k = first_k or fr.intrinsics.to_dict()
-            coco = self.coco(file_names=files or None)
-            for im in coco["images"]:
-                im["mask_file"] = f"masks/{stems[(im['dataset'], im['frame_index'])]}.png"
-            result = {"coco": write_json(out / "annotations.json", coco), "masks": out / "masks", "root": out}
-            if frame_loader is not None:
-                ids = [stems[(ds, idx)] for ds, idx, _, _ in imgs]
-                n_val = len(ids) // 10 if len(ids) >= 5 else 0
-                train, val = (ids[: len(ids) - n_val], ids[len(ids) - n_val:]) if n_val else (ids, ids)
-                write_json(out / "splits.json", {"train": train, "val": val, "test": []})
-                h, w = imgs[0][3]
-                write_json(out / "metadata.json", {
-                    "format": "repsam", "format_version": 1, "generator": "repsam-studio-session",
-                    "generator_version": SESSION_VERSION, "domain": f"session:{self.name}", "seed": 0,
-                    "n_frames": len(ids), "width": int(w), "height": int(h), "intrinsics": first_k,
-                    "classes": {str(v): k for k, v in cat_id.items()},
-                    "params": {"session": self.name, "val_overlaps_train": not n_val}})
-            return result
+            final.parent.mkdir(parents=True, exist_ok=True)
+            out = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.", suffix=".tmp"))
+            try:
+                self._export_into(out, frame_loader)
+            except BaseException:
+                shutil.rmtree(out, ignore_errors=True)  # a refused export leaves nothing half-written
+                raise
+            if final.exists():  # the previous export is replaced whole
+                old = final.with_name(f".{final.name}.old-{os.getpid()}")
+                os.replace(final, old)
+                os.replace(out, final)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(out, final)
+            return {"coco": final / "annotations.json", "masks": final / "masks", "root": final}
+
+    def _export_into(self, out: Path, frame_loader: Callable[[str, int], Any] | None) -> None:
+        """The body of `export`, writing into `out` (a fresh temp folder); called with the lock held."""
+        imgs = self.images()
+        cat_id = {c: i + 1 for i, c in enumerate(self.categories)}
+        stems = {(ds, idx): f"{k:06d}" for k, (ds, idx, _, _) in enumerate(imgs)}
+        files: dict[tuple[str, int], str] = {}
+        first_k = None
+        for ds, idx, fid, (h, w) in imgs:
+            stem = stems[(ds, idx)]
+            inst = np.zeros((h, w), np.uint16)
+            sem = np.zeros((h, w), np.uint16)
+            for n, a in enumerate(self.for_frame(ds, idx), start=1):
+                inst[a.mask] = n
+                sem[a.mask] = cat_id[a.label]
+            write_png(out / "masks" / f"{stem}.png", inst)
+            if frame_loader is None:
+                continue
+            fr = frame_loader(ds, idx)
+            if fr.rgb.shape[:2] != (h, w):
+                raise SessionError(f"frame {idx} of {ds} is now {fr.rgb.shape[1]}x{fr.rgb.shape[0]} but its "
+                                   f"masks are {w}x{h}: the dataset changed since annotating")
+            fdir = out / "frames" / stem
+            write_png(fdir / "rgb.png", fr.rgb, rgb=True)
+            write_png(fdir / "depth.png", np.round(np.clip(fr.depth, 0, 65.535) * 1000).astype(np.uint16))
+            write_png(fdir / "instances.png", inst)
+            write_png(fdir / "semantic.png", sem)
+            write_json(fdir / "meta.json", {"intrinsics": fr.intrinsics.to_dict(), "source_dataset": ds,
+                                            "source_index": int(idx), "source_frame_id": fid})
+            files[(ds, idx)] = f"frames/{stem}/rgb.png"
+            first_k = first_k or fr.intrinsics.to_dict()
+        coco = self.coco(file_names=files or None)
+        for im in coco["images"]:
+            im["mask_file"] = f"masks/{stems[(im['dataset'], im['frame_index'])]}.png"
+        write_json(out / "annotations.json", coco)
+        if frame_loader is not None:
+            ids = [stems[(ds, idx)] for ds, idx, _, _ in imgs]
+            n_val = len(ids) // 10 if len(ids) >= 5 else 0
+            train, val = (ids[: len(ids) - n_val], ids[len(ids) - n_val:]) if n_val else (ids, ids)
+            write_json(out / "splits.json", {"train": train, "val": val, "test": []})
+            h, w = imgs[0][3]
+            write_json(out / "metadata.json", {
+                "format": "repsam", "format_version": 1, "generator": "repsam-studio-session",
+                "generator_version": SESSION_VERSION, "domain": f"session:{self.name}", "seed": 0,
+                "n_frames": len(ids), "width": int(w), "height": int(h), "intrinsics": first_k,
+                "classes": {str(v): k for k, v in cat_id.items()},
+                "params": {"session": self.name, "val_overlaps_train": not n_val}})
