@@ -129,6 +129,7 @@ def test_worker_refuses_what_bypassed_submit_and_a_damaged_row_fails_alone(tmp_p
     assert not (workspace / "evaluations").exists() and not (workspace / "analysis").exists()
 
 
+@pytest.mark.slow
 def test_a_garbage_job_database_is_named_with_what_to_do(tmp_path):
     ws = tmp_path / "ws"
     ws.mkdir()
@@ -141,3 +142,28 @@ def test_a_garbage_job_database_is_named_with_what_to_do(tmp_path):
                           "--no-demo", "--no-warm-start", "--no-worker", "--port", "0"],
                          capture_output=True, text=True, env=_ENV, timeout=120)
     assert out.returncode == 2 and "jobs.sqlite3" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_engine_checks_what_the_ui_limits_and_lists_only_openable_datasets(tmp_path):
+    """Item 10: a websocket client bypassing the form's limits gets the engine's ConfigError (nothing queued); a
+    symlinked dataset pointing outside the data root is not listed (so it never becomes the default)."""
+    import os
+
+    from backend.api import Engine, EngineConfig
+
+    data, elsewhere = tmp_path / "data", tmp_path / "elsewhere"
+    make_ocid(data / "ocid", sequences=("ARID20/table/top/seq01",), frames_per_seq=1)
+    make_ocid(elsewhere / "aaa", sequences=("ARID20/table/top/seq01",), frames_per_seq=1)
+    os.symlink(elsewhere / "aaa", data / "aaa")  # sorts first: it would have been the default
+    eng = Engine(EngineConfig(data_root=data, workspace=tmp_path / "ws", models=("random:sam-tiny",)))
+    try:
+        with pytest.raises(ConfigError, match="n_images"):
+            eng.submit_job("cka", {**CKA_OK, "n_images": 10**9})
+        with pytest.raises(ConfigError, match="max_frames"):
+            eng.submit_job("evaluate", {**EVAL_OK, "max_frames": 10**12})
+        with pytest.raises(ConfigError, match="JSON object"):
+            eng.submit_job("evaluate", [])
+        assert eng.jobs() == []
+        assert [d.name for d in eng.list_datasets()] == ["ocid"]
+    finally:
+        eng.close()
