@@ -202,6 +202,9 @@ class LoadedModel:
         if not (path / "adapter_config.json").exists():
             raise CheckpointError(f"{path} is not a PEFT adapter directory (no adapter_config.json); "
                                   "point at the folder an adapter was saved to with save_pretrained()")
+        from backend.models.preflight import check_adapter_dir
+
+        check_adapter_dir(path)  # declared ranks against a sane limit and the stored weights, before PEFT allocates
         with self.lock:
             try:
                 if self._peft is None:

@@ -28,6 +28,7 @@ from backend.models.depth_config import DepthConfig
 from backend.models.depth_fusion import DepthFusion
 from backend.models.embedded import embedded_metrics, quality_line, weights_path
 from backend.models.handle import LoadedModel, ModelInfo
+from backend.models.preflight import check_hf_dir
 from backend.models.meta_convert import Architecture, convert_meta_state_dict, infer_architecture, is_meta_layout
 from backend.models.registry import MODELS, ConvStem, build_model, model_spec
 from backend.models.run_folder import RunPaths, is_run_folder, read_run_model
@@ -168,6 +169,7 @@ def _load_hf_dir(path: Path) -> tuple[SamModel, Architecture]:
             model = _build(arch)
             load_state(model, state, weights)
             return model, arch
+    check_hf_dir(path)  # declared sizes against the weights' shapes, before transformers allocates them
     try:
         model, info = SamModel.from_pretrained(str(path), local_files_only=True, output_loading_info=True)
     except (OSError, ValueError, RuntimeError) as e:
