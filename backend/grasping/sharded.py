@@ -37,7 +37,8 @@ def run_shard(config, ctx) -> dict[str, Any]:
     def progress(done: int, total: int, msg: str) -> None:
         ctx.progress(done / max(total, 1), step=done, message=msg)
 
-    rep = run_evaluation(config.eval, out_dir=config.out, progress=progress, show_bar=False, device=config.device,
+    out = ctx.out_dir(config.out)  # inside the workspace or the worker's --out-root, checked before writing
+    rep = run_evaluation(config.eval, out_dir=str(out), progress=progress, show_bar=False, device=config.device,
                          should_stop=ctx.cancelled)
     ctx.raise_if_cancelled()
     return {"model": config.eval.models[0], "seed": config.eval.seeds[0], "complete": rep.complete,
@@ -110,7 +111,8 @@ def run_sharded_many(evaluations: list[tuple[GraspEvalConfig, Path]], *, executo
         failed = []
         if ids:
             pool = start_pool(executor, workspace=str(workspace), workers=workers, heartbeat_timeout=heartbeat_timeout,
-                              ray_address=ray_address, log=log)
+                              ray_address=ray_address, log=log,
+                              out_roots=tuple(str(Path(p[1]).resolve()) for p in plans))  # what the shards write
 
             def done(st) -> None:
                 i, m, s = ids[st.id]

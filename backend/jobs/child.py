@@ -45,7 +45,8 @@ def _die_with_parent(parent_pid: int) -> None:
 
 
 def run_attempt(*, db: str, workspace: str, job_id: int, lease: str, attempt: int,
-                data_roots: tuple[str, ...] = (), model_roots: tuple[str, ...] = ()) -> int:
+                data_roots: tuple[str, ...] = (), model_roots: tuple[str, ...] = (),
+                out_roots: tuple[str, ...] = ()) -> int:
     """Run one attempt of a claimed job and record its outcome.
 
     Returns:
@@ -64,7 +65,7 @@ def run_attempt(*, db: str, workspace: str, job_id: int, lease: str, attempt: in
         config = kind.build_config(status.config)
         ctx = JobContext(job_id=job_id, attempt=attempt, workspace=workspace,
                          reporter=StoreReporter(store, job_id, lease), data_roots=data_roots,
-                         model_roots=model_roots)
+                         model_roots=model_roots, out_roots=out_roots)
         result = kind.run_function()(config, ctx)
         if result is None:
             result = {}
@@ -97,12 +98,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--parent-pid", type=int, required=True)
     parser.add_argument("--data-root", action="append", default=[])
     parser.add_argument("--model-root", action="append", default=[])
+    parser.add_argument("--out-root", action="append", default=[])
     args = parser.parse_args(argv)
     _die_with_parent(args.parent_pid)
     faulthandler.enable(all_threads=True)
     return run_attempt(db=args.db, workspace=args.workspace, job_id=args.job, lease=args.lease,
                        attempt=args.attempt, data_roots=tuple(args.data_root),
-                       model_roots=tuple(args.model_root))
+                       model_roots=tuple(args.model_root), out_roots=tuple(args.out_root))
 
 
 if __name__ == "__main__":

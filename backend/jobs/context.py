@@ -61,18 +61,21 @@ class JobContext:
         data_roots: the worker's data roots (its `--data-root`): datasets a job reads lie under one of them.
         model_roots: further folders the worker lets jobs read models from (its `--model-root`), besides the
             workspace and the adapters shipped with the repository.
+        out_roots: further folders the worker lets jobs write into (its `--out-root`), besides the workspace.
 
     A job config never carries a root: what a job may read and write is the worker's configuration.
     """
 
     def __init__(self, *, job_id: int, attempt: int, workspace: str | os.PathLike[str], reporter: Reporter,
                  cancel_poll_s: float = 0.25, data_roots: tuple[str | os.PathLike[str], ...] = (),
-                 model_roots: tuple[str | os.PathLike[str], ...] = ()) -> None:
+                 model_roots: tuple[str | os.PathLike[str], ...] = (),
+                 out_roots: tuple[str | os.PathLike[str], ...] = ()) -> None:
         self.job_id = int(job_id)
         self.attempt = int(attempt)
         self.workspace = Path(workspace).resolve()
         self.data_roots = tuple(Path(r).resolve() for r in data_roots)
         self.model_roots = tuple(Path(r).resolve() for r in model_roots)
+        self.out_roots = tuple(Path(r).resolve() for r in out_roots)
         self.run_dir, self.checkpoint_dir = job_dirs(self.workspace, self.job_id)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
@@ -100,6 +103,15 @@ class JobContext:
         """
         check_name(name, field="job output name", allow_empty=False)
         return resolve_inside(self.workspace / folder / f"{name}{suffix}", [self.workspace], what="job output")
+
+    def out_dir(self, path: str) -> Path:
+        """A config's output folder (an experiment suite's or a grasping shard's `out`), required to resolve
+        inside the workspace or one of the worker's out roots before anything is written there.
+
+        Raises:
+            PathOutsideRootError: naming the folder and the allowed roots (start the worker with --out-root).
+        """
+        return resolve_inside(path, [self.workspace, *self.out_roots], what="output folder")
 
     def progress(self, fraction: float, *, step: int | None = None, message: str = "") -> None:
         """Report the fraction done (0..1) of this attempt, optionally the step and a short message.

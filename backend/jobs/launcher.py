@@ -81,7 +81,8 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
                          executor: str = "local", ray_address: str | None = None,
                          log_path: str | os.PathLike[str] | None = None, exit_with_parent: bool = True,
                          ready_timeout: float = 30.0, data_roots: tuple[str | os.PathLike[str], ...] = (),
-                         model_roots: tuple[str | os.PathLike[str], ...] = ()) -> WorkerProcess:
+                         model_roots: tuple[str | os.PathLike[str], ...] = (),
+                         out_roots: tuple[str | os.PathLike[str], ...] = ()) -> WorkerProcess:
     """Start `python -m backend.jobs.worker` on a workspace and wait until it serves the queue.
 
     Args:
@@ -96,6 +97,7 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
         ready_timeout: seconds to wait for it to register in the store.
         data_roots: folders its jobs may read datasets from (empty: the worker's default, `datasets`).
         model_roots: further folders its jobs may load models from.
+        out_roots: further folders its jobs may write into (besides the workspace).
 
     Returns:
         A handle; call `.stop()` when done (also done at interpreter exit).
@@ -115,6 +117,7 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
         cmd += ["--ray-address", ray_address]
     cmd += [a for r in data_roots for a in ("--data-root", str(Path(r).resolve()))]
     cmd += [a for r in model_roots for a in ("--model-root", str(Path(r).resolve()))]
+    cmd += [a for r in out_roots for a in ("--out-root", str(Path(r).resolve()))]
     if exit_with_parent:
         cmd += ["--exit-with-parent", str(os.getpid())]
     env = dict(os.environ, PYTHONUNBUFFERED="1",

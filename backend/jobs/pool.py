@@ -34,11 +34,13 @@ class LocalPool:
     """`workers` local worker processes (one job each at a time); a dead one is replaced."""
 
     def __init__(self, workspace: str, *, workers: int, heartbeat_timeout: float,
-                 log: Callable[[str], None] = print) -> None:
+                 log: Callable[[str], None] = print, data_roots: tuple[str, ...] = (),
+                 out_roots: tuple[str, ...] = ()) -> None:
         from backend.jobs.launcher import start_worker_process
 
         self._start = lambda: start_worker_process(workspace, concurrency=1, heartbeat_timeout=heartbeat_timeout,
-                                                   poll_interval=min(0.2, heartbeat_timeout / 4))
+                                                   poll_interval=min(0.2, heartbeat_timeout / 4),
+                                                   data_roots=data_roots, out_roots=out_roots)
         self.log = log
         self.workers = [self._start() for _ in range(workers)]
         self.restarts = 0
@@ -62,13 +64,16 @@ class RayPool:
     """One worker loop with the Ray executor in a thread of this process, `workers` jobs at once."""
 
     def __init__(self, workspace: str, *, workers: int, heartbeat_timeout: float, ray_address: str | None = None,
-                 log: Callable[[str], None] = print) -> None:
+                 log: Callable[[str], None] = print, data_roots: tuple[str, ...] = (),
+                 out_roots: tuple[str, ...] = ()) -> None:
         from backend.jobs.worker import Worker, WorkerConfig
 
+        roots = {"out_roots": tuple(map(str, out_roots)), **({"data_roots": tuple(map(str, data_roots))}
+                                                              if data_roots else {})}
         self.worker = Worker(WorkerConfig(workspace=str(workspace), concurrency=workers,
                                           heartbeat_timeout=heartbeat_timeout,
                                           poll_interval=min(0.2, heartbeat_timeout / 4), executor="ray",
-                                          ray_address=ray_address))
+                                          ray_address=ray_address, **roots))
         self.error: BaseException | None = None
 
         def serve() -> None:
@@ -93,15 +98,20 @@ class RayPool:
 
 
 def start_pool(executor: str, *, workspace: str, workers: int, heartbeat_timeout: float = 30.0,
-               ray_address: str | None = None, log: Callable[[str], None] = print) -> WorkerPool:
-    """Start `workers` local worker processes ("local") or a Ray worker loop running `workers` jobs ("ray")."""
+               ray_address: str | None = None, log: Callable[[str], None] = print,
+               data_roots: tuple[str, ...] = (), out_roots: tuple[str, ...] = ()) -> WorkerPool:
+    """Start `workers` local worker processes ("local") or a Ray worker loop running `workers` jobs ("ray").
+
+    `data_roots` / `out_roots` are the workers' roots (`--data-root` / `--out-root`): the folders the driver's jobs
+    read datasets from and write their results into (empty data_roots: the worker's default)."""
     if executor == "local":
         if ray_address is not None:
             raise ConfigError("a Ray address needs --executor ray")
-        return LocalPool(workspace, workers=workers, heartbeat_timeout=heartbeat_timeout, log=log)
+        return LocalPool(workspace, workers=workers, heartbeat_timeout=heartbeat_timeout, log=log,
+                         data_roots=data_roots, out_roots=out_roots)
     if executor == "ray":
         return RayPool(workspace, workers=workers, heartbeat_timeout=heartbeat_timeout, ray_address=ray_address,
-                       log=log)
+                       log=log, data_roots=data_roots, out_roots=out_roots)
     raise ConfigError(f"executor must be 'local' or 'ray', got {executor!r}")
 
 

@@ -64,9 +64,10 @@ class ProcessExecutor:
     name = "local"
 
     def __init__(self, store: JobStore, workspace: Path, *, cancel_grace_s: float = 3.0,
-                 data_roots: tuple[str, ...] = (), model_roots: tuple[str, ...] = ()) -> None:
+                 data_roots: tuple[str, ...] = (), model_roots: tuple[str, ...] = (),
+                 out_roots: tuple[str, ...] = ()) -> None:
         self.store = store
-        self.data_roots, self.model_roots = tuple(data_roots), tuple(model_roots)
+        self.data_roots, self.model_roots, self.out_roots = tuple(data_roots), tuple(model_roots), tuple(out_roots)
         self.workspace = Path(workspace).resolve()
         self.cancel_grace_s = cancel_grace_s
         self._running: dict[int, _Running] = {}
@@ -88,6 +89,7 @@ class ProcessExecutor:
                "--attempt", str(claim.attempt), "--parent-pid", str(os.getpid())]
         cmd += [a for r in self.data_roots for a in ("--data-root", r)]
         cmd += [a for r in self.model_roots for a in ("--model-root", r)]
+        cmd += [a for r in self.out_roots for a in ("--out-root", r)]
         with open(log_path, "ab") as log_file:
             try:
                 popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,

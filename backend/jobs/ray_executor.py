@@ -109,7 +109,7 @@ class _LineForwarder(io.TextIOBase):
 
 
 def _run_task(relay: Any, job_id: int, attempt: int, kind_name: str, config: dict, workspace: str,
-              roots: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())) -> dict:
+              roots: tuple[tuple[str, ...], ...] = ((), (), ())) -> dict:
     """Body of the Ray task: one attempt of a job, reporting through the relay."""
     import contextlib
 
@@ -126,7 +126,7 @@ def _run_task(relay: Any, job_id: int, attempt: int, kind_name: str, config: dic
             try:
                 kind = get_kind(kind_name)
                 ctx = JobContext(job_id=job_id, attempt=attempt, workspace=workspace, reporter=reporter,
-                                 data_roots=roots[0], model_roots=roots[1])
+                                 data_roots=roots[0], model_roots=roots[1], out_roots=roots[2])
                 result = kind.run_function()(kind.build_config(config), ctx)
                 result = {} if result is None else result
                 if not isinstance(result, dict):
@@ -158,16 +158,16 @@ class RayExecutor:
         workspace: the workspace root (must be visible at the same path on every Ray node).
         address: Ray cluster address; None starts (or reuses, when already initialised here) a local Ray.
         cancel_grace_s: seconds a cancelled task may take to stop before `ray.cancel(force=True)`.
-        data_roots, model_roots: the worker's roots, handed to every task's `JobContext`.
+        data_roots, model_roots, out_roots: the worker's roots, handed to every task's `JobContext`.
     """
 
     name = "ray"
 
     def __init__(self, store: JobStore, workspace: Path, *, address: str | None = None,
                  cancel_grace_s: float = 3.0, data_roots: tuple[str, ...] = (),
-                 model_roots: tuple[str, ...] = ()) -> None:
+                 model_roots: tuple[str, ...] = (), out_roots: tuple[str, ...] = ()) -> None:
         self.ray = ray = import_ray()
-        self._roots = (tuple(data_roots), tuple(model_roots))
+        self._roots = (tuple(data_roots), tuple(model_roots), tuple(out_roots))
         self.store = store
         self.workspace = str(Path(workspace).resolve())
         self.cancel_grace_s = cancel_grace_s

@@ -245,8 +245,11 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     def workers():
         nonlocal pool
         if pool is None:
+            # the workers' roots: the suite's data root (read) and its folder (written), nothing else
             pool = start_pool(driver.executor, workspace=driver.workspace, workers=driver.workers,
-                              heartbeat_timeout=driver.heartbeat_timeout, ray_address=driver.ray_address, log=log)
+                              heartbeat_timeout=driver.heartbeat_timeout, ray_address=driver.ray_address, log=log,
+                              data_roots=(str(Path(data_root).resolve()),) if data_root is not None else (),
+                              out_roots=(str(out),))
         return pool
 
     try:

@@ -45,9 +45,10 @@ class WorkerConfig:
     ray_address: str | None = None  # Ray cluster to connect to ("auto", "ray://host:10001"); None: local Ray.
     data_roots: tuple[str, ...] = ("datasets",)  # Jobs read datasets only under these (the first: relative paths).
     model_roots: tuple[str, ...] = ()  # Further folders jobs may read models from (besides workspace, shipped).
+    out_roots: tuple[str, ...] = ()  # Further folders jobs may write (a suite's or grasping run's `out`).
 
     def __post_init__(self) -> None:
-        for name in ("data_roots", "model_roots"):
+        for name in ("data_roots", "model_roots", "out_roots"):
             roots = getattr(self, name)
             if isinstance(roots, str) or not all(isinstance(r, str) and r for r in roots):
                 raise ValueError(f"{name} must be a list of folder paths, got {roots!r}")
@@ -126,11 +127,12 @@ class Worker:
 
             return RayExecutor(self.store, self.workspace, address=self.config.ray_address,
                                cancel_grace_s=self.config.cancel_grace_s, data_roots=self.config.data_roots,
-                               model_roots=self.config.model_roots)
+                               model_roots=self.config.model_roots, out_roots=self.config.out_roots)
         from backend.jobs.process import ProcessExecutor
 
         return ProcessExecutor(self.store, self.workspace, cancel_grace_s=self.config.cancel_grace_s,
-                               data_roots=self.config.data_roots, model_roots=self.config.model_roots)
+                               data_roots=self.config.data_roots, model_roots=self.config.model_roots,
+                               out_roots=self.config.out_roots)
 
     def stop(self) -> None:
         """Ask the loop to stop after its current turn (safe from signal handlers and other threads)."""
@@ -206,6 +208,9 @@ def _parse(argv: list[str] | None) -> tuple[WorkerConfig, int | None]:
     parser.add_argument("--model-root", action="append", default=[], metavar="DIR",
                         help="a further folder jobs may load models from (repeatable; the workspace's runs and "
                              "the shipped adapters are always allowed)")
+    parser.add_argument("--out-root", action="append", default=[], metavar="DIR",
+                        help="a further folder jobs may write into (an experiment suite's or grasping run's out "
+                             "folder; repeatable; the workspace is always allowed)")
     parser.add_argument("--exit-with-parent", type=int, default=None, metavar="PID",
                         help="stop cleanly when process PID (the studio that started this worker) is gone")
     args = parser.parse_args(argv)
@@ -214,7 +219,7 @@ def _parse(argv: list[str] | None) -> tuple[WorkerConfig, int | None]:
                               heartbeat_timeout=args.heartbeat_timeout, poll_interval=args.poll_interval,
                               cancel_grace_s=args.cancel_grace, executor=args.executor,
                               ray_address=args.ray_address, data_roots=tuple(args.data_root or ("datasets",)),
-                              model_roots=tuple(args.model_root))
+                              model_roots=tuple(args.model_root), out_roots=tuple(args.out_root))
     except ValueError as exc:
         parser.error(str(exc))
         raise  # unreachable

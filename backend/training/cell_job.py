@@ -78,6 +78,13 @@ def _trainer_progress(ctx, label: str):
     return progress
 
 
+def _confined(config, ctx) -> tuple[Path, Path | None]:
+    """(suite folder, data root) of an experiment job, checked against the worker's roots (`--out-root`,
+    `--data-root`; the suite driver starts its workers with the suite's) before anything is read or written."""
+    out = ctx.out_dir(config.out)
+    return out, (ctx.dataset_path(config.data_root, what="suite data root") if config.data_root else None)
+
+
 def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
     """Run (or resume, or skip when current) one cell; progress and the loss go to `ctx`.
 
@@ -86,6 +93,7 @@ def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
     """
     from backend.training.experiments import run_cell, suite_rows
 
+    out, data_root = _confined(config, ctx)
     suite = suite_from_dict(config.suite)
     rows = {v.label: v for v in suite_rows(suite)}
     variant = rows[config.variant]
@@ -96,8 +104,7 @@ def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
             f"attempt {ctx.attempt}")
 
     progress = _trainer_progress(ctx, f"{config.variant} / {config.domain} / s{config.seed}")
-    rec = run_cell(suite, variant, config.domain, config.seed, out=Path(config.out),
-                   data_root=Path(config.data_root) if config.data_root else None, base_id=config.base,
+    rec = run_cell(suite, variant, config.domain, config.seed, out=out, data_root=data_root, base_id=config.base,
                    threads=config.threads, device=dev.device, keep_runs=config.keep_runs, progress=progress)
     if not rec["completed"]:
         ctx.log(f"stopped at step {rec['steps']}; checkpoint written, the cell resumes when run again")
@@ -123,12 +130,12 @@ def run_experiment_plans(config, ctx) -> dict[str, Any]:
 
         torch.set_num_threads(config.threads)
     rows = suite_rows(suite)
-    data_root = Path(config.data_root) if config.data_root else None
     ctx.progress(0.0, message=f"CKA plans of {config.domain} ({suite.cka_images} images, {suite.model}, "
                               f"{config.device or 'cpu'})")
     dev = config.device or "cpu"
     _require_device(dev, f"the CKA plans of {config.domain}")
-    plans = domain_plans(suite, config.domain, _domain_data(config.domain, data_root), Path(config.out),
+    out, data_root = _confined(config, ctx)
+    plans = domain_plans(suite, config.domain, _domain_data(config.domain, data_root), out,
                          {r.strategy for r in rows if r.method == "repsam"}, base_id=config.base, device=dev)
     ctx.log(f"plans of {config.domain}: regimes {plans['plans']['regimes']}, encoder budget {plans['budget']:,}")
     return {"domain": config.domain, "budget": plans["budget"], "shifted": plans["shifted"]}
@@ -138,6 +145,7 @@ def run_experiment_lr(config, ctx) -> dict[str, Any]:
     """Run function of `experiment_lr`: one lr-stage trial (resumable), its JSON into <out>/lr/."""
     from backend.training.study import LrTrial, run_lr_trial
 
+    out, data_root = _confined(config, ctx)
     suite = suite_from_dict(config.suite)
     trial = LrTrial(config.method, config.domain, float(config.lr), config.control_lr)
     dev = device_settings(config.device)
@@ -147,8 +155,7 @@ def run_experiment_lr(config, ctx) -> dict[str, Any]:
             f"attempt {ctx.attempt}")
 
     progress = _trainer_progress(ctx, f"lr {trial.method} / {trial.domain} / {trial.lr:g}")
-    rec = run_lr_trial(suite, trial, out=Path(config.out), data_root=Path(config.data_root) if config.data_root
-                       else None, base_id=config.base, threads=config.threads, device=dev.device, progress=progress,
+    rec = run_lr_trial(suite, trial, out=out, data_root=data_root, base_id=config.base, threads=config.threads, device=dev.device, progress=progress,
                        log=ctx.log)
     if rec is None:
         ctx.raise_if_cancelled()
