@@ -33,6 +33,7 @@ Command line (every command takes --workspace, default "sessions")
     python -m backend.jobs kinds
     python -m backend.jobs.worker --workspace sessions [--concurrency N] [--heartbeat-timeout 30]
         [--poll-interval 0.1] [--cancel-grace 3] [--executor local|ray] [--ray-address ADDR]
+        [--data-root DIR]... [--model-root DIR]... [--out-root DIR]...   (what its jobs may read / write)
         [--exit-with-parent PID]     (also: python -m backend.jobs worker ...)
     User errors (unknown kind, bad config field, unknown id) print "error: ..." and exit with status 2.
 
@@ -49,6 +50,7 @@ Job kinds (`backend.jobs.kinds`)
         ctx.progress(fraction, *, step=None, message="")   raises `Cancelled` once cancel was requested
         ctx.metric(name, value, *, step)                  ctx.log(text)   (stdout/stderr are captured too)
         ctx.checkpoint_dir, ctx.run_dir                   ctx.add_artifact(path) (inside the workspace)
+        ctx.dataset_path(p) (under --data-root)           ctx.output_path(folder, name) / ctx.out_dir(p) (checked)
         ctx.cancelled() -> bool, ctx.raise_if_cancelled() ctx.attempt (1, 2, ...), ctx.job_id
     Let `Cancelled` propagate; any other exception fails the job with its traceback in the log; a crash
     of the process (segfault, OOM kill) fails only that job.

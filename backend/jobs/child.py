@@ -62,7 +62,7 @@ def run_attempt(*, db: str, workspace: str, job_id: int, lease: str, attempt: in
     print(f"[job {job_id}] attempt {attempt} of kind {status.kind!r} in pid {os.getpid()}", flush=True)
     try:
         kind = get_kind(status.kind)
-        config = kind.build_config(status.config)
+        config = kind.build_config(store.config(job_id))  # a row damaged since the claim fails here, loudly
         ctx = JobContext(job_id=job_id, attempt=attempt, workspace=workspace,
                          reporter=StoreReporter(store, job_id, lease), data_roots=data_roots,
                          model_roots=model_roots, out_roots=out_roots)

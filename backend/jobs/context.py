@@ -84,13 +84,27 @@ class JobContext:
         self._last_poll = 0.0
         self._stop = False
 
-    def dataset_path(self, path: str, *, what: str = "dataset") -> Path:
-        """A dataset path of the config, resolved under the worker's data roots (relative: under the first).
+    def dataset_path(self, path: str, *, what: str = "dataset", with_workspace: bool = False) -> Path:
+        """A dataset path of the config, resolved under the worker's data roots.
+
+        A relative path is taken under the first data root; failing that, relative to the worker's folder (so
+        `datasets/synth/bin` works from the repository root), but only where that lands inside a root too.
+
+        Args:
+            path: as the config holds it.
+            what: how errors name it.
+            with_workspace: also allow the workspace (exported annotation sessions live there).
 
         Raises:
-            PathOutsideRootError: it resolves outside every data root (or the worker has none).
+            PathOutsideRootError: it resolves outside every allowed root (or the worker has none).
         """
-        return resolve_inside(path, self.data_roots, what=what)
+        roots = [*self.data_roots, *((self.workspace,) if with_workspace else ())]
+        p = Path(path)
+        if roots and not p.is_absolute() and not p.expanduser().is_absolute() and not (roots[0] / p).exists():
+            here = p.resolve()  # relative to the worker's folder
+            if any(here == r or r in here.parents for r in roots):
+                return here
+        return resolve_inside(path, roots, what=what)
 
     def output_path(self, folder: str, name: str, suffix: str = "") -> Path:
         """`<workspace>/<folder>/<name><suffix>`, the one way a job names what it writes outside its run_dir.

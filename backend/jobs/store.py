@@ -95,6 +95,20 @@ class JobStore:
             raise JobError(f"no job {job_id} in {self.path}; `python -m backend.jobs list` shows the jobs there")
         return self._status(rows[0])
 
+    def config(self, job_id: int) -> dict[str, Any]:
+        """The stored config of a job, as submitted (what its attempt runs with).
+
+        Raises:
+            JobError: unknown id, or a damaged row (the message names the job and what to do).
+        """
+        rows = self._query("SELECT id, config, resources FROM jobs WHERE id = ?", (int(job_id),))
+        if not rows:
+            raise JobError(f"no job {job_id} in {self.path}")
+        config, _, problem = _decode_row(rows[0])
+        if problem is not None or config is None:
+            raise JobError(problem or f"job {job_id} has no config")
+        return config
+
     def list(self, *, states: Iterable[JobState | str] | None = None, kind: str | None = None,
              limit: int | None = None) -> list[JobStatus]:
         """Jobs, newest first, optionally filtered by state(s) and kind."""

@@ -35,7 +35,7 @@ def run_finetune(config: FinetuneConfig, ctx) -> dict[str, Any]:
     # plain name (FinetuneConfig.run_name) inside this job's workspace
     cfg = replace(config, workspace=str(ctx.workspace))
     if cfg.dataset != "toy" and not cfg.dataset.startswith("toy:"):
-        cfg = replace(cfg, dataset=str(resolve_inside(cfg.dataset, [*ctx.data_roots, ctx.workspace], what="dataset")))
+        cfg = replace(cfg, dataset=str(ctx.dataset_path(cfg.dataset, with_workspace=True)))
     if cfg.weights not in ("embedded", "random"):
         cfg = replace(cfg, weights=str(resolve_inside(cfg.weights, model_roots(ctx.workspace, ctx.model_roots),
                                                       what="weights file")))

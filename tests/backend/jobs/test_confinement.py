@@ -81,6 +81,29 @@ def test_model_names_without_slash_resolve_under_the_roots_only(tmp_path, monkey
             confine_model(name, [ws])
 
 
+def test_dataset_paths_resolve_under_the_workers_roots_only(tmp_path, monkeypatch):
+    from backend.jobs.context import JobContext
+
+    make_ocid(tmp_path / "datasets" / "ocid", sequences=("ARID20/table/top/seq01",), frames_per_seq=1)
+    (tmp_path / "secret").mkdir()
+    monkeypatch.chdir(tmp_path)
+    ctx = JobContext(job_id=1, attempt=1, workspace=tmp_path / "ws", reporter=None,
+                     data_roots=(tmp_path / "datasets",))
+    want = (tmp_path / "datasets" / "ocid").resolve()
+    assert ctx.dataset_path("ocid") == want and ctx.dataset_path("datasets/ocid") == want  # root- or cwd-relative
+    assert ctx.dataset_path(str(want)) == want
+    # a bare name means <data root>/name, never the cwd's folder of that name
+    assert ctx.dataset_path("secret") == (tmp_path / "datasets" / "secret").resolve()
+    for bad in ("../secret", str(tmp_path / "secret"), "~", "/"):
+        with pytest.raises(PathOutsideRootError):
+            ctx.dataset_path(bad)
+    assert ctx.dataset_path("ws", with_workspace=True) == (tmp_path / "ws").resolve()
+    with pytest.raises(PathOutsideRootError):
+        ctx.out_dir(str(tmp_path / "secret"))
+    with pytest.raises(ConfigError):
+        ctx.output_path("evaluations", "../../x")
+
+
 def _raw_config(workspace: Path, job_id: int, text: str) -> None:
     """What an attacker with write access to the database (or a damaged disk) does to a queued row."""
     with sqlite3.connect(workspace / "jobs.sqlite3") as db:
@@ -94,6 +117,11 @@ def test_worker_refuses_what_bypassed_submit_and_a_damaged_row_fails_alone(tmp_p
     make_ocid(data / "ocid", sequences=("ARID20/table/top/seq01",), frames_per_seq=1)
     (tmp_path / "secret").mkdir()
     outside = tmp_path / "escaped_eval"
+    from dataclasses import asdict
+
+    from backend.training.suite import SUITES
+
+    plans = {"suite": asdict(SUITES["smoke"]), "domain": "toy", "out": str(workspace / "suite"), "base": "b"}
     ids = {}
     # each row starts valid and is then rewritten in SQLite, as submit would have refused it
     for key, kind, cfg, raw in [
@@ -102,13 +130,14 @@ def test_worker_refuses_what_bypassed_submit_and_a_damaged_row_fails_alone(tmp_p
         ("bare", "evaluate", EVAL_OK, {**EVAL_OK, "models": ["outside.safetensors"]}),
         ("root", "cka", CKA_OK, {**CKA_OK, "data_root": "/", "source": "etc"}),
         ("dataset", "evaluate", EVAL_OK, {**EVAL_OK, "dataset": str(tmp_path / "secret")}),
+        ("suite", "experiment_plans", plans, {**plans, "out": str(tmp_path / "escaped_suite")}),
         ("garbage", "sleep", {"seconds": 0.1, "steps": 1}, None),
     ]:
         ids[key] = queue.submit(kind, cfg)
         _raw_config(workspace, ids[key], json.dumps(raw) if raw is not None else "not json{")
     ids["after"] = queue.submit("sleep", {"seconds": 0.1, "steps": 1})
     # list and status read the damaged row without crashing, and say what is wrong with it
-    assert len(queue.list()) == 7
+    assert len(queue.list()) == 8
     assert "not a JSON object" in queue.status(ids["garbage"]).error
     out = _cli("list", workspace=workspace)
     assert out.returncode == 0 and "Traceback" not in out.stderr
@@ -123,6 +152,7 @@ def test_worker_refuses_what_bypassed_submit_and_a_damaged_row_fails_alone(tmp_p
     assert str(workspace.resolve()) in final["bare"].error  # looked for under the workspace, not the cwd
     assert "data_root" in final["root"].error
     assert "PathOutsideRootError" in final["dataset"].error
+    assert "PathOutsideRootError" in final["suite"].error and "output folder" in final["suite"].error
     assert "damaged" in final["garbage"].error and "resubmit" in final["garbage"].error
     # nothing was written anywhere but the workspace
     assert not outside.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["data", "secret", "ws"]
