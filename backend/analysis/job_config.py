@@ -11,7 +11,7 @@ from backend.paths import check_name
 
 __all__ = ["CkaJobConfig", "MAX_IMAGES", "MAX_TOKENS"]
 
-MAX_IMAGES = 2000  # images per subset and domain: activations of all of them are held at once
+MAX_IMAGES = 5000  # images per subset and domain (the studio form's limit): their activations are held at once
 MAX_TOKENS = 4096  # tokens kept per image and block (sam-vit-h has 4096 per image)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from backend.config_json import JsonConfig, require
+from backend.config_json import JsonConfig, require, require_int
 from backend.errors import ConfigError
 from backend.models.adapter_config import METHODS, PEFT_METHODS, AdapterConfig
 from backend.models.depth_config import DepthConfig
@@ -155,15 +155,14 @@ class FinetuneConfig(JsonConfig):
         require(bool(self.dataset), c, "dataset", "must be a dataset root or 'toy'")
         require("/" not in self.run_name and "\\" not in self.run_name and self.run_name not in (".", ".."),
                  c, "run_name", f"must be a plain folder name, got {self.run_name!r}")
-        for f in ("steps", "batch_images", "grad_accum", "ckpt_every", "log_every"):
-            v = getattr(self, f)
-            require(isinstance(v, int) and v >= 1, c, f, f"must be an integer >= 1, got {v!r}")
+        for f, hi in (("steps", 10**8), ("batch_images", 1024), ("grad_accum", 1024), ("ckpt_every", 10**8),
+                      ("log_every", 10**8)):
+            require_int(getattr(self, f), c, f, lo=1, hi=hi)
         require(self.image_size is None or (isinstance(self.image_size, int) and not isinstance(self.image_size, bool)
                                             and 32 <= self.image_size <= 4096 and self.image_size % 8 == 0),
                 c, "image_size", f"must be None or a multiple of 8 px in [32, 4096], got {self.image_size!r}")
         for f in ("epochs", "max_train_frames", "max_val_frames"):
-            v = getattr(self, f)
-            require(v is None or (isinstance(v, int) and v >= 1), c, f, f"must be None or an integer >= 1, got {v!r}")
+            require_int(getattr(self, f), c, f, lo=1, hi=10**6, none_ok=True)
         require(0 < self.lr < 1, c, "lr", f"must be in (0, 1), got {self.lr}")
         require(self.decoder_lr is None or 0 < self.decoder_lr < 1, c, "decoder_lr",
                 f"must be None or in (0, 1), got {self.decoder_lr}")
