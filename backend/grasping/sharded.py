@@ -30,6 +30,15 @@ def shard_dir(out: Path, model: str, seed: int) -> Path:
     return Path(out) / "shards" / f"{safe}__s{seed}"
 
 
+def _check_models(models, ctx) -> None:
+    """Every model row of a grasping job is a built-in, a registry name, or a path under the worker's model roots."""
+    from backend.models.confine import check_model_path, model_roots
+
+    for m in models:
+        if m not in ("oracle", "box-only"):
+            check_model_path(m, model_roots(ctx.workspace, ctx.model_roots))
+
+
 def run_shard(config, ctx) -> dict[str, Any]:
     """Run function of the `grasp_shard` kind: the shard's trials into its folder, resumably."""
     from backend.grasping.runner import run_evaluation
@@ -38,6 +47,7 @@ def run_shard(config, ctx) -> dict[str, Any]:
         ctx.progress(done / max(total, 1), step=done, message=msg)
 
     out = ctx.out_dir(config.out)  # inside the workspace or the worker's --out-root, checked before writing
+    _check_models(config.eval.models, ctx)
     rep = run_evaluation(config.eval, out_dir=str(out), progress=progress, show_bar=False, device=config.device,
                          should_stop=ctx.cancelled)
     ctx.raise_if_cancelled()

@@ -13,7 +13,7 @@ from typing import Sequence
 from backend.errors import ModelError
 from backend.paths import resolve_inside
 
-__all__ = ["SHIPPED_WEIGHTS", "is_registry_name", "confine_model", "model_roots"]
+__all__ = ["SHIPPED_WEIGHTS", "is_registry_name", "confine_model", "check_model_path", "model_roots"]
 
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights"  # the weights and adapters shipped with the repo
 _RANDOM_PREFIX = "random:"  # as `backend.models.loading.RANDOM_PREFIX` (kept light: no torch here)
@@ -54,3 +54,17 @@ def confine_model(name: str, roots: Sequence[str | Path], *, what: str = "model"
         raise ModelError(f"{what} {name!r} is neither a registry name ({', '.join(MODELS)}, random:<name>) nor an "
                          f"existing run folder or checkpoint: {path} does not exist")
     return str(path)
+
+
+def check_model_path(name: str, roots: Sequence[str | Path], *, what: str = "model") -> None:
+    """Require the file `load_model(name)` would open (relative to this process's folder) to lie in `roots`.
+
+    For configs whose model names are also their labels (the grasping rows): the name is kept, only checked.
+
+    Raises:
+        PathOutsideRootError: the name is no registry name and what it names lies outside every root.
+    """
+    if is_registry_name(name):
+        return
+    here = Path(name).expanduser().resolve()
+    resolve_inside(here, [Path(r) for r in roots], what=what)

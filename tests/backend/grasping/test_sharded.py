@@ -77,3 +77,21 @@ def test_dry_run_estimates_every_shard_from_a_measured_trial(fast_cfg):
 
     assert est["machine"]["cpu"] == cpu_name() and est["machine"]["cpus"] >= 1
     assert cpu_name() in format_grasp_estimate(est).splitlines()[0]
+
+
+@pytest.mark.parametrize("model, out", [("~root", "ws/shard"), ("oracle", "elsewhere/shard"),
+                                        ("../outside.safetensors", "ws/shard")])
+def test_a_shard_reads_models_and_writes_only_inside_the_workers_roots(tmp_path, monkeypatch, model, out):
+    """Issue 35: a grasp shard's model path and out folder are checked against the worker's roots first."""
+    from backend.errors import PathOutsideRootError
+    from backend.grasping.sharded import run_shard
+    from backend.jobs.context import JobContext
+
+    (tmp_path / "ws").mkdir()
+    monkeypatch.chdir(tmp_path / "ws")
+    (tmp_path / "outside.safetensors").write_bytes(b"")
+    cfg = GraspShardConfig(eval=GraspEvalConfig(models=(model,), seeds=(5,), trials=1), out=str(tmp_path / out))
+    ctx = JobContext(job_id=1, attempt=1, workspace=tmp_path / "ws", reporter=None)
+    with pytest.raises(PathOutsideRootError):
+        run_shard(cfg, ctx)
+    assert not (tmp_path / out).exists()
