@@ -23,9 +23,9 @@ def run(config: GraspEvalConfig, ctx: Any) -> dict[str, Any]:
     """Run function of the job kind: `run(config, ctx) -> JSON-able result` (see backend.jobs.kinds)."""
     from backend.grasping.runner import run_evaluation
 
-    from backend.grasping.sharded import _check_models
+    from backend.grasping.sharded import check_models
 
-    _check_models(config.models, ctx)  # before anything is loaded or written
+    check_models(config.models, ctx)  # before anything is loaded or written
     out = Path(ctx.run_dir) / "grasping"
     ctx.log(f"grasping evaluation: {', '.join(config.models)} on {config.scenario}, seeds {list(config.seeds)}, "
             f"{config.trials} trials, {config.workers} worker(s) -> {out}")

@@ -21,7 +21,7 @@ from backend.errors import JobError
 from backend.grasping.config import GraspEvalConfig
 from backend.grasping.report import GraspReport
 
-__all__ = ["run_sharded", "run_sharded_many", "shard_dir", "run_shard"]
+__all__ = ["run_sharded", "run_sharded_many", "shard_dir", "run_shard", "check_models"]
 
 
 def shard_dir(out: Path, model: str, seed: int) -> Path:
@@ -30,7 +30,7 @@ def shard_dir(out: Path, model: str, seed: int) -> Path:
     return Path(out) / "shards" / f"{safe}__s{seed}"
 
 
-def _check_models(models, ctx) -> None:
+def check_models(models, ctx) -> None:
     """Every model row of a grasping job is a built-in, a registry name, or a path under the worker's model roots."""
     from backend.models.confine import check_model_path, model_roots
 
@@ -47,7 +47,7 @@ def run_shard(config, ctx) -> dict[str, Any]:
         ctx.progress(done / max(total, 1), step=done, message=msg)
 
     out = ctx.out_dir(config.out)  # inside the workspace or the worker's --out-root, checked before writing
-    _check_models(config.eval.models, ctx)
+    check_models(config.eval.models, ctx)
     rep = run_evaluation(config.eval, out_dir=str(out), progress=progress, show_bar=False, device=config.device,
                          should_stop=ctx.cancelled)
     ctx.raise_if_cancelled()
