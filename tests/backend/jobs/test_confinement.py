@@ -141,7 +141,7 @@ def test_worker_refuses_what_bypassed_submit_and_a_damaged_row_fails_alone(tmp_p
     assert "not a JSON object" in queue.status(ids["garbage"]).error
     out = _cli("list", workspace=workspace)
     assert out.returncode == 0 and "Traceback" not in out.stderr
-    start_worker(data_roots=(data,))
+    start_worker(data_roots=(data,), concurrency=2)
     final = {k: wait_until(lambda j=j: (s := queue.status(j)).done and s, timeout=120, what=f"job {k}")
              for k, j in ids.items()}
     assert final["after"].state is JobState.SUCCEEDED
