@@ -178,7 +178,10 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
 
     # -- data ---------------------------------------------------------------------------------------------
     def list_datasets(self, *, max_depth: int = 3) -> list[DatasetInfo]:
-        """Datasets found under the data root (a folder is reported once, at the top of its layout)."""
+        """Datasets found under the data root (a folder is reported once, at the top of its layout).
+
+        Only what can be opened is listed: a folder (or symlink) that resolves outside the data root, or a
+        dataset that does not open, is left out, so it never becomes the studio's default."""
         root = self.config.data_root.resolve()
         found: list[DatasetInfo] = []
         if not root.exists():
@@ -193,7 +196,7 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
                 try:
                     n = len(self.open_dataset(d))
                 except RepSAMError:
-                    n = 0
+                    return
                 found.append(DatasetInfo(str(d.relative_to(root)), d, fmt, n))
                 return
             if depth >= max_depth:
@@ -205,7 +208,8 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
                     n = 0
                 found.append(DatasetInfo(str(f.relative_to(root)), f, "recording", n))
             for c in sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith(".")):
-                walk(c, depth + 1)
+                if c.resolve().is_relative_to(root):  # a symlink out of the data root cannot be opened
+                    walk(c, depth + 1)
 
         walk(root, 0)
         return found
@@ -258,23 +262,29 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
             return self._queue
 
     def start_worker(self, *, concurrency: int = 1) -> None:
-        """Start the local worker process (idempotent); it exits with this process."""
+        """Start the local worker process (idempotent); it exits with this process.
+
+        Its jobs read datasets only under this engine's data root (and extra roots) and models only from the
+        workspace, the shipped adapters and the extra roots: the roots are the worker's, never a job's."""
         with self._lock:
             if self._worker is None:
-                self._worker = self.queue.start_worker(concurrency=concurrency)
+                roots = (self.config.data_root, *self.config.extra_roots)
+                self._worker = self.queue.start_worker(concurrency=concurrency, data_roots=roots,
+                                                       model_roots=self.config.extra_roots)
 
     def submit_job(self, kind: str, config: dict[str, Any], *, priority: int = 0) -> int:
         """Validate and enqueue a job; returns its id (`JobError`/`ConfigError` when the config is bad).
 
-        Kinds whose config has a `data_root` field get this engine's data root, and their dataset paths are
-        checked against it here, before anything is stored.
+        Dataset paths are checked against this engine's data root here, before anything is stored (the worker
+        checks them again against its own roots); every other field is validated by the kind's config class,
+        so a websocket client that bypasses the form's limits gets the same `ConfigError` as the CLI.
         """
+        if not isinstance(config, dict):
+            raise ConfigError(f"a job config must be a JSON object, got {type(config).__name__}")
         config = dict(config)
         from backend.jobs.kinds import get_kind
 
         fields = getattr(get_kind(kind).config_class(), "__dataclass_fields__", {})
-        if "data_root" in fields:
-            config["data_root"] = str(self.config.data_root.resolve())
         for key in ("source", "target", "dataset"):
             value = config.get(key)
             if key in fields and isinstance(value, str) and value and not value.startswith("toy"):

@@ -21,13 +21,22 @@ from backend.errors import JobError
 from backend.grasping.config import GraspEvalConfig
 from backend.grasping.report import GraspReport
 
-__all__ = ["run_sharded", "run_sharded_many", "shard_dir", "run_shard"]
+__all__ = ["run_sharded", "run_sharded_many", "shard_dir", "run_shard", "check_models"]
 
 
 def shard_dir(out: Path, model: str, seed: int) -> Path:
     """`<out>/shards/<model as a file name>__s<seed>/`."""
     safe = re.sub(r"[^A-Za-z0-9._-]+", "_", model).strip("_") or "model"
     return Path(out) / "shards" / f"{safe}__s{seed}"
+
+
+def check_models(models, ctx) -> None:
+    """Every model row of a grasping job is a built-in, a registry name, or a path under the worker's model roots."""
+    from backend.models.confine import check_model_path, model_roots
+
+    for m in models:
+        if m not in ("oracle", "box-only"):
+            check_model_path(m, model_roots(ctx.workspace, ctx.model_roots))
 
 
 def run_shard(config, ctx) -> dict[str, Any]:
@@ -37,7 +46,9 @@ def run_shard(config, ctx) -> dict[str, Any]:
     def progress(done: int, total: int, msg: str) -> None:
         ctx.progress(done / max(total, 1), step=done, message=msg)
 
-    rep = run_evaluation(config.eval, out_dir=config.out, progress=progress, show_bar=False, device=config.device,
+    out = ctx.out_dir(config.out)  # inside the workspace or the worker's --out-root, checked before writing
+    check_models(config.eval.models, ctx)
+    rep = run_evaluation(config.eval, out_dir=str(out), progress=progress, show_bar=False, device=config.device,
                          should_stop=ctx.cancelled)
     ctx.raise_if_cancelled()
     return {"model": config.eval.models[0], "seed": config.eval.seeds[0], "complete": rep.complete,
@@ -110,7 +121,8 @@ def run_sharded_many(evaluations: list[tuple[GraspEvalConfig, Path]], *, executo
         failed = []
         if ids:
             pool = start_pool(executor, workspace=str(workspace), workers=workers, heartbeat_timeout=heartbeat_timeout,
-                              ray_address=ray_address, log=log)
+                              ray_address=ray_address, log=log,
+                              out_roots=tuple(str(Path(p[1]).resolve()) for p in plans))  # what the shards write
 
             def done(st) -> None:
                 i, m, s = ids[st.id]

@@ -44,7 +44,9 @@ def _die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watchdog, name="parent-watchdog", daemon=True).start()
 
 
-def run_attempt(*, db: str, workspace: str, job_id: int, lease: str, attempt: int) -> int:
+def run_attempt(*, db: str, workspace: str, job_id: int, lease: str, attempt: int,
+                data_roots: tuple[str, ...] = (), model_roots: tuple[str, ...] = (),
+                out_roots: tuple[str, ...] = ()) -> int:
     """Run one attempt of a claimed job and record its outcome.
 
     Returns:
@@ -60,9 +62,10 @@ def run_attempt(*, db: str, workspace: str, job_id: int, lease: str, attempt: in
     print(f"[job {job_id}] attempt {attempt} of kind {status.kind!r} in pid {os.getpid()}", flush=True)
     try:
         kind = get_kind(status.kind)
-        config = kind.build_config(status.config)
+        config = kind.build_config(store.config(job_id))  # a row damaged since the claim fails here, loudly
         ctx = JobContext(job_id=job_id, attempt=attempt, workspace=workspace,
-                         reporter=StoreReporter(store, job_id, lease))
+                         reporter=StoreReporter(store, job_id, lease), data_roots=data_roots,
+                         model_roots=model_roots, out_roots=out_roots)
         result = kind.run_function()(config, ctx)
         if result is None:
             result = {}
@@ -93,11 +96,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lease", required=True)
     parser.add_argument("--attempt", type=int, required=True)
     parser.add_argument("--parent-pid", type=int, required=True)
+    parser.add_argument("--data-root", action="append", default=[])
+    parser.add_argument("--model-root", action="append", default=[])
+    parser.add_argument("--out-root", action="append", default=[])
     args = parser.parse_args(argv)
     _die_with_parent(args.parent_pid)
     faulthandler.enable(all_threads=True)
     return run_attempt(db=args.db, workspace=args.workspace, job_id=args.job, lease=args.lease,
-                       attempt=args.attempt)
+                       attempt=args.attempt, data_roots=tuple(args.data_root),
+                       model_roots=tuple(args.model_root), out_roots=tuple(args.out_root))
 
 
 if __name__ == "__main__":
