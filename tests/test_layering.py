@@ -28,6 +28,7 @@ LAYERS: dict[str, int] = {
     "backend.analysis": 3,
     "backend.training": 3,
     "backend.evaluation": 3,
+    "backend.sequences": 3,
     "backend.jobs": 4,
     "backend.grasping": 4,
     "backend.sessions": 4,
