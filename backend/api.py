@@ -32,6 +32,7 @@ from backend.models.prompt import Prompt
 from backend.facade.analysis import AnalysisMixin, SavedReport
 from backend.facade.evaluation import EvaluationInfo, EvaluationMixin
 from backend.facade.interactive import InteractiveMixin
+from backend.facade.sequences import SequenceMixin
 from backend.paths import resolve_inside
 from backend.sessions import AnnotationSession, list_sessions
 from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig
@@ -141,7 +142,7 @@ class EngineConfig:
             raise ValueError(f"EngineConfig.threads must be None or >= 1, got {self.threads}")
 
 
-class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin):
+class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin, SequenceMixin):
     """The engine as one studio process sees it (shared state, shared on purpose).
 
     Thread-safe: the studio calls it from viser's callback threads.

@@ -9,7 +9,7 @@ corrections the stop rule asked for, and the wall time of each protocol relative
 same run.
 
 Usage: .venv/bin/python bench/bench_sequences.py [--sequences 2] [--frames 8] [--size 320x240]
-       [--models zero-shot,lora,repsam] [--max-objects 5]
+       [--models zero-shot,LoRA,RepSAM] [--max-objects 5]
 Resumable: each (model, sequence) cell is written to bench/results/sequences/cells/ as it finishes and skipped
 when present with the same settings; bench/results/sequences/sequences.json gathers them.
 """
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sequences", type=int, default=2)
     ap.add_argument("--frames", type=int, default=8)
     ap.add_argument("--size", default="320x240")
-    ap.add_argument("--models", default="zero-shot,lora,repsam")
+    ap.add_argument("--models", default="zero-shot,LoRA,RepSAM")
     ap.add_argument("--max-objects", type=int, default=5, help="largest objects of frame 0 per sequence")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
