@@ -61,6 +61,9 @@ def _check_name(name: str) -> str:
     return name
 
 
+ANNOTATION_STATES = ("accepted", "propagated")
+
+
 @dataclass
 class Annotation:
     """One accepted mask.
@@ -73,6 +76,8 @@ class Annotation:
         mask: bool[H, W] at the frame's full resolution.
         model: which model proposed the mask ('' = drawn by hand); score: its predicted IoU.
         iou: IoU against the frame's ground truth when it had labels (else None).
+        status: `accepted` (a person's word on it) or `propagated` (carried through a sequence, not yet looked at;
+            accepting its frame promotes it); obj: the object it belongs to within a sequence (None: not one).
         prompt: the prompt that produced it ({"points", "labels", "box"} in pixels), for provenance.
         created: UNIX seconds.
     """
@@ -88,8 +93,12 @@ class Annotation:
     iou: float | None = None
     prompt: dict[str, Any] | None = None
     created: float = field(default_factory=time.time)
+    status: str = "accepted"
+    obj: int | None = None
 
     def __post_init__(self) -> None:
+        if self.status not in ANNOTATION_STATES:
+            raise SessionError(f"annotation status must be one of {ANNOTATION_STATES}, got {self.status!r}")
         m = np.asarray(self.mask)
         if m.ndim != 2:
             raise SessionError(f"annotation mask must be 2-D [H, W], got shape {m.shape}")
@@ -118,7 +127,7 @@ class Annotation:
         return {"id": self.id, "dataset": self.dataset, "frame_index": int(self.frame_index),
                 "frame_id": self.frame_id, "label": self.label, "model": self.model, "score": self.score,
                 "iou": self.iou, "prompt": self.prompt, "created": self.created, "area": self.area,
-                "bbox": self.bbox_xywh, "rle": encode_rle(self.mask)}
+                "bbox": self.bbox_xywh, "rle": encode_rle(self.mask), "status": self.status, "obj": self.obj}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], *, mask: np.ndarray | None = None) -> "Annotation":
@@ -128,7 +137,8 @@ class Annotation:
             mask = decode_rle(d["rle"])
         return cls(id=int(d["id"]), dataset=str(d["dataset"]), frame_index=int(d["frame_index"]),
                    frame_id=str(d.get("frame_id", "")), label=str(d["label"]), mask=mask, model=d.get("model", ""),
-                   score=d.get("score"), iou=d.get("iou"), prompt=d.get("prompt"), created=float(d.get("created", 0)))
+                   score=d.get("score"), iou=d.get("iou"), prompt=d.get("prompt"), created=float(d.get("created", 0)),
+                   status=str(d.get("status", "accepted")), obj=None if d.get("obj") is None else int(d["obj"]))
 
 
 def list_sessions(root: str | Path) -> list[str]:
@@ -179,12 +189,21 @@ class AnnotationSession:
     # -- editing ------------------------------------------------------------------------------------------
     def add(self, mask: np.ndarray, *, dataset: str, frame_index: int, frame_id: str = "", label: str,
             model: str = "", score: float | None = None, iou: float | None = None,
-            prompt: dict[str, Any] | None = None) -> Annotation:
-        """Accept a mask (bool[H, W]) for a frame; returns the new annotation (saved when autosave is on)."""
+            prompt: dict[str, Any] | None = None, status: str = "accepted", obj: int | None = None) -> Annotation:
+        """Accept a mask (bool[H, W]) for a frame; returns the new annotation (saved when autosave is on).
+
+        With `obj` (an object of a sequence), an earlier annotation of the same object on the same frame is
+        replaced (a propagation run again, or a correction), so a frame holds one mask per object."""
         with self._lock:
             next_id = 1 + max((a.id for a in self.annotations), default=0)
             ann = Annotation(next_id, str(dataset), int(frame_index), str(frame_id), label, mask, model,
-                             None if score is None else float(score), None if iou is None else float(iou), prompt)
+                             None if score is None else float(score), None if iou is None else float(iou), prompt,
+                             status=status, obj=None if obj is None else int(obj))
+            if obj is not None:
+                for old in [a for a in self.annotations if a.obj == ann.obj and a.image_key == ann.image_key]:
+                    self.annotations.remove(old)
+                    (self.path / "masks" / f"{old.id}.png").unlink(missing_ok=True)
+                    self._written.discard(old.id)
             self.annotations.append(ann)
             self.updated = time.time()
             if self.autosave:
@@ -213,6 +232,20 @@ class AnnotationSession:
             self.updated = time.time()
             if self.autosave:
                 self.save()
+
+    def promote(self, dataset: str, frame_index: int) -> list[int]:
+        """Accept every propagated annotation of a frame (a person looked at it); returns their ids."""
+        with self._lock:
+            ids = [a.id for a in self.annotations
+                   if a.image_key == (str(dataset), int(frame_index)) and a.status == "propagated"]
+            for a in self.annotations:
+                if a.id in ids:
+                    a.status = "accepted"
+            if ids:
+                self.updated = time.time()
+                if self.autosave:
+                    self.save()
+            return ids
 
     def for_frame(self, dataset: str, frame_index: int) -> list[Annotation]:
         with self._lock:
