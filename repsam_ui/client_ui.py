@@ -14,13 +14,14 @@ from repsam_ui.failures_panel import FailuresPanel
 from repsam_ui.jobs_panel import JobsPanel
 from repsam_ui.notify import notify_error, notify_info
 from repsam_ui.scene_panel import CAMERA_WXYZ, ScenePanel
+from repsam_ui.sequence_panel import SequencePanel
 from repsam_ui.session_panel import SessionPanel
 from repsam_ui.state import ClientState, LatestRunner
 
 __all__ = ["ClientUI", "TABS"]
 
 log = logging.getLogger("repsam_ui")
-TABS = ("Scene", "CKA", "Compare", "Failures", "Jobs", "Session")
+TABS = ("Scene", "CKA", "Compare", "Sequence", "Failures", "Jobs", "Session")
 
 
 class ClientUI:
@@ -34,7 +35,7 @@ class ClientUI:
         self.state = ClientState(client.client_id)
         self.runner = LatestRunner(studio.pool, on_error=lambda e: self.notify_error(e, "loading the frame"))
         self.seg_runner = LatestRunner(studio.pool, on_error=lambda e: self._segment_failed(e))
-        self.scene = self.compare = self.cka = self.jobs = self.session = None
+        self.scene = self.compare = self.cka = self.jobs = self.session = self.sequence = None
         self._prefetch = None  # the current frame's background embeddings
         self._prefetch_next = None  # the next frame's, started once the current frame's are ready
         self._closed = False
@@ -49,6 +50,7 @@ class ClientUI:
         self.jobs = JobsPanel(self, t["Jobs"])
         self.cka = CkaPanel(self, t["CKA"])
         self.failures = FailuresPanel(self, t["Failures"])
+        self.sequence = SequencePanel(self, t["Sequence"])
         self.scene.start()
 
     def close(self) -> None:
@@ -89,6 +91,8 @@ class ClientUI:
     def on_frame_loaded(self) -> None:
         self.last_activity = time.monotonic()
         self.compare.clear_results()
+        if self.sequence is not None:
+            self.background(self.sequence.refresh, "the sequence timeline")
         self.scene.prompt_info.content = "Click the cloud or the image: **positive** point; **Alt+click**: " \
                                          "negative; **Shift+drag**: box."
         self.prefetch_frame()

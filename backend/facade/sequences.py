@@ -10,6 +10,7 @@ other tabs are not held up for a whole sequence.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,23 +44,30 @@ class SequenceMixin:
                 self._seq = {"sequences": {}, "tracks": {}}
             return self._seq
 
-    def sequences(self, dataset: RGBDDataset) -> dict[str, list[int]]:
-        """Sequence name -> dataset indices in recording order (cached). DatasetError when it has none."""
+    def _ds(self, dataset: RGBDDataset | str | Path) -> RGBDDataset:
+        return dataset if isinstance(dataset, RGBDDataset) else self.open_dataset(dataset)
+
+    def sequences(self, dataset: RGBDDataset | str | Path) -> dict[str, list[int]]:
+        """Sequence name -> dataset indices in recording order (cached). DatasetError when it has none.
+        (Every method here takes a dataset or its path, as `Engine.frame` does.)"""
+        dataset = self._ds(dataset)
         st = self._seq_state()
         key = str(dataset.root), dataset.split
         if key not in st["sequences"]:
             st["sequences"][key] = dataset_sequences(dataset)
         return st["sequences"][key]
 
-    def sequence_of(self, dataset: RGBDDataset, index: int) -> tuple[str, list[int]]:
+    def sequence_of(self, dataset: RGBDDataset | str | Path, index: int) -> tuple[str, list[int]]:
         """(sequence name, its dataset indices) of the frame at dataset index `index`."""
+        dataset = self._ds(dataset)
         for name, idx in self.sequences(dataset).items():
             if int(index) in idx:
                 return name, idx
         raise DatasetError(f"frame {index} of {dataset.root} is in no sequence: pick a frame of a recording")
 
-    def track(self, dataset: RGBDDataset, index: int, model: str) -> Track:
+    def track(self, dataset: RGBDDataset | str | Path, index: int, model: str) -> Track:
         """The `Track` of `model` on the sequence holding frame `index` (created empty the first time)."""
+        dataset = self._ds(dataset)
         name, idx = self.sequence_of(dataset, index)
         key = (str(dataset.root), dataset.split, name, model)
         with self._lock:
@@ -68,7 +76,7 @@ class SequenceMixin:
                 st["tracks"][key] = Track(len(idx))
             return st["tracks"][key]
 
-    def propagate(self, dataset: RGBDDataset, index: int, *, model: str,
+    def propagate(self, dataset: RGBDDataset | str | Path, index: int, *, model: str,
                   masks: Mapping[int, np.ndarray] | None = None, config: PropagationConfig | None = None,
                   should_stop: Callable[[], bool] | None = None,
                   on_frame: Callable[[int], None] | None = None) -> Track:
@@ -78,6 +86,7 @@ class SequenceMixin:
         Returns the sequence's `Track` (frame positions are positions in `sequence_of(...)[1]`); `on_frame` gets
         the dataset index of each frame as it is done.
         """
+        dataset = self._ds(dataset)
         name, idx = self.sequence_of(dataset, index)
         tr = self.track(dataset, index, model)
         pos = idx.index(int(index))
@@ -95,7 +104,7 @@ class SequenceMixin:
         finally:
             pred.close()
 
-    def accept_frame(self, dataset: RGBDDataset, index: int, *, model: str,
+    def accept_frame(self, dataset: RGBDDataset | str | Path, index: int, *, model: str,
                      masks: Mapping[int, np.ndarray] | None = None) -> list[int]:
         """The user's word on frame `index`: `masks` (object id -> bool[H, W], a correction) replace those
         objects' masks, and every other mask there is promoted to accepted. Returns the objects accepted."""
@@ -106,7 +115,7 @@ class SequenceMixin:
             tr.accept(int(k), pos, m)
         return sorted(set(tr.accept_frame(pos)) | {int(k) for k in (masks or {})})
 
-    def timeline(self, dataset: RGBDDataset, index: int, *, model: str) -> dict[str, Any]:
+    def timeline(self, dataset: RGBDDataset | str | Path, index: int, *, model: str) -> dict[str, Any]:
         """{"sequence", "indices": dataset indices, "objects": {id: [state per frame, '' = none]},
         "flagged": {id: [dataset indices]}} of the sequence holding frame `index`."""
         name, idx = self.sequence_of(dataset, index)
@@ -115,7 +124,7 @@ class SequenceMixin:
                 "objects": {k: tr.states(k) for k in tr.objects()},
                 "flagged": {k: [idx[f] for f in tr.flagged(k)] for k in tr.objects()}}
 
-    def sequence_mask(self, dataset: RGBDDataset, index: int, *, model: str, obj: int) -> tuple[np.ndarray, str] | None:
+    def sequence_mask(self, dataset: RGBDDataset | str | Path, index: int, *, model: str, obj: int) -> tuple[np.ndarray, str] | None:
         """(bool[H, W] mask, state) of object `obj` at dataset frame `index`, None where the track has none."""
         name, idx = self.sequence_of(dataset, index)
         fm = self.track(dataset, index, model).get(obj, idx.index(int(index)))
