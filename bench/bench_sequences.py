@@ -33,6 +33,7 @@ from backend.data.synthetic.domains import domain_config  # noqa: E402
 from backend.data.synthetic.generate import generate  # noqa: E402
 from backend.models.cache import EmbeddingCache  # noqa: E402
 from backend.models.catalog import shipped_adapter_dirs  # noqa: E402
+from backend.models.identity import base_identity  # noqa: E402
 from backend.models.loading import load_model  # noqa: E402
 from backend.models.predictor import SamPredictor  # noqa: E402
 from backend.sequences import PropagationConfig, dataset_sequences  # noqa: E402
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             "time_vs_every_frame"]
     print(table(summary, cols))
     out = {"benchmark": "bench_sequences", "command": " ".join(["python", "bench/bench_sequences.py", *(argv or sys.argv[1:])]),
-           "machine": machine_info(), "settings": settings, "frames_per_sequence": a.frames,
+           "machine": machine_info(), "base_identity": base_identity("sam-tiny", "embedded"), "settings": settings, "frames_per_sequence": a.frames,
            "note": "synthetic `sequence` domain (a camera orbiting a table scene), rendered by this script; sam-tiny "
                    "with the shipped weights; adapters = the shipped ones (trained on other domains' data)",
            "summary": summary, "cells": rows}

@@ -956,6 +956,16 @@ def speed(shipped: Shipped) -> list[str]:
     return out + table(["what", "result", "target", "weights", "script"], rows)
 
 
+def sequences(shipped: Shipped) -> list[str]:
+    """The Sequences section (scripts/sequence_tables.py, loaded from this file's folder)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("sequence_tables", Path(__file__).with_name("sequence_tables.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.section(lambda ids: stamp(shipped, ids), RESULTS / "sequences" / "sequences.json")
+
+
 # ---------------------------------------------------------------------------------------------------- documents
 def results_doc(shipped: Shipped) -> str:
     parts = [["# Measured results", "",
@@ -967,8 +977,9 @@ def results_doc(shipped: Shipped) -> str:
               "a table made on other weights is marked **STALE** right above it.", "",
               "- [sam-tiny zero-shot quality](#sam-tiny-zero-shot-quality)", "- [Shipped adapters](#shipped-adapters)",
               "- [Layer-wise domain CKA](#layer-wise-domain-cka)", "- [Experiment suite](#experiment-suite)",
-              "- [Grasping](#grasping)", "- [Engine speed](#engine-speed)"],
-             quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), grasping(shipped), speed(shipped)]
+              "- [Grasping](#grasping)", "- [Sequences](#sequences)", "- [Engine speed](#engine-speed)"],
+             quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), grasping(shipped),
+             sequences(shipped), speed(shipped)]
     return "\n\n".join("\n".join(p).strip("\n") for p in parts) + "\n"
 
 
