@@ -54,8 +54,14 @@ class SequenceMixin:
         st = self._seq_state()
         key = str(dataset.root), dataset.split
         if key not in st["sequences"]:
-            st["sequences"][key] = dataset_sequences(dataset)
-        return st["sequences"][key]
+            try:
+                st["sequences"][key] = dataset_sequences(dataset)
+            except DatasetError as e:  # remembered: asked again on every frame a studio tab opens
+                st["sequences"][key] = e
+        got = st["sequences"][key]
+        if isinstance(got, DatasetError):
+            raise DatasetError(str(got))
+        return got
 
     def sequence_of(self, dataset: RGBDDataset | str | Path, index: int) -> tuple[str, list[int]]:
         """(sequence name, its dataset indices) of the frame at dataset index `index`."""

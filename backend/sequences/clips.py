@@ -26,10 +26,17 @@ def sequence_key(meta: dict[str, Any]) -> str | None:
 def dataset_sequences(ds: RGBDDataset, *, min_frames: int = 2) -> dict[str, list[int]]:
     """Sequence name -> the dataset indices of its frames in recording order (sequences of >= `min_frames`).
 
+    YCB-Video's videos come from its frame ids; other formats' from each frame's meta (every frame is read once).
+
     Raises DatasetError when the dataset has no sequence (its frames name none in their meta).
     """
     found: dict[str, list[tuple[Any, str, int]]] = {}
-    for frame in ds.iter_frames():
+    if ds.fmt == "ycbv":  # the video is in the frame id (data/VVVV/FFFFFF): no frame needs reading
+        for idx, fid in enumerate(map(str, ds.ids)):
+            parts = fid.split("/")
+            if parts[0] == "data" and len(parts) == 3:
+                found.setdefault(f"video-{parts[1]}", []).append((0, fid, idx))
+    for frame in (() if ds.fmt == "ycbv" else ds.iter_frames()):
         key = sequence_key(frame.meta)
         if key is not None:
             idx = int(frame.meta["index"])
