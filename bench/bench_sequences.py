@@ -11,7 +11,7 @@ same run.
 Usage: .venv/bin/python bench/bench_sequences.py [--sequences 2] [--frames 8] [--size 320x240]
        [--models zero-shot,LoRA,RepSAM] [--max-objects 5]
 Resumable: each (model, sequence) cell is written to bench/results/sequences/cells/ as it finishes and skipped
-when present with the same settings; bench/results/sequences/sequences.json gathers them.
+when present with the same settings and base weights; bench/results/sequences/sequences.json gathers them.
 """
 
 from __future__ import annotations
@@ -68,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
                  config=domain_config("sequence", frames_per_scene=a.frames), overwrite=True)
     ds = open_dataset(data)
     seqs = dataset_sequences(ds)
+    ident = base_identity("sam-tiny", "embedded")  # a cell of other weights is redone, never reused
     cells = OUT / "cells"
     cells.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -78,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             if path.is_file():
                 import json
                 cell = json.loads(path.read_text())
-                if cell.get("settings") == settings:
+                if cell.get("settings") == settings and cell.get("base_identity") == ident:
                     rows.append(cell)
                     continue
             if pred is None:
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                 r = run_protocol(pred, frames, gt, proto)
                 r["wall_s"] = time.perf_counter() - t0
                 res[proto] = r
-            cell = {"model": model, "sequence": name, "settings": settings, "protocols": res}
+            cell = {"model": model, "sequence": name, "settings": settings, "base_identity": ident, "protocols": res}
             atomic_write_json(path, cell)
             rows.append(cell)
             print(f"{model} {name}: " + ", ".join(f"{p} J&F {r['jf']:.3f}" for p, r in res.items()), flush=True)
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             "time_vs_every_frame"]
     print(table(summary, cols))
     out = {"benchmark": "bench_sequences", "command": " ".join(["python", "bench/bench_sequences.py", *(argv or sys.argv[1:])]),
-           "machine": machine_info(), "base_identity": base_identity("sam-tiny", "embedded"), "settings": settings, "frames_per_sequence": a.frames,
+           "machine": machine_info(), "base_identity": ident, "settings": settings, "frames_per_sequence": a.frames,
            "note": "synthetic `sequence` domain (a camera orbiting a table scene), rendered by this script; sam-tiny "
                    "with the shipped weights; adapters = the shipped ones (trained on other domains' data)",
            "summary": summary, "cells": rows}
