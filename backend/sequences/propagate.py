@@ -17,7 +17,7 @@ shares one image embedding (one `set_image` per frame).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -68,7 +68,6 @@ class PropagationConfig:
             object.__setattr__(self, "flow", FlowConfig(**self.flow))
 
     def to_dict(self) -> dict[str, Any]:
-        from dataclasses import asdict
         return asdict(self)
 
     @classmethod

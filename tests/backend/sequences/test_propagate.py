@@ -2,7 +2,6 @@
 backward, several objects, a stop where an object leaves, an accepted mask ahead ends a stretch, accepting a
 frame promotes its masks, the simulated protocols count clicks and corrections; sequences of a dataset."""
 
-import numpy as np
 import pytest
 import torch
 
