@@ -18,6 +18,7 @@ __all__ = [
     "JobError",
     "PathOutsideRootError",
     "MissingReportError",
+    "ExportError",
 ]
 
 
@@ -68,3 +69,7 @@ class Cancelled(Exception):
 
 class MissingReportError(RepSAMError):
     """A step needs an analysis result (e.g. a CKA report of this model) that has not been computed yet."""
+
+
+class ExportError(ModelError):
+    """A model, or one part of it, cannot be exported (the message names the part and why)."""

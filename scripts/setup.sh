@@ -44,6 +44,6 @@ if ! $VENV/bin/python -c "import torch" 2>/dev/null; then
   $PIP install "$TORCH_SPEC"
 fi
 echo "[setup] installing RepSAM Studio and its dependencies (first time: a few minutes)"
-$PIP install -e ".[dev,ray,grasping]"
+$PIP install -e ".[dev,ray,grasping,export]"
 echo "$want" > "$STAMP"
 echo "[setup] ready: $VENV"

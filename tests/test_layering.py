@@ -28,6 +28,7 @@ LAYERS: dict[str, int] = {
     "backend.analysis": 3,
     "backend.training": 3,
     "backend.evaluation": 3,
+    "backend.export": 3,  # ONNX export + the torch-free runtime (reads models only)
     "backend.jobs": 4,
     "backend.grasping": 4,
     "backend.sessions": 4,
