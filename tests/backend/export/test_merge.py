@@ -1,0 +1,54 @@
+"""PEFT's merge gives the adapted encoder's output with plain weights: LoRA with RepSAM's per-block ranks, DoRA,
+AdaLoRA and VeRA, on a small random sam-tiny (64 px input); the loaded model keeps its adapters."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from backend.export.merge import leftover_adapter_modules, merged_sam
+from backend.models.adapter_config import AdapterConfig
+from backend.models.adapters import module_shapes, peft_config
+from backend.models.loading import at_input_size_handle, random_model
+
+CONFIGS = {
+    "repsam": AdapterConfig(method="repsam", ranks={b: (4 if b < 6 else 8) for b in range(12)}),
+    "dora": AdapterConfig(method="dora", rank=4),
+    "adalora": AdapterConfig(method="adalora"),
+    "vera": AdapterConfig(method="vera", vera_rank=16),
+}
+
+
+def small_with(name: str):
+    """A random sam-tiny at 64 px holding adapter `name` and a LoRA (PEFT keeps one adapter type per model, so
+    the LoRA is there only beside the LoRA-typed methods)."""
+    torch.manual_seed(0)
+    h = at_input_size_handle(random_model("sam-tiny", seed=0), 64)
+    h.add_adapter(name, peft_config(CONFIGS[name], blocks=12, total_steps=100, shapes=module_shapes(h.base)))
+    if name in ("repsam", "dora"):
+        h.add_adapter("other", peft_config(AdapterConfig(method="lora", rank=2), blocks=12, total_steps=100))
+    with torch.no_grad():  # trained-looking adapters: every adapter weight non-zero
+        for n, p in h.peft.named_parameters():
+            if any(k in n for k in ("lora_", "vera_lambda", "magnitude")) and "mask_decoder" not in n:
+                p.add_(torch.randn_like(p) * 0.05)
+    return h
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_merged_encoder_equals_the_adapted_one(name):
+    small = small_with(name)
+    names = sorted(small.adapters)
+    x = torch.randn(1, 3, 64, 64, generator=torch.Generator().manual_seed(1))
+    with small.using(name) as sam, torch.no_grad():
+        adapted = sam.get_image_embeddings(x)
+    with small.using(None) as sam, torch.no_grad():
+        base = sam.get_image_embeddings(x)
+    merged = merged_sam(small, name)
+    assert not leftover_adapter_modules(merged)
+    with torch.no_grad():
+        got = merged.get_image_embeddings(x)
+    assert (adapted - base).abs().max() > 1e-3  # the adapter changes the encoder, so equality below means something
+    torch.testing.assert_close(got, adapted, atol=1e-4, rtol=1e-4)
+    assert sorted(small.adapters) == names  # the loaded model still holds every adapter, unmerged
+    with small.using(name) as sam, torch.no_grad():
+        torch.testing.assert_close(sam.get_image_embeddings(x), adapted)
