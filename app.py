@@ -37,6 +37,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--device", default="cpu", help="torch device for interactive inference (default cpu)")
     p.add_argument("--max-points", type=int, default=200_000, help="points sent to the browser per frame")
     p.add_argument("--no-demo", action="store_true", help="do not generate the demo dataset when it is missing")
+    p.add_argument("--no-merged-adapters", action="store_true",
+                   help="run PEFT adapters unmerged on the shared base (less memory: no merged copy of the encoder "
+                        "per adapter; slower embeddings, the same masks)")
     p.add_argument("--no-warm-start", action="store_true",
                    help="do not load the offered models in the background at start (the first click loads them)")
     return p.parse_args(argv)
@@ -70,7 +73,7 @@ def build_engine(args: argparse.Namespace) -> Engine:
     extra = tuple(sorted({Path(m).expanduser().resolve().parent for m in models if Path(m).expanduser().exists()}))
     extra += (args.workspace / "annotations",)
     cfg = EngineConfig(data_root=args.data_root, workspace=args.workspace, models=models, device=args.device,
-                       extra_roots=extra)
+                       extra_roots=extra, merged_adapters=not args.no_merged_adapters)
     return Engine(cfg)
 
 

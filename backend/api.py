@@ -116,6 +116,9 @@ class EngineConfig:
             restarting the studio does not recompute them.
         threads: torch threads for interactive work (embeddings, decoding); None = every core while no job
             runs in this workspace, half of them while one does (the worker trains on the same machine).
+        merged_adapters: embed with each PEFT adapter merged into its own copy of the encoder (the same masks,
+            faster; memory: one more copy of the encoder's weights per adapter, ~11 MB for sam-tiny, ~360 MB for
+            ViT-B); False = PEFT's unmerged forward on the one shared base.
     """
 
     data_root: Path = Path("datasets")
@@ -127,6 +130,7 @@ class EngineConfig:
     shipped_reports: bool = True
     disk_cache: bool = True
     threads: int | None = None
+    merged_adapters: bool = True
 
     def __post_init__(self) -> None:
         self.data_root = Path(self.data_root)

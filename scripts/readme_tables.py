@@ -909,6 +909,28 @@ def speed(shipped: Shipped) -> list[str]:
     return out + table(["what", "result", "target", "weights", "script"], rows)
 
 
+def backends(shipped: Shipped) -> list[str]:
+    """The CPU backends of the image embedding (bench/bench_backends.py): time, GFLOP/s and mask quality per backend."""
+    d = load(RESULTS / "bench_backends.json")
+    out = ["## CPU backends", ""]
+    if not d:
+        return out + ["Not measured yet: `python bench/bench_backends.py` writes `bench/results/bench_backends.json`."]
+    load_avg = "/".join(f"{x:.1f}" for x in d["machine"].get("load_avg", [])) or "n/a"
+    out += [f"`{d['command'].removeprefix('python ')}` on {d['cpu']} (load average {load_avg} at the start; every "
+            "backend timed round-robin in the same process, so the ratios hold though the machine is shared). "
+            f"Quality: point mIoU on {d['test_frames']} demo test frames ({', '.join(d['domains'])}), the model's "
+            f"default upscale. A backend ships when faster than torch with at most {d['rule_miou_loss']:g} mIoU lost. "
+            "sam-tiny rows: the shipped weights (identity not recorded); ViT-B rows: random weights, time only.", ""]
+    f = lambda v, fmt: "" if v is None else format(v, fmt)  # noqa: E731
+    rows = [[r["model"], r["backend"], f(r["embed ms"], ".0f"), f(r["speed vs torch"], ".2f") + "×",
+             f(r["GFLOP/s"], ".1f"), f(r["max |emb - torch|"], ".2g"), f(r["point mIoU"], ".3f"),
+             f(r["d point mIoU"], "+.3f"), "yes" if r["ships"] else "no"] for r in d["rows"]]
+    out += table(["model", "backend", "embed ms", "vs torch", "GFLOP/s", "max abs emb diff", "point mIoU",
+                  "Δ mIoU", "ships"], rows)
+    notes = [f"{r['model']}: {r['note']}" for r in d["rows"] if r.get("note")]
+    return out + [""] + [f"- {n}" for n in notes]
+
+
 # ---------------------------------------------------------------------------------------------------- documents
 def results_doc(shipped: Shipped) -> str:
     parts = [["# Measured results", "",
@@ -920,8 +942,9 @@ def results_doc(shipped: Shipped) -> str:
               "a table made on other weights is marked **STALE** right above it.", "",
               "- [sam-tiny zero-shot quality](#sam-tiny-zero-shot-quality)", "- [Shipped adapters](#shipped-adapters)",
               "- [Layer-wise domain CKA](#layer-wise-domain-cka)", "- [Experiment suite](#experiment-suite)",
-              "- [Grasping](#grasping)", "- [Engine speed](#engine-speed)"],
-             quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), grasping(shipped), speed(shipped)]
+              "- [Grasping](#grasping)", "- [Engine speed](#engine-speed)", "- [CPU backends](#cpu-backends)"],
+             quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), grasping(shipped), speed(shipped),
+             backends(shipped)]
     return "\n\n".join("\n".join(p).strip("\n") for p in parts) + "\n"
 
 

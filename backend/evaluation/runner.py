@@ -25,6 +25,7 @@ from backend.evaluation.attributes import instance_attributes
 from backend.evaluation.config import PROMPT_KINDS, EvaluationConfig
 from backend.evaluation.breakdown import summarize
 from backend.models.loading import load_model
+from backend.models.merged import MergedEncoder
 from backend.models.predictor import SamPredictor
 from backend.models.prefetch import weights_identity
 from backend.models.prompt import Prompt
@@ -80,7 +81,8 @@ def _prompts(kind: str, mask: np.ndarray) -> list[tuple[str, Prompt]]:
 
 
 def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress: Progress | None = None,
-                     should_stop: Callable[[], bool] | None = None, cache: Any = None) -> dict[str, Any]:
+                     should_stop: Callable[[], bool] | None = None, cache: Any = None,
+                     merged_adapters: bool = True) -> dict[str, Any]:
     """Run (or resume) the evaluation of `config`; returns the summary (also written to summary.json).
 
     Args:
@@ -89,6 +91,8 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
         progress: called as progress(frames_done, frames_total, message) after each frame.
         should_stop: polled between frames; True stops early (records so far are kept).
         cache: an embedding cache shared by the predictors (e.g. the studio's on-disk one); a private one if None.
+        merged_adapters: embed a run's images with its PEFT adapter merged into a copy of the encoder
+            (`backend.models.merged.MergedEncoder`: the same masks, faster; one more copy of the encoder's weights).
     """
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -108,7 +112,10 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
         run = Path(m).expanduser()
         # a run's adapter gets a content identity, so an on-disk cache shared by processes never mixes two runs
         identity = weights_identity(run) if run.is_dir() else ""
-        predictors[m] = SamPredictor(load_model(m, device=device), identity=identity,
+        handle = load_model(m, device=device)
+        adapter = handle.active_adapter
+        encoder = MergedEncoder(handle, adapter) if merged_adapters and adapter is not None else None
+        predictors[m] = SamPredictor(handle, adapter=adapter, identity=identity, encoder=encoder,
                                      **({} if cache is None else {"cache": cache}))
     for frame in ds.iter_frames(range(n)):  # a corrupt frame is reported (ds.skipped) and skipped
         index = int(frame.meta["index"])

@@ -28,7 +28,7 @@ import torch
 
 from backend.errors import ExportError
 from backend.export.graphs import DecoderGraph, EncoderGraph
-from backend.export.merge import merged_sam
+from backend.models.merged import merged_sam
 from backend.models.adapter_config import PEFT_METHODS
 from backend.models.handle import LoadedModel
 from backend.models.identity import file_sha16
@@ -61,9 +61,11 @@ def _run_info(run: Path) -> dict[str, Any]:
     paths = RunPaths(run)
     spec = read_run_model(run)
     if spec.adapter.method not in PEFT_METHODS:
-        raise ExportError(f"run {run.name}: its image encoder was adapted with {spec.adapter.method!r}, which is not a "
-                          f"PEFT adapter (those are {', '.join(PEFT_METHODS)}), so there is no merge of it into "
-                          "SAM's weights to export; export a PEFT run, or the base model")
+        part = "its image encoder" if spec.adapter.method in ("bottleneck-adapter", "full") else "the model"
+        raise ExportError(f"run {run.name}: {part} was trained with {spec.adapter.method!r}, which is not a PEFT "
+                          f"adapter (those are {', '.join(PEFT_METHODS)}): the model loader cannot rebuild it and "
+                          "there is no PEFT merge of it into SAM's weights, so it cannot be exported; export a PEFT "
+                          "run or the base model")
     adapter_files = sorted(p for p in paths.adapter.iterdir() if p.suffix == ".safetensors")
     metrics = json.loads(paths.metrics.read_text()) if paths.metrics.exists() else None
     try:

@@ -51,6 +51,27 @@ def _session(path: Path, threads: int | None) -> Any:
     return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
 
 
+class _OpenVinoSession:
+    """An OpenVINO CPU compile of an ONNX graph with onnxruntime's `run(output_names, feeds)` call."""
+
+    def __init__(self, path: Path, threads: int | None) -> None:
+        try:
+            import openvino as ov
+        except ImportError as e:
+            raise ExportError("engine='openvino' needs the openvino package (pip install openvino)") from e
+        config = {"INFERENCE_NUM_THREADS": int(threads)} if threads else {}
+        self._compiled = ov.Core().compile_model(str(path), "CPU", config)
+        self._request = self._compiled.create_infer_request()
+
+    def run(self, names: list[str] | None, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        res = self._request.infer(feeds)
+        outs = {o.get_any_name(): res[o] for o in self._compiled.outputs}
+        return [np.asarray(outs[n]) for n in (names or list(outs))]
+
+
+ENGINES = ("onnxruntime", "openvino")
+
+
 class OnnxPredictor:
     """Embed an image once with the exported encoder, then decode prompts with the exported decoder.
 
@@ -58,10 +79,15 @@ class OnnxPredictor:
         folder: an export folder (`encoder.onnx`, `decoder_multi.onnx`, `decoder_single.onnx`,
             `preprocess.json`, `postprocess.json`).
         encoder: another encoder graph in that folder to use instead (e.g. `encoder.int8.onnx`).
-        threads: onnxruntime intra-op threads (None = its default, every core).
+        threads: intra-op threads (None = the engine's default, every core).
+        engine: what runs the encoder: `onnxruntime`, or `openvino` (its CPU plugin, when installed); the small
+            decoder graphs always run in onnxruntime.
     """
 
-    def __init__(self, folder: str | Path, *, encoder: str = "encoder.onnx", threads: int | None = None) -> None:
+    def __init__(self, folder: str | Path, *, encoder: str = "encoder.onnx", threads: int | None = None,
+                 engine: str = "onnxruntime") -> None:
+        if engine not in ENGINES:
+            raise ExportError(f"engine must be one of {ENGINES}, got {engine!r}")
         self.folder = Path(folder)
         try:
             self.pre = json.loads((self.folder / "preprocess.json").read_text())
@@ -74,7 +100,9 @@ class OnnxPredictor:
         self.needs_depth = bool(self.pre.get("depth"))
         g = self.post.get("guided_filter")
         self.refine = GuidedRefineConfig(**g) if g else None
-        self._encoder = _session(self.folder / encoder, threads)
+        self.engine = engine
+        enc = self.folder / encoder
+        self._encoder = _session(enc, threads) if engine == "onnxruntime" else _OpenVinoSession(enc, threads)
         self._decoders = {True: _session(self.folder / "decoder_multi.onnx", threads),
                           False: _session(self.folder / "decoder_single.onnx", threads)}
         self._state: _Image | None = None

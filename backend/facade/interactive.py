@@ -89,8 +89,14 @@ class InteractiveMixin:
                 adapter = entry.name
                 fusion = entry.name if read_config(entry.run_dir).depth.enabled else None
                 identity = weights_identity(entry.run_dir)
+            encoder = None
+            if adapter is not None and self.config.merged_adapters:
+                from backend.models.merged import MergedEncoder
+
+                encoder = MergedEncoder(handle, adapter)
+                log.info("%s: adapter merged into a copy of the encoder (%.1f MB)", name, encoder.nbytes / 2**20)
             pred = SamPredictor(handle, adapter=adapter, embedding_transform=fusion, cache=cache, identity=identity,
-                                executor=self._embed_pool)
+                                executor=self._embed_pool, encoder=encoder)
             self._predictors[entry.name] = (pred, lock)
             return self._predictors[entry.name]
 

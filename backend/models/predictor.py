@@ -83,13 +83,17 @@ class SamPredictor:
             across restarts needs it to tell two different adapters of one name apart.
         executor: where `prefetch` runs (e.g. one thread shared by every predictor of a process); a private
             one-thread pool when None.
+        encoder: computes the image embedding instead of the model's own encoder forward: a callable
+            `pixels float[1, 3, S, S] -> float[1, C, g, g]` with an `adapter` attribute (the adapter it embeds
+            under, which must be this predictor's) and a `cache_id` ("" = the same embeddings as the model's own,
+            e.g. `backend.models.merged.MergedEncoder`; else part of the cache key, e.g. an int8 graph's).
     """
 
     def __init__(self, model: LoadedModel, *, adapter: str | None = ACTIVE,
                  embedding_transform: str | EmbeddingTransform | None | _Active = ACTIVE,
                  cache: EmbeddingCache | None = None,
                  refine: GuidedRefineConfig | None | _Active = ACTIVE, identity: str = "",
-                 executor: Executor | None = None) -> None:
+                 executor: Executor | None = None, encoder: Any = None) -> None:
         if not isinstance(model, LoadedModel):
             raise ModelError(f"SamPredictor needs a LoadedModel (from load_model), got {type(model).__name__}")
         self.model = model
@@ -105,6 +109,10 @@ class SamPredictor:
         if self.refine is not None and not isinstance(self.refine, GuidedRefineConfig):
             raise ModelError(f"SamPredictor(refine=...) takes a GuidedRefineConfig or None, got {type(refine).__name__}")
         self.identity = str(identity)
+        if encoder is not None and (adapter is ACTIVE or getattr(encoder, "adapter", None) != adapter):
+            raise ModelError(f"the predictor's encoder embeds under adapter {getattr(encoder, 'adapter', None)!r} but "
+                             f"the predictor uses {adapter!r}: pass the same adapter to both (not ACTIVE)")
+        self.encoder = encoder
         self._guides: OrderedDict[tuple[str, GuidedRefineConfig], GuideStats] = OrderedDict()
         self._guides_lock = threading.Lock()
         self._state: _ImageState | None = None
@@ -145,15 +153,22 @@ class SamPredictor:
         if self.identity:
             aid = f"{aid}@{self.identity}"
         # the image transform: resize-longest-side to the model's input size, SAM's normalisation, zero pad
-        raw = EmbeddingKey(self.model.model_id, aid, chash, f"resize-longest:{self.model.image_size}")
+        enc = str(getattr(self.encoder, "cache_id", "") or "")
+        raw = EmbeddingKey(self.model.model_id, aid, chash,
+                           f"resize-longest:{self.model.image_size}" + (f"|{enc}" if enc else ""))
         tid = self._transform_id()
         return adapter, raw, (raw._replace(transform=f"{raw.transform}|{tid}") if tid else raw)
 
     def _compute(self, adapter: str | None, raw_key: EmbeddingKey, key: EmbeddingKey, rgb: np.ndarray,
                  frame: RGBDFrame | None) -> torch.Tensor:
         m = self.model
+        emb = self.cache.get(raw_key) if key != raw_key else None
+        if emb is None and self.encoder is not None:  # its own weights: the model's lock is not needed
+            pixels, _ = prepare_image(rgb, m.image_size)
+            emb = self.encoder(pixels[None].to(m.device, m.dtype)).to(m.device, m.dtype)
+            if key != raw_key:
+                self.cache.put(raw_key, emb)
         with m.using(adapter) as sam, torch.no_grad():
-            emb = self.cache.get(raw_key) if key != raw_key else None
             if emb is None:
                 pixels, _ = prepare_image(rgb, m.image_size)
                 emb = sam.get_image_embeddings(pixels[None].to(m.device, m.dtype))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.export.exporter import export_model
+from backend.export.exporter import export_handle
 from backend.export.runtime import OnnxPredictor
 from backend.models.loading import load_model
 from backend.models.predictor import SamPredictor
@@ -69,9 +69,10 @@ def test_exported_sam_tiny_and_shipped_adapters_match_the_torch_predictor(name, 
 
 def test_a_real_size_random_vit_b_exports_with_parity(tmp_path, demo_frames):
     """ViT-B at 1024 px (random weights): one frame, a few prompts (each embedding is ~20 s on 2 cores)."""
-    res = export_model("random:sam-vit-b", tmp_path / "vitb", check_encoder=False)
+    handle = load_model("random:sam-vit-b")  # one random init serves both sides
+    res = export_handle(handle, tmp_path / "vitb", check_encoder=False)
     assert res.card["model"]["kind"] == "random" and res.card["adapter"] is None
-    tp = SamPredictor(load_model("random:sam-vit-b"))
+    tp = SamPredictor(handle)
     op = OnnxPredictor(res.out)
     assert op.image_size == 1024 and op.low_res_size == 256
     assert assert_same_masks(tp, op, demo_frames[:1], limit=2) >= 2

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from backend.export.merge import leftover_adapter_modules, merged_sam
+from backend.models.merged import leftover_adapter_modules, merged_sam
 from backend.models.adapter_config import AdapterConfig
 from backend.models.adapters import module_shapes, peft_config
 from backend.models.loading import at_input_size_handle, random_model
@@ -52,3 +52,40 @@ def test_merged_encoder_equals_the_adapted_one(name):
     assert sorted(small.adapters) == names  # the loaded model still holds every adapter, unmerged
     with small.using(name) as sam, torch.no_grad():
         torch.testing.assert_close(sam.get_image_embeddings(x), adapted)
+
+
+@pytest.mark.slow  # two sam-tiny embeddings per frame and a merge
+def test_a_predictor_on_the_merged_encoder_gives_the_unmerged_masks_and_shares_its_cache():
+    """The shipped LoRA (its real weights; sam-tiny run at 128 px to keep the test cheap), merged vs PEFT's forward."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from backend.errors import ModelError
+    from backend.models.cache import EmbeddingCache
+    from backend.models.loading import load_model
+    from backend.models.merged import MergedEncoder
+    from backend.models.predictor import SamPredictor
+    from backend.models.prompt import Prompt
+    from tests.backend.models.sam_builders import make_frame
+
+    lora = Path(__file__).resolve().parents[3] / "backend" / "models" / "weights" / "adapters" / "lora" / "adapter"
+    h = at_input_size_handle(load_model("sam-tiny"), 128)
+    plain_bytes = sum(p.numel() * p.element_size() for p in h.base.vision_encoder.parameters())
+    h.load_adapter(lora, name="lora")
+    enc = MergedEncoder(h, "lora")
+    assert enc.nbytes == plain_bytes  # the merged copy: exactly the plain encoder's weights, no adapter left
+    merged, plain = SamPredictor(h, adapter="lora", encoder=enc), SamPredictor(h, adapter="lora")
+    for seed in (0, 1):
+        f = make_frame(seed=seed)
+        merged.set_image(f)
+        plain.set_image(f)
+        torch.testing.assert_close(merged.image_embedding, plain.image_embedding, atol=1e-4, rtol=1e-4)
+        for p in (Prompt.point(45, 35), Prompt.from_box([30, 22, 66, 50])):
+            a, b = merged.predict(p), plain.predict(p)
+            np.testing.assert_array_equal(a.masks, b.masks)
+    shared = EmbeddingCache(4)
+    SamPredictor(h, adapter="lora", encoder=enc, cache=shared).set_image(make_frame(seed=2))
+    assert SamPredictor(h, adapter="lora", cache=shared).set_image(make_frame(seed=2))["cache_hit"]
+    with pytest.raises(ModelError, match="adapter"):
+        SamPredictor(h, adapter=None, encoder=enc)

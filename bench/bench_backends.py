@@ -1,0 +1,201 @@
+"""Benchmark: the image embedding under torch, onnxruntime (fp32, int8) and OpenVINO, in one process and one run.
+
+    .venv/bin/python bench/bench_backends.py [--reps 3] [--vitb-reps 1] [--no-vitb]
+        # table + bench/results/bench_backends.json (docs/results.md shows it)
+
+Models: the shipped sam-tiny (384 px) and a ViT-B-size random encoder (1024 px, real SAM ViT-B shapes). Each is
+exported once (`backend.export`); backends:
+- torch fp32: `SamModel.get_image_embeddings`, what the studio runs today (all cores);
+- onnxruntime fp32: the exported encoder.onnx (all cores);
+- onnxruntime int8: static QDQ quantisation (per-channel int8 weights, uint8 activations) calibrated on
+  demo-domain frames (`onnxruntime.quantization.quantize_static`);
+- OpenVINO (CPU plugin) on the same encoder.onnx and on the int8 QDQ graph, when `import openvino` works.
+Time = median ms of `--reps` embeddings after one warm-up, the backends timed round-robin; GFLOP/s = the encoder's FLOPs (torch's FLOP counter,
+counted on the meta device: no compute) / time. Mask quality: point mIoU against ground truth on demo-domain test
+frames (the farthest interior point of every instance, the model's default upscale) through the torch predictor
+and through the torch-free runtime with each encoder (sam-tiny only: the random ViT-B has no meaningful masks; its
+row reports the embedding's max |difference| to torch instead). Rule (issue #39): a backend ships only if it is
+faster than torch AND loses at most 0.005 point mIoU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from bench._common import cpu_name, machine_info, table, write_result  # noqa: E402
+from backend.data import open_dataset  # noqa: E402
+from backend.data.synthetic.generate import generate  # noqa: E402
+from backend.export.exporter import export_handle  # noqa: E402
+from backend.export.runtime import OnnxPredictor  # noqa: E402
+from backend.models.loading import load_model  # noqa: E402
+from backend.models.predictor import SamPredictor  # noqa: E402
+from backend.models.prompt import Prompt, farthest_interior_point  # noqa: E402
+from backend.models.registry import build_model  # noqa: E402
+
+RULE = 0.005
+DOMAINS = ("tabletop", "clutter", "transparent", "bin")
+warnings.filterwarnings("ignore")
+
+
+def encoder_gflop(name: str) -> float:
+    """GFLOP of one image-encoder forward of registry model `name` (torch's FLOP counter on the meta device)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    m = build_model(name, device="meta")
+    S = m.config.vision_config.image_size
+    with FlopCounterMode(display=False) as fc, torch.no_grad():
+        m.vision_encoder(torch.empty(1, 3, S, S, device="meta"))
+    return fc.get_total_flops() / 1e9
+
+
+def interleaved_ms(fns: dict[str, object], reps: int) -> dict[str, float]:
+    """Median ms per callable, timed round-robin (one warm-up each, then `reps` rounds of one call each) so that
+    load from other processes on the machine falls on every backend alike."""
+    for fn in fns.values():
+        fn()
+    ts: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(reps):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            ts[k].append((time.perf_counter() - t0) * 1e3)
+    return {k: statistics.median(v) for k, v in ts.items()}
+
+
+def quantize_int8(folder: Path, frames, runtime: OnnxPredictor) -> str:
+    """encoder.int8.onnx in `folder`: static QDQ int8, calibrated on `frames`' preprocessed pixels."""
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Frames(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.it = iter([{"pixels": runtime.preprocess(f.rgb)[0]} for f in frames])
+
+        def get_next(self):
+            return next(self.it, None)
+
+    pre = folder / "encoder.pre.onnx"
+    quant_pre_process(str(folder / "encoder.onnx"), str(pre), skip_symbolic_shape=True)
+    quantize_static(str(pre), str(folder / "encoder.int8.onnx"), Frames(), quant_format=QuantFormat.QDQ,
+                    per_channel=True, weight_type=QuantType.QInt8, activation_type=QuantType.QUInt8,
+                    op_types_to_quantize=["MatMul", "Conv", "Gemm"])
+    pre.unlink()
+    return "encoder.int8.onnx"
+
+
+def point_miou(predict_masks, frames) -> float:
+    """Mean IoU over every instance of `frames` (farthest interior point prompt, best of SAM's 3 masks)."""
+    ious = []
+    for f in frames:
+        best = predict_masks(f)
+        for k, m in best:
+            gt = f.instances == k
+            ious.append(float((m & gt).sum() / max((m | gt).sum(), 1)))
+    return float(np.mean(ious))
+
+
+def _masks_torch(pred: SamPredictor):
+    def run(f):
+        pred.set_image(f)
+        return [(k, pred.predict(Prompt.point(*farthest_interior_point(f.instances == k))).best_mask)
+                for k in np.unique(f.instances)[1:]]
+    return run
+
+
+def _masks_onnx(pred: OnnxPredictor):
+    def run(f):
+        pred.set_image(f)
+        return [(k, pred.predict(points=[farthest_interior_point(f.instances == k)], labels=[1]).best_mask)
+                for k in np.unique(f.instances)[1:]]
+    return run
+
+
+def bench_model(label: str, handle, frames, calib, reps: int, work: Path, quality: bool) -> list[dict]:
+    name = "sam-vit-b" if "vit-b" in label else "sam-tiny"
+    gflop = encoder_gflop(name)
+    t0 = time.perf_counter()
+    folder = export_handle(handle, work / name, check_encoder=False).out
+    export_s = time.perf_counter() - t0
+    fp32 = OnnxPredictor(folder)
+    t0 = time.perf_counter()
+    int8_name = quantize_int8(folder, calib, fp32)
+    quant_s = time.perf_counter() - t0
+    runtimes = {"onnxruntime fp32": fp32, "onnxruntime int8 (static QDQ)": OnnxPredictor(folder, encoder=int8_name)}
+    try:
+        import openvino
+
+        runtimes["openvino fp32"] = OnnxPredictor(folder, engine="openvino")
+        runtimes["openvino int8 (same QDQ graph)"] = OnnxPredictor(folder, encoder=int8_name, engine="openvino")
+        ov_note = f"openvino {openvino.__version__}"
+    except ImportError:
+        ov_note = "openvino not installed (pip install openvino)"
+    pixels_np = fp32.preprocess(frames[0].rgb)[0]
+    pixels = torch.from_numpy(pixels_np)
+    sam = handle.base
+
+    def torch_embed():
+        with torch.no_grad():
+            return sam.get_image_embeddings(pixels).numpy()
+
+    ref = torch_embed()
+    fns = {"torch fp32": torch_embed}
+    for k, rt in runtimes.items():
+        fns[k] = (lambda e: (lambda: e.run(["image_embeddings"], {"pixels": pixels_np})[0]))(rt._encoder)  # noqa: SLF001
+    ms = interleaved_ms(fns, reps)
+    tq = point_miou(_masks_torch(SamPredictor(handle)), frames) if quality else None
+    rows = []
+    for k, fn in fns.items():
+        q = tq if k == "torch fp32" else (point_miou(_masks_onnx(runtimes[k]), frames) if quality else None)
+        r = {"model": label, "backend": k, "embed ms": ms[k], "speed vs torch": ms["torch fp32"] / ms[k],
+             "GFLOP/s": gflop / (ms[k] / 1e3), "max |emb - torch|": float(np.abs(fn() - ref).max()),
+             "point mIoU": q, "d point mIoU": None if q is None else q - tq, "note": ""}
+        r["ships"] = bool(k != "torch fp32" and ms[k] < ms["torch fp32"] and r["d point mIoU"] is not None
+                          and r["d point mIoU"] >= -RULE)
+        rows.append(r)
+    rows[0]["note"] = (f"torch {torch.__version__}, {torch.get_num_threads()} threads; encoder {gflop:.1f} GFLOP; "
+                       f"export {export_s:.0f} s, int8 calibration on {len(calib)} frames {quant_s:.0f} s; {ov_note}")
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--reps", type=int, default=3, help="timed embeddings per sam-tiny backend (after a warm-up)")
+    ap.add_argument("--vitb-reps", type=int, default=1, help="timed embeddings per ViT-B backend (~20 s each)")
+    ap.add_argument("--no-vitb", action="store_true", help="sam-tiny only")
+    ap.add_argument("--frames", type=int, default=10, help="frames rendered per demo domain (their test split scores)")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        test, calib = [], []
+        for d in DOMAINS:
+            root = generate(d, a.frames, work / "data" / d, seed=0, width=640, height=480)
+            test += [f for f in open_dataset(root, split="test")]
+            calib += [open_dataset(root, split="train")[0]]
+        rows = bench_model("sam-tiny (shipped)", load_model("sam-tiny"), test, calib, a.reps, work, True)
+        if not a.no_vitb:
+            rows += bench_model("ViT-B size (random:sam-vit-b)", load_model("random:sam-vit-b"), test[:1],
+                                calib[:2], a.vitb_reps, work, False)
+    cols = ["model", "backend", "embed ms", "speed vs torch", "GFLOP/s", "max |emb - torch|", "point mIoU",
+            "d point mIoU", "ships", "note"]
+    print(f"CPU: {cpu_name()}; {len(test)} demo test frames over {', '.join(DOMAINS)}")
+    print(table(rows, cols))
+    write_result("bench_backends", {"machine": machine_info(), "cpu": cpu_name(), "rule_miou_loss": RULE,
+                                    "domains": list(DOMAINS), "test_frames": len(test), "reps": a.reps,
+                                    "vitb_reps": a.vitb_reps, "rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
