@@ -37,6 +37,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--device", default="cpu", help="torch device for interactive inference (default cpu)")
     p.add_argument("--max-points", type=int, default=200_000, help="points sent to the browser per frame")
     p.add_argument("--no-demo", action="store_true", help="do not generate the demo dataset when it is missing")
+    p.add_argument("--backend", choices=("torch", "onnxruntime", "openvino"), default="torch",
+                   help="what computes image embeddings: torch, or the exported adapter-merged encoder in onnxruntime "
+                        "or OpenVINO (exported once into <workspace>/cache/onnx; docs/results.md#cpu-backends)")
     p.add_argument("--no-merged-adapters", action="store_true",
                    help="run PEFT adapters unmerged on the shared base (less memory: no merged copy of the encoder "
                         "per adapter; slower embeddings, the same masks)")
@@ -73,7 +76,8 @@ def build_engine(args: argparse.Namespace) -> Engine:
     extra = tuple(sorted({Path(m).expanduser().resolve().parent for m in models if Path(m).expanduser().exists()}))
     extra += (args.workspace / "annotations",)
     cfg = EngineConfig(data_root=args.data_root, workspace=args.workspace, models=models, device=args.device,
-                       extra_roots=extra, merged_adapters=not args.no_merged_adapters)
+                       extra_roots=extra, merged_adapters=not args.no_merged_adapters,
+                       backend=args.backend)
     return Engine(cfg)
 
 

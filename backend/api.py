@@ -119,6 +119,9 @@ class EngineConfig:
         merged_adapters: embed with each PEFT adapter merged into its own copy of the encoder (the same masks,
             faster; memory: one more copy of the encoder's weights per adapter, ~11 MB for sam-tiny, ~360 MB for
             ViT-B); False = PEFT's unmerged forward on the one shared base.
+        backend: what computes image embeddings: `torch` (the model), or its exported, adapter-merged encoder
+            in `onnxruntime` or `openvino` (exported once into <workspace>/cache/onnx; see docs/results.md, CPU
+            backends, for which is faster here).
     """
 
     data_root: Path = Path("datasets")
@@ -131,8 +134,11 @@ class EngineConfig:
     disk_cache: bool = True
     threads: int | None = None
     merged_adapters: bool = True
+    backend: str = "torch"
 
     def __post_init__(self) -> None:
+        if self.backend not in ("torch", "onnxruntime", "openvino"):
+            raise ValueError(f"EngineConfig.backend must be torch, onnxruntime or openvino, got {self.backend!r}")
         self.data_root = Path(self.data_root)
         self.workspace = Path(self.workspace)
         self.models = tuple(self.models)

@@ -28,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--out", required=True, help="results folder")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--backend", choices=("torch", "onnxruntime", "openvino"), default="torch",
+                   help="what computes image embeddings (the exported encoder for onnxruntime / openvino)")
     p.add_argument("--no-merged-adapters", action="store_true",
                    help="run a PEFT adapter unmerged (PEFT's forward) instead of merged into a copy of the encoder")
     p.add_argument("--worst", type=int, default=10, help="print this many worst instances")
@@ -52,7 +54,8 @@ def run(argv: Sequence[str] | None = None) -> int:
             bar.set_postfix_str(msg)
             bar.refresh()
         summary = evaluate_dataset(cfg, device=args.device, progress=progress,
-                                   merged_adapters=not args.no_merged_adapters)
+                                   merged_adapters=not args.no_merged_adapters,
+                                   backend=args.backend)
         bar.close()
     except RepSAMError as e:
         print(f"error: {e}", file=sys.stderr)

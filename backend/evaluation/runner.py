@@ -82,7 +82,7 @@ def _prompts(kind: str, mask: np.ndarray) -> list[tuple[str, Prompt]]:
 
 def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress: Progress | None = None,
                      should_stop: Callable[[], bool] | None = None, cache: Any = None,
-                     merged_adapters: bool = True) -> dict[str, Any]:
+                     merged_adapters: bool = True, backend: str = "torch") -> dict[str, Any]:
     """Run (or resume) the evaluation of `config`; returns the summary (also written to summary.json).
 
     Args:
@@ -93,6 +93,8 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
         cache: an embedding cache shared by the predictors (e.g. the studio's on-disk one); a private one if None.
         merged_adapters: embed a run's images with its PEFT adapter merged into a copy of the encoder
             (`backend.models.merged.MergedEncoder`: the same masks, faster; one more copy of the encoder's weights).
+        backend: `torch`, or the exported encoder in `onnxruntime` / `openvino` (`backend.export.encoder`; the
+            graphs are kept under <out>/onnx).
     """
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -114,7 +116,13 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
         identity = weights_identity(run) if run.is_dir() else ""
         handle = load_model(m, device=device)
         adapter = handle.active_adapter
-        encoder = MergedEncoder(handle, adapter) if merged_adapters and adapter is not None else None
+        if backend != "torch":
+            from backend.export.encoder import OnnxEncoder, encoder_folder
+
+            encoder = OnnxEncoder(handle, adapter, encoder_folder(out / "onnx", handle.model_id, identity or "base"),
+                                  engine=backend)
+        else:
+            encoder = MergedEncoder(handle, adapter) if merged_adapters and adapter is not None else None
         predictors[m] = SamPredictor(handle, adapter=adapter, identity=identity, encoder=encoder,
                                      **({} if cache is None else {"cache": cache}))
     for frame in ds.iter_frames(range(n)):  # a corrupt frame is reported (ds.skipped) and skipped

@@ -90,7 +90,13 @@ class InteractiveMixin:
                 fusion = entry.name if read_config(entry.run_dir).depth.enabled else None
                 identity = weights_identity(entry.run_dir)
             encoder = None
-            if adapter is not None and self.config.merged_adapters:
+            if self.config.backend != "torch":
+                from backend.export.encoder import OnnxEncoder, encoder_folder
+
+                folder = encoder_folder(self.config.workspace / "cache" / "onnx", handle.model_id, identity or "base")
+                with lock:
+                    encoder = OnnxEncoder(handle, adapter, folder, engine=self.config.backend)
+            elif adapter is not None and self.config.merged_adapters:
                 from backend.models.merged import MergedEncoder
 
                 encoder = MergedEncoder(handle, adapter)
