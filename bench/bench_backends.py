@@ -7,8 +7,9 @@ Models: the shipped sam-tiny (384 px) and a ViT-B-size random encoder (1024 px, 
 exported once (`backend.export`); backends:
 - torch fp32: `SamModel.get_image_embeddings`, what the studio runs today (all cores);
 - onnxruntime fp32: the exported encoder.onnx (all cores);
-- onnxruntime int8: static QDQ quantisation (per-channel int8 weights, uint8 activations) calibrated on
-  demo-domain frames (`onnxruntime.quantization.quantize_static`);
+- onnxruntime int8: static QDQ quantisation (per-channel int8 weights, uint8 activations) of every layer with
+  weights (attention's activation products stay fp32), calibrated on demo-domain training frames
+  (`onnxruntime.quantization.quantize_static`);
 - OpenVINO (CPU plugin) on the same encoder.onnx and on the int8 QDQ graph, when `import openvino` works.
 Time = median ms of `--reps` embeddings after one warm-up, the backends timed round-robin; GFLOP/s = the encoder's FLOPs (torch's FLOP counter,
 counted on the meta device: no compute) / time. Mask quality: point mIoU against ground truth on demo-domain test
@@ -86,11 +87,18 @@ def quantize_int8(folder: Path, frames, runtime: OnnxPredictor) -> str:
         def get_next(self):
             return next(self.it, None)
 
+    import onnx
+
     pre = folder / "encoder.pre.onnx"
     quant_pre_process(str(folder / "encoder.onnx"), str(pre), skip_symbolic_shape=True)
+    graph = onnx.load(str(pre), load_external_data=False).graph
+    weights = {i.name for i in graph.initializer}
+    # the layers with weights (projections, MLPs, convolutions); attention's activation x activation products stay
+    # fp32 (calibrating them would hold ViT-B's 12 x 4096 x 4096 attention maps per frame)
+    nodes = [n.name for n in graph.node if n.op_type in ("MatMul", "Gemm", "Conv") and any(i in weights for i in n.input)]
     quantize_static(str(pre), str(folder / "encoder.int8.onnx"), Frames(), quant_format=QuantFormat.QDQ,
                     per_channel=True, weight_type=QuantType.QInt8, activation_type=QuantType.QUInt8,
-                    op_types_to_quantize=["MatMul", "Conv", "Gemm"])
+                    op_types_to_quantize=["MatMul", "Conv", "Gemm"], nodes_to_quantize=nodes)
     pre.unlink()
     return "encoder.int8.onnx"
 
@@ -183,18 +191,24 @@ def main() -> int:
             root = generate(d, a.frames, work / "data" / d, seed=0, width=640, height=480)
             test += [f for f in open_dataset(root, split="test")]
             calib += [open_dataset(root, split="train")[0]]
+        machine = machine_info()  # its load average at the start
         rows = bench_model("sam-tiny (shipped)", load_model("sam-tiny"), test, calib, a.reps, work, True)
+        save(rows, machine, len(test), a)  # written after each model, so a long ViT-B part loses nothing
         if not a.no_vitb:
             rows += bench_model("ViT-B size (random:sam-vit-b)", load_model("random:sam-vit-b"), test[:1],
                                 calib[:2], a.vitb_reps, work, False)
+            save(rows, machine, len(test), a)
+    return 0
+
+
+def save(rows: list[dict], machine: dict, n_test: int, a: argparse.Namespace) -> None:
     cols = ["model", "backend", "embed ms", "speed vs torch", "GFLOP/s", "max |emb - torch|", "point mIoU",
             "d point mIoU", "ships", "note"]
-    print(f"CPU: {cpu_name()}; {len(test)} demo test frames over {', '.join(DOMAINS)}")
-    print(table(rows, cols))
-    write_result("bench_backends", {"machine": machine_info(), "cpu": cpu_name(), "rule_miou_loss": RULE,
-                                    "domains": list(DOMAINS), "test_frames": len(test), "reps": a.reps,
+    print(f"CPU: {cpu_name()}; {n_test} demo test frames over {', '.join(DOMAINS)}")
+    print(table(rows, cols), flush=True)
+    write_result("bench_backends", {"machine": machine, "cpu": cpu_name(), "rule_miou_loss": RULE,
+                                    "domains": list(DOMAINS), "test_frames": n_test, "reps": a.reps,
                                     "vitb_reps": a.vitb_reps, "rows": rows})
-    return 0
 
 
 if __name__ == "__main__":

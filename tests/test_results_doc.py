@@ -299,3 +299,20 @@ def test_readme_results_line_marks_the_synthetic_suite_stale_only_on_other_weigh
     assert "`synthetic` suite (**STALE**: retired weights" in tables.readme_block(shipped)
     shipped.identity = made_on  # as if the suite had been rerun on the shipped weights
     assert "`synthetic` suite, grasping" in tables.readme_block(shipped)
+
+
+def test_cpu_backends_table_is_written_from_bench_backends_json(tables, tmp_path, monkeypatch):
+    row = {"model": "sam-tiny (shipped)", "backend": "torch fp32", "embed ms": 1000.0, "speed vs torch": 1.0,
+           "GFLOP/s": 24.1, "max |emb - torch|": 0.0, "point mIoU": 0.5, "d point mIoU": 0.0, "ships": False,
+           "note": "torch 2.13"}
+    fast = {**row, "backend": "onnxruntime fp32", "embed ms": 500.0, "speed vs torch": 2.0, "GFLOP/s": 48.2,
+            "max |emb - torch|": 1e-5, "point mIoU": 0.499, "d point mIoU": -0.001, "ships": True, "note": ""}
+    (tmp_path / "bench_backends.json").write_text(json.dumps({
+        "command": "python bench/bench_backends.py", "cpu": "AMD EPYC", "machine": {"load_avg": [1.0, 2.0, 3.0]},
+        "rule_miou_loss": 0.005, "test_frames": 5, "domains": ["tabletop"], "rows": [row, fast]}))
+    monkeypatch.setattr(tables, "RESULTS", tmp_path)
+    text = "\n".join(tables.backends(fake_shipped(tables)))
+    assert "| sam-tiny (shipped) | onnxruntime fp32 | 500 | 2.00× | 48.2 | 1e-05 | 0.499 | -0.001 | yes |" in text
+    assert "| sam-tiny (shipped) | torch fp32 | 1000 | 1.00× |" in text and "load average 1.0/2.0/3.0" in text
+    monkeypatch.setattr(tables, "RESULTS", tmp_path / "none")
+    assert "Not measured yet" in "\n".join(tables.backends(fake_shipped(tables)))
