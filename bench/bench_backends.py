@@ -130,7 +130,7 @@ def _masks_onnx(pred: OnnxPredictor):
     return run
 
 
-def bench_model(label: str, handle, frames, calib, reps: int, work: Path, quality: bool) -> list[dict]:
+def bench_model(label: str, handle, frames, calib, reps: int, work: Path, quality: bool, int8: bool = True) -> list[dict]:
     name = "sam-vit-b" if "vit-b" in label else "sam-tiny"
     gflop = encoder_gflop(name)
     t0 = time.perf_counter()
@@ -138,14 +138,17 @@ def bench_model(label: str, handle, frames, calib, reps: int, work: Path, qualit
     export_s = time.perf_counter() - t0
     fp32 = OnnxPredictor(folder)
     t0 = time.perf_counter()
-    int8_name = quantize_int8(folder, calib, fp32)
+    int8_name = quantize_int8(folder, calib, fp32) if int8 else None
     quant_s = time.perf_counter() - t0
-    runtimes = {"onnxruntime fp32": fp32, "onnxruntime int8 (static QDQ)": OnnxPredictor(folder, encoder=int8_name)}
+    runtimes = {"onnxruntime fp32": fp32}
+    if int8_name:
+        runtimes["onnxruntime int8 (static QDQ)"] = OnnxPredictor(folder, encoder=int8_name)
     try:
         import openvino
 
         runtimes["openvino fp32"] = OnnxPredictor(folder, engine="openvino")
-        runtimes["openvino int8 (same QDQ graph)"] = OnnxPredictor(folder, encoder=int8_name, engine="openvino")
+        if int8_name:
+            runtimes["openvino int8 (same QDQ graph)"] = OnnxPredictor(folder, encoder=int8_name, engine="openvino")
         ov_note = f"openvino {openvino.__version__}"
     except ImportError:
         ov_note = "openvino not installed (pip install openvino)"
@@ -173,7 +176,9 @@ def bench_model(label: str, handle, frames, calib, reps: int, work: Path, qualit
                           and r["d point mIoU"] >= -RULE)
         rows.append(r)
     rows[0]["note"] = (f"torch {torch.__version__}, {torch.get_num_threads()} threads; encoder {gflop:.1f} GFLOP; "
-                       f"export {export_s:.0f} s, int8 calibration on {len(calib)} frames {quant_s:.0f} s; {ov_note}")
+                       f"export {export_s:.0f} s; " + (f"int8 calibration on {len(calib)} frames {quant_s:.0f} s" if int8 else
+                       "no int8 (calibrating ViT-B's graph needed more than this machine's 23 GB: OOM-killed)")
+                       + f"; {ov_note}")
     return rows
 
 
@@ -182,6 +187,8 @@ def main() -> int:
     ap.add_argument("--reps", type=int, default=3, help="timed embeddings per sam-tiny backend (after a warm-up)")
     ap.add_argument("--vitb-reps", type=int, default=1, help="timed embeddings per ViT-B backend (~20 s each)")
     ap.add_argument("--no-vitb", action="store_true", help="sam-tiny only")
+    ap.add_argument("--vitb-int8", action="store_true",
+                    help="also quantise ViT-B (its calibration held > 21 GB here and was OOM-killed)")
     ap.add_argument("--frames", type=int, default=10, help="frames rendered per demo domain (their test split scores)")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -196,7 +203,7 @@ def main() -> int:
         save(rows, machine, len(test), a)  # written after each model, so a long ViT-B part loses nothing
         if not a.no_vitb:
             rows += bench_model("ViT-B size (random:sam-vit-b)", load_model("random:sam-vit-b"), test[:1],
-                                calib[:2], a.vitb_reps, work, False)
+                                calib[:1], a.vitb_reps, work, False, int8=a.vitb_int8)
             save(rows, machine, len(test), a)
     return 0
 
