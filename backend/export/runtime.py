@@ -17,6 +17,7 @@ torch-free ones it needs under `runtime/` (put that folder on PYTHONPATH on the 
 from __future__ import annotations
 
 import json
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,11 +63,13 @@ class _OpenVinoSession:
         config = {"INFERENCE_NUM_THREADS": int(threads)} if threads else {}
         self._compiled = ov.Core().compile_model(str(path), "CPU", config)
         self._request = self._compiled.create_infer_request()
+        self._lock = threading.Lock()  # one infer request: calls from several threads take turns
 
     def run(self, names: list[str] | None, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
-        res = self._request.infer(feeds)
-        outs = {o.get_any_name(): res[o] for o in self._compiled.outputs}
-        return [np.asarray(outs[n]) for n in (names or list(outs))]
+        with self._lock:  # copied out before the next call reuses the request's buffers
+            res = self._request.infer(feeds)
+            outs = {o.get_any_name(): np.array(res[o]) for o in self._compiled.outputs}
+        return [outs[n] for n in (names or list(outs))]
 
 
 ENGINES = ("onnxruntime", "openvino")
