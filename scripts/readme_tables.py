@@ -920,13 +920,16 @@ def backends(shipped: Shipped) -> list[str]:
             "backend timed round-robin in the same process, so the ratios hold though the machine is shared). "
             f"Quality: point mIoU on {d['test_frames']} demo test frames ({', '.join(d['domains'])}), the model's "
             f"default upscale. A backend ships when faster than torch with at most {d['rule_miou_loss']:g} mIoU lost. "
-            "sam-tiny rows: the shipped weights (identity not recorded); ViT-B rows: random weights, time only.", ""]
+            "sam-tiny rows: the shipped weights (identity not recorded); ViT-B rows: random weights, time only. "
+            "The studio's default stays torch with merged adapters; `--backend openvino` / `onnxruntime` selects "
+            "the exported encoder (docs/export.md).", ""]
     f = lambda v, fmt: "" if v is None else format(v, fmt)  # noqa: E731
     rows = [[r["model"], r["backend"], f(r["embed ms"], ".0f"), f(r["speed vs torch"], ".2f") + "×",
              f(r["GFLOP/s"], ".1f"), f(r["max |emb - torch|"], ".2g"), f(r["point mIoU"], ".3f"),
-             f(r["d point mIoU"], "+.3f"), "yes" if r["ships"] else "no"] for r in d["rows"]]
+             f(r["d point mIoU"], "+.3f"),
+             "n/a" if r["point mIoU"] is None else ("yes" if r["ships"] else "no")] for r in d["rows"]]
     out += table(["model", "backend", "embed ms", "vs torch", "GFLOP/s", "max abs emb diff", "point mIoU",
-                  "Δ mIoU", "ships"], rows)
+                  "Δ mIoU", "passes the rule"], rows)
     notes = [f"{r['model']}: {r['note']}" for r in d["rows"] if r.get("note")]
     return out + [""] + [f"- {n}" for n in notes]
 

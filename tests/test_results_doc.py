@@ -313,6 +313,7 @@ def test_cpu_backends_table_is_written_from_bench_backends_json(tables, tmp_path
     monkeypatch.setattr(tables, "RESULTS", tmp_path)
     text = "\n".join(tables.backends(fake_shipped(tables)))
     assert "| sam-tiny (shipped) | onnxruntime fp32 | 500 | 2.00× | 48.2 | 1e-05 | 0.499 | -0.001 | yes |" in text
+    assert "| 1.00× | 24.1 | 0 | 0.500 | +0.000 | no |" in text
     assert "| sam-tiny (shipped) | torch fp32 | 1000 | 1.00× |" in text and "load average 1.0/2.0/3.0" in text
     monkeypatch.setattr(tables, "RESULTS", tmp_path / "none")
     assert "Not measured yet" in "\n".join(tables.backends(fake_shipped(tables)))
