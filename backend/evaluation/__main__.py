@@ -3,6 +3,9 @@
     python -m backend.evaluation --model sam-tiny --model sessions/runs/lora-transparent-s42 \
         --dataset datasets/synth/transparent --split test --prompt both --out sessions/evaluations/transparent
 
+    python -m backend.evaluation --model sam-tiny --dataset datasets/study/transparent --prompt clicks \
+        --max-clicks 20 --out sessions/evaluations/transparent-clicks     # annotation effort: NoC@85/90
+
 Writes <out>/instances.jsonl (one record per instance, model and prompt), <out>/summary.json (per-model means and
 the same by area, depth validity, distance, border, occlusion and material) and prints the worst instances.
 Interrupted runs resume.
@@ -23,7 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="registry name, fine-tune run folder or checkpoint (repeat to compare models)")
     p.add_argument("--dataset", required=True, help="dataset root (any registered layout)")
     p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
-    p.add_argument("--prompt", choices=("point", "box", "both"), default="both")
+    p.add_argument("--prompt", choices=("point", "box", "both", "clicks"), default="both",
+                   help="clicks = the RITM click protocol (NoC@85/90, mIoU after k clicks)")
+    p.add_argument("--max-clicks", type=int, default=20, help="clicks per object of --prompt clicks")
     p.add_argument("--min-area", type=int, default=64, help="skip instances smaller than this (pixels)")
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--out", required=True, help="results folder")
@@ -40,7 +45,8 @@ def run(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = EvaluationConfig(models=tuple(args.model), dataset=args.dataset,
                                split=None if args.split == "all" else args.split, prompt=args.prompt,
-                               min_area_px=args.min_area, max_frames=args.max_frames, out=args.out)
+                               min_area_px=args.min_area, max_frames=args.max_frames, out=args.out,
+                               max_clicks=args.max_clicks)
         from tqdm import tqdm
 
         bar = tqdm(total=0, unit="frame", file=sys.stderr)
@@ -64,6 +70,13 @@ def run(argv: Sequence[str] | None = None) -> int:
             for p, bins in per.items():
                 cells = "  ".join(f"{b}: {s['iou']:.2f} (n={s['n']})" for b, s in bins.items() if s["iou"] is not None)
                 print(f"  {m[-30:]:30} {p:5} {cells}")
+    if "effort" in summary:
+        eff = summary["effort"]
+        print(f"\n{'model':40} {'n':>5} {'NoC@85':>7} {'NoC@90':>7} {'>20@90':>6} {'mIoU@1':>7} {'mIoU@5':>7}")
+        for m, st in eff["overall"].items():
+            at = st["miou_at"]
+            print(f"{m[-40:]:40} {st['n']:>5} {st['noc85']:>7.2f} {st['noc90']:>7.2f} {st['fail90']:>6} "
+                  f"{at[0]:>7.3f} {at[min(4, len(at) - 1)]:>7.3f}")
     recs = sorted((r for r in read_records(f"{args.out}/instances.jsonl") if not r.get("empty")),
                   key=lambda r: r["iou"])
     print(f"\nworst {args.worst}:")

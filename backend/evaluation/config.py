@@ -9,7 +9,7 @@ from backend.errors import ConfigError
 
 __all__ = ["PROMPT_KINDS", "EvaluationConfig", "EvaluateJobConfig"]
 
-PROMPT_KINDS = ("point", "box", "both")
+PROMPT_KINDS = ("point", "box", "both", "clicks")  # clicks: the RITM protocol (backend.evaluation.clicks)
 
 
 @dataclass(frozen=True)
@@ -21,11 +21,12 @@ class EvaluationConfig:
             instances with the same prompts.
         dataset: dataset root (any registered layout).
         split: split evaluated (None = every frame).
-        prompt: "point", "box" or "both".
+        prompt: "point", "box", "both" or "clicks" (the RITM click protocol: NoC@85/90, mIoU after k clicks).
         min_area_px: instances smaller than this many pixels are skipped (too small to prompt meaningfully).
         max_frames: evaluate at most this many frames (None = all).
         out: results folder (instances.jsonl, summary.json, config.json).
         labels: the names records give the models (e.g. the studio's `sam-tiny+lora`); default: `models`.
+        max_clicks: clicks per object of the "clicks" protocol (ignored by the other prompts).
     """
 
     models: tuple[str, ...]
@@ -36,6 +37,7 @@ class EvaluationConfig:
     max_frames: int | None = None  # all
     out: str = "sessions/evaluations/latest"
     labels: tuple[str, ...] = ()  # shown instead of paths
+    max_clicks: int = 20  # RITM, SimpleClick and SAM's mIoU-vs-clicks figure all stop at 20
 
     def __post_init__(self) -> None:
         if not self.models:
@@ -52,10 +54,14 @@ class EvaluationConfig:
             raise ConfigError(f"EvaluationConfig.min_area_px must be >= 1, got {self.min_area_px}")
         if self.max_frames is not None and self.max_frames < 1:
             raise ConfigError(f"EvaluationConfig.max_frames must be >= 1 or None, got {self.max_frames}")
+        if not 1 <= self.max_clicks <= 100:
+            raise ConfigError(f"EvaluationConfig.max_clicks must be in 1..100, got {self.max_clicks}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["models"], d["labels"] = list(self.models), list(self.labels)
+        if self.prompt != "clicks":  # only the click protocol uses it (older evaluations' configs lack it)
+            d.pop("max_clicks")
         return d
 
     @classmethod
@@ -76,6 +82,7 @@ class EvaluateJobConfig:
         name: folder of the results under <workspace>/evaluations/ (derived from the dataset if empty).
         data_root: the data root the dataset must lie in (set by the submitter).
         labels: the names records give the models (default: `models`).
+        max_clicks: clicks per object of the "clicks" protocol.
     """
 
     models: tuple[str, ...] = ("sam-tiny",)
@@ -87,13 +94,14 @@ class EvaluateJobConfig:
     name: str = ""
     data_root: str = "datasets"
     labels: tuple[str, ...] = ()
+    max_clicks: int = 20
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "models", tuple(str(m) for m in self.models))
         object.__setattr__(self, "labels", tuple(str(m) for m in self.labels))
         EvaluationConfig(models=self.models, dataset=self.dataset, split=self.split, prompt=self.prompt,
                          min_area_px=self.min_area_px, max_frames=self.max_frames,
-                         labels=self.labels)  # the same validation
+                         labels=self.labels, max_clicks=self.max_clicks)  # the same validation
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -32,7 +32,7 @@ def run_evaluate(config: EvaluateJobConfig, ctx) -> dict[str, Any]:
     out = evaluations_dir(ctx.workspace) / name
     cfg = EvaluationConfig(models=models, dataset=str(dataset), split=config.split, prompt=config.prompt,
                            min_area_px=config.min_area_px, max_frames=config.max_frames, out=str(out),
-                           labels=config.labels or config.models)
+                           labels=config.labels or config.models, max_clicks=config.max_clicks)
 
     def progress(done: int, total: int, message: str) -> None:
         ctx.progress(done / max(total, 1), step=done, message=message)

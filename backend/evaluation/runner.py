@@ -3,8 +3,9 @@
 Every instance at or above `min_area_px` is prompted deterministically, as the evaluator does it (the interior
 point farthest from the boundary, and the tight box), through each model's `SamPredictor` — the same code path
 as the studio's `Engine.segment`, so a record's IoU is what a person clicking there would see. A single point
-keeps SAM's best-scored of its three masks. Records are appended to `<out>/instances.jsonl` as each frame
-finishes, so an interrupted run resumes where it stopped; `<out>/summary.json` is rewritten at the end.
+keeps SAM's best-scored of its three masks. The "clicks" prompt runs the RITM click protocol instead
+(`backend.evaluation.clicks`): one record per object with its click sequence and the IoU after each click.
+Records are appended to `<out>/instances.jsonl` as each frame finishes, so an interrupted run resumes where it stopped; `<out>/summary.json` is rewritten at the end.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from backend.errors import ConfigError
 from backend.evaluation.attributes import instance_attributes
 from backend.evaluation.config import PROMPT_KINDS, EvaluationConfig
 from backend.evaluation.breakdown import summarize
+from backend.evaluation.clicks import THRESHOLDS, click_sequence, noc
+from backend.evaluation.effort import effort_summary
 from backend.models.loading import load_model
 from backend.models.predictor import SamPredictor
 from backend.models.prefetch import weights_identity
@@ -79,6 +82,20 @@ def _prompts(kind: str, mask: np.ndarray) -> list[tuple[str, Prompt]]:
     return out
 
 
+def _click_record(pred: SamPredictor, gt: np.ndarray, max_clicks: int) -> dict[str, Any]:
+    """The record fields of one object's click sequence (`backend.evaluation.clicks`): the clicks [x, y, label],
+    the IoU and predicted IoU after each, NoC@85/90; `iou` / `bf1` are those of the final mask."""
+    seq = click_sequence(pred, gt, max_clicks=max_clicks)
+    out: dict[str, Any] = {"prompt": "clicks", "iou": seq["ious"][-1],
+                           "bf1": round(boundary_f1(seq["mask"], gt, tol_px=2.0)[0], 6),
+                           "score": seq["scores"][-1], "point": [float(v) for v in seq["clicks"][0][:2]],
+                           "box": None, "clicks": seq["clicks"], "ious": seq["ious"], "scores": seq["scores"]}
+    for t in THRESHOLDS:
+        k, ok = noc(seq["ious"], t, max_clicks=max_clicks)
+        out[f"noc{round(t * 100)}"], out[f"reached{round(t * 100)}"] = k, ok
+    return out
+
+
 def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress: Progress | None = None,
                      should_stop: Callable[[], bool] | None = None, cache: Any = None) -> dict[str, Any]:
     """Run (or resume) the evaluation of `config`; returns the summary (also written to summary.json).
@@ -123,6 +140,11 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
             pred.set_image(frame)
             for k in ids:
                 gt = frame.instances == k
+                if config.prompt == "clicks":
+                    records.append({"dataset": name, "frame_index": index, "frame_id": str(ds.ids[index]),
+                                    "instance_id": k, "model": label[m],
+                                    **_click_record(pred, gt, config.max_clicks), **attrs[k]})
+                    continue
                 for kind, prompt in _prompts(config.prompt, gt):
                     p = pred.predict(prompt, multimask=kind == "point")
                     best = int(np.argmax(p.scores))
@@ -148,6 +170,8 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
     summary = {"config": config.to_dict(), "frames": n, "skipped_frames": [list(s) for s in ds.skipped],
                "complete": len({r["frame_index"] for r in read_records(jsonl)}) + len(ds.skipped) >= n,
                **summarize(records)}
+    if config.prompt == "clicks":
+        summary["effort"] = effort_summary(records, max_clicks=config.max_clicks)
     atomic_write_json(out / "summary.json", summary)
     return summary
 

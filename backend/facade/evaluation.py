@@ -112,6 +112,27 @@ class EvaluationMixin:
         return fixed_broken(self.evaluation_records(name, worst_first=False), model_a, model_b, prompt=prompt,
                             threshold=threshold)
 
+    def replay_clicks(self, frame: Any, clicks: list[list[float]], *, model: str) -> list[Any]:
+        """Replay a click record's clicks ([x, y, label] each, frame pixels) on `frame` as the studio does: click 1
+        alone (SAM's best of three), then each later click added to the previous ones with the previous mask's
+        low-res logits as `mask_input` — the click protocol's own path, so mask k has the record's IoU after k
+        clicks. Returns one `MaskPrediction` (K = 1) per click."""
+        import numpy as np
+
+        from backend.models.prompt import Prompt
+
+        if not clicks:
+            raise ConfigError("replay_clicks: the record has no clicks (is it a `--prompt clicks` evaluation?)")
+        out, logits = [], None
+        for k in range(1, len(clicks) + 1):
+            pts = np.array([c[:2] for c in clicks[:k]], np.float64)
+            prompt = Prompt(points=pts, labels=np.array([int(c[2]) for c in clicks[:k]], np.int64))
+            p = self.segment(frame, prompt, models=[model],
+                             mask_inputs=None if logits is None else {model: logits})[model]
+            logits = p.low_res_logits[p.best]
+            out.append(p)
+        return out
+
     def failures_to_session(self, name: str, model: str, *, n: int = 10, session: str = "",
                             prompt: str | None = None) -> AnnotationSession:
         """Put the `n` frames holding `model`'s worst instances on an annotation session's to-annotate list.

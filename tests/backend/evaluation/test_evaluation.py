@@ -80,3 +80,31 @@ def test_bins_summaries_and_fixed_broken():
     s = summarize(recs)
     assert s["overall"]["zs"]["point"]["iou"] == pytest.approx(0.525)
     assert s["by"]["area_px"]["lora"]["point"]["256-1024"]["n"] == 4 and s["bins"]["material"] == ["glass"]
+
+
+def test_click_protocol_records_replay_through_the_studio_path(transparent, tmp_path):
+    out = tmp_path / "clicks"
+    assert run(["--model", "sam-tiny", "--dataset", str(transparent), "--split", "all", "--prompt", "clicks",
+                "--max-clicks", "3", "--max-frames", "1", "--out", str(out)]) == 0
+    recs = [r for r in read_records(out / "instances.jsonl") if not r.get("empty")]
+    assert recs and all(r["prompt"] == "clicks" and len(r["ious"]) == 3 for r in recs)
+    point = EvaluationConfig(models=("sam-tiny",), dataset=str(transparent), split=None, prompt="point",
+                             max_frames=1, out=str(tmp_path / "point"))
+    evaluate_dataset(point)
+    first = {r["instance_id"]: r["iou"] for r in read_records(tmp_path / "point" / "instances.jsonl")}
+    ds = open_dataset(transparent)
+    engine = Engine(EngineConfig(data_root=transparent.parent, workspace=tmp_path / "ws", disk_cache=False))
+    try:
+        for r in recs[:2]:
+            assert r["ious"][0] == pytest.approx(first[r["instance_id"]], abs=1e-6)  # click 1 = the point prompt
+            frame, gt = ds[r["frame_index"]], ds[r["frame_index"]].instances == r["instance_id"]
+            # replaying the recorded clicks as the studio does (corrective clicks refine the previous logits)
+            for k, p in enumerate(engine.replay_clicks(frame, r["clicks"], model="sam-tiny")):
+                assert iou(p.masks[p.best], gt) == pytest.approx(r["ious"][k], abs=1e-4)
+    finally:
+        engine.close()
+    summary = json.loads((out / "summary.json").read_text())
+    eff = summary["effort"]["overall"]["sam-tiny"]
+    assert eff["n"] == len(recs) and len(eff["miou_at"]) == 3
+    assert eff["miou_at"][-1] == pytest.approx(np.mean([r["ious"][-1] for r in recs]), abs=1e-6)
+    assert eff["noc90"] == pytest.approx(np.mean([r["noc90"] for r in recs]))
