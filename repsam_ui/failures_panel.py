@@ -5,7 +5,9 @@ A dataset evaluation is a job (`evaluate`); its instance records come back throu
 instances worst-first (filter by an attribute's bin); "Open in Compare" loads that frame with that prompt, so the
 masks of every compared model appear in the viewport. Plots: IoU per attribute bin for each model, and IoU of
 model A against model B on the same instances with the counts above and below the diagonal. "Send worst frames to
-a session" puts the frames holding the worst instances on an annotation session's to-annotate list.
+a session" puts the frames holding the worst instances on an annotation session's to-annotate list. An evaluation
+run with the click protocol also shows its annotation effort (`effort_view`: NoC per model, mIoU vs clicks, the
+costliest objects, replaying an object's clicks).
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from __future__ import annotations
 from typing import Any
 
 import plotly.graph_objects as go
+
+from repsam_ui.effort_view import EffortView
 
 __all__ = ["FailuresPanel", "attribute_figure", "scatter_figure", "worst_table", "ATTRIBUTES"]
 
@@ -80,9 +84,11 @@ class FailuresPanel:
                 self.new_dataset = gui.add_text("Dataset", initial_value="")
                 self.new_split = gui.add_dropdown("Split", options=("test", "val", "train", "all"))
                 self.new_max = gui.add_number("Max frames (0 = all)", initial_value=20, min=0, step=1)
+                self.new_protocol = gui.add_dropdown("Prompts", options=("point and box", "clicks (NoC)"),
+                                                     hint="clicks: the RITM protocol, up to 20 clicks per object")
                 self.run_btn = gui.add_button("Evaluate the compared models")
             self.model = gui.add_dropdown("Model", options=[NONE])
-            self.prompt = gui.add_dropdown("Prompt", options=("point", "box"))
+            self.prompt = gui.add_dropdown("Prompt", options=("point", "box", "clicks"))
             self.attr = gui.add_dropdown("Filter by", options=(NONE, *ATTRIBUTES))
             self.bin = gui.add_dropdown("Value", options=[ANY])
             self.table = gui.add_markdown("Evaluate a dataset to see its failures.")
@@ -95,6 +101,7 @@ class FailuresPanel:
             self.n_worst = gui.add_number("Worst frames", initial_value=10, min=1, step=1)
             self.send_btn = gui.add_button("Send worst frames to a session")
             self.status = gui.add_markdown("")
+            self.effort = EffortView(self, gui)
         bg = self.ui.background
         self.refresh_btn.on_click(lambda _: bg(self.refresh, "list evaluations"))
         self.evaluation.on_update(lambda _: bg(self.load, "load evaluation"))
@@ -126,6 +133,9 @@ class FailuresPanel:
             if tuple(h.options) != tuple(models):
                 h.options = models
                 h.value = default
+        kinds = list(dict.fromkeys(r["prompt"] for r in self._records if "prompt" in r))
+        if kinds and self.prompt.value not in kinds:
+            self.prompt.value = kinds[0]
         self.draw()
 
     def _attr_changed(self) -> None:
@@ -159,6 +169,7 @@ class FailuresPanel:
             self.scatter.visible = True
         else:
             self.scatter.visible = False
+        self.effort.draw(self._summary, self._records, self.model.value)
         self.ui.events.record(self.client.client_id, "failures_drawn", evaluation=self.evaluation.value,
                               model=self.model.value, rows=len(rows))
 
@@ -179,7 +190,8 @@ class FailuresPanel:
         dataset = self.new_dataset.value.strip() or (self.ui.state.dataset or "")
         models = list(self.ui.state.selected_models) or [self.ui.studio.base_model()]
         split = None if self.new_split.value == "all" else self.new_split.value
-        job_id = self.engine.submit_evaluation(models, dataset, split=split,
+        prompt = "clicks" if self.new_protocol.value.startswith("clicks") else "both"
+        job_id = self.engine.submit_evaluation(models, dataset, split=split, prompt=prompt,
                                                max_frames=int(self.new_max.value) or None)
         self.ui.jobs.queued(job_id, "evaluate")
         return job_id

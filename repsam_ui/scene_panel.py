@@ -108,6 +108,25 @@ class ScenePanel:
                 self._edit_prompt(lambda p: p.add_point(float(point[0]), float(point[1]), positive=True))
         self.ui.runner.submit(work)
 
+    def replay_clicks(self, dataset: str, index: int, clicks: list[list[float]], *, pause_s: float = 0.5,
+                      timeout_s: float = 120.0) -> None:
+        """Load frame `index` of `dataset` and replay a click record's clicks ([x, y, label] pixels) one at a time:
+        each waits for the compared models' masks of the previous one, so every model refines its previous mask
+        (the click protocol's own path) and the viewer sees the mask after every click."""
+        t0 = time.perf_counter()
+
+        def work() -> None:
+            self._load(dataset, index, t0)
+            for k, (x, y, label) in enumerate(clicks):
+                self.add_point(float(x), float(y), positive=bool(label))
+                deadline = time.monotonic() + timeout_s
+                while self.state.results_for != self.state.prompt_gen and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                self.ui.events.record(self.client.client_id, "replay_click", k=k + 1, x=float(x), y=float(y),
+                                      positive=bool(label))
+                time.sleep(pause_s)
+        self.ui.runner.submit(work)
+
     def _load(self, dataset: str, index: int, t0: float) -> None:
         eng = self.engine
         path = eng.resolve_data_path(dataset)  # PathOutsideRootError -> notification

@@ -909,6 +909,40 @@ def speed(shipped: Shipped) -> list[str]:
     return out + table(["what", "result", "target", "weights", "script"], rows)
 
 
+def effort(shipped: Shipped, path: Path = RESULTS / "effort" / "summary.json") -> list[str]:
+    """Annotation effort (RITM clicks to 85 / 90 % IoU) on the study's test splits, with the paired tests."""
+    d = load(path)
+    out = ["## Annotation effort", ""]
+    if not d or not d.get("domains"):
+        return out + [f"No `{rel(path)}` yet: run `python -m bench.bench_effort`."]
+    done = d.get("complete") or {}
+    partial = [k for k in d["domains"] if not done.get(k)]
+    out += [f"`{d['command'].removeprefix('python ')}`: the RITM click protocol (click 1 at the object's farthest "
+            "interior point, each next click at the deepest pixel of the deeper error region, previous logits as "
+            f"`mask_input`, at most {d['max_clicks']} clicks; an object that never reaches the IoU counts "
+            f"{d['max_clicks']}) on the study's test splits; every object of a row was run by every model. No "
+            "decoder-only adapter ships, so the rows are the shipped adapters. Records per object (clicks, IoU after "
+            f"each): `{rel(path.parent)}/<domain>/instances.jsonl`.", ""]
+    if partial:
+        out += [f"**PARTIAL: {', '.join(partial)} still running (rows hold the objects done so far).**", ""]
+    out += stamp(shipped, {d["base_identity"]}) + [""]
+    rows = []
+    for dom, s in d["domains"].items():
+        for m, st in s["overall"].items():
+            at = st["miou_at"]
+            rows.append([dom, m, str(st["n"]), f"{st['noc85']:.2f}", f"{st['noc90']:.2f}", str(st["fail90"]),
+                         f3(at[0]), f3(at[2]), f3(at[4]), f3(at[-1])])
+    out += table(["domain", "model", "objects", "NoC@85", "NoC@90", f"never 90 % in {d['max_clicks']}", "mIoU@1",
+                  "mIoU@3", "mIoU@5", f"mIoU@{d['max_clicks']}"], rows)
+    trows = [[t["domain"], t["model"], f"{round(t['threshold'] * 100)} %", str(t["n"]), f"{t['saved']:+.2f}",
+              f"{t['fewer']} / {t['more']}", f"{t['p']:.3g}", f"{t['p_holm']:.3g}",
+              "**yes**" if t["significant"] else "no"] for t in d["tests"]]
+    out += ["", f"Clicks saved per object against {d['reference']} (mean NoC difference; Wilcoxon signed-rank over "
+                f"the objects, {d['family']}, α = {d['alpha']}):", ""]
+    return out + table(["domain", "model", "IoU", "objects", "clicks saved", "fewer / more", "p", "p (Holm)",
+                        "significant"], trows)
+
+
 # ---------------------------------------------------------------------------------------------------- documents
 def results_doc(shipped: Shipped) -> str:
     parts = [["# Measured results", "",
@@ -920,8 +954,9 @@ def results_doc(shipped: Shipped) -> str:
               "a table made on other weights is marked **STALE** right above it.", "",
               "- [sam-tiny zero-shot quality](#sam-tiny-zero-shot-quality)", "- [Shipped adapters](#shipped-adapters)",
               "- [Layer-wise domain CKA](#layer-wise-domain-cka)", "- [Experiment suite](#experiment-suite)",
-              "- [Grasping](#grasping)", "- [Engine speed](#engine-speed)"],
-             quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), grasping(shipped), speed(shipped)]
+              "- [Annotation effort](#annotation-effort)", "- [Grasping](#grasping)", "- [Engine speed](#engine-speed)"],
+             quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), effort(shipped),
+             grasping(shipped), speed(shipped)]
     return "\n\n".join("\n".join(p).strip("\n") for p in parts) + "\n"
 
 

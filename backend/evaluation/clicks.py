@@ -43,9 +43,18 @@ class Click:
 
 
 def _depth(region: np.ndarray, allowed: np.ndarray) -> np.ndarray:
-    """Distance of every pixel of `region` to its boundary (the image border counts), 0 where not `allowed`."""
-    dt = ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1]
-    return dt * allowed
+    """Distance of every pixel of `region` to its boundary (the image border counts), 0 where not `allowed`.
+
+    The transform runs on the region's bounding box padded by one False pixel (as `farthest_interior_point`):
+    for a pixel inside, the padding straight across is at least as near as anything beyond it, so the distances
+    are those of the full frame, at the cost of the box only."""
+    out = np.zeros(region.shape, np.float64)
+    rows = np.flatnonzero(region.any(axis=1))
+    if rows.size:
+        cols = np.flatnonzero(region.any(axis=0))
+        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        out[r0:r1, c0:c1] = ndimage.distance_transform_edt(np.pad(region[r0:r1, c0:c1], 1))[1:-1, 1:-1]
+    return out * allowed
 
 
 def next_click(pred: np.ndarray, gt: np.ndarray, *, clicked: np.ndarray | None = None) -> Click | None:

@@ -5,12 +5,12 @@ point farthest from the boundary, and the tight box), through each model's `SamP
 as the studio's `Engine.segment`, so a record's IoU is what a person clicking there would see. A single point
 keeps SAM's best-scored of its three masks. The "clicks" prompt runs the RITM click protocol instead
 (`backend.evaluation.clicks`): one record per object with its click sequence and the IoU after each click.
-Records are appended to `<out>/instances.jsonl` as each frame finishes, so an interrupted run resumes where it stopped; `<out>/summary.json` is rewritten at the end.
+Records are appended to `<out>/instances.jsonl` as each frame finishes, so an interrupted run resumes where it
+stopped (and a larger `max_frames` extends a finished one); `<out>/summary.json` is rewritten at the end.
 """
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 from collections.abc import Callable, Sequence
@@ -24,6 +24,7 @@ from backend.data import open_dataset
 from backend.errors import ConfigError
 from backend.evaluation.attributes import instance_attributes
 from backend.evaluation.config import PROMPT_KINDS, EvaluationConfig
+from backend.evaluation.records import read_records
 from backend.evaluation.breakdown import summarize
 from backend.evaluation.clicks import THRESHOLDS, click_sequence, noc
 from backend.evaluation.effort import effort_summary
@@ -37,30 +38,6 @@ from backend.training.prompts import eval_prompts
 __all__ = ["PROMPT_KINDS", "EvaluationConfig", "evaluate_dataset", "read_records"]
 
 Progress = Callable[[int, int, str], None]
-
-
-def read_records(path: str | Path) -> list[dict[str, Any]]:
-    """The records of an `instances.jsonl` (a torn last line, from a killed run, is ignored).
-
-    Parsed once per version of the file (path, inode, size, modification time): the Failures tab redraws and the
-    engine's listing read the same file many times while it only grows. Each call returns fresh dicts."""
-    path = Path(path)
-    try:
-        st = path.stat()
-    except OSError:
-        return []
-    return [dict(r) for r in _parsed(str(path.resolve()), st.st_ino, st.st_size, st.st_mtime_ns)]
-
-
-@functools.lru_cache(maxsize=32)
-def _parsed(path: str, inode: int, size: int, mtime_ns: int) -> tuple[dict[str, Any], ...]:
-    out = []
-    for line in Path(path).read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return tuple(out)
 
 
 def _append(path: Path, records: Sequence[dict[str, Any]]) -> None:
@@ -110,7 +87,8 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     saved = out / "config.json"
-    if saved.exists() and json.loads(saved.read_text()) != config.to_dict():
+    same = lambda d: {k: v for k, v in d.items() if k != "max_frames"}  # noqa: E731 - more frames extend a run
+    if saved.exists() and same(json.loads(saved.read_text())) != same(config.to_dict()):
         raise ConfigError(f"{out} holds an evaluation with another config ({saved}); choose another --out or "
                           "delete that folder to start over")
     atomic_write_json(saved, config.to_dict())

@@ -40,8 +40,9 @@ class EvaluationMixin:
 
     def submit_evaluation(self, models: list[str], dataset: str | Path, *, split: str | None = "test",
                           prompt: str = "both", max_frames: int | None = None, name: str = "",
-                          min_area_px: int = 64, priority: int = 0) -> int:
-        """Queue an `evaluate` job of `models` (names from `list_models`) on a dataset under the data root."""
+                          min_area_px: int = 64, priority: int = 0, max_clicks: int = 20) -> int:
+        """Queue an `evaluate` job of `models` (names from `list_models`) on a dataset under the data root
+        (`prompt="clicks"`: the click protocol with at most `max_clicks` clicks per object)."""
         entries = {e.name: e for e in self.list_models()}
         unknown = [m for m in models if m not in entries]
         if unknown:
@@ -50,7 +51,8 @@ class EvaluationMixin:
                  for m in models]
         return self.submit_job("evaluate", {"models": specs, "labels": list(models), "dataset": str(dataset),
                                             "split": split, "prompt": prompt, "max_frames": max_frames,
-                                            "name": name, "min_area_px": min_area_px}, priority=priority)
+                                            "name": name, "min_area_px": min_area_px, "max_clicks": max_clicks},
+                               priority=priority)
 
     def evaluations(self) -> list[EvaluationInfo]:
         """The workspace's evaluations, newest first (a folder without a readable config is skipped)."""

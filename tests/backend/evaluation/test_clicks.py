@@ -130,3 +130,17 @@ def test_effort_summary_costliest_and_paired_clicks():
     assert t["n"] == 4 and t["saved"] == pytest.approx(d.mean()) and (t["fewer"], t["more"]) == (3, 0)
     assert t["p"] == pytest.approx(wilcoxon(d, zero_method="wilcox").pvalue)
     assert paired_clicks(recs, "zs", "zs", max_clicks=5)["p"] == 1.0
+
+
+def test_the_cropped_transform_is_the_full_frame_one():
+    from scipy import ndimage
+
+    from backend.evaluation.clicks import _depth
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        region = ndimage.binary_opening(rng.random((40, 50)) > 0.4)
+        region[:, :3] = rng.random((40, 3)) > 0.5  # some of it on the image border
+        allowed = rng.random(region.shape) > 0.1
+        full = ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1] * allowed
+        assert np.array_equal(_depth(region, allowed), full)
+    assert not _depth(np.zeros((4, 4), bool), np.ones((4, 4), bool)).any()
