@@ -4,6 +4,7 @@ the breakdown and fixed / broken views, and the worst frames sent to a session t
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from backend.evaluation.runner import EvaluationConfig, evaluate_dataset
 from repsam_ui.failures_panel import attribute_figure, scatter_figure, worst_table
@@ -74,3 +75,32 @@ def test_figures_and_table_are_built_from_the_records():
     rows = [{"frame_id": "000001", "instance_id": 3, "iou": 0.1, "bf1": 0.2, "area_px": 50, "depth_valid": 0.0,
              "material": "glass"}]
     assert "| 0 | 000001 | 3 | 0.100 |" in worst_table(rows) and "No instance" in worst_table([])
+
+
+def test_click_effort_is_shown_and_an_objects_clicks_replay_in_the_viewport(studio, connect, engine, data_root):
+    from backend.training.metrics import iou
+
+    cfg = EvaluationConfig(models=("sam-tiny",), dataset=str(data_root / "tabletop"), split=None, prompt="clicks",
+                           max_clicks=3, max_frames=1, out=str(engine.evaluations_dir / "c"), min_area_px=16)
+    summary = evaluate_dataset(cfg)
+    b, ui = connect()
+    after = studio.events.last_seq
+    ui.failures.refresh()
+    studio.events.wait("failures_drawn", client_id=ui.client.client_id, after=after, timeout=60)
+    view = ui.failures.effort
+    assert ui.failures.prompt.value == "clicks" and view.folder.visible
+    st = summary["effort"]["overall"]["sam-tiny"]
+    assert f"| sam-tiny | {st['n']} | {st['noc85']:.2f} | {st['noc90']:.2f} |" in view.table.content
+    assert list(view.plot.figure.data[-1].y) == st["miou_at"]  # the mIoU-vs-clicks curve
+    rec = view._rows[0]
+    assert all(rec["noc90"] >= r["noc90"] for r in view._rows)  # costliest first
+    view.pick.value = view.pick.options[0]
+    after = studio.events.last_seq
+    view.replay_selected()
+    steps = [studio.events.wait("replay_click", client_id=ui.client.client_id, after=after, timeout=120,
+                                where=lambda e, k=k: e.data["k"] == k) for k in range(1, len(rec["clicks"]) + 1)]
+    assert [[s.data["x"], s.data["y"], int(s.data["positive"])] for s in steps] == rec["clicks"]
+    frame = ui.state.frame
+    gt = frame.instances == rec["instance_id"]
+    mask = ui.state.results["sam-tiny"].mask
+    assert iou(mask, gt) == pytest.approx(rec["ious"][len(rec["clicks"]) - 1], abs=1e-4)  # the record's last IoU
