@@ -17,6 +17,7 @@ import numpy as np
 
 from repsam_ui import colors
 from repsam_ui.compare_view import DIFF, GT, CompareView, Panel, difference_image, panel_image
+from repsam_ui.everything_panel import EverythingPanel
 from repsam_ui.state import ModelResult
 
 __all__ = ["ComparePanel", "compose_columns", "upscale_note", "CANDIDATES"]
@@ -113,6 +114,7 @@ class ComparePanel:
                 self.label = gui.add_text("Class label", initial_value="object")
                 self.accept_from = gui.add_dropdown("Mask from", options=["(no masks yet)"])
                 self.accept_btn = gui.add_button("Accept mask", color="green")
+            self.everything = EverythingPanel(self.ui, gui)
         self.segment_btn.on_click(lambda _: self.run(time.perf_counter()))
         self.refine.on_update(lambda _: self._selection_changed())
         self.accept_btn.on_click(lambda _: self._accept())
@@ -157,6 +159,7 @@ class ComparePanel:
             self.state.selected_models = sel
         if self.ui.scene is not None:
             self.ui.scene.set_mask_options(sel)
+        self.everything.set_models(sel)
         opts = sel if len(sel) >= 2 else [NO_DIFF]
         for dd, k in ((self.diff_a, 0), (self.diff_b, 1)):
             if tuple(dd.options) != tuple(opts):

@@ -20,7 +20,7 @@ __all__ = ["ScenePanel", "CAMERA_WXYZ", "COLOR_MODES"]
 CAMERA_WXYZ = (float(np.cos(-np.pi / 4)), float(np.sin(-np.pi / 4)), 0.0, 0.0)
 CAMERA_POS = (0.0, 0.0, 0.0)
 IMAGE_WXYZ = (1.0, 0.0, 0.0, 0.0)  # viser scene images are drawn x right, y down: same axes as the camera frame
-COLOR_MODES = ("RGB", "Depth", "Ground truth", "Model mask", "Disagreement")
+COLOR_MODES = ("RGB", "Depth", "Ground truth", "Model mask", "Disagreement", "Everything")
 
 
 class ScenePanel:
@@ -152,6 +152,7 @@ class ScenePanel:
             self.state.cloud = Cloud(points, cols, pixels, display)
             self.state.frame_gen += 1
             self.state.reset_prompt()
+            self.state.everything, self.state.everything_model = [], None
         first = self._points_handle is None
         self._send_scene(frame)
         t_sent = time.perf_counter()
@@ -269,6 +270,11 @@ class ScenePanel:
                 inside = r.mask[px[:, 1], px[:, 0]]
                 out = np.where(inside[:, None], colors.colorize_mask(base, inside, self.ui.model_color(name)), out)
             return out
+        if mode == "Everything":  # "segment everything": one colour per mask, the best-ranked on top
+            ids = np.zeros(len(d), np.int32)
+            for k in range(len(st.everything) - 1, -1, -1):
+                ids[st.everything[k]["segmentation"][px[:, 1], px[:, 0]]] = k + 1
+            return np.where((ids > 0)[:, None], colors.colorize_instances(ids), base)
         if mode == "Disagreement":
             votes = np.zeros(len(d), np.int32)
             for r in st.results.values():
@@ -284,7 +290,8 @@ class ScenePanel:
                 return
             masks = st.color_mode in ("Model mask", "Disagreement")
             key = (st.color_mode, st.frame_gen, st.mask_model if masks else None,
-                   tuple((n, id(r)) for n, r in st.results.items()) if masks else None)
+                   tuple((n, id(r)) for n, r in st.results.items()) if masks else None,
+                   id(st.everything) if st.color_mode == "Everything" else None)
             if key == self._color_key:
                 return
             self._color_key = key
@@ -294,6 +301,12 @@ class ScenePanel:
     def _image_pixels(self) -> np.ndarray:
         st = self.state
         img = st.frame.rgb
+        if st.color_mode == "Everything" and st.everything:
+            ids = np.zeros(img.shape[:2], np.int32)
+            for k in range(len(st.everything) - 1, -1, -1):
+                ids[st.everything[k]["segmentation"]] = k + 1
+            pal = colors.colorize_instances(ids.ravel()).reshape(img.shape)
+            return np.where((ids > 0)[..., None], (0.45 * img + 0.55 * pal).astype(np.uint8), img)
         names = [st.mask_model] if st.mask_model in st.results else list(st.results)[:1]
         for name in names:
             img = colors.overlay_mask(img, st.results[name].mask, self.ui.model_color(name), alpha=0.45)

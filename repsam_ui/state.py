@@ -78,6 +78,8 @@ class ClientState:
     mask_model: str | None = None
     selected_models: list[str] = field(default_factory=list)
     session: Any = None  # backend AnnotationSession
+    everything: list[dict[str, Any]] = field(default_factory=list)  # "segment everything" masks of this frame
+    everything_model: str | None = None  # the model that found them
     lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
 
     def reset_prompt(self) -> None:

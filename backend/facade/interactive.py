@@ -221,6 +221,26 @@ class InteractiveMixin:
             out[name] = r if (multimask or r.k == 1) else r.only(r.best)
         return out
 
+    def segment_everything(self, frame: RGBDFrame, model: str, *, config: dict | None = None) -> list[dict]:
+        """Every object `model` finds on `frame`: SAM's automatic mask generator (`backend.models.everything`,
+        Meta's algorithm and defaults) over the cached image embedding.
+
+        Args:
+            config: `EverythingConfig` fields (points_per_side, pred_iou_thresh, ...); None = Meta's defaults.
+
+        Returns:
+            Masks, best first: {"segmentation" bool[H, W], "area", "bbox" XYWH, "predicted_iou",
+            "stability_score", "point_coords"}.
+        """
+        from backend.models.everything import EverythingConfig, segment_everything
+
+        cfg = EverythingConfig.from_dict(config or {})
+        self._tune_threads()
+        pred, lock = self._predictor(model)
+        with lock:
+            pred.set_image(frame)
+            return segment_everything(pred, cfg)
+
     def score_mask(self, frame: RGBDFrame, mask: np.ndarray) -> dict[str, float] | None:
         """IoU and boundary F1 (2 px) of `mask` bool[H,W] against the ground-truth instance it overlaps most.
 

@@ -284,6 +284,32 @@ class SamPredictor:
             raise ModelError("no image is set: call predictor.set_image(frame) before predict(prompt)")
         return self._state
 
+    @property
+    def geometry(self) -> InputGeometry:
+        """How the current image maps onto the model input (sizes; `preprocess.InputGeometry`)."""
+        return self._require().geo
+
+    def decode_points(self, input_coords: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Decode N single positive points at once (one prompt each, SAM's 3 masks per prompt): the batched
+        decoding of "segment everything".
+
+        Args:
+            input_coords: float[N, 2] (x, y) in MODEL-INPUT pixels (already resized, as Meta's `predict_torch`).
+
+        Returns:
+            (low-res logits float32[N, 3, h, w], predicted IoU float32[N, 3]), on the CPU.
+        """
+        state = self._require()
+        m = self.model
+        pts = torch.as_tensor(np.asarray(input_coords, np.float64), dtype=m.dtype, device=m.device)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise PromptError(f"decode_points takes float[N, 2] input coordinates, got {tuple(pts.shape)}")
+        labels = torch.ones(1, len(pts), 1, dtype=torch.long, device=m.device)
+        with m.using(state.adapter) as sam, torch.no_grad():
+            out = sam(image_embeddings=state.embedding.to(m.device, m.dtype), input_points=pts[None, :, None],
+                      input_labels=labels, multimask_output=True)
+        return out.pred_masks[0].float().cpu(), out.iou_scores[0].float().cpu()
+
     def predict(self, prompt: Prompt, *, multimask: bool = True, refine: bool = True) -> MaskPrediction:
         """Decode `prompt` against the current image's embedding.
 
