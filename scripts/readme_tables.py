@@ -917,7 +917,7 @@ def effort(shipped: Shipped, path: Path = RESULTS / "effort" / "summary.json") -
         return out + [f"No `{rel(path)}` yet: run `python -m bench.bench_effort`."]
     done = d.get("complete") or {}
     partial = [k for k in d["domains"] if not done.get(k)]
-    out += [f"`{d['command'].removeprefix('python ')}`: the RITM click protocol (click 1 at the object's farthest "
+    out += ["`python -m bench.bench_effort`: the RITM click protocol (click 1 at the object's farthest "
             "interior point, each next click at the deepest pixel of the deeper error region, previous logits as "
             f"`mask_input`, at most {d['max_clicks']} clicks; an object that never reaches the IoU counts "
             f"{d['max_clicks']}) on the study's test splits; every object of a row was run by every model. No "
@@ -937,6 +937,18 @@ def effort(shipped: Shipped, path: Path = RESULTS / "effort" / "summary.json") -
     trows = [[t["domain"], t["model"], f"{round(t['threshold'] * 100)} %", str(t["n"]), f"{t['saved']:+.2f}",
               f"{t['fewer']} / {t['more']}", f"{t['p']:.3g}", f"{t['p_holm']:.3g}",
               "**yes**" if t["significant"] else "no"] for t in d["tests"]]
+    sig = [t for t in d["tests"] if t["significant"]]
+    curves = [s["overall"][m]["miou_at"] for s in d["domains"].values() for m in s["overall"]]
+    falls = all(c[-1] < max(c) - 0.02 for c in curves)
+    peaks = sorted({s["overall"][m]["miou_at"].index(max(s["overall"][m]["miou_at"])) + 1
+                    for s in d["domains"].values() for m in s["overall"]})
+    out += ["", "Reading (generated from the JSON): "
+            + ("; ".join(f"{t['model']} saves {t['saved']:.1f} clicks per object on {t['domain']} to "
+                         f"{round(t['threshold'] * 100)} % (Holm p = {t['p_holm']:.3g})" for t in sig)
+               if sig else "no model saves clicks against zero-shot beyond the Holm-corrected α so far")
+            + f". mIoU peaks after {'–'.join(str(k) for k in (peaks[0], peaks[-1]))} clicks"
+            + (" and then falls for every model: sam-tiny's refinement from its own previous logits drifts over long "
+               "click sequences, so NoC is decided by the first few clicks." if falls else ".")]
     out += ["", f"Clicks saved per object against {d['reference']} (mean NoC difference; Wilcoxon signed-rank over "
                 f"the objects, {d['family']}, α = {d['alpha']}):", ""]
     return out + table(["domain", "model", "IoU", "objects", "clicks saved", "fewer / more", "p", "p (Holm)",

@@ -3,15 +3,13 @@ image embedding and the same decoder weights: the same masks, scores and order, 
 random-weights real-size ViT-B; the pure maths against Meta's `utils/amg.py`.
 
 Meta's generator imports torchvision for two things only: `batched_nms` / `box_area` and the PIL resize of its
-`set_image`. torchvision is not installed here (its PyPI build needs CUDA torch), so `meta_amg` registers a
-stand-in with a plain-loop greedy NMS written here (independent of `backend.models.amg.box_nms`) and replaces
-Meta's `set_image` by handing it our cached embedding: the comparison is of everything after the encoder.
+`set_image`. torchvision is not installed here (its PyPI build needs CUDA torch), so `bench._meta_amg` registers a
+stand-in with the plain-loop greedy NMS written here (independent of `backend.models.amg.box_nms`) and hands
+Meta's predictor our cached embedding: the comparison is of everything after the encoder.
 """
 
 from __future__ import annotations
 
-import sys
-import types
 
 import numpy as np
 import pytest
@@ -21,7 +19,8 @@ from backend.errors import ConfigError
 from backend.models import amg
 from backend.models.everything import EverythingConfig, segment_everything
 from backend.models.predictor import SamPredictor
-from tests.backend.models.sam_builders import import_meta_modeling
+from bench._meta_amg import (import_meta_amg, import_meta_modeling, load_decoder_into_meta, meta_decoder_like,
+                             meta_generator)
 
 
 def _loop_nms(boxes, scores, idxs, iou_threshold):
@@ -44,83 +43,12 @@ def _loop_nms(boxes, scores, idxs, iou_threshold):
     return torch.as_tensor(keep, dtype=torch.int64)
 
 
-def _box_area(b):
-    return (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-
-
 @pytest.fixture(scope="module")
 def meta_amg():
-    import_meta_modeling()
-    if "torchvision" not in sys.modules:
-        tv = types.ModuleType("torchvision")
-        ops, boxes = types.ModuleType("torchvision.ops"), types.ModuleType("torchvision.ops.boxes")
-        boxes.batched_nms, boxes.box_area = _loop_nms, _box_area
-        tf, fn = types.ModuleType("torchvision.transforms"), types.ModuleType("torchvision.transforms.functional")
-        fn.resize = fn.to_pil_image = None  # never called: set_image is replaced below
-        tv.ops, ops.boxes, tv.transforms, tf.functional = ops, boxes, tf, fn
-        sys.modules.update({"torchvision": tv, "torchvision.ops": ops, "torchvision.ops.boxes": boxes,
-                            "torchvision.transforms": tf, "torchvision.transforms.functional": fn})
-    import importlib
-
-    return importlib.import_module("segment_anything.automatic_mask_generator")
-
-
-def _meta_generator(meta_amg, meta_sam, predictor: SamPredictor, cfg: EverythingConfig):
-    gen = meta_amg.SamAutomaticMaskGenerator(meta_sam, output_mode="binary_mask", **cfg.to_dict())
-    geo = predictor.geometry
-
-    def set_image(image, image_format="RGB"):  # the embedding our predictor cached, in Meta's predictor
-        p = gen.predictor
-        p.reset_image()
-        p.original_size, p.input_size = tuple(image.shape[:2]), tuple(geo.resized_hw)
-        p.features, p.is_image_set = predictor.image_embedding.float(), True
-    gen.predictor.set_image = set_image
-    return gen
-
-
-def _meta_decoder_like(sam_config, seed=0):
-    """Meta's `Sam` whose prompt encoder and mask decoder have a transformers SamModel's sizes (a 1-block encoder
-    stands in: its features are replaced by the cached embedding)."""
-    from functools import partial
-
-    m = import_meta_modeling()
-    pe, md, vc = sam_config.prompt_encoder_config, sam_config.mask_decoder_config, sam_config.vision_config
-    grid = vc.image_size // vc.patch_size
-    torch.manual_seed(seed)
-    return m.Sam(
-        image_encoder=m.ImageEncoderViT(depth=1, embed_dim=16, img_size=vc.image_size, patch_size=vc.patch_size,
-                                        num_heads=1, out_chans=vc.output_channels,
-                                        norm_layer=partial(torch.nn.LayerNorm, eps=1e-6)),
-        prompt_encoder=m.PromptEncoder(embed_dim=pe.hidden_size, image_embedding_size=(grid, grid),
-                                       input_image_size=(vc.image_size, vc.image_size),
-                                       mask_in_chans=pe.mask_input_channels),
-        mask_decoder=m.MaskDecoder(num_multimask_outputs=3, transformer=m.TwoWayTransformer(
-            depth=md.num_hidden_layers, embedding_dim=md.hidden_size, mlp_dim=md.mlp_dim,
-            num_heads=md.num_attention_heads), transformer_dim=md.hidden_size, iou_head_depth=md.iou_head_depth,
-            iou_head_hidden_dim=md.iou_head_hidden_dim),
-    ).eval()
-
-
-def _load_decoder_into_meta(meta_sam, hf_model):
-    """Copy a transformers SamModel's prompt encoder and mask decoder into Meta's `Sam` (the key map is read off
-    `convert_meta_state_dict` applied to Meta's own state dict: the same tensor under both names)."""
-    from backend.models.meta_convert import convert_meta_state_dict
-
-    meta = meta_sam.state_dict()
-    conv = convert_meta_state_dict(meta)
-    by_ptr = {v.data_ptr(): k for k, v in meta.items()}
-    hf = hf_model.state_dict()
-    new = dict(meta)
-    n = 0
-    for hf_key, t in conv.items():
-        mk = by_ptr.get(t.data_ptr())
-        if mk is None or mk.startswith("image_encoder") or hf_key not in hf:
-            continue
-        assert hf[hf_key].shape == meta[mk].shape, hf_key
-        new[mk] = hf[hf_key].detach().clone()
-        n += 1
-    meta_sam.load_state_dict(new)
-    return n
+    try:
+        return import_meta_amg(_loop_nms)
+    except ImportError as e:
+        pytest.skip(str(e))
 
 
 def _shapes(h=120, w=160, seed=0) -> np.ndarray:
@@ -159,15 +87,15 @@ def test_parity_with_meta_on_the_shipped_sam_tiny(meta_amg):
 
     torch.set_num_threads(2)
     model = load_model("sam-tiny")
-    meta_sam = _meta_decoder_like(model.base.config)
-    assert _load_decoder_into_meta(meta_sam, model.base) > 40
+    meta_sam = meta_decoder_like(model.base.config)
+    assert load_decoder_into_meta(meta_sam, model.base) > 40
     pred = SamPredictor(model, refine=None)
     rgb = _shapes(seed=2)
     pred.set_image(rgb)
     cfg = EverythingConfig(points_per_side=10, points_per_batch=25, pred_iou_thresh=0.3,
                            stability_score_thresh=0.6, min_mask_region_area=30)
     ours = segment_everything(pred, cfg)
-    theirs = _meta_generator(meta_amg, meta_sam, pred, cfg).generate(rgb)
+    theirs = meta_generator(meta_amg, meta_sam, pred, cfg).generate(rgb)
     _compare(ours, theirs, cfg)
 
 
@@ -204,7 +132,7 @@ def test_parity_with_meta_on_a_random_real_size_vit_b(meta_amg, tmp_path):
     cfg = EverythingConfig(points_per_side=8, points_per_batch=16, pred_iou_thresh=0.0, stability_score_thresh=0.5,
                            stability_score_offset=0.02, box_nms_thresh=0.98)
     ours = segment_everything(pred, cfg)
-    theirs = _meta_generator(meta_amg, meta_sam, pred, cfg).generate(rgb)
+    theirs = meta_generator(meta_amg, meta_sam, pred, cfg).generate(rgb)
     _compare(ours, theirs, cfg)
 
 
