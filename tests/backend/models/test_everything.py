@@ -64,7 +64,7 @@ def _shapes(h=120, w=160, seed=0) -> np.ndarray:
     return rgb.astype(np.uint8)
 
 
-def _compare(ours, theirs, cfg):
+def _compare(ours, theirs, cfg, *, ordered=True):
     """The same masks in the same order, except those whose score lies within float noise of a threshold (the two
     decoders' logits differ by ~1e-5, so such a mask may pass one filter and not the other)."""
     def clear(r):
@@ -72,6 +72,9 @@ def _compare(ours, theirs, cfg):
             abs(r["predicted_iou"] - cfg.pred_iou_thresh) > 1e-3
     ours, theirs = [r for r in ours if clear(r)], [r for r in theirs if clear(r)]
     assert len(ours) == len(theirs) > 5, (len(ours), len(theirs))
+    if not ordered:  # the same masks per grid point (near-equal scores of different points may swap ranks)
+        key = lambda r: (tuple(r["point_coords"][0]), -r["predicted_iou"])  # noqa: E731
+        ours, theirs = sorted(ours, key=key), sorted(theirs, key=key)
     for a, b in zip(ours, theirs):
         inter = np.logical_and(a["segmentation"], b["segmentation"]).sum()
         union = np.logical_or(a["segmentation"], b["segmentation"]).sum()
@@ -113,6 +116,8 @@ def test_parity_with_meta_on_a_random_real_size_vit_b(meta_amg, tmp_path):
         g = torch.Generator().manual_seed(1)
         for p in meta_sam.prompt_encoder.parameters():
             p.add_(0.05 * torch.randn(p.shape, generator=g))
+        for p in meta_sam.mask_decoder.parameters():  # and so the masks depend on the point
+            p.add_(0.2 * torch.randn(p.shape, generator=g))
     assert isinstance(meta_sam, m.Sam)
     torch.save(meta_sam.state_dict(), tmp_path / "vit_b.pth")
     model = load_model(tmp_path / "vit_b.pth")
@@ -128,12 +133,13 @@ def test_parity_with_meta_on_a_random_real_size_vit_b(meta_amg, tmp_path):
     pred.cache.put(pred._keys(image_hash(rgb))[2], emb)
     assert pred.set_image(rgb)["cache_hit"]
     # random weights give logits of ~0.1: a stability offset to their scale keeps the filter meaningful
-    # (random masks overlap a lot, so NMS is loosened to keep many; sam-tiny's test checks NMS at Meta's 0.7)
+    # random masks overlap a lot: NMS off (1.0) keeps every mask for the comparison (sam-tiny's test runs NMS at
+    # Meta's 0.7); the stability filter at the logits' scale still drops some
     cfg = EverythingConfig(points_per_side=8, points_per_batch=16, pred_iou_thresh=0.0, stability_score_thresh=0.5,
-                           stability_score_offset=0.02, box_nms_thresh=0.98)
+                           stability_score_offset=0.02, box_nms_thresh=1.0)
     ours = segment_everything(pred, cfg)
     theirs = meta_generator(meta_amg, meta_sam, pred, cfg).generate(rgb)
-    _compare(ours, theirs, cfg)
+    _compare(ours, theirs, cfg, ordered=False)
 
 
 def test_the_maths_matches_metas_amg_utils(meta_amg):
