@@ -934,21 +934,30 @@ def effort(shipped: Shipped, path: Path = RESULTS / "effort" / "summary.json") -
                          f3(at[0]), f3(at[2]), f3(at[4]), f3(at[-1])])
     out += table(["domain", "model", "objects", "NoC@85", "NoC@90", f"never 90 % in {d['max_clicks']}", "mIoU@1",
                   "mIoU@3", "mIoU@5", f"mIoU@{d['max_clicks']}"], rows)
-    trows = [[t["domain"], t["model"], f"{round(t['threshold'] * 100)} %", str(t["n"]), f"{t['saved']:+.2f}",
-              f"{t['fewer']} / {t['more']}", f"{t['p']:.3g}", f"{t['p_holm']:.3g}",
-              "**yes**" if t["significant"] else "no"] for t in d["tests"]]
+    out += ["", "Reading (generated from the JSON): " + effort_reading(d)]
+    return _effort_tests(d, out)
+
+
+def effort_reading(d: dict) -> str:
+    """The plain reading of the effort summary: significant savings (Holm), and where mIoU peaks over clicks."""
     sig = [t for t in d["tests"] if t["significant"]]
     curves = [s["overall"][m]["miou_at"] for s in d["domains"].values() for m in s["overall"]]
     falls = all(c[-1] < max(c) - 0.02 for c in curves)
     peaks = sorted({s["overall"][m]["miou_at"].index(max(s["overall"][m]["miou_at"])) + 1
                     for s in d["domains"].values() for m in s["overall"]})
-    out += ["", "Reading (generated from the JSON): "
-            + ("; ".join(f"{t['model']} saves {t['saved']:.1f} clicks per object on {t['domain']} to "
+    return (("; ".join(f"{t['model']} saves {t['saved']:.1f} clicks per object on {t['domain']} to "
                          f"{round(t['threshold'] * 100)} % (Holm p = {t['p_holm']:.3g})" for t in sig)
                if sig else "no model saves clicks against zero-shot beyond the Holm-corrected α so far")
             + f". mIoU peaks after {'–'.join(str(k) for k in (peaks[0], peaks[-1]))} clicks"
             + (" and then falls for every model: sam-tiny's refinement from its own previous logits drifts over long "
-               "click sequences, so NoC is decided by the first few clicks." if falls else ".")]
+               "click sequences, so NoC is decided by the first few clicks." if falls else "."))
+
+
+def _effort_tests(d: dict, out: list[str]) -> list[str]:
+    """The paired tests' table (clicks saved against the reference, Wilcoxon, Holm) appended to `out`."""
+    trows = [[t["domain"], t["model"], f"{round(t['threshold'] * 100)} %", str(t["n"]), f"{t['saved']:+.2f}",
+              f"{t['fewer']} / {t['more']}", f"{t['p']:.3g}", f"{t['p_holm']:.3g}",
+              "**yes**" if t["significant"] else "no"] for t in d["tests"]]
     out += ["", f"Clicks saved per object against {d['reference']} (mean NoC difference; Wilcoxon signed-rank over "
                 f"the objects, {d['family']}, α = {d['alpha']}):", ""]
     return out + table(["domain", "model", "IoU", "objects", "clicks saved", "fewer / more", "p", "p (Holm)",
@@ -985,11 +994,24 @@ def readme_block(shipped: Shipped) -> str:
                              f"{steps} steps each at {how}: a demo, not the experiment) against sam-tiny zero-shot on "
                              "each domain's test split: [docs/results.md](docs/results.md#shipped-adapters).",
                        *adapters(shipped, headline=True),
+                       *_effort_headline(),
                        "Every measured table (zero-shot quality, CKA, the study, the five-seed `synthetic` suite"
                        + (" (**STALE**: retired weights, superseded by the study)" if stale else "")
                        + ", grasping, speed), each stamped with its weights (a table made on retired weights is "
                        "marked STALE until it is rerun): [docs/results.md](docs/results.md), "
                        "written by `scripts/readme_tables.py`.", END])
+
+
+def _effort_headline(path: Path = RESULTS / "effort" / "summary.json") -> list[str]:
+    """README's two sentences on annotation effort (from the effort summary), or nothing before it exists."""
+    d = load(path)
+    if not d or not d.get("domains"):
+        return []
+    n = sum(s["objects"] for s in d["domains"].values())
+    partial = not all((d.get("complete") or {}).values())
+    return [f"Annotation effort (RITM clicks to 85 / 90 % IoU, {n} objects of the study's test splits"
+            + (", a partial run" if partial else "") + "): " + effort_reading(d)
+            + " Tables and tests: [docs/results.md](docs/results.md#annotation-effort)."]
 
 
 def study_summary(shipped: Shipped, folder: Path | None = None) -> list[str]:
