@@ -11,7 +11,7 @@ from typing import Any
 
 from backend.errors import ConfigError
 from backend.evaluation.breakdown import fixed_broken
-from backend.evaluation.runner import read_records
+from backend.evaluation.records import read_records
 from backend.sessions import AnnotationSession
 
 __all__ = ["EvaluationInfo", "EvaluationMixin"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from backend.evaluation.runner import _parsed, read_records
+from backend.evaluation.records import _parsed, read_records
 
 
 def test_records_are_cached_per_file_version_and_returned_fresh(tmp_path):
