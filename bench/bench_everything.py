@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     from backend.models.loading import load_model
     from backend.models.predictor import SamPredictor
 
-    meta_amg = import_meta_amg(lambda b, s, i, t: box_nms(b, s, t))
+    meta_amg = import_meta_amg(lambda boxes, scores, idxs, iou_threshold: box_nms(boxes, scores, iou_threshold))
     model = load_model("sam-tiny")
     meta_sam = meta_decoder_like(model.base.config)
     load_decoder_into_meta(meta_sam, model.base)
