@@ -29,7 +29,7 @@ class EverythingPanel:
 
     def __init__(self, ui, gui) -> None:
         self.ui, self.state, self.engine = ui, ui.state, ui.engine
-        with gui.add_folder("Segment everything", expand_by_default=False):
+        with gui.add_folder("Everything"):
             self.model = gui.add_dropdown("Model", options=[NONE], hint="any compared model")
             self.run_btn = gui.add_button("Segment everything")
             self.status = gui.add_markdown("_SAM's automatic mask generator (a 16 x 16 point grid) on this frame._")
