@@ -144,3 +144,16 @@ def test_the_cropped_transform_is_the_full_frame_one():
         full = ndimage.distance_transform_edt(np.pad(region, 1))[1:-1, 1:-1] * allowed
         assert np.array_equal(_depth(region, allowed), full)
     assert not _depth(np.zeros((4, 4), bool), np.ones((4, 4), bool)).any()
+
+
+def test_click_configs_validate_and_round_trip():
+    from backend.errors import ConfigError
+    from backend.evaluation.config import EvaluateJobConfig, EvaluationConfig
+
+    job = EvaluateJobConfig(prompt="clicks", max_clicks=5)
+    assert EvaluateJobConfig.from_dict(job.to_dict()) == job and job.to_dict()["max_clicks"] == 5
+    cfg = EvaluationConfig(models=("sam-tiny",), dataset="d", prompt="clicks", max_clicks=7)
+    assert EvaluationConfig.from_dict(cfg.to_dict()) == cfg
+    assert "max_clicks" not in EvaluationConfig(models=("sam-tiny",), dataset="d").to_dict()  # older configs match
+    with pytest.raises(ConfigError, match="max_clicks"):
+        EvaluationConfig(models=("sam-tiny",), dataset="d", prompt="clicks", max_clicks=0)
