@@ -935,7 +935,24 @@ def effort(shipped: Shipped, path: Path = RESULTS / "effort" / "summary.json") -
     out += table(["domain", "model", "objects", "NoC@85", "NoC@90", f"never 90 % in {d['max_clicks']}", "mIoU@1",
                   "mIoU@3", "mIoU@5", f"mIoU@{d['max_clicks']}"], rows)
     out += ["", "Reading (generated from the JSON): " + effort_reading(d)]
-    return _effort_tests(d, out)
+    return _effort_tests(d, out) + everything_speed()
+
+
+def everything_speed(path: Path = RESULTS / "bench_everything.json") -> list[str]:
+    """Segment everything against Meta's generator, same embedding and parameters (bench_everything.py)."""
+    d = load(path)
+    if not d:
+        return []
+    r = d["rows"][0]
+    cfg = d["config"]
+    return ["", "### Segment everything", "",
+            f"`python -m bench.bench_everything` on the {r['what']} with the shipped sam-tiny, a "
+            f"{cfg['points_per_side']} x {cfg['points_per_side']} grid, filters {cfg['pred_iou_thresh']} / "
+            f"{cfg['stability_score_thresh']}, {d['machine'].get('torch_threads')} torch thread(s), median of "
+            f"{d['repeats']} alternating runs on `{d['machine'].get('cpu')}`: this project's generator "
+            f"{r['ours s']:.1f} s, Meta's `SamAutomaticMaskGenerator` {r['Meta s']:.1f} s on the same embedding "
+            f"(Meta / ours = {r['Meta / ours']:.2f}); masks {r['masks (ours / Meta)']}, the least IoU of two paired "
+            f"masks {r['min mask IoU']:.3f}."]
 
 
 def effort_reading(d: dict) -> str:

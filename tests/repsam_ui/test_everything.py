@@ -4,8 +4,10 @@ accepts a picked instance into the session (the mask saved is the generator's)."
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 
+@pytest.mark.slow  # 256 prompts through the decoder: ~20 s on an idle core
 def test_segment_everything_colours_the_frame_and_one_instance_is_accepted(studio, connect, engine):
     b, ui = connect()
     panel = ui.compare.everything
