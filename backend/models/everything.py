@@ -95,8 +95,8 @@ def segment_everything(predictor: Any, config: EverythingConfig = EverythingConf
 
     Returns one dict per mask, highest-ranked first (Meta's record fields): "segmentation" bool[H, W], "area"
     (pixels), "bbox" XYWH (inclusive pixel box, as Meta), "predicted_iou", "stability_score", "point_coords"
-    [[x, y]] (the grid point, Meta's continuous image coordinates). The timings of the call are in the first
-    record's absence too: see `segment_everything_timed`.
+    [[x, y]] (the grid point, Meta's continuous image coordinates). `segment_everything_timed` also returns
+    the call's timings.
     """
     return segment_everything_timed(predictor, config)[0]
 
@@ -116,11 +116,12 @@ def segment_everything_timed(predictor: Any, config: EverythingConfig = Everythi
         t1 = time.perf_counter()
         low, iou = predictor.decode_points(pts * scale)  # [B, 3, h, w], [B, 3]
         decode_s += time.perf_counter() - t1
-        logits = upscale_logits(low.flatten(0, 1), geo)  # [B*3, H, W]
         iou = iou.flatten()
         pts_rep = torch.as_tensor(np.repeat(pts, low.shape[1], axis=0))
         keep = iou > config.pred_iou_thresh if config.pred_iou_thresh > 0 else torch.ones_like(iou, dtype=torch.bool)
-        logits, iou, pts_rep = logits[keep], iou[keep], pts_rep[keep]
+        # the IoU filter needs no mask: only the masks it keeps are upscaled (Meta upscales all of them first)
+        logits = upscale_logits(low.flatten(0, 1)[keep], geo)  # [kept, H, W]
+        iou, pts_rep = iou[keep], pts_rep[keep]
         stab = stability_score(logits, 0.0, config.stability_score_offset)
         if config.stability_score_thresh > 0:
             keep = stab >= config.stability_score_thresh
