@@ -20,7 +20,7 @@ __all__ = ["ScenePanel", "CAMERA_WXYZ", "COLOR_MODES"]
 CAMERA_WXYZ = (float(np.cos(-np.pi / 4)), float(np.sin(-np.pi / 4)), 0.0, 0.0)
 CAMERA_POS = (0.0, 0.0, 0.0)
 IMAGE_WXYZ = (1.0, 0.0, 0.0, 0.0)  # viser scene images are drawn x right, y down: same axes as the camera frame
-COLOR_MODES = ("RGB", "Depth", "Ground truth", "Model mask", "Disagreement")
+COLOR_MODES = ("RGB", "Depth", "Ground truth", "Model mask", "Disagreement", "Everything")
 
 
 class ScenePanel:
@@ -108,6 +108,25 @@ class ScenePanel:
                 self._edit_prompt(lambda p: p.add_point(float(point[0]), float(point[1]), positive=True))
         self.ui.runner.submit(work)
 
+    def replay_clicks(self, dataset: str, index: int, clicks: list[list[float]], *, pause_s: float = 0.5,
+                      timeout_s: float = 120.0) -> None:
+        """Load frame `index` of `dataset` and replay a click record's clicks ([x, y, label] pixels) one at a time:
+        each waits for the compared models' masks of the previous one, so every model refines its previous mask
+        (the click protocol's own path) and the viewer sees the mask after every click."""
+        t0 = time.perf_counter()
+
+        def work() -> None:
+            self._load(dataset, index, t0)
+            for k, (x, y, label) in enumerate(clicks):
+                self.add_point(float(x), float(y), positive=bool(label))
+                deadline = time.monotonic() + timeout_s
+                while self.state.results_for != self.state.prompt_gen and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                self.ui.events.record(self.client.client_id, "replay_click", k=k + 1, x=float(x), y=float(y),
+                                      positive=bool(label))
+                time.sleep(pause_s)
+        self.ui.runner.submit(work)
+
     def _load(self, dataset: str, index: int, t0: float) -> None:
         eng = self.engine
         path = eng.resolve_data_path(dataset)  # PathOutsideRootError -> notification
@@ -133,6 +152,7 @@ class ScenePanel:
             self.state.cloud = Cloud(points, cols, pixels, display)
             self.state.frame_gen += 1
             self.state.reset_prompt()
+            self.state.everything, self.state.everything_model = [], None
         first = self._points_handle is None
         self._send_scene(frame)
         t_sent = time.perf_counter()
@@ -254,6 +274,11 @@ class ScenePanel:
                 inside = r.mask[px[:, 1], px[:, 0]]
                 out = np.where(inside[:, None], colors.colorize_mask(base, inside, self.ui.model_color(name)), out)
             return out
+        if mode == "Everything":  # "segment everything": one colour per mask, the best-ranked on top
+            ids = np.zeros(len(d), np.int32)
+            for k in range(len(st.everything) - 1, -1, -1):
+                ids[st.everything[k]["segmentation"][px[:, 1], px[:, 0]]] = k + 1
+            return np.where((ids > 0)[:, None], colors.colorize_instances(ids), base)
         if mode == "Disagreement":
             votes = np.zeros(len(d), np.int32)
             for r in st.results.values():
@@ -269,7 +294,8 @@ class ScenePanel:
                 return
             masks = st.color_mode in ("Model mask", "Disagreement")
             key = (st.color_mode, st.frame_gen, st.mask_model if masks else None,
-                   tuple((n, id(r)) for n, r in st.results.items()) if masks else None)
+                   tuple((n, id(r)) for n, r in st.results.items()) if masks else None,
+                   id(st.everything) if st.color_mode == "Everything" else None)
             if key == self._color_key:
                 return
             self._color_key = key
@@ -279,6 +305,12 @@ class ScenePanel:
     def _image_pixels(self) -> np.ndarray:
         st = self.state
         img = st.frame.rgb
+        if st.color_mode == "Everything" and st.everything:
+            ids = np.zeros(img.shape[:2], np.int32)
+            for k in range(len(st.everything) - 1, -1, -1):
+                ids[st.everything[k]["segmentation"]] = k + 1
+            pal = colors.colorize_instances(ids.ravel()).reshape(img.shape)
+            return np.where((ids > 0)[..., None], (0.45 * img + 0.55 * pal).astype(np.uint8), img)
         names = [st.mask_model] if st.mask_model in st.results else list(st.results)[:1]
         for name in names:
             img = colors.overlay_mask(img, st.results[name].mask, self.ui.model_color(name), alpha=0.45)

@@ -991,6 +991,78 @@ def backends(shipped: Shipped) -> list[str]:
     return out + [""] + [f"- {n}" for n in notes]
 
 
+def effort(shipped: Shipped, path: Path = RESULTS / "effort" / "summary.json") -> list[str]:
+    """Annotation effort (RITM clicks to 85 / 90 % IoU) on the study's test splits, with the paired tests."""
+    d = load(path)
+    out = ["## Annotation effort", ""]
+    if not d or not d.get("domains"):
+        return out + [f"No `{rel(path)}` yet: run `python -m bench.bench_effort`."]
+    done = d.get("complete") or {}
+    partial = [k for k in d["domains"] if not done.get(k)]
+    out += ["`python -m bench.bench_effort`: the RITM click protocol (click 1 at the object's farthest "
+            "interior point, each next click at the deepest pixel of the deeper error region, previous logits as "
+            f"`mask_input`, at most {d['max_clicks']} clicks; an object that never reaches the IoU counts "
+            f"{d['max_clicks']}) on the study's test splits; every object of a row was run by every model. No "
+            "decoder-only adapter ships, so the rows are the shipped adapters. Records per object (clicks, IoU after "
+            f"each): `{rel(path.parent)}/<domain>/instances.jsonl`.", ""]
+    if partial:
+        out += [f"**PARTIAL: {', '.join(partial)} still running (rows hold the objects done so far).**", ""]
+    out += stamp(shipped, {d["base_identity"]}) + [""]
+    rows = []
+    for dom, s in d["domains"].items():
+        for m, st in s["overall"].items():
+            at = st["miou_at"]
+            rows.append([dom, m, str(st["n"]), f"{st['noc85']:.2f}", f"{st['noc90']:.2f}", str(st["fail90"]),
+                         f3(at[0]), f3(at[2]), f3(at[4]), f3(at[-1])])
+    out += table(["domain", "model", "objects", "NoC@85", "NoC@90", f"never 90 % in {d['max_clicks']}", "mIoU@1",
+                  "mIoU@3", "mIoU@5", f"mIoU@{d['max_clicks']}"], rows)
+    out += ["", "Reading (generated from the JSON): " + effort_reading(d)]
+    return _effort_tests(d, out) + everything_speed()
+
+
+def everything_speed(path: Path = RESULTS / "bench_everything.json") -> list[str]:
+    """Segment everything against Meta's generator, same embedding and parameters (bench_everything.py)."""
+    d = load(path)
+    if not d:
+        return []
+    r = d["rows"][0]
+    cfg = d["config"]
+    return ["", "### Segment everything", "",
+            f"`python -m bench.bench_everything` on the {r['what']} with the shipped sam-tiny, a "
+            f"{cfg['points_per_side']} x {cfg['points_per_side']} grid, filters {cfg['pred_iou_thresh']} / "
+            f"{cfg['stability_score_thresh']}, {d['machine'].get('torch_threads')} torch thread(s), median of "
+            f"{d['repeats']} alternating runs on `{d['machine'].get('cpu')}`: this project's generator "
+            f"{r['ours s']:.1f} s, Meta's `SamAutomaticMaskGenerator` {r['Meta s']:.1f} s on the same embedding "
+            f"(Meta / ours = {r['Meta / ours']:.2f}); masks {r['masks (ours / Meta)']}, the least IoU of two paired "
+            f"masks {r['min mask IoU']:.3f}."]
+
+
+def effort_reading(d: dict) -> str:
+    """The plain reading of the effort summary: significant savings (Holm), and where mIoU peaks over clicks."""
+    sig = [t for t in d["tests"] if t["significant"]]
+    curves = [s["overall"][m]["miou_at"] for s in d["domains"].values() for m in s["overall"]]
+    falls = all(c[-1] < max(c) - 0.02 for c in curves)
+    peaks = sorted({s["overall"][m]["miou_at"].index(max(s["overall"][m]["miou_at"])) + 1
+                    for s in d["domains"].values() for m in s["overall"]})
+    return (("; ".join(f"{t['model']} saves {t['saved']:.1f} clicks per object on {t['domain']} to "
+                         f"{round(t['threshold'] * 100)} % (Holm p = {t['p_holm']:.3g})" for t in sig)
+               if sig else "no model saves clicks against zero-shot beyond the Holm-corrected α so far")
+            + f". mIoU peaks after {'–'.join(str(k) for k in (peaks[0], peaks[-1]))} clicks"
+            + (" and then falls for every model: sam-tiny's refinement from its own previous logits drifts over long "
+               "click sequences, so NoC is decided by the first few clicks." if falls else "."))
+
+
+def _effort_tests(d: dict, out: list[str]) -> list[str]:
+    """The paired tests' table (clicks saved against the reference, Wilcoxon, Holm) appended to `out`."""
+    trows = [[t["domain"], t["model"], f"{round(t['threshold'] * 100)} %", str(t["n"]), f"{t['saved']:+.2f}",
+              f"{t['fewer']} / {t['more']}", f"{t['p']:.3g}", f"{t['p_holm']:.3g}",
+              "**yes**" if t["significant"] else "no"] for t in d["tests"]]
+    out += ["", f"Clicks saved per object against {d['reference']} (mean NoC difference; Wilcoxon signed-rank over "
+                f"the objects, {d['family']}, α = {d['alpha']}):", ""]
+    return out + table(["domain", "model", "IoU", "objects", "clicks saved", "fewer / more", "p", "p (Holm)",
+                        "significant"], trows)
+
+
 # ---------------------------------------------------------------------------------------------------- documents
 def results_doc(shipped: Shipped) -> str:
     parts = [["# Measured results", "",
@@ -1002,10 +1074,10 @@ def results_doc(shipped: Shipped) -> str:
               "a table made on other weights is marked **STALE** right above it.", "",
               "- [sam-tiny zero-shot quality](#sam-tiny-zero-shot-quality)", "- [Shipped adapters](#shipped-adapters)",
               "- [Layer-wise domain CKA](#layer-wise-domain-cka)", "- [Experiment suite](#experiment-suite)",
-              "- [Grasping](#grasping)", "- [Sequences](#sequences)", "- [Engine speed](#engine-speed)",
-              "- [CPU backends](#cpu-backends)"],
-             quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), grasping(shipped),
-             sequences(shipped), speed(shipped), backends(shipped)]
+              "- [Annotation effort](#annotation-effort)", "- [Grasping](#grasping)", "- [Sequences](#sequences)",
+              "- [Engine speed](#engine-speed)", "- [CPU backends](#cpu-backends)"],
+             quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), effort(shipped),
+             grasping(shipped), sequences(shipped), speed(shipped), backends(shipped)]
     return "\n\n".join("\n".join(p).strip("\n") for p in parts) + "\n"
 
 
@@ -1022,11 +1094,24 @@ def readme_block(shipped: Shipped) -> str:
                              f"{steps} steps each at {how}: a demo, not the experiment) against sam-tiny zero-shot on "
                              "each domain's test split: [docs/results.md](docs/results.md#shipped-adapters).",
                        *adapters(shipped, headline=True),
+                       *_effort_headline(),
                        "Every measured table (zero-shot quality, CKA, the study, the five-seed `synthetic` suite"
                        + (" (**STALE**: retired weights, superseded by the study)" if stale else "")
                        + ", grasping, speed), each stamped with its weights (a table made on retired weights is "
                        "marked STALE until it is rerun): [docs/results.md](docs/results.md), "
                        "written by `scripts/readme_tables.py`.", END])
+
+
+def _effort_headline(path: Path = RESULTS / "effort" / "summary.json") -> list[str]:
+    """README's two sentences on annotation effort (from the effort summary), or nothing before it exists."""
+    d = load(path)
+    if not d or not d.get("domains"):
+        return []
+    n = sum(s["objects"] for s in d["domains"].values())
+    partial = not all((d.get("complete") or {}).values())
+    return [f"Annotation effort (RITM clicks to 85 / 90 % IoU, {n} objects of the study's test splits"
+            + (", a partial run" if partial else "") + "): " + effort_reading(d)
+            + " Tables and tests: [docs/results.md](docs/results.md#annotation-effort)."]
 
 
 def study_summary(shipped: Shipped, folder: Path | None = None) -> list[str]:

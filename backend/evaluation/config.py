@@ -11,7 +11,7 @@ from backend.paths import check_name
 
 __all__ = ["PROMPT_KINDS", "EvaluationConfig", "EvaluateJobConfig", "MAX_MODELS", "MAX_FRAMES"]
 
-PROMPT_KINDS = ("point", "box", "both")
+PROMPT_KINDS = ("point", "box", "both", "clicks")  # clicks: the RITM protocol (backend.evaluation.clicks)
 MAX_MODELS = 16  # models compared in one evaluation (each is loaded at once)
 MAX_FRAMES = 1_000_000  # more frames than any published RGB-D set holds
 
@@ -54,11 +54,12 @@ class EvaluationConfig:
             instances with the same prompts.
         dataset: dataset root (any registered layout).
         split: split evaluated (None = every frame).
-        prompt: "point", "box" or "both".
+        prompt: "point", "box", "both" or "clicks" (the RITM click protocol: NoC@85/90, mIoU after k clicks).
         min_area_px: instances smaller than this many pixels are skipped (too small to prompt meaningfully).
         max_frames: evaluate at most this many frames (None = all).
         out: results folder (instances.jsonl, summary.json, config.json).
         labels: the names records give the models (e.g. the studio's `sam-tiny+lora`); default: `models`.
+        max_clicks: clicks per object of the "clicks" protocol (ignored by the other prompts).
     """
 
     models: tuple[str, ...]
@@ -69,6 +70,7 @@ class EvaluationConfig:
     max_frames: int | None = None  # all
     out: str = "sessions/evaluations/latest"
     labels: tuple[str, ...] = ()  # shown instead of paths
+    max_clicks: int = 20  # RITM, SimpleClick and SAM's mIoU-vs-clicks figure all stop at 20
 
     def __post_init__(self) -> None:
         models, labels = _check_fields("EvaluationConfig", self.models, self.labels, self.dataset, self.split,
@@ -76,10 +78,13 @@ class EvaluationConfig:
         require_str(self.out, "EvaluationConfig", "out", empty_ok=False)
         object.__setattr__(self, "models", models)
         object.__setattr__(self, "labels", labels)
+        require_int(self.max_clicks, "EvaluationConfig", "max_clicks", lo=1, hi=100)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["models"], d["labels"] = list(self.models), list(self.labels)
+        if self.prompt != "clicks":  # only the click protocol uses it (older evaluations' configs lack it)
+            d.pop("max_clicks")
         return d
 
     @classmethod
@@ -99,6 +104,7 @@ class EvaluateJobConfig:
         labels: the names records give the models (default: `models`).
 
     The data root is the worker's setting (`--data-root`), never part of the job.
+        max_clicks: clicks per object of the "clicks" protocol.
     """
 
     models: tuple[str, ...] = ("sam-tiny",)
@@ -109,12 +115,14 @@ class EvaluateJobConfig:
     max_frames: int | None = None
     name: str = ""
     labels: tuple[str, ...] = ()
+    max_clicks: int = 20
 
     def __post_init__(self) -> None:
         models, _ = _check_fields("EvaluateJobConfig", self.models, self.labels, self.dataset, self.split,
                                   self.prompt, self.min_area_px, self.max_frames)  # the same validation
         object.__setattr__(self, "models", models)
         object.__setattr__(self, "labels", tuple(self.labels))
+        require_int(self.max_clicks, "EvaluateJobConfig", "max_clicks", lo=1, hi=100)
         check_name(self.name, field="EvaluateJobConfig.name")
 
     def to_dict(self) -> dict[str, Any]:

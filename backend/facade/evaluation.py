@@ -12,7 +12,7 @@ from typing import Any
 from backend.errors import ConfigError
 from backend.evaluation.breakdown import fixed_broken
 from backend.evaluation.config import EvaluationConfig
-from backend.evaluation.runner import read_records
+from backend.evaluation.records import read_records
 from backend.sessions import AnnotationSession
 
 __all__ = ["EvaluationInfo", "EvaluationMixin"]
@@ -49,8 +49,9 @@ class EvaluationMixin:
 
     def submit_evaluation(self, models: list[str], dataset: str | Path, *, split: str | None = "test",
                           prompt: str = "both", max_frames: int | None = None, name: str = "",
-                          min_area_px: int = 64, priority: int = 0) -> int:
-        """Queue an `evaluate` job of `models` (names from `list_models`) on a dataset under the data root."""
+                          min_area_px: int = 64, priority: int = 0, max_clicks: int = 20) -> int:
+        """Queue an `evaluate` job of `models` (names from `list_models`) on a dataset under the data root
+        (`prompt="clicks"`: the click protocol with at most `max_clicks` clicks per object)."""
         entries = {e.name: e for e in self.list_models()}
         unknown = [m for m in models if m not in entries]
         if unknown:
@@ -59,7 +60,8 @@ class EvaluationMixin:
                  for m in models]
         return self.submit_job("evaluate", {"models": specs, "labels": list(models), "dataset": str(dataset),
                                             "split": split, "prompt": prompt, "max_frames": max_frames,
-                                            "name": name, "min_area_px": min_area_px}, priority=priority)
+                                            "name": name, "min_area_px": min_area_px, "max_clicks": max_clicks},
+                               priority=priority)
 
     def evaluations(self) -> list[EvaluationInfo]:
         """The workspace's evaluations, newest first.
@@ -126,6 +128,27 @@ class EvaluationMixin:
         """How `model_b` changes `model_a`'s IoU on the same instances (`backend.evaluation.breakdown`)."""
         return fixed_broken(self.evaluation_records(name, worst_first=False), model_a, model_b, prompt=prompt,
                             threshold=threshold)
+
+    def replay_clicks(self, frame: Any, clicks: list[list[float]], *, model: str) -> list[Any]:
+        """Replay a click record's clicks ([x, y, label] each, frame pixels) on `frame` as the studio does: click 1
+        alone (SAM's best of three), then each later click added to the previous ones with the previous mask's
+        low-res logits as `mask_input` — the click protocol's own path, so mask k has the record's IoU after k
+        clicks. Returns one `MaskPrediction` (K = 1) per click."""
+        import numpy as np
+
+        from backend.models.prompt import Prompt
+
+        if not clicks:
+            raise ConfigError("replay_clicks: the record has no clicks (is it a `--prompt clicks` evaluation?)")
+        out, logits = [], None
+        for k in range(1, len(clicks) + 1):
+            pts = np.array([c[:2] for c in clicks[:k]], np.float64)
+            prompt = Prompt(points=pts, labels=np.array([int(c[2]) for c in clicks[:k]], np.int64))
+            p = self.segment(frame, prompt, models=[model],
+                             mask_inputs=None if logits is None else {model: logits})[model]
+            logits = p.low_res_logits[p.best]
+            out.append(p)
+        return out
 
     def failures_to_session(self, name: str, model: str, *, n: int = 10, session: str = "",
                             prompt: str | None = None) -> AnnotationSession:
