@@ -133,6 +133,13 @@ class LoadedModel:
         return int(self.base.config.prompt_encoder_config.image_embedding_size)
 
     @property
+    def embedding_channels(self) -> int:
+        """Channels of the cached image embedding: the encoder's output, plus HQ-SAM's early ViT features
+        (`backend.models.hq_sam.HQSamModel`)."""
+        own = getattr(self.base, "embedding_channels", None)
+        return int(own) if own is not None else int(self.base.config.vision_config.output_channels)
+
+    @property
     def mask_refine(self) -> GuidedRefineConfig | None:
         """The default edge-aware mask upscale of this architecture (`backend.models.refine`), or None."""
         return self.spec.mask_refine

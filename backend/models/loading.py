@@ -1,9 +1,11 @@
-"""Load SAM models by name or path: the embedded sam-tiny, Meta `.pth`, safetensors, Hugging Face dirs, random init,
-and fine-tune run folders (their base with the run's adapter and depth head attached).
+"""Load SAM models by name or path: the embedded sam-tiny, Meta `.pth`, HQ-SAM's `.pth`, safetensors, Hugging Face
+dirs (SamModel or SamHQModel), random init, and fine-tune run folders (their base with the run's adapter and depth
+head attached).
 
     load_model("sam-tiny")                          # the weights shipped in the repo
     load_model("/ckpt/sam_vit_b_01ec64.pth")        # Meta's checkpoint, converted on load (weights_only=True)
     load_model("/ckpt/sam-vit-base")                # a local Hugging Face directory
+    load_model("/ckpt/sam_hq_vit_b.pth")            # HQ-SAM's checkpoint (SysCV/sam-hq), converted on load
     load_model("random:sam-vit-b", seed=0)          # random init, labelled as such (tests, benchmarks)
 
 The architecture of a checkpoint is read off its tensor shapes (`meta_convert.infer_architecture`), so custom
@@ -13,6 +15,7 @@ sizes load too. Every failure names the file and what was expected.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -28,6 +31,7 @@ from backend.models.depth_config import DepthConfig
 from backend.models.depth_fusion import DepthFusion
 from backend.models.embedded import embedded_metrics, quality_line, weights_path
 from backend.models.handle import LoadedModel, ModelInfo
+from backend.models.hq_sam import HQSamModel, convert_hq_state_dict, hq_architecture, is_hq_layout
 from backend.models.preflight import check_hf_dir
 from backend.models.meta_convert import Architecture, convert_meta_state_dict, infer_architecture, is_meta_layout
 from backend.models.registry import MODELS, ConvStem, build_model, model_spec
@@ -39,9 +43,11 @@ __all__ = ["list_models", "load_model", "load_checkpoint", "random_model", "atta
 
 RANDOM_PREFIX = "random:"
 EMBEDDED = "sam-tiny"
-META_FILES = {"sam-vit-b": "sam_vit_b", "sam-vit-l": "sam_vit_l", "sam-vit-h": "sam_vit_h"}
-"""Prefix of Meta's released checkpoint names per size (sam_vit_b_01ec64.pth, ...)."""
-HF_DIRS = {"sam-vit-b": "sam-vit-base", "sam-vit-l": "sam-vit-large", "sam-vit-h": "sam-vit-huge"}
+META_FILES = {"sam-vit-b": "sam_vit_b", "sam-vit-l": "sam_vit_l", "sam-vit-h": "sam_vit_h",
+              "sam-hq-vit-b": "sam_hq_vit_b", "sam-hq-vit-l": "sam_hq_vit_l", "sam-hq-vit-h": "sam_hq_vit_h"}
+"""Prefix of the released checkpoint names per model (Meta's sam_vit_b_01ec64.pth, SysCV's sam_hq_vit_b.pth, ...)."""
+HF_DIRS = {"sam-vit-b": "sam-vit-base", "sam-vit-l": "sam-vit-large", "sam-vit-h": "sam-vit-huge",
+           "sam-hq-vit-b": "sam-hq-vit-base", "sam-hq-vit-l": "sam-hq-vit-large", "sam-hq-vit-h": "sam-hq-vit-huge"}
 
 
 def _fingerprint(*paths: Path) -> str:
@@ -150,7 +156,7 @@ def _fill_tied(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 def _build(arch: Architecture) -> SamModel:
     if arch.registry_name is not None:
         return build_model(arch.registry_name, device="cpu")
-    model = SamModel(arch.config)
+    model = HQSamModel(arch.config) if arch.spec.family == "sam-hq" else SamModel(arch.config)
     if arch.conv_stem:
         model.vision_encoder.patch_embed.projection = ConvStem(arch.spec.hidden, arch.spec.patch)
     model.repsam_spec = arch.spec  # type: ignore[attr-defined]
@@ -162,6 +168,11 @@ def _load_hf_dir(path: Path) -> tuple[SamModel, Architecture]:
         raise CheckpointError(f"{path} is a directory without config.json: expected a Hugging Face SamModel "
                               "directory (save_pretrained output, e.g. facebook/sam-vit-base downloaded elsewhere)")
     weights = path / "model.safetensors"
+    if _model_type(path) == "sam_hq":  # built from the weights' shapes, as a .pth is (see load_checkpoint)
+        if not weights.exists():
+            raise CheckpointError(f"{path} is a SamHQModel directory without model.safetensors: expected "
+                                  "save_pretrained output (e.g. syscv-community/sam-hq-vit-base downloaded elsewhere)")
+        return _from_state(_fill_tied(_read_state(weights)), weights)
     if weights.exists():
         state = _fill_tied(_read_state(weights))
         if any(k.startswith("vision_encoder.patch_embed.projection.0.") for k in state):  # sam-tiny's conv stem
@@ -185,6 +196,24 @@ def _load_hf_dir(path: Path) -> tuple[SamModel, Architecture]:
     return model.eval(), arch
 
 
+def _model_type(path: Path) -> str:
+    try:
+        return str(json.loads((path / "config.json").read_text()).get("model_type", ""))
+    except (OSError, ValueError, AttributeError) as e:
+        raise CheckpointError(f"{path / 'config.json'} is not a readable JSON object ({e})") from e
+
+
+def _from_state(state: dict[str, torch.Tensor], path: Path) -> tuple[SamModel, Architecture]:
+    """Build the model a transformers-layout state dict's shapes describe (SamModel or HQSamModel) and load it."""
+    try:
+        arch = hq_architecture(state) if is_hq_layout(state) else infer_architecture(state)
+    except CheckpointError as e:
+        raise CheckpointError(f"{path}: {e}") from e
+    model = _build(arch)
+    load_state(model, state, path)
+    return model.eval(), arch
+
+
 def load_checkpoint(path: str | Path) -> tuple[SamModel, Architecture]:
     """Read a SAM checkpoint on the CPU: a HF directory, Meta's `.pth`, a safetensors or torch state dict.
 
@@ -201,19 +230,14 @@ def load_checkpoint(path: str | Path) -> tuple[SamModel, Architecture]:
     if path.is_dir():
         return _load_hf_dir(path)
     state = _read_state(path)
-    if is_meta_layout(state):
+    if is_meta_layout(state) and is_hq_layout(state):
+        state = convert_hq_state_dict(state)
+    elif is_meta_layout(state):
         state = convert_meta_state_dict(state)
     elif not any(k.startswith("vision_encoder.") for k in state):
         raise CheckpointError(f"{path} is not a SAM checkpoint: its {len(state)} tensors have neither Meta's "
                               f"(image_encoder.*) nor transformers' (vision_encoder.*) names, e.g. {list(state)[:3]}")
-    _fill_tied(state)
-    try:
-        arch = infer_architecture(state)
-    except CheckpointError as e:
-        raise CheckpointError(f"{path}: {e}") from e
-    model = _build(arch)
-    load_state(model, state, path)
-    return model.eval(), arch
+    return _from_state(_fill_tied(state), path)
 
 
 def _weight_files(path: Path) -> list[Path]:
@@ -262,7 +286,7 @@ def load_model(name_or_path: str | os.PathLike, *, adapter: str | os.PathLike | 
             else:
                 raise CheckpointError(
                     f"no local weights for {key}{f' in {weights_dir}' if weights_dir else ''}: weights cannot be "
-                    f"downloaded here, so pass the path of Meta's {META_FILES[key]}_*.pth or of a Hugging Face "
+                    f"downloaded here, so pass the path of the released {META_FILES[key]}*.pth or of a Hugging Face "
                     f"directory ({HF_DIRS[key]}) - or use `random:{key}` for a random-init model"
                 )
         else:

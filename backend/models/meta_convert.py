@@ -191,7 +191,7 @@ def infer_architecture(state: Mapping[str, torch.Tensor]) -> Architecture:
     standard = (mlp_dim == 4 * hidden and dec_layers == 2 and n_masks == 4 and iou_depth == 3 and ds_rate == 2
                 and iou_hidden == out_channels and mask_in == 16 and num_pos_feats == out_channels // 2)
     for name, spec in MODELS.items():
-        if standard and all(getattr(spec, k) == v for k, v in found.items()):
+        if spec.family == "sam" and standard and all(getattr(spec, k) == v for k, v in found.items()):
             return Architecture(config, conv_stem, name, spec)
     spec = ModelSpec("custom", **found, description=f"custom SAM: {blocks} blocks, width {hidden}, {image_size} px")
     return Architecture(config, conv_stem, None, spec)

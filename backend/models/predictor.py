@@ -152,7 +152,7 @@ class SamPredictor:
     def _embedding_shape(self) -> tuple[int, int, int, int]:
         """(1, C, grid, grid): the only shape of embedding the mask decoder takes (a cached one of another is a miss)."""
         g = self.model.embedding_grid
-        return (1, int(self.model.base.config.vision_config.output_channels), g, g)
+        return (1, self.model.embedding_channels, g, g)
 
     def _compute(self, adapter: str | None, raw_key: EmbeddingKey, key: EmbeddingKey, rgb: np.ndarray,
                  frame: RGBDFrame | None) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""Registry of SAM builders: the embedded `sam-tiny` and the real SAM sizes (ViT-B/L/H).
+"""Registry of SAM builders: the embedded `sam-tiny`, the real SAM sizes (ViT-B/L/H) and HQ-SAM on each of them.
 
 Every builder returns a transformers `SamModel` whose module names are those of Meta's SAM
 (`vision_encoder.layers.N.attn.qkv`, `.attn.proj`, `mask_decoder.*`), so PEFT and the layer-wise analysis work
@@ -24,6 +24,7 @@ INIT_STD = 0.02  # SamVisionConfig.initializer_range defaults to 1e-10, which le
 # Loaded checkpoints overwrite it, but a randomly initialised model then encodes every point and box as
 # ~100 cycles across the image, a positional hash the decoder cannot learn to localise with.
 FOURIER_SCALE = 1.0
+FAMILIES = ("sam", "sam-hq")
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,8 @@ class ModelSpec:
         mask_refine: the edge-aware upscale its masks get by default (`backend.models.refine`), or None for
             SAM's bilinear upscale. Set where it was measured to help: sam-tiny, whose 192 px mask grid covers 3.3
             frame pixels a logit at 640x480.
+        family: `sam` (transformers `SamModel`) or `sam-hq` (HQ-SAM: `backend.models.hq_sam.HQSamModel`, SAM's
+            ViT with the HQ mask decoder).
     """
 
     name: str
@@ -55,6 +58,11 @@ class ModelSpec:
     decoder_mlp: int
     description: str
     mask_refine: GuidedRefineConfig | None = None
+    family: str = "sam"
+
+    def __post_init__(self) -> None:
+        if self.family not in FAMILIES:
+            raise ValueError(f"ModelSpec.family must be one of {FAMILIES}, got {self.family!r}")
 
     @property
     def grid(self) -> int:
@@ -86,6 +94,15 @@ MODELS: dict[str, ModelSpec] = {
         description="Meta SAM ViT-H (637M encoder parameters); load weights from a local checkpoint",
     ),
 }
+for _size, _params in (("b", "91M"), ("l", "308M"), ("h", "637M")):
+    _sam = MODELS[f"sam-vit-{_size}"]
+    MODELS[f"sam-hq-vit-{_size}"] = ModelSpec(
+        f"sam-hq-vit-{_size}", hidden=_sam.hidden, blocks=_sam.blocks, heads=_sam.heads, global_attn=_sam.global_attn,
+        image_size=_sam.image_size, patch=_sam.patch, out_channels=_sam.out_channels, window=_sam.window,
+        conv_stem=False, decoder_mlp=_sam.decoder_mlp, family="sam-hq",
+        description=f"HQ-SAM ViT-{_size.upper()} (SAM's {_params} encoder + HQ mask decoder); load weights from a "
+        f"local sam_hq_vit_{_size}.pth",
+    )
 
 
 def model_spec(name: str) -> ModelSpec:
@@ -148,7 +165,8 @@ def _init_stem(stem: nn.Module) -> None:
 
 
 def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
-    """A randomly initialised SamModel of a registered architecture (weights are loaded separately).
+    """A randomly initialised SamModel (HQSamModel for the `sam-hq` family) of a registered architecture (weights
+    are loaded separately).
 
     Args:
         name: registry name.
@@ -157,7 +175,12 @@ def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
     spec = model_spec(name)
     config = sam_config(spec)
     with torch.device(device):
-        model = SamModel(config)
+        if spec.family == "sam-hq":
+            from backend.models.hq_sam import HQSamModel, hq_config  # hq_sam imports meta_convert, which imports this
+
+            model = HQSamModel(hq_config(config, spec.hidden))
+        else:
+            model = SamModel(config)
         if spec.conv_stem:
             model.vision_encoder.patch_embed.projection = ConvStem(spec.hidden, spec.patch)
             if str(device) != "meta":
