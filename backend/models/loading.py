@@ -31,7 +31,8 @@ from backend.models.depth_config import DepthConfig
 from backend.models.depth_fusion import DepthFusion
 from backend.models.embedded import embedded_metrics, quality_line, weights_path
 from backend.models.handle import LoadedModel, ModelInfo
-from backend.models.hq_sam import HQSamModel, convert_hq_state_dict, hq_architecture, is_hq_layout
+from backend.models.hq_model import HQSamModel
+from backend.models.hq_sam import convert_hq_state_dict, hq_architecture, is_hq_layout
 from backend.models.preflight import check_hf_dir
 from backend.models.meta_convert import Architecture, convert_meta_state_dict, infer_architecture, is_meta_layout
 from backend.models.registry import MODELS, ConvStem, build_model, model_spec

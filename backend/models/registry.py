@@ -14,6 +14,7 @@ from torch import nn
 from transformers import SamConfig, SamMaskDecoderConfig, SamModel, SamPromptEncoderConfig, SamVisionConfig
 
 from backend.errors import ModelError
+from backend.models.hq_model import HQSamModel, hq_config
 from backend.models.refine import GuidedRefineConfig
 
 __all__ = ["ModelSpec", "MODELS", "model_spec", "sam_config", "build_model", "ConvStem", "INIT_STD", "FOURIER_SCALE"]
@@ -176,8 +177,6 @@ def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
     config = sam_config(spec)
     with torch.device(device):
         if spec.family == "sam-hq":
-            from backend.models.hq_sam import HQSamModel, hq_config  # hq_sam imports meta_convert, which imports this
-
             model = HQSamModel(hq_config(config, spec.hidden))
         else:
             model = SamModel(config)

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from backend.errors import CheckpointError
-from backend.models.hq_sam import HQSamModel, convert_hq_state_dict, hq_architecture, is_hq_layout
+from backend.models.hq_model import HQSamModel
+from backend.models.hq_sam import convert_hq_state_dict, hq_architecture, is_hq_layout
 from backend.models.loading import list_models, load_model
 from backend.models.meta_convert import infer_architecture
 from backend.models.predictor import SamPredictor
