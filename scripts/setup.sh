@@ -45,5 +45,7 @@ if ! $VENV/bin/python -c "import torch" 2>/dev/null; then
 fi
 echo "[setup] installing RepSAM Studio and its dependencies (first time: a few minutes)"
 $PIP install -e ".[dev,ray,grasping]"
+# the parity tests' reference code without its unused torchvision (pyproject.toml's `parity` extra: same pins)
+$PIP install --no-deps "segment-anything-hq==0.3"
 echo "$want" > "$STAMP"
 echo "[setup] ready: $VENV"

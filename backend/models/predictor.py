@@ -100,6 +100,10 @@ class SamPredictor:
             embedding_transform = model.active_fusion
         self.transform = model.embedding_transform(embedding_transform) if isinstance(embedding_transform, str) \
             else embedding_transform
+        if self.transform is not None and model.embedding_channels != int(model.base.config.vision_config.output_channels):
+            raise ModelError(f"{model.info.label} keeps HQ-SAM's early ViT features in its embedding "
+                             f"({model.embedding_channels} channels); embedding transforms such as depth fusion take "
+                             "SAM's embedding only: use a SAM model (sam-tiny, sam-vit-*) for depth runs")
         self.cache = cache if cache is not None else EmbeddingCache(8)
         self.refine: GuidedRefineConfig | None = model.mask_refine if refine is ACTIVE else refine  # type: ignore[assignment]
         if self.refine is not None and not isinstance(self.refine, GuidedRefineConfig):

@@ -101,8 +101,8 @@ for _size, _params in (("b", "91M"), ("l", "308M"), ("h", "637M")):
         f"sam-hq-vit-{_size}", hidden=_sam.hidden, blocks=_sam.blocks, heads=_sam.heads, global_attn=_sam.global_attn,
         image_size=_sam.image_size, patch=_sam.patch, out_channels=_sam.out_channels, window=_sam.window,
         conv_stem=False, decoder_mlp=_sam.decoder_mlp, family="sam-hq",
-        description=f"HQ-SAM ViT-{_size.upper()} (SAM's {_params} encoder + HQ mask decoder); load weights from a "
-        f"local sam_hq_vit_{_size}.pth",
+        description=f"HQ-SAM ViT-{_size.upper()} (SAM's {_params} encoder + HQ mask decoder); weights cannot be "
+        f"downloaded here: start with --model /path/to/sam_hq_vit_{_size}.pth",
     )
 
 

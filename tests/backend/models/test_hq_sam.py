@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from backend.errors import CheckpointError
+from backend.errors import CheckpointError, ModelError
 from backend.models.hq_model import HQSamModel
 from backend.models.hq_sam import convert_hq_state_dict, hq_architecture, is_hq_layout
 from backend.models.loading import list_models, load_model
@@ -143,3 +143,29 @@ def test_broken_hq_checkpoints_are_rejected(official, tmp_path):
         hq_architecture(convert_hq_state_dict(state))
     with pytest.raises(CheckpointError, match="hf_token"):
         convert_hq_state_dict({"image_encoder.x": torch.zeros(1)})
+
+
+def test_an_embedding_transform_on_hq_sam_is_refused(pth):
+    with pytest.raises(ModelError, match="HQ-SAM"):
+        SamPredictor(load_model(pth), embedding_transform=lambda emb, frame: emb)
+
+
+@pytest.mark.slow
+def test_real_size_vit_b_masks_match_the_official_code():
+    """SysCV's build_sam_vit_b layout at full size (1024 px, 12 blocks, width 768), random weights."""
+    official = build_official_hq(embed=768, depth=12, heads=12, image=1024, patch=16, window=14, out=256,
+                                 global_attn=(2, 5, 8, 11))
+    state = convert_hq_state_dict(official.state_dict())
+    arch = hq_architecture(state)
+    assert arch.registry_name == "sam-hq-vit-b"
+    model = build_model("sam-hq-vit-b")
+    model.load_state_dict(state, strict=True)
+    x = torch.randn(1, 3, 1024, 1024, generator=torch.Generator().manual_seed(0))
+    pts, labels = torch.tensor([[[300.0, 420.0]]]), torch.tensor([[1]])
+    with torch.no_grad():
+        ref, _ = official_decode(official, x, points=pts, labels=labels, multimask=True)
+        got = model(image_embeddings=model.get_image_embeddings(x), input_points=pts[:, None],
+                    input_labels=labels[:, None], multimask_output=True).pred_masks[0, 0, :1]
+    a, b = got[0] > 0, ref[0, 0] > 0
+    assert 0 < int(b.sum()) < b.numel()
+    assert float((a & b).sum() / (a | b).sum()) >= 0.997
