@@ -89,7 +89,9 @@ def decode_prompts(sam: nn.Module, emb: torch.Tensor, *, points: torch.Tensor | 
 def build_base(model: str, weights: str, *, base_seed: int = 0, image_size: int | None = None) -> nn.Module:
     """A base SamModel with its weights: "embedded" (shipped), "random" (seeded) or a safetensors path; run at
     `image_size` px (None = the architecture's own input; `backend.models.resize.at_input_size`)."""
-    model_spec(model)
+    if model_spec(model).family != "sam":
+        raise ConfigError(f"fine-tuning {model} is not supported: this training loop decodes from SAM's embedding "
+                          "alone, without HQ-SAM's early ViT features; fine-tune a SAM model (sam-tiny, sam-vit-*)")
     if weights == "embedded":
         base = load_embedded(model)
     else:

@@ -169,3 +169,11 @@ def test_real_size_vit_b_masks_match_the_official_code():
     a, b = got[0] > 0, ref[0, 0] > 0
     assert 0 < int(b.sum()) < b.numel()
     assert float((a & b).sum() / (a | b).sum()) >= 0.997
+
+
+def test_fine_tuning_hq_sam_is_refused_before_building_it():
+    from backend.errors import ConfigError
+    from backend.training.model import build_base
+
+    with pytest.raises(ConfigError, match="HQ-SAM"):
+        build_base("sam-hq-vit-b", "random")
