@@ -177,3 +177,10 @@ def test_fine_tuning_hq_sam_is_refused_before_building_it():
 
     with pytest.raises(ConfigError, match="HQ-SAM"):
         build_base("sam-hq-vit-b", "random")
+
+
+def test_a_model_family_outside_the_known_ones_is_refused():
+    import dataclasses
+
+    with pytest.raises(ValueError, match="family"):
+        dataclasses.replace(MODELS["sam-hq-vit-b"], family="sam-3")
