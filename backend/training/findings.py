@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from backend.training.cell_scores import cell_bootstrap, cell_score
-from backend.training.statistics import holm, paired_effect_size, paired_ttest
+from backend.training.statistics import holm_family, paired_effect_size, paired_ttest
 
 __all__ = ["QUESTIONS", "study_findings", "findings_markdown"]
 
@@ -118,15 +118,7 @@ def study_findings(cells: list[dict[str, Any]], domains: tuple[str, ...] | list[
         recs = [r for d in domains if (r := _pair(cells, a, b, d)) is not None]
         questions.append({"key": key, "a": a, "b": b, "text": text, "per_domain": recs})
     tested = [r for q in questions for r in q["per_domain"] if "p" in r]
-    if tested:
-        reject, p_adj = holm([r["p"] for r in tested], alpha=alpha)
-        for r, rej, pa in zip(tested, reject, p_adj):
-            r["p_holm"], r["significant"] = float(pa), bool(rej)
-        boots = [r for r in tested if r.get("bootstrap")]
-        if boots:
-            reject, p_adj = holm([r["bootstrap"]["p"] for r in boots], alpha=alpha)
-            for r, rej, pa in zip(boots, reject, p_adj):
-                r["bootstrap"]["p_holm"], r["bootstrap"]["significant"] = float(pa), bool(rej)
+    holm_family(tested, alpha=alpha)
     for q in questions:
         q["statement"] = _statement(q["text"], q["per_domain"])
     out = {"questions": questions, "family_size": len(tested), "alpha": alpha,

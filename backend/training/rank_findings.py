@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from backend.training.cell_scores import cell_score, instance_means
-from backend.training.statistics import (holm, linear_trend_test, min_detectable_effect, paired_effect_size,
-                                         paired_frame_bootstrap, paired_ttest)
+from backend.training.statistics import (holm, holm_family, linear_trend_test, min_detectable_effect,
+                                         paired_effect_size, paired_frame_bootstrap, paired_ttest)
 from backend.training.suite import CALIBRATED_ROW, CONTROL, LAMBDAS2, LORA_ROW, PAPER_ROW, SHUFFLES
 
 __all__ = ["QUESTIONS2", "rank_findings", "edge_trend", "rank_findings_markdown", "study2_report", "study2_markdown",
@@ -127,18 +127,11 @@ def rank_findings(cells: list[dict[str, Any]], domains: tuple[str, ...] | list[s
         questions.append({"key": key, "a": list(a), "b": list(b), "text": text, "per_domain": recs})
     tested = [r for q in questions for r in q["per_domain"] if "p" in r]
     m = max(1, len(tested))
-    if tested:
-        reject, p_adj = holm([r["p"] for r in tested], alpha=alpha)
-        for r, rej, pa in zip(tested, reject, p_adj):
-            n = len(r["seeds"])
-            r.update({"p_holm": float(pa), "significant": bool(rej),
-                      "mde": min_detectable_effect(r["sd_diff"], n, alpha=alpha / m, power=POWER),
-                      "mde_unadjusted": min_detectable_effect(r["sd_diff"], n, alpha=alpha, power=POWER)})
-        boots = [r for r in tested if r.get("bootstrap")]
-        if boots:
-            reject, p_adj = holm([r["bootstrap"]["p"] for r in boots], alpha=alpha)
-            for r, rej, pa in zip(boots, reject, p_adj):
-                r["bootstrap"]["p_holm"], r["bootstrap"]["significant"] = float(pa), bool(rej)
+    holm_family(tested, alpha=alpha)
+    for r in tested:
+        n = len(r["seeds"])
+        r.update({"mde": min_detectable_effect(r["sd_diff"], n, alpha=alpha / m, power=POWER),
+                  "mde_unadjusted": min_detectable_effect(r["sd_diff"], n, alpha=alpha, power=POWER)})
     for q in questions:
         for r in q["per_domain"]:
             r["verdict"] = _verdict(r)

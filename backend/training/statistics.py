@@ -16,7 +16,7 @@ from statsmodels.stats.multitest import multipletests
 N_RESAMPLES = 10_000  # bootstrap resamples: a p value resolves to 2 / 10,001 (2,000 floored it at 0.001)
 
 __all__ = ["N_RESAMPLES", "MeanCI", "PairedTest", "BootstrapDiff", "mean_ci", "frame_bootstrap_ci", "paired_frame_bootstrap",
-           "paired_ttest", "holm", "compare_to_reference", "paired_effect_size", "min_detectable_effect", "TrendTest",
+           "paired_ttest", "holm", "holm_family", "compare_to_reference", "paired_effect_size", "min_detectable_effect", "TrendTest",
            "linear_trend_test"]
 
 
@@ -176,6 +176,16 @@ def holm(pvalues, *, alpha: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(0, bool), np.zeros(0)
     reject, p_adj, _, _ = multipletests(p, alpha=alpha, method="holm")
     return reject, p_adj
+
+
+def holm_family(records: list[dict], *, alpha: float = 0.05) -> None:
+    """Holm over a family of test records in place: each record's "p" gives its "p_holm" and "significant"; then,
+    as their own family, the records' "bootstrap" dicts (where present) get theirs from the bootstrap "p"."""
+    for recs, get in ((records, lambda r: r), ([r for r in records if r.get("bootstrap")], lambda r: r["bootstrap"])):
+        if recs:
+            reject, p_adj = holm([get(r)["p"] for r in recs], alpha=alpha)
+            for r, rej, pa in zip(recs, reject, p_adj):
+                get(r)["p_holm"], get(r)["significant"] = float(pa), bool(rej)
 
 
 def compare_to_reference(scores: dict[str, list[float]], reference: str, *, alpha: float = 0.05,
