@@ -25,7 +25,8 @@ def test_report_pairs_objects_and_adjusts_the_family(tmp_path):
             k = int(rng.integers(1, 21)) if m == "zero-shot" else int(rng.integers(1, 8))
             ious = [0.5] * (k - 1) + [0.95] * (21 - k)
             recs.append({"dataset": "tabletop", "frame_index": i // 3, "frame_id": str(i // 3), "instance_id": i,
-                         "model": m, "prompt": "clicks", "ious": ious[:20], "material": "opaque"})
+                         "model": m, "prompt": "clicks", "ious": ious[:20], "iou": ious[19], "bf1": 0.5,
+                         "material": "opaque"})  # a click record's iou / bf1 are its final mask's
     recs.append({**recs[0], "instance_id": 99})  # only zero-shot saw it: left out of every row
     (tmp_path / "tabletop").mkdir()
     (tmp_path / "tabletop" / "instances.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
