@@ -238,8 +238,8 @@ def _plans(out, domains) -> dict[str, dict[str, Any]]:
         if not path.exists():
             continue
         c = json.loads(path.read_text())
-        plan = lambda k: [int(c["plans"][k][str(b)] if str(b) in c["plans"][k] else c["plans"][k][b])  # noqa: E731
-                          for b in range(len(c["shapes"]))] if k in c["plans"] else None
+        plan = lambda k: [int(c["plans"][k][str(b)]) for b in range(len(c["shapes"]))] \
+            if k in c["plans"] else None  # noqa: E731 - JSON keys are strings
         cfg = (c.get("report") or {}).get("config") or {}
         tf_path = Path(out) / "cka" / f"{d}__target_floor.json"
         tf = json.loads(tf_path.read_text()) if tf_path.exists() else None
