@@ -6,10 +6,11 @@ import importlib
 import importlib.util
 import sys
 import types
-from functools import partial
 
 import pytest
 import torch
+
+from tests.backend.models.sam_builders import build_meta_sam
 
 _OFFICIAL: list[types.SimpleNamespace] = []  # the imported modules, once per process
 TINY_HQ = dict(embed=64, depth=2, heads=2, image=128, patch=16, window=4, out=32, global_attn=(1,), dec_mlp=64)
@@ -43,29 +44,9 @@ def build_official_hq(*, embed: int, depth: int, heads: int, image: int, patch: 
                       global_attn: tuple[int, ...], dec_mlp: int = 2048, device: str = "cpu", seed: int = 0):
     """The official HQ-SAM `Sam` (as `build_sam_vit_*` assembles it, at any size), random weights: its own init,
     then every tensor perturbed so that zero-initialised ones (pos_embed, rel_pos) matter too."""
-    m = import_hq_modeling()
-    grid = image // patch
-    with torch.device(device):
-        torch.manual_seed(seed)
-        parts = dict(
-            image_encoder=m.ImageEncoderViT(
-                depth=depth, embed_dim=embed, img_size=image, mlp_ratio=4,
-                norm_layer=partial(torch.nn.LayerNorm, eps=1e-6), num_heads=heads, patch_size=patch, qkv_bias=True,
-                use_rel_pos=True, global_attn_indexes=list(global_attn), window_size=window, out_chans=out),
-            prompt_encoder=m.PromptEncoder(embed_dim=out, image_embedding_size=(grid, grid),
-                                           input_image_size=(image, image), mask_in_chans=16),
-            mask_decoder=m.MaskDecoderHQ(num_multimask_outputs=3, transformer=m.TwoWayTransformer(
-                depth=2, embedding_dim=out, mlp_dim=dec_mlp, num_heads=8), transformer_dim=out, iou_head_depth=3,
-                iou_head_hidden_dim=out, vit_dim=embed),
-        )
-    if device == "meta":
-        return parts
-    sam = m.Sam(**parts).eval()
-    with torch.no_grad():
-        g = torch.Generator().manual_seed(seed + 1)
-        for p in sam.parameters():
-            p.add_(0.05 * torch.randn(p.shape, generator=g))
-    return sam
+    return build_meta_sam(embed=embed, depth=depth, heads=heads, image=image, patch=patch, window=window, out=out,
+                          global_attn=global_attn, dec_mlp=dec_mlp, device=device, seed=seed,
+                          modeling=import_hq_modeling(), hq=True)
 
 
 def official_decode(sam, pixels: torch.Tensor, *, points=None, labels=None, box=None, mask=None,

@@ -46,10 +46,15 @@ def import_meta_modeling():
 
 
 def build_meta_sam(*, embed: int, depth: int, heads: int, image: int, patch: int, window: int, out: int,
-                   global_attn: tuple[int, ...], dec_mlp: int = 2048, device: str = "cpu", seed: int = 0):
-    """Meta's `Sam` at any size, random weights (its own init, then every tensor perturbed so nothing is trivial)."""
-    m = import_meta_modeling()
+                   global_attn: tuple[int, ...], dec_mlp: int = 2048, device: str = "cpu", seed: int = 0,
+                   modeling=None, hq: bool = False):
+    """Meta's `Sam` at any size, random weights (its own init, then every tensor perturbed so nothing is trivial).
+
+    `modeling`: the package's modeling module to build from (default Meta's); `hq`: HQ-SAM's `MaskDecoderHQ` (which
+    also takes the ViT width) instead of SAM's `MaskDecoder`."""
+    m = modeling or import_meta_modeling()
     grid = image // patch
+    decoder = (lambda **kw: m.MaskDecoderHQ(vit_dim=embed, **kw)) if hq else m.MaskDecoder
     with torch.device(device):
         torch.manual_seed(seed)
         parts = dict(
@@ -59,7 +64,7 @@ def build_meta_sam(*, embed: int, depth: int, heads: int, image: int, patch: int
                 use_rel_pos=True, global_attn_indexes=list(global_attn), window_size=window, out_chans=out),
             prompt_encoder=m.PromptEncoder(embed_dim=out, image_embedding_size=(grid, grid),
                                            input_image_size=(image, image), mask_in_chans=16),
-            mask_decoder=m.MaskDecoder(num_multimask_outputs=3, transformer=m.TwoWayTransformer(
+            mask_decoder=decoder(num_multimask_outputs=3, transformer=m.TwoWayTransformer(
                 depth=2, embedding_dim=out, mlp_dim=dec_mlp, num_heads=8), transformer_dim=out, iou_head_depth=3,
                 iou_head_hidden_dim=out),
         )
