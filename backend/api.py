@@ -338,9 +338,9 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin, SequenceMixin):
 
     def suite_progress(self) -> list[dict[str, Any]]:
         """Experiment suites run as `experiment_cell` jobs in this workspace, newest first: cells done / running /
-        queued / failed, mean cell time and ETA (`backend.training.suite_progress.SuiteProgress` fields), plus
+        queued / failed, mean cell time and ETA (`backend.study.suite_progress.SuiteProgress` fields), plus
         "line", the one-line summary the CLI prints."""
-        from backend.training.suite_progress import format_progress, suite_progress
+        from backend.study.suite_progress import format_progress, suite_progress
 
         return [{**p.to_dict(), "line": format_progress(p)}
                 for p in suite_progress(self.queue.list(kind="experiment_cell"))]

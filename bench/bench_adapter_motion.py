@@ -30,7 +30,7 @@ import torch  # noqa: E402
 
 from bench._common import cpu_name, machine_info, table, write_result  # noqa: E402
 from backend.training.run import load_run  # noqa: E402
-from backend.training.suite import (SuiteConfig, cell_config, cell_key, domain_plans,  # noqa: E402
+from backend.study.suite import (SuiteConfig, cell_config, cell_key, domain_plans,  # noqa: E402
                                     suite_lrs, suite_rows)
 from backend.training.trainer import finetune  # noqa: E402
 

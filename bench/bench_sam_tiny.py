@@ -39,7 +39,7 @@ from backend.models.embedded import embedded_metrics, load_embedded  # noqa: E40
 from backend.models.loading import load_checkpoint  # noqa: E402
 from backend.training.evaluator import MODEL_DEFAULT, evaluate  # noqa: E402
 from backend.training.model import AdaptedSAM  # noqa: E402
-from backend.training.statistics import frame_bootstrap_ci  # noqa: E402
+from backend.study.statistics import frame_bootstrap_ci  # noqa: E402
 from bench._common import machine_info, table, write_result  # noqa: E402
 
 DOMAINS = ("tabletop", "transparent", "clutter", "bin", "sequence", "textureless")

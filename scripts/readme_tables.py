@@ -340,7 +340,7 @@ def experiments(shipped: Shipped) -> list[str]:
             continue
         tabs = tabs or {}
         out += ["", f"### Suite `{cfg.get('name', folder.name)}`", "",
-                f"`python -m backend.training.experiments --suite {cfg.get('name', folder.name)}`: "
+                f"`python -m backend.study --suite {cfg.get('name', folder.name)}`: "
                 f"{cfg.get('steps')} training steps per cell ({cfg.get('batch_images')} images × "
                 f"{cfg.get('prompts_per_image')} prompts), seeds {', '.join(map(str, cfg.get('seeds', [])))}, "
                 + (f"a {cfg['image_size']} px input, " if cfg.get("image_size") else "")
@@ -493,7 +493,7 @@ def pilots(shipped: Shipped) -> list[str]:
     if not paths:
         return []
     out = ["", "### The study's pilot", "",
-           "`python -m backend.training.pilot`: learning curves of the positive control (decoder-only) and LoRA r 8, "
+           "`python -m backend.study.pilot`: learning curves of the positive control (decoder-only) and LoRA r 8, "
            "validation point mIoU after k steps. The study's budget is the smallest step at which LoRA beats the "
            "control in every seed by more than the seed spread on every pilot domain."]
     for path in paths:
@@ -502,7 +502,7 @@ def pilots(shipped: Shipped) -> list[str]:
 
 
 def pilot(shipped: Shipped, *, path: Path | None = None, heading: str = "### The study's pilot") -> list[str]:
-    """One pilot (backend.training.pilot): its settings, curves, the rule's gain vs spread per step and what it chose
+    """One pilot (backend.study.pilot): its settings, curves, the rule's gain vs spread per step and what it chose
     so far, stamped with the pilot's base weights."""
     path = path or RESULTS / "experiments" / "study" / "pilot" / "pilot.json"
     d = load(path)

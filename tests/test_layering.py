@@ -1,5 +1,5 @@
-"""Layers import downwards only (docs/design.md): base <- data <- models <- analysis / training / evaluation <- jobs /
-grasping / sessions <- api <- ui. The UI (repsam_ui) reaches the engine through backend.api alone and never
+"""Layers import downwards only (docs/design.md): base <- data <- models <- analysis / training / evaluation <- study
+<- jobs / grasping / sessions <- api <- ui. The UI (repsam_ui) reaches the engine through backend.api alone and never
 imports torch.
 
 Every import counts, at module level or inside a function, so a layer cannot be crossed by hiding the import.
@@ -30,12 +30,13 @@ LAYERS: dict[str, int] = {
     "backend.evaluation": 3,
     "backend.sequences": 3,
     "backend.export": 3,  # ONNX export + the torch-free runtime (reads models only)
-    "backend.jobs": 4,
-    "backend.grasping": 4,
-    "backend.sessions": 4,
-    "backend.api": 5,
-    "backend.facade": 5,  # the parts of backend.api.Engine
-    "repsam_ui": 6,
+    "backend.study": 4,  # the experiment suites: built on fine-tuning and evaluation, run as jobs from above
+    "backend.jobs": 5,
+    "backend.grasping": 5,
+    "backend.sessions": 5,
+    "backend.api": 6,
+    "backend.facade": 6,  # the parts of backend.api.Engine
+    "repsam_ui": 7,
 }
 UI = "repsam_ui"
 UI_MAY_IMPORT = ("backend.api", UI)  # besides the standard library and third-party packages
@@ -150,7 +151,11 @@ def test_the_checker_names_file_line_and_import_of_each_violation(tmp_path):
         "backend/models/loading.py": "from . import registry\nfrom ..training import run\n",
         "backend/training/__init__.py": "",
         "backend/training/config.py": "from backend.models import registry\n",
-        "backend/training/run.py": "",
+        "backend/training/run.py": "def f():\n    from backend.study.suite import SUITES\n",
+        "backend/study/__init__.py": "",
+        "backend/study/suite.py": "from backend.training import run\nfrom backend.jobs.client import JobQueue\n",
+        "backend/jobs/__init__.py": "",
+        "backend/jobs/driver.py": "from backend.study import suite\n",
         "backend/data/__init__.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import backend.api\n",
         "repsam_ui/__init__.py": "",
         "repsam_ui/panel.py": "import viser\nfrom backend import api\nfrom repsam_ui import state\n",
@@ -161,6 +166,8 @@ def test_the_checker_names_file_line_and_import_of_each_violation(tmp_path):
         ("backend/models/adapters.py", 4, "backend.training.config"),  # a function-level import counts
         ("backend/models/loading.py", 2, "backend.training.run"),  # relative imports are resolved
         ("backend/data/__init__.py", 3, "backend.api"),  # so does one made for type checking only
+        ("backend/training/run.py", 2, "backend.study.suite"),  # fine-tuning is below the study
+        ("backend/study/suite.py", 2, "backend.jobs.client"),  # the study is below the job queue
         ("repsam_ui/state.py", 2, "torch"),
         ("repsam_ui/state.py", 3, "backend.models.prompt"),
     }
@@ -170,7 +177,8 @@ def test_the_checker_names_file_line_and_import_of_each_violation(tmp_path):
 
 @pytest.mark.parametrize("module, layer", [
     ("backend.errors", "backend.errors"), ("backend.models.run_folder", "backend.models"),
-    ("backend.training.pretrain.loop", "backend.training"), ("backend.api", "backend.api"),
+    ("backend.training.pretrain.loop", "backend.training"), ("backend.study.suite", "backend.study"),
+    ("backend.api", "backend.api"),
     ("repsam_ui.server", "repsam_ui"), ("numpy", None), ("backend_other", None),
 ])
 def test_layer_of_takes_the_longest_prefix(module, layer):

@@ -164,7 +164,7 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
 
 
 def test_pilot_section_shows_the_curves_and_what_the_rule_chose(tables, tmp_path):
-    from backend.training.pilot import PilotConfig, choose_budget
+    from backend.study.pilot import PilotConfig, choose_budget
 
     cfg = PilotConfig(steps=(25, 50))
     curves = {"textureless": {"decoder-only": {42: {25: 0.40, 50: 0.45}, 123: {25: 0.41, 50: 0.44}},
@@ -184,7 +184,7 @@ def test_pilot_section_shows_the_curves_and_what_the_rule_chose(tables, tmp_path
 
 
 def test_a_pilot_stopped_on_purpose_says_why_and_every_pilot_is_listed(tables, tmp_path, monkeypatch):
-    from backend.training.pilot import PilotConfig
+    from backend.study.pilot import PilotConfig
     import dataclasses
 
     study = tmp_path / "experiments" / "study"

@@ -34,9 +34,9 @@ def test_the_settings_the_study_writes_are_the_ones_the_script_reads(script, tmp
     from dataclasses import replace
     from types import SimpleNamespace
 
-    import backend.training.study as study
+    import backend.study.stages as study
     import backend.training.trainer as trainer
-    from backend.training.suite import SUITES
+    from backend.study.suite import SUITES
 
     def fake_finetune(cfg, **_):
         best = {"decoder-only": 1e-3, "lora": 1e-4}.get(cfg.adapter.method, 3e-4)

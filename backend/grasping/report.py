@@ -151,10 +151,10 @@ def aggregate(records: list[dict[str, Any]], *, scenario: str, models: list[str]
     Trials whose scene offered no graspable target (failure "no_target": decided before any model runs, the same
     for every row) are counted but left out of every rate, since they say nothing about the model.
     Each non-reference model other than the baseline is tested on success against the baseline with a paired
-    t-test over seeds (`backend.training.statistics.paired_ttest`), Holm-corrected as one family; with fewer than
+    t-test over seeds (`backend.study.statistics.paired_ttest`), Holm-corrected as one family; with fewer than
     two seeds p is None.
     """
-    from backend.training.statistics import holm, paired_ttest
+    from backend.study.statistics import holm, paired_ttest
 
     baseline = next((m for m in models if m not in REFERENCE_MODELS), None)
     by_key = {(r["model"], r["seed"], r["trial"]): r for r in records if r.get("scenario") == scenario}

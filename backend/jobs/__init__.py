@@ -61,9 +61,9 @@ Job kinds (`backend.jobs.kinds`)
     "exit" and optionally "crash_on_attempts": [1].
 
     Built-in kinds `experiment_plans` (one domain's CKA plans), `experiment_lr` (one lr-stage trial),
-    `experiment_cell` (one suite cell; all three `backend.training.cell_job`) and `grasp_shard` (one
+    `experiment_cell` (one suite cell; all three `backend.study.cell_job`) and `grasp_shard` (one
     (scenario, model, seed) of a grasping evaluation; `backend.grasping.sharded`) are what the drivers submit:
-    `python -m backend.jobs.suite_driver` (= `python -m backend.training.experiments --workers N`) and
+    `python -m backend.jobs.suite_driver` (= `python -m backend.study --workers N`) and
     `python -m backend.grasping --executor local|ray`. Both start their own workers (`backend.jobs.pool`).
 
 Executors

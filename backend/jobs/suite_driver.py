@@ -1,8 +1,8 @@
 """Run an experiment suite as jobs: submit the missing cells, serve them on local workers or Ray, build the tables.
 
     run_suite_jobs(suite, out=..., driver=DriverConfig(workspace="sessions", workers=2))
-    python -m backend.training.experiments --suite study --workers 2   (hands over to python -m backend.jobs.suite_driver)
-    python -m backend.training.experiments --suite paper ... --executor ray --ray-address auto --device cuda
+    python -m backend.study --suite study --workers 2   (hands over to python -m backend.jobs.suite_driver)
+    python -m backend.study --suite paper ... --executor ray --ray-address auto --device cuda
 
 The driver has each domain's CKA plans computed once, as `experiment_plans` jobs on the workers (cached in
 <out>/cka/; skipped when cached), decides which cells are missing (the same
@@ -78,7 +78,7 @@ class DriverConfig:
 class SuiteRunResult:
     """What a driven suite run did."""
 
-    tables: dict[str, Any]  # the tables' JSON (backend.training.tables)
+    tables: dict[str, Any]  # the tables' JSON (backend.study.tables)
     submitted: list[int]  # job ids this run submitted
     adopted: list[int]  # job ids of cells already queued or running that this run waited for
     skipped: int  # cells already current in <out>/cells/ (not submitted)
@@ -101,7 +101,7 @@ def submit_cells(suite, *, out: Path, data_root: Path | None, driver: DriverConf
     Returns:
         (submitted job ids, adopted job ids, number of cells already current).
     """
-    from backend.training.suite import base_identity, cell_state, suite_cells
+    from backend.study.suite import base_identity, cell_state, suite_cells
 
     base_id = base_identity(suite)
     live = {}
@@ -130,7 +130,7 @@ def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driv
                  log: Callable[[str], None] = print) -> list[int]:
     """Submit an `experiment_plans` job for every domain whose CKA plans are not cached for these base weights
     (adopting one already queued or running). Returns the job ids to wait for."""
-    from backend.training.suite import _current  # noqa: PLC2701 - the suite's own cache rule
+    from backend.study.suite import _current  # noqa: PLC2701 - the suite's own cache rule
 
     live = {(st.config.get("out"), st.config.get("domain"), st.config.get("base")): st.id
             for st in queue.list(states=["queued", "running"], kind="experiment_plans")}
@@ -230,10 +230,10 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     """
     from backend.jobs.client import JobQueue
     from backend.jobs.pool import start_pool
-    from backend.training.suite import _domain_data  # noqa: PLC2701 - same concept, one module apart
-    from backend.training.suite import base_identity, domain_plans, write_suite_header
-    from backend.training.study import moved_blocks, select_learning_rates
-    from backend.training.tables import write_tables
+    from backend.study.suite import _domain_data  # noqa: PLC2701 - same concept, one module apart
+    from backend.study.suite import base_identity, domain_plans, write_suite_header
+    from backend.study.stages import moved_blocks, select_learning_rates
+    from backend.study.tables import write_tables
 
     driver = driver or DriverConfig()
     out = Path(out).resolve()
@@ -297,7 +297,7 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
 def _wait(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None],
           rewrite_tables: Callable[[], Any]) -> list[dict[str, Any]]:
     """Serve until every job in `ids` is done; rewrite the tables whenever a cell lands. Returns the failures."""
-    from backend.training.suite_progress import format_progress, suite_progress
+    from backend.study.suite_progress import format_progress, suite_progress
 
     failed: list[dict[str, Any]] = []
     landed = []
@@ -331,11 +331,11 @@ def _wait(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str]
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI (the arguments of `python -m backend.training.experiments`): run the suite's cells as jobs."""
+    """CLI (the arguments of `python -m backend.study`): run the suite's cells as jobs."""
     import sys
 
     from backend.errors import DatasetError
-    from backend.training.experiments import build_parser, suite_from_args
+    from backend.study.experiments import build_parser, suite_from_args
 
     a = build_parser().parse_args(argv)
     try:

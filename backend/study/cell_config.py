@@ -23,7 +23,7 @@ DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
 
 def suite_from_dict(data: dict[str, Any]):
     """`SuiteConfig` from its JSON dict (lists back to tuples); unknown fields raise ConfigError."""
-    from backend.training.suite import SuiteConfig
+    from backend.study.suite import SuiteConfig
 
     if not isinstance(data, dict):
         raise ConfigError(f"ExperimentCellConfig.suite must be a SuiteConfig JSON object, got {type(data).__name__}")
@@ -58,7 +58,7 @@ class ExperimentCellConfig(JsonConfig):
         c = "ExperimentCellConfig"
         suite = suite_from_dict(self.suite)
         object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))  # its JSON form (lists, not tuples)
-        from backend.training.suite import suite_rows
+        from backend.study.suite import suite_rows
 
         labels = [v.label for v in suite_rows(suite)]
         require(self.variant in labels, c, "variant", f"must be one of the suite's rows {labels}, got {self.variant!r}")
@@ -69,7 +69,7 @@ class ExperimentCellConfig(JsonConfig):
         require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
                 f"must be a folder path or null, got {self.data_root!r}")
         require(isinstance(self.base, str) and self.base != "", c, "base",
-                "must be the suite's base identity (backend.training.experiments.base_identity)")
+                "must be the suite's base identity (backend.study.experiments.base_identity)")
         require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
                 c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
         require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
@@ -113,7 +113,7 @@ class ExperimentPlansConfig(JsonConfig):
 
 @dataclass(frozen=True)
 class ExperimentLrConfig(JsonConfig):
-    """One run of a suite's lr stage (`backend.training.study.LrTrial`) as a job; its JSON lands in <out>/lr/."""
+    """One run of a suite's lr stage (`backend.study.stages.LrTrial`) as a job; its JSON lands in <out>/lr/."""
 
     suite: dict[str, Any] = field(default_factory=dict)  # the SuiteConfig as JSON
     method: str = ""  # a trained method of the suite (its lr representative row is trained)
@@ -131,7 +131,7 @@ class ExperimentLrConfig(JsonConfig):
         c = "ExperimentLrConfig"
         suite = suite_from_dict(self.suite)
         object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))
-        from backend.training.study import _lr_grid, lr_representatives  # noqa: PLC2701 - the stage's own grid rule
+        from backend.study.stages import _lr_grid, lr_representatives  # noqa: PLC2701 - the stage's own grid rule
 
         methods = sorted(lr_representatives(suite))
         require(self.method in methods, c, "method", f"must be one of the suite's trained methods {methods}, "

@@ -1,7 +1,7 @@
 """The `experiment_cell` job kind's run function: one suite cell, resumable, on the device it names.
 
-    JobKind("experiment_cell", "backend.training.cell_config:ExperimentCellConfig",
-            "backend.training.cell_job:run_experiment_cell", resumable=True)
+    JobKind("experiment_cell", "backend.study.cell_config:ExperimentCellConfig",
+            "backend.study.cell_job:run_experiment_cell", resumable=True)
 
 The cell trains in `<out>/work/runs/<cell>/` (stable across attempts), so a re-queued attempt resumes from that
 run's checkpoint; its JSON lands in `<out>/cells/` atomically when it finishes, and a cell whose JSON is already
@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.errors import Cancelled
-from backend.training.cell_config import ExperimentCellConfig, suite_from_dict
+from backend.study.cell_config import ExperimentCellConfig, suite_from_dict
 
 __all__ = ["DeviceSettings", "device_settings", "run_experiment_cell", "run_experiment_plans", "run_experiment_lr"]
 
@@ -91,7 +91,7 @@ def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
     Returns: JSON summary: variant, domain, seed, ran (False: its JSON was already current), cell (its JSON path),
     point mIoU, seconds, the device settings used.
     """
-    from backend.training.experiments import run_cell, suite_rows
+    from backend.study.experiments import run_cell, suite_rows
 
     out, data_root = _confined(config, ctx)
     suite = suite_from_dict(config.suite)
@@ -122,7 +122,7 @@ def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
 
 def run_experiment_plans(config, ctx) -> dict[str, Any]:
     """Run function of `experiment_plans`: one domain's CKA plans into `<out>/cka/<domain>.json` (cached per base)."""
-    from backend.training.suite import _domain_data, domain_plans, suite_rows
+    from backend.study.suite import _domain_data, domain_plans, suite_rows
 
     suite = suite_from_dict(config.suite)
     if config.threads:
@@ -143,7 +143,7 @@ def run_experiment_plans(config, ctx) -> dict[str, Any]:
 
 def run_experiment_lr(config, ctx) -> dict[str, Any]:
     """Run function of `experiment_lr`: one lr-stage trial (resumable), its JSON into <out>/lr/."""
-    from backend.training.study import LrTrial, run_lr_trial
+    from backend.study.stages import LrTrial, run_lr_trial
 
     out, data_root = _confined(config, ctx)
     suite = suite_from_dict(config.suite)

@@ -1,14 +1,14 @@
 """Reading a suite cell's evaluation: its score on a domain and the paired frame bootstrap between two rows.
 
-One definition shared by the experiment tables (`backend.training.tables`) and the study's per-domain findings
-(`backend.training.findings`), so both report the same number for the same cells.
+One definition shared by the experiment tables (`backend.study.tables`) and the study's per-domain findings
+(`backend.study.findings`), so both report the same number for the same cells.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from backend.training.statistics import paired_frame_bootstrap
+from backend.study.statistics import paired_frame_bootstrap
 
 __all__ = ["cell_score", "cell_bootstrap", "instance_means"]
 

@@ -42,7 +42,7 @@ def measure_cell(suite, *, data_root: Path | None, device: str | None = None, th
     import torch
 
     from backend.models.adapters import module_shapes
-    from backend.training.suite import _domain_data, cell_config, suite_rows
+    from backend.study.suite import _domain_data, cell_config, suite_rows
     from backend.training.model import build_base
     from backend.training.trainer import finetune
 
@@ -102,7 +102,7 @@ def _done_cells(out: Path | None, base: str) -> set[tuple[str, str, int]]:
 def _eval_frames(suite, domain: str, data_root: Path | None) -> int:
     if suite.max_eval_frames is not None:
         return suite.max_eval_frames
-    from backend.training.suite import _domain_data
+    from backend.study.suite import _domain_data
     from backend.training.data import load_frames
 
     return len(load_frames(_domain_data(domain, data_root), split=suite.eval_split, max_frames=None))
@@ -114,8 +114,8 @@ def _lr_trials(suite, m: dict[str, Any], scale: float, data_root: Path | None, o
     JSON in <out>/lr/ was made on these weights (the CKA is not computed to check the rest of its key)."""
     if not suite.lr_grid:
         return []
-    from backend.training.study import _lr_grid, lr_representatives  # noqa: PLC2701 - the stage's own grid rule
-    from backend.training.suite import _domain_data, split_size
+    from backend.study.stages import _lr_grid, lr_representatives  # noqa: PLC2701 - the stage's own grid rule
+    from backend.study.suite import _domain_data, split_size
 
     trials = []
     for d in suite.lr_domains or suite.domains[:1]:
@@ -145,7 +145,7 @@ def estimate_suite(suite, *, data_root: Path | None = None, device: str | None =
         JSON-ready dict: machine, suite, measurement, cells [{variant, domain, seed, steps, seconds, done}],
         totals (cells, to_run, device_hours, wall_hours at `workers` cells at once).
     """
-    from backend.training.suite import base_identity, suite_cells
+    from backend.study.suite import base_identity, suite_cells
 
     base = base_identity(suite)
     m = measure or measure_cell(suite, data_root=data_root, device=device, threads=threads)
@@ -207,12 +207,12 @@ def format_estimate(est: dict[str, Any], *, max_rows: int = 40) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI (the arguments of `python -m backend.training.experiments ... --dry-run`): print, optionally write JSON."""
+    """CLI (the arguments of `python -m backend.study ... --dry-run`): print, optionally write JSON."""
     import sys
 
     from backend.data.imageio import write_json
     from backend.errors import ConfigError, DatasetError
-    from backend.training.experiments import build_parser, suite_from_args
+    from backend.study.experiments import build_parser, suite_from_args
 
     argv = list(sys.argv[1:] if argv is None else argv)
     a = build_parser().parse_args(argv)
@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(format_estimate(est))
     if a.json:
-        write_json(a.json, {**est, "command": "python -m backend.training.experiments " + " ".join(argv)})
+        write_json(a.json, {**est, "command": "python -m backend.study " + " ".join(argv)})
         print(f"wrote {a.json}")
     return 0
 

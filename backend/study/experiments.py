@@ -1,18 +1,18 @@
 """The experiment suites: methods x domains x seeds on one base model at equal trainable-parameter budgets.
 
-    python -m backend.training.experiments --suite smoke        # 1 toy domain, 1 seed, a few steps (tests run it)
-    python -m backend.training.experiments --data-root datasets/study --pilot <out>/pilot/pilot.json   # the study
-    python -m backend.training.experiments --suite synthetic --data-root datasets/synth
-    python -m backend.training.experiments --suite study --workers 2             # cells as jobs on 2 local workers
-    python -m backend.training.experiments --suite paper --data-root /data/bench --model sam-vit-h \
+    python -m backend.study --suite smoke        # 1 toy domain, 1 seed, a few steps (tests run it)
+    python -m backend.study --data-root datasets/study --pilot <out>/pilot/pilot.json   # the study
+    python -m backend.study --suite synthetic --data-root datasets/synth
+    python -m backend.study --suite study --workers 2             # cells as jobs on 2 local workers
+    python -m backend.study --suite paper --data-root /data/bench --model sam-vit-h \
         --weights /ckpt/sam_vit_h_4b8939.pth --device cuda --executor ray --ray-address auto [--dry-run]
 
 The `study` suite (the default; design "study", see `variants`) is docs/design.md's protocol: the positive control
 decoder-only beside every encoder adapter, steps from the pilot (`--pilot`, recorded as `steps_source` in
-suite.json), a learning rate per method chosen on the validation split before the cells (backend.training.study:
+suite.json), a learning rate per method chosen on the validation split before the cells (backend.study.stages:
 <out>/lr/, <out>/lr.json), VeRA in its own configuration, test splits of at least `min_test_frames`, per-instance
 scores kept for the frame bootstrap, one seed's adapters kept (<out>/adapters/) for the paired CKA of base vs
-adapted per block (<out>/moved/). Its cost arithmetic is written above SUITES in backend/training/suite.py, which
+adapted per block (<out>/moved/). Its cost arithmetic is written above SUITES in backend/study/suite.py, which
 defines the suites; this module runs them.
 
 Per domain, RepSAM's ranks come from the measured domain CKA between the source domain (natural images) and the
@@ -22,7 +22,7 @@ size knob is matched to the encoder budget of that plan (`match_budget`), and so
 (variant, domain, seed) writes its own JSON under <out>/cells/ and is skipped when present and made on the same
 base weights (their sha256 is recorded), so an interrupted suite resumes, and cells of older weights (or another
 adapter, lr, steps, data cap: `cell_key`) are redone rather than mixed in. Tables (main, RGB-only, ablations, significance) are written as markdown and JSON by
-backend.training.tables.
+backend.study.tables.
 """
 
 from __future__ import annotations
@@ -39,12 +39,12 @@ from typing import Any
 from backend.data.imageio import write_json
 from backend.errors import ConfigError, DatasetError, JobError
 
-# the suite's definition lives in backend.training.suite; its public names are re-exported here for callers
-from backend.training.suite import (CONTROL, LORA_ROW, PROJECT_SEEDS, SUITES, SuiteConfig, Variant, base_identity,
+# the suite's definition lives in backend.study.suite; its public names are re-exported here for callers
+from backend.study.suite import (CONTROL, LORA_ROW, PROJECT_SEEDS, SUITES, SuiteConfig, Variant, base_identity,
                                     cell_adapter, cell_config, cell_key, cell_state, domain_plans,
                                     domain_target_floor, row_name,
                                     split_size, suite_cells, suite_rows, variants, write_suite_header)
-from backend.training.suite import _domain_data  # noqa: PLC2701 - the suite's own data rule
+from backend.study.suite import _domain_data  # noqa: PLC2701 - the suite's own data rule
 
 __all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "run_suite", "run_cell", "cell_state",
            "suite_cells", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key", "row_name",
@@ -90,7 +90,7 @@ def run_cell(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, ou
         "completed": False when `progress` stopped it (no JSON written then). A cell whose exact config another
         row already trained here (`same_config_cell`) is written from that cell, with "same_as": that row.
     """
-    from backend.training.study import compact_eval, keep_cell_adapter
+    from backend.study.stages import compact_eval, keep_cell_adapter
     from backend.training.trainer import finetune
 
     out = Path(out)
@@ -129,8 +129,8 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
     The lr stage (`select_learning_rates`) runs first and the moved-blocks analysis last. Returns the tables'
     JSON. `backend.jobs.suite_driver.run_suite_jobs` runs the same cells as jobs.
     """
-    from backend.training.study import moved_blocks, select_learning_rates
-    from backend.training.tables import write_tables
+    from backend.study.stages import moved_blocks, select_learning_rates
+    from backend.study.tables import write_tables
 
     out = Path(out)
     base_id = base_identity(suite)
@@ -165,7 +165,7 @@ def rewrite_tables(suite: SuiteConfig, out: Path) -> dict[str, Any]:
     Raises:
         ConfigError: `out` holds no suite.json (no suite ran there).
     """
-    from backend.training.tables import write_tables
+    from backend.study.tables import write_tables
 
     out = Path(out)
     if not (out / "suite.json").exists():
@@ -176,7 +176,7 @@ def rewrite_tables(suite: SuiteConfig, out: Path) -> dict[str, Any]:
 
 def build_parser() -> argparse.ArgumentParser:
     """The suite command line (shared with `backend.jobs.suite_driver`, which runs --workers N)."""
-    ap = argparse.ArgumentParser(prog="python -m backend.training.experiments", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m backend.study", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--suite", choices=sorted(SUITES) + ["paper"], default="study",
                     help="a named suite; 'paper' = the paper's design on the benchmarks found under --data-root")
@@ -222,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
 def suite_from_args(a: argparse.Namespace) -> SuiteConfig:
     """The SuiteConfig the parsed command line names (a named suite or the paper's, with the overrides)."""
     if a.suite == "paper":
-        from backend.training.paper_suite import paper_design
+        from backend.study.paper_suite import paper_design
 
         suite = SuiteConfig(**paper_design(a.data_root, model=a.model, weights=a.weights,
                                            allow_missing=a.allow_missing))
@@ -255,23 +255,23 @@ def suite_from_args(a: argparse.Namespace) -> SuiteConfig:
         over["model"] = a.model
     suite = replace(suite, **over) if over else suite
     if getattr(a, "pilot", None):
-        from backend.training.study import suite_from_pilot
+        from backend.study.stages import suite_from_pilot
 
         suite = suite_from_pilot(suite, a.pilot, steps=a.steps or None)
     return suite
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI: run a suite in this process (default). --dry-run hands over to `python -m backend.training.estimate` and
+    """CLI: run a suite in this process (default). --dry-run hands over to `python -m backend.study.estimate` and
     --workers N / --executor ray to `python -m backend.jobs.suite_driver` (the job queue is a layer above
-    training), with the same arguments."""
+    the study), with the same arguments."""
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = build_parser()
     a = ap.parse_args(argv)
     import subprocess
 
     if a.dry_run:  # the estimate measures a cell with the trainer: its own module and process
-        return subprocess.call([sys.executable, "-m", "backend.training.estimate", *argv])
+        return subprocess.call([sys.executable, "-m", "backend.study.estimate", *argv])
     if a.workers >= 1 or a.executor == "ray":
         return subprocess.call([sys.executable, "-m", "backend.jobs.suite_driver", *argv])
     try:

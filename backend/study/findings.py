@@ -23,12 +23,12 @@ from typing import Any
 
 import numpy as np
 
-from backend.training.cell_scores import cell_bootstrap, cell_score
-from backend.training.statistics import holm_family, paired_effect_size, paired_ttest
+from backend.study.cell_scores import cell_bootstrap, cell_score
+from backend.study.statistics import holm_family, paired_effect_size, paired_ttest
 
 __all__ = ["QUESTIONS", "study_findings", "findings_markdown"]
 
-# (key, row a, row b, what "a beats b" would mean). Row labels as `backend.training.suite.variants(design="study")`
+# (key, row a, row b, what "a beats b" would mean). Row labels as `backend.study.suite.variants(design="study")`
 # names them.
 QUESTIONS: tuple[tuple[str, str, str, str], ...] = (
     ("control", "LoRA r 8", "decoder-only",
@@ -104,7 +104,7 @@ def study_findings(cells: list[dict[str, Any]], domains: tuple[str, ...] | list[
     """Every question of `QUESTIONS` on every domain, Holm over the family.
 
     Args:
-        cells: cell records of one suite (one base weights), as `backend.training.tables.load_cells` gives them.
+        cells: cell records of one suite (one base weights), as `backend.study.tables.load_cells` gives them.
         domains: the domains to test on (the study's main domains).
 
     Returns:

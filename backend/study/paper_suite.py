@@ -1,6 +1,6 @@
 """`--suite paper`: the paper's experimental design on the six real benchmarks, found under one data root.
 
-    python -m backend.training.experiments --suite paper --data-root /data/bench --model sam-vit-h \
+    python -m backend.study --suite paper --data-root /data/bench --model sam-vit-h \
         --weights /ckpt/sam_vit_h_4b8939.pth --device cuda --executor ray --ray-address auto
 
 Each sub-folder of the data root is recognised by its layout (`backend.data.formats.detect_format`): OCID,

@@ -1,6 +1,6 @@
 """The study's pilot: learning curves of the positive control (decoder-only) and LoRA r 8, to choose the budget.
 
-    python -m backend.training.pilot --data-root datasets/study --threads 1     # the study's pilot (defaults)
+    python -m backend.study.pilot --data-root datasets/study --threads 1     # the study's pilot (defaults)
 
 Per (domain, method, seed) one run trains to the largest step of `steps` at a constant learning rate after
 warmup (`min_lr_ratio = 1`), evaluating on the validation split at every step of `steps` (`eval_at`), so step k
@@ -57,7 +57,7 @@ class PilotConfig:
     max_val_frames: int | None = 16
     weights: str = "embedded"
     model: str = "sam-tiny"
-    image_size: int | None = 256  # the study's input (see the cost arithmetic above SUITES in backend/training/suite.py)
+    image_size: int | None = 256  # the study's input (see the cost arithmetic above SUITES in backend/study/suite.py)
 
     def __post_init__(self) -> None:
         if not self.domains or not self.seeds or len(self.methods) != 2:
@@ -210,7 +210,7 @@ def run_pilot(cfg: PilotConfig, *, data_root: Path, out: Path, threads: int | No
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m backend.training.pilot", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m backend.study.pilot", description=__doc__.split("\n\n")[0])
     ap.add_argument("--data-root", type=Path, required=True)
     ap.add_argument("--domains", default="textureless,tabletop")
     ap.add_argument("--seeds", default="42,123")

@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from backend.training.cell_scores import cell_score, instance_means
-from backend.training.statistics import (holm, holm_family, linear_trend_test, min_detectable_effect,
+from backend.study.cell_scores import cell_score, instance_means
+from backend.study.statistics import (holm, holm_family, linear_trend_test, min_detectable_effect,
                                          paired_effect_size, paired_frame_bootstrap, paired_ttest)
-from backend.training.suite import CALIBRATED_ROW, CONTROL, LAMBDAS2, LORA_ROW, PAPER_ROW, SHUFFLES
+from backend.study.suite import CALIBRATED_ROW, CONTROL, LAMBDAS2, LORA_ROW, PAPER_ROW, SHUFFLES
 
 __all__ = ["QUESTIONS2", "rank_findings", "edge_trend", "rank_findings_markdown", "study2_report", "study2_markdown",
            "POWER"]
@@ -254,7 +254,7 @@ def _plans(out, domains) -> dict[str, dict[str, Any]]:
 
 def study2_report(cells: list[dict[str, Any]], suite, out) -> dict[str, Any]:
     """Everything the study2 tables say beyond the generic tables: progress, F1, F2 and the plans per domain."""
-    from backend.training.suite import domain_seeds, suite_cells
+    from backend.study.suite import domain_seeds, suite_cells
 
     want = {(v.label, d, s) for v, d, s in suite_cells(suite)}
     done = {(c["variant"], c["domain"], c["seed"]) for c in cells} & want

@@ -24,7 +24,7 @@ from typing import Any
 from backend.data.imageio import write_json
 from backend.errors import ConfigError
 from backend.training.config import FinetuneConfig
-from backend.training.suite import (CONTROL_METHOD, SuiteConfig, Variant, _current, _domain_data, base_identity,
+from backend.study.suite import (CONTROL_METHOD, SuiteConfig, Variant, _current, _domain_data, base_identity,
                                     cell_config, cell_key, domain_plans, row_name, variants)
 
 __all__ = ["select_learning_rates", "LrTrial", "lr_trial_config", "lr_trial_result", "run_lr_trial", "lr_representatives", "suite_from_pilot", "compact_eval", "keep_cell_adapter",
@@ -59,7 +59,7 @@ def suite_from_pilot(suite: SuiteConfig, pilot_json: Path, *, steps: int | None 
     """
     path = Path(pilot_json)
     if not path.exists():
-        raise ConfigError(f"{path} does not exist: run the pilot first (python -m backend.training.pilot)")
+        raise ConfigError(f"{path} does not exist: run the pilot first (python -m backend.study.pilot)")
     pilot = json.loads(path.read_text())
     pc = pilot.get("config") or {}
     for f in ("image_size", "batch_images"):
@@ -69,7 +69,7 @@ def suite_from_pilot(suite: SuiteConfig, pilot_json: Path, *, steps: int | None 
                               "the pilot with the suite's settings or change the suite")
     if pilot.get("complete") is False:
         raise ConfigError(f"{path} is a pilot still running (not every curve is done): its choice may change; "
-                          "let it finish (python -m backend.training.pilot resumes)")
+                          "let it finish (python -m backend.study.pilot resumes)")
     choice = pilot.get("choice") or {}
     step = choice.get("step")
     rule = choice.get("rule", "no rule recorded")
@@ -90,7 +90,7 @@ def suite_from_pilot(suite: SuiteConfig, pilot_json: Path, *, steps: int | None 
 
 def compact_eval(ev: dict[str, Any]) -> dict[str, Any]:
     """A cell's evaluation as stored: the scores, plus per instance only the point / box IoU and frame index
-    (what the paired frame bootstrap of backend.training.tables needs), as short lists."""
+    (what the paired frame bootstrap of backend.study.tables needs), as short lists."""
     for ds in ev["datasets"].values():
         per = ds.pop("per_instance", None) or {}
         if "frame" in per:

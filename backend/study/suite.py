@@ -1,8 +1,8 @@
 """The experiment suites' definition: rows (`Variant`, `variants`), `SuiteConfig`, the named `SUITES`, and what one
 cell is (its CKA rank plans, adapter, FinetuneConfig, identity and whether its record is current).
 
-The runners build on it: `backend.training.experiments` (in process, the CLI), `backend.training.study` (the lr
-stage, kept adapters, which blocks moved), `backend.training.cell_job` and `backend.jobs.suite_driver` (cells as
+The runners build on it: `backend.study.experiments` (in process, the CLI), `backend.study.stages` (the lr
+stage, kept adapters, which blocks moved), `backend.study.cell_job` and `backend.jobs.suite_driver` (cells as
 jobs on local workers or Ray). Nothing here trains.
 """
 
@@ -146,7 +146,7 @@ class SuiteConfig:
         design: the rows ("classic" or "study", see `variants`).
         steps_source: where `steps` comes from (recorded in suite.json; `suite_from_pilot` sets it).
         lr: every cell's learning rate when `lr_grid` is empty.
-        lr_grid: learning rates tried per method on the validation split (the `lr` stage, backend.training.study);
+        lr_grid: learning rates tried per method on the validation split (the `lr` stage, backend.study.stages);
             empty = no lr stage. vera_lr_grid: VeRA's own (higher) range.
         lr_domains: domains of the lr stage (empty = the first domain); lr_val_frames: its validation frames.
         min_test_frames: refuse a domain whose test split has fewer frames (0 = no check).

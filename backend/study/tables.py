@@ -11,7 +11,7 @@ family: in each table, the reference vs every other row; and, where the table ha
 LoRA beats it, paired over the seeds. Encoder parameters are exact per domain (RepSAM's plan and the rows
 matched to it differ by domain). The study's report adds the learning rates chosen on validation (lr.json) and
 which blocks moved (paired CKA base vs adapted, moved/*.json) and its questions tested per domain
-(`backend.training.findings`: where the rank plans actually differ, and at which budgets).
+(`backend.study.findings`: where the rank plans actually differ, and at which budgets).
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from backend.data.imageio import atomic_write_bytes, write_json
-from backend.training.cell_scores import cell_bootstrap, cell_score
-from backend.training.statistics import holm, mean_ci, paired_ttest
+from backend.study.cell_scores import cell_bootstrap, cell_score
+from backend.study.statistics import holm, mean_ci, paired_ttest
 
 __all__ = ["same_as_notes", "load_cells", "build_tables", "write_tables", "to_markdown", "TABLES", "STUDY_TABLES",
            "STUDY2_TABLES", "CONTROL"]
@@ -231,7 +231,7 @@ def to_markdown(tables: dict[str, Any]) -> str:
             continue
         lines += _tests_md(t["significance"], "Δ mIoU")
     if tables.get("_findings"):
-        from backend.training.findings import findings_markdown
+        from backend.study.findings import findings_markdown
 
         lines += ["## What the study shows, per domain", "", *findings_markdown(tables["_findings"]), ""]
     moved = tables.get("_moved") or {}
@@ -271,18 +271,18 @@ def write_tables(out: Path, *, suite, variants: list, base: str | None = None) -
     if moved:
         tables["_moved"] = moved
     if design == "study":
-        from backend.training.findings import study_findings
+        from backend.study.findings import study_findings
 
         tables["_findings"] = study_findings(cells, tuple(suite.domains))
         if suite.ablation_domains:  # round one's lambda sweep read as a trend: post hoc (round two pre-registers it)
-            from backend.training.rank_findings import edge_trend
+            from backend.study.rank_findings import edge_trend
 
             trend = edge_trend(cells, suite.ablation_domains[0], rows={
                 0.0: "+ depth", 0.25: "repsam lambda=0.25", 0.5: "repsam", 1.0: "repsam lambda=1"})
             if trend:
                 tables["_trend_post_hoc"] = trend
     if design == "study2":
-        from backend.training.rank_findings import study2_report
+        from backend.study.rank_findings import study2_report
 
         tables["_study2"] = study2_report(cells, suite, out)
     write_json(out / "tables.json", tables)
@@ -295,7 +295,7 @@ def write_tables(out: Path, *, suite, variants: list, base: str | None = None) -
                  f"{', '.join(map(str, lr_rec.get('seeds') or [lr_rec['seed']]))}; {lr_rec['rule']}): " + ", ".join(
                      f"{m} {c['lr']:g}" for m, c in lr_rec["methods"].items()) + ".\n\n")
     if design == "study2":
-        from backend.training.rank_findings import study2_markdown
+        from backend.study.rank_findings import study2_markdown
 
         head += "\n".join(study2_markdown(tables["_study2"])) + "\n\n"
     atomic_write_bytes(out / "tables.md", (head + to_markdown(tables)).encode())

@@ -5,8 +5,8 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, replace
 
-from backend.training.experiments import SUITES
-from backend.training.suite_progress import SuiteProgress, format_progress
+from backend.study.experiments import SUITES
+from backend.study.suite_progress import SuiteProgress, format_progress
 
 
 def _cell(ws, variant: str) -> dict:

@@ -119,7 +119,7 @@ def test_worker_refuses_what_bypassed_submit_and_a_damaged_row_fails_alone(tmp_p
     outside = tmp_path / "escaped_eval"
     from dataclasses import asdict
 
-    from backend.training.suite import SUITES
+    from backend.study.suite import SUITES
 
     plans = {"suite": asdict(SUITES["smoke"]), "domain": "toy", "out": str(workspace / "suite"), "base": "b"}
     ids = {}

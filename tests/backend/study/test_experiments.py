@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from backend.training.experiments import SUITES, run_suite, variants
+from backend.study.experiments import SUITES, run_suite, variants
 
 
 def test_variants_cover_the_tables():
@@ -61,7 +61,7 @@ def test_cells_of_other_base_weights_are_redone_not_mixed(tmp_path):
 
     from backend.models.embedded import save_embedded
     from backend.models.registry import build_model
-    from backend.training.experiments import base_identity
+    from backend.study.experiments import base_identity
 
     import torch
 
@@ -93,8 +93,8 @@ def test_a_row_that_trains_another_rows_adapter_is_copied_not_trained_again(tmp_
     shuffled controls the same adapter as repsam-rgb: their cells are copied from it and the tables say so."""
     from dataclasses import replace
 
-    import backend.training.experiments as experiments
-    import backend.training.suite as suite_mod
+    import backend.study.experiments as experiments
+    import backend.study.suite as suite_mod
 
     uniform = {b: 8 for b in range(12)}
     plans = {"shapes": [[(128, 384), (128, 128)]] * 12, "budget": 8 * 12 * (128 + 384 + 128 + 128),

@@ -9,8 +9,8 @@ import json
 import numpy as np
 import pytest
 
-from backend.training.findings import QUESTIONS, study_findings
-from backend.training.suite import SUITES, variants
+from backend.study.findings import QUESTIONS, study_findings
+from backend.study.suite import SUITES, variants
 
 FRAMES = np.repeat(np.arange(40), 3)  # 40 test frames, 3 instances each
 SEEDS = (42, 123, 456, 789, 1024)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from backend.errors import ConfigError, DatasetError
-from backend.training.experiments import SuiteConfig
-from backend.training.paper_suite import PAPER_FORMATS, find_benchmarks, paper_design
+from backend.study.experiments import SuiteConfig
+from backend.study.paper_suite import PAPER_FORMATS, find_benchmarks, paper_design
 
 
 def paper_suite(root, **kw) -> SuiteConfig:

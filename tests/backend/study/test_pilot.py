@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from backend.data.synthetic.generate import generate
-from backend.training.pilot import PilotConfig, _same_run, choose_budget, run_pilot
+from backend.study.pilot import PilotConfig, _same_run, choose_budget, run_pilot
 
 
 def test_budget_rule_needs_every_seed_above_the_spread():
@@ -51,7 +51,7 @@ def test_a_curve_is_the_same_run_wherever_its_folders_are_named_from():
 def test_the_adapters_encoder_rate_is_its_own_and_every_decoder_trains_at_the_controls():
     from pathlib import Path
 
-    from backend.training.pilot import _finetune_config
+    from backend.study.pilot import _finetune_config
 
     cfg = PilotConfig(lr=3e-4, adapter_lr=1e-3)
     ctl = _finetune_config(cfg, "d", Path("d"), "decoder-only", 42, Path("w"))

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from backend.training.rank_findings import edge_trend, rank_findings, rank_findings_markdown
+from backend.study.rank_findings import edge_trend, rank_findings, rank_findings_markdown
 
 FRAMES = np.repeat(np.arange(40), 3)
 SEEDS = (42, 123, 456, 789, 1024, 2000, 2001, 2002, 2003, 2004)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from backend.training.statistics import compare_to_reference, holm, mean_ci, paired_ttest
+from backend.study.statistics import compare_to_reference, holm, mean_ci, paired_ttest
 
 
 def test_paired_ttest_matches_scipy_and_ci_matches_t_interval():
@@ -49,7 +49,7 @@ def test_compare_to_reference_family():
 
 
 def test_frame_bootstrap_ci_resamples_frames_not_instances():
-    from backend.training.statistics import frame_bootstrap_ci
+    from backend.study.statistics import frame_bootstrap_ci
 
     rng = np.random.default_rng(1)
     # 40 frames of 8 instances; each frame's instances share a frame-level offset (correlated within a frame)
@@ -66,7 +66,7 @@ def test_frame_bootstrap_ci_resamples_frames_not_instances():
 
 
 def test_frame_bootstrap_ci_degenerate_and_bad_input():
-    from backend.training.statistics import frame_bootstrap_ci
+    from backend.study.statistics import frame_bootstrap_ci
 
     one = frame_bootstrap_ci([0.2, 0.4], [7, 7])  # a single frame: no spread to resample
     assert (one.low, one.mean, one.high, one.n) == (pytest.approx(0.3), pytest.approx(0.3), pytest.approx(0.3), 1)
@@ -77,7 +77,7 @@ def test_frame_bootstrap_ci_degenerate_and_bad_input():
 
 
 def test_paired_frame_bootstrap_pairs_frames_and_averages_domains():
-    from backend.training.statistics import frame_bootstrap_ci, paired_frame_bootstrap
+    from backend.study.statistics import frame_bootstrap_ci, paired_frame_bootstrap
 
     rng = np.random.default_rng(2)
     frames = np.repeat(np.arange(40), 6)
@@ -112,7 +112,7 @@ def test_paired_ttest_tests_near_identical_pairs_instead_of_calling_them_infinit
 
 
 def test_trend_test_recovers_a_known_slope_and_mde_matches_a_simulation():
-    from backend.training.statistics import linear_trend_test, min_detectable_effect, paired_effect_size
+    from backend.study.statistics import linear_trend_test, min_detectable_effect, paired_effect_size
 
     rng = np.random.default_rng(0)
     lam = [0.0, 0.25, 0.5, 1.0]

@@ -10,9 +10,9 @@ from types import SimpleNamespace
 import pytest
 
 from backend.errors import ConfigError, DatasetError
-from backend.training.experiments import (SUITES, SuiteConfig, cell_adapter, cell_config, domain_plans,
+from backend.study.experiments import (SUITES, SuiteConfig, cell_adapter, cell_config, domain_plans,
                                           variants)
-from backend.training.study import compact_eval, select_learning_rates, suite_from_pilot
+from backend.study.stages import compact_eval, select_learning_rates, suite_from_pilot
 
 SHAPES = [[(128, 384), (128, 128)]] * 12  # sam-tiny's attn.qkv / attn.proj
 PLANS = {"shapes": SHAPES, "budget": 86016,
@@ -22,7 +22,7 @@ PLANS = {"shapes": SHAPES, "budget": 86016,
 
 
 def test_study_is_the_default_suite_and_round_trips():
-    from backend.training.experiments import build_parser
+    from backend.study.experiments import build_parser
 
     assert build_parser().parse_args([]).suite == "study"
     s = SUITES["study"]
@@ -103,7 +103,7 @@ def test_steps_from_the_pilot(tmp_path):
 def test_the_study_runs_at_256_px_and_records_it_in_every_identity(tmp_path):
     from dataclasses import replace
 
-    from backend.training.experiments import base_identity
+    from backend.study.experiments import base_identity
 
     suite = SUITES["study"]
     assert suite.image_size == 256 and suite.batch_images == 1
@@ -120,7 +120,7 @@ def test_a_test_split_below_the_floor_is_refused(tmp_path):
 
 
 def test_only_the_chosen_seed_and_rows_keep_their_adapters(tmp_path):
-    from backend.training.study import keep_cell_adapter
+    from backend.study.stages import keep_cell_adapter
 
     run = tmp_path / "run"
     (run / "adapter").mkdir(parents=True)
@@ -154,7 +154,7 @@ def test_lr_stage_picks_the_best_validation_lr_resumes_and_never_reads_test(tmp_
                                run_dir=tmp_path / "runs" / cfg.run_name, completed=True)
 
     monkeypatch.setattr(trainer, "finetune", fake_finetune)
-    import backend.training.study as study
+    import backend.study.stages as study
 
     monkeypatch.setattr(study, "domain_plans", lambda *a, **k: PLANS)  # the CKA is the smoke suite's business
     suite = replace(SUITES["smoke"], main_methods=("zero-shot", "decoder-only"), lr_grid=(1e-4, 1e-3))

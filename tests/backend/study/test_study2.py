@@ -10,9 +10,9 @@ from types import SimpleNamespace
 import pytest
 
 from backend.errors import ConfigError
-from backend.training.experiments import SUITES, SuiteConfig, cell_adapter, variants
-from backend.training.study import select_learning_rates
-from backend.training.suite import domain_seeds, suite_cells
+from backend.study.experiments import SUITES, SuiteConfig, cell_adapter, variants
+from backend.study.stages import select_learning_rates
+from backend.study.suite import domain_seeds, suite_cells
 
 SHAPES = [[(128, 384), (128, 128)]] * 12  # sam-tiny's attn.qkv / attn.proj
 PAPER = {b: (8 if b < 3 else 4) for b in range(12)}
@@ -69,7 +69,7 @@ def test_budget_matched_rows_follow_their_rule():
 
 
 def test_lr_stage_two_seeds_extends_a_winning_edge(tmp_path, monkeypatch):
-    import backend.training.study as study
+    import backend.study.stages as study
     import backend.training.trainer as trainer
 
     calls = []
@@ -104,7 +104,7 @@ def test_independent_cka_seeds_draw_disjoint_images_and_plan_both_rules(tmp_path
     """The CKA of a suite with cka_seeds: each seed its own train frames and natural halves (the report says
     independent_seeds), the paper and calibrated plans with their budgets; too few train frames is refused."""
     from backend.errors import DatasetError
-    from backend.training.suite import domain_plans
+    from backend.study.suite import domain_plans
 
     suite = replace(SUITES["smoke"], cka_images=2, cka_seeds=3)
     res = domain_plans(suite, "toy", "toy", tmp_path, {"paper", "calibrated", "random:paper:1"})
@@ -120,7 +120,7 @@ def test_target_floor_from_scene_disjoint_halves(tmp_path):
     import numpy as np
 
     from backend.analysis.images import draw_group_halves, scene_of
-    from backend.training.suite import domain_target_floor
+    from backend.study.suite import domain_target_floor
 
     groups = ["a", "a", "b", "b", "c", "c", "d", "d", "e", "e"]
     for seed in (1, 2, 3):

@@ -19,10 +19,10 @@ from backend.errors import ConfigError
 from backend.jobs import JobQueue
 from backend.jobs.kinds import validate_config
 from backend.jobs.suite_driver import DriverConfig
-from backend.training.cell_config import ExperimentCellConfig
+from backend.study.cell_config import ExperimentCellConfig
 from backend.jobs.suite_driver import main as driver_main
-from backend.training.experiments import SUITES
-from backend.training.experiments import main as experiments_main
+from backend.study.experiments import SUITES
+from backend.study.experiments import main as experiments_main
 from tests.fixtures.datasets import make_wisdom
 
 N_CELLS = 2  # repsam and repsam-rgb on WISDOM, seed 42 (no baseline rows: "--methods repsam")
@@ -92,8 +92,8 @@ def test_a_gpu_cka_job_on_a_node_without_cuda_says_so(tmp_path):
 
     if torch.cuda.is_available():
         pytest.skip("this node has CUDA")
-    from backend.training.cell_config import ExperimentPlansConfig
-    from backend.training.cell_job import run_experiment_plans
+    from backend.study.cell_config import ExperimentPlansConfig
+    from backend.study.cell_job import run_experiment_plans
 
     cfg = ExperimentPlansConfig(suite=asdict(SUITES["smoke"]), domain="toy", out=str(tmp_path), base="b",
                                 device="cuda")
@@ -103,7 +103,7 @@ def test_a_gpu_cka_job_on_a_node_without_cuda_says_so(tmp_path):
 
 
 def test_device_plumbing_on_cpu():
-    from backend.training.cell_job import device_settings
+    from backend.study.cell_job import device_settings
 
     cpu = device_settings("cpu")
     assert cpu == device_settings(None, cuda_available=False)

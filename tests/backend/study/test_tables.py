@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.training.experiments import SUITES, variants
-from backend.training.tables import STUDY_TABLES, build_tables, to_markdown, write_tables
+from backend.study.experiments import SUITES, variants
+from backend.study.tables import STUDY_TABLES, build_tables, to_markdown, write_tables
 
 DOMAINS = ("textureless", "tabletop")
 FRAMES = np.repeat(np.arange(40), 3)  # 40 test frames, 3 instances each
