@@ -45,7 +45,7 @@ def test_the_settings_the_study_writes_are_the_ones_the_script_reads(script, tmp
                                run_dir=tmp_path / "runs" / cfg.run_name, completed=True)
 
     monkeypatch.setattr(trainer, "finetune", fake_finetune)
-    from tests.backend.training.test_study import PLANS
+    from tests.backend.study.test_study import PLANS
 
     monkeypatch.setattr(study, "domain_plans", lambda *a, **k: PLANS)
     suite = replace(SUITES["smoke"], main_methods=("zero-shot", "decoder-only", "lora"), lr_grid=(1e-4, 3e-4, 1e-3))

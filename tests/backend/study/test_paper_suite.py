@@ -40,4 +40,4 @@ def test_missing_benchmarks_are_refused_unless_allowed(tmp_path):
     assert len(PAPER_FORMATS) == 6
 
 
-# The paper suite end to end through local workers and Ray: tests/backend/training/test_suite_jobs.py
+# The paper suite end to end through local workers and Ray: tests/backend/study/test_suite_jobs.py
