@@ -30,8 +30,8 @@ import torch  # noqa: E402
 
 from bench._common import cpu_name, machine_info, table, write_result  # noqa: E402
 from backend.training.run import load_run  # noqa: E402
-from backend.study.suite import (SuiteConfig, cell_config, cell_key, domain_plans,  # noqa: E402
-                                    suite_lrs, suite_rows)
+from backend.study.plans import suite_plans  # noqa: E402
+from backend.study.suite import SuiteConfig, cell_config, cell_key, suite_lrs, suite_rows  # noqa: E402
 from backend.training.trainer import finetune  # noqa: E402
 
 STUDY = ROOT / "bench" / "results" / "experiments" / "study"
@@ -79,8 +79,7 @@ def main() -> None:
     unknown = [r for r in wanted if r not in by_label]
     if unknown:
         sys.exit(f"unknown study rows {unknown}; the study's rows are {list(by_label)}")
-    strategies = {v.strategy for v in suite_rows(suite) if v.method == "repsam"}
-    plans = domain_plans(suite, a.domain, str(data), STUDY, strategies)  # the committed CKA cache
+    plans = suite_plans(suite, a.domain, out=STUDY, data_root=Path(a.data_root))  # the committed CKA cache
     rows, detail = [], {}
     with tempfile.TemporaryDirectory() as work:
         for label in wanted:

@@ -34,6 +34,7 @@ def test_the_settings_the_study_writes_are_the_ones_the_script_reads(script, tmp
     from dataclasses import replace
     from types import SimpleNamespace
 
+    import backend.study.plans as plans_mod
     import backend.study.stages as study
     import backend.training.trainer as trainer
     from backend.study.suite import SUITES
@@ -47,7 +48,7 @@ def test_the_settings_the_study_writes_are_the_ones_the_script_reads(script, tmp
     monkeypatch.setattr(trainer, "finetune", fake_finetune)
     from tests.backend.study.test_study import PLANS
 
-    monkeypatch.setattr(study, "domain_plans", lambda *a, **k: PLANS)
+    monkeypatch.setattr(plans_mod, "domain_plans", lambda *a, **k: PLANS)
     suite = replace(SUITES["smoke"], main_methods=("zero-shot", "decoder-only", "lora"), lr_grid=(1e-4, 3e-4, 1e-3))
     study.select_learning_rates(suite, out=tmp_path / "out", data_root=None, threads=1)
     s = script.study_settings(tmp_path / "out" / "settings.json", steps=77, batch_images=2, lr=2e-4)

@@ -101,7 +101,8 @@ def submit_cells(suite, *, out: Path, data_root: Path | None, driver: DriverConf
     Returns:
         (submitted job ids, adopted job ids, number of cells already current).
     """
-    from backend.study.suite import base_identity, cell_state, suite_cells
+    from backend.study.plans import cell_state
+    from backend.study.suite import base_identity, suite_cells
 
     base_id = base_identity(suite)
     live = {}
@@ -130,14 +131,13 @@ def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driv
                  log: Callable[[str], None] = print) -> list[int]:
     """Submit an `experiment_plans` job for every domain whose CKA plans are not cached for these base weights
     (adopting one already queued or running). Returns the job ids to wait for."""
-    from backend.study.suite import _current  # noqa: PLC2701 - the suite's own cache rule
+    from backend.study.plans import cached_plans
 
     live = {(st.config.get("out"), st.config.get("domain"), st.config.get("base")): st.id
             for st in queue.list(states=["queued", "running"], kind="experiment_plans")}
     ids = []
     for d in suite.domains:
-        cached = _current(Path(out) / "cka" / f"{d}.json", base_id)
-        if cached is not None and "report" in cached:
+        if cached_plans(out, d, base_id) is not None:
             continue
         key = (str(out), d, base_id)
         if key in live:
@@ -230,8 +230,8 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     """
     from backend.jobs.client import JobQueue
     from backend.jobs.pool import start_pool
-    from backend.study.suite import _domain_data  # noqa: PLC2701 - same concept, one module apart
-    from backend.study.suite import base_identity, domain_plans, write_suite_header
+    from backend.study.plans import suite_plans
+    from backend.study.suite import base_identity, write_suite_header
     from backend.study.stages import moved_blocks, select_learning_rates
     from backend.study.tables import write_tables
 
@@ -239,7 +239,6 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     out = Path(out).resolve()
     base_id = base_identity(suite)
     rows = write_suite_header(suite, out, base_id)
-    strategies = {r.strategy for r in rows if r.method == "repsam"}
     queue = JobQueue(driver.workspace)
     pool = None
 
@@ -262,7 +261,7 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
                 raise JobError("the CKA plans of " + "; ".join(bad) + f" failed; their logs: `python -m backend.jobs "
                                f"log <id> --workspace {driver.workspace}`")
         for d in suite.domains:  # cached now: reads <out>/cka/<domain>.json
-            domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id)
+            suite_plans(suite, d, out=out, data_root=data_root, base_id=base_id)
         if suite.lr_grid:  # the lr stage (resumable, one seed): two waves of jobs; every cell reads <out>/lr.json
             log(f"{suite.name}: learning-rate stage on the validation split (resumes from {out / 'lr'})")
 

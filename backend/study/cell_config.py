@@ -69,7 +69,7 @@ class ExperimentCellConfig(JsonConfig):
         require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
                 f"must be a folder path or null, got {self.data_root!r}")
         require(isinstance(self.base, str) and self.base != "", c, "base",
-                "must be the suite's base identity (backend.study.experiments.base_identity)")
+                "must be the suite's base identity (backend.study.suite.base_identity)")
         require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
                 c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
         require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
@@ -131,18 +131,18 @@ class ExperimentLrConfig(JsonConfig):
         c = "ExperimentLrConfig"
         suite = suite_from_dict(self.suite)
         object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))
-        from backend.study.stages import _lr_grid, lr_representatives  # noqa: PLC2701 - the stage's own grid rule
+        from backend.study.stages import lr_domains, lr_grid, lr_representatives
 
         methods = sorted(lr_representatives(suite))
         require(self.method in methods, c, "method", f"must be one of the suite's trained methods {methods}, "
                 f"got {self.method!r}")
-        grid = list(_lr_grid(suite, self.method))
+        grid = list(lr_grid(suite, self.method))
         require(isinstance(self.lr, (int, float)) and (self.lr in grid or (suite.lr_extend and 0 < self.lr < 1)),
                 c, "lr", f"must be one of {self.method}'s grid {grid} (or a step past it when the suite extends its "
                 f"grid), got {self.lr!r}")
         require(self.seed is None or self.seed in suite.lr_seeds, c, "seed",
                 f"must be null or one of the suite's lr seeds {list(suite.lr_seeds)}, got {self.seed!r}")
-        domains = list(suite.lr_domains or suite.domains[:1])
+        domains = list(lr_domains(suite))
         require(self.domain in domains, c, "domain", f"must be one of the lr domains {domains}, got {self.domain!r}")
         require(self.control_lr is None or (isinstance(self.control_lr, (int, float)) and 0 < self.control_lr < 1),
                 c, "control_lr", f"must be null or a rate in (0, 1), got {self.control_lr!r}")

@@ -91,7 +91,8 @@ def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
     Returns: JSON summary: variant, domain, seed, ran (False: its JSON was already current), cell (its JSON path),
     point mIoU, seconds, the device settings used.
     """
-    from backend.study.experiments import run_cell, suite_rows
+    from backend.study.experiments import run_cell
+    from backend.study.suite import suite_rows
 
     out, data_root = _confined(config, ctx)
     suite = suite_from_dict(config.suite)
@@ -122,21 +123,19 @@ def run_experiment_cell(config: ExperimentCellConfig, ctx) -> dict[str, Any]:
 
 def run_experiment_plans(config, ctx) -> dict[str, Any]:
     """Run function of `experiment_plans`: one domain's CKA plans into `<out>/cka/<domain>.json` (cached per base)."""
-    from backend.study.suite import _domain_data, domain_plans, suite_rows
+    from backend.study.plans import suite_plans
 
     suite = suite_from_dict(config.suite)
     if config.threads:
         import torch
 
         torch.set_num_threads(config.threads)
-    rows = suite_rows(suite)
     ctx.progress(0.0, message=f"CKA plans of {config.domain} ({suite.cka_images} images, {suite.model}, "
                               f"{config.device or 'cpu'})")
     dev = config.device or "cpu"
     _require_device(dev, f"the CKA plans of {config.domain}")
     out, data_root = _confined(config, ctx)
-    plans = domain_plans(suite, config.domain, _domain_data(config.domain, data_root), out,
-                         {r.strategy for r in rows if r.method == "repsam"}, base_id=config.base, device=dev)
+    plans = suite_plans(suite, config.domain, out=out, data_root=data_root, base_id=config.base, device=dev)
     ctx.log(f"plans of {config.domain}: regimes {plans['plans']['regimes']}, encoder budget {plans['budget']:,}")
     return {"domain": config.domain, "budget": plans["budget"], "shifted": plans["shifted"]}
 

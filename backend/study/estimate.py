@@ -42,7 +42,8 @@ def measure_cell(suite, *, data_root: Path | None, device: str | None = None, th
     import torch
 
     from backend.models.adapters import module_shapes
-    from backend.study.suite import _domain_data, cell_config, suite_rows
+    from backend.study.plans import plan_strategies, uniform_budget
+    from backend.study.suite import cell_config, domain_data, rank_strategies, suite_rows
     from backend.training.model import build_base
     from backend.training.trainer import finetune
 
@@ -52,11 +53,11 @@ def measure_cell(suite, *, data_root: Path | None, device: str | None = None, th
     rows = suite_rows(suite)
     v = next((r for r in rows if r.label == "repsam"), rows[-1])
     domain = suite.domains[0]
-    data = _domain_data(domain, data_root)
+    data = domain_data(domain, data_root)
     shapes = module_shapes(build_base(suite.model, suite.weights, image_size=suite.image_size))
     uniform = {i: suite.budget_rank for i in range(len(shapes))}  # the plan's cost, without computing the CKA
-    plans = {"plans": {s: uniform for s in {r.strategy for r in rows} | {"regimes"}}, "shapes": shapes,
-             "budget": suite.budget_rank * sum(i + o for blk in shapes for i, o in blk)}
+    plans = {"plans": {s: uniform for s in plan_strategies(rank_strategies(rows))}, "shapes": shapes,
+             "budget": uniform_budget(shapes, suite.budget_rank)}
     batch = batch_images or (suite.batch_images if dev.startswith("cuda") else 1)
     with tempfile.TemporaryDirectory(prefix="repsam-estimate-") as tmp:
         cfg, _ = cell_config(suite, v, domain, data, suite.seeds[0], plans, Path(tmp))
@@ -102,10 +103,10 @@ def _done_cells(out: Path | None, base: str) -> set[tuple[str, str, int]]:
 def _eval_frames(suite, domain: str, data_root: Path | None) -> int:
     if suite.max_eval_frames is not None:
         return suite.max_eval_frames
-    from backend.study.suite import _domain_data
+    from backend.study.suite import domain_data
     from backend.training.data import load_frames
 
-    return len(load_frames(_domain_data(domain, data_root), split=suite.eval_split, max_frames=None))
+    return len(load_frames(domain_data(domain, data_root), split=suite.eval_split, max_frames=None))
 
 
 def _lr_trials(suite, m: dict[str, Any], scale: float, data_root: Path | None, out: Path | None,
@@ -114,25 +115,25 @@ def _lr_trials(suite, m: dict[str, Any], scale: float, data_root: Path | None, o
     JSON in <out>/lr/ was made on these weights (the CKA is not computed to check the rest of its key)."""
     if not suite.lr_grid:
         return []
-    from backend.study.stages import _lr_grid, lr_representatives  # noqa: PLC2701 - the stage's own grid rule
-    from backend.study.suite import _domain_data, split_size
+    from backend.study.plans import split_size
+    from backend.study.stages import lr_domains, lr_representatives, lr_trials
+    from backend.study.suite import domain_data
 
+    frames = {}
+    for d in lr_domains(suite):
+        n_val = split_size(domain_data(d, data_root), "val")
+        frames[d] = n_val if suite.lr_val_frames is None else min(n_val, suite.lr_val_frames)
     trials = []
-    for d in suite.lr_domains or suite.domains[:1]:
-        n_val = split_size(_domain_data(d, data_root), "val")
-        frames = n_val if suite.lr_val_frames is None else min(n_val, suite.lr_val_frames)
-        for method in lr_representatives(suite):
-            for lr, seed in [(lr, s) for lr in _lr_grid(suite, method) for s in (suite.lr_seeds or (None,))]:
-                name = f"{method}__{d}__lr{lr:g}" + ("" if seed is None else f"__s{seed}")
-                path = None if out is None else Path(out) / "lr" / f"{name}.json"
-                try:
-                    done = path is not None and json.loads(path.read_text()).get("base") == base
-                except (OSError, json.JSONDecodeError):
-                    done = False
-                trials.append({"method": method, "domain": d, "lr": lr, "seed": seed, "steps": suite.steps,
-                               "val_frames": frames,
-                               "seconds": round(m["setup_s"] + suite.steps * m["step_s"] * scale
-                                                + frames * m["eval_s_per_frame"], 1), "done": done})
+    for t in (t for method in lr_representatives(suite) for t in lr_trials(suite, method)):
+        path = None if out is None else Path(out) / "lr" / f"{t.name}.json"
+        try:
+            done = path is not None and json.loads(path.read_text()).get("base") == base
+        except (OSError, json.JSONDecodeError):
+            done = False
+        trials.append({"method": t.method, "domain": t.domain, "lr": t.lr, "seed": t.seed, "steps": suite.steps,
+                       "val_frames": frames[t.domain],
+                       "seconds": round(m["setup_s"] + suite.steps * m["step_s"] * scale
+                                        + frames[t.domain] * m["eval_s_per_frame"], 1), "done": done})
     return trials
 
 

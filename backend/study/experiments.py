@@ -21,8 +21,8 @@ size knob is matched to the encoder budget of that plan (`match_budget`), and so
 (the study's LoRA row is uniform r 8, the pilot's); VeRA runs in its own configuration (`cell_adapter`). Each cell
 (variant, domain, seed) writes its own JSON under <out>/cells/ and is skipped when present and made on the same
 base weights (their sha256 is recorded), so an interrupted suite resumes, and cells of older weights (or another
-adapter, lr, steps, data cap: `cell_key`) are redone rather than mixed in. Tables (main, RGB-only, ablations, significance) are written as markdown and JSON by
-backend.study.tables.
+adapter, lr, steps, data cap: `cell_key`) are redone rather than mixed in. Tables (main, RGB-only, ablations,
+significance) are written as markdown and JSON by backend.study.tables.
 """
 
 from __future__ import annotations
@@ -39,16 +39,11 @@ from typing import Any
 from backend.data.imageio import write_json
 from backend.errors import ConfigError, DatasetError, JobError
 
-# the suite's definition lives in backend.study.suite; its public names are re-exported here for callers
-from backend.study.suite import (CONTROL, LORA_ROW, PROJECT_SEEDS, SUITES, SuiteConfig, Variant, base_identity,
-                                    cell_adapter, cell_config, cell_key, cell_state, domain_plans,
-                                    domain_target_floor, row_name,
-                                    split_size, suite_cells, suite_rows, variants, write_suite_header)
-from backend.study.suite import _domain_data  # noqa: PLC2701 - the suite's own data rule
+from backend.study.plans import cell_state, domain_target_floor, suite_plans
+from backend.study.suite import (SUITES, SuiteConfig, Variant, base_identity, cell_key, domain_data, suite_cells,
+                                 suite_rows, write_suite_header)
 
-__all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "run_suite", "run_cell", "cell_state",
-           "suite_cells", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key", "row_name",
-           "domain_plans", "split_size", "CONTROL", "LORA_ROW", "build_parser", "suite_from_args", "same_config_cell"]
+__all__ = ["run_suite", "run_cell", "rewrite_tables", "build_parser", "suite_from_args", "same_config_cell", "main"]
 
 
 def same_config_cell(out: Path, cfg, domain: str, seed: int, base_id: str, *, skip: Path | None = None
@@ -139,11 +134,10 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
         import torch
 
         torch.set_num_threads(threads)
-    strategies = {r.strategy for r in rows if r.method == "repsam"}
     for d in suite.domains:  # each domain's CKA plans on `device` first (cached in <out>/cka/)
-        domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id, device=device)
+        suite_plans(suite, d, out=out, data_root=data_root, base_id=base_id, device=device)
         if suite.cka_seeds:  # with independent CKA seeds, the target-vs-target floor beside them (a diagnostic)
-            domain_target_floor(suite, d, _domain_data(d, data_root), out, base_id=base_id, device=device)
+            domain_target_floor(suite, d, domain_data(d, data_root), out, base_id=base_id, device=device)
     lrs = select_learning_rates(suite, out=out, data_root=data_root, threads=threads, device=device)
     todo = suite_cells(suite)
     t_start = time.time()

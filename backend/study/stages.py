@@ -24,11 +24,13 @@ from typing import Any
 from backend.data.imageio import write_json
 from backend.errors import ConfigError
 from backend.training.config import FinetuneConfig
-from backend.study.suite import (CONTROL_METHOD, SuiteConfig, Variant, _current, _domain_data, base_identity,
-                                    cell_config, cell_key, domain_plans, row_name, variants)
+from backend.study.plans import suite_plans
+from backend.study.suite import (CONTROL_METHOD, SuiteConfig, Variant, base_identity, cell_config, cell_key,
+                                 current_record, domain_data, row_name, suite_rows)
 
-__all__ = ["select_learning_rates", "LrTrial", "lr_trial_config", "lr_trial_result", "run_lr_trial", "lr_representatives", "suite_from_pilot", "compact_eval", "keep_cell_adapter",
-           "moved_blocks", "LR_RULE", "lr_rule"]
+__all__ = ["select_learning_rates", "LrTrial", "lr_grid", "lr_domains", "lr_trials", "lr_trial_config",
+           "lr_trial_result", "run_lr_trial", "lr_representatives", "suite_from_pilot", "compact_eval",
+           "keep_cell_adapter", "moved_blocks", "LR_RULE", "lr_rule"]
 
 LR_RULE = ("highest mean validation point mIoU over the lr domains, one seed; ties go to the smaller lr; the "
            "positive control's lr is chosen first and trains every other row's decoder")
@@ -105,8 +107,7 @@ def keep_cell_adapter(suite: SuiteConfig, run_dir: Path, out: Path, name: str, s
     and the row is among `keep_rows` (empty = every row); returns the copy (None otherwise)."""
     if suite.keep_adapter_seed is None or seed != suite.keep_adapter_seed:
         return None
-    rows = {row_name(v) for v in variants(main_methods=suite.main_methods, ablations=suite.ablations,
-                                          design=suite.design) if not suite.keep_rows or v.label in suite.keep_rows}
+    rows = {row_name(v) for v in suite_rows(suite) if not suite.keep_rows or v.label in suite.keep_rows}
     if name.rsplit("__", 2)[0] not in rows:
         return None
     dst = Path(out) / "adapters" / name
@@ -121,9 +122,8 @@ def keep_cell_adapter(suite: SuiteConfig, run_dir: Path, out: Path, name: str, s
 def lr_representatives(suite: SuiteConfig) -> dict[str, Variant]:
     """The row whose config each trained method's lr is chosen with: per method the first main-table row
     without depth (RepSAM: the regimes plan); zero-shot trains nothing and has none."""
-    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
     reps: dict[str, Variant] = {}
-    for v in sorted(rows, key=lambda r: (r.depth, r.strategy != "regimes", "main" not in r.tables)):
+    for v in sorted(suite_rows(suite), key=lambda r: (r.depth, r.strategy != "regimes", "main" not in r.tables)):
         if v.method != "zero-shot":
             reps.setdefault(v.method, v)
     return reps
@@ -142,9 +142,30 @@ class LrTrial:
     control_lr: float | None = None
     seed: int | None = None  # None: the suite's first seed (round one's single-seed stage)
 
+    @property
+    def name(self) -> str:
+        """The trial's run and file name: "<method>__<domain>__lr<lr>" (+ "__s<seed>" with the stage's own seeds)."""
+        return f"{self.method}__{self.domain}__lr{self.lr:g}" + ("" if self.seed is None else f"__s{self.seed}")
 
-def _lr_grid(suite: SuiteConfig, method: str) -> tuple[float, ...]:
+
+def lr_grid(suite: SuiteConfig, method: str) -> tuple[float, ...]:
+    """The learning rates the lr stage tries for `method`: `vera_lr_grid` for VeRA when set, else `lr_grid`."""
     return suite.vera_lr_grid if method == "vera" and suite.vera_lr_grid else suite.lr_grid
+
+
+def lr_domains(suite: SuiteConfig) -> tuple[str, ...]:
+    """The domains whose validation splits the lr stage trains on (`lr_domains`; empty: the suite's first)."""
+    return tuple(suite.lr_domains or suite.domains[:1])
+
+
+def lr_trials(suite: SuiteConfig, method: str, grid: tuple[float, ...] | None = None,
+              control_lr: float | None = None) -> list[LrTrial]:
+    """The lr stage's trials of `method`: each rate of `grid` (default: `lr_grid`) on each lr domain with each of
+    the stage's seeds (`lr_seeds`; none: the suite's first seed), its decoder at `control_lr` (never for the
+    control itself)."""
+    seeds: tuple[int | None, ...] = tuple(suite.lr_seeds) or (None,)
+    return [LrTrial(method, d, lr, None if method == CONTROL_METHOD else control_lr, s)
+            for lr in (lr_grid(suite, method) if grid is None else grid) for d in lr_domains(suite) for s in seeds]
 
 
 def lr_trial_config(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root: Path | None,
@@ -153,21 +174,18 @@ def lr_trial_config(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root:
     its result is written to (<out>/lr/<method>__<domain>__lr<lr>.json)."""
     out = Path(out)
     base_id = base_id or base_identity(suite)
-    rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
     reps = lr_representatives(suite)
     if trial.method not in reps:
         raise ConfigError(f"the lr stage has no method {trial.method!r}; the suite trains {sorted(reps)}")
-    data = _domain_data(trial.domain, data_root)
-    plans = domain_plans(suite, trial.domain, data, out, {r.strategy for r in rows if r.method == "repsam"},
-                         base_id=base_id)
+    data = domain_data(trial.domain, data_root)
+    plans = suite_plans(suite, trial.domain, out=out, data_root=data_root, base_id=base_id)
     lrs: dict[str, Any] = {trial.method: {"lr": trial.lr}}
     if trial.control_lr is not None and trial.method != CONTROL_METHOD:
         lrs[CONTROL_METHOD] = {"lr": trial.control_lr}
     seed = suite.seeds[0] if trial.seed is None else trial.seed
     cfg, _ = cell_config(suite, reps[trial.method], trial.domain, data, seed, plans, out / "lr" / "work", lrs=lrs)
-    name = f"{trial.method}__{trial.domain}__lr{trial.lr:g}" + ("" if trial.seed is None else f"__s{seed}")
-    cfg = replace(cfg, run_name=name, val_split="val", max_val_frames=suite.lr_val_frames)
-    return cfg, out / "lr" / f"{name}.json"
+    cfg = replace(cfg, run_name=trial.name, val_split="val", max_val_frames=suite.lr_val_frames)
+    return cfg, out / "lr" / f"{trial.name}.json"
 
 
 def lr_trial_result(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root: Path | None,
@@ -175,7 +193,7 @@ def lr_trial_result(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root:
     """The trial's result if it is current (made on these weights with this config), else None."""
     base_id = base_id or base_identity(suite)
     cfg, path = lr_trial_config(suite, trial, out=out, data_root=data_root, base_id=base_id)
-    done = _current(path, base_id)
+    done = current_record(path, base_id)
     return done if done is not None and done.get("config") == cell_key(cfg) else None
 
 
@@ -223,7 +241,7 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
         return {}
     out = Path(out)
     base_id = base_identity(suite)
-    domains = suite.lr_domains or suite.domains[:1]
+    domains = lr_domains(suite)
     reps = lr_representatives(suite)
     methods = sorted(reps, key=lambda m: m != CONTROL_METHOD)
     waves = [[m for m in methods if m == CONTROL_METHOD], [m for m in methods if m != CONTROL_METHOD]]
@@ -234,10 +252,6 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
                          log=log)
 
     seeds: tuple[int | None, ...] = tuple(suite.lr_seeds) or (None,)
-
-    def trials_of(m: str, grid: tuple[float, ...], control_lr: float | None) -> list[LrTrial]:
-        return [LrTrial(m, d, lr, None if m == CONTROL_METHOD else control_lr, s)
-                for lr in grid for d in domains for s in seeds]
 
     def run_pending(trials: list[LrTrial]) -> dict[LrTrial, dict[str, Any]]:
         pending = [t for t in trials if lr_trial_result(suite, t, out=out, data_root=data_root, base_id=base_id) is None]
@@ -253,7 +267,7 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
     def curve(m: str, grid: tuple[float, ...], results: dict[LrTrial, dict[str, Any]], control_lr) -> dict[float, float]:
         scores = {}
         for lr in grid:
-            vals = [float(results[t]["val_point_miou"]) for t in trials_of(m, (lr,), control_lr)]
+            vals = [float(results[t]["val_point_miou"]) for t in lr_trials(suite, m, (lr,), control_lr)]
             mean = sum(vals) / len(vals)
             scores[lr] = mean if math.isfinite(mean) else -math.inf
         return scores
@@ -261,8 +275,8 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
     choice: dict[str, Any] = {}
     for wave in waves:
         control_lr = choice.get(CONTROL_METHOD, {}).get("lr")
-        grids = {m: tuple(_lr_grid(suite, m)) for m in wave}
-        results = run_pending([t for m in wave for t in trials_of(m, grids[m], control_lr)])
+        grids = {m: tuple(lr_grid(suite, m)) for m in wave}
+        results = run_pending([t for m in wave for t in lr_trials(suite, m, grids[m], control_lr)])
         extended: dict[str, list[float]] = {m: [] for m in wave}
         if suite.lr_extend:  # one step past a winning edge (the grid's own ratio), once per edge
             ext = {}
@@ -275,7 +289,8 @@ def select_learning_rates(suite: SuiteConfig, *, out: Path, data_root: Path | No
                 elif len(g) >= 2 and best == g[-1]:
                     ext[m] = float(f"{g[-1] * g[-1] / g[-2]:.3g}")
             if ext:
-                results.update(run_pending([t for m, lr in ext.items() for t in trials_of(m, (lr,), control_lr)]))
+                results.update(run_pending([t for m, lr in ext.items()
+                                            for t in lr_trials(suite, m, (lr,), control_lr)]))
                 for m, lr in ext.items():
                     grids[m] = tuple(sorted(grids[m] + (lr,)))
                     extended[m].append(lr)
@@ -321,8 +336,7 @@ def moved_blocks(suite: SuiteConfig, *, out: Path, data_root: Path | None, threa
         torch.set_num_threads(threads)
     out = Path(out)
     base = base or base_identity(suite)
-    rows = {v.label: v for v in variants(main_methods=suite.main_methods, ablations=suite.ablations,
-                                         design=suite.design)}
+    rows = {v.label: v for v in suite_rows(suite)}
     missing = [r for r in suite.moved_rows if r not in rows]
     if missing:
         raise ConfigError(f"SuiteConfig.moved_rows names rows {missing} that the suite does not have")
@@ -337,10 +351,10 @@ def moved_blocks(suite: SuiteConfig, *, out: Path, data_root: Path | None, threa
                 continue
             run_cfg = json.loads((run / "config.json").read_text())
             path = out / "moved" / f"{name}.json"
-            done = _current(path, base)
+            done = current_record(path, base)
             if done is None or done.get("run_config") != run_cfg:
                 if frames is None:
-                    frames = list(load_frames(_domain_data(d, data_root), split=suite.eval_split,
+                    frames = list(load_frames(domain_data(d, data_root), split=suite.eval_split,
                                               max_frames=suite.moved_images))
                 adapted = load_run(run, device=device or "cpu")
                 ref = build_base(suite.model, suite.weights, image_size=suite.image_size).to(device or "cpu").eval()

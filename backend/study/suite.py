@@ -1,9 +1,10 @@
 """The experiment suites' definition: rows (`Variant`, `variants`), `SuiteConfig`, the named `SUITES`, and what one
-cell is (its CKA rank plans, adapter, FinetuneConfig, identity and whether its record is current).
+cell is (its adapter, FinetuneConfig, identity and whether its record is current).
 
-The runners build on it: `backend.study.experiments` (in process, the CLI), `backend.study.stages` (the lr
-stage, kept adapters, which blocks moved), `backend.study.cell_job` and `backend.jobs.suite_driver` (cells as
-jobs on local workers or Ray). Nothing here trains.
+The runners build on it: `backend.study.plans` (each domain's CKA rank plans, a cell's state),
+`backend.study.experiments` (in process, the CLI), `backend.study.stages` (the lr stage, kept adapters, which blocks
+moved), `backend.study.cell_job` and `backend.jobs.suite_driver` (cells as jobs on local workers or Ray). Nothing
+here trains.
 """
 
 from __future__ import annotations
@@ -17,8 +18,9 @@ from backend.data.imageio import write_json
 from backend.errors import ConfigError, DatasetError
 
 __all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "suite_cells", "write_suite_header",
-           "suite_lrs", "cell_state", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key",
-           "row_name", "domain_plans", "domain_target_floor", "split_size", "domain_seeds", "study2_rows", "PAPER_ROW", "CALIBRATED_ROW", "CONTROL", "LORA_ROW", "LORA_BUDGET_ROW", "BASELINES", "STUDY_BASELINES"]
+           "suite_lrs", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key", "row_name",
+           "domain_data", "current_record", "rank_strategies", "domain_seeds", "study2_rows", "PAPER_ROW",
+           "CALIBRATED_ROW", "CONTROL", "LORA_ROW", "LORA_BUDGET_ROW", "BASELINES", "STUDY_BASELINES"]
 
 PROJECT_SEEDS = (42, 123, 456, 789, 1024)
 
@@ -300,18 +302,11 @@ SUITES: dict[str, SuiteConfig] = {
 }
 
 
-def split_size(data: str, split: str) -> int:
-    """Number of frames in `split` of a dataset root (or the toy domain), without reading them."""
-    from backend.training.data import TOY_SPLITS
+def domain_data(domain: str, data_root: Path | None) -> str:
+    """The dataset a suite domain names: "toy" (built in), else the folder `data_root`/`domain`.
 
-    if data == "toy" or data.startswith("toy:"):
-        return int(data.split(":", 1)[1]) if ":" in data else TOY_SPLITS[split][1]
-    from backend.data import open_dataset
-
-    return len(open_dataset(data, None, split=split))
-
-
-def _domain_data(domain: str, data_root: Path | None) -> str:
+    Raises: DatasetError when a non-toy domain has no `data_root` or its folder does not exist.
+    """
     if domain == "toy":
         return "toy"
     if data_root is None:
@@ -323,21 +318,6 @@ def _domain_data(domain: str, data_root: Path | None) -> str:
     return str(path)
 
 
-def _source_frames(suite: SuiteConfig, n: int, size: tuple[int, int]):
-    """n source frames; the synthetic natural set is rendered at `size` (height, width), the target's, so the
-    analysis compares like with like (a resolution change alone moves the shallow blocks)."""
-    if suite.source != "natural":
-        from backend.training.data import load_frames
-
-        return list(load_frames(suite.source, split="train", max_frames=n))
-    import numpy as np
-
-    from backend.data.synthetic.natural import render_natural
-
-    rng = np.random.default_rng(990_777)  # a fixed natural set, apart from the pretraining seeds
-    return [render_natural(rng, width=size[1], height=size[0]) for _ in range(n)]
-
-
 def base_identity(suite: SuiteConfig) -> str:
     """The suite's base weights (`backend.training.model.base_identity`: random, or the weights file's sha256)."""
     from backend.models.identity import base_identity as identity
@@ -345,109 +325,12 @@ def base_identity(suite: SuiteConfig) -> str:
     return identity(suite.model, suite.weights, suite.image_size)
 
 
-def _current(path: Path, base: str) -> dict[str, Any] | None:
+def current_record(path: Path, base: str) -> dict[str, Any] | None:
     """The JSON at `path` if it exists and was made on `base` (else None: it is redone and overwritten)."""
     if not path.exists():
         return None
     d = json.loads(path.read_text())
     return d if d.get("base") == base else None
-
-
-def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategies: set[str],
-                 *, base_id: str | None = None, device: str | None = None) -> dict[str, Any]:
-    """CKA report + RankPlans of one domain, cached in <out>/cka/<domain>.json (per base weights).
-
-    `device`: where the encoder runs when the report is not cached ("cuda" for a ViT-H's 500-image CKA; None: cpu).
-
-    The measured similarity (rho per block) is what is cached; the plans are recomputed from it on every call (a
-    pure, cheap function), so a change to the allocation rules reaches the cells, which are redone when their
-    adapter config differs from the one recorded.
-    """
-    path = out / "cka" / f"{domain}.json"
-    n_test = split_size(data, suite.eval_split)
-    if n_test < suite.min_test_frames:
-        raise DatasetError(f"{data}: its {suite.eval_split!r} split has {n_test} frames, fewer than the suite's "
-                           f"min_test_frames={suite.min_test_frames}; render more test frames (the study's CIs need "
-                           "them), do not lower the bar")
-    base_id = base_id or base_identity(suite)
-    cached = _current(path, base_id)
-    from backend.analysis.report import LayerSimilarityReport
-
-    if cached is not None and "report" in cached:
-        report = LayerSimilarityReport.from_dict(cached["report"])
-        shapes = [[tuple(m) for m in blk] for blk in cached["shapes"]]
-    else:
-        from backend.analysis.layer_shift import AnalysisConfig, domain_layer_similarity
-        from backend.models.adapters import module_shapes
-        from backend.training.data import load_frames
-        from backend.training.model import build_base
-
-        base = build_base(suite.model, suite.weights, image_size=suite.image_size).to(device or "cpu")
-        if suite.cka_seeds:  # independent seeds: each draws its own train frames and its own two natural halves
-            from backend.analysis.layer_shift import seeds_for
-
-            k, n = suite.cka_seeds, suite.cka_images
-            target = list(load_frames(data, split="train", max_frames=n * k))
-            if len(target) < n * k:
-                raise DatasetError(f"{data}: the CKA's {k} independent seeds of {n} frames need {n * k} train frames, "
-                                   f"the train split has {len(target)}; render more train frames (never use test)")
-            source = _source_frames(suite, 2 * n * k, target[0].rgb.shape[:2])
-            report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
-                n_images=n, seeds=seeds_for(k), batch_size=4))
-            if not report.config.get("independent_seeds"):
-                raise ConfigError(f"{domain}: the CKA's seeds are not independent ({report.notes}); this is a bug")
-        else:
-            target = list(load_frames(data, split="train", max_frames=suite.cka_images))
-            # the floor needs two disjoint source parts of the target's size
-            source = _source_frames(suite, 2 * suite.cka_images, target[0].rgb.shape[:2])
-            n = min(len(target), len(source) // 2)
-            report = domain_layer_similarity(base, source, target, config=AnalysisConfig(
-                n_images=max(2, n), seeds=PROJECT_SEEDS[: max(2, min(5, n // 2))], batch_size=4))
-        shapes = module_shapes(base)
-    rho = report.similarity()
-    from backend.analysis.allocation import plan_ranks
-    from backend.models.adapters import encoder_params
-    from backend.training.config import AdapterConfig
-
-    layer_shapes = {i: {"attn.qkv": tuple(blk[0]), "attn.proj": tuple(blk[1])} for i, blk in enumerate(shapes)}
-    budget = suite.budget_rank * sum(i + o for blk in shapes for i, o in blk)
-    plans = {}
-    bases = {s.split(":")[1] for s in strategies if ":" in s}  # the rules the permutations permute
-    for s in sorted(strategies | bases | {"regimes"} | set((cached or {}).get("plans", {}))):
-        plan = plan_ranks(report, s, budget=budget, shapes=layer_shapes, seed=0)
-        plans[s] = {int(k): int(v) for k, v in plan.ranks.items()}
-    repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
-    res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes,
-           "shifted": report.shifted_layers(), "report": report.to_dict(), "test_frames": n_test}
-    rules = sorted({s.split(":")[1] if ":" in s else s for s in strategies} & {"paper", "calibrated"})
-    if rules:  # the encoder budget of each rule's plan (what its budget-matched LoRA row is matched to)
-        res["budgets"] = {r: encoder_params(AdapterConfig(method="repsam", ranks=plans[r]), shapes) for r in rules}
-    if json.loads(json.dumps(res)) != cached:
-        write_json(path, res)
-    return res
-
-
-def domain_target_floor(suite: SuiteConfig, domain: str, data: str, out: Path, *, base_id: str | None = None,
-                        device: str | None = None) -> dict[str, Any]:
-    """The target-vs-target floor of one domain (`backend.analysis.target_floor`: scene-disjoint halves of its train
-    split, `cka_images` frames per half, the CKA's seeds), cached in <out>/cka/<domain>__target_floor.json per base
-    weights. A diagnostic beside the plans (no rule reads it)."""
-    path = out / "cka" / f"{domain}__target_floor.json"
-    base_id = base_id or base_identity(suite)
-    cached = _current(path, base_id)
-    if cached is not None:
-        return cached
-    from backend.analysis.layer_shift import seeds_for
-    from backend.analysis.target_floor import target_floor
-    from backend.training.data import load_frames
-    from backend.training.model import build_base
-
-    base = build_base(suite.model, suite.weights, image_size=suite.image_size).to(device or "cpu")
-    frames = load_frames(data, split="train", max_frames=None)  # lazy: read as the halves need them
-    res = {"domain": domain, "base": base_id, "split": "train",
-           **target_floor(base, frames, n_images=suite.cka_images, seeds=seeds_for(max(2, suite.cka_seeds or 5)))}
-    write_json(path, res)
-    return res
 
 
 def cell_adapter(suite: SuiteConfig, v: Variant, plans: dict[str, Any]):
@@ -518,6 +401,12 @@ def suite_rows(suite: SuiteConfig) -> list[Variant]:
     return variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
 
 
+def rank_strategies(rows: list[Variant]) -> set[str]:
+    """The rank-plan strategies (`Variant.strategy`) that the RepSAM rows among `rows` train with: the plans a
+    domain's CKA record must hold (`backend.study.plans.plan_strategies` adds what they derive from)."""
+    return {r.strategy for r in rows if r.method == "repsam"}
+
+
 def domain_seeds(suite: SuiteConfig, domain: str, variant: Variant | None = None) -> tuple[int, ...]:
     """The seeds `variant`'s cells run on `domain` (`domain_seeds`, `ablation_seeds` for ablation-only rows)."""
     main = (suite.domain_seeds or {}).get(domain, suite.seeds)
@@ -549,25 +438,3 @@ def suite_lrs(out: Path) -> dict[str, Any]:
     """The lr stage's choice recorded in <out>/lr.json ({method: {"lr", ...}}; {} before the stage has run)."""
     path = Path(out) / "lr.json"
     return dict(json.loads(path.read_text()).get("methods") or {}) if path.exists() else {}
-
-
-def cell_state(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, out: Path,
-               data_root: Path | None = None, base_id: str | None = None, lrs: dict[str, Any] | None = None):
-    """(FinetuneConfig, cell JSON path, current record or None) of one cell; None = it must be (re)run.
-
-    A record is current when it was made on `base_id` with the config the cell would train now (`cell_key`:
-    adapter, learning rate, steps, data, depth, loss; a changed rank plan or lr is redone). Computes (or reads the
-    cache of) the domain's CKA plans. `lrs`: the lr stage's choice (default: <out>/lr.json when it exists).
-    """
-    out = Path(out)
-    base_id = base_id or base_identity(suite)
-    data = _domain_data(domain, data_root)
-    strategies = {r.strategy for r in suite_rows(suite) if r.method == "repsam"}
-    plans = domain_plans(suite, domain, data, out, strategies, base_id=base_id)
-    cfg, safe = cell_config(suite, variant, domain, data, seed, plans, out / "work",
-                            lrs=suite_lrs(out) if lrs is None else lrs)
-    cell = out / "cells" / f"{safe}__{domain}__s{seed}.json"
-    done = _current(cell, base_id)
-    if done is not None and done.get("config") != cell_key(cfg):
-        done = None
-    return cfg, cell, done

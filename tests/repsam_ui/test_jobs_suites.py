@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, replace
 
-from backend.study.experiments import SUITES
+from backend.study.suite import SUITES
 from backend.study.suite_progress import SuiteProgress, format_progress
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from backend.data.imageio import write_json
 from backend.study.estimate import estimate_suite, format_estimate, measure_cell
-from backend.study.experiments import SUITES, base_identity
+from backend.study.suite import SUITES, base_identity
 
 MEASURED = {"device": "cpu", "setup_s": 2.0, "step_s": 1.5, "measured_batch": 1, "eval_s_per_frame": 0.5,
             "steps_timed": 3, "frames_timed": 2, "cell": "repsam / toy / seed 42"}

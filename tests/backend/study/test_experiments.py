@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-from backend.study.experiments import SUITES, run_suite, variants
+from backend.study.experiments import run_suite
+from backend.study.suite import SUITES, variants
 
 
 def test_variants_cover_the_tables():
@@ -61,7 +62,7 @@ def test_cells_of_other_base_weights_are_redone_not_mixed(tmp_path):
 
     from backend.models.embedded import save_embedded
     from backend.models.registry import build_model
-    from backend.study.experiments import base_identity
+    from backend.study.suite import base_identity
 
     import torch
 
@@ -93,15 +94,13 @@ def test_a_row_that_trains_another_rows_adapter_is_copied_not_trained_again(tmp_
     shuffled controls the same adapter as repsam-rgb: their cells are copied from it and the tables say so."""
     from dataclasses import replace
 
-    import backend.study.experiments as experiments
-    import backend.study.suite as suite_mod
+    import backend.study.plans as plans_mod
 
     uniform = {b: 8 for b in range(12)}
     plans = {"shapes": [[(128, 384), (128, 128)]] * 12, "budget": 8 * 12 * (128 + 384 + 128 + 128),
              "plans": {"regimes": uniform, "inverted": uniform, "random": dict(uniform), "proportional": uniform},
              "shifted": list(range(12))}
-    monkeypatch.setattr(suite_mod, "domain_plans", lambda *a, **k: plans)
-    monkeypatch.setattr(experiments, "domain_plans", lambda *a, **k: plans)
+    monkeypatch.setattr(plans_mod, "domain_plans", lambda *a, **k: plans)  # every stage reads plans through it
     suite = replace(SUITES["smoke"], design="study", main_methods=("zero-shot", "decoder-only"), steps=1)
     run_suite(suite, out=tmp_path, threads=1, log=lambda s: None)
     cells = {json.loads(p.read_text())["variant"]: json.loads(p.read_text()) for p in (tmp_path / "cells").glob("*.json")}

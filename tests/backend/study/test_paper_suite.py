@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from backend.errors import ConfigError, DatasetError
-from backend.study.experiments import SuiteConfig
+from backend.study.suite import SuiteConfig
 from backend.study.paper_suite import PAPER_FORMATS, find_benchmarks, paper_design
 
 

@@ -10,8 +10,8 @@ from types import SimpleNamespace
 import pytest
 
 from backend.errors import ConfigError, DatasetError
-from backend.study.experiments import (SUITES, SuiteConfig, cell_adapter, cell_config, domain_plans,
-                                          variants)
+from backend.study.plans import domain_plans
+from backend.study.suite import SUITES, SuiteConfig, cell_adapter, cell_config, variants
 from backend.study.stages import compact_eval, select_learning_rates, suite_from_pilot
 
 SHAPES = [[(128, 384), (128, 128)]] * 12  # sam-tiny's attn.qkv / attn.proj
@@ -103,7 +103,7 @@ def test_steps_from_the_pilot(tmp_path):
 def test_the_study_runs_at_256_px_and_records_it_in_every_identity(tmp_path):
     from dataclasses import replace
 
-    from backend.study.experiments import base_identity
+    from backend.study.suite import base_identity
 
     suite = SUITES["study"]
     assert suite.image_size == 256 and suite.batch_images == 1
@@ -154,9 +154,9 @@ def test_lr_stage_picks_the_best_validation_lr_resumes_and_never_reads_test(tmp_
                                run_dir=tmp_path / "runs" / cfg.run_name, completed=True)
 
     monkeypatch.setattr(trainer, "finetune", fake_finetune)
-    import backend.study.stages as study
+    import backend.study.plans as plans_mod
 
-    monkeypatch.setattr(study, "domain_plans", lambda *a, **k: PLANS)  # the CKA is the smoke suite's business
+    monkeypatch.setattr(plans_mod, "domain_plans", lambda *a, **k: PLANS)  # the CKA is the smoke suite's business
     suite = replace(SUITES["smoke"], main_methods=("zero-shot", "decoder-only"), lr_grid=(1e-4, 1e-3))
     out = tmp_path / "out"
     choice = select_learning_rates(suite, out=out, data_root=None, threads=1)

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from backend.errors import ConfigError
-from backend.study.experiments import SUITES, SuiteConfig, cell_adapter, variants
+from backend.study.suite import SUITES, SuiteConfig, cell_adapter, variants
 from backend.study.stages import select_learning_rates
 from backend.study.suite import domain_seeds, suite_cells
 
@@ -69,7 +69,7 @@ def test_budget_matched_rows_follow_their_rule():
 
 
 def test_lr_stage_two_seeds_extends_a_winning_edge(tmp_path, monkeypatch):
-    import backend.study.stages as study
+    import backend.study.plans as plans_mod
     import backend.training.trainer as trainer
 
     calls = []
@@ -83,7 +83,7 @@ def test_lr_stage_two_seeds_extends_a_winning_edge(tmp_path, monkeypatch):
                                run_dir=tmp_path / "runs" / cfg.run_name, completed=True)
 
     monkeypatch.setattr(trainer, "finetune", fake_finetune)
-    monkeypatch.setattr(study, "domain_plans", lambda *a, **k: PLANS)
+    monkeypatch.setattr(plans_mod, "domain_plans", lambda *a, **k: PLANS)
     suite = replace(SUITES["smoke"], main_methods=("zero-shot", "decoder-only"), lr_grid=(1e-4, 3e-4, 1e-3),
                     seeds=(42, 123), lr_seeds=(42, 123), lr_extend=True)
     out = tmp_path / "out"
@@ -104,7 +104,7 @@ def test_independent_cka_seeds_draw_disjoint_images_and_plan_both_rules(tmp_path
     """The CKA of a suite with cka_seeds: each seed its own train frames and natural halves (the report says
     independent_seeds), the paper and calibrated plans with their budgets; too few train frames is refused."""
     from backend.errors import DatasetError
-    from backend.study.suite import domain_plans
+    from backend.study.plans import domain_plans
 
     suite = replace(SUITES["smoke"], cka_images=2, cka_seeds=3)
     res = domain_plans(suite, "toy", "toy", tmp_path, {"paper", "calibrated", "random:paper:1"})
@@ -120,7 +120,7 @@ def test_target_floor_from_scene_disjoint_halves(tmp_path):
     import numpy as np
 
     from backend.analysis.images import draw_group_halves, scene_of
-    from backend.study.suite import domain_target_floor
+    from backend.study.plans import domain_target_floor
 
     groups = ["a", "a", "b", "b", "c", "c", "d", "d", "e", "e"]
     for seed in (1, 2, 3):

@@ -21,7 +21,7 @@ from backend.jobs.kinds import validate_config
 from backend.jobs.suite_driver import DriverConfig
 from backend.study.cell_config import ExperimentCellConfig
 from backend.jobs.suite_driver import main as driver_main
-from backend.study.experiments import SUITES
+from backend.study.suite import SUITES
 from backend.study.experiments import main as experiments_main
 from tests.fixtures.datasets import make_wisdom
 

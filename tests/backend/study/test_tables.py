@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.study.experiments import SUITES, variants
+from backend.study.suite import SUITES, variants
 from backend.study.tables import STUDY_TABLES, build_tables, to_markdown, write_tables
 
 DOMAINS = ("textureless", "tabletop")
