@@ -85,13 +85,19 @@ class SuiteRunResult:
     failed: list[dict[str, Any]]  # {"job", "variant", "domain", "seed", "error"} of every cell that did not succeed
 
 
-def _cell_job_config(suite, v, d: str, s: int, *, out: Path, data_root: Path | None, base_id: str,
-                     driver: DriverConfig) -> dict[str, Any]:
+def _job_fields(suite, *, out: Path, data_root: Path | None, base_id: str, driver: DriverConfig) -> dict[str, Any]:
+    """What every experiment job's config carries (`backend.study.cell_config`): the suite as JSON, its folder, data
+    root (absolute), base identity, device and threads."""
     from dataclasses import asdict
 
-    return {"suite": asdict(suite), "variant": v.label, "domain": d, "seed": s, "out": str(out),
-            "data_root": None if data_root is None else str(Path(data_root).resolve()), "base": base_id,
-            "device": driver.device, "threads": driver.threads, "keep_runs": driver.keep_runs}
+    return {"suite": asdict(suite), "out": str(out), "base": base_id, "device": driver.device,
+            "threads": driver.threads, "data_root": None if data_root is None else str(Path(data_root).resolve())}
+
+
+def _cell_job_config(suite, v, d: str, s: int, *, out: Path, data_root: Path | None, base_id: str,
+                     driver: DriverConfig) -> dict[str, Any]:
+    return {**_job_fields(suite, out=out, data_root=data_root, base_id=base_id, driver=driver),
+            "variant": v.label, "domain": d, "seed": s, "keep_runs": driver.keep_runs}
 
 
 def submit_cells(suite, *, out: Path, data_root: Path | None, driver: DriverConfig, queue,
@@ -143,11 +149,8 @@ def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driv
         if key in live:
             ids.append(live[key])
             continue
-        from dataclasses import asdict
-
         ids.append(queue.submit("experiment_plans", {
-            "suite": asdict(suite), "domain": d, "out": str(out), "base": base_id, "threads": driver.threads,
-            "device": driver.device, "data_root": None if data_root is None else str(Path(data_root).resolve())},
+            **_job_fields(suite, out=out, data_root=data_root, base_id=base_id, driver=driver), "domain": d},
             resources=driver.resources(), max_attempts=driver.max_attempts))
     if ids:
         log(f"{suite.name}: CKA plans of {len(ids)} domain(s) submitted as jobs")
@@ -157,8 +160,6 @@ def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driv
 def submit_lr_trials(suite, trials, *, out: Path, data_root: Path | None, base_id: str, driver: DriverConfig,
                      queue, log: Callable[[str], None] = print) -> list[int]:
     """Submit an `experiment_lr` job for every trial (adopting one already queued or running); returns the ids."""
-    from dataclasses import asdict
-
     live = {}
     for st in queue.list(states=["queued", "running"], kind="experiment_lr"):
         c = st.config
@@ -171,9 +172,8 @@ def submit_lr_trials(suite, trials, *, out: Path, data_root: Path | None, base_i
             ids.append(live[key])
             continue
         ids.append(queue.submit("experiment_lr", {
-            "suite": asdict(suite), "method": t.method, "domain": t.domain, "lr": t.lr, "control_lr": t.control_lr,
-            "seed": t.seed, "out": str(out), "base": base_id, "device": driver.device, "threads": driver.threads,
-            "data_root": None if data_root is None else str(Path(data_root).resolve())},
+            **_job_fields(suite, out=out, data_root=data_root, base_id=base_id, driver=driver), "method": t.method,
+            "domain": t.domain, "lr": t.lr, "control_lr": t.control_lr, "seed": t.seed},
             resources=driver.resources(), max_attempts=driver.max_attempts))
     log(f"{suite.name}: {len(trials)} learning-rate trial(s) as jobs")
     return ids

@@ -35,6 +35,21 @@ def suite_from_dict(data: dict[str, Any]):
     return SuiteConfig(**kw)
 
 
+def _require_job_fields(cfg: Any, c: str) -> None:
+    """The fields every experiment job config shares: out, base, data_root, device and threads (ConfigError
+    naming the class and the field)."""
+    require(isinstance(cfg.out, str) and cfg.out.strip() != "", c, "out", "must be the suite folder")
+    require(isinstance(cfg.base, str) and cfg.base != "", c, "base",
+            "must be the suite's base identity (backend.study.suite.base_identity)")
+    require(cfg.data_root is None or (isinstance(cfg.data_root, str) and cfg.data_root != ""), c, "data_root",
+            f"must be a folder path or null, got {cfg.data_root!r}")
+    require(cfg.device is None or (isinstance(cfg.device, str) and bool(DEVICE_PATTERN.match(cfg.device))),
+            c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {cfg.device!r}")
+    require(cfg.threads is None or (isinstance(cfg.threads, int) and not isinstance(cfg.threads, bool)
+                                    and cfg.threads >= 1), c, "threads",
+            f"must be an integer >= 1 or null, got {cfg.threads!r}")
+
+
 @dataclass(frozen=True)
 class ExperimentCellConfig(JsonConfig):
     """One cell of a suite, run as a job (resumable: a re-queued attempt continues from the run's checkpoint).
@@ -65,16 +80,7 @@ class ExperimentCellConfig(JsonConfig):
         require(self.domain in suite.domains, c, "domain", f"must be one of {list(suite.domains)}, got {self.domain!r}")
         require(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed in suite.seeds, c, "seed",
                 f"must be one of the suite's seeds {list(suite.seeds)}, got {self.seed!r}")
-        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be the suite folder")
-        require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
-                f"must be a folder path or null, got {self.data_root!r}")
-        require(isinstance(self.base, str) and self.base != "", c, "base",
-                "must be the suite's base identity (backend.study.suite.base_identity)")
-        require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
-                c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
-        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
-                                         and self.threads >= 1), c, "threads",
-                f"must be an integer >= 1 or null, got {self.threads!r}")
+        _require_job_fields(self, c)
         require(isinstance(self.keep_runs, bool), c, "keep_runs", f"must be true or false, got {self.keep_runs!r}")
 
     @property
@@ -97,18 +103,10 @@ class ExperimentPlansConfig(JsonConfig):
 
     def __post_init__(self) -> None:
         c = "ExperimentPlansConfig"
-        require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
-                c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
         suite = suite_from_dict(self.suite)
         object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))
         require(self.domain in suite.domains, c, "domain", f"must be one of {list(suite.domains)}, got {self.domain!r}")
-        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be the suite folder")
-        require(isinstance(self.base, str) and self.base != "", c, "base", "must be the suite's base identity")
-        require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
-                f"must be a folder path or null, got {self.data_root!r}")
-        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
-                                         and self.threads >= 1), c, "threads",
-                f"must be an integer >= 1 or null, got {self.threads!r}")
+        _require_job_fields(self, c)
 
 
 @dataclass(frozen=True)
@@ -146,12 +144,4 @@ class ExperimentLrConfig(JsonConfig):
         require(self.domain in domains, c, "domain", f"must be one of the lr domains {domains}, got {self.domain!r}")
         require(self.control_lr is None or (isinstance(self.control_lr, (int, float)) and 0 < self.control_lr < 1),
                 c, "control_lr", f"must be null or a rate in (0, 1), got {self.control_lr!r}")
-        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be the suite folder")
-        require(isinstance(self.base, str) and self.base != "", c, "base", "must be the suite's base identity")
-        require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
-                f"must be a folder path or null, got {self.data_root!r}")
-        require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
-                c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
-        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
-                                         and self.threads >= 1), c, "threads",
-                f"must be an integer >= 1 or null, got {self.threads!r}")
+        _require_job_fields(self, c)

@@ -52,12 +52,16 @@ def plan_strategies(strategies: set[str]) -> set[str]:
 
 
 def uniform_budget(shapes: list[list[tuple[int, int]]], rank: int) -> int:
-    """Trainable parameters of uniform LoRA at `rank` on every block's qkv and proj: rank x (in + out) summed.
+    """The encoder budget that bounds a suite's plans: trainable parameters of uniform LoRA at `rank` on every
+    block's adapted linears (rank x (in + out) summed, `backend.models.adapters.encoder_params`).
 
     Args:
         shapes: per block, the (in, out) features of its adapted linears (`module_shapes`).
     """
-    return rank * sum(i + o for blk in shapes for i, o in blk)
+    from backend.models.adapters import encoder_params
+    from backend.training.config import AdapterConfig
+
+    return encoder_params(AdapterConfig(method="lora", rank=rank), shapes)
 
 
 def _source_frames(suite: SuiteConfig, n: int, size: tuple[int, int]):
@@ -141,7 +145,7 @@ def domain_plans(suite: SuiteConfig, domain: str, data: str, out: Path, strategi
     repsam_budget = encoder_params(AdapterConfig(method="repsam", ranks=plans["regimes"]), shapes)
     res = {"domain": domain, "base": base_id, "rho": rho, "plans": plans, "budget": repsam_budget, "shapes": shapes,
            "shifted": report.shifted_layers(), "report": report.to_dict(), "test_frames": n_test}
-    rules = sorted({s.split(":")[1] if ":" in s else s for s in strategies} & {"paper", "calibrated"})
+    rules = sorted(plan_strategies(strategies) & {"paper", "calibrated"})
     if rules:  # the encoder budget of each rule's plan (what its budget-matched LoRA row is matched to)
         res["budgets"] = {r: encoder_params(AdapterConfig(method="repsam", ranks=plans[r]), shapes) for r in rules}
     if json.loads(json.dumps(res)) != cached:
