@@ -147,6 +147,10 @@ class LrTrial:
         """The trial's run and file name: "<method>__<domain>__lr<lr>" (+ "__s<seed>" with the stage's own seeds)."""
         return f"{self.method}__{self.domain}__lr{self.lr:g}" + ("" if self.seed is None else f"__s{self.seed}")
 
+    def run_seed(self, suite: SuiteConfig) -> int:
+        """The seed the trial trains with: its own, or the suite's first (round one's single-seed stage)."""
+        return suite.seeds[0] if self.seed is None else self.seed
+
 
 def lr_grid(suite: SuiteConfig, method: str) -> tuple[float, ...]:
     """The learning rates the lr stage tries for `method`: `vera_lr_grid` for VeRA when set, else `lr_grid`."""
@@ -182,7 +186,7 @@ def lr_trial_config(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root:
     lrs: dict[str, Any] = {trial.method: {"lr": trial.lr}}
     if trial.control_lr is not None and trial.method != CONTROL_METHOD:
         lrs[CONTROL_METHOD] = {"lr": trial.control_lr}
-    seed = suite.seeds[0] if trial.seed is None else trial.seed
+    seed = trial.run_seed(suite)
     cfg, _ = cell_config(suite, reps[trial.method], trial.domain, data, seed, plans, out / "lr" / "work", lrs=lrs)
     cfg = replace(cfg, run_name=trial.name, val_split="val", max_val_frames=suite.lr_val_frames)
     return cfg, out / "lr" / f"{trial.name}.json"
@@ -217,7 +221,7 @@ def run_lr_trial(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root: Pa
         return None
     ov = res.metrics["eval"]["overall"]
     done = {"method": trial.method, "row": lr_representatives(suite)[trial.method].label, "domain": trial.domain,
-            "seed": suite.seeds[0] if trial.seed is None else trial.seed, "lr": trial.lr, "base": base_id, "split": "val", "config": cell_key(cfg),
+            "seed": trial.run_seed(suite), "lr": trial.lr, "base": base_id, "split": "val", "config": cell_key(cfg),
             "val_point_miou": ov["point"]["miou"], "val_box_miou": ov["box"]["miou"]}
     write_json(path, done)
     shutil.rmtree(res.run_dir, ignore_errors=True)
