@@ -1,8 +1,8 @@
 """Run an experiment suite as jobs: submit the missing cells, serve them on local workers or Ray, build the tables.
 
     run_suite_jobs(suite, out=..., driver=DriverConfig(workspace="sessions", workers=2))
-    python -m backend.training.experiments --suite study --workers 2   (hands over to python -m backend.jobs.suite_driver)
-    python -m backend.training.experiments --suite paper ... --executor ray --ray-address auto --device cuda
+    python -m backend.study --suite study --workers 2   (hands over to python -m backend.jobs.suite_driver)
+    python -m backend.study --suite paper ... --executor ray --ray-address auto --device cuda
 
 The driver has each domain's CKA plans computed once, as `experiment_plans` jobs on the workers (cached in
 <out>/cka/; skipped when cached), decides which cells are missing (the same
@@ -78,20 +78,26 @@ class DriverConfig:
 class SuiteRunResult:
     """What a driven suite run did."""
 
-    tables: dict[str, Any]  # the tables' JSON (backend.training.tables)
+    tables: dict[str, Any]  # the tables' JSON (backend.study.tables)
     submitted: list[int]  # job ids this run submitted
     adopted: list[int]  # job ids of cells already queued or running that this run waited for
     skipped: int  # cells already current in <out>/cells/ (not submitted)
     failed: list[dict[str, Any]]  # {"job", "variant", "domain", "seed", "error"} of every cell that did not succeed
 
 
-def _cell_job_config(suite, v, d: str, s: int, *, out: Path, data_root: Path | None, base_id: str,
-                     driver: DriverConfig) -> dict[str, Any]:
+def _job_fields(suite, *, out: Path, data_root: Path | None, base_id: str, driver: DriverConfig) -> dict[str, Any]:
+    """What every experiment job's config carries (`backend.study.cell_config`): the suite as JSON, its folder, data
+    root (absolute), base identity, device and threads."""
     from dataclasses import asdict
 
-    return {"suite": asdict(suite), "variant": v.label, "domain": d, "seed": s, "out": str(out),
-            "data_root": None if data_root is None else str(Path(data_root).resolve()), "base": base_id,
-            "device": driver.device, "threads": driver.threads, "keep_runs": driver.keep_runs}
+    return {"suite": asdict(suite), "out": str(out), "base": base_id, "device": driver.device,
+            "threads": driver.threads, "data_root": None if data_root is None else str(Path(data_root).resolve())}
+
+
+def _cell_job_config(suite, v, d: str, s: int, *, out: Path, data_root: Path | None, base_id: str,
+                     driver: DriverConfig) -> dict[str, Any]:
+    return {**_job_fields(suite, out=out, data_root=data_root, base_id=base_id, driver=driver),
+            "variant": v.label, "domain": d, "seed": s, "keep_runs": driver.keep_runs}
 
 
 def submit_cells(suite, *, out: Path, data_root: Path | None, driver: DriverConfig, queue,
@@ -101,7 +107,8 @@ def submit_cells(suite, *, out: Path, data_root: Path | None, driver: DriverConf
     Returns:
         (submitted job ids, adopted job ids, number of cells already current).
     """
-    from backend.training.suite import base_identity, cell_state, suite_cells
+    from backend.study.plans import cell_state
+    from backend.study.suite import base_identity, suite_cells
 
     base_id = base_identity(suite)
     live = {}
@@ -130,24 +137,20 @@ def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driv
                  log: Callable[[str], None] = print) -> list[int]:
     """Submit an `experiment_plans` job for every domain whose CKA plans are not cached for these base weights
     (adopting one already queued or running). Returns the job ids to wait for."""
-    from backend.training.suite import _current  # noqa: PLC2701 - the suite's own cache rule
+    from backend.study.plans import cached_plans
 
     live = {(st.config.get("out"), st.config.get("domain"), st.config.get("base")): st.id
             for st in queue.list(states=["queued", "running"], kind="experiment_plans")}
     ids = []
     for d in suite.domains:
-        cached = _current(Path(out) / "cka" / f"{d}.json", base_id)
-        if cached is not None and "report" in cached:
+        if cached_plans(out, d, base_id) is not None:
             continue
         key = (str(out), d, base_id)
         if key in live:
             ids.append(live[key])
             continue
-        from dataclasses import asdict
-
         ids.append(queue.submit("experiment_plans", {
-            "suite": asdict(suite), "domain": d, "out": str(out), "base": base_id, "threads": driver.threads,
-            "device": driver.device, "data_root": None if data_root is None else str(Path(data_root).resolve())},
+            **_job_fields(suite, out=out, data_root=data_root, base_id=base_id, driver=driver), "domain": d},
             resources=driver.resources(), max_attempts=driver.max_attempts))
     if ids:
         log(f"{suite.name}: CKA plans of {len(ids)} domain(s) submitted as jobs")
@@ -157,8 +160,6 @@ def submit_plans(suite, *, out: Path, data_root: Path | None, base_id: str, driv
 def submit_lr_trials(suite, trials, *, out: Path, data_root: Path | None, base_id: str, driver: DriverConfig,
                      queue, log: Callable[[str], None] = print) -> list[int]:
     """Submit an `experiment_lr` job for every trial (adopting one already queued or running); returns the ids."""
-    from dataclasses import asdict
-
     live = {}
     for st in queue.list(states=["queued", "running"], kind="experiment_lr"):
         c = st.config
@@ -171,9 +172,8 @@ def submit_lr_trials(suite, trials, *, out: Path, data_root: Path | None, base_i
             ids.append(live[key])
             continue
         ids.append(queue.submit("experiment_lr", {
-            "suite": asdict(suite), "method": t.method, "domain": t.domain, "lr": t.lr, "control_lr": t.control_lr,
-            "seed": t.seed, "out": str(out), "base": base_id, "device": driver.device, "threads": driver.threads,
-            "data_root": None if data_root is None else str(Path(data_root).resolve())},
+            **_job_fields(suite, out=out, data_root=data_root, base_id=base_id, driver=driver), "method": t.method,
+            "domain": t.domain, "lr": t.lr, "control_lr": t.control_lr, "seed": t.seed},
             resources=driver.resources(), max_attempts=driver.max_attempts))
     log(f"{suite.name}: {len(trials)} learning-rate trial(s) as jobs")
     return ids
@@ -230,16 +230,15 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     """
     from backend.jobs.client import JobQueue
     from backend.jobs.pool import start_pool
-    from backend.training.suite import _domain_data  # noqa: PLC2701 - same concept, one module apart
-    from backend.training.suite import base_identity, domain_plans, write_suite_header
-    from backend.training.study import moved_blocks, select_learning_rates
-    from backend.training.tables import write_tables
+    from backend.study.plans import suite_plans
+    from backend.study.suite import base_identity, write_suite_header
+    from backend.study.stages import moved_blocks, select_learning_rates
+    from backend.study.tables import write_tables
 
     driver = driver or DriverConfig()
     out = Path(out).resolve()
     base_id = base_identity(suite)
     rows = write_suite_header(suite, out, base_id)
-    strategies = {r.strategy for r in rows if r.method == "repsam"}
     queue = JobQueue(driver.workspace)
     pool = None
 
@@ -262,7 +261,7 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
                 raise JobError("the CKA plans of " + "; ".join(bad) + f" failed; their logs: `python -m backend.jobs "
                                f"log <id> --workspace {driver.workspace}`")
         for d in suite.domains:  # cached now: reads <out>/cka/<domain>.json
-            domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id)
+            suite_plans(suite, d, out=out, data_root=data_root, base_id=base_id)
         if suite.lr_grid:  # the lr stage (resumable, one seed): two waves of jobs; every cell reads <out>/lr.json
             log(f"{suite.name}: learning-rate stage on the validation split (resumes from {out / 'lr'})")
 
@@ -297,7 +296,7 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
 def _wait(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str], None],
           rewrite_tables: Callable[[], Any]) -> list[dict[str, Any]]:
     """Serve until every job in `ids` is done; rewrite the tables whenever a cell lands. Returns the failures."""
-    from backend.training.suite_progress import format_progress, suite_progress
+    from backend.study.suite_progress import format_progress, suite_progress
 
     failed: list[dict[str, Any]] = []
     landed = []
@@ -331,11 +330,11 @@ def _wait(queue, ids: list[int], pool, driver: DriverConfig, log: Callable[[str]
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI (the arguments of `python -m backend.training.experiments`): run the suite's cells as jobs."""
+    """CLI (the arguments of `python -m backend.study`): run the suite's cells as jobs."""
     import sys
 
     from backend.errors import DatasetError
-    from backend.training.experiments import build_parser, suite_from_args
+    from backend.study.experiments import build_parser, suite_from_args
 
     a = build_parser().parse_args(argv)
     try:

@@ -23,7 +23,7 @@ DEVICE_PATTERN = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
 
 def suite_from_dict(data: dict[str, Any]):
     """`SuiteConfig` from its JSON dict (lists back to tuples); unknown fields raise ConfigError."""
-    from backend.training.suite import SuiteConfig
+    from backend.study.suite import SuiteConfig
 
     if not isinstance(data, dict):
         raise ConfigError(f"ExperimentCellConfig.suite must be a SuiteConfig JSON object, got {type(data).__name__}")
@@ -33,6 +33,21 @@ def suite_from_dict(data: dict[str, Any]):
         raise ConfigError(f"ExperimentCellConfig.suite: unknown SuiteConfig field(s) {unknown}")
     kw = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
     return SuiteConfig(**kw)
+
+
+def _require_job_fields(cfg: Any, c: str) -> None:
+    """The fields every experiment job config shares: out, base, data_root, device and threads (ConfigError
+    naming the class and the field)."""
+    require(isinstance(cfg.out, str) and cfg.out.strip() != "", c, "out", "must be the suite folder")
+    require(isinstance(cfg.base, str) and cfg.base != "", c, "base",
+            "must be the suite's base identity (backend.study.suite.base_identity)")
+    require(cfg.data_root is None or (isinstance(cfg.data_root, str) and cfg.data_root != ""), c, "data_root",
+            f"must be a folder path or null, got {cfg.data_root!r}")
+    require(cfg.device is None or (isinstance(cfg.device, str) and bool(DEVICE_PATTERN.match(cfg.device))),
+            c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {cfg.device!r}")
+    require(cfg.threads is None or (isinstance(cfg.threads, int) and not isinstance(cfg.threads, bool)
+                                    and cfg.threads >= 1), c, "threads",
+            f"must be an integer >= 1 or null, got {cfg.threads!r}")
 
 
 @dataclass(frozen=True)
@@ -58,23 +73,14 @@ class ExperimentCellConfig(JsonConfig):
         c = "ExperimentCellConfig"
         suite = suite_from_dict(self.suite)
         object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))  # its JSON form (lists, not tuples)
-        from backend.training.suite import suite_rows
+        from backend.study.suite import suite_rows
 
         labels = [v.label for v in suite_rows(suite)]
         require(self.variant in labels, c, "variant", f"must be one of the suite's rows {labels}, got {self.variant!r}")
         require(self.domain in suite.domains, c, "domain", f"must be one of {list(suite.domains)}, got {self.domain!r}")
         require(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed in suite.seeds, c, "seed",
                 f"must be one of the suite's seeds {list(suite.seeds)}, got {self.seed!r}")
-        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be the suite folder")
-        require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
-                f"must be a folder path or null, got {self.data_root!r}")
-        require(isinstance(self.base, str) and self.base != "", c, "base",
-                "must be the suite's base identity (backend.training.experiments.base_identity)")
-        require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
-                c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
-        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
-                                         and self.threads >= 1), c, "threads",
-                f"must be an integer >= 1 or null, got {self.threads!r}")
+        _require_job_fields(self, c)
         require(isinstance(self.keep_runs, bool), c, "keep_runs", f"must be true or false, got {self.keep_runs!r}")
 
     @property
@@ -97,23 +103,15 @@ class ExperimentPlansConfig(JsonConfig):
 
     def __post_init__(self) -> None:
         c = "ExperimentPlansConfig"
-        require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
-                c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
         suite = suite_from_dict(self.suite)
         object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))
         require(self.domain in suite.domains, c, "domain", f"must be one of {list(suite.domains)}, got {self.domain!r}")
-        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be the suite folder")
-        require(isinstance(self.base, str) and self.base != "", c, "base", "must be the suite's base identity")
-        require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
-                f"must be a folder path or null, got {self.data_root!r}")
-        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
-                                         and self.threads >= 1), c, "threads",
-                f"must be an integer >= 1 or null, got {self.threads!r}")
+        _require_job_fields(self, c)
 
 
 @dataclass(frozen=True)
 class ExperimentLrConfig(JsonConfig):
-    """One run of a suite's lr stage (`backend.training.study.LrTrial`) as a job; its JSON lands in <out>/lr/."""
+    """One run of a suite's lr stage (`backend.study.stages.LrTrial`) as a job; its JSON lands in <out>/lr/."""
 
     suite: dict[str, Any] = field(default_factory=dict)  # the SuiteConfig as JSON
     method: str = ""  # a trained method of the suite (its lr representative row is trained)
@@ -131,27 +129,19 @@ class ExperimentLrConfig(JsonConfig):
         c = "ExperimentLrConfig"
         suite = suite_from_dict(self.suite)
         object.__setattr__(self, "suite", json.loads(json.dumps(asdict(suite))))
-        from backend.training.study import _lr_grid, lr_representatives  # noqa: PLC2701 - the stage's own grid rule
+        from backend.study.stages import lr_domains, lr_grid, lr_representatives
 
         methods = sorted(lr_representatives(suite))
         require(self.method in methods, c, "method", f"must be one of the suite's trained methods {methods}, "
                 f"got {self.method!r}")
-        grid = list(_lr_grid(suite, self.method))
+        grid = list(lr_grid(suite, self.method))
         require(isinstance(self.lr, (int, float)) and (self.lr in grid or (suite.lr_extend and 0 < self.lr < 1)),
                 c, "lr", f"must be one of {self.method}'s grid {grid} (or a step past it when the suite extends its "
                 f"grid), got {self.lr!r}")
         require(self.seed is None or self.seed in suite.lr_seeds, c, "seed",
                 f"must be null or one of the suite's lr seeds {list(suite.lr_seeds)}, got {self.seed!r}")
-        domains = list(suite.lr_domains or suite.domains[:1])
+        domains = list(lr_domains(suite))
         require(self.domain in domains, c, "domain", f"must be one of the lr domains {domains}, got {self.domain!r}")
         require(self.control_lr is None or (isinstance(self.control_lr, (int, float)) and 0 < self.control_lr < 1),
                 c, "control_lr", f"must be null or a rate in (0, 1), got {self.control_lr!r}")
-        require(isinstance(self.out, str) and self.out.strip() != "", c, "out", "must be the suite folder")
-        require(isinstance(self.base, str) and self.base != "", c, "base", "must be the suite's base identity")
-        require(self.data_root is None or (isinstance(self.data_root, str) and self.data_root != ""), c, "data_root",
-                f"must be a folder path or null, got {self.data_root!r}")
-        require(self.device is None or (isinstance(self.device, str) and bool(DEVICE_PATTERN.match(self.device))),
-                c, "device", f"must be cpu, cuda, cuda:<n>, mps or null, got {self.device!r}")
-        require(self.threads is None or (isinstance(self.threads, int) and not isinstance(self.threads, bool)
-                                         and self.threads >= 1), c, "threads",
-                f"must be an integer >= 1 or null, got {self.threads!r}")
+        _require_job_fields(self, c)

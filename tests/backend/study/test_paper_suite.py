@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from backend.errors import ConfigError, DatasetError
-from backend.training.experiments import SuiteConfig
-from backend.training.paper_suite import PAPER_FORMATS, find_benchmarks, paper_design
+from backend.study.suite import SuiteConfig
+from backend.study.paper_suite import PAPER_FORMATS, find_benchmarks, paper_design
 
 
 def paper_suite(root, **kw) -> SuiteConfig:
@@ -40,4 +40,4 @@ def test_missing_benchmarks_are_refused_unless_allowed(tmp_path):
     assert len(PAPER_FORMATS) == 6
 
 
-# The paper suite end to end through local workers and Ray: tests/backend/training/test_suite_jobs.py
+# The paper suite end to end through local workers and Ray: tests/backend/study/test_suite_jobs.py
