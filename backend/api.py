@@ -27,6 +27,7 @@ from backend.data.pointcloud import point_cloud as _point_cloud
 from backend.errors import ConfigError, DatasetError, MissingReportError, RepSAMError
 from backend.jobs.spec import JobState, JobStatus, MetricPoint
 from backend.models.catalog import ModelEntry
+from backend.models.methods import get_method, method_names
 from backend.models.prediction import MaskPrediction
 from backend.models.prefetch import Prefetch
 from backend.models.prompt import Prompt
@@ -64,7 +65,20 @@ __all__ = [
     "LossConfig",
     "AnnotationSession",
     "list_sessions",
+    "studio_methods",
+    "method_uses_rank_plan",
 ]
+
+
+def studio_methods() -> tuple[str, ...]:
+    """The adaptation methods the studio's fine-tune form offers: the registry's (backend.models.methods) marked
+    `in_studio`, in its order."""
+    return tuple(n for n in method_names() if get_method(n).in_studio)
+
+
+def method_uses_rank_plan(method: str) -> bool:
+    """Whether `method`'s per-block ranks come from a CKA RankPlan (RepSAM): it needs a CKA report of the base."""
+    return get_method(method).rank_plan
 
 
 def open_dataset(root: str | Path, fmt: str | None = None, *, split: str | None = None, camera: str | None = None,

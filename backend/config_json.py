@@ -70,7 +70,12 @@ class JsonConfig:
     _tuples: ClassVar[tuple[str, ...]] = ()
 
     def to_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(asdict(self)))  # type: ignore[call-overload]
+        d = json.loads(json.dumps(asdict(self)))  # type: ignore[call-overload]
+        for k in self._nested:  # a nested config writes itself (it may leave fields out, e.g. at their default)
+            v = getattr(self, k)
+            if isinstance(v, JsonConfig):
+                d[k] = v.to_dict()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]):

@@ -16,13 +16,13 @@ from collections.abc import Callable
 import numpy as np
 
 from backend.api import (AdapterConfig, DepthConfig, FinetuneConfig, JobStatus, LossConfig, MissingReportError,
-                         RepSAMError)
+                         RepSAMError, method_uses_rank_plan, studio_methods)
 
 __all__ = ["JobWatcher", "JobsPanel", "finetune_config", "method_defaults", "run_name", "METHODS", "RANK_STRATEGIES"]
 
 log = logging.getLogger("repsam_ui")
 
-METHODS = ("lora", "repsam", "dora", "adalora", "vera", "full")
+METHODS = studio_methods()  # the method registry's (backend.models.methods), in its order
 RANK_STRATEGIES = ("regimes", "proportional", "uniform", "inverted", "random")
 SHOWN_JOBS = 8
 
@@ -54,8 +54,10 @@ def finetune_config(*, method: str, dataset: str, steps: int, epochs: int | None
 
 
 def method_defaults(method: str, *, has_depth: bool) -> dict:
-    """Launch-form defaults that follow the method: RepSAM fuses depth when the dataset has it."""
-    return {"depth_fusion": method == "repsam" and has_depth, "show_ranks": method == "repsam"}
+    """Launch-form defaults that follow the method: RepSAM (a method whose ranks come from a CKA plan) fuses depth
+    when the dataset has it."""
+    plan = method_uses_rank_plan(method)
+    return {"depth_fusion": plan and has_depth, "show_ranks": plan}
 
 
 class JobWatcher:
@@ -189,7 +191,7 @@ class JobsPanel:
         d = method_defaults(method, has_depth=self.engine.has_depth(self._dataset_path(self.dataset.value)))
         self.depth.value = d["depth_fusion"]
         self.strategy.visible = d["show_ranks"]
-        if method != "repsam":
+        if not d["show_ranks"]:
             self.need_cka.visible = self.need_cka_btn.visible = False
         self.ui.events.record(self.client.client_id, "launch_defaults", method=method, **d)
 
@@ -219,7 +221,7 @@ class JobsPanel:
         method = self.method.value
         model = self.ui.studio.base_model() or "sam-tiny"
         ranks = None
-        if method == "repsam":
+        if method_uses_rank_plan(method):
             try:
                 ranks = dict(self.engine.rank_plan(model, self.strategy.value).ranks)
             except MissingReportError as e:

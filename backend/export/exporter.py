@@ -30,6 +30,7 @@ from backend.errors import ExportError
 from backend.export.graphs import DecoderGraph, EncoderGraph
 from backend.models.merged import merged_sam
 from backend.models.adapter_config import PEFT_METHODS
+from backend.models.methods import get_method
 from backend.models.handle import LoadedModel
 from backend.models.identity import file_sha16
 from backend.models.loading import load_model
@@ -61,7 +62,7 @@ def _run_info(run: Path) -> dict[str, Any]:
     paths = RunPaths(run)
     spec = read_run_model(run)
     if spec.adapter.method not in PEFT_METHODS:
-        part = "its image encoder" if spec.adapter.method in ("bottleneck-adapter", "full") else "the model"
+        part = "its image encoder" if get_method(spec.adapter.method).adapts_encoder else "the model"
         raise ExportError(f"run {run.name}: {part} was trained with {spec.adapter.method!r}, which is not a PEFT "
                           f"adapter (those are {', '.join(PEFT_METHODS)}): the model loader cannot rebuild it and "
                           "there is no PEFT merge of it into SAM's weights, so it cannot be exported; export a PEFT "

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from backend.errors import ConfigError, JobError
+from backend.models.methods import get_method
 from backend.jobs.pool import serve_until_done
 
 __all__ = ["DriverConfig", "SuiteRunResult", "run_suite_jobs", "submit_cells", "main"]
@@ -239,7 +240,7 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
     out = Path(out).resolve()
     base_id = base_identity(suite)
     rows = write_suite_header(suite, out, base_id)
-    strategies = {r.strategy for r in rows if r.method == "repsam"}
+    strategies = {r.strategy for r in rows if get_method(r.method).rank_plan}
     queue = JobQueue(driver.workspace)
     pool = None
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.errors import Cancelled
+from backend.models.methods import get_method
 from backend.training.cell_config import ExperimentCellConfig, suite_from_dict
 
 __all__ = ["DeviceSettings", "device_settings", "run_experiment_cell", "run_experiment_plans", "run_experiment_lr"]
@@ -136,7 +137,7 @@ def run_experiment_plans(config, ctx) -> dict[str, Any]:
     _require_device(dev, f"the CKA plans of {config.domain}")
     out, data_root = _confined(config, ctx)
     plans = domain_plans(suite, config.domain, _domain_data(config.domain, data_root), out,
-                         {r.strategy for r in rows if r.method == "repsam"}, base_id=config.base, device=dev)
+                         {r.strategy for r in rows if get_method(r.method).rank_plan}, base_id=config.base, device=dev)
     ctx.log(f"plans of {config.domain}: regimes {plans['plans']['regimes']}, encoder budget {plans['budget']:,}")
     return {"domain": config.domain, "budget": plans["budget"], "shifted": plans["shifted"]}
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.machine import machine_info
+from backend.models.methods import get_method
 
 __all__ = ["measure_cell", "estimate_suite", "format_estimate", "main"]
 
@@ -154,11 +155,11 @@ def estimate_suite(suite, *, data_root: Path | None = None, device: str | None =
     scale = suite.batch_images / m["measured_batch"]
     cells = []
     for v, d, s in suite_cells(suite):
-        steps = 0 if v.method == "zero-shot" else suite.steps
+        steps = suite.steps if get_method(v.method).trains else 0
         sec = m["setup_s"] + steps * m["step_s"] * scale + frames[d] * m["eval_s_per_frame"]
         cells.append({"variant": v.label, "domain": d, "seed": s, "steps": steps, "eval_frames": frames[d],
                       "seconds": round(sec, 1), "done": (v.label, d, s) in done,
-                      "lower_bound": v.method == "full"})
+                      "lower_bound": get_method(v.method).all_weights})
     todo = [c for c in cells if not c["done"]]
     lr_trials = _lr_trials(suite, m, scale, data_root, out, base)
     lr_todo = [t for t in lr_trials if not t["done"]]

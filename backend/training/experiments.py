@@ -38,6 +38,7 @@ from typing import Any
 
 from backend.data.imageio import write_json
 from backend.errors import ConfigError, DatasetError, JobError
+from backend.models.methods import get_method
 
 # the suite's definition lives in backend.training.suite; its public names are re-exported here for callers
 from backend.training.suite import (CONTROL, LORA_ROW, PROJECT_SEEDS, SUITES, SuiteConfig, Variant, base_identity,
@@ -139,7 +140,7 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
         import torch
 
         torch.set_num_threads(threads)
-    strategies = {r.strategy for r in rows if r.method == "repsam"}
+    strategies = {r.strategy for r in rows if get_method(r.method).rank_plan}
     for d in suite.domains:  # each domain's CKA plans on `device` first (cached in <out>/cka/)
         domain_plans(suite, d, _domain_data(d, data_root), out, strategies, base_id=base_id, device=device)
         if suite.cka_seeds:  # with independent CKA seeds, the target-vs-target floor beside them (a diagnostic)

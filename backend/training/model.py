@@ -16,6 +16,7 @@ from backend.errors import ConfigError
 from backend.models.adapters import apply_method, sam_model, trainable_breakdown, trainable_count
 from backend.models.depth_fusion import DepthFusion, load_depth_weights
 from backend.models.embedded import load_embedded
+from backend.models.methods import get_method
 from backend.models.state_dict import load_state_into
 from backend.models.registry import build_model, model_spec
 from backend.training.config import FinetuneConfig
@@ -109,7 +110,7 @@ def build_base(model: str, weights: str, *, base_seed: int = 0, image_size: int 
 
 def build_adapted(cfg: FinetuneConfig, *, total_steps: int, base: nn.Module | None = None) -> AdaptedSAM:
     """The model to train for `cfg`: base weights, the adapter method (seeded by cfg.seed) and depth fusion."""
-    if cfg.adapter.method == "zero-shot" and cfg.depth.enabled:
+    if not get_method(cfg.adapter.method).trains and cfg.depth.enabled:
         raise ConfigError("FinetuneConfig.depth.enabled needs training: zero-shot cannot use an untrained depth head")
     base = base if base is not None else build_base(cfg.model, cfg.weights, base_seed=cfg.base_seed,
                                                      image_size=cfg.image_size)

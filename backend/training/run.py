@@ -19,6 +19,7 @@ from backend.atomic import atomic_write_bytes
 from backend.data.imageio import write_json
 from backend.errors import CheckpointError, ConfigError
 from backend.models.adapters import load_adapted, save_adapted
+from backend.models.methods import get_method
 from backend.models.loading import attach_run, load_depth_head
 from backend.models.run_folder import RunPaths, read_run_json
 from backend.training.config import FinetuneConfig
@@ -108,7 +109,7 @@ def load_run(root: str | Path, *, device: str | torch.device = "cpu") -> Adapted
     """
     paths = RunPaths(Path(root))
     cfg = read_config(root)
-    if cfg.adapter.method != "zero-shot" and not paths.adapter.exists():
+    if get_method(cfg.adapter.method).trains and not paths.adapter.exists():
         raise CheckpointError(f"{paths.adapter} is missing: the run has not finished (see train_log.jsonl)")
     base = build_base(cfg.model, cfg.weights, base_seed=cfg.base_seed, image_size=cfg.image_size)
     C = int(base.config.vision_config.output_channels)

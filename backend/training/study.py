@@ -23,6 +23,7 @@ from typing import Any
 
 from backend.data.imageio import write_json
 from backend.errors import ConfigError
+from backend.models.methods import get_method
 from backend.training.config import FinetuneConfig
 from backend.training.suite import (CONTROL_METHOD, SuiteConfig, Variant, _current, _domain_data, base_identity,
                                     cell_config, cell_key, domain_plans, row_name, variants)
@@ -124,7 +125,7 @@ def lr_representatives(suite: SuiteConfig) -> dict[str, Variant]:
     rows = variants(main_methods=suite.main_methods, ablations=suite.ablations, design=suite.design)
     reps: dict[str, Variant] = {}
     for v in sorted(rows, key=lambda r: (r.depth, r.strategy != "regimes", "main" not in r.tables)):
-        if v.method != "zero-shot":
+        if get_method(v.method).trains:
             reps.setdefault(v.method, v)
     return reps
 
@@ -144,7 +145,7 @@ class LrTrial:
 
 
 def _lr_grid(suite: SuiteConfig, method: str) -> tuple[float, ...]:
-    return suite.vera_lr_grid if method == "vera" and suite.vera_lr_grid else suite.lr_grid
+    return suite.vera_lr_grid if get_method(method).high_lr and suite.vera_lr_grid else suite.lr_grid
 
 
 def lr_trial_config(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root: Path | None,
@@ -158,7 +159,7 @@ def lr_trial_config(suite: SuiteConfig, trial: LrTrial, *, out: Path, data_root:
     if trial.method not in reps:
         raise ConfigError(f"the lr stage has no method {trial.method!r}; the suite trains {sorted(reps)}")
     data = _domain_data(trial.domain, data_root)
-    plans = domain_plans(suite, trial.domain, data, out, {r.strategy for r in rows if r.method == "repsam"},
+    plans = domain_plans(suite, trial.domain, data, out, {r.strategy for r in rows if get_method(r.method).rank_plan},
                          base_id=base_id)
     lrs: dict[str, Any] = {trial.method: {"lr": trial.lr}}
     if trial.control_lr is not None and trial.method != CONTROL_METHOD:

@@ -15,6 +15,7 @@ from typing import Any
 
 from backend.data.imageio import write_json
 from backend.errors import ConfigError, DatasetError
+from backend.models.methods import get_method
 
 __all__ = ["Variant", "SuiteConfig", "SUITES", "variants", "suite_rows", "suite_cells", "write_suite_header",
            "suite_lrs", "cell_state", "base_identity", "PROJECT_SEEDS", "cell_config", "cell_adapter", "cell_key",
@@ -458,13 +459,12 @@ def cell_adapter(suite: SuiteConfig, v: Variant, plans: dict[str, Any]):
     from backend.training.config import AdapterConfig
 
     shapes = [[tuple(m) for m in blk] for blk in plans["shapes"]]
-    if v.method == "repsam":
-        return AdapterConfig(method="repsam", ranks={int(k): r for k, r in plans["plans"][v.strategy].items()})
-    if v.method in ("lora", "dora") and v.rank is not None:
+    m = get_method(v.method)
+    if m.rank_plan:
+        return AdapterConfig(method=v.method, ranks={int(k): r for k, r in plans["plans"][v.strategy].items()})
+    if m.size_field == "rank" and v.rank is not None:
         return AdapterConfig(method=v.method, rank=v.rank)
-    if v.method == "vera":
-        return AdapterConfig(method="vera")
-    if v.method in ("lora", "dora", "adalora", "bottleneck-adapter"):
+    if m.budget_matched:
         budget = plans["budget"] if v.budget_of == "regimes" else plans["budgets"][v.budget_of]
         return match_budget(v.method, budget, shapes)
     return AdapterConfig(method=v.method)
@@ -500,7 +500,7 @@ def cell_config(suite: SuiteConfig, v: Variant, domain: str, data: str, seed: in
     lr = float(((lrs or {}).get(v.method) or {}).get("lr", suite.lr))
     # every row's decoder trains alike: at the lr the positive control chose (its only trainable part)
     control = ((lrs or {}).get(CONTROL_METHOD) or {}).get("lr")
-    decoder_lr = None if control is None or v.method in ("decoder-only", "zero-shot") else float(control)
+    decoder_lr = None if control is None or not get_method(v.method).adapts_encoder else float(control)
     safe = row_name(v)
     return FinetuneConfig(run_name=f"{safe}__{domain}__s{seed}", workspace=str(work), model=suite.model,
                           weights=suite.weights, image_size=suite.image_size, dataset=data, train_split="train",
@@ -562,7 +562,7 @@ def cell_state(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, 
     out = Path(out)
     base_id = base_id or base_identity(suite)
     data = _domain_data(domain, data_root)
-    strategies = {r.strategy for r in suite_rows(suite) if r.method == "repsam"}
+    strategies = {r.strategy for r in suite_rows(suite) if get_method(r.method).rank_plan}
     plans = domain_plans(suite, domain, data, out, strategies, base_id=base_id)
     cfg, safe = cell_config(suite, variant, domain, data, seed, plans, out / "work",
                             lrs=suite_lrs(out) if lrs is None else lrs)

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from backend.errors import ConfigError
-from backend.models.adapters import adalora_orth_reg, adalora_update
+from backend.models.methods import get_method
 from backend.models.identity import base_identity
 from backend.training import run as runio
 from backend.training.checkpoint import load_checkpoint, save_checkpoint
@@ -65,7 +65,8 @@ class RunResult:
 def training_loss(model: AdaptedSAM, batch: dict[str, torch.Tensor], cfg: FinetuneConfig,
                   rng: np.random.Generator) -> tuple[torch.Tensor, dict[str, float]]:
     """Loss of one micro-batch: `prompted_loss` (points with 3-mask min-loss, boxes, IoU head, an optional
-    corrective-click round) with the edge-aware segmentation loss, plus AdaLoRA's orthogonal regulariser.
+    corrective-click round) with the edge-aware segmentation loss, plus the method's own term (`Method.extra_loss`:
+    AdaLoRA's orthogonal regulariser).
 
     Args:
         batch: `make_batch` output (tensors on the model's device).
@@ -78,39 +79,21 @@ def training_loss(model: AdaptedSAM, batch: dict[str, torch.Tensor], cfg: Finetu
         model.decode, emb, batch, n_box=int(round(P * cfg.prompts.box_fraction)),
         mask_loss=functools.partial(segmentation_loss, edge_weight=lc.edge_weight, band_px=lc.band_px),
         iou_weight=lc.iou_weight, correction_prob=cfg.prompts.correction_prob, rng=rng)
-    if cfg.adapter.method == "adalora" and cfg.adapter.orth_reg_weight > 0:
-        reg = adalora_orth_reg(model.sam)
-        total = total + cfg.adapter.orth_reg_weight * reg.to(total.device)
-        stats["orth_reg"] = float(reg.detach())
+    extra = get_method(cfg.adapter.method).extra_loss(model.sam, cfg.adapter)
+    if extra is not None:
+        term, more = extra
+        total = total + term.to(total.device)
+        stats.update(more)
         stats["loss"] = float(total.detach())
     return total, stats
 
 
 def _resume_state(model: AdaptedSAM) -> dict[str, torch.Tensor]:
-    """Trainable weights + AdaLoRA's non-trainable adapter state (rank masks) — what a checkpoint must hold."""
+    """Trainable weights + AdaLoRA's non-trainable adapter state (rank masks) — what a checkpoint must hold (the
+    method's other state: `Method.checkpoint_state`)."""
     out = {n: p.detach().cpu().clone() for n, p in model.named_parameters()
            if p.requires_grad or "ranknum" in n or "lora_" in n}
     return out
-
-
-def _adalora_state(model: AdaptedSAM) -> dict[str, Any] | None:
-    if model.method != "adalora":
-        return None
-    ra = model.sam.base_model.rankallocator
-    cp = lambda d: {k: v.detach().cpu().clone() for k, v in d.items()}  # noqa: E731
-    pc = model.sam.peft_config[model.sam.active_adapter]
-    return {"ipt": cp(ra.ipt), "exp_avg_ipt": cp(ra.exp_avg_ipt), "exp_avg_unc": cp(ra.exp_avg_unc),
-            "rank_pattern": pc.rank_pattern}
-
-
-def _restore_adalora(model: AdaptedSAM, st: dict[str, Any] | None, device) -> None:
-    if not st:
-        return
-    ra = model.sam.base_model.rankallocator
-    for k in ("ipt", "exp_avg_ipt", "exp_avg_unc"):
-        getattr(ra, k).clear()
-        getattr(ra, k).update({n: v.to(device) for n, v in st[k].items()})
-    model.sam.peft_config[model.sam.active_adapter].rank_pattern = st["rank_pattern"]
 
 
 def validation_eval(model: AdaptedSAM, cfg: FinetuneConfig, *, device: str | torch.device | None = None):
@@ -155,7 +138,8 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     frames = load_frames(cfg.dataset, split=cfg.train_split, fmt=cfg.fmt, max_frames=cfg.max_train_frames)
     total = cfg.steps if cfg.epochs is None else steps_for_epochs(
         cfg.epochs, n_frames=len(frames), batch_images=cfg.batch_images, grad_accum=cfg.grad_accum)
-    if cfg.adapter.method == "zero-shot":
+    method = get_method(cfg.adapter.method)
+    if not method.trains:
         total = 0
     model = build_adapted(cfg, total_steps=total).to(dev)
     S = model.image_size
@@ -178,7 +162,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
         model.load_state_dict(ck["model"], strict=False)
         if opt is not None and ck.get("optimizer"):
             opt.load_state_dict(ck["optimizer"])
-        _restore_adalora(model, ck.get("adalora"), dev)
+        method.restore_state(model.sam, ck.get("adalora"), dev)
         step, last_loss = int(ck["step"]), ck.get("loss")
         runio.truncate_log(paths, step)
     else:
@@ -191,7 +175,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     def checkpoint(at: int) -> None:
         save_checkpoint(paths.checkpoint, {"model": _resume_state(model), "optimizer": opt.state_dict() if opt else None,
                                       "step": at, "loss": last_loss, "config": cfg.to_dict(), "base": base,
-                                      "adalora": _adalora_state(model)})
+                                      "adalora": method.checkpoint_state(model.sam)})
 
     model.train()
     t0, start = time.time(), step
@@ -216,8 +200,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
         if cfg.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
         opt.step()
-        if cfg.adapter.method == "adalora":
-            adalora_update(model.sam, step)
+        method.after_step(model.sam, step)
         opt.zero_grad(set_to_none=True)
         step += 1
         last_loss = stats_acc["loss"]
