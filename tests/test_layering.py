@@ -236,3 +236,58 @@ def test_the_cycle_finder_sees_a_cycle_through_a_function_level_import(tmp_path)
         "backend/models/d.py": "from backend.models import a\n",
     })
     assert import_cycles(files, tmp_path) == [["backend.models.a", "backend.models.b", "backend.models.c"]]
+
+
+# -- methods are a registry: no code outside it branches on a method's name ------------------------------------
+METHOD_REGISTRY = "backend/models/methods"  # one file per method; the only place that knows a method by its name
+
+
+def method_dispatches(files: list[Path], root: Path) -> list[Violation]:
+    """Every comparison of a method (a name or attribute called `method`) with a string literal (`==`, `!=`) or a
+    literal collection of strings (`in`, `not in`) in `files` outside backend/models/methods: such a branch belongs
+    in the method's own file (a hook or a `Method` attribute, read through `get_method`)."""
+    def is_method(node: ast.AST) -> bool:
+        return (isinstance(node, ast.Name) and node.id == "method") or \
+            (isinstance(node, ast.Attribute) and node.attr == "method")
+
+    def is_names(node: ast.AST) -> bool:
+        if isinstance(node, ast.Constant):
+            return isinstance(node.value, str)
+        return isinstance(node, (ast.Tuple, ast.List, ast.Set)) and bool(node.elts) and all(
+            isinstance(e, ast.Constant) and isinstance(e.value, str) for e in node.elts)
+
+    bad: list[Violation] = []
+    for path in files:
+        rel = path.relative_to(root).as_posix()
+        if rel.startswith(METHOD_REGISTRY + "/"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+            if not isinstance(node, ast.Compare):
+                continue
+            operands = [node.left, *node.comparators]
+            if not all(isinstance(op, (ast.Eq, ast.NotEq, ast.In, ast.NotIn)) for op in node.ops):
+                continue
+            if any(is_method(a) for a in operands) and any(is_names(a) for a in operands):
+                bad.append(Violation(path, node.lineno, ast.unparse(node),
+                                     "dispatch on a method's name: give the method a hook or an attribute"))
+    return bad
+
+
+def test_no_method_name_dispatch_outside_the_registry():
+    bad = method_dispatches(project_files(), ROOT)
+    assert not bad, "branches on a method's name (backend/models/methods owns them):\n" + "\n".join(map(str, bad))
+
+
+def test_the_dispatch_checker_sees_each_form_and_spares_the_registry(tmp_path):
+    files = _tree(tmp_path, {
+        "backend/training/trainer.py": ("if cfg.adapter.method == 'adalora':\n    pass\n"
+                                        "x = method in ('lora', 'dora')\n"
+                                        "y = v.method != 'zero-shot'\n"
+                                        "z = method not in PEFT_METHODS\n"  # a named set is the registry's answer
+                                        "w = trial.method == other.method\n"
+                                        "u = kind == 'lora'\n"),
+        "backend/models/methods/lora.py": "if cfg.method == 'lora':\n    pass\n",
+    })
+    found = {(str(v.path.relative_to(tmp_path)), v.line) for v in method_dispatches(files, tmp_path)}
+    assert found == {("backend/training/trainer.py", 1), ("backend/training/trainer.py", 3),
+                     ("backend/training/trainer.py", 4)}
