@@ -3,7 +3,8 @@ encoder block's attention, residual, zero-init (Houlsby-style).
 
 It is NOT Chen et al.'s (2023) SAM-Adapter, which adds prompts made from task-specific information (the image's
 high-frequency component and the patch embedding, through a per-block tuning MLP and a shared up-projection) to
-the input of every block; the old name survives only as an alias so saved runs still load.
+the input of every block (that is the method `sam-adapter-chen`, backend/models/methods/sam_adapter_chen.py); the
+old name survives only as an alias so saved runs still load.
 
 PEFT has no such method, so it is a small module here. The adapters live in `model.sam_adapter` (a ModuleList,
 one per block) and act through forward hooks on `vision_encoder.layers[i].attn.proj`, so the base weights keep

@@ -11,7 +11,7 @@ whether it can be attached to a predictor or exported. The trainer, model buildi
 nothing outside this package dispatches on a method's name (tests/test_layering.py checks it).
 
 Torch-free on purpose: configs are validated at job-submit time without torch, so a method file imports torch,
-PEFT and its own modules inside its hooks only (tests/backend/models/methods/test_registry.py checks it).
+PEFT and its own modules inside its hooks only (tests/backend/models/test_method_registry.py checks it).
 Adding a method is one file here (docs/models.md, "Adding a method").
 """
 

@@ -63,7 +63,8 @@ class AdaLora(PeftMethod):
 
     def sized(self, base: AdapterConfig, value: int) -> AdapterConfig:
         """Matched on its final budget (target rank `value`), starting from init_r = ceil(1.5 * target)."""
-        return replace(base, method=self.name, adalora_target_r=value, adalora_init_r=max(value, math.ceil(1.5 * value)))
+        return replace(base, method=self.name, adalora_target_r=value,
+                       adalora_init_r=max(value, math.ceil(1.5 * value)))
 
     def budget_params(self, cfg: AdapterConfig, shapes: Shapes) -> int:
         return self.encoder_params(replace(cfg, adalora_init_r=cfg.adalora_target_r), shapes)

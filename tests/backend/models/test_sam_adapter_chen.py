@@ -128,5 +128,5 @@ def test_its_config_knob_is_validated_and_left_out_of_json_at_its_default(tmp_pa
     c = AdapterConfig(method="sam-adapter-chen", sam_adapter_scale=8)
     assert AdapterConfig.from_dict(c.to_dict()) == c
     with pytest.raises(ConfigError, match="leaves no width"):
-        build_adapted(tiny_config(tmp_path, image_size=SIZE,
-                                  adapter=AdapterConfig(method="sam-adapter-chen", sam_adapter_scale=4096)), total_steps=1)
+        wide = AdapterConfig(method="sam-adapter-chen", sam_adapter_scale=4096)
+        build_adapted(tiny_config(tmp_path, image_size=SIZE, adapter=wide), total_steps=1)
