@@ -23,6 +23,7 @@ from typing import Any
 
 from backend.data.imageio import write_json
 from backend.errors import ConfigError
+from backend.models.methods import get_method
 from backend.training.config import FinetuneConfig
 from backend.study.plans import suite_plans
 from backend.study.suite import (CONTROL_METHOD, SuiteConfig, Variant, base_identity, cell_config, cell_key,
@@ -124,7 +125,7 @@ def lr_representatives(suite: SuiteConfig) -> dict[str, Variant]:
     without depth (RepSAM: the regimes plan); zero-shot trains nothing and has none."""
     reps: dict[str, Variant] = {}
     for v in sorted(suite_rows(suite), key=lambda r: (r.depth, r.strategy != "regimes", "main" not in r.tables)):
-        if v.method != "zero-shot":
+        if get_method(v.method).trains:
             reps.setdefault(v.method, v)
     return reps
 
@@ -154,7 +155,7 @@ class LrTrial:
 
 def lr_grid(suite: SuiteConfig, method: str) -> tuple[float, ...]:
     """The learning rates the lr stage tries for `method`: `vera_lr_grid` for VeRA when set, else `lr_grid`."""
-    return suite.vera_lr_grid if method == "vera" and suite.vera_lr_grid else suite.lr_grid
+    return suite.vera_lr_grid if get_method(method).high_lr and suite.vera_lr_grid else suite.lr_grid
 
 
 def lr_domains(suite: SuiteConfig) -> tuple[str, ...]:
