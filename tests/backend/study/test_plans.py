@@ -59,6 +59,10 @@ def test_the_committed_lr_stages_are_named_by_the_trials(name):
     these names), and the finished round-one stage is all of them."""
     suite = SUITES[name]
     names = {t.name for m in lr_representatives(suite) for t in lr_trials(suite, m)}
+    stage = ROOT / "bench/results/experiments" / name / "lr.json"
+    chosen = json.loads(stage.read_text())["methods"] if stage.exists() else {}
+    for m, rec in chosen.items():  # the steps past a winning edge that the stage recorded (lr_extend)
+        names |= {t.name for t in lr_trials(suite, m, tuple(rec.get("extended") or ()))}
     committed = {p.stem for p in (ROOT / "bench/results/experiments" / name / "lr").glob("*.json")}
     assert committed and committed <= names
     if name == "study":
