@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from backend.config_json import JsonConfig, require
 
@@ -14,7 +14,6 @@ class DepthConfig(JsonConfig):
     """Gated depth fusion on the image embedding (see backend.models.depth_fusion).
 
     Args:
-        enabled: fuse depth into the embedding before the mask decoder.
         width: base channels of the ResNet-18-shaped depth encoder (64 = ResNet-18; 16 suits sam-tiny).
         gate_hidden: hidden channels of the gate MLP.
         gate_bias: initial gate bias (sigmoid(-4) ~ 0.018: fusion starts close to identity on F_rgb).
@@ -22,7 +21,7 @@ class DepthConfig(JsonConfig):
         min_std_m: floor of the per-image depth standard deviation used to normalise depth, metres.
     """
 
-    enabled: bool = False
+    enabled: bool = field(default=False, metadata={"help": "fuse depth into the embedding before the mask decoder"})
     width: int = 16
     gate_hidden: int = 32
     gate_bias: float = -4.0

@@ -15,50 +15,57 @@ import argparse
 import json
 import sys
 
+from backend.config_cli import Flag, add_config_flags, comma_ints, config_values, field_help, merge_values
 from backend.errors import RepSAMError
 from backend.training.config import METHODS, FinetuneConfig
 
 
-def _parser() -> argparse.ArgumentParser:
+# FinetuneConfig fields offered as flags: every scalar of the run, and the adapter / depth / loss fields the
+# commands in the docs use (the rest through --config).
+FIELDS = ([f for f in FinetuneConfig.__dataclass_fields__ if f not in FinetuneConfig._nested]
+          + ["adapter.method", "adapter.rank", "adapter.ranks", "adapter.vera_rank", "adapter.adapter_width",
+             "depth.enabled", "loss.edge_weight"])
+
+
+def _ranks(text: str) -> dict[int, int]:
+    """--ranks: JSON {block: rank}, or a RankPlan JSON file with 'ranks'."""
+    from pathlib import Path
+
+    try:
+        d = json.loads(Path(text).read_text()) if not text.lstrip().startswith("{") else json.loads(text)
+        return {int(k): int(v) for k, v in d.get("ranks", d).items()}
+    except (OSError, ValueError, AttributeError) as e:
+        raise argparse.ArgumentTypeError(f"expected JSON {{block: rank}} or a RankPlan JSON file, got {text!r} "
+                                         f"({e})") from e
+
+
+# where a flag's name, parser or help differs from what the field gives (AdapterConfig documents its fields in
+# its docstring, so their help is written here)
+FLAGS = {
+    "adapter.method": Flag("--method", choices=METHODS, help="adaptation method"),
+    "adapter.rank": Flag("--rank", help="LoRA/DoRA rank (and RepSAM's rank of a block missing from --ranks)"),
+    "adapter.ranks": Flag("--ranks", type=_ranks, help="RepSAM ranks as JSON {block: rank}, or a RankPlan JSON "
+                                                       "file with 'ranks'"),
+    "adapter.vera_rank": Flag("--vera-rank", help="VeRA's shared projection rank (default: its own choice)"),
+    "adapter.adapter_width": Flag("--adapter-width", help="bottleneck-adapter width"),
+    "depth.enabled": Flag("--depth", help=field_help(FinetuneConfig, "depth.enabled")),
+    "eval_at": Flag(type=comma_ints, metavar="STEPS",
+                    help="comma-separated steps to also evaluate at (a learning curve in curve.jsonl)"),
+}
+
+
+def _parser() -> tuple[argparse.ArgumentParser, dict[str, str]]:
     ap = argparse.ArgumentParser(prog="python -m backend.training", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", help="FinetuneConfig JSON file")
     ap.add_argument("--evaluate", metavar="RUN_DIR", help="evaluate a finished run instead of training")
     ap.add_argument("--split", default="test", help="split evaluated by --evaluate (default test)")
-    ap.add_argument("--dataset", help="dataset root or 'toy'")
-    ap.add_argument("--fmt", help="dataset format (default: detect)")
-    ap.add_argument("--method", choices=METHODS)
-    ap.add_argument("--rank", type=int, help="LoRA/DoRA rank")
-    ap.add_argument("--ranks", help="RepSAM ranks as JSON {block: rank}, or a RankPlan JSON file with 'ranks'")
-    ap.add_argument("--vera-rank", type=int)
-    ap.add_argument("--adapter-width", type=int)
-    ap.add_argument("--depth", action="store_true", default=None, help="enable depth fusion")
-    ap.add_argument("--edge-weight", type=float, help="lambda of the edge loss (0 = off)")
-    ap.add_argument("--steps", type=int)
-    ap.add_argument("--epochs", type=int)
-    ap.add_argument("--batch-images", type=int)
-    ap.add_argument("--grad-accum", type=int)
-    ap.add_argument("--lr", type=float)
-    ap.add_argument("--seed", type=int)
-    ap.add_argument("--weights", help="'embedded', 'random' or a safetensors path")
-    ap.add_argument("--model", help="registry name (default sam-tiny)")
-    ap.add_argument("--image-size", type=int, help="model input side in px (default: the model's own, 384 for "
-                    "sam-tiny; 256 trains about 3.5x faster)")
-    ap.add_argument("--workspace")
-    ap.add_argument("--run-name")
-    ap.add_argument("--max-val-frames", type=int)
-    ap.add_argument("--eval-at", help="comma-separated steps to also evaluate at (a learning curve in curve.jsonl)")
     ap.add_argument("--device", help="cpu / cuda (default: cuda when available)")
     ap.add_argument("--threads", type=int, help="torch CPU threads")
     ap.add_argument("--no-progress", action="store_true")
-    return ap
-
-
-def _ranks(text: str) -> dict[int, int]:
-    from pathlib import Path
-
-    d = json.loads(Path(text).read_text()) if not text.lstrip().startswith("{") else json.loads(text)
-    return {int(k): int(v) for k, v in d.get("ranks", d).items()}
+    fields = add_config_flags(ap.add_argument_group("run (FinetuneConfig; flags override --config)"),
+                              FinetuneConfig, FIELDS, flags=FLAGS, defaults=False)
+    return ap, fields
 
 
 def build_config(a: argparse.Namespace) -> FinetuneConfig:
@@ -66,24 +73,11 @@ def build_config(a: argparse.Namespace) -> FinetuneConfig:
     from pathlib import Path
 
     d = FinetuneConfig.from_json(Path(a.config).read_text()).to_dict() if a.config else FinetuneConfig().to_dict()
-    top = {"dataset": a.dataset, "fmt": a.fmt, "steps": a.steps, "epochs": a.epochs, "batch_images": a.batch_images,
-           "grad_accum": a.grad_accum, "lr": a.lr, "seed": a.seed, "weights": a.weights, "model": a.model,
-           "workspace": a.workspace, "run_name": a.run_name, "max_val_frames": a.max_val_frames,
-           "image_size": a.image_size,
-           "eval_at": [int(v) for v in a.eval_at.split(",") if v.strip()] if a.eval_at else None}
-    d.update({k: v for k, v in top.items() if v is not None})
-    ad = {"method": a.method, "rank": a.rank, "vera_rank": a.vera_rank, "adapter_width": a.adapter_width,
-          "ranks": _ranks(a.ranks) if a.ranks else None}
-    d["adapter"].update({k: v for k, v in ad.items() if v is not None})
-    if a.depth:
-        d["depth"]["enabled"] = True
-    if a.edge_weight is not None:
-        d["loss"]["edge_weight"] = a.edge_weight
-    return FinetuneConfig.from_dict(d)
+    return FinetuneConfig.from_dict(merge_values(d, config_values(a, _parser()[1])))
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = _parser().parse_args(argv)
+    a = _parser()[0].parse_args(argv)
     try:
         if a.evaluate:
             from backend.training.evaluator import evaluate

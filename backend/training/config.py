@@ -22,17 +22,14 @@ __all__ = ["METHODS", "PEFT_METHODS", "AdapterConfig", "DepthConfig", "LossConfi
 
 @dataclass
 class LossConfig(JsonConfig):
-    """L = dice + BCE + edge_weight * L_edge (+ iou_weight * IoU-head MSE).
+    """L = dice + BCE + edge_weight * L_edge (+ iou_weight * IoU-head MSE)."""
 
-    Args:
-        edge_weight: lambda of the boundary-band BCE (paper: 0.5; 0 = "w/o edge").
-        band_px: width of the ground-truth boundary band in pixels at the model input resolution.
-        iou_weight: weight of the IoU-prediction head's MSE (keeps the multimask choice meaningful).
-    """
-
-    edge_weight: float = 0.5
-    band_px: int = 2
-    iou_weight: float = 1.0
+    edge_weight: float = field(default=0.5, metadata={
+        "help": "lambda of the boundary-band BCE (paper: 0.5; 0 = \"w/o edge\")"})
+    band_px: int = field(default=2, metadata={
+        "help": "width of the ground-truth boundary band in pixels at the model input resolution"})
+    iou_weight: float = field(default=1.0, metadata={
+        "help": "weight of the IoU-prediction head's MSE (keeps the multimask choice meaningful)"})
 
     def __post_init__(self) -> None:
         require(self.edge_weight >= 0, "LossConfig", "edge_weight", f"must be >= 0, got {self.edge_weight}")
@@ -73,74 +70,59 @@ class PromptConfig(JsonConfig):
 class FinetuneConfig(JsonConfig):
     """One fine-tuning run: base model, data, method, schedule. Saved as config.json in the run folder.
 
-    Args:
-        run_name: folder name under <workspace>/runs/ ('' = "<method>-<dataset name>-s<seed>").
-        workspace: workspace folder holding runs/.
-        model: registry name of the base architecture.
-        weights: base weights: "embedded" (shipped with the repo), "random" (seeded by base_seed; tests and
-            benchmarks only) or a path to a safetensors state dict.
-        base_seed: torch seed of the random base initialisation (only used with weights="random").
-        image_size: the model's input side in pixels (None = the architecture's own, 384 for sam-tiny): the base
-            runs at this size with its position embeddings interpolated (`backend.models.resize.at_input_size`).
-            A smaller input trains several times faster (bench/bench_input_size.py: a sam-tiny LoRA step at 256 px
-            took 1/4.0 of the time at 384 px); the run, its evaluation and the studio all use the run's size.
-        dataset: dataset root (any registered layout) or "toy" (a tiny procedural RGB-D domain for demos).
-        fmt: dataset format name (None = detect from the layout).
-        train_split, val_split: splits used for training and for the final evaluation.
-        max_train_frames, max_val_frames: cap on frames read (None = all).
-        steps: optimisation steps (ignored when epochs is set).
-        epochs: passes over the training frames (steps = epochs * ceil(frames / batch_images)).
-        batch_images: images per micro-batch (each image decodes prompts.prompts_per_image prompts).
-        grad_accum: micro-batches accumulated per optimisation step.
-        lr, weight_decay: AdamW (paper: 1e-4, 0.01).
-        decoder_lr: the mask decoder's learning rate when it differs from the adapter's (None = `lr` for every
-            trainable weight). The study trains every row's decoder alike: the lr the positive control chose, while
-            each encoder method keeps its own (VeRA's higher range would otherwise also over-train the decoder).
-        warmup: linear warmup steps; min_lr_ratio: cosine floor as a fraction of lr.
-        grad_clip: max gradient norm (0 = no clipping).
-        seed: seed of prompt sampling, batch order and adapter initialisation.
-        ckpt_every: steps between checkpoints (the last step always writes one).
-        log_every: steps between lines of train_log.jsonl.
-        eval_at: steps at which the run also evaluates on val_split, one line each in curve.jsonl (a learning
-            curve; with min_lr_ratio = 1 the LR is constant after warmup, so step k of the curve is what a k-step
-            run would score). A resumed run never evaluates a step twice.
-        bf16: bf16 autocast when running on CUDA (ignored on CPU).
-        adapter, depth, loss, prompts: sub-configs.
+    Each field's help (`metadata["help"]`) is also its `python -m backend.training` flag's help. With
+    `min_lr_ratio = 1` the LR is constant after warmup, so step k of an `eval_at` curve is what a k-step run would
+    score. A smaller `image_size` trains several times faster (bench/bench_input_size.py: a sam-tiny LoRA step at
+    256 px took 1/4.0 of the time at 384 px); the run, its evaluation and the studio all use the run's size. The
+    study trains every row's decoder alike (`decoder_lr`: the lr the positive control chose), while each encoder
+    method keeps its own (VeRA's higher range would otherwise also over-train the decoder).
     """
 
     _nested = {"adapter": AdapterConfig, "depth": DepthConfig, "loss": LossConfig, "prompts": PromptConfig}
 
-    run_name: str = ""
-    workspace: str = "sessions"
-    model: str = "sam-tiny"
-    weights: str = "embedded"
-    base_seed: int = 0
-    image_size: int | None = None
-    dataset: str = "toy"
-    fmt: str | None = None
-    train_split: str | None = "train"
-    val_split: str | None = "val"
-    max_train_frames: int | None = None
-    max_val_frames: int | None = None
-    steps: int = 200
-    epochs: int | None = None
-    batch_images: int = 2
-    grad_accum: int = 1
-    lr: float = 1e-4
-    decoder_lr: float | None = None
-    weight_decay: float = 0.01
-    warmup: int = 20
-    min_lr_ratio: float = 0.01
-    grad_clip: float = 1.0
-    seed: int = 42
-    ckpt_every: int = 50
-    log_every: int = 1
-    eval_at: tuple[int, ...] = ()  # no learning curve unless asked: each point costs an evaluation
-    bf16: bool = True
-    adapter: AdapterConfig = field(default_factory=AdapterConfig)
-    depth: DepthConfig = field(default_factory=DepthConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    prompts: PromptConfig = field(default_factory=PromptConfig)
+    run_name: str = field(default="", metadata={"help": "folder name under <workspace>/runs/ ('' = "
+                                                        "\"<method>-<dataset name>-s<seed>\")"})
+    workspace: str = field(default="sessions", metadata={"help": "workspace folder holding runs/"})
+    model: str = field(default="sam-tiny", metadata={"help": "registry name of the base architecture"})
+    weights: str = field(default="embedded", metadata={
+        "help": "base weights: 'embedded' (shipped with the repo), 'random' (seeded by --base-seed; tests and "
+                "benchmarks only) or a safetensors path"})
+    base_seed: int = field(default=0, metadata={"help": "torch seed of the random base (only with weights=random)"})
+    image_size: int | None = field(default=None, metadata={
+        "help": "model input side in px (default: the model's own, 384 for sam-tiny; 256 trains about 3.5x faster); "
+                "the base runs at this size with its position embeddings interpolated"})
+    dataset: str = field(default="toy", metadata={
+        "help": "dataset root (any registered layout) or 'toy' (a tiny procedural RGB-D domain for demos)"})
+    fmt: str | None = field(default=None, metadata={"help": "dataset format (default: detect from the layout)"})
+    train_split: str | None = field(default="train", metadata={"help": "split trained on"})
+    val_split: str | None = field(default="val", metadata={"help": "split of the final evaluation"})
+    max_train_frames: int | None = field(default=None, metadata={"help": "cap on training frames read (default: all)"})
+    max_val_frames: int | None = field(default=None, metadata={"help": "cap on validation frames read (default: all)"})
+    steps: int = field(default=200, metadata={"help": "optimisation steps (ignored when epochs is set)"})
+    epochs: int | None = field(default=None, metadata={
+        "help": "passes over the training frames (steps = epochs * ceil(frames / batch_images))"})
+    batch_images: int = field(default=2, metadata={
+        "help": "images per micro-batch (each image decodes prompts.prompts_per_image prompts)"})
+    grad_accum: int = field(default=1, metadata={"help": "micro-batches accumulated per optimisation step"})
+    lr: float = field(default=1e-4, metadata={"help": "AdamW learning rate (paper: 1e-4)"})
+    decoder_lr: float | None = field(default=None, metadata={
+        "help": "the mask decoder's learning rate when it differs from the adapter's (default: lr for every "
+                "trainable weight)"})
+    weight_decay: float = field(default=0.01, metadata={"help": "AdamW weight decay (paper: 0.01)"})
+    warmup: int = field(default=20, metadata={"help": "linear warmup steps"})
+    min_lr_ratio: float = field(default=0.01, metadata={"help": "cosine floor as a fraction of lr"})
+    grad_clip: float = field(default=1.0, metadata={"help": "max gradient norm (0 = no clipping)"})
+    seed: int = field(default=42, metadata={"help": "seed of prompt sampling, batch order and adapter initialisation"})
+    ckpt_every: int = field(default=50, metadata={"help": "steps between checkpoints (the last step always writes one)"})
+    log_every: int = field(default=1, metadata={"help": "steps between lines of train_log.jsonl"})
+    eval_at: tuple[int, ...] = field(default=(), metadata={  # no learning curve unless asked: each point costs one
+        "help": "steps at which the run also evaluates on val_split, one line each in curve.jsonl (a learning curve; "
+                "a resumed run never evaluates a step twice)"})
+    bf16: bool = field(default=True, metadata={"help": "bf16 autocast when running on CUDA (ignored on CPU)"})
+    adapter: AdapterConfig = field(default_factory=AdapterConfig, metadata={"help": "how the image encoder adapts"})
+    depth: DepthConfig = field(default_factory=DepthConfig, metadata={"help": "gated depth fusion"})
+    loss: LossConfig = field(default_factory=LossConfig, metadata={"help": "the loss terms"})
+    prompts: PromptConfig = field(default_factory=PromptConfig, metadata={"help": "training prompt sampling"})
 
     def __post_init__(self) -> None:
         c = "FinetuneConfig"
