@@ -151,8 +151,10 @@ def add_config_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, 
                 kw["metavar"] = o.metavar
         if o.required:
             kw["required"] = True
-        shown = kw["default"] if "action" not in kw or kw["action"] is not argparse.BooleanOptionalAction else None
-        if defaults and shown not in (None, "", ()) and "(default" not in help_text:
+        shown = None if kw.get("action") is argparse.BooleanOptionalAction else default  # argparse shows a bool's
+        if isinstance(shown, tuple):
+            shown = ", ".join(map(str, shown))
+        if defaults and shown not in (None, "") and "(default" not in help_text:
             help_text = f"{help_text} (default: {shown})" if help_text else f"default: {shown}"
         kw["help"] = help_text.replace("%", "%%")
         parser.add_argument(name, **kw)

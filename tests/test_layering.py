@@ -22,6 +22,7 @@ LAYERS: dict[str, int] = {
     "backend.paths": 0,
     "backend.atomic": 0,
     "backend.config_json": 0,
+    "backend.config_cli": 0,
     "backend.machine": 0,
     "backend.data": 1,
     "backend.models": 2,
@@ -236,3 +237,44 @@ def test_the_cycle_finder_sees_a_cycle_through_a_function_level_import(tmp_path)
         "backend/models/d.py": "from backend.models import a\n",
     })
     assert import_cycles(files, tmp_path) == [["backend.models.a", "backend.models.b", "backend.models.c"]]
+
+
+# Configs in modules that issue 38's study move is relocating to backend/study/ (converted there, then removed here).
+CONFIGS_PENDING_THE_STUDY_MOVE = {"DriverConfig", "PilotConfig", "SuiteConfig"}
+
+
+def config_idiom_violations(files: list[Path], root: Path) -> list[str]:
+    """Each dataclass named *Config that is not a `JsonConfig` or that raises a bare ValueError (not ConfigError)."""
+    bad: list[str] = []
+    for path in files:
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if not (isinstance(node, ast.ClassDef) and node.name.endswith("Config") and any(
+                    "dataclass" in ast.unparse(d) for d in node.decorator_list)):
+                continue
+            where = f"{path.relative_to(root)}:{node.lineno}: {node.name}"
+            if not any(ast.unparse(b).split(".")[-1] == "JsonConfig" for b in node.bases):
+                bad.append(f"{where} is not a JsonConfig")
+            for sub in ast.walk(node):
+                if isinstance(sub, ast.Raise) and sub.exc is not None and ast.unparse(sub.exc).startswith("ValueError"):
+                    bad.append(f"{where} raises a bare ValueError at line {sub.lineno} (use require() / ConfigError)")
+    return bad
+
+
+def test_every_config_is_a_json_config_validated_with_config_errors():
+    files = [*project_files(), ROOT / "app.py"]
+    bad = [b for b in config_idiom_violations(files, ROOT) if b.split(": ")[1].split()[0]
+           not in CONFIGS_PENDING_THE_STUDY_MOVE]
+    assert not bad, "configs off the one idiom (docs/maintaining.md, adding a config field):\n" + "\n".join(bad)
+
+
+def test_the_config_checker_sees_a_plain_dataclass_and_a_bare_value_error(tmp_path):
+    files = _tree(tmp_path, {
+        "backend/a.py": "@dataclass\nclass AConfig:\n    x: int = 1\n",
+        "backend/b.py": ("@dataclass(frozen=True)\nclass BConfig(JsonConfig):\n    x: int = 1\n\n"
+                         "    def __post_init__(self):\n        if self.x < 0:\n            raise ValueError('x')\n"),
+        "backend/c.py": "@dataclass\nclass CConfig(JsonConfig):\n    x: int = 1\n\nclass NotConfig:\n    pass\n",
+    })
+    assert config_idiom_violations(files, tmp_path) == [
+        "backend/a.py:2: AConfig is not a JsonConfig",
+        "backend/b.py:2: BConfig raises a bare ValueError at line 7 (use require() / ConfigError)"]

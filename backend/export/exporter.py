@@ -39,8 +39,8 @@ from backend.models.run_folder import RunPaths, is_run_folder, read_run_json, re
 __all__ = ["ExportResult", "export_model", "export_handle", "RUNTIME_FILES", "OPSET"]
 
 OPSET = 17
-RUNTIME_FILES = ("backend/__init__.py", "backend/errors.py", "backend/models/__init__.py", "backend/models/guided.py",
-                 "backend/models/prediction.py", "backend/export/__init__.py", "backend/export/resample.py",
+RUNTIME_FILES = ("backend/__init__.py", "backend/errors.py", "backend/config_json.py", "backend/models/__init__.py",
+                 "backend/models/guided.py", "backend/models/prediction.py", "backend/export/__init__.py", "backend/export/resample.py",
                  "backend/export/runtime.py")
 """The torch-free modules the runtime imports, copied under <out>/runtime/ with their package paths."""
 _REPO = Path(__file__).resolve().parents[2]

@@ -15,13 +15,14 @@ killer) or "exit" (os._exit(3) without cleanup). `crash_on_attempts` limits cras
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from backend.config_json import JsonConfig, require, require_int, require_number
 
 __all__ = ["SleepConfig", "run_sleep", "CRASH_MODES"]
 
@@ -29,7 +30,7 @@ CRASH_MODES = ("segfault", "kill", "exit")
 
 
 @dataclass(frozen=True)
-class SleepConfig:
+class SleepConfig(JsonConfig):
     """Config of the `sleep` diagnostic kind."""
 
     seconds: float = 1.0  # Total time slept over all steps (s).
@@ -40,35 +41,15 @@ class SleepConfig:
     crash_on_attempts: list[int] = field(default_factory=list)  # Diagnostic: crash only on these attempts ([] = all).
 
     def __post_init__(self) -> None:
-        if not isinstance(self.seconds, (int, float)) or isinstance(self.seconds, bool) or not (
-            math.isfinite(self.seconds) and self.seconds >= 0
-        ):
-            raise ValueError(f"seconds must be a finite number >= 0, got {self.seconds!r}")
-        if not isinstance(self.steps, int) or isinstance(self.steps, bool) or self.steps < 1:
-            raise ValueError(f"steps must be an integer >= 1, got {self.steps!r}")
+        c = "SleepConfig"
+        require_number(self.seconds, c, "seconds", lo=0, hi=10**7)
+        require_int(self.steps, c, "steps", lo=1, hi=10**7)
         for name in ("fail_at_step", "crash_at_step"):
-            value = getattr(self, name)
-            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 0):
-                raise ValueError(f"{name} must be null or an integer >= 0, got {value!r}")
-        if self.crash not in CRASH_MODES:
-            raise ValueError(f"crash must be one of {list(CRASH_MODES)}, got {self.crash!r}")
-        if not isinstance(self.crash_on_attempts, list) or not all(
-            isinstance(a, int) and not isinstance(a, bool) and a >= 1 for a in self.crash_on_attempts
-        ):
-            raise ValueError(f"crash_on_attempts must be a list of integers >= 1, got {self.crash_on_attempts!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> SleepConfig:
-        """Inverse of `to_dict`; unknown fields raise ValueError."""
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown field(s) {unknown}; known fields are {sorted(known)}")
-        return cls(**data)
+            require_int(getattr(self, name), c, name, lo=0, hi=10**7, none_ok=True)
+        require(self.crash in CRASH_MODES, c, "crash", f"must be one of {list(CRASH_MODES)}, got {self.crash!r}")
+        require(isinstance(self.crash_on_attempts, list) and all(
+            isinstance(a, int) and not isinstance(a, bool) and a >= 1 for a in self.crash_on_attempts), c,
+            "crash_on_attempts", f"must be a list of integers >= 1 ([] = every attempt), got {self.crash_on_attempts!r}")
 
 
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:

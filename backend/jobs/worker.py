@@ -20,11 +20,13 @@ import sys
 import threading
 import time
 import uuid
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Literal, Protocol
 
-from backend.errors import JobError
+from backend.config_cli import Flag, add_config_flags, config_values
+from backend.config_json import JsonConfig, require, require_int, require_number, require_str, require_strings
+from backend.errors import ConfigError, JobError
 from backend.jobs.store import Claim, JobStore
 
 __all__ = ["WorkerConfig", "Worker", "Executor", "main"]
@@ -33,57 +35,52 @@ EXECUTORS = ("local", "ray")
 
 
 @dataclass(frozen=True)
-class WorkerConfig:
-    """Settings of one worker process (runtime-only: nothing here changes what a job computes)."""
+class WorkerConfig(JsonConfig):
+    """Settings of one worker process (runtime-only: nothing here changes what a job computes). Each field's help
+    is also its `python -m backend.jobs.worker` flag's."""
 
-    workspace: str = "sessions"  # Workspace root holding jobs.sqlite3 and the runs/ folders.
-    concurrency: int = 1  # Jobs run at the same time by this worker.
-    heartbeat_timeout: float = 30.0  # A running job whose worker is silent this long (s) is re-queued.
-    poll_interval: float = 0.1  # Seconds between loop turns (bounds submit-to-start latency).
-    cancel_grace_s: float = 3.0  # Seconds a cancelled job may take to stop before it is killed.
-    executor: str = "local"  # "local" (child processes) or "ray" (tasks on a Ray cluster).
-    ray_address: str | None = None  # Ray cluster to connect to ("auto", "ray://host:10001"); None: local Ray.
-    data_roots: tuple[str, ...] = ("datasets",)  # Jobs read datasets only under these (the first: relative paths).
-    model_roots: tuple[str, ...] = ()  # Further folders jobs may read models from (besides workspace, shipped).
-    out_roots: tuple[str, ...] = ()  # Further folders jobs may write (a suite's or grasping run's `out`).
+    _tuples = ("data_roots", "model_roots", "out_roots")
+
+    workspace: str = field(default="sessions", metadata={"help": "workspace root holding jobs.sqlite3 and runs/"})
+    concurrency: int = field(default=1, metadata={"help": "jobs run at the same time"})
+    heartbeat_timeout: float = field(default=30.0, metadata={
+        "help": "seconds of silence after which a running job is re-queued"})
+    poll_interval: float = field(default=0.1, metadata={
+        "help": "seconds between queue polls (bounds submit-to-start latency)"})
+    cancel_grace_s: float = field(default=3.0, metadata={
+        "help": "seconds a cancelled job may take to stop before it is killed"})
+    executor: Literal["local", "ray"] = field(default="local", metadata={
+        "help": "local: one child process per job; ray: Ray tasks on a cluster"})
+    ray_address: str | None = field(default=None, metadata={
+        "help": "Ray cluster address (with --executor ray: 'auto', 'ray://host:10001'; default: a local Ray)"})
+    data_roots: tuple[str, ...] = field(default=("datasets",), metadata={
+        "help": "jobs read datasets only under this folder (repeatable; the first resolves relative paths)"})
+    model_roots: tuple[str, ...] = field(default=(), metadata={
+        "help": "a further folder jobs may load models from (repeatable; the workspace's runs and the shipped "
+                "adapters are always allowed)"})
+    out_roots: tuple[str, ...] = field(default=(), metadata={
+        "help": "a further folder jobs may write into (an experiment suite's or grasping run's out folder; "
+                "repeatable; the workspace is always allowed)"})
 
     def __post_init__(self) -> None:
+        c = "WorkerConfig"
         for name in ("data_roots", "model_roots", "out_roots"):
-            roots = getattr(self, name)
-            if isinstance(roots, str) or not all(isinstance(r, str) and r for r in roots):
-                raise ValueError(f"{name} must be a list of folder paths, got {roots!r}")
+            roots = require_strings(getattr(self, name), c, name, max_items=64)
             object.__setattr__(self, name, tuple(str(Path(r).expanduser().resolve()) for r in roots))
-        if not isinstance(self.workspace, str) or not self.workspace:
-            raise ValueError(f"workspace must be a non-empty path, got {self.workspace!r}")
-        if not isinstance(self.concurrency, int) or isinstance(self.concurrency, bool) or self.concurrency < 1:
-            raise ValueError(f"concurrency must be an integer >= 1, got {self.concurrency!r}")
-        if not 0.5 <= float(self.heartbeat_timeout) <= 3600:
-            raise ValueError(f"heartbeat_timeout must be in [0.5, 3600] s, got {self.heartbeat_timeout!r}")
-        if not 0.001 <= float(self.poll_interval) <= float(self.heartbeat_timeout) / 4:
-            raise ValueError(f"poll_interval must be in [0.001 s, heartbeat_timeout / 4], got {self.poll_interval!r}")
-        if not float(self.cancel_grace_s) >= 0:
-            raise ValueError(f"cancel_grace_s must be >= 0, got {self.cancel_grace_s!r}")
-        if self.executor not in EXECUTORS:
-            raise ValueError(f"executor must be one of {list(EXECUTORS)}, got {self.executor!r}")
-        if self.ray_address is not None and self.executor != "ray":
-            raise ValueError("ray_address is only used with executor='ray'")
+        require_str(self.workspace, c, "workspace", empty_ok=False)
+        require_int(self.concurrency, c, "concurrency", lo=1, hi=1024)
+        require_number(self.heartbeat_timeout, c, "heartbeat_timeout", lo=0.5, hi=3600)
+        require_number(self.poll_interval, c, "poll_interval", lo=0.001, hi=self.heartbeat_timeout / 4)
+        require_number(self.cancel_grace_s, c, "cancel_grace_s", lo=0, hi=3600)
+        require(self.executor in EXECUTORS, c, "executor", f"must be one of {list(EXECUTORS)}, got {self.executor!r}")
+        require_str(self.ray_address, c, "ray_address", empty_ok=False, none_ok=True)
+        require(self.ray_address is None or self.executor == "ray", c, "ray_address",
+                f"is only used with executor='ray', got {self.ray_address!r} with executor={self.executor!r}")
 
     @property
     def heartbeat_interval(self) -> float:
         """Seconds between heartbeats: a quarter of the timeout, at most 2 s."""
         return min(2.0, self.heartbeat_timeout / 4)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> WorkerConfig:
-        """Inverse of `to_dict`; unknown fields raise ValueError."""
-        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ValueError(f"unknown worker setting(s) {unknown}")
-        return cls(**data)
 
 
 class Executor(Protocol):
@@ -193,34 +190,15 @@ def _watch_parent(worker: Worker, parent_pid: int) -> None:
 def _parse(argv: list[str] | None) -> tuple[WorkerConfig, int | None]:
     parser = argparse.ArgumentParser(prog="python -m backend.jobs.worker",
                                      description="Run queued RepSAM Studio jobs of a workspace.")
-    parser.add_argument("--workspace", default="sessions", help="workspace root (default: sessions)")
-    parser.add_argument("--concurrency", type=int, default=1, help="jobs run at the same time (default: 1)")
-    parser.add_argument("--heartbeat-timeout", type=float, default=30.0,
-                        help="seconds of silence after which a running job is re-queued (default: 30)")
-    parser.add_argument("--poll-interval", type=float, default=0.1, help="seconds between queue polls")
-    parser.add_argument("--cancel-grace", type=float, default=3.0,
-                        help="seconds a cancelled job may take to stop before it is killed (default: 3)")
-    parser.add_argument("--executor", choices=EXECUTORS, default="local",
-                        help="local: one child process per job; ray: Ray tasks on a cluster")
-    parser.add_argument("--ray-address", default=None, help="Ray cluster address (with --executor ray)")
-    parser.add_argument("--data-root", action="append", default=None, metavar="DIR",
-                        help="jobs read datasets only under this folder (repeatable; default: datasets)")
-    parser.add_argument("--model-root", action="append", default=[], metavar="DIR",
-                        help="a further folder jobs may load models from (repeatable; the workspace's runs and "
-                             "the shipped adapters are always allowed)")
-    parser.add_argument("--out-root", action="append", default=[], metavar="DIR",
-                        help="a further folder jobs may write into (an experiment suite's or grasping run's out "
-                             "folder; repeatable; the workspace is always allowed)")
+    dests = add_config_flags(parser, WorkerConfig, flags={
+        "cancel_grace_s": Flag("--cancel-grace"), "data_roots": Flag("--data-root", metavar="DIR"),
+        "model_roots": Flag("--model-root", metavar="DIR"), "out_roots": Flag("--out-root", metavar="DIR")})
     parser.add_argument("--exit-with-parent", type=int, default=None, metavar="PID",
                         help="stop cleanly when process PID (the studio that started this worker) is gone")
     args = parser.parse_args(argv)
     try:
-        config = WorkerConfig(workspace=args.workspace, concurrency=args.concurrency,
-                              heartbeat_timeout=args.heartbeat_timeout, poll_interval=args.poll_interval,
-                              cancel_grace_s=args.cancel_grace, executor=args.executor,
-                              ray_address=args.ray_address, data_roots=tuple(args.data_root or ("datasets",)),
-                              model_roots=tuple(args.model_root), out_roots=tuple(args.out_root))
-    except ValueError as exc:
+        config = WorkerConfig.from_dict(config_values(args, dests))
+    except ConfigError as exc:
         parser.error(str(exc))
         raise  # unreachable
     return config, args.exit_with_parent

@@ -14,13 +14,13 @@ Grid points enter the prompt encoder as Meta's do: normalised grid x image size 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
-from backend.errors import ConfigError
+from backend.config_json import JsonConfig, require_int, require_number
 from backend.models.amg import box_nms, masks_to_boxes, point_grid, remove_small_regions, stability_score
 from backend.models.preprocess import upscale_logits
 
@@ -28,7 +28,7 @@ __all__ = ["EverythingConfig", "segment_everything"]
 
 
 @dataclass(frozen=True)
-class EverythingConfig:
+class EverythingConfig(JsonConfig):
     """Parameters of the automatic mask generator (Meta's names and defaults).
 
     Args:
@@ -50,25 +50,13 @@ class EverythingConfig:
     min_mask_region_area: int = 0  # Meta's default: no cleanup
 
     def __post_init__(self) -> None:
-        if not 1 <= self.points_per_side <= 128:
-            raise ConfigError(f"EverythingConfig.points_per_side must be in 1..128, got {self.points_per_side}")
-        if self.points_per_batch < 1:
-            raise ConfigError(f"EverythingConfig.points_per_batch must be >= 1, got {self.points_per_batch}")
+        c = "EverythingConfig"
+        require_int(self.points_per_side, c, "points_per_side", lo=1, hi=128)
+        require_int(self.points_per_batch, c, "points_per_batch", lo=1, hi=65536)
         for f in ("pred_iou_thresh", "stability_score_thresh", "box_nms_thresh"):
-            if not 0.0 <= getattr(self, f) <= 1.0:
-                raise ConfigError(f"EverythingConfig.{f} must be in [0, 1], got {getattr(self, f)}")
-        if self.stability_score_offset < 0 or self.min_mask_region_area < 0:
-            raise ConfigError("EverythingConfig.stability_score_offset and min_mask_region_area must be >= 0")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "EverythingConfig":
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ConfigError(f"unknown EverythingConfig fields {sorted(unknown)}")
-        return cls(**d)
+            require_number(getattr(self, f), c, f, lo=0.0, hi=1.0)
+        require_number(self.stability_score_offset, c, "stability_score_offset", lo=0.0, hi=1e6)
+        require_int(self.min_mask_region_area, c, "min_mask_region_area", lo=0, hi=10**9)
 
 
 def _postprocess_small_regions(masks: torch.Tensor, scores: torch.Tensor, boxes: torch.Tensor, min_area: int,

@@ -12,11 +12,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from backend.config_json import JsonConfig, require_int, require_number
+
 __all__ = ["GuidedRefineConfig", "GuideStats", "guide_stats", "guided_filter", "box_mean", "OFF_OBJECT"]
 
 
 @dataclass(frozen=True)
-class GuidedRefineConfig:
+class GuidedRefineConfig(JsonConfig):
     """The guided filter's parameters.
 
     Args:
@@ -35,19 +37,17 @@ class GuidedRefineConfig:
     subsample: int = 4
 
     def __post_init__(self) -> None:
-        if self.subsample < 1 or self.radius < self.subsample:
-            raise ValueError(f"GuidedRefineConfig: need subsample >= 1 and radius >= subsample, got radius "
-                             f"{self.radius}, subsample {self.subsample}")
-        if not (self.eps > 0 and self.temperature > 0):
-            raise ValueError(f"GuidedRefineConfig: eps and temperature must be > 0, got {self.eps}, {self.temperature}")
+        c = "GuidedRefineConfig"
+        require_int(self.subsample, c, "subsample", lo=1, hi=256)
+        require_int(self.radius, c, "radius", lo=self.subsample, hi=4096)
+        require_number(self.eps, c, "eps", lo=1e-12, hi=1e6)
+        require_number(self.temperature, c, "temperature", lo=1e-6, hi=1e6)
 
     @property
     def low_radius(self) -> int:
         """Window radius on the coarse grid."""
         return max(1, int(round(self.radius / self.subsample)))
 
-    def to_dict(self) -> dict[str, float]:
-        return {"radius": self.radius, "eps": self.eps, "temperature": self.temperature, "subsample": self.subsample}
 
 
 @dataclass(frozen=True)

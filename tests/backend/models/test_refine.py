@@ -94,9 +94,9 @@ def test_bounding_box_shortcut_equals_the_whole_frame(monkeypatch, hw):
 
 
 def test_config_and_shapes_are_checked():
-    with pytest.raises(ValueError, match="radius >= subsample"):
+    with pytest.raises(ValueError, match=r"GuidedRefineConfig.radius must be an integer in \[4, "):
         GuidedRefineConfig(radius=2, subsample=4)
-    with pytest.raises(ValueError, match="eps and temperature"):
+    with pytest.raises(ValueError, match="GuidedRefineConfig.eps must be a number"):
         GuidedRefineConfig(eps=0)
     stats = guide_stats(np.zeros((40, 40, 3), np.uint8), GuidedRefineConfig())
     with pytest.raises(ValueError, match=r"masks are for a \(30, 40\) frame"):
