@@ -23,7 +23,8 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import MISSING, dataclass
 from typing import Any, Literal
 
-__all__ = ["Flag", "add_config_flags", "config_values", "merge_values", "comma_ints", "field_help"]
+__all__ = ["Flag", "FlagFields", "add_config_flags", "flag_fields", "config_values", "merge_values", "comma_ints",
+           "field_help"]
 
 
 _UNSET: Any = type("Unset", (), {"__repr__": lambda self: "UNSET"})()  # Flag.default not given
@@ -53,6 +54,15 @@ class Flag:
     required: bool = False
     repeat: bool | None = None
     default: Any = _UNSET
+
+
+class FlagFields(dict):
+    """dest -> dotted field path of the flags `add_config_flags` added; `repeated`: the dests of repeatable flags
+    (None there always means "not given")."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.repeated: set[str] = set()
 
 
 def comma_ints(text: str) -> tuple[int, ...]:
@@ -92,7 +102,7 @@ def field_help(cls: type, path: str) -> str:
 
 def add_config_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type,
                      paths: Iterable[str] | None = None, *, flags: Mapping[str, Flag] | None = None,
-                     defaults: bool = True) -> dict[str, str]:
+                     defaults: bool = True) -> FlagFields:
     """Add one flag per field of dataclass `cls` (or per dotted path into its nested configs) to `parser`.
 
     Args:
@@ -111,7 +121,7 @@ def add_config_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, 
     if paths is None:
         paths = [f.name for f in dataclasses.fields(cls) if not dataclasses.is_dataclass(
             typing.get_type_hints(cls)[f.name])]
-    out: dict[str, str] = {}
+    out = FlagFields()
     for path in paths:
         f, tp, field_default = _resolve(cls, path)
         o = flags.pop(path, Flag())
@@ -145,6 +155,7 @@ def add_config_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, 
             if repeat:
                 kw["action"] = "append"
                 kw["default"] = None  # argparse appends to a given default list; the field's default applies
+                out.repeated.add(dest)
             if choices:
                 kw["choices"] = tuple(choices)
             if o.metavar:
@@ -154,7 +165,7 @@ def add_config_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, 
         shown = None if kw.get("action") is argparse.BooleanOptionalAction else default  # argparse shows a bool's
         if isinstance(shown, tuple):
             shown = ", ".join(map(str, shown))
-        if defaults and shown not in (None, "") and "(default" not in help_text:
+        if defaults and not o.required and shown not in (None, "") and "(default" not in help_text:
             help_text = f"{help_text} (default: {shown})" if help_text else f"default: {shown}"
         kw["help"] = help_text.replace("%", "%%")
         parser.add_argument(name, **kw)
@@ -164,13 +175,19 @@ def add_config_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, 
     return out
 
 
+def flag_fields(cls: type, paths: Iterable[str] | None = None, *, flags: Mapping[str, Flag] | None = None
+                ) -> FlagFields:
+    """What `add_config_flags(parser, cls, paths, flags=flags)` returns, without a parser."""
+    return add_config_flags(argparse.ArgumentParser(add_help=False), cls, paths, flags=flags)
+
+
 def config_values(ns: argparse.Namespace, dests: Mapping[str, str], *, keep_none: bool = False) -> dict[str, Any]:
     """The parsed flags as a nested dict of field values ({"adapter": {"rank": 8}}); flags left None are dropped
-    (unless `keep_none`), and repeated flags become tuples."""
+    (unless `keep_none`: then only repeatable flags that were not given are), repeated flags become tuples."""
     out: dict[str, Any] = {}
     for dest, path in dests.items():
         v = getattr(ns, dest)
-        if v is None and not keep_none:
+        if v is None and (not keep_none or dest in getattr(dests, "repeated", ())):
             continue
         if isinstance(v, list):
             v = tuple(v)

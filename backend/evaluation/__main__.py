@@ -17,21 +17,23 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from backend.config_cli import Flag, add_config_flags, config_values, flag_fields
 from backend.errors import RepSAMError
+from backend.evaluation.config import EvaluationConfig
+
+
+# where a flag's name or parser differs from the field's (--split all: every frame)
+FLAGS = {"models": Flag("--model", required=True), "dataset": Flag(required=True), "out": Flag(required=True),
+         "split": Flag(type=lambda s: None if s == "all" else s), "min_area_px": Flag("--min-area"),
+         "labels": Flag("--label")}
+
+
+FIELDS = ["models", "dataset", "split", "prompt", "max_clicks", "min_area_px", "max_frames", "out", "labels"]
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m backend.evaluation", description=__doc__.split("\n\n")[0])
-    p.add_argument("--model", action="append", required=True,
-                   help="registry name, fine-tune run folder or checkpoint (repeat to compare models)")
-    p.add_argument("--dataset", required=True, help="dataset root (any registered layout)")
-    p.add_argument("--split", default="test", help="split to evaluate ('all' for every frame)")
-    p.add_argument("--prompt", choices=("point", "box", "both", "clicks"), default="both",
-                   help="clicks = the RITM click protocol (NoC@85/90, mIoU after k clicks)")
-    p.add_argument("--max-clicks", type=int, default=20, help="clicks per object of --prompt clicks")
-    p.add_argument("--min-area", type=int, default=64, help="skip instances smaller than this (pixels)")
-    p.add_argument("--max-frames", type=int, default=None)
-    p.add_argument("--out", required=True, help="results folder")
+    add_config_flags(p, EvaluationConfig, FIELDS, flags=FLAGS)
     p.add_argument("--device", default="cpu")
     p.add_argument("--backend", choices=("torch", "onnxruntime", "openvino"), default="torch",
                    help="what computes image embeddings (the exported encoder for onnxruntime / openvino)")
@@ -45,13 +47,11 @@ def run(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (2 for an error the user can fix)."""
     args = build_parser().parse_args(argv)
     from backend.evaluation.records import scan_records
-    from backend.evaluation.runner import EvaluationConfig, evaluate_dataset
+    from backend.evaluation.runner import evaluate_dataset
 
     try:
-        cfg = EvaluationConfig(models=tuple(args.model), dataset=args.dataset,
-                               split=None if args.split == "all" else args.split, prompt=args.prompt,
-                               min_area_px=args.min_area, max_frames=args.max_frames, out=args.out,
-                               max_clicks=args.max_clicks)
+        fields = flag_fields(EvaluationConfig, FIELDS, flags=FLAGS)
+        cfg = EvaluationConfig.from_dict(config_values(args, fields, keep_none=True))
         from tqdm import tqdm
 
         bar = tqdm(total=0, unit="frame", file=sys.stderr)

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from backend.config_json import require, require_int, require_str, require_strings
+from backend.config_json import JsonConfig, require, require_int, require_str, require_strings
 from backend.errors import ConfigError
 from backend.paths import check_name
 
@@ -46,31 +46,28 @@ def _tuples(cls: type, d: object) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class EvaluationConfig:
-    """One dataset-level evaluation (runtime settings such as the device are kept apart).
+class EvaluationConfig(JsonConfig):
+    """One dataset-level evaluation (runtime settings such as the device are kept apart). Each field's help is also
+    its `python -m backend.evaluation` flag's."""
 
-    Args:
-        models: registry names (`sam-tiny`), fine-tune run folders or checkpoint paths, compared on the same
-            instances with the same prompts.
-        dataset: dataset root (any registered layout).
-        split: split evaluated (None = every frame).
-        prompt: "point", "box", "both" or "clicks" (the RITM click protocol: NoC@85/90, mIoU after k clicks).
-        min_area_px: instances smaller than this many pixels are skipped (too small to prompt meaningfully).
-        max_frames: evaluate at most this many frames (None = all).
-        out: results folder (instances.jsonl, summary.json, config.json).
-        labels: the names records give the models (e.g. the studio's `sam-tiny+lora`); default: `models`.
-        max_clicks: clicks per object of the "clicks" protocol (ignored by the other prompts).
-    """
-
-    models: tuple[str, ...]
-    dataset: str
-    split: str | None = "test"  # never tune on what you report
-    prompt: str = "both"  # point prompts show ambiguity, boxes show boundary quality
-    min_area_px: int = 64  # below this a click is a guess
-    max_frames: int | None = None  # all
-    out: str = "sessions/evaluations/latest"
-    labels: tuple[str, ...] = ()  # shown instead of paths
-    max_clicks: int = 20  # RITM, SimpleClick and SAM's mIoU-vs-clicks figure all stop at 20
+    models: tuple[str, ...] = field(metadata={
+        "help": "registry name (sam-tiny), fine-tune run folder or checkpoint, compared on the same instances with "
+                "the same prompts (repeat to compare models)"})
+    dataset: str = field(metadata={"help": "dataset root (any registered layout)"})
+    split: str | None = field(default="test", metadata={  # never tune on what you report
+        "help": "split to evaluate ('all' for every frame)"})
+    prompt: str = field(default="both", metadata={  # point prompts show ambiguity, boxes show boundary quality
+        "help": "point, box, both, or clicks: the RITM click protocol (NoC@85/90, mIoU after k clicks)",
+        "choices": PROMPT_KINDS})
+    min_area_px: int = field(default=64, metadata={  # below this a click is a guess
+        "help": "skip instances smaller than this many pixels (too small to prompt meaningfully)"})
+    max_frames: int | None = field(default=None, metadata={"help": "evaluate at most this many frames (default: all)"})
+    out: str = field(default="sessions/evaluations/latest", metadata={
+        "help": "results folder (instances.jsonl, summary.json, config.json)"})
+    labels: tuple[str, ...] = field(default=(), metadata={  # shown instead of paths
+        "help": "the name records give a model, one per --model in order (repeatable; default: the models)"})
+    max_clicks: int = field(default=20, metadata={  # RITM, SimpleClick and SAM's mIoU-vs-clicks figure stop at 20
+        "help": "clicks per object of --prompt clicks"})
 
     def __post_init__(self) -> None:
         models, labels = _check_fields("EvaluationConfig", self.models, self.labels, self.dataset, self.split,
@@ -93,7 +90,7 @@ class EvaluationConfig:
 
 
 @dataclass(frozen=True)
-class EvaluateJobConfig:
+class EvaluateJobConfig(JsonConfig):
     """An `evaluate` job: the evaluation of `EvaluationConfig` with its paths confined to the studio's roots.
 
     Args:

@@ -49,7 +49,8 @@ class SleepConfig(JsonConfig):
         require(self.crash in CRASH_MODES, c, "crash", f"must be one of {list(CRASH_MODES)}, got {self.crash!r}")
         require(isinstance(self.crash_on_attempts, list) and all(
             isinstance(a, int) and not isinstance(a, bool) and a >= 1 for a in self.crash_on_attempts), c,
-            "crash_on_attempts", f"must be a list of integers >= 1 ([] = every attempt), got {self.crash_on_attempts!r}")
+            "crash_on_attempts", f"must be a list of integers >= 1 ([] = every attempt), got "
+                                 f"{self.crash_on_attempts!r}")
 
 
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:

@@ -15,7 +15,8 @@ import argparse
 import json
 import sys
 
-from backend.config_cli import Flag, add_config_flags, comma_ints, config_values, field_help, merge_values
+from backend.config_cli import (Flag, add_config_flags, comma_ints, config_values, field_help, flag_fields,
+                                merge_values)
 from backend.errors import RepSAMError
 from backend.training.config import METHODS, FinetuneConfig
 
@@ -54,7 +55,7 @@ FLAGS = {
 }
 
 
-def _parser() -> tuple[argparse.ArgumentParser, dict[str, str]]:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m backend.training", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", help="FinetuneConfig JSON file")
@@ -63,9 +64,9 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, str]]:
     ap.add_argument("--device", help="cpu / cuda (default: cuda when available)")
     ap.add_argument("--threads", type=int, help="torch CPU threads")
     ap.add_argument("--no-progress", action="store_true")
-    fields = add_config_flags(ap.add_argument_group("run (FinetuneConfig; flags override --config)"),
-                              FinetuneConfig, FIELDS, flags=FLAGS, defaults=False)
-    return ap, fields
+    add_config_flags(ap.add_argument_group("run (FinetuneConfig; flags override --config)"), FinetuneConfig, FIELDS,
+                     flags=FLAGS, defaults=False)
+    return ap
 
 
 def build_config(a: argparse.Namespace) -> FinetuneConfig:
@@ -73,11 +74,12 @@ def build_config(a: argparse.Namespace) -> FinetuneConfig:
     from pathlib import Path
 
     d = FinetuneConfig.from_json(Path(a.config).read_text()).to_dict() if a.config else FinetuneConfig().to_dict()
-    return FinetuneConfig.from_dict(merge_values(d, config_values(a, _parser()[1])))
+    flags = config_values(a, flag_fields(FinetuneConfig, FIELDS, flags=FLAGS))
+    return FinetuneConfig.from_dict(merge_values(d, flags))
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = _parser()[0].parse_args(argv)
+    a = _parser().parse_args(argv)
     try:
         if a.evaluate:
             from backend.training.evaluator import evaluate

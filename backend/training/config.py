@@ -113,7 +113,8 @@ class FinetuneConfig(JsonConfig):
     min_lr_ratio: float = field(default=0.01, metadata={"help": "cosine floor as a fraction of lr"})
     grad_clip: float = field(default=1.0, metadata={"help": "max gradient norm (0 = no clipping)"})
     seed: int = field(default=42, metadata={"help": "seed of prompt sampling, batch order and adapter initialisation"})
-    ckpt_every: int = field(default=50, metadata={"help": "steps between checkpoints (the last step always writes one)"})
+    ckpt_every: int = field(default=50, metadata={
+        "help": "steps between checkpoints (the last step always writes one)"})
     log_every: int = field(default=1, metadata={"help": "steps between lines of train_log.jsonl"})
     eval_at: tuple[int, ...] = field(default=(), metadata={  # no learning curve unless asked: each point costs one
         "help": "steps at which the run also evaluates on val_split, one line each in curve.jsonl (a learning curve; "
