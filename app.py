@@ -14,20 +14,22 @@ import threading
 from pathlib import Path
 
 from backend.api import Engine, EngineConfig
+from backend.config_cli import Flag, add_config_flags, config_values, flag_fields
 from backend.errors import RepSAMError
 from repsam_ui.server import Studio, StudioConfig
+
+
+# the config fields offered as flags (their help is the field's), and where a flag's name differs from the field's
+ENGINE_FIELDS = ["data_root", "workspace", "models", "device", "backend", "merged_adapters"]
+ENGINE_FLAGS = {"models": Flag("--model", metavar="NAME_OR_PATH")}
+STUDIO_FIELDS = ["max_display_points"]
+STUDIO_FLAGS = {"max_display_points": Flag("--max-points")}
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="app.py", description="RepSAM Studio: segment RGB-D scenes with SAM, "
                                 "compare zero-shot / LoRA / RepSAM, inspect per-layer CKA, launch fine-tunes.")
-    p.add_argument("--data-root", type=Path, default=Path("datasets"),
-                   help="datasets are listed and opened only under this folder (default: datasets)")
-    p.add_argument("--workspace", type=Path, default=Path("sessions"),
-                   help="jobs database, runs, annotation sessions and caches (default: sessions)")
-    p.add_argument("--model", action="append", default=None, metavar="NAME_OR_PATH",
-                   help="model to offer: a registry name (sam-tiny, sam-vit-b, ...) or a path to a real SAM "
-                        "checkpoint; repeatable (default: sam-tiny)")
+    add_config_flags(p, EngineConfig, ENGINE_FIELDS, flags=ENGINE_FLAGS)
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only; "
                    "any other needs --allow-remote)")
     p.add_argument("--allow-remote", action="store_true",
@@ -35,15 +37,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "the port can read the data root and launch jobs")
     p.add_argument("--port", type=int, default=8080, help="port (0 = any free port; default 8080)")
     p.add_argument("--no-worker", action="store_true", help="do not start a local job worker process")
-    p.add_argument("--device", default="cpu", help="torch device for interactive inference (default cpu)")
-    p.add_argument("--max-points", type=int, default=200_000, help="points sent to the browser per frame")
+    add_config_flags(p, StudioConfig, STUDIO_FIELDS, flags=STUDIO_FLAGS)
     p.add_argument("--no-demo", action="store_true", help="do not generate the demo dataset when it is missing")
-    p.add_argument("--backend", choices=("torch", "onnxruntime", "openvino"), default="torch",
-                   help="what computes image embeddings: torch, or the exported adapter-merged encoder in onnxruntime "
-                        "or OpenVINO (exported once into <workspace>/cache/onnx; docs/results.md#cpu-backends)")
-    p.add_argument("--no-merged-adapters", action="store_true",
-                   help="run PEFT adapters unmerged on the shared base (less memory: no merged copy of the encoder "
-                        "per adapter; slower embeddings, the same masks)")
     p.add_argument("--no-warm-start", action="store_true",
                    help="do not load the offered models in the background at start (the first click loads them)")
     return p.parse_args(argv)
@@ -72,14 +67,17 @@ def ensure_demo(data_root: Path) -> Path:
 
 
 def build_engine(args: argparse.Namespace) -> Engine:
-    models = tuple(args.model) if args.model else ("sam-tiny",)
+    values = config_values(args, flag_fields(EngineConfig, ENGINE_FIELDS, flags=ENGINE_FLAGS))
+    models = values.get("models", EngineConfig.models)
     # checkpoint folders, and exported annotation sessions (so the Scene tab can open them like any dataset)
     extra = tuple(sorted({Path(m).expanduser().resolve().parent for m in models if Path(m).expanduser().exists()}))
-    extra += (args.workspace / "annotations",)
-    cfg = EngineConfig(data_root=args.data_root, workspace=args.workspace, models=models, device=args.device,
-                       extra_roots=extra, merged_adapters=not args.no_merged_adapters,
-                       backend=args.backend)
-    return Engine(cfg)
+    extra += (Path(values["workspace"]) / "annotations",)
+    return Engine(EngineConfig(**values, extra_roots=extra))
+
+
+def studio_config(args: argparse.Namespace) -> StudioConfig:
+    """The StudioConfig of parsed arguments."""
+    return StudioConfig(**config_values(args, flag_fields(StudioConfig, STUDIO_FIELDS, flags=STUDIO_FLAGS)))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             engine.close()
             print(f"error: {exc}", file=sys.stderr, flush=True)
             return 2
-    studio = Studio(engine, host=args.host, port=args.port, config=StudioConfig(max_display_points=args.max_points))
+    studio = Studio(engine, host=args.host, port=args.port, config=studio_config(args))
     print(f"RepSAM Studio ready: {studio.url}", flush=True)
     try:
         done.wait()

@@ -15,11 +15,12 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from backend.analysis.allocation import RankPlan
+from backend.config_json import JsonConfig, require, require_int, require_str, require_strings
 from backend.data import RGBDDataset, RGBDFrame, detect_format
 from backend.data import open_dataset as _open_dataset
 from backend.data.recording.source import BAG_SUFFIXES
@@ -102,55 +103,59 @@ class DatasetInfo:
     frames: int
 
 
+BACKENDS = ("torch", "onnxruntime", "openvino")  # what computes image embeddings
+
+
 @dataclass
-class EngineConfig:
-    """What a studio (or script) process runs on.
+class EngineConfig(JsonConfig):
+    """What a studio (or script) process runs on. Each field's help is also its `python app.py` flag's."""
 
-    Args:
-        data_root: datasets are looked for and opened only under this folder.
-        workspace: jobs database, runs, annotation sessions and caches live here.
-        models: model names or checkpoint paths offered for comparison (besides shipped adapters and runs).
-        device: torch device for interactive inference.
-        cache_size: image embeddings kept in memory per model.
-        extra_roots: further folders paths may point into (e.g. where real SAM checkpoints live).
-        shipped_reports: also offer the CKA reports shipped in bench/results/cka (besides the workspace's).
-        disk_cache: keep image embeddings on disk too (<workspace>/cache/embeddings), so reopening a dataset or
-            restarting the studio does not recompute them.
-        threads: torch threads for interactive work (embeddings, decoding); None = every core while no job
-            runs in this workspace, half of them while one does (the worker trains on the same machine).
-        merged_adapters: embed with each PEFT adapter merged into its own copy of the encoder (the same masks,
-            faster; memory: one more copy of the encoder's weights per adapter, ~11 MB for sam-tiny, ~360 MB for
-            ViT-B); False = PEFT's unmerged forward on the one shared base.
-        backend: what computes image embeddings: `torch` (the model), or its exported, adapter-merged encoder
-            in `onnxruntime` or `openvino` (exported once into <workspace>/cache/onnx; see docs/results.md, CPU
-            backends, for which is faster here).
-    """
+    _tuples = ("models", "extra_roots")
 
-    data_root: Path = Path("datasets")
-    workspace: Path = Path("sessions")
-    models: tuple[str, ...] = ("sam-tiny",)
-    device: str = "cpu"
-    cache_size: int = 32
-    extra_roots: tuple[Path, ...] = field(default_factory=tuple)
-    shipped_reports: bool = True
-    disk_cache: bool = True
-    threads: int | None = None
-    merged_adapters: bool = True
-    backend: str = "torch"
+    data_root: Path = field(default=Path("datasets"), metadata={
+        "help": "datasets are listed and opened only under this folder"})
+    workspace: Path = field(default=Path("sessions"), metadata={
+        "help": "jobs database, runs, annotation sessions and caches"})
+    models: tuple[str, ...] = field(default=("sam-tiny",), metadata={
+        "help": "model to offer: a registry name (sam-tiny, sam-vit-b, ...) or a path to a real SAM checkpoint; "
+                "repeatable (default: sam-tiny), besides the shipped adapters and the workspace's runs"})
+    device: str = field(default="cpu", metadata={"help": "torch device for interactive inference"})
+    cache_size: int = field(default=32, metadata={"help": "image embeddings kept in memory per model"})
+    extra_roots: tuple[Path, ...] = field(default=(), metadata={
+        "help": "further folders paths may point into (e.g. where real SAM checkpoints live)"})
+    shipped_reports: bool = field(default=True, metadata={
+        "help": "also offer the CKA reports shipped in bench/results/cka (besides the workspace's)"})
+    disk_cache: bool = field(default=True, metadata={
+        "help": "keep image embeddings on disk too (<workspace>/cache/embeddings), so reopening a dataset or "
+                "restarting the studio does not recompute them"})
+    threads: int | None = field(default=None, metadata={
+        "help": "torch threads for interactive work (default: every core while no job runs in this workspace, half "
+                "of them while one does)"})
+    merged_adapters: bool = field(default=True, metadata={
+        "help": "embed with each PEFT adapter merged into its own copy of the encoder (the same masks, faster; one "
+                "more copy of the encoder's weights per adapter, ~11 MB for sam-tiny, ~360 MB for ViT-B); "
+                "--no-merged-adapters: PEFT's unmerged forward on the one shared base"})
+    backend: Literal["torch", "onnxruntime", "openvino"] = field(default="torch", metadata={
+        "help": "what computes image embeddings: torch, or the exported adapter-merged encoder in onnxruntime or "
+                "OpenVINO (exported once into <workspace>/cache/onnx; docs/results.md#cpu-backends)"})
 
     def __post_init__(self) -> None:
-        if self.backend not in ("torch", "onnxruntime", "openvino"):
-            raise ValueError(f"EngineConfig.backend must be torch, onnxruntime or openvino, got {self.backend!r}")
-        self.data_root = Path(self.data_root)
-        self.workspace = Path(self.workspace)
-        self.models = tuple(self.models)
+        c = "EngineConfig"
+        require(self.backend in BACKENDS, c, "backend", f"must be one of {BACKENDS}, got {self.backend!r}")
+        for name in ("data_root", "workspace"):
+            require(isinstance(getattr(self, name), (str, Path)) and str(getattr(self, name)) != "", c, name,
+                    f"must be a folder path, got {getattr(self, name)!r}")
+            setattr(self, name, Path(getattr(self, name)))
+        self.models = require_strings(self.models, c, "models", min_items=1, max_items=64)
+        require(isinstance(self.extra_roots, (list, tuple)) and all(
+            isinstance(p, (str, Path)) and str(p) != "" for p in self.extra_roots), c, "extra_roots",
+            f"must be a list of folder paths, got {self.extra_roots!r}")
         self.extra_roots = tuple(Path(p) for p in self.extra_roots)
-        if self.cache_size < 1:
-            raise ValueError(f"EngineConfig.cache_size must be >= 1, got {self.cache_size}")
-        if not self.models:
-            raise ValueError("EngineConfig.models must name at least one model")
-        if self.threads is not None and self.threads < 1:
-            raise ValueError(f"EngineConfig.threads must be None or >= 1, got {self.threads}")
+        require_str(self.device, c, "device", empty_ok=False, max_len=64)
+        require_int(self.cache_size, c, "cache_size", lo=1, hi=100_000)
+        require_int(self.threads, c, "threads", lo=1, hi=4096, none_ok=True)
+        for name in ("shipped_reports", "disk_cache", "merged_adapters"):
+            require(isinstance(getattr(self, name), bool), c, name, f"must be true or false, got {getattr(self, name)!r}")
 
 
 class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin, SequenceMixin):

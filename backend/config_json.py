@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, fields
+from pathlib import PurePath
 from typing import Any, ClassVar
 
 from backend.errors import ConfigError
@@ -56,6 +57,13 @@ def require_strings(v: Any, cls: str, name: str, *, max_items: int, min_items: i
     return tuple(v)
 
 
+def _plain(v: Any) -> Any:
+    """A path as its string in JSON (read back through the field's `__post_init__`); anything else is refused."""
+    if isinstance(v, PurePath):
+        return str(v)
+    raise TypeError(f"{type(v).__name__} is not JSON serialisable")
+
+
 class JsonConfig:
     """Mixin for dataclass configs.
 
@@ -70,7 +78,7 @@ class JsonConfig:
     _tuples: ClassVar[tuple[str, ...]] = ()
 
     def to_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(asdict(self)))  # type: ignore[call-overload]
+        return json.loads(json.dumps(asdict(self), default=_plain))  # type: ignore[call-overload]
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]):

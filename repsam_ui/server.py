@@ -10,11 +10,12 @@ from __future__ import annotations
 import logging
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import viser
 
+from backend.config_json import JsonConfig, require_int, require_number, require_str
 from repsam_ui.client_ui import ClientUI
 from repsam_ui.jobs_panel import JobWatcher
 from repsam_ui.session_panel import sessions_api
@@ -26,33 +27,26 @@ log = logging.getLogger("repsam_ui")
 
 
 @dataclass
-class StudioConfig:
-    """UI settings (the engine has its own `EngineConfig`).
+class StudioConfig(JsonConfig):
+    """UI settings (the engine has its own `EngineConfig`). Each field's help is also its `python app.py` flag's."""
 
-    Args:
-        max_display_points: points sent to a browser per frame (the full cloud stays on the server for picking).
-        job_poll_s: how often the job list refreshes, seconds.
-        session_name: annotation session each new tab starts in.
-        workers: threads running the tabs' background work (loads, segmentation, exports).
-        prefetch_next_after_s: the next frame's embeddings are computed once the current frame's are ready and
-            the tab has had no click for this long (a person still clicking on this frame gets the cores).
-    """
-
-    max_display_points: int = 200_000
-    job_poll_s: float = 0.5
-    session_name: str = "default"
-    workers: int = 4
-    prefetch_next_after_s: float = 8.0
+    max_display_points: int = field(default=200_000, metadata={
+        "help": "points sent to a browser per frame (the full cloud stays on the server for picking)"})
+    job_poll_s: float = field(default=0.5, metadata={"help": "how often the job list refreshes, seconds"})
+    session_name: str = field(default="default", metadata={"help": "annotation session each new tab starts in"})
+    workers: int = field(default=4, metadata={
+        "help": "threads running the tabs' background work (loads, segmentation, exports)"})
+    prefetch_next_after_s: float = field(default=8.0, metadata={
+        "help": "the next frame's embeddings are computed once the current frame's are ready and the tab has had no "
+                "click for this long, seconds (a person still clicking on this frame gets the cores)"})
 
     def __post_init__(self) -> None:
-        if self.max_display_points < 1000:
-            raise ValueError(f"StudioConfig.max_display_points must be >= 1000, got {self.max_display_points}")
-        if self.job_poll_s <= 0:
-            raise ValueError(f"StudioConfig.job_poll_s must be > 0, got {self.job_poll_s}")
-        if self.prefetch_next_after_s < 0:
-            raise ValueError(f"StudioConfig.prefetch_next_after_s must be >= 0, got {self.prefetch_next_after_s}")
-        if self.workers < 2:
-            raise ValueError(f"StudioConfig.workers must be >= 2 (loads and segmentation overlap), got {self.workers}")
+        c = "StudioConfig"
+        require_int(self.max_display_points, c, "max_display_points", lo=1000, hi=10**8)
+        require_number(self.job_poll_s, c, "job_poll_s", lo=1e-3, hi=3600)
+        require_str(self.session_name, c, "session_name", empty_ok=False, max_len=255)
+        require_number(self.prefetch_next_after_s, c, "prefetch_next_after_s", lo=0, hi=10**6)
+        require_int(self.workers, c, "workers", lo=2, hi=256)  # loads and segmentation overlap
 
 
 class Studio:

@@ -39,7 +39,8 @@ LAYERS: dict[str, int] = {
     "repsam_ui": 6,
 }
 UI = "repsam_ui"
-UI_MAY_IMPORT = ("backend.api", UI)  # besides the standard library and third-party packages
+UI_MAY_IMPORT = ("backend.api", "backend.config_json", UI)  # besides the standard library, third-party packages
+# and the torch-free config helpers every layer shares
 UI_FORBIDDEN_LIBRARIES = ("torch", "torchvision", "transformers", "peft")  # all of them load torch
 
 
