@@ -155,7 +155,8 @@ class EngineConfig(JsonConfig):
         require_int(self.cache_size, c, "cache_size", lo=1, hi=100_000)
         require_int(self.threads, c, "threads", lo=1, hi=4096, none_ok=True)
         for name in ("shipped_reports", "disk_cache", "merged_adapters"):
-            require(isinstance(getattr(self, name), bool), c, name, f"must be true or false, got {getattr(self, name)!r}")
+            v = getattr(self, name)
+            require(isinstance(v, bool), c, name, f"must be true or false, got {v!r}")
 
 
 class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin, SequenceMixin):

@@ -9,12 +9,13 @@ never changes how the others are split.
 from __future__ import annotations
 
 import hashlib
-import json
 from collections.abc import Callable, Hashable, Sequence
-from dataclasses import asdict, dataclass
-from typing import Any, TypeVar
+from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
+
+from backend.config_json import JsonConfig, require, require_int, require_number
 
 __all__ = ["SplitConfig", "partition", "split_by_group", "split_per_stratum", "SPLIT_NAMES"]
 
@@ -23,7 +24,7 @@ SPLIT_NAMES = ("train", "val", "test")
 
 
 @dataclass(frozen=True)
-class SplitConfig:
+class SplitConfig(JsonConfig):
     """How a pool of items (frames, sequences, scenes) is divided into train / val / test."""
 
     train: float = 0.70  # share of the pool for training
@@ -32,33 +33,16 @@ class SplitConfig:
     seed: int = 0  # shuffling seed; the same seed always gives the same split
 
     def __post_init__(self) -> None:
+        c = "SplitConfig"
         for name in SPLIT_NAMES:
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
-                raise ValueError(f"SplitConfig.{name} must be a fraction in [0, 1], got {v!r}")
+            require_number(getattr(self, name), c, name, lo=0.0, hi=1.0)
         total = self.train + self.val + self.test
-        if abs(total - 1.0) > 1e-6:
-            raise ValueError(f"SplitConfig.train + val + test must be 1, got {total:.6g}")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"SplitConfig.seed must be a non-negative int, got {self.seed!r}")
+        require(abs(total - 1.0) <= 1e-6, c, "train + val + test", f"must be 1, got {total:.6g}")
+        require_int(self.seed, c, "seed", lo=0, hi=2**63 - 1)
 
     @property
     def fractions(self) -> tuple[float, float, float]:
         return (self.train, self.val, self.test)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "SplitConfig":
-        return cls(**d)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
-
-    @classmethod
-    def from_json(cls, s: str) -> "SplitConfig":
-        return cls.from_dict(json.loads(s))
 
 
 def _counts(n: int, fractions: Sequence[float]) -> list[int]:

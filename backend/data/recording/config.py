@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+from dataclasses import dataclass
 
-__all__ = ["RecordingConfig"]
+from backend.config_json import JsonConfig, require, require_int, require_number, require_str
+
+__all__ = ["RecordingConfig", "TIME_SOURCES"]
+
+TIME_SOURCES = ("bag", "header")  # the recorder's receive time, or the camera's capture stamp
 
 
 @dataclass(frozen=True)
-class RecordingConfig:
+class RecordingConfig(JsonConfig):
     """Options of `RecordingDataset` (all optional: the defaults read a typical recording as it is).
 
     Args:
@@ -37,30 +40,21 @@ class RecordingConfig:
     time_source: str = "bag"  # a driver stamps capture time in the header; the bag records arrival
 
     def __post_init__(self) -> None:
-        if not (self.tolerance_ms >= 0):
-            raise ValueError(f"RecordingConfig.tolerance_ms must be >= 0, got {self.tolerance_ms!r}")
-        if self.depth_scale is not None and not (self.depth_scale > 0):
-            raise ValueError(f"RecordingConfig.depth_scale must be > 0 metres per unit, got {self.depth_scale!r}")
-        if int(self.every) != self.every or self.every < 1:
-            raise ValueError(f"RecordingConfig.every must be an integer >= 1, got {self.every!r}")
-        if self.rate_hz is not None and not (self.rate_hz > 0):
-            raise ValueError(f"RecordingConfig.rate_hz must be > 0, got {self.rate_hz!r}")
+        c = "RecordingConfig"
+        for name in ("colour_topic", "depth_topic"):
+            require_str(getattr(self, name), c, name, empty_ok=False, none_ok=True, max_len=1024)
+        require_number(self.tolerance_ms, c, "tolerance_ms", lo=0, hi=1e7)
+        require(self.depth_scale is None or (require_number(self.depth_scale, c, "depth_scale", lo=0, hi=1e6) is None
+                                             and self.depth_scale > 0), c, "depth_scale",
+                f"must be > 0 metres per unit, got {self.depth_scale!r}")
+        require_int(self.every, c, "every", lo=1, hi=10**6)
+        require(self.rate_hz is None or (require_number(self.rate_hz, c, "rate_hz", lo=0, hi=1e6) is None
+                                         and self.rate_hz > 0), c, "rate_hz", f"must be > 0, got {self.rate_hz!r}")
         for name in ("start_s", "end_s"):
-            v = getattr(self, name)
-            if v is not None and not (v >= 0):
-                raise ValueError(f"RecordingConfig.{name} must be >= 0 seconds, got {v!r}")
-        if self.time_source not in ("bag", "header"):
-            raise ValueError(f"RecordingConfig.time_source must be 'bag' or 'header', got {self.time_source!r}")
-        if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
-            raise ValueError(f"RecordingConfig.end_s ({self.end_s}) must be after start_s ({self.start_s})")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "RecordingConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"RecordingConfig has no field(s) {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**d)
+            require_number(getattr(self, name), c, name, lo=0, hi=1e9, none_ok=True)
+        require(self.register is None or isinstance(self.register, bool), c, "register",
+                f"must be true, false or null, got {self.register!r}")
+        require(self.time_source in TIME_SOURCES, c, "time_source",
+                f"must be one of {TIME_SOURCES}, got {self.time_source!r}")
+        require(self.start_s is None or self.end_s is None or self.end_s > self.start_s, c, "end_s",
+                f"({self.end_s}) must be after start_s ({self.start_s})")
