@@ -14,10 +14,11 @@
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
+from backend.config_json import (JsonConfig, require, require_int, require_number, require_str,
+                                 require_strings)
 from backend.data.synthetic.objects import FAMILIES, HOUSEHOLD, INDUSTRIAL
 from backend.data.synthetic.sensor import CAMERA_MODELS, SensorConfig
 
@@ -29,16 +30,20 @@ _TRAJECTORIES = ("fixed", "orbit", "views")
 
 
 def _range(name: str, v: Any, lo: float, hi: float | None = None) -> tuple[float, float]:
-    t = tuple(float(x) for x in v)
-    if len(t) != 2 or t[0] > t[1] or t[0] < lo or (hi is not None and t[1] > hi):
-        raise ValueError(f"DomainConfig.{name} must be (low, high) with {lo} <= low <= high"
-                         f"{'' if hi is None else f' <= {hi}'}, got {v!r}")
+    ok = isinstance(v, (list, tuple)) and len(v) == 2 and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+    t = tuple(float(x) for x in v) if ok else (0.0, 0.0)
+    require(ok and lo <= t[0] <= t[1] and (hi is None or t[1] <= hi), "DomainConfig", name,
+            f"must be (low, high) with {lo} <= low <= high{'' if hi is None else f' <= {hi}'}, got {v!r}")
     return t  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
-class DomainConfig:
+class DomainConfig(JsonConfig):
     """How one synthetic domain builds scenes, poses cameras and writes files."""
+
+    _nested = {"sensor": SensorConfig}
+    _tuples = ("families", "n_objects", "distance", "elevation_deg", "object_scale")
 
     name: str  # domain name, written to metadata.json
     layout: str = "repsam"  # on-disk layout: repsam | ocid | bop
@@ -63,68 +68,42 @@ class DomainConfig:
     sensor: SensorConfig = field(default_factory=SensorConfig)  # sensor realism switches
 
     def __post_init__(self) -> None:
-        if self.layout not in _LAYOUTS:
-            raise ValueError(f"DomainConfig.layout must be one of {_LAYOUTS}, got {self.layout!r}")
-        if self.camera not in CAMERA_MODELS:
-            raise ValueError(f"DomainConfig.camera must be one of {sorted(CAMERA_MODELS)}, got {self.camera!r}")
-        if self.support not in _SUPPORTS:
-            raise ValueError(f"DomainConfig.support must be one of {_SUPPORTS}, got {self.support!r}")
-        n = tuple(int(x) for x in self.n_objects)
-        if len(n) != 2 or not 1 <= n[0] <= n[1] <= 64:
-            raise ValueError(f"DomainConfig.n_objects must be (low, high) with 1 <= low <= high <= 64, got {self.n_objects!r}")
-        object.__setattr__(self, "n_objects", n)
-        fams = tuple(self.families)
+        c = "DomainConfig"
+        require_str(self.name, c, "name", empty_ok=False, max_len=64)
+        require(self.layout in _LAYOUTS, c, "layout", f"must be one of {_LAYOUTS}, got {self.layout!r}")
+        require(self.camera in CAMERA_MODELS, c, "camera",
+                f"must be one of {sorted(CAMERA_MODELS)}, got {self.camera!r}")
+        require(self.support in _SUPPORTS, c, "support", f"must be one of {_SUPPORTS}, got {self.support!r}")
+        n = self.n_objects
+        require(isinstance(n, (list, tuple)) and len(n) == 2 and all(
+            isinstance(x, int) and not isinstance(x, bool) for x in n) and 1 <= n[0] <= n[1] <= 64, c, "n_objects",
+            f"must be (low, high) with 1 <= low <= high <= 64, got {n!r}")
+        object.__setattr__(self, "n_objects", tuple(n))
+        fams = require_strings(self.families, c, "families", min_items=1, max_items=len(FAMILIES) * 4)
         bad = [f for f in fams if f not in FAMILIES]
-        if not fams or bad:
-            raise ValueError(f"DomainConfig.families must be a non-empty subset of {FAMILIES}, got unknown {bad}")
+        require(not bad, c, "families", f"must be a non-empty subset of {FAMILIES}, got unknown {bad}")
         object.__setattr__(self, "families", fams)
         for name in ("transparent_fraction", "lie_down_prob", "tumble_prob"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"DomainConfig.{name} must be a probability in [0, 1], got {getattr(self, name)!r}")
-        if self.min_transparent < 0:
-            raise ValueError(f"DomainConfig.min_transparent must be >= 0, got {self.min_transparent!r}")
-        if not 0.02 <= self.spread <= 2.0:
-            raise ValueError(f"DomainConfig.spread must be in [0.02, 2] metres, got {self.spread!r}")
+            require_number(getattr(self, name), c, name, lo=0.0, hi=1.0)
+        require_int(self.min_transparent, c, "min_transparent", lo=0, hi=64)
+        for name in ("textureless", "incremental"):
+            v = getattr(self, name)
+            require(isinstance(v, bool), c, name, f"must be true or false, got {v!r}")
+        require_number(self.spread, c, "spread", lo=0.02, hi=2.0)
         object.__setattr__(self, "object_scale", _range("object_scale", self.object_scale, 0.1, 5.0))
         object.__setattr__(self, "distance", _range("distance", self.distance, 0.1, 5.0))
         object.__setattr__(self, "elevation_deg", _range("elevation_deg", self.elevation_deg, 5.0, 90.0))
-        if not 0.0 <= self.roll_deg <= 180.0:
-            raise ValueError(f"DomainConfig.roll_deg must be in [0, 180], got {self.roll_deg!r}")
-        if int(self.frames_per_scene) != self.frames_per_scene or self.frames_per_scene < 1:
-            raise ValueError(f"DomainConfig.frames_per_scene must be a positive integer, got {self.frames_per_scene!r}")
-        if self.trajectory not in _TRAJECTORIES:
-            raise ValueError(f"DomainConfig.trajectory must be one of {_TRAJECTORIES}, got {self.trajectory!r}")
-        if self.model_library < 0:
-            raise ValueError(f"DomainConfig.model_library must be >= 0, got {self.model_library!r}")
-        if self.layout == "bop" and self.model_library == 0:
-            raise ValueError("DomainConfig.model_library must be > 0 for the bop layout (BOP needs obj ids and models/)")
+        require_number(self.roll_deg, c, "roll_deg", lo=0.0, hi=180.0)
+        require_int(self.frames_per_scene, c, "frames_per_scene", lo=1, hi=10**5)
+        require(self.trajectory in _TRAJECTORIES, c, "trajectory",
+                f"must be one of {_TRAJECTORIES}, got {self.trajectory!r}")
+        require_int(self.model_library, c, "model_library", lo=0, hi=10**5)
+        require(self.layout != "bop" or self.model_library > 0, c, "model_library",
+                "must be > 0 for the bop layout (BOP needs obj ids and models/)")
         if isinstance(self.sensor, dict):
             object.__setattr__(self, "sensor", SensorConfig.from_dict(self.sensor))
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["sensor"] = self.sensor.to_dict()
-        d["families"], d["n_objects"] = list(self.families), list(self.n_objects)
-        d["distance"], d["elevation_deg"] = list(self.distance), list(self.elevation_deg)
-        d["object_scale"] = list(self.object_scale)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "DomainConfig":
-        d = dict(d)
-        if "sensor" in d and isinstance(d["sensor"], dict):
-            d["sensor"] = SensorConfig.from_dict(d["sensor"])
-        for key in ("families", "n_objects", "distance", "elevation_deg", "object_scale"):
-            if key in d:
-                d[key] = tuple(d[key])
-        return cls(**d)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
-
-    @classmethod
-    def from_json(cls, s: str) -> "DomainConfig":
-        return cls.from_dict(json.loads(s))
+        require(isinstance(self.sensor, SensorConfig), c, "sensor",
+                f"must be a SensorConfig or a dict, got {type(self.sensor).__name__}")
 
 
 DOMAINS: dict[str, DomainConfig] = {

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from backend.config_json import JsonConfig, require_int, require_number
 from backend.data.frame import CameraIntrinsics, RGBDFrame
 
 __all__ = ["NaturalConfig", "SHAPE_FAMILIES", "render_natural"]
@@ -24,7 +25,7 @@ SHAPE_FAMILIES = ("ellipse", "polygon", "star", "blob", "ring", "rectangle")
 
 
 @dataclass(frozen=True)
-class NaturalConfig:
+class NaturalConfig(JsonConfig):
     """Parameters of the natural-image generator.
 
     Args:
@@ -43,15 +44,13 @@ class NaturalConfig:
     supersample: int = 2
 
     def __post_init__(self) -> None:
-        if not 1 <= self.min_objects <= self.max_objects:
-            raise ValueError(f"NaturalConfig.min_objects/max_objects must satisfy 1 <= min <= max, got "
-                             f"{self.min_objects}, {self.max_objects}")
-        if not 0 < self.min_scale <= self.max_scale <= 1.5:
-            raise ValueError(f"NaturalConfig.min_scale/max_scale must satisfy 0 < min <= max <= 1.5")
-        if self.min_visible_px < 1:
-            raise ValueError("NaturalConfig.min_visible_px must be >= 1")
-        if self.supersample not in (1, 2, 3, 4):
-            raise ValueError("NaturalConfig.supersample must be 1..4")
+        c = "NaturalConfig"
+        require_int(self.min_objects, c, "min_objects", lo=1, hi=1000)
+        require_int(self.max_objects, c, "max_objects", lo=self.min_objects, hi=1000)
+        require_number(self.min_scale, c, "min_scale", lo=1e-6, hi=1.5)
+        require_number(self.max_scale, c, "max_scale", lo=self.min_scale, hi=1.5)
+        require_int(self.min_visible_px, c, "min_visible_px", lo=1, hi=10**8)
+        require_int(self.supersample, c, "supersample", lo=1, hi=4)
 
 
 def _random_colour(rng: np.random.Generator) -> np.ndarray:

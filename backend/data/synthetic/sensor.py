@@ -11,13 +11,12 @@ imager cannot see the point (stereo shadow, computed by the renderer with rays) 
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+from dataclasses import dataclass, fields
 
 import cv2
 import numpy as np
 
+from backend.config_json import JsonConfig, require, require_int, require_number
 from backend.data.frame import CameraIntrinsics
 
 __all__ = [
@@ -115,8 +114,10 @@ def look_at(eye: np.ndarray, target: np.ndarray, *, up: np.ndarray = np.array([0
 
 
 @dataclass(frozen=True)
-class SensorConfig:
+class SensorConfig(JsonConfig):
     """Which sensor effects to simulate; the coefficients come from the `CameraModel` unless overridden."""
+
+    _tuples = ("transparent_modes",)
 
     axial_noise: bool = True  # Gaussian depth noise with sigma(z) = base + quad * z**2
     sigma_base: float | None = None  # override the camera's sigma_base (metres)
@@ -138,25 +139,26 @@ class SensorConfig:
     rgb_noise: float = 2.0  # std of additive RGB noise (8-bit units)
 
     def __post_init__(self) -> None:
+        c = "SensorConfig"
+        for f in fields(self):
+            if f.type in ("bool", bool):
+                require(isinstance(getattr(self, f.name), bool), c, f.name, f"must be true or false, got "
+                        f"{getattr(self, f.name)!r}")
         for name in ("sigma_base", "sigma_quad"):
-            v = getattr(self, name)
-            if v is not None and not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"SensorConfig.{name} must be None or >= 0, got {v!r}")
-        if not self.edge_threshold > 0:
-            raise ValueError(f"SensorConfig.edge_threshold must be > 0 metres, got {self.edge_threshold!r}")
-        if int(self.edge_width) != self.edge_width or self.edge_width < 0:
-            raise ValueError(f"SensorConfig.edge_width must be a non-negative integer, got {self.edge_width!r}")
+            require_number(getattr(self, name), c, name, lo=0.0, hi=1e3, none_ok=True)
+        require(isinstance(self.edge_threshold, (int, float)) and self.edge_threshold > 0, c, "edge_threshold",
+                f"must be > 0 metres, got {self.edge_threshold!r}")
+        require_int(self.edge_width, c, "edge_width", lo=0, hi=1024)
         for name in ("edge_dropout_prob", "speckle_prob"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"SensorConfig.{name} must be a probability in [0, 1], got {getattr(self, name)!r}")
-        if not 0.0 < self.grazing_angle_deg < 90.0:
-            raise ValueError(f"SensorConfig.grazing_angle_deg must be in (0, 90), got {self.grazing_angle_deg!r}")
-        w = tuple(float(x) for x in self.transparent_modes)
-        if len(w) != 3 or min(w) < 0 or sum(w) <= 0:
-            raise ValueError(f"SensorConfig.transparent_modes must be 3 non-negative weights, got {self.transparent_modes!r}")
-        object.__setattr__(self, "transparent_modes", w)
-        if not self.rgb_noise >= 0:
-            raise ValueError(f"SensorConfig.rgb_noise must be >= 0, got {self.rgb_noise!r}")
+            require_number(getattr(self, name), c, name, lo=0.0, hi=1.0)
+        require(isinstance(self.grazing_angle_deg, (int, float)) and 0.0 < self.grazing_angle_deg < 90.0, c,
+                "grazing_angle_deg", f"must be in (0, 90) degrees, got {self.grazing_angle_deg!r}")
+        w = self.transparent_modes
+        require(isinstance(w, (list, tuple)) and len(w) == 3 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and x >= 0 for x in w) and sum(w) > 0, c,
+            "transparent_modes", f"must be 3 non-negative weights (missing, background, mixed), got {w!r}")
+        object.__setattr__(self, "transparent_modes", tuple(float(x) for x in w))
+        require_number(self.rgb_noise, c, "rgb_noise", lo=0.0, hi=255.0)
 
     @classmethod
     def ideal(cls) -> "SensorConfig":
@@ -168,29 +170,6 @@ class SensorConfig:
         """(sigma_base, sigma_quad) in effect for `model`."""
         return (model.sigma_base if self.sigma_base is None else self.sigma_base,
                 model.sigma_quad if self.sigma_quad is None else self.sigma_quad)
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["transparent_modes"] = list(d["transparent_modes"])
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "SensorConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"SensorConfig got unknown fields {sorted(unknown)}")
-        d = dict(d)
-        if "transparent_modes" in d:
-            d["transparent_modes"] = tuple(d["transparent_modes"])
-        return cls(**d)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
-
-    @classmethod
-    def from_json(cls, s: str) -> "SensorConfig":
-        return cls.from_dict(json.loads(s))
 
 
 # -- pure depth corruption functions ----------------------------------------------------------------------

@@ -44,7 +44,7 @@ def test_sensor_and_material_round_trip_and_validate():
     assert not ideal.axial_noise and not ideal.stereo_shadow and ideal.rgb_noise == 0 and ideal.speckle_prob == 0
     with pytest.raises(ValueError, match="edge_dropout_prob"):
         SensorConfig(edge_dropout_prob=2.0)
-    with pytest.raises(ValueError, match="unknown fields"):
+    with pytest.raises(ValueError, match="unknown field"):
         SensorConfig.from_dict({"axial_noize": True})
     m = Material("can", (0.5, 0.5, 0.5), "blocks", band=(0.01, 0.1), transparent=False)
     assert Material.from_json(m.to_json()) == m
