@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
-from backend.config_json import require, require_int, require_str
+from backend.config_json import JsonConfig, require, require_int, require_str
 from backend.errors import ConfigError
 from backend.paths import check_name
 
@@ -16,7 +16,7 @@ MAX_TOKENS = 4096  # tokens kept per image and block (sam-vit-h has 4096 per ima
 
 
 @dataclass
-class CkaJobConfig:
+class CkaJobConfig(JsonConfig):
     """A layer-wise similarity analysis run as a job.
 
     Args:
@@ -75,9 +75,6 @@ class CkaJobConfig:
             raise ConfigError(f"CkaJobConfig.seeds must be in 1..20, got {self.seeds}")
         if self.tokens_per_image is not None and self.tokens_per_image < 1:
             raise ConfigError("CkaJobConfig.tokens_per_image must be >= 1 or null")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "CkaJobConfig":

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ from backend.analysis.report import (MEAN_SHIFT_DEFINITION, TOKEN_MODES, LayerSi
                                      definition)
 from backend.analysis.taps import (Taps, batches, blocks, encoder_geometry, encoder_id, find_vision_encoder,
                                    membership, model_label, pixels, select_tokens, token_batch)
+from backend.config_json import JsonConfig, require, require_int
 from backend.errors import ConfigError, ModelError
 from backend.models.preprocess import geometry
 
@@ -46,7 +47,7 @@ def seeds_for(count: int) -> tuple[int, ...]:
 
 
 @dataclass(frozen=True)
-class AnalysisConfig:
+class AnalysisConfig(JsonConfig):
     """Options of one layer-wise analysis (runtime settings such as the device are kept apart).
 
     Args:
@@ -62,6 +63,8 @@ class AnalysisConfig:
         alpha: family-wise error rate (Holm over the blocks) of the "shifted beyond the floor" test.
     """
 
+    _tuples = ("seeds",)
+
     measure: str = "domain"  # which of docs/design.md's two measures
     n_images: int = 40  # the paper's Table 1 used 500; 40 keeps a CPU run in minutes
     seeds: tuple[int, ...] = PROJECT_SEEDS  # mean ± std over image subsets, as in Table 1
@@ -74,37 +77,25 @@ class AnalysisConfig:
     alpha: float = 0.05  # the usual 5 % family-wise error over the blocks
 
     def __post_init__(self) -> None:
-        if self.measure not in ("domain", "paired"):
-            raise ConfigError(f"AnalysisConfig.measure must be 'domain' or 'paired', got {self.measure!r}")
-        if self.n_images < 2:
-            raise ConfigError(f"AnalysisConfig.n_images must be >= 2, got {self.n_images}")
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise ConfigError(f"AnalysisConfig.seeds must be non-empty and distinct, got {self.seeds}")
-        object.__setattr__(self, "seeds", tuple(int(s) for s in self.seeds))
-        if self.tokens_per_image is not None and self.tokens_per_image < 1:
-            raise ConfigError(f"AnalysisConfig.tokens_per_image must be >= 1 or None, got {self.tokens_per_image}")
-        if self.batch_size < 1:
-            raise ConfigError(f"AnalysisConfig.batch_size must be >= 1, got {self.batch_size}")
-        if self.debiased and self.measure != "paired":
-            raise ConfigError("AnalysisConfig.debiased applies to the paired measure only")
-        if self.tokens not in TOKEN_MODES:
-            raise ConfigError(f"AnalysisConfig.tokens must be one of {TOKEN_MODES}, got {self.tokens!r}")
-        if not 0 < self.alpha < 1:
-            raise ConfigError(f"AnalysisConfig.alpha must be in (0, 1), got {self.alpha}")
+        c = "AnalysisConfig"
+        require(self.measure in ("domain", "paired"), c, "measure",
+                f"must be 'domain' or 'paired', got {self.measure!r}")
+        require_int(self.n_images, c, "n_images", lo=2, hi=10**6)
+        require(isinstance(self.seeds, (list, tuple)) and len(self.seeds) > 0 and all(
+            isinstance(s, int) and not isinstance(s, bool) for s in self.seeds) and len(set(self.seeds)) == len(
+            self.seeds), c, "seeds", f"must be a non-empty list of distinct integers, got {self.seeds!r}")
+        object.__setattr__(self, "seeds", tuple(self.seeds))
+        require_int(self.tokens_per_image, c, "tokens_per_image", lo=1, hi=10**6, none_ok=True)
+        require_int(self.batch_size, c, "batch_size", lo=1, hi=4096)
+        require(isinstance(self.debiased, bool) and (not self.debiased or self.measure == "paired"), c, "debiased",
+                f"must be true or false, and true applies to the paired measure only, got {self.debiased!r}")
+        require_int(self.token_seed, c, "token_seed", lo=0, hi=2**63 - 1)
+        require(self.tokens in TOKEN_MODES, c, "tokens", f"must be one of {TOKEN_MODES}, got {self.tokens!r}")
+        require(isinstance(self.floor, bool), c, "floor", f"must be true or false, got {self.floor!r}")
+        require(isinstance(self.alpha, (int, float)) and 0 < self.alpha < 1, c, "alpha",
+                f"must be in (0, 1), got {self.alpha!r}")
         if self.measure == "paired":
             object.__setattr__(self, "floor", False)  # the floor is a property of two image sets
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["seeds"] = list(self.seeds)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "AnalysisConfig":
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ConfigError(f"unknown AnalysisConfig fields {sorted(unknown)}")
-        return cls(**{**d, "seeds": tuple(d.get("seeds", PROJECT_SEEDS))})
 
 
 def _run(encoders: Sequence[nn.Module], frames: Sequence, order: np.ndarray, cfg: AnalysisConfig, stream: int,
