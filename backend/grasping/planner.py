@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from backend.config_json import JsonConfig, require, require_int, require_number
+
 __all__ = ["GripperGeometry", "Grasp", "PlannerConfig", "estimate_normals", "plan_grasp", "silhouette_proxy"]
 
 
@@ -40,7 +42,7 @@ class GripperGeometry:
 
 
 @dataclass(frozen=True)
-class PlannerConfig:
+class PlannerConfig(JsonConfig):
     """Scoring and sampling of the planner."""
 
     n_candidates: int = 400  # (centre, approach, closing axis) candidates evaluated
@@ -58,13 +60,15 @@ class PlannerConfig:
     max_off_center: float = 0.6  # pads further from the object's middle than this fraction of its half-length: no
 
     def __post_init__(self) -> None:
+        c = "PlannerConfig"
         for name in ("n_candidates", "n_angles", "min_points", "max_points"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v > 0):
-                raise ValueError(f"PlannerConfig.{name} must be a positive integer, got {v!r}")
+            require_int(getattr(self, name), c, name, lo=1, hi=10**7)
         for name in ("clearance", "max_depth", "table_clearance", "max_tilt_deg", "max_off_center"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"PlannerConfig.{name} must be > 0, got {getattr(self, name)!r}")
+            v = getattr(self, name)
+            require(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < float("inf"), c, name,
+                    f"must be a number > 0, got {v!r}")
+        for name in ("w_antipodal", "w_width", "w_approach", "w_center"):
+            require_number(getattr(self, name), c, name, lo=0.0, hi=1e6)
 
 
 @dataclass(frozen=True)

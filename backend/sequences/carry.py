@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from backend.config_json import JsonConfig, require, require_int, require_number
 from backend.models.preprocess import geometry
 from backend.models.prompt import Prompt, farthest_interior_point
 
@@ -21,7 +22,7 @@ __all__ = ["FlowConfig", "backward_flow", "carry_mask", "mask_to_logits", "mask_
 
 
 @dataclass(frozen=True)
-class FlowConfig:
+class FlowConfig(JsonConfig):
     """Farnebäck dense flow settings and the depth gate of a carried mask."""
 
     pyr_scale: float = 0.5  # image scale between pyramid levels (< 1)
@@ -34,15 +35,15 @@ class FlowConfig:
     depth_tol_m: float = 0.04  # allowed depth change of a carried pixel between frames (metres)
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.pyr_scale < 1.0:
-            raise ValueError(f"FlowConfig.pyr_scale must be in (0, 1), got {self.pyr_scale}")
+        c = "FlowConfig"
+        require(isinstance(self.pyr_scale, (int, float)) and 0.0 < self.pyr_scale < 1.0, c, "pyr_scale",
+                f"must be in (0, 1), got {self.pyr_scale!r}")
         for name in ("levels", "winsize", "iterations"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"FlowConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.poly_n not in (5, 7):
-            raise ValueError(f"FlowConfig.poly_n must be 5 or 7, got {self.poly_n}")
-        if self.poly_sigma <= 0 or self.depth_tol_m <= 0:
-            raise ValueError("FlowConfig.poly_sigma and FlowConfig.depth_tol_m must be > 0")
+            require_int(getattr(self, name), c, name, lo=1, hi=1000)
+        require(self.poly_n in (5, 7), c, "poly_n", f"must be 5 or 7, got {self.poly_n!r}")
+        require_number(self.poly_sigma, c, "poly_sigma", lo=1e-6, hi=100.0)
+        require(isinstance(self.use_depth, bool), c, "use_depth", f"must be true or false, got {self.use_depth!r}")
+        require_number(self.depth_tol_m, c, "depth_tol_m", lo=1e-9, hi=100.0)
 
 
 def _gray(rgb: np.ndarray) -> np.ndarray:

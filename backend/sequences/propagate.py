@@ -17,11 +17,12 @@ shares one image embedding (one `set_image` per frame).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
 
 import numpy as np
 
+from backend.config_json import JsonConfig, require, require_int, require_number
 from backend.data.frame import RGBDFrame
 from backend.errors import PromptError
 from backend.models.predictor import SamPredictor
@@ -35,8 +36,10 @@ _DIRECTIONS = ("forward", "backward", "both")
 
 
 @dataclass(frozen=True)
-class PropagationConfig:
+class PropagationConfig(JsonConfig):
     """How masks are carried, prompted and when propagation stops."""
+
+    _nested = {"flow": FlowConfig}
 
     direction: str = "both"  # forward (increasing frame), backward, or both from the start frame
     n_points: int = 3  # positive interior points from the carried mask
@@ -50,29 +53,22 @@ class PropagationConfig:
     flow: FlowConfig = field(default_factory=FlowConfig)  # optical flow and the depth gate
 
     def __post_init__(self) -> None:
-        if self.direction not in _DIRECTIONS:
-            raise ValueError(f"PropagationConfig.direction must be one of {_DIRECTIONS}, got {self.direction!r}")
-        if not 1 <= int(self.n_points) <= 16:
-            raise ValueError(f"PropagationConfig.n_points must be in 1..16, got {self.n_points}")
-        if not 0.0 <= self.min_score <= 1.0:
-            raise ValueError(f"PropagationConfig.min_score must be in [0, 1], got {self.min_score}")
-        if not 0.0 < self.max_score_drop <= 1.0:
-            raise ValueError(f"PropagationConfig.max_score_drop must be in (0, 1], got {self.max_score_drop}")
-        if self.max_area_ratio <= 1.0:
-            raise ValueError(f"PropagationConfig.max_area_ratio must be > 1, got {self.max_area_ratio}")
-        if not 0.0 < self.max_centroid_shift <= 1.0:
-            raise ValueError(f"PropagationConfig.max_centroid_shift must be in (0, 1], got {self.max_centroid_shift}")
-        if self.max_frames is not None and int(self.max_frames) < 1:
-            raise ValueError(f"PropagationConfig.max_frames must be >= 1 or None, got {self.max_frames}")
+        c = "PropagationConfig"
+        require(self.direction in _DIRECTIONS, c, "direction", f"must be one of {_DIRECTIONS}, got {self.direction!r}")
+        require_int(self.n_points, c, "n_points", lo=1, hi=16)
+        for name in ("use_box", "use_mask_input"):
+            v = getattr(self, name)
+            require(isinstance(v, bool), c, name, f"must be true or false, got {v!r}")
+        require_number(self.min_score, c, "min_score", lo=0.0, hi=1.0)
+        require_number(self.max_score_drop, c, "max_score_drop", lo=1e-9, hi=1.0)
+        require(isinstance(self.max_area_ratio, (int, float)) and 1.0 < self.max_area_ratio < math.inf, c,
+                "max_area_ratio", f"must be a number > 1, got {self.max_area_ratio!r}")
+        require_number(self.max_centroid_shift, c, "max_centroid_shift", lo=1e-9, hi=1.0)
+        require_int(self.max_frames, c, "max_frames", lo=1, hi=10**7, none_ok=True)
         if isinstance(self.flow, dict):
-            object.__setattr__(self, "flow", FlowConfig(**self.flow))
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "PropagationConfig":
-        return cls(**d)
+            object.__setattr__(self, "flow", FlowConfig.from_dict(self.flow))
+        require(isinstance(self.flow, FlowConfig), c, "flow", f"must be a FlowConfig or a dict, got "
+                f"{type(self.flow).__name__}")
 
 
 @dataclass(frozen=True, eq=False)
