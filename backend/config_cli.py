@@ -27,7 +27,7 @@ __all__ = ["Flag", "FlagFields", "add_config_flags", "flag_fields", "config_valu
            "field_help"]
 
 
-_UNSET: Any = type("Unset", (), {"__repr__": lambda self: "UNSET"})()  # Flag.default not given
+_UNSET: Any = object()  # Flag.default not given
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,7 @@ class Flag:
 
     Args:
         name: the flag (`--min-area` for the field `min_area_px`).
+        aliases: further names of the same flag (`--color-topic` beside `--colour-topic`).
         help: help text (default: the field's `metadata["help"]`).
         type: parses one command-line string into the field's value.
         choices: allowed values (default: the field's `Literal` values or `metadata["choices"]`).
@@ -47,6 +48,7 @@ class Flag:
     """
 
     name: str | None = None
+    aliases: tuple[str, ...] = ()
     help: str | None = None
     type: Callable[[str], Any] | None = None
     choices: tuple[Any, ...] | None = None
@@ -162,16 +164,16 @@ def add_config_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, 
                 kw["metavar"] = o.metavar
         if o.required:
             kw["required"] = True
-        shown = None if kw.get("action") is argparse.BooleanOptionalAction else default  # argparse shows a bool's
+        shown = None if kw.get("action") is argparse.BooleanOptionalAction else default  # a bool's pair says it
         if isinstance(shown, tuple):
             shown = ", ".join(map(str, shown))
         if defaults and not o.required and shown not in (None, "") and "(default" not in help_text:
             help_text = f"{help_text} (default: {shown})" if help_text else f"default: {shown}"
         kw["help"] = help_text.replace("%", "%%")
-        parser.add_argument(name, **kw)
+        parser.add_argument(name, *o.aliases, **kw)
         out[dest] = path
-    if flags:
-        raise TypeError(f"flag overrides for fields that were not added: {sorted(flags)}")
+    for path in flags:  # overrides of fields left out of `paths` are fine; of no field at all, a typo
+        _resolve(cls, path)
     return out
 
 

@@ -94,8 +94,8 @@ def test_overrides_nested_paths_and_flags_laid_over_a_config():
     assert flag_fields(ToyConfig, ["steps"]) == {"steps": "steps"}
     with pytest.raises(TypeError, match="no field 'nope'"):
         add_config_flags(argparse.ArgumentParser(), ToyConfig, ["nope"])
-    with pytest.raises(TypeError, match="not added"):
-        add_config_flags(argparse.ArgumentParser(), ToyConfig, ["steps"], flags={"lr": Flag("--x")})
+    with pytest.raises(TypeError, match="no field 'lrr'"):  # an override's typo
+        add_config_flags(argparse.ArgumentParser(), ToyConfig, ["steps"], flags={"lrr": Flag("--x")})
     assert comma_ints("5, 10,") == (5, 10)
     with pytest.raises(argparse.ArgumentTypeError):
         comma_ints("5,x")

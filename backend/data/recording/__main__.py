@@ -12,17 +12,23 @@ import sys
 import time
 from pathlib import Path
 
+from backend.config_cli import Flag, add_config_flags, config_values, flag_fields
 from backend.data.recording.config import RecordingConfig
 from backend.data.recording.extract import extract
 from backend.data.recording.report import format_report, inspect_recording
 from backend.errors import RepSAMError
 
 
+# RecordingConfig fields offered as flags (extract also subsamples), and where a flag's name differs from the field's
+READ_FIELDS = ["colour_topic", "depth_topic", "tolerance_ms", "time_source", "depth_scale", "start_s", "end_s"]
+EXTRACT_FIELDS = [*READ_FIELDS, "every", "rate_hz"]
+FLAGS = {"colour_topic": Flag(aliases=("--color-topic",)), "start_s": Flag("--start"), "end_s": Flag("--end"),
+         "rate_hz": Flag("--rate")}
+
+
 def _config(args: argparse.Namespace) -> RecordingConfig:
-    return RecordingConfig(colour_topic=args.colour_topic, depth_topic=args.depth_topic, tolerance_ms=args.tolerance_ms,
-                           depth_scale=args.depth_scale, start_s=args.start, end_s=args.end,
-                           every=getattr(args, "every", 1), rate_hz=getattr(args, "rate", None),
-                           time_source=args.time_source)
+    fields = EXTRACT_FIELDS if args.cmd == "extract" else READ_FIELDS
+    return RecordingConfig(**config_values(args, flag_fields(RecordingConfig, fields, flags=FLAGS)))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,21 +39,11 @@ def main(argv: list[str] | None = None) -> int:
                        ("extract", "write the repsam layout (+ provenance.json) from the recording's frames")):
         s = sub.add_parser(name, help=text)
         s.add_argument("bag", type=Path, help=".bag / .mcap / .db3 file or ROS 2 bag folder")
-        s.add_argument("--colour-topic", "--color-topic", dest="colour_topic")
-        s.add_argument("--depth-topic")
-        s.add_argument("--tolerance-ms", type=float, default=RecordingConfig.tolerance_ms,
-                       help="largest colour/depth time difference that pairs (default %(default)s ms)")
-        s.add_argument("--time-source", choices=("bag", "header"), default="bag",
-                       help="pair by bag (arrival) time from the index, or by header stamps (reads every image once)")
-        s.add_argument("--depth-scale", type=float, help="metres per depth unit (default: recording's, or 0.001)")
-        s.add_argument("--start", type=float, help="seconds from the recording's start")
-        s.add_argument("--end", type=float, help="seconds from the recording's start")
+        add_config_flags(s, RecordingConfig, EXTRACT_FIELDS if name == "extract" else READ_FIELDS, flags=FLAGS)
         if name == "inspect":
             s.add_argument("--json", action="store_true", help="print the report as JSON")
         else:
             s.add_argument("--out", type=Path, required=True, help="output folder, e.g. datasets/<name>")
-            s.add_argument("--every", type=int, default=1, help="keep every N-th pair")
-            s.add_argument("--rate", type=float, help="keep at most this many pairs per second")
             s.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = p.parse_args(argv)
     try:

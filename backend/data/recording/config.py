@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 from backend.config_json import JsonConfig, require, require_int, require_number, require_str
 
@@ -13,31 +14,29 @@ TIME_SOURCES = ("bag", "header")  # the recorder's receive time, or the camera's
 
 @dataclass(frozen=True)
 class RecordingConfig(JsonConfig):
-    """Options of `RecordingDataset` (all optional: the defaults read a typical recording as it is).
+    """Options of `RecordingDataset` (all optional: the defaults read a typical recording as it is). Each field's
+    help is also its `python -m backend.data.recording` flag's."""
 
-    Args:
-        colour_topic: colour image topic; None = the only colour stream (an error lists them when several).
-        depth_topic: depth image topic; None = the only depth stream (an aligned one is preferred).
-        tolerance_ms: colour and depth pair only when their bag times are at most this far apart.
-        depth_scale: metres per unit of integer depth; None = the recording's `Depth Units` or 0.001 (mm).
-        start_s, end_s: time window in seconds from the first colour or depth message; None = unbounded.
-        every: keep every N-th pair (after the window).
-        rate_hz: keep at most this many pairs per second (after `every`); None = all.
-        register: reproject depth into the colour camera; None = only when the depth is not already aligned.
-        time_source: pair by "bag" time (the recorder's receive time, read from the index: nothing else is read)
-            or by "header" stamp (the camera's capture time; reads every colour and depth message once on open).
-    """
-
-    colour_topic: str | None = None  # several colour streams in a bag are common (raw + rectified)
-    depth_topic: str | None = None
-    tolerance_ms: float = 15.0  # half a frame at 30 fps: two distinct 30 fps frames are never paired
-    depth_scale: float | None = None  # RealSense writes it as the `Depth Units` option
-    start_s: float | None = None
-    end_s: float | None = None
-    every: int = 1
-    rate_hz: float | None = None
-    register: bool | None = None
-    time_source: str = "bag"  # a driver stamps capture time in the header; the bag records arrival
+    colour_topic: str | None = field(default=None, metadata={  # several colour streams are common (raw + rectified)
+        "help": "colour image topic (default: the only colour stream; an error lists them when several)"})
+    depth_topic: str | None = field(default=None, metadata={
+        "help": "depth image topic (default: the only depth stream; an aligned one is preferred)"})
+    tolerance_ms: float = field(default=15.0, metadata={  # half a frame at 30 fps: two 30 fps frames never pair
+        "help": "largest colour/depth bag-time difference that pairs, ms"})
+    depth_scale: float | None = field(default=None, metadata={  # RealSense writes it as the `Depth Units` option
+        "help": "metres per depth unit (default: the recording's Depth Units, or 0.001)"})
+    start_s: float | None = field(default=None, metadata={
+        "help": "seconds from the first colour or depth message (default: the start)"})
+    end_s: float | None = field(default=None, metadata={
+        "help": "seconds from the first colour or depth message (default: the end)"})
+    every: int = field(default=1, metadata={"help": "keep every N-th pair (after the window)"})
+    rate_hz: float | None = field(default=None, metadata={
+        "help": "keep at most this many pairs per second, after --every (default: all)"})
+    register: bool | None = field(default=None, metadata={
+        "help": "reproject depth into the colour camera (default: only when the depth is not already aligned)"})
+    time_source: Literal["bag", "header"] = field(default="bag", metadata={  # a driver stamps capture time
+        "help": "pair by bag (arrival) time from the index, or by header stamps (the camera's capture time; reads "
+                "every image once)"})
 
     def __post_init__(self) -> None:
         c = "RecordingConfig"
