@@ -20,6 +20,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from backend.analysis.config import AnalysisConfig
+from backend.config_cli import add_config_flags
 from backend.errors import CheckpointError, ModelError, RepSAMError
 
 DEFAULT_OUT = Path("sessions") / "analysis"
@@ -100,23 +102,18 @@ def _bar(label: str, off: bool):
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m backend.analysis", description=__doc__.split("\n\n")[0])
-    p.add_argument("--measure", choices=("domain", "paired"), default="domain",
-                   help="domain: source vs target through one model (default); paired: --model vs --other on the "
-                   "--source images")
+    add_config_flags(p, AnalysisConfig, ["measure"])
     p.add_argument("--model", default="sam-tiny", help="registry name (pretrained), random:<name>, or a path")
     p.add_argument("--other", default=None, help="paired: the second model (a fine-tune run folder or checkpoint)")
     p.add_argument("--source", help="source (natural-image) dataset directory; paired: the images")
     p.add_argument("--reports", nargs="+", type=Path, default=[],
                    help="saved report JSONs to re-plan and redraw instead of measuring (no model is run)")
     p.add_argument("--target", nargs="+", default=[], help="domain: one or more target dataset directories")
-    p.add_argument("--tokens", choices=("valid", "all"), default="valid",
-                   help="valid: drop tokens whose patch lies wholly in the resize padding (default); all: keep them")
+    add_config_flags(p, AnalysisConfig, ["tokens"])
     p.add_argument("--no-floor", action="store_true", help="domain: skip the same-domain floor (not recommended)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the report JSONs and the PNG")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (image subsets); the project's seeds first")
-    p.add_argument("--n-images", type=int, default=40, help="images per seed subset and dataset")
-    p.add_argument("--tokens-per-image", type=int, default=None, help="tokens kept per image and block (all if unset)")
-    p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
+    add_config_flags(p, AnalysisConfig, ["n_images", "tokens_per_image", "batch_size"])
     p.add_argument("--plan", default="regimes", help="rank strategy planned per target and shown beside the table "
                    "(or 'none')")
     p.add_argument("--device", default="cpu", help="torch device of the model")

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,20 +21,19 @@ import torch
 from torch import nn
 
 from backend.analysis.cka import CovarianceAccumulator, PairedAccumulator, domain_cka_from, mean_shift_from
+from backend.analysis.config import PROJECT_SEEDS, AnalysisConfig
 from backend.analysis.floor import shift_test
 from backend.analysis.images import draw_domain_subsets, draw_subsets, resolve_images, size_warnings
-from backend.analysis.report import (MEAN_SHIFT_DEFINITION, TOKEN_MODES, LayerSimilarity, LayerSimilarityReport,
+from backend.analysis.report import (MEAN_SHIFT_DEFINITION, LayerSimilarity, LayerSimilarityReport,
                                      definition)
 from backend.analysis.taps import (Taps, batches, blocks, encoder_geometry, encoder_id, find_vision_encoder,
                                    membership, model_label, pixels, select_tokens, token_batch)
-from backend.config_json import JsonConfig, require, require_int
 from backend.errors import ConfigError, ModelError
 from backend.models.preprocess import geometry
 
 __all__ = ["PROJECT_SEEDS", "AnalysisConfig", "seeds_for", "find_vision_encoder", "model_label", "resolve_images",
            "draw_subsets", "domain_layer_similarity", "paired_layer_similarity", "analyze_layers"]
 
-PROJECT_SEEDS = (42, 123, 456, 789, 1024)  # docs/design.md's five seeds
 Progress = Callable[[int, int], None]
 
 
@@ -44,58 +42,6 @@ def seeds_for(count: int) -> tuple[int, ...]:
     if count < 1:
         raise ConfigError(f"seeds must be >= 1, got {count}")
     return tuple(PROJECT_SEEDS[:count]) + tuple(2000 + i for i in range(max(0, count - len(PROJECT_SEEDS))))
-
-
-@dataclass(frozen=True)
-class AnalysisConfig(JsonConfig):
-    """Options of one layer-wise analysis (runtime settings such as the device are kept apart).
-
-    Args:
-        measure: "domain" (unpaired source vs target, one model) or "paired" (two models, same images).
-        n_images: images per seed subset and domain (capped at the dataset's size).
-        seeds: seeds of the image subsets; the std over them is the reported std.
-        tokens_per_image: tokens kept per image and block, drawn at random once per image (None = all).
-        batch_size: images per forward pass.
-        debiased: paired measure only: the U-statistic (debiased) HSIC instead of the biased one.
-        token_seed: seed of the token subsampling.
-        tokens: "valid" drops tokens whose patch lies wholly in the resize padding (default); "all" keeps them.
-        floor: domain measure: also measure the same-domain floor (source vs a disjoint part of the source).
-        alpha: family-wise error rate (Holm over the blocks) of the "shifted beyond the floor" test.
-    """
-
-    _tuples = ("seeds",)
-
-    measure: str = "domain"  # which of docs/design.md's two measures
-    n_images: int = 40  # the paper's Table 1 used 500; 40 keeps a CPU run in minutes
-    seeds: tuple[int, ...] = PROJECT_SEEDS  # mean ± std over image subsets, as in Table 1
-    tokens_per_image: int | None = None  # subsampling bounds the accumulate cost on large grids
-    batch_size: int = 8  # a forward pass batch that fits a laptop
-    debiased: bool = False  # biased CKA is the standard; debiased removes the finite-n bias
-    token_seed: int = 0  # fixes which tokens are kept
-    tokens: str = "valid"  # padding tokens pull every similarity towards 1
-    floor: bool = True  # without a floor nobody can tell sampling noise from a domain shift
-    alpha: float = 0.05  # the usual 5 % family-wise error over the blocks
-
-    def __post_init__(self) -> None:
-        c = "AnalysisConfig"
-        require(self.measure in ("domain", "paired"), c, "measure",
-                f"must be 'domain' or 'paired', got {self.measure!r}")
-        require_int(self.n_images, c, "n_images", lo=2, hi=10**6)
-        require(isinstance(self.seeds, (list, tuple)) and len(self.seeds) > 0 and all(
-            isinstance(s, int) and not isinstance(s, bool) for s in self.seeds) and len(set(self.seeds)) == len(
-            self.seeds), c, "seeds", f"must be a non-empty list of distinct integers, got {self.seeds!r}")
-        object.__setattr__(self, "seeds", tuple(self.seeds))
-        require_int(self.tokens_per_image, c, "tokens_per_image", lo=1, hi=10**6, none_ok=True)
-        require_int(self.batch_size, c, "batch_size", lo=1, hi=4096)
-        require(isinstance(self.debiased, bool) and (not self.debiased or self.measure == "paired"), c, "debiased",
-                f"must be true or false, and true applies to the paired measure only, got {self.debiased!r}")
-        require_int(self.token_seed, c, "token_seed", lo=0, hi=2**63 - 1)
-        require(self.tokens in TOKEN_MODES, c, "tokens", f"must be one of {TOKEN_MODES}, got {self.tokens!r}")
-        require(isinstance(self.floor, bool), c, "floor", f"must be true or false, got {self.floor!r}")
-        require(isinstance(self.alpha, (int, float)) and 0 < self.alpha < 1, c, "alpha",
-                f"must be in (0, 1), got {self.alpha!r}")
-        if self.measure == "paired":
-            object.__setattr__(self, "floor", False)  # the floor is a property of two image sets
 
 
 def _run(encoders: Sequence[nn.Module], frames: Sequence, order: np.ndarray, cfg: AnalysisConfig, stream: int,
