@@ -28,7 +28,7 @@ FLAGS = {"models": Flag("--model", required=True), "dataset": Flag(required=True
          "labels": Flag("--label")}
 
 
-FIELDS = ["models", "dataset", "split", "prompt", "max_clicks", "min_area_px", "max_frames", "out", "labels"]
+FIELDS = None  # every EvaluationConfig field is a flag
 
 
 def build_parser() -> argparse.ArgumentParser:
