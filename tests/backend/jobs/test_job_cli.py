@@ -41,7 +41,7 @@ def test_submit_status_list_cancel(workspace):
 
 def test_user_errors_exit_2_with_a_reason_and_store_nothing(workspace):
     bad = _cli("submit", "sleep", "--config", '{"steps": 0}', workspace=workspace)
-    assert bad.returncode == 2 and "steps must be an integer >= 1" in bad.stderr
+    assert bad.returncode == 2 and "SleepConfig.steps must be an integer in [1, " in bad.stderr
     bad = _cli("submit", "sleep", "--config", "{not json", workspace=workspace)
     assert bad.returncode == 2 and "must be JSON" in bad.stderr
     bad = _cli("status", "41", workspace=workspace)
