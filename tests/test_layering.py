@@ -303,10 +303,6 @@ def test_the_dispatch_checker_sees_each_form_and_spares_the_registry(tmp_path):
                      ("backend/training/trainer.py", 4)}
 
 
-# Configs in modules that issue 38's study move is relocating to backend/study/ (converted there, then removed here).
-CONFIGS_PENDING_THE_STUDY_MOVE = {"DriverConfig", "PilotConfig", "SuiteConfig"}
-
-
 def config_idiom_violations(files: list[Path], root: Path) -> list[str]:
     """Each dataclass named *Config that is not a `JsonConfig` or that raises a bare ValueError (not ConfigError)."""
     bad: list[str] = []
@@ -327,8 +323,7 @@ def config_idiom_violations(files: list[Path], root: Path) -> list[str]:
 
 def test_every_config_is_a_json_config_validated_with_config_errors():
     files = [*project_files(), ROOT / "app.py"]
-    bad = [b for b in config_idiom_violations(files, ROOT) if b.split(": ")[1].split()[0]
-           not in CONFIGS_PENDING_THE_STUDY_MOVE]
+    bad = config_idiom_violations(files, ROOT)
     assert not bad, "configs off the one idiom (docs/maintaining.md, adding a config field):\n" + "\n".join(bad)
 
 

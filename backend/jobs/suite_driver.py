@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from backend.config_json import JsonConfig
 from backend.errors import ConfigError, JobError
 from backend.jobs.pool import serve_until_done
 
@@ -34,7 +35,7 @@ EXECUTORS = ("local", "ray")
 
 
 @dataclass(frozen=True)
-class DriverConfig:
+class DriverConfig(JsonConfig):
     """How the cells are run (runtime only: nothing here changes what a cell computes, apart from the device)."""
 
     workspace: str = "sessions"  # job store (<workspace>/jobs.sqlite3); the studio's workspace shows the suite

@@ -18,8 +18,9 @@ import argparse
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
+from backend.config_json import JsonConfig
 from backend.data.imageio import write_json
 from backend.errors import ConfigError
 
@@ -27,7 +28,7 @@ __all__ = ["PilotConfig", "run_pilot", "choose_budget"]
 
 
 @dataclass(frozen=True)
-class PilotConfig:
+class PilotConfig(JsonConfig):
     """The pilot's design.
 
     Args:
@@ -58,6 +59,8 @@ class PilotConfig:
     weights: str = "embedded"
     model: str = "sam-tiny"
     image_size: int | None = 256  # the study's input (see the cost arithmetic above SUITES in backend/study/suite.py)
+
+    _tuples: ClassVar[tuple[str, ...]] = ("domains", "methods", "seeds", "steps")
 
     def __post_init__(self) -> None:
         if not self.domains or not self.seeds or len(self.methods) != 2:

@@ -12,8 +12,9 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
+from backend.config_json import JsonConfig
 from backend.data.imageio import write_json
 from backend.errors import ConfigError, DatasetError
 from backend.models.methods import get_method
@@ -136,7 +137,7 @@ def study2_rows(*, ablations: bool = True) -> list[Variant]:
 
 
 @dataclass
-class SuiteConfig:
+class SuiteConfig(JsonConfig):
     """One suite.
 
     Args:
@@ -206,6 +207,10 @@ class SuiteConfig:
     lr_seeds: tuple[int, ...] = ()
     lr_extend: bool = False
     seed_major: bool = False
+
+    _tuples: ClassVar[tuple[str, ...]] = ("domains", "ablation_domains", "seeds", "main_methods", "lr_grid",
+                                          "vera_lr_grid", "lr_domains", "moved_rows", "keep_rows",
+                                          "ablation_seeds", "lr_seeds")
 
     def __post_init__(self) -> None:
         for f in ("domains", "ablation_domains", "seeds", "main_methods", "lr_grid", "vera_lr_grid", "lr_domains",
