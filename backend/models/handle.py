@@ -125,12 +125,25 @@ class LoadedModel:
     @property
     def image_size(self) -> int:
         """Side of the square model input, pixels."""
-        return int(self.base.config.vision_config.image_size)
+        own = getattr(self.base, "input_size", None)  # SAM 2 (backend.models.sam2_model.Sam2ImageModel)
+        return int(own) if own is not None else int(self.base.config.vision_config.image_size)
+
+    @property
+    def square_input(self) -> bool:
+        """The image is resized to a square (SAM 2) instead of longest side + padding (SAM)."""
+        return bool(getattr(self.base, "square_input", False))
 
     @property
     def embedding_grid(self) -> int:
         """Side of the image-embedding grid (tokens)."""
-        return int(self.base.config.prompt_encoder_config.image_embedding_size)
+        own = getattr(self.base, "embedding_grid", None)
+        return int(own) if own is not None else int(self.base.config.prompt_encoder_config.image_embedding_size)
+
+    @property
+    def output_channels(self) -> int:
+        """Channels of the model's plain image embedding (what an embedding transform such as depth fusion takes)."""
+        own = getattr(self.base, "output_channels", None)
+        return int(own) if own is not None else int(self.base.config.vision_config.output_channels)
 
     @property
     def embedding_channels(self) -> int:

@@ -6,6 +6,7 @@ head attached).
     load_model("/ckpt/sam_vit_b_01ec64.pth")        # Meta's checkpoint, converted on load (weights_only=True)
     load_model("/ckpt/sam-vit-base")                # a local Hugging Face directory
     load_model("/ckpt/sam_hq_vit_b.pth")            # HQ-SAM's checkpoint (SysCV/sam-hq), converted on load
+    load_model("/ckpt/sam2.1_hiera_tiny.pt")        # Meta's SAM 2 / 2.1 checkpoint, converted on load
     load_model("random:sam-vit-b", seed=0)          # random init, labelled as such (tests, benchmarks)
 
 The architecture of a checkpoint is read off its tensor shapes (`meta_convert.infer_architecture`), so custom
@@ -37,6 +38,8 @@ from backend.models.preflight import check_hf_dir
 from backend.models.meta_convert import Architecture, convert_meta_state_dict, infer_architecture, is_meta_layout
 from backend.models.registry import MODELS, ConvStem, build_model, model_spec
 from backend.models.run_folder import RunPaths, is_run_folder, read_run_model
+from backend.models.sam2_convert import convert_sam2_state_dict, is_sam2_layout, is_sam2_meta_layout, sam2_architecture
+from backend.models.sam2_model import Sam2ImageModel
 from backend.models.state_dict import load_state
 
 __all__ = ["list_models", "load_model", "load_checkpoint", "random_model", "attach_run", "load_depth_head",
@@ -45,10 +48,13 @@ __all__ = ["list_models", "load_model", "load_checkpoint", "random_model", "atta
 RANDOM_PREFIX = "random:"
 EMBEDDED = "sam-tiny"
 META_FILES = {"sam-vit-b": "sam_vit_b", "sam-vit-l": "sam_vit_l", "sam-vit-h": "sam_vit_h",
-              "sam-hq-vit-b": "sam_hq_vit_b", "sam-hq-vit-l": "sam_hq_vit_l", "sam-hq-vit-h": "sam_hq_vit_h"}
-"""Prefix of the released checkpoint names per model (Meta's sam_vit_b_01ec64.pth, SysCV's sam_hq_vit_b.pth, ...)."""
+              "sam-hq-vit-b": "sam_hq_vit_b", "sam-hq-vit-l": "sam_hq_vit_l", "sam-hq-vit-h": "sam_hq_vit_h",
+              **{f"sam2-hiera-{s}": f"sam2*_hiera_{s.replace('-', '_')}" for s in ("tiny", "small", "base-plus", "large")}}
+"""Prefix (a glob) of the released checkpoint names per model (Meta's sam_vit_b_01ec64.pth, SysCV's sam_hq_vit_b.pth,
+Meta's sam2.1_hiera_tiny.pt, ...)."""
 HF_DIRS = {"sam-vit-b": "sam-vit-base", "sam-vit-l": "sam-vit-large", "sam-vit-h": "sam-vit-huge",
-           "sam-hq-vit-b": "sam-hq-vit-base", "sam-hq-vit-l": "sam-hq-vit-large", "sam-hq-vit-h": "sam-hq-vit-huge"}
+           "sam-hq-vit-b": "sam-hq-vit-base", "sam-hq-vit-l": "sam-hq-vit-large", "sam-hq-vit-h": "sam-hq-vit-huge",
+           **{f"sam2-hiera-{s}": f"sam2.1-hiera-{s}" for s in ("tiny", "small", "base-plus", "large")}}
 
 
 def _fingerprint(*paths: Path) -> str:
@@ -68,7 +74,8 @@ def find_weights(name: str, weights_dir: str | Path | None) -> Path | None:
     for cand in (d / HF_DIRS[name], d / name):
         if (cand / "config.json").exists():
             return cand
-    hits = sorted(d.glob(f"{META_FILES[name]}*.pth")) + sorted(d.glob(f"{name}*.safetensors"))
+    hits = sorted(d.glob(f"{META_FILES[name]}*.pth")) + sorted(d.glob(f"{META_FILES[name]}*.pt")) + \
+        sorted(d.glob(f"{name}*.safetensors"))
     return hits[0] if hits else None
 
 
@@ -155,6 +162,10 @@ def _fill_tied(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 
 
 def _build(arch: Architecture) -> SamModel:
+    if arch.spec.family == "sam2":
+        model = Sam2ImageModel(arch.config)
+        model.repsam_spec = arch.spec  # type: ignore[attr-defined]
+        return model.eval()
     if arch.registry_name is not None:
         return build_model(arch.registry_name, device="cpu")
     model = HQSamModel(arch.config) if arch.spec.family == "sam-hq" else SamModel(arch.config)
@@ -169,6 +180,8 @@ def _load_hf_dir(path: Path) -> tuple[SamModel, Architecture]:
         raise CheckpointError(f"{path} is a directory without config.json: expected a Hugging Face SamModel "
                               "directory (save_pretrained output, e.g. facebook/sam-vit-base downloaded elsewhere)")
     weights = path / "model.safetensors"
+    if _model_type(path) in ("sam2", "sam2_video"):
+        return _load_sam2_dir(path, weights)
     if _model_type(path) == "sam_hq":  # built from the weights' shapes, as a .pth is (see load_checkpoint)
         if not weights.exists():
             raise CheckpointError(f"{path} is a SamHQModel directory without model.safetensors: expected "
@@ -197,6 +210,41 @@ def _load_hf_dir(path: Path) -> tuple[SamModel, Architecture]:
     return model.eval(), arch
 
 
+def _load_sam2_dir(path: Path, weights: Path) -> tuple[SamModel, Architecture]:
+    """A transformers Sam2Model / Sam2VideoModel directory: its config.json says the sizes; the image path's
+    tensors are loaded (a video model's memory modules are not used by the image path)."""
+    from transformers import Sam2Config
+
+    from backend.models.registry import sam2_spec
+    from backend.models.sam2_model import Sam2Shape
+
+    if not weights.exists():
+        raise CheckpointError(f"{path} is a SAM 2 directory without model.safetensors: expected save_pretrained "
+                              "output (e.g. facebook/sam2.1-hiera-tiny downloaded elsewhere)")
+    try:
+        cfg = Sam2Config.from_pretrained(str(path), local_files_only=True)
+        cfg = Sam2Config(vision_config=cfg.vision_config.to_dict(), prompt_encoder_config=cfg.prompt_encoder_config.to_dict(),
+                         mask_decoder_config={**cfg.mask_decoder_config.to_dict(), "dynamic_multimask_via_stability": False})
+    except (OSError, ValueError, TypeError, KeyError) as e:
+        raise CheckpointError(f"{path / 'config.json'} is not a readable SAM 2 config ({e})") from e
+    model = Sam2ImageModel(cfg).eval()
+    own = model.state_dict()
+    state = {k: v for k, v in _fill_tied(_read_state(weights)).items() if k in own}
+    load_state(model, state, weights)
+    b = cfg.vision_config.backbone_config
+    try:
+        arch = sam2_architecture(state)
+    except CheckpointError:
+        shape = Sam2Shape(int(b.hidden_size), int(b.num_attention_heads), tuple(b.blocks_per_stage),
+                          tuple(b.global_attention_blocks), tuple(b.window_size_per_stage),
+                          tuple(b.window_positional_embedding_background_size),
+                          int(cfg.vision_config.fpn_hidden_size), int(cfg.prompt_encoder_config.image_size))
+        spec = sam2_spec("custom", shape, f"custom SAM 2 (Hiera blocks per stage {shape.stages})")
+        arch = Architecture(cfg, False, None, spec)
+    model.repsam_spec = arch.spec  # type: ignore[attr-defined]
+    return model, arch
+
+
 def _model_type(path: Path) -> str:
     try:
         return str(json.loads((path / "config.json").read_text()).get("model_type", ""))
@@ -207,7 +255,8 @@ def _model_type(path: Path) -> str:
 def _from_state(state: dict[str, torch.Tensor], path: Path) -> tuple[SamModel, Architecture]:
     """Build the model a transformers-layout state dict's shapes describe (SamModel or HQSamModel) and load it."""
     try:
-        arch = hq_architecture(state) if is_hq_layout(state) else infer_architecture(state)
+        arch = hq_architecture(state) if is_hq_layout(state) else sam2_architecture(state) if is_sam2_layout(state) \
+            else infer_architecture(state)
     except CheckpointError as e:
         raise CheckpointError(f"{path}: {e}") from e
     model = _build(arch)
@@ -231,13 +280,15 @@ def load_checkpoint(path: str | Path) -> tuple[SamModel, Architecture]:
     if path.is_dir():
         return _load_hf_dir(path)
     state = _read_state(path)
-    if is_meta_layout(state) and is_hq_layout(state):
+    if is_sam2_meta_layout(state):
+        state = convert_sam2_state_dict(state)
+    elif is_meta_layout(state) and is_hq_layout(state):
         state = convert_hq_state_dict(state)
     elif is_meta_layout(state):
         state = convert_meta_state_dict(state)
     elif not any(k.startswith("vision_encoder.") for k in state):
         raise CheckpointError(f"{path} is not a SAM checkpoint: its {len(state)} tensors have neither Meta's "
-                              f"(image_encoder.*) nor transformers' (vision_encoder.*) names, e.g. {list(state)[:3]}")
+                              f"(image_encoder.*, SAM 2's image_encoder.trunk.*) nor transformers' (vision_encoder.*) names, e.g. {list(state)[:3]}")
     return _from_state(_fill_tied(state), path)
 
 

@@ -104,10 +104,11 @@ class SamPredictor:
             embedding_transform = model.active_fusion
         self.transform = model.embedding_transform(embedding_transform) if isinstance(embedding_transform, str) \
             else embedding_transform
-        if self.transform is not None and model.embedding_channels != int(model.base.config.vision_config.output_channels):
-            raise ModelError(f"{model.info.label} keeps HQ-SAM's early ViT features in its embedding "
-                             f"({model.embedding_channels} channels); embedding transforms such as depth fusion take "
-                             "SAM's embedding only: use a SAM model (sam-tiny, sam-vit-*) for depth runs")
+        if self.transform is not None and model.embedding_channels != model.output_channels:
+            raise ModelError(f"{model.info.label} keeps more than SAM's image embedding in its embedding (HQ-SAM's "
+                             f"early ViT features, SAM 2's high-resolution maps: {model.embedding_channels} channels); "
+                             "embedding transforms such as depth fusion take SAM's embedding only: use a SAM model "
+                             "(sam-tiny, sam-vit-*) for depth runs")
         self.cache = cache if cache is not None else EmbeddingCache(8)
         self.refine: GuidedRefineConfig | None = model.mask_refine if refine is ACTIVE else refine  # type: ignore[assignment]
         if self.refine is not None and not isinstance(self.refine, GuidedRefineConfig):
@@ -156,10 +157,12 @@ class SamPredictor:
         aid = self.model.adapter_id(adapter)
         if self.identity:
             aid = f"{aid}@{self.identity}"
-        # the image transform: resize-longest-side to the model's input size, SAM's normalisation, zero pad
+        # the image transform: resize-longest-side to the model's input size, SAM's normalisation, zero pad (SAM 2:
+        # a square resize, keyed by its family too)
         enc = str(getattr(self.encoder, "cache_id", "") or "")
+        resize = f"{self.model.spec.family}|resize-square" if self.model.square_input else "resize-longest"
         raw = EmbeddingKey(self.model.model_id, aid, chash,
-                           f"resize-longest:{self.model.image_size}" + (f"|{enc}" if enc else ""))
+                           f"{resize}:{self.model.image_size}" + (f"|{enc}" if enc else ""))
         tid = self._transform_id()
         return adapter, raw, (raw._replace(transform=f"{raw.transform}|{tid}") if tid else raw)
 
@@ -173,13 +176,13 @@ class SamPredictor:
         m = self.model
         emb = self.cache.get(raw_key, shape=self._embedding_shape()) if key != raw_key else None
         if emb is None and self.encoder is not None:  # its own weights: the model's lock is not needed
-            pixels, _ = prepare_image(rgb, m.image_size)
+            pixels, _ = prepare_image(rgb, m.image_size, square=m.square_input)
             emb = self.encoder(pixels[None].to(m.device, m.dtype)).to(m.device, m.dtype)
             if key != raw_key:
                 self.cache.put(raw_key, emb)
         with m.using(adapter) as sam, torch.no_grad():
             if emb is None:
-                pixels, _ = prepare_image(rgb, m.image_size)
+                pixels, _ = prepare_image(rgb, m.image_size, square=m.square_input)
                 emb = sam.get_image_embeddings(pixels[None].to(m.device, m.dtype))
                 if key != raw_key:
                     self.cache.put(raw_key, emb)
@@ -246,7 +249,7 @@ class SamPredictor:
         emb, hit = self._ensure(adapter, raw_key, key, rgb, frame)
         guide = self._guide(chash, rgb)
         ms = (time.perf_counter() - t0) * 1e3
-        geo = geometry((int(rgb.shape[0]), int(rgb.shape[1])), self.model.image_size)
+        geo = geometry((int(rgb.shape[0]), int(rgb.shape[1])), self.model.image_size, square=self.model.square_input)
         self._state = _ImageState(key, adapter, emb, geo, ms, hit, guide)
         return {"embed_ms": ms, "cache_hit": hit}
 

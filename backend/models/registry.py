@@ -1,4 +1,5 @@
-"""Registry of SAM builders: the embedded `sam-tiny`, the real SAM sizes (ViT-B/L/H) and HQ-SAM on each of them.
+"""Registry of SAM builders: the embedded `sam-tiny`, the real SAM sizes (ViT-B/L/H), HQ-SAM on each of them, and
+SAM 2's Hiera sizes (tiny/small/base-plus/large, plus `sam2-toy`, a random-weight size for tests).
 
 Every builder returns a transformers `SamModel` whose module names are those of Meta's SAM
 (`vision_encoder.layers.N.attn.qkv`, `.attn.proj`, `mask_decoder.*`), so PEFT and the layer-wise analysis work
@@ -16,6 +17,7 @@ from transformers import SamConfig, SamMaskDecoderConfig, SamModel, SamPromptEnc
 from backend.errors import ModelError
 from backend.models.hq_model import HQSamModel, hq_config
 from backend.models.refine import GuidedRefineConfig
+from backend.models.sam2_model import SAM2_PATCH, Sam2ImageModel, Sam2Shape, sam2_config
 
 __all__ = ["ModelSpec", "MODELS", "model_spec", "sam_config", "build_model", "ConvStem", "INIT_STD", "FOURIER_SCALE"]
 
@@ -25,7 +27,7 @@ INIT_STD = 0.02  # SamVisionConfig.initializer_range defaults to 1e-10, which le
 # Loaded checkpoints overwrite it, but a randomly initialised model then encodes every point and box as
 # ~100 cycles across the image, a positional hash the decoder cannot learn to localise with.
 FOURIER_SCALE = 1.0
-FAMILIES = ("sam", "sam-hq")
+FAMILIES = ("sam", "sam-hq", "sam2")
 
 
 @dataclass(frozen=True)
@@ -43,7 +45,9 @@ class ModelSpec:
             SAM's bilinear upscale. Set where it was measured to help: sam-tiny, whose 192 px mask grid covers 3.3
             frame pixels a logit at 640x480.
         family: `sam` (transformers `SamModel`) or `sam-hq` (HQ-SAM: `backend.models.hq_sam.HQSamModel`, SAM's
-            ViT with the HQ mask decoder).
+            ViT with the HQ mask decoder) or `sam2` (SAM 2: `backend.models.sam2_model.Sam2ImageModel`; the ViT fields
+            then describe its Hiera's first stage, and `sam2` holds all its sizes).
+        sam2: the sizes of a SAM 2 model (family `sam2` only).
     """
 
     name: str
@@ -60,10 +64,13 @@ class ModelSpec:
     description: str
     mask_refine: GuidedRefineConfig | None = None
     family: str = "sam"
+    sam2: Sam2Shape | None = None
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
             raise ValueError(f"ModelSpec.family must be one of {FAMILIES}, got {self.family!r}")
+        if (self.family == "sam2") != (self.sam2 is not None):
+            raise ValueError("ModelSpec.sam2 (the SAM 2 sizes) is required for family 'sam2' and only for it")
 
     @property
     def grid(self) -> int:
@@ -104,6 +111,29 @@ for _size, _params in (("b", "91M"), ("l", "308M"), ("h", "637M")):
         description=f"HQ-SAM ViT-{_size.upper()} (SAM's {_params} encoder + HQ mask decoder); weights cannot be "
         f"downloaded here: start with --model /path/to/sam_hq_vit_{_size}.pth",
     )
+
+
+def sam2_spec(name: str, shape: Sam2Shape, description: str) -> ModelSpec:
+    """The ModelSpec of a SAM 2 shape (its ViT-style fields describe Hiera's first stage)."""
+    return ModelSpec(name, hidden=shape.embed_dim, blocks=sum(shape.stages), heads=shape.heads,
+                     global_attn=shape.global_attn, image_size=shape.image_size, patch=SAM2_PATCH,
+                     out_channels=shape.d_model, window=shape.window[0], conv_stem=False, decoder_mlp=2048,
+                     description=description, family="sam2", sam2=shape)
+
+
+SAM2_SHAPES: dict[str, tuple[Sam2Shape, str]] = {  # Meta's sam2.1_hiera_*.yaml (SAM 2 and 2.1 share the shapes)
+    "sam2-hiera-tiny": (Sam2Shape(96, 1, (1, 2, 7, 2), (5, 7, 9)), "27M"),
+    "sam2-hiera-small": (Sam2Shape(96, 1, (1, 2, 11, 2), (7, 10, 13)), "34M"),
+    "sam2-hiera-base-plus": (Sam2Shape(112, 2, (2, 3, 16, 3), (12, 16, 20), bkg=(14, 14)), "69M"),
+    "sam2-hiera-large": (Sam2Shape(144, 2, (2, 6, 36, 4), (23, 33, 43), window=(8, 4, 16, 8)), "213M"),
+}
+for _name, (_shape, _params) in SAM2_SHAPES.items():
+    _file = _name.replace("sam2-", "sam2.1_").replace("-", "_")
+    MODELS[_name] = sam2_spec(_name, _shape, f"Meta SAM 2 / 2.1 Hiera-{_name.split('-')[-1]} ({_params} encoder parameters); "
+                              f"weights cannot be downloaded here: start with --model /path/to/{_file}.pt")
+MODELS["sam2-toy"] = sam2_spec(
+    "sam2-toy", Sam2Shape(16, 1, (1, 1, 2, 1), (3,), d_model=32, image_size=256),
+    "SAM 2 architecture at test size (Hiera 16-128 wide, 5 blocks, 256 px); random weights only (tests, benchmarks)")
 
 
 def model_spec(name: str) -> ModelSpec:
@@ -166,14 +196,19 @@ def _init_stem(stem: nn.Module) -> None:
 
 
 def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
-    """A randomly initialised SamModel (HQSamModel for the `sam-hq` family) of a registered architecture (weights
-    are loaded separately).
+    """A randomly initialised SamModel (HQSamModel for the `sam-hq` family, Sam2ImageModel for `sam2`) of a
+    registered architecture (weights are loaded separately).
 
     Args:
         name: registry name.
         device: where to allocate; "meta" builds the structure without allocating memory (e.g. ViT-H checks).
     """
     spec = model_spec(name)
+    if spec.family == "sam2":
+        with torch.device(device):
+            model = Sam2ImageModel(sam2_config(spec.sam2))  # type: ignore[arg-type]
+        model.repsam_spec = spec  # type: ignore[attr-defined]
+        return model.eval()
     config = sam_config(spec)
     with torch.device(device):
         if spec.family == "sam-hq":
