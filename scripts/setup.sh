@@ -47,5 +47,10 @@ echo "[setup] installing RepSAM Studio and its dependencies (first time: a few m
 $PIP install -e ".[dev,ray,grasping,export]"
 # the parity tests' reference code without its unused torchvision (pyproject.toml's `parity` extra: same pins)
 $PIP install --no-deps "segment-anything-hq==0.3"
+# Meta's SAM 2 (parity tests): its CUDA extension is not built, torch is held at the project's pin, and torchvision
+# (PyPI's wheel needs CUDA torch) is not installed: only hydra-core and iopath, which its model builder imports
+printf 'torch==%s\n' "$($VENV/bin/python -c 'import torch; print(torch.__version__.split("+")[0])')" > $VENV/sam2-constraints.txt
+$PIP install -c $VENV/sam2-constraints.txt "hydra-core==1.3.8" "iopath==0.1.10"
+SAM2_BUILD_CUDA=0 $PIP install --no-deps -c $VENV/sam2-constraints.txt "sam2==1.1.0"
 echo "$want" > "$STAMP"
 echo "[setup] ready: $VENV"

@@ -103,8 +103,10 @@ def import_meta(module: str) -> types.ModuleType:
                 sys.modules[k] = v
 
 
-def build_meta_sam2(seed: int = 0, *, video: bool = False) -> torch.nn.Module:
-    """Meta's SAM2Base (SAM2VideoPredictor with `video`) of the `sam2-toy` sizes, random weights (seeded), eval.
+def build_meta_sam2(seed: int = 0, *, video: bool = False, config: str = "sam2.1_hiera_t.yaml",
+                    overrides: dict[str, Any] | None = TOY_OVERRIDES) -> torch.nn.Module:
+    """Meta's SAM2Base (SAM2VideoPredictor with `video`) of the `sam2-toy` sizes (`overrides=None`: `config`'s own
+    sizes, e.g. the released Hiera-tiny), random weights (seeded), eval.
 
     Random init as Meta's modules do it, except that every parameter is redrawn ~N(0, 0.2) (norm weights around
     1): Meta initialises several embeddings to zeros, which would leave parts of the decoder untested."""
@@ -112,8 +114,8 @@ def build_meta_sam2(seed: int = 0, *, video: bool = False) -> torch.nn.Module:
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    cfg = OmegaConf.load(os.path.join(os.path.dirname(sam2.__file__), "configs/sam2.1/sam2.1_hiera_t.yaml"))
-    for key, value in TOY_OVERRIDES.items():
+    cfg = OmegaConf.load(os.path.join(os.path.dirname(sam2.__file__), "configs/sam2.1", config))
+    for key, value in (overrides or {}).items():
         OmegaConf.update(cfg.model, key, value)
     if video:
         import_meta("sam2.sam2_video_predictor")
