@@ -60,9 +60,11 @@ def layer_shapes(source: Any) -> LayerShapes:
         return dict(sorted(out.items()))
     from backend.analysis.layer_shift import find_vision_encoder
 
+    from backend.models.targets import encoder_blocks
+
     enc = find_vision_encoder(source)
     shapes: LayerShapes = {}
-    for i, block in enumerate(enc.layers):
+    for i, block in enumerate(encoder_blocks(enc)):  # SAM's ViT layers or SAM 2's Hiera blocks
         shapes[i] = {}
         for t in TARGETS:
             mod = block.get_submodule(t)
@@ -75,6 +77,10 @@ def _shapes_from_name(model: str) -> LayerShapes:
     from backend.models.registry import model_spec
 
     spec = model_spec(model.removeprefix("random:"))
+    if spec.sam2 is not None:  # Hiera: widths change by stage
+        from backend.models.targets import hiera_target_shapes
+
+        return hiera_target_shapes(spec.sam2)
     h = spec.hidden
     return {i: {"attn.qkv": (h, 3 * h), "attn.proj": (h, h)} for i in range(spec.blocks)}
 
@@ -180,14 +186,14 @@ class RankPlan:
     @staticmethod
     def module_pattern(layer: int) -> str:
         """The PEFT pattern key of one block's targets (matched as `(.*\\.)?(key)$` against module names)."""
-        return rf"vision_encoder\.layers\.{int(layer)}\.attn\.(qkv|proj)"
+        return rf"vision_encoder\.(?:layers|backbone\.blocks)\.{int(layer)}\.attn\.(qkv|proj)"
 
     def to_peft(self) -> dict[str, Any]:
         """Keyword arguments for `peft.LoraConfig`: target_modules (a full-match regex), r, lora_alpha,
         rank_pattern and alpha_pattern (one entry per block, alpha = alpha_ratio · r)."""
         default = Counter(self.ranks.values()).most_common(1)[0][0]
         return {
-            "target_modules": r"(.*\.)?vision_encoder\.layers\.\d+\.attn\.(qkv|proj)",
+            "target_modules": r"(.*\.)?vision_encoder\.(?:layers|backbone\.blocks)\.\d+\.attn\.(qkv|proj)",
             "r": int(default),
             "lora_alpha": self.alpha_ratio * default,
             "rank_pattern": {self.module_pattern(k): int(r) for k, r in self.ranks.items()},

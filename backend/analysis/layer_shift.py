@@ -26,8 +26,9 @@ from backend.analysis.floor import shift_test
 from backend.analysis.images import draw_domain_subsets, draw_subsets, resolve_images, size_warnings
 from backend.analysis.report import (MEAN_SHIFT_DEFINITION, TOKEN_MODES, LayerSimilarity, LayerSimilarityReport,
                                      definition)
-from backend.analysis.taps import (Taps, batches, blocks, encoder_geometry, encoder_id, find_vision_encoder,
-                                   membership, model_label, pixels, select_tokens, token_batch)
+from backend.analysis.taps import (Taps, batches, block_shapes, blocks, encoder_geometry, encoder_id,
+                                   find_vision_encoder, is_hiera, membership, model_label, pixels, select_tokens,
+                                   token_batch)
 from backend.errors import ConfigError, ModelError
 from backend.models.preprocess import geometry
 
@@ -112,13 +113,14 @@ def _run(encoders: Sequence[nn.Module], frames: Sequence, order: np.ndarray, cfg
          total: int) -> int:
     """Run `frames[order]` through each encoder in batches, the taps' token selection set per batch."""
     image_size, patch, n_tok, _, device = encoder_geometry(encoders[0])
+    grids = sorted({s.grid for s in block_shapes(encoders[0])})
     for batch in batches(order, cfg.batch_size):
-        pix, geos = pixels(frames, batch, image_size)
+        pix, geos = pixels(frames, batch, image_size, square=is_hiera(encoders[0]))
         sizes.update(g.orig_hw for g in geos)
-        sel = token_batch([select_tokens(g, patch, tokens=cfg.tokens, keep=cfg.tokens_per_image,
-                                         seed=cfg.token_seed, stream=stream, image=int(i))
-                           for g, i in zip(geos, batch)], n_tok)
-        on_batch(batch, sel)
+        sel = {grid: token_batch([select_tokens(g, image_size // grid, tokens=cfg.tokens, keep=cfg.tokens_per_image,
+                                                seed=cfg.token_seed, stream=stream, image=int(i))
+                                  for g, i in zip(geos, batch)], grid * grid) for grid in grids}
+        on_batch(batch, sel if len(grids) > 1 else sel[grids[0]])
         with torch.no_grad():
             for enc in encoders:
                 enc(pix.to(next(enc.parameters()).device))
@@ -132,9 +134,11 @@ def _spread(v: np.ndarray) -> float:
     return float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
 
 
-def _layers_report(values: np.ndarray, shifts: np.ndarray | None, n_images: int, n_tokens: int, definition_: str,
-                   floor: np.ndarray | None = None, alpha: float = 0.05) -> tuple[tuple[LayerSimilarity, ...], str | None]:
-    """Per-block results from values [L, R] (and mean shifts, floors [L, R]); with the floor test's description."""
+def _layers_report(values: np.ndarray, shifts: np.ndarray | None, n_images: int, n_tokens: int | Sequence[int],
+                   definition_: str, floor: np.ndarray | None = None,
+                   alpha: float = 0.05) -> tuple[tuple[LayerSimilarity, ...], str | None]:
+    """Per-block results from values [L, R] (and mean shifts, floors [L, R]); with the floor test's description.
+    `n_tokens`: one count for every block, or one per block (Hiera's grids differ by stage)."""
     test = None if floor is None else shift_test(values, floor, alpha=alpha)
     out = []
     for layer in range(values.shape[0]):
@@ -147,8 +151,9 @@ def _layers_report(values: np.ndarray, shifts: np.ndarray | None, n_images: int,
                          floor_per_seed=tuple(float(x) for x in floor[layer]), shift=test.shift[layer],
                          shift_std=test.shift_std[layer], shift_p=test.p_value[layer],
                          shift_p_holm=test.p_holm[layer], shifted=test.shifted[layer])
+        k = n_tokens if isinstance(n_tokens, int) else int(n_tokens[layer])
         out.append(LayerSimilarity(layer=layer, value=float(np.mean(v)), std=_spread(v), n_images=n_images,
-                                   n_tokens=n_tokens, definition=definition_, per_seed=tuple(float(x) for x in v),
+                                   n_tokens=k, definition=definition_, per_seed=tuple(float(x) for x in v),
                                    **extra))
     return tuple(out), None if test is None else test.description
 
@@ -162,8 +167,24 @@ def _valid_tokens(frames: Sequence, encoder: nn.Module) -> int:
     """Valid tokens of the first frame (the count a report states; frames of other sizes may differ)."""
     image_size, patch, _, _, _ = encoder_geometry(encoder)
     rgb = frames[0].rgb
-    return len(select_tokens(geometry(rgb.shape[:2], image_size), patch, tokens="valid", keep=None, seed=0,
-                             stream=0, image=0))
+    return len(select_tokens(geometry(rgb.shape[:2], image_size, square=is_hiera(encoder)), patch, tokens="valid",
+                             keep=None, seed=0, stream=0, image=0))
+
+
+def _block_tokens(n_images: int, frames: Sequence, encoder: nn.Module, cfg: AnalysisConfig) -> int | list[int]:
+    """Tokens per seed of every block: one count for a plain ViT, one per block for a Hiera (no padding under
+    SAM 2's square resize: every token of a block's grid is valid)."""
+    image_size, _, n_tok, _, _ = encoder_geometry(encoder)
+    if not is_hiera(encoder):
+        return _token_count(n_images, n_tok, cfg, _valid_tokens(frames, encoder))
+    return [_token_count(n_images, s.grid ** 2, cfg, s.grid ** 2) for s in block_shapes(encoder)]
+
+
+def _stage_config(encoder: nn.Module) -> dict[str, Any]:
+    """The report's record of the blocks' shapes: widths, grids and stages (plots group blocks by stage)."""
+    shapes = block_shapes(encoder)
+    return {"block_widths": [s.width for s in shapes], "block_grids": [s.grid for s in shapes],
+            "block_stages": [s.stage for s in shapes]}
 
 
 def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: AnalysisConfig = AnalysisConfig(),
@@ -213,10 +234,11 @@ def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: Ana
            tuple(tuple(int(i) for i in x) for x in src_sets))
     cached = None if source_cache is None else source_cache.get(key)
     total = len(order_t) + (0 if cached else len(order_s))
-    acc_t = [CovarianceAccumulator(hidden, replicates=r, device=device) for _ in range(n_layers)]
+    widths = [b.width for b in block_shapes(encoder)]
+    acc_t = [CovarianceAccumulator(w, replicates=r, device=device) for w in widths]
     sizes_t: set[tuple[int, int]] = set()
     if cached is None:
-        acc_s = [CovarianceAccumulator(hidden, replicates=len(src_sets), device=device) for _ in range(n_layers)]
+        acc_s = [CovarianceAccumulator(w, replicates=len(src_sets), device=device) for w in widths]
         sizes_s: set[tuple[int, int]] = set()
         passes = [(acc_s, src, src_sets, order_s, 0, sizes_s, 0), (acc_t, tgt, sub_t, order_t, 1, sizes_t, len(order_s))]
     else:  # the same source subsets through the same encoder: reuse their moments (several targets, one source)
@@ -242,8 +264,7 @@ def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: Ana
     floor = None
     if config.floor:
         floor = np.stack([domain_cka_from(a, s.replicas(slice(r, 2 * r))) for a, s in zip(part_a, acc_s)])
-    valid = _valid_tokens(tgt, encoder)
-    layers, floor_test = _layers_report(rho, shift, 2 * n, _token_count(2 * n, n_tok, config, valid),
+    layers, floor_test = _layers_report(rho, shift, 2 * n, _block_tokens(2 * n, tgt, encoder, config),
                                         definition("domain"), floor, config.alpha)
     warnings = size_warnings(sizes_s, sizes_t, source=src_label, target=tgt_label)
     return LayerSimilarityReport(
@@ -255,7 +276,7 @@ def domain_layer_similarity(model: Any, source: Any, target: Any, *, config: Ana
         config={**config.to_dict(), "n_images_source": n, "n_images_target": n, "n_layers": n_layers,
                 "hidden": hidden, "counts": "n_images/n_tokens: source + target per seed",
                 "floor_images": f"{n} source images disjoint from the comparison's" if config.floor else None,
-                "independent_seeds": bool(config.floor and subs.independent)})
+                "independent_seeds": bool(config.floor and subs.independent), **_stage_config(encoder)})
 
 
 def _notes(label: str, n_available: int, n_images: int, seeds: Sequence[int]) -> list[str]:
@@ -283,13 +304,15 @@ def paired_layer_similarity(model_a: Any, model_b: Any, images: Any, *, config: 
     size_a, _, n_tok, p, device = encoder_geometry(enc_a)
     size_b, _, n_tok_b, q, _ = encoder_geometry(enc_b)
     n_layers = len(blocks(enc_a))
-    if len(blocks(enc_b)) != n_layers or (size_a, n_tok) != (size_b, n_tok_b):
-        raise ModelError("paired CKA needs two encoders with the same depth, input size and token grid; got "
+    grids_a, grids_b = [s.grid for s in block_shapes(enc_a)], [s.grid for s in block_shapes(enc_b)]
+    if len(blocks(enc_b)) != n_layers or (size_a, n_tok) != (size_b, n_tok_b) or grids_a != grids_b:
+        raise ModelError("paired CKA needs two encoders with the same depth, input size and token grids; got "
                          f"{n_layers} vs {len(blocks(enc_b))} blocks, {size_a} vs {size_b} px")
     seeds = config.seeds
     subsets = draw_subsets(len(frames), config.n_images, seeds, stream=0)
     order = np.unique(np.concatenate(subsets))
-    accs = [PairedAccumulator(p, q, replicates=len(seeds), device=device) for _ in range(n_layers)]
+    accs = [PairedAccumulator(a.width, b.width, replicates=len(seeds), device=device)
+            for a, b in zip(block_shapes(enc_a), block_shapes(enc_b))]
     held: dict[int, torch.Tensor] = {}
     state: dict[str, Any] = {}
     same = enc_a is enc_b  # one module seen twice: run it once and pair its tokens with themselves
@@ -313,13 +336,13 @@ def paired_layer_similarity(model_a: Any, model_b: Any, images: Any, *, config: 
     values = np.stack([a.cka(debiased=config.debiased) for a in accs])
     d = definition("paired", debiased=config.debiased)
     n_img = len(subsets[0])
-    layers, _ = _layers_report(values, None, n_img, _token_count(n_img, n_tok, config, _valid_tokens(frames, enc_a)), d)
+    layers, _ = _layers_report(values, None, n_img, _block_tokens(n_img, frames, enc_a, config), d)
     return LayerSimilarityReport(
         model=model_label(model_a), source=label, target=model_label(model_b), measure="paired", definition=d,
         layers=layers, n_images=n_img, tokens_per_image=config.tokens_per_image, seeds=seeds,
         seconds=time.perf_counter() - t0, notes=tuple(_notes(label, len(frames), config.n_images, seeds)),
         tokens=config.tokens, image_sizes={"images": sorted([list(x) for x in sizes])},
-        config={**config.to_dict(), "n_layers": n_layers, "model_b": model_label(model_b)})
+        config={**config.to_dict(), "n_layers": n_layers, "model_b": model_label(model_b), **_stage_config(enc_a)})
 
 
 def analyze_layers(model: Any, source: Any, target: Any = None, *, measure: str = "domain", other: Any = None,

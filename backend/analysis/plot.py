@@ -14,7 +14,7 @@ from backend.analysis.report import LayerSimilarityReport
 from backend.atomic import atomic_path
 from backend.errors import ConfigError
 
-__all__ = ["format_table", "ascii_plot", "save_png", "png_available"]
+__all__ = ["format_table", "ascii_plot", "save_png", "png_available", "stage_groups"]
 
 _MARKS = "*o+x#@%&"
 
@@ -28,6 +28,22 @@ def _check(reports: Sequence[LayerSimilarityReport]) -> None:
 
 def _name(r: LayerSimilarityReport) -> str:
     return r.target_name
+
+
+def stage_groups(r: LayerSimilarityReport) -> list[tuple[int, int, str]]:
+    """(first block, last block, label) per encoder stage of a report whose blocks change shape (SAM 2's Hiera:
+    `config["block_stages"]`); [] for a plain ViT (one stage) or a report without the record."""
+    stages, widths, grids = (r.config.get(k) for k in ("block_stages", "block_widths", "block_grids"))
+    if not stages or len(set(stages)) < 2 or len(stages) != len(r.layers):
+        return []
+    out, start = [], 0
+    for i in range(1, len(stages) + 1):
+        if i == len(stages) or stages[i] != stages[start]:
+            label = f"stage {stages[start] + 1}: width {widths[start]}, {grids[start]}x{grids[start]} tokens" \
+                if widths and grids else f"stage {stages[start] + 1}"
+            out.append((start, i - 1, label))
+            start = i
+    return out
 
 
 def format_table(reports: Sequence[LayerSimilarityReport], *, plan: RankPlan | None = None) -> str:
@@ -83,7 +99,10 @@ def ascii_plot(reports: Sequence[LayerSimilarityReport], *, width: int = 50, lo:
         raise ConfigError(f"ascii_plot needs width >= 10 and hi > lo, got {width}, {lo}, {hi}")
     legend = "  ".join(f"{_MARKS[j % len(_MARKS)]} {_name(r)}" for j, r in enumerate(reports))
     lines = [f"{reports[0].measure} similarity per layer ({lo:g} .. {hi:g}); {legend}"]
+    starts = {first: label for first, _, label in stage_groups(reports[0])}
     for i in range(len(reports[0].layers)):
+        if i in starts:
+            lines.append(f"    -- {starts[i]}")
         row = [" "] * (width + 1)
         for j, r in enumerate(reports):
             v = r.layers[i].value
@@ -147,13 +166,19 @@ def save_png(reports: Sequence[LayerSimilarityReport], path: str | Path, *, plan
             ax.scatter(shifted, [r.layers[i].value for i in shifted], s=60, facecolors="none", edgecolors=colour,
                        linewidths=1.5, zorder=4, label="shifted beyond the floor" if shifted and not ringed else None)
             ringed = ringed or bool(shifted)
+    groups = stage_groups(reports[0])
+    for k, (first, last, label) in enumerate(groups):  # Hiera: blocks grouped by stage (width, token grid)
+        if k:
+            ax.axvline(first - 0.5, color="0.4", lw=0.8, ls="--", zorder=0)
+        ax.text((first + last) / 2, 1.0, label.replace(": ", "\n"), transform=ax.get_xaxis_transform(), ha="center",
+                va="bottom", fontsize=6)
     ax.legend(fontsize=7, loc="lower left", ncol=2)
-    ax.set_xlabel("encoder block (0-based)")
+    ax.set_xlabel("encoder block (0-based)" + (", grouped by stage" if groups else ""))
     ax.set_ylabel(f"{reports[0].measure} CKA")
     ax.set_xticks(layers)
     ax.grid(alpha=0.3)
     model = reports[0].model + (" (random init)" if reports[0].is_random else "")
-    ax.set_title(f"{reports[0].measure} similarity per block — {model}, source {_name_src(reports[0])}", fontsize=9)
+    ax.set_title(f"{reports[0].measure} similarity per block — {model}, source {_name_src(reports[0])}", fontsize=9, pad=20 if groups else 6)
     foot = reports[0].definition + ("" if not reports[0].has_floor else " | " + str(reports[0].floor_test))
     fig.text(0.01, 0.01, "\n".join(textwrap.wrap(foot, 140)), fontsize=5.5, va="bottom")
     fig.subplots_adjust(bottom=0.22)

@@ -3,12 +3,17 @@
 A 4:3 frame resized to SAM's square input leaves its bottom rows of patches on the zero padding (with identical
 position embeddings), which pulls every similarity towards 1. `select_tokens` drops the patches that lie wholly
 in the padding ("valid" tokens, the default) and optionally keeps a fixed random subset of the rest.
+
+A SAM 2 Hiera encoder's blocks differ in width and token grid from stage to stage (`block_shapes`): each block's
+tokens are selected on its own grid (`Taps` takes one `TokenBatch` per grid side), and its input is SAM 2's square
+resize (no padding: every token is valid).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,7 +24,12 @@ from backend.errors import DatasetError, ModelError
 from backend.models.preprocess import InputGeometry, prepare_image
 
 __all__ = ["find_vision_encoder", "model_label", "encoder_id", "Taps", "TokenBatch", "blocks", "encoder_geometry", "select_tokens", "token_batch", "pixels",
-           "batches", "membership"]
+           "batches", "membership", "BlockShape", "block_shapes", "is_hiera"]
+
+
+def is_hiera(encoder: nn.Module) -> bool:
+    """True for SAM 2's vision encoder (a Hiera backbone under `.backbone.blocks`)."""
+    return hasattr(getattr(encoder, "backbone", None), "blocks")
 
 
 def find_vision_encoder(model: Any) -> nn.Module:
@@ -27,11 +37,11 @@ def find_vision_encoder(model: Any) -> nn.Module:
     seen = 0
     while seen < 4 and model is not None:
         enc = getattr(model, "vision_encoder", None)
-        if isinstance(enc, nn.Module) and hasattr(enc, "layers"):
+        if isinstance(enc, nn.Module) and (hasattr(enc, "layers") or is_hiera(enc)):
             return enc
         if isinstance(model, nn.Module):
             for name, mod in model.named_modules():
-                if name.endswith("vision_encoder") and hasattr(mod, "layers"):
+                if name.endswith("vision_encoder") and (hasattr(mod, "layers") or is_hiera(mod)):
                     return mod
         nxt = getattr(model, "model", None)
         model, seen = (nxt if nxt is not None else getattr(model, "base", None)), seen + 1
@@ -66,15 +76,46 @@ def encoder_id(encoder: nn.Module) -> int:
 
 
 def blocks(encoder: nn.Module) -> list[nn.Module]:
-    """The encoder's transformer blocks in order."""
-    return list(encoder.layers)
+    """The encoder's transformer blocks in order (SAM's ViT layers, or SAM 2's Hiera blocks)."""
+    return list(encoder.backbone.blocks) if is_hiera(encoder) else list(encoder.layers)
+
+
+@dataclass(frozen=True)
+class BlockShape:
+    """What one block outputs: `width` channels on a `grid` x `grid` token grid, in Hiera stage `stage` (0 for
+    every block of a plain ViT)."""
+
+    width: int
+    grid: int
+    stage: int
+
+
+def block_shapes(encoder: nn.Module) -> list[BlockShape]:
+    """Every block's output shape, in order. A Hiera stage's first block pools its input (grid / 2 from stage 2
+    on) and widens it (x 2), so the blocks of one stage share a shape."""
+    if not is_hiera(encoder):
+        cfg = encoder.config
+        return [BlockShape(int(cfg.hidden_size), cfg.image_size // cfg.patch_size, 0)] * len(blocks(encoder))
+    b = encoder.backbone.config
+    grid0 = int(b.image_size[0]) // int(b.patch_stride[0])
+    out = []
+    for stage, n in enumerate(b.blocks_per_stage):
+        pooled = min(stage, int(b.num_query_pool_stages))
+        out += [BlockShape(int(b.embed_dim_per_stage[stage]), grid0 // int(b.query_stride[0]) ** pooled, stage)] * n
+    return out
 
 
 def encoder_geometry(encoder: nn.Module) -> tuple[int, int, int, int, torch.device]:
-    """(input side px, patch size px, tokens per image, hidden width, device) of a SAM vision encoder."""
+    """(input side px, patch size px, tokens per image, hidden width, device) of a SAM vision encoder (for a
+    Hiera: of its first stage; `block_shapes` has every block's)."""
+    device = next(encoder.parameters()).device
+    if is_hiera(encoder):
+        first = block_shapes(encoder)[0]
+        size = int(encoder.backbone.config.image_size[0])
+        return size, size // first.grid, first.grid ** 2, first.width, device
     cfg = encoder.config
     grid = cfg.image_size // cfg.patch_size
-    return cfg.image_size, cfg.patch_size, grid * grid, cfg.hidden_size, next(encoder.parameters()).device
+    return cfg.image_size, cfg.patch_size, grid * grid, cfg.hidden_size, device
 
 
 def select_tokens(geo: InputGeometry, patch: int, *, tokens: str, keep: int | None, seed: int, stream: int,
@@ -123,35 +164,41 @@ def token_batch(selections: Sequence[np.ndarray], n_tokens: int) -> TokenBatch:
     return TokenBatch(index, None if bool(mask.all()) else mask)
 
 
-def pixels(frames: Sequence, indices: Sequence[int], image_size: int) -> tuple[torch.Tensor, list[InputGeometry]]:
-    """The model inputs float32 [B, 3, S, S] of frames[indices] and each image's resize geometry."""
+def pixels(frames: Sequence, indices: Sequence[int], image_size: int, *,
+           square: bool = False) -> tuple[torch.Tensor, list[InputGeometry]]:
+    """The model inputs float32 [B, 3, S, S] of frames[indices] and each image's resize geometry (`square`: SAM 2's
+    square resize)."""
     out, geos = [], []
     for i in indices:
         rgb = getattr(frames[int(i)], "rgb", None)
         if rgb is None:
             raise DatasetError(f"item {i} of the dataset has no .rgb image")
-        x, geo = prepare_image(rgb, image_size)
+        x, geo = prepare_image(rgb, image_size, square=square)
         out.append(x)
         geos.append(geo)
     return torch.stack(out), geos
 
 
 class Taps:
-    """Forward hooks on every block; each call hands (block, tokens [B, k, p], mask [B, k] | None) to `sink`."""
+    """Forward hooks on every block; each call hands (block, tokens [B, k, p], mask [B, k] | None) to `sink`.
+
+    `tokens` is the current batch's selection: one `TokenBatch`, or {grid side: TokenBatch} for an encoder whose
+    blocks have different grids (Hiera), each block then taking its own grid's."""
 
     def __init__(self, encoder: nn.Module, sink: Callable[[int, torch.Tensor, torch.Tensor | None], None]) -> None:
         self.sink = sink
-        self.tokens = TokenBatch(None, None)  # the current batch's selection
+        self.tokens: TokenBatch | Mapping[int, TokenBatch] = TokenBatch(None, None)
+        self.grids = [s.grid for s in block_shapes(encoder)]
         self.handles = [b.register_forward_hook(self._hook(i)) for i, b in enumerate(blocks(encoder))]
 
     def _hook(self, layer: int):
         def hook(module, args, output):
             h = output[0] if isinstance(output, (tuple, list)) else output
             tok = h.reshape(h.shape[0], -1, h.shape[-1])
-            index = self.tokens.index
-            if index is not None:
-                tok = torch.gather(tok, 1, index[:, :, None].to(tok.device).expand(-1, -1, tok.shape[-1]))
-            self.sink(layer, tok, self.tokens.mask)
+            sel = self.tokens[self.grids[layer]] if isinstance(self.tokens, Mapping) else self.tokens
+            if sel.index is not None:
+                tok = torch.gather(tok, 1, sel.index[:, :, None].to(tok.device).expand(-1, -1, tok.shape[-1]))
+            self.sink(layer, tok, sel.mask)
         return hook
 
     def close(self) -> None:

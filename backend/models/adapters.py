@@ -24,6 +24,7 @@ from torch import nn
 
 from backend.data.imageio import atomic_write_bytes
 from backend.errors import CheckpointError, ConfigError, ModelError
+from backend.models.targets import block_pattern, encoder_blocks, targets_pattern
 from backend.models.sam_adapter import (insert_sam_adapters, load_sam_adapter_state, sam_adapter_params,
                                         sam_adapter_state)
 from backend.models.adapter_config import PEFT_METHODS, VERA_MAX_RANK, AdapterConfig
@@ -61,19 +62,18 @@ def vera_rank(cfg: AdapterConfig, shapes: list[list[tuple[int, int]]]) -> int:
 
 
 def _block_key(i: int, targets: tuple[str, ...]) -> str:
-    return rf"vision_encoder\.layers\.{i}\.attn\.(?:{'|'.join(targets)})"
+    return block_pattern(i, targets)  # SAM's ViT layers or SAM 2's Hiera blocks (backend.models.targets)
 
 
 def target_regex(targets: tuple[str, ...] = ("qkv", "proj"), blocks: list[int] | None = None) -> str:
     """A PEFT `target_modules` regex (full match) for the attention projections of `blocks` (None = all)."""
-    idx = r"\d+" if blocks is None else "(?:" + "|".join(str(b) for b in sorted(blocks)) + ")"
-    return rf"vision_encoder\.layers\.{idx}\.attn\.(?:{'|'.join(targets)})"
+    return targets_pattern(targets, blocks)
 
 
 def module_shapes(model: nn.Module, targets: tuple[str, ...] = ("qkv", "proj")) -> list[list[tuple[int, int]]]:
     """Per block, the (in_features, out_features) of each targeted Linear of a (base) SamModel."""
     out = []
-    for layer in sam_model(model).vision_encoder.layers:
+    for layer in encoder_blocks(sam_model(model)):
         mods = [getattr(layer.attn, t) for t in targets]
         out.append([(_base_linear(m).in_features, _base_linear(m).out_features) for m in mods])
     return out
@@ -148,7 +148,7 @@ def apply_method(model: nn.Module, cfg: AdapterConfig, *, total_steps: int, seed
         total_steps: steps of the run (AdaLoRA's schedule).
         seed: torch seed of the adapter initialisation (LoRA A, VeRA projections, bottleneck adapter down).
     """
-    blocks = len(model.vision_encoder.layers)
+    blocks = len(encoder_blocks(model))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         if cfg.method == "full":

@@ -130,6 +130,13 @@ class Sam2ImageModel(Sam2Model):
         d = self.output_channels
         return [F.pixel_shuffle(packed[:, 2 * d:], 4), F.pixel_shuffle(packed[:, d:2 * d], 2), packed[:, :d]]
 
+    def embed(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        """`get_image_embeddings` with gradients (training): float[B, 3, S, S] -> float[B, 4d, g, g], packed."""
+        b = pixel_values.shape[0]
+        maps = list(self.get_image_features(pixel_values, return_dict=True).fpn_hidden_states)
+        maps[-1] = maps[-1] + self.no_memory_embedding
+        return self.pack([m.permute(1, 2, 0).reshape(b, -1, *size) for m, size in zip(maps, self.backbone_feature_sizes)])
+
     @torch.no_grad()
     def get_image_embeddings(self, pixel_values: torch.Tensor, **kwargs: Any) -> torch.Tensor:  # type: ignore[override]
         """float[B, 3, S, S] normalised pixels (a square resize of the image) -> float[B, 4d, g, g], packed."""

@@ -47,9 +47,9 @@ class PreparedFrame:
     ids: np.ndarray
 
 
-def prepare_frame(frame: RGBDFrame, image_size: int, *, min_area_px: int = 4) -> PreparedFrame:
-    """Resize/normalise/pad one RGBDFrame for training at `image_size` (pixels)."""
-    image, geo = prepare_image(frame.rgb, image_size)
+def prepare_frame(frame: RGBDFrame, image_size: int, *, min_area_px: int = 4, square: bool = False) -> PreparedFrame:
+    """Resize/normalise/pad one RGBDFrame for training at `image_size` (pixels); `square`: SAM 2's square resize."""
+    image, geo = prepare_image(frame.rgb, image_size, square=square)
     inst = frame.instances
     if geo.resized_hw != geo.orig_hw:
         inst = cv2.resize(inst, (geo.resized_hw[1], geo.resized_hw[0]), interpolation=cv2.INTER_NEAREST)

@@ -77,7 +77,7 @@ def evaluate_frames(model, frames: Sequence[RGBDFrame], *, device: str | torch.d
         if not len(ids):
             continue
         n_frames += 1
-        image, geo = prepare_image(frame.rgb, S)
+        image, geo = prepare_image(frame.rgb, S, square=model.square_input)
         d_in = depth_input(frame.depth, S)[None].to(device) if model.uses_depth else None
         gts = [frame.instances == k for k in ids]
         prompts = [eval_prompts(m) for m in gts]

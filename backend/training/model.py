@@ -40,6 +40,7 @@ class AdaptedSAM(nn.Module):
         spec = getattr(sam_model(sam), "repsam_spec", None) or getattr(sam, "repsam_spec", None)
         self.image_size = int(spec.image_size) if spec is not None else int(sam_model(sam).config.vision_config.image_size)
         self.mask_refine = spec.mask_refine if spec is not None else None  # its default edge-aware mask upscale
+        self.square_input = spec is not None and spec.family == "sam2"  # SAM 2: square resize, packed embedding
 
     @property
     def uses_depth(self) -> bool:
@@ -49,7 +50,7 @@ class AdaptedSAM(nn.Module):
         """images float[B, 3, S, S] normalised (prepare_image); depth float[B, 1, S, S] metres (depth_input) or None
         -> image embeddings float[B, C, h, w] (depth-fused when the model has fusion)."""
         # not get_image_embeddings(): transformers wraps it in torch.no_grad(), which would freeze the encoder
-        emb = self.sam.vision_encoder(images)[0]
+        emb = sam_model(self.sam).embed(images) if self.square_input else self.sam.vision_encoder(images)[0]
         if self.fusion is not None:
             if depth is None:
                 raise ValueError("this model fuses depth: pass depth=depth_input(frame.depth, image_size) to embed()")
@@ -89,7 +90,7 @@ def decode_prompts(sam: nn.Module, emb: torch.Tensor, *, points: torch.Tensor | 
 def build_base(model: str, weights: str, *, base_seed: int = 0, image_size: int | None = None) -> nn.Module:
     """A base SamModel with its weights: "embedded" (shipped), "random" (seeded) or a safetensors path; run at
     `image_size` px (None = the architecture's own input; `backend.models.resize.at_input_size`)."""
-    if model_spec(model).family != "sam":
+    if model_spec(model).family == "sam-hq":
         raise ConfigError(f"fine-tuning {model} is not supported: this training loop decodes from SAM's embedding "
                           "alone, without HQ-SAM's early ViT features; fine-tune a SAM model (sam-tiny, sam-vit-*)")
     if weights == "embedded":
@@ -113,7 +114,10 @@ def build_adapted(cfg: FinetuneConfig, *, total_steps: int, base: nn.Module | No
         raise ConfigError("FinetuneConfig.depth.enabled needs training: zero-shot cannot use an untrained depth head")
     base = base if base is not None else build_base(cfg.model, cfg.weights, base_seed=cfg.base_seed,
                                                      image_size=cfg.image_size)
-    C = int(sam_model(base).config.vision_config.output_channels)
+    if cfg.depth.enabled and getattr(base, "square_input", False):
+        raise ConfigError(f"{cfg.model}: depth fusion is not supported on SAM 2 (its embedding carries the "
+                          "high-resolution maps too); fine-tune it RGB-only (depth.enabled=false)")
+    C = int(getattr(base, "output_channels", None) or sam_model(base).config.vision_config.output_channels)
     sam = apply_method(base, cfg.adapter, total_steps=total_steps, seed=cfg.seed)
     fusion = None
     if cfg.depth.enabled:

@@ -159,7 +159,7 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
         total = 0
     model = build_adapted(cfg, total_steps=total).to(dev)
     S = model.image_size
-    prepared = [prepare_frame(f, S, min_area_px=cfg.prompts.min_area_px) for f in frames]
+    prepared = [prepare_frame(f, S, min_area_px=cfg.prompts.min_area_px, square=model.square_input) for f in frames]
     opt = _optimizer(model, cfg)
     params = [p for g in opt.param_groups for p in g["params"]] if opt is not None else []
     step, last_loss = 0, None
