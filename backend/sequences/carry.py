@@ -91,11 +91,12 @@ def carry_mask(mask: np.ndarray, flow: np.ndarray, *, prev_depth: np.ndarray | N
     return carried
 
 
-def mask_to_logits(mask: np.ndarray, *, image_size: int, low_res_size: int, scale: float = 8.0) -> np.ndarray:
+def mask_to_logits(mask: np.ndarray, *, image_size: int, low_res_size: int, scale: float = 8.0,
+                   square: bool = False) -> np.ndarray:
     """A full-resolution bool[H, W] mask as SAM's `mask_input`: float32[s, s] logits (+scale inside, -scale out)
     in the model's low-res padded frame (resize longest side to `image_size`, pad bottom/right, downsample to
-    `low_res_size`)."""
-    geo = geometry(mask.shape, image_size)
+    `low_res_size`; `square`: SAM 2's square resize, no padding)."""
+    geo = geometry(mask.shape, image_size, square=square)
     rh, rw = geo.resized_hw
     m = cv2.resize(mask.astype(np.float32), (rw, rh), interpolation=cv2.INTER_AREA)
     pad = np.zeros((image_size, image_size), np.float32)
@@ -124,7 +125,7 @@ def interior_points(mask: np.ndarray, n: int) -> np.ndarray:
 
 
 def mask_prompt(mask: np.ndarray, *, n_points: int, image_size: int, low_res_size: int,
-                use_box: bool = True, use_mask: bool = True) -> Prompt:
+                use_box: bool = True, use_mask: bool = True, square: bool = False) -> Prompt:
     """The prompt for the next frame from a carried bool[H, W] mask: its tight box (XYXY pixels), `n_points`
     positive interior points and the mask as low-res logits (`mask_to_logits`). The mask must not be empty."""
     ys, xs = np.nonzero(mask)
@@ -132,5 +133,5 @@ def mask_prompt(mask: np.ndarray, *, n_points: int, image_size: int, low_res_siz
     box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.float64) if use_box else None
     p = Prompt(points=pts, labels=np.ones(len(pts), np.int64), box=box)
     if use_mask:
-        p = p.with_mask(mask_to_logits(mask, image_size=image_size, low_res_size=low_res_size))
+        p = p.with_mask(mask_to_logits(mask, image_size=image_size, low_res_size=low_res_size, square=square))
     return p

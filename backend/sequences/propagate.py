@@ -183,7 +183,7 @@ def _step(predictor: SamPredictor, carried: np.ndarray, cfg: PropagationConfig, 
         return FrameMask(carried, "flagged", 0.0, ("lost",), source)
     m = predictor.model
     prompt = mask_prompt(carried, n_points=cfg.n_points, image_size=m.image_size, low_res_size=m.low_res_size,
-                         use_box=cfg.use_box, use_mask=cfg.use_mask_input)
+                         use_box=cfg.use_box, use_mask=cfg.use_mask_input, square=m.square_input)
     p = predictor.predict(prompt, multimask=True)
     agree = [iou(p.masks[i], carried) for i in range(p.k)]
     k = int(np.argmax(agree))
