@@ -44,14 +44,17 @@ def require_peft(version: str | None = None) -> None:
 
 
 def block_key(i: int, targets: tuple[str, ...]) -> str:
-    """The PEFT pattern key of block `i`'s targeted attention projections."""
-    return rf"vision_encoder\.layers\.{i}\.attn\.(?:{'|'.join(targets)})"
+    """The PEFT pattern key of block `i`'s targeted attention projections (SAM's ViT or SAM 2's Hiera)."""
+    from backend.models.targets import block_pattern
+
+    return block_pattern(i, targets)
 
 
 def target_regex(targets: tuple[str, ...] = ("qkv", "proj"), blocks: list[int] | None = None) -> str:
     """A PEFT `target_modules` regex (full match) for the attention projections of `blocks` (None = all)."""
-    idx = r"\d+" if blocks is None else "(?:" + "|".join(str(b) for b in sorted(blocks)) + ")"
-    return rf"vision_encoder\.layers\.{idx}\.attn\.(?:{'|'.join(targets)})"
+    from backend.models.targets import targets_pattern
+
+    return targets_pattern(targets, blocks)
 
 
 def sam_model(model: nn.Module) -> nn.Module:
@@ -62,12 +65,15 @@ def sam_model(model: nn.Module) -> nn.Module:
 
 
 def module_shapes(model: nn.Module, targets: tuple[str, ...] = ("qkv", "proj")) -> Shapes:
-    """Per block, the (in_features, out_features) of each targeted Linear of a (base) SamModel."""
+    """Per block, the (in_features, out_features) of each targeted Linear of a (base) SamModel or SAM 2 model (a
+    Hiera stage's first block reads the previous stage's width)."""
+    from backend.models.targets import encoder_blocks
+
     def linear(m: nn.Module) -> nn.Module:
         return m.base_layer if hasattr(m, "base_layer") else m  # PEFT-wrapped or plain
 
     out = []
-    for layer in sam_model(model).vision_encoder.layers:
+    for layer in encoder_blocks(sam_model(model)):
         mods = [linear(getattr(layer.attn, t)) for t in targets]
         out.append([(m.in_features, m.out_features) for m in mods])
     return out
