@@ -170,6 +170,7 @@ class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin, SequenceMixin):
         self._base_locks: dict[str, threading.Lock] = {}
         self._predictors: dict[str, Any] = {}
         self._cache = None
+        self._scorers: dict[int, tuple] = {}  # id(frame) -> (weakref to it, its FrameScorer)
         # one thread computes every background embedding (and the warm start): embeddings of one base model
         # serialise on its lock anyway, and torch uses the cores inside each forward pass
         self._embed_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="engine-embed")

@@ -1,4 +1,5 @@
-"""The UI of one browser tab: its state, its task runners, its five tabs, and the wiring between the panels."""
+"""The UI of one browser tab: its state, its task runners, its `Viewport` (the 3-D view and the one path of a
+click, through which the panels talk to each other) and its tabs."""
 
 from __future__ import annotations
 
@@ -7,16 +8,19 @@ import threading
 import time
 from collections.abc import Callable
 
+import viser
+
 from repsam_ui import colors
 from repsam_ui.cka_panel import CkaPanel
 from repsam_ui.compare_panel import ComparePanel
 from repsam_ui.failures_panel import FailuresPanel
 from repsam_ui.jobs_panel import JobsPanel
 from repsam_ui.notify import notify_error, notify_info
-from repsam_ui.scene_panel import CAMERA_WXYZ, ScenePanel
+from repsam_ui.scene_panel import ScenePanel
 from repsam_ui.sequence_panel import SequencePanel
 from repsam_ui.session_panel import SessionPanel
 from repsam_ui.state import ClientState, LatestRunner
+from repsam_ui.viewport import Viewport
 
 __all__ = ["ClientUI", "TABS"]
 
@@ -27,7 +31,7 @@ TABS = ("Scene", "CKA", "Compare", "Sequence", "Failures", "Jobs", "Session")
 class ClientUI:
     """Created in `on_client_connect` for each tab; everything here belongs to that tab only."""
 
-    def __init__(self, studio, client) -> None:
+    def __init__(self, studio, client: viser.ClientHandle) -> None:
         self.studio = studio
         self.client = client
         self.engine = studio.engine
@@ -44,8 +48,9 @@ class ClientUI:
         gui = client.gui
         tabs = gui.add_tab_group()
         t = {name: tabs.add_tab(name) for name in TABS}
-        self.scene = ScenePanel(self, t["Scene"])
-        self.compare = ComparePanel(self, t["Compare"], camera_wxyz=CAMERA_WXYZ)
+        self.viewport = Viewport(self, client)
+        self.scene = ScenePanel(self, t["Scene"], self.viewport)
+        self.compare = ComparePanel(self, t["Compare"], self.viewport)
         self.session = SessionPanel(self, t["Session"], name=studio.config.session_name)
         self.jobs = JobsPanel(self, t["Jobs"])
         self.cka = CkaPanel(self, t["CKA"])
@@ -90,16 +95,12 @@ class ClientUI:
 
     def on_frame_loaded(self) -> None:
         self.last_activity = time.monotonic()
-        self.compare.clear_results()
+        self.viewport.clear_results()
         if self.sequence is not None:
             self.background(self.sequence.refresh, "the sequence timeline")
-        self.scene.prompt_info.content = "Click the cloud or the image: **positive** point; **Alt+click**: " \
-                                         "negative; **Shift+drag**: box."
+        self.scene.say("Click the cloud or the image: **positive** point; **Alt+click**: negative; "
+                       "**Shift+drag**: box.")
         self.prefetch_frame()
-
-    def on_prompt_changed(self, t0: float | None = None, *, corrective: bool = False) -> None:
-        self.last_activity = time.monotonic()
-        self.compare.run(time.perf_counter() if t0 is None else t0, corrective=corrective)
 
     # -- background embeddings ----------------------------------------------------------------------------
     def _cancel_prefetch(self) -> None:
@@ -157,8 +158,3 @@ class ClientUI:
         self._prefetch_next = job
         job.on_ready(lambda j: self.events.record(self.client.client_id, "next_frame_prefetched", index=index,
                                                   ready_ms=j.ready_ms))
-
-    def on_results(self) -> None:
-        self.last_activity = time.monotonic()
-        self.scene.refresh_colors()
-        self.scene.refresh_image()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 __all__ = [
@@ -25,6 +26,9 @@ MODEL_COLORS: tuple[tuple[int, int, int], ...] = (
     (160, 110, 255),  # violet
     (255, 120, 40),  # orange
 )
+
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
 def model_color(i: int) -> tuple[int, int, int]:
@@ -99,17 +103,18 @@ def colorize_disagreement(base: np.ndarray, votes: np.ndarray, n_models: int) ->
 
 def overlay_mask(rgb: np.ndarray, mask: np.ndarray | None, color, *, alpha: float = 0.5,
                  outline: bool = True) -> np.ndarray:
-    """uint8[H, W, 3] RGB with a translucent mask and (optionally) its 1-px outline in `color`."""
-    out = np.asarray(rgb, np.float32).copy()
+    """uint8[H, W, 3] RGB with a translucent mask and (optionally) its 1-px outline in `color` (mask pixels
+    with a 4-neighbour outside the mask; the image border counts as outside). Only the mask's pixels are touched."""
+    out = np.array(rgb, dtype=np.uint8, copy=True)
     if mask is None or not mask.any():
-        return out.astype(np.uint8)
-    c = np.asarray(color, np.float32)
-    out[mask] = (1 - alpha) * out[mask] + alpha * c
+        return out
+    m = np.ascontiguousarray(mask, dtype=bool)
+    out[m] = ((1 - alpha) * out[m].astype(np.float32) + alpha * np.asarray(color, np.float32)).astype(np.uint8)
     if outline:
-        m = mask
-        edge = m & ~(np.roll(m, 1, 0) & np.roll(m, -1, 0) & np.roll(m, 1, 1) & np.roll(m, -1, 1))
-        out[edge] = c
-    return out.astype(np.uint8)
+        mu = m.view(np.uint8)
+        inner = cv2.erode(mu, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        out[(mu & (inner ^ 1)).view(bool)] = color
+    return out
 
 
 def draw_prompt(img: np.ndarray, points: np.ndarray, labels: np.ndarray, box=None, *, radius: int | None = None

@@ -1,24 +1,20 @@
-"""Compare tab: the models to compare, the same masks as large labelled panels in the viewport (`compare_view`)
-and as small columns here (mask over the RGB, predicted score, IoU / boundary F1 against ground truth when the
-frame has labels, latency), SAM's three candidates of a single click, a difference view of two models, and
-accepting a mask into the annotation session.
+"""Compare tab: the models to compare, the masks as small columns here (mask over the RGB, predicted score, IoU /
+boundary F1 against ground truth when the frame has labels, latency), SAM's three candidates of a single click, a
+difference view of two models, and accepting a mask into the annotation session.
 
-Segmentation runs on the tab's own `LatestRunner` (one at a time, newest prompt wins); results that answer an
-outdated prompt are dropped. A corrective click feeds each model's previous low-res logits back as its
-`mask_input` (SAM's iterative refinement).
+The segmentation itself and the large panels in the 3-D view belong to the tab's `Viewport`: this panel sets its
+options, and the viewport hands it each result with the overlay it drew once (`show_results`).
 """
 
 from __future__ import annotations
 
-import time
-
 import cv2
 import numpy as np
+import viser
 
-from repsam_ui import colors
-from repsam_ui.compare_view import DIFF, GT, CompareView, Panel, difference_image, panel_image
 from repsam_ui.everything_panel import EverythingPanel
 from repsam_ui.state import ModelResult
+from repsam_ui.viewport import Viewport
 
 __all__ = ["ComparePanel", "compose_columns", "upscale_note", "CANDIDATES"]
 
@@ -79,13 +75,13 @@ def _fmt(v, spec: str = ".3f") -> str:
 class ComparePanel:
     """Model checkboxes, the side-by-side masks, the metrics table and the accept controls of one tab."""
 
-    def __init__(self, ui, tab, *, camera_wxyz) -> None:
+    def __init__(self, ui, tab: viser.GuiTabHandle, viewport: Viewport) -> None:
         self.ui = ui
         self.client = ui.client
         self.state = ui.state
         self.engine = ui.engine
-        self.checks: dict[str, object] = {}
-        self.view = CompareView(self.client, camera_wxyz=camera_wxyz, on_camera_back=self._camera_back)
+        self.viewport = viewport
+        self.checks: dict[str, viser.GuiCheckboxHandle] = {}
         gui = self.client.gui
         with tab:
             self.models_folder = gui.add_folder("Models")
@@ -115,14 +111,14 @@ class ComparePanel:
                 self.accept_from = gui.add_dropdown("Mask from", options=["(no masks yet)"])
                 self.accept_btn = gui.add_button("Accept mask", color="green")
             self.everything = EverythingPanel(self.ui, gui)
-        self.segment_btn.on_click(lambda _: self.run(time.perf_counter()))
-        self.refine.on_update(lambda _: self._selection_changed())
+        self.segment_btn.on_click(lambda _: viewport.segment())
+        self.refine.on_update(lambda _: self._refine_changed())
         self.accept_btn.on_click(lambda _: self._accept())
-        self.in_viewport.on_update(lambda _: self._redraw())
+        self.in_viewport.on_update(lambda _: self._options_changed())
         self.candidate.on_update(lambda _: self._candidate_changed())
         self.next_btn.on_click(lambda _: self.step_candidate(1))
         for h in (self.diff_on, self.diff_a, self.diff_b):
-            h.on_update(lambda _: self._redraw())
+            h.on_update(lambda _: self._options_changed())
         self.sync_models()
 
     # -- model list ---------------------------------------------------------------------------------------
@@ -168,77 +164,19 @@ class ComparePanel:
         if changed and rerun:
             self.ui.prefetch_frame()  # newly ticked models embed the frame in the background
         if rerun and self.state.prompt is not None and not self.state.prompt.is_empty:
-            self.run(time.perf_counter())
+            self.viewport.segment()
 
-    # -- segmentation -------------------------------------------------------------------------------------
-    def run(self, t0: float, *, corrective: bool = False) -> None:
-        """Segment the current prompt with every selected model, in the background.
+    def _refine_changed(self) -> None:
+        self.state.refine = bool(self.refine.value)
+        self._selection_changed()
 
-        `corrective`: the prompt is the previous one plus a click; each model whose previous mask answers that
-        previous prompt gets its low-res logits back as `mask_input`."""
+    def _options_changed(self) -> None:
+        a, b = self.diff_a.value, self.diff_b.value
         with self.state.lock:
-            st = self.state
-            if st.frame is None or st.prompt is None:
-                return
-            gen, frame_gen = st.prompt_gen, st.frame_gen
-            models = list(st.selected_models)
-            empty = st.prompt.is_empty
-            prompt = None if empty else st.prompt.to_prompt()
-            frame = st.frame
-            refine_from = {n: r.logits for n, r in st.results.items() if r.logits is not None} \
-                if corrective and st.results_for == gen - 1 else {}
-        if empty:  # everything was undone or cleared: no masks any more
-            self.clear_results()
-            self.ui.on_results()
-            return
-        if not models:
-            self.ui.notify_info("No model selected", "Tick at least one model in the Compare tab.")
-            return
-        self.status.content = f"_segmenting with {len(models)} model(s)…_"
-        self.ui.seg_runner.submit(lambda: self._segment(frame, prompt, models, gen, frame_gen, t0, refine_from))
-
-    def _segment(self, frame, prompt, models, gen, frame_gen, t0, refine_from) -> None:
-        if self.state.prompt_gen != gen:
-            return  # a newer prompt is waiting
-        t1 = time.perf_counter()
-        preds = self.engine.segment(frame, prompt, models=models, multimask=True, refine=bool(self.refine.value),
-                                    mask_inputs=refine_from or None)
-        t2 = time.perf_counter()
-        with self.state.lock:
-            if self.state.prompt_gen != gen or self.state.frame_gen != frame_gen:
-                return
-            rank = self.state.candidate_rank
-        results = self._results(frame, preds, rank)
-        with self.state.lock:
-            if self.state.prompt_gen != gen or self.state.frame_gen != frame_gen:
-                return
-            self.state.predictions = preds
-            self.state.results = results
-            self.state.results_for = gen
-        self._show(results)
-        self.ui.on_results()
-        t3 = time.perf_counter()
-        self.ui.events.record(self.client.client_id, "masks", models=list(results), gen=gen,
-                              click_to_mask_ms=(t3 - t0) * 1000, segment_ms=(t2 - t1) * 1000,
-                              corrective=sorted(refine_from), candidates={n: r.candidates for n, r in results.items()},
-                              cache_hits={n: bool(r.timings.get("cache_hit")) for n, r in results.items()},
-                              areas={n: int(r.mask.sum()) for n, r in results.items()},
-                              ious={n: (r.metrics or {}).get("iou") for n, r in results.items()})
-
-    def _results(self, frame, preds: dict, rank: int) -> dict[str, ModelResult]:
-        """One `ModelResult` per model: its `rank`-th best candidate (the best, unless the person stepped)."""
-        infos = {m.name: m for m in self.ui.studio.models()}
-        out: dict[str, ModelResult] = {}
-        for name, p in preds.items():
-            k = p.candidate(rank) if p.k > 1 else 0
-            mask = np.asarray(p.masks[k], bool)
-            tm = dict(p.timings)
-            total = float(tm.get("embed_ms", 0.0)) + float(tm.get("decode_ms", 0.0))
-            label = infos[name].label if name in infos else name
-            out[name] = ModelResult(name, label, mask, float(p.scores[k]), self.engine.score_mask(frame, mask), tm,
-                                    total, upscale=p.upscale, logits=np.asarray(p.low_res_logits[k]), candidate=k,
-                                    candidates=p.k)
-        return out
+            self.state.in_viewport = bool(self.in_viewport.value)
+            self.state.diff_pair = (a, b) if self.diff_on.value and a != b and NO_DIFF not in (a, b) else None
+        if self.state.results or self.viewport.panels.shown:
+            self.ui.background(self.viewport.redraw, "compare view")
 
     # -- candidates ---------------------------------------------------------------------------------------
     def step_candidate(self, step: int = 1) -> None:
@@ -248,62 +186,26 @@ class ComparePanel:
 
     def _candidate_changed(self) -> None:
         rank = CANDIDATES.index(self.candidate.value) if self.candidate.value in CANDIDATES else 0
-        with self.state.lock:
-            self.state.candidate_rank = rank
-            preds, frame, gen = dict(self.state.predictions), self.state.frame, self.state.results_for
-        if not preds or not any(p.k > 1 for p in preds.values()):
-            return
-        self.ui.background(lambda: self._apply_candidate(preds, frame, gen, rank), "show candidate")
+        self.ui.background(lambda: self.viewport.show_candidate(rank), "show candidate")
 
-    def _apply_candidate(self, preds, frame, gen, rank) -> None:
-        results = self._results(frame, preds, rank)
-        with self.state.lock:
-            if self.state.results_for != gen or self.state.predictions.keys() != preds.keys():
-                return
-            self.state.results = results
-        self._show(results)
-        self.ui.on_results()
-        self.ui.events.record(self.client.client_id, "candidate", rank=rank,
-                              chosen={n: r.candidate for n, r in results.items()})
-
-    # -- display ------------------------------------------------------------------------------------------
-    def clear_results(self) -> None:
-        """No masks (a new frame, or the prompt was cleared): empty columns, no viewport panels."""
-        with self.state.lock:
-            self.state.results = {}
-            self.state.predictions = {}
-            self.state.results_for = self.state.prompt_gen
+    def reset_candidate(self) -> None:
+        """Back to SAM's best candidate (new masks of a new prompt)."""
         if self.candidate.value != "best":
             self.candidate.value = "best"
-        self._show({})
 
-    def _redraw(self) -> None:
-        with self.state.lock:
-            results = dict(self.state.results)
-        self.ui.background(lambda: self._show(results), "compare view")
-
-    def _camera_back(self) -> None:
-        if self.ui.scene is not None:
-            self.ui.scene.frame_camera()
-
-    def _show(self, results: dict[str, ModelResult]) -> None:
-        st = self.state
+    # -- display ------------------------------------------------------------------------------------------
+    def show_results(self, results: dict[str, ModelResult], overlays: dict[str, np.ndarray]) -> None:
+        """The columns (each model's overlay, as drawn once by the viewport), the metrics table and the accept
+        picker for `results` (none: the empty state)."""
         if not results:
             self.image.image = compose_columns([], [])
             self.table.content = ""
             self.status.content = "Click the point cloud or the image (Scene tab) to segment."
             self.accept_from.options = ["(no masks yet)"]
-            self.view.hide()
             return
-        tiles, titles, cols = [], [], []
-        arrays = st.prompt.arrays() if st.prompt is not None else (np.zeros((0, 2)), np.zeros(0), None)
-        pts, lab, box = arrays
-        for name, r in results.items():
-            c = self.ui.model_color(name)
-            tiles.append(colors.draw_prompt(colors.overlay_mask(st.frame.rgb, r.mask, c, alpha=0.5), pts, lab, box))
-            titles.append(r.label)
-            cols.append(c)
-        self.image.image = compose_columns(tiles, titles, title_colors=cols)
+        names = list(results)
+        self.image.image = compose_columns([overlays[n] for n in names], [results[n].label for n in names],
+                                           title_colors=[self.ui.model_color(n) for n in names])
         labelled = any(r.metrics for r in results.values())
         head = "| model | score | IoU | BF1 | ms |\n|---|---|---|---|---|\n" if labelled else \
             "| model | score | ms |\n|---|---|---|\n"
@@ -321,42 +223,11 @@ class ComparePanel:
         k = max(r.candidates for r in results.values())
         cand = f"\n\nShowing the **{self.candidate.value}** of {k} candidates." if k > 1 else ""
         self.table.content = head + "\n".join(rows) + note + cand + "\n\n" + upscale_note(results)
-        self.status.content = f"Prompt: {st.prompt.describe() if st.prompt else ''}"
-        names = list(results)
+        prompt = self.state.prompt
+        self.status.content = f"Prompt: {prompt.describe() if prompt else ''}"
         self.accept_from.options = names
         if self.accept_from.value not in names:
             self.accept_from.value = names[0]
-        if self.in_viewport.value:
-            self.view.show(self.panels(results, arrays), st.frame.rgb.shape[:2])
-        else:
-            self.view.hide()
-        self.ui.events.record(self.client.client_id, "compare_view", panels=self.view.keys)
-
-    def panels(self, results: dict[str, ModelResult], prompt) -> list[Panel]:
-        """The viewport panels of `results`: one per model, the ground truth, and the difference when chosen."""
-        frame = self.state.frame
-        out = []
-        for name, r in results.items():
-            m = r.metrics or {}
-            parts = [f"score {r.score:.2f}"]
-            if r.metrics:
-                parts += [f"IoU {_fmt(m.get('iou'))}", f"BF1 {_fmt(m.get('boundary_f1'))}"]
-            if r.candidates > 1:
-                parts.append(f"mask {self.state.candidate_rank + 1}/{r.candidates}")
-            out.append(Panel(name, panel_image(frame.rgb, r.mask, self.ui.model_color(name), title=r.label,
-                                               detail=" · ".join(parts), prompt=prompt)))
-        inst = next((r.metrics["instance_id"] for r in results.values() if r.metrics), None)
-        if inst is not None:
-            gt = frame.instances == inst
-            out.append(Panel(GT, panel_image(frame.rgb, gt, (255, 255, 255), title="ground truth",
-                                             detail=f"instance {inst} · {int(gt.sum()):,} px", prompt=prompt)))
-        a, b = self.diff_a.value, self.diff_b.value
-        if self.diff_on.value and a in results and b in results and a != b:
-            out.append(Panel(DIFF, difference_image(frame.rgb, results[a].mask, results[b].mask,
-                                                    self.ui.model_color(a), self.ui.model_color(b),
-                                                    title=f"{results[a].label} vs {results[b].label}",
-                                                    prompt=prompt)))
-        return out
 
     # -- accepting ----------------------------------------------------------------------------------------
     def _accept(self) -> None:

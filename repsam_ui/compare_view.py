@@ -5,17 +5,19 @@ has it, and an optional "difference" panel of two chosen models.
 Panels are this tab's own scene nodes under `/compare/<model>` (`/compare/ground-truth`, `/compare/difference`),
 laid out in a grid above the point cloud; when they appear, the tab's camera turns to them, and when they go
 (prompt cleared, view switched off) it turns back to the cloud. A click on a panel is a click on that pixel of the
-frame (the scene panel asks `pixel_at`). The image drawing is pure numpy / OpenCV (`panel_image`,
+frame (the tab's `Viewport` asks `pixel_at`). The image drawing is pure numpy / OpenCV (`panel_image`,
 `difference_image`, `grid_shape`), tested without a server.
 """
 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import viser
 
 from repsam_ui import colors, picking
 
@@ -68,19 +70,22 @@ def _with_prompt(img: np.ndarray, prompt, f: int) -> np.ndarray:
                               radius=max(4, round(min(img.shape[:2]) / 55)))
 
 
+def panel_from_overlay(overlay: np.ndarray, color, *, title: str, detail: str = "") -> np.ndarray:
+    """uint8[H' + band, W', 3]: an already drawn frame image (a mask overlay with the prompt, as the scene image
+    and the Compare tab's columns show it) with a label band on top; small frames are upscaled (nearest)."""
+    out = _scale(np.asarray(overlay))
+    band = _band(out.shape[1], int(round(BAND * out.shape[0])), title, detail, color)
+    return np.concatenate([band, out], axis=0)
+
+
 def panel_image(rgb: np.ndarray, mask: np.ndarray | None, color, *, title: str, detail: str = "",
                 prompt=None) -> np.ndarray:
     """uint8[H' + band, W', 3]: the frame with `mask` (translucent, outlined) in `color`, the prompt (points
     (x, y) pixels, labels, XYXY box, or None) and a label band on top; small frames are upscaled."""
-    out = _scale(colors.overlay_mask(rgb, mask, color, alpha=0.45) if mask is not None else np.asarray(rgb))
-    f = out.shape[1] // rgb.shape[1]
-    if mask is not None and mask.any() and f > 1:  # a crisp outline at the panel's resolution
-        m = cv2.resize(mask.astype(np.uint8), (out.shape[1], out.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
-        edge = m & ~cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        out[edge] = color
-    out = _with_prompt(out, prompt, f)
-    band = _band(out.shape[1], int(round(BAND * out.shape[0])), title, detail, color)
-    return np.concatenate([band, out], axis=0)
+    img = colors.overlay_mask(rgb, mask, color, alpha=0.45) if mask is not None else np.asarray(rgb)
+    if prompt is not None:
+        img = colors.draw_prompt(img, *prompt)
+    return panel_from_overlay(img, color, title=title, detail=detail)
 
 
 def difference_image(rgb: np.ndarray, a: np.ndarray, b: np.ndarray, color_a, color_b, *, title: str,
@@ -109,11 +114,12 @@ class Panel:
 class CompareView:
     """The viewport panels of one tab (its own scene nodes; nothing here is shared with other tabs)."""
 
-    def __init__(self, client, *, camera_wxyz, on_camera_back=None) -> None:
+    def __init__(self, client: viser.ClientHandle, *, camera_wxyz: tuple[float, float, float, float],
+                 on_camera_back: Callable[[], None] | None = None) -> None:
         self.client = client
         self.camera_wxyz = camera_wxyz
         self.on_camera_back = on_camera_back
-        self._handles: dict[str, object] = {}
+        self._handles: dict[str, viser.ImageHandle] = {}
         self._layout: dict[str, tuple[tuple[float, float, float], float, float]] = {}  # key -> centre, w, h
         self._frame_hw: tuple[int, int] | None = None
         self._band_px = 0
@@ -133,43 +139,40 @@ class CompareView:
 
     def show(self, panels: list[Panel], frame_hw: tuple[int, int]) -> None:
         """Show `panels` (in order), replacing what was shown; turns the camera to them when they appear."""
-        with self._lock:
-            self._show(panels, frame_hw)
-
-    def _show(self, panels: list[Panel], frame_hw: tuple[int, int]) -> None:
         if not panels or self._anchor is None:
             self.hide()
             return
-        scene = self.client.scene
-        keys = [p.key for p in panels]
-        ph, pw = panels[0].image.shape[:2]
-        relayout = keys != list(self._handles) or (ph, pw) != self._panel_hw or frame_hw != self._frame_hw
-        if relayout:
-            for h in self._handles.values():
-                h.remove()
-            self._handles, self._layout = {}, {}
-            self._frame_hw, self._panel_hw = frame_hw, (ph, pw)
-            fh, _ = frame_hw
-            self._band_px = ph - int(round(fh * pw / frame_hw[1]))
-            scene.add_frame("/compare", wxyz=self.camera_wxyz, position=(0.0, 0.0, 0.0), show_axes=False)
-            cols, rows = grid_shape(len(panels))
-            x0, y_top, z, w = self._anchor
-            h = w * ph / pw
-            gap = 0.05 * w
-            gw, gh = cols * w + (cols - 1) * gap, rows * h + (rows - 1) * gap
-            for i, p in enumerate(panels):
-                c, r = i % cols, i // cols
-                cx = x0 - gw / 2 + w / 2 + c * (w + gap)
-                cy = y_top - 0.12 * w - gh + h / 2 + r * (h + gap)
-                self._layout[p.key] = ((cx, cy, z), w, h)
-                self._handles[p.key] = scene.add_image(node_name(p.key), p.image, w, h, wxyz=(1.0, 0.0, 0.0, 0.0),
-                                                       position=(cx, cy, z), format="jpeg", jpeg_quality=88)
-        else:
-            for p in panels:
-                self._handles[p.key].image = p.image
-        if not self.shown:
-            self.shown = True
-            self.look()
+        with self._lock:  # the tab's segmentation thread and its pool both draw here
+            scene = self.client.scene
+            keys = [p.key for p in panels]
+            ph, pw = panels[0].image.shape[:2]
+            relayout = keys != list(self._handles) or (ph, pw) != self._panel_hw or frame_hw != self._frame_hw
+            if relayout:
+                for h in self._handles.values():
+                    h.remove()
+                self._handles, self._layout = {}, {}
+                self._frame_hw, self._panel_hw = frame_hw, (ph, pw)
+                fh, _ = frame_hw
+                self._band_px = ph - int(round(fh * pw / frame_hw[1]))
+                scene.add_frame("/compare", wxyz=self.camera_wxyz, position=(0.0, 0.0, 0.0), show_axes=False)
+                cols, rows = grid_shape(len(panels))
+                x0, y_top, z, w = self._anchor
+                h = w * ph / pw
+                gap = 0.05 * w
+                gw, gh = cols * w + (cols - 1) * gap, rows * h + (rows - 1) * gap
+                for i, p in enumerate(panels):
+                    c, r = i % cols, i // cols
+                    cx = x0 - gw / 2 + w / 2 + c * (w + gap)
+                    cy = y_top - 0.12 * w - gh + h / 2 + r * (h + gap)
+                    self._layout[p.key] = ((cx, cy, z), w, h)
+                    self._handles[p.key] = scene.add_image(node_name(p.key), p.image, w, h, wxyz=(1.0, 0.0, 0.0, 0.0),
+                                                           position=(cx, cy, z), format="jpeg", jpeg_quality=88)
+            else:
+                for p in panels:
+                    self._handles[p.key].image = p.image
+            if not self.shown:
+                self.shown = True
+                self.look()
 
     def hide(self) -> None:
         """Remove the panels; the camera turns back to the cloud if they were shown."""

@@ -63,10 +63,7 @@ class EverythingPanel:
         self.pick.options = instance_options(masks)
         self.pick.value = self.pick.options[0]
         self.status.content = f"**{len(masks)}** masks from {model}, coloured on the cloud and the image."
-        self.ui.scene.color.value = "Everything"
-        self.state.color_mode = "Everything"
-        self.ui.scene.refresh_colors()
-        self.ui.scene.refresh_image()
+        self.ui.viewport.set_color_mode("Everything", mask_model=self.state.mask_model)
         self.ui.events.record(self.ui.client.client_id, "everything", model=model, masks=len(masks))
         return len(masks)
 

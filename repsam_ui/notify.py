@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 
+import viser
+
 from backend.api import RepSAMError
 
 __all__ = ["notify_error", "notify_info", "describe_error"]
@@ -32,7 +34,7 @@ def describe_error(exc: BaseException) -> tuple[str, str]:
     return "Unexpected error", f"{type(exc).__name__}: {exc}. The studio's terminal has the traceback."
 
 
-def notify_error(client, exc: BaseException, *, context: str = "") -> None:
+def notify_error(client: viser.ClientHandle, exc: BaseException, *, context: str = "") -> None:
     """Show `exc` to one client (red, stays 12 s); log unexpected ones with their traceback."""
     title, body = describe_error(exc)
     if not isinstance(exc, (RepSAMError, ValueError)):
@@ -48,7 +50,7 @@ def notify_error(client, exc: BaseException, *, context: str = "") -> None:
         log.warning("could not notify client: %s: %s", title, body)
 
 
-def notify_info(client, title: str, body: str, *, color: str = "blue", seconds: float = 5.0) -> None:
+def notify_info(client: viser.ClientHandle, title: str, body: str, *, color: str = "blue", seconds: float = 5.0) -> None:
     """Show a short-lived informational notification to one client."""
     if client is None:
         return

@@ -8,7 +8,12 @@ forward, metres); pixels are (x, y) with (0, 0) the centre of the top-left pixel
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    import viser
 
 __all__ = [
     "quat_to_matrix",
@@ -178,7 +183,7 @@ def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
     return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
 
 
-def aim_camera(client, rotation: np.ndarray, eye: np.ndarray, target: np.ndarray) -> None:
+def aim_camera(client: viser.ClientHandle, rotation: np.ndarray, eye: np.ndarray, target: np.ndarray) -> None:
     """Point a client's camera from `eye` at `target` (both in the un-rotated frame, turned by `rotation` [3, 3]),
     with image-up as up. A synthetic test client without a live camera is left alone."""
     try:

@@ -48,7 +48,7 @@ class ModelResult:
     label: str
     mask: np.ndarray  # bool[H, W]
     score: float  # the model's predicted IoU of `mask`
-    metrics: dict[str, Any] | None  # engine.score_mask: iou, boundary_f1, instance_id (None: frame has no labels)
+    metrics: dict[str, Any] | None  # iou, boundary_f1, instance_id from Engine.segment(score=True) (None: no labels)
     timings: dict[str, Any]  # embed_ms, decode_ms, cache_hit
     total_ms: float  # wall time of this model inside engine.segment, as seen by the studio
     upscale: str = "bilinear"  # how the mask came from the logits: "guided" (edge-aware filter) or "bilinear"
@@ -75,7 +75,11 @@ class ClientState:
     prompt_gen: int = 0  # bumped on every prompt edit
     frame_gen: int = 0  # bumped on every frame switch
     color_mode: str = "RGB"
-    mask_model: str | None = None
+    mask_model: str | None = None  # the model whose mask the scene image and "Model mask" colouring show
+    click_positive: bool = True  # a plain click adds a positive point (the Scene tab's "Click adds")
+    refine: bool = True  # edge-aware mask upscale (the Compare tab's "Edge-aware masks")
+    in_viewport: bool = True  # the masks also as large panels in the 3-D view ("Compare in viewport")
+    diff_pair: tuple[str, str] | None = None  # two models whose difference is shown as a panel, or None
     selected_models: list[str] = field(default_factory=list)
     session: Any = None  # backend AnnotationSession
     everything: list[dict[str, Any]] = field(default_factory=list)  # "segment everything" masks of this frame

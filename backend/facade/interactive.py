@@ -7,8 +7,10 @@ import logging
 import os
 import threading
 import time
+import weakref
 from collections.abc import Sequence
 from concurrent.futures import Future
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -189,7 +191,7 @@ class InteractiveMixin:
         return entry is not None and entry[0].is_cached(frame)
 
     def segment(self, frame: RGBDFrame, prompt: Prompt, *, models: Sequence[str], multimask: bool = False,
-                refine: bool = True, mask_inputs: dict[str, np.ndarray] | None = None
+                refine: bool = True, mask_inputs: dict[str, np.ndarray] | None = None, score: bool = False
                 ) -> dict[str, MaskPrediction]:
         """Run each model's predictor on `frame` with `prompt`.
 
@@ -202,6 +204,9 @@ class InteractiveMixin:
                 none); False gives SAM's plain bilinear upscale of the same logits.
             mask_inputs: {model: float[h, w] low-res logits of its previous mask} for a corrective click (SAM's
                 iterative refinement: the previous prediction's `low_res_logits[k]`).
+            score: also score every candidate against the frame's ground truth (IoU and boundary F1, 2 px, vs the
+                instance it overlaps most) into `MaskPrediction.metrics`, so the studio needs no second call; the
+                frame's ground-truth work is shared by every model and candidate.
 
         Returns:
             {model: MaskPrediction} with masks bool[K, H, W] at the frame's resolution.
@@ -210,7 +215,11 @@ class InteractiveMixin:
         with self._interactive_cond:
             self._interactive += 1
         try:
-            return self._segment(frame, prompt, models, multimask, refine, mask_inputs)
+            out = self._segment(frame, prompt, models, multimask, refine, mask_inputs)
+            if score:
+                scorer = self._scorer(frame)
+                out = {n: replace(p, metrics=tuple(scorer.score(m) for m in p.masks)) for n, p in out.items()}
+            return out
         finally:
             with self._interactive_cond:
                 self._interactive -= 1
@@ -256,18 +265,25 @@ class InteractiveMixin:
     def score_mask(self, frame: RGBDFrame, mask: np.ndarray) -> dict[str, float] | None:
         """IoU and boundary F1 (2 px) of `mask` bool[H,W] against the ground-truth instance it overlaps most.
 
-        None when the frame has no labelled instance.
+        None when the frame has no labelled instance. (A click's masks come scored from `segment(score=True)`.)
         """
-        from backend.training.metrics import boundary_f1, iou
+        return self._scorer(frame).score(mask)
 
-        ids = frame.instance_ids
-        if len(ids) == 0:
-            return None
-        mask = np.asarray(mask, bool)
-        overlap = np.bincount(frame.instances[mask].ravel(), minlength=int(ids.max()) + 1)
-        overlap[0] = 0
-        k = int(np.argmax(overlap)) if overlap.max() > 0 else int(ids[0])
-        gt = frame.instances == k
-        f1, _, _ = boundary_f1(mask, gt, tol_px=2.0)
-        return {"iou": iou(mask, gt), "boundary_f1": f1, "instance_id": k}
+    def _scorer(self, frame: RGBDFrame):
+        """The `FrameScorer` of `frame`, kept while the frame object lives (a few frames: one per open tab)."""
+        from backend.evaluation.frame_scores import FrameScorer
+
+        with self._lock:
+            scorers = self._scorers
+            for key in [k for k, (ref, _) in scorers.items() if ref() is None]:
+                del scorers[key]
+            hit = scorers.get(id(frame))
+            if hit is not None and hit[0]() is frame:
+                return hit[1]
+        scorer = FrameScorer(frame.instances)
+        with self._lock:
+            while len(scorers) >= 8:
+                del scorers[next(iter(scorers))]
+            scorers[id(frame)] = (weakref.ref(frame), scorer)
+        return scorer
 

@@ -22,6 +22,9 @@ class MaskPrediction:
             embedding grid); feed one back as `Prompt.mask_input` to refine.
         timings: embed_ms (set_image time, ms), decode_ms (this prompt, ms), cache_hit (embedding came from cache).
         upscale: how `masks` came from the logits: "guided" (the colour-guided filter) or "bilinear" (SAM's).
+        metrics: one entry per candidate, {"iou", "boundary_f1", "instance_id"} against the ground-truth
+            instance it overlaps most (None per entry when the frame has no labels); None when not asked for
+            (`Engine.segment(..., score=True)` fills it).
     """
 
     masks: np.ndarray
@@ -29,6 +32,7 @@ class MaskPrediction:
     low_res_logits: np.ndarray
     timings: dict[str, Any]
     upscale: str = "bilinear"
+    metrics: tuple[dict[str, Any] | None, ...] | None = None
 
     @property
     def k(self) -> int:
@@ -59,4 +63,5 @@ class MaskPrediction:
         """This prediction reduced to candidate `index` (K = 1)."""
         i = int(index)
         return replace(self, masks=self.masks[i:i + 1], scores=self.scores[i:i + 1],
-                       low_res_logits=self.low_res_logits[i:i + 1])
+                       low_res_logits=self.low_res_logits[i:i + 1],
+                       metrics=None if self.metrics is None else self.metrics[i:i + 1])

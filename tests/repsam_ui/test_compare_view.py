@@ -70,11 +70,11 @@ def test_masks_arrive_as_viewport_panels_per_tab(studio, connect):
     ev = _click_object(studio, b1, ui1)
     models = ui1.state.selected_models
     assert len(models) == 3 and ev.data["models"] == models
-    view = ui1.compare.view
+    view = ui1.viewport.panels
     assert view.shown and view.keys == [*models, GT]  # ground truth beside the models
     for m in models:
         assert view._handles[m].name == node_name(m)
-    assert not ui2.compare.view.keys  # the other tab shows nothing
+    assert not ui2.viewport.panels.keys  # the other tab shows nothing
     # a click on a panel is a click on that pixel of the frame (here: a corrective click)
     (cx, cy, z), w, h = view._layout[models[1]]
     target = _world((cx, cy + h * 0.2, z))

@@ -21,7 +21,7 @@ def test_segment_everything_colours_the_frame_and_one_instance_is_accepted(studi
 
     assert all(m["predicted_iou"] > STUDIO["pred_iou_thresh"] and m["stability_score"] >= STUDIO["stability_score_thresh"]
                for m in masks)
-    img = ui.scene._image_pixels()
+    img = ui.viewport.scene_image()
     inside = masks[0]["segmentation"]
     assert not np.array_equal(img[inside], ui.state.frame.rgb[inside])  # the instance is coloured on the image
     # the same masks come from the engine for the same frame (deterministic, cached embedding)

@@ -32,7 +32,7 @@ def test_tab_loads_the_first_dataset_and_keeps_full_resolution(studio, connect):
     valid = int((st.frame.depth > 0).sum())
     assert st.cloud.n == valid  # every valid pixel kept for picking
     assert len(st.cloud.display) == min(valid, 5000)  # the browser gets the capped subset
-    assert ui.scene._points_handle.points.shape == (len(st.cloud.display), 3)
+    assert ui.viewport.points_handle.points.shape == (len(st.cloud.display), 3)
     assert [d.name for d in studio.datasets()] == ["tabletop", "transparent"]
     assert all(p is not None for p in (ui.scene, ui.cka, ui.compare, ui.jobs, ui.session))  # every tab got its panel
 
@@ -66,7 +66,7 @@ def test_scene_click_into_empty_space_says_so_and_adds_nothing(studio, connect):
 
 def test_image_click_maps_to_pixels(studio, connect):
     b, ui = connect()
-    wxyz, pos, rw, rh = ui.scene._image_pose
+    wxyz, pos, rw, rh = ui.viewport.image_pose
     h, w = ui.state.frame.rgb.shape[:2]
     u, v = 37, 81
     local = np.array([((u + 0.5) / w - 0.5) * rw, ((v + 0.5) / h - 0.5) * rh, 0.0])
@@ -101,11 +101,11 @@ def test_shift_drag_box_from_the_viewer_camera(studio, connect):
 
 def test_gui_inputs_over_the_socket(studio, connect):
     b, ui = connect()
-    rgb = ui.scene._points_handle.colors.copy()
+    rgb = ui.viewport.points_handle.colors.copy()
     after = studio.events.last_seq
     b.set_value(ui.scene.color, "Depth")
     studio.events.wait("colors", client_id=ui.client.client_id, after=after, where=lambda e: e.data["mode"] == "Depth")
-    assert not np.array_equal(ui.scene._points_handle.colors, rgb)
+    assert not np.array_equal(ui.viewport.points_handle.colors, rgb)
     b.set_value(ui.scene.frame, 1)
     ev = studio.events.wait("cloud_sent", client_id=ui.client.client_id, after=after)
     assert ev.data["index"] == 1 and ui.state.frame_index == 1
@@ -233,7 +233,7 @@ def test_click_segments_with_every_selected_model_and_clear_removes_the_masks(st
     studio.events.wait("prompt", client_id=ui.client.client_id, after=after)
     studio.events.wait("colors", client_id=ui.client.client_id, after=after)
     assert ui.state.results == {} and ui.compare.table.content == ""
-    assert np.array_equal(ui.scene._points_handle.colors, ui.state.cloud.colors[ui.state.cloud.display])
+    assert np.array_equal(ui.viewport.points_handle.colors, ui.state.cloud.colors[ui.state.cloud.display])
 
 
 def test_edge_aware_masks_can_be_switched_off_in_the_compare_tab(studio, connect):
