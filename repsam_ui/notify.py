@@ -50,7 +50,8 @@ def notify_error(client: viser.ClientHandle, exc: BaseException, *, context: str
         log.warning("could not notify client: %s: %s", title, body)
 
 
-def notify_info(client: viser.ClientHandle, title: str, body: str, *, color: str = "blue", seconds: float = 5.0) -> None:
+def notify_info(client: viser.ClientHandle, title: str, body: str, *, color: str = "blue",
+                seconds: float = 5.0) -> None:
     """Show a short-lived informational notification to one client."""
     if client is None:
         return

@@ -6,11 +6,9 @@ into prompt edits, runs the compared models, and draws their masks. Panels talk 
 the Scene and Compare tabs call it, and it calls back `ScenePanel.say` / `set_mask_options` and
 `ComparePanel.show_results` with what it has drawn.
 
-A click (docs/studio.md, "How a click flows"): viser -> `on_click` (ray -> pixel: a panel, the image or the
-nearest cloud point) -> `edit_prompt` (the prompt is edited and the segmentation submitted to the tab's
-`LatestRunner`) -> `_segment` on the runner (`Engine.segment(..., score=True)`: masks with their IoU / boundary F1)
--> `_draw`: each mask is overlaid on the frame once, and that one image is the scene image, the Compare tab's
-column tile and the viewport panel.
+A click (docs/studio.md, "How a click flows"): `on_click` (ray -> pixel) -> `edit_prompt` (submits to the tab's
+`LatestRunner`) -> `_segment` (`Engine.segment(..., score=True)`) -> `_draw`: each mask is overlaid on the frame
+once, and that one image is the scene image, the Compare tab's column tile and the viewport panel.
 """
 
 from __future__ import annotations
@@ -18,7 +16,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from functools import partial
-from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
@@ -27,9 +24,6 @@ from repsam_ui import colors, picking
 from repsam_ui.compare_view import DIFF, GT, CompareView, Panel, difference_image, panel_from_overlay, panel_image
 from repsam_ui.prompts import PromptSet
 from repsam_ui.state import ModelResult
-
-if TYPE_CHECKING:
-    from repsam_ui.client_ui import ClientUI
 
 __all__ = ["Viewport", "CAMERA_WXYZ", "CAMERA_POS", "MASK_MODES"]
 
@@ -48,12 +42,8 @@ def _fmt(v, spec: str = ".3f") -> str:
 class Viewport:
     """The scene nodes, the prompt path and the drawn masks of one tab (nothing here is shared with other tabs)."""
 
-    def __init__(self, ui: ClientUI, client: viser.ClientHandle) -> None:
-        self.ui = ui
-        self.client = client
-        self.state = ui.state
-        self.engine = ui.engine
-        self.events = ui.events
+    def __init__(self, ui, client: viser.ClientHandle) -> None:
+        self.ui, self.client, self.state, self.engine, self.events = ui, client, ui.state, ui.engine, ui.events
         self.panels = CompareView(client, camera_wxyz=CAMERA_WXYZ, on_camera_back=self.frame_camera)
         self.image_pose: tuple[tuple, tuple, float, float] | None = None  # wxyz, position, render w, h (cam frame)
         self.points_handle: viser.PointCloudHandle | None = None
