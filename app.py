@@ -1,7 +1,9 @@
 """RepSAM Studio: `python app.py` serves the studio (viser) in a browser.
 
 It opens the engine on a data root and a workspace, makes sure the demo dataset exists (generated on first
-start), starts a local job worker unless --no-worker, and prints the URL once it is ready.
+start), starts the studio and its warm start (`repsam_ui.startup`: torch, the compared models and the default
+frame's embeddings load in the background while the page opens), a local job worker unless --no-worker, and
+prints the URL; nothing before the URL imports torch.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pathlib import Path
 from backend.api import Engine, EngineConfig
 from backend.errors import RepSAMError
 from repsam_ui.server import Studio, StudioConfig
+from repsam_ui.startup import WarmStart
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -45,7 +48,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="run PEFT adapters unmerged on the shared base (less memory: no merged copy of the encoder "
                         "per adapter; slower embeddings, the same masks)")
     p.add_argument("--no-warm-start", action="store_true",
-                   help="do not load the offered models in the background at start (the first click loads them)")
+                   help="do nothing in the background at start (by default the compared models load and embed the "
+                        "default frame while the page opens; without it the first click does that work)")
     return p.parse_args(argv)
 
 
@@ -100,16 +104,17 @@ def main(argv: list[str] | None = None) -> int:
     except RepSAMError as exc:  # a damaged job database, an unusable workspace: say which file and what to do
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
-    if not args.no_warm_start:
-        engine.warm_up()  # the offered models load in the background while the page opens
+    studio = Studio(engine, host=args.host, port=args.port, config=StudioConfig(max_display_points=args.max_points))
+    if not args.no_warm_start:  # while the page loads: torch, the models, the default frame's embeddings
+        WarmStart(studio).start()
     if not args.no_worker:
         try:
             engine.start_worker()
         except RepSAMError as exc:
+            studio.stop()
             engine.close()
             print(f"error: {exc}", file=sys.stderr, flush=True)
             return 2
-    studio = Studio(engine, host=args.host, port=args.port, config=StudioConfig(max_display_points=args.max_points))
     print(f"RepSAM Studio ready: {studio.url}", flush=True)
     try:
         done.wait()

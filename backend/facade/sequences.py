@@ -11,13 +11,15 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from backend.data import RGBDDataset
 from backend.errors import DatasetError
-from backend.sequences import PropagationConfig, Track, dataset_sequences, propagate
+
+if TYPE_CHECKING:  # imported where used: backend.sequences loads torch, and `backend.api` must not (app start)
+    from backend.sequences import PropagationConfig, Track
 
 __all__ = ["SequenceMixin"]
 
@@ -54,6 +56,8 @@ class SequenceMixin:
         st = self._seq_state()
         key = str(dataset.root), dataset.split
         if key not in st["sequences"]:
+            from backend.sequences.clips import dataset_sequences
+
             try:
                 st["sequences"][key] = dataset_sequences(dataset)
             except DatasetError as e:  # remembered: asked again on every frame a studio tab opens
@@ -79,6 +83,8 @@ class SequenceMixin:
         with self._lock:
             st = self._seq_state()
             if key not in st["tracks"]:
+                from backend.sequences import Track
+
                 st["tracks"][key] = Track(len(idx))
             return st["tracks"][key]
 
@@ -100,6 +106,7 @@ class SequenceMixin:
             tr.accept(int(k), pos, m)
         shared, _ = self._predictor(model)
         from backend.models.predictor import SamPredictor
+        from backend.sequences import PropagationConfig, propagate
 
         pred = SamPredictor(shared.model, adapter=shared.adapter, embedding_transform=shared.transform,
                             cache=shared.cache, refine=shared.refine, identity=shared.identity)
