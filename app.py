@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     studio = Studio(engine, host=args.host, port=args.port, config=StudioConfig(max_display_points=args.max_points))
     if not args.no_warm_start:  # while the page loads: torch, the models, the default frame's embeddings
-        WarmStart(studio).start()
+        studio.hold_new_tabs(WarmStart(studio).start().ready)
     if not args.no_worker:
         try:
             engine.start_worker()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,6 +72,7 @@ class Studio:
         self._terminal: set[int] = set()
         self._primed = False
         self._sessions: dict[tuple[str, str], object] = {}
+        self._hold: tuple[threading.Event, float] | None = None  # (ready, deadline): see hold_new_tabs
         self.clients: dict[int, ClientUI] = {}
         self.watcher = JobWatcher(engine, interval=self.config.job_poll_s)
         self.watcher.add_listener(self._on_jobs, last=True)
@@ -103,8 +105,28 @@ class Studio:
         self.server.stop()
         self.pool.shutdown(wait=False, cancel_futures=True)
 
+    def hold_new_tabs(self, ready: threading.Event, *, timeout_s: float = 180.0) -> None:
+        """Build a new tab's UI only once `ready` is set (at most `timeout_s` from now); meanwhile the page says
+        that the models are loading. app.py holds tabs on its warm start, so the first click a page can take is
+        answered from models and embeddings already there (the page itself loads meanwhile)."""
+        self._hold = (ready, time.monotonic() + timeout_s)
+
+    def _wait_until_warm(self, client) -> None:
+        hold = self._hold
+        if hold is None or hold[0].is_set():
+            return
+        note = client.gui.add_markdown("**Loading the models…** the first start imports torch and embeds the first "
+                                       "frame; the scene appears when a click can be answered at once.")
+        t0 = time.perf_counter()
+        hold[0].wait(max(0.0, hold[1] - time.monotonic()))
+        note.remove()
+        self.events.record(client.client_id, "held", ms=(time.perf_counter() - t0) * 1e3, ready=hold[0].is_set())
+
     # -- clients ------------------------------------------------------------------------------------------
     def _connect(self, client) -> None:
+        self._wait_until_warm(client)
+        if client.client_id not in self.server.get_clients():
+            return  # the page was closed while it waited
         try:
             ui = ClientUI(self, client)
         except Exception:

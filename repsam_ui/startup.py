@@ -57,9 +57,9 @@ def object_pixel(frame) -> tuple[float, float]:
 class WarmStart:
     """Loads, embeds and decodes the studio's default view in the background (`start()` returns at once).
 
-    `steps` holds {step: seconds} as they finish ("catalogue", "models", "embeddings", "decode"); `done` is set
-    when all have run (or one failed: `error`). Nothing here is needed for correctness: a click before the end
-    simply does the remaining work itself.
+    `steps` holds {step: seconds} as they finish ("catalogue", "models", "embeddings", "decode"); `ready` is set
+    once the default view is warm (after "decode", or when a step failed: `error`), `done` when everything has
+    run. Nothing here is needed for correctness: a click before `ready` does the remaining work itself.
     """
 
     def __init__(self, studio) -> None:
@@ -69,6 +69,7 @@ class WarmStart:
         self.dataset: str | None = None
         self.models: list[str] = []
         self.error: BaseException | None = None
+        self.ready = threading.Event()
         self.done = threading.Event()
         self._thread = threading.Thread(target=self._run, name="studio-warm-start", daemon=True)
 
@@ -91,9 +92,10 @@ class WarmStart:
             self.error = e
             log.warning("warm start stopped: %s", e)
         finally:
+            self.ready.set()
             self.done.set()
-            log.info("warm start %s: %s", "failed" if self.error else "done",
-                     ", ".join(f"{k} {v:.1f} s" for k, v in self.steps.items()))
+            if self.error is not None:
+                log.warning("warm start failed after %s", ", ".join(f"{k} {v:.1f} s" for k, v in self.steps.items()))
 
     def _warm(self) -> None:
         t = time.perf_counter()
@@ -119,4 +121,6 @@ class WarmStart:
         for p in preds.values():
             eng.score_mask(frame, np.asarray(p.masks[0], bool))
         self._step("decode", t)
+        self.ready.set()
+        log.info("warm start: the default view is ready (%s)", ", ".join(f"{k} {v:.1f} s" for k, v in self.steps.items()))
         eng.warm_up()  # the other offered models (shipped RepSAM-RGB, ...), after what a new tab asks for first

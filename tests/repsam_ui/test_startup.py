@@ -4,6 +4,7 @@ the keys the tab's click asks for, and a failure there costs only the head start
 from __future__ import annotations
 
 import subprocess
+import threading
 import sys
 from pathlib import Path
 
@@ -51,7 +52,7 @@ def test_the_warm_start_embeds_what_the_first_click_asks_for(studio, engine, con
     """After the warm start, a new tab's frame and models are embedded (memory and disk) and its first click is
     answered from that cache: the warm start's keys are the click's keys."""
     warm = WarmStart(studio).start()
-    assert warm.wait(300) and warm.error is None, warm.error
+    assert warm.ready.wait(300) and warm.error is None, warm.error
     assert list(warm.steps) == ["catalogue", "models", "embeddings", "decode"]
     disk = sorted(engine.embedding_cache_dir.glob("*.safetensors"))
     assert len(disk) >= len(warm.models) == 3
@@ -67,6 +68,7 @@ def test_the_warm_start_embeds_what_the_first_click_asks_for(studio, engine, con
     assert all(a > 0 for a in masks.data["areas"].values())
 
 
+@pytest.mark.slow
 def test_a_failing_warm_start_is_reported_and_leaves_the_studio_running(data_root, tmp_path):
     eng = Engine(EngineConfig(data_root=data_root, workspace=tmp_path / "ws", models=(str(tmp_path / "no.pth"),)))
     s = Studio(eng, port=0, config=StudioConfig(max_display_points=5000))
@@ -89,3 +91,32 @@ def test_app_imports_no_torch_before_its_url():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_held_tabs_are_built_once_ready_or_after_the_timeout(studio):
+    """`Studio.hold_new_tabs`: a page that connects meanwhile gets its UI when the event is set; with a timeout
+    that passes first, it gets it anyway."""
+    from tests.repsam_ui.fake_browser import FakeBrowser
+
+    ready = threading.Event()
+    studio.hold_new_tabs(ready, timeout_s=60)
+    after = studio.events.last_seq
+    b = FakeBrowser(studio.port)
+    try:
+        with pytest.raises(TimeoutError):
+            studio.events.wait("connected", after=after, timeout=1.0)
+        ready.set()
+        held = studio.events.wait("held", after=after, timeout=30)
+        assert held.data["ready"] and held.data["ms"] >= 900
+        studio.events.wait("connected", after=after, timeout=30)
+    finally:
+        b.close()
+    studio.hold_new_tabs(threading.Event(), timeout_s=0.5)
+    after = studio.events.last_seq
+    b = FakeBrowser(studio.port)
+    try:
+        held = studio.events.wait("held", after=after, timeout=30)
+        assert not held.data["ready"]
+        studio.events.wait("connected", after=after, timeout=30)
+    finally:
+        b.close()
