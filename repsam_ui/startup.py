@@ -4,7 +4,7 @@
 a thread of its own:
 1. reads the model catalogue (this imports torch and transformers; the catalogue is cached for the tabs);
 2. loads the models a new tab compares (`default_models`: sam-tiny zero-shot, + LoRA, + RepSAM), adapters merged,
-   then the other offered models;
+   (the other offered models load later, once no tab has clicked for `quiet_s`);
 3. embeds the frame a new tab opens (`default_dataset`, frame 0) for those models: the engine's embedding cache
    (memory and `<workspace>/cache/embeddings`), the very keys the tab's click asks for;
 4. runs one decode per model on that frame (a point on its largest object) and scores it, so the first click
@@ -62,8 +62,9 @@ class WarmStart:
     run. Nothing here is needed for correctness: a click before `ready` does the remaining work itself.
     """
 
-    def __init__(self, studio) -> None:
+    def __init__(self, studio, *, quiet_s: float = 20.0) -> None:
         self.studio = studio
+        self.quiet_s = quiet_s  # the models no tab compares at first load after this long without a click
         self.engine = studio.engine
         self.steps: dict[str, float] = {}
         self.dataset: str | None = None
@@ -123,4 +124,14 @@ class WarmStart:
         self._step("decode", t)
         self.ready.set()
         log.info("warm start: the default view is ready (%s)", ", ".join(f"{k} {v:.1f} s" for k, v in self.steps.items()))
-        eng.warm_up()  # the other offered models (shipped RepSAM-RGB, ...), after what a new tab asks for first
+        self._when_quiet(self.quiet_s)
+        eng.warm_up()  # the other offered models (shipped RepSAM-RGB, ...), not while someone is clicking
+
+    def _when_quiet(self, seconds: float) -> None:
+        """Return once no tab has edited a prompt or shown masks for `seconds` (checked every second)."""
+        ev = self.studio.events
+        last, seq = time.monotonic(), ev.last_seq
+        while time.monotonic() - last < seconds:
+            time.sleep(min(1.0, seconds))
+            if ev.events("prompt", after=seq) or ev.events("masks", after=seq):
+                last, seq = time.monotonic(), ev.last_seq

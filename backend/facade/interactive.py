@@ -21,9 +21,19 @@ from backend.models.prediction import MaskPrediction
 from backend.models.prefetch import Prefetch, weights_identity
 from backend.models.prompt import Prompt
 
-__all__ = ["InteractiveMixin"]
+__all__ = ["InteractiveMixin", "interactive_threads"]
 
 log = logging.getLogger("repsam.engine")
+
+
+def interactive_threads(cores: int, *, job_running: bool, load: float) -> int:
+    """Torch threads for interactive work (embeddings, decoding): every core on a free machine, half of them while
+    a job of this workspace runs, one when the machine is oversubscribed (a 1-minute load average above cores + 1:
+    OpenMP's threads then wait on each other; a sam-tiny embedding of a 640x480 frame took 9.5 s on 1 thread and
+    30 s on 2 at load 16 on 2 cores)."""
+    if load > cores + 1:
+        return 1
+    return max(1, cores // 2) if job_running else cores
 
 
 class InteractiveMixin:
@@ -107,7 +117,7 @@ class InteractiveMixin:
             return self._predictors[entry.name]
 
     def _tune_threads(self) -> None:
-        """Interactive work may use every core while no job runs here; half of them while one does."""
+        """Interactive work's torch threads (`interactive_threads`), checked at most every 2 s."""
         if self.config.threads is not None:
             want = self.config.threads
         else:
@@ -115,12 +125,11 @@ class InteractiveMixin:
             if now - self._threads_checked < 2.0:
                 return
             self._threads_checked = now
-            cores = os.cpu_count() or 1
             try:
                 busy = self._queue is not None and any(j.state == JobState.RUNNING for j in self.jobs(limit=20))
             except Exception:  # noqa: BLE001 - a locked store must not stop a click
                 busy = False
-            want = max(1, cores // 2) if busy else cores
+            want = interactive_threads(os.cpu_count() or 1, job_running=busy, load=os.getloadavg()[0])
         import torch
 
         if torch.get_num_threads() != want:
