@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from backend.api import Engine, EngineConfig
@@ -126,5 +128,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def exit_now(code: int, *, grace_s: float = 5.0) -> None:
+    """Exit with `code` once the worker and the server have stopped: background threads still computing (a model
+    load, an embedding: minutes on a loaded machine, and nothing they write is half-written) get `grace_s`, then
+    the process ends without waiting for them."""
+    deadline = time.monotonic() + grace_s
+    for t in threading.enumerate():
+        if t is not threading.main_thread() and not t.daemon:
+            t.join(max(0.0, deadline - time.monotonic()))
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        print("stopping without waiting for the background work still running", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

@@ -61,3 +61,31 @@ def test_starts_prints_the_url_and_serves(tmp_path, data_root):
         p.terminate()
         p.wait(timeout=20)
     assert p.returncode == 0
+
+
+EXIT_NOW = """
+import sys, threading, time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import app
+
+out = Path(sys.argv[1])
+threading.Thread(target=lambda: (time.sleep(0.3), (out / "short").write_text("done"))).start()
+pool = ThreadPoolExecutor(1)  # like the engine's embedding pool: the interpreter joins its threads at exit
+pool.submit(lambda: (time.sleep(120), (out / "long").write_text("done")))
+app.exit_now(3, grace_s=1.0)
+"""
+
+
+def test_exit_waits_for_background_work_only_for_its_grace(tmp_path):
+    """`app.exit_now`: work that ends within the grace is finished (a thread's file is written), work still running
+    after it (a model load or an embedding of a warm start on a loaded machine: minutes) does not hold up the exit."""
+    t0 = time.monotonic()
+    out = subprocess.run([sys.executable, "-c", EXIT_NOW, str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
+                         timeout=110)
+    elapsed = time.monotonic() - t0
+    assert out.returncode == 3, out.stderr
+    assert elapsed < 60, elapsed  # the 120 s job was not waited for
+    assert (tmp_path / "short").read_text() == "done" and not (tmp_path / "long").exists()
+    assert "without waiting for the background work" in out.stderr
