@@ -1,22 +1,27 @@
 """RepSAM Studio: `python app.py` serves the studio (viser) in a browser.
 
 It opens the engine on a data root and a workspace, makes sure the demo dataset exists (generated on first
-start), starts a local job worker unless --no-worker, and prints the URL once it is ready.
+start), starts the studio and its warm start (`repsam_ui.startup`: torch, the compared models and the default
+frame's embeddings load in the background while the page opens), a local job worker unless --no-worker, and
+prints the URL; nothing before the URL imports torch.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from backend.api import Engine, EngineConfig
 from backend.config_cli import Flag, add_config_flags, config_values, flag_fields
 from backend.errors import RepSAMError
 from repsam_ui.server import Studio, StudioConfig
+from repsam_ui.startup import WarmStart
 
 
 # the config fields offered as flags (their help is the field's), and where a flag's name differs from the field's
@@ -40,7 +45,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add_config_flags(p, StudioConfig, STUDIO_FIELDS, flags=STUDIO_FLAGS)
     p.add_argument("--no-demo", action="store_true", help="do not generate the demo dataset when it is missing")
     p.add_argument("--no-warm-start", action="store_true",
-                   help="do not load the offered models in the background at start (the first click loads them)")
+                   help="do nothing in the background at start (by default the compared models load and embed the "
+                        "default frame while the page opens; without it the first click does that work)")
     return p.parse_args(argv)
 
 
@@ -98,16 +104,17 @@ def main(argv: list[str] | None = None) -> int:
     except RepSAMError as exc:  # a damaged job database, an unusable workspace: say which file and what to do
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
-    if not args.no_warm_start:
-        engine.warm_up()  # the offered models load in the background while the page opens
+    studio = Studio(engine, host=args.host, port=args.port, config=studio_config(args))
+    if not args.no_warm_start:  # while the page loads: torch, the models, the default frame's embeddings
+        studio.hold_new_tabs(WarmStart(studio).start().ready)
     if not args.no_worker:
         try:
             engine.start_worker()
         except RepSAMError as exc:
+            studio.stop()
             engine.close()
             print(f"error: {exc}", file=sys.stderr, flush=True)
             return 2
-    studio = Studio(engine, host=args.host, port=args.port, config=studio_config(args))
     print(f"RepSAM Studio ready: {studio.url}", flush=True)
     try:
         done.wait()
@@ -119,5 +126,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def exit_now(code: int, *, grace_s: float = 5.0) -> None:
+    """Exit with `code` once the worker and the server have stopped: background threads still computing (a model
+    load, an embedding: minutes on a loaded machine, and nothing they write is half-written) get `grace_s`, then
+    the process ends without waiting for them."""
+    deadline = time.monotonic() + grace_s
+    for t in threading.enumerate():
+        if t is not threading.main_thread() and not t.daemon:
+            t.join(max(0.0, deadline - time.monotonic()))
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        print("stopping without waiting for the background work still running", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())
