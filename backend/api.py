@@ -34,6 +34,7 @@ from backend.facade.analysis import AnalysisMixin, SavedReport
 from backend.facade.evaluation import EvaluationInfo, EvaluationMixin
 from backend.facade.interactive import InteractiveMixin
 from backend.facade.sequences import SequenceMixin
+from backend.facade.signals import SignalsMixin
 from backend.paths import resolve_inside
 from backend.sessions import AnnotationSession, list_sessions
 from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, LossConfig
@@ -153,7 +154,7 @@ class EngineConfig:
             raise ValueError(f"EngineConfig.threads must be None or >= 1, got {self.threads}")
 
 
-class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin, SequenceMixin):
+class Engine(InteractiveMixin, AnalysisMixin, EvaluationMixin, SequenceMixin, SignalsMixin):
     """The engine as one studio process sees it (shared state, shared on purpose).
 
     Thread-safe: the studio calls it from viser's callback threads.

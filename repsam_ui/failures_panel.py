@@ -7,7 +7,9 @@ masks of every compared model appear in the viewport. Plots: IoU per attribute b
 model A against model B on the same instances with the counts above and below the diagonal. "Send worst frames to
 a session" puts the frames holding the worst instances on an annotation session's to-annotate list. An evaluation
 run with the click protocol also shows its annotation effort (`effort_view`: NoC per model, mIoU vs clicks, the
-costliest objects, replaying an object's clicks).
+costliest objects, replaying an object's clicks). A dataset or recording WITHOUT labels is ranked by the validated
+label-free failure signal instead (`unlabelled_view`: "probably wrong, annotate first", sent to a session the same
+way).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any
 import plotly.graph_objects as go
 
 from repsam_ui.effort_view import EffortView
+from repsam_ui.unlabelled_view import UnlabelledView
 
 __all__ = ["FailuresPanel", "attribute_figure", "scatter_figure", "worst_table", "ATTRIBUTES"]
 
@@ -102,6 +105,7 @@ class FailuresPanel:
             self.send_btn = gui.add_button("Send worst frames to a session")
             self.status = gui.add_markdown("")
             self.effort = EffortView(self, gui)
+            self.unlabelled = UnlabelledView(self, gui)
         bg = self.ui.background
         self.refresh_btn.on_click(lambda _: bg(self.refresh, "list evaluations"))
         self.evaluation.on_update(lambda _: bg(self.load, "load evaluation"))

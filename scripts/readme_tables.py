@@ -966,6 +966,21 @@ def sequences(shipped: Shipped) -> list[str]:
     return mod.section(lambda ids: stamp(shipped, ids), RESULTS / "sequences" / "sequences.json")
 
 
+def _signal_tables():
+    """scripts/signal_tables.py, loaded from this file's folder."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("signal_tables", Path(__file__).with_name("signal_tables.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def signals(shipped: Shipped) -> list[str]:
+    """The Failure signals section (scripts/signal_tables.py)."""
+    return _signal_tables().section(lambda ids: stamp(shipped, ids), RESULTS / "signals" / "summary.json")
+
+
 def backends(shipped: Shipped) -> list[str]:
     """The CPU backends of the image embedding (bench/bench_backends.py): time, GFLOP/s and mask quality per backend."""
     d = load(RESULTS / "bench_backends.json")
@@ -1074,10 +1089,11 @@ def results_doc(shipped: Shipped) -> str:
               "a table made on other weights is marked **STALE** right above it.", "",
               "- [sam-tiny zero-shot quality](#sam-tiny-zero-shot-quality)", "- [Shipped adapters](#shipped-adapters)",
               "- [Layer-wise domain CKA](#layer-wise-domain-cka)", "- [Experiment suite](#experiment-suite)",
-              "- [Annotation effort](#annotation-effort)", "- [Grasping](#grasping)", "- [Sequences](#sequences)",
+              "- [Annotation effort](#annotation-effort)", "- [Failure signals](#failure-signals)",
+              "- [Grasping](#grasping)", "- [Sequences](#sequences)",
               "- [Engine speed](#engine-speed)", "- [CPU backends](#cpu-backends)"],
              quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), effort(shipped),
-             grasping(shipped), sequences(shipped), speed(shipped), backends(shipped)]
+             signals(shipped), grasping(shipped), sequences(shipped), speed(shipped), backends(shipped)]
     return "\n\n".join("\n".join(p).strip("\n") for p in parts) + "\n"
 
 
@@ -1095,6 +1111,7 @@ def readme_block(shipped: Shipped) -> str:
                              "each domain's test split: [docs/results.md](docs/results.md#shipped-adapters).",
                        *adapters(shipped, headline=True),
                        *_effort_headline(),
+                       *_signal_tables().headline(RESULTS / "signals" / "summary.json"),
                        "Every measured table (zero-shot quality, CKA, the study, the five-seed `synthetic` suite"
                        + (" (**STALE**: retired weights, superseded by the study)" if stale else "")
                        + ", grasping, speed), each stamped with its weights (a table made on retired weights is "
