@@ -77,7 +77,7 @@ class SignalsMixin:
         if len(ds) == 0:
             raise ConfigError(f"{dataset} has no frames to rank")
         rel = self._data_relative(dataset)
-        rows = self._session_rows(ds, rel, model, session) if source == "session" else \
+        rows = self._session_rows(ds, (rel, str(dataset)), model, session) if source == "session" else \
             self._everything_rows(ds, model, max_frames, {**STUDIO_EVERYTHING, **(everything or {})})
         safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", name or f"{Path(rel).stem}-{model}-{source}").strip("-.") or "ranking"
         out = {"name": safe, "dataset": rel, "model": model, "source": source, "session": session,
@@ -131,17 +131,17 @@ class SignalsMixin:
                              "bbox": m["bbox"], **s})
         return rows
 
-    def _session_rows(self, ds: Any, rel: str, model: str, session: str) -> list[dict[str, Any]]:
+    def _session_rows(self, ds: Any, names: tuple[str, str], model: str, session: str) -> list[dict[str, Any]]:
         from backend.evaluation.signal_run import prediction_signals
         from backend.models.prompt import Prompt
 
         if not session:
             raise ConfigError("ranking a session's prompts needs the session's name")
         s = AnnotationSession.load(self.config.workspace / "annotations", session)
-        anns = [a for a in s.annotations if a.dataset in (rel, str(dataset)) and a.prompt]
+        anns = [a for a in s.annotations if a.dataset in names and a.prompt]
         if not anns:
-            raise ConfigError(f"session {session!r} has no prompted masks on {rel}: accept some masks from the Compare "
-                              "tab first, or rank with 'segment everything'")
+            raise ConfigError(f"session {session!r} has no prompted masks on {names[0]}: accept some masks from the "
+                              "Compare tab first, or rank with 'segment everything'")
         rows = []
         pred, lock = self._predictor(model)
         for a in anns:

@@ -18,7 +18,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 def unlabelled_studio(tmp_path_factory):
     root = tmp_path_factory.mktemp("e2e_unlabelled")
     aligned_recording(root / "data" / "robot.bag", render_rig(2, width=160, height=120), kind="ros1")
-    eng = Engine(EngineConfig(data_root=root / "data", workspace=root / "ws"))
+    eng = Engine(EngineConfig(data_root=root / "data", workspace=root / "ws", threads=1))
     s = Studio(eng, port=0, config=StudioConfig(job_poll_s=0.3))
     yield s
     s.stop()
