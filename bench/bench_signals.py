@@ -77,7 +77,7 @@ def collect_frame(domain: str, ds: Any, index: int, preds: dict[str, Any], *, ma
     return objects
 
 
-def report(domains: tuple[str, ...], *, n_boot: int) -> dict[str, Any]:
+def report(domains: tuple[str, ...], *, n_boot: int, max_frames: int = 8, max_instances: int = 20) -> dict[str, Any]:
     rows = [r for d in domains for r in read_rows(d)]
     res = validate(rows, n_boot=n_boot)
     counts = {d: {"rows": len(read_rows(d)), "objects": len({(r["frame_index"], r["instance_id"]) for r in read_rows(d)}),
@@ -85,7 +85,10 @@ def report(domains: tuple[str, ...], *, n_boot: int) -> dict[str, Any]:
     return {**weights(), "machine": machine_info(), "cpu": cpu_name(), "models": MODELS, "study_domains": list(STUDY),
             "demo_domains": list(DEMO), "demo_seed": DEMO_SEED, "prompt": "farthest interior point (click 1)",
             "upscale": "bilinear (no guided refinement)",
-            "n_boot": n_boot, "counts": counts, **res}
+            "n_boot": n_boot, "counts": counts, "max_frames": max_frames, "demo_frames": DEMO_FRAMES,
+            "max_instances": max_instances,
+            "complete": {d: counts[d]["objects"] >= max_instances or counts[d]["frames"] >= (
+                max_frames if d in STUDY else DEMO_FRAMES) for d in domains}, **res}
 
 
 def print_report(res: dict[str, Any]) -> None:
@@ -149,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
                 for d, ds in sets.items():
                     if index < (a.max_frames if d in STUDY else DEMO_FRAMES):
                         collect_frame(d, ds, index, preds, max_instances=a.max_instances)
-    res = report(domains, n_boot=a.boot)
+    res = report(domains, n_boot=a.boot, max_frames=a.max_frames, max_instances=a.max_instances)
     path = write_result("signals/summary", res)
     print_report(res)
     if res["n_domains"]:

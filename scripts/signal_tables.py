@@ -61,6 +61,11 @@ def section(stamp: Callable[[set[str]], list[str]], path: Path = PATH) -> list[s
             f"at finding the 10 % of lowest IoU (chance ≈ 0.10); 95 % CIs: {d['n_boot']} bootstrap resamples over "
             "instances. The combination (a logistic regression of the five single-model signals) is scored "
             "leave-one-domain-out: its score on a domain comes from a fit on the other domains only.", ""]
+    partial = [k for k, ok in (d.get("complete") or {}).items() if not ok]
+    if partial:
+        out += [f"**PARTIAL: {', '.join(partial)} stopped before the cap of {d.get('max_instances')} objects / "
+                f"{d.get('max_frames')} frames (a shared, loaded CPU); the rows hold the frames done so far and the "
+                "CIs say how little that is.**", ""]
     out += stamp({d["base_identity"]} if d.get("base_identity") else set()) + [""]
     out += ["| domain | masks | signal | ρ | ρ 95 % CI | P@10 % | P@10 % CI |", "|---|---|---|---|---|---|---|"]
     for dom, e in d["domains"].items():
