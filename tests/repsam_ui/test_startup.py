@@ -61,7 +61,7 @@ def test_the_warm_start_embeds_what_the_first_click_asks_for(studio, engine, con
     assert ui.state.selected_models == warm.models
     assert all(engine.is_embedded(ui.state.frame, m) for m in warm.models)
     after = studio.events.last_seq
-    ui.scene.add_point(*object_pixel(ui.state.frame), positive=True)
+    ui.viewport.add_point(*object_pixel(ui.state.frame), positive=True)
     masks = studio.events.wait("masks", client_id=ui.client.client_id, after=after, timeout=120)
     assert masks.data["models"] == warm.models
     assert all(masks.data["cache_hits"].values()), masks.data["cache_hits"]
