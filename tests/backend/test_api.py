@@ -1,5 +1,7 @@
 """The Engine facade with real parts: a real OCID-layout dataset on disk and a real (random-init) sam-tiny."""
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -7,13 +9,14 @@ from backend.api import Engine, EngineConfig, FinetuneConfig, MaskPrediction, Mi
 from backend.errors import ModelError, PathOutsideRootError
 from backend.models.prompt import Prompt
 from tests.fixtures.datasets import make_ocid
+from tests.helpers import make_engine
 
 
 @pytest.fixture
 def engine(tmp_path):
     data = tmp_path / "data"
     make_ocid(data / "OCID-dataset", frames_per_seq=1)
-    eng = Engine(EngineConfig(data_root=data, workspace=tmp_path / "ws", models=("random:sam-tiny",)))
+    eng = make_engine(data, tmp_path / "ws", models=("random:sam-tiny",))  # its own model: the tests watch its cache
     yield eng
     eng.close()
 
@@ -105,12 +108,15 @@ def test_prefetch_fills_the_disk_cache_that_a_restarted_engine_reads(engine, tmp
 
 def test_cancelled_prefetch_drops_work_not_started(engine):
     f, _ = _frame_and_prompt(engine)
-    engine._embed_pool.submit(lambda: __import__("time").sleep(1.0))  # keep the engine's thread busy
+    gate = threading.Event()
+    engine._embed_pool.submit(gate.wait, 60)  # keep the engine's one thread busy until the job is cancelled
     job = engine.prefetch(f, ["random:sam-tiny"])
     fired = []
     job.on_ready(fired.append)
     job.cancel()
-    assert not job.wait(2.0) and not fired and not engine.is_embedded(f, "random:sam-tiny")
+    gate.set()
+    engine._embed_pool.submit(lambda: None).result(timeout=60)  # everything queued before it has run or was dropped
+    assert not job.wait(0) and not fired and not engine.is_embedded(f, "random:sam-tiny")
 
 
 def test_corrective_click_uses_the_previous_logits(engine):

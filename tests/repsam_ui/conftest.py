@@ -1,12 +1,14 @@
-"""Fixtures of the studio tests: tiny real datasets, a real engine and studio on a free port, fake browsers."""
+"""Fixtures of the studio tests: tiny real datasets, a real engine and studio on a free port, fake browsers.
+
+The engines of one session share one sam-tiny (adapters attached once) and one on-disk embedding cache
+(tests/helpers.py); a test that must see embeddings computed asks for `fresh_embeddings`."""
 
 from __future__ import annotations
 
 import pytest
 
-from backend.api import Engine, EngineConfig
 from backend.data.synthetic import generate
-from repsam_ui.server import Studio, StudioConfig
+from tests.helpers import SharedModels, make_engine, make_studio
 from tests.repsam_ui.fake_browser import FakeBrowser
 
 
@@ -19,16 +21,35 @@ def data_root(tmp_path_factory):
     return root
 
 
+@pytest.fixture(scope="session")
+def shared_models():
+    return SharedModels()
+
+
+@pytest.fixture(scope="session")
+def shared_embeddings(tmp_path_factory):
+    """The image embeddings of `data_root`'s frames, computed by the first engine that needs each."""
+    return tmp_path_factory.mktemp("embeddings")
+
+
 @pytest.fixture
-def engine(data_root, tmp_path):
-    eng = Engine(EngineConfig(data_root=data_root, workspace=tmp_path / "ws"))
+def fresh_embeddings():
+    """Ask for it (a test of what is computed when) to give the test's engine an empty embedding cache."""
+    return True
+
+
+@pytest.fixture
+def engine(request, data_root, tmp_path, shared_models, shared_embeddings):
+    shared = None if "fresh_embeddings" in request.fixturenames else shared_embeddings
+    eng = make_engine(data_root, tmp_path / "ws", shared=shared_models, embeddings=shared)
     yield eng
     eng.close()
+    shared_models.release()
 
 
 @pytest.fixture
 def studio(engine):
-    s = Studio(engine, port=0, config=StudioConfig(job_poll_s=0.2, max_display_points=5000))
+    s = make_studio(engine, job_poll_s=0.2, max_display_points=5000)
     yield s
     s.stop()
 

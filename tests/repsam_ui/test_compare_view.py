@@ -6,24 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from repsam_ui import picking
 from repsam_ui.compare_view import DIFF, GT, difference_image, grid_shape, node_name, panel_image
-from repsam_ui.scene_panel import CAMERA_WXYZ
-
-
-def _world(p_cam):
-    return picking.quat_to_matrix(CAMERA_WXYZ) @ np.asarray(p_cam, np.float64)
+from tests.helpers import largest_object_point
+from tests.helpers import world as _world
 
 
 def _click_object(studio, b, ui):
-    st = ui.state
-    px = st.cloud.pixels
-    ids = st.frame.instances[px[:, 1], px[:, 0]]
-    obj = np.bincount(ids[ids > 0]).argmax()
-    sel = np.flatnonzero(ids == obj)
-    i = sel[np.argmin(np.linalg.norm(px[sel] - px[sel].mean(0), axis=1))]
+    i, _ = largest_object_point(ui)
     after = studio.events.last_seq
-    b.click_scene((0, 0, 0), _world(st.cloud.points[i]))
+    b.click_scene((0, 0, 0), _world(ui.state.cloud.points[i]))
     return studio.events.wait("masks", client_id=ui.client.client_id, after=after, timeout=120)
 
 
@@ -116,7 +107,7 @@ def test_single_click_candidates_step_and_difference_view(studio, connect):
     assert cv.data["panels"][-1] == DIFF and len(cv.data["panels"]) == 5
 
 
-def test_opening_a_frame_embeds_it_and_then_the_next_in_the_background(studio, connect):
+def test_opening_a_frame_embeds_it_and_then_the_next_in_the_background(fresh_embeddings, studio, connect):
     b, ui = connect()
     cid = ui.client.client_id
     ready = studio.events.wait("embeddings_ready", client_id=cid, timeout=120,

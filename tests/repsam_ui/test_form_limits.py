@@ -3,9 +3,9 @@ queued (issue 35, item 10): the engine checks what the UI limits."""
 
 from __future__ import annotations
 
-import time
-
 import pytest
+
+from tests.helpers import wait_until
 
 
 @pytest.mark.parametrize("panel, field, button, value, named", [
@@ -18,9 +18,7 @@ def test_sizes_beyond_the_form_are_refused_by_the_engine(connect, studio, engine
     b, ui = connect()
     handle = getattr(getattr(ui, panel), field)
     b.set_value(handle, value)  # what a modified browser sends: viser's number limits are the browser's only
-    deadline = time.monotonic() + 10
-    while handle.value != value and time.monotonic() < deadline:
-        time.sleep(0.02)
+    wait_until(lambda: handle.value == value, timeout=10, interval=0.02, what=f"the server to get {field}")
     assert handle.value == value
     after = studio.events.last_seq
     ui.jobs.cka_source.value, ui.jobs.cka_target.value = "tabletop", "transparent"

@@ -7,22 +7,11 @@ import pytest
 from pycocotools.coco import COCO
 
 from backend.api import open_dataset
-from repsam_ui import picking
 from repsam_ui.scene_panel import CAMERA_WXYZ
 from repsam_ui.state import ModelResult
-
-
-def _world(p_cam):
-    return picking.quat_to_matrix(CAMERA_WXYZ) @ np.asarray(p_cam, np.float64)
-
-
-def _object_point(ui):
-    """Index of a cloud point on the first ground-truth object, and its pixel."""
-    st = ui.state
-    px = st.cloud.pixels
-    on = st.frame.instances[px[:, 1], px[:, 0]] > 0
-    i = int(np.flatnonzero(on)[len(np.flatnonzero(on)) // 2])
-    return i, tuple(int(v) for v in px[i])
+from tests.helpers import object_point as _object_point
+from tests.helpers import wait_until
+from tests.helpers import world as _world
 
 
 def test_tab_loads_the_first_dataset_and_keeps_full_resolution(studio, connect):
@@ -88,10 +77,7 @@ def test_shift_drag_box_from_the_viewer_camera(studio, connect):
     fov = 2 * np.arctan(K.height / (2 * K.fy))
     b.set_camera(CAMERA_WXYZ, (0, 0, 0), fov=fov, width=K.width, height=K.height)
     after = studio.events.last_seq
-    import time
-    deadline = time.monotonic() + 10
-    while ui.client.camera.fov != fov and time.monotonic() < deadline:
-        time.sleep(0.02)
+    wait_until(lambda: ui.client.camera.fov == fov, timeout=10, interval=0.02, what="the viewer camera")
     b.rect_select((40 / K.width, 30 / K.height), (100 / K.width, 90 / K.height))
     ev = studio.events.wait("box", client_id=ui.client.client_id, after=after)
     x1, y1, x2, y2 = ev.data["box"]

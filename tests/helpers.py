@@ -1,0 +1,142 @@
+"""What several test files share: a random sam-tiny, engines and studios on tiny data with the session's models and
+embeddings, polling with a timeout, and the object points the studio tests click.
+
+Conventions (docs/maintaining.md, "Tests"): nothing sleeps for a fixed time (wait on an event, or poll with
+`wait_until`), nothing asserts a wall-clock bound (speed targets belong in bench/), and a model is loaded once per
+test session and only read by the tests that share it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SharedModels", "largest_object_point", "make_engine", "make_studio", "object_point",
+           "random_sam_tiny", "wait_until", "world"]
+
+
+# ---- models ---------------------------------------------------------------------------------------------------
+def random_sam_tiny(seed: int = 0):
+    """A random-init sam-tiny (seeded; the global RNG is untouched), on one torch thread: the tests' toy model."""
+    import torch
+
+    from backend.models.loading import random_model
+
+    torch.set_num_threads(1)
+    return random_model("sam-tiny", seed=seed)
+
+
+class SharedModels:
+    """Base models loaded once per test session and handed to every engine a test makes (`make_engine`).
+
+    The engines attach the shipped adapters (the same weights in every workspace) to the shared base once. A base
+    that got anything else during a test (a run of that test's workspace, whose name another workspace may reuse
+    with other weights) is dropped by `release`, so the next test loads its own.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._bases: dict[str, tuple[Any, threading.Lock]] = {}
+        self.loads = 0  # how many times a base was loaded (the tests of this module check that it is shared)
+
+    def base(self, name: str, load: Callable[[str], tuple[Any, threading.Lock]]) -> tuple[Any, threading.Lock]:
+        """(handle, lock) of base `name`, loaded with `load(name)` the first time."""
+        with self._lock:
+            if name not in self._bases:
+                self._bases[name] = load(name)
+                self.loads += 1
+            return self._bases[name]
+
+    def release(self) -> None:
+        """After a test: forget every base that carries an adapter or fusion head besides the shipped ones."""
+        from backend.models.catalog import shipped_adapter_dirs
+
+        shipped = {f"sam-tiny+{label.lower()}" for label in shipped_adapter_dirs()}
+        with self._lock:
+            for name, (handle, _) in list(self._bases.items()):
+                if set(handle.adapters) - shipped or set(handle.fusions) - shipped:
+                    del self._bases[name]
+
+
+def _share_bases(engine, models: SharedModels) -> None:
+    """Make `engine` take its base models from `models` (loading a missing one the engine's own way)."""
+    own = engine._base
+    engine._base = lambda name: models.base(name, own)
+
+
+def make_engine(data_root: Path, workspace: Path, *, shared: SharedModels | None = None,
+                embeddings: Path | None = None, **config: Any):
+    """A real `Engine` on `data_root` with its own `workspace`.
+
+    Args:
+        shared: the session's base models (None: the engine loads its own).
+        embeddings: a folder of image embeddings shared by the tests (the engine's on-disk cache points there;
+            its writes are atomic, so engines in one session may share it); None: the workspace's own, empty.
+        config: further `EngineConfig` fields (`models`: which it offers).
+    """
+    from backend.api import Engine, EngineConfig
+
+    workspace = Path(workspace)
+    if embeddings is not None:
+        (workspace / "cache").mkdir(parents=True, exist_ok=True)
+        (workspace / "cache" / "embeddings").symlink_to(Path(embeddings).resolve(), target_is_directory=True)
+    engine = Engine(EngineConfig(data_root=data_root, workspace=workspace, **config))
+    if shared is not None:
+        _share_bases(engine, shared)
+    return engine
+
+
+def make_studio(engine, **config: Any):
+    """A real `Studio` (viser server) on a free port; `config`: `StudioConfig` fields."""
+    from repsam_ui.server import Studio, StudioConfig
+
+    return Studio(engine, port=0, config=StudioConfig(**config))
+
+
+# ---- waiting --------------------------------------------------------------------------------------------------
+def wait_until(predicate: Callable[[], Any], *, timeout: float = 20.0, interval: float = 0.05,
+               what: str = "condition") -> Any:
+    """Poll `predicate` until it returns something truthy (returned); AssertionError after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(interval)
+
+
+# ---- the studio's cloud ---------------------------------------------------------------------------------------
+def world(p_cam) -> np.ndarray:
+    """A point of the depth camera's frame (OpenCV axes, metres) in the studio's world frame, float64[3]."""
+    from repsam_ui import picking
+    from repsam_ui.scene_panel import CAMERA_WXYZ
+
+    return picking.quat_to_matrix(CAMERA_WXYZ) @ np.asarray(p_cam, np.float64)
+
+
+def object_point(ui) -> tuple[int, tuple[int, int]]:
+    """Index of a cloud point on a ground-truth object (the middle one of all on-object points), and its pixel."""
+    st = ui.state
+    px = st.cloud.pixels
+    on = st.frame.instances[px[:, 1], px[:, 0]] > 0
+    i = int(np.flatnonzero(on)[len(np.flatnonzero(on)) // 2])
+    return i, tuple(int(v) for v in px[i])
+
+
+def largest_object_point(ui) -> tuple[int, int]:
+    """Index of the cloud point nearest the pixel centre of the largest ground-truth object, and that object's id."""
+    st = ui.state
+    px = st.cloud.pixels
+    ids = st.frame.instances[px[:, 1], px[:, 0]]
+    obj = np.bincount(ids[ids > 0]).argmax()
+    sel = np.flatnonzero(ids == obj)
+    centre = px[sel].mean(axis=0)
+    i = sel[np.argmin(np.linalg.norm(px[sel] - centre, axis=1))]
+    return int(i), int(obj)
