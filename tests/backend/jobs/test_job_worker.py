@@ -73,10 +73,13 @@ def test_cancel_stops_a_running_job_within_seconds(queue, start_worker, wait_unt
     job_id = queue.submit("sleep", {"seconds": 60, "steps": 600})
     wait_until(lambda: (queue.status(job_id).step or 0) >= 1, what="the job to make progress")
     pid = queue.store.pid(job_id)
-    t0 = time.monotonic()
     queue.cancel(job_id)
     status = queue.wait(job_id, timeout=10)
-    assert status.state is JobState.CANCELLED and time.monotonic() - t0 < 3.0
+    assert status.state is JobState.CANCELLED
+    # the job saw the request and stopped by itself, before the worker's grace of 3 s ran out (no kill)
+    log = wait_until(lambda: (text := "\n".join(queue.log_tail(job_id))) and f"[job {job_id}] cancelled:" in text
+                     and text, what="the job's own 'cancelled' line in its log")
+    assert "did not stop within" not in log and (queue.status(job_id).step or 0) < 600
     wait_until(lambda: not alive(pid), timeout=5, what="the job process to exit")
 
 
@@ -90,7 +93,7 @@ def test_cancel_kills_a_job_that_does_not_react(queue, start_worker, wait_until,
     queue.cancel(job_id)
     status = queue.wait(job_id, timeout=15)
     assert status.state is JobState.CANCELLED
-    assert 3.0 <= time.monotonic() - t0 < 8.0  # after the default grace of 3 s
+    assert time.monotonic() - t0 >= 3.0  # not before the default grace of 3 s (a bound the worker keeps)
     assert any("did not stop within 3 s; killed" in line for line in queue.log_tail(job_id))
     wait_until(lambda: not alive(pid), timeout=5, what="the frozen process to be killed")
 

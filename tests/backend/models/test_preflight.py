@@ -4,8 +4,8 @@ config.json claims hidden_size 10^6, a PEFT adapter claiming r = 10^7 (or more t
 from __future__ import annotations
 
 import json
+import resource
 import shutil
-import time
 
 import pytest
 from transformers import SamModel
@@ -40,10 +40,11 @@ def _edit(src, dst, name, change):
 ])
 def test_an_hf_config_larger_than_its_weights_is_refused_before_allocating(hf_dir, tmp_path, change, match):
     path = _edit(hf_dir, tmp_path / "bad", "config.json", change)
-    t0 = time.perf_counter()
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB
     with pytest.raises(CheckpointError, match=match):
         load_checkpoint(path)
-    assert time.perf_counter() - t0 < 20  # built on the meta device: no 12 GB allocation first
+    grew = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak
+    assert grew < 2 * 2**20  # built on the meta device: the peak memory did not take the 12 GB allocation first
     load_checkpoint(hf_dir)  # the untouched folder still loads
 
 
