@@ -8,11 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from backend.api import Engine, EngineConfig
 from backend.data.synthetic import generate
 from repsam_ui import picking
 from repsam_ui.scene_panel import CAMERA_WXYZ
-from repsam_ui.server import Studio, StudioConfig
+from tests.helpers import SharedModels, make_engine, make_studio
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
@@ -38,19 +37,25 @@ def e2e_root(tmp_path_factory):
     return root
 
 
+@pytest.fixture(scope="session")
+def e2e_models():
+    """The browser tests' sam-tiny (with the shipped adapters), loaded once for every module's engine."""
+    return SharedModels()
+
+
 @pytest.fixture(scope="module")
-def engine(e2e_root):
+def engine(e2e_root, e2e_models):
     ws = e2e_root / "ws"
-    eng = Engine(EngineConfig(data_root=e2e_root / "data", workspace=ws,
-                              extra_roots=(ws / "annotations",)))
+    eng = make_engine(e2e_root / "data", ws, shared=e2e_models, extra_roots=(ws / "annotations",))
     eng.start_worker()
     yield eng
     eng.close()
+    e2e_models.release()
 
 
 @pytest.fixture(scope="module")
 def studio(engine):
-    s = Studio(engine, port=0, config=StudioConfig(job_poll_s=0.3))
+    s = make_studio(engine, job_poll_s=0.3)
     yield s
     s.stop()
 

@@ -2,31 +2,19 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 from pycocotools.coco import COCO
 
 from backend.jobs import kind_names
+from tests.helpers import largest_object_point
 
 pytestmark = pytest.mark.browser
-
-
-def _object_point(ui):
-    """A cloud point in the middle of the largest ground-truth object, with its pixel."""
-    st = ui.state
-    px = st.cloud.pixels
-    ids = st.frame.instances[px[:, 1], px[:, 0]]
-    obj = np.bincount(ids[ids > 0]).argmax()
-    sel = np.flatnonzero(ids == obj)
-    centre = px[sel].mean(axis=0)
-    i = sel[np.argmin(np.linalg.norm(px[sel] - centre, axis=1))]
-    return int(i), int(obj)
 
 
 def _click_object(tab, *, tries=3):
     """Click the largest object's middle; a click computed from a camera the browser was still settling (seen on a
     loaded CI host: the studio reported a click that hit nothing) is computed again from the settled camera."""
-    i, obj = _object_point(tab.ui)
+    i, obj = largest_object_point(tab.ui)
     for _ in range(tries):
         tab.wait_camera()
         x, y = tab.canvas_xy(tab.ui.state.cloud.points[i])

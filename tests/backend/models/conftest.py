@@ -5,15 +5,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from backend.models.loading import random_model
 from tests.backend.models.sam_builders import TINY_META, build_meta_sam, make_frame
+from tests.helpers import random_sam_tiny
 
 
 @pytest.fixture(scope="session")
 def tiny():
     """A random-init sam-tiny (seeded), shared read-only by the tests that don't attach adapters."""
-    torch.set_num_threads(1)
-    return random_model("sam-tiny", seed=0)
+    return random_sam_tiny(0)
 
 
 @pytest.fixture(scope="session")

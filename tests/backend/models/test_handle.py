@@ -12,11 +12,12 @@ from torch import nn
 from backend.errors import CheckpointError, ModelError
 from backend.models.cache import EmbeddingCache
 from backend.models.handle import ModelInfo
-from backend.models.loading import load_model, random_model
+from backend.models.loading import load_model
 from backend.models.predictor import SamPredictor
 from backend.models.preprocess import prepare_depth
 from backend.models.prompt import Prompt
 from tests.backend.models.sam_builders import make_frame
+from tests.helpers import random_sam_tiny
 
 
 def _lora(r: int = 4, **kw) -> LoraConfig:
@@ -29,7 +30,7 @@ def _add(handle, name: str, seed: int, **kw) -> None:
 
 
 def test_adapters_switch_without_reloading_the_base():
-    h = random_model("sam-tiny", seed=0)
+    h = random_sam_tiny(0)
     frame = make_frame(seed=3)
     base_obj, qkv_w = h.base, h.base.vision_encoder.layers[0].attn.qkv.weight.detach().clone()
     zero = SamPredictor(h, adapter=None)
@@ -64,7 +65,7 @@ def test_adapters_switch_without_reloading_the_base():
 
 
 def test_saved_adapter_loads_by_path(tmp_path):
-    h = random_model("sam-tiny", seed=0)
+    h = random_sam_tiny(0)
     base_path = tmp_path / "base.safetensors"
     save_file({k: v.detach().clone().contiguous() for k, v in h.base.state_dict().items()}, str(base_path))
     _add(h, "tuned", 7)
@@ -87,7 +88,7 @@ def test_saved_adapter_loads_by_path(tmp_path):
 
 
 def test_zero_shot_also_restores_a_trained_mask_decoder():
-    h = random_model("sam-tiny", seed=0)
+    h = random_sam_tiny(0)
     frame = make_frame(seed=8)
     p0 = SamPredictor(h, adapter=None)
     p0.set_image(frame)
@@ -119,7 +120,7 @@ class _ShiftByDepth(nn.Module):
 
 
 def test_fusion_head_is_applied_and_keyed_and_reuses_the_encoder():
-    h = random_model("sam-tiny", seed=0)
+    h = random_sam_tiny(0)
     head = _ShiftByDepth(h.spec.out_channels)
     h.add_fusion("depth", head)
     frame = make_frame(seed=6)
@@ -163,7 +164,7 @@ def test_model_info_labels_random_models():
 def test_the_project_depth_fusion_head_plugs_in():
     from backend.models.depth_fusion import DepthFusion
 
-    h = random_model("sam-tiny", seed=0)
+    h = random_sam_tiny(0)
     torch.manual_seed(0)
     h.add_fusion("repsam-depth", DepthFusion(h.spec.out_channels, width=16))
     frame = make_frame(seed=2)

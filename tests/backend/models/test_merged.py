@@ -9,7 +9,8 @@ import torch
 from backend.models.merged import leftover_adapter_modules, merged_sam
 from backend.models.adapter_config import AdapterConfig
 from backend.models.adapters import module_shapes, peft_config
-from backend.models.loading import at_input_size_handle, random_model
+from backend.models.loading import at_input_size_handle
+from tests.helpers import random_sam_tiny
 
 CONFIGS = {
     "repsam": AdapterConfig(method="repsam", ranks={b: (4 if b < 6 else 8) for b in range(12)}),
@@ -23,7 +24,7 @@ def small_with(name: str):
     """A random sam-tiny at 64 px holding adapter `name` and a LoRA (PEFT keeps one adapter type per model, so
     the LoRA is there only beside the LoRA-typed methods)."""
     torch.manual_seed(0)
-    h = at_input_size_handle(random_model("sam-tiny", seed=0), 64)
+    h = at_input_size_handle(random_sam_tiny(0), 64)
     h.add_adapter(name, peft_config(CONFIGS[name], blocks=12, total_steps=100, shapes=module_shapes(h.base)))
     if name in ("repsam", "dora"):
         h.add_adapter("other", peft_config(AdapterConfig(method="lora", rank=2), blocks=12, total_steps=100))

@@ -12,8 +12,9 @@ from transformers import SamModel
 
 from backend.errors import CheckpointError
 from backend.models.confine import SHIPPED_WEIGHTS
-from backend.models.loading import load_checkpoint, random_model
+from backend.models.loading import load_checkpoint
 from backend.models.meta_convert import convert_meta_state_dict, infer_architecture
+from tests.helpers import random_sam_tiny
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +53,7 @@ def test_an_hf_config_larger_than_its_weights_is_refused_before_allocating(hf_di
 def test_an_adapter_declaring_absurd_ranks_is_refused_before_peft_allocates(tmp_path, r, match):
     path = _edit(SHIPPED_WEIGHTS / "adapters" / "lora" / "adapter", tmp_path / "lora", "adapter_config.json",
                  lambda d: d.update(r=r))
-    handle = random_model("sam-tiny", seed=0)
+    handle = random_sam_tiny(0)
     with pytest.raises(CheckpointError, match=match):
         handle.load_adapter(path)
     assert handle.adapters == [] or not handle.adapters
