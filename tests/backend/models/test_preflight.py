@@ -4,16 +4,17 @@ config.json claims hidden_size 10^6, a PEFT adapter claiming r = 10^7 (or more t
 from __future__ import annotations
 
 import json
+import resource
 import shutil
-import time
 
 import pytest
 from transformers import SamModel
 
 from backend.errors import CheckpointError
 from backend.models.confine import SHIPPED_WEIGHTS
-from backend.models.loading import load_checkpoint, random_model
+from backend.models.loading import load_checkpoint
 from backend.models.meta_convert import convert_meta_state_dict, infer_architecture
+from tests.helpers import random_sam_tiny
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +41,11 @@ def _edit(src, dst, name, change):
 ])
 def test_an_hf_config_larger_than_its_weights_is_refused_before_allocating(hf_dir, tmp_path, change, match):
     path = _edit(hf_dir, tmp_path / "bad", "config.json", change)
-    t0 = time.perf_counter()
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB
     with pytest.raises(CheckpointError, match=match):
         load_checkpoint(path)
-    assert time.perf_counter() - t0 < 20  # built on the meta device: no 12 GB allocation first
+    grew = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak
+    assert grew < 2 * 2**20  # built on the meta device: the peak memory did not take the 12 GB allocation first
     load_checkpoint(hf_dir)  # the untouched folder still loads
 
 
@@ -51,7 +53,7 @@ def test_an_hf_config_larger_than_its_weights_is_refused_before_allocating(hf_di
 def test_an_adapter_declaring_absurd_ranks_is_refused_before_peft_allocates(tmp_path, r, match):
     path = _edit(SHIPPED_WEIGHTS / "adapters" / "lora" / "adapter", tmp_path / "lora", "adapter_config.json",
                  lambda d: d.update(r=r))
-    handle = random_model("sam-tiny", seed=0)
+    handle = random_sam_tiny(0)
     with pytest.raises(CheckpointError, match=match):
         handle.load_adapter(path)
     assert handle.adapters == [] or not handle.adapters
