@@ -98,6 +98,37 @@ def make_studio(engine, **config: Any):
     return Studio(engine, port=0, config=StudioConfig(**config))
 
 
+def checkpoint_runs_everywhere(path: Path, dataset: Path, tmp_path: Path, *, beside: tuple[str, ...] = ()) -> None:
+    """A checkpoint file of another model family is scored by `python -m backend.evaluation` (box prompts on every
+    frame of `dataset`, IoUs in [0, 1] under its path's name) and segments a frame through the Engine, side by side
+    with the models `beside` in one call (masks at the frame's size, finite scores)."""
+    import json
+
+    from backend.api import Engine, EngineConfig
+    from backend.data import open_dataset
+    from backend.evaluation.__main__ import run
+    from backend.models.prompt import Prompt
+
+    out = tmp_path / "ev"
+    assert run(["--model", str(path), "--dataset", str(dataset), "--split", "all", "--prompt", "box",
+                "--out", str(out)]) == 0
+    recs = [json.loads(line) for line in (out / "instances.jsonl").read_text().splitlines()]
+    scored = [r for r in recs if not r.get("empty")]
+    assert scored and all(0.0 <= r["iou"] <= 1.0 for r in scored) and {r["model"] for r in scored} == {str(path)}
+    frame = next(f for f in open_dataset(dataset) if (f.instances > 0).any())
+    models = (str(path), *beside)
+    engine = Engine(EngineConfig(data_root=dataset.parent, workspace=tmp_path / "ws", disk_cache=False, models=models))
+    try:
+        inst = int(np.unique(frame.instances[frame.instances > 0])[0])
+        ys, xs = np.nonzero(frame.instances == inst)
+        got = engine.segment(frame, Prompt(points=np.array([[xs[0], ys[0]]]), labels=np.ones(1, np.int64)),
+                             models=list(models))
+        assert set(got) == set(models)
+        assert all(g.masks.shape[1:] == frame.rgb.shape[:2] and np.isfinite(g.scores).all() for g in got.values())
+    finally:
+        engine.close()
+
+
 # ---- waiting --------------------------------------------------------------------------------------------------
 def wait_until(predicate: Callable[[], Any], *, timeout: float = 20.0, interval: float = 0.05,
                what: str = "condition") -> Any:

@@ -30,10 +30,12 @@ log = logging.getLogger("repsam.engine")
 
 def interactive_threads(cores: int, *, job_running: bool, load: float) -> int:
     """Torch threads for interactive work (embeddings, decoding): every core on a free machine, half of them while
-    a job of this workspace runs, one when the machine is oversubscribed (a 1-minute load average above cores + 1:
+    a job of this workspace runs, one when the machine is oversubscribed (a 1-minute load average above 2 x cores + 1:
     OpenMP's threads then wait on each other; a sam-tiny embedding of a 640x480 frame took 9.5 s on 1 thread and
-    30 s on 2 at load 16 on 2 cores)."""
-    if load > cores + 1:
+    30 s on 2 at load 16 on 2 cores). The studio's own work counts in the load (two torch threads, the server, a
+    prefetch: load 3-3.5 on 2 cores with nothing else running), so a lower bar would make it slow itself down: with
+    `cores + 1` the cached click of bench/bench_studio.py took 2.2x as long."""
+    if load > 2 * cores + 1:
         return 1
     return max(1, cores // 2) if job_running else cores
 

@@ -3,25 +3,12 @@
 from __future__ import annotations
 
 import os
-import time
 from typing import Any, Callable
 
 import pytest
 
 from backend.jobs import JobQueue, start_worker_process
-
-
-def _wait_until(predicate: Callable[[], Any], *, timeout: float = 20.0, interval: float = 0.05,
-                what: str = "condition") -> Any:
-    """Poll `predicate` until it returns something truthy; fail the test after `timeout` s."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(interval)
+from tests.helpers import wait_until as _wait_until
 
 
 def pid_alive(pid: int) -> bool:

@@ -3,24 +3,21 @@ the model-agnostic propagation of a clip (the random-weight `sam2-toy` of Meta's
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest
 import torch
 
 from backend.analysis.layer_shift import AnalysisConfig, paired_layer_similarity
-from backend.api import Engine, EngineConfig
 from backend.data import open_dataset
 from backend.data.synthetic.generate import generate
-from backend.evaluation.__main__ import run
 from backend.models.loading import load_model
 from backend.models.predictor import SamPredictor
-from backend.models.prompt import Prompt
 from backend.sequences import dataset_sequences
 from backend.sequences.carry import mask_to_logits
 from backend.sequences.protocol import ground_truth, run_protocol
 from tests.backend.models.sam2_builders import build_meta_sam2
+from tests.helpers import checkpoint_runs_everywhere
 from tests.fixtures.sequences import make_ycbv_video
 
 pytestmark = pytest.mark.slow  # Meta's model, a dataset evaluation and a 4-frame clip: ~20 s on a shared CPU
@@ -40,23 +37,7 @@ def tabletop(tmp_path_factory):
 
 
 def test_engine_and_evaluation_run_sam2(pt, tabletop, tmp_path):
-    out = tmp_path / "ev"
-    assert run(["--model", str(pt), "--dataset", str(tabletop), "--split", "all", "--prompt", "box",
-                "--out", str(out)]) == 0
-    recs = [json.loads(line) for line in (out / "instances.jsonl").read_text().splitlines()]
-    scored = [r for r in recs if not r.get("empty")]
-    assert scored and all(0.0 <= r["iou"] <= 1.0 for r in scored) and {r["model"] for r in scored} == {str(pt)}
-    frame = next(f for f in open_dataset(tabletop) if (f.instances > 0).any())
-    engine = Engine(EngineConfig(data_root=tabletop.parent, workspace=tmp_path / "ws", disk_cache=False,
-                                 models=(str(pt), "random:sam-tiny")))
-    try:
-        ys, xs = np.nonzero(frame.instances > 0)
-        got = engine.segment(frame, Prompt(points=np.array([[xs[0], ys[0]]]), labels=np.ones(1, np.int64)),
-                             models=[str(pt), "random:sam-tiny"])
-        assert set(got) == {str(pt), "random:sam-tiny"}  # side by side with a SAM in one call
-        assert all(g.masks.shape[1:] == frame.rgb.shape[:2] and np.isfinite(g.scores).all() for g in got.values())
-    finally:
-        engine.close()
+    checkpoint_runs_everywhere(pt, tabletop, tmp_path, beside=("random:sam-tiny",))
 
 
 def test_paired_cka_of_sam2_with_itself_is_one_per_block(pt, tabletop):
