@@ -50,7 +50,8 @@ class Variant:
 
 BASELINES = ("zero-shot", "full", "lora", "dora", "adalora", "vera", "bottleneck-adapter")
 # the study's rows (the `study` design): the positive control first, then every encoder adapter
-STUDY_BASELINES = ("zero-shot", "decoder-only", "full", "dora", "adalora", "vera", "bottleneck-adapter")
+STUDY_BASELINES = ("zero-shot", "decoder-only", "full", "dora", "adalora", "vera", "bottleneck-adapter",
+                   "sam-adapter-chen")  # Chen et al. 2023: added after the round-one cells, a descriptive row
 DESIGNS = ("classic", "study", "study2")
 # study2 (issue 34): the paper's rule verbatim and the calibrated rule, each against uniform LoRA at its own budget,
 # its ranks inverted and shuffled (three permutations), proportional, the control and LoRA r 8; the edge-loss sweep

@@ -35,7 +35,8 @@ def test_study_rows():
     rows = {v.label: v for v in variants(design="study", main_methods=SUITES["study"].main_methods)}
     main_rows = {k for k, v in rows.items() if "main" in v.tables}
     assert main_rows == {"zero-shot", "decoder-only", "LoRA r 8", "LoRA at plan budget", "repsam-rgb", "ranks: inverted", "ranks: shuffled",
-                         "ranks: proportional", "dora", "adalora", "vera", "bottleneck-adapter", "full"}
+                         "ranks: proportional", "dora", "adalora", "vera", "bottleneck-adapter", "full",
+                         "sam-adapter-chen"}
     assert all(not rows[k].depth and rows[k].edge_weight == 0 for k in main_rows)  # only the encoder differs
     abl = {k: v for k, v in rows.items() if "main" not in v.tables}
     assert {(v.depth, v.edge_weight) for v in abl.values()} == {(True, 0.0), (False, 0.5), (True, 0.5), (True, 0.25),
