@@ -29,10 +29,12 @@ GOAL = 0.75
 
 
 def commit_of(tree: Path) -> str:
-    """The commit checked out in `tree` (short hash; '+dirty' when it has uncommitted changes to tracked files)."""
+    """The commit checked out in `tree` (short hash; '+dirty' when tracked files outside bench/results/ have
+    uncommitted changes: the benches rewrite their own JSON there)."""
     head = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                           check=True).stdout.strip()
-    dirty = subprocess.run(["git", "-C", str(tree), "diff", "--quiet", "HEAD"], check=False).returncode != 0
+    dirty = subprocess.run(["git", "-C", str(tree), "diff", "--quiet", "HEAD", "--", ".",
+                            ":(exclude)bench/results"], check=False).returncode != 0
     return head + ("+dirty" if dirty else "")
 
 

@@ -957,20 +957,15 @@ def speed(shipped: Shipped) -> list[str]:
 
 
 def sequences(shipped: Shipped) -> list[str]:
-    """The Sequences section (scripts/sequence_tables.py, loaded from this file's folder)."""
+    """The Sequences section (scripts/sequence_tables.py)."""
+    return _script("sequence_tables").section(lambda ids: stamp(shipped, ids), RESULTS / "sequences" / "sequences.json")
+
+
+def _script(name: str):
+    """scripts/<name>.py (a section's tables), loaded from this file's folder."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("sequence_tables", Path(__file__).with_name("sequence_tables.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.section(lambda ids: stamp(shipped, ids), RESULTS / "sequences" / "sequences.json")
-
-
-def _signal_tables():
-    """scripts/signal_tables.py, loaded from this file's folder."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("signal_tables", Path(__file__).with_name("signal_tables.py"))
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -978,7 +973,7 @@ def _signal_tables():
 
 def signals(shipped: Shipped) -> list[str]:
     """The Failure signals section (scripts/signal_tables.py)."""
-    return _signal_tables().section(lambda ids: stamp(shipped, ids), RESULTS / "signals" / "summary.json")
+    return _script("signal_tables").section(lambda ids: stamp(shipped, ids), RESULTS / "signals" / "summary.json")
 
 
 def backends(shipped: Shipped) -> list[str]:
@@ -1091,9 +1086,11 @@ def results_doc(shipped: Shipped) -> str:
               "- [Layer-wise domain CKA](#layer-wise-domain-cka)", "- [Experiment suite](#experiment-suite)",
               "- [Annotation effort](#annotation-effort)", "- [Failure signals](#failure-signals)",
               "- [Grasping](#grasping)", "- [Sequences](#sequences)",
-              "- [Engine speed](#engine-speed)", "- [CPU backends](#cpu-backends)"],
+              "- [Engine speed](#engine-speed)", "- [Studio interaction](#studio-interaction)",
+              "- [CPU backends](#cpu-backends)"],
              quality(shipped), adapters(shipped), cka(shipped), experiments(shipped), effort(shipped),
-             signals(shipped), grasping(shipped), sequences(shipped), speed(shipped), backends(shipped)]
+             signals(shipped), grasping(shipped), sequences(shipped), speed(shipped), _script("studio_tables").section(),
+             backends(shipped)]
     return "\n\n".join("\n".join(p).strip("\n") for p in parts) + "\n"
 
 
@@ -1111,7 +1108,7 @@ def readme_block(shipped: Shipped) -> str:
                              "each domain's test split: [docs/results.md](docs/results.md#shipped-adapters).",
                        *adapters(shipped, headline=True),
                        *_effort_headline(),
-                       *_signal_tables().headline(RESULTS / "signals" / "summary.json"),
+                       *_script("signal_tables").headline(RESULTS / "signals" / "summary.json"),
                        "Every measured table (zero-shot quality, CKA, the study, the five-seed `synthetic` suite"
                        + (" (**STALE**: retired weights, superseded by the study)" if stale else "")
                        + ", grasping, speed), each stamped with its weights (a table made on retired weights is "
