@@ -7,6 +7,7 @@ head attached).
     load_model("/ckpt/sam-vit-base")                # a local Hugging Face directory
     load_model("/ckpt/sam_hq_vit_b.pth")            # HQ-SAM's checkpoint (SysCV/sam-hq), converted on load
     load_model("/ckpt/sam2.1_hiera_tiny.pt")        # Meta's SAM 2 / 2.1 checkpoint, converted on load
+    load_model("/ckpt/mobile_sam.pt")               # MobileSAM's checkpoint (TinyViT encoder), converted on load
     load_model("random:sam-vit-b", seed=0)          # random init, labelled as such (tests, benchmarks)
 
 The architecture of a checkpoint is read off its tensor shapes (`meta_convert.infer_architecture`), so custom
@@ -36,6 +37,9 @@ from backend.models.hq_model import HQSamModel
 from backend.models.hq_sam import convert_hq_state_dict, hq_architecture, is_hq_layout
 from backend.models.preflight import check_hf_dir
 from backend.models.meta_convert import Architecture, convert_meta_state_dict, infer_architecture, is_meta_layout
+from backend.models.mobile_sam import MobileSamModel
+from backend.models.mobile_sam_convert import (convert_mobile_sam_state_dict, is_mobile_sam_layout,
+                                               is_mobile_sam_official, mobile_sam_architecture)
 from backend.models.registry import MODELS, ConvStem, build_model, model_spec
 from backend.models.run_folder import RunPaths, is_run_folder, read_run_model
 from backend.models.sam2_convert import convert_sam2_state_dict, is_sam2_layout, is_sam2_meta_layout, sam2_architecture
@@ -49,12 +53,14 @@ RANDOM_PREFIX = "random:"
 EMBEDDED = "sam-tiny"
 META_FILES = {"sam-vit-b": "sam_vit_b", "sam-vit-l": "sam_vit_l", "sam-vit-h": "sam_vit_h",
               "sam-hq-vit-b": "sam_hq_vit_b", "sam-hq-vit-l": "sam_hq_vit_l", "sam-hq-vit-h": "sam_hq_vit_h",
-              **{f"sam2-hiera-{s}": f"sam2*_hiera_{s.replace('-', '_')}" for s in ("tiny", "small", "base-plus", "large")}}
+              **{f"sam2-hiera-{s}": f"sam2*_hiera_{s.replace('-', '_')}" for s in ("tiny", "small", "base-plus", "large")},
+              "mobile-sam": "mobile_sam"}
 """Prefix (a glob) of the released checkpoint names per model (Meta's sam_vit_b_01ec64.pth, SysCV's sam_hq_vit_b.pth,
-Meta's sam2.1_hiera_tiny.pt, ...)."""
+Meta's sam2.1_hiera_tiny.pt, MobileSAM's mobile_sam.pt, ...)."""
 HF_DIRS = {"sam-vit-b": "sam-vit-base", "sam-vit-l": "sam-vit-large", "sam-vit-h": "sam-vit-huge",
            "sam-hq-vit-b": "sam-hq-vit-base", "sam-hq-vit-l": "sam-hq-vit-large", "sam-hq-vit-h": "sam-hq-vit-huge",
-           **{f"sam2-hiera-{s}": f"sam2.1-hiera-{s}" for s in ("tiny", "small", "base-plus", "large")}}
+           **{f"sam2-hiera-{s}": f"sam2.1-hiera-{s}" for s in ("tiny", "small", "base-plus", "large")},
+           "mobile-sam": "mobile-sam"}
 
 
 def _fingerprint(*paths: Path) -> str:
@@ -162,6 +168,10 @@ def _fill_tied(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 
 
 def _build(arch: Architecture) -> SamModel:
+    if arch.spec.family == "mobile-sam":
+        model = MobileSamModel(arch.config, arch.spec.tinyvit)
+        model.repsam_spec = arch.spec  # type: ignore[attr-defined]
+        return model.eval()
     if arch.spec.family == "sam2":
         model = Sam2ImageModel(arch.config)
         model.repsam_spec = arch.spec  # type: ignore[attr-defined]
@@ -256,7 +266,7 @@ def _from_state(state: dict[str, torch.Tensor], path: Path) -> tuple[SamModel, A
     """Build the model a transformers-layout state dict's shapes describe (SamModel or HQSamModel) and load it."""
     try:
         arch = hq_architecture(state) if is_hq_layout(state) else sam2_architecture(state) if is_sam2_layout(state) \
-            else infer_architecture(state)
+            else mobile_sam_architecture(state) if is_mobile_sam_layout(state) else infer_architecture(state)
     except CheckpointError as e:
         raise CheckpointError(f"{path}: {e}") from e
     model = _build(arch)
@@ -280,7 +290,9 @@ def load_checkpoint(path: str | Path) -> tuple[SamModel, Architecture]:
     if path.is_dir():
         return _load_hf_dir(path)
     state = _read_state(path)
-    if is_sam2_meta_layout(state):
+    if is_mobile_sam_official(state):  # before Meta's: its keys start with image_encoder. too
+        state = convert_mobile_sam_state_dict(state)
+    elif is_sam2_meta_layout(state):
         state = convert_sam2_state_dict(state)
     elif is_meta_layout(state) and is_hq_layout(state):
         state = convert_hq_state_dict(state)

@@ -1,5 +1,6 @@
-"""Registry of SAM builders: the embedded `sam-tiny`, the real SAM sizes (ViT-B/L/H), HQ-SAM on each of them, and
-SAM 2's Hiera sizes (tiny/small/base-plus/large, plus `sam2-toy`, a random-weight size for tests).
+"""Registry of SAM builders: the embedded `sam-tiny`, the real SAM sizes (ViT-B/L/H), HQ-SAM on each of them,
+SAM 2's Hiera sizes (tiny/small/base-plus/large, plus `sam2-toy`, a random-weight size for tests) and MobileSAM
+(`mobile-sam`, its TinyViT-5M, plus `mobile-sam-toy` for tests).
 
 Every builder returns a transformers `SamModel` whose module names are those of Meta's SAM
 (`vision_encoder.layers.N.attn.qkv`, `.attn.proj`, `mask_decoder.*`), so PEFT and the layer-wise analysis work
@@ -16,8 +17,10 @@ from transformers import SamConfig, SamMaskDecoderConfig, SamModel, SamPromptEnc
 
 from backend.errors import ModelError
 from backend.models.hq_model import HQSamModel, hq_config
+from backend.models.mobile_sam import MobileSamModel, mobile_sam_config
 from backend.models.refine import GuidedRefineConfig
 from backend.models.sam2_model import SAM2_PATCH, Sam2ImageModel, Sam2Shape, sam2_config
+from backend.models.tinyvit import TinyVitShape
 
 __all__ = ["ModelSpec", "MODELS", "model_spec", "sam_config", "build_model", "ConvStem", "INIT_STD", "FOURIER_SCALE"]
 
@@ -27,7 +30,7 @@ INIT_STD = 0.02  # SamVisionConfig.initializer_range defaults to 1e-10, which le
 # Loaded checkpoints overwrite it, but a randomly initialised model then encodes every point and box as
 # ~100 cycles across the image, a positional hash the decoder cannot learn to localise with.
 FOURIER_SCALE = 1.0
-FAMILIES = ("sam", "sam-hq", "sam2")
+FAMILIES = ("sam", "sam-hq", "sam2", "mobile-sam")
 
 
 @dataclass(frozen=True)
@@ -46,8 +49,11 @@ class ModelSpec:
             frame pixels a logit at 640x480.
         family: `sam` (transformers `SamModel`) or `sam-hq` (HQ-SAM: `backend.models.hq_sam.HQSamModel`, SAM's
             ViT with the HQ mask decoder) or `sam2` (SAM 2: `backend.models.sam2_model.Sam2ImageModel`; the ViT fields
-            then describe its Hiera's first stage, and `sam2` holds all its sizes).
+            then describe its Hiera's first stage, and `sam2` holds all its sizes) or `mobile-sam` (MobileSAM:
+            `backend.models.mobile_sam.MobileSamModel`, a TinyViT encoder with SAM's prompt encoder and decoder; the
+            ViT fields then describe its first attention stage and its attention blocks, `tinyvit` holds all sizes).
         sam2: the sizes of a SAM 2 model (family `sam2` only).
+        tinyvit: the encoder sizes of a MobileSAM (family `mobile-sam` only).
     """
 
     name: str
@@ -65,12 +71,15 @@ class ModelSpec:
     mask_refine: GuidedRefineConfig | None = None
     family: str = "sam"
     sam2: Sam2Shape | None = None
+    tinyvit: TinyVitShape | None = None
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
             raise ValueError(f"ModelSpec.family must be one of {FAMILIES}, got {self.family!r}")
         if (self.family == "sam2") != (self.sam2 is not None):
             raise ValueError("ModelSpec.sam2 (the SAM 2 sizes) is required for family 'sam2' and only for it")
+        if (self.family == "mobile-sam") != (self.tinyvit is not None):
+            raise ValueError("ModelSpec.tinyvit (the TinyViT sizes) is required for family 'mobile-sam' and only for it")
 
     @property
     def grid(self) -> int:
@@ -136,6 +145,25 @@ MODELS["sam2-toy"] = sam2_spec(
     "SAM 2 architecture at test size (Hiera 16-128 wide, 5 blocks, 256 px); random weights only (tests, benchmarks)")
 
 
+def mobile_sam_spec(name: str, shape: TinyVitShape, decoder_mlp: int, description: str) -> ModelSpec:
+    """The ModelSpec of a MobileSAM shape (its ViT-style fields describe the first attention stage; `blocks` counts
+    the attention blocks, which LoRA and the CKA analysis see)."""
+    return ModelSpec(name, hidden=shape.dims[1], blocks=sum(shape.depths[1:]), heads=shape.heads[0], global_attn=(),
+                     image_size=shape.image_size, patch=shape.patch, out_channels=shape.d_model, window=shape.windows[0],
+                     conv_stem=False, decoder_mlp=decoder_mlp, description=description, family="mobile-sam",
+                     tinyvit=shape)
+
+
+MODELS["mobile-sam"] = mobile_sam_spec(  # MobileSAM's build_sam_vit_t: tiny_vit_5m with the last merge at stride 1
+    "mobile-sam", TinyVitShape(), 2048,
+    "MobileSAM (TinyViT-5M encoder distilled from SAM ViT-H + SAM's decoder); weights cannot be downloaded here: "
+    "start with --model /path/to/mobile_sam.pt")
+MODELS["mobile-sam-toy"] = mobile_sam_spec(
+    "mobile-sam-toy", TinyVitShape(dims=(16, 32, 48, 64), depths=(1, 1, 2, 1), heads=(1, 2, 2), windows=(7, 7, 7),
+                                   d_model=32, image_size=256), 64,
+    "MobileSAM architecture at test size (TinyViT 16-64 wide, 5 blocks, 256 px); random weights only (tests)")
+
+
 def model_spec(name: str) -> ModelSpec:
     """The registered spec of `name`; `ModelError` listing the known names otherwise."""
     if name not in MODELS:
@@ -195,8 +223,17 @@ def _init_stem(stem: nn.Module) -> None:
             nn.init.zeros_(m.bias)
 
 
+def _fixed_fourier(model: SamModel, device: str | torch.device) -> None:
+    pe = model.shared_image_embedding.positional_embedding
+    if str(device) != "meta":
+        with torch.no_grad():
+            pe.normal_(0.0, FOURIER_SCALE)
+    pe.requires_grad_(False)  # a fixed buffer in Meta's SAM
+
+
 def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
-    """A randomly initialised SamModel (HQSamModel for the `sam-hq` family, Sam2ImageModel for `sam2`) of a
+    """A randomly initialised SamModel (HQSamModel for the `sam-hq` family, Sam2ImageModel for `sam2`,
+    MobileSamModel for `mobile-sam`) of a
     registered architecture (weights are loaded separately).
 
     Args:
@@ -204,6 +241,13 @@ def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
         device: where to allocate; "meta" builds the structure without allocating memory (e.g. ViT-H checks).
     """
     spec = model_spec(name)
+    if spec.family == "mobile-sam":
+        with torch.device(device):
+            model = MobileSamModel(mobile_sam_config(spec.tinyvit, decoder_mlp=spec.decoder_mlp),  # type: ignore[arg-type]
+                                   spec.tinyvit)
+            _fixed_fourier(model, device)
+        model.repsam_spec = spec  # type: ignore[attr-defined]
+        return model.eval()
     if spec.family == "sam2":
         with torch.device(device):
             model = Sam2ImageModel(sam2_config(spec.sam2))  # type: ignore[arg-type]
@@ -219,11 +263,7 @@ def build_model(name: str, *, device: str | torch.device = "cpu") -> SamModel:
             model.vision_encoder.patch_embed.projection = ConvStem(spec.hidden, spec.patch)
             if str(device) != "meta":
                 _init_stem(model.vision_encoder.patch_embed.projection)
-        pe = model.shared_image_embedding.positional_embedding
-        if str(device) != "meta":
-            with torch.no_grad():
-                pe.normal_(0.0, FOURIER_SCALE)
-        pe.requires_grad_(False)  # a fixed buffer in Meta's SAM
+        _fixed_fourier(model, device)
     model.repsam_spec = spec  # type: ignore[attr-defined]
     return model.eval()
 
