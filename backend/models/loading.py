@@ -265,8 +265,8 @@ def _model_type(path: Path) -> str:
 def _from_state(state: dict[str, torch.Tensor], path: Path) -> tuple[SamModel, Architecture]:
     """Build the model a transformers-layout state dict's shapes describe (SamModel or HQSamModel) and load it."""
     try:
-        arch = hq_architecture(state) if is_hq_layout(state) else sam2_architecture(state) if is_sam2_layout(state) \
-            else mobile_sam_architecture(state) if is_mobile_sam_layout(state) else infer_architecture(state)
+        arch = hq_architecture(state) if is_hq_layout(state) else mobile_sam_architecture(state) \
+            if is_mobile_sam_layout(state) else sam2_architecture(state) if is_sam2_layout(state) else infer_architecture(state)
     except CheckpointError as e:
         raise CheckpointError(f"{path}: {e}") from e
     model = _build(arch)

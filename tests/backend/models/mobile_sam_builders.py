@@ -19,6 +19,7 @@ import sys
 import types
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
@@ -123,3 +124,23 @@ def official_decode(sam: Any, pixels: torch.Tensor, *, points=None, labels=None,
     sparse, dense = sam.prompt_encoder(points=(points, labels) if points is not None else None, boxes=box, masks=mask)
     return sam.mask_decoder(image_embeddings=emb, image_pe=sam.prompt_encoder.get_dense_pe(),
                             sparse_prompt_embeddings=sparse, dense_prompt_embeddings=dense, multimask_output=multimask)
+
+
+def official_predict(sam: Any, emb: torch.Tensor, geo: Any, *, points=None, labels=None, box=None, mask=None,
+                     multimask: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """MobileSAM's `SamPredictor.predict` from its image embedding `emb` float[1, 256, 64, 64] and prompts in
+    original-image pixels (our convention, mapped with `to_input_coords` as our predictor maps them; `geo`: the
+    image's `InputGeometry`): (masks bool[K, H, W], IoU predictions float[K], low-res logits float[K, 256, 256])."""
+    from backend.models.preprocess import to_input_boxes, to_input_coords
+
+    with torch.no_grad():
+        sparse, dense = sam.prompt_encoder(
+            points=None if points is None else (torch.as_tensor(to_input_coords(points, geo), dtype=torch.float32)[None],
+                                                torch.as_tensor(labels)[None]),
+            boxes=None if box is None else torch.as_tensor(to_input_boxes(box, geo), dtype=torch.float32).reshape(1, 4),
+            masks=None if mask is None else torch.as_tensor(mask)[None, None])
+        low, iou = sam.mask_decoder(image_embeddings=emb, image_pe=sam.prompt_encoder.get_dense_pe(),
+                                    sparse_prompt_embeddings=sparse, dense_prompt_embeddings=dense,
+                                    multimask_output=multimask)
+        masks = sam.postprocess_masks(low, geo.resized_hw, geo.orig_hw)[0] > sam.mask_threshold
+    return masks.numpy(), iou[0].numpy(), low[0].numpy()
