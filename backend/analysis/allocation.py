@@ -81,6 +81,9 @@ def _shapes_from_name(model: str) -> LayerShapes:
         from backend.models.targets import hiera_target_shapes
 
         return hiera_target_shapes(spec.sam2)
+    if spec.tinyvit is not None:  # TinyViT's attention blocks: each stage's width in and out (the merge widened it)
+        return {i: {"attn.qkv": (w, 3 * w), "attn.proj": (w, w)}
+                for i, (w, _, _) in enumerate(spec.tinyvit.block_shapes())}
     h = spec.hidden
     return {i: {"attn.qkv": (h, 3 * h), "attn.proj": (h, h)} for i in range(spec.blocks)}
 

@@ -27,8 +27,8 @@ from backend.analysis.images import draw_domain_subsets, draw_subsets, resolve_i
 from backend.analysis.report import (MEAN_SHIFT_DEFINITION, LayerSimilarity, LayerSimilarityReport,
                                      definition)
 from backend.analysis.taps import (Taps, batches, block_shapes, blocks, encoder_geometry, encoder_id,
-                                   find_vision_encoder, is_hiera, membership, model_label, pixels, select_tokens,
-                                   token_batch)
+                                   find_vision_encoder, is_hiera, is_staged, membership, model_label, pixels,
+                                   select_tokens, token_batch)
 from backend.errors import ConfigError, ModelError
 from backend.models.preprocess import geometry
 
@@ -109,12 +109,15 @@ def _valid_tokens(frames: Sequence, encoder: nn.Module) -> int:
 
 
 def _block_tokens(n_images: int, frames: Sequence, encoder: nn.Module, cfg: AnalysisConfig) -> int | list[int]:
-    """Tokens per seed of every block: one count for a plain ViT, one per block for a Hiera (no padding under
-    SAM 2's square resize: every token of a block's grid is valid)."""
+    """Tokens per seed of every block: one count for a plain ViT, one per block for a staged encoder (each on its
+    own grid; under SAM 2's square resize every token is valid, under a TinyViT's padded resize not)."""
     image_size, _, n_tok, _, _ = encoder_geometry(encoder)
-    if not is_hiera(encoder):
+    if not is_staged(encoder):
         return _token_count(n_images, n_tok, cfg, _valid_tokens(frames, encoder))
-    return [_token_count(n_images, s.grid ** 2, cfg, s.grid ** 2) for s in block_shapes(encoder)]
+    geo = geometry(frames[0].rgb.shape[:2], image_size, square=is_hiera(encoder))
+    return [_token_count(n_images, s.grid ** 2, cfg, len(select_tokens(geo, image_size // s.grid, tokens="valid",
+                                                                        keep=None, seed=0, stream=0, image=0)))
+            for s in block_shapes(encoder)]
 
 
 def _stage_config(encoder: nn.Module) -> dict[str, Any]:

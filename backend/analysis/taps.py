@@ -6,7 +6,9 @@ in the padding ("valid" tokens, the default) and optionally keeps a fixed random
 
 A SAM 2 Hiera encoder's blocks differ in width and token grid from stage to stage (`block_shapes`): each block's
 tokens are selected on its own grid (`Taps` takes one `TokenBatch` per grid side), and its input is SAM 2's square
-resize (no padding: every token is valid).
+resize (no padding: every token is valid). MobileSAM's TinyViT (`backend.models.tinyvit`) is staged too: its
+attention blocks (`.backbone.blocks`, three stages of their own widths and grids) are the blocks tapped, its input
+is SAM's padded resize, and its first stage (MBConv convolutions, no attention) is not tapped.
 """
 
 from __future__ import annotations
@@ -24,12 +26,18 @@ from backend.errors import DatasetError, ModelError
 from backend.models.preprocess import InputGeometry, prepare_image
 
 __all__ = ["find_vision_encoder", "model_label", "encoder_id", "Taps", "TokenBatch", "blocks", "encoder_geometry", "select_tokens", "token_batch", "pixels",
-           "batches", "membership", "BlockShape", "block_shapes", "is_hiera"]
+           "batches", "membership", "BlockShape", "block_shapes", "is_hiera", "is_staged"]
+
+
+def is_staged(encoder: nn.Module) -> bool:
+    """True for an encoder whose blocks change shape by stage, under `.backbone.blocks` (SAM 2's Hiera,
+    MobileSAM's TinyViT)."""
+    return hasattr(getattr(encoder, "backbone", None), "blocks")
 
 
 def is_hiera(encoder: nn.Module) -> bool:
-    """True for SAM 2's vision encoder (a Hiera backbone under `.backbone.blocks`)."""
-    return hasattr(getattr(encoder, "backbone", None), "blocks")
+    """True for SAM 2's vision encoder (a Hiera backbone under `.backbone.blocks`; its input is a square resize)."""
+    return is_staged(encoder) and not hasattr(encoder, "tinyvit_shape")
 
 
 def find_vision_encoder(model: Any) -> nn.Module:
@@ -37,11 +45,11 @@ def find_vision_encoder(model: Any) -> nn.Module:
     seen = 0
     while seen < 4 and model is not None:
         enc = getattr(model, "vision_encoder", None)
-        if isinstance(enc, nn.Module) and (hasattr(enc, "layers") or is_hiera(enc)):
+        if isinstance(enc, nn.Module) and (hasattr(enc, "layers") or is_staged(enc)):
             return enc
         if isinstance(model, nn.Module):
             for name, mod in model.named_modules():
-                if name.endswith("vision_encoder") and (hasattr(mod, "layers") or is_hiera(mod)):
+                if name.endswith("vision_encoder") and (hasattr(mod, "layers") or is_staged(mod)):
                     return mod
         nxt = getattr(model, "model", None)
         model, seen = (nxt if nxt is not None else getattr(model, "base", None)), seen + 1
@@ -76,8 +84,8 @@ def encoder_id(encoder: nn.Module) -> int:
 
 
 def blocks(encoder: nn.Module) -> list[nn.Module]:
-    """The encoder's transformer blocks in order (SAM's ViT layers, or SAM 2's Hiera blocks)."""
-    return list(encoder.backbone.blocks) if is_hiera(encoder) else list(encoder.layers)
+    """The encoder's transformer blocks in order (SAM's ViT layers, SAM 2's Hiera blocks, TinyViT's attention blocks)."""
+    return list(encoder.backbone.blocks) if is_staged(encoder) else list(encoder.layers)
 
 
 @dataclass(frozen=True)
@@ -92,8 +100,10 @@ class BlockShape:
 
 def block_shapes(encoder: nn.Module) -> list[BlockShape]:
     """Every block's output shape, in order. A Hiera stage's first block pools its input (grid / 2 from stage 2
-    on) and widens it (x 2), so the blocks of one stage share a shape."""
-    if not is_hiera(encoder):
+    on) and widens it (x 2), so the blocks of one stage share a shape. A TinyViT says its blocks' shapes."""
+    if hasattr(encoder, "block_shapes"):  # MobileSAM's TinyViT: stages 1-3 are its attention stages
+        return [BlockShape(w, g, s) for w, g, s in encoder.block_shapes()]  # TinyViT's own stage numbers
+    if not is_staged(encoder):
         cfg = encoder.config
         return [BlockShape(int(cfg.hidden_size), cfg.image_size // cfg.patch_size, 0)] * len(blocks(encoder))
     b = encoder.backbone.config
@@ -109,9 +119,9 @@ def encoder_geometry(encoder: nn.Module) -> tuple[int, int, int, int, torch.devi
     """(input side px, patch size px, tokens per image, hidden width, device) of a SAM vision encoder (for a
     Hiera: of its first stage; `block_shapes` has every block's)."""
     device = next(encoder.parameters()).device
-    if is_hiera(encoder):
+    if is_staged(encoder):
         first = block_shapes(encoder)[0]
-        size = int(encoder.backbone.config.image_size[0])
+        size = int(getattr(encoder, "input_size", 0)) or int(encoder.backbone.config.image_size[0])
         return size, size // first.grid, first.grid ** 2, first.width, device
     cfg = encoder.config
     grid = cfg.image_size // cfg.patch_size

@@ -59,11 +59,17 @@ def apply_method(model: nn.Module, cfg: AdapterConfig, *, total_steps: int, seed
         total_steps: steps of the run (AdaLoRA's schedule).
         seed: torch seed of the adapter initialisation (LoRA A, VeRA projections, bottleneck adapter down).
     """
+    method = get_method(cfg.method)
+    if method.vit_only and not hasattr(sam_model(model).vision_encoder, "layers"):
+        name = getattr(getattr(model, "repsam_spec", None), "name", type(sam_model(model)).__name__)
+        raise ConfigError(f"AdapterConfig.method {cfg.method!r} hooks into SAM's plain ViT blocks, which {name} does "
+                          "not have (its encoder's blocks change width by stage): use a PEFT method on the blocks' "
+                          f"attention ({', '.join(PEFT_METHODS)}), decoder-only or full fine-tuning")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         for p in model.parameters():
             p.requires_grad_(False)
-        out = get_method(cfg.method).attach(model, cfg, total_steps=total_steps)
+        out = method.attach(model, cfg, total_steps=total_steps)
     if out is not model:
         out.repsam_spec = getattr(model, "repsam_spec", None)  # type: ignore[attr-defined]
     return out

@@ -89,6 +89,9 @@ def at_input_size(model, image_size: int):
                               f"and at least {4 * patch} px")
     if int(vc.image_size) == image_size:
         return model
+    if hasattr(model, "tinyvit_shape"):
+        raise CheckpointError(f"MobileSAM runs at its own {int(vc.image_size)} px input only (its TinyViT's stage "
+                              f"grids are fixed by it); {image_size} px is not supported")
     config = copy.deepcopy(model.config)
     config.vision_config.image_size = image_size
     pc = config.prompt_encoder_config

@@ -49,6 +49,8 @@ class Method:
         high_lr: trains so few parameters that its paper uses a far larger lr (VeRA: the study's own lr grid).
         all_weights: trains every weight (full fine-tuning: memory estimates are lower bounds).
         in_studio: offered in the studio's fine-tune form.
+        vit_only: hooks into SAM's plain ViT (`vision_encoder.layers`, its patch embedding): refused on staged
+            encoders (SAM 2's Hiera, MobileSAM's TinyViT), whose blocks change width by stage.
     """
 
     name: ClassVar[str] = ""
@@ -63,6 +65,7 @@ class Method:
     high_lr: ClassVar[bool] = False
     all_weights: ClassVar[bool] = False
     in_studio: ClassVar[bool] = True
+    vit_only: ClassVar[bool] = False
 
     def check(self, cfg: AdapterConfig) -> None:
         """Method-specific validation of a config (torch-free; `ConfigError` naming the field)."""

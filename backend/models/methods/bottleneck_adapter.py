@@ -19,6 +19,7 @@ if TYPE_CHECKING:
 
 class BottleneckAdapter(Method):
     name = "bottleneck-adapter"
+    vit_only = True
     label = "bottleneck adapter"
     order = 80
     size_field = "adapter_width"

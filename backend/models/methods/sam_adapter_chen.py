@@ -29,6 +29,7 @@ WEIGHTS, META = "sam_adapter_chen.safetensors", "sam_adapter_chen.json"
 
 class SAMAdapterChen(Method):
     name = "sam-adapter-chen"
+    vit_only = True
     label = "SAM-Adapter (Chen 2023)"
     order = 90
 
