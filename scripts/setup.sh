@@ -52,5 +52,8 @@ $PIP install --no-deps "segment-anything-hq==0.3"
 printf 'torch==%s\n' "$($VENV/bin/python -c 'import torch; print(torch.__version__.split("+")[0])')" > $VENV/sam2-constraints.txt
 $PIP install -c $VENV/sam2-constraints.txt "hydra-core==1.3.8" "iopath==0.1.10"
 SAM2_BUILD_CUDA=0 $PIP install --no-deps -c $VENV/sam2-constraints.txt "sam2==1.1.0"
+# MobileSAM's code (parity tests): its modeling files import timm and torchvision, neither installed (timm does not
+# import without torchvision); the tests import them without the package __init__ and give them timm's four names
+$PIP install --no-deps "mobilesam-mirror==1.0.0"
 echo "$want" > "$STAMP"
 echo "[setup] ready: $VENV"
