@@ -350,9 +350,8 @@ def load_model(name_or_path: str | os.PathLike, *, adapter: str | os.PathLike | 
             else:
                 raise CheckpointError(
                     f"no local weights for {key}{f' in {weights_dir}' if weights_dir else ''}: weights cannot be "
-                    f"downloaded here, so pass the path of the released {META_FILES[key]}*.pth or of a Hugging Face "
-                    f"directory ({HF_DIRS[key]}) - or use `random:{key}` for a random-init model"
-                )
+                    f"downloaded here, so pass the path of the released {META_FILES[key]}*.pt(h) or of a Hugging Face "
+                    f"directory ({HF_DIRS[key]}) - or use `random:{key}` for a random-init model")
         else:
             handle = _from_path(path, device=device, kind="embedded" if key == EMBEDDED else "real")
     elif Path(key).expanduser().exists() or any(s in key for s in ("/", os.sep, ".pth", ".safetensors")):

@@ -1,5 +1,6 @@
 """Where the encoder adapters go: the attention `qkv` / `proj` Linears of every image-encoder block, for SAM's ViT
-(`vision_encoder.layers.N.attn.*`) and SAM 2's Hiera (`vision_encoder.backbone.blocks.N.attn.*`).
+(`vision_encoder.layers.N.attn.*`), SAM 2's Hiera (`vision_encoder.backbone.blocks.N.attn.*`) and MobileSAM's TinyViT
+(its attention blocks, `vision_encoder.backbone.blocks.N.attn.*`; its first stage is convolutions, with no targets).
 
 A Hiera block that opens a stage also has a bare `proj` (`blocks.N.proj`, the stage transition's widening of the
 residual) beside its `attn.proj`: the patterns here always name `attn.` so adapters never land on it. One pattern
@@ -18,7 +19,7 @@ if TYPE_CHECKING:  # torch-free at import (the method registry's regexes come fr
 __all__ = ["BLOCKS", "block_pattern", "targets_pattern", "encoder_blocks", "hiera_target_shapes"]
 
 BLOCKS = r"vision_encoder\.(?:layers|backbone\.blocks)"
-"""The image-encoder blocks' module path (regex): SAM's ViT layers or SAM 2's Hiera blocks."""
+"""The image-encoder blocks' module path (regex): SAM's ViT layers, SAM 2's Hiera blocks or TinyViT's attention blocks."""
 
 
 def block_pattern(i: int, targets: tuple[str, ...]) -> str:
@@ -33,7 +34,8 @@ def targets_pattern(targets: tuple[str, ...], blocks: list[int] | None = None) -
 
 
 def encoder_blocks(model: nn.Module) -> list[nn.Module]:
-    """The image-encoder blocks of a SamModel / Sam2ImageModel (or the vision encoder itself), in order."""
+    """The image-encoder blocks of a SamModel / Sam2ImageModel / MobileSamModel (or the vision encoder itself), in
+    order (a TinyViT's attention blocks)."""
     enc = getattr(model, "vision_encoder", model)
     backbone = getattr(enc, "backbone", None)
     return list(backbone.blocks) if backbone is not None and hasattr(backbone, "blocks") else list(enc.layers)
