@@ -10,6 +10,7 @@ from backend.errors import CheckpointError
 from backend.models.hq_sam import hq_architecture
 from backend.models.sam2_convert import sam2_architecture
 from backend.models.meta_convert import convert_meta_state_dict, infer_architecture, is_meta_layout
+from backend.models.mobile_sam_convert import mobile_sam_architecture
 from backend.models.registry import MODELS, build_model
 from tests.backend.models.sam_builders import TINY_META, build_meta_sam
 
@@ -111,7 +112,8 @@ def test_every_registered_size_infers_itself():
     for name, spec in MODELS.items():
         state = build_model(name, device="meta").state_dict()
         arch = hq_architecture(state) if spec.family == "sam-hq" else sam2_architecture(state) \
-            if spec.family == "sam2" else infer_architecture(state)
+            if spec.family == "sam2" else mobile_sam_architecture(state) if spec.family == "mobile-sam" \
+            else infer_architecture(state)
         assert arch.registry_name == name
 
 

@@ -149,3 +149,17 @@ def test_cka_cli_and_a_two_step_lora_finetune_end_to_end(tmp_path, capsys):
     pred = SamPredictor(load_model(tmp_path / "runs" / "m"))
     pred.set_image(make_frame(72, 96, seed=3))
     assert pred.predict(Prompt.point(40, 30)).masks.shape == (3, 72, 96)
+
+
+def test_an_embedding_transform_applies_to_mobile_sams_plain_embedding():
+    """MobileSAM's embedding is SAM's (nothing packed into it): depth fusion and other transforms take it."""
+    from backend.models.predictor import SamPredictor
+    from backend.models.prompt import Prompt
+
+    handle = load_model("random:mobile-sam-toy")
+    frame = make_frame(72, 96, seed=1)
+    plain, scaled = SamPredictor(handle), SamPredictor(handle, embedding_transform=lambda e, f: 2.0 * e)
+    plain.set_image(frame), scaled.set_image(frame)
+    a, b = plain.predict(Prompt.point(40, 30)), scaled.predict(Prompt.point(40, 30))
+    assert handle.embedding_channels == handle.output_channels == 32
+    assert not np.allclose(a.low_res_logits, b.low_res_logits)
