@@ -98,10 +98,12 @@ def make_studio(engine, **config: Any):
     return Studio(engine, port=0, config=StudioConfig(**config))
 
 
-def checkpoint_runs_everywhere(path: Path, dataset: Path, tmp_path: Path, *, beside: tuple[str, ...] = ()) -> None:
+def checkpoint_runs_everywhere(path: Path, dataset: Path, tmp_path: Path, *, beside: tuple[str, ...] = (),
+                               listed: bool = False) -> None:
     """A checkpoint file of another model family is scored by `python -m backend.evaluation` (box prompts on every
     frame of `dataset`, IoUs in [0, 1] under its path's name) and segments a frame through the Engine, side by side
-    with the models `beside` in one call (masks at the frame's size, finite scores)."""
+    with the models `beside` in one call (masks at the frame's size, finite scores); `listed`: the Engine's model
+    list offers them all too."""
     import json
 
     from backend.api import Engine, EngineConfig
@@ -119,6 +121,8 @@ def checkpoint_runs_everywhere(path: Path, dataset: Path, tmp_path: Path, *, bes
     models = (str(path), *beside)
     engine = Engine(EngineConfig(data_root=dataset.parent, workspace=tmp_path / "ws", disk_cache=False, models=models))
     try:
+        if listed:
+            assert set(models) <= {e.name for e in engine.list_models()}
         inst = int(np.unique(frame.instances[frame.instances > 0])[0])
         ys, xs = np.nonzero(frame.instances == inst)
         got = engine.segment(frame, Prompt(points=np.array([[xs[0], ys[0]]]), labels=np.ones(1, np.int64)),

@@ -36,32 +36,11 @@ def pt(tmp_path_factory):
 
 @pytest.mark.slow  # the published size at 1024 px: ~5 s per embedding on a shared CPU
 def test_engine_and_evaluation_run_mobile_sam_from_its_pt(pt, tmp_path):
-    from backend.api import Engine, EngineConfig
-    from backend.data import open_dataset
     from backend.data.synthetic.generate import generate
-    from backend.evaluation.__main__ import run
-    from backend.models.prompt import Prompt
+    from tests.helpers import checkpoint_runs_everywhere
 
     tabletop = generate("tabletop", 2, tmp_path / "synth" / "tabletop", seed=3, width=160, height=120)
-    out = tmp_path / "ev"
-    assert run(["--model", str(pt), "--dataset", str(tabletop), "--split", "all", "--prompt", "box",
-                "--out", str(out)]) == 0
-    recs = [json.loads(line) for line in (out / "instances.jsonl").read_text().splitlines()]
-    scored = [r for r in recs if not r.get("empty")]
-    assert scored and all(0.0 <= r["iou"] <= 1.0 for r in scored) and {r["model"] for r in scored} == {str(pt)}
-    frame = next(f for f in open_dataset(tabletop) if (f.instances > 0).any())
-    engine = Engine(EngineConfig(data_root=tabletop.parent, workspace=tmp_path / "ws", disk_cache=False,
-                                 models=(str(pt), "random:sam-tiny")))
-    try:
-        names = {e.name for e in engine.list_models()}
-        assert {str(pt), "random:sam-tiny"} <= names
-        ys, xs = np.nonzero(frame.instances > 0)
-        got = engine.segment(frame, Prompt(points=np.array([[xs[0], ys[0]]]), labels=np.ones(1, np.int64)),
-                             models=[str(pt), "random:sam-tiny"])
-        assert set(got) == {str(pt), "random:sam-tiny"}  # side by side with a SAM in one call
-        assert all(g.masks.shape[1:] == frame.rgb.shape[:2] and np.isfinite(g.scores).all() for g in got.values())
-    finally:
-        engine.close()
+    checkpoint_runs_everywhere(pt, tabletop, tmp_path, beside=("random:sam-tiny",), listed=True)
 
 
 def test_the_blocks_tapped_are_the_attention_blocks_on_their_own_grids():
