@@ -9,6 +9,7 @@ from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
 PATH = ROOT / "bench" / "results" / "signals" / "summary.json"
+COMBINED = "combined"
 ORDER = ("predicted_iou", "stability", "jitter", "depth_boundary", "depth_spread", "disagreement", "combined")
 LABEL = {"predicted_iou": "SAM's predicted IoU", "stability": "stability score", "jitter": "prompt jitter",
          "depth_boundary": "boundary on depth edges", "depth_spread": "depth MAD (lower = right)",
@@ -38,9 +39,14 @@ def verdict(d: dict[str, Any]) -> str:
     top = max(mean, key=mean.get) if mean else None
     ships = ("so it ships as the Failures tab's default ranking of unlabelled data" if d["ship_combination"] else
              "so it does NOT ship: the Failures tab ranks unlabelled data by SAM's predicted IoU")
+    rho_wins = sum(1 for e in d["domains"].values() if COMBINED in e["signals"] and "predicted_iou" in e["signals"]
+                   and (e["signals"][COMBINED]["rho"] or -2) > (e["signals"]["predicted_iou"]["rho"] or -2))
+    name = "the combination's" if top == COMBINED else f"that of {LABEL.get(top, top)}"
     return (f"The combination beats SAM's predicted IoU alone on {d['wins']} of {d['n_domains']} domains ({ships}); "
-            + (f"the signal with the highest mean Spearman ρ over the domains is {LABEL.get(top, top)} "
-               f"(ρ = {mean[top]:.2f}, predicted IoU {mean.get('predicted_iou', float('nan')):.2f})." if top else ""))
+            + (f"the highest mean Spearman ρ over the domains is {name} (ρ = {mean[top]:.2f}; predicted IoU "
+               f"{mean.get('predicted_iou', float('nan')):.2f}), and the combination's ρ is higher on {rho_wins} of "
+               f"{d['n_domains']} domains, but the rule also asks that its precision at the worst 10 % be no lower."
+               if top else ""))
 
 
 def section(stamp: Callable[[set[str]], list[str]], path: Path = PATH) -> list[str]:
