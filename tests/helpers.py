@@ -8,9 +8,11 @@ test session and only read by the tests that share it.
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -131,6 +133,41 @@ def checkpoint_runs_everywhere(path: Path, dataset: Path, tmp_path: Path, *, bes
         assert all(g.masks.shape[1:] == frame.rgb.shape[:2] and np.isfinite(g.scores).all() for g in got.values())
     finally:
         engine.close()
+
+
+# ---- reference packages imported with stand-ins ---------------------------------------------------------------
+@contextlib.contextmanager
+def stand_in_modules(modules: dict[str, Any]) -> Iterator[None]:
+    """Put `modules` (name -> module) into sys.modules for the block (a reference package's imports that cannot be
+    installed here, e.g. torchvision or timm), then restore what was there before, or remove them."""
+    saved = {k: sys.modules.get(k) for k in modules}
+    sys.modules.update(modules)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                sys.modules.pop(k, None)
+            else:
+                sys.modules[k] = v
+
+
+def block_output_shapes(blocks: Any, image_size: int = 256) -> list[tuple[int, ...]]:
+    """The per-sample output shape of each encoder block (forward hooks) when its encoder runs on one random
+    float[1, 3, image_size, image_size] image; `blocks`: (encoder, its list of blocks)."""
+    import torch
+
+    enc, mods = blocks
+    seen: dict[int, tuple[int, ...]] = {}
+    hooks = [b.register_forward_hook(lambda m, a, o, i=i: seen.__setitem__(i, tuple(o.shape[1:])))
+             for i, b in enumerate(mods)]
+    try:
+        with torch.no_grad():
+            enc(torch.randn(1, 3, image_size, image_size))
+    finally:
+        for h in hooks:
+            h.remove()
+    return [seen[i] for i in range(len(mods))]
 
 
 # ---- waiting --------------------------------------------------------------------------------------------------

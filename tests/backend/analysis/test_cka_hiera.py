@@ -23,6 +23,7 @@ from backend.models.registry import MODELS, build_model
 from backend.models.targets import hiera_target_shapes
 from tests.backend.analysis.test_cli import _png_folder
 from tests.backend.models.sam_builders import make_frame
+from tests.helpers import block_output_shapes
 
 torch.set_num_threads(1)
 TOY = MODELS["sam2-toy"].sam2
@@ -34,14 +35,7 @@ def test_block_shapes_follow_the_stages():
     assert [(s.width, s.grid, s.stage) for s in shapes] == [(16, 64, 0), (32, 32, 1), (64, 16, 2), (64, 16, 2),
                                                             (128, 8, 3)]
     # the hooks see exactly these shapes
-    seen = {}
-    hooks = [b.register_forward_hook(lambda m, a, o, i=i: seen.__setitem__(i, tuple(o.shape[1:])))
-             for i, b in enumerate(enc.backbone.blocks)]
-    with torch.no_grad():
-        enc(torch.randn(1, 3, 256, 256))
-    for h in hooks:
-        h.remove()
-    assert [seen[i] for i in range(5)] == [(s.grid, s.grid, s.width) for s in shapes]
+    assert block_output_shapes((enc, enc.backbone.blocks)) == [(s.grid, s.grid, s.width) for s in shapes]
 
 
 @pytest.mark.slow

@@ -24,6 +24,8 @@ import pytest
 import torch
 from torch import nn
 
+from tests.helpers import stand_in_modules
+
 _MODS: list[types.SimpleNamespace] = []
 
 
@@ -72,9 +74,7 @@ def import_mobile_sam() -> types.SimpleNamespace:
         shim: dict[str, types.ModuleType] = {}
     except (ImportError, RuntimeError, OSError):
         shim = _timm()
-    saved = {k: sys.modules.get(k) for k in shim}
-    sys.modules.update(shim)
-    try:
+    with stand_in_modules(shim):
         mods = {n: importlib.import_module(f"mobile_sam.modeling.{n}")
                 for n in ("tiny_vit_sam", "sam", "prompt_encoder", "mask_decoder", "transformer")}
         sys.modules["mobile_sam.modeling"].__dict__.update(  # what build_sam imports from `.modeling`
@@ -82,12 +82,6 @@ def import_mobile_sam() -> types.SimpleNamespace:
             MaskDecoder=mods["mask_decoder"].MaskDecoder, TwoWayTransformer=mods["transformer"].TwoWayTransformer,
             ImageEncoderViT=importlib.import_module("mobile_sam.modeling.image_encoder").ImageEncoderViT)
         build = importlib.import_module("mobile_sam.build_sam")
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                sys.modules.pop(k, None)
-            else:
-                sys.modules[k] = v
     _MODS.append(types.SimpleNamespace(build_sam_vit_t=build.build_sam_vit_t, **mods))
     return _MODS[0]
 

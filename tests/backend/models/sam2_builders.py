@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import importlib
 import os
-import sys
 import types
 from typing import Any
 
@@ -22,6 +21,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from tests.helpers import stand_in_modules
 
 TOY_OVERRIDES: dict[str, Any] = {
     "image_size": 256,
@@ -89,18 +90,10 @@ def import_meta(module: str) -> types.ModuleType:
         return importlib.import_module(module)
     except (ImportError, RuntimeError, OSError):
         pass
-    saved = {k: sys.modules.get(k) for k in ("torchvision", "torchvision.transforms")}
     tv = types.ModuleType("torchvision")
     tv.transforms = _torchvision_transforms()  # type: ignore[attr-defined]
-    sys.modules["torchvision"], sys.modules["torchvision.transforms"] = tv, tv.transforms  # type: ignore[attr-defined]
-    try:
+    with stand_in_modules({"torchvision": tv, "torchvision.transforms": tv.transforms}):  # type: ignore[attr-defined]
         return importlib.import_module(module)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                sys.modules.pop(k, None)
-            else:
-                sys.modules[k] = v
 
 
 def build_meta_sam2(seed: int = 0, *, video: bool = False, config: str = "sam2.1_hiera_t.yaml",

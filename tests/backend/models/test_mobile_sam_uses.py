@@ -20,6 +20,7 @@ from backend.models.adapters import apply_method, trainable_breakdown
 from backend.models.loading import load_model
 from backend.models.registry import MODELS, build_model
 from tests.backend.models.sam_builders import make_frame
+from tests.helpers import block_output_shapes
 
 torch.set_num_threads(1)
 TOY = MODELS["mobile-sam-toy"].tinyvit
@@ -48,14 +49,7 @@ def test_the_blocks_tapped_are_the_attention_blocks_on_their_own_grids():
     shapes = block_shapes(enc)
     # stage 1 (MBConv, no attention) is not tapped; stages 2-4 at 256 px: 32, 16, 16 tokens a side
     assert [(s.width, s.grid, s.stage) for s in shapes] == [(32, 32, 1), (48, 16, 2), (48, 16, 2), (64, 16, 3)]
-    seen = {}
-    hooks = [b.register_forward_hook(lambda m, a, o, i=i: seen.__setitem__(i, tuple(o.shape[1:])))
-             for i, b in enumerate(enc.backbone.blocks)]
-    with torch.no_grad():
-        enc(torch.randn(1, 3, 256, 256))
-    for h in hooks:
-        h.remove()
-    assert [seen[i] for i in range(4)] == [(s.grid ** 2, s.width) for s in shapes]
+    assert block_output_shapes((enc, enc.backbone.blocks)) == [(s.grid ** 2, s.width) for s in shapes]
     published = block_shapes(find_vision_encoder(build_model("mobile-sam", device="meta")))
     assert [(s.width, s.grid) for s in published] == [(128, 128)] * 2 + [(160, 64)] * 6 + [(320, 64)] * 2
 
