@@ -687,6 +687,7 @@ def _grasp_parts(shipped: Shipped, folder: Path) -> dict[str, list[str]] | None:
         rows.append([GRASP_LABELS.get(m, m), *cells])
     parts["table"] = table(["model", *reps], rows)
     parts["reading"] = _grasp_reading(fam, first.get("baseline"), list(reps)) if fam else []
+    parts["headline"] = _grasp_headline(fam, first.get("baseline"), list(reps)) if fam else []
     outline = [k for k in ("collision", "grasp_offset_m", "finger_on_target") if k in first["aggregates"][0]["mean"]]
     if len(outline) == 3:
         parts["outline"] = ["Outcomes that depend on the mask's outline (collision with neighbours in %, grasp point's offset "
@@ -723,6 +724,41 @@ def _grasp_reading(fam: dict, baseline: str | None, scenarios: list[str]) -> lis
     tests = order(((fam.get("outline") or {}).get("tests")) or [])
     return _success_reading(fam, order(fam.get("mcnemar", [])), baseline) + (
         _outline_reading(tests, scenarios) if tests else [])
+
+
+def _grasp_headline(fam: dict, baseline: str | None, scenarios: list[str]) -> list[str]:
+    """README's one-paragraph reading of the family: per model, the scenarios where its McNemar test against the
+    baseline survives (more or fewer grasps), whether a seed-level t-test survives, each direct comparison, and how
+    many outline tests survive. The p values and counts stay in docs/results.md (`_grasp_reading`)."""
+    def label(m: str) -> str:
+        return GRASP_LABELS.get(m, m)
+
+    rank = {sc: i for i, sc in enumerate(scenarios)}
+    mcn = sorted(fam.get("mcnemar", []), key=lambda f: rank.get(f["scenario"], len(rank)))
+    said = []
+    for m in dict.fromkeys(f["model"] for f in mcn if f["vs"] == baseline):
+        fs = [f for f in mcn if f["model"] == m and f["vs"] == baseline]
+        parts = [f"{word} targets in {', '.join(f['scenario'] for f in x)} ({len(x)} of {len(fs)})"
+                 for word, x in (("more", [f for f in fs if f["significant"] and f["only_model"] > f["only_other"]]),
+                                 ("fewer", [f for f in fs if f["significant"] and f["only_model"] < f["only_other"]]))
+                 if x]
+        said.append(f"{label(m)} grasps " + " and ".join(parts) if parts else f"{label(m)}: no difference survives")
+    text = (f"Over one Holm family ({len(mcn)} paired McNemar tests and {len(fam.get('ttest', []))} seed-level "
+            f"t-tests), against {label(baseline)}: " + "; ".join(said) + ".")
+    tt = fam.get("ttest", [])
+    if tt:
+        n = sum(f["significant"] for f in tt)
+        text += f" {n or 'No'} seed-level t-test{'' if n == 1 else 's'} survive{'s' if n == 1 else ''}."
+    direct = [f for f in mcn if f["vs"] != baseline]
+    for m, v in dict.fromkeys((f["model"], f["vs"]) for f in direct):
+        surv = [f["scenario"] for f in direct if (f["model"], f["vs"]) == (m, v) and f["significant"]]
+        text += (f" {label(m)} vs {label(v)}: " + (f"differ in {', '.join(surv)}." if surv else
+                                                    "no difference survives."))
+    tests = ((fam.get("outline") or {}).get("tests")) or []
+    if tests:
+        text += (f" Outline outcomes (their own family): {sum(f['significant'] for f in tests)} of {len(tests)} "
+                 "paired tests survive.")
+    return [text]
 
 
 def _where(fs: list[dict]) -> str:
@@ -828,8 +864,8 @@ def grasping(shipped: Shipped, *, folder: Path | None = None) -> list[str]:
 
 
 def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:
-    """README's grasping block: the stamp and the plain reading of what survives the one-family correction (the
-    success table stays in docs/results.md)."""
+    """README's grasping block: the stamp and a one-paragraph headline of what survives the one-family correction
+    (the success table and the full reading stay in docs/results.md)."""
     p = _grasp_parts(shipped, folder or RESULTS / "grasping")
     lines = [GRASP_BEGIN]
     if p is None:
@@ -840,8 +876,9 @@ def grasping_block(shipped: Shipped, *, folder: Path | None = None) -> str:
                                     "rerun them; their tables stay, marked, in "
                                     "[docs/results.md](docs/results.md#grasping)."])
     else:
-        lines += _join(p["stamp"], p["reading"], ["Success rates per scenario and model, the seed-level tests and every "
-                                                  "outcome: [docs/results.md](docs/results.md#grasping)."])
+        lines += _join(p["stamp"], p["headline"], ["The p values, success rates per scenario and model, the seed-level "
+                                                   "tests and every outcome: "
+                                                   "[docs/results.md](docs/results.md#grasping)."])
     return "\n".join(lines + [GRASP_END])
 
 

@@ -124,13 +124,12 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     block = tables.grasping_block(fake_shipped(tables), folder=tmp_path)
     assert block.startswith(tables.GRASP_BEGIN) and "| model |" not in block  # the tables stay in results.md
     assert "Outcomes that depend" not in block and "docs/results.md#grasping" in block
-    # the plain reading names per model where its McNemar survives, in the table's scenario order, and no more
-    assert "- + RepSAM (shipped): grasps more targets than sam-tiny zero-shot on the paired trials in standard (" \
-        in block and "not beyond chance in bin." in block
+    # README's headline names per model where its McNemar survives, in the table's scenario order, and no more
+    assert "+ RepSAM (shipped) grasps more targets in standard (1 of 2)" in block
+    assert "+ LoRA (shipped) grasps fewer targets in bin (1 of 2)" in block
+    assert "+ RepSAM (shipped) vs + LoRA (shipped): differ in standard" in block
+    assert "seed-level t-test" in block and "p 0" not in block  # the p values stay in results.md
     fewer = "- + LoRA (shipped): grasps fewer targets than sam-tiny zero-shot on the paired trials in bin ("
-    assert fewer in block and "not beyond chance in standard." in block
-    assert "- + RepSAM (shipped) vs + LoRA (shipped) directly: differ in standard (" in block
-    assert "Seed-level t-tests:" in block
     text = "\n".join(tables.grasping(fake_shipped(tables), folder=tmp_path))
     assert "| model | standard | bin |" in text
     repsam_row = next(x for x in text.splitlines() if x.startswith("| + RepSAM (shipped) |"))
@@ -147,7 +146,9 @@ def test_grasping_section_reports_only_what_survives_one_holm_family(tables, tmp
     # the outline family (Wilcoxon on the paired trials): RepSAM's offset gain survives, equal outcomes do not
     assert "| standard | + RepSAM (shipped) vs sam-tiny zero-shot | -0.5 cm, p " in outline
     assert "| bin | + RepSAM (shipped) vs sam-tiny zero-shot | +0.0 cm, p 1 | +0.0 pp, p 1 | 0 / 0, p 1 |" in outline
-    surv = block.split("Outline outcomes, as their own Holm family (")[1]
+    n_outline = int(block.split("Outline outcomes (their own family): ")[1].split(" of ")[0])
+    surv = text.split("Outline outcomes, as their own Holm family (")[1]
+    assert n_outline == surv.split("## ")[0].count(" (p ")
     assert "- + RepSAM (shipped) vs sam-tiny zero-shot: grasp offset -0.5 cm in standard (p " in surv
     assert "better" in surv
     assert "- + RepSAM (shipped) vs + LoRA (shipped): grasp offset -0.5 cm in standard (p " in surv
