@@ -212,3 +212,13 @@ def largest_object_point(ui) -> tuple[int, int]:
     centre = px[sel].mean(axis=0)
     i = sel[np.argmin(np.linalg.norm(px[sel] - centre, axis=1))]
     return int(i), int(obj)
+
+
+JOB_START_MODES: dict[str, dict[str, Any]] = {
+    "cold": {},
+    # the diagnostic sleep kind started as a warm kind would be (forked from the worker's forkserver), with a
+    # forkserver that imports only the sleep kind (the real one imports torch: backend.jobs.warm.WARM_MODULES)
+    # (warmed up before the worker serves, so that the first job forks too)
+    "warm": {"warm_kinds": ("sleep",), "warm_modules": ("backend.jobs.sleep",), "warm_up_first": True},
+}
+"""start_worker options of the two ways a job's process starts (backend.jobs.warm)."""

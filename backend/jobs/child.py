@@ -46,8 +46,9 @@ def _die_with_parent(parent_pid: int) -> None:
 
 def run_attempt(*, db: str, workspace: str, job_id: int, lease: str, attempt: int,
                 data_roots: tuple[str, ...] = (), model_roots: tuple[str, ...] = (),
-                out_roots: tuple[str, ...] = ()) -> int:
-    """Run one attempt of a claimed job and record its outcome.
+                out_roots: tuple[str, ...] = (), warm: bool = False) -> int:
+    """Run one attempt of a claimed job and record its outcome (`warm`: this process is a fork of the worker's
+    warm forkserver, which its first log line says).
 
     Returns:
         The process exit code: 0 succeeded, 1 failed, 2 cancelled.
@@ -59,7 +60,8 @@ def run_attempt(*, db: str, workspace: str, job_id: int, lease: str, attempt: in
 
     store = JobStore(db)
     status = store.get(job_id)
-    print(f"[job {job_id}] attempt {attempt} of kind {status.kind!r} in pid {os.getpid()}", flush=True)
+    start = "warm start: forked from the worker's forkserver" if warm else "cold start: a new interpreter"
+    print(f"[job {job_id}] attempt {attempt} of kind {status.kind!r} in pid {os.getpid()} ({start})", flush=True)
     try:
         kind = get_kind(status.kind)
         config = kind.build_config(store.config(job_id))  # a row damaged since the claim fails here, loudly
@@ -99,12 +101,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data-root", action="append", default=[])
     parser.add_argument("--model-root", action="append", default=[])
     parser.add_argument("--out-root", action="append", default=[])
+    parser.add_argument("--warm", action="store_true", help="forked from the worker's warm forkserver "
+                        "(backend.jobs.warm), not a new interpreter")
     args = parser.parse_args(argv)
     _die_with_parent(args.parent_pid)
     faulthandler.enable(all_threads=True)
     return run_attempt(db=args.db, workspace=args.workspace, job_id=args.job, lease=args.lease,
                        attempt=args.attempt, data_roots=tuple(args.data_root),
-                       model_roots=tuple(args.model_root), out_roots=tuple(args.out_root))
+                       model_roots=tuple(args.model_root), out_roots=tuple(args.out_root), warm=args.warm)
 
 
 if __name__ == "__main__":

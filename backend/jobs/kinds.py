@@ -35,6 +35,7 @@ class JobKind:
     run: str  # "package.module:function" (imported only in the job's child process).
     description: str = ""  # One line shown by `python -m backend.jobs kinds`.
     resumable: bool = False  # True when the run function resumes from ctx.checkpoint_dir after a retry.
+    warm: bool = False  # True: its child forks from the worker's forkserver with torch imported (backend.jobs.warm).
 
     def __post_init__(self) -> None:
         if not self.name or not self.name.replace("_", "").replace("-", "").isalnum():
@@ -112,54 +113,56 @@ _BUILTIN_KINDS: tuple[JobKind, ...] = (
         "backend.analysis.job_config:CkaJobConfig",
         "backend.analysis.job:run_cka",
         "layer-wise domain CKA of a model between a source and a target dataset (report in <workspace>/analysis)",
+        warm=True,
     ),
     JobKind(
         "finetune",
         "backend.training.config:FinetuneConfig",
         "backend.training.job:run_finetune",
         "fine-tune SAM (LoRA / RepSAM / DoRA / AdaLoRA / VeRA / bottleneck adapter / full); run folder in <workspace>/runs",
-        resumable=True,
+        resumable=True, warm=True,
     ),
     JobKind(
         "evaluate",
         "backend.evaluation.config:EvaluateJobConfig",
         "backend.evaluation.job:run_evaluate",
         "dataset-level evaluation: every instance through each model, with attributes (failure browser)",
-        resumable=True,
+        resumable=True, warm=True,
     ),
     JobKind(
         "experiment_plans",
         "backend.study.cell_config:ExperimentPlansConfig",
         "backend.study.cell_job:run_experiment_plans",
         "one domain's CKA report and rank plans of an experiment suite (<out>/cka/<domain>.json), before its cells",
+        warm=True,
     ),
     JobKind(
         "experiment_lr",
         "backend.study.cell_config:ExperimentLrConfig",
         "backend.study.cell_job:run_experiment_lr",
         "one learning-rate trial of an experiment suite's lr stage (validation split; JSON in <out>/lr/)",
-        resumable=True,
+        resumable=True, warm=True,
     ),
     JobKind(
         "experiment_cell",
         "backend.study.cell_config:ExperimentCellConfig",
         "backend.study.cell_job:run_experiment_cell",
         "one (variant, domain, seed) cell of an experiment suite; its JSON lands in <out>/cells/",
-        resumable=True,
+        resumable=True, warm=True,
     ),
     JobKind(
         "grasp_eval",
         "backend.grasping.config:GraspEvalConfig",
         "backend.grasping.job:run",
         "grasping evaluation in simulation: success / collision / slip per segmentation model",
-        resumable=True,
+        resumable=True, warm=True,
     ),
     JobKind(
         "grasp_shard",
         "backend.grasping.shard_config:GraspShardConfig",
         "backend.grasping.sharded:run_shard",
         "one (scenario, model, seed) shard of a grasping evaluation (merged by python -m backend.grasping --executor)",
-        resumable=True,
+        resumable=True, warm=True,
     ),
 )
 

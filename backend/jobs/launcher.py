@@ -82,7 +82,9 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
                          log_path: str | os.PathLike[str] | None = None, exit_with_parent: bool = True,
                          ready_timeout: float = 30.0, data_roots: tuple[str | os.PathLike[str], ...] = (),
                          model_roots: tuple[str | os.PathLike[str], ...] = (),
-                         out_roots: tuple[str | os.PathLike[str], ...] = ()) -> WorkerProcess:
+                         out_roots: tuple[str | os.PathLike[str], ...] = (), warm_start: bool = True,
+                         warm_kinds: tuple[str, ...] = (), warm_modules: tuple[str, ...] | None = None,
+                         warm_up_first: bool = False) -> WorkerProcess:
     """Start `python -m backend.jobs.worker` on a workspace and wait until it serves the queue.
 
     Args:
@@ -98,6 +100,10 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
         data_roots: folders its jobs may read datasets from (empty: the worker's default, `datasets`).
         model_roots: further folders its jobs may load models from.
         out_roots: further folders its jobs may write into (besides the workspace).
+        warm_start: start jobs of warm kinds as forks of a process with torch imported (`backend.jobs.warm`).
+        warm_kinds: further kinds to start warm (diagnostics, tests).
+        warm_modules: what that process imports (None: `backend.jobs.warm.WARM_MODULES`).
+        warm_up_first: start that process before serving (registration, and so this call, waits for it).
 
     Returns:
         A handle; call `.stop()` when done (also done at interpreter exit).
@@ -118,6 +124,12 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
     cmd += [a for r in data_roots for a in ("--data-root", str(Path(r).resolve()))]
     cmd += [a for r in model_roots for a in ("--model-root", str(Path(r).resolve()))]
     cmd += [a for r in out_roots for a in ("--out-root", str(Path(r).resolve()))]
+    if not warm_start:
+        cmd += ["--no-warm-start"]
+    if warm_up_first:
+        cmd += ["--warm-up-first"]
+    cmd += [a for k in warm_kinds for a in ("--warm-kind", k)]
+    cmd += [a for m in (warm_modules or ()) for a in ("--warm-module", m)]
     if exit_with_parent:
         cmd += ["--exit-with-parent", str(os.getpid())]
     env = dict(os.environ, PYTHONUNBUFFERED="1",

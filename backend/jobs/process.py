@@ -1,5 +1,9 @@
 """Local executor: each job attempt runs in its own child process, in its own process group.
 
+A kind registered `warm=True` (backend.jobs.kinds; every kind that runs a model) starts as a fork of the worker's
+forkserver, which has torch and friends imported (backend.jobs.warm): milliseconds instead of the ~8 CPU-seconds
+a new interpreter spends importing them. Everything below holds for both starts.
+
 The child's stdout/stderr go to `<run_dir>/logs/attempt-<n>.log` (file descriptors, so C-level output
 and faulthandler's trace of a segfault are kept too); the executor tails that file into the store's log
 tail. A child that exits without recording an outcome (segfault, OOM kill, os._exit) marks only its job
@@ -16,9 +20,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import backend
+from backend.errors import ConfigError
 from backend.jobs.context import job_dirs
+from backend.jobs.kinds import get_kind
 from backend.jobs.spec import JobState
 from backend.jobs.store import Claim, JobStore
 
@@ -43,7 +50,7 @@ def describe_exit(code: int) -> str:
 @dataclass
 class _Running:
     claim: Claim
-    popen: subprocess.Popen
+    popen: Any  # subprocess.Popen, or backend.jobs.warm.WarmProcess (the same surface)
     log_path: Path
     offset: int = 0
     partial: bytes = b""
@@ -59,14 +66,20 @@ class ProcessExecutor:
         store: the worker's store handle.
         workspace: the workspace root (run folders live under it).
         cancel_grace_s: seconds a cancelled job gets to stop by itself before its process group is killed.
+        warm_start: fork the jobs of warm kinds from a forkserver (backend.jobs.warm) where the platform allows.
+        warm_kinds: further kinds to start warm (diagnostics and tests; e.g. "sleep").
+        warm_modules: what the forkserver imports (default `backend.jobs.warm.WARM_MODULES`).
     """
 
     name = "local"
 
     def __init__(self, store: JobStore, workspace: Path, *, cancel_grace_s: float = 3.0,
                  data_roots: tuple[str, ...] = (), model_roots: tuple[str, ...] = (),
-                 out_roots: tuple[str, ...] = ()) -> None:
+                 out_roots: tuple[str, ...] = (), warm_start: bool = True, warm_kinds: tuple[str, ...] = (),
+                 warm_modules: tuple[str, ...] | None = None) -> None:
         self.store = store
+        self.warm_start, self.warm_kinds, self.warm_modules = warm_start, tuple(warm_kinds), warm_modules
+        self._warm = None  # backend.jobs.warm.WarmStarter, made at the first warm job
         self.data_roots, self.model_roots, self.out_roots = tuple(data_roots), tuple(model_roots), tuple(out_roots)
         self.workspace = Path(workspace).resolve()
         self.cancel_grace_s = cancel_grace_s
@@ -84,12 +97,26 @@ class ProcessExecutor:
         log_path = log_dir / f"attempt-{claim.attempt}.log"
         env = dict(os.environ, PYTHONUNBUFFERED="1",
                    PYTHONPATH=os.pathsep.join(p for p in (_PROJECT_ROOT, os.environ.get("PYTHONPATH")) if p))
-        cmd = [sys.executable, "-m", "backend.jobs.child", "--db", str(self.store.path.resolve()),
-               "--workspace", str(self.workspace), "--job", str(claim.job_id), "--lease", claim.lease,
-               "--attempt", str(claim.attempt), "--parent-pid", str(os.getpid())]
-        cmd += [a for r in self.data_roots for a in ("--data-root", r)]
-        cmd += [a for r in self.model_roots for a in ("--model-root", r)]
-        cmd += [a for r in self.out_roots for a in ("--out-root", r)]
+        args = ["--db", str(self.store.path.resolve()), "--workspace", str(self.workspace), "--job",
+                str(claim.job_id), "--lease", claim.lease, "--attempt", str(claim.attempt)]
+        args += [a for r in self.data_roots for a in ("--data-root", r)]
+        args += [a for r in self.model_roots for a in ("--model-root", r)]
+        args += [a for r in self.out_roots for a in ("--out-root", r)]
+        starter = self._warm_starter() if self._is_warm(claim.kind) else None
+        if starter is not None and not starter.ready:
+            starter.warm_up()  # in the background; this job starts cold meanwhile
+        elif starter is not None:
+            try:
+                popen = starter.start(args, log_path, project_root=_PROJECT_ROOT,
+                                      env={"PYTHONUNBUFFERED": "1", "PYTHONPATH": env["PYTHONPATH"]})
+            except (OSError, EOFError) as exc:  # the forkserver is gone: this job starts cold
+                with open(log_path, "a", encoding="utf-8") as fh:
+                    fh.write(f"[worker] warm start failed ({type(exc).__name__}: {exc}); starting it cold\n")
+            else:
+                self.store.set_pid(claim.job_id, claim.lease, popen.pid)
+                self._running[claim.job_id] = _Running(claim, popen, log_path)
+                return
+        cmd = [sys.executable, "-m", "backend.jobs.child", *args, "--parent-pid", str(os.getpid())]
         with open(log_path, "ab") as log_file:
             try:
                 popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
@@ -100,6 +127,33 @@ class ProcessExecutor:
                 return
         self.store.set_pid(claim.job_id, claim.lease, popen.pid)
         self._running[claim.job_id] = _Running(claim, popen, log_path)
+
+    def _is_warm(self, kind: str) -> bool:
+        from backend.jobs.warm import warm_available
+
+        if not self.warm_start or not warm_available():
+            return False
+        try:
+            return kind in self.warm_kinds or get_kind(kind).warm
+        except ConfigError:  # an unknown kind starts cold and fails there, with get_kind's own error
+            return False
+
+    def _warm_starter(self):
+        if self._warm is None:
+            from backend.jobs.warm import WARM_MODULES, WarmStarter
+
+            self._warm = WarmStarter(self.warm_modules if self.warm_modules is not None else WARM_MODULES)
+        return self._warm
+
+    def warm_up(self, *, wait: bool = False, timeout: float = 600.0) -> bool:
+        """Start the warm forkserver now (`wait`: until it is ready, at most `timeout` s) instead of at the first warm
+        job. Returns whether it is ready; False also where warm starts are off or unavailable."""
+        from backend.jobs.warm import warm_available
+
+        if not self.warm_start or not warm_available():
+            return False
+        starter = self._warm_starter()
+        return starter.wait_ready(timeout) if wait else (starter.warm_up() or starter.ready)
 
     def cancel(self, job_id: int) -> None:
         """Ask a running attempt to stop; its process group is killed if it has not within the grace time."""
@@ -160,9 +214,13 @@ class ProcessExecutor:
     @staticmethod
     def _signal(run: _Running, sig: int) -> None:
         try:
-            os.killpg(run.popen.pid, sig)  # start_new_session: the child's pid is its group id
+            os.killpg(run.popen.pid, sig)  # its own session: the child's pid is its group id
         except (ProcessLookupError, PermissionError):
-            pass
+            if run.popen.poll() is None:  # a warm child forked an instant ago may not have called setsid() yet
+                try:
+                    os.kill(run.popen.pid, sig)
+                except (ProcessLookupError, PermissionError):
+                    pass
 
     def _pump(self, run: _Running, *, final: bool = False) -> None:
         try:

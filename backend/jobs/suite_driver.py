@@ -216,7 +216,7 @@ def _wait_plans(queue, ids: list[int], pool, driver: DriverConfig, log: Callable
 
 
 def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: DriverConfig | None = None,
-                   log: Callable[[str], None] = print) -> SuiteRunResult:
+                   log: Callable[[str], None] = print, stop_after: str | None = None) -> SuiteRunResult:
     """Run every missing cell of `suite` as an `experiment_cell` job and write the tables as cells land.
 
     Args:
@@ -225,6 +225,8 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
         data_root: folder with one dataset per domain.
         driver: workspace, executor, workers, device (default: 2 local workers on "sessions").
         log: receives one line per event (submits, landed cells, progress).
+        stop_after: "plans" or "lr" (`backend.study.experiments.STAGES`): end after that stage's jobs; no cell is
+            submitted and no tables are written (the result's tables are {}).
 
     Returns:
         A `SuiteRunResult`; its `failed` lists cells that failed (their jobs' logs say why).
@@ -263,6 +265,8 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
                                f"log <id> --workspace {driver.workspace}`")
         for d in suite.domains:  # cached now: reads <out>/cka/<domain>.json
             suite_plans(suite, d, out=out, data_root=data_root, base_id=base_id)
+        if stop_after == "plans":
+            return SuiteRunResult(tables={}, submitted=[], adopted=[], skipped=0, failed=[])
         if suite.lr_grid:  # the lr stage (resumable, one seed): two waves of jobs; every cell reads <out>/lr.json
             log(f"{suite.name}: learning-rate stage on the validation split (resumes from {out / 'lr'})")
 
@@ -276,6 +280,8 @@ def run_suite_jobs(suite, *, out: Path, data_root: Path | None = None, driver: D
 
             select_learning_rates(suite, out=out, data_root=data_root, threads=driver.threads, device=driver.device,
                                   log=log, run_trials=run_trials)
+        if stop_after == "lr":
+            return SuiteRunResult(tables={}, submitted=[], adopted=[], skipped=0, failed=[])
         submitted, adopted, skipped = submit_cells(suite, out=out, data_root=data_root, driver=driver, queue=queue,
                                                    log=log)
         ids = submitted + adopted
@@ -335,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     import sys
 
     from backend.errors import DatasetError
-    from backend.study.experiments import build_parser, suite_from_args
+    from backend.study.experiments import build_parser, stop_message, suite_from_args
 
     a = build_parser().parse_args(argv)
     try:
@@ -344,10 +350,14 @@ def main(argv: list[str] | None = None) -> int:
         driver = DriverConfig(workspace=a.workspace, workers=max(a.workers, 1 if a.executor == "local" else 2),
                               executor=a.executor, ray_address=a.ray_address, device=a.device,
                               threads=a.threads or 1, heartbeat_timeout=a.heartbeat_timeout, keep_runs=a.keep_runs)
-        res = run_suite_jobs(suite, out=out, data_root=a.data_root, driver=driver, log=lambda s: print(s, flush=True))
+        res = run_suite_jobs(suite, out=out, data_root=a.data_root, driver=driver, log=lambda s: print(s, flush=True),
+                             stop_after=a.stop_after)
     except (ConfigError, DatasetError, JobError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if a.stop_after:
+        print(stop_message(a.stop_after, out))
+        return 0
     print((Path(out) / "tables.md").read_text())
     if res.failed:
         print(f"{len(res.failed)} cell(s) failed: " + "; ".join(

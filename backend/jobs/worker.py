@@ -28,6 +28,7 @@ from backend.config_cli import Flag, add_config_flags, config_values
 from backend.config_json import JsonConfig, require, require_int, require_number, require_str, require_strings
 from backend.errors import ConfigError, JobError
 from backend.jobs.store import Claim, JobStore
+from backend.jobs.warm import WARM_MODULES
 
 __all__ = ["WorkerConfig", "Worker", "Executor", "main"]
 
@@ -39,7 +40,7 @@ class WorkerConfig(JsonConfig):
     """Settings of one worker process (runtime-only: nothing here changes what a job computes). Each field's help
     is also its `python -m backend.jobs.worker` flag's."""
 
-    _tuples = ("data_roots", "model_roots", "out_roots")
+    _tuples = ("data_roots", "model_roots", "out_roots", "warm_kinds", "warm_modules")
 
     workspace: str = field(default="sessions", metadata={"help": "workspace root holding jobs.sqlite3 and runs/"})
     concurrency: int = field(default=1, metadata={"help": "jobs run at the same time"})
@@ -61,12 +62,24 @@ class WorkerConfig(JsonConfig):
     out_roots: tuple[str, ...] = field(default=(), metadata={
         "help": "a further folder jobs may write into (an experiment suite's or grasping run's out folder; "
                 "repeatable; the workspace is always allowed)"})
+    warm_start: bool = field(default=True, metadata={
+        "help": "start jobs of kinds that run a model as forks of a process with torch imported (Linux; saves "
+                "~8 CPU-s per job); --no-warm-start starts every job as a new interpreter"})
+    warm_up_first: bool = field(default=False, metadata={
+        "help": "start the warm process before serving the queue (the worker registers once it is ready), so that "
+                "every warm job forks; default: at the first warm job, which starts cold meanwhile"})
+    warm_kinds: tuple[str, ...] = field(default=(), metadata={
+        "help": "a further job kind to start warm (repeatable; diagnostics, e.g. sleep)"})
+    warm_modules: tuple[str, ...] = field(default=WARM_MODULES, metadata={
+        "help": "a module the warm process imports before its first fork (repeatable; replaces the default list)"})
 
     def __post_init__(self) -> None:
         c = "WorkerConfig"
         for name in ("data_roots", "model_roots", "out_roots"):
             roots = require_strings(getattr(self, name), c, name, max_items=64)
             object.__setattr__(self, name, tuple(str(Path(r).expanduser().resolve()) for r in roots))
+        for name in ("warm_kinds", "warm_modules"):
+            object.__setattr__(self, name, tuple(require_strings(getattr(self, name), c, name, max_items=64)))
         require_str(self.workspace, c, "workspace", empty_ok=False)
         require_int(self.concurrency, c, "concurrency", lo=1, hi=1024)
         require_number(self.heartbeat_timeout, c, "heartbeat_timeout", lo=0.5, hi=3600)
@@ -129,7 +142,8 @@ class Worker:
 
         return ProcessExecutor(self.store, self.workspace, cancel_grace_s=self.config.cancel_grace_s,
                                data_roots=self.config.data_roots, model_roots=self.config.model_roots,
-                               out_roots=self.config.out_roots)
+                               out_roots=self.config.out_roots, warm_start=self.config.warm_start,
+                               warm_kinds=self.config.warm_kinds, warm_modules=self.config.warm_modules)
 
     def stop(self) -> None:
         """Ask the loop to stop after its current turn (safe from signal handlers and other threads)."""
@@ -192,7 +206,8 @@ def _parse(argv: list[str] | None) -> tuple[WorkerConfig, int | None]:
                                      description="Run queued RepSAM Studio jobs of a workspace.")
     dests = add_config_flags(parser, WorkerConfig, flags={
         "cancel_grace_s": Flag("--cancel-grace"), "data_roots": Flag("--data-root", metavar="DIR"),
-        "model_roots": Flag("--model-root", metavar="DIR"), "out_roots": Flag("--out-root", metavar="DIR")})
+        "model_roots": Flag("--model-root", metavar="DIR"), "out_roots": Flag("--out-root", metavar="DIR"),
+        "warm_kinds": Flag("--warm-kind", metavar="KIND"), "warm_modules": Flag("--warm-module", metavar="MODULE")})
     parser.add_argument("--exit-with-parent", type=int, default=None, metavar="PID",
                         help="stop cleanly when process PID (the studio that started this worker) is gone")
     args = parser.parse_args(argv)
@@ -216,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: worker.stop())
     if parent_pid is not None:
         _watch_parent(worker, parent_pid)
+    if config.warm_up_first and hasattr(worker.executor, "warm_up"):
+        worker.executor.warm_up(wait=True)
     print(json.dumps({"event": "worker_started", "id": worker.id, **config.to_dict()}), flush=True)
     worker.run()
     print(json.dumps({"event": "worker_stopped", "id": worker.id, "jobs_finished": worker.jobs_finished}),

@@ -117,13 +117,28 @@ def run_cell(suite: SuiteConfig, variant: Variant, domain: str, seed: int, *, ou
     return {**rec, "ran": True, "completed": True}
 
 
+STAGES = ("plans", "lr")
+"""The stages before the cells, in order: each domain's CKA plans, then the learning-rate stage (`--stop-after`)."""
+
+
+def stop_message(stage: str, out: Path) -> str:
+    """What a run stopped by `--stop-after <stage>` says it left behind (no cell trained, no tables written)."""
+    what = {"plans": f"each domain's CKA plans in {Path(out) / 'cka'}",
+            "lr": f"the CKA plans and the learning-rate stage ({Path(out) / 'lr.json'})"}[stage]
+    return f"stopped after the {stage} stage: {what}; no cell trained (run again without --stop-after to train them)"
+
+
 def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, keep_runs: bool = False,
-              threads: int | None = None, device: str | None = None, log=print) -> dict[str, Any]:
+              threads: int | None = None, device: str | None = None, log=print,
+              stop_after: str | None = None) -> dict[str, Any]:
     """Run every missing cell of `suite` in this process, one after another (resumable), then write the tables.
 
     The lr stage (`select_learning_rates`) runs first and the moved-blocks analysis last. Returns the tables'
-    JSON. `backend.jobs.suite_driver.run_suite_jobs` runs the same cells as jobs.
+    JSON. `stop_after` ("plans" or "lr", `STAGES`) ends the run after that stage and returns {} (no cell trains, no
+    tables are written). `backend.jobs.suite_driver.run_suite_jobs` runs the same cells as jobs.
     """
+    if stop_after is not None and stop_after not in STAGES:
+        raise ConfigError(f"stop_after must be one of {STAGES}, not {stop_after!r}")
     from backend.study.stages import moved_blocks, select_learning_rates
     from backend.study.tables import write_tables
 
@@ -138,7 +153,11 @@ def run_suite(suite: SuiteConfig, *, out: Path, data_root: Path | None = None, k
         suite_plans(suite, d, out=out, data_root=data_root, base_id=base_id, device=device)
         if suite.cka_seeds:  # with independent CKA seeds, the target-vs-target floor beside them (a diagnostic)
             domain_target_floor(suite, d, domain_data(d, data_root), out, base_id=base_id, device=device)
+    if stop_after == "plans":
+        return {}
     lrs = select_learning_rates(suite, out=out, data_root=data_root, threads=threads, device=device)
+    if stop_after == "lr":
+        return {}
     todo = suite_cells(suite)
     t_start = time.time()
     for i, (v, d, s) in enumerate(todo):
@@ -207,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--tables-only", action="store_true",
                     help="rewrite tables.json / tables.md from the cells already in --out (trains nothing; safe "
                          "beside a running suite)")
+    ap.add_argument("--stop-after", choices=STAGES,
+                    help="stop after this stage (plans: each domain's CKA plans; lr: also the learning-rate stage) "
+                         "and train no cell: e.g. review lr.json before the cells run")
     ap.add_argument("--dry-run", action="store_true",
                     help="list the cells and estimate CPU/GPU hours from a measured cell; runs nothing else")
     ap.add_argument("--json", type=Path, help="with --dry-run: also write the estimate as JSON here")
@@ -275,10 +297,14 @@ def main(argv: list[str] | None = None) -> int:
             rewrite_tables(suite, out)
             print((out / "tables.md").read_text())
             return 0
-        run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads, device=a.device)
+        run_suite(suite, out=out, data_root=a.data_root, keep_runs=a.keep_runs, threads=a.threads, device=a.device,
+                  stop_after=a.stop_after)
     except (ConfigError, DatasetError, JobError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if a.stop_after:
+        print(stop_message(a.stop_after, out))
+        return 0
     print((out / "tables.md").read_text())
     return 0
 

@@ -82,9 +82,14 @@ CLASSES = {c.__name__: c for c, *_ in BAD}
 
 @pytest.mark.parametrize("name", sorted(k for k in BEFORE if not k.startswith("_")))
 def test_json_written_before_the_change_still_loads_to_the_same_dict(name):
+    """Every field the old JSON had loads to the same value; a field added since takes its default."""
     text = BEFORE[name]
-    cfg = CLASSES[name].from_json(text)
-    assert cfg.to_dict() == json.loads(text)
+    cls = CLASSES[name]
+    cfg, old = cls.from_json(text), json.loads(text)
+    got = cfg.to_dict()
+    assert {k: got[k] for k in old} == old
+    added = set(got) - set(old)
+    assert got == {**cls().to_dict(), **old} if added else got == old
 
 
 @pytest.mark.parametrize("path", sorted(str(p.relative_to(ROOT)) for p in ROOT.glob(

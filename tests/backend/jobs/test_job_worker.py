@@ -16,6 +16,7 @@ import backend
 from backend.jobs import JobQueue
 from backend.jobs.context import job_dirs
 from backend.jobs.spec import JobState
+from tests.helpers import JOB_START_MODES as START_MODES
 
 
 def _runs(workspace, job_id) -> list[str]:
@@ -45,8 +46,9 @@ def test_job_runs_with_progress_metrics_log_and_artifact(queue, workspace, start
     assert JobState.RUNNING in {s.state for s in seen}
 
 
-def test_raising_and_segfaulting_jobs_fail_alone(queue, workspace, start_worker, wait_until):
-    worker = start_worker(concurrency=2)
+@pytest.mark.parametrize("start", ["cold", "warm"])
+def test_raising_and_segfaulting_jobs_fail_alone(queue, workspace, start_worker, wait_until, start):
+    worker = start_worker(concurrency=2, **START_MODES[start])
     raises = queue.submit("sleep", {"seconds": 0.1, "steps": 2, "fail_at_step": 1})
     segfault = queue.submit("sleep", {"seconds": 0.1, "steps": 2, "crash_at_step": 1, "crash": "segfault"})
     killed = queue.submit("sleep", {"seconds": 0.1, "steps": 2, "crash_at_step": 0, "crash": "kill"})
@@ -83,8 +85,9 @@ def test_cancel_stops_a_running_job_within_seconds(queue, start_worker, wait_unt
     wait_until(lambda: not alive(pid), timeout=5, what="the job process to exit")
 
 
-def test_cancel_kills_a_job_that_does_not_react(queue, start_worker, wait_until, alive):
-    start_worker()
+@pytest.mark.parametrize("start", ["cold", "warm"])
+def test_cancel_kills_a_job_that_does_not_react(queue, start_worker, wait_until, alive, start):
+    start_worker(**START_MODES[start])
     job_id = queue.submit("sleep", {"seconds": 60, "steps": 600})
     wait_until(lambda: queue.store.pid(job_id) and queue.status(job_id).step, what="the job to run")
     pid = queue.store.pid(job_id)
@@ -99,8 +102,9 @@ def test_cancel_kills_a_job_that_does_not_react(queue, start_worker, wait_until,
 
 
 @pytest.mark.slow
-def test_kill9_worker_requeues_and_resumes_from_checkpoint(queue, workspace, start_worker, wait_until, alive):
-    first = start_worker(heartbeat_timeout=2.0)
+@pytest.mark.parametrize("start", ["cold", "warm"])
+def test_kill9_worker_requeues_and_resumes_from_checkpoint(queue, workspace, start_worker, wait_until, alive, start):
+    first = start_worker(heartbeat_timeout=2.0, **START_MODES[start])
     job_id = queue.submit("sleep", {"seconds": 3.0, "steps": 15})
     wait_until(lambda: (queue.status(job_id).step or 0) >= 4, what="the job to pass step 4")
     child = queue.store.pid(job_id)
@@ -108,7 +112,7 @@ def test_kill9_worker_requeues_and_resumes_from_checkpoint(queue, workspace, sta
     wait_until(lambda: not alive(child), timeout=5, what="the job process to die with its worker")
     assert queue.status(job_id).state is JobState.RUNNING  # nobody knows yet
 
-    start_worker(heartbeat_timeout=2.0)
+    start_worker(heartbeat_timeout=2.0, **START_MODES[start])
     status = queue.wait(job_id, timeout=40)
     assert status.state is JobState.SUCCEEDED and status.attempts == 2
     assert status.result["resumed_from"] >= 4 and status.result["runs"] == 2
@@ -116,6 +120,7 @@ def test_kill9_worker_requeues_and_resumes_from_checkpoint(queue, workspace, sta
     runs = _runs(workspace, job_id)
     assert [r.split()[0] for r in runs] == ["attempt=1", "attempt=2"]
     assert any("resuming after step" in line for line in queue.log_tail(job_id))
+    assert sum(f"({start} start" in line for line in queue.log_tail(job_id, lines=400)) == 2  # both attempts
 
 
 @pytest.mark.slow
@@ -167,3 +172,32 @@ def test_worker_stops_when_the_process_that_started_it_dies(workspace, wait_unti
     wait_until(lambda: not alive(worker_pid), timeout=10, what="the orphaned worker to stop")
     with JobQueue(workspace) as queue:
         assert queue.workers() == [] and queue.store.workers(alive_within=None)[0].stopped is not None
+
+
+def test_warm_start_is_per_kind_and_can_be_switched_off(queue, start_worker, wait_until):
+    """A kind registered warm forks from the worker's forkserver; the rest, and everything under --no-warm-start,
+    start as a new interpreter. Every kind that runs a model is registered warm."""
+    from backend.jobs.kinds import get_kind, kind_names
+
+    assert {k for k in kind_names() if get_kind(k).warm} == set(kind_names()) - {"sleep"}
+
+    def first_line(job: int) -> str:
+        assert queue.wait(job, timeout=30).state is JobState.SUCCEEDED
+        return wait_until(lambda: next((x for x in queue.log_tail(job) if "attempt 1" in x), None),
+                          what="the attempt's first log line")
+
+    worker = start_worker(**START_MODES["warm"])
+    assert "(warm start: forked from the worker's forkserver)" in first_line(
+        queue.submit("sleep", {"seconds": 0.1, "steps": 1}))
+    worker.stop()
+    # without warm_up_first the forkserver starts at the first warm job, which starts cold instead of waiting
+    worker = start_worker(**{k: v for k, v in START_MODES["warm"].items() if k != "warm_up_first"})
+    assert "(cold start" in first_line(queue.submit("sleep", {"seconds": 0.1, "steps": 1}))
+    lines = [first_line(queue.submit("sleep", {"seconds": 0.5, "steps": 1})) for _ in range(6)]
+    assert "(warm start" in lines[-1]  # the forkserver came up meanwhile (it imports one small module)
+    worker.stop()
+    worker = start_worker()  # sleep is not a warm kind
+    assert "(cold start: a new interpreter)" in first_line(queue.submit("sleep", {"seconds": 0.1, "steps": 1}))
+    worker.stop()
+    start_worker(warm_start=False, **START_MODES["warm"])
+    assert "(cold start: a new interpreter)" in first_line(queue.submit("sleep", {"seconds": 0.1, "steps": 1}))

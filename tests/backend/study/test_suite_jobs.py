@@ -198,9 +198,11 @@ def test_the_lr_stage_runs_as_jobs_in_two_waves_and_chooses_what_the_in_process_
     """The smoke suite with an lr grid: the positive control's trials, then RepSAM's at the control's decoder rate,
     each an `experiment_lr` job on 2 real local workers; lr.json and every trial's score equal the in-process run's."""
     argv = ["--suite", "smoke", "--methods", "zero-shot,decoder-only", "--no-ablations", "--lr-grid", "1e-4,1e-3",
-            "--steps", "1", "--threads", "1", "--device", "cpu"]
+            "--steps", "1", "--threads", "1", "--device", "cpu", "--stop-after", "lr"]
     assert experiments_main([*argv, "--out", str(tmp_path / "ref")]) == 0
+    assert "stopped after the lr stage" in capfd.readouterr().out
     ref = json.loads((tmp_path / "ref" / "lr.json").read_text())
+    assert not list((tmp_path / "ref").glob("cells/*.json")) and not (tmp_path / "ref" / "tables.json").exists()
     ws = tmp_path / "ws"
     assert driver_main([*argv, "--out", str(tmp_path / "jobs"), "--workers", "2", "--workspace", str(ws)]) == 0
     got = json.loads((tmp_path / "jobs" / "lr.json").read_text())
@@ -214,12 +216,28 @@ def test_the_lr_stage_runs_as_jobs_in_two_waves_and_chooses_what_the_in_process_
     for name in sorted(p.name for p in (tmp_path / "ref" / "lr").glob("*.json")):
         a, b = (json.loads((tmp_path / d / "lr" / name).read_text()) for d in ("ref", "jobs"))
         assert a["val_point_miou"] == pytest.approx(b["val_point_miou"], abs=1e-6) and a["config"] == b["config"]
-    assert capfd.readouterr().out.count("smoke: 2 learning-rate trial(s) as jobs") == 2  # two waves of 2
+    printed = capfd.readouterr().out
+    assert printed.count("smoke: 2 learning-rate trial(s) as jobs") == 2  # two waves of 2
+    assert "stopped after the lr stage" in printed and not list((tmp_path / "jobs").glob("cells/*.json"))
+    with JobQueue(ws) as q:
+        assert not q.list(kind="experiment_cell")  # --stop-after lr: no cell was submitted
     # run again: every trial is current, no lr job is submitted
     assert driver_main([*argv, "--out", str(tmp_path / "jobs"), "--workers", "2", "--workspace", str(ws)]) == 0
     with JobQueue(ws) as q:
         assert len(q.list(kind="experiment_lr")) == 4
     assert "learning-rate trial(s) as jobs" not in capfd.readouterr().out
+
+
+def test_stop_after_plans_writes_the_cka_plans_and_nothing_after_them(tmp_path, capsys):
+    argv = ["--suite", "smoke", "--lr-grid", "1e-4,1e-3", "--steps", "1", "--threads", "1", "--device", "cpu",
+            "--out", str(tmp_path / "s")]
+    assert experiments_main([*argv, "--stop-after", "plans"]) == 0
+    assert "stopped after the plans stage" in capsys.readouterr().out
+    assert list((tmp_path / "s" / "cka").glob("*.json")) and not (tmp_path / "s" / "lr.json").exists()
+    assert not list((tmp_path / "s").glob("cells/*.json")) and not (tmp_path / "s" / "tables.json").exists()
+    with pytest.raises(SystemExit):  # an unknown stage is refused by the parser, before anything runs
+        experiments_main([*argv, "--stop-after", "cells"])
+    assert "invalid choice: 'cells'" in capsys.readouterr().err
 
 
 def test_tables_only_rewrites_the_tables_from_the_cells_and_trains_nothing(reference, tmp_path, capsys):
