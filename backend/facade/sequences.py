@@ -91,12 +91,15 @@ class SequenceMixin:
     def propagate(self, dataset: RGBDDataset | str | Path, index: int, *, model: str,
                   masks: Mapping[int, np.ndarray] | None = None, config: PropagationConfig | None = None,
                   should_stop: Callable[[], bool] | None = None,
-                  on_frame: Callable[[int], None] | None = None) -> Track:
+                  on_frame: Callable[[int], None] | None = None, mode: str = "auto") -> Track:
         """Accept `masks` (object id -> bool[H, W]) at dataset frame `index`, then propagate every object
         accepted there through its sequence with `model`. Blocks until done: call it from a worker thread.
 
-        Returns the sequence's `Track` (frame positions are positions in `sequence_of(...)[1]`); `on_frame` gets
-        the dataset index of each frame as it is done.
+        `mode` (`backend.sequences.memory.PROPAGATION_MODES`): `auto` propagates a SAM 2 model (without a fine-tuned
+        adapter) with SAM 2's own memory and every other model with the model-agnostic optical-flow propagator;
+        `memory` / `flow` force one (`memory` on another model raises ModelError). The stop rule and the track's
+        states are the same either way. Returns the sequence's `Track` (frame positions are positions in
+        `sequence_of(...)[1]`); `on_frame` gets the dataset index of each frame as it is done.
         """
         dataset = self._ds(dataset)
         name, idx = self.sequence_of(dataset, index)
@@ -107,15 +110,36 @@ class SequenceMixin:
         shared, _ = self._predictor(model)
         from backend.models.predictor import SamPredictor
         from backend.sequences import PropagationConfig, propagate
+        from backend.sequences.memory import propagation_mode
 
+        cb = None if on_frame is None else (lambda j: on_frame(idx[j]))
+        adapter = shared.adapter if isinstance(shared.adapter, str) else None
+        if propagation_mode(shared.model, mode, adapter=adapter) == "memory":
+            return self._memory_propagator(shared.model).propagate(
+                _Frames(dataset, idx), tr, start=pos, config=config or PropagationConfig(), should_stop=should_stop,
+                on_frame=cb)
         pred = SamPredictor(shared.model, adapter=shared.adapter, embedding_transform=shared.transform,
                             cache=shared.cache, refine=shared.refine, identity=shared.identity)
-        cb = None if on_frame is None else (lambda j: on_frame(idx[j]))
         try:
             return propagate(pred, _Frames(dataset, idx), tr, start=pos, config=config or PropagationConfig(),
                              should_stop=should_stop, on_frame=cb)
         finally:
             pred.close()
+
+    def _memory_propagator(self, handle: Any):
+        """SAM 2's memory propagator of the loaded model `handle` (its video model built once per model)."""
+        from backend.models.sam2_video import memory_model
+        from backend.sequences.memory import Sam2MemoryPropagator
+
+        st = self._seq_state()
+        with self._lock:
+            have = st.setdefault("memory", {}).get(handle.model_id)
+        if have is None:
+            with handle.lock:
+                have = Sam2MemoryPropagator(memory_model(handle))
+            with self._lock:
+                have = st["memory"].setdefault(handle.model_id, have)
+        return have
 
     def accept_frame(self, dataset: RGBDDataset | str | Path, index: int, *, model: str,
                      masks: Mapping[int, np.ndarray] | None = None) -> list[int]:

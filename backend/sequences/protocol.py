@@ -13,7 +13,7 @@ best of SAM's three candidates):
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
 
@@ -23,6 +23,9 @@ from backend.models.predictor import SamPredictor
 from backend.models.prompt import Prompt, farthest_interior_point
 from backend.sequences.jf import jf_sequence
 from backend.sequences.propagate import PropagationConfig, Track, propagate
+
+if TYPE_CHECKING:
+    from backend.sequences.memory import Sam2MemoryPropagator
 
 __all__ = ["PROTOCOLS", "click_mask", "ground_truth", "run_protocol"]
 
@@ -47,8 +50,10 @@ def ground_truth(frames: Sequence[RGBDFrame], *, min_area_px: int = 64) -> dict[
 
 
 def run_protocol(predictor: SamPredictor, frames: Sequence[RGBDFrame], gt: Mapping[int, list[np.ndarray]],
-                 protocol: str, *, config: PropagationConfig = PropagationConfig()) -> dict:
-    """Annotate `frames` by `protocol` and score it.
+                 protocol: str, *, config: PropagationConfig = PropagationConfig(),
+                 memory: Sam2MemoryPropagator | None = None) -> dict:
+    """Annotate `frames` by `protocol` and score it. The clicks are `predictor`'s; propagation is `memory`'s
+    (SAM 2's own memory, `backend.sequences.memory`) when given, else the model-agnostic `propagate` with `predictor`.
 
     Returns {"protocol", "frames", "objects", "clicks", "corrections", "j", "f", "jf", "per_object"}: clicks and
     corrections summed over objects; J, F, J&F as `jf_sequence`.
@@ -79,7 +84,11 @@ def run_protocol(predictor: SamPredictor, frames: Sequence[RGBDFrame], gt: Mappi
         start = {k: 0 for k in objs}
         while objs:
             for s in sorted({start[k] for k in objs}):
-                propagate(predictor, frames, track, start=s, objects=[k for k in objs if start[k] == s], config=cfg)
+                todo = [k for k in objs if start[k] == s]
+                if memory is not None:
+                    memory.propagate(frames, track, start=s, objects=todo, config=cfg)
+                else:
+                    propagate(predictor, frames, track, start=s, objects=todo, config=cfg)
             nxt = []
             for k in objs:
                 flags = [f for f in track.flagged(k) if f > start[k]]
