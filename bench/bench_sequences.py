@@ -9,7 +9,13 @@ corrections the stop rule asked for, and the wall time of each protocol relative
 same run.
 
 Usage: .venv/bin/python bench/bench_sequences.py [--sequences 2] [--frames 8] [--size 320x240]
-       [--models zero-shot,LoRA,RepSAM] [--max-objects 5]
+       [--models zero-shot,LoRA,RepSAM] [--max-objects 5] [--mode auto|memory|flow] [--out sequences.json]
+
+A model is `zero-shot` (sam-tiny), a shipped adapter's name, or anything `load_model` takes (`random:sam2-toy`, a
+SAM 2 `.pt`). Propagation follows `--mode` as the studio's does (backend/sequences/memory.py): `auto` runs SAM 2
+models with SAM 2's own memory and every other model with the optical-flow propagator; `memory` / `flow` force one.
+The clicks, the stop rule, the corrections and J&F are the same code either way; each cell and summary row names the
+propagator it used (`mode`).
 Resumable: each (model, sequence) cell is written to bench/results/sequences/cells/ as it finishes and skipped
 when present with the same settings and base weights; bench/results/sequences/sequences.json gathers them.
 """
@@ -36,7 +42,9 @@ from backend.models.catalog import shipped_adapter_dirs  # noqa: E402
 from backend.models.identity import base_identity  # noqa: E402
 from backend.models.loading import load_model  # noqa: E402
 from backend.models.predictor import SamPredictor  # noqa: E402
+from backend.models.sam2_video import memory_model  # noqa: E402
 from backend.sequences import PropagationConfig, dataset_sequences  # noqa: E402
+from backend.sequences.memory import PROPAGATION_MODES, Sam2MemoryPropagator, propagation_mode  # noqa: E402
 from backend.sequences.protocol import PROTOCOLS, ground_truth, run_protocol  # noqa: E402
 from bench._common import RESULTS, machine_info, table  # noqa: E402
 
@@ -45,8 +53,17 @@ SEED = 4040
 
 
 def model_source(name: str) -> str:
-    """What load_model takes for a bench model name: `zero-shot` = sam-tiny, else a shipped adapter's folder."""
-    return "sam-tiny" if name == "zero-shot" else str(shipped_adapter_dirs()[name])
+    """What load_model takes for a bench model name: `zero-shot` = sam-tiny, a shipped adapter's folder, else the
+    name itself (a registry name, `random:<name>`, a checkpoint path)."""
+    if name == "zero-shot":
+        return "sam-tiny"
+    shipped = shipped_adapter_dirs()
+    return str(shipped[name]) if name in shipped else name
+
+
+def _cell_name(model: str, sequence: str, mode: str) -> str:
+    safe = "".join(c if c.isalnum() or c in "-_.+" else "_" for c in model)
+    return f"{safe}__{sequence}" + ("__memory" if mode == "memory" else "") + ".json"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", default="zero-shot,LoRA,RepSAM")
     ap.add_argument("--max-objects", type=int, default=5, help="largest objects of frame 0 per sequence")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--mode", default="auto", choices=PROPAGATION_MODES, help="propagator (see the docstring)")
+    ap.add_argument("--out", default="sequences.json", help="summary file under bench/results/sequences/")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     w, h = (int(v) for v in a.size.split("x"))
@@ -73,17 +92,22 @@ def main(argv: list[str] | None = None) -> int:
     cells.mkdir(parents=True, exist_ok=True)
     rows = []
     for model in a.models.split(","):
-        pred = None
+        handle = load_model(model_source(model))
+        mode = propagation_mode(handle, a.mode, adapter=handle.active_adapter)
+        own = model_source(model) != "sam-tiny" and model not in shipped_adapter_dirs()
+        mident = handle.model_id if own else ident  # not sam-tiny's weights: the loaded model's own id
+        pred, memory = None, None
         for name, idx in seqs.items():
-            path = cells / f"{model}__{name}.json"
+            path = cells / _cell_name(model, name, mode)
             if path.is_file():
                 import json
                 cell = json.loads(path.read_text())
-                if cell.get("settings") == settings and cell.get("base_identity") == ident:
+                if cell.get("settings") == settings and cell.get("base_identity") == mident:
                     rows.append(cell)
                     continue
             if pred is None:
-                pred = SamPredictor(load_model(model_source(model)), cache=EmbeddingCache(64))
+                pred = SamPredictor(handle, cache=EmbeddingCache(64))
+                memory = Sam2MemoryPropagator(memory_model(handle)) if mode == "memory" else None
             frames = [ds[i] for i in idx]
             gt = ground_truth(frames)
             gt = dict(sorted(gt.items(), key=lambda kv: -int(kv[1][0].sum()))[: a.max_objects])
@@ -91,10 +115,12 @@ def main(argv: list[str] | None = None) -> int:
             for proto in PROTOCOLS:
                 pred.cache.clear()  # each protocol pays for its own embeddings (the timing ratio)
                 t0 = time.perf_counter()
-                r = run_protocol(pred, frames, gt, proto)
+                r = run_protocol(pred, frames, gt, proto, memory=memory)
                 r["wall_s"] = time.perf_counter() - t0
                 res[proto] = r
-            cell = {"model": model, "sequence": name, "settings": settings, "base_identity": ident, "protocols": res}
+            cell = {"model": model, "sequence": name, "settings": settings, "base_identity": mident, "protocols": res}
+            if mode == "memory":
+                cell["mode"] = mode
             atomic_write_json(path, cell)
             rows.append(cell)
             print(f"{model} {name}: " + ", ".join(f"{p} J&F {r['jf']:.3f}" for p, r in res.items()), flush=True)
@@ -104,14 +130,15 @@ def main(argv: list[str] | None = None) -> int:
         for proto in PROTOCOLS:
             rs = [c["protocols"][proto] for c in mine]
             base = sum(c["protocols"]["every-frame"]["wall_s"] for c in mine)
-            summary.append({"model": model, "protocol": proto, "sequences": len(rs),
+            summary.append({"model": model, "mode": mine[0].get("mode", "flow") if mine else a.mode,
+                            "protocol": proto, "sequences": len(rs),
                             "objects": int(sum(r["objects"] for r in rs)),
                             "J": float(np.mean([r["j"] for r in rs])), "F": float(np.mean([r["f"] for r in rs])),
                             "J&F": float(np.mean([r["jf"] for r in rs])),
                             "clicks": int(sum(r["clicks"] for r in rs)),
                             "corrections": int(sum(r["corrections"] for r in rs)),
                             "time_vs_every_frame": float(sum(r["wall_s"] for r in rs) / base)})
-    cols = ["model", "protocol", "sequences", "objects", "J", "F", "J&F", "clicks", "corrections",
+    cols = ["model", "mode", "protocol", "sequences", "objects", "J", "F", "J&F", "clicks", "corrections",
             "time_vs_every_frame"]
     print(table(summary, cols))
     out = {"benchmark": "bench_sequences", "command": " ".join(["python", "bench/bench_sequences.py", *(argv or sys.argv[1:])]),
@@ -119,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
            "note": "synthetic `sequence` domain (a camera orbiting a table scene), rendered by this script; sam-tiny "
                    "with the shipped weights; adapters = the shipped ones (trained on other domains' data)",
            "summary": summary, "cells": rows}
-    atomic_write_json(OUT / "sequences.json", out)
+    atomic_write_json(OUT / a.out, out)
     return 0
 
 
