@@ -23,6 +23,8 @@ from backend.training.metrics import iou
 from tests.backend.models.sam2_builders import build_meta_sam2
 from tests.fixtures.sequences import make_ycbv_video
 
+pytestmark = pytest.mark.slow  # Meta's toy model and 5-frame clips: 1-4 s per test after ~20 s of imports
+
 NO_STOP = PropagationConfig(min_score=0.0, max_score_drop=1.0, max_area_ratio=1e9, max_centroid_shift=1.0)
 OBJS = (3, 8)
 
@@ -145,3 +147,17 @@ def test_bad_input_is_refused_clearly(tmp_path):
         memory_model(load_model(tmp_path / "image_only.pt"))
     with pytest.raises(TypeError, match="Sam2MemoryModel"):
         Sam2MemoryPropagator(toy.base)
+
+
+def test_memory_loads_from_hugging_face_directories(meta_and_ckpt, tmp_path):
+    from_pt = memory_model(load_model(meta_and_ckpt[1]))
+    from_pt.save_pretrained(tmp_path / "sam2-video")  # a Sam2VideoModel directory (model_type sam2_video)
+    handle = load_model(tmp_path / "sam2-video")  # the image path reads its image tensors
+    assert handle.spec.family == "sam2"
+    again = memory_model(handle)
+    want = from_pt.state_dict()
+    assert set(again.state_dict()) == set(want)
+    assert all(torch.equal(v, want[k]) for k, v in again.state_dict().items())
+    handle.base.save_pretrained(tmp_path / "sam2-image")  # an image-only Sam2Model directory has no memory
+    with pytest.raises(CheckpointError, match="Sam2VideoModel directory"):
+        memory_model(load_model(tmp_path / "sam2-image"))
