@@ -10,6 +10,7 @@ from __future__ import annotations
 
 __all__ = ["SequencePanel", "timeline_markdown"]
 
+PROPAGATORS = ("auto", "memory", "flow")  # backend.sequences.memory.PROPAGATION_MODES (the UI does not import torch)
 _GLYPH = {"accepted": "A", "propagated": "p", "flagged": "F", "": "·"}
 
 
@@ -40,6 +41,9 @@ class SequencePanel:
             self.obj = gui.add_number("Object", initial_value=1, min=1, max=999, step=1,
                                       hint="which object the current mask is (a new number for a new object)")
             self.label = gui.add_text("Label", initial_value="object", hint="class label in the session")
+            self.mode = gui.add_dropdown("Propagator", options=PROPAGATORS, initial_value="auto",
+                                         hint="auto: SAM 2's own memory for a SAM 2 model, optical flow + the model "
+                                              "for any other; memory / flow force one")
             self.prop_btn = gui.add_button("Propagate", color="blue",
                                            hint="carry the accepted masks of this frame (and the current mask) "
                                                 "forward and backward until a frame is flagged")
@@ -98,7 +102,7 @@ class SequencePanel:
         self.info.content = f"Propagating from frame {index} with {model}..."
         done = []
         self.engine.propagate(dataset, index, model=model, masks=None if mask is None else {obj: mask},
-                              on_frame=done.append)
+                              on_frame=done.append, mode=str(self.mode.value))
         self._to_session(dataset, model)
         tl = self.engine.timeline(dataset, index, model=model)
         flagged = sorted({i for v in tl["flagged"].values() for i in v})
