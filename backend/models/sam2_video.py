@@ -27,20 +27,21 @@ from backend.models.sam2_convert import MEMORY_PREFIXES, convert_sam2_state_dict
 from backend.models.sam2_model import SAM2_PATCH, Sam2Shape, sam2_config
 from backend.models.state_dict import load_state
 
-__all__ = ["MemorySizes", "MEMORY_SIZES", "sam2_video_config", "Sam2MemoryModel", "convert_sam2_memory_state_dict",
+__all__ = ["MemorySizes", "RELEASED_MEMORY", "MEMORY_SIZES", "sam2_video_config", "Sam2MemoryModel", "convert_sam2_memory_state_dict",
            "memory_model"]
 
 
-class MemorySizes(dict):
-    """Sizes of SAM 2's memory modules (Meta's yaml `memory_attention` / `memory_encoder`), as Sam2VideoConfig keys."""
+MemorySizes = dict[str, int]
+"""Sizes of SAM 2's memory modules (Meta's yaml `memory_attention` / `memory_encoder`), as Sam2VideoConfig keys."""
 
-
-RELEASED_MEMORY = MemorySizes(memory_attention_num_layers=4, memory_attention_feed_forward_hidden_size=2048,
-                              memory_encoder_output_channels=64)
-MEMORY_SIZES: dict[str, MemorySizes] = {"sam2-toy": MemorySizes(memory_attention_num_layers=1,
-                                                                memory_attention_feed_forward_hidden_size=64,
-                                                                memory_encoder_output_channels=16)}
-"""Registry name -> its memory sizes where they are not the released models' (`RELEASED_MEMORY`)."""
+RELEASED_MEMORY: MemorySizes = {"memory_attention_num_layers": 4, "memory_attention_feed_forward_hidden_size": 2048,
+                                "memory_encoder_output_channels": 64}
+"""The memory of every released SAM 2 / 2.1 size (Meta's sam2.1_hiera_*.yaml)."""
+MEMORY_SIZES: dict[str, MemorySizes] = {"sam2-toy": {"memory_attention_num_layers": 1,
+                                                     "memory_attention_feed_forward_hidden_size": 64,
+                                                     "memory_encoder_output_channels": 16}}
+"""Registry name -> its memory sizes where they are not the released models' (`RELEASED_MEMORY`); sam2-toy's are
+what tests/backend/models/sam2_builders.py's TOY_OVERRIDES give Meta's model."""
 
 
 def sam2_video_config(shape: Sam2Shape, memory: Mapping[str, int] = RELEASED_MEMORY) -> Sam2VideoConfig:
@@ -96,7 +97,8 @@ _MEMORY_MAP: tuple[tuple[str, str], ...] = (
     (r"^memory_encoder\.fuser\.layers\.(\d+)\.gamma$", r"memory_encoder.memory_fuser.layers.\1.scale"),
     (r"^memory_encoder\.fuser\.layers\.(\d+)\.dwconv\.", r"memory_encoder.memory_fuser.layers.\1.depthwise_conv."),
     (r"^memory_encoder\.fuser\.layers\.(\d+)\.norm\.", r"memory_encoder.memory_fuser.layers.\1.layer_norm."),
-    (r"^memory_encoder\.fuser\.layers\.(\d+)\.pwconv(\d)\.", r"memory_encoder.memory_fuser.layers.\1.pointwise_conv\2."),
+    (r"^memory_encoder\.fuser\.layers\.(\d+)\.pwconv(\d)\.",
+     r"memory_encoder.memory_fuser.layers.\1.pointwise_conv\2."),
 )
 _DOWN = re.compile(r"^memory_encoder\.mask_downsampler\.encoder\.(\d+)\.(.*)$")
 _PTR = re.compile(r"^obj_ptr_proj\.layers\.(\d+)\.(.*)$")

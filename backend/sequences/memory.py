@@ -17,6 +17,7 @@ centroid shift against the previous frame; an object SAM 2 scores as absent is `
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
@@ -35,7 +36,7 @@ PROPAGATION_MODES = ("auto", "memory", "flow")
 """`memory`: SAM 2's own memory (this module); `flow`: the model-agnostic optical-flow propagator (`propagate`);
 `auto`: memory for a SAM 2 model without a fine-tuned adapter, flow for every other model."""
 
-_NO_SESSION_CACHE = 2  # image features kept per session: the frame being tracked and the one before
+_FEATURE_CACHE = 2  # image features kept per session: the frame being tracked and the one before
 
 
 def propagation_mode(handle: LoadedModel, mode: str = "auto", *, adapter: str | None = None) -> str:
@@ -85,6 +86,9 @@ class Sam2MemoryPropagator:
 
     Args:
         model: SAM 2's video model (`backend.models.sam2_video.memory_model`).
+
+    Thread-safe: two propagations with one propagator (two studio tabs) take turns frame by frame (the model
+    records each frame's predicted IoU on itself).
     """
 
     def __init__(self, model: Sam2MemoryModel) -> None:
@@ -92,6 +96,7 @@ class Sam2MemoryPropagator:
             raise TypeError(f"Sam2MemoryPropagator needs a Sam2MemoryModel (backend.models.sam2_video.memory_model), "
                             f"got {type(model).__name__}")
         self.model = model
+        self._lock = threading.Lock()
 
     @property
     def device(self) -> torch.device:
@@ -101,8 +106,8 @@ class Sam2MemoryPropagator:
         from transformers.models.sam2_video.modeling_sam2_video import Sam2VideoInferenceSession
 
         h, w = frames[0].rgb.shape[:2]
-        s = Sam2VideoInferenceSession(video_height=int(h), video_width=int(w), inference_device=self.device, dtype=torch.float32,
-                                      max_vision_features_cache_size=_NO_SESSION_CACHE)
+        s = Sam2VideoInferenceSession(video_height=int(h), video_width=int(w), inference_device=self.device,
+                                      dtype=torch.float32, max_vision_features_cache_size=_FEATURE_CACHE)
         s.processed_frames = _LazyFrames(frames, int(self.model.image_size))
         return s
 
@@ -145,7 +150,8 @@ class Sam2MemoryPropagator:
         for k in objs:  # every accepted mask of the object is memory (behind the start, or the start itself)
             for f, fm in sorted(track.masks[k].items()):
                 if fm.state == "accepted" and (f - start) * step <= 0:
-                    self._condition(session, idx[k], f, fm.mask)
+                    with self._lock:
+                        self._condition(session, idx[k], f, fm.mask)
         geo = geometry(frames[0].rgb.shape[:2], int(self.model.image_size), square=True)
         live = {k: track.get(k, start).mask for k in objs}
         last: dict[int, float | None] = {k: None for k in objs}
@@ -161,7 +167,8 @@ class Sam2MemoryPropagator:
             if not live:
                 return
             ks = list(live)
-            outs = self._track_frame(session, j, [idx[k] for k in ks], reverse=step < 0)
+            with self._lock:
+                outs = self._track_frame(session, j, [idx[k] for k in ks], reverse=step < 0)
             for k, out in zip(ks, outs):
                 low = out["pred_masks"].reshape(-1, *out["pred_masks"].shape[-2:])[0]
                 mask = (upscale_logits(low.float().cpu(), geo) > 0).numpy()
