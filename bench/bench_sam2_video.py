@@ -39,6 +39,7 @@ from tests.backend.models.sam2_builders import TOY_OVERRIDES, build_meta_sam2  #
 from tests.fixtures.sequences import make_ycbv_video  # noqa: E402
 
 META_CONFIG = {"sam2-toy": ("sam2.1_hiera_t.yaml", TOY_OVERRIDES), "sam2-hiera-tiny": ("sam2.1_hiera_t.yaml", None)}
+SEED = 3  # the parity test's random weights (tests/backend/sequences/test_sam2_memory.py)
 NO_STOP = PropagationConfig(direction="forward", min_score=0.0, max_score_drop=1.0, max_area_ratio=1e9,
                             max_centroid_shift=1.0)
 
@@ -51,7 +52,7 @@ def _clip(root: Path, n_frames: int) -> list:
 
 def bench_size(name: str, clip: list, objs: list[int], reps: int, tmp: Path) -> dict:
     config, overrides = META_CONFIG[name]
-    meta = build_meta_sam2(seed=0, video=True, config=config, overrides=overrides)
+    meta = build_meta_sam2(seed=SEED, video=True, config=config, overrides=overrides)
     with torch.no_grad():
         meta.sam_mask_decoder.pred_obj_score_head.layers[-1].bias.fill_(30.0)
     path = tmp / f"{name}.pt"

@@ -27,6 +27,7 @@ pytestmark = pytest.mark.slow  # Meta's toy model and 5-frame clips: 1-4 s per t
 
 NO_STOP = PropagationConfig(min_score=0.0, max_score_drop=1.0, max_area_ratio=1e9, max_centroid_shift=1.0)
 OBJS = (3, 8)
+SEED = 3  # of the random weights: their masks cover about half of each tracked frame (seed 0's: ~89 %)
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,7 @@ def meta_and_ckpt(tmp_path_factory):
     """Meta's video predictor (toy, random) whose object-score head says `present` (a random one says absent on
     every tracked frame, which would leave every mask empty), and its state dict saved as Meta's .pt."""
     torch.set_num_threads(1)
-    meta = build_meta_sam2(0, video=True)
+    meta = build_meta_sam2(SEED, video=True)
     with torch.no_grad():
         meta.sam_mask_decoder.pred_obj_score_head.layers[-1].bias.fill_(30.0)
     path = tmp_path_factory.mktemp("ckpt") / "sam2.1_hiera_toy.pt"
