@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import open3d as o3d
-import trimesh
+
+if TYPE_CHECKING:
+    import open3d as o3d
 
 __all__ = ["RayHits", "Raycaster", "INVALID_ID", "make_rays"]
 
-INVALID_ID = int(o3d.t.geometry.RaycastingScene.INVALID_ID)
+INVALID_ID = int(np.iinfo(np.uint32).max)
+"""open3d's `RaycastingScene.INVALID_ID` (a miss; the largest uint32): open3d itself (~2 s to import) is imported
+by the first `Raycaster`, not by whoever imports the synthetic package."""
+
+
+def _o3d():
+    import open3d
+
+    return open3d
 
 
 @dataclass(frozen=True)
@@ -58,6 +68,7 @@ class Raycaster:
     A mesh is a `trimesh.Trimesh` or a (vertices float[V, 3], faces int[F, 3]) pair."""
 
     def __init__(self, meshes: list) -> None:
+        o3d = _o3d()
         self._scene = o3d.t.geometry.RaycastingScene()
         self._ids: list[int] = []
         for mesh in meshes:
@@ -114,4 +125,4 @@ def _tensor(rays: np.ndarray) -> o3d.core.Tensor:
     """Zero-copy open3d view of float32[N, 6] rays (the array must stay alive through the call)."""
     if rays.dtype != np.float32 or rays.ndim != 2 or rays.shape[1] != 6 or not rays.flags.c_contiguous:
         raise ValueError(f"rays must be a C-contiguous float32[N, 6] array (make_rays), got {rays.dtype} {rays.shape}")
-    return o3d.core.Tensor.from_numpy(rays)
+    return _o3d().core.Tensor.from_numpy(rays)

@@ -153,3 +153,18 @@ def test_a_scene_from_foreign_poses_renders():
     m = f.instances == 1
     assert m.sum() > 100
     assert (f.depth[m] == 0).all() and (f.meta["depth_gt"][m] > 0).all()  # depth_mode="missing"
+
+
+def test_the_miss_id_is_open3ds_and_open3d_loads_only_with_a_raycaster():
+    """raycast.INVALID_ID is written down so that importing the synthetic package does not import open3d."""
+    import subprocess
+    import sys
+
+    import open3d
+
+    from backend.data.synthetic.raycast import INVALID_ID
+
+    assert INVALID_ID == int(open3d.t.geometry.RaycastingScene.INVALID_ID)
+    code = ("import sys; import backend.data.synthetic, backend.training.data; assert 'open3d' not in sys.modules; "
+            "from backend.data.synthetic.raycast import Raycaster; Raycaster([]); assert 'open3d' in sys.modules")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
