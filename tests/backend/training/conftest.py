@@ -9,9 +9,13 @@ from backend.training.config import AdapterConfig, DepthConfig, FinetuneConfig, 
 
 
 def tiny_config(workspace, **kw) -> FinetuneConfig:
-    """A FinetuneConfig that trains in about a second: random sam-tiny, 4 toy frames, 2 prompts per image."""
+    """A FinetuneConfig that trains in about a second: random sam-tiny at a 128 px input (its position embeddings
+    interpolated, as `--image-size` does; pass image_size=None for its own 384 px), 4 toy frames, 2 prompts per
+    image. What these tests check (resume, curves, hooks, artifacts) does not depend on the input size; at 128 px a
+    step costs about a ninth of one at 384 px."""
     base = dict(workspace=str(workspace), weights="random", dataset="toy:4", steps=3, warmup=1, batch_images=1,
-                max_val_frames=2, ckpt_every=100, prompts=PromptConfig(prompts_per_image=2, correction_prob=0.5))
+                max_val_frames=2, ckpt_every=100, prompts=PromptConfig(prompts_per_image=2, correction_prob=0.5),
+                image_size=128)
     base.update(kw)
     return FinetuneConfig(**base)
 

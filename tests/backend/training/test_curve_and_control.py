@@ -35,7 +35,9 @@ def test_learning_curve_points_are_written_once_and_survive_a_resume(tmp_path):
 
 
 def test_decoder_only_trains_the_decoder_and_nothing_in_the_encoder(tmp_path):
-    cfg = tiny_config(tmp_path, run_name="d", steps=2, lr=1e-3, adapter=AdapterConfig(method="decoder-only"))
+    # at sam-tiny's own 384 px input (the other trainer tests run at 128 px): the native path trains too
+    cfg = tiny_config(tmp_path, run_name="d", steps=2, lr=1e-3, adapter=AdapterConfig(method="decoder-only"),
+                      image_size=None)
     base = build_base(cfg.model, cfg.weights, base_seed=cfg.base_seed)
     res = finetune(cfg)
     assert res.trainable["encoder"] == 0 and res.trainable["decoder"] > 0
