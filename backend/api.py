@@ -118,7 +118,7 @@ class DatasetInfo:
     frames: int
 
 
-BACKENDS = ("torch", "onnxruntime", "openvino")  # what computes image embeddings
+BACKENDS = ("torch", "onnxruntime", "openvino", "onnxruntime-int8")  # what computes image embeddings
 
 
 @dataclass
@@ -150,9 +150,10 @@ class EngineConfig(JsonConfig):
         "help": "embed with each PEFT adapter merged into its own copy of the encoder (the same masks, faster; one "
                 "more copy of the encoder's weights per adapter, ~11 MB for sam-tiny, ~360 MB for ViT-B); "
                 "--no-merged-adapters: PEFT's unmerged forward on the one shared base"})
-    backend: Literal["torch", "onnxruntime", "openvino"] = field(default="torch", metadata={
+    backend: Literal["torch", "onnxruntime", "openvino", "onnxruntime-int8"] = field(default="torch", metadata={
         "help": "what computes image embeddings: torch, or the exported adapter-merged encoder in onnxruntime or "
-                "OpenVINO (exported once into <workspace>/cache/onnx; docs/results.md#cpu-backends)"})
+                "OpenVINO, or its dynamic-int8 version in onnxruntime (exported once into <workspace>/cache/onnx; "
+                "docs/results.md#cpu-backends)"})
 
     def __post_init__(self) -> None:
         c = "EngineConfig"

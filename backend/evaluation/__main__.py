@@ -35,8 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m backend.evaluation", description=__doc__.split("\n\n")[0])
     add_config_flags(p, EvaluationConfig, FIELDS, flags=FLAGS)
     p.add_argument("--device", default="cpu")
-    p.add_argument("--backend", choices=("torch", "onnxruntime", "openvino"), default="torch",
-                   help="what computes image embeddings (the exported encoder for onnxruntime / openvino)")
+    p.add_argument("--backend", choices=("torch", "onnxruntime", "openvino", "onnxruntime-int8"), default="torch",
+                   help="what computes image embeddings (the exported encoder for onnxruntime / openvino, its "
+                        "dynamic-int8 version for onnxruntime-int8)")
     p.add_argument("--no-merged-adapters", action="store_true",
                    help="run a PEFT adapter unmerged (PEFT's forward) instead of merged into a copy of the encoder")
     p.add_argument("--worst", type=int, default=10, help="print this many worst instances")

@@ -86,8 +86,8 @@ def evaluate_dataset(config: EvaluationConfig, *, device: str = "cpu", progress:
         cache: an embedding cache shared by the predictors (e.g. the studio's on-disk one); a private one if None.
         merged_adapters: embed a run's images with its PEFT adapter merged into a copy of the encoder
             (`backend.models.merged.MergedEncoder`: the same masks, faster; one more copy of the encoder's weights).
-        backend: `torch`, or the exported encoder in `onnxruntime` / `openvino` (`backend.export.encoder`; the
-            graphs are kept under <out>/onnx).
+        backend: `torch`, or the exported encoder in `onnxruntime` / `openvino`, or its dynamic-int8 version in
+            `onnxruntime-int8` (`backend.export.encoder`; the graphs are kept under <out>/onnx).
     """
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)

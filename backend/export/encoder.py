@@ -4,7 +4,7 @@ backend (`SamPredictor(handle, adapter=a, encoder=OnnxEncoder(handle, a, folder)
 The graph is the adapter-merged encoder without the depth-fusion head (the predictor applies that head as its
 embedding transform, as with torch), exported once into `folder` (e.g. `<workspace>/cache/onnx/<model>-<adapter
 identity>/`) and reused by later processes. fp32 graphs compute SAM's embedding to float rounding (~1e-5), so they
-share the torch embeddings' cache entries; any other graph (int8) gets its own (`cache_id`).
+share the torch embeddings' cache entries; the dynamic-int8 graph (`onnxruntime-int8`) gets its own (`cache_id`).
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ from backend.models.merged import merged_sam
 
 __all__ = ["OnnxEncoder", "BACKENDS", "encoder_folder"]
 
-BACKENDS = ("torch", "onnxruntime", "openvino")
-"""What computes image embeddings: torch (the model itself), or its exported encoder in onnxruntime / OpenVINO."""
+BACKENDS = ("torch", "onnxruntime", "openvino", "onnxruntime-int8")
+"""What computes image embeddings: torch (the model itself), or its exported encoder in onnxruntime / OpenVINO, or
+its dynamic-int8 version in onnxruntime (`backend.export.quantize`; docs/results.md#cpu-backends)."""
 
 
 def encoder_folder(cache_root: str | Path, model_id: str, adapter_identity: str) -> Path:
@@ -62,7 +63,8 @@ class OnnxEncoder:
         handle: the loaded model (the graph is exported from it on first use).
         adapter: the PEFT adapter merged into the graph (None = zero-shot); the predictor must use the same.
         folder: where the graph is kept (`encoder_folder`); reused when `encoder.onnx` is there.
-        engine: `onnxruntime` or `openvino`.
+        engine: `onnxruntime` or `openvino` (the fp32 graph), or `onnxruntime-int8` (its dynamic-int8 version,
+            quantised once beside it; its embeddings get their own cache entries).
         threads: intra-op threads (None = the engine's default).
     """
 
@@ -76,8 +78,14 @@ class OnnxEncoder:
             export_encoder(handle, adapter, path)
         from backend.export.runtime import _OpenVinoSession, _session
 
-        self._session = _session(path, threads) if engine == "onnxruntime" else _OpenVinoSession(path, threads)
         self.cache_id = ""  # fp32: SAM's embedding to float rounding (tests/backend/export/test_encoder_backend.py)
+        if engine == "onnxruntime-int8":
+            from backend.export.quantize import DYNAMIC_INT8, quantize_dynamic_int8
+
+            q = path.with_name(DYNAMIC_INT8)
+            path = q if q.exists() else quantize_dynamic_int8(path, q)
+            self.cache_id = "onnx-int8-dynamic"  # not fp32's embeddings: entries of its own
+        self._session = _OpenVinoSession(path, threads) if engine == "openvino" else _session(path, threads)
         self.path = path
 
     def __call__(self, pixels: torch.Tensor) -> torch.Tensor:

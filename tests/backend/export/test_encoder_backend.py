@@ -51,3 +51,36 @@ def test_engine_config_refuses_an_unknown_backend(tmp_path):
     with pytest.raises(ValueError, match="backend"):
         EngineConfig(workspace=tmp_path, backend="tensorrt")
     assert Engine(EngineConfig(workspace=tmp_path, backend="onnxruntime")).config.backend == "onnxruntime"
+
+
+@pytest.mark.slow  # one ONNX trace of sam-tiny's encoder and its dynamic-int8 quantisation (~1 min on 2 cores)
+def test_onnxruntime_int8_backend_quantises_once_and_keeps_the_fp32_masks(tmp_path):
+    from backend.data import open_dataset
+    from backend.data.synthetic.generate import generate
+    from backend.models.prompt import farthest_interior_point
+
+    h = load_model("sam-tiny")
+    folder = encoder_folder(tmp_path / "onnx", h.model_id, "base")
+    fp32 = OnnxEncoder(h, None, folder)
+    int8 = OnnxEncoder(h, None, folder, engine="onnxruntime-int8")
+    assert int8.path.name == "encoder.int8dyn.onnx" and int8.path.stat().st_size < 0.6 * fp32.path.stat().st_size
+    assert int8.cache_id and int8.cache_id != fp32.cache_id  # int8 embeddings never share fp32's cache entries
+    mtime = int8.path.stat().st_mtime_ns
+    assert OnnxEncoder(h, None, folder, engine="onnxruntime-int8").path.stat().st_mtime_ns == mtime  # reused
+    frame = open_dataset(generate("tabletop", 3, tmp_path / "demo", seed=0))[0]
+    preds = {}
+    for name, enc in (("fp32", fp32), ("int8", int8)):
+        preds[name] = SamPredictor(h, adapter=None, encoder=enc)
+        preds[name].set_image(frame)
+    diff = (preds["int8"].image_embedding - preds["fp32"].image_embedding).abs()
+    assert 0 < float(diff.max()) < 0.5  # quantised (not the fp32 graph), yet close
+    ids = [k for k in np.unique(frame.instances) if k != 0]
+    assert ids
+    for k in ids:
+        prompt = Prompt.point(*farthest_interior_point(frame.instances == k))
+        a, b = (preds[n].predict(prompt).best_mask for n in ("fp32", "int8"))
+        assert (a & b).sum() / max((a | b).sum(), 1) >= 0.99, k
+
+
+def test_engine_config_takes_the_int8_backend(tmp_path):
+    assert EngineConfig(workspace=tmp_path, backend="onnxruntime-int8").backend == "onnxruntime-int8"
