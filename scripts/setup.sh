@@ -45,6 +45,8 @@ if ! $VENV/bin/python -c "import torch" 2>/dev/null; then
 fi
 echo "[setup] installing RepSAM Studio and its dependencies (first time: a few minutes)"
 $PIP install -e ".[dev,ray,grasping,export]"
+# OpenVINO's CPU runtime (pyproject.toml's `openvino` extra): the `--backend openvino` engine and bench_backends.py
+$PIP install --no-deps "openvino==2026.5.1" "openvino-telemetry==2026.5.1"
 # the parity tests' reference code without its unused torchvision (pyproject.toml's `parity` extra: same pins)
 $PIP install --no-deps "segment-anything-hq==0.3"
 # Meta's SAM 2 (parity tests): its CUDA extension is not built, torch is held at the project's pin, and torchvision
