@@ -1024,18 +1024,35 @@ def backends(shipped: Shipped) -> list[str]:
             "backend timed round-robin in the same process, so the ratios hold though the machine is shared). "
             f"Quality: point mIoU on {d['test_frames']} demo test frames ({', '.join(d['domains'])}), the model's "
             f"default upscale. A backend ships when faster than torch with at most {d['rule_miou_loss']:g} mIoU lost. "
-            "sam-tiny rows: the shipped weights (identity not recorded); ViT-B rows: random weights, time only. "
+            "sam-tiny rows: the shipped weights (identity not recorded); ViT-B rows: random weights, time only "
+            "(when Meta's `SamPredictor` is timed too, both run the same weights: Meta's init, loaded into ours). "
             "The studio's default stays torch with merged adapters; `--backend openvino` / `onnxruntime` selects "
-            "the exported encoder (docs/export.md).", ""]
+            "the exported encoder, `--backend onnxruntime-int8` its dynamic-int8 version (docs/export.md).", ""]
     f = lambda v, fmt: "" if v is None else format(v, fmt)  # noqa: E731
+    meta = [r for r in d["rows"] if r.get("time vs Meta") is not None]
     rows = [[r["model"], r["backend"], f(r["embed ms"], ".0f"), f(r["speed vs torch"], ".2f") + "×",
-             f(r["GFLOP/s"], ".1f"), f(r["max |emb - torch|"], ".2g"), f(r["point mIoU"], ".3f"),
-             f(r["d point mIoU"], "+.3f"),
-             "n/a" if r["point mIoU"] is None else ("yes" if r["ships"] else "no")] for r in d["rows"]]
-    out += table(["model", "backend", "embed ms", "vs torch", "GFLOP/s", "max abs emb diff", "point mIoU",
-                  "Δ mIoU", "passes the rule"], rows)
+             f(r["GFLOP/s"], ".1f"), f(r["max |emb - torch|"], ".2g")]
+            + ([f(r.get("time vs Meta"), ".2f"), f(r.get("max |emb - Meta|"), ".2g")] if meta else [])
+            + [f(r["point mIoU"], ".3f"), f(r["d point mIoU"], "+.3f"),
+               "n/a" if r["point mIoU"] is None else ("yes" if r["ships"] else "no")] for r in d["rows"]]
+    out += table(["model", "backend", "embed ms", "vs torch", "GFLOP/s", "max abs emb diff"]
+                 + (["time / Meta's", "max abs emb diff vs Meta"] if meta else [])
+                 + ["point mIoU", "Δ mIoU", "passes the rule"], rows)
     notes = [f"{r['model']}: {r['note']}" for r in d["rows"] if r.get("note")]
-    return out + [""] + [f"- {n}" for n in notes]
+    return out + [""] + [f"- {n}" for n in notes] + _meta_goal(meta)
+
+
+def _meta_goal(meta: list[dict]) -> list[str]:
+    """Issue #39's goal, read off the rows timed against Meta's SamPredictor: our best backend in at most half of
+    Meta's `set_image` time on the same weights and machine."""
+    ours = [r for r in meta if not r["backend"].startswith("Meta ")]
+    if not ours:
+        return []
+    best = min(ours, key=lambda r: r["time vs Meta"])
+    verdict = "met" if best["time vs Meta"] <= 0.5 else "not met"
+    return ["", f"Goal (issue #39: {best['model']} embedding in at most 0.5× the time of Meta's `SamPredictor."
+                f"set_image` on the same weights): **{verdict}**: the fastest backend, {best['backend']}, takes "
+                f"{best['time vs Meta']:.2f}× Meta's time (ours with the runtime's preprocessing, Meta's with its own)."]
 
 
 def effort(shipped: Shipped, path: Path = RESULTS / "effort" / "summary.json") -> list[str]:

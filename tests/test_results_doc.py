@@ -343,3 +343,33 @@ def test_cpu_backends_table_is_written_from_bench_backends_json(tables, tmp_path
     assert "| sam-tiny (shipped) | torch fp32 | 1000 | 1.00× |" in text and "load average 1.0/2.0/3.0" in text
     monkeypatch.setattr(tables, "RESULTS", tmp_path / "none")
     assert "Not measured yet" in "\n".join(tables.backends(fake_shipped(tables)))
+
+
+def test_cpu_backends_table_shows_the_time_relative_to_metas_predictor_and_the_goal(tables, tmp_path, monkeypatch):
+    base = {"model": "ViT-B size (random:sam-vit-b)", "GFLOP/s": 24.0, "point mIoU": None, "d point mIoU": None,
+            "ships": False, "note": ""}
+    rows = [{**base, "backend": "torch fp32", "embed ms": 40000.0, "speed vs torch": 1.0, "max |emb - torch|": 0.0,
+             "time vs Meta": 1.01, "max |emb - Meta|": 0.02},
+            {**base, "backend": "openvino fp32", "embed ms": 19000.0, "speed vs torch": 40 / 19,
+             "max |emb - torch|": 1e-5, "time vs Meta": 0.48, "max |emb - Meta|": 0.021},
+            {**base, "backend": "Meta SamPredictor (segment_anything)", "embed ms": 39700.0, "speed vs torch": 40 / 39.7,
+             "max |emb - torch|": 0.02, "time vs Meta": 1.0, "max |emb - Meta|": 0.0}]
+    doc = {"command": "python bench/bench_backends.py", "cpu": "AMD EPYC", "machine": {"load_avg": [1.0, 2.0, 3.0]},
+           "rule_miou_loss": 0.005, "test_frames": 5, "domains": ["tabletop"], "rows": rows}
+    (tmp_path / "bench_backends.json").write_text(json.dumps(doc))
+    monkeypatch.setattr(tables, "RESULTS", tmp_path)
+    text = "\n".join(tables.backends(fake_shipped(tables)))
+    assert "| max abs emb diff | time / Meta's | max abs emb diff vs Meta | point mIoU |" in text
+    assert "| openvino fp32 | 19000 | 2.11× | 24.0 | 1e-05 | 0.48 | 0.021 |  |  | n/a |" in text
+    assert "| Meta SamPredictor (segment_anything) | 39700 | 1.01× | 24.0 | 0.02 | 1.00 | 0 |" in text
+    assert "**met**: the fastest backend, openvino fp32, takes 0.48× Meta's time" in text
+    rows[1]["time vs Meta"] = 0.62
+    (tmp_path / "bench_backends.json").write_text(json.dumps(doc))
+    text = "\n".join(tables.backends(fake_shipped(tables)))
+    assert "**not met**: the fastest backend, openvino fp32, takes 0.62× Meta's time" in text
+    # a run without Meta's rows keeps the old columns and states no goal
+    for r in rows:
+        r["time vs Meta"] = r["max |emb - Meta|"] = None
+    (tmp_path / "bench_backends.json").write_text(json.dumps(doc))
+    text = "\n".join(tables.backends(fake_shipped(tables)))
+    assert "time / Meta's" not in text and "Goal (issue #39" not in text

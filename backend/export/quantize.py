@@ -1,7 +1,7 @@
 """Dynamic int8 quantisation of an exported encoder graph (`onnxruntime.quantization.quantize_dynamic`).
 
 The MatMul / Gemm layers with weights (projections, MLPs) get per-channel int8 weights; their activations are
-quantised on each call from their own range, so nothing is calibrated (ViT-B quantises in ~3 GB, where static QDQ
+quantised on each call from their own range, so nothing is calibrated (ViT-B fits in memory, where static QDQ
 calibration was OOM-killed at 23 GB). Attention's activation x activation products and the convolutions stay fp32.
 Measured in bench/bench_backends.py (docs/results.md#cpu-backends); the `onnxruntime-int8` backend runs it.
 """
