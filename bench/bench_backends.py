@@ -28,6 +28,8 @@ faster than torch AND loses at most 0.005 point mIoU.
 from __future__ import annotations
 
 import argparse
+import gc
+import json
 import statistics
 import sys
 import tempfile
@@ -41,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench._common import cpu_name, machine_info, table, write_result  # noqa: E402
+from bench._common import RESULTS, cpu_name, machine_info, table, write_result  # noqa: E402
 from bench._meta_sam import meta_vit_b  # noqa: E402
 from backend.data import open_dataset  # noqa: E402
 from backend.data.synthetic.generate import generate  # noqa: E402
@@ -138,22 +140,42 @@ def _masks_onnx(pred: OnnxPredictor):
     return run
 
 
-def _engines(folder: Path, graphs: dict[str, str]) -> tuple[dict[str, OnnxPredictor], str]:
-    """The exported runtimes of `graphs` (row label -> encoder file, onnxruntime and OpenVINO) and a note."""
+class _Lean:
+    """An onnxruntime encoder session without the CPU memory arena (ViT-B: each arena keeps its peak, several GB,
+    and four engines' arenas plus two torch models were OOM-killed on this 23 GB machine); time-only rows."""
+
+    def __init__(self, path: Path) -> None:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.enable_cpu_mem_arena = False
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        self._encoder = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+
+
+def _engines(folder: Path, graphs: dict[str, str], lean: bool = False) -> tuple[dict[str, OnnxPredictor], str]:
+    """The exported runtimes of `graphs` (row label -> encoder file, onnxruntime and OpenVINO) and a note.
+    `lean` (ViT-B): onnxruntime without its memory arena, and OpenVINO on the fp32 graph only."""
     runtimes, notes = {}, []
     for k, g in graphs.items():
-        runtimes[f"onnxruntime {k}"] = OnnxPredictor(folder, encoder=g)  # fp32's is apart from `fp32` below
+        runtimes[f"onnxruntime {k}"] = _Lean(folder / g) if lean else OnnxPredictor(folder, encoder=g)
     try:
         import openvino
     except ImportError:
         return runtimes, "openvino not installed (pip install openvino)"
     for k, g in graphs.items():
+        if lean and k != "fp32":
+            notes.append(f"openvino on the {k} graph not run for ViT-B (memory; on sam-tiny it was slower than "
+                         "openvino fp32)")
+            continue
         ov_label = {"fp32": "fp32", "int8 (static QDQ)": "int8 (same QDQ graph)",
                     "int8 (dynamic)": "int8 (same dynamic graph)"}[k]
         try:
             runtimes[f"openvino {ov_label}"] = OnnxPredictor(folder, encoder=g, engine="openvino")
         except Exception as e:  # noqa: BLE001 - a graph OpenVINO cannot compile is a finding, reported in the note
             notes.append(f"openvino could not compile the {k} graph ({type(e).__name__}: {str(e)[:120]})")
+    if lean:
+        notes.append("onnxruntime without its memory arena")
     return runtimes, "; ".join([f"openvino {openvino.__version__}", *notes])
 
 
@@ -177,7 +199,7 @@ def bench_model(label: str, handle, frames, calib, reps: int, work: Path, qualit
     t0 = time.perf_counter()
     graphs["int8 (dynamic)"] = quantize_dynamic_int8(folder / "encoder.onnx").name
     dyn_s = time.perf_counter() - t0
-    runtimes, ov_note = _engines(folder, graphs)
+    runtimes, ov_note = _engines(folder, graphs, lean=meta)
     rgb = frames[0].rgb
     pixels_np = fp32.preprocess(rgb)[0]
     pixels = torch.from_numpy(pixels_np)
@@ -237,6 +259,8 @@ def main() -> int:
     ap.add_argument("--reps", type=int, default=3, help="timed embeddings per sam-tiny backend (after a warm-up)")
     ap.add_argument("--vitb-reps", type=int, default=1, help="timed embeddings per ViT-B backend (~40 s each on 2 cores)")
     ap.add_argument("--no-vitb", action="store_true", help="sam-tiny only")
+    ap.add_argument("--reuse-sam-tiny", action="store_true",
+                    help="keep the sam-tiny rows of the existing bench_backends.json (noted) and run ViT-B only")
     ap.add_argument("--no-meta", action="store_true", help="ViT-B without Meta's SamPredictor row")
     ap.add_argument("--vitb-int8", action="store_true",
                     help="also quantise ViT-B (its calibration held > 21 GB here and was OOM-killed)")
@@ -250,9 +274,17 @@ def main() -> int:
             test += [f for f in open_dataset(root, split="test")]
             calib += [open_dataset(root, split="train")[0]]
         machine = machine_info()  # its load average at the start
-        rows = bench_model("sam-tiny (shipped)", load_model("sam-tiny"), test, calib, a.reps, work, True)
+        if a.reuse_sam_tiny:
+            old = json.loads((RESULTS / "bench_backends.json").read_text())
+            rows = [r for r in old["rows"] if r["model"].startswith("sam-tiny")]
+            rows[0]["note"] += (f"; sam-tiny rows from an earlier run, `{old['command']}` (load average "
+                                f"{'/'.join(f'{x:.1f}' for x in old['machine']['load_avg'])} at its start), whose ViT-B "
+                                "part was OOM-killed; ViT-B rerun alone")
+        else:
+            rows = bench_model("sam-tiny (shipped)", load_model("sam-tiny"), test, calib, a.reps, work, True)
         save(rows, machine, len(test), a)  # written after each model, so a long ViT-B part loses nothing
         if not a.no_vitb:
+            gc.collect()
             rows += bench_model("ViT-B size (random:sam-vit-b)", load_model("random:sam-vit-b"), test[:1],
                                 calib[:1], a.vitb_reps, work, False, int8=a.vitb_int8, meta=not a.no_meta)
             save(rows, machine, len(test), a)
