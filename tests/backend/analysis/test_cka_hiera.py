@@ -99,3 +99,31 @@ def test_cka_cli_and_a_two_step_lora_finetune_end_to_end(tmp_path, capsys):
     pred = SamPredictor(handle)
     pred.set_image(make_frame(72, 96, seed=3))
     assert pred.predict(Prompt.point(40, 30)).masks.shape == (3, 72, 96)
+
+
+@pytest.mark.slow
+def test_a_cka_report_and_a_lora_finetune_of_sam2_run_as_jobs(tmp_path):
+    """The same two runs as the CLIs above, submitted through the Engine to a real worker process (the studio's
+    path): the report lands in the workspace grouped by stage, the run folder loads as a model."""
+    from backend.api import Engine, EngineConfig
+
+    data = tmp_path / "data"
+    _png_folder(data / "src", 4, (0, 0, 0))
+    _png_folder(data / "tgt", 4, (0, 60, 190))
+    eng = Engine(EngineConfig(data_root=data, workspace=tmp_path / "ws", models=("random:sam-tiny",)))
+    try:
+        cka = eng.submit_job("cka", {"model": "random:sam2-toy", "source": "src", "target": "tgt", "n_images": 2,
+                                     "seeds": 2, "name": "hiera"})
+        ft = eng.submit_job("finetune", {"model": "sam2-toy", "weights": "random", "dataset": "toy:2",
+                                         "steps": 2, "batch_images": 1, "max_val_frames": 1, "run_name": "s2job",
+                                         "adapter": {"method": "lora", "rank": 2}})
+        eng.start_worker()
+        for jid in (cka, ft):
+            st = eng.queue.wait(jid, timeout=300)
+            assert st.state.value == "succeeded", "\n".join(eng.job_log(jid))
+        report = LayerSimilarityReport.load(tmp_path / "ws" / "analysis" / "hiera.json")
+        assert len(report.layers) == 5 and report.config["block_stages"] == sorted(report.config["block_stages"])
+        handle = load_model(tmp_path / "ws" / "runs" / "s2job")
+        assert handle.spec.family == "sam2"
+    finally:
+        eng.close()

@@ -31,6 +31,7 @@ def depth_run(tmp_path_factory):
     from backend.training.trainer import finetune
 
     torch.set_num_threads(1)
-    cfg = tiny_config(tmp_path_factory.mktemp("ws"), run_name="lora-depth",
+    # at sam-tiny's own 384 px: the run-folder tests attach it to a model built at the registry's size
+    cfg = tiny_config(tmp_path_factory.mktemp("ws"), run_name="lora-depth", image_size=None,
                       adapter=AdapterConfig(method="lora", rank=4), depth=DepthConfig(enabled=True, width=8))
     return finetune(cfg)
