@@ -24,11 +24,12 @@ import numpy as np
 import torch
 
 from backend.data.frame import RGBDFrame
-from backend.errors import ConfigError, ModelError, PromptError
+from backend.errors import ConfigError, ModelError
 from backend.models.handle import LoadedModel
 from backend.models.preprocess import geometry, prepare_image, upscale_logits
 from backend.models.sam2_video import Sam2MemoryModel
-from backend.sequences.propagate import FrameMask, PropagationConfig, Track, _judge
+from backend.sequences.propagate import (STEPS, FrameMask, PropagationConfig, Track, _judge, frames_ahead,
+                                         start_objects)
 
 __all__ = ["PROPAGATION_MODES", "propagation_mode", "Sam2MemoryPropagator", "propagate_memory"]
 
@@ -155,17 +156,7 @@ class Sam2MemoryPropagator:
         geo = geometry(frames[0].rgb.shape[:2], int(self.model.image_size), square=True)
         live = {k: track.get(k, start).mask for k in objs}
         last: dict[int, float | None] = {k: None for k in objs}
-        i, done = start, 0
-        while live and 0 <= i + step < track.n_frames:
-            if should_stop is not None and should_stop():
-                return
-            if cfg.max_frames is not None and done >= cfg.max_frames:
-                return
-            j = i + step
-            for k in [k for k in live if (fm := track.get(k, j)) is not None and fm.state == "accepted"]:
-                del live[k]  # the user's mask ahead: this object's stretch is done
-            if not live:
-                return
+        for i, j in frames_ahead(track, start, step, live, cfg, should_stop):
             ks = list(live)
             with self._lock:
                 outs = self._track_frame(session, j, [idx[k] for k in ks], reverse=step < 0)
@@ -182,7 +173,6 @@ class Sam2MemoryPropagator:
                     live[k], last[k] = mask, score
             if on_frame is not None:
                 on_frame(j)
-            i, done = j, done + 1
 
     def propagate(self, frames: Sequence[RGBDFrame], track: Track, *, start: int,
                   objects: Sequence[int] | None = None, config: PropagationConfig = PropagationConfig(),
@@ -193,14 +183,8 @@ class Sam2MemoryPropagator:
         Arguments, stopping and the states written are `backend.sequences.propagate.propagate`'s (see the module
         docstring for what the stop rule compares against). Frames of any size; masks come back at that size.
         """
-        if len(frames) != track.n_frames:
-            raise ValueError(f"propagate: {len(frames)} frames but the track has {track.n_frames}")
-        s = track._check(start)
-        objs = [int(k) for k in (objects if objects is not None else track.objects())
-                if (fm := track.get(k, s)) is not None and fm.state == "accepted"]
-        if not objs:
-            raise PromptError(f"no object has an accepted mask at frame {s}: segment and accept one there first")
-        for step in {"forward": (1,), "backward": (-1,), "both": (1, -1)}[config.direction]:
+        s, objs = start_objects(frames, track, start, objects)
+        for step in STEPS[config.direction]:
             self._run(frames, track, s, step, objs, config, should_stop, on_frame)
         return track
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -29,7 +29,7 @@ from backend.models.predictor import SamPredictor
 from backend.sequences.carry import FlowConfig, backward_flow, carry_mask, mask_prompt
 from backend.training.metrics import iou
 
-__all__ = ["PropagationConfig", "FrameMask", "Track", "propagate", "STATES"]
+__all__ = ["PropagationConfig", "FrameMask", "Track", "propagate", "frames_ahead", "start_objects", "STEPS", "STATES"]
 
 STATES = ("accepted", "propagated", "flagged")  # a frame's mask: given/promoted by the user, carried, stopped at
 _DIRECTIONS = ("forward", "backward", "both")
@@ -188,14 +188,12 @@ def _step(predictor: SamPredictor, carried: np.ndarray, cfg: PropagationConfig, 
     return FrameMask(mask, "flagged" if why else "propagated", score, why, source)
 
 
-def _run(predictor: SamPredictor, frames: Sequence[RGBDFrame], track: Track, start: int, step: int,
-         objs: list[int], cfg: PropagationConfig, should_stop: Callable[[], bool] | None,
-         on_frame: Callable[[int], None] | None) -> None:
-    """Propagate `objs` from `start` in direction `step` (+1 / -1) until each is flagged, meets an accepted
-    mask, or the sequence (or `max_frames`) ends."""
-    live = {k: track.get(k, start).mask for k in objs}
-    last: dict[int, float | None] = {k: None for k in objs}  # predicted IoU of the frame carried from
-    prev = frames[start]
+def frames_ahead(track: Track, start: int, step: int, live: dict[int, np.ndarray], cfg: PropagationConfig,
+                 should_stop: Callable[[], bool] | None) -> Iterator[tuple[int, int]]:
+    """(from, to) frame positions of a propagation from `start` in direction `step` (+1 / -1), one step at a time,
+    while objects are `live` (the caller drops an object from it when its frame is flagged): ends at the sequence's
+    end, after `cfg.max_frames` steps, when `should_stop()` says so, or when no object is left; an object that meets
+    an accepted mask of it ahead is dropped from `live` here (its stretch is done)."""
     i, done = start, 0
     while live and 0 <= i + step < track.n_frames:
         if should_stop is not None and should_stop():
@@ -207,6 +205,19 @@ def _run(predictor: SamPredictor, frames: Sequence[RGBDFrame], track: Track, sta
             del live[k]  # the user's mask ahead: this object's stretch is done
         if not live:
             return
+        yield i, j
+        i, done = j, done + 1
+
+
+def _run(predictor: SamPredictor, frames: Sequence[RGBDFrame], track: Track, start: int, step: int,
+         objs: list[int], cfg: PropagationConfig, should_stop: Callable[[], bool] | None,
+         on_frame: Callable[[int], None] | None) -> None:
+    """Propagate `objs` from `start` in direction `step` (+1 / -1) until each is flagged, meets an accepted
+    mask, or the sequence (or `max_frames`) ends."""
+    live = {k: track.get(k, start).mask for k in objs}
+    last: dict[int, float | None] = {k: None for k in objs}  # predicted IoU of the frame carried from
+    prev = frames[start]
+    for i, j in frames_ahead(track, start, step, live, cfg, should_stop):
         nxt = frames[j]
         flow = backward_flow(prev.rgb, nxt.rgb, cfg.flow)
         predictor.set_image(nxt)
@@ -220,7 +231,7 @@ def _run(predictor: SamPredictor, frames: Sequence[RGBDFrame], track: Track, sta
                 live[k], last[k] = fm.mask, fm.score
         if on_frame is not None:
             on_frame(j)
-        prev, i, done = nxt, j, done + 1
+        prev = nxt
 
 
 def propagate(predictor: SamPredictor, frames: Sequence[RGBDFrame], track: Track, *, start: int,
@@ -243,6 +254,25 @@ def propagate(predictor: SamPredictor, frames: Sequence[RGBDFrame], track: Track
     again from that frame), at a frame holding an accepted mask of it, or at the sequence's end. Frames beyond
     a stop keep what they held.
     """
+    s, objs = start_objects(frames, track, start, objects)
+    for step in STEPS[config.direction]:
+        _run(predictor, frames, track, s, step, objs, config, should_stop, on_frame)
+    return track
+
+
+STEPS = {"forward": (1,), "backward": (-1,), "both": (1, -1)}
+"""The directions a propagation takes, in order, for each `PropagationConfig.direction`."""
+
+
+def start_objects(frames: Sequence[RGBDFrame], track: Track, start: int,
+                  objects: Sequence[int] | None) -> tuple[int, list[int]]:
+    """The checked start position and the objects to carry from it: `objects` (default every object) that have an
+    accepted mask there.
+
+    Raises:
+        ValueError: `frames` and `track` differ in length, or `start` is outside the track.
+        PromptError: no such object has an accepted mask at `start`.
+    """
     if len(frames) != track.n_frames:
         raise ValueError(f"propagate: {len(frames)} frames but the track has {track.n_frames}")
     s = track._check(start)
@@ -250,7 +280,4 @@ def propagate(predictor: SamPredictor, frames: Sequence[RGBDFrame], track: Track
             if (fm := track.get(k, s)) is not None and fm.state == "accepted"]
     if not objs:
         raise PromptError(f"no object has an accepted mask at frame {s}: segment and accept one there first")
-    steps = {"forward": (1,), "backward": (-1,), "both": (1, -1)}[config.direction]
-    for step in steps:
-        _run(predictor, frames, track, s, step, objs, config, should_stop, on_frame)
-    return track
+    return s, objs
