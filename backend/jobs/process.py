@@ -153,7 +153,10 @@ class ProcessExecutor:
         if not self.warm_start or not warm_available():
             return False
         starter = self._warm_starter()
-        return starter.wait_ready(timeout) if wait else (starter.warm_up() or starter.ready)
+        if wait:
+            return starter.wait_ready(timeout)
+        starter.warm_up()
+        return starter.ready
 
     def cancel(self, job_id: int) -> None:
         """Ask a running attempt to stop; its process group is killed if it has not within the grace time."""
