@@ -10,6 +10,8 @@ threads, progress callback) are arguments of `finetune`, never fields here.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 from backend.config_json import JsonConfig, require, require_int
 from backend.errors import ConfigError
@@ -17,7 +19,10 @@ from backend.models.adapter_config import METHODS, PEFT_METHODS, AdapterConfig
 from backend.models.depth_config import DepthConfig
 
 __all__ = ["METHODS", "PEFT_METHODS", "AdapterConfig", "DepthConfig", "LossConfig", "PromptConfig",
-           "FinetuneConfig"]
+           "FinetuneConfig", "config_differences"]
+
+# fields that name a file or folder: two spellings of one path (relative / absolute) are the same run
+_PATH_FIELDS = ("workspace", "weights", "dataset", "depth.checkpoint")
 
 
 @dataclass
@@ -165,3 +170,33 @@ class FinetuneConfig(JsonConfig):
         ds = self.dataset.rstrip("/").replace("\\", "/").split("/")[-1] or "data"
         depth = "-depth" if self.depth.enabled else ""
         return f"{self.adapter.method}{depth}-{ds}-s{self.seed}"
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _same_path(a: Any, b: Any) -> bool:
+    return isinstance(a, str) and isinstance(b, str) and Path(a).expanduser().resolve() == Path(b).expanduser().resolve()
+
+
+def config_differences(old: FinetuneConfig, new: FinetuneConfig) -> list[str]:
+    """The dotted fields whose values differ between two configs, as "field: old -> new" (empty: the same run).
+
+    A path field (workspace, weights, dataset, depth.checkpoint) spelled differently but naming the same file or
+    folder (relative against the current directory) is no difference: a run started with `datasets/x` resumes when
+    given `/abs/datasets/x`.
+    """
+    a, b = _flat(old.to_dict()), _flat(new.to_dict())
+    diffs = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if va != vb and not (k in _PATH_FIELDS and _same_path(va, vb)):
+            diffs.append(f"{k}: {va!r} -> {vb!r}")
+    return diffs

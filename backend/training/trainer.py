@@ -21,7 +21,7 @@ from backend.models.methods import get_method
 from backend.models.identity import base_identity
 from backend.training import run as runio
 from backend.training.checkpoint import load_checkpoint, save_checkpoint
-from backend.training.config import FinetuneConfig
+from backend.training.config import FinetuneConfig, config_differences
 from backend.training.data import batch_indices, load_frames, make_batch, prepare_frame, steps_for_epochs
 from backend.training.evaluator import evaluate
 from backend.training.losses import segmentation_loss
@@ -150,9 +150,10 @@ def finetune(config: FinetuneConfig, *, progress: ProgressFn | None = None, devi
     ck = load_checkpoint(paths.checkpoint)
     base = base_identity(cfg.model, cfg.weights, cfg.image_size)
     if ck is not None:
-        if FinetuneConfig.from_dict(ck.get("config") or {}).to_dict() != cfg.to_dict():  # older files: defaults
-            raise ConfigError(f"{paths.root} already holds a checkpoint of a different config; choose another "
-                              "run_name or delete that folder to start over")
+        diffs = config_differences(FinetuneConfig.from_dict(ck.get("config") or {}), cfg)  # older files: defaults
+        if diffs:
+            raise ConfigError(f"{paths.root} already holds a checkpoint of a different config ({'; '.join(diffs)}); "
+                              "choose another run_name or delete that folder to start over")
         if ck.get("base") != base:
             raise ConfigError(f"{paths.root} holds a checkpoint made on other base weights ({ck.get('base')}, now "
                               f"{base}: {cfg.weights!r} changed); choose another run_name or delete that folder")

@@ -61,3 +61,18 @@ def test_from_plan_takes_a_rank_plan_or_a_dict():
     cfg = AdapterConfig.from_plan(plan)
     assert cfg.method == "repsam" and cfg.ranks == {b: (16 if b < 4 else 8 if b < 8 else 4) for b in range(12)}
     assert AdapterConfig.from_plan({"2": 4}).ranks == {2: 4}
+
+
+def test_config_differences_names_fields_and_ignores_a_path_spelled_two_ways(tmp_path, monkeypatch):
+    from backend.training.config import FinetuneConfig, config_differences
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "data" / "d").mkdir(parents=True)
+    rel = FinetuneConfig(dataset="data/d", steps=3)
+    absolute = FinetuneConfig(dataset=str(tmp_path / "data" / "d"), steps=3)
+    assert config_differences(rel, absolute) == []  # one folder, two spellings: the same run
+    other = FinetuneConfig(dataset="data/e", steps=4, lr=2e-4)
+    assert config_differences(rel, other) == ["dataset: 'data/d' -> 'data/e'", "lr: 0.0001 -> 0.0002",
+                                              "steps: 3 -> 4"]
+    nested = FinetuneConfig(dataset="data/d", steps=3, adapter={"method": "dora", "rank": 2})
+    assert any(d.startswith("adapter.method: ") for d in config_differences(rel, nested))

@@ -108,7 +108,7 @@ def test_an_adalora_run_with_pruned_ranks_loads_back_exactly_and_quietly(tmp_pat
 
 def test_a_different_config_in_the_same_run_folder_is_refused(tmp_path):
     finetune(tiny_config(tmp_path, run_name="x", steps=1), evaluate_at_end=False)
-    with pytest.raises(ConfigError, match="different config"):
+    with pytest.raises(ConfigError, match=r"different config \(steps: 1 -> 2\)"):  # the message names the field
         finetune(tiny_config(tmp_path, run_name="x", steps=2), evaluate_at_end=False)
 
 
