@@ -84,7 +84,7 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
                          model_roots: tuple[str | os.PathLike[str], ...] = (),
                          out_roots: tuple[str | os.PathLike[str], ...] = (), warm_start: bool = True,
                          warm_kinds: tuple[str, ...] = (), warm_modules: tuple[str, ...] | None = None,
-                         warm_up_first: bool = False) -> WorkerProcess:
+                         warm_up_first: bool = False, warm_wait_s: float | None = None) -> WorkerProcess:
     """Start `python -m backend.jobs.worker` on a workspace and wait until it serves the queue.
 
     Args:
@@ -104,6 +104,7 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
         warm_kinds: further kinds to start warm (diagnostics, tests).
         warm_modules: what that process imports (None: `backend.jobs.warm.WARM_MODULES`).
         warm_up_first: start that process before serving (registration, and so this call, waits for it).
+        warm_wait_s: how long a warm job waits for that process before it starts cold (None: the worker's default).
 
     Returns:
         A handle; call `.stop()` when done (also done at interpreter exit).
@@ -130,6 +131,8 @@ def start_worker_process(workspace: str | os.PathLike[str], *, concurrency: int 
         cmd += ["--warm-up-first"]
     cmd += [a for k in warm_kinds for a in ("--warm-kind", k)]
     cmd += [a for m in (warm_modules or ()) for a in ("--warm-module", m)]
+    if warm_wait_s is not None:
+        cmd += ["--warm-wait", str(warm_wait_s)]
     if exit_with_parent:
         cmd += ["--exit-with-parent", str(os.getpid())]
     env = dict(os.environ, PYTHONUNBUFFERED="1",

@@ -2,7 +2,9 @@
 
 A kind registered `warm=True` (backend.jobs.kinds; every kind that runs a model) starts as a fork of the worker's
 forkserver, which has torch and friends imported (backend.jobs.warm): milliseconds instead of the ~8 CPU-seconds
-a new interpreter spends importing them. Everything below holds for both starts.
+a new interpreter spends importing them. The jobs claimed while the forkserver is still coming up wait for it
+(unstarted, but heartbeated, cancellable and re-queued on shutdown like running ones), then fork; if it fails or
+takes longer than `warm_wait_s`, they start cold. Everything below holds for both starts.
 
 The child's stdout/stderr go to `<run_dir>/logs/attempt-<n>.log` (file descriptors, so C-level output
 and faulthandler's trace of a segfault are kept too); the executor tails that file into the store's log
@@ -48,6 +50,16 @@ def describe_exit(code: int) -> str:
 
 
 @dataclass
+class _Pending:
+    claim: Claim
+    log_path: Path
+    args: list[str]
+    since: float  # time.monotonic() of the claim
+    cancelled: bool = False
+    gone: bool = False
+
+
+@dataclass
 class _Running:
     claim: Claim
     popen: Any  # subprocess.Popen, or backend.jobs.warm.WarmProcess (the same surface)
@@ -69,6 +81,7 @@ class ProcessExecutor:
         warm_start: fork the jobs of warm kinds from a forkserver (backend.jobs.warm) where the platform allows.
         warm_kinds: further kinds to start warm (diagnostics and tests; e.g. "sleep").
         warm_modules: what the forkserver imports (default `backend.jobs.warm.WARM_MODULES`).
+        warm_wait_s: the longest a warm job waits for the forkserver to come up before it starts cold (s).
     """
 
     name = "local"
@@ -76,7 +89,7 @@ class ProcessExecutor:
     def __init__(self, store: JobStore, workspace: Path, *, cancel_grace_s: float = 3.0,
                  data_roots: tuple[str, ...] = (), model_roots: tuple[str, ...] = (),
                  out_roots: tuple[str, ...] = (), warm_start: bool = True, warm_kinds: tuple[str, ...] = (),
-                 warm_modules: tuple[str, ...] | None = None) -> None:
+                 warm_modules: tuple[str, ...] | None = None, warm_wait_s: float = 120.0) -> None:
         self.store = store
         self.warm_start, self.warm_kinds, self.warm_modules = warm_start, tuple(warm_kinds), warm_modules
         self._warm = None  # backend.jobs.warm.WarmStarter, made at the first warm job
@@ -84,31 +97,44 @@ class ProcessExecutor:
         self.workspace = Path(workspace).resolve()
         self.cancel_grace_s = cancel_grace_s
         self._running: dict[int, _Running] = {}
+        self._pending: dict[int, _Pending] = {}  # claimed warm jobs waiting for the forkserver
+        self.warm_wait_s = warm_wait_s
 
     def running(self) -> list[Claim]:
-        """Claims of the attempts currently running."""
-        return [r.claim for r in self._running.values()]
+        """Claims of the attempts currently running (and of those waiting for the warm forkserver)."""
+        return [r.claim for r in self._running.values()] + [p.claim for p in self._pending.values()]
 
     def start(self, claim: Claim) -> None:
-        """Start the child process of one claimed attempt."""
+        """Start the child process of one claimed attempt (a warm kind's first jobs wait, unstarted, until the
+        forkserver is ready: see `poll`)."""
         run_dir, _ = job_dirs(self.workspace, claim.job_id)
         log_dir = run_dir / "logs"
         log_dir.mkdir(parents=True, exist_ok=True)
         log_path = log_dir / f"attempt-{claim.attempt}.log"
-        env = dict(os.environ, PYTHONUNBUFFERED="1",
-                   PYTHONPATH=os.pathsep.join(p for p in (_PROJECT_ROOT, os.environ.get("PYTHONPATH")) if p))
         args = ["--db", str(self.store.path.resolve()), "--workspace", str(self.workspace), "--job",
                 str(claim.job_id), "--lease", claim.lease, "--attempt", str(claim.attempt)]
         args += [a for r in self.data_roots for a in ("--data-root", r)]
         args += [a for r in self.model_roots for a in ("--model-root", r)]
         args += [a for r in self.out_roots for a in ("--out-root", r)]
         starter = self._warm_starter() if self._is_warm(claim.kind) else None
-        if starter is not None and not starter.ready:
-            starter.warm_up()  # in the background; this job starts cold meanwhile
-        elif starter is not None:
+        if starter is not None and not starter.ready and starter.error is None:
+            # the forkserver imports what a cold start would import, in about the same time: waiting for it costs
+            # no wall time and saves a second import's CPU (the worker loop keeps going meanwhile)
+            starter.warm_up()
+            self._pending[claim.job_id] = _Pending(claim, log_path, args, time.monotonic())
+            return
+        self._launch(claim, log_path, args, warm=starter is not None)
+
+    def _launch(self, claim: Claim, log_path: Path, args: list[str], *, warm: bool, note: str = "") -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1",
+                   PYTHONPATH=os.pathsep.join(p for p in (_PROJECT_ROOT, os.environ.get("PYTHONPATH")) if p))
+        if note:
+            with open(log_path, "a", encoding="utf-8") as fh:
+                fh.write(f"[worker] {note}\n")
+        if warm:
             try:
-                popen = starter.start(args, log_path, project_root=_PROJECT_ROOT,
-                                      env={"PYTHONUNBUFFERED": "1", "PYTHONPATH": env["PYTHONPATH"]})
+                popen = self._warm.start(args, log_path, project_root=_PROJECT_ROOT,
+                                         env={"PYTHONUNBUFFERED": "1", "PYTHONPATH": env["PYTHONPATH"]})
             except (OSError, EOFError) as exc:  # the forkserver is gone: this job starts cold
                 with open(log_path, "a", encoding="utf-8") as fh:
                     fh.write(f"[worker] warm start failed ({type(exc).__name__}: {exc}); starting it cold\n")
@@ -127,6 +153,31 @@ class ProcessExecutor:
                 return
         self.store.set_pid(claim.job_id, claim.lease, popen.pid)
         self._running[claim.job_id] = _Running(claim, popen, log_path)
+
+    def _start_pending(self) -> list[int]:
+        """Start the waiting jobs whose forkserver is ready (or failed, or kept them `warm_wait_s`: those start
+        cold); finish the ones cancelled or taken meanwhile. Returns the ids that ended without starting."""
+        ended = []
+        for job_id, p in list(self._pending.items()):
+            if p.gone:  # taken from this worker (kill): the store has it already
+                del self._pending[job_id]
+                ended.append(job_id)
+            elif p.cancelled or self.store.cancel_requested(job_id, p.claim.lease):
+                del self._pending[job_id]
+                self.store.finish(job_id, p.claim.lease, JobState.CANCELLED, message="cancelled before it started")
+                with open(p.log_path, "a", encoding="utf-8") as fh:
+                    fh.write("[worker] job cancelled before it started\n")
+                self.store.append_log(job_id, p.claim.attempt, ["[worker] job cancelled before it started"])
+                ended.append(job_id)
+            elif self._warm.ready:
+                del self._pending[job_id]
+                self._launch(p.claim, p.log_path, p.args, warm=True)
+            elif self._warm.error is not None or time.monotonic() - p.since > self.warm_wait_s:
+                del self._pending[job_id]
+                why = (f"the warm forkserver failed ({self._warm.error})" if self._warm.error is not None else
+                       f"the warm forkserver was not ready after {self.warm_wait_s:g} s")
+                self._launch(p.claim, p.log_path, p.args, warm=False, note=f"{why}; starting this job cold")
+        return ended
 
     def _is_warm(self, kind: str) -> bool:
         from backend.jobs.warm import warm_available
@@ -160,12 +211,18 @@ class ProcessExecutor:
 
     def cancel(self, job_id: int) -> None:
         """Ask a running attempt to stop; its process group is killed if it has not within the grace time."""
+        if job_id in self._pending:
+            self._pending[job_id].cancelled = True
+            return
         run = self._running.get(job_id)
         if run is not None and run.cancel_since is None:
             run.cancel_since = time.monotonic()
 
     def kill(self, job_id: int, *, reason: str) -> None:
         """Kill an attempt's process group now (its lease was lost: someone else owns the job)."""
+        if job_id in self._pending:
+            self._pending[job_id].gone = True
+            return
         run = self._running.get(job_id)
         if run is not None:
             run.extra.append(f"[worker] {reason}")
@@ -178,7 +235,7 @@ class ProcessExecutor:
         Returns:
             Ids of the jobs whose process ended since the last call.
         """
-        ended = []
+        ended = self._start_pending() if self._pending else []
         now = time.monotonic()
         for job_id, run in list(self._running.items()):
             self._pump(run)
@@ -195,7 +252,12 @@ class ProcessExecutor:
         return ended
 
     def shutdown(self, *, timeout: float = 5.0) -> None:
-        """Stop every running attempt (SIGTERM, then SIGKILL) and put its job back in the queue."""
+        """Stop every running attempt (SIGTERM, then SIGKILL) and put its job back in the queue (a job still waiting
+        for the forkserver goes back unstarted)."""
+        for job_id, p in self._pending.items():
+            if not p.gone:
+                self.store.requeue(job_id, p.claim.lease, reason="re-queued: its worker stopped")
+        self._pending.clear()
         for run in self._running.values():
             self._signal(run, signal.SIGTERM)
         deadline = time.monotonic() + timeout

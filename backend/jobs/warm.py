@@ -3,9 +3,10 @@
 A cold start (`python -m backend.jobs.child`) is a new interpreter that imports torch, transformers and peft before
 the job does anything: about 8 CPU-seconds on a 2-core machine, for every job. A kind registered `warm=True`
 (everything that runs a model) is started instead through `multiprocessing`'s forkserver, which the worker starts
-with `WARM_MODULES` imported, in the background at the first warm job (that job, and any before the forkserver is
-ready, start cold); each later job is a fork of it, so it starts in milliseconds and shares those modules' memory
-pages until it writes to them.
+with `WARM_MODULES` imported, in the background at the first warm job; that job (and any claimed before the
+forkserver is ready) waits, unstarted, and is then forked too: the forkserver imports what a cold start would, in
+about the same time, so waiting costs no wall time and saves importing everything twice. Each job is a fork of it,
+so it starts in milliseconds and shares those modules' memory pages until it writes to them.
 
 What a job sees is the same as a cold start's: its own session and process group (the worker kills the group),
 its log file as fds 1 and 2 (C-level output and faulthandler's traces included), /dev/null as stdin, the project on
@@ -120,8 +121,8 @@ def _noop() -> None:
 
 class WarmStarter:
     """Starts warm jobs of one worker process. The forkserver is started by `warm_up()` in a background thread (it
-    imports `modules` then, which takes seconds); until it is `ready`, jobs start cold, so the worker loop never
-    waits for it (its heartbeats keep going). It ends with the worker.
+    imports `modules` then, which takes seconds), so the worker loop never waits for it (its heartbeats keep going);
+    the executor holds jobs back until it is `ready` (`ProcessExecutor`). It ends with the worker.
 
     Args:
         modules: what the forkserver imports before the first fork.

@@ -66,8 +66,11 @@ class WorkerConfig(JsonConfig):
         "help": "start jobs of kinds that run a model as forks of a process with torch imported (Linux; saves "
                 "~8 CPU-s per job); --no-warm-start starts every job as a new interpreter"})
     warm_up_first: bool = field(default=False, metadata={
-        "help": "start the warm process before serving the queue (the worker registers once it is ready), so that "
-                "every warm job forks; default: at the first warm job, which starts cold meanwhile"})
+        "help": "start the warm process before serving the queue (the worker registers once it is ready); default: "
+                "at the first warm job, which waits for it (unstarted, at most --warm-wait s) instead of importing "
+                "the same modules a second time in a cold start"})
+    warm_wait_s: float = field(default=120.0, metadata={
+        "help": "seconds a warm job waits for the warm process to come up before it starts cold instead"})
     warm_kinds: tuple[str, ...] = field(default=(), metadata={
         "help": "a further job kind to start warm (repeatable; diagnostics, e.g. sleep)"})
     warm_modules: tuple[str, ...] = field(default=WARM_MODULES, metadata={
@@ -85,6 +88,7 @@ class WorkerConfig(JsonConfig):
         require_number(self.heartbeat_timeout, c, "heartbeat_timeout", lo=0.5, hi=3600)
         require_number(self.poll_interval, c, "poll_interval", lo=0.001, hi=self.heartbeat_timeout / 4)
         require_number(self.cancel_grace_s, c, "cancel_grace_s", lo=0, hi=3600)
+        require_number(self.warm_wait_s, c, "warm_wait_s", lo=0, hi=3600)
         require(self.executor in EXECUTORS, c, "executor", f"must be one of {list(EXECUTORS)}, got {self.executor!r}")
         require_str(self.ray_address, c, "ray_address", empty_ok=False, none_ok=True)
         require(self.ray_address is None or self.executor == "ray", c, "ray_address",
@@ -143,7 +147,8 @@ class Worker:
         return ProcessExecutor(self.store, self.workspace, cancel_grace_s=self.config.cancel_grace_s,
                                data_roots=self.config.data_roots, model_roots=self.config.model_roots,
                                out_roots=self.config.out_roots, warm_start=self.config.warm_start,
-                               warm_kinds=self.config.warm_kinds, warm_modules=self.config.warm_modules)
+                               warm_kinds=self.config.warm_kinds, warm_modules=self.config.warm_modules,
+                               warm_wait_s=self.config.warm_wait_s)
 
     def stop(self) -> None:
         """Ask the loop to stop after its current turn (safe from signal handlers and other threads)."""
@@ -207,7 +212,8 @@ def _parse(argv: list[str] | None) -> tuple[WorkerConfig, int | None]:
     dests = add_config_flags(parser, WorkerConfig, flags={
         "cancel_grace_s": Flag("--cancel-grace"), "data_roots": Flag("--data-root", metavar="DIR"),
         "model_roots": Flag("--model-root", metavar="DIR"), "out_roots": Flag("--out-root", metavar="DIR"),
-        "warm_kinds": Flag("--warm-kind", metavar="KIND"), "warm_modules": Flag("--warm-module", metavar="MODULE")})
+        "warm_kinds": Flag("--warm-kind", metavar="KIND"), "warm_modules": Flag("--warm-module", metavar="MODULE"),
+        "warm_wait_s": Flag("--warm-wait")})
     parser.add_argument("--exit-with-parent", type=int, default=None, metavar="PID",
                         help="stop cleanly when process PID (the studio that started this worker) is gone")
     args = parser.parse_args(argv)

@@ -190,14 +190,40 @@ def test_warm_start_is_per_kind_and_can_be_switched_off(queue, start_worker, wai
     assert "(warm start: forked from the worker's forkserver)" in first_line(
         queue.submit("sleep", {"seconds": 0.1, "steps": 1}))
     worker.stop()
-    # without warm_up_first the forkserver starts at the first warm job, which starts cold instead of waiting
+    # without warm_up_first the forkserver starts at the first warm job, which waits for it and forks too
     worker = start_worker(**{k: v for k, v in START_MODES["warm"].items() if k != "warm_up_first"})
-    assert "(cold start" in first_line(queue.submit("sleep", {"seconds": 0.1, "steps": 1}))
-    lines = [first_line(queue.submit("sleep", {"seconds": 0.5, "steps": 1})) for _ in range(6)]
-    assert "(warm start" in lines[-1]  # the forkserver came up meanwhile (it imports one small module)
+    assert "(warm start" in first_line(queue.submit("sleep", {"seconds": 0.1, "steps": 1}))
     worker.stop()
     worker = start_worker()  # sleep is not a warm kind
     assert "(cold start: a new interpreter)" in first_line(queue.submit("sleep", {"seconds": 0.1, "steps": 1}))
     worker.stop()
     start_worker(warm_start=False, **START_MODES["warm"])
     assert "(cold start: a new interpreter)" in first_line(queue.submit("sleep", {"seconds": 0.1, "steps": 1}))
+
+
+SLOW_WARM = {"warm_kinds": ("sleep",), "warm_modules": ("tests.slow_import",)}  # its forkserver takes ~4 s to come up
+
+
+def test_a_job_waiting_for_the_forkserver_is_cancelled_unstarted_and_the_next_one_forks(queue, start_worker,
+                                                                                         wait_until):
+    """While the forkserver imports, a claimed warm job waits without a process: cancelling it then ends it at
+    once (no process was ever started), and the job after it forks once the forkserver is up."""
+    start_worker(**SLOW_WARM)
+    first = queue.submit("sleep", {"seconds": 0.1, "steps": 1})
+    wait_until(lambda: queue.status(first).state is JobState.RUNNING, what="the worker to claim the job")
+    assert queue.store.pid(first) is None  # claimed, but no process yet: the forkserver is still importing
+    queue.cancel(first)
+    assert queue.wait(first, timeout=30).state is JobState.CANCELLED
+    assert any("cancelled before it started" in x for x in queue.log_tail(first))
+    second = queue.submit("sleep", {"seconds": 0.1, "steps": 1})
+    assert queue.wait(second, timeout=60).state is JobState.SUCCEEDED
+    assert any("(warm start: forked from the worker's forkserver)" in x for x in queue.log_tail(second))
+
+
+def test_a_job_starts_cold_when_the_forkserver_is_not_ready_within_warm_wait(queue, start_worker):
+    start_worker(warm_wait_s=0.5, **SLOW_WARM)
+    job = queue.submit("sleep", {"seconds": 0.1, "steps": 1})
+    assert queue.wait(job, timeout=60).state is JobState.SUCCEEDED
+    log = queue.log_tail(job)
+    assert any("not ready after 0.5 s; starting this job cold" in x for x in log)
+    assert any("(cold start: a new interpreter)" in x for x in log)

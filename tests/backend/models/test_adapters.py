@@ -10,18 +10,21 @@ from peft import PeftModel
 from backend.errors import ConfigError
 from backend.models.adapters import (adalora_orth_reg, apply_method, encoder_params, load_adapted, match_budget,
                                      module_shapes, sam_model, save_adapted, trainable_breakdown)
-from backend.models.registry import build_model, model_spec
+from backend.models.registry import build_model
+from backend.models.resize import at_input_size
 from backend.training.config import AdapterConfig
 
 RANKS = {0: 16, 1: 16, 2: 16, 3: 16, 4: 8, 5: 8, 6: 8, 7: 8, 8: 4, 9: 4, 10: 4, 11: 0}
 
 
-S = model_spec("sam-tiny").image_size  # sam-tiny's input side
+S = 128  # the input side the decoding tests run sam-tiny at (its own is 384; 9x fewer tokens, same adapters)
 
 
-def _base(seed: int = 0):
+def _base(seed: int = 0, *, image_size: int | None = None):
+    """Random sam-tiny (seeded), at its own input size or at `image_size` (position embeddings interpolated)."""
     torch.manual_seed(seed)
-    return build_model("sam-tiny")
+    model = build_model("sam-tiny")
+    return model if image_size is None else at_input_size(model, image_size)
 
 
 def _decode(model, x, pts):
@@ -111,15 +114,15 @@ def test_match_budget_picks_the_closest_size(method, shapes):
 def test_adapters_start_as_identity(method):
     x, pts = torch.randn(1, 3, S, S), torch.rand(1, 2, 1, 2) * (S - 1)
     with torch.no_grad():
-        ref = _decode(_base(), x, pts)
-        got = _decode(apply_method(_base(), AdapterConfig(method=method), total_steps=1, seed=0), x, pts)
+        ref = _decode(_base(image_size=S), x, pts)
+        got = _decode(apply_method(_base(image_size=S), AdapterConfig(method=method), total_steps=1, seed=0), x, pts)
     torch.testing.assert_close(got, ref)
 
 
 @pytest.mark.parametrize("method", ["lora", "vera", "bottleneck-adapter"])
 def test_save_and_load_reproduce_outputs(method, tmp_path):
     cfg = AdapterConfig(method=method, rank=4, vera_rank=16, adapter_width=8)
-    model = apply_method(_base(), cfg, total_steps=1, seed=3)
+    model = apply_method(_base(image_size=S), cfg, total_steps=1, seed=3)
     with torch.no_grad():  # move the trained parts away from their (identity) init
         for p in model.parameters():
             if p.requires_grad:
@@ -129,13 +132,13 @@ def test_save_and_load_reproduce_outputs(method, tmp_path):
         ref = _decode(model.eval(), x, pts)
     save_adapted(model, cfg, tmp_path / "adapter")
     if method != "bottleneck-adapter":  # plain PEFT loads it onto a fresh base
-        plain = PeftModel.from_pretrained(_base(), str(tmp_path / "adapter")).eval()
+        plain = PeftModel.from_pretrained(_base(image_size=S), str(tmp_path / "adapter")).eval()
         with torch.no_grad():
             torch.testing.assert_close(_decode(plain, x, pts), ref)
-    loaded = load_adapted(_base(), cfg, tmp_path / "adapter")
+    loaded = load_adapted(_base(image_size=S), cfg, tmp_path / "adapter")
     with torch.no_grad():
         torch.testing.assert_close(_decode(loaded, x, pts), ref)
-        assert not torch.allclose(_decode(_base().eval(), x, pts), ref)
+        assert not torch.allclose(_decode(_base(image_size=S).eval(), x, pts), ref)
 
 
 def test_adalora_orth_reg_zero_for_orthonormal_factors_and_differentiable():
