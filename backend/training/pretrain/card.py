@@ -12,7 +12,6 @@ from typing import Any
 
 from backend.atomic import atomic_write_json
 from backend.models.embedded import card_path, embedded_metrics
-from backend.models.registry import model_spec
 from backend.training.pretrain.config import PretrainConfig
 from backend.training.pretrain.evaluate import CAMERA_EVAL_SEED, CAMERA_WH, EVAL_SEED
 
@@ -30,7 +29,7 @@ CARRIED_CARD_KEYS = ("input_resized",)
 
 def curve_stage(cfg: PretrainConfig) -> str:
     """The learning-curve stage label of evaluations made under `cfg`."""
-    size = model_spec(cfg.model).image_size
+    size = cfg.input_size
     if max(cfg.render_sides) > size:
         return f"{MIXED_RENDER_STAGE_PREFIX}{min(cfg.render_sides)}-{max(cfg.render_sides)} px, resized"
     return FIXED_FOURIER_STAGE

@@ -47,6 +47,10 @@ class PretrainConfig(JsonConfig):
             and each of DEFAULT_RENDER_SIDES above it, so the sides follow the registry's `image_size`.
         select_on: held-out metric whose improvement replaces the shipped weights (`camera_point_miou`: rendered
             at 640x480 and resized, as bench_sam_tiny.py measures; `point_miou`: rendered at the input size).
+        image_size: the input side (px) the model trains and is evaluated at; None (the default): the registry's.
+            Another side runs the same weights with their position embeddings interpolated (as fine-tuning's
+            `--image-size` does); the shipped weights are always written back at the registry's side, and the
+            card's curve records the side each evaluation ran at (`input_px`).
     """
 
     _tuples = ("render_sides",)
@@ -69,10 +73,21 @@ class PretrainConfig(JsonConfig):
     eval_images: int = 48
     render_sides: tuple[int, ...] = ()
     select_on: str = "camera_point_miou"
+    image_size: int | None = None
+
+    @property
+    def input_size(self) -> int:
+        """The input side (px) this recipe trains at: `image_size`, or the registry's."""
+        return self.image_size or model_spec(self.model).image_size
 
     def __post_init__(self) -> None:
         c = "PretrainConfig"
-        size = model_spec(self.model).image_size
+        patch = model_spec(self.model).patch
+        require(self.image_size is None or (isinstance(self.image_size, int) and not isinstance(self.image_size, bool)
+                                            and self.image_size >= 4 * patch and self.image_size % patch == 0),
+                c, "image_size", f"must be None or a multiple of the patch size ({patch} px) of at least "
+                                 f"{4 * patch} px, got {self.image_size!r}")
+        size = self.input_size
         for f in ("steps", "batch_images", "eval_every", "ckpt_every", "eval_images"):
             require(getattr(self, f) >= 1, c, f, f"must be >= 1, got {getattr(self, f)}")
         require(self.prompts_per_image >= 2 and self.prompts_per_image % 2 == 0, c, "prompts_per_image",

@@ -25,6 +25,7 @@ from tqdm import tqdm
 from backend.errors import CheckpointError
 from backend.models.embedded import embedded_metrics, save_embedded, weights_path
 from backend.models.registry import build_model
+from backend.models.resize import at_input_size
 from backend.models.state_dict import load_state_into
 from backend.training.checkpoint import load_checkpoint, save_checkpoint
 from backend.training.pretrain.card import best_card, curve_stage, merge_curves, record_not_kept
@@ -66,28 +67,31 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
     log_path = ckpt_path.with_name("log.jsonl")
     shipped = weights_path(cfg.model, root=weights_root)
     torch.manual_seed(cfg.seed)
-    model = build_model(cfg.model).train()
+    model = build_model(cfg.model)  # at the registry's input side, the side the shipped weights are kept at
+    registry_px = model.repsam_spec.image_size
     card = embedded_metrics(cfg.model, root=weights_root) or {}
     step, warmup_from, lr_from = 0, 0, 0
     key = cfg.select_on
     best = (card.get("metrics") or {}).get(key, -1.0)
     curve = card.get("curve", [])
     ck = load_checkpoint(ckpt_path)
+    if ck is None and shipped.exists() and card.get("step"):
+        load_state_into(model, shipped)
+        step = warmup_from = lr_from = int(card["step"])
+        print(f"[pretrain] starting from the shipped weights at step {step} (fresh optimizer, re-warmup)")
+    model = at_input_size(model, cfg.input_size).train()  # the same model when the sides agree
     if ck is not None:
         pe, want = ck["model"].get("vision_encoder.pos_embed"), model.vision_encoder.pos_embed
         if pe is not None and tuple(pe.shape) != tuple(want.shape):
             raise CheckpointError(
-                f"{ckpt_path} was trained at {pe.shape[1] * model.repsam_spec.patch} px input, the registry's "
-                f"{cfg.model} takes {model.repsam_spec.image_size} px: run `python scripts/resize_embedded.py "
-                f"--workspace {workspace}` to interpolate it (and the shipped weights), then resume")
+                f"{ckpt_path} was trained at {pe.shape[1] * model.repsam_spec.patch} px input, this run trains "
+                f"{cfg.model} at {cfg.input_size} px: resume at its own side (PretrainConfig.image_size / "
+                f"--image-size), or run `python scripts/resize_embedded.py --workspace {workspace}` to interpolate "
+                "it (and the shipped weights) to the registry's side")
         model.load_state_dict(ck["model"])
         step, warmup_from, lr_from = int(ck["step"]), int(ck["warmup_from"]), int(ck["lr_from"])
         curve = merge_curves(ck["curve"], curve)
         print(f"[pretrain] resumed from {ckpt_path} at step {step}")
-    elif shipped.exists() and card.get("step"):
-        load_state_into(model, shipped)
-        step = warmup_from = lr_from = int(card["step"])
-        print(f"[pretrain] starting from the shipped weights at step {step} (fresh optimizer, re-warmup)")
     if rewarm:
         if step >= cfg.steps:
             raise ValueError(f"rewarm at step {step} needs a schedule that ends later: pass --steps > {step}")
@@ -138,8 +142,9 @@ def pretrain(cfg: PretrainConfig, *, workspace: Path, max_steps: int | None = No
                   f"{m['camera_point_miou']:.3f}, box {m['camera_box_miou']:.3f}")
             if m[key] > best:
                 best = m[key]
-                save_embedded(model, best_card(cfg, card=card, step=step, metrics=m, curve=curve, lr_from=lr_from,
-                                               input_px=model.repsam_spec.image_size), root=weights_root)
+                save_embedded(at_input_size(model, registry_px),  # always at the registry's side
+                              best_card(cfg, card=card, step=step, metrics=m, curve=curve, lr_from=lr_from,
+                                        input_px=model.repsam_spec.image_size), root=weights_root)
                 print(f"[pretrain] new best: weights written to {shipped}")
             elif shipped.exists():
                 record_not_kept(cfg.model, curve[-1] | {"lr_cycle_from": lr_from, "lr_cycle_to": cfg.steps,
@@ -177,6 +182,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--lr", type=float, default=None, help="peak learning rate (default 4e-4)")
     ap.add_argument("--warmup", type=int, default=None, help="linear warmup steps of the cycle (default 300)")
+    ap.add_argument("--image-size", type=int, default=None,
+                    help="input side in px to train at (default: the registry's; position embeddings interpolated, "
+                         "the shipped weights written back at the registry's side)")
     ap.add_argument("--rewarm", action="store_true",
                     help="start a new warmup + cosine cycle at the resumed step, up to --steps (which must be later)")
     a = ap.parse_args(argv)
@@ -186,7 +194,7 @@ def main(argv: list[str] | None = None) -> None:
         cfg = replace(base, steps=a.steps or saved.get("steps", base.steps),  # a resume keeps its schedule
                       lr=a.lr or saved.get("lr", base.lr),
                       warmup=a.warmup if a.warmup is not None else saved.get("warmup", base.warmup),
-                      eval_every=a.eval_every or base.eval_every)
+                      eval_every=a.eval_every or base.eval_every, image_size=a.image_size)
     except ValueError as e:
         ap.error(str(e))
     out = pretrain(cfg, workspace=a.workspace, max_steps=a.max_steps, max_minutes=a.max_minutes,

@@ -12,7 +12,6 @@ import torch
 from backend.data.synthetic.natural import NaturalConfig, render_natural
 from backend.models.preprocess import prepare_image
 from backend.models.prompt import farthest_interior_point
-from backend.models.registry import model_spec
 from backend.training.pretrain.config import PretrainConfig
 
 __all__ = ["input_masks", "make_sample", "NaturalStream"]
@@ -111,7 +110,7 @@ class NaturalStream(torch.utils.data.IterableDataset):
     def __init__(self, cfg: PretrainConfig, start_step: int, *, stage_from: int = 0) -> None:
         super().__init__()
         self.cfg, self.start_step, self.stage_from = cfg, start_step, stage_from
-        self.image_size = model_spec(cfg.model).image_size
+        self.image_size = cfg.input_size
 
     def __iter__(self) -> Iterator[tuple[int, dict[str, torch.Tensor]]]:
         step = self.start_step

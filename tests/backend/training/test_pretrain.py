@@ -23,6 +23,14 @@ from backend.training.pretrain import (
 from backend.training.pretrain.evaluate import prompt_overlap
 from backend.training.schedule import lr_at
 
+PX = 128  # the input side the loop tests train at (sam-tiny's own is 384: 9x fewer tokens; PretrainConfig.image_size)
+
+
+def _small(model):
+    from backend.models.resize import at_input_size
+
+    return at_input_size(model, PX).train()
+
 
 def test_config_json_round_trip_and_validation():
     cfg = PretrainConfig(steps=7, lr=1e-3)
@@ -35,6 +43,9 @@ def test_config_json_round_trip_and_validation():
         PretrainConfig(select_on="loss")
     with pytest.raises(ValueError, match="warmup"):
         PretrainConfig(warmup=-1)
+    with pytest.raises(ValueError, match="image_size"):
+        PretrainConfig(image_size=100)  # not a multiple of the patch
+    assert PretrainConfig(image_size=128).render_sides[0] == 128  # the render sides follow the trained side
 
 
 def test_default_render_sides_follow_the_model_input():
@@ -76,9 +87,9 @@ def test_camera_sized_render_is_resized_like_a_frame():
 
 def test_loss_gradient_reaches_encoder_stem_and_decoder():
     torch.manual_seed(0)
-    model = build_model("sam-tiny").train()
+    model = _small(build_model("sam-tiny"))
     rng = np.random.default_rng(0)
-    samples = [make_sample(rng, model_spec("sam-tiny").image_size, 4, 0.5) for _ in range(2)]
+    samples = [make_sample(rng, PX, 4, 0.5) for _ in range(2)]
     batch = {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
     loss, stats = training_loss(model, batch, PretrainConfig(batch_images=2, prompts_per_image=4,
                                                              correction_prob=1.0), rng)
@@ -106,15 +117,20 @@ def test_samples_hold_prompts_inside_their_masks():
 
 @pytest.mark.slow
 def test_pretrain_writes_weights_and_resumes(tmp_path):
+    from backend.models.state_dict import load_state_into
+
     cfg = PretrainConfig(batch_images=1, prompts_per_image=2, eval_every=2, ckpt_every=1, eval_images=2,
-                         steps=100, warmup=2)
+                         steps=100, warmup=2, image_size=PX)
     out = pretrain(cfg, workspace=tmp_path / "ws", max_steps=2, progress=False, weights_root=tmp_path / "w")
     assert out["step"] == 2
     card = embedded_metrics(root=tmp_path / "w")
     assert card["step"] == 2 and 0 <= card["metrics"]["point_miou"] <= 1
-    assert weights_path(root=tmp_path / "w").exists()
     assert (tmp_path / "ws" / "pretrain" / "sam-tiny" / "checkpoint.pt").exists()
-    assert card["curve"][-1]["input_px"] == model_spec("sam-tiny").image_size
+    assert card["curve"][-1]["input_px"] == PX  # evaluated at the side it trained at
+    # the shipped file is at the registry's side whatever the run trained at: it loads into a plain sam-tiny
+    shipped = build_model("sam-tiny")
+    load_state_into(shipped, weights_path(root=tmp_path / "w"))
+    assert shipped.vision_encoder.pos_embed.shape[1] * model_spec("sam-tiny").patch == model_spec("sam-tiny").image_size
     # history the run does not measure itself (a change of input size) survives the next card it writes
     card = card | {"input_resized": [{"step": 1, "from_px": 128, "to_px": 192}], "metrics": {"camera_point_miou": -1.0}}
     card_path(root=tmp_path / "w").write_text(json.dumps(card))
@@ -127,7 +143,8 @@ def test_pretrain_writes_weights_and_resumes(tmp_path):
 def test_rewarm_starts_a_new_cycle_that_a_resume_continues(tmp_path):
     ws, root = tmp_path / "ws", tmp_path / "w"
     ckpt = ws / "pretrain" / "sam-tiny" / "checkpoint.pt"
-    kw = dict(batch_images=1, prompts_per_image=2, eval_every=100, ckpt_every=1, eval_images=1, warmup=4)
+    kw = dict(batch_images=1, prompts_per_image=2, eval_every=100, ckpt_every=1, eval_images=1, warmup=4,
+              image_size=PX)
     pretrain(PretrainConfig(steps=3, **kw), workspace=ws, max_steps=3, progress=False, weights_root=root)
 
     def saved():
@@ -155,9 +172,8 @@ def test_pretrain_keeps_shipped_weights_that_score_higher(tmp_path):
     save_embedded(build_model("sam-tiny"), {"model": "sam-tiny", "step": 5, "metrics": {"camera_point_miou": 1.01}},
                   root=root)
     before = weights_path(root=root).read_bytes()
-    size = model_spec("sam-tiny").image_size
     cfg = PretrainConfig(batch_images=1, prompts_per_image=2, eval_every=1, ckpt_every=1, eval_images=1,
-                         steps=100, warmup=2, render_sides=(size, size + 64))
+                         steps=100, warmup=2, render_sides=(PX, PX + 64), image_size=PX)
     out = pretrain(cfg, workspace=tmp_path / "ws", max_steps=2, progress=False, weights_root=root)
     assert out["step"] == 7 and weights_path(root=root).read_bytes() == before
     card = embedded_metrics(root=root)
@@ -200,9 +216,8 @@ def test_lr_schedule_restarts_at_the_stage():
 
 def test_iou_loss_gradient_into_the_trunk_is_scaled():
     torch.manual_seed(0)
-    model = build_model("sam-tiny").train()
-    S = model_spec("sam-tiny").image_size
-    emb = model.vision_encoder(pixel_values=torch.randn(1, 3, S, S))[0]
+    model = _small(build_model("sam-tiny"))
+    emb = model.vision_encoder(pixel_values=torch.randn(1, 3, PX, PX))[0]
     pts, lab = torch.tensor([[[[30.0, 40.0]]]]), torch.ones(1, 1, 1, dtype=torch.long)
 
     def grads(factor: float) -> tuple[float, float]:
