@@ -13,6 +13,7 @@ import ctypes
 import faulthandler
 import json
 import os
+import select
 import signal
 import sys
 import threading
@@ -42,6 +43,37 @@ def _die_with_parent(parent_pid: int) -> None:
     if os.getppid() != parent_pid:  # the worker died before prctl took effect
         os._exit(EXIT_ORPHAN)
     threading.Thread(target=watchdog, name="parent-watchdog", daemon=True).start()
+
+
+def _die_with_worker(worker_pid: int) -> None:
+    """A warm job's parent is the forkserver, which notices its worker's death and exits only after a while (its
+    interpreter shuts down first): watch the worker itself, through a pidfd where Linux has one (the job exits the
+    moment the worker does), else by polling."""
+    try:
+        fd = os.pidfd_open(worker_pid)
+    except (AttributeError, OSError):  # no pidfd (old kernel, other OS), or the worker is already gone
+        try:
+            os.kill(worker_pid, 0)
+        except ProcessLookupError:
+            os._exit(EXIT_ORPHAN)
+        except PermissionError:
+            pass
+        fd = None
+
+    def watch() -> None:
+        if fd is not None:
+            select.select([fd], [], [])  # readable once the process has exited
+            os._exit(EXIT_ORPHAN)
+        while True:
+            try:
+                os.kill(worker_pid, 0)
+            except ProcessLookupError:
+                os._exit(EXIT_ORPHAN)
+            except PermissionError:
+                pass
+            time.sleep(0.2)
+
+    threading.Thread(target=watch, name="worker-watchdog", daemon=True).start()
 
 
 def run_attempt(*, db: str, workspace: str, job_id: int, lease: str, attempt: int,
@@ -103,8 +135,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out-root", action="append", default=[])
     parser.add_argument("--warm", action="store_true", help="forked from the worker's warm forkserver "
                         "(backend.jobs.warm), not a new interpreter")
+    parser.add_argument("--worker-pid", type=int, default=None,
+                        help="the worker's pid when it is not the parent (a warm start): the job exits with it")
     args = parser.parse_args(argv)
     _die_with_parent(args.parent_pid)
+    if args.worker_pid is not None and args.worker_pid != args.parent_pid:
+        _die_with_worker(args.worker_pid)
     faulthandler.enable(all_threads=True)
     return run_attempt(db=args.db, workspace=args.workspace, job_id=args.job, lease=args.lease,
                        attempt=args.attempt, data_roots=tuple(args.data_root),

@@ -118,7 +118,8 @@ def start_pool(executor: str, *, workspace: str, workers: int, heartbeat_timeout
 def serve_until_done(queue, pool: WorkerPool, ids: Iterable[int], *, kind: str, on_done: Callable[[Any], None],
                      timeout_s: float | None, poll_interval: float, what: str,
                      on_round: Callable[[list], None] | None = None) -> None:
-    """Keep `pool` serving until every job in `ids` is done (one query of the store per round).
+    """Keep `pool` serving until every job in `ids` is done (per round: one light query of the store, and the full
+    status of each job that changed since the last).
 
     Args:
         queue: the `JobQueue` the jobs are in; kind: their job kind.
@@ -130,10 +131,20 @@ def serve_until_done(queue, pool: WorkerPool, ids: Iterable[int], *, kind: str, 
     wanted = set(ids)
     pending = set(wanted)
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    known: dict[int, Any] = {}  # id -> its last full status
+    seen: dict[int, tuple] = {}  # id -> the version that status was read at
     while pending:
         pool.check()
-        statuses = [st for st in queue.list(kind=kind) if st.id in wanted]
-        for st in sorted(statuses, key=lambda st: st.id):
+        # a full status (its config decoded) is read again only for a job whose status changed: a suite of a few
+        # hundred cells would otherwise decode every cell's config twice a second
+        for job_id, version in queue.store.versions(pending).items():
+            if seen.get(job_id) != version:
+                seen[job_id] = version
+                st = queue.status(job_id)
+                if st.kind == kind:
+                    known[job_id] = st
+        statuses = [known[i] for i in sorted(known)]
+        for st in statuses:
             if st.id in pending and st.done:
                 pending.discard(st.id)
                 on_done(st)

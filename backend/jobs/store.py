@@ -130,6 +130,20 @@ class JobStore:
             sql += f" LIMIT {int(limit)}"
         return [self._status(row) for row in self._query(sql, params)]
 
+    def versions(self, ids: Iterable[int]) -> dict[int, tuple[Any, ...]]:
+        """{job id: a tuple that changes whenever its status does} for the jobs of `ids` that exist (one query; no
+        config is decoded): a poller refreshes a job's full status (`get`) only when its tuple changed."""
+        ids = [int(i) for i in ids]
+        out: dict[int, tuple[Any, ...]] = {}
+        for k in range(0, len(ids), 500):  # SQLite's bound-parameter limit
+            chunk = ids[k:k + 500]
+            for r in self._query(
+                    "SELECT id, state, progress, step, attempts, message, error, heartbeat, started, finished, worker_id, "
+                    "cancel_requested, (SELECT COUNT(*) FROM job_artifacts a WHERE a.job_id = jobs.id) AS n_artifacts "
+                    f"FROM jobs WHERE id IN ({','.join('?' * len(chunk))})", chunk):
+                out[r["id"]] = tuple(r)
+        return out
+
     def _status(self, row: sqlite3.Row) -> JobStatus:
         artifacts = [r["path"] for r in self._query(
             "SELECT path FROM job_artifacts WHERE job_id = ? ORDER BY t, path", (row["id"],))]

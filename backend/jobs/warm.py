@@ -10,8 +10,8 @@ so it starts in milliseconds and shares those modules' memory pages until it wri
 
 What a job sees is the same as a cold start's: its own session and process group (the worker kills the group),
 its log file as fds 1 and 2 (C-level output and faulthandler's traces included), /dev/null as stdin, the project on
-`sys.path`, and death with its parent: the forkserver exits when the worker does (its end of the worker's pipe
-closes) and a job dies with the forkserver (PR_SET_PDEATHSIG). The exit status comes back through the forkserver:
+`sys.path`, and death with its worker: it watches the worker's pid (a pidfd) and exits the moment the worker does;
+the forkserver exits too (its end of the worker's pipe closes) and a job dies with it as well (PR_SET_PDEATHSIG). The exit status comes back through the forkserver:
 negative for a signal, as `subprocess.Popen.returncode`.
 
 The forkserver imports nothing of the job's own code at start beyond `WARM_MODULES`; the job imports the rest (and
@@ -55,7 +55,7 @@ def _release_forkserver() -> None:
         server._forkserver_alive_fd = None
 
 
-def _forked_child(argv: list[str], log_path: str, project_root: str, env: dict[str, str]) -> None:
+def _forked_child(argv: list[str], log_path: str, project_root: str, env: dict[str, str], worker_pid: int) -> None:
     """The body of a warm-started job (runs in a fork of the forkserver): become what a cold start would be, then
     run `backend.jobs.child.main`. Never returns: the process exits with the attempt's exit code."""
     os.setsid()  # its own session and process group, like start_new_session=True
@@ -74,7 +74,9 @@ def _forked_child(argv: list[str], log_path: str, project_root: str, env: dict[s
     if project_root not in sys.path:
         sys.path.insert(0, project_root)
     # the parent whose death ends this job is the forkserver (which ends with the worker)
-    argv = [*argv, "--parent-pid", str(os.getppid()), "--warm"]
+    # and the worker itself is watched: the forkserver outlives it by its interpreter's shutdown, time enough for a
+    # job to finish and record an attempt its worker no longer owns
+    argv = [*argv, "--parent-pid", str(os.getppid()), "--warm", "--worker-pid", str(worker_pid)]
     code = 1
     try:
         from backend.jobs.child import main
@@ -171,7 +173,8 @@ class WarmStarter:
         Raises:
             OSError: the forkserver could not be reached.
         """
-        proc = self._ctx.Process(target=_forked_child, args=(list(argv), str(log_path), project_root, dict(env)),
+        proc = self._ctx.Process(target=_forked_child,
+                                 args=(list(argv), str(log_path), project_root, dict(env), os.getpid()),
                                  name="repsam-job")
         proc.start()
         return WarmProcess(proc)

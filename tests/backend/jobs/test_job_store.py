@@ -179,3 +179,23 @@ def test_concurrent_processes_never_claim_the_same_job(store):
     by = {s.id: s.result["by"] for s in store.list()}
     assert all(s.state is JobState.SUCCEEDED and s.attempts == 1 for s in store.list())
     assert len(set(by.values())) >= 2, "the claimers did not actually race"
+
+
+def test_versions_change_exactly_when_a_status_does(store):
+    a, b = _submit(store, 2)
+    v0 = store.versions([a, b, 999])
+    assert set(v0) == {a, b}  # a missing id is left out
+    assert store.versions([a, b]) == v0  # nothing happened: nothing to re-read
+    claim = store.claim("w")
+    assert claim.job_id == a
+    v1 = store.versions([a, b])
+    assert v1[a] != v0[a] and v1[b] == v0[b]  # claimed: running, attempt 1
+    store.report_progress(a, claim.lease, 0.5, step=1, message="half")
+    v2 = store.versions([a])
+    assert v2[a] != v1[a]
+    store.add_artifact(a, claim.lease, "out.json")
+    v3 = store.versions([a])
+    assert v3[a] != v2[a]  # a new artifact is a change of the status too
+    store.finish(a, claim.lease, JobState.SUCCEEDED)
+    assert store.versions([a])[a] != v3[a]
+    assert len(store.versions(range(1, 1200))) == 2  # more ids than SQLite binds at once
