@@ -53,8 +53,13 @@ CHROME_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", 
 # Installed in the page: click time, and when every panel and the scene image show a texture newer than the click.
 PROBE_JS = """() => {
   if (window.__fc) return;
-  const fc = window.__fc = {down: null, shown: null, attached: null, before: new Set(), poll: null, panels: []};
+  const fc = window.__fc = {down: null, shown: null, attached: null, before: new Set(), poll: null, panels: [],
+                            arrivals: {}, long: [], frames: []};
   window.addEventListener('pointerdown', () => { fc.down = performance.now(); }, true);
+  // where the browser's time goes: main-thread tasks over 50 ms, and every animation frame's timestamp
+  try { new PerformanceObserver(l => { for (const e of l.getEntries()) fc.long.push([e.startTime, e.duration]); })
+          .observe({type: 'longtask', buffered: false}); } catch (e) {}
+  const frame = (t) => { fc.frames.push(t); if (fc.frames.length < 5000) requestAnimationFrame(frame); };
   fc.textures = () => {
     const m = window.__viserMutable, out = {};
     if (!m) return out;
@@ -70,9 +75,12 @@ PROBE_JS = """() => {
     clearInterval(fc.poll);
     fc.before = new Set(Object.values(fc.textures()).filter(Boolean));
     fc.down = fc.shown = fc.attached = null;
+    fc.arrivals = {}; fc.long = []; fc.frames = [];
+    requestAnimationFrame(frame);
     const fresh = (t) => !!t && !fc.before.has(t);
     fc.poll = setInterval(() => {
       const t = fc.textures();
+      for (const k of Object.keys(t)) if (fresh(t[k]) && !(k in fc.arrivals)) fc.arrivals[k] = performance.now();
       const panels = Object.keys(t).filter(k => k.startsWith('/compare/'));
       if (fc.down === null || panels.length < minPanels || !panels.every(k => fresh(t[k]))
           || !fresh(t['/rgbd_cam/image'])) return;
@@ -202,10 +210,19 @@ def _timed_click(page, where, *, panels: int, timeout: float, tries: int = 3) ->
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             r = page.evaluate("() => ({down: __fc.down, attached: __fc.attached, shown: __fc.shown, "
-                              "panels: __fc.panels, miss: document.body.innerText.includes('No point under that')})")
+                              "panels: __fc.panels, miss: document.body.innerText.includes('No point under that'), "
+                              "arrivals: __fc.arrivals, long: __fc.long, frames: __fc.frames})")
             if r["shown"] is not None:
-                return {"ms": r["shown"] - r["down"], "textures_ms": r["attached"] - r["down"],
-                        "panels": r["panels"], "tries": attempt + 1}
+                d = r["down"]
+                frames = [t - d for t in r["frames"] if d <= t <= r["shown"]]
+                gaps = [b - a for a, b in zip(frames, frames[1:])]
+                return {"ms": r["shown"] - d, "textures_ms": r["attached"] - d, "panels": r["panels"],
+                        "tries": attempt + 1,
+                        # per node: ms from the click until its new texture was attached
+                        "arrivals_ms": {k: round(v - d, 1) for k, v in sorted(r["arrivals"].items(), key=lambda kv: kv[1])},
+                        # main-thread tasks over 50 ms that ended after the click: [start ms after it, duration ms]
+                        "long_tasks_ms": [[round(a - d, 1), round(b, 1)] for a, b in r["long"] if a + b >= d],
+                        "frames": len(frames), "max_frame_gap_ms": round(max(gaps), 1) if gaps else None}
             if r["miss"] and r["attached"] is None:
                 break
             time.sleep(0.02)
@@ -307,6 +324,10 @@ def main() -> int:
         print(f"{i + 1:3d} {r['start_to_url_s']:12.2f} {r['url_to_clickable_s']:16.2f} {r['first_click']['ms']:9.0f} "
               f"{r['cached_click_ms']:9.0f} {r['first_over_cached']:12.2f} {r['corrective_click']['ms']:13.0f}")
     print(f"panels: {runs[0]['first_click']['panels']}")
+    c = runs[0]["cached_clicks"][-1]
+    print(f"last cached click: textures attached at {c['arrivals_ms']} ms after it; {c['frames']} animation frames, "
+          f"longest gap {c['max_frame_gap_ms']} ms; main-thread tasks over 50 ms [start, duration]: "
+          f"{c['long_tasks_ms']}")
     print(f"goal first <= 1.5x cached: {'met' if res['goal_first_within_1.5x_cached'] else 'NOT met'}; "
           f"cached <= 0.5 s: {'met' if res['goal_cached_within_0.5s'] else 'NOT met'}")
     print(f"wrote {path}")

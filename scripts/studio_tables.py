@@ -72,7 +72,19 @@ def first_click() -> list[str]:
             f"| a corrective click on a panel | {r['corrective_click']['ms']:,.0f} ms |",
             f"| start → first masks | {r['start_to_first_masks_s']:.1f} s |", "",
             f"First click = **{r['first_click']['ms'] / cached:.2f}×** a cached one (goal ≤ 1.5×); a cached click "
-            f"{cached / 1000:.2f} s (goal ≤ 0.5 s, the panels' images included). `{d['command']}`."]
+            f"{cached / 1000:.2f} s (goal ≤ 0.5 s, the panels' images included). `{d['command']}`.",
+            *_where_the_click_goes(r["cached_clicks"][-1])]
+
+
+def _where_the_click_goes(c: dict) -> list[str]:
+    """Where the browser spent the last cached click (the bench records it since its tracing was added)."""
+    if "long_tasks_ms" not in c:
+        return []
+    tasks = ", ".join(f"{d:,.0f} ms at +{t:,.0f} ms" for t, d in c["long_tasks_ms"])
+    last = max(c["arrivals_ms"].values()) if c["arrivals_ms"] else None
+    return ["", f"Where the last cached click's {c['ms']:,.0f} ms went in the page: main-thread tasks over 50 ms "
+                f"{tasks or 'none'}; every new texture attached by +{last:,.0f} ms; {c['frames']} animation frames, "
+                f"the longest gap {c['max_frame_gap_ms']:,.0f} ms."]
 
 
 def section() -> list[str]:
