@@ -45,6 +45,16 @@ def _die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watchdog, name="parent-watchdog", daemon=True).start()
 
 
+def _exit_if_gone(pid: int) -> None:
+    """Exit (EXIT_ORPHAN) when process `pid` no longer exists."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        os._exit(EXIT_ORPHAN)
+    except PermissionError:  # it exists, as another user's
+        pass
+
+
 def _die_with_worker(worker_pid: int) -> None:
     """A warm job's parent is the forkserver, which notices its worker's death and exits only after a while (its
     interpreter shuts down first): watch the worker itself, through a pidfd where Linux has one (the job exits the
@@ -52,12 +62,7 @@ def _die_with_worker(worker_pid: int) -> None:
     try:
         fd = os.pidfd_open(worker_pid)
     except (AttributeError, OSError):  # no pidfd (old kernel, other OS), or the worker is already gone
-        try:
-            os.kill(worker_pid, 0)
-        except ProcessLookupError:
-            os._exit(EXIT_ORPHAN)
-        except PermissionError:
-            pass
+        _exit_if_gone(worker_pid)
         fd = None
 
     def watch() -> None:
@@ -65,12 +70,7 @@ def _die_with_worker(worker_pid: int) -> None:
             select.select([fd], [], [])  # readable once the process has exited
             os._exit(EXIT_ORPHAN)
         while True:
-            try:
-                os.kill(worker_pid, 0)
-            except ProcessLookupError:
-                os._exit(EXIT_ORPHAN)
-            except PermissionError:
-                pass
+            _exit_if_gone(worker_pid)
             time.sleep(0.2)
 
     threading.Thread(target=watch, name="worker-watchdog", daemon=True).start()
