@@ -219,7 +219,8 @@ def _timed_click(page, where, *, panels: int, timeout: float, tries: int = 3) ->
                 return {"ms": r["shown"] - d, "textures_ms": r["attached"] - d, "panels": r["panels"],
                         "tries": attempt + 1,
                         # per node: ms from the click until its new texture was attached
-                        "arrivals_ms": {k: round(v - d, 1) for k, v in sorted(r["arrivals"].items(), key=lambda kv: kv[1])},
+                        "arrivals_ms": {k: round(v - d, 1)
+                                        for k, v in sorted(r["arrivals"].items(), key=lambda kv: kv[1])},
                         # main-thread tasks over 50 ms that ended after the click: [start ms after it, duration ms]
                         "long_tasks_ms": [[round(a - d, 1), round(b, 1)] for a, b in r["long"] if a + b >= d],
                         "frames": len(frames), "max_frame_gap_ms": round(max(gaps), 1) if gaps else None}

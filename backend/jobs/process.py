@@ -49,6 +49,12 @@ def describe_exit(code: int) -> str:
     return f"job process exited with code {code} without recording a result"
 
 
+def _append_lines(log_path: Path, lines: list[str]) -> None:
+    """Append lines to an attempt's log file."""
+    with open(log_path, "a", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
 @dataclass
 class _Pending:
     claim: Claim
@@ -129,15 +135,13 @@ class ProcessExecutor:
         env = dict(os.environ, PYTHONUNBUFFERED="1",
                    PYTHONPATH=os.pathsep.join(p for p in (_PROJECT_ROOT, os.environ.get("PYTHONPATH")) if p))
         if note:
-            with open(log_path, "a", encoding="utf-8") as fh:
-                fh.write(f"[worker] {note}\n")
+            _append_lines(log_path, [f"[worker] {note}"])  # the pump passes it on to the store
         if warm:
             try:
                 popen = self._warm.start(args, log_path, project_root=_PROJECT_ROOT,
                                          env={"PYTHONUNBUFFERED": "1", "PYTHONPATH": env["PYTHONPATH"]})
             except (OSError, EOFError) as exc:  # the forkserver is gone: this job starts cold
-                with open(log_path, "a", encoding="utf-8") as fh:
-                    fh.write(f"[worker] warm start failed ({type(exc).__name__}: {exc}); starting it cold\n")
+                _append_lines(log_path, [f"[worker] warm start failed ({type(exc).__name__}: {exc}); starting it cold"])
             else:
                 self.store.set_pid(claim.job_id, claim.lease, popen.pid)
                 self._running[claim.job_id] = _Running(claim, popen, log_path)
@@ -165,9 +169,7 @@ class ProcessExecutor:
             elif p.cancelled or self.store.cancel_requested(job_id, p.claim.lease):
                 del self._pending[job_id]
                 self.store.finish(job_id, p.claim.lease, JobState.CANCELLED, message="cancelled before it started")
-                with open(p.log_path, "a", encoding="utf-8") as fh:
-                    fh.write("[worker] job cancelled before it started\n")
-                self.store.append_log(job_id, p.claim.attempt, ["[worker] job cancelled before it started"])
+                self._log_now(p.claim, p.log_path, ["[worker] job cancelled before it started"])
                 ended.append(job_id)
             elif self._warm.ready:
                 del self._pending[job_id]
@@ -304,11 +306,14 @@ class ProcessExecutor:
         if texts:
             self.store.append_log(run.claim.job_id, run.claim.attempt, texts)
 
+    def _log_now(self, claim: Claim, log_path: Path, lines: list[str]) -> None:
+        """The worker's own lines, into the attempt's log file and the store's log tail at once (no pump follows)."""
+        _append_lines(log_path, lines)
+        self.store.append_log(claim.job_id, claim.attempt, lines)
+
     def _flush_extra(self, run: _Running) -> None:
         if run.extra:
-            with open(run.log_path, "a", encoding="utf-8") as fh:
-                fh.write("\n".join(run.extra) + "\n")
-            self.store.append_log(run.claim.job_id, run.claim.attempt, run.extra)
+            self._log_now(run.claim, run.log_path, run.extra)
             run.extra = []
 
     def _finalise(self, run: _Running) -> None:

@@ -138,8 +138,9 @@ class JobStore:
         for k in range(0, len(ids), 500):  # SQLite's bound-parameter limit
             chunk = ids[k:k + 500]
             for r in self._query(
-                    "SELECT id, state, progress, step, attempts, message, error, heartbeat, started, finished, worker_id, "
-                    "cancel_requested, (SELECT COUNT(*) FROM job_artifacts a WHERE a.job_id = jobs.id) AS n_artifacts "
+                    "SELECT id, state, progress, step, attempts, message, error, heartbeat, started, finished, "
+                    "worker_id, cancel_requested, "
+                    "(SELECT COUNT(*) FROM job_artifacts a WHERE a.job_id = jobs.id) AS n_artifacts "
                     f"FROM jobs WHERE id IN ({','.join('?' * len(chunk))})", chunk):
                 out[r["id"]] = tuple(r)
         return out

@@ -11,8 +11,8 @@ so it starts in milliseconds and shares those modules' memory pages until it wri
 What a job sees is the same as a cold start's: its own session and process group (the worker kills the group),
 its log file as fds 1 and 2 (C-level output and faulthandler's traces included), /dev/null as stdin, the project on
 `sys.path`, and death with its worker: it watches the worker's pid (a pidfd) and exits the moment the worker does;
-the forkserver exits too (its end of the worker's pipe closes) and a job dies with it as well (PR_SET_PDEATHSIG). The exit status comes back through the forkserver:
-negative for a signal, as `subprocess.Popen.returncode`.
+the forkserver exits too (its end of the worker's pipe closes) and a job dies with it as well (PR_SET_PDEATHSIG).
+The exit status comes back through the forkserver: negative for a signal, as `subprocess.Popen.returncode`.
 
 The forkserver imports nothing of the job's own code at start beyond `WARM_MODULES`; the job imports the rest (and
 its run function) as a cold start would. Only on Linux (elsewhere every start is cold).

@@ -183,7 +183,8 @@ def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def _same_path(a: Any, b: Any) -> bool:
-    return isinstance(a, str) and isinstance(b, str) and Path(a).expanduser().resolve() == Path(b).expanduser().resolve()
+    return (isinstance(a, str) and isinstance(b, str)
+            and Path(a).expanduser().resolve() == Path(b).expanduser().resolve())
 
 
 def config_differences(old: FinetuneConfig, new: FinetuneConfig) -> list[str]:
